@@ -1,0 +1,32 @@
+# gaitware: make all | make test | make bench | make report
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+RAW     ?= raw
+DERIVED ?= derived
+
+.PHONY: all test bench report install clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+all: $(STAMP)
+	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench_ingest.py
+
+report: $(STAMP)
+	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""
+
+clean:
+	rm -rf $(VENV) $(DERIVED)/tables $(DERIVED)/state $(DERIVED)/gait.duckdb

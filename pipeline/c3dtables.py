@@ -1,0 +1,271 @@
+"""A read C3D file as the rows of the ingest tables (markers, model outputs, plates, events).
+
+Pure: takes a :class:`pipeline.c3dfile.C3DFile`, returns DataFrames. Time convention: the
+C3D frame number ``frame`` counts from 1 at the start of the capture (a trimmed file starts
+at its FIRST_FRAME); ``time_s = (frame - 1) / point_rate``, the clock of the C3D EVENT group.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+
+from . import forceplate
+from .c3dfile import C3DFile
+from .units import length_factor, moment_length_factor
+
+MODEL_OUTPUT_GROUPS = {"ANGLES": "angle", "FORCES": "force", "MOMENTS": "moment", "POWERS": "power",
+                       "SCALARS": "scalar", "REACTIONS": "reaction"}
+
+
+def unique_labels(labels: list[str], notes: list[str]) -> list[str]:
+    """Make labels unique (``X``, ``X_2``, ...), noting the duplicates."""
+    seen: dict[str, int] = {}
+    out = []
+    dup = set()
+    for lab in labels:
+        lab = lab.strip() or "unlabelled"
+        if lab in seen:
+            seen[lab] += 1
+            dup.add(lab)
+            out.append(f"{lab}_{seen[lab]}")
+        else:
+            seen[lab] = 1
+            out.append(lab)
+    if dup:
+        notes.append("duplicated point labels renamed with _2, _3: " + ", ".join(sorted(dup)[:10]))
+    return out
+
+
+def model_output_kinds(f: C3DFile) -> dict[str, tuple[str, str]]:
+    """label -> (kind, unit) for points that are a vendor model's outputs (POINT:ANGLES, ...)."""
+    kinds: dict[str, tuple[str, str]] = {}
+    for group, kind in MODEL_OUTPUT_GROUPS.items():
+        unit = (f.strings("POINT", kind.upper() + "_UNITS") or [""])[0]
+        for lab in f.strings("POINT", group):
+            if lab:
+                kinds[lab] = (kind, unit)
+    return kinds
+
+
+def point_tables(f: C3DFile, capture_id: str, notes: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(markers, model_outputs) in long format; markers in metres, model outputs as declared."""
+    labels = unique_labels(f.point_labels, notes)
+    kinds = model_output_kinds(f)
+    n_frames, n_points = f.n_frames, len(labels)
+    frames = f.first_frame + np.arange(n_frames)
+    times = (frames - 1) / f.point_rate
+    is_model = np.array([lab in kinds for lab in labels], dtype=bool)
+    scale = length_factor(f.point_units)
+    pts = f.points.copy()
+    # exact zeros are a vendor's "no data", never a position
+    zero = np.all(pts == 0.0, axis=2)
+    pts[zero & ~is_model[None, :]] = np.nan
+
+    def long(idx: np.ndarray) -> dict:
+        k = len(idx)
+        return {"frame": np.repeat(frames, k).astype(np.int32), "time_s": np.repeat(times, k),
+                "label": np.tile(np.asarray(labels, dtype=object)[idx], n_frames),
+                "xyz": pts[:, idx, :].reshape(-1, 3), "res": f.residuals[:, idx].reshape(-1)}
+
+    mk = long(np.flatnonzero(~is_model))
+    markers = pd.DataFrame({"capture_id": capture_id, "frame": mk["frame"], "time_s": mk["time_s"],
+                            "marker": mk["label"], "x_m": mk["xyz"][:, 0] * scale, "y_m": mk["xyz"][:, 1] * scale,
+                            "z_m": mk["xyz"][:, 2] * scale, "residual_m": mk["res"] * scale})
+    mo = long(np.flatnonzero(is_model))
+    model = pd.DataFrame({"capture_id": capture_id, "frame": mo["frame"], "time_s": mo["time_s"],
+                          "output": mo["label"],
+                          "kind": [kinds[x][0] for x in mo["label"]] if len(mo["label"]) else [],
+                          "x": mo["xyz"][:, 0], "y": mo["xyz"][:, 1], "z": mo["xyz"][:, 2],
+                          "unit": [kinds[x][1] for x in mo["label"]] if len(mo["label"]) else []})
+    return markers, model
+
+
+def _plate_params(f: C3DFile, n_used: int, notes: list[str]):
+    types = f.numbers("FORCE_PLATFORM", "TYPE")
+    channel = f.numbers("FORCE_PLATFORM", "CHANNEL")
+    corners = f.numbers("FORCE_PLATFORM", "CORNERS")
+    origin = f.numbers("FORCE_PLATFORM", "ORIGIN")
+    cal = f.numbers("FORCE_PLATFORM", "CAL_MATRIX")
+    if types is None or channel is None or corners is None:
+        raise ValueError("FORCE_PLATFORM:TYPE, CHANNEL or CORNERS missing")
+    types = types.ravel()
+    channel = channel.reshape(len(channel), -1) if channel.ndim > 1 else channel.reshape(1, -1)
+    corners = corners.reshape(-1, 4, 3)
+    origin = np.zeros((n_used, 3)) if origin is None else origin.reshape(-1, 3)
+    return types, channel, corners, origin, cal
+
+
+def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 20.0,
+                 zeroing: str = "file") -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """(plates, force_plates at the analog rate, force_plates_point at the point rate).
+
+    ``zeroing``: ``file`` subtracts the baseline over FORCE_PLATFORM:ZERO frames when the file
+    asks for it (1 <= first <= last) and the plate is unloaded there; ``start`` uses the
+    first 0.1 s when unloaded; ``none`` leaves the channels as recorded.
+    A plate that cannot be computed (unsupported type, channel past the last) is reported in
+    ``plates.error`` and the others go on.
+    """
+    empty = (pd.DataFrame(), pd.DataFrame(), pd.DataFrame())
+    used = f.number("FORCE_PLATFORM", "USED", default=0) or 0
+    n_used = int(used)
+    if n_used <= 0 or f.analog.shape[1] == 0:
+        return empty
+    try:
+        types, channel, corners, origin, cal = _plate_params(f, n_used, notes)
+    except ValueError as exc:
+        notes.append(f"force plates not read: {exc}")
+        return empty
+    lscale = length_factor(f.point_units)
+    apf = f.analog_per_frame
+    n_samples = f.analog.shape[0]
+    sample = np.arange(n_samples)
+    frame_of_sample = f.first_frame + sample // max(apf, 1)
+    t_sample = (f.first_frame - 1) / f.point_rate + sample / f.analog_rate
+    frames = f.first_frame + np.arange(f.n_frames)
+    plates, analog_rows, point_rows = [], [], []
+    zero = f.numbers("FORCE_PLATFORM", "ZERO")
+    for p in range(n_used):
+        row = {"capture_id": capture_id, "plate": p + 1, "type": None, "error": None}
+        try:
+            ptype = int(types[p]) if p < len(types) else None
+            row["type"] = ptype
+            if ptype not in forceplate.SUPPORTED_TYPES:
+                raise ValueError(f"plate {p + 1}: type {ptype} is not supported (types 1-4 are)")
+            k = forceplate.CHANNELS_PER_TYPE[ptype]
+            if p >= len(channel) or channel.shape[1] < k or p >= len(corners):
+                raise ValueError(f"plate {p + 1}: FORCE_PLATFORM:CHANNEL or CORNERS has no entry for it")
+            chans = channel[p, :k].astype(int)
+            if chans.min() < 1 or chans.max() > f.analog.shape[1]:
+                raise ValueError(f"plate {p + 1}: channel {int(chans.max())} is past the "
+                                 f"{f.analog.shape[1]} analog channels in the file")
+            data = f.analog[:, chans - 1]
+            units = [f.analog_units[c - 1] for c in chans]
+            mom_idx = {1: [5], 2: [3, 4, 5], 3: [], 4: [3, 4, 5]}[ptype]
+            mscale = moment_length_factor(units[mom_idx[0]], lscale) if mom_idx else lscale
+            if ptype == 1:
+                # CoP channels are lengths, the free moment a moment
+                mscale = lscale
+            R, centre = forceplate.plate_frame(corners[p] * lscale)
+            o = origin[p] * lscale if p < len(origin) else np.zeros(3)
+            cm = None
+            if ptype == 4:
+                if cal is None:
+                    raise ValueError(f"plate {p + 1}: type 4 without FORCE_PLATFORM:CAL_MATRIX")
+                cm = cal.reshape(-1, 6, 6)[p].T
+            data = _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes)
+            force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale if ptype != 1 else lscale)
+            if ptype == 1:
+                # Tz channel: N·(moment unit)
+                tz_scale = moment_length_factor(units[5], lscale)
+                moment = moment + np.column_stack([np.zeros(len(data)), np.zeros(len(data)),
+                                                   data[:, 5] * (tz_scale - lscale)])
+            if forceplate.polarity_inverted(force, fz_min):
+                notes.append(f"plate {p + 1}: the normal force points into the plate under load; "
+                             f"channel polarity inverted so the reaction points up")
+                force, moment = -force, -moment
+            w = forceplate.lab_wrench(force, moment, R, centre, fz_min)
+            fp = forceplate.to_point_rate(force, apf)
+            mp = forceplate.to_point_rate(moment, apf)
+            wp = forceplate.lab_wrench(fp, mp, R, centre, fz_min)
+            row.update({"centre_x_m": centre[0], "centre_y_m": centre[1], "centre_z_m": centre[2],
+                        **{f"corner{i + 1}_{a}_m": corners[p][i][j] * lscale
+                           for i in range(4) for j, a in enumerate("xyz")},
+                        "origin_x_m": o[0], "origin_y_m": o[1], "origin_z_m": o[2],
+                        "channels": ",".join(str(c) for c in chans)})
+            analog_rows.append(_wrench_frame(capture_id, p + 1, w, {"sample": sample.astype(np.int32),
+                                                                     "frame": frame_of_sample.astype(np.int32),
+                                                                     "time_s": t_sample}))
+            point_rows.append(_wrench_frame(capture_id, p + 1, wp, {"frame": frames.astype(np.int32),
+                                                                     "time_s": (frames - 1) / f.point_rate}))
+        except (ValueError, IndexError) as exc:
+            row["error"] = str(exc)
+            notes.append(str(exc))
+        plates.append(row)
+    cat = lambda rows: pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()  # noqa: E731
+    return pd.DataFrame(plates), cat(analog_rows), cat(point_rows)
+
+
+def _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes):
+    if zeroing == "none":
+        return data
+    window = None
+    if zeroing == "file" and zero is not None and zero.size >= 2:
+        a, b = int(zero.ravel()[0]), int(zero.ravel()[1])
+        if 1 <= a <= b <= f.n_frames:
+            window = slice((a - 1) * apf, b * apf)
+    elif zeroing == "start":
+        window = slice(0, max(1, int(round(0.1 * f.analog_rate))))
+    if window is None:
+        return data
+    fz_cols = {1: [2], 2: [2], 4: [2], 3: [4, 5, 6, 7]}[ptype]
+    fz = data[window][:, fz_cols].sum(axis=1)
+    if len(fz) and np.nanmax(np.abs(fz - np.nanmedian(fz))) > fz_min:
+        notes.append(f"plate {p + 1}: the baseline window is loaded; not zeroed")
+        return data
+    cols = [0, 1, 2, 5] if ptype == 1 else list(range(data.shape[1]))
+    out = data.copy()
+    out[:, cols] = forceplate.zero_offsets(data[:, cols], window)
+    return out
+
+
+def _wrench_frame(capture_id, plate, w, index: dict) -> pd.DataFrame:
+    n = len(w["force"])
+    return pd.DataFrame({"capture_id": capture_id, "plate": np.full(n, plate, dtype=np.int32), **index,
+                         "fx_n": w["force"][:, 0], "fy_n": w["force"][:, 1], "fz_n": w["force"][:, 2],
+                         "mx_nm": w["moment"][:, 0], "my_nm": w["moment"][:, 1], "mz_nm": w["moment"][:, 2],
+                         "cop_x_m": w["cop"][:, 0], "cop_y_m": w["cop"][:, 1], "cop_z_m": w["cop"][:, 2],
+                         "free_moment_nm": w["free_moment"]})
+
+
+def event_table(f: C3DFile, capture_id: str) -> pd.DataFrame:
+    """The C3D EVENT group: side, label, time_s (EVENT:TIMES minutes*60 + seconds), frame."""
+    used = int(f.number("EVENT", "USED", default=0) or 0)
+    times = f.numbers("EVENT", "TIMES")
+    if used <= 0 or times is None or times.size < 2 * used:
+        return pd.DataFrame()
+    t = times.reshape(-1, 2)[:used]
+    t = t[:, 0] * 60.0 + t[:, 1]
+    pad = lambda xs: (xs + [""] * used)[:used]  # noqa: E731
+    ctx = pad(f.strings("EVENT", "CONTEXTS"))
+    side = [{"left": "left", "right": "right"}.get(c.lower(), "general") for c in ctx]
+    return pd.DataFrame({"capture_id": capture_id, "side": side, "label": pad(f.strings("EVENT", "LABELS")),
+                         "time_s": t, "frame": (np.round(t * f.point_rate) + 1).astype(np.int32),
+                         "subject": pad(f.strings("EVENT", "SUBJECTS")), "source": "c3d_event"})
+
+
+def subject_parameters(f: C3DFile) -> dict:
+    """Subject parameters stored in the file, SI where the unit is known.
+
+    PROCESSING (Vicon: Bodymass kg, Height mm, LLegLength mm, ...) and SUBJECTS.
+    """
+    out: dict = {}
+    names = f.strings("SUBJECTS", "NAMES")
+    out["subject_name"] = names[0] if names else None
+    sets = f.strings("SUBJECTS", "MARKER_SETS")
+    out["marker_set"] = sets[0] if sets else None
+    raw = {}
+    for (g, n), p in f.params.items():
+        if g == "PROCESSING" and p.bytes_per_element != -1:
+            v = f.numbers(g, n)
+            if v is not None and v.size == 1 and np.isfinite(v[0]):
+                raw[n] = float(v[0])
+    mm = 1e-3
+    out["body_mass_kg"] = raw.get("BODYMASS")
+    out["height_m"] = raw["HEIGHT"] * mm if "HEIGHT" in raw else None
+    out["leg_length_left_m"] = raw["LLEGLENGTH"] * mm if "LLEGLENGTH" in raw else None
+    out["leg_length_right_m"] = raw["RLEGLENGTH"] * mm if "RLEGLENGTH" in raw else None
+    out["subject_params"] = json.dumps(raw, sort_keys=True) if raw else None
+    return out
+
+
+def movement_extent_m(markers: pd.DataFrame) -> float:
+    """Median over markers of the horizontal extent of their path (m); NaN when no data."""
+    if markers.empty:
+        return float("nan")
+    g = markers.dropna(subset=["x_m"]).groupby("marker")
+    if g.ngroups == 0:
+        return float("nan")
+    ext = np.hypot(g["x_m"].max() - g["x_m"].min(), g["y_m"].max() - g["y_m"].min())
+    return float(np.median(ext))

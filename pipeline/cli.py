@@ -1,0 +1,134 @@
+"""Command line: ``gaitware <stage>`` and ``gaitware sql``."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from . import __version__
+
+
+def _paths(args) -> tuple[Path, Path]:
+    return Path(args.raw), Path(args.derived)
+
+
+def cmd_ingest(args) -> int:
+    from . import catalog, ingest, store
+    raw, derived = _paths(args)
+    with store.run_lock(derived):
+        opts = ingest.IngestOptions(fz_min_n=args.fz_min, zeroing=args.zeroing)
+        s = ingest.run(raw, derived, opts, force=args.force)
+        catalog.build(derived)
+    print(f"ingest: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed "
+          f"({s['written']} (re)written); failures are listed by "
+          f"gaitware sql \"SELECT relpath, error FROM captures WHERE status = 'failed'\"")
+    return 0
+
+
+def cmd_catalog(args) -> int:
+    from . import catalog, store
+    _, derived = _paths(args)
+    with store.run_lock(derived):
+        wrote = catalog.build(derived)
+    print(f"catalog: {derived / catalog.DB_NAME} {'rewritten' if wrote else 'unchanged'}")
+    return 0
+
+
+def cmd_all(args) -> int:
+    return cmd_ingest(args)
+
+
+def cmd_sql(args) -> int:
+    from . import catalog
+    import pandas as pd
+    _, derived = _paths(args)
+    if not args.query:
+        print("sql: give a query, e.g. gaitware sql \"SELECT * FROM captures\"", file=sys.stderr)
+        return 2
+    con = catalog.connect(derived)
+    try:
+        df = con.execute(args.query).df()
+    finally:
+        con.close()
+    if args.format == "table":
+        with pd.option_context("display.max_rows", args.max_rows, "display.max_columns", None,
+                               "display.width", 200, "display.max_colwidth", 60):
+            print(df.to_string(index=False, max_rows=args.max_rows))
+    else:
+        out = args.out or "-"
+        if args.format == "parquet" and out == "-":
+            print("sql: --format parquet needs --out FILE", file=sys.stderr)
+            return 2
+        if args.format == "csv":
+            df.to_csv(sys.stdout if out == "-" else out, index=False)
+        elif args.format == "json":
+            text = df.to_json(orient="records", indent=1)
+            sys.stdout.write(text + "\n") if out == "-" else Path(out).write_text(text)
+        else:
+            df.to_parquet(out, index=False)
+    return 0
+
+
+def cmd_schema(args) -> int:
+    from . import schema
+    print(schema.markdown())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gaitware", description="A digital-human gait database: C3D captures in, "
+                                "queryable tables out.")
+    p.add_argument("--version", action="version", version=f"gaitware {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--raw", default=os.environ.get("RAW", "raw"), help="capture folder (default: raw, or $RAW)")
+    common.add_argument("--derived", default=os.environ.get("DERIVED", "derived"),
+                        help="output folder (default: derived, or $DERIVED)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    ing = sub.add_parser("ingest", parents=[common], help="stage 1: read every C3D/TRC under RAW into tables")
+    ing.add_argument("--fz-min", type=float, default=20.0, help="CoP threshold on the normal force, N (default 20)")
+    ing.add_argument("--zeroing", choices=["file", "start", "none"], default="file",
+                     help="force-plate baseline: FORCE_PLATFORM:ZERO (file), first 0.1 s (start), none")
+    ing.add_argument("--force", action="store_true", help="re-read every capture even if unchanged")
+    ing.set_defaults(func=cmd_ingest)
+
+    al = sub.add_parser("all", parents=[common], help="run every stage in order (what `make all` calls)")
+    al.add_argument("--fz-min", type=float, default=20.0)
+    al.add_argument("--zeroing", choices=["file", "start", "none"], default="file")
+    al.add_argument("--force", action="store_true")
+    al.set_defaults(func=cmd_all)
+
+    cat = sub.add_parser("catalog", parents=[common], help="rewrite DERIVED/gait.duckdb views (after moving DERIVED)")
+    cat.set_defaults(func=cmd_catalog)
+
+    sq = sub.add_parser("sql", parents=[common], help="run SQL against DERIVED/gait.duckdb (read-only)")
+    sq.add_argument("query", nargs="?", help="the SQL query")
+    sq.add_argument("--format", choices=["table", "csv", "json", "parquet"], default="table")
+    sq.add_argument("--out", help="write to FILE instead of standard output")
+    sq.add_argument("--max-rows", type=int, default=200, help="rows shown in table format (default 200)")
+    sq.set_defaults(func=cmd_sql)
+
+    sc = sub.add_parser("schema", help="print the table contracts (schema/tables.toml) as Markdown")
+    sc.set_defaults(func=cmd_schema)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    from .store import LockedError
+    try:
+        return args.func(args)
+    except (FileNotFoundError, LockedError) as exc:
+        print(f"gaitware: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - SQL errors and the like: one line, no traceback
+        import duckdb
+        if isinstance(exc, duckdb.Error):
+            print(f"gaitware sql: {exc}", file=sys.stderr)
+            return 2
+        raise

@@ -1,0 +1,231 @@
+"""Ingest stage: every capture file under RAW into the per-capture tables and ``captures``.
+
+Inputs: ``*.c3d`` and OpenSim ``*.trc`` (+ ``<name>_grf.mot`` and its ``.xml``) anywhere under
+RAW, laid out as ``<dataset>/<subject>/<trial>.<ext>``. Outputs (schema/tables.toml):
+captures, markers, model_outputs, plates, force_plates, force_plates_point, events.
+
+Each capture is independent: a bad file becomes a ``failed`` row with its reason and costs
+nothing else. A capture whose content hash, stage version and options are unchanged is
+skipped, and nothing is rewritten.
+"""
+from __future__ import annotations
+
+import json
+import re
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__, c3dtables, opensim_files, schema, store
+from .c3dfile import C3DError, read_c3d
+
+INGEST_VERSION = "1"
+EXTENSIONS = (".c3d", ".trc")
+PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
+STATIC_NAME = re.compile(r"(static|calib|standing|neutral|(^|[_\-\s])cal($|[_\-\s\d]))", re.IGNORECASE)
+STATIC_MOVEMENT_M = 0.15
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    fz_min_n: float = 20.0       # CoP threshold on the normal force, N
+    zeroing: str = "file"        # file | start | none (see c3dtables.plate_tables)
+
+
+def discover(raw: Path) -> list[str]:
+    """Relative paths (POSIX) of every capture file under ``raw``, sorted."""
+    found = []
+    for p in raw.rglob("*"):
+        if p.is_file() and p.suffix.lower() in EXTENSIONS and not any(s.startswith(".") for s in p.relative_to(raw).parts):
+            found.append(p.relative_to(raw).as_posix())
+    return sorted(found)
+
+
+def identify(relpath: str) -> dict:
+    """dataset, subject, trial and the stable capture_id of a relative path."""
+    parts = relpath.split("/")
+    stem = parts[-1].rsplit(".", 1)[0]
+    dataset = parts[0] if len(parts) > 1 else "default"
+    subject = parts[-2] if len(parts) > 1 else "default"
+    body = ".".join(parts[:-1] + [stem]) if len(parts) > 1 else stem
+    return {"dataset": dataset, "subject": subject, "trial": stem, "capture_id": store.safe_name(body)}
+
+
+def _kind(trial: str, movement_m: float) -> str:
+    if STATIC_NAME.search(trial):
+        return "static"
+    if np.isfinite(movement_m) and movement_m < STATIC_MOVEMENT_M:
+        return "static"
+    return "dynamic"
+
+
+def _c3d_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, list[str]]:
+    f = read_c3d(path)
+    notes = list(f.warnings)
+    if f.n_frames < 1:
+        raise C3DError(f"{path.name}: no frames")
+    markers, model = c3dtables.point_tables(f, cid, notes)
+    plates, fp, fpp = c3dtables.plate_tables(f, cid, notes, fz_min=opts.fz_min_n, zeroing=opts.zeroing)
+    events = c3dtables.event_table(f, cid)
+    company = (f.strings("MANUFACTURER", "COMPANY") or [None])[0]
+    software = " ".join(x for x in (f.strings("MANUFACTURER", "SOFTWARE")[:1] + f.strings("MANUFACTURER", "VERSION_LABEL")[:1]) if x) or None
+    yscreen = (f.strings("POINT", "Y_SCREEN") or ["+Z"])[0] or "+Z"
+    meta = {"format": "c3d", "manufacturer": company, "software": software, "processor": f.processor,
+            "storage": f.storage, "point_rate_hz": f.point_rate, "analog_rate_hz": f.analog_rate,
+            "frame_count": f.n_frames, "first_frame": f.first_frame,
+            "marker_count": int(markers["marker"].nunique()) if len(markers) else 0,
+            "model_output_count": int(model["output"].nunique()) if len(model) else 0,
+            "analog_count": int(f.analog.shape[1]), "plate_count": int(f.number("FORCE_PLATFORM", "USED", 0) or 0),
+            "event_count": len(events), "vertical_axis": yscreen, **c3dtables.subject_parameters(f)}
+    tables = {"markers": markers, "model_outputs": model, "plates": plates, "force_plates": fp,
+              "force_plates_point": fpp, "events": events}
+    return meta, tables, notes
+
+
+def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, list[str]]:
+    trc = opensim_files.read_trc(path)
+    notes = ["OpenSim y-up lab frame rotated to z-up: (x, y, z) -> (x, -z, y)"]
+    xyz = opensim_files.trc_markers_m(trc)
+    n, k = xyz.shape[:2]
+    frames = np.arange(1, n + 1)
+    times = (frames - 1) / trc.rate
+    labels = c3dtables.unique_labels(trc.labels, notes)
+    markers = pd.DataFrame({"capture_id": cid, "frame": np.repeat(frames, k).astype(np.int32),
+                            "time_s": np.repeat(times, k), "marker": np.tile(np.asarray(labels, dtype=object), n),
+                            "x_m": xyz[:, :, 0].ravel(), "y_m": xyz[:, :, 1].ravel(), "z_m": xyz[:, :, 2].ravel(),
+                            "residual_m": np.nan})
+    tables = {"markers": markers}
+    analog_rate = 0.0
+    plate_count = 0
+    mot = next((p for p in (path.with_name(path.stem + "_grf.mot"), path.with_suffix(".mot")) if p.exists()), None)
+    if mot is not None:
+        df = opensim_files.read_mot(mot)
+        xml = mot.with_suffix(".xml")
+        loads = opensim_files.read_external_loads(xml) if xml.exists() else opensim_files.default_external_loads(list(df.columns))
+        if not xml.exists():
+            notes.append(f"{mot.name}: no ExternalLoads xml beside it; force columns found by name")
+        wrenches = opensim_files.external_wrenches(df, loads, mot.name)
+        t = wrenches[0]["time"] if wrenches else np.zeros(0)
+        # the trc clock starts at its first Time value; align the mot to it
+        t0 = float(trc.times[0]) if np.isfinite(trc.times[0]) else 0.0
+        analog_rate = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 0.0
+        plates, fa, fp = [], [], []
+        for i, w in enumerate(wrenches, start=1):
+            plates.append({"capture_id": cid, "plate": i, "type": 0, "error": None, "centre_x_m": 0.0,
+                           "centre_y_m": 0.0, "centre_z_m": 0.0, "channels": f"{w['name']} -> {w['body']}"})
+            loaded = np.abs(w["force"][:, 2]) >= opts.fz_min_n
+            cop = np.where(loaded[:, None], w["cop"], np.nan)
+            ts = w["time"] - t0
+            fa.append(_wrench_df(cid, i, w["force"], w["moment"], cop, w["free_moment"],
+                                 {"sample": np.arange(len(ts), dtype=np.int32),
+                                  "frame": (np.round(ts * trc.rate) + 1).astype(np.int32), "time_s": ts}))
+            interp = lambda a: np.column_stack([np.interp(times, ts, a[:, j], left=np.nan, right=np.nan) for j in range(a.shape[1])])  # noqa: E731
+            fi, mi, ci = interp(w["force"]), interp(w["moment"]), interp(w["cop"])
+            ci[np.abs(fi[:, 2]) < opts.fz_min_n] = np.nan
+            fp.append(_wrench_df(cid, i, fi, mi, ci, np.interp(times, ts, w["free_moment"], left=np.nan, right=np.nan),
+                                 {"frame": frames.astype(np.int32), "time_s": times}))
+        tables.update({"plates": pd.DataFrame(plates), "force_plates": pd.concat(fa, ignore_index=True) if fa else pd.DataFrame(),
+                       "force_plates_point": pd.concat(fp, ignore_index=True) if fp else pd.DataFrame()})
+        plate_count = len(wrenches)
+    meta = {"format": "trc", "manufacturer": None, "software": "OpenSim TRC", "processor": "", "storage": "text",
+            "point_rate_hz": trc.rate, "analog_rate_hz": analog_rate, "frame_count": n, "first_frame": 1,
+            "marker_count": k, "model_output_count": 0, "analog_count": 0, "plate_count": plate_count,
+            "event_count": 0, "vertical_axis": "+Z"}
+    return meta, tables, notes
+
+
+def _wrench_df(cid, plate, f, m, cop, free, index) -> pd.DataFrame:
+    return pd.DataFrame({"capture_id": cid, "plate": np.full(len(f), plate, dtype=np.int32), **index,
+                         "fx_n": f[:, 0], "fy_n": f[:, 1], "fz_n": f[:, 2], "mx_nm": m[:, 0], "my_nm": m[:, 1],
+                         "mz_nm": m[:, 2], "cop_x_m": cop[:, 0], "cop_y_m": cop[:, 1], "cop_z_m": cop[:, 2],
+                         "free_moment_nm": free})
+
+
+def ingest_capture(raw: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool = False) -> tuple[dict, bool]:
+    """Ingest one capture. Returns (its captures row, whether anything was written)."""
+    ident = identify(relpath)
+    cid = ident["capture_id"]
+    path = raw / relpath
+    state_path = derived / "state" / "ingest" / f"{cid}.json"
+    sha = store.sha256_file(path)
+    key = {"sha256": sha, "version": INGEST_VERSION, "options": asdict(opts), "relpath": relpath}
+    old = store.read_json(state_path)
+    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
+        return old["row"], False
+    row = {**ident, "relpath": relpath, "sha256": sha, "size_bytes": path.stat().st_size,
+           "ingest_version": INGEST_VERSION, "format": path.suffix.lower().lstrip(".")}
+    outputs: list[str] = []
+    try:
+        if path.suffix.lower() == ".c3d":
+            meta, tables, notes = _c3d_tables(path, cid, opts)
+        else:
+            meta, tables, notes = _trc_tables(path, cid, opts)
+        movement = c3dtables.movement_extent_m(tables["markers"])
+        for name in PER_CAPTURE_TABLES:
+            df = tables.get(name)
+            if df is not None and len(df):
+                p = store.write_table(derived, name, ident["dataset"], cid, df)
+                outputs.append(p.relative_to(derived).as_posix())
+        row.update(meta)
+        row.update({"status": "ok", "error": None, "warnings": "; ".join(notes) or None,
+                    "movement_m": movement, "kind": _kind(ident["trial"], movement)})
+    except (C3DError, opensim_files.OpenSimFileError) as exc:
+        row.update({"status": "failed", "error": str(exc), "kind": None})
+    except MemoryError:
+        row.update({"status": "failed", "error": f"{path.name}: too large to read in memory", "kind": None})
+    except Exception as exc:  # noqa: BLE001 - a reader bug on one file must not stop the others
+        tb = traceback.extract_tb(exc.__traceback__)[-1]
+        row.update({"status": "failed", "kind": None,
+                    "error": f"{path.name}: unreadable ({type(exc).__name__}: {exc}) at {Path(tb.filename).name}:{tb.lineno}"})
+    if old:
+        store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+    store.write_json(state_path, {"key": key, "row": row, "outputs": outputs})
+    return row, True
+
+
+def _progress(stage: str, done: int, total: int, failed: int, t0: float, stream=sys.stderr):
+    el = time.monotonic() - t0
+    eta = el / done * (total - done) if done else 0.0
+    end = "\n" if done == total or not stream.isatty() else "\r"
+    if stream.isatty() or done == total or done % max(1, total // 10) == 0:
+        print(f"[{stage}] {done}/{total} captures, {failed} failed, {el:.1f}s elapsed, eta {eta:.0f}s", end=end,
+              file=stream, flush=True)
+
+
+def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: bool = False) -> dict:
+    """Ingest every capture under ``raw``; write ``captures``; drop outputs of vanished files."""
+    raw, derived = Path(raw).resolve(), Path(derived).resolve()
+    if not raw.is_dir():
+        raise FileNotFoundError(f"RAW folder {raw} does not exist; pass RAW=<folder of captures>")
+    rels = discover(raw)
+    rows, written, t0 = [], 0, time.monotonic()
+    failed = 0
+    for i, rel in enumerate(rels, start=1):
+        row, wrote = ingest_capture(raw, rel, derived, opts, force=force)
+        rows.append(row)
+        written += wrote
+        failed += row["status"] != "ok"
+        _progress("ingest", i, len(rels), failed, t0)
+    ids = {r["capture_id"] for r in rows}
+    state_dir = derived / "state" / "ingest"
+    if state_dir.exists():
+        for sp in state_dir.glob("*.json"):
+            if sp.stem not in ids:
+                st = store.read_json(sp) or {}
+                store.remove_outputs(derived, st.get("outputs", []))
+                sp.unlink()
+                written += 1
+    cap = pd.DataFrame(rows, columns=[c["name"] for c in schema.contracts()["captures"]["columns"]])
+    cap_path = derived / "tables" / "captures" / "captures.parquet"
+    digest = json.dumps(rows, sort_keys=True, default=str)
+    cap_state = derived / "state" / "captures.json"
+    if written or not cap_path.exists() or (store.read_json(cap_state) or {}).get("digest") != digest:
+        store.write_parquet(cap_path, schema.to_arrow("captures", cap))
+        store.write_json(cap_state, {"digest": digest, "pipeline": __version__})
+    ok = int((cap["status"] == "ok").sum()) if len(cap) else 0
+    return {"captures": len(rows), "ok": ok, "failed": len(rows) - ok, "written": int(written)}

@@ -1,0 +1,118 @@
+"""The derived store: atomic Parquet/JSON writes, per-capture state, the run lock.
+
+Layout under DERIVED::
+
+    tables/<table>/dataset=<dataset>/<capture_id>.parquet   per-capture tables (hive-partitioned)
+    tables/captures/captures.parquet                        the catalog of files found
+    state/<stage>/<capture_id>.json                         what produced those files (hash, version)
+    gait.duckdb                                             views over tables/ (see catalog.py)
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from . import schema
+
+ROW_GROUP_ROWS = 256_000
+
+
+def safe_name(text: str, limit: int = 120) -> str:
+    """A file-name-safe, SQL-harmless rendering of ``text``; a short hash keeps it unique
+    when characters had to be replaced or the name shortened."""
+    clean = re.sub(r"[^A-Za-z0-9_.-]", "_", text).strip(".") or "_"
+    if clean != text or len(clean) > limit:
+        digest = hashlib.sha1(text.encode("utf-8", "surrogateescape")).hexdigest()[:8]
+        clean = f"{clean[:limit]}-{digest}"
+    return clean
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _replace_atomically(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_parquet(path: Path, table: pa.Table) -> None:
+    """Write beside, then rename: readers see the old file or the new one, never half."""
+    _replace_atomically(path, lambda tmp: pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS,
+                                                         compression="zstd"))
+
+
+def write_json(path: Path, obj) -> None:
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=1, sort_keys=True, default=str)
+    _replace_atomically(path, w)
+
+
+def read_json(path: Path):
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def table_path(derived: Path, table: str, dataset: str, capture_id: str) -> Path:
+    return derived / "tables" / table / f"dataset={safe_name(dataset)}" / f"{capture_id}.parquet"
+
+
+def write_table(derived: Path, table: str, dataset: str, capture_id: str, df) -> Path:
+    path = table_path(derived, table, dataset, capture_id)
+    write_parquet(path, schema.to_arrow(table, df))
+    return path
+
+
+def remove_outputs(derived: Path, paths) -> None:
+    for p in paths or []:
+        with contextlib.suppress(FileNotFoundError):
+            (derived / p).unlink()
+
+
+class LockedError(RuntimeError):
+    pass
+
+
+@contextlib.contextmanager
+def run_lock(derived: Path):
+    """One run at a time per DERIVED folder."""
+    derived.mkdir(parents=True, exist_ok=True)
+    fh = open(derived / ".lock", "w")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise LockedError(f"another gaitware run holds {derived / '.lock'}; wait for it to finish "
+                          f"(or point DERIVED elsewhere)") from None
+    try:
+        fh.write(str(os.getpid()))
+        fh.flush()
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
