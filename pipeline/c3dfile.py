@@ -71,11 +71,15 @@ class C3DFile:
         p = self.param(group, name)
         if p is None or p.bytes_per_element != -1:
             return []
-        try:
-            arr = p.string_array
-        except Exception:  # noqa: BLE001 - a malformed string parameter is just absent
+        dims = [int(d) for d in p.dimensions]
+        raw = p.bytes or b""
+        if not dims:
+            return [raw.decode("latin-1").strip()] if raw else []
+        width, count = dims[0], int(np.prod(dims[1:])) if len(dims) > 1 else 1
+        if width == 0 or count == 0:
             return []
-        return [str(s).strip() for s in np.asarray(arr).ravel()]
+        # slices of the raw bytes: the c3d package's per-element string_array is slow on label lists
+        return [_decode(raw[i * width:(i + 1) * width]) for i in range(count)]
 
     def numbers(self, group: str, name: str) -> np.ndarray | None:
         """A numeric parameter as a float array in the c3d package's shape
@@ -84,13 +88,18 @@ class C3DFile:
         if p is None or p.bytes_per_element == -1:
             return None
         try:
-            if p.bytes_per_element == 4:
-                v = p.float_array if p.dimensions else np.array([p.float_value])
-            elif p.bytes_per_element in (1, 2):
-                v = p.int_array if p.dimensions else np.array([p.int16_value if p.bytes_per_element == 2 else p.int8_value])
-            else:
-                return None
+            with np.errstate(over="ignore", invalid="ignore"):  # DEC floats convert through uint32 math
+                return self._numbers(p)
         except Exception:  # noqa: BLE001
+            return None
+
+    @staticmethod
+    def _numbers(p):
+        if p.bytes_per_element == 4:
+            v = p.float_array if p.dimensions else np.array([p.float_value])
+        elif p.bytes_per_element in (1, 2):
+            v = p.int_array if p.dimensions else np.array([p.int16_value if p.bytes_per_element == 2 else p.int8_value])
+        else:
             return None
         return np.asarray(v, dtype=np.float64)
 
@@ -99,6 +108,13 @@ class C3DFile:
         if v is None or v.size == 0:
             return default
         return float(v.ravel()[0])
+
+
+def _decode(b: bytes) -> str:
+    try:
+        return b.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        return b.decode("latin-1").strip()
 
 
 class _LenientGroup(_c3d_impl.Group):

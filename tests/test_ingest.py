@@ -1,0 +1,181 @@
+"""The ingest stage end to end: the shipped sample, bad input, idempotence, real fixtures."""
+import os
+import shutil
+import subprocess
+import sys
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import ROOT, shared_path
+from pipeline import catalog, ingest
+
+
+def q(derived, sql):
+    con = catalog.connect(derived)
+    try:
+        return con.execute(sql).df()
+    finally:
+        con.close()
+
+
+def test_sample_ingests_completely(sample_db):
+    derived, summary = sample_db
+    assert summary == {"captures": 4, "ok": 4, "failed": 0, "written": 4}
+    cap = q(derived, "SELECT * FROM captures ORDER BY capture_id").set_index("trial")
+    assert cap.loc["Static_trial", "kind"] == "static" and cap.loc["Movement_trial", "kind"] == "dynamic"
+    assert cap.loc["walking2", "kind"] == "dynamic"
+    assert cap.loc["Movement_trial", "body_mass_kg"] == 85.0
+    assert cap.loc["Movement_trial", "height_m"] == pytest.approx(1.679)
+    assert cap.loc["Movement_trial", "leg_length_left_m"] == pytest.approx(0.877)
+    assert cap.loc["Movement_trial", "first_frame"] == 695
+    assert cap.loc["walking2", "point_rate_hz"] == 250 and cap.loc["walking2", "analog_rate_hz"] == 2000
+    assert cap.loc["Movement_trial", "plate_count"] == 4
+    assert cap.loc["Movement_trial", "manufacturer"] == "Vicon"
+    # model outputs are kept apart from markers
+    mo = q(derived, "SELECT DISTINCT output, kind, unit FROM model_outputs")
+    assert {"LKneeAngles", "LHipMoment", "LAnklePower"} <= set(mo.output)
+    assert set(mo.loc[mo.output == "LKneeAngles", "unit"]) == {"deg"}
+    mk = q(derived, "SELECT DISTINCT marker FROM markers WHERE capture_id LIKE 'pycgm%'")
+    assert "LKneeAngles" not in set(mk.marker) and "LASI" in set(mk.marker)
+
+
+def test_invalid_markers_are_null_not_zero(sample_db):
+    derived, _ = sample_db
+    r = q(derived, "SELECT count(*) AS n, count(x_m) AS valid, sum(CASE WHEN x_m = 0 AND y_m = 0 AND z_m = 0 "
+                   "THEN 1 ELSE 0 END) AS zeros, min(residual_m) AS rmin FROM markers")
+    assert r.zeros[0] == 0 and 0 < r.valid[0] < r.n[0] and r.rmin[0] >= 0
+
+
+def test_point_rate_plates_join_markers(sample_db):
+    derived, _ = sample_db
+    r = q(derived, """SELECT c.capture_id, max(f.fz_n) AS peak, count(f.cop_x_m) AS loaded, count(*) AS n
+                      FROM force_plates_point f JOIN captures c USING (capture_id)
+                      WHERE c.kind = 'dynamic' GROUP BY ALL""")
+    assert (r.peak > 700).all() and (r.loaded > 50).all()  # body weight-scale steps on the plates
+    # the reaction's vertical impulse over a walking trial is close to the body weight's:
+    # with walking2, stance on the plates lasts ~0.6 s per foot
+    fp = q(derived, "SELECT DISTINCT frame FROM force_plates_point WHERE capture_id = 'opensim.subject01.walking2'")
+    mk = q(derived, "SELECT DISTINCT frame FROM markers WHERE capture_id = 'opensim.subject01.walking2'")
+    assert set(fp.frame) == set(mk.frame)
+
+
+def _copy_raw(tmp_path):
+    raw = tmp_path / "raw"
+    shutil.copytree(ROOT / "raw", raw)
+    return raw
+
+
+def test_rerun_rewrites_nothing_and_tracks_changes(tmp_path):
+    raw, derived = _copy_raw(tmp_path), tmp_path / "derived"
+    first = ingest.run(raw, derived)
+    catalog.build(derived)
+    files = {p: p.stat().st_mtime_ns for p in derived.rglob("*") if p.is_file() and p.name != ".lock"}
+    again = ingest.run(raw, derived)
+    assert again["written"] == 0 and not catalog.build(derived)
+    assert files == {p: p.stat().st_mtime_ns for p in derived.rglob("*") if p.is_file() and p.name != ".lock"}
+    # a bad file costs nothing else and is recorded with its reason
+    (raw / "pycgm" / "subject01" / "broken.c3d").write_bytes(b"\x02P" + b"\x00" * 100)
+    third = ingest.run(raw, derived)
+    assert third == {"captures": 5, "ok": 4, "failed": 1, "written": 1}
+    catalog.build(derived)
+    bad = q(derived, "SELECT * FROM captures WHERE status = 'failed'")
+    assert bad.relpath.tolist() == ["pycgm/subject01/broken.c3d"]
+    assert bad.error[0].startswith("broken.c3d:") and "too short" in bad.error[0]
+    # a vanished capture takes its outputs with it
+    os.unlink(raw / "opensim" / "subject01" / "walking5.c3d")
+    ingest.run(raw, derived)
+    catalog.build(derived)
+    assert not list(derived.rglob("opensim.subject01.walking5.parquet"))
+    assert q(derived, "SELECT count(*) AS n FROM markers WHERE capture_id LIKE '%walking5'").n[0] == 0
+    assert first["ok"] == 4
+
+
+def test_truncated_and_absurd_headers_fail_cleanly(tmp_path):
+    raw = tmp_path / "raw" / "lab" / "s1"
+    raw.mkdir(parents=True)
+    blob = (ROOT / "raw" / "opensim" / "subject01" / "walking2.c3d").read_bytes()
+    (raw / "half.c3d").write_bytes(blob[: len(blob) // 2])
+    big = bytearray(blob)
+    big[8:10] = (65535).to_bytes(2, "little")  # header last frame
+    (raw / "huge.c3d").write_bytes(bytes(big))
+    s = ingest.run(tmp_path / "raw", tmp_path / "derived")
+    assert s["failed"] == 2
+    cap = pd.read_parquet(tmp_path / "derived" / "tables" / "captures" / "captures.parquet").set_index("trial")
+    assert "truncated or corrupt" in cap.loc["half", "error"] and cap.loc["half", "error"].startswith("half.c3d")
+    assert "declares" in cap.loc["huge", "error"]
+
+
+def test_every_format_fixture_is_ok_or_failed_with_a_reason(tmp_path):
+    formats = shared_path("formats")
+    s = ingest.run(formats, tmp_path / "d")
+    cap = pd.read_parquet(tmp_path / "d" / "tables" / "captures" / "captures.parquet")
+    assert s["captures"] == len(cap) > 100
+    assert set(cap.status) == {"ok", "failed"}
+    failed = cap[cap.status == "failed"]
+    assert failed.error.notna().all()
+    for _, r in failed.iterrows():
+        assert r.error.startswith(os.path.basename(r.relpath) + ":"), r.error
+        assert "unreadable" not in r.error, r.error  # every failure is understood, not a crash
+    assert len(failed) <= 6, failed[["relpath", "error"]].to_string()
+    ok = cap[cap.status == "ok"]
+    assert (ok.frame_count > 0).all()
+
+
+def test_duplicated_parameter_files_are_kept_with_a_warning(tmp_path):
+    raw = tmp_path / "raw" / "pig" / "s"
+    raw.mkdir(parents=True)
+    src = shared_path("plugingait", "PiG_Motion-FlatFoot-One.c3d")
+    shutil.copy(src, raw)
+    ingest.run(tmp_path / "raw", tmp_path / "d")
+    cap = pd.read_parquet(tmp_path / "d" / "tables" / "captures" / "captures.parquet").iloc[0]
+    assert cap.status == "ok" and "BODYMASS" in cap.warnings
+    assert cap.body_mass_kg > 20
+
+
+def test_plugingait_fixtures_all_ingest_with_events(tmp_path):
+    s = ingest.run(shared_path("plugingait"), tmp_path / "d")
+    assert s["failed"] == 0 and s["ok"] == 21
+    import pyarrow.parquet as pq
+    from pipeline import schema
+    for f in (tmp_path / "d" / "tables" / "events").rglob("*.parquet"):
+        assert pq.read_schema(f).remove_metadata().equals(schema.arrow_schema("events"))
+    ev = pd.read_parquet(tmp_path / "d" / "tables" / "events")
+    assert {"left", "right"} <= set(ev.side) and {"Foot Strike", "Foot Off"} <= set(ev.label)
+    assert (ev.time_s > 0).all()
+
+
+def test_opensim_trc_with_grf_is_a_capture(tmp_path):
+    s = ingest.run(shared_path("opensim-gait2354"), tmp_path / "d")
+    assert s == {"captures": 2, "ok": 2, "failed": 0, "written": 2}
+    cap = pd.read_parquet(tmp_path / "d" / "tables" / "captures" / "captures.parquet").set_index("trial")
+    assert cap.loc["subject01_walk1", "marker_count"] == 41 and cap.loc["subject01_walk1", "frame_count"] == 151
+    assert cap.loc["subject01_static", "kind"] == "static" and cap.loc["subject01_walk1", "kind"] == "dynamic"
+    mk = pd.read_parquet(tmp_path / "d" / "tables" / "markers")
+    asis = mk[(mk.marker == "R.ASIS") & (mk.capture_id.str.contains("walk1"))]
+    assert asis.z_m.between(0.8, 1.2).all()  # z is up after the rotation from OpenSim's y-up
+    fp = pd.read_parquet(tmp_path / "d" / "tables" / "force_plates_point")
+    assert set(fp.plate) == {1, 2} and fp.fz_n.max() > 600 and fp.fz_n.min() > -50
+    # the reaction is applied at its CoP near the foot: within 0.3 m of the heel markers
+    heel = mk[mk.capture_id.str.contains("walk1") & (mk.marker == "R.Heel")].set_index("frame")
+    r = fp[(fp.plate == 1) & (fp.fz_n > 400)].set_index("frame")
+    d = np.hypot(r.cop_x_m - heel.x_m.reindex(r.index), r.cop_y_m - heel.y_m.reindex(r.index))
+    assert d.notna().sum() > 10 and d.median() < 0.3
+
+
+def test_duckdb_answers_from_anywhere_and_after_a_move(tmp_path, sample_db):
+    derived, _ = sample_db
+    moved = tmp_path / "elsewhere" / "derived"
+    shutil.copytree(derived, moved)
+    catalog.build(moved)
+    code = ("import duckdb; c = duckdb.connect('gait.duckdb', read_only=True); "
+            "print(c.execute('SELECT count(*) FROM markers').fetchone()[0])")
+    n = subprocess.run([sys.executable, "-c", code], cwd=moved, capture_output=True, text=True, check=True)
+    # from another working directory, by absolute path, with a stock duckdb client
+    con = duckdb.connect(str(moved / "gait.duckdb"), read_only=True)
+    assert con.execute("SELECT count(*) FROM markers").fetchone()[0] == int(n.stdout) > 100_000
+    views = con.execute("SELECT sql FROM duckdb_views() WHERE view_name = 'markers'").fetchone()[0]
+    assert str(moved) in views
+    con.close()

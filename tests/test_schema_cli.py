@@ -1,0 +1,55 @@
+"""Contracts (schema/tables.toml) against what is written; the command line."""
+import subprocess
+import sys
+
+import pyarrow.parquet as pq
+
+from conftest import ROOT
+from pipeline import schema
+
+
+def test_every_written_table_matches_its_contract(sample_db):
+    derived, _ = sample_db
+    seen = set()
+    for name in schema.contracts():
+        files = list((derived / "tables" / name).rglob("*.parquet"))
+        for f in files:
+            assert pq.read_schema(f).remove_metadata().equals(schema.arrow_schema(name)), f
+        if files:
+            seen.add(name)
+    # the sample carries no EVENT group; events are checked on the Plug-in Gait fixtures
+    assert seen == set(schema.contracts()) - {"events"}
+
+
+def test_every_column_is_documented_once():
+    for name, t in schema.contracts().items():
+        names = [c["name"] for c in t["columns"]]
+        assert len(names) == len(set(names)), name
+        assert set(t["keys"]) <= set(names), name
+        for c in t["columns"]:
+            assert c["type"] in {"string", "int32", "int64", "float64", "bool"}
+
+
+def test_readme_table_list_is_the_rendered_contract():
+    readme = (ROOT / "README.md").read_text()
+    assert schema.markdown().strip() in readme, "README table list is stale: run `gaitware schema`"
+
+
+def test_help_lists_stages_and_sql():
+    out = subprocess.run([sys.executable, "-m", "pipeline", "--help"], capture_output=True, text=True, check=True)
+    for cmd in ("ingest", "sql", "catalog", "all"):
+        assert cmd in out.stdout
+
+
+def test_sql_prints_a_table_and_exports(sample_db, tmp_path):
+    derived, _ = sample_db
+    run = lambda *a: subprocess.run([sys.executable, "-m", "pipeline", "sql", "--derived", str(derived), *a],  # noqa: E731
+                                    capture_output=True, text=True)
+    r = run("SELECT trial, status FROM captures ORDER BY trial")
+    assert r.returncode == 0 and "Movement_trial" in r.stdout and "ok" in r.stdout
+    r = run("SELECT count(*) AS n FROM events", "--format", "csv")
+    assert r.stdout.splitlines()[0] == "n"
+    r = run("SELECT nonsense FROM captures")
+    assert r.returncode == 2 and "nonsense" in r.stderr and "Traceback" not in r.stderr
+    r = run("CREATE TABLE x (a INT)")
+    assert r.returncode == 2  # read-only
