@@ -142,11 +142,9 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
                                  f"{f.analog.shape[1]} analog channels in the file")
             data = f.analog[:, chans - 1]
             units = [f.analog_units[c - 1] for c in chans]
-            mom_idx = {1: [5], 2: [3, 4, 5], 3: [], 4: [3, 4, 5]}[ptype]
-            mscale = moment_length_factor(units[mom_idx[0]], lscale) if mom_idx else lscale
-            if ptype == 1:
-                # CoP channels are lengths, the free moment a moment
-                mscale = lscale
+            # moment channels may say their unit (Nmm, Nm); type 1 CoP and Tz are in point units,
+            # type 3 has no moment channels
+            mscale = moment_length_factor(units[3], lscale) if ptype in (2, 4) else lscale
             R, centre = forceplate.plate_frame(corners[p] * lscale)
             o = origin[p] * lscale if p < len(origin) else np.zeros(3)
             cm = None
@@ -155,12 +153,7 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
                     raise ValueError(f"plate {p + 1}: type 4 without FORCE_PLATFORM:CAL_MATRIX")
                 cm = cal.reshape(-1, 6, 6)[p].T
             data = _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes)
-            force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale if ptype != 1 else lscale)
-            if ptype == 1:
-                # Tz channel: N·(moment unit)
-                tz_scale = moment_length_factor(units[5], lscale)
-                moment = moment + np.column_stack([np.zeros(len(data)), np.zeros(len(data)),
-                                                   data[:, 5] * (tz_scale - lscale)])
+            force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale)
             if forceplate.polarity_inverted(force, fz_min):
                 notes.append(f"plate {p + 1}: the normal force points into the plate under load; "
                              f"channel polarity inverted so the reaction points up")
@@ -174,10 +167,10 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
                            for i in range(4) for j, a in enumerate("xyz")},
                         "origin_x_m": o[0], "origin_y_m": o[1], "origin_z_m": o[2],
                         "channels": ",".join(str(c) for c in chans)})
-            analog_rows.append(_wrench_frame(capture_id, p + 1, w, {"sample": sample.astype(np.int32),
+            analog_rows.append(wrench_frame(capture_id, p + 1, w, {"sample": sample.astype(np.int32),
                                                                      "frame": frame_of_sample.astype(np.int32),
                                                                      "time_s": t_sample}))
-            point_rows.append(_wrench_frame(capture_id, p + 1, wp, {"frame": frames.astype(np.int32),
+            point_rows.append(wrench_frame(capture_id, p + 1, wp, {"frame": frames.astype(np.int32),
                                                                      "time_s": (frames - 1) / f.point_rate}))
         except (ValueError, IndexError) as exc:
             row["error"] = str(exc)
@@ -210,7 +203,8 @@ def _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes):
     return out
 
 
-def _wrench_frame(capture_id, plate, w, index: dict) -> pd.DataFrame:
+def wrench_frame(capture_id, plate, w, index: dict) -> pd.DataFrame:
+    """Rows of force_plates / force_plates_point from a wrench dict (see forceplate.lab_wrench)."""
     n = len(w["force"])
     return pd.DataFrame({"capture_id": capture_id, "plate": np.full(n, plate, dtype=np.int32), **index,
                          "fx_n": w["force"][:, 0], "fy_n": w["force"][:, 1], "fz_n": w["force"][:, 2],

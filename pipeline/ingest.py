@@ -121,13 +121,14 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
             loaded = np.abs(w["force"][:, 2]) >= opts.fz_min_n
             cop = np.where(loaded[:, None], w["cop"], np.nan)
             ts = w["time"] - t0
-            fa.append(_wrench_df(cid, i, w["force"], w["moment"], cop, w["free_moment"],
+            fa.append(c3dtables.wrench_frame(cid, i, {**w, "cop": cop},
                                  {"sample": np.arange(len(ts), dtype=np.int32),
                                   "frame": (np.round(ts * trc.rate) + 1).astype(np.int32), "time_s": ts}))
             interp = lambda a: np.column_stack([np.interp(times, ts, a[:, j], left=np.nan, right=np.nan) for j in range(a.shape[1])])  # noqa: E731
             fi, mi, ci = interp(w["force"]), interp(w["moment"]), interp(w["cop"])
             ci[np.abs(fi[:, 2]) < opts.fz_min_n] = np.nan
-            fp.append(_wrench_df(cid, i, fi, mi, ci, np.interp(times, ts, w["free_moment"], left=np.nan, right=np.nan),
+            free = np.interp(times, ts, w["free_moment"], left=np.nan, right=np.nan)
+            fp.append(c3dtables.wrench_frame(cid, i, {"force": fi, "moment": mi, "cop": ci, "free_moment": free},
                                  {"frame": frames.astype(np.int32), "time_s": times}))
         tables.update({"plates": pd.DataFrame(plates), "force_plates": pd.concat(fa, ignore_index=True) if fa else pd.DataFrame(),
                        "force_plates_point": pd.concat(fp, ignore_index=True) if fp else pd.DataFrame()})
@@ -137,13 +138,6 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
             "marker_count": k, "model_output_count": 0, "analog_count": 0, "plate_count": plate_count,
             "event_count": 0, "vertical_axis": "+Z"}
     return meta, tables, notes
-
-
-def _wrench_df(cid, plate, f, m, cop, free, index) -> pd.DataFrame:
-    return pd.DataFrame({"capture_id": cid, "plate": np.full(len(f), plate, dtype=np.int32), **index,
-                         "fx_n": f[:, 0], "fy_n": f[:, 1], "fz_n": f[:, 2], "mx_nm": m[:, 0], "my_nm": m[:, 1],
-                         "mz_nm": m[:, 2], "cop_x_m": cop[:, 0], "cop_y_m": cop[:, 1], "cop_z_m": cop[:, 2],
-                         "free_moment_nm": free})
 
 
 def ingest_capture(raw: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool = False) -> tuple[dict, bool]:
