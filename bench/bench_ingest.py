@@ -30,11 +30,13 @@ def best_of(fn, repeat=3):
     return min(times)
 
 
-def c3d_iterator(blob: bytes):
+def c3d_iterator(path: Path):
+    """The c3d package's own way to read a file: Reader on the file, then its frame iterator."""
     import c3d
-    r = c3d.Reader(io.BytesIO(blob))
-    for _ in r.read_frames():
-        pass
+    with open(path, "rb") as fh:
+        r = c3d.Reader(fh)
+        for _ in r.read_frames():
+            pass
 
 
 def main() -> int:
@@ -54,7 +56,7 @@ def main() -> int:
     common = []
     for p, blob, n in readable:
         try:
-            c3d_iterator(blob)
+            c3d_iterator(p)
             import ezc3d
             ezc3d.c3d(str(p))
             common.append((p, blob, n))
@@ -63,7 +65,7 @@ def main() -> int:
     mb = sum(len(b) for _, b, _ in common) / 1e6
     frames = sum(n for _, _, n in common)
     t_ours = best_of(lambda: [read_c3d(p) for p, _, _ in common])
-    t_c3d = best_of(lambda: [c3d_iterator(b) for _, b, _ in common], repeat=1)
+    t_c3d = best_of(lambda: [c3d_iterator(p) for p, _, _ in common], repeat=2)
     import ezc3d
     t_ez = best_of(lambda: [ezc3d.c3d(str(p)) for p, _, _ in common])
     # header + parameter parsing is the c3d package's in both paths; the data section is the rest

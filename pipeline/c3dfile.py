@@ -335,24 +335,29 @@ def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:
                        f"({need} bytes of data) but the data section holds {have} bytes ({fit} frames)")
 
     buf = np.frombuffer(blob, dtype=np.uint8, count=need, offset=offset)
+    # stay in the stored type (int16/float32) until the last step: half the memory traffic
     if out.storage == "int":
-        dt = np.dtype(">i2" if processor == PROCESSOR_MIPS else "<i2")
-        raw = buf.view(dt).astype(np.float64).reshape(n_frames, frame_words)
+        raw = buf.view(">i2" if processor == PROCESSOR_MIPS else "<i2").reshape(n_frames, frame_words)
     elif processor == PROCESSOR_DEC:
         raw = _dec_to_float(buf.view("<u2")).reshape(n_frames, frame_words)
     else:
-        dt = np.dtype(">f4" if processor == PROCESSOR_MIPS else "<f4")
-        raw = buf.view(dt).astype(np.float64).reshape(n_frames, frame_words)
+        raw = buf.view(">f4" if processor == PROCESSOR_MIPS else "<f4").reshape(n_frames, frame_words)
 
     pts = raw[:, : 4 * n_points].reshape(n_frames, n_points, 4)
-    xyz = pts[:, :, :3] * (abs(scale) if out.storage == "int" else 1.0)
+    xyz = pts[:, :, :3].astype(np.float64)
+    if out.storage == "int":
+        xyz *= abs(scale)
     fourth = pts[:, :, 3]
     with np.errstate(invalid="ignore"):
-        word4 = np.where(np.isfinite(fourth), fourth, -1.0).astype(np.int64)
+        if out.storage == "int":
+            word4 = fourth.astype(np.int32)
+        else:
+            word4 = np.where(np.isfinite(fourth) & (np.abs(fourth) < 2**31), fourth, -1).astype(np.int32)
         # Residual word: high byte camera mask, low byte residual x |POINT:SCALE|; negative = invalid.
         invalid = word4 < 0
-        resid = (word4 & 0xFF).astype(np.float64) * abs(scale)
-    invalid |= ~np.isfinite(xyz).all(axis=2)
+        resid = (word4 & 0xFF) * abs(scale)
+    if out.storage != "int":
+        invalid |= ~np.isfinite(xyz).all(axis=2)
     resid[invalid] = np.nan
     xyz[invalid] = np.nan
     out.points = xyz
@@ -362,7 +367,7 @@ def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:
     out.point_units = (units[0] if units else "mm").lower() or "mm"
 
     if n_channels:
-        a = raw[:, 4 * n_points:].reshape(n_frames * apf, n_channels)
+        a = raw[:, 4 * n_points:].astype(np.float64).reshape(n_frames * apf, n_channels)
         if out.storage == "int" and (out.strings("ANALOG", "FORMAT") or ["SIGNED"])[0].upper() == "UNSIGNED":
             a = np.where(a < 0, a + 65536.0, a)
         out.analog_raw = a
