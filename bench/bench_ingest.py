@@ -4,21 +4,20 @@ Prints `bench: name = value unit` lines. Run with `make bench`.
 """
 from __future__ import annotations
 
-import io
 import sys
 import tempfile
 import time
 import warnings
 from pathlib import Path
 
-import numpy as np
+import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 sys.path.insert(0, str(ROOT))
 
 from pipeline import ingest  # noqa: E402
-from pipeline.c3dfile import C3DError, read_c3d  # noqa: E402
+from pipeline.c3dfile import read_c3d, read_data_section  # noqa: E402
 
 
 def best_of(fn, repeat=3):
@@ -30,8 +29,8 @@ def best_of(fn, repeat=3):
     return min(times)
 
 
-def c3d_iterator(path: Path):
-    """The c3d package's own way to read a file: Reader on the file, then its frame iterator."""
+def c3d_reader(path: Path):
+    """The c3d package's own way to read a file: a Reader on it, then its frame iterator."""
     import c3d
     with open(path, "rb") as fh:
         r = c3d.Reader(fh)
@@ -39,61 +38,67 @@ def c3d_iterator(path: Path):
             pass
 
 
+def c3d_data_section(path: Path) -> float:
+    """Seconds the c3d package's frame iterator takes over the data section alone, doing what
+    read_data_section does: decode points and residuals, analog values left unscaled."""
+    import c3d
+    with open(path, "rb") as fh:
+        r = c3d.Reader(fh)
+        t = time.perf_counter()
+        for _ in r.read_frames(analog_transform=False):
+            pass
+        return time.perf_counter() - t
+
+
 def main() -> int:
     if not SHARED.exists():
         print(f"bench: skipped, {SHARED} is absent")
         return 0
+    import ezc3d
     warnings.simplefilter("ignore")
-    paths = sorted(p for p in SHARED.rglob("*") if p.suffix.lower() == ".c3d")
-    readable = []
-    for p in paths:
+    # the comparison set: files that ours, the c3d package and ezc3d all read
+    common = []
+    for p in sorted(p for p in SHARED.rglob("*") if p.suffix.lower() == ".c3d"):
         try:
             f = read_c3d(p)
-            readable.append((p, p.read_bytes(), f.n_frames))
-        except C3DError:
-            pass
-    # the comparison set: files every reader reads
-    common = []
-    for p, blob, n in readable:
-        try:
-            c3d_iterator(p)
-            import ezc3d
+            c3d_reader(p)
             ezc3d.c3d(str(p))
-            common.append((p, blob, n))
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - a file one reader refuses is left out of the comparison
             continue
-    mb = sum(len(b) for _, b, _ in common) / 1e6
-    frames = sum(n for _, _, n in common)
-    t_ours = best_of(lambda: [read_c3d(p) for p, _, _ in common])
-    t_c3d = best_of(lambda: [c3d_iterator(p) for p, _, _ in common], repeat=2)
-    import ezc3d
-    t_ez = best_of(lambda: [ezc3d.c3d(str(p)) for p, _, _ in common])
-    # header + parameter parsing is the c3d package's in both paths; the data section is the rest
-    from pipeline.c3dfile import _Reader
-    t_params = best_of(lambda: [_Reader(io.BytesIO(b)) for _, b, _ in common])
-    data_ours = max(t_ours - t_params, 1e-9)
-    data_c3d = max(t_c3d - t_params, 1e-9)
+        common.append((p, f.layout))
+    mb = sum(p.stat().st_size for p, _ in common) / 1e6
+    frames = sum(layout["n_frames"] for _, layout in common)
+
+    # whole files: header, parameters and data
+    t_ours = best_of(lambda: [read_c3d(p) for p, _ in common])
+    t_c3d = best_of(lambda: [c3d_reader(p) for p, _ in common], repeat=2)
+    t_ez = best_of(lambda: [ezc3d.c3d(str(p)) for p, _ in common])
+    # the data section alone, each timed directly (the c3d package parses the parameters for both)
+    blobs = [(p.read_bytes(), layout) for p, layout in common]
+    d_ours = best_of(lambda: [read_data_section(b, **layout) for b, layout in blobs])
+    d_c3d = min(sum(c3d_data_section(p) for p, _ in common) for _ in range(3))
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         s = ingest.run(SHARED, Path(tmp) / "d")
         t_ing = time.perf_counter() - t0
-    all_mb = sum(p.stat().st_size for p in SHARED.rglob("*") if p.suffix.lower() in (".c3d", ".trc")) / 1e6
-    all_frames = sum(n for _, _, n in readable)
+        cap = pd.read_parquet(Path(tmp) / "d" / "tables" / "captures" / "captures.parquet")
+    ing_mb = cap["size_bytes"].sum() / 1e6
+    ing_frames = cap["frame_count"].sum()
 
     print(f"bench: files_compared = {len(common)} files ({mb:.1f} MB, {frames} frames)")
+    print(f"bench: data_section_mb_per_s = {mb / d_ours:.1f} MB/s")
+    print(f"bench: c3d_iterator_data_section_mb_per_s = {mb / d_c3d:.1f} MB/s")
+    print(f"bench: ingest_vs_c3d_x = {d_c3d / d_ours:.1f} x")
     print(f"bench: read_mb_per_s = {mb / t_ours:.1f} MB/s")
     print(f"bench: read_frames_per_s = {frames / t_ours:.0f} frames/s")
     print(f"bench: c3d_iterator_mb_per_s = {mb / t_c3d:.1f} MB/s")
     print(f"bench: ezc3d_mb_per_s = {mb / t_ez:.1f} MB/s")
-    print(f"bench: data_section_mb_per_s = {mb / data_ours:.1f} MB/s")
-    print(f"bench: c3d_iterator_data_section_mb_per_s = {mb / data_c3d:.1f} MB/s")
-    print(f"bench: ingest_vs_c3d_x = {data_c3d / data_ours:.1f} x")
     print(f"bench: whole_file_read_vs_c3d_x = {t_c3d / t_ours:.1f} x")
     print(f"bench: read_vs_ezc3d_x = {t_ez / t_ours:.1f} x")
     print(f"bench: ingest_captures = {s['captures']} captures ({s['ok']} ok, {s['failed']} failed)")
-    print(f"bench: ingest_mb_per_s = {all_mb / t_ing:.1f} MB/s")
-    print(f"bench: ingest_frames_per_s = {all_frames / t_ing:.0f} frames/s")
+    print(f"bench: ingest_mb_per_s = {ing_mb / t_ing:.1f} MB/s")
+    print(f"bench: ingest_frames_per_s = {ing_frames / t_ing:.0f} frames/s")
     return 0
 
 

@@ -53,6 +53,7 @@ class C3DFile:
     analog: np.ndarray             # (samples, channels) float64, scaled (offset, scale, gen_scale)
     analog_raw: np.ndarray         # (samples, channels) float64, unscaled as stored
     params: dict = field(repr=False, default_factory=dict)   # {(GROUP, NAME): c3d.Param}
+    layout: dict = field(repr=False, default_factory=dict)   # read_data_section's arguments after the blob
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -74,7 +75,7 @@ class C3DFile:
         dims = [int(d) for d in p.dimensions]
         raw = p.bytes or b""
         if not dims:
-            return [raw.decode("latin-1").strip()] if raw else []
+            return [_decode(raw)] if raw else []
         width, count = dims[0], int(np.prod(dims[1:])) if len(dims) > 1 else 1
         if width == 0 or count == 0:
             return []
@@ -89,17 +90,14 @@ class C3DFile:
             return None
         try:
             with np.errstate(over="ignore", invalid="ignore"):  # DEC floats convert through uint32 math
-                return self._numbers(p)
+                if p.bytes_per_element == 4:
+                    v = p.float_array if p.dimensions else np.array([p.float_value])
+                elif p.bytes_per_element in (1, 2):
+                    v = p.int_array if p.dimensions else np.array([p.int16_value if p.bytes_per_element == 2
+                                                                    else p.int8_value])
+                else:
+                    return None
         except Exception:  # noqa: BLE001
-            return None
-
-    @staticmethod
-    def _numbers(p):
-        if p.bytes_per_element == 4:
-            v = p.float_array if p.dimensions else np.array([p.float_value])
-        elif p.bytes_per_element in (1, 2):
-            v = p.int_array if p.dimensions else np.array([p.int16_value if p.bytes_per_element == 2 else p.int8_value])
-        else:
             return None
         return np.asarray(v, dtype=np.float64)
 
@@ -300,7 +298,6 @@ def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:
             raise C3DError(f"{name}: {n_analog_words} analog values per frame is not a multiple of "
                            f"{apf} samples per frame")
         n_channels = n_analog_words // apf
-        used = out.number("ANALOG", "USED")
         if used is not None and int(used) != n_channels:
             caught.append(f"ANALOG:USED is {int(used)} but the header lays out {n_channels} channels; "
                           f"the header is followed")
@@ -320,62 +317,33 @@ def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:
         raise C3DError(f"{name}: header points to a data section at block {data_block}, outside the file")
     if frame_words == 0:
         raise C3DError(f"{name}: the file declares no points and no analog channels")
-    need = n_frames * frame_words * word
-    have = size - offset
     if n_frames <= 0:
         raise C3DError(f"{name}: the file declares {n_frames} frames")
-    if need > have:
-        fit = have // (frame_words * word)
-        if fit == n_frames - 1 and fit > 0:
-            # unpadded files that count one frame too many: keep the complete frames
-            caught.append(f"the data section ends inside frame {n_frames}; {fit} complete frames read")
-            n_frames, need = fit, fit * frame_words * word
-    if need > have:
+    fit = (size - offset) // (frame_words * word)
+    if fit == n_frames - 1 and fit > 0:
+        # unpadded files that count one frame too many: keep the complete frames
+        caught.append(f"the data section ends inside frame {n_frames}; {fit} complete frames read")
+        n_frames = fit
+    if fit < n_frames:
         raise C3DError(f"{name}: truncated or corrupt: the header declares {n_frames} frames "
-                       f"({need} bytes of data) but the data section holds {have} bytes ({fit} frames)")
-
-    buf = np.frombuffer(blob, dtype=np.uint8, count=need, offset=offset)
-    # stay in the stored type (int16/float32) until the last step: half the memory traffic
-    if out.storage == "int":
-        raw = buf.view(">i2" if processor == PROCESSOR_MIPS else "<i2").reshape(n_frames, frame_words)
-    elif processor == PROCESSOR_DEC:
-        raw = _dec_to_float(buf.view("<u2")).reshape(n_frames, frame_words)
-    else:
-        raw = buf.view(">f4" if processor == PROCESSOR_MIPS else "<f4").reshape(n_frames, frame_words)
-
-    pts = raw[:, : 4 * n_points].reshape(n_frames, n_points, 4)
-    xyz = pts[:, :, :3].astype(np.float64)
-    if out.storage == "int":
-        xyz *= abs(scale)
-    fourth = pts[:, :, 3]
-    with np.errstate(invalid="ignore"):
-        if out.storage == "int":
-            word4 = fourth.astype(np.int32)
-        else:
-            word4 = np.where(np.isfinite(fourth) & (np.abs(fourth) < 2**31), fourth, -1).astype(np.int32)
-        # Residual word: high byte camera mask, low byte residual x |POINT:SCALE|; negative = invalid.
-        invalid = word4 < 0
-        resid = (word4 & 0xFF) * abs(scale)
-    if out.storage != "int":
-        invalid |= ~np.isfinite(xyz).all(axis=2)
-    resid[invalid] = np.nan
-    xyz[invalid] = np.nan
-    out.points = xyz
-    out.residuals = resid
+                       f"({n_frames * frame_words * word} bytes of data) but the data section holds "
+                       f"{size - offset} bytes ({fit} frames)")
+    unsigned = out.storage == "int" and (out.strings("ANALOG", "FORMAT") or ["SIGNED"])[0].upper() == "UNSIGNED"
+    out.layout = {"offset": offset, "n_frames": n_frames, "n_points": n_points, "n_analog_words": n_analog_words,
+                  "processor": processor, "scale": scale, "unsigned": unsigned}
+    out.points, out.residuals, analog_raw = read_data_section(blob, **out.layout)
     out.point_labels = _labels(out, "POINT", "LABELS", n_points)
     units = out.strings("POINT", "UNITS")
     out.point_units = (units[0] if units else "mm").lower() or "mm"
 
     if n_channels:
-        a = raw[:, 4 * n_points:].astype(np.float64).reshape(n_frames * apf, n_channels)
-        if out.storage == "int" and (out.strings("ANALOG", "FORMAT") or ["SIGNED"])[0].upper() == "UNSIGNED":
-            a = np.where(a < 0, a + 65536.0, a)
+        a = analog_raw.reshape(n_frames * apf, n_channels)
         out.analog_raw = a
         gen = out.number("ANALOG", "GEN_SCALE", default=1.0)
         scales = _per_channel(out.numbers("ANALOG", "SCALE"), n_channels, 1.0, "ANALOG:SCALE", caught)
         offsets = _per_channel(out.numbers("ANALOG", "OFFSET"), n_channels, 0.0, "ANALOG:OFFSET", caught)
-        if out.param("ANALOG", "OFFSET") is not None and out.param("ANALOG", "OFFSET").bytes_per_element == 2 \
-                and (out.strings("ANALOG", "FORMAT") or ["SIGNED"])[0].upper() == "UNSIGNED":
+        offset_param = out.param("ANALOG", "OFFSET")
+        if unsigned and offset_param is not None and offset_param.bytes_per_element == 2:
             offsets = np.where(offsets < 0, offsets + 65536.0, offsets)
         out.analog = (a - offsets) * scales * gen
         out.analog_labels = _labels(out, "ANALOG", "LABELS", n_channels)
@@ -385,6 +353,54 @@ def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:
         out.analog = np.zeros((n_frames, 0))
         out.analog_raw = np.zeros((n_frames, 0))
     return out
+
+
+def read_data_section(blob: bytes, offset: int, n_frames: int, n_points: int, n_analog_words: int,
+                      processor: int, scale: float, unsigned: bool = False):
+    """The 3D point and analog data of a C3D file, in one vectorised read (C3D guide ch. 4).
+
+    Parameters: the file's bytes, the byte offset of the data section, frames, points and
+    analog values per frame, the processor type (84 Intel, 85 DEC, 86 MIPS), POINT:SCALE
+    (negative: float storage) and whether integer analog values are unsigned.
+
+    Returns
+    -------
+    points (frames, points, 3) float64 in POINT:UNITS, NaN where invalid; residuals (frames,
+    points) in the same unit, NaN where invalid; analog (frames, n_analog_words) float64 as
+    stored (unscaled).
+    """
+    integer = scale >= 0
+    word = 2 if integer else 4
+    frame_words = 4 * n_points + n_analog_words
+    buf = np.frombuffer(blob, dtype=np.uint8, count=n_frames * frame_words * word, offset=offset)
+    # stay in the stored type (int16/float32) until the last step: half the memory traffic
+    if integer:
+        raw = buf.view(">i2" if processor == PROCESSOR_MIPS else "<i2").reshape(n_frames, frame_words)
+    elif processor == PROCESSOR_DEC:
+        raw = _dec_to_float(buf.view("<u2")).reshape(n_frames, frame_words)
+    else:
+        raw = buf.view(">f4" if processor == PROCESSOR_MIPS else "<f4").reshape(n_frames, frame_words)
+
+    pts = raw[:, : 4 * n_points].reshape(n_frames, n_points, 4)
+    xyz = pts[:, :, :3].astype(np.float64)
+    fourth = pts[:, :, 3]
+    with np.errstate(invalid="ignore"):
+        if integer:
+            xyz *= abs(scale)
+            word4 = fourth.astype(np.int32)
+        else:
+            word4 = np.where(np.isfinite(fourth) & (np.abs(fourth) < 2**31), fourth, -1).astype(np.int32)
+        # Residual word: high byte camera mask, low byte residual x |POINT:SCALE|; negative = invalid.
+        invalid = word4 < 0
+        resid = (word4 & 0xFF) * abs(scale)
+    if not integer:
+        invalid |= ~np.isfinite(xyz).all(axis=2)
+    resid[invalid] = np.nan
+    xyz[invalid] = np.nan
+    analog = raw[:, 4 * n_points:]
+    if unsigned:
+        analog = analog.astype(np.uint16)  # int16 bits read as unsigned: -1 -> 65535
+    return xyz, resid, analog.astype(np.float64)
 
 
 def _per_channel(values, n, default, what, notes):

@@ -142,18 +142,19 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
                                  f"{f.analog.shape[1]} analog channels in the file")
             data = f.analog[:, chans - 1]
             units = [f.analog_units[c - 1] for c in chans]
-            # moment channels may say their unit (Nmm, Nm); type 1 CoP and Tz are in point units,
-            # type 3 has no moment channels
-            mscale = moment_length_factor(units[3], lscale) if ptype in (2, 4) else lscale
+            # moment channels may say their unit (Nmm, Nm), else they follow POINT:UNITS;
+            # type 1's CoP channels are lengths in POINT:UNITS; type 3 has no moment channels
+            moment_channel = {1: 5, 2: 3, 4: 3}.get(ptype)
+            mscale = moment_length_factor(units[moment_channel], lscale) if moment_channel else lscale
             R, centre = forceplate.plate_frame(corners[p] * lscale)
             o = origin[p] * lscale if p < len(origin) else np.zeros(3)
             cm = None
             if ptype == 4:
                 if cal is None:
                     raise ValueError(f"plate {p + 1}: type 4 without FORCE_PLATFORM:CAL_MATRIX")
-                cm = cal.reshape(-1, 6, 6)[p].T
+                cm = forceplate.calibration_matrix(cal, p)
             data = _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes)
-            force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale)
+            force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale, cop_scale=lscale)
             if forceplate.polarity_inverted(force, fz_min):
                 notes.append(f"plate {p + 1}: the normal force points into the plate under load; "
                              f"channel polarity inverted so the reaction points up")

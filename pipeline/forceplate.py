@@ -31,16 +31,26 @@ def plate_frame(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     y = c[0] - c[3]
     z = np.cross(x, y)
     y = np.cross(z, x)
-    for v in (x, y, z):
-        n = np.linalg.norm(v)
-        if not np.isfinite(n) or n < 1e-9:
-            raise ValueError("CORNERS do not span a plane")
-    R = np.column_stack([x / np.linalg.norm(x), y / np.linalg.norm(y), z / np.linalg.norm(z)])
-    return R, c.mean(axis=0)
+    axes = np.column_stack([x, y, z])
+    norms = np.linalg.norm(axes, axis=0)
+    if not np.all(np.isfinite(norms) & (norms > 1e-9)):
+        raise ValueError("CORNERS do not span a plane")
+    return axes / norms, c.mean(axis=0)
+
+
+def calibration_matrix(cal_param: np.ndarray, plate: int) -> np.ndarray:
+    """Plate ``plate``'s (0-based) 6x6 matrix, output = matrix @ channels, from
+    FORCE_PLATFORM:CAL_MATRIX as the c3d package returns it (dimensions reversed).
+
+    The parameter stores each plate's matrix column by column (C3D guide, type 4), so the
+    reversed array holds it indexed (channel, output): the transpose is the map.
+    """
+    return np.asarray(cal_param, dtype=float).reshape(-1, 6, 6)[plate].T
 
 
 def plate_wrench(plate_type: int, channels: np.ndarray, origin: np.ndarray,
-                 cal_matrix: np.ndarray | None = None, length_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+                 cal_matrix: np.ndarray | None = None, length_scale: float = 1.0,
+                 cop_scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Force and moment about the centre of the working surface, in the plate frame.
 
     Parameters
@@ -49,8 +59,10 @@ def plate_wrench(plate_type: int, channels: np.ndarray, origin: np.ndarray,
     channels : (n, k) analog samples of the plate's channels in FORCE_PLATFORM:CHANNEL order,
         forces in N, moments in N·(length unit of ``origin``/``length_scale``).
     origin : FORCE_PLATFORM:ORIGIN, m (type 3: a, b, az0 of the Kistler sensor layout).
-    cal_matrix : 6x6 calibration matrix for type 4 (raw channel -> force/moment).
+    cal_matrix : 6x6 calibration matrix for type 4, output = cal_matrix @ channels
+        (see :func:`calibration_matrix`).
     length_scale : metres per unit of the moment channels' length (0.001 for N·mm).
+    cop_scale : type 1 only: metres per unit of the CoP channels (default ``length_scale``).
 
     Returns
     -------
@@ -58,10 +70,11 @@ def plate_wrench(plate_type: int, channels: np.ndarray, origin: np.ndarray,
     Type 1 returns the moment of the force at the given centre of pressure plus Tz.
     """
     ch = np.asarray(channels, dtype=float)
-    o = np.asarray(origin, dtype=float).copy()
+    o = np.asarray(origin, dtype=float)
     if plate_type == 1:
         f = ch[:, 0:3]
-        cop = np.column_stack([ch[:, 3] * length_scale, ch[:, 4] * length_scale, np.zeros(len(ch))])
+        cs = length_scale if cop_scale is None else cop_scale
+        cop = np.column_stack([ch[:, 3] * cs, ch[:, 4] * cs, np.zeros(len(ch))])
         tz = np.column_stack([np.zeros(len(ch)), np.zeros(len(ch)), ch[:, 5] * length_scale])
         return f, np.cross(cop, f) + tz
     if plate_type in (2, 4):

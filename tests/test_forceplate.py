@@ -19,10 +19,19 @@ def test_type2_and_4_point_load_gives_its_cop(ptype):
     origin = np.array([0.001, -0.002, 0.04])  # transducer 40 mm below the surface
     _, m_c = _point_load((0.1, -0.05), f[0])
     m_o = m_c - np.cross(origin, f[0])  # what the transducer measures about its own origin
-    ch = np.hstack([f, m_o[None, :] * 1000.0])  # moments in N mm
-    cal = np.eye(6) if ptype == 4 else None
-    force, moment = forceplate.plate_wrench(ptype, ch, origin, cal, length_scale=1e-3)
+    wrench = np.hstack([f, m_o[None, :] * 1000.0])  # moments in N mm
+    cal = None
+    if ptype == 4:
+        # a full, asymmetric matrix as FORCE_PLATFORM:CAL_MATRIX stores it: the channels hold its
+        # inverse applied to the wrench, so only the right orientation gives the load back
+        rng = np.random.default_rng(4)
+        m = np.eye(6) + 0.05 * rng.standard_normal((6, 6))
+        cal = forceplate.calibration_matrix(m[None], 0)
+        wrench = wrench @ np.linalg.inv(cal).T
+        assert not np.allclose(cal, cal.T)
+    force, moment = forceplate.plate_wrench(ptype, wrench, origin, cal, length_scale=1e-3)
     cop, tz = forceplate.centre_of_pressure(force, moment)
+    np.testing.assert_allclose(force, f, atol=1e-9)
     np.testing.assert_allclose(cop[0, :2], [0.1, -0.05], atol=1e-12)
     assert tz[0] == pytest.approx(0.0, abs=1e-9)
 
@@ -43,8 +52,8 @@ def test_type3_kistler_point_load():
 
 
 def test_type1_cop_channels():
-    ch = np.array([[5.0, -3.0, -600.0, 100.0, -40.0, 2000.0]])  # N, mm, N mm
-    force, moment = forceplate.plate_wrench(1, ch, np.zeros(3), length_scale=1e-3)
+    ch = np.array([[5.0, -3.0, -600.0, 100.0, -40.0, 2.0]])  # N, CoP in mm, Tz in N m
+    force, moment = forceplate.plate_wrench(1, ch, np.zeros(3), length_scale=1.0, cop_scale=1e-3)
     cop, tz = forceplate.centre_of_pressure(force, moment)
     np.testing.assert_allclose(cop[0, :2], [0.1, -0.04], atol=1e-12)
     assert tz[0] == pytest.approx(2.0)
@@ -75,18 +84,43 @@ def test_sample10_type4_worked_example():
     raw = np.array([[calc.cell_value(r, c) for c in range(1, 7)] for r in rows])
     want4 = np.array([[calc.cell_value(r, c) for c in range(9, 15)] for r in rows])
     want2 = np.array([[calc.cell_value(r, c) for c in range(16, 22)] for r in rows])
-    # the sheet's CAL_MATRIX is indexed (input channel, output); the file stores it so that
-    # the c3d package's array is the same and pipeline.c3dtables transposes it for plate_wrench
-    f4, m4 = forceplate.plate_wrench(4, (raw - offset) * scale4, np.zeros(3), cal.T, length_scale=1.0)
+    # the file stores the sheet's matrix as it is (but for one entry, Fz' -> Mz, whose sign
+    # differs between the two), so calibration_matrix orients the file's matrix as the sheet does
+    in_file = read_c3d(shared_path("formats", "c3d-org", "sample_10", "TYPE-4.C3D")).numbers("FORCE_PLATFORM",
+                                                                                            "CAL_MATRIX")
+    diff = np.abs(in_file.reshape(6, 6) - cal)
+    diff[2, 5] = 0.0
+    assert diff.max() < 1e-3
+    f4, m4 = forceplate.plate_wrench(4, (raw - offset) * scale4, np.zeros(3),
+                                     forceplate.calibration_matrix(cal[None], 0), length_scale=1.0)
     np.testing.assert_allclose(np.hstack([f4, m4]), want4, rtol=1e-9, atol=1e-9)
     f2, m2 = forceplate.plate_wrench(2, (raw - offset) * scale2, np.zeros(3), length_scale=1.0)
     np.testing.assert_allclose(np.hstack([f2, m2]), want2, rtol=1e-9, atol=1e-9)
 
 
+def _type2_scale_over_type4_diagonal(pair):
+    """Per plate, TYPE-2's ANALOG:SCALE over TYPE-4's scale x CAL_MATRIX diagonal (1 = same calibration)."""
+    f2, f4 = (read_c3d(shared_path("formats", "c3d-org", "sample_10", n)) for n in pair)
+    ch2 = f2.numbers("FORCE_PLATFORM", "CHANNEL").reshape(-1, 6).astype(int) - 1
+    ch4 = f4.numbers("FORCE_PLATFORM", "CHANNEL").reshape(-1, 6).astype(int) - 1
+    s2, s4 = f2.numbers("ANALOG", "SCALE"), f4.numbers("ANALOG", "SCALE")
+    cal = f4.numbers("FORCE_PLATFORM", "CAL_MATRIX")
+    return [s2[ch2[p]] / (s4[ch4[p]] * np.diag(forceplate.calibration_matrix(cal, p))) for p in range(len(ch2))]
+
+
+def test_sample10_pairs_share_their_calibration():
+    for ratio in _type2_scale_over_type4_diagonal(("TYPE-2a.c3d", "TYPE-4a.c3d")):
+        np.testing.assert_allclose(ratio, 1.0, atol=0.002)
+    # the Vicon pair does not: its TYPE-2 scales are 5 % (forces) to 25 % (moments) off the
+    # TYPE-4 matrix diagonal, which is why its moments and CoP differ more below
+    (ratio,) = _type2_scale_over_type4_diagonal(("TYPE-2.C3D", "TYPE-4.C3D"))
+    assert np.abs(ratio[:3] - 1).max() < 0.06 and np.abs(ratio[3:] - 1).min() > 0.15
+
+
 @pytest.mark.parametrize("pair,fz_rel,cop_m", [
-    # the 2003 files carry the corrected CAL_MATRIX (moment columns x 1000): only cross-talk differs
+    # same calibration in both files: only the matrix's cross-talk terms differ
     (("TYPE-2a.c3d", "TYPE-4a.c3d"), 0.005, 0.002),
-    # the 2002 files predate that correction (see sample_10's readme): forces agree, the CoP by ~2 cm
+    # different calibrations (see the test above): forces within 3 %, the CoP within 2.5 cm
     (("TYPE-2.C3D", "TYPE-4.C3D"), 0.03, 0.025),
 ])
 def test_sample10_type2_and_type4_files_agree(pair, fz_rel, cop_m):

@@ -55,8 +55,6 @@ def test_point_rate_plates_join_markers(sample_db):
                       FROM force_plates_point f JOIN captures c USING (capture_id)
                       WHERE c.kind = 'dynamic' GROUP BY ALL""")
     assert (r.peak > 700).all() and (r.loaded > 50).all()  # body weight-scale steps on the plates
-    # the reaction's vertical impulse over a walking trial is close to the body weight's:
-    # with walking2, stance on the plates lasts ~0.6 s per foot
     fp = q(derived, "SELECT DISTINCT frame FROM force_plates_point WHERE capture_id = 'opensim.subject01.walking2'")
     mk = q(derived, "SELECT DISTINCT frame FROM markers WHERE capture_id = 'opensim.subject01.walking2'")
     assert set(fp.frame) == set(mk.frame)
