@@ -35,8 +35,26 @@ def cmd_catalog(args) -> int:
     return 0
 
 
+def cmd_fit(args) -> int:
+    from . import catalog, fit, store
+    raw, derived = _paths(args)
+    with store.run_lock(derived):
+        s = fit.run(derived, _fit_options(args), force=args.force, raw=raw)
+        catalog.build(derived)
+    print(f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+          f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
+          f"WHERE status = 'failed'\"")
+    return 0
+
+
+def _fit_options(args):
+    from .fit import FitOptions
+    return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set)
+
+
 def cmd_all(args) -> int:
-    return cmd_ingest(args)
+    rc = cmd_ingest(args)
+    return rc or cmd_fit(args)
 
 
 def cmd_sql(args) -> int:
@@ -93,7 +111,18 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--force", action="store_true", help="re-read every capture even if unchanged")
     ing.set_defaults(func=cmd_ingest)
 
-    al = sub.add_parser("all", parents=[common], help="run every stage in order (what `make all` calls)")
+    fit_opts = argparse.ArgumentParser(add_help=False)
+    fit_opts.add_argument("--mass", type=float, help="body mass, kg (overrides the file and the force plates)")
+    fit_opts.add_argument("--sex", choices=["F", "M"], help="de Leva table to use (default: the file's, else M)")
+    fit_opts.add_argument("--height", type=float, help="stature, m (default: the file's, else from the markers)")
+    fit_opts.add_argument("--marker-set", help="force one of schema/markersets/ (default: the one that fits)")
+
+    ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
+                        "(subjects, segments, fit_residuals, models/<subject>.urdf)")
+    ft.add_argument("--force", action="store_true", help="refit every subject even if unchanged")
+    ft.set_defaults(func=cmd_fit)
+
+    al = sub.add_parser("all", parents=[common, fit_opts], help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)
     al.add_argument("--zeroing", choices=["file", "start", "none"], default="file")
     al.add_argument("--force", action="store_true")

@@ -70,6 +70,10 @@ def write_json(path: Path, obj) -> None:
     _replace_atomically(path, w)
 
 
+def write_text(path: Path, text: str) -> None:
+    _replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
+
+
 def read_json(path: Path):
     try:
         with open(path) as fh:

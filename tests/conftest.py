@@ -26,9 +26,10 @@ def read_sto(path: Path):
 
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
-    """The shipped raw/ sample ingested once into a temporary DERIVED."""
-    from pipeline import catalog, ingest
+    """The shipped raw/ sample ingested and fitted once into a temporary DERIVED."""
+    from pipeline import catalog, fit, ingest
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
+    fit.run(derived, raw=ROOT / "raw")
     catalog.build(derived)
     return derived, summary

@@ -1,0 +1,267 @@
+"""Stage ``fit``: one digital human per subject, from its static trial.
+
+Reads ``captures``, ``markers``, ``force_plates_point`` and the optional
+``RAW/<dataset>/<subject>/subject.toml`` (mass_kg, sex, height_m, marker_set); writes ``subjects``, ``segments``,
+``fit_residuals`` and ``DERIVED/models/<subject_id>.urdf``. A subject without a static trial is
+fitted on the stillest second of its first dynamic trial (``static_source = quietest``). Body
+mass: ``--mass``, else subject.toml, else the file's PROCESSING:Bodymass, else the standing weight on the force
+plates, else the subject fails with the reason.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import calibration, human, markersets, schema, store
+from .calibration import CalibrationError, SubjectInfo
+from .markersets import MarkerSetError
+
+FIT_VERSION = "1"
+G = 9.80665
+DEFAULT_SEX = "M"
+QUIET_WINDOW_S = 1.0
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    mass_kg: float | None = None
+    sex: str | None = None
+    height_m: float | None = None
+    marker_set: str | None = None
+
+
+def subject_config(raw: Path | None, dataset: str, subject: str) -> str | None:
+    """The text of ``RAW/<dataset>/<subject>/subject.toml``, the lab's own record, if any."""
+    p = Path(raw) / dataset / subject / "subject.toml" if raw else None
+    return p.read_text() if p and p.exists() else None
+
+
+def parse_config(text: str | None, where: str) -> FitOptions:
+    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set."""
+    import tomllib
+    if not text:
+        return FitOptions()
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CalibrationError(f"{where}: not valid TOML ({exc})") from None
+    return FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
+                      marker_set=d.get("marker_set"))
+
+
+def merged(opts: FitOptions, config: FitOptions) -> FitOptions:
+    """Command-line options win over the subject's configuration file."""
+    return FitOptions(**{k: v if v is not None else getattr(config, k) for k, v in asdict(opts).items()})
+
+
+def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None) -> tuple[SubjectInfo, dict]:
+    """What is known of the subject (from the capture's row and options) and where each came from."""
+    params = json.loads(row["subject_params"]) if isinstance(row.get("subject_params"), str) else {}
+    mm = lambda k: params[k] / 1000.0 if params.get(k) else None  # noqa: E731 - Vicon stores mm
+    src = {}
+    mass = opts.mass_kg
+    src["mass"] = "option"
+    if mass is None and _finite(row.get("body_mass_kg")) and row["body_mass_kg"] > 0:
+        mass, src["mass"] = float(row["body_mass_kg"]), "file"
+    if mass is None:
+        mass, src["mass"] = standing_mass_kg(plates), "force_plates"
+    if mass is None:
+        raise CalibrationError("no body mass: the file has no PROCESSING:Bodymass and no force plate carries a "
+                               "steady standing weight; give it with gaitware fit --mass KG")
+    sex, src["sex"] = (opts.sex, "option") if opts.sex else (None, None)
+    if sex is None:
+        code = params.get("GENDER", params.get("SEX"))
+        sex, src["sex"] = ({0: "M", 1: "F"}.get(int(code)), "file") if code is not None else (DEFAULT_SEX, "default")
+    height = opts.height_m or (row.get("height_m") if _finite(row.get("height_m")) and row["height_m"] > 0 else None)
+    src["height"] = "option" if opts.height_m else ("file" if height else "markers")
+    widths = {(j, side): mm(f"{side[0].upper()}{j.upper()}WIDTH") for j in ("knee", "ankle", "elbow", "wrist")
+              for side in ("left", "right")}
+    legs = {"left": row.get("leg_length_left_m"), "right": row.get("leg_length_right_m")}
+    info = SubjectInfo(mass, sex, height, {k: v for k, v in legs.items() if _finite(v) and v > 0},
+                       {k: v for k, v in widths.items() if v},
+                       {s: mm(f"{s[0].upper()}ASISTROCANTERDISTANCE") for s in ("left", "right")
+                        if mm(f"{s[0].upper()}ASISTROCANTERDISTANCE")},
+                       mm("INTERASISDISTANCE"))
+    return info, src
+
+
+def _finite(v) -> bool:
+    return v is not None and isinstance(v, (int, float, np.floating)) and bool(np.isfinite(v))
+
+
+def standing_mass_kg(plates: pd.DataFrame | None, max_cv: float = 0.05) -> float | None:
+    """Body mass from the summed vertical force of all plates while standing still (N / g);
+    None unless the load is steady (coefficient of variation under ``max_cv``) and > 100 N."""
+    if plates is None or plates.empty:
+        return None
+    fz = plates.groupby("frame")["fz_n"].sum(min_count=1).dropna().to_numpy()
+    if len(fz) < 3 or np.median(fz) < 100 or np.std(fz) / np.median(fz) > max_cv:
+        return None
+    return float(np.median(fz) / G)
+
+
+def marker_arrays(markers: pd.DataFrame) -> tuple[dict, np.ndarray]:
+    """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers."""
+    frames = np.sort(markers["frame"].unique())
+    out = {}
+    for label, g in markers.groupby("marker", sort=False):
+        a = np.full((len(frames), 3), np.nan)
+        a[np.searchsorted(frames, g["frame"].to_numpy())] = g[["x_m", "y_m", "z_m"]].to_numpy()
+        if np.isfinite(a).any():
+            out[str(label)] = a
+    return out, frames
+
+
+def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_S) -> slice:
+    """The stillest ``seconds`` of a trial: least summed marker speed over a sliding window."""
+    X = np.stack(list(arrays.values()), axis=1)                  # frames, markers, 3
+    step = np.linalg.norm(np.diff(X, axis=0), axis=-1)
+    seen = np.isfinite(step).mean(axis=1)
+    # a frame that has lost most markers is not still, it is missing
+    ok = np.isfinite(step)
+    mean_step = np.where(ok, step, 0.0).sum(axis=1) / np.maximum(ok.sum(axis=1), 1)
+    speed = np.where(seen >= 0.8 * seen.max(), mean_step, 1e9)
+    n = max(2, int(round(seconds * rate_hz)))
+    if len(speed) < n:
+        return slice(0, X.shape[0])
+    c = np.concatenate([[0.0], np.cumsum(speed)])
+    start = int(np.argmin(c[n:] - c[:-n]))
+    return slice(start, start + n)
+
+
+def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.DataFrame | None,
+                opts: FitOptions, quiet: bool = False):
+    """(calibration, info sources, frames used, marker set) for one subject's static capture."""
+    arrays, frames = marker_arrays(markers)
+    if not arrays:
+        raise CalibrationError("the capture has no marker data")
+    if quiet:
+        win = quietest_window(arrays, row["point_rate_hz"])
+        arrays = {k: v[win] for k, v in arrays.items()}
+        frames = frames[win]
+        if plates is not None:
+            plates = plates[plates["frame"].between(frames[0], frames[-1])]
+    present = {k for k, v in arrays.items() if np.isfinite(v).all(axis=1).mean() > 0.5}
+    ms = markersets.identify(present, markersets.load(opts.marker_set))
+    info, src = subject_info(row, opts, plates)
+    cal = calibration.calibrate({k: arrays[k] for k in present}, ms, info, subject_id)
+    return cal, src, frames, ms
+
+
+def _tables(subject_id: str, cal, definition) -> tuple[pd.DataFrame, pd.DataFrame]:
+    b = cal.body
+    joint_of = {j.child: j.name for j in definition.joints.values()}
+    seg_rows = []
+    for name, s in b.segments.items():
+        p = b.placements.get(joint_of.get(name), np.zeros(3))
+        seg_rows.append({"subject_id": subject_id, "segment": name, "length_m": s.length_m,
+                         "length_source": s.length_source, "mass_kg": s.mass_kg,
+                         "com_x_m": s.com_m[0], "com_y_m": s.com_m[1], "com_z_m": s.com_m[2],
+                         "ixx_kgm2": s.inertia_kgm2[0], "iyy_kgm2": s.inertia_kgm2[1], "izz_kgm2": s.inertia_kgm2[2],
+                         "joint": joint_of.get(name, "root_joint"),
+                         "joint_x_m": p[0], "joint_y_m": p[1], "joint_z_m": p[2]})
+    res_rows = [{"subject_id": subject_id, "marker": r["marker"], "segment": r["segment"],
+                 "offset_x_m": r["offset"][0], "offset_y_m": r["offset"][1], "offset_z_m": r["offset"][2],
+                 "rms_m": r["rms_m"], "max_m": r["max_m"]} for r in cal.residuals]
+    return pd.DataFrame(seg_rows), pd.DataFrame(res_rows)
+
+
+def choose_static(caps: pd.DataFrame) -> tuple[dict, str]:
+    """The subject's static trial (most frames among those named or measured static), else
+    its first dynamic trial to be searched for a quiet second."""
+    statics = caps[caps["kind"] == "static"].sort_values(["frame_count", "trial"], ascending=[False, True])
+    if len(statics):
+        return statics.iloc[0].to_dict(), "static"
+    return caps.sort_values("trial").iloc[0].to_dict(), "quietest"
+
+
+def _read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
+    p = store.table_path(derived, table, dataset, cid)
+    return pd.read_parquet(p) if p.exists() else None
+
+
+def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions, force: bool = False,
+            raw: Path | None = None) -> tuple[dict, bool]:
+    """Fit one subject and write its rows and URDF; skip when its inputs are unchanged."""
+    row, how = choose_static(caps)
+    dataset, cid = row["dataset"], row["capture_id"]
+    config = subject_config(raw, dataset, row["subject"])
+    state_path = derived / "state" / "fit" / f"{store.safe_name(subject_id)}.json"
+    key = {"capture": cid, "sha256": row["sha256"], "version": FIT_VERSION, "options": asdict(opts),
+           "config": config}
+    old = store.read_json(state_path)
+    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
+        return old["row"], False
+    out = {"subject_id": subject_id, "dataset": dataset, "subject": row["subject"], "static_capture": cid,
+           "static_source": how, "fit_version": FIT_VERSION}
+    outputs: list[str] = []
+    try:
+        opts = merged(opts, parse_config(config, f"{dataset}/{row['subject']}/subject.toml"))
+        markers = _read(derived, "markers", dataset, cid)
+        if markers is None:
+            raise CalibrationError("the capture has no marker data")
+        cal, src, frames, ms = fit_subject(subject_id, row, markers, _read(derived, "force_plates_point", dataset, cid),
+                                           opts, quiet=how == "quietest")
+        definition = human.load_definition()
+        model = human.build_model(cal.body, definition=definition)
+        urdf = derived / "models" / f"{store.safe_name(subject_id)}.urdf"
+        store.write_text(urdf, human.to_urdf(cal.body, definition))
+        outputs.append(urdf.relative_to(derived).as_posix())
+        seg, res = _tables(subject_id, cal, definition)
+        for name, df in (("segments", seg), ("fit_residuals", res)):
+            outputs.append(store.write_table(derived, name, dataset, store.safe_name(subject_id), df)
+                           .relative_to(derived).as_posix())
+        b = cal.body
+        out.update({"status": "ok", "error": None, "sex": b.sex, "sex_source": src["sex"], "mass_kg": b.mass_kg,
+                    "mass_source": src["mass"], "height_m": b.height_m, "height_source": src["height"],
+                    "static_first_frame": int(frames[0]), "static_frames": len(frames), "marker_set": ms.name,
+                    "leg_length_left_m": cal.leg_length_m["left"], "leg_length_right_m": cal.leg_length_m["right"],
+                    "model_mass_kg": human.total_mass(model), "model_path": outputs[0],
+                    "warnings": "; ".join(cal.warnings) or None})
+    except (CalibrationError, MarkerSetError) as exc:
+        out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})
+    if old:
+        store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+    store.write_json(state_path, {"key": key, "row": out, "outputs": outputs})
+    return out, True
+
+
+def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw: Path | None = None) -> dict:
+    """Fit every subject with an ingested capture; write ``subjects``. ``raw`` is where the
+    optional per-subject ``subject.toml`` files live."""
+    derived = Path(derived).resolve()
+    cap_path = derived / "tables" / "captures" / "captures.parquet"
+    if not cap_path.exists():
+        raise FileNotFoundError(f"{cap_path} is missing; run gaitware ingest first")
+    caps = pd.read_parquet(cap_path)
+    caps = caps[caps["status"] == "ok"]
+    groups = {f"{d}.{s}": g for (d, s), g in caps.groupby(["dataset", "subject"], sort=True)}
+    rows, written, t0 = [], 0, time.monotonic()
+    for i, (sid, g) in enumerate(groups.items(), start=1):
+        row, wrote = fit_one(derived, sid, g, opts, force, raw)
+        rows.append(row)
+        written += wrote
+        print(f"[fit] {i}/{len(groups)} subjects, {sum(r['status'] != 'ok' for r in rows)} failed, "
+              f"{time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
+    state_dir = derived / "state" / "fit"
+    if state_dir.exists():
+        for sp in state_dir.glob("*.json"):
+            st = store.read_json(sp) or {}
+            if st.get("row", {}).get("subject_id") not in groups:
+                store.remove_outputs(derived, st.get("outputs", []))
+                sp.unlink()
+                written += 1
+    cols = [c["name"] for c in schema.contracts()["subjects"]["columns"]]
+    df = pd.DataFrame(rows, columns=cols)
+    for dataset, part in df.groupby("dataset"):
+        path = derived / "tables" / "subjects" / f"dataset={store.safe_name(dataset)}" / "subjects.parquet"
+        if written or not path.exists():
+            store.write_parquet(path, schema.to_arrow("subjects", part))
+    ok = int((df["status"] == "ok").sum()) if len(df) else 0
+    return {"subjects": len(df), "ok": ok, "failed": len(df) - ok, "written": int(written)}

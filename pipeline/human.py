@@ -1,0 +1,242 @@
+"""The digital human: its definition (``schema/digital_human.toml``), a subject's body, the
+Pinocchio model and the URDF.
+
+Kagami & Kuffner, *Digital Human Modeling on Bipedal Locomotion Function*: a rigid multi-link
+human, legs 6 DOF (hip 3, knee 1, ankle 2), arms 6 DOF (shoulder 3, elbow 1, wrist 2), head
+2 DOF, on a floating pelvis; here with a 3-DOF lumbar joint, locked in the ``paper`` variant.
+A multi-DOF joint is a chain of revolute joints at one point (``hip_r_flexion``,
+``hip_r_adduction``, ``hip_r_internal_rotation``), applied in the order the definition lists.
+"""
+from __future__ import annotations
+
+import tomllib
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+DEFINITION = Path(__file__).resolve().parents[1] / "schema" / "digital_human.toml"
+SIDES = {"l": "left", "r": "right"}
+MIRROR = np.array([-1.0, -1.0, 1.0])   # a rotation axis reflected through the sagittal plane
+
+
+@dataclass(frozen=True)
+class Dof:
+    name: str          # joint_dof, e.g. hip_r_flexion
+    joint: str         # hip_r
+    dof: str           # flexion
+    axis: np.ndarray   # unit vector in the parent segment's frame
+    lower_rad: float
+    upper_rad: float
+    meaning: str
+
+
+@dataclass(frozen=True)
+class Joint:
+    name: str
+    parent: str
+    child: str
+    dofs: tuple
+
+
+@dataclass(frozen=True)
+class Definition:
+    segments: dict        # segment name -> its toml entry (+ "base", "side")
+    joints: dict          # joint name -> Joint, parents before children
+    locked_in_paper: tuple
+
+
+def load_definition(path: Path = DEFINITION) -> Definition:
+    d = tomllib.loads(path.read_text())
+    segs, joints = {}, {}
+    for base, s in d["segments"].items():
+        for suffix in (("_l", "_r") if s.get("sided") else ("",)):
+            segs[base + suffix] = dict(s, base=base, side=SIDES.get(suffix[1:]))
+    for base, j in d["joints"].items():
+        for suffix in (("_l", "_r") if j.get("sided") else ("",)):
+            name = base + suffix
+            mirror = MIRROR if suffix == "_l" else np.ones(3)
+            dofs = tuple(Dof(f"{name}_{dn}", name, dn, np.asarray(ax, float) * mirror, np.radians(lo),
+                             np.radians(hi), meaning) for dn, ax, lo, hi, meaning in j["dofs"])
+            parent = j["parent"] + (suffix if d["segments"][j["parent"]].get("sided") else "")
+            joints[name] = Joint(name, parent, j["child"] + suffix, dofs)
+    return Definition(segs, _depth_first(joints, d["model"]["root"]), tuple(d["model"]["paper_locked"]))
+
+
+def _depth_first(joints: dict, root: str) -> dict:
+    # Pinocchio's URDF reader numbers joints depth-first, siblings in name order; building in
+    # the same order makes a model and its URDF index-for-index identical.
+    out = {}
+    def visit(seg):
+        for j in sorted((j for j in joints.values() if j.parent == seg), key=lambda j: j.dofs[0].name):
+            out[j.name] = j
+            visit(j.child)
+    visit(root)
+    return out
+
+
+@dataclass
+class Segment:
+    name: str
+    length_m: float
+    mass_kg: float
+    com_m: np.ndarray          # in the segment frame
+    inertia_kgm2: np.ndarray   # principal moments about the CoM, segment axes (xx, yy, zz)
+    length_source: str         # markers | stature
+
+
+@dataclass
+class Body:
+    """One subject's digital human: everything the model needs, in SI units."""
+    subject_id: str
+    sex: str
+    mass_kg: float
+    height_m: float
+    segments: dict                 # name -> Segment
+    placements: dict               # joint name -> (3,) joint centre in the parent segment frame
+    markers: dict = field(default_factory=dict)   # label -> (segment, (3,) offset in its frame)
+    sole: dict = field(default_factory=dict)      # foot segment -> {"heel": (3,), "toe": (3,)}
+
+
+def segment_inertias(body_mass_kg: float, lengths: dict, sex: str, definition: Definition,
+                     table: dict, foot_line: dict | None = None) -> dict:
+    """name -> (mass, com, inertia) by de Leva (1996), mass fractions normalised to sum to 1
+    so that the model weighs what the subject weighs (the table's sums differ from 100 % by at
+    most 0.01 %)."""
+    from .anthropometry import segment_inertia
+    rows = {n: table[(s["de_leva"], sex)] for n, s in definition.segments.items()}
+    total = sum(r.mass_fraction for r in rows.values())
+    out = {}
+    for name, s in definition.segments.items():
+        m, com, inertia = segment_inertia(body_mass_kg / total, lengths[name], rows[name],
+                                          s["de_leva_from_proximal"], s.get("long_axis", "y"))
+        if s.get("long_axis") == "x" and foot_line and name in foot_line:
+            heel, toe = foot_line[name]
+            com = heel + (toe - heel) * (com[0] / lengths[name])
+        out[name] = (m, com, inertia)
+    return out
+
+
+def _joint_model(pin, axis: np.ndarray):
+    # Pinocchio's URDF reader makes RX/RY/RZ of the positive unit axes, RevoluteUnaligned of any
+    # other; building the same types keeps a model and its URDF identical.
+    for k, jm in enumerate((pin.JointModelRX, pin.JointModelRY, pin.JointModelRZ)):
+        if np.allclose(axis, np.eye(3)[k]):
+            return jm()
+    return pin.JointModelRevoluteUnaligned(*axis)
+
+
+def build_model(body: Body, variant: str = "full", definition: Definition | None = None):
+    """The Pinocchio model of a body: a free flyer on the pelvis (``root_joint``), one revolute
+    joint per DOF; each segment's inertia on its last DOF; markers and sole points as
+    operational frames (``marker_<label>``, ``<foot>_heel``, ``<foot>_toe``).
+
+    ``variant="paper"`` locks the lumbar joint at zero (Kagami & Kuffner's model).
+    """
+    import pinocchio as pin
+    definition = definition or load_definition()
+    model = pin.Model()
+    model.name = f"digital_human_{body.subject_id}"
+    big = np.array([1e3])
+    root = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root_joint")
+    attach = {"pelvis": (root, model.addJointFrame(root, 0))}
+
+    def add_body(name, jid, jframe, seg: Segment | None):
+        inertia = pin.Inertia(seg.mass_kg, seg.com_m, np.diag(seg.inertia_kgm2)) if seg else pin.Inertia.Zero()
+        model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
+        return model.addBodyFrame(name, jid, pin.SE3.Identity(), jframe)
+
+    add_body("pelvis", root, attach["pelvis"][1], body.segments["pelvis"])
+    for j in definition.joints.values():
+        jid, frame = attach[j.parent][0], model.getFrameId(j.parent)
+        placement = pin.SE3(np.eye(3), np.asarray(body.placements[j.name], float))
+        for k, dof in enumerate(j.dofs):
+            jid = model.addJoint(jid, _joint_model(pin, dof.axis), placement if k == 0 else pin.SE3.Identity(),
+                                 dof.name, big, np.array([20.0]), np.array([dof.lower_rad]),
+                                 np.array([dof.upper_rad]))
+            jframe = model.addJointFrame(jid, frame)
+            last = k == len(j.dofs) - 1
+            frame = add_body(j.child if last else f"{dof.name}_link", jid, jframe,
+                             body.segments[j.child] if last else None)
+        attach[j.child] = (jid, frame)
+    for label, (seg, offset) in sorted(body.markers.items()):
+        model.addFrame(pin.Frame(f"marker_{label}", attach[seg][0], attach[seg][1],
+                                 pin.SE3(np.eye(3), np.asarray(offset, float)), pin.FrameType.OP_FRAME))
+    for foot, pts in sorted(body.sole.items()):
+        for where, p in sorted(pts.items()):
+            model.addFrame(pin.Frame(f"{foot}_{where}", attach[foot][0], attach[foot][1],
+                                     pin.SE3(np.eye(3), np.asarray(p, float)), pin.FrameType.OP_FRAME))
+    if variant == "paper":
+        locked = [model.getJointId(d.name) for jn in definition.locked_in_paper for d in definition.joints[jn].dofs]
+        model = pin.buildReducedModel(model, locked, pin.neutral(model))
+    elif variant != "full":
+        raise ValueError(f"unknown model variant {variant!r}; use full or paper")
+    return model
+
+
+def _vec(v) -> str:
+    return " ".join(f"{x:.9g}" for x in v)
+
+
+def to_urdf(body: Body, definition: Definition | None = None) -> str:
+    """URDF of the full model. The floating base is implicit (load with a free-flyer root);
+    markers and sole points are zero-mass links on fixed joints, which Pinocchio reads as frames."""
+    definition = definition or load_definition()
+    robot = ET.Element("robot", name=f"digital_human_{body.subject_id}")
+
+    def link(name, seg: Segment | None = None):
+        el = ET.SubElement(robot, "link", name=name)
+        if seg is not None:
+            inert = ET.SubElement(el, "inertial")
+            ET.SubElement(inert, "origin", xyz=_vec(seg.com_m), rpy="0 0 0")
+            ET.SubElement(inert, "mass", value=f"{seg.mass_kg:.9g}")
+            ixx, iyy, izz = seg.inertia_kgm2
+            ET.SubElement(inert, "inertia", ixx=f"{ixx:.9g}", ixy="0", ixz="0", iyy=f"{iyy:.9g}", iyz="0",
+                          izz=f"{izz:.9g}")
+
+    def joint(name, kind, parent, child, xyz, axis=None, lo=None, hi=None):
+        el = ET.SubElement(robot, "joint", name=name, type=kind)
+        ET.SubElement(el, "parent", link=parent)
+        ET.SubElement(el, "child", link=child)
+        ET.SubElement(el, "origin", xyz=_vec(xyz), rpy="0 0 0")
+        if axis is not None:
+            ET.SubElement(el, "axis", xyz=_vec(axis))
+            ET.SubElement(el, "limit", lower=f"{lo:.9g}", upper=f"{hi:.9g}", effort="1000", velocity="20")
+
+    link("pelvis", body.segments["pelvis"])
+    for j in definition.joints.values():
+        parent = j.parent
+        for k, dof in enumerate(j.dofs):
+            child = j.child if k == len(j.dofs) - 1 else f"{dof.name}_link"
+            link(child, body.segments[child] if child == j.child else None)
+            joint(dof.name, "revolute", parent, child, body.placements[j.name] if k == 0 else np.zeros(3),
+                  dof.axis, dof.lower_rad, dof.upper_rad)
+            parent = child
+    for label, (seg, offset) in sorted(body.markers.items()):
+        link(f"marker_{label}")
+        joint(f"marker_{label}_fixed", "fixed", seg, f"marker_{label}", offset)
+    for foot, pts in sorted(body.sole.items()):
+        for where, p in sorted(pts.items()):
+            link(f"{foot}_{where}")
+            joint(f"{foot}_{where}_fixed", "fixed", foot, f"{foot}_{where}", p)
+    ET.indent(robot)
+    return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
+
+
+def load_urdf(path_or_xml: str | Path):
+    """A URDF (a path, or the XML text) as a Pinocchio model with a free-flyer root."""
+    import pinocchio as pin
+    text = Path(path_or_xml).read_text() if not str(path_or_xml).lstrip().startswith("<") else str(path_or_xml)
+    return pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
+
+
+def total_mass(model) -> float:
+    return float(sum(i.mass for i in model.inertias))
+
+
+def dof_table(definition: Definition | None = None) -> list[tuple[str, str, str, float, float, str]]:
+    """(joint, dof, axis, lower deg, upper deg, meaning) for the README."""
+    definition = definition or load_definition()
+    return [(j.name, d.dof, _vec(d.axis), float(np.degrees(d.lower_rad)), float(np.degrees(d.upper_rad)),
+             d.meaning) for j in definition.joints.values() for d in j.dofs]

@@ -1,0 +1,195 @@
+"""The digital human and its fit, against Vicon's own Plug-in Gait outputs and analytic cases."""
+import numpy as np
+import pytest
+
+from conftest import ROOT, shared_path
+from pipeline import anthropometry, calibration, fit, human, landmarks, markersets
+from pipeline.c3dfile import read_c3d
+from pipeline.c3dtables import point_tables, subject_parameters
+
+
+def _fit_file(path, **opts):
+    f = read_c3d(path)
+    markers, _ = point_tables(f, "x", [])
+    row = subject_parameters(f)
+    row["point_rate_hz"] = f.point_rate
+    return f, fit.fit_subject("s", row, markers, None, fit.FitOptions(**opts))
+
+
+@pytest.fixture(scope="module")
+def pycgm_static():
+    return _fit_file(ROOT / "raw" / "pycgm" / "subject01" / "Static_trial.c3d")
+
+
+def _point(f, label):
+    i = f.point_labels.index(label)
+    return np.where(f.residuals[:, i, None] >= 0, f.points[:, i] / 1000.0, np.nan)
+
+
+def test_de_leva_fractions_sum_to_one_per_sex():
+    table = anthropometry.read_de_leva()
+    d = human.load_definition()
+    for sex in ("F", "M"):
+        total = sum(table[(s["de_leva"], sex)].mass_fraction for s in d.segments.values())
+        assert abs(total - 1.0) < 0.001, (sex, total)
+
+
+def test_de_leva_inertia_of_a_thigh_by_hand():
+    row = anthropometry.read_de_leva()[("Thigh", "M")]
+    m, com, inertia = anthropometry.segment_inertia(80.0, 0.42, row)
+    assert m == pytest.approx(0.1416 * 80)
+    assert com == pytest.approx([0, -0.4095 * 0.42, 0])
+    assert inertia[0] == pytest.approx(m * (0.329 * 0.42) ** 2)
+    assert inertia[1] == pytest.approx(m * (0.149 * 0.42) ** 2)
+
+
+def test_hip_regressions_by_hand():
+    # Harrington 2007 eq. 1-3 with PW = 250 mm, PD = 150 mm
+    left, right = landmarks.hip_harrington(0.25, 0.15)
+    assert right * 1000 == pytest.approx([-0.24 * 150 - 9.9, -0.30 * 250 - 10.9, 0.33 * 250 + 7.3])
+    assert left[2] == -right[2]
+    # Davis 1991 with L = 900 mm, inter-ASIS 250 mm, marker radius 7 mm
+    left, right = landmarks.hip_davis(0.25, 0.9, None, 0.007)
+    C, atd = 0.115 * 900 - 15.3, 0.1288 * 900 - 48.56
+    assert right[0] * 1000 == pytest.approx(C * np.cos(0.5) * np.sin(0.314) - (atd + 7) * np.cos(0.314))
+    assert right[1] * 1000 == pytest.approx(-C * np.cos(0.5) * np.cos(0.314) - (atd + 7) * np.sin(0.314))
+    assert right[2] * 1000 == pytest.approx(125 - C * np.sin(0.5))
+
+
+def test_chord_finds_a_known_knee_centre():
+    # hip straight above a knee centre at the origin, knee marker 50 mm lateral (+z, a right knee)
+    hjc = np.array([[0.0, 0.4, 0.0]])
+    kjc = np.zeros((1, 3))
+    kne = np.array([[0.0, 0.0, 0.05]])
+    thi = np.array([[0.02, 0.2, 0.06]])     # anywhere in the plane of hip, knee axis
+    got = landmarks.chord(hjc, kne, thi, 0.05, medial_hint=np.array([[0.0, 0.4, -0.2]]))
+    # the plane through hjc, kne, thi is tilted; the answer is perpendicular and at 50 mm
+    assert np.linalg.norm(got - kne) == pytest.approx(0.05)
+    assert np.dot((got - hjc)[0], (got - kne)[0]) == pytest.approx(0.0, abs=1e-12)
+    assert got[0, 2] < 0.05
+
+
+def test_pycgm_joint_centres_match_vicon_plugin_gait(pycgm_static):
+    f, (cal, src, frames, ms) = pycgm_static
+    assert ms.name == "plugingait_fullbody"
+    # Vicon's own Plug-in Gait bones in the same file: femur proximal = HJC, femur origin = KJC,
+    # tibia origin = AJC, radius origin = WJC, humerus origin = EJC
+    tol_mm = {"hip": 2.0, "knee": 1.0, "ankle": 1.0, "wrist": 2.0, "elbow": 15.0}
+    ref = {"hip": "FEP", "knee": "FEO", "ankle": "TIO", "wrist": "RAO", "elbow": "HUO"}
+    for joint, tol in tol_mm.items():
+        for s in "LR":
+            err = np.nanmedian(np.linalg.norm(cal.centres[f"{joint}_{s.lower()}"] - _point(f, s + ref[joint]), axis=1))
+            assert err * 1000 < tol, (joint, s, err)
+
+
+def test_pycgm_leg_length_and_mass(pycgm_static):
+    f, (cal, src, frames, ms) = pycgm_static
+    assert cal.body.mass_kg == 85.0 and src["mass"] == "file"
+    assert cal.leg_length_m["left"] == pytest.approx(0.877, abs=0.02)
+    assert cal.leg_length_m["right"] == pytest.approx(0.866, abs=0.02)
+    model = human.build_model(cal.body)
+    assert human.total_mass(model) == pytest.approx(85.0, rel=1e-12)
+    # Vicon's thigh (HJC-KJC) and shank (KJC-AJC) from its bones in the file, within 5 mm
+    for s in "LR":
+        thigh = np.nanmedian(np.linalg.norm(_point(f, s + "FEO") - _point(f, s + "FEP"), axis=1))
+        shank = np.nanmedian(np.linalg.norm(_point(f, s + "TIO") - _point(f, s + "FEO"), axis=1))
+        assert cal.body.segments[f"thigh_{s.lower()}"].length_m == pytest.approx(thigh, abs=0.005)
+        assert cal.body.segments[f"shank_{s.lower()}"].length_m == pytest.approx(shank, abs=0.005)
+
+
+def test_urdf_round_trip_is_the_same_model(pycgm_static, tmp_path):
+    import pinocchio as pin
+    body = pycgm_static[1][0].body
+    model = human.build_model(body)
+    path = tmp_path / "s.urdf"
+    path.write_text(human.to_urdf(body))
+    back = human.load_urdf(path)
+    assert list(back.names) == list(model.names) and back.nq == model.nq == 36 and back.nv == 35
+    for i in range(model.njoints):
+        assert back.joints[i].shortname() == model.joints[i].shortname()
+        assert np.allclose(back.inertias[i].toDynamicParameters(), model.inertias[i].toDynamicParameters(), atol=1e-8)
+        assert np.allclose(back.jointPlacements[i].homogeneous, model.jointPlacements[i].homogeneous, atol=1e-9)
+    assert np.allclose(back.lowerPositionLimit[7:], model.lowerPositionLimit[7:], atol=1e-8)
+    rng = np.random.default_rng(3)
+    q = pin.neutral(model)
+    q[7:] = rng.uniform(model.lowerPositionLimit[7:], model.upperPositionLimit[7:])
+    a, b = model.createData(), back.createData()
+    pin.framesForwardKinematics(model, a, q)
+    pin.framesForwardKinematics(back, b, q)
+    for label in body.markers:
+        fa, fb = model.getFrameId(f"marker_{label}"), back.getFrameId(f"marker_{label}")
+        assert np.allclose(a.oMf[fa].translation, b.oMf[fb].translation, atol=1e-9), label
+    assert np.allclose(pin.crba(model, a, q), pin.crba(back, b, q), atol=1e-8)
+
+
+def test_paper_variant_locks_the_lumbar_joint(pycgm_static):
+    body = pycgm_static[1][0].body
+    full, paper = human.build_model(body), human.build_model(body, "paper")
+    assert paper.nq == full.nq - 3 and not any(n.startswith("lumbar") for n in paper.names)
+    assert human.total_mass(paper) == pytest.approx(85.0)
+    # legs 6, arms 6, head 2: 6+6+6+6+2 = 26 joint DOF + 6 floating
+    assert paper.nv == 32
+
+
+def test_marker_sets_are_told_apart():
+    lyon = set(read_c3d(shared_path("lyon", "GaitCalib.c3d")).point_labels)
+    assert markersets.identify(lyon).name == "lyon_isb"
+    walk = set(read_c3d(ROOT / "raw" / "opensim" / "subject01" / "walking2.c3d").point_labels)
+    assert markersets.identify(walk).name == "opensim_walk"
+    with pytest.raises(markersets.MarkerSetError, match=r"closest is opensim_walk .* lacks RLFC, RMFC"):
+        markersets.identify(walk - {"RLFC", "RMFC"})
+
+
+def test_every_plugingait_calibration_fits_or_says_why():
+    folder = shared_path("plugingait")
+    fitted, failed = [], []
+    for path in sorted(folder.glob("*Calibration*.c3d")):
+        try:
+            _, (cal, src, frames, ms) = _fit_file(path, mass_kg=None)
+        except (calibration.CalibrationError, markersets.MarkerSetError) as exc:
+            msg = str(exc)
+            assert len(msg) > 30 and ("marker" in msg or "mass" in msg or "width" in msg or "leg" in msg), msg
+            failed.append(path.name)
+            continue
+        b = cal.body
+        assert all(0.02 < s.length_m < 0.8 for s in b.segments.values()), path.name
+        assert human.total_mass(human.build_model(b)) == pytest.approx(b.mass_kg)
+        fitted.append(path.name)
+    assert len(fitted) >= 8, (fitted, failed)
+
+
+def test_lyon_isb_labels_fit_with_harrington():
+    _, (cal, src, frames, ms) = _fit_file(shared_path("lyon", "GaitCalib.c3d"), mass_kg=70.0, sex="F")
+    b = cal.body
+    assert ms.hip == "harrington" and b.sex == "F"
+    assert 0.35 < b.segments["thigh_l"].length_m < 0.5 and 0.33 < b.segments["shank_r"].length_m < 0.48
+    assert b.segments["upper_arm_l"].length_source == "markers"
+
+
+def test_fit_stage_on_the_sample(sample_db, tmp_path):
+    import shutil
+    from pipeline import catalog
+    derived, _ = sample_db
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    s = fit.run(work, raw=ROOT / "raw")
+    catalog.build(work)
+    con = catalog.connect(work)
+    rows = {r[0]: r[1:] for r in con.execute(
+        "SELECT subject_id, status, error, mass_kg, mass_source, marker_set, model_path FROM subjects").fetchall()}
+    assert rows["pycgm.subject01"][0] == "ok" and rows["pycgm.subject01"][2] == 85.0
+    assert rows["pycgm.subject01"][4] == "plugingait_fullbody"
+    assert rows["opensim.subject01"][0] == "failed" and "--mass" in rows["opensim.subject01"][1]
+    n_seg = con.execute("SELECT count(*), sum(mass_kg) FROM segments WHERE subject_id = 'pycgm.subject01'").fetchone()
+    assert n_seg[0] == 15 and n_seg[1] == pytest.approx(85.0)
+    assert con.execute("SELECT max(rms_m) FROM fit_residuals").fetchone()[0] < 0.01
+    con.close()
+    model = human.load_urdf(work / rows["pycgm.subject01"][5])
+    assert human.total_mass(model) == pytest.approx(85.0)
+    assert fit.run(work, raw=ROOT / "raw")["written"] == 0          # unchanged: nothing redone
+    # the lab's record for the OpenSim subject makes it fit, on the stillest second of a walk
+    raw = tmp_path / "raw"
+    shutil.copytree(ROOT / "raw", raw)
+    (raw / "opensim" / "subject01" / "subject.toml").write_text("mass_kg = 72.0\nsex = \"M\"\n")
+    s = fit.run(work, raw=raw)
+    assert s == {"subjects": 2, "ok": 2, "failed": 0, "written": 1}
