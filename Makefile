@@ -24,6 +24,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_ingest.py
+	$(BIN)/python bench/bench_fit.py
 
 report: $(STAMP)
 	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""

@@ -1,0 +1,252 @@
+"""A phantom with known answers: a digital human of chosen stature, mass and sex, moved along
+known joint trajectories, written as a real C3D file (markers + force plates).
+
+The markers follow the ``lyon_isb`` marker set (anatomical markers on both sides of every
+joint), placed so that the fit's own rules recover the body exactly: the pelvis markers obey
+Harrington et al. (2007) around the true hip centres, knee/ankle/elbow/wrist pairs straddle
+the true joint centres, C7 and the jugular notch straddle the neck, and the lumbar joint sits
+where calibration puts it. The plates carry exactly the wrench the motion needs: m (c'' - g)
+and the rate of change of the angular momentum about the centre of mass (Pinocchio's
+centroidal momentum, differentiated at the point rate), split between the feet in contact so
+that each plate's centre of pressure is its foot's plus a common shift that keeps the total
+moment. Files are float C3D with explicit analog scales and offsets, written with the ``c3d``
+package and readable by ezc3d (tests read every phantom back with both).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import anthropometry, human
+from .calibration import LUMBAR_FRACTION
+
+G = np.array([0.0, 0.0, -9.80665])
+# a standing subject faces lab +x: pelvis x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
+R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+HALF_WIDTH = {"knee": 0.05, "ankle": 0.035, "elbow": 0.035, "wrist": 0.025, "hand": 0.022}
+PELVIS_DEPTH_M = 0.16
+PLATE_WIDTH_M, PLATE_LENGTH_M = 0.30, 6.0
+
+
+def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", subject_id: str = "phantom") -> human.Body:
+    """A body with Winter's stature fractions, its lyon_isb markers at known offsets."""
+    d = human.load_definition()
+    H = height_m
+    L = {n: s["stature_fraction"] * H for n, s in d.segments.items()}
+    L["pelvis"] = LUMBAR_FRACTION / (1 - LUMBAR_FRACTION) * L["torso"]
+    hw = 0.09 * H / 1.75                                    # half the hip-centre distance
+    ankle_h = 0.039 * H
+    m = {"pelvis": {}, "torso": {}}
+    # Harrington (2007) read backwards: the ASIS width and depth that put the hips at +-hw
+    pw = (hw * 1000 - 7.3) / 0.33 / 1000
+    hx, hy = (-0.24 * PELVIS_DEPTH_M * 1000 - 9.9) / 1000, (-0.30 * pw * 1000 - 10.9) / 1000
+    placements = {"hip_l": np.array([0, 0, -hw]), "hip_r": np.array([0, 0, hw]),
+                  "lumbar": np.array([0, L["pelvis"], 0]), "neck": np.array([0, L["torso"], 0])}
+    sho = 0.1295 * H - 0.03
+    for side, sign in (("l", -1.0), ("r", 1.0)):
+        placements[f"shoulder_{side}"] = np.array([0, L["torso"] - 0.05, sign * sho])
+        for j, parent in (("knee", "thigh"), ("ankle", "shank"), ("elbow", "upper_arm"), ("wrist", "forearm")):
+            placements[f"{j}_{side}"] = np.array([0, -L[f"{parent}_{side}"], 0])
+    markers: dict[str, tuple[str, np.ndarray]] = {}
+    for side, sign in (("l", -1.0), ("r", 1.0)):
+        S = "L_" if side == "l" else "R_"
+        markers[S + "IAS"] = ("pelvis", np.array([-hx, -hy, sign * pw / 2]))
+        markers[S + "IPS"] = ("pelvis", np.array([-hx - PELVIS_DEPTH_M, -hy, sign * 0.045]))
+        t, s_, u, f, hd = (f"{n}_{side}" for n in ("thigh", "shank", "upper_arm", "forearm", "hand"))
+        markers[S + "FTC"] = (t, np.array([0, -0.08, sign * 0.08]))
+        markers[S + "FLE"] = (t, np.array([0, -L[t], sign * HALF_WIDTH["knee"]]))
+        markers[S + "FME"] = (t, np.array([0, -L[t], -sign * HALF_WIDTH["knee"]]))
+        markers[S + "FAX"] = (s_, np.array([-0.01, -0.06, sign * 0.05]))
+        markers[S + "FAL"] = (s_, np.array([0, -L[s_], sign * HALF_WIDTH["ankle"]]))
+        markers[S + "TAM"] = (s_, np.array([0, -L[s_], -sign * HALF_WIDTH["ankle"]]))
+        markers[S + "FCC"] = (f"foot_{side}", np.array([-0.05, -ankle_h + 0.03, 0.0]))
+        markers[S + "FM1"] = (f"foot_{side}", np.array([0.15, -ankle_h + 0.02, -sign * 0.03]))
+        markers[S + "FM5"] = (f"foot_{side}", np.array([0.15, -ankle_h + 0.02, sign * 0.03]))
+        markers[S + "GH"] = ("torso", placements[f"shoulder_{side}"])
+        markers[S + "SAE"] = ("torso", placements[f"shoulder_{side}"] + np.array([0, 0.04, sign * 0.01]))
+        markers[S + "HLE"] = (u, np.array([0, -L[u], sign * HALF_WIDTH["elbow"]]))
+        markers[S + "HME"] = (u, np.array([0, -L[u], -sign * HALF_WIDTH["elbow"]]))
+        markers[S + "RSP"] = (f, np.array([0, -L[f], sign * HALF_WIDTH["wrist"]]))
+        markers[S + "USP"] = (f, np.array([0, -L[f], -sign * HALF_WIDTH["wrist"]]))
+        markers[S + "HM2"] = (hd, np.array([0.0, -L[hd], sign * HALF_WIDTH["hand"]]))
+        markers[S + "HM5"] = (hd, np.array([0.0, -L[hd], -sign * HALF_WIDTH["hand"]]))
+    markers["CV7"] = ("torso", np.array([-0.06, L["torso"], 0]))
+    markers["SJN"] = ("torso", np.array([0.06, L["torso"], 0]))
+    markers["TV8"] = ("torso", np.array([-0.11, 0.5 * L["torso"], 0]))
+    markers["SXS"] = ("torso", np.array([0.11, 0.55 * L["torso"], 0]))
+    heel_toe = {}
+    for side in "lr":
+        heel = markers[("L_" if side == "l" else "R_") + "FCC"][1]
+        toe = 0.5 * (markers[("L_" if side == "l" else "R_") + "FM1"][1] + markers[("L_" if side == "l" else "R_") + "FM5"][1])
+        L[f"foot_{side}"] = float(np.linalg.norm(toe - heel))
+        heel_toe[f"foot_{side}"] = (heel, toe)
+    inertial = human.segment_inertias(mass_kg, L, sex, d, anthropometry.read_de_leva(), heel_toe)
+    segments = {n: human.Segment(n, L[n], *inertial[n], "markers") for n in d.segments}
+    sole = {f: {"heel": np.array([h[0], -ankle_h, 0.0]), "toe": np.array([t[0] + 0.05, -ankle_h, 0.0])}
+            for f, (h, t) in heel_toe.items()}
+    return human.Body(subject_id, sex, mass_kg, height_m, segments, placements, markers, sole)
+
+
+def standing(model, body: human.Body, n_frames: int) -> np.ndarray:
+    """(n, nq) configurations of quiet standing in the anatomical position, soles on z = 0."""
+    import pinocchio as pin
+    q = pin.neutral(model)
+    q[3:7] = pin.Quaternion(R_STAND).coeffs()
+    hip_height = body.segments["thigh_l"].length_m + body.segments["shank_l"].length_m - body.sole["foot_l"]["heel"][1]
+    q[:3] = [0.5, 0.0, hip_height]
+    return np.tile(q, (n_frames, 1))
+
+
+def walking(model, body: human.Body, n_frames: int, rate_hz: float, speed_m_s: float = 1.2,
+            period_s: float = 1.1) -> np.ndarray:
+    """(n, nq) a smooth synthetic walk: sinusoidal hips, knees, ankles and arm swing in
+    antiphase, the pelvis moving at ``speed_m_s`` and lowered so that the lower foot touches the
+    floor. Not a physiological gait; a known, smooth one."""
+    import pinocchio as pin
+    t = np.arange(n_frames) / rate_hz
+    w = 2 * np.pi / period_s
+    Q = standing(model, body, n_frames)
+    idx = lambda name: model.joints[model.getJointId(name)].idx_q  # noqa: E731
+    for side, phase in (("l", np.pi), ("r", 0.0)):
+        ph = w * t + phase
+        Q[:, idx(f"hip_{side}_flexion")] = 0.1 + 0.4 * np.sin(ph)
+        Q[:, idx(f"knee_{side}_flexion")] = 0.35 + 0.35 * np.sin(ph + 1.2)
+        Q[:, idx(f"ankle_{side}_dorsiflexion")] = 0.1 * np.sin(ph - 0.5)
+        Q[:, idx(f"shoulder_{side}_flexion")] = -0.3 * np.sin(ph)
+        Q[:, idx(f"elbow_{side}_flexion")] = 0.3 + 0.1 * np.sin(ph)
+    Q[:, 0] = 0.5 + speed_m_s * t
+    from scipy.ndimage import gaussian_filter1d
+    data = model.createData()
+    soles = [model.getFrameId(f"foot_{s}_{p}") for s in "lr" for p in ("heel", "toe")]
+    low = np.zeros(n_frames)
+    for i in range(n_frames):
+        pin.framesForwardKinematics(model, data, Q[i])
+        low[i] = min(data.oMf[f].translation[2] for f in soles)
+    # smoothed (50 ms) so that the accelerations, hence the plate forces, are smooth too; the
+    # lower sole then touches the floor within a few millimetres
+    Q[:, 2] -= gaussian_filter1d(low, sigma=0.05 * rate_hz, mode="nearest")
+    return Q
+
+
+def required_wrench(model, Q: np.ndarray, rate_hz: float) -> dict:
+    """The ground wrench the motion needs: force (n, 3) N, CoP on z = 0 (n, 3) m, free moment
+    (n,) N m, and each foot's sole height (m) for the split."""
+    import pinocchio as pin
+    data = model.createData()
+    n = len(Q)
+    dt = 1.0 / rate_hz
+    V = np.array([pin.difference(model, Q[max(i - 1, 0)], Q[min(i + 1, n - 1)]) /
+                  (dt * (min(i + 1, n - 1) - max(i - 1, 0))) for i in range(n)])
+    com, ang = np.zeros((n, 3)), np.zeros((n, 3))
+    for i in range(n):
+        h = pin.computeCentroidalMomentum(model, data, Q[i], V[i])
+        com[i], ang[i] = data.com[0], h.angular
+    mass = human.total_mass(model)
+    acc = np.gradient(np.gradient(com, dt, axis=0), dt, axis=0)
+    force = mass * (acc - G)
+    torque = np.gradient(ang, dt, axis=0) + np.cross(com, force)     # about the lab origin
+    cop = np.column_stack([-torque[:, 1] / force[:, 2], torque[:, 0] / force[:, 2], np.zeros(n)])
+    free = torque[:, 2] - (cop[:, 0] * force[:, 1] - cop[:, 1] * force[:, 0])
+    return {"force": force, "cop": cop, "free_moment": free}
+
+
+def foot_split(model, Q: np.ndarray, contact_m: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Share of the load per foot (n, 2) from how close each sole is to the floor, and each
+    foot's sole centre (n, 2, 3)."""
+    import pinocchio as pin
+    data = model.createData()
+    n = len(Q)
+    height, centre = np.zeros((n, 2)), np.zeros((n, 2, 3))
+    for i in range(n):
+        pin.framesForwardKinematics(model, data, Q[i])
+        for k, s in enumerate("lr"):
+            pts = np.array([data.oMf[model.getFrameId(f"foot_{s}_{p}")].translation for p in ("heel", "toe")])
+            height[i, k], centre[i, k] = pts[:, 2].min(), pts.mean(axis=0)
+    w = np.clip(contact_m - height, 0.0, None)
+    w[w.sum(axis=1) == 0] = 0.5
+    return w / w.sum(axis=1, keepdims=True), centre
+
+
+def _plate_corners(side: int) -> np.ndarray:
+    """Plate 1 under the left foot path (lab y > 0), plate 2 under the right; z of the plate
+    frame points down (x = c1->c0, y = c3->c0), as most plates are installed."""
+    x0, x1 = 0.0, PLATE_LENGTH_M
+    y0, y1 = (0.0, PLATE_WIDTH_M) if side == 0 else (-PLATE_WIDTH_M, 0.0)
+    return np.array([[x1, y0, 0.0], [x0, y0, 0.0], [x0, y1, 0.0], [x1, y1, 0.0]])
+
+
+def write_c3d(path: str | Path, body: human.Body, Q: np.ndarray, rate_hz: float = 100.0,
+              analog_per_frame: int = 10, noise_m: float = 0.0, gap_fraction: float = 0.0,
+              seed: int = 0, params: dict | None = None) -> dict:
+    """Write the phantom capture; returns the truth (markers m, wrench per plate, body)."""
+    import c3d
+    import pinocchio as pin
+    from . import forceplate
+    model = human.build_model(body)
+    data = model.createData()
+    labels = sorted(body.markers)
+    n = len(Q)
+    pts = np.zeros((n, len(labels), 3))
+    fids = [model.getFrameId(f"marker_{lab}") for lab in labels]
+    for i in range(n):
+        pin.framesForwardKinematics(model, data, Q[i])
+        pts[i] = [data.oMf[f].translation for f in fids]
+    rng = np.random.default_rng(seed)
+    measured = pts + rng.normal(0.0, noise_m, pts.shape) if noise_m else pts.copy()
+    valid = rng.random(pts.shape[:2]) >= gap_fraction
+    wrench = required_wrench(model, Q, rate_hz)
+    share, centre = foot_split(model, Q)
+    shift = wrench["cop"] - np.einsum("nk,nki->ni", share, centre)
+    shift[:, 2] = 0.0
+    channels, truth_plates = [], []
+    for k in range(2):
+        F = share[:, k, None] * wrench["force"]
+        cop = centre[:, k] + shift
+        cop[:, 2] = 0.0
+        tz = share[:, k] * wrench["free_moment"]
+        R, c = forceplate.plate_frame(_plate_corners(k))
+        M = np.cross(cop - c, F) + np.column_stack([np.zeros(n), np.zeros(n), tz])
+        f_p, m_p = F @ R, M @ R                       # into the plate frame (R columns = plate axes)
+        channels.append(np.column_stack([f_p, m_p * 1000.0]))     # N and N mm
+        truth_plates.append({"force": F, "cop": cop, "free_moment": tz, "moment_centre": M})
+    analog = np.concatenate(channels, axis=1)       # (n, 12)
+    t = np.arange(n)
+    ta = np.arange(n * analog_per_frame) / analog_per_frame
+    analog_up = np.column_stack([np.interp(ta, t, analog[:, j]) for j in range(analog.shape[1])])
+
+    w = c3d.Writer(point_rate=float(rate_hz), analog_rate=float(rate_hz * analog_per_frame), point_scale=-1.0)
+    frames = np.empty((n, 2), dtype=object)   # built by hand: add_frames mis-shapes equal counts
+    for i in range(n):
+        p = np.zeros((len(labels), 5), dtype=np.float32)
+        p[:, :3] = measured[i] * 1000.0
+        p[~valid[i], 3] = -1.0
+        p[~valid[i], :3] = 0.0
+        frames[i, 0] = p
+        frames[i, 1] = analog_up[i * analog_per_frame:(i + 1) * analog_per_frame].T.astype(np.float32)
+    w.add_frames(frames)
+    w.set_point_labels(labels)
+    names = [f"{a}{k + 1}" for k in range(2) for a in ("Fx", "Fy", "Fz", "Mx", "My", "Mz")]
+    w.set_analog_labels(names)
+    w.set_analog_scales(np.ones(len(names)))
+    w.set_analog_offsets(np.zeros(len(names), dtype=np.int16))
+    w.set_analog_general_scale(1.0)
+    w.analog_group.add_str("UNITS", "", "".join(f"{u:<4}" for u in ["N", "N", "N", "Nmm", "Nmm", "Nmm"] * 2), 4,
+                           len(names))
+    fp = w.add_group(3, "FORCE_PLATFORM", "force plates")
+    fp.add("USED", "", 2, "<h", 2)
+    fp.add("TYPE", "", 2, "", np.array([2, 2], np.int16).tobytes(), 2)
+    corners = np.stack([_plate_corners(k).T * 1000.0 for k in range(2)], axis=-1).astype(np.float32)  # 3 x 4 x 2
+    fp.add("CORNERS", "", 4, "", corners.tobytes(order="F"), 3, 4, 2)
+    fp.add("ORIGIN", "", 4, "", np.zeros((3, 2), np.float32).tobytes(order="F"), 3, 2)
+    fp.add("CHANNEL", "", 2, "", (np.arange(1, 13, dtype=np.int16).reshape(2, 6).T).tobytes(order="F"), 6, 2)
+    fp.add("ZERO", "", 2, "", np.array([0, 0], np.int16).tobytes(), 2)
+    if params:
+        proc = w.add_group(4, "PROCESSING", "subject")
+        for k, v in params.items():
+            proc.add(k.upper(), "", 4, "<f", float(v))
+    with open(path, "wb") as fh:
+        w.write(fh)
+    return {"labels": labels, "markers_m": pts, "valid": valid, "plates": truth_plates, "wrench": wrench,
+            "share": share}
+

@@ -1,0 +1,88 @@
+"""The phantom: a known digital human written as C3D, read back by ezc3d and by our ingest,
+and fitted back to its own numbers."""
+import numpy as np
+import pytest
+
+from pipeline import catalog, fit, human, ingest, phantom
+
+TRUTH = dict(height_m=1.62, mass_kg=58.0, sex="F")
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    root = tmp_path_factory.mktemp("phantom")
+    body = phantom.phantom_body(**TRUTH)
+    model = human.build_model(body)
+    subj = root / "raw" / "phantom" / "p1"
+    subj.mkdir(parents=True)
+    (subj / "subject.toml").write_text('sex = "F"\n')       # C3D has no field for it
+    truths = {
+        "static": phantom.write_c3d(subj / "static.c3d", body, phantom.standing(model, body, 150),
+                                    params={"Height": 1620.0}),
+        "walk": phantom.write_c3d(subj / "walk.c3d", body, phantom.walking(model, body, 300, 100.0),
+                                  gap_fraction=0.02, seed=4),
+    }
+    noisy = root / "raw" / "phantom" / "p2"
+    noisy.mkdir(parents=True)
+    (noisy / "subject.toml").write_text('sex = "F"\n')
+    phantom.write_c3d(noisy / "static.c3d", body, phantom.standing(model, body, 150), noise_m=0.002, seed=7,
+                      params={"Height": 1620.0})
+    derived = root / "derived"
+    ingest.run(root / "raw", derived)
+    fit.run(derived, raw=root / "raw")
+    catalog.build(derived)
+    return root, body, truths, catalog.connect(derived)
+
+
+def test_ezc3d_reads_the_phantom_as_written(lab):
+    ezc3d = pytest.importorskip("ezc3d")
+    root, body, truths, _ = lab
+    e = ezc3d.c3d(str(root / "raw" / "phantom" / "p1" / "walk.c3d"))
+    t = truths["walk"]
+    assert list(e["parameters"]["POINT"]["LABELS"]["value"]) == t["labels"]
+    pts = np.transpose(e["data"]["points"][:3], (2, 1, 0)) / 1000.0
+    ok = t["valid"]
+    assert np.abs(pts[ok] - t["markers_m"][ok]).max() < 1e-6
+    assert np.isnan(pts[~ok]).all() and (~ok).sum() > 0
+    assert e["data"]["analogs"].shape == (1, 12, 3000)
+    assert e["parameters"]["FORCE_PLATFORM"]["CORNERS"]["value"].shape == (3, 4, 2)
+
+
+def test_ingest_reads_the_wrench_the_motion_needs(lab):
+    root, body, truths, con = lab
+    fz = con.execute("SELECT frame, sum(fz_n), sum(fx_n) FROM force_plates_point "
+                     "WHERE capture_id = 'phantom.p1.walk' GROUP BY frame ORDER BY frame").fetchnumpy()
+    w = truths["walk"]["wrench"]["force"]
+    weight = TRUTH["mass_kg"] * 9.80665
+    # the ingest resamples analog to frames by a centred average: 1 % of body weight
+    assert np.abs(fz["sum(fz_n)"] - w[:, 2]).max() < 0.01 * weight
+    assert np.abs(fz["sum(fx_n)"] - w[:, 0]).max() < 0.01 * weight
+    cop = con.execute("SELECT plate, cop_x_m, cop_y_m FROM force_plates_point WHERE capture_id = 'phantom.p1.walk' "
+                      "ORDER BY plate, frame").fetchnumpy()
+    for k in (0, 1):
+        mine = np.column_stack([cop["cop_x_m"], cop["cop_y_m"]])[cop["plate"] == k + 1]
+        loaded = truths["walk"]["share"][:, k] > 0.5
+        assert np.abs(mine[loaded] - truths["walk"]["plates"][k]["cop"][loaded, :2]).max() < 0.005
+
+
+def test_fit_recovers_the_phantom(lab):
+    root, body, truths, con = lab
+    row = con.execute("SELECT status, mass_kg, mass_source, marker_set, static_source, sex, sex_source FROM subjects "
+                      "WHERE subject_id = 'phantom.p1'").fetchone()
+    assert row[0] == "ok" and row[2] == "force_plates" and row[3] == "lyon_isb" and row[4] == "static"
+    assert row[5:] == ("F", "option")
+    assert row[1] == pytest.approx(TRUTH["mass_kg"], rel=0.005)
+    got = dict(con.execute("SELECT segment, length_m FROM segments WHERE subject_id = 'phantom.p1'").fetchall())
+    for name, seg in body.segments.items():
+        assert got[name] == pytest.approx(seg.length_m, abs=0.002), name
+    masses = dict(con.execute("SELECT segment, mass_kg FROM segments WHERE subject_id = 'phantom.p1'").fetchall())
+    for name, seg in body.segments.items():
+        assert masses[name] == pytest.approx(seg.mass_kg, rel=0.005), name
+
+
+def test_fit_error_with_2mm_marker_noise(lab):
+    root, body, truths, con = lab
+    got = dict(con.execute("SELECT segment, length_m FROM segments WHERE subject_id = 'phantom.p2'").fetchall())
+    err = max(abs(got[n] - s.length_m) for n, s in body.segments.items() if s.length_source == "markers")
+    # medians over 150 frames of 2 mm noise: well under the noise itself
+    assert err < 0.002, err
