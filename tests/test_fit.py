@@ -193,3 +193,18 @@ def test_fit_stage_on_the_sample(sample_db, tmp_path):
     (raw / "opensim" / "subject01" / "subject.toml").write_text("mass_kg = 72.0\nsex = \"M\"\n")
     s = fit.run(work, raw=raw)
     assert s == {"subjects": 2, "ok": 2, "failed": 0, "written": 1}
+
+
+def test_gait2354_static_trc_fits():
+    from pipeline import opensim_files
+    trc = opensim_files.read_trc(shared_path("opensim-gait2354", "subject01_static.trc"))
+    X = opensim_files.trc_markers_m(trc)
+    markers = {lab: X[:, i] for i, lab in enumerate(trc.labels)}
+    ms = markersets.identify(set(markers))
+    cal = calibration.calibrate(markers, ms, calibration.SubjectInfo(72.6), "g")
+    assert ms.name == "gait2354"
+    # OpenSim's subject01: thighs and shanks of an adult, arms from markers (elbow width assumed, said so)
+    for seg in ("thigh_l", "thigh_r", "shank_l", "shank_r"):
+        assert 0.38 < cal.body.segments[seg].length_m < 0.48, seg
+    assert cal.body.segments["upper_arm_l"].length_source == "markers"
+    assert any("elbow width assumed" in w for w in cal.warnings)
