@@ -59,8 +59,10 @@ def main():
                     if noise else truth["markers_m"]
                 arrays = {lab: pts[:, k] for k, lab in enumerate(truth["labels"])}
                 c = calibration.calibrate(arrays, ms, calibration.SubjectInfo(58.0, "F", 1.62), "p")
-                errs.append(max(abs(c.body.segments[n].length_m - s.length_m) for n, s in body.segments.items()))
-            print(f"bench: phantom_length_error_noise_{noise * 1000:.0f}mm = {max(errs) * 1000:.3f} mm (worst segment, 5 seeds)")
+                errs.append(max(abs(s.length_m - body.segments[n].length_m) for n, s in c.body.segments.items()
+                                if s.length_source == "markers"))
+            print(f"bench: phantom_length_error_noise_{noise * 1000:.0f}mm = {max(errs) * 1000:.3f} mm "
+                  "(worst segment measured from markers, 5 seeds)")
 
 
 if __name__ == "__main__":

@@ -104,15 +104,13 @@ def elbow_centre(lateral, shoulder, wrist, offset_m: float, side_sign: float, me
     """Elbow joint centre ``offset_m`` medial of the lateral epicondyle marker, along the flexion
     axis: the normal of the plane of shoulder, elbow and wrist (lateral = side_sign x
     (upper arm x forearm); side_sign +1 right, -1 left). Where the elbow is nearly straight
-    (< 20 deg) that plane is undefined and the offset runs square to the upper arm toward
-    ``medial_hint`` (a point on the trunk) instead."""
+    (< 20 deg) that plane is undefined and the chord (square to the line to the shoulder, in the
+    plane of shoulder, epicondyle and ``medial_hint``, a point on the trunk) is used instead."""
     upper, fore = unit(lateral - shoulder), unit(wrist - lateral)
     n = np.cross(upper, fore)
     bent = (np.linalg.norm(n, axis=-1) > np.sin(np.radians(20)))[:, None]
-    lat_axis = side_sign * unit(n)
-    v = medial_hint - lateral
-    v = unit(v - np.einsum("ni,ni->n", v, upper)[:, None] * upper)
-    return lateral + offset_m * np.where(bent, -lat_axis, v)
+    along_axis = lateral - offset_m * side_sign * unit(n)
+    return np.where(bent, along_axis, chord(shoulder, lateral, medial_hint, offset_m, medial_hint))
 
 
 def wrist_centre(radial, ulnar, elbow, offset_m: float, side_sign: float) -> np.ndarray:

@@ -1,11 +1,15 @@
 """A phantom with known answers: a digital human of chosen stature, mass and sex, moved along
 known joint trajectories, written as a real C3D file (markers + force plates).
 
-The markers follow the ``lyon_isb`` marker set (anatomical markers on both sides of every
-joint), placed so that the fit's own rules recover the body exactly: the pelvis markers obey
-Harrington et al. (2007) around the true hip centres, knee/ankle/elbow/wrist pairs straddle
-the true joint centres, C7 and the jugular notch straddle the neck, and the lumbar joint sits
-where calibration puts it. The plates carry exactly the wrench the motion needs: m (c'' - g)
+The markers follow any marker set of ``schema/markersets/`` (default ``lyon_isb``), placed so
+that the fit's own rules for that set recover the body exactly: the pelvis markers obey the
+set's hip regression (Davis 1991 or Harrington 2007) read backwards around the true hip
+centres; knee/ankle/elbow pairs straddle the true centres, or a lateral marker sits at half
+the written width plus a marker radius on the joint axis with its wand in the frontal plane
+(Plug-in Gait's chord); the acromion sits 17 % of the bi-acromial width above the shoulder
+centre (Rab 2002); C7 and the jugular notch straddle the neck; the vertex is at the stature;
+the lumbar joint sits where calibration puts it. Plug-in Gait's leg lengths and widths are
+written as PROCESSING parameters (``file_params``). The plates carry exactly the wrench the motion needs: m (c'' - g)
 and the rate of change of the angular momentum about the centre of mass (Pinocchio's
 centroidal momentum, differentiated at the point rate), split between the feet in contact so
 that each plate's centre of pressure is its foot's plus a common shift that keeps the total
@@ -18,67 +22,131 @@ from pathlib import Path
 
 import numpy as np
 
-from . import anthropometry, human
+from . import anthropometry, human, markersets
 from .calibration import LUMBAR_FRACTION
+from .landmarks import MARKER_RADIUS_M
 
 G = np.array([0.0, 0.0, -9.80665])
 # a standing subject faces lab +x: pelvis x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
 R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-HALF_WIDTH = {"knee": 0.05, "ankle": 0.035, "elbow": 0.035, "wrist": 0.025, "hand": 0.022}
+WIDTH_M = {"knee": 0.10, "ankle": 0.07, "elbow": 0.07, "wrist": 0.05}
 PELVIS_DEPTH_M = 0.16
 PLATE_WIDTH_M, PLATE_LENGTH_M = 0.30, 6.0
 
 
-def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", subject_id: str = "phantom") -> human.Body:
-    """A body with Winter's stature fractions, its lyon_isb markers at known offsets."""
+def leg_length_m(height_m: float) -> float:
+    """The leg length the phantom writes for Plug-in Gait (PROCESSING:LLegLength)."""
+    return 0.53 * height_m
+
+
+def file_params(body: human.Body, marker_set: str = "lyon_isb") -> dict:
+    """PROCESSING parameters (Vicon units: mm) a capture of this phantom carries: the stature,
+    and for a Plug-in Gait set the leg lengths and joint widths its rules need."""
+    out = {"Height": body.height_m * 1000.0}
+    if markersets.load(marker_set)[marker_set].hip == "davis":
+        for S in "LR":
+            out[f"{S}LegLength"] = leg_length_m(body.height_m) * 1000.0
+            for j, w in WIDTH_M.items():
+                out[f"{S}{j.capitalize()}Width"] = w * 1000.0
+    return out
+
+
+def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", subject_id: str = "phantom",
+                 marker_set: str = "lyon_isb") -> human.Body:
+    """A body of Winter's stature fractions wearing the markers of ``marker_set``, each placed
+    so that the fit's rules for that set recover the body exactly (module docstring)."""
+    ms = markersets.load(marker_set)[marker_set]
     d = human.load_definition()
     H = height_m
+    mm = MARKER_RADIUS_M
     L = {n: s["stature_fraction"] * H for n, s in d.segments.items()}
     L["pelvis"] = LUMBAR_FRACTION / (1 - LUMBAR_FRACTION) * L["torso"]
-    hw = 0.09 * H / 1.75                                    # half the hip-centre distance
     ankle_h = 0.039 * H
-    m = {"pelvis": {}, "torso": {}}
-    # Harrington (2007) read backwards: the ASIS width and depth that put the hips at +-hw
-    pw = (hw * 1000 - 7.3) / 0.33 / 1000
-    hx, hy = (-0.24 * PELVIS_DEPTH_M * 1000 - 9.9) / 1000, (-0.30 * pw * 1000 - 10.9) / 1000
+    # the vertex at the stature when standing
+    L["head"] = H - (ankle_h + L["shank_l"] + L["thigh_l"] + L["pelvis"] + L["torso"])
+    hw = 0.09 * H / 1.75                                    # half the hip-centre distance
+    if ms.hip == "davis":       # Davis (1991) read backwards: where the ASIS sit around those hips
+        C = 0.115 * leg_length_m(H) * 1000 - 15.3
+        atd = 0.1288 * leg_length_m(H) * 1000 - 48.56
+        aa = (hw * 1000 + C * np.sin(0.5)) / 1000
+        hx = (C * np.cos(0.5) * np.sin(0.314) - (atd + mm * 1000) * np.cos(0.314)) / 1000
+        hy = (-C * np.cos(0.5) * np.cos(0.314) - (atd + mm * 1000) * np.sin(0.314)) / 1000
+    else:                       # Harrington (2007) read backwards
+        aa = (hw * 1000 - 7.3) / 0.33 / 2000
+        hx, hy = (-0.24 * PELVIS_DEPTH_M * 1000 - 9.9) / 1000, (-0.30 * 2 * aa * 1000 - 10.9) / 1000
     placements = {"hip_l": np.array([0, 0, -hw]), "hip_r": np.array([0, 0, hw]),
                   "lumbar": np.array([0, L["pelvis"], 0]), "neck": np.array([0, L["torso"], 0])}
     sho = 0.1295 * H - 0.03
     for side, sign in (("l", -1.0), ("r", 1.0)):
-        placements[f"shoulder_{side}"] = np.array([0, L["torso"] - 0.05, sign * sho])
+        # acromions level with the neck (the neck rule of sets without C7 is their midpoint)
+        placements[f"shoulder_{side}"] = np.array([0, L["torso"] - 0.17 * 2 * sho, sign * sho])
         for j, parent in (("knee", "thigh"), ("ankle", "shank"), ("elbow", "upper_arm"), ("wrist", "forearm")):
             placements[f"{j}_{side}"] = np.array([0, -L[f"{parent}_{side}"], 0])
+    # Plug-in Gait's wrist bar is dorsal: its midpoint M sits where the centre is d from M, square
+    # to the line from the elbow to M (on the circle over elbow-wrist, Thales)
+    d_w, L_f = WIDTH_M["wrist"] / 2 + mm, L["forearm_l"]
+    wrist_bar = ([-np.sqrt((L_f - d_w ** 2 / L_f) * d_w ** 2 / L_f), -L_f + d_w ** 2 / L_f, 0.0]
+                 if "wrist_med" in ms.roles else [0.0, -L_f, 0.0])
+    anatomy = {   # role -> (segment, point, spread axis of a centroid role's markers)
+        "asis": ("pelvis", lambda s: [-hx, -hy, s * aa]),
+        "psis": ("pelvis", lambda s: [-hx - PELVIS_DEPTH_M, -hy, s * 0.045]),
+        "sacrum": ("pelvis", lambda s: [-hx - PELVIS_DEPTH_M, -hy, 0.0]),
+        "thigh": ("thigh", lambda s: [0, -0.5 * L["thigh_l"], s * 0.08]),
+        "knee_lat": ("thigh", lambda s: [0, -L["thigh_l"], s * (WIDTH_M["knee"] / 2 + mm)]),
+        "knee_med": ("thigh", lambda s: [0, -L["thigh_l"], -s * (WIDTH_M["knee"] / 2 + mm)]),
+        "tibia": ("shank", lambda s: [0, -0.5 * L["shank_l"], s * 0.06]),
+        "ankle_lat": ("shank", lambda s: [0, -L["shank_l"], s * (WIDTH_M["ankle"] / 2 + mm)]),
+        "ankle_med": ("shank", lambda s: [0, -L["shank_l"], -s * (WIDTH_M["ankle"] / 2 + mm)]),
+        "heel": ("foot", lambda s: [-0.05, -ankle_h + mm, 0]),
+        "toe": ("foot", lambda s: [0.15, -ankle_h + mm, 0]),
+        "c7": ("torso", lambda s: [-0.06, L["torso"], 0]),
+        "clav": ("torso", lambda s: [0.06, L["torso"], 0]),
+        "t10": ("torso", lambda s: [-0.11, 0.5 * L["torso"], 0]),
+        "strn": ("torso", lambda s: [0.11, 0.55 * L["torso"], 0]),
+        # Rab (2002): the centre 17 % of the bi-acromial width below the acromion
+        "shoulder": ("torso", lambda s: placements["shoulder_r"] * [0, 1, s] + [0, 0.17 * 2 * sho, 0]),
+        "gh": ("torso", lambda s: placements["shoulder_r"] * [0, 1, s]),
+        "elbow_lat": ("upper_arm", lambda s: [0, -L["upper_arm_l"], s * (WIDTH_M["elbow"] / 2 + mm)]),
+        "elbow_med": ("upper_arm", lambda s: [0, -L["upper_arm_l"], -s * (WIDTH_M["elbow"] / 2 + mm)]),
+        "wrist": ("forearm", lambda s: wrist_bar),
+        "hand_end": ("hand", lambda s: [0, -L["hand_l"], 0]),
+        "head": ("head", lambda s: [0, L["head"] - 0.09, 0]),
+        "head_top": ("head", lambda s: [0, L["head"], 0]),
+    }
+    spread = {"toe": [0, 0, 0.03], "wrist": [0, 0, 0.025], "hand_end": [0, 0, 0.022], "head": [0.08, 0, 0.07]}
     markers: dict[str, tuple[str, np.ndarray]] = {}
-    for side, sign in (("l", -1.0), ("r", 1.0)):
-        S = "L_" if side == "l" else "R_"
-        markers[S + "IAS"] = ("pelvis", np.array([-hx, -hy, sign * pw / 2]))
-        markers[S + "IPS"] = ("pelvis", np.array([-hx - PELVIS_DEPTH_M, -hy, sign * 0.045]))
-        t, s_, u, f, hd = (f"{n}_{side}" for n in ("thigh", "shank", "upper_arm", "forearm", "hand"))
-        markers[S + "FTC"] = (t, np.array([0, -0.08, sign * 0.08]))
-        markers[S + "FLE"] = (t, np.array([0, -L[t], sign * HALF_WIDTH["knee"]]))
-        markers[S + "FME"] = (t, np.array([0, -L[t], -sign * HALF_WIDTH["knee"]]))
-        markers[S + "FAX"] = (s_, np.array([-0.01, -0.06, sign * 0.05]))
-        markers[S + "FAL"] = (s_, np.array([0, -L[s_], sign * HALF_WIDTH["ankle"]]))
-        markers[S + "TAM"] = (s_, np.array([0, -L[s_], -sign * HALF_WIDTH["ankle"]]))
-        markers[S + "FCC"] = (f"foot_{side}", np.array([-0.05, -ankle_h + 0.03, 0.0]))
-        markers[S + "FM1"] = (f"foot_{side}", np.array([0.15, -ankle_h + 0.02, -sign * 0.03]))
-        markers[S + "FM5"] = (f"foot_{side}", np.array([0.15, -ankle_h + 0.02, sign * 0.03]))
-        markers[S + "GH"] = ("torso", placements[f"shoulder_{side}"])
-        markers[S + "SAE"] = ("torso", placements[f"shoulder_{side}"] + np.array([0, 0.04, sign * 0.01]))
-        markers[S + "HLE"] = (u, np.array([0, -L[u], sign * HALF_WIDTH["elbow"]]))
-        markers[S + "HME"] = (u, np.array([0, -L[u], -sign * HALF_WIDTH["elbow"]]))
-        markers[S + "RSP"] = (f, np.array([0, -L[f], sign * HALF_WIDTH["wrist"]]))
-        markers[S + "USP"] = (f, np.array([0, -L[f], -sign * HALF_WIDTH["wrist"]]))
-        markers[S + "HM2"] = (hd, np.array([0.0, -L[hd], sign * HALF_WIDTH["hand"]]))
-        markers[S + "HM5"] = (hd, np.array([0.0, -L[hd], -sign * HALF_WIDTH["hand"]]))
-    markers["CV7"] = ("torso", np.array([-0.06, L["torso"], 0]))
-    markers["SJN"] = ("torso", np.array([0.06, L["torso"], 0]))
-    markers["TV8"] = ("torso", np.array([-0.11, 0.5 * L["torso"], 0]))
-    markers["SXS"] = ("torso", np.array([0.11, 0.55 * L["torso"], 0]))
+    for role, (seg, where) in anatomy.items():
+        if role not in ms.roles:
+            continue
+        for _, side in ms.role_keys(role):
+            sign = {"left": -1.0, "right": 1.0, None: 1.0}[side]
+            name = seg + (f"_{side[0]}" if side and seg + "_l" in d.segments else "")
+            centre = np.asarray(where(sign), float)
+            labels = ms.labels(role, side)
+            for k, lab in enumerate(labels):
+                if lab in markers:
+                    continue
+                off = np.zeros(3)
+                if len(labels) == 2:
+                    lateral = role == "wrist" and lab in ms.labels("wrist_lat", side)
+                    first = k == 0 if role != "wrist" else lateral
+                    off = np.asarray(spread[role]) * ((1 if first else -1) * sign)
+                elif len(labels) == 4:      # LFHD, RFHD, LBHD, RBHD
+                    off = np.asarray(spread[role]) * [1 if k < 2 else -1, 0, -1 if k % 2 == 0 else 1]
+                markers[lab] = (name, centre + off)
+    rng = np.random.default_rng(11)    # technical clusters: fixed, arbitrary spots on their segment
+    for seg, pats in ms.clusters.items():
+        for pat in pats:
+            for side in (("left", "right") if "{S}" in pat else (None,)):
+                lab = pat.replace("{S}", ms.side[side]) if side else pat
+                sign = -1.0 if side == "left" else 1.0
+                name = seg + (f"_{side[0]}" if side and seg + "_l" in d.segments else "")
+                length = L[name]
+                markers[lab] = (name, np.array([rng.uniform(-0.05, 0.05), -rng.uniform(0.2, 0.8) * length,
+                                                sign * rng.uniform(0.04, 0.08)]))
     heel_toe = {}
-    for side in "lr":
-        heel = markers[("L_" if side == "l" else "R_") + "FCC"][1]
-        toe = 0.5 * (markers[("L_" if side == "l" else "R_") + "FM1"][1] + markers[("L_" if side == "l" else "R_") + "FM5"][1])
+    for side, sign in (("l", -1.0), ("r", 1.0)):
+        heel, toe = (np.asarray(anatomy[r][1](sign), float) for r in ("heel", "toe"))
         L[f"foot_{side}"] = float(np.linalg.norm(toe - heel))
         heel_toe[f"foot_{side}"] = (heel, toe)
     inertial = human.segment_inertias(mass_kg, L, sex, d, anthropometry.read_de_leva(), heel_toe)

@@ -86,3 +86,25 @@ def test_fit_error_with_2mm_marker_noise(lab):
     err = max(abs(got[n] - s.length_m) for n, s in body.segments.items() if s.length_source == "markers")
     # medians over 150 frames of 2 mm noise: well under the noise itself
     assert err < 0.002, err
+
+
+@pytest.mark.parametrize("marker_set", ["plugingait_fullbody", "plugingait_lowerbody", "opensim_walk", "gait2354",
+                                        "lyon_isb"])
+def test_every_marker_set_phantom_fits_back(tmp_path, marker_set):
+    from pipeline.c3dfile import read_c3d
+    from pipeline.c3dtables import point_tables, subject_parameters
+    body = phantom.phantom_body(1.80, 82.0, "M", marker_set=marker_set)
+    model = human.build_model(body)
+    path = tmp_path / "static.c3d"
+    phantom.write_c3d(path, body, phantom.standing(model, body, 60), params=phantom.file_params(body, marker_set))
+    f = read_c3d(path)
+    markers, _ = point_tables(f, "x", [])
+    row = subject_parameters(f)
+    cal, src, frames, ms = fit.fit_subject("p", row, markers, None, fit.FitOptions(mass_kg=82.0))
+    assert ms.name == marker_set
+    d = human.load_definition()
+    from_markers = [n for n, s in cal.body.segments.items() if s.length_source == "markers"]
+    assert {"thigh_l", "shank_r", "foot_l", "pelvis"} <= set(from_markers) or marker_set == "plugingait_lowerbody"
+    for name, seg in cal.body.segments.items():
+        want = body.segments[name].length_m if seg.length_source == "markers" else d.segments[name]["stature_fraction"] * 1.80
+        assert seg.length_m == pytest.approx(want, abs=0.002), name
