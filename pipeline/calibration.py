@@ -230,7 +230,8 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
         residuals.append({"marker": label, "segment": name, "offset": off,
                           "rms_m": float(np.sqrt(np.nanmean(err ** 2))), "max_m": float(np.nanmax(err))})
 
-    body = Body(subject_id, info.sex, float(info.body_mass_kg), float(height), segments, placements, offsets, sole)
+    body = Body(subject_id, info.sex, float(info.body_mass_kg), float(height), segments, placements,
+                markers=offsets, sole=sole, frame_rotations=_frame_rotations(definition, frames))
     legs = {}
     for side, (s, _) in SIDE.items():
         alat = r.get("ankle_lat", side)
@@ -274,24 +275,52 @@ def _endpoints(name: str, seg: dict, c: dict) -> tuple[str, str]:
             "hand": (f"wrist{s}", f"hand_end{s}")}[seg["base"]]
 
 
-def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, height: float) -> dict:
-    """Each joint centre in its parent's frame for the zero (anatomical) pose: measured where the
-    joint sits off the parent's long axis (hips, lumbar, shoulders), the parent's length down
-    (or up) its long axis elsewhere."""
+def _mean_rotation(R: np.ndarray) -> np.ndarray:
+    """Chordal mean of rotations (n, 3, 3), NaN frames ignored (Hartley et al. 2013)."""
+    ok = np.isfinite(R).all(axis=(1, 2))
+    U, _, Vt = np.linalg.svd(R[ok].mean(axis=0))
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def _frame_rotations(definition: Definition, frames: dict) -> dict:
+    """For each child of a joint with fewer than 3 DOF, E = the part of the static anatomical
+    child-in-parent rotation its DOFs cannot make, taken after them: R_rel = R_dof E (an
+    intrinsic Euler decomposition, the joint's axes first, then the missing ones), averaged
+    over the static. The joint then turns about the parent's anatomical axes and the child's
+    anatomical frame rides on it, rotated by E (tibial torsion, forearm pronation, toe-out)."""
+    from scipy.spatial.transform import Rotation
     out = {}
     for j in definition.joints.values():
-        centre = j.name if j.name in c else None
-        base = j.name.rsplit("_", 1)[0] if j.name[-2:] in ("_l", "_r") else j.name
-        if base in ("hip", "lumbar", "shoulder") and centre and j.parent in frames:
+        if len(j.dofs) >= 3 or j.parent not in frames or j.child not in frames:
+            continue
+        rel = np.einsum("nji,njk->nik", frames[j.parent][1], frames[j.child][1])
+        ok = np.isfinite(rel).all(axis=(1, 2))
+        if not ok.any():
+            continue
+        axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
+        seq = "".join(axes + [a for a in "YXZ" if a not in axes])
+        ang = Rotation.from_matrix(rel[ok]).as_euler(seq)
+        E = Rotation.from_euler(seq[len(axes):], ang[:, len(axes):]).as_matrix()
+        out[j.child] = _mean_rotation(E)
+    return out
+
+
+def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, height: float) -> dict:
+    """Each joint centre in its parent's frame (median over the static); a joint whose centre
+    the markers cannot give goes the parent's length down (or up) its long axis, the shoulders
+    at Winter's bi-acromial width (0.259 H)."""
+    out = {}
+    for j in definition.joints.values():
+        if j.name in c and j.parent in frames:
             o, R = frames[j.parent]
-            out[j.name] = _median(lm.to_local(o, R, c[centre]))
-        elif base == "lumbar":
+            out[j.name] = _median(lm.to_local(o, R, c[j.name]))
+        elif j.name == "lumbar":
             out[j.name] = np.array([0.0, lengths["pelvis"], 0.0])
-        elif base == "neck":
+        elif j.name == "neck":
             out[j.name] = np.array([0.0, lengths["torso"], 0.0])
-        elif base == "shoulder":
+        elif j.name.startswith("shoulder"):
             side = 1.0 if j.name.endswith("_r") else -1.0
-            out[j.name] = np.array([0.0, 0.9 * lengths["torso"], side * 0.1295 * height])  # Winter: 0.259 H
+            out[j.name] = np.array([0.0, 0.9 * lengths["torso"], side * 0.1295 * height])
         else:
             out[j.name] = np.array([0.0, -lengths[j.parent], 0.0])
     return out

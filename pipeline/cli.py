@@ -52,9 +52,31 @@ def _fit_options(args):
     return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set)
 
 
+def cmd_kinematics(args) -> int:
+    from . import catalog, kinematics, store
+    _, derived = _paths(args)
+    with store.run_lock(derived):
+        s = kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=args.cutoff), force=args.force)
+        catalog.build(derived)
+    print(f"kinematics: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+          f"{s['skipped_no_subject']} dynamic captures skipped because their subject has no fitted model "
+          f"(gaitware sql \"SELECT subject_id, error FROM subjects WHERE status = 'failed'\")")
+    return 0
+
+
+def cmd_gait(args) -> int:
+    from . import catalog, gait, store
+    _, derived = _paths(args)
+    with store.run_lock(derived):
+        s = gait.run(derived, gait.GaitOptions(fz_threshold_n=args.fz_events), force=args.force)
+        catalog.build(derived)
+    print(f"gait: {s['captures']} captures, {s['written']} (re)written; "
+          f"gaitware sql \"SELECT * FROM gait_cycles\"")
+    return 0
+
+
 def cmd_all(args) -> int:
-    rc = cmd_ingest(args)
-    return rc or cmd_fit(args)
+    return cmd_ingest(args) or cmd_fit(args) or cmd_kinematics(args) or cmd_gait(args)
 
 
 def cmd_sql(args) -> int:
@@ -122,7 +144,22 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--force", action="store_true", help="refit every subject even if unchanged")
     ft.set_defaults(func=cmd_fit)
 
-    al = sub.add_parser("all", parents=[common, fit_opts], help="run every stage in order (what `make all` calls)")
+    kin_opts = argparse.ArgumentParser(add_help=False)
+    kin_opts.add_argument("--cutoff", type=float, default=6.0,
+                          help="low-pass cutoff for markers (and, in dynamics, plates), Hz; 0 = none (default 6)")
+    kn = sub.add_parser("kinematics", parents=[common, kin_opts], help="stage 3: inverse kinematics of every "
+                        "dynamic capture (joint_angles, pelvis_pose, marker_residuals, kinematics_quality, validation)")
+    kn.add_argument("--force", action="store_true")
+    kn.set_defaults(func=cmd_kinematics)
+
+    gait_opts = argparse.ArgumentParser(add_help=False)
+    gait_opts.add_argument("--fz-events", type=float, default=20.0, help="plate contact threshold, N (default 20)")
+    gt = sub.add_parser("gait", parents=[common, gait_opts], help="stage 4: gait events, cycles and "
+                        "time-normalised curves (gait_events, gait_cycles, cycle_curves)")
+    gt.add_argument("--force", action="store_true")
+    gt.set_defaults(func=cmd_gait)
+
+    al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts], help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)
     al.add_argument("--zeroing", choices=["file", "start", "none"], default="file")
     al.add_argument("--force", action="store_true")

@@ -97,6 +97,19 @@ class Body:
     placements: dict               # joint name -> (3,) joint centre in the parent segment frame
     markers: dict = field(default_factory=dict)   # label -> (segment, (3,) offset in its frame)
     sole: dict = field(default_factory=dict)      # foot segment -> {"heel": (3,), "toe": (3,)}
+    # segment -> E (3, 3): its anatomical frame in its joint frame (anatomical = joint . E).
+    # Identity unless the joint into it has fewer than 3 DOF and the static needs more (tibial
+    # torsion, forearm pronation, the foot's toe-out): the offsets Plug-in Gait calls static.
+    # Everything above (offsets, placements, inertia) is in the anatomical frame.
+    frame_rotations: dict = field(default_factory=dict)
+
+    def in_joint_frame(self, segment: str, v) -> np.ndarray:
+        return self.frame_rotations.get(segment, np.eye(3)) @ np.asarray(v, float)
+
+    def inertia_in_joint_frame(self, segment: str) -> tuple[np.ndarray, np.ndarray]:
+        """(com, 3x3 inertia about the com) in the segment's joint frame."""
+        s, E = self.segments[segment], self.frame_rotations.get(segment, np.eye(3))
+        return E @ s.com_m, E @ np.diag(s.inertia_kgm2) @ E.T
 
 
 def segment_inertias(body_mass_kg: float, lengths: dict, sex: str, definition: Definition,
@@ -143,14 +156,15 @@ def build_model(body: Body, variant: str = "full", definition: Definition | None
     attach = {"pelvis": (root, model.addJointFrame(root, 0))}
 
     def add_body(name, jid, jframe, seg: Segment | None):
-        inertia = pin.Inertia(seg.mass_kg, seg.com_m, np.diag(seg.inertia_kgm2)) if seg else pin.Inertia.Zero()
+        inertia = pin.Inertia(seg.mass_kg, *body.inertia_in_joint_frame(name)) if seg else pin.Inertia.Zero()
         model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
         return model.addBodyFrame(name, jid, pin.SE3.Identity(), jframe)
 
     add_body("pelvis", root, attach["pelvis"][1], body.segments["pelvis"])
     for j in definition.joints.values():
         jid, frame = attach[j.parent][0], model.getFrameId(j.parent)
-        placement = pin.SE3(np.eye(3), np.asarray(body.placements[j.name], float))
+        E = body.frame_rotations.get(j.parent, np.eye(3))
+        placement = pin.SE3(E, body.in_joint_frame(j.parent, body.placements[j.name]))
         for k, dof in enumerate(j.dofs):
             jid = model.addJoint(jid, _joint_model(pin, dof.axis), placement if k == 0 else pin.SE3.Identity(),
                                  dof.name, big, np.array([20.0]), np.array([dof.lower_rad]),
@@ -162,11 +176,11 @@ def build_model(body: Body, variant: str = "full", definition: Definition | None
         attach[j.child] = (jid, frame)
     for label, (seg, offset) in sorted(body.markers.items()):
         model.addFrame(pin.Frame(f"marker_{label}", attach[seg][0], attach[seg][1],
-                                 pin.SE3(np.eye(3), np.asarray(offset, float)), pin.FrameType.OP_FRAME))
+                                 pin.SE3(np.eye(3), body.in_joint_frame(seg, offset)), pin.FrameType.OP_FRAME))
     for foot, pts in sorted(body.sole.items()):
         for where, p in sorted(pts.items()):
             model.addFrame(pin.Frame(f"{foot}_{where}", attach[foot][0], attach[foot][1],
-                                     pin.SE3(np.eye(3), np.asarray(p, float)), pin.FrameType.OP_FRAME))
+                                     pin.SE3(np.eye(3), body.in_joint_frame(foot, p)), pin.FrameType.OP_FRAME))
     if variant == "paper":
         locked = [model.getJointId(d.name) for jn in definition.locked_in_paper for d in definition.joints[jn].dofs]
         model = pin.buildReducedModel(model, locked, pin.neutral(model))
@@ -182,24 +196,26 @@ def _vec(v) -> str:
 def to_urdf(body: Body, definition: Definition | None = None) -> str:
     """URDF of the full model. The floating base is implicit (load with a free-flyer root);
     markers and sole points are zero-mass links on fixed joints, which Pinocchio reads as frames."""
+    import pinocchio as pin
     definition = definition or load_definition()
     robot = ET.Element("robot", name=f"digital_human_{body.subject_id}")
 
     def link(name, seg: Segment | None = None):
         el = ET.SubElement(robot, "link", name=name)
         if seg is not None:
+            com, I = body.inertia_in_joint_frame(name)
             inert = ET.SubElement(el, "inertial")
-            ET.SubElement(inert, "origin", xyz=_vec(seg.com_m), rpy="0 0 0")
+            ET.SubElement(inert, "origin", xyz=_vec(com), rpy="0 0 0")
             ET.SubElement(inert, "mass", value=f"{seg.mass_kg:.9g}")
-            ixx, iyy, izz = seg.inertia_kgm2
-            ET.SubElement(inert, "inertia", ixx=f"{ixx:.9g}", ixy="0", ixz="0", iyy=f"{iyy:.9g}", iyz="0",
-                          izz=f"{izz:.9g}")
+            ET.SubElement(inert, "inertia", ixx=f"{I[0, 0]:.12g}", ixy=f"{I[0, 1]:.12g}", ixz=f"{I[0, 2]:.12g}",
+                          iyy=f"{I[1, 1]:.12g}", iyz=f"{I[1, 2]:.12g}", izz=f"{I[2, 2]:.12g}")
 
-    def joint(name, kind, parent, child, xyz, axis=None, lo=None, hi=None):
+    def joint(name, kind, parent, child, xyz, axis=None, lo=None, hi=None, rot=None):
         el = ET.SubElement(robot, "joint", name=name, type=kind)
         ET.SubElement(el, "parent", link=parent)
         ET.SubElement(el, "child", link=child)
-        ET.SubElement(el, "origin", xyz=_vec(xyz), rpy="0 0 0")
+        rpy = pin.rpy.matrixToRpy(rot) if rot is not None else np.zeros(3)
+        ET.SubElement(el, "origin", xyz=_vec(xyz), rpy=" ".join(f"{x:.12g}" for x in rpy))
         if axis is not None:
             ET.SubElement(el, "axis", xyz=_vec(axis))
             ET.SubElement(el, "limit", lower=f"{lo:.9g}", upper=f"{hi:.9g}", effort="1000", velocity="20")
@@ -210,16 +226,17 @@ def to_urdf(body: Body, definition: Definition | None = None) -> str:
         for k, dof in enumerate(j.dofs):
             child = j.child if k == len(j.dofs) - 1 else f"{dof.name}_link"
             link(child, body.segments[child] if child == j.child else None)
-            joint(dof.name, "revolute", parent, child, body.placements[j.name] if k == 0 else np.zeros(3),
-                  dof.axis, dof.lower_rad, dof.upper_rad)
+            joint(dof.name, "revolute", parent, child,
+                  body.in_joint_frame(j.parent, body.placements[j.name]) if k == 0 else np.zeros(3),
+                  dof.axis, dof.lower_rad, dof.upper_rad, body.frame_rotations.get(j.parent) if k == 0 else None)
             parent = child
     for label, (seg, offset) in sorted(body.markers.items()):
         link(f"marker_{label}")
-        joint(f"marker_{label}_fixed", "fixed", seg, f"marker_{label}", offset)
+        joint(f"marker_{label}_fixed", "fixed", seg, f"marker_{label}", body.in_joint_frame(seg, offset))
     for foot, pts in sorted(body.sole.items()):
         for where, p in sorted(pts.items()):
             link(f"{foot}_{where}")
-            joint(f"{foot}_{where}_fixed", "fixed", foot, f"{foot}_{where}", p)
+            joint(f"{foot}_{where}_fixed", "fixed", foot, f"{foot}_{where}", body.in_joint_frame(foot, p))
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 

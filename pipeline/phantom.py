@@ -153,7 +153,7 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
     segments = {n: human.Segment(n, L[n], *inertial[n], "markers") for n in d.segments}
     sole = {f: {"heel": np.array([h[0], -ankle_h, 0.0]), "toe": np.array([t[0] + 0.05, -ankle_h, 0.0])}
             for f, (h, t) in heel_toe.items()}
-    return human.Body(subject_id, sex, mass_kg, height_m, segments, placements, markers, sole)
+    return human.Body(subject_id, sex, mass_kg, height_m, segments, placements, markers=markers, sole=sole)
 
 
 def standing(model, body: human.Body, n_frames: int) -> np.ndarray:

@@ -1,0 +1,34 @@
+"""Zero-lag low-pass filtering of trajectories with gaps."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+DEFAULT_CUTOFF_HZ = 6.0
+
+
+def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ, order: int = 2) -> np.ndarray:
+    """Butterworth low-pass run forward and backward (zero lag; the two passes make it order
+    2 x ``order``, Winter 2009 sec. 3.4), along axis 0, separately over each run of finite
+    samples; runs too short to filter are left as they are. NaN stays NaN.
+
+    ``cutoff_hz`` <= 0 or >= Nyquist returns ``x`` unchanged.
+    """
+    x = np.asarray(x, dtype=float)
+    if cutoff_hz <= 0 or cutoff_hz >= rate_hz / 2 or len(x) < 2:
+        return x.copy()
+    sos = butter(order, cutoff_hz / (rate_hz / 2), output="sos")
+    pad = 3 * (2 * len(sos) + 1)
+    flat = x.reshape(len(x), -1)
+    out = flat.copy()
+    ok = np.isfinite(flat)
+    for col in range(flat.shape[1]):
+        f = ok[:, col]
+        if f.all() and len(f) > pad:
+            out[:, col] = sosfiltfilt(sos, flat[:, col])
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a > pad:
+                out[a:b, col] = sosfiltfilt(sos, flat[a:b, col])
+    return out.reshape(x.shape)

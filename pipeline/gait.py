@@ -1,0 +1,309 @@
+"""Stage ``gait``: events, cycles, spatiotemporal parameters and time-normalised curves.
+
+Reads ``events``, ``force_plates_point``, ``pelvis_pose`` and ``joint_angles`` (and the
+subject's URDF for the heel and toe); writes ``gait_events``, ``gait_cycles`` and
+``cycle_curves``. Events come, in this order of trust, from the file's EVENT group, from the
+force plates (vertical force crossing a threshold; the foot is the one nearest the centre of
+pressure; one foot per plate contact) and from the kinematics (Zeni, Richards & Higginson 2008,
+Gait Posture 27:710-714: foot strike at the heel's most anterior position relative to the
+pelvis, foot off at the toe's most posterior); a lower-trust event within ``MERGE_S`` of a
+higher-trust one of the same side and kind is the same event and is dropped.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import human, store
+
+GAIT_VERSION = "1"
+MERGE_S = 0.15
+SIDES = {"left": "l", "right": "r"}
+FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
+
+
+@dataclass(frozen=True)
+class GaitOptions:
+    fz_threshold_n: float = 20.0
+    min_contact_s: float = 0.1
+
+
+def configurations(model, angles: pd.DataFrame, pose: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, Q) rebuilt from ``pelvis_pose`` and ``joint_angles`` rows of one capture."""
+    import pinocchio as pin
+    pose = pose.sort_values("frame")
+    frames = pose["frame"].to_numpy()
+    Q = np.tile(pin.neutral(model), (len(frames), 1))
+    Q[:, :7] = pose[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy()
+    wide = angles[angles["joint"] != "pelvis"].assign(name=lambda d: d["joint"] + "_" + d["dof"]) \
+        .pivot(index="frame", columns="name", values="angle_rad").reindex(frames)
+    for name in wide.columns:
+        if model.existJointName(name):
+            Q[:, model.joints[model.getJointId(name)].idx_q] = wide[name].to_numpy()
+    return frames, Q
+
+
+def foot_points(model, Q: np.ndarray) -> dict:
+    """side -> {"heel": (n, 3), "toe": (n, 3)} lab positions of the model's sole points."""
+    import pinocchio as pin
+    data = model.createData()
+    ids = {(s, p): model.getFrameId(f"foot_{SIDES[s]}_{p}") for s in SIDES for p in ("heel", "toe")}
+    out = {s: {p: np.zeros((len(Q), 3)) for p in ("heel", "toe")} for s in SIDES}
+    for i, q in enumerate(Q):
+        pin.framesForwardKinematics(model, data, q)
+        for (s, p), f in ids.items():
+            out[s][p][i] = data.oMf[f].translation
+    return out
+
+
+def progression(pelvis_xy: np.ndarray) -> np.ndarray:
+    """Unit horizontal direction of walking (lab), from the pelvis' net displacement."""
+    d = np.nan_to_num(pelvis_xy[-1] - pelvis_xy[0])
+    n = np.linalg.norm(d)
+    return np.array([1.0, 0.0, 0.0]) if n < 1e-6 else np.array([d[0] / n, d[1] / n, 0.0])
+
+
+def over_plates(xy: np.ndarray, geometry: pd.DataFrame | None, margin_m: float = 0.05) -> dict:
+    """plate -> (n,) bool: the point (n, 2) lies over the plate's surface (its corners' bounding
+    box in the lab, grown by ``margin_m``)."""
+    out = {}
+    if geometry is None:
+        return out
+    for g in geometry.itertuples():
+        xs = [getattr(g, f"corner{k}_x_m") for k in range(1, 5)]
+        ys = [getattr(g, f"corner{k}_y_m") for k in range(1, 5)]
+        if not np.all(np.isfinite(xs + ys)):
+            continue
+        out[int(g.plate)] = ((xy[:, 0] >= min(xs) - margin_m) & (xy[:, 0] <= max(xs) + margin_m) &
+                             (xy[:, 1] >= min(ys) - margin_m) & (xy[:, 1] <= max(ys) + margin_m))
+    return out
+
+
+def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
+                 geometry: pd.DataFrame | None = None) -> list:
+    """Foot strike / foot off from each plate's vertical force. The foot is the one over the
+    plate during the contact if only one is; else the one whose heel-toe midpoint is nearest
+    the centre of pressure."""
+    out = []
+    if plates is None or plates.empty:
+        return out
+    over = {s: over_plates(0.5 * (feet[s]["heel"] + feet[s]["toe"])[:, :2], geometry) for s in SIDES}
+    index = {f: i for i, f in enumerate(frames)}
+    for plate, g in plates.groupby("plate"):
+        g = g.sort_values("frame")
+        loaded = (g["fz_n"].to_numpy() > opts.fz_threshold_n).astype(np.int8)
+        edges = np.diff(np.concatenate([[0], loaded, [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        fr = g["frame"].to_numpy()
+        cop = g[["cop_x_m", "cop_y_m"]].to_numpy()
+        for a, b in zip(starts, ends):
+            if (b - a) / rate < opts.min_contact_s:
+                continue
+            rows = [index.get(f) for f in fr[a:b]]
+            ok = [k for k, r in enumerate(rows) if r is not None and np.isfinite(cop[a + k]).all()]
+            if not ok:
+                continue
+            at = [rows[k] for k in ok]
+            on = [s for s in SIDES if int(plate) in over[s] and over[s][int(plate)][at].mean() > 0.8]
+            if len(on) == 1:
+                side = on[0]
+            else:
+                dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]
+                                                             - cop[a:b][ok], axis=1))) for s in SIDES}
+                side = min(dist, key=dist.get)
+            if a > 0:
+                out.append((side, "foot_strike", int(fr[a]), "force_plate", int(plate)))
+            if b < len(fr):
+                out.append((side, "foot_off", int(fr[b]), "force_plate", int(plate)))
+    return out
+
+
+def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: float,
+                     geometry: pd.DataFrame | None = None) -> list:
+    """Zeni et al. (2008): heel-minus-pelvis maxima (strike) and toe-minus-pelvis minima (off)
+    along the direction of progression; only where that foot is over no force plate (the plates
+    see those steps better)."""
+    from scipy.signal import find_peaks
+    d = progression(pelvis[:, :2])
+    out = []
+    for s in SIDES:
+        heel = (feet[s]["heel"] - pelvis) @ d
+        toe = (feet[s]["toe"] - pelvis) @ d
+        for sig, kind in ((heel, "foot_strike"), (-toe, "foot_off")):
+            if not np.isfinite(sig).any():
+                continue
+            peaks, _ = find_peaks(np.nan_to_num(sig, nan=-np.inf), distance=max(1, int(0.4 * rate)),
+                                  prominence=0.05)
+            part = "heel" if kind == "foot_strike" else "toe"
+            plated = over_plates(feet[s][part][:, :2], geometry)
+            on_plate = np.any(list(plated.values()), axis=0) if plated else np.zeros(len(sig), bool)
+            out += [(s, kind, int(frames[p]), "kinematics", None) for p in peaks
+                    if 0 < p < len(sig) - 1 and not on_plate[p]]
+    return out
+
+
+def merge_events(sources: list[list], rate: float) -> pd.DataFrame:
+    """Most trusted first; a later source's event near an earlier one's (same side and kind) is
+    the same event."""
+    kept: list = []
+    for events in sources:
+        for ev in events:
+            if not any(k[0] == ev[0] and k[1] == ev[1] and abs(k[2] - ev[2]) / rate < MERGE_S for k in kept):
+                kept.append(ev)
+    df = pd.DataFrame(kept, columns=["side", "event", "frame", "source", "plate"])
+    return df.sort_values(["frame", "side"]).reset_index(drop=True)
+
+
+def cycles(events: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, pelvis: np.ndarray) -> pd.DataFrame:
+    """One row per ipsilateral foot strike to foot strike."""
+    d = progression(pelvis[:, :2])
+    lateral = np.array([-d[1], d[0], 0.0])
+    index = {f: i for i, f in enumerate(frames)}
+    rows = []
+    for side in SIDES:
+        other = "right" if side == "left" else "left"
+        fs = events[(events.side == side) & (events.event == "foot_strike")]["frame"].to_numpy()
+        fo = events[(events.side == side) & (events.event == "foot_off")]["frame"].to_numpy()
+        ofs = events[(events.side == other) & (events.event == "foot_strike")]["frame"].to_numpy()
+        ofo = events[(events.side == other) & (events.event == "foot_off")]["frame"].to_numpy()
+        for k, (a, b) in enumerate(zip(fs[:-1], fs[1:])):
+            if a not in index or b not in index:
+                continue
+            T = (b - a) / rate
+            heel_a, heel_b = feet[side]["heel"][index[a]], feet[side]["heel"][index[b]]
+            off = fo[(fo > a) & (fo < b)]
+            c_off = ofo[(ofo > a) & (ofo < b)]
+            c_fs = ofs[(ofs > a) & (ofs < b)]
+            stance = (off[0] - a) / rate / T * 100 if len(off) else np.nan
+            ds = np.nan
+            if len(off) and len(c_off) and len(c_fs):
+                ds = ((c_off[0] - a) + (off[0] - c_fs[0])) / rate / T * 100
+            other_heel = feet[other]["heel"][index[b]]
+            rows.append({"side": side, "cycle": k + 1, "start_frame": int(a), "end_frame": int(b),
+                         "start_s": (a - 1) / rate, "end_s": (b - 1) / rate, "stride_time_s": T,
+                         "stride_length_m": float(abs((heel_b - heel_a) @ d)),
+                         "step_length_m": float((heel_b - other_heel) @ d),
+                         "step_width_m": float(abs((heel_b - other_heel) @ lateral)),
+                         "cadence_steps_min": 120.0 / T, "speed_m_s": float(abs((heel_b - heel_a) @ d)) / T,
+                         "stance_pct": stance, "swing_pct": 100 - stance if np.isfinite(stance) else np.nan,
+                         "double_support_pct": ds})
+    return pd.DataFrame(rows)
+
+
+def curves(angles: pd.DataFrame, cyc: pd.DataFrame, rate: float) -> pd.DataFrame:
+    """Every joint angle over each cycle at 0, 1, ..., 100 % (linear interpolation in time);
+    a cycle with any invalid frame for a DOF leaves that DOF out."""
+    pct = np.arange(101)
+    parts = []
+    for (joint, dof), g in angles.groupby(["joint", "dof"], sort=False):
+        g = g.sort_values("frame")
+        f, a, v = g["frame"].to_numpy(), g["angle_rad"].to_numpy(), g["valid"].to_numpy()
+        for c in cyc.itertuples():
+            m = (f >= c.start_frame) & (f <= c.end_frame)
+            if m.sum() < 3 or not v[m].all():
+                continue
+            x = c.start_frame + pct / 100 * (c.end_frame - c.start_frame)
+            parts.append(pd.DataFrame({"side": c.side, "cycle": c.cycle, "joint": joint, "dof": dof,
+                                       "pct": pct.astype(np.int32), "angle_rad": np.interp(x, f[m], a[m])}))
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+
+def file_events(events: pd.DataFrame | None) -> list:
+    if events is None or events.empty:
+        return []
+    out = []
+    for r in events.itertuples():
+        kind = FILE_LABELS.get(str(r.label).strip().lower())
+        if kind and r.side in SIDES:
+            out.append((r.side, kind, int(r.frame), "c3d_event", None))
+    return out
+
+
+def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: float, feet: dict) -> dict:
+    """side -> {"heel", "toe"}: the marker set's heel and toe markers (low-pass 6 Hz) where the
+    capture has them, else the model's sole points (Zeni et al. used the markers)."""
+    from .filters import lowpass
+    from .fit import marker_arrays
+    if markers is None or ms is None:
+        return feet
+    arrays, mframes = marker_arrays(markers)
+    idx = np.searchsorted(mframes, frames)
+    out = {}
+    for side in SIDES:
+        out[side] = {}
+        for part, role in (("heel", "heel"), ("toe", "toe")):
+            labs = ms.labels(role, side)
+            if labs and all(lab in arrays for lab in labs) and np.all(idx < len(mframes)):
+                out[side][part] = lowpass(np.mean([arrays[lab] for lab in labs], axis=0), rate)[idx]
+            else:
+                out[side][part] = feet[side][part]
+    return out
+
+
+def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: GaitOptions = GaitOptions(),
+            markers: pd.DataFrame | None = None, marker_set=None, geometry: pd.DataFrame | None = None):
+    """All three tables for one capture (``geometry``: its ``plates`` rows)."""
+    frames, Q = configurations(model, angles, pose)
+    feet = foot_points(model, Q)
+    pelvis = Q[:, :3]
+    ev = merge_events([file_events(events), plate_events(plates, feet, frames, rate, opts, geometry),
+                       kinematic_events(marker_feet(markers, marker_set, frames, rate, feet), pelvis, frames, rate,
+                                        geometry)], rate)
+    ev.insert(0, "capture_id", cid)
+    ev["time_s"] = (ev["frame"] - 1) / rate
+    cyc = cycles(ev, feet, frames, rate, pelvis)
+    if len(cyc):
+        cyc.insert(0, "capture_id", cid)
+    cur = curves(angles, cyc, rate) if len(cyc) else pd.DataFrame()
+    if len(cur):
+        cur.insert(0, "capture_id", cid)
+    return {"gait_events": ev, "gait_cycles": cyc, "cycle_curves": cur}
+
+
+def _read(derived, table, dataset, cid):
+    p = store.table_path(derived, table, dataset, cid)
+    return pd.read_parquet(p) if p.exists() else None
+
+
+def run(derived: Path, opts: GaitOptions = GaitOptions(), force: bool = False) -> dict:
+    derived = Path(derived).resolve()
+    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
+    subj_files = list((derived / "tables" / "subjects").rglob("*.parquet"))
+    subjects = {r["subject_id"]: r for p in subj_files for r in pd.read_parquet(p).to_dict("records")
+                if r["status"] == "ok"}
+    todo = [r for r in caps.to_dict("records")
+            if store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()
+            and f"{r['dataset']}.{r['subject']}" in subjects]
+    n, written, t0 = 0, 0, time.monotonic()
+    for r in todo:
+        cid, ds = r["capture_id"], r["dataset"]
+        sub = subjects[f"{ds}.{r['subject']}"]
+        inputs = [store.table_path(derived, t, ds, cid) for t in ("joint_angles", "pelvis_pose", "force_plates_point",
+                                                                  "events", "markers", "plates")]
+        key = {"inputs": [store.sha256_file(p) for p in inputs if p.exists()], "version": GAIT_VERSION,
+               "options": asdict(opts), "model": store.sha256_file(derived / sub["model_path"])}
+        state = derived / "state" / "gait" / f"{cid}.json"
+        old = store.read_json(state)
+        n += 1
+        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
+            continue
+        from . import markersets
+        model = human.load_urdf(derived / sub["model_path"])
+        ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
+        tables = analyse(model, cid, r["point_rate_hz"], _read(derived, "joint_angles", ds, cid),
+                         _read(derived, "pelvis_pose", ds, cid), _read(derived, "force_plates_point", ds, cid),
+                         _read(derived, "events", ds, cid), opts, _read(derived, "markers", ds, cid), ms,
+                         _read(derived, "plates", ds, cid))
+        outputs = [store.write_table(derived, t, ds, cid, df).relative_to(derived).as_posix()
+                   for t, df in tables.items() if len(df)]
+        if old:
+            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+        store.write_json(state, {"key": key, "outputs": outputs})
+        written += 1
+        print(f"[gait] {n}/{len(todo)} captures, {time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
+    return {"captures": n, "written": written}

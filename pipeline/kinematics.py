@@ -1,0 +1,256 @@
+"""Stage ``kinematics``: joint angles of the fitted digital human along every dynamic capture.
+
+Reads ``captures``, ``subjects``, ``markers``, ``model_outputs`` and the subject's URDF; writes
+``joint_angles``, ``pelvis_pose``, ``marker_residuals``, ``kinematics_quality`` and
+``validation``. Markers are low-pass filtered (zero-lag Butterworth, default 6 Hz, the cutoff
+the dynamics stage applies to the force plates too), then solved frame by frame
+(:mod:`pipeline.ik`). A frame where a segment has fewer markers than it needs is kept, its
+angles marked ``valid = false``; segments with no markers at all (arms of a lower-body set)
+stay neutral and are listed in ``kinematics_quality.neutral_segments``.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import filters, fit, human, ik, schema, store
+
+KINEMATICS_VERSION = "1"
+# markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
+MIN_MARKERS = {"pelvis": 3}
+DEFAULT_MIN = 2
+# IK weights by segment: the legs and pelvis carry gait; an arm without a pronation DOF (the
+# paper's 6-DOF arm) cannot follow its wrist markers exactly and must not pull the trunk
+SEGMENT_WEIGHTS = {"pelvis": 1.0, "thigh": 1.0, "shank": 1.0, "foot": 1.0, "torso": 0.5, "head": 0.5,
+                   "upper_arm": 0.2, "forearm": 0.2, "hand": 0.2}
+PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component, plane
+    "hip": [("flexion", "HipAngles", 0, "sagittal"), ("adduction", "HipAngles", 1, "frontal"),
+            ("internal_rotation", "HipAngles", 2, "transverse")],
+    "knee": [("flexion", "KneeAngles", 0, "sagittal")],
+    "ankle": [("dorsiflexion", "AnkleAngles", 0, "sagittal"), ("inversion", "AnkleAngles", 1, "frontal")],
+}
+
+
+@dataclass(frozen=True)
+class KinematicsOptions:
+    cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
+    max_iter: int = 10
+
+
+class KinematicsError(ValueError):
+    pass
+
+
+def cardan_zxy(R: np.ndarray) -> np.ndarray:
+    """Angles (a, b, c) with R = Rz(a) Rx(b) Ry(c), for (n, 3, 3) rotations."""
+    b = np.arcsin(np.clip(R[:, 2, 1], -1, 1))
+    a = np.arctan2(-R[:, 0, 1], R[:, 1, 1])
+    c = np.arctan2(-R[:, 2, 0], R[:, 2, 2])
+    return np.column_stack([a, b, c])
+
+
+def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pelvis tilt (anterior +), obliquity (left side up +) and rotation (turned to the left +)
+    in rad, relative to the direction of progression (the sign of the mean horizontal pelvis
+    velocity along the lab axis it mostly moves on); and that direction (3,)."""
+    from scipy.spatial.transform import Rotation
+    from .phantom import R_STAND
+    R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    d = np.nanmean(np.diff(Q[:, :2], axis=0), axis=0) if len(Q) > 1 else np.array([1.0, 0.0])
+    axis = int(np.argmax(np.abs(d)))
+    heading = np.zeros(3)
+    heading[axis] = np.sign(d[axis]) or 1.0
+    yaw = np.arctan2(heading[1], heading[0])
+    P = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    rel = np.einsum("ij,njk->nik", (P @ R_STAND).T, R)
+    a = cardan_zxy(rel)
+    return np.column_stack([-a[:, 0], a[:, 1], a[:, 2]]), heading
+
+
+def segment_of_joint(model) -> dict:
+    """joint index -> segment name (the body frame carried by the joint's last DOF)."""
+    names = set(human.load_definition().segments)
+    out = {}
+    for f in model.frames:
+        if f.name in names:
+            out[f.parentJoint] = f.name
+    return out
+
+
+def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
+                  weights: dict | None = None):
+    """IK of one capture's ``markers`` rows (``weights``: label -> weight, default 1); returns a
+    dict of arrays and the tables' inputs."""
+    arrays, frames = fit.marker_arrays(markers)
+    labels = [lab for lab in sorted(arrays) if model.existFrame(f"marker_{lab}")]
+    mm = ik.marker_model(model, labels)
+    if len(mm.labels) < 4:
+        raise KinematicsError(f"only {len(mm.labels)} of the model's markers are in the capture")
+    Y = np.stack([arrays[lab] for lab in mm.labels], axis=1)
+    Y = filters.lowpass(Y, rate_hz, opts.cutoff_hz)
+    base = lambda seg: SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)  # noqa: E731
+    w = np.array([(weights or {}).get(lab, base(seg)) for lab, seg in zip(mm.labels, mm.segment)])
+    Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter)
+    seen = np.isfinite(Y).all(axis=2)
+    seg_of = segment_of_joint(model)
+    # markers per segment per frame, and which segments have none at all
+    segs = sorted(set(mm.segment))
+    counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
+    known = {s: counts[s] >= MIN_MARKERS.get(s, DEFAULT_MIN) for s in segs}
+    return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
+            "seen": seen, "known": known, "segment_of_joint": seg_of, "markered": set(segs)}
+
+
+def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np.ndarray, known: dict,
+               markered: set) -> pd.DataFrame:
+    """``joint_angles`` rows: every DOF, plus the pelvis angles; ``valid`` false where the
+    child segment lacks markers in that frame (or the pelvis does)."""
+    defs = human.load_definition()
+    t = (frames - 1) / rate_hz
+    pelvis_ok = known.get("pelvis", np.zeros(len(frames), bool))
+    parts = []
+    for j in defs.joints.values():
+        seg_known = known.get(j.child)
+        for d in j.dofs:
+            if not model.existJointName(d.name):
+                continue
+            idx = model.joints[model.getJointId(d.name)].idx_q
+            valid = pelvis_ok & (seg_known if seg_known is not None else np.zeros(len(frames), bool))
+            parts.append(pd.DataFrame({"capture_id": capture_id, "frame": frames.astype(np.int32), "time_s": t,
+                                       "joint": j.name, "dof": d.dof, "angle_rad": Q[:, idx], "valid": valid}))
+    pel, _ = pelvis_angles(Q)
+    for k, dof in enumerate(("tilt", "obliquity", "rotation")):
+        parts.append(pd.DataFrame({"capture_id": capture_id, "frame": frames.astype(np.int32), "time_s": t,
+                                   "joint": "pelvis", "dof": dof, "angle_rad": pel[:, k], "valid": pelvis_ok}))
+    return pd.concat(parts, ignore_index=True)
+
+
+def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame | None) -> pd.DataFrame:
+    """Ours against Vicon Plug-in Gait's angles stored in the same file (degrees; Plug-in Gait
+    signs: flexion, adduction, internal rotation, dorsiflexion, inversion positive, as ours;
+    both are Cardan flexion-adduction-rotation sequences, so no re-ordering is needed)."""
+    rows = []
+    if outputs is None or outputs.empty:
+        return pd.DataFrame(rows)
+    for joint, maps in PIG_REFERENCE.items():
+        for side, S in (("l", "L"), ("r", "R")):
+            for dof, label, comp, plane in maps:
+                ref = outputs[outputs["output"] == S + label]
+                ours = angles[(angles["joint"] == f"{joint}_{side}") & (angles["dof"] == dof) & angles["valid"]]
+                if ref.empty or ours.empty:
+                    continue
+                unit = str(ref["unit"].iloc[0]).lower()
+                scale = 1.0 if unit.startswith("deg") or unit == "" else np.degrees(1.0)
+                r = ref.set_index("frame")["xyz"[comp]] * scale
+                o = np.degrees(ours.set_index("frame")["angle_rad"])
+                both = pd.concat([o, r], axis=1, keys=["ours", "ref"]).dropna()
+                both = both[(both["ref"] != 0)]
+                if len(both) < 3:
+                    continue
+                diff = both["ours"] - both["ref"]
+                rows.append({"capture_id": capture_id, "quantity": "angle", "joint": f"{joint}_{side}", "dof": dof,
+                             "plane": plane, "reference": "vicon_pig", "reference_output": S + label,
+                             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
+                             "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
+                             "n_frames": int(len(both)), "units": "deg"})
+    return pd.DataFrame(rows)
+
+
+def _tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | None, opts: KinematicsOptions):
+    frames, Q, res = sol["frames"], sol["Q"], sol["residuals"]
+    t = (frames - 1) / rate
+    angles = angle_rows(model, cid, frames, rate, Q, sol["known"], sol["markered"])
+    pose = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t,
+                         "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2],
+                         "qx": Q[:, 3], "qy": Q[:, 4], "qz": Q[:, 5], "qw": Q[:, 6]})
+    M = len(sol["labels"])
+    resid = pd.DataFrame({"capture_id": cid, "frame": np.repeat(frames, M).astype(np.int32),
+                          "marker": np.tile(sol["labels"], len(frames)), "residual_m": res.ravel()})
+    resid = resid.dropna(subset=["residual_m"])
+    all_segments = set(human.load_definition().segments)
+    neutral = ", ".join(sorted(all_segments - sol["markered"])) or None
+    dropped = int((~sol["known"].get("pelvis", np.zeros(len(frames), bool))).sum())
+    q_rows = []
+    for k, lab in enumerate(sol["labels"] + ["all"]):
+        r = res[:, k] if lab != "all" else res.ravel()
+        r = r[np.isfinite(r)]
+        q_rows.append({"capture_id": cid, "marker": lab, "rms_m": float(np.sqrt(np.mean(r ** 2))) if len(r) else None,
+                       "max_m": float(r.max()) if len(r) else None, "frames_seen": int(len(r)) if lab != "all"
+                       else int(sol["seen"].any(axis=1).sum()),
+                       "frames_total": len(frames), "frames_dropped": dropped,
+                       "neutral_segments": neutral, "cutoff_hz": opts.cutoff_hz,
+                       "mean_iterations": float(sol["iterations"].mean())})
+    return {"joint_angles": angles, "pelvis_pose": pose, "marker_residuals": resid,
+            "kinematics_quality": pd.DataFrame(q_rows), "validation": validation_rows(cid, angles, outputs)}
+
+
+def _read(derived, table, dataset, cid):
+    p = store.table_path(derived, table, dataset, cid)
+    return pd.read_parquet(p) if p.exists() else None
+
+
+TABLES = ("joint_angles", "pelvis_pose", "marker_residuals", "kinematics_quality", "validation")
+
+
+def kinematics_one(derived: Path, row: dict, subject: dict, opts: KinematicsOptions, force: bool = False):
+    """One capture: (status row for the state file, written?)."""
+    cid, dataset = row["capture_id"], row["dataset"]
+    state_path = derived / "state" / "kinematics" / f"{cid}.json"
+    model_path = derived / subject["model_path"]
+    key = {"sha256": row["sha256"], "model": store.sha256_file(model_path), "version": KINEMATICS_VERSION,
+           "options": asdict(opts)}
+    old = store.read_json(state_path)
+    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
+        return old["row"], False
+    out = {"capture_id": cid, "status": "ok", "error": None}
+    outputs = []
+    try:
+        model = human.load_urdf(model_path)
+        markers = _read(derived, "markers", dataset, cid)
+        if markers is None:
+            raise KinematicsError("no marker data")
+        sol = solve_capture(model, markers, row["point_rate_hz"], opts)
+        tables = _tables(model, cid, row["point_rate_hz"], sol, _read(derived, "model_outputs", dataset, cid), opts)
+        for name in TABLES:
+            if len(tables[name]):
+                outputs.append(store.write_table(derived, name, dataset, cid, tables[name]).relative_to(derived).as_posix())
+    except KinematicsError as exc:
+        out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})
+    if old:
+        store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+    store.write_json(state_path, {"key": key, "row": out, "outputs": outputs})
+    return out, True
+
+
+def run(derived: Path, opts: KinematicsOptions = KinematicsOptions(), force: bool = False) -> dict:
+    derived = Path(derived).resolve()
+    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
+    subj_files = list((derived / "tables" / "subjects").rglob("*.parquet"))
+    subjects = pd.concat([pd.read_parquet(p) for p in subj_files]) if subj_files else pd.DataFrame()
+    ok_subjects = {r["subject_id"]: r for r in subjects.to_dict("records") if r["status"] == "ok"}
+    todo = [r for r in caps.to_dict("records") if r["status"] == "ok" and r["kind"] == "dynamic"
+            and f"{r['dataset']}.{r['subject']}" in ok_subjects]
+    rows, written, t0 = [], 0, time.monotonic()
+    for i, r in enumerate(todo, start=1):
+        out, wrote = kinematics_one(derived, r, ok_subjects[f"{r['dataset']}.{r['subject']}"], opts, force)
+        rows.append(out)
+        written += wrote
+        print(f"[kinematics] {i}/{len(todo)} captures, {sum(x['status'] != 'ok' for x in rows)} failed, "
+              f"{time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
+    ids = {r["capture_id"] for r in todo}
+    state = derived / "state" / "kinematics"
+    if state.exists():
+        for sp in state.glob("*.json"):
+            if sp.stem not in ids:
+                store.remove_outputs(derived, (store.read_json(sp) or {}).get("outputs", []))
+                sp.unlink()
+                written += 1
+    ok = sum(r["status"] == "ok" for r in rows)
+    return {"captures": len(rows), "ok": ok, "failed": len(rows) - ok, "written": written,
+            "skipped_no_subject": sum(1 for r in caps.to_dict("records") if r["status"] == "ok" and
+                                      r["kind"] == "dynamic" and f"{r['dataset']}.{r['subject']}" not in ok_subjects)}
