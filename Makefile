@@ -25,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_ingest.py
 	$(BIN)/python bench/bench_fit.py
+	$(BIN)/python -m pip install --quiet "opensim>=4.5,<5" && $(BIN)/python bench/bench_kinematics.py
 
 report: $(STAMP)
 	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""

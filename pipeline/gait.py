@@ -127,7 +127,9 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
                      geometry: pd.DataFrame | None = None) -> list:
     """Zeni et al. (2008): heel-minus-pelvis maxima (strike) and toe-minus-pelvis minima (off)
     along the direction of progression; only where that foot is over no force plate (the plates
-    see those steps better)."""
+    see those steps better). Each kind is shifted by the median lag between the plates' events
+    and this detector's on the same steps of the capture, where there are any (Zeni's foot
+    strike runs early of the force onset, here by 2-8 frames at 100 Hz)."""
     from scipy.signal import find_peaks
     d = progression(pelvis[:, :2])
     out = []
@@ -142,8 +144,20 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
             part = "heel" if kind == "foot_strike" else "toe"
             plated = over_plates(feet[s][part][:, :2], geometry)
             on_plate = np.any(list(plated.values()), axis=0) if plated else np.zeros(len(sig), bool)
-            out += [(s, kind, int(frames[p]), "kinematics", None) for p in peaks
-                    if 0 < p < len(sig) - 1 and not on_plate[p]]
+            out += [(s, kind, int(frames[p]), "kinematics", bool(on_plate[p])) for p in peaks
+                    if 0 < p < len(sig) - 1]
+    return out
+
+
+def calibrated(kin: list, plate: list, rate: float) -> list:
+    """Kinematic events shifted by their median lag to the plate events of the same steps;
+    those on a plate are then dropped (the plate saw them)."""
+    out = []
+    for kind in ("foot_strike", "foot_off"):
+        lags = [p[2] - k[2] for k in kin if k[1] == kind for p in plate
+                if p[1] == kind and p[0] == k[0] and abs(p[2] - k[2]) / rate < MERGE_S]
+        shift = int(np.round(np.median(lags))) if lags else 0
+        out += [(k[0], k[1], k[2] + shift, k[3], None) for k in kin if k[1] == kind and not k[4]]
     return out
 
 
@@ -251,9 +265,9 @@ def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: Ga
     frames, Q = configurations(model, angles, pose)
     feet = foot_points(model, Q)
     pelvis = Q[:, :3]
-    ev = merge_events([file_events(events), plate_events(plates, feet, frames, rate, opts, geometry),
-                       kinematic_events(marker_feet(markers, marker_set, frames, rate, feet), pelvis, frames, rate,
-                                        geometry)], rate)
+    on_plates = plate_events(plates, feet, frames, rate, opts, geometry)
+    kin = kinematic_events(marker_feet(markers, marker_set, frames, rate, feet), pelvis, frames, rate, geometry)
+    ev = merge_events([file_events(events), on_plates, calibrated(kin, on_plates, rate)], rate)
     ev.insert(0, "capture_id", cid)
     ev["time_s"] = (ev["frame"] - 1) / rate
     cyc = cycles(ev, feet, frames, rate, pelvis)

@@ -128,7 +128,7 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
 
 
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
-                max_iter: int = 10, tol: float = 1e-6, damping: float = 1e-6, at_q=None):
+                max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3):
     """One frame: (q, residual per marker (M,) m, iterations, (p, J) at q). NaN targets are
     dropped. ``at_q``: positions and Jacobian already evaluated at q (the previous frame's)."""
     import pinocchio as pin
@@ -151,8 +151,8 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         pn, Jn = positions_and_jacobian(model, data, mm, qn)
         cn = float(np.sum(w * (y - pn).ravel() ** 2))
         if cn <= cost:
-            # converged: the step is tiny, or it bought less than a millionth of the cost
-            done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + 1e-6 * cost
+            # converged: the step is tiny, or it bought less than rel_tol of the cost
+            done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
             q, p, J, cost, lam = qn, pn, Jn, cn, max(lam / 10, 1e-9)
             if done:
                 break

@@ -39,7 +39,7 @@ PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component,
 @dataclass(frozen=True)
 class KinematicsOptions:
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
-    max_iter: int = 10
+    max_iter: int = 5
 
 
 class KinematicsError(ValueError):

@@ -137,3 +137,21 @@ def test_events_from_plates_agree_with_vicon(pig_results):
             if len(o) and (o.frame - frame).abs().min() < 10:     # the same step, seen by both
                 diffs.append(int((o.frame - frame).abs().min()))
     assert len(diffs) >= 8 and max(diffs) <= 3 and np.mean(diffs) <= 1.5, diffs
+
+
+def test_kinematic_events_agree_with_vicon(pig_results):
+    diffs = []
+    for name, (model, ms, g, markers, sol, tabs) in pig_results.items():
+        file_ev = gait.file_events(event_table(g, "c"))
+        if not file_ev:
+            continue
+        geometry, _, plates = plate_tables(g, "c", [])
+        t = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
+                         markers=markers, marker_set=ms, geometry=geometry)["gait_events"]
+        ours = t[t.source == "kinematics"]
+        for side, kind, frame, *_ in file_ev:
+            o = ours[(ours.side == side) & (ours.event == kind)]
+            if len(o) and (o.frame - frame).abs().min() < 15:
+                diffs.append(int((o.frame - frame).abs().min()))
+    assert len(diffs) >= 6, diffs
+    assert np.mean(diffs) <= 2.0 and max(diffs) <= 4, diffs

@@ -1,0 +1,116 @@
+"""IK speed and accuracy: ours against OpenSim's InverseKinematicsTool on OpenSim's own gait2354
+example (the `opensim` package is installed for the benchmark only: `make bench`).
+
+Prints `bench: name = value unit` lines. One core: BLAS threads are pinned to 1.
+"""
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from pipeline import calibration, human, kinematics, markersets, opensim_files  # noqa: E402
+from pipeline.c3dfile import read_c3d  # noqa: E402
+from pipeline.c3dtables import point_tables, subject_parameters  # noqa: E402
+from pipeline import fit  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+G2354 = SHARED / "opensim-gait2354"
+
+
+def trc_long(path):
+    trc = opensim_files.read_trc(path)
+    X = opensim_files.trc_markers_m(trc)
+    frames = np.arange(1, X.shape[0] + 1)
+    rows = [pd.DataFrame({"frame": frames, "marker": lab, "x_m": X[:, i, 0], "y_m": X[:, i, 1], "z_m": X[:, i, 2]})
+            for i, lab in enumerate(trc.labels)]
+    return pd.concat(rows, ignore_index=True), trc
+
+
+def ours_on_gait2354():
+    static, _ = trc_long(G2354 / "subject01_static.trc")
+    arrays, _ = fit.marker_arrays(static)
+    ms = markersets.load("gait2354")["gait2354"]
+    cal = calibration.calibrate(arrays, ms, calibration.SubjectInfo(72.6, "M", 1.80), "subject01")
+    model = human.build_model(cal.body)
+    walk, trc = trc_long(G2354 / "subject01_walk1.trc")
+    rate = trc.rate if hasattr(trc, "rate") else 60.0
+    t = (walk["frame"] - 1) / rate
+    walk = walk[(t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)]          # OpenSim's setup: 0.4-1.6 s
+    best, sol = np.inf, None
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sol = kinematics.solve_capture(model, walk, rate)
+        best = min(best, time.perf_counter() - t0)
+    r = sol["residuals"]
+    return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r))
+
+
+def opensim_on_gait2354():
+    import opensim as osim
+    with tempfile.TemporaryDirectory() as tmp:
+        for p in G2354.iterdir():
+            shutil.copy(p, tmp)
+        cwd = os.getcwd()
+        os.chdir(tmp)
+        try:
+            osim.ScaleTool("subject01_Setup_Scale.xml").run()
+            ik = osim.InverseKinematicsTool("subject01_Setup_IK.xml")
+            ik.setResultsDir(tmp)
+            t0 = time.perf_counter()
+            ik.run()
+            dt = time.perf_counter() - t0
+            mot = opensim_files.read_mot(Path(tmp) / "subject01_walk1_ik.mot")
+            err_files = list(Path(tmp).glob("*marker_errors*.sto"))
+            rms = mx = float("nan")
+            if err_files:
+                e = opensim_files.read_mot(err_files[0])
+                rms = float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2)))
+                mx = float(e["marker_error_max"].max())
+        finally:
+            os.chdir(cwd)
+    return len(mot) / dt, rms, mx
+
+
+def ours_on_plugingait():
+    pg = SHARED / "plugingait"
+    f = read_c3d(pg / "PiG_Calibration-FlatFoot-Full.c3d")
+    mk, _ = point_tables(f, "x", [])
+    row = subject_parameters(f)
+    cal, *_ = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0))
+    model = human.build_model(cal.body)
+    g = read_c3d(pg / "PiG_Motion-FlatFoot-Full.c3d")
+    markers, _ = point_tables(g, "x", [])
+    t0 = time.perf_counter()
+    sol = kinematics.solve_capture(model, markers, g.point_rate)
+    dt = time.perf_counter() - t0
+    return len(sol["frames"]) / dt, len(sol["labels"])
+
+
+def main():
+    fps_pig, n_markers = ours_on_plugingait()
+    print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} markers, "
+          f"35-DOF model, one core)")
+    fps, rms, mx = ours_on_gait2354()
+    print(f"bench: ik_gait2354_frames_per_s = {fps:.0f} frames/s")
+    print(f"bench: ik_gait2354_marker_rms_mm = {rms * 1000:.1f} mm (max {mx * 1000:.0f} mm)")
+    try:
+        ofps, orms, omx = opensim_on_gait2354()
+    except ImportError:
+        print("bench: opensim not installed (pip install opensim); the comparison is skipped")
+        return
+    print(f"bench: opensim_ik_frames_per_s = {ofps:.0f} frames/s")
+    print(f"bench: opensim_ik_marker_rms_mm = {orms * 1000:.1f} mm (max {omx * 1000:.0f} mm)")
+    print(f"bench: ik_vs_opensim_x = {fps / ofps:.1f} x")
+
+
+if __name__ == "__main__":
+    main()
