@@ -46,7 +46,7 @@ def ours_on_gait2354():
     t = (walk["frame"] - 1) / rate
     walk = walk[(t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)]          # OpenSim's setup: 0.4-1.6 s
     best, sol = np.inf, None
-    for _ in range(3):
+    for _ in range(20):       # a 73-frame run takes ~40 ms: the best of many is the stable figure
         t0 = time.perf_counter()
         sol = kinematics.solve_capture(model, walk, rate)
         best = min(best, time.perf_counter() - t0)
@@ -65,9 +65,11 @@ def opensim_on_gait2354():
             osim.ScaleTool("subject01_Setup_Scale.xml").run()
             ik = osim.InverseKinematicsTool("subject01_Setup_IK.xml")
             ik.setResultsDir(tmp)
-            t0 = time.perf_counter()
-            ik.run()
-            dt = time.perf_counter() - t0
+            dt = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                ik.run()
+                dt = min(dt, time.perf_counter() - t0)
             mot = opensim_files.read_mot(Path(tmp) / "subject01_walk1_ik.mot")
             err_files = list(Path(tmp).glob("*marker_errors*.sto"))
             rms = mx = float("nan")
@@ -89,16 +91,20 @@ def ours_on_plugingait():
     model = human.build_model(cal.body)
     g = read_c3d(pg / "PiG_Motion-FlatFoot-Full.c3d")
     markers, _ = point_tables(g, "x", [])
-    t0 = time.perf_counter()
-    sol = kinematics.solve_capture(model, markers, g.point_rate)
-    dt = time.perf_counter() - t0
-    return len(sol["frames"]) / dt, len(sol["labels"])
+    dt = np.inf
+    for _ in range(10):
+        t0 = time.perf_counter()
+        sol = kinematics.solve_capture(model, markers, g.point_rate)
+        dt = min(dt, time.perf_counter() - t0)
+    r = sol["residuals"]
+    return len(sol["frames"]) / dt, len(sol["labels"]), float(np.sqrt(np.nanmean(r ** 2)))
 
 
 def main():
-    fps_pig, n_markers = ours_on_plugingait()
+    fps_pig, n_markers, rms_pig = ours_on_plugingait()
     print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} markers, "
-          f"35-DOF model, one core)")
+          f"35-DOF model, filter included, one core)")
+    print(f"bench: ik_plugingait_marker_rms_mm = {rms_pig * 1000:.1f} mm")
     fps, rms, mx = ours_on_gait2354()
     print(f"bench: ik_gait2354_frames_per_s = {fps:.0f} frames/s")
     print(f"bench: ik_gait2354_marker_rms_mm = {rms * 1000:.1f} mm (max {mx * 1000:.0f} mm)")

@@ -22,11 +22,11 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     flat = x.reshape(len(x), -1)
     out = flat.copy()
     ok = np.isfinite(flat)
-    for col in range(flat.shape[1]):
+    whole = ok.all(axis=0)
+    if len(flat) > pad and whole.any():       # the gap-free columns in one call
+        out[:, whole] = sosfiltfilt(sos, flat[:, whole], axis=0)
+    for col in np.flatnonzero(~whole):
         f = ok[:, col]
-        if f.all() and len(f) > pad:
-            out[:, col] = sosfiltfilt(sos, flat[:, col])
-            continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(np.int8), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):
             if b - a > pad:

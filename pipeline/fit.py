@@ -109,13 +109,10 @@ def standing_mass_kg(plates: pd.DataFrame | None, max_cv: float = 0.05) -> float
 def marker_arrays(markers: pd.DataFrame) -> tuple[dict, np.ndarray]:
     """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers."""
     frames = np.sort(markers["frame"].unique())
-    out = {}
-    for label, g in markers.groupby("marker", sort=False):
-        a = np.full((len(frames), 3), np.nan)
-        a[np.searchsorted(frames, g["frame"].to_numpy())] = g[["x_m", "y_m", "z_m"]].to_numpy()
-        if np.isfinite(a).any():
-            out[str(label)] = a
-    return out, frames
+    code, labels = pd.factorize(markers["marker"])
+    X = np.full((len(labels), len(frames), 3), np.nan)
+    X[code, np.searchsorted(frames, markers["frame"].to_numpy())] = markers[["x_m", "y_m", "z_m"]].to_numpy()
+    return {str(lab): X[k] for k, lab in enumerate(labels) if np.isfinite(X[k]).any()}, frames
 
 
 def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_S) -> slice:

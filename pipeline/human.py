@@ -9,6 +9,7 @@ A multi-DOF joint is a chain of revolute joints at one point (``hip_r_flexion``,
 """
 from __future__ import annotations
 
+import functools
 import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -47,6 +48,7 @@ class Definition:
     locked_in_paper: tuple
 
 
+@functools.lru_cache(maxsize=4)
 def load_definition(path: Path = DEFINITION) -> Definition:
     d = tomllib.loads(path.read_text())
     segs, joints = {}, {}

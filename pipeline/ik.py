@@ -54,28 +54,30 @@ def marker_model(model, labels: list[str]) -> MarkerModel:
     return MarkerModel(keep, np.array(joints, dtype=int), np.array(offsets).reshape(-1, 3), support, segs, uj, slot)
 
 
-def _skew_cross(w: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(M, 3, nv): w (3, nv) x p (M, 3) column by column."""
-    return np.stack([w[1][None] * p[:, 2, None] - w[2][None] * p[:, 1, None],
-                     w[2][None] * p[:, 0, None] - w[0][None] * p[:, 2, None],
-                     w[0][None] * p[:, 1, None] - w[1][None] * p[:, 0, None]], axis=1)
-
-
-def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: bool = True):
-    """World marker positions (M, 3) and their Jacobians (M, 3, nv) at q."""
+def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: bool = True,
+                           p: np.ndarray | None = None):
+    """World marker positions (M, 3) and their Jacobians (M, 3, nv) at q (``p``: the positions
+    at q, already known)."""
     import pinocchio as pin
     if jac:
         pin.computeJointJacobians(model, data, q)      # also places every joint
     else:
         pin.forwardKinematics(model, data, q)
-    T = np.array([data.oMi[j].homogeneous for j in mm.joints])     # the markers' joints only
-    p = np.einsum("mij,mj->mi", T[mm.slot, :3, :3], mm.offset) + T[mm.slot, :3, 3]
+    if p is None:
+        oMi = data.oMi
+        T = np.array([oMi[j].homogeneous for j in mm.joints])     # the markers' joints only
+        p = np.einsum("mij,mj->mi", T[mm.slot, :3, :3], mm.offset) + T[mm.slot, :3, 3]
     if not jac:
         return p, None
-    J6 = data.J
+    v, w = data.J[:3], data.J[3:]
     # velocity of a point p fixed to the body: v0 + w x p (world-frame spatial Jacobian)
-    J = J6[None, :3, :] + _skew_cross(J6[3:], p)
-    return p, J * mm.support[:, None, :]
+    px, py, pz = p[:, 0, None], p[:, 1, None], p[:, 2, None]
+    J = np.empty((len(p), 3, model.nv))
+    J[:, 0] = v[0] + w[1] * pz - w[2] * py
+    J[:, 1] = v[1] + w[2] * px - w[0] * pz
+    J[:, 2] = v[2] + w[0] * py - w[1] * px
+    J *= mm.support[:, None, :]
+    return p, J
 
 
 def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,13 +90,23 @@ def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return R, cw - R @ cl
 
 
+def euler_intrinsic(R: np.ndarray, seq: str) -> np.ndarray:
+    """Angles (a, b, c) with R = R_i(a) R_j(b) R_k(c) for a sequence of three distinct axes
+    (Tait-Bryan, intrinsic), e.g. "ZXY"."""
+    i, j, k = ("XYZ".index(c) for c in seq)
+    e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    b = np.arcsin(np.clip(e * R[i, k], -1.0, 1.0))
+    a = np.arctan2(-e * R[j, k], R[k, k])
+    c = np.arctan2(-e * R[i, j], R[i, i])
+    return np.array([a, b, c])
+
+
 def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     """A starting configuration for a frame with no warm start, segment by segment from the
     pelvis down: the pelvis placed on its markers (Kabsch), then each joint turned so its child's
     markers line up (orthogonal Procrustes about the joint centre, Euler angles in the joint's
     DOF order, clipped to its limits). Segments with fewer than two seen markers stay neutral."""
     import pinocchio as pin
-    from scipy.spatial.transform import Rotation
     from .human import load_definition
     q = pin.neutral(model)
     seen = np.isfinite(targets).all(axis=1)
@@ -104,62 +116,89 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     R, t = kabsch(mm.offset[on_pelvis], targets[on_pelvis])
     q[:3], q[3:7] = t, pin.Quaternion(R).coeffs()
     data = model.createData()
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
     for j in load_definition().joints.values():
         names = [d.name for d in j.dofs]
         if not all(model.existJointName(n) for n in names):
             continue
-        first, last = model.getJointId(names[0]), model.getJointId(names[-1])
-        ks = np.flatnonzero((mm.joint == last) & seen)
+        ids = [model.getJointId(n) for n in names]
+        ks = np.flatnonzero((mm.joint == ids[-1]) & seen)
         if len(ks) < 2:
             continue
         pin.forwardKinematics(model, data, q)
-        oMj = data.oMi[model.parents[first]] * model.jointPlacements[first]
+        oMj = data.oMi[model.parents[ids[0]]] * model.jointPlacements[ids[0]]
         Rc, _ = kabsch(np.vstack([mm.offset[ks], np.zeros(3)]),
                        np.vstack([targets[ks], oMj.translation]))
         rel = oMj.rotation.T @ Rc
         axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
         seq = "".join(axes + [a for a in "YXZ" if a not in axes])
-        angles = Rotation.from_matrix(rel).as_euler(seq)[:len(axes)]
-        for d, a in zip(j.dofs, angles):
-            jm = model.joints[model.getJointId(d.name)]
-            lo, hi = model.lowerPositionLimit[jm.idx_q], model.upperPositionLimit[jm.idx_q]
-            q[jm.idx_q] = np.clip(a * np.sign(d.axis[int(np.argmax(np.abs(d.axis)))]), lo, hi)
+        angles = euler_intrinsic(rel, seq)[:len(axes)]
+        for d, jid, a in zip(j.dofs, ids, angles):
+            iq = model.idx_qs[jid]
+            q[iq] = np.clip(a * np.sign(d.axis[int(np.argmax(np.abs(d.axis)))]), lo[iq], hi[iq])
     return q
+
+
+def _damped(A: np.ndarray, lam: float) -> np.ndarray:
+    """A + lam (diag(A) + I): Marquardt's scaling, with an identity floor for unseen DOFs."""
+    D = A.copy()
+    idx = np.diag_indices_from(D)
+    D[idx] += lam * (A[idx] + 1.0)
+    return D
 
 
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
                 max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3):
     """One frame: (q, residual per marker (M,) m, iterations, (p, J) at q). NaN targets are
-    dropped. ``at_q``: positions and Jacobian already evaluated at q (the previous frame's)."""
+    dropped. ``at_q``: positions and Jacobian already evaluated at q (the previous frame's).
+
+    Gauss-Newton steps with the Jacobian held from the start of the frame (the chord method:
+    one factorisation, forward kinematics only per step; a warm start is close enough for it
+    to converge), falling back to Levenberg-Marquardt with fresh Jacobians when a step fails.
+    """
     import pinocchio as pin
     seen = np.isfinite(target).all(axis=1)
     w = np.repeat(weights * seen, 3)
     lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
     y = np.where(seen[:, None], target, 0.0)
-    lam = damping
     p, J = at_q if at_q is not None else positions_and_jacobian(model, data, mm, q)
     cost = float(np.sum(w * (y - p).ravel() ** 2))
-    it = 0
+    Jf = J.reshape(-1, model.nv)
+    A = Jf.T @ (w[:, None] * Jf)
+    lam = damping
+    it, fresh = 0, False
+    # a 35 x 35 inverse once per frame is cheaper than a factorised solve per step
+    inv = np.linalg.inv(_damped(A, lam))
     for it in range(1, max_iter + 1):
-        Jf = J.reshape(-1, model.nv)
-        r = (y - p).ravel()
-        A = Jf.T @ (w[:, None] * Jf)
-        g = Jf.T @ (w * r)
-        dq = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + np.eye(model.nv)), g)
+        dq = inv @ (Jf.T @ (w * (y - p).ravel()))
         qn = pin.integrate(model, q, dq)
         qn[7:] = np.clip(qn[7:], lo, hi)
-        pn, Jn = positions_and_jacobian(model, data, mm, qn)
+        pn, Jn = positions_and_jacobian(model, data, mm, qn, jac=fresh)
         cn = float(np.sum(w * (y - pn).ravel() ** 2))
         if cn <= cost:
-            # converged: the step is tiny, or it bought less than rel_tol of the cost
             done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
-            q, p, J, cost, lam = qn, pn, Jn, cn, max(lam / 10, 1e-9)
+            q, p, cost = qn, pn, cn
+            if fresh:
+                J, lam = Jn, max(lam / 10, 1e-9)
             if done:
                 break
+            if not fresh and it >= 2:
+                # two held-Jacobian steps were not enough: Gauss-Newton proper from here
+                fresh = True
+                p, J = positions_and_jacobian(model, data, mm, q)
         else:
-            lam *= 10
+            if cn - cost <= rel_tol * cost:
+                break        # at the minimum to within rounding: the step neither helps nor hurts
+            lam = lam * 10 if fresh else lam
             if lam > 1e6:
                 break
+            fresh = True     # the held Jacobian is too far off: fresh ones from here on
+            p, J = positions_and_jacobian(model, data, mm, q)
+        if fresh:
+            Jf = J.reshape(-1, model.nv)
+            A = Jf.T @ (w[:, None] * Jf)
+            inv = np.linalg.inv(_damped(A, lam))
+    _, J = positions_and_jacobian(model, data, mm, q, p=p)     # for the next frame to hold
     res = np.where(seen, np.linalg.norm(target - p, axis=1), np.nan)
     return q, res, it, (p, J)
 
@@ -177,16 +216,26 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
     Q = np.zeros((n, model.nq))
     res = np.full((n, M), np.nan)
     iters = np.zeros(n, dtype=int)
+    import pinocchio as pin
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
     q = None if q0 is None else np.asarray(q0, float)
-    at_q = None
+    at_q, q_before = None, None
+    any_seen = np.isfinite(targets).all(axis=2).any(axis=1)
     for i in range(n):
-        if not np.isfinite(targets[i]).all(axis=1).any():
+        if not any_seen[i]:
             Q[i] = q if q is not None else initial_pose(model, mm, targets[i])
+            q_before = None
             continue
         first = q is None
-        if first:
-            q = initial_pose(model, mm, targets[i])
-        q, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=q, weights=weights,
-                                                max_iter=first_iter if first else max_iter, at_q=at_q)
+        start = initial_pose(model, mm, targets[i]) if first else q
+        if not first and q_before is not None and at_q is not None:
+            # constant-velocity prediction; the Jacobian held from q serves it as well
+            start = pin.integrate(model, q, pin.difference(model, q_before, q))
+            start[7:] = np.clip(start[7:], lo, hi)
+            at_q = (positions_and_jacobian(model, data, mm, start, jac=False)[0], at_q[1])
+        q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
+                                                    weights=weights, max_iter=first_iter if first else max_iter,
+                                                    at_q=None if first else at_q)
+        q_before, q = (None if first else q), q_new
         Q[i] = q
     return Q, res, iters
