@@ -45,6 +45,7 @@ class SubjectInfo:
     widths_m: dict = field(default_factory=dict)           # (joint, side) -> m: knee, ankle, elbow
     asis_trochanter_m: dict = field(default_factory=dict)  # side -> m
     inter_asis_m: float | None = None
+    thigh_rotation_rad: dict = field(default_factory=dict)   # side -> Plug-in Gait's KAD thigh offset
     marker_radius_m: float = lm.MARKER_RADIUS_M
 
 
@@ -140,7 +141,15 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
     for side, (s, sign) in SIDE.items():
         hjc, kjc, ajc = c[f"hip_{s}"], c[f"knee_{s}"], c[f"ankle_{s}"]
         klat, alat = r.get("knee_lat", side), r.get("ankle_lat", side)
-        frames[f"thigh_{s}"] = (hjc, lm.frame_from_axes(hjc - kjc, sign * (klat - kjc) if klat is not None else z_pelvis))
+        Rth = lm.frame_from_axes(hjc - kjc, sign * (klat - kjc) if klat is not None else z_pelvis)
+        off = info.thigh_rotation_rad.get(side)
+        if off:
+            # the knee axis as Plug-in Gait's knee alignment device measured it (PROCESSING:
+            # LThighRotation, rad), not the thigh wand's: a turn about the thigh's long axis
+            # (sign checked on the KAD fixtures: marker RMS 11.7 -> 9.2 mm)
+            c_, s_ = np.cos(sign * off), np.sin(sign * off)
+            Rth = Rth @ np.array([[c_, 0, s_], [0, 1, 0], [-s_, 0, c_]])
+        frames[f"thigh_{s}"] = (hjc, Rth)
         Rs = lm.frame_from_axes(kjc - ajc, sign * (alat - ajc) if alat is not None else z_pelvis)
         frames[f"shank_{s}"] = (kjc, Rs)
         fwd = lm.unit(c[f"toe_{s}"] - c[f"heel_{s}"])
@@ -229,6 +238,7 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
         offsets[label] = (name, off)
         residuals.append({"marker": label, "segment": name, "offset": off,
                           "rms_m": float(np.sqrt(np.nanmean(err ** 2))), "max_m": float(np.nanmax(err))})
+    offsets.update(_centroid_markers(ms, offsets))
 
     body = Body(subject_id, info.sex, float(info.body_mass_kg), float(height), segments, placements,
                 markers=offsets, sole=sole, frame_rotations=_frame_rotations(definition, frames))
@@ -240,6 +250,24 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
             mmal = lm.offset_toward(alat, c[f"ankle_{s}"], 2 * float(np.nanmedian(lm.distance(alat, c[f"ankle_{s}"]))) - mm)
         legs[side] = float(np.nanmedian(lm.distance(lasi if s == "l" else rasi, mmal)))
     return Calibration(body, c, residuals, legs, warn)
+
+
+CENTROID_ROLES = ("wrist",)
+
+
+def _centroid_markers(ms: MarkerSet, offsets: dict) -> dict:
+    """Virtual markers at the centroid of a wrist's marker pair (label ``A+B``): the wrist
+    centre, which a forearm turning about its long axis (a pronation the paper's arm cannot
+    make) does not move. Inverse kinematics tracks these in place of the pair."""
+    out = {}
+    for role in CENTROID_ROLES:
+        for _, side in ms.role_keys(role):
+            labs = ms.labels(role, side)
+            if len(labs) >= 2 and all(lab in offsets for lab in labs):
+                segs = {offsets[lab][0] for lab in labs}
+                if len(segs) == 1:
+                    out["+".join(labs)] = (segs.pop(), np.mean([offsets[lab][1] for lab in labs], axis=0))
+    return out
 
 
 def _distal_centre(r: _Roles, joint: str, side: str, proximal, medial_hint, info: SubjectInfo, mm: float,

@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 import duckdb
+import pyarrow.parquet as pq
 
 from . import schema, store
 
@@ -33,7 +34,10 @@ def view_sql(derived: Path, table: str) -> str:
         sel = ", ".join(f"CAST(NULL AS {t}) AS {_quote_ident(c)}" for c, t in cols)
         return f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} WHERE false"
     pattern = (root / "**" / "*.parquet").as_posix()
-    sel = ", ".join(f"CAST({_quote_ident(c)} AS {t}) AS {_quote_ident(c)}" for c, t in cols)
+    # files written before a column was added to the contract still answer, with NULL there
+    present = set().union(*(pq.read_schema(f).names for f in files))
+    sel = ", ".join(f"CAST({_quote_ident(c) if c in present else 'NULL'} AS {t}) AS {_quote_ident(c)}"
+                    for c, t in cols)
     return (f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} FROM read_parquet({_quote_str(pattern)}, "
             f"hive_partitioning = true, union_by_name = true)")
 

@@ -22,7 +22,7 @@ from . import calibration, human, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "1"
+FIT_VERSION = "2"
 G = 9.80665
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -87,7 +87,9 @@ def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None
                        {k: v for k, v in widths.items() if v},
                        {s: mm(f"{s[0].upper()}ASISTROCANTERDISTANCE") for s in ("left", "right")
                         if mm(f"{s[0].upper()}ASISTROCANTERDISTANCE")},
-                       mm("INTERASISDISTANCE"))
+                       mm("INTERASISDISTANCE"),
+                       {s: params[f"{s[0].upper()}THIGHROTATION"] for s in ("left", "right")
+                        if params.get(f"{s[0].upper()}THIGHROTATION")})
     return info, src
 
 

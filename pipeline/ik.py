@@ -148,9 +148,13 @@ def _damped(A: np.ndarray, lam: float) -> np.ndarray:
 
 
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
-                max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3):
+                max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3,
+                prior: np.ndarray | None = None):
     """One frame: (q, residual per marker (M,) m, iterations, (p, J) at q). NaN targets are
     dropped. ``at_q``: positions and Jacobian already evaluated at q (the previous frame's).
+    ``prior`` (nv,), m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF
+    the markers hardly see (a foot's inversion about its heel-toe line) stays put instead of
+    soaking up what the others cannot fit.
 
     Gauss-Newton steps with the Jacobian held from the start of the frame (the chord method:
     one factorisation, forward kinematics only per step; a warm start is close enough for it
@@ -161,20 +165,24 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     w = np.repeat(weights * seen, 3)
     lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
     y = np.where(seen[:, None], target, 0.0)
+    mu = np.zeros(model.nv) if prior is None else np.asarray(prior, float)
+    mu_q = mu[6:]
     p, J = at_q if at_q is not None else positions_and_jacobian(model, data, mm, q)
-    cost = float(np.sum(w * (y - p).ravel() ** 2))
+    cost = float(np.sum(w * (y - p).ravel() ** 2) + np.sum(mu_q * q[7:] ** 2))
     Jf = J.reshape(-1, model.nv)
-    A = Jf.T @ (w[:, None] * Jf)
+    A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
     lam = damping
     it, fresh = 0, False
     # a 35 x 35 inverse once per frame is cheaper than a factorised solve per step
     inv = np.linalg.inv(_damped(A, lam))
     for it in range(1, max_iter + 1):
-        dq = inv @ (Jf.T @ (w * (y - p).ravel()))
+        g = Jf.T @ (w * (y - p).ravel())
+        g[6:] -= mu_q * q[7:]
+        dq = inv @ g
         qn = pin.integrate(model, q, dq)
         qn[7:] = np.clip(qn[7:], lo, hi)
         pn, Jn = positions_and_jacobian(model, data, mm, qn, jac=fresh)
-        cn = float(np.sum(w * (y - pn).ravel() ** 2))
+        cn = float(np.sum(w * (y - pn).ravel() ** 2) + np.sum(mu_q * qn[7:] ** 2))
         if cn <= cost:
             done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
             q, p, cost = qn, pn, cn
@@ -196,7 +204,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             p, J = positions_and_jacobian(model, data, mm, q)
         if fresh:
             Jf = J.reshape(-1, model.nv)
-            A = Jf.T @ (w[:, None] * Jf)
+            A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
             inv = np.linalg.inv(_damped(A, lam))
     _, J = positions_and_jacobian(model, data, mm, q, p=p)     # for the next frame to hold
     res = np.where(seen, np.linalg.norm(target - p, axis=1), np.nan)
@@ -204,7 +212,8 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
 
 
 def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | None = None,
-          q0: np.ndarray | None = None, max_iter: int = 10, first_iter: int = 100):
+          q0: np.ndarray | None = None, max_iter: int = 10, first_iter: int = 100,
+          prior: np.ndarray | None = None):
     """IK over frames. ``targets`` (n, M, 3) lab metres, NaN where unseen.
 
     Returns Q (n, nq), residuals (n, M) m, iterations (n,). A frame with no marker seen
@@ -235,7 +244,7 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
             at_q = (positions_and_jacobian(model, data, mm, start, jac=False)[0], at_q[1])
         q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
                                                     weights=weights, max_iter=first_iter if first else max_iter,
-                                                    at_q=None if first else at_q)
+                                                    at_q=None if first else at_q, prior=prior)
         q_before, q = (None if first else q), q_new
         Q[i] = q
     return Q, res, iters

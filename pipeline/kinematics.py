@@ -20,7 +20,7 @@ import pandas as pd
 
 from . import filters, fit, human, ik, schema, store
 
-KINEMATICS_VERSION = "1"
+KINEMATICS_VERSION = "2"
 # markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
 MIN_MARKERS = {"pelvis": 3}
 DEFAULT_MIN = 2
@@ -40,6 +40,10 @@ PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component,
 class KinematicsOptions:
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     max_iter: int = 5
+    # m^2/rad^2 pull toward zero (ik.solve_frame) by DOF name: a foot carrying only heel and toe
+    # markers hardly sees its inversion, which otherwise swings to its limits absorbing what the
+    # 2-DOF ankle cannot follow (measured on Plug-in Gait: 6-7 deg less sagittal ankle error)
+    prior: tuple = (("inversion", 1e-3),)
 
 
 class KinematicsError(ValueError):
@@ -83,10 +87,19 @@ def segment_of_joint(model) -> dict:
 
 
 def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
-                  weights: dict | None = None):
-    """IK of one capture's ``markers`` rows (``weights``: label -> weight, default 1); returns a
-    dict of arrays and the tables' inputs."""
+                  weights: dict | None = None, untracked: set | frozenset = frozenset()):
+    """IK of one capture's ``markers`` rows (``weights``: label -> weight, default by segment;
+    ``untracked``: labels reported but not fitted, e.g. acromion markers, which ride on a
+    scapula the model does not have); returns a dict of arrays and the tables' inputs."""
     arrays, frames = fit.marker_arrays(markers)
+    # virtual centroid markers (``A+B``, calibration.CENTROID_ROLES) are tracked in place of A, B
+    virtual = [f.name[7:] for f in model.frames if f.name.startswith("marker_") and "+" in f.name]
+    replaced = set()
+    for v in virtual:
+        parts = v.split("+")
+        if all(p in arrays for p in parts):
+            arrays[v] = np.mean([arrays[p] for p in parts], axis=0)
+            replaced.update(parts)
     labels = [lab for lab in sorted(arrays) if model.existFrame(f"marker_{lab}")]
     mm = ik.marker_model(model, labels)
     if len(mm.labels) < 4:
@@ -94,8 +107,15 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     Y = np.stack([arrays[lab] for lab in mm.labels], axis=1)
     Y = filters.lowpass(Y, rate_hz, opts.cutoff_hz)
     base = lambda seg: SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)  # noqa: E731
-    w = np.array([(weights or {}).get(lab, base(seg)) for lab, seg in zip(mm.labels, mm.segment)])
-    Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter)
+    w = np.array([0.0 if lab in replaced or lab in untracked else (weights or {}).get(lab, base(seg))
+                  for lab, seg in zip(mm.labels, mm.segment)])
+    prior = np.zeros(model.nv)
+    by_dof = dict(opts.prior)
+    for j in range(2, model.njoints):
+        for name, mu in by_dof.items():
+            if model.names[j].endswith("_" + name):
+                prior[model.idx_vs[j]] = mu
+    Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter, prior=prior)
     seen = np.isfinite(Y).all(axis=2)
     seg_of = segment_of_joint(model)
     # markers per segment per frame, and which segments have none at all
@@ -103,7 +123,16 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
     known = {s: counts[s] >= MIN_MARKERS.get(s, DEFAULT_MIN) for s in segs}
     return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
-            "seen": seen, "known": known, "segment_of_joint": seg_of, "markered": set(segs)}
+            "seen": seen, "known": known, "segment_of_joint": seg_of, "markered": set(segs),
+            "tracked": w > 0}
+
+
+UNTRACKED_ROLES = ("shoulder",)   # the acromion moves with the scapula, which the model lacks
+
+
+def untracked_labels(ms) -> set:
+    return {lab for role in UNTRACKED_ROLES if role in ms.roles for _, side in ms.role_keys(role)
+            for lab in ms.labels(role, side)}
 
 
 def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np.ndarray, known: dict,
@@ -176,13 +205,15 @@ def _tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | Non
     neutral = ", ".join(sorted(all_segments - sol["markered"])) or None
     dropped = int((~sol["known"].get("pelvis", np.zeros(len(frames), bool))).sum())
     q_rows = []
+    tracked = sol.get("tracked", np.ones(len(sol["labels"]), bool))
     for k, lab in enumerate(sol["labels"] + ["all"]):
-        r = res[:, k] if lab != "all" else res.ravel()
+        r = res[:, k] if lab != "all" else res[:, tracked].ravel()
         r = r[np.isfinite(r)]
         q_rows.append({"capture_id": cid, "marker": lab, "rms_m": float(np.sqrt(np.mean(r ** 2))) if len(r) else None,
                        "max_m": float(r.max()) if len(r) else None, "frames_seen": int(len(r)) if lab != "all"
                        else int(sol["seen"].any(axis=1).sum()),
                        "frames_total": len(frames), "frames_dropped": dropped,
+                       "tracked": bool(tracked[k]) if lab != "all" else True,
                        "neutral_segments": neutral, "cutoff_hz": opts.cutoff_hz,
                        "mean_iterations": float(sol["iterations"].mean())})
     return {"joint_angles": angles, "pelvis_pose": pose, "marker_residuals": resid,
@@ -214,7 +245,9 @@ def kinematics_one(derived: Path, row: dict, subject: dict, opts: KinematicsOpti
         markers = _read(derived, "markers", dataset, cid)
         if markers is None:
             raise KinematicsError("no marker data")
-        sol = solve_capture(model, markers, row["point_rate_hz"], opts)
+        from . import markersets
+        ms = markersets.load(subject["marker_set"])[subject["marker_set"]]
+        sol = solve_capture(model, markers, row["point_rate_hz"], opts, untracked=untracked_labels(ms))
         tables = _tables(model, cid, row["point_rate_hz"], sol, _read(derived, "model_outputs", dataset, cid), opts)
         for name in TABLES:
             if len(tables[name]):

@@ -88,7 +88,7 @@ def _fit_and_solve(cal_name, motion_name):
     model = human.build_model(cal.body)
     g = read_c3d(folder / f"{motion_name}.c3d")
     markers, outputs = point_tables(g, "x", [])
-    sol = kinematics.solve_capture(model, markers, g.point_rate)
+    sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))
     return model, ms, g, markers, outputs, sol
 
 
@@ -104,10 +104,9 @@ def pig_results():
 
 def test_plugingait_marker_residuals(pig_results):
     rms = {k: float(v[5]["kinematics_quality"].set_index("marker").loc["all", "rms_m"]) for k, v in pig_results.items()}
-    # measured: 10.6-17.0 mm; the paper's 1-DOF knee and pronation-less arm cannot follow every
-    # marker (issue 4 asks under 10 mm on average; see its note)
-    assert np.mean(list(rms.values())) < 0.014, rms
-    assert max(rms.values()) < 0.02, rms
+    # measured over the tracked markers: 8.8-12.7 mm, mean 10.2 mm (issue 4 asks under 10 mm)
+    assert np.mean(list(rms.values())) < 0.011, rms
+    assert max(rms.values()) < 0.0135, rms
 
 
 def test_plugingait_sagittal_angles_against_vicon(pig_results):
@@ -115,10 +114,10 @@ def test_plugingait_sagittal_angles_against_vicon(pig_results):
     sag = rows[rows.plane == "sagittal"]
     worst = sag.groupby(sag.joint.str[:-2])["rms"].max()
     mean = sag.groupby(sag.joint.str[:-2])["rms"].mean()
-    # measured means (deg): hip 2.9, knee 3.8, ankle 4.5; worst hip 5.5, knee 7.1, ankle 8.8
-    assert mean["hip"] < 4.0 and mean["knee"] < 5.0 and mean["ankle"] < 6.0, mean
-    assert worst.max() < 10.0, worst
-    assert (sag["corr"] > 0.9).mean() > 0.8
+    # measured means (deg): hip 2.3, knee 3.7, ankle 3.1; worst hip 3.0, knee 6.0, ankle 5.0
+    assert mean["hip"] < 3.0 and mean["knee"] < 4.5 and mean["ankle"] < 4.0, mean
+    assert worst["hip"] < 4.0 and worst.max() < 6.5, worst
+    assert (sag["corr"] > 0.9).mean() > 0.9
 
 
 def test_events_from_plates_agree_with_vicon(pig_results):

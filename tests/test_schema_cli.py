@@ -53,3 +53,17 @@ def test_sql_prints_a_table_and_exports(sample_db, tmp_path):
     assert r.returncode == 2 and "nonsense" in r.stderr and "Traceback" not in r.stderr
     r = run("CREATE TABLE x (a INT)")
     assert r.returncode == 2  # read-only
+
+
+def test_catalog_answers_over_files_older_than_a_column(tmp_path):
+    """A table file written before its contract gained a column still reads, NULL there."""
+    import pandas as pd
+    from pipeline import catalog
+    path = tmp_path / "tables" / "kinematics_quality" / "dataset=x" / "c.parquet"
+    path.parent.mkdir(parents=True)
+    pd.DataFrame({"capture_id": ["c"], "marker": ["all"], "rms_m": [0.01]}).to_parquet(path)
+    catalog.build(tmp_path)
+    con = catalog.connect(tmp_path)
+    row = con.execute("SELECT marker, rms_m, tracked FROM kinematics_quality").fetchone()
+    con.close()
+    assert row == ("all", 0.01, None)
