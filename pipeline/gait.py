@@ -21,7 +21,7 @@ import pandas as pd
 
 from . import human, store
 
-GAIT_VERSION = "1"
+GAIT_VERSION = "2"
 MERGE_S = 0.15
 SIDES = {"left": "l", "right": "r"}
 FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
@@ -84,11 +84,25 @@ def over_plates(xy: np.ndarray, geometry: pd.DataFrame | None, margin_m: float =
     return out
 
 
+def contacts(fz: np.ndarray, t: np.ndarray, threshold_n: float, min_s: float) -> list[tuple[float | None, float | None]]:
+    """(onset time, offset time) of each run above the threshold lasting ``min_s``; None where
+    the run touches the start or the end of the record (no event seen there)."""
+    loaded = (np.nan_to_num(fz) > threshold_n).astype(np.int8)
+    edges = np.diff(np.concatenate([[0], loaded, [0]]))
+    out = []
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        if t[b - 1] - t[a] < min_s:
+            continue
+        out.append((t[a] if a > 0 else None, t[b] if b < len(t) else None))
+    return out
+
+
 def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
-                 geometry: pd.DataFrame | None = None) -> list:
-    """Foot strike / foot off from each plate's vertical force. The foot is the one over the
-    plate during the contact if only one is; else the one whose heel-toe midpoint is nearest
-    the centre of pressure."""
+                 geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
+    """Foot strike / foot off from each plate's vertical force crossing the threshold, timed on
+    the analog samples when given (else the frames), at the nearest frame. The foot is the one
+    over the plate during the contact if only one is; else the one whose heel-toe midpoint is
+    nearest the centre of pressure."""
     out = []
     if plates is None or plates.empty:
         return out
@@ -96,30 +110,32 @@ def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: flo
     index = {f: i for i, f in enumerate(frames)}
     for plate, g in plates.groupby("plate"):
         g = g.sort_values("frame")
-        loaded = (g["fz_n"].to_numpy() > opts.fz_threshold_n).astype(np.int8)
-        edges = np.diff(np.concatenate([[0], loaded, [0]]))
-        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        src = g
+        if analog is not None and not analog.empty and (analog["plate"] == plate).any():
+            src = analog[analog["plate"] == plate].sort_values("sample")
         fr = g["frame"].to_numpy()
         cop = g[["cop_x_m", "cop_y_m"]].to_numpy()
-        for a, b in zip(starts, ends):
-            if (b - a) / rate < opts.min_contact_s:
-                continue
-            rows = [index.get(f) for f in fr[a:b]]
-            ok = [k for k, r in enumerate(rows) if r is not None and np.isfinite(cop[a + k]).all()]
+        for t_on, t_off in contacts(src["fz_n"].to_numpy(), src["time_s"].to_numpy(), opts.fz_threshold_n,
+                                    opts.min_contact_s):
+            f_on = int(np.round(t_on * rate)) + 1 if t_on is not None else int(fr[0])
+            f_off = int(np.round(t_off * rate)) + 1 if t_off is not None else int(fr[-1])
+            k = np.flatnonzero((fr >= f_on) & (fr < f_off))
+            rows = [index.get(f) for f in fr[k]]
+            ok = [i for i, r in enumerate(rows) if r is not None and np.isfinite(cop[k[i]]).all()]
             if not ok:
                 continue
-            at = [rows[k] for k in ok]
+            at = [rows[i] for i in ok]
             on = [s for s in SIDES if int(plate) in over[s] and over[s][int(plate)][at].mean() > 0.8]
             if len(on) == 1:
                 side = on[0]
             else:
                 dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]
-                                                             - cop[a:b][ok], axis=1))) for s in SIDES}
+                                                             - cop[k[ok]], axis=1))) for s in SIDES}
                 side = min(dist, key=dist.get)
-            if a > 0:
-                out.append((side, "foot_strike", int(fr[a]), "force_plate", int(plate)))
-            if b < len(fr):
-                out.append((side, "foot_off", int(fr[b]), "force_plate", int(plate)))
+            if t_on is not None:
+                out.append((side, "foot_strike", f_on, "force_plate", int(plate)))
+            if t_off is not None:
+                out.append((side, "foot_off", f_off, "force_plate", int(plate)))
     return out
 
 
@@ -260,12 +276,14 @@ def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: floa
 
 
 def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: GaitOptions = GaitOptions(),
-            markers: pd.DataFrame | None = None, marker_set=None, geometry: pd.DataFrame | None = None):
-    """All three tables for one capture (``geometry``: its ``plates`` rows)."""
+            markers: pd.DataFrame | None = None, marker_set=None, geometry: pd.DataFrame | None = None,
+            analog: pd.DataFrame | None = None):
+    """All three tables for one capture (``plates``: its ``force_plates_point`` rows,
+    ``geometry``: its ``plates`` rows, ``analog``: its ``force_plates`` rows)."""
     frames, Q = configurations(model, angles, pose)
     feet = foot_points(model, Q)
     pelvis = Q[:, :3]
-    on_plates = plate_events(plates, feet, frames, rate, opts, geometry)
+    on_plates = plate_events(plates, feet, frames, rate, opts, geometry, analog)
     kin = kinematic_events(marker_feet(markers, marker_set, frames, rate, feet), pelvis, frames, rate, geometry)
     ev = merge_events([file_events(events), on_plates, calibrated(kin, on_plates, rate)], rate)
     ev.insert(0, "capture_id", cid)
@@ -298,7 +316,8 @@ def run(derived: Path, opts: GaitOptions = GaitOptions(), force: bool = False) -
         cid, ds = r["capture_id"], r["dataset"]
         sub = subjects[f"{ds}.{r['subject']}"]
         inputs = [store.table_path(derived, t, ds, cid) for t in ("joint_angles", "pelvis_pose", "force_plates_point",
-                                                                  "events", "markers", "plates")]
+                                                                  "events", "markers", "plates",
+                                                                  "force_plates")]
         key = {"inputs": [store.sha256_file(p) for p in inputs if p.exists()], "version": GAIT_VERSION,
                "options": asdict(opts), "model": store.sha256_file(derived / sub["model_path"])}
         state = derived / "state" / "gait" / f"{cid}.json"
@@ -312,7 +331,7 @@ def run(derived: Path, opts: GaitOptions = GaitOptions(), force: bool = False) -
         tables = analyse(model, cid, r["point_rate_hz"], _read(derived, "joint_angles", ds, cid),
                          _read(derived, "pelvis_pose", ds, cid), _read(derived, "force_plates_point", ds, cid),
                          _read(derived, "events", ds, cid), opts, _read(derived, "markers", ds, cid), ms,
-                         _read(derived, "plates", ds, cid))
+                         _read(derived, "plates", ds, cid), _read(derived, "force_plates", ds, cid))
         outputs = [store.write_table(derived, t, ds, cid, df).relative_to(derived).as_posix()
                    for t, df in tables.items() if len(df)]
         if old:

@@ -126,16 +126,17 @@ def test_events_from_plates_agree_with_vicon(pig_results):
         file_ev = gait.file_events(event_table(g, "c"))
         if not file_ev:
             continue
-        geometry, _, plates = plate_tables(g, "c", [])
+        geometry, analog, plates = plate_tables(g, "c", [])
         pose = tabs["pelvis_pose"]
         t = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], pose, plates, None, markers=markers,
-                         marker_set=ms, geometry=geometry)["gait_events"]
+                         marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
         ours = t[t.source == "force_plate"]
         for side, kind, frame, *_ in file_ev:
             o = ours[(ours.side == side) & (ours.event == kind)]
             if len(o) and (o.frame - frame).abs().min() < 10:     # the same step, seen by both
                 diffs.append(int((o.frame - frame).abs().min()))
-    assert len(diffs) >= 8 and max(diffs) <= 3 and np.mean(diffs) <= 1.5, diffs
+    # measured: 0-1 frames but one foot off 3 frames early (the foot rolls off onto the next plate)
+    assert len(diffs) >= 12 and np.mean(diffs) <= 0.8 and sum(d <= 2 for d in diffs) >= len(diffs) - 1, diffs
 
 
 def test_kinematic_events_agree_with_vicon(pig_results):
@@ -144,9 +145,9 @@ def test_kinematic_events_agree_with_vicon(pig_results):
         file_ev = gait.file_events(event_table(g, "c"))
         if not file_ev:
             continue
-        geometry, _, plates = plate_tables(g, "c", [])
+        geometry, analog, plates = plate_tables(g, "c", [])
         t = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
-                         markers=markers, marker_set=ms, geometry=geometry)["gait_events"]
+                         markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
         ours = t[t.source == "kinematics"]
         for side, kind, frame, *_ in file_ev:
             o = ours[(ours.side == side) & (ours.event == kind)]
