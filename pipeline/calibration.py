@@ -4,7 +4,8 @@ offsets from a standing trial. Pure: arrays and a marker set in, a :class:`human
 Joint centres (each function in :mod:`pipeline.landmarks` cites its source):
 - hip: Davis et al. (1991) as in Plug-in Gait (needs a leg length), or Harrington et al. (2007);
 - knee, ankle: midpoint of the epicondyle / malleolus markers when both sides are marked, else
-  Plug-in Gait's chord function from the lateral marker, its wand and the measured width
+  Plug-in Gait's chord function from the lateral marker, its wand (a knee alignment device's
+  KAX where the static has one, for the knee and the ankle) and the measured width
   (the elbow: along the flexion axis, the normal of the arm's plane); wrist: midpoint of the
   styloid (wrist bar) markers, moved toward the palm by half the wrist thickness when measured;
 - shoulder: a glenohumeral marker, else 17 % of the bi-acromial width below the acromion
@@ -46,6 +47,7 @@ class SubjectInfo:
     asis_trochanter_m: dict = field(default_factory=dict)  # side -> m
     inter_asis_m: float | None = None
     thigh_rotation_rad: dict = field(default_factory=dict)   # side -> Plug-in Gait's KAD thigh offset
+    flat_foot: bool = False   # the foot's long axis is level in the static (Plug-in Gait's option)
     marker_radius_m: float = lm.MARKER_RADIUS_M
 
 
@@ -152,7 +154,10 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
         frames[f"thigh_{s}"] = (hjc, Rth)
         Rs = lm.frame_from_axes(kjc - ajc, sign * (alat - ajc) if alat is not None else z_pelvis)
         frames[f"shank_{s}"] = (kjc, Rs)
-        fwd = lm.unit(c[f"toe_{s}"] - c[f"heel_{s}"])
+        fwd = c[f"toe_{s}"] - c[f"heel_{s}"]
+        if info.flat_foot:   # Plug-in Gait's "foot flat" option: the sole level in the static
+            fwd = fwd * np.array([1.0, 1.0, 0.0])
+        fwd = lm.unit(fwd)
         y = lm.unit(np.cross(Rs[:, :, 2], fwd))
         frames[f"foot_{s}"] = (ajc, np.stack([fwd, y, np.cross(fwd, y)], axis=-1))
 
@@ -286,7 +291,10 @@ def _distal_centre(r: _Roles, joint: str, side: str, proximal, medial_hint, info
         if warn is not None:
             warn.append(f"{side} {joint} width assumed {w} m (not measured)")
     if wand is None and wand_role:
-        wand = r.get(wand_role, side)
+        # a knee alignment device, where the static has one, sets the plane of both chords (Plug-in
+        # Gait's KAD: the knee axis, and the ankle's with no tibial torsion)
+        wand = r.get("knee_wand", side) if joint in ("knee", "ankle") else None
+        wand = wand if wand is not None else r.get(wand_role, side)
     if not w or (wand is None and joint != "elbow"):
         raise CalibrationError(f"the {side} {joint} centre needs a medial marker, or a {joint} width "
                                f"(PROCESSING:{side[0].upper()}{joint.capitalize()}Width) and a wand marker")

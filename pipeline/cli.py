@@ -49,7 +49,8 @@ def cmd_fit(args) -> int:
 
 def _fit_options(args):
     from .fit import FitOptions
-    return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set)
+    return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
+                      flat_foot=args.flat_foot)
 
 
 def cmd_kinematics(args) -> int:
@@ -138,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit_opts.add_argument("--sex", choices=["F", "M"], help="de Leva table to use (default: the file's, else M)")
     fit_opts.add_argument("--height", type=float, help="stature, m (default: the file's, else from the markers)")
     fit_opts.add_argument("--marker-set", help="force one of schema/markersets/ (default: the one that fits)")
+    fit_opts.add_argument("--flat-foot", action="store_true", default=None,
+                          help="the feet were flat in the static trial (Plug-in Gait's option): level foot axes")
 
     ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
                         "(subjects, segments, fit_residuals, models/<subject>.urdf)")

@@ -22,7 +22,7 @@ from . import calibration, human, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "2"
+FIT_VERSION = "3"
 G = 9.80665
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -34,6 +34,7 @@ class FitOptions:
     sex: str | None = None
     height_m: float | None = None
     marker_set: str | None = None
+    flat_foot: bool | None = None     # Plug-in Gait's "foot flat" static option
 
 
 def subject_config(raw: Path | None, dataset: str, subject: str) -> str | None:
@@ -43,7 +44,7 @@ def subject_config(raw: Path | None, dataset: str, subject: str) -> str | None:
 
 
 def parse_config(text: str | None, where: str) -> FitOptions:
-    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set."""
+    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set, flat_foot (true | false)."""
     import tomllib
     if not text:
         return FitOptions()
@@ -52,7 +53,7 @@ def parse_config(text: str | None, where: str) -> FitOptions:
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{where}: not valid TOML ({exc})") from None
     return FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
-                      marker_set=d.get("marker_set"))
+                      marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"))
 
 
 def merged(opts: FitOptions, config: FitOptions) -> FitOptions:
@@ -89,7 +90,7 @@ def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None
                         if mm(f"{s[0].upper()}ASISTROCANTERDISTANCE")},
                        mm("INTERASISDISTANCE"),
                        {s: params[f"{s[0].upper()}THIGHROTATION"] for s in ("left", "right")
-                        if params.get(f"{s[0].upper()}THIGHROTATION")})
+                        if params.get(f"{s[0].upper()}THIGHROTATION")}, bool(opts.flat_foot))
     return info, src
 
 

@@ -84,7 +84,10 @@ def _fit_and_solve(cal_name, motion_name):
     f = read_c3d(folder / f"{cal_name}.c3d")
     mk, _ = point_tables(f, "x", [])
     row = subject_parameters(f)
-    cal, _src, _fr, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0))
+    # the fixtures name the calibrations made with Plug-in Gait's foot-flat option
+    flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
+    cal, _src, _fr, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
+                                                                            flat_foot=flat))
     model = human.build_model(cal.body)
     g = read_c3d(folder / f"{motion_name}.c3d")
     markers, outputs = point_tables(g, "x", [])
@@ -104,7 +107,7 @@ def pig_results():
 
 def test_plugingait_marker_residuals(pig_results):
     rms = {k: float(v[5]["kinematics_quality"].set_index("marker").loc["all", "rms_m"]) for k, v in pig_results.items()}
-    # measured over the tracked markers: 8.8-12.7 mm, mean 10.2 mm (issue 4 asks under 10 mm)
+    # measured over the tracked markers: 8.9-12.7 mm, mean 10.3 mm (issue 4 asks under 10 mm)
     assert np.mean(list(rms.values())) < 0.011, rms
     assert max(rms.values()) < 0.0135, rms
 
@@ -114,9 +117,9 @@ def test_plugingait_sagittal_angles_against_vicon(pig_results):
     sag = rows[rows.plane == "sagittal"]
     worst = sag.groupby(sag.joint.str[:-2])["rms"].max()
     mean = sag.groupby(sag.joint.str[:-2])["rms"].mean()
-    # measured means (deg): hip 2.3, knee 3.7, ankle 3.1; worst hip 3.0, knee 6.0, ankle 5.0
-    assert mean["hip"] < 3.0 and mean["knee"] < 4.5 and mean["ankle"] < 4.0, mean
-    assert worst["hip"] < 4.0 and worst.max() < 6.5, worst
+    # issue 4: under 5 deg. Measured means (deg): hip 2.0, knee 3.0, ankle 2.1; worst 4.5 (knee)
+    assert mean["hip"] < 3.0 and mean["knee"] < 4.0 and mean["ankle"] < 3.0, mean
+    assert worst.max() < 5.0, worst
     assert (sag["corr"] > 0.9).mean() > 0.9
 
 
