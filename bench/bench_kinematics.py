@@ -46,11 +46,11 @@ def ours_on_gait2354():
     t = (walk["frame"] - 1) / rate
     walk = walk[(t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)]          # OpenSim's setup: 0.4-1.6 s
     best, sol = np.inf, None
-    for _ in range(20):       # a 73-frame run takes ~40 ms: the best of many is the stable figure
+    for _ in range(40):       # a 73-frame run takes ~30 ms: the best of many is the stable figure
         t0 = time.perf_counter()
         sol = kinematics.solve_capture(model, walk, rate)
         best = min(best, time.perf_counter() - t0)
-    r = sol["residuals"]
+    r = sol["residuals"][:, sol["tracked"]]
     return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r))
 
 
@@ -66,7 +66,7 @@ def opensim_on_gait2354():
             ik = osim.InverseKinematicsTool("subject01_Setup_IK.xml")
             ik.setResultsDir(tmp)
             dt = np.inf
-            for _ in range(3):
+            for _ in range(5):
                 t0 = time.perf_counter()
                 ik.run()
                 dt = min(dt, time.perf_counter() - t0)
@@ -87,22 +87,24 @@ def ours_on_plugingait():
     f = read_c3d(pg / "PiG_Calibration-FlatFoot-Full.c3d")
     mk, _ = point_tables(f, "x", [])
     row = subject_parameters(f)
-    cal, *_ = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0))
+    cal, _s, _f, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
+                                                                          flat_foot=True))
     model = human.build_model(cal.body)
     g = read_c3d(pg / "PiG_Motion-FlatFoot-Full.c3d")
     markers, _ = point_tables(g, "x", [])
+    untracked = kinematics.untracked_labels(ms)
     dt = np.inf
     for _ in range(10):
         t0 = time.perf_counter()
-        sol = kinematics.solve_capture(model, markers, g.point_rate)
+        sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked)
         dt = min(dt, time.perf_counter() - t0)
-    r = sol["residuals"]
-    return len(sol["frames"]) / dt, len(sol["labels"]), float(np.sqrt(np.nanmean(r ** 2)))
+    r = sol["residuals"][:, sol["tracked"]]
+    return len(sol["frames"]) / dt, int(sol["tracked"].sum()), float(np.sqrt(np.nanmean(r ** 2)))
 
 
 def main():
     fps_pig, n_markers, rms_pig = ours_on_plugingait()
-    print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} markers, "
+    print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} tracked markers, "
           f"35-DOF model, filter included, one core)")
     print(f"bench: ik_plugingait_marker_rms_mm = {rms_pig * 1000:.1f} mm")
     fps, rms, mx = ours_on_gait2354()

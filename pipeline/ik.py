@@ -23,6 +23,7 @@ class MarkerModel:
     segment: list            # segment (body frame) each marker rides on
     joints: tuple = ()       # the distinct joints markers ride on
     slot: np.ndarray = None  # (M,) index of each marker's joint in ``joints``
+    plan: tuple = ()         # per anatomical joint, what initial_pose needs (see _plan)
 
 
 def marker_model(model, labels: list[str]) -> MarkerModel:
@@ -51,7 +52,27 @@ def marker_model(model, labels: list[str]) -> MarkerModel:
                 support[k, jm.idx_v:jm.idx_v + jm.nv] = True
     uj = tuple(sorted(set(joints)))
     slot = np.array([uj.index(j) for j in joints], dtype=int)
-    return MarkerModel(keep, np.array(joints, dtype=int), np.array(offsets).reshape(-1, 3), support, segs, uj, slot)
+    return MarkerModel(keep, np.array(joints, dtype=int), np.array(offsets).reshape(-1, 3), support, segs, uj, slot,
+                       _plan(model))
+
+
+def _plan(model) -> tuple:
+    """(first joint id, last joint id, parent id, placement, Euler sequence, [(idx_q, sign, lo, hi)])
+    for each joint of the definition present in the model, parents first."""
+    from .human import load_definition
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    out = []
+    for j in load_definition().joints.values():
+        names = [d.name for d in j.dofs]
+        if not all(model.existJointName(n) for n in names):
+            continue
+        ids = [model.getJointId(n) for n in names]
+        axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
+        seq = "".join(axes + [a for a in "YXZ" if a not in axes])
+        dofs = [(model.idx_qs[i], float(np.sign(d.axis[int(np.argmax(np.abs(d.axis)))])), lo[model.idx_qs[i]],
+                 hi[model.idx_qs[i]]) for d, i in zip(j.dofs, ids)]
+        out.append((ids[0], ids[-1], model.parents[ids[0]], model.jointPlacements[ids[0]], seq, dofs))
+    return tuple(out)
 
 
 def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: bool = True,
@@ -107,7 +128,6 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     markers line up (orthogonal Procrustes about the joint centre, Euler angles in the joint's
     DOF order, clipped to its limits). Segments with fewer than two seen markers stay neutral."""
     import pinocchio as pin
-    from .human import load_definition
     q = pin.neutral(model)
     seen = np.isfinite(targets).all(axis=1)
     on_pelvis = np.array([s == "pelvis" for s in mm.segment]) & seen
@@ -116,26 +136,16 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     R, t = kabsch(mm.offset[on_pelvis], targets[on_pelvis])
     q[:3], q[3:7] = t, pin.Quaternion(R).coeffs()
     data = model.createData()
-    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
-    for j in load_definition().joints.values():
-        names = [d.name for d in j.dofs]
-        if not all(model.existJointName(n) for n in names):
-            continue
-        ids = [model.getJointId(n) for n in names]
-        ks = np.flatnonzero((mm.joint == ids[-1]) & seen)
+    for first, last, parent, placement, seq, dofs in mm.plan:
+        ks = np.flatnonzero((mm.joint == last) & seen)
         if len(ks) < 2:
             continue
         pin.forwardKinematics(model, data, q)
-        oMj = data.oMi[model.parents[ids[0]]] * model.jointPlacements[ids[0]]
-        Rc, _ = kabsch(np.vstack([mm.offset[ks], np.zeros(3)]),
-                       np.vstack([targets[ks], oMj.translation]))
-        rel = oMj.rotation.T @ Rc
-        axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
-        seq = "".join(axes + [a for a in "YXZ" if a not in axes])
-        angles = euler_intrinsic(rel, seq)[:len(axes)]
-        for d, jid, a in zip(j.dofs, ids, angles):
-            iq = model.idx_qs[jid]
-            q[iq] = np.clip(a * np.sign(d.axis[int(np.argmax(np.abs(d.axis)))]), lo[iq], hi[iq])
+        oMj = data.oMi[parent] * placement
+        Rc, _ = kabsch(np.vstack([mm.offset[ks], np.zeros(3)]), np.vstack([targets[ks], oMj.translation]))
+        angles = euler_intrinsic(oMj.rotation.T @ Rc, seq)
+        for (iq, sign, lo, hi), a in zip(dofs, angles):
+            q[iq] = min(max(a * sign, lo), hi)
     return q
 
 
