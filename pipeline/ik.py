@@ -149,12 +149,22 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     return q
 
 
-def _damped(A: np.ndarray, lam: float) -> np.ndarray:
-    """A + lam (diag(A) + I): Marquardt's scaling, with an identity floor for unseen DOFs."""
+def _factor(A: np.ndarray, lam: float) -> np.ndarray:
+    """Cholesky factor of A + lam (diag(A) + I): Marquardt's scaling, with an identity floor
+    for DOFs no marker moves (LAPACK directly: these 35 x 35 solves run per frame)."""
+    from scipy.linalg.lapack import dpotrf
     D = A.copy()
-    idx = np.diag_indices_from(D)
-    D[idx] += lam * (A[idx] + 1.0)
-    return D
+    d = np.einsum("ii->i", D)
+    d += lam * (d + 1.0)
+    c, info = dpotrf(D, lower=1, clean=0, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("IK normal equations are not positive definite")
+    return c
+
+
+def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
+    from scipy.linalg.lapack import dpotrs
+    return dpotrs(c, g, lower=1)[0]
 
 
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
@@ -183,12 +193,11 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
     lam = damping
     it, fresh = 0, False
-    # a 35 x 35 inverse once per frame is cheaper than a factorised solve per step
-    inv = np.linalg.inv(_damped(A, lam))
+    factor = _factor(A, lam)
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * (y - p).ravel())
         g[6:] -= mu_q * q[7:]
-        dq = inv @ g
+        dq = _solve(factor, g)
         qn = pin.integrate(model, q, dq)
         qn[7:] = np.clip(qn[7:], lo, hi)
         pn, Jn = positions_and_jacobian(model, data, mm, qn, jac=fresh)
@@ -215,7 +224,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         if fresh:
             Jf = J.reshape(-1, model.nv)
             A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
-            inv = np.linalg.inv(_damped(A, lam))
+            factor = _factor(A, lam)
     _, J = positions_and_jacobian(model, data, mm, q, p=p)     # for the next frame to hold
     res = np.where(seen, np.linalg.norm(target - p, axis=1), np.nan)
     return q, res, it, (p, J)
