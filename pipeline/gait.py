@@ -21,7 +21,7 @@ import pandas as pd
 
 from . import human, store
 
-GAIT_VERSION = "2"
+GAIT_VERSION = "3"
 MERGE_S = 0.15
 SIDES = {"left": "l", "right": "r"}
 FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
@@ -166,14 +166,18 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
 
 
 def calibrated(kin: list, plate: list, rate: float) -> list:
-    """Kinematic events shifted by their median lag to the plate events of the same steps;
-    those on a plate are then dropped (the plate saw them)."""
+    """Kinematic events shifted by their median lag to the plate events of the same steps (per
+    side and kind where that side has any, else per kind); those on a plate are then dropped
+    (the plate saw them)."""
+    def lags(kind, side=None):
+        return [p[2] - k[2] for k in kin if k[1] == kind and (side is None or k[0] == side) for p in plate
+                if p[1] == kind and p[0] == k[0] and abs(p[2] - k[2]) / rate < MERGE_S]
     out = []
     for kind in ("foot_strike", "foot_off"):
-        lags = [p[2] - k[2] for k in kin if k[1] == kind for p in plate
-                if p[1] == kind and p[0] == k[0] and abs(p[2] - k[2]) / rate < MERGE_S]
-        shift = int(np.round(np.median(lags))) if lags else 0
-        out += [(k[0], k[1], k[2] + shift, k[3], None) for k in kin if k[1] == kind and not k[4]]
+        for side in SIDES:
+            lag = lags(kind, side) or lags(kind)
+            shift = int(np.round(np.median(lag))) if lag else 0
+            out += [(k[0], k[1], k[2] + shift, k[3], None) for k in kin if k[1] == kind and k[0] == side and not k[4]]
     return out
 
 

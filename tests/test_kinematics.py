@@ -157,4 +157,5 @@ def test_kinematic_events_agree_with_vicon(pig_results):
             if len(o) and (o.frame - frame).abs().min() < 15:
                 diffs.append(int((o.frame - frame).abs().min()))
     assert len(diffs) >= 6, diffs
-    assert np.mean(diffs) <= 2.0 and max(diffs) <= 4, diffs
+    # measured: mean 1.2 frames, 12 of 13 within 2, one 3
+    assert np.mean(diffs) <= 1.5 and max(diffs) <= 3 and sum(d <= 2 for d in diffs) >= len(diffs) - 1, diffs
