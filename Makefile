@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_ingest.py
 	$(BIN)/python bench/bench_fit.py
 	$(BIN)/python -m pip install --quiet "opensim>=4.5,<5" && $(BIN)/python bench/bench_kinematics.py
+	$(BIN)/python bench/bench_dynamics.py
 
 report: $(STAMP)
 	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""

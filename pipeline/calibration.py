@@ -321,8 +321,9 @@ def _mean_rotation(R: np.ndarray) -> np.ndarray:
 def _frame_rotations(definition: Definition, frames: dict) -> dict:
     """For each child of a joint with fewer than 3 DOF, E = the part of the static anatomical
     child-in-parent rotation its DOFs cannot make, taken after them: R_rel = R_dof E (an
-    intrinsic Euler decomposition, the joint's axes first, then the missing ones), averaged
-    over the static. The joint then turns about the parent's anatomical axes and the child's
+    intrinsic Euler decomposition, the joint's axes first, then the missing ones, ab/adduction
+    (x) before axial rotation (y) so that a large static pronation sits in the last angle, away
+    from the sequence's singularity), averaged over the static. The joint then turns about the parent's anatomical axes and the child's
     anatomical frame rides on it, rotated by E (tibial torsion, forearm pronation, toe-out)."""
     from scipy.spatial.transform import Rotation
     out = {}
@@ -334,7 +335,7 @@ def _frame_rotations(definition: Definition, frames: dict) -> dict:
         if not ok.any():
             continue
         axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
-        seq = "".join(axes + [a for a in "YXZ" if a not in axes])
+        seq = "".join(axes + [a for a in "XYZ" if a not in axes])
         ang = Rotation.from_matrix(rel[ok]).as_euler(seq)
         E = Rotation.from_euler(seq[len(axes):], ang[:, len(axes):]).as_matrix()
         out[j.child] = _mean_rotation(E)

@@ -76,8 +76,20 @@ def cmd_gait(args) -> int:
     return 0
 
 
+def cmd_dynamics(args) -> int:
+    from . import catalog, dynamics, store
+    _, derived = _paths(args)
+    with store.run_lock(derived):
+        s = dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events),
+                         force=args.force)
+        catalog.build(derived)
+    print(f"dynamics: {s['captures']} captures with plates, {s['written']} (re)written; "
+          f"gaitware sql \"SELECT * FROM residual_summary\"")
+    return 0
+
+
 def cmd_all(args) -> int:
-    return cmd_ingest(args) or cmd_fit(args) or cmd_kinematics(args) or cmd_gait(args)
+    return cmd_ingest(args) or cmd_fit(args) or cmd_kinematics(args) or cmd_gait(args) or cmd_dynamics(args)
 
 
 def cmd_sql(args) -> int:
@@ -161,6 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "time-normalised curves (gait_events, gait_cycles, cycle_curves)")
     gt.add_argument("--force", action="store_true")
     gt.set_defaults(func=cmd_gait)
+
+    dy = sub.add_parser("dynamics", parents=[common, kin_opts, gait_opts], help="stage 5: ZMP, joint loads, "
+                        "residuals, stability (zmp, zmp_agreement, joint_loads, residuals, residual_summary, stability)")
+    dy.add_argument("--force", action="store_true")
+    dy.set_defaults(func=cmd_dynamics)
 
     al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts], help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)

@@ -22,7 +22,7 @@ from . import calibration, human, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "3"
+FIT_VERSION = "4"
 G = 9.80665
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -172,6 +172,17 @@ def _tables(subject_id: str, cal, definition) -> tuple[pd.DataFrame, pd.DataFram
     return pd.DataFrame(seg_rows), pd.DataFrame(res_rows)
 
 
+def schema_digest() -> str:
+    """What the body is built from besides the capture: the definition, marker sets, de Leva."""
+    import hashlib
+    root = Path(__file__).resolve().parents[1] / "schema"
+    h = hashlib.sha256()
+    for p in [root / "digital_human.toml", root / "anthropometry" / "de_leva_1996.tsv",
+              *sorted((root / "markersets").glob("*.toml"))]:
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
 def choose_static(caps: pd.DataFrame) -> tuple[dict, str]:
     """The subject's static trial (most frames among those named or measured static), else
     its first dynamic trial to be searched for a quiet second."""
@@ -194,7 +205,7 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     config = subject_config(raw, dataset, row["subject"])
     state_path = derived / "state" / "fit" / f"{store.safe_name(subject_id)}.json"
     key = {"capture": cid, "sha256": row["sha256"], "version": FIT_VERSION, "options": asdict(opts),
-           "config": config}
+           "config": config, "schema": schema_digest()}
     old = store.read_json(state_path)
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False

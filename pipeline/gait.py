@@ -97,12 +97,12 @@ def contacts(fz: np.ndarray, t: np.ndarray, threshold_n: float, min_s: float) ->
     return out
 
 
-def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
-                 geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
-    """Foot strike / foot off from each plate's vertical force crossing the threshold, timed on
-    the analog samples when given (else the frames), at the nearest frame. The foot is the one
-    over the plate during the contact if only one is; else the one whose heel-toe midpoint is
-    nearest the centre of pressure."""
+def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
+                   geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
+    """Each plate contact: (plate, side, first frame, end frame (exclusive), onset seen, offset
+    seen). Timed on the analog samples when given (else the frames), at the nearest frame. The
+    foot is the one over the plate during the contact if only one is; else the one whose
+    heel-toe midpoint is nearest the centre of pressure."""
     out = []
     if plates is None or plates.empty:
         return out
@@ -118,7 +118,7 @@ def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: flo
         for t_on, t_off in contacts(src["fz_n"].to_numpy(), src["time_s"].to_numpy(), opts.fz_threshold_n,
                                     opts.min_contact_s):
             f_on = int(np.round(t_on * rate)) + 1 if t_on is not None else int(fr[0])
-            f_off = int(np.round(t_off * rate)) + 1 if t_off is not None else int(fr[-1])
+            f_off = int(np.round(t_off * rate)) + 1 if t_off is not None else int(fr[-1]) + 1
             k = np.flatnonzero((fr >= f_on) & (fr < f_off))
             rows = [index.get(f) for f in fr[k]]
             ok = [i for i, r in enumerate(rows) if r is not None and np.isfinite(cop[k[i]]).all()]
@@ -132,10 +132,20 @@ def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: flo
                 dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]
                                                              - cop[k[ok]], axis=1))) for s in SIDES}
                 side = min(dist, key=dist.get)
-            if t_on is not None:
-                out.append((side, "foot_strike", f_on, "force_plate", int(plate)))
-            if t_off is not None:
-                out.append((side, "foot_off", f_off, "force_plate", int(plate)))
+            out.append((int(plate), side, f_on, f_off, t_on is not None, t_off is not None))
+    return out
+
+
+def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
+                 geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
+    """Foot strike at each plate contact's onset, foot off at its end (where seen)."""
+    out = []
+    for plate, side, f_on, f_off, seen_on, seen_off in plate_contacts(plates, feet, frames, rate, opts, geometry,
+                                                                      analog):
+        if seen_on:
+            out.append((side, "foot_strike", f_on, "force_plate", plate))
+        if seen_off:
+            out.append((side, "foot_off", f_off, "force_plate", plate))
     return out
 
 

@@ -68,7 +68,7 @@ def _plan(model) -> tuple:
             continue
         ids = [model.getJointId(n) for n in names]
         axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
-        seq = "".join(axes + [a for a in "YXZ" if a not in axes])
+        seq = "".join(axes + [a for a in "XYZ" if a not in axes])
         dofs = [(model.idx_qs[i], float(np.sign(d.axis[int(np.argmax(np.abs(d.axis)))])), lo[model.idx_qs[i]],
                  hi[model.idx_qs[i]]) for d, i in zip(j.dofs, ids)]
         out.append((ids[0], ids[-1], model.parents[ids[0]], model.jointPlacements[ids[0]], seq, dofs))
@@ -232,11 +232,14 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
 
 def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | None = None,
           q0: np.ndarray | None = None, max_iter: int = 10, first_iter: int = 100,
-          prior: np.ndarray | None = None):
+          prior: np.ndarray | None = None, recover_m: float = 0.05):
     """IK over frames. ``targets`` (n, M, 3) lab metres, NaN where unseen.
 
     Returns Q (n, nq), residuals (n, M) m, iterations (n,). A frame with no marker seen
-    keeps the previous frame's q (its residuals are NaN; the caller marks it).
+    keeps the previous frame's q (its residuals are NaN; the caller marks it). A frame whose
+    worst fitted marker stays over ``recover_m`` from the model (a limb tracked into the wrong
+    basin: an arm turned round at its limits) is solved again from a fresh segment-by-segment
+    start, and the better of the two kept.
     """
     data = model.createData()
     n, M = targets.shape[:2]
@@ -264,6 +267,14 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
         q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
                                                     weights=weights, max_iter=first_iter if first else max_iter,
                                                     at_q=None if first else at_q, prior=prior)
-        q_before, q = (None if first else q), q_new
+        fitted = weights > 0
+        if not first and np.nanmax(res[i][fitted], initial=0.0) > recover_m:
+            alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=initial_pose(model, mm, targets[i]),
+                              weights=weights, max_iter=first_iter, prior=prior)
+            if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
+                q_new, res[i], it_alt, at_q = alt
+                iters[i] += it_alt
+                q = None          # no velocity across a restart
+        q_before, q = (None if first or q is None else q), q_new
         Q[i] = q
     return Q, res, iters

@@ -26,7 +26,6 @@ from . import anthropometry, human, markersets
 from .calibration import LUMBAR_FRACTION
 from .landmarks import MARKER_RADIUS_M
 
-G = np.array([0.0, 0.0, -9.80665])
 # a standing subject faces lab +x: pelvis x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
 R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 WIDTH_M = {"knee": 0.10, "ankle": 0.07, "elbow": 0.07, "wrist": 0.05}
@@ -198,23 +197,13 @@ def walking(model, body: human.Body, n_frames: int, rate_hz: float, speed_m_s: f
 
 
 def required_wrench(model, Q: np.ndarray, rate_hz: float) -> dict:
-    """The ground wrench the motion needs: force (n, 3) N, CoP on z = 0 (n, 3) m, free moment
-    (n,) N m, and each foot's sole height (m) for the split."""
-    import pinocchio as pin
-    data = model.createData()
-    n = len(Q)
-    dt = 1.0 / rate_hz
-    V = np.array([pin.difference(model, Q[max(i - 1, 0)], Q[min(i + 1, n - 1)]) /
-                  (dt * (min(i + 1, n - 1) - max(i - 1, 0))) for i in range(n)])
-    com, ang = np.zeros((n, 3)), np.zeros((n, 3))
-    for i in range(n):
-        h = pin.computeCentroidalMomentum(model, data, Q[i], V[i])
-        com[i], ang[i] = data.com[0], h.angular
-    mass = human.total_mass(model)
-    acc = np.gradient(np.gradient(com, dt, axis=0), dt, axis=0)
-    force = mass * (acc - G)
-    torque = np.gradient(ang, dt, axis=0) + np.cross(com, force)     # about the lab origin
-    cop = np.column_stack([-torque[:, 1] / force[:, 2], torque[:, 0] / force[:, 2], np.zeros(n)])
+    """The ground wrench the motion needs (:func:`pipeline.zmp.required_wrench` on central
+    differences): force (n, 3) N, CoP on z = 0 (n, 3) m, free moment (n,) N m."""
+    from . import zmp
+    V, A = zmp.velocities(model, Q, 1.0 / rate_hz)
+    force, torque, _ = zmp.required_wrench(model, Q, V, A)
+    xy = zmp.zmp_of_wrench(force, torque, 0.0)
+    cop = np.column_stack([xy, np.zeros(len(Q))])
     free = torque[:, 2] - (cop[:, 0] * force[:, 1] - cop[:, 1] * force[:, 0])
     return {"force": force, "cop": cop, "free_moment": free}
 
@@ -279,9 +268,10 @@ def write_c3d(path: str | Path, body: human.Body, Q: np.ndarray, rate_hz: float 
         channels.append(np.column_stack([f_p, m_p * 1000.0]))     # N and N mm
         truth_plates.append({"force": F, "cop": cop, "free_moment": tz, "moment_centre": M})
     analog = np.concatenate(channels, axis=1)       # (n, 12)
-    t = np.arange(n)
-    ta = np.arange(n * analog_per_frame) / analog_per_frame
-    analog_up = np.column_stack([np.interp(ta, t, analog[:, j]) for j in range(analog.shape[1])])
+    # each frame's value held over the samples centred on it: the analog signal a plate with
+    # one frame's bandwidth would give, and what a centred one-frame average reads back exactly
+    k = np.minimum(np.floor(np.arange(n * analog_per_frame) / analog_per_frame + 0.5).astype(int), n - 1)
+    analog_up = analog[k]
 
     w = c3d.Writer(point_rate=float(rate_hz), analog_rate=float(rate_hz * analog_per_frame), point_scale=-1.0)
     frames = np.empty((n, 2), dtype=object)   # built by hand: add_frames mis-shapes equal counts

@@ -27,11 +27,12 @@ def read_sto(path: Path):
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
-    from pipeline import catalog, fit, gait, ingest, kinematics
+    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
     fit.run(derived, raw=ROOT / "raw")
     kinematics.run(derived)
     gait.run(derived)
+    dynamics.run(derived)
     catalog.build(derived)
     return derived, summary

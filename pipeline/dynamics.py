@@ -1,0 +1,371 @@
+"""Stage ``dynamics``: ZMP, joint loads by inverse dynamics, residuals and the stability margin.
+
+Reads ``joint_angles``, ``pelvis_pose``, ``force_plates_point``, ``force_plates``, ``plates``,
+``model_outputs`` and the subject's URDF; writes ``zmp``, ``zmp_agreement``, ``joint_loads``,
+``residuals``, ``residual_summary``, ``stability`` and extends ``validation`` with moments.
+
+Inverse dynamics is Pinocchio's RNEA along the measured kinematics (generalised velocities
+and accelerations by central differences on the configuration manifold) with each plate's
+wrench applied to the foot on it (the foot over the plate, as the gait stage assigns it). The
+plates are low-pass filtered with the markers' cutoff so kinetics and kinematics stay
+consistent. Where a foot is down (its sole within ``CONTACT_HEIGHT_M`` of the floor and
+nearly still) but on no loaded plate, its ground reaction is unknown: that leg's loads and the
+frame's residuals are NaN with ``known = false``, never silently wrong.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import filters, gait, human, store, zmp
+
+DYNAMICS_VERSION = "2"
+CONTACT_HEIGHT_M = 0.03
+CONTACT_SPEED_M_S = 0.3
+FOOT_HALF_WIDTH_M = 0.045
+RESIDUAL_FORCE_N, RESIDUAL_MOMENT_NM = 25.0, 75.0     # OpenSim's guideline peaks (Hicks et al. 2015)
+LEG = ("hip", "knee", "ankle")
+
+
+@dataclass(frozen=True)
+class DynamicsOptions:
+    cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
+    fz_threshold_n: float = 20.0
+
+
+def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_hz: float):
+    """Per plate (sorted): force (n, P, 3), CoP (n, P, 3), free moment (n, P) at the given frames,
+    force and moment low-pass filtered at ``cutoff_hz`` and the CoP recomputed from them."""
+    ids = sorted(plates["plate"].unique()) if plates is not None and len(plates) else []
+    n, P = len(frames), len(ids)
+    F, C, T = np.full((n, P, 3), np.nan), np.full((n, P, 3), np.nan), np.full((n, P), np.nan)
+    for k, pid in enumerate(ids):
+        g = plates[plates["plate"] == pid].set_index("frame").reindex(frames)
+        f = filters.lowpass(g[["fx_n", "fy_n", "fz_n"]].to_numpy(), rate, cutoff_hz)
+        cop = g[["cop_x_m", "cop_y_m", "cop_z_m"]].to_numpy()
+        tz = g["free_moment_nm"].to_numpy()
+        # filter the moment about the lab origin, then place the force back where it acts
+        m = np.cross(np.nan_to_num(cop), np.nan_to_num(g[["fx_n", "fy_n", "fz_n"]].to_numpy()))
+        m[:, 2] += np.nan_to_num(tz)
+        m = filters.lowpass(m, rate, cutoff_hz)
+        z = np.nanmedian(cop[:, 2]) if np.isfinite(cop[:, 2]).any() else 0.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cx = (z * f[:, 0] - m[:, 1]) / f[:, 2]
+            cy = (m[:, 0] + z * f[:, 1]) / f[:, 2]
+        loaded = np.isfinite(cop[:, 0]) & np.isfinite(f[:, 2])
+        F[loaded, k] = f[loaded]
+        C[loaded, k] = np.column_stack([cx, cy, np.full(n, z)])[loaded]
+        T[loaded, k] = (m[:, 2] - (cx * f[:, 1] - cy * f[:, 0]))[loaded]
+    return ids, F, C, T
+
+
+def foot_frames(model) -> dict:
+    return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in gait.SIDES}
+
+
+def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list | None = None):
+    """RNEA per frame with plate k's wrench on the foot ``carrier[i, k]`` ('' for none).
+
+    Returns tau (n, nv) (tau[:, :6] is the base residual in the pelvis frame), the spatial
+    forces (n, len(joints), 6) transmitted by ``joints`` (default all) in their frames, and the
+    base placement (n, 4, 4)."""
+    import pinocchio as pin
+    data = model.createData()
+    feet = foot_frames(model)
+    joints = list(range(model.njoints)) if joints is None else list(joints)
+    n, P = len(Q), F.shape[1]
+    tau = np.zeros((n, model.nv))
+    fj = np.zeros((n, len(joints), 6))
+    base = np.zeros((n, 4, 4))
+    fext = pin.StdVec_Force()
+    for _ in range(model.njoints):
+        fext.append(pin.Force.Zero())
+    applied = np.isfinite(F).all(axis=2) & (carrier != "")
+    for i in range(n):
+        used = []
+        if applied[i].any():
+            pin.forwardKinematics(model, data, Q[i])
+            for k in np.flatnonzero(applied[i]):
+                j = feet[carrier[i, k]]
+                m = np.cross(C[i, k], F[i, k])
+                m[2] += T[i, k]
+                fext[j] = fext[j] + data.oMi[j].actInv(pin.Force(F[i, k], m))
+                used.append(j)
+        tau[i] = pin.rnea(model, data, Q[i], V[i], A[i], fext)
+        for c, j in enumerate(joints):
+            fj[i, c] = data.f[j].vector
+        base[i] = data.oMi[1].homogeneous
+        for j in used:
+            fext[j] = pin.Force.Zero()
+    return tau, fj, base
+
+
+def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.ndarray,
+                           plate_moment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ground reaction the motion needs (lab force, moment about the origin): what the plates
+    gave plus what the base still lacked (RNEA's base rows, a spatial force in the pelvis frame)."""
+    R, p = base[:, :3, :3], base[:, :3, 3]
+    f = np.einsum("nij,nj->ni", R, tau[:, :3])
+    m = np.einsum("nij,nj->ni", R, tau[:, 3:6]) + np.cross(p, f)
+    return plate_force + f, plate_moment + m
+
+
+def contact_state(feet: dict, rate: float, floor_z: float) -> dict:
+    """side -> (n,) bool: the foot is down (sole low and nearly still)."""
+    out = {}
+    for s, pts in feet.items():
+        low = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2]) - floor_z < CONTACT_HEIGHT_M
+        mid = 0.5 * (pts["heel"] + pts["toe"])
+        speed = np.linalg.norm(np.gradient(mid[:, :2], 1.0 / rate, axis=0), axis=1)
+        out[s] = low & (speed < CONTACT_SPEED_M_S)
+    return out
+
+
+def support_polygon(feet: dict, model, Q, down: dict, i: int):
+    """Corners (k, 2) of the support polygon at frame i: each down foot's sole rectangle (heel
+    to toe, +-FOOT_HALF_WIDTH_M across), convex hull."""
+    pts = []
+    for s, d in down.items():
+        if not d[i]:
+            continue
+        h, t = feet[s]["heel"][i, :2], feet[s]["toe"][i, :2]
+        ax = t - h
+        n = np.array([-ax[1], ax[0]]) / (np.linalg.norm(ax) or 1.0) * FOOT_HALF_WIDTH_M
+        pts += [h + n, h - n, t + n, t - n]
+    if len(pts) < 3:
+        return None
+    from scipy.spatial import ConvexHull
+    P = np.array(pts)
+    try:
+        return P[ConvexHull(P).vertices]
+    except Exception:   # noqa: BLE001 - a degenerate (collinear) set has no area
+        return None
+
+
+def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
+    """Signed distance (m) from p to the polygon's boundary: positive inside."""
+    if poly is None or not np.isfinite(p).all():
+        return float("nan")
+    d = np.inf
+    inside = True
+    k = len(poly)
+    for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+        e = b - a
+        t = np.clip(np.dot(p - a, e) / np.dot(e, e), 0.0, 1.0)
+        d = min(d, float(np.linalg.norm(p - (a + t * e))))
+        inside &= (e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])) >= 0     # hull vertices run counter-clockwise
+    del k
+    return d if inside else -d
+
+
+def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, geometry,
+            opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None) -> dict:
+    """Every dynamics table for one capture."""
+    frames, Q = gait.configurations(model, angles, pose)
+    dt = 1.0 / rate
+    V, A = zmp.velocities(model, Q, dt)
+    if opts.cutoff_hz > 0:
+        # velocities low-passed at the markers' cutoff, accelerations from them: the IK's frame-to-
+        # frame jitter would otherwise be amplified twice
+        V = filters.lowpass(V, rate, opts.cutoff_hz)
+        A = np.gradient(V, dt, axis=0)
+    feet = gait.foot_points(model, Q)
+    ids, F, C, T = plate_arrays(plates_point, frames, rate, opts.cutoff_hz)
+    floor_z = float(np.nanmedian(C[:, :, 2])) if np.isfinite(C[:, :, 2]).any() else 0.0
+    # which foot each loaded plate carries, frame by frame
+    carrier = np.full((len(frames), len(ids)), "", dtype=object)
+    contacts = gait.plate_contacts(plates_point, feet, frames, rate, gait.GaitOptions(opts.fz_threshold_n),
+                                   geometry, analog)
+    col = {pid: k for k, pid in enumerate(ids)}
+    for plate, side, f_on, f_off, *_ in contacts:
+        m = (frames >= f_on) & (frames < f_off)
+        carrier[m, col[plate]] = side
+    loaded = np.isfinite(F[:, :, 2]) & (F[:, :, 2] > opts.fz_threshold_n)
+    down = contact_state(feet, rate, floor_z)
+    on_plate = {s: (carrier == s).any(axis=1) for s in gait.SIDES}
+    orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
+    unknown = {s: (down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
+    firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
+    tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts)
+    slot = {j: c for c, j in enumerate(firsts)}
+    t = (frames - 1) / rate
+    mass = subject_mass_kg or human.total_mass(model)
+    # joint loads
+    defs = human.load_definition()
+    rows = []
+    for j in defs.joints.values():
+        side = {"_l": "left", "_r": "right"}.get(j.name[-2:])
+        bad = unknown[side] if (side and j.name.split("_")[0] in LEG) else np.zeros(len(frames), bool)
+        first = model.getJointId(j.dofs[0].name)
+        # reaction force transmitted at the joint, in the proximal segment's frame
+        lin = fj[:, slot[first], :3]
+        Rp = np.array(model.jointPlacements[first].rotation)
+        react = lin @ Rp.T
+        for d in j.dofs:
+            jid = model.getJointId(d.name)
+            iv = model.idx_vs[jid]
+            torque = np.where(bad, np.nan, tau[:, iv])
+            rows.append(pd.DataFrame({
+                "capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
+                "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
+                "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
+                "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
+    loads = pd.concat(rows, ignore_index=True)
+    # residuals: the base wrench, in the lab frame at the pelvis origin
+    R = base[:, :3, :3]
+    f_res = np.einsum("nij,nj->ni", R, tau[:, :3])
+    m_res = np.einsum("nij,nj->ni", R, tau[:, 3:6])
+    any_bad = unknown["left"] | unknown["right"]
+    f_res[any_bad], m_res[any_bad] = np.nan, np.nan
+    res = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t,
+                        "fx_n": f_res[:, 0], "fy_n": f_res[:, 1], "fz_n": f_res[:, 2],
+                        "mx_nm": m_res[:, 0], "my_nm": m_res[:, 1], "mz_nm": m_res[:, 2], "known": ~any_bad})
+    fmag, mmag = np.linalg.norm(f_res, axis=1), np.linalg.norm(m_res, axis=1)
+    ok = np.isfinite(fmag)
+    summary = pd.DataFrame([{
+        "capture_id": cid, "frames": int(len(frames)), "frames_known": int(ok.sum()),
+        "peak_force_n": float(np.nanmax(fmag)) if ok.any() else None,
+        "rms_force_n": float(np.sqrt(np.nanmean(fmag ** 2))) if ok.any() else None,
+        "peak_moment_nm": float(np.nanmax(mmag)) if ok.any() else None,
+        "rms_moment_nm": float(np.sqrt(np.nanmean(mmag ** 2))) if ok.any() else None,
+        "force_pass": bool(ok.any() and np.nanmax(fmag) < RESIDUAL_FORCE_N),
+        "moment_pass": bool(ok.any() and np.nanmax(mmag) < RESIDUAL_MOMENT_NM)}])
+    # ZMP: model (the wrench the motion needs, Kagami-Kuffner eq. 1) and plates
+    Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
+    fz, mz = required_from_residual(tau, base, Ft, Mt)
+    z_model = zmp.zmp_of_wrench(fz, mz, floor_z)
+    Ft, Mt = zmp.plates_wrench(F, C, T)
+    z_plates = zmp.zmp_of_wrench(Ft, Mt, floor_z, fz_min=opts.fz_threshold_n)
+    z_plates[~loaded.any(axis=1)] = np.nan
+    z = pd.concat([pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "source": src,
+                                 "x_m": xy[:, 0], "y_m": xy[:, 1]}) for src, xy in (("model", z_model),
+                                                                                    ("plates", z_plates))],
+                  ignore_index=True)
+    n_down = down["left"].astype(int) + down["right"].astype(int)
+    phase = np.where(n_down == 2, "double", np.where(n_down == 1, "single", "flight"))
+    all_on = ~(unknown["left"] | unknown["right"])
+    agree = []
+    for ph in ("single", "double"):
+        m = (phase == ph) & all_on & np.isfinite(z_plates).all(axis=1)
+        d = np.linalg.norm(z_model[m] - z_plates[m], axis=1)
+        agree.append({"capture_id": cid, "phase": ph, "frames": int(m.sum()),
+                      "rms_m": float(np.sqrt(np.mean(d ** 2))) if m.any() else None,
+                      "max_m": float(d.max()) if m.any() else None})
+    # stability margin
+    marg_model, marg_plates = np.full(len(frames), np.nan), np.full(len(frames), np.nan)
+    for i in range(len(frames)):
+        poly = support_polygon(feet, model, Q, down, i)
+        marg_model[i] = margin(poly, z_model[i])
+        marg_plates[i] = margin(poly, z_plates[i])
+    stab = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
+                         "left_down": down["left"], "right_down": down["right"],
+                         "margin_model_m": marg_model, "margin_plates_m": marg_plates})
+    return {"zmp": z, "zmp_agreement": pd.DataFrame(agree), "joint_loads": loads, "residuals": res,
+            "residual_summary": summary, "stability": stab,
+            "_arrays": {"frames": frames, "Q": Q, "V": V, "A": A, "tau": tau, "F": F, "C": C, "T": T,
+                        "carrier": carrier, "z_model": z_model, "z_plates": z_plates}}
+
+
+PIG_MOMENTS = {   # ours (joint, dof) -> Plug-in Gait output, component, plane
+    "hip": [("flexion", "HipMoment", 0, "sagittal"), ("adduction", "HipMoment", 1, "frontal"),
+            ("internal_rotation", "HipMoment", 2, "transverse")],
+    "knee": [("flexion", "KneeMoment", 0, "sagittal")],
+    "ankle": [("dorsiflexion", "AnkleMoment", 0, "sagittal"), ("inversion", "AnkleMoment", 1, "frontal")],
+}
+
+
+def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | None, body_mass_kg: float,
+                      signs: dict | None = None) -> pd.DataFrame:
+    """Our joint torques (N m/kg) against Plug-in Gait's joint moments stored in the file (N mm/kg,
+    converted; the sign per ``MOMENT_SIGNS``), per joint and plane, during frames both know."""
+    rows = []
+    if outputs is None or outputs.empty:
+        return pd.DataFrame(rows)
+    signs = signs or MOMENT_SIGNS
+    for joint, maps in PIG_MOMENTS.items():
+        for side, S in (("l", "L"), ("r", "R")):
+            for dof, label, comp, plane in maps:
+                ref = outputs[outputs["output"] == S + label]
+                ours = loads[(loads.joint == f"{joint}_{side}") & (loads.dof == dof) & loads.known]
+                if ref.empty or ours.empty:
+                    continue
+                # Plug-in Gait writes its moments normalised to body mass whatever POINT:MOMENT_UNITS
+                # says ('Nmm' in these files): peaks of ~1300 N mm for a 47.5 kg ankle are N mm/kg
+                unit = str(ref["unit"].iloc[0]).lower()
+                scale = 1e-3 if "mm" in unit else 1.0
+                r = ref.set_index("frame")["xyz"[comp]] * scale
+                o = ours.set_index("frame")["torque_nm_per_kg"] * signs.get((joint, dof), 1.0)
+                both = pd.concat([o, r], axis=1, keys=["ours", "ref"]).dropna()
+                both = both[both["ref"] != 0]
+                if len(both) < 5:
+                    continue
+                diff = both["ours"] - both["ref"]
+                rows.append({"capture_id": cid, "quantity": "moment", "joint": f"{joint}_{side}", "dof": dof,
+                             "plane": plane, "reference": "vicon_pig", "reference_output": S + label,
+                             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
+                             "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
+                             "n_frames": int(len(both)), "units": "N m/kg"})
+    return pd.DataFrame(rows)
+
+
+# Plug-in Gait's joint moments are the negative of our joint torques about the same axes (the
+# moment the distal segment exerts on the proximal one): measured on every Plug-in Gait fixture,
+# correlation -0.75 to -1.0 for all twelve DOFs with the sign left as it is.
+MOMENT_SIGNS = {("hip", "flexion"): -1.0, ("hip", "adduction"): -1.0, ("hip", "internal_rotation"): -1.0,
+                ("knee", "flexion"): -1.0, ("ankle", "dorsiflexion"): -1.0, ("ankle", "inversion"): -1.0}
+
+
+def _read(derived, table, dataset, cid):
+    p = store.table_path(derived, table, dataset, cid)
+    return pd.read_parquet(p) if p.exists() else None
+
+
+TABLES = ("zmp", "zmp_agreement", "joint_loads", "residuals", "residual_summary", "stability")
+
+
+def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = False) -> dict:
+    derived = Path(derived).resolve()
+    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
+    subj_files = list((derived / "tables" / "subjects").rglob("*.parquet"))
+    subjects = {r["subject_id"]: r for p in subj_files for r in pd.read_parquet(p).to_dict("records")
+                if r["status"] == "ok"}
+    todo = [r for r in caps.to_dict("records")
+            if store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()
+            and store.table_path(derived, "force_plates_point", r["dataset"], r["capture_id"]).exists()
+            and f"{r['dataset']}.{r['subject']}" in subjects]
+    n, written, t0 = 0, 0, time.monotonic()
+    for r in todo:
+        cid, ds = r["capture_id"], r["dataset"]
+        sub = subjects[f"{ds}.{r['subject']}"]
+        inputs = [store.table_path(derived, t, ds, cid) for t in ("joint_angles", "pelvis_pose", "force_plates_point",
+                                                                  "force_plates", "plates", "model_outputs")]
+        key = {"inputs": [store.sha256_file(p) for p in inputs if p.exists()], "version": DYNAMICS_VERSION,
+               "options": asdict(opts), "model": store.sha256_file(derived / sub["model_path"])}
+        state = derived / "state" / "dynamics" / f"{cid}.json"
+        old = store.read_json(state)
+        n += 1
+        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
+            continue
+        model = human.load_urdf(derived / sub["model_path"])
+        tables = analyse(model, cid, r["point_rate_hz"], _read(derived, "joint_angles", ds, cid),
+                         _read(derived, "pelvis_pose", ds, cid), _read(derived, "force_plates_point", ds, cid),
+                         _read(derived, "force_plates", ds, cid), _read(derived, "plates", ds, cid), opts,
+                         sub["mass_kg"])
+        outputs = [store.write_table(derived, t, ds, cid, tables[t]).relative_to(derived).as_posix()
+                   for t in TABLES if len(tables[t])]
+        val = moment_validation(cid, tables["joint_loads"], _read(derived, "model_outputs", ds, cid), sub["mass_kg"])
+        if len(val):
+            # beside the kinematics stage's rows for the same capture: one `validation` table
+            outputs.append(store.write_table(derived, "validation", ds, f"{cid}.kinetics", val)
+                           .relative_to(derived).as_posix())
+        if old:
+            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+        store.write_json(state, {"key": key, "outputs": outputs})
+        written += 1
+        print(f"[dynamics] {n}/{len(todo)} captures, {time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
+    return {"captures": n, "written": written}

@@ -1,0 +1,168 @@
+"""Dynamics: ZMP, inverse dynamics and residuals against hand-worked cases, the phantom (whose
+plates carry exactly what its motion needs) and Vicon's own moments."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import catalog, dynamics, fit, gait, human, ingest, kinematics, phantom, zmp
+from pipeline.c3dtables import plate_tables
+
+RATE = 100.0
+
+
+def test_zmp_of_a_body_at_rest_is_its_centre_of_mass():
+    import pinocchio as pin
+    body = phantom.phantom_body(1.75, 75.0)
+    model = human.build_model(body)
+    Q = phantom.standing(model, body, 3)
+    V = A = np.zeros((3, model.nv))
+    force, moment, com = zmp.required_wrench(model, Q, V, A)
+    assert force[:, 2] == pytest.approx(75.0 * 9.80665)
+    xy = zmp.zmp_of_wrench(force, moment, floor_z=0.0)
+    assert np.allclose(xy, com[:, :2], atol=1e-9)
+    # on a floor 0.1 m lower the ZMP of a still body does not move
+    assert np.allclose(zmp.zmp_of_wrench(force, moment, floor_z=-0.1), com[:, :2], atol=1e-9)
+    del pin
+
+
+def test_double_pendulum_torques_by_hand():
+    """Point masses m1, m2 at the ends of links l1, l2 in the vertical x-y plane, angles from
+    the horizontal; the textbook equations of motion against RNEA on velocities and
+    accelerations from zmp.velocities."""
+    import pinocchio as pin
+    m1, m2, l1, l2, g = 2.0, 1.5, 0.6, 0.4, 9.81
+    model = pin.Model()
+    model.gravity = pin.Motion(np.array([0.0, -g, 0.0, 0.0, 0.0, 0.0]))
+    j1 = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "j1")
+    model.appendBodyToJoint(j1, pin.Inertia(m1, np.array([l1, 0, 0]), np.zeros((3, 3))), pin.SE3.Identity())
+    j2 = model.addJoint(j1, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([l1, 0, 0])), "j2")
+    model.appendBodyToJoint(j2, pin.Inertia(m2, np.array([l2, 0, 0]), np.zeros((3, 3))), pin.SE3.Identity())
+    t = np.arange(0, 1, 1e-3)
+    q1, q2 = 0.3 * np.sin(2 * np.pi * t), 0.5 + 0.4 * np.cos(3 * t)
+    Q = np.column_stack([q1, q2])
+    V, A = zmp.velocities(model, Q, 1e-3)
+    data = model.createData()
+    tau = np.array([pin.rnea(model, data, Q[i], V[i], A[i]) for i in range(len(t))])
+    d1, d2 = V[:, 0], V[:, 1]
+    a1, a2 = A[:, 0], A[:, 1]
+    c2, s2 = np.cos(q2), np.sin(q2)
+    t1 = ((m1 + m2) * l1 ** 2 * a1 + m2 * l2 ** 2 * (a1 + a2) + m2 * l1 * l2 * (2 * a1 + a2) * c2
+          - m2 * l1 * l2 * (2 * d1 * d2 + d2 ** 2) * s2 + (m1 + m2) * g * l1 * np.cos(q1) + m2 * g * l2 * np.cos(q1 + q2))
+    t2 = m2 * l2 ** 2 * (a1 + a2) + m2 * l1 * l2 * a1 * c2 + m2 * l1 * l2 * d1 ** 2 * s2 + m2 * g * l2 * np.cos(q1 + q2)
+    assert np.allclose(tau[:, 0], t1, atol=1e-9) and np.allclose(tau[:, 1], t2, atol=1e-9)
+    # and the finite differences themselves: analytic rates within 0.1 %
+    assert np.abs(V[5:-5, 0] - 0.6 * np.pi * np.cos(2 * np.pi * t[5:-5])).max() < 1e-3 * 0.6 * np.pi
+
+
+@pytest.fixture(scope="module")
+def phantom_dynamics(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dyn")
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = human.build_model(body)
+    subj = root / "raw" / "phantom" / "p1"
+    subj.mkdir(parents=True)
+    params = phantom.file_params(body, "plugingait_fullbody")
+    phantom.write_c3d(subj / "static.c3d", body, phantom.standing(model, body, 60), RATE, params=params)
+    Q = phantom.walking(model, body, 330, RATE)
+    truth = phantom.write_c3d(subj / "walk.c3d", body, Q, RATE, params=params)
+    derived = root / "derived"
+    ingest.run(root / "raw", derived)
+    fit.run(derived, raw=root / "raw")
+    kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=0.0))
+    gait.run(derived)
+    dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=0.0))
+    catalog.build(derived)
+    return model, Q, truth, derived, catalog.connect(derived)
+
+
+def _truth_torques(model, Q, truth):
+    V, A = zmp.velocities(model, Q, 1.0 / RATE)
+    F = np.stack([truth["plates"][k]["force"] for k in range(2)], axis=1)
+    C = np.stack([truth["plates"][k]["cop"] for k in range(2)], axis=1)
+    T = np.stack([truth["plates"][k]["free_moment"] for k in range(2)], axis=1)
+    carrier = np.where(truth["share"] > 0, np.array(["left", "right"])[None, :], "").astype(object)
+    tau, _, _ = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier)
+    return tau
+
+
+def test_model_zmp_from_residuals_equals_the_centroidal_one(phantom_dynamics):
+    """The model ZMP the stage computes from RNEA's base wrench plus the applied plates equals
+    Kagami & Kuffner's eq. (1) evaluated directly on the centroidal momentum."""
+    model, Q, truth, derived, con = phantom_dynamics
+    V, A = zmp.velocities(model, Q, 1.0 / RATE)
+    direct = zmp.model_zmp(model, Q, V, A)
+    got = con.execute("SELECT x_m, y_m FROM zmp WHERE capture_id = 'phantom.p1.walk' AND source = 'model' "
+                      "ORDER BY frame").fetchnumpy()
+    xy = np.column_stack([got["x_m"], got["y_m"]])
+    assert np.nanmax(np.abs(xy[3:-3] - direct[3:-3])) < 1e-4
+
+
+def test_phantom_joint_torques_residuals_and_zmp(phantom_dynamics):
+    model, Q, truth, derived, con = phantom_dynamics
+    tau_true = _truth_torques(model, Q, truth)
+    loads = con.execute("SELECT frame, joint || '_' || dof AS name, torque_nm FROM joint_loads "
+                        "WHERE capture_id = 'phantom.p1.walk'").df()
+    wide = loads.pivot(index="frame", columns="name", values="torque_nm").sort_index()
+    worst = 0.0
+    for name in wide.columns:
+        iv = model.idx_vs[model.getJointId(name)]
+        truth_tau = tau_true[:, iv]
+        peak = np.abs(truth_tau).max()
+        if peak < 1.0:
+            continue
+        err = wide[name].to_numpy()[2:-2] - truth_tau[2:-2]
+        worst = max(worst, np.sqrt(np.nanmean(err ** 2)) / peak)
+    assert worst < 0.01, worst
+    peak_f, peak_m = con.execute("SELECT peak_force_n, peak_moment_nm FROM residual_summary "
+                                 "WHERE capture_id = 'phantom.p1.walk'").fetchone()
+    assert peak_f < 1.0 and peak_m < 0.1, (peak_f, peak_m)        # ~0 against a body weight of 667 N
+    z = con.execute("SELECT m.x_m - p.x_m AS dx, m.y_m - p.y_m AS dy FROM zmp m JOIN zmp p USING (capture_id, frame) "
+                    "WHERE m.source = 'model' AND p.source = 'plates' AND capture_id = 'phantom.p1.walk' "
+                    "AND m.frame > 3 AND m.frame < 327").df().dropna()
+    assert len(z) > 300 and np.hypot(z.dx, z.dy).max() < 0.001
+
+
+def test_a_foot_down_off_the_plates_is_unknown_not_wrong(phantom_dynamics):
+    model, Q, truth, derived, con = phantom_dynamics
+    rd = lambda t: pd.read_parquet(derived / "tables" / t / "dataset=phantom" / "phantom.p1.walk.parquet")  # noqa: E731
+    point, analog, geometry = rd("force_plates_point"), rd("force_plates"), rd("plates")
+    # the right foot's plate is gone: its steps still happen, but nothing measures them
+    point, analog, geometry = (d[d.plate == 1] for d in (point, analog, geometry))
+    out = dynamics.analyse(model, "c", RATE, rd("joint_angles"), rd("pelvis_pose"), point, analog, geometry,
+                           dynamics.DynamicsOptions(cutoff_hz=0.0))
+    loads, stab = out["joint_loads"], out["stability"]
+    right_down = stab["right_down"].to_numpy()
+    assert right_down.sum() > 10
+    knee_r = loads[(loads.joint == "knee_r")].set_index("frame")
+    assert knee_r.loc[stab.frame[right_down], "known"].eq(False).all()
+    assert knee_r.loc[stab.frame[right_down], "torque_nm"].isna().all()
+    assert out["residuals"].set_index("frame").loc[stab.frame[right_down], "known"].eq(False).all()
+    # the left leg, fully measured, is still known
+    assert loads[(loads.joint == "knee_l")]["known"].mean() > 0.5
+
+
+PAIRS = [("PiG_Calibration-FlatFoot-Full", "PiG_Motion-FlatFoot-Full"),
+         ("PiG_Calibration-FlatFoot-One", "PiG_Motion-FlatFoot-One"),
+         ("PiGKad_Calibration", "PiGKad_Motion")]
+
+
+def test_moments_against_vicon_plugin_gait():
+    import sys
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_kinematics import _fit_and_solve
+    rows = []
+    for cal, mot in PAIRS:
+        model, ms, g, markers, outputs, sol = _fit_and_solve(cal, mot)
+        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+        geometry, analog, plates = plate_tables(g, "c", [])
+        mass = g.params[("PROCESSING", "BODYMASS")].float_value
+        out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+                               geometry, dynamics.DynamicsOptions(), mass)
+        rows.append(dynamics.moment_validation("c", out["joint_loads"], outputs, mass).assign(trial=mot))
+    v = pd.concat(rows, ignore_index=True)
+    v = v[v.plane == "sagittal"]
+    sag = v.groupby(v.joint.str[:-2])
+    # measured (N m/kg): ankle 0.02-0.05 (r >= 0.99), knee 0.08-0.16 (r 0.75-0.92), hip 0.14-0.35
+    assert sag["rms"].max()["ankle"] < 0.07 and sag["corr"].min()["ankle"] > 0.98
+    assert sag["rms"].max()["knee"] < 0.2 and sag["corr"].mean()["knee"] > 0.8
+    assert sag["rms"].max()["hip"] < 0.4 and sag["corr"].mean()["hip"] > 0.75
