@@ -14,15 +14,13 @@ frame's residuals are NaN with ``known = false``, never silently wrong.
 """
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from . import filters, gait, human, store, zmp
+from . import filters, gait, human, zmp
 
 DYNAMICS_VERSION = "2"
 CONTACT_HEIGHT_M = 0.03
@@ -78,7 +76,7 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     data = model.createData()
     feet = foot_frames(model)
     joints = list(range(model.njoints)) if joints is None else list(joints)
-    n, P = len(Q), F.shape[1]
+    n = len(Q)
     tau = np.zeros((n, model.nv))
     fj = np.zeros((n, len(joints), 6))
     base = np.zeros((n, 4, 4))
@@ -153,13 +151,11 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
         return float("nan")
     d = np.inf
     inside = True
-    k = len(poly)
     for a, b in zip(poly, np.roll(poly, -1, axis=0)):
         e = b - a
         t = np.clip(np.dot(p - a, e) / np.dot(e, e), 0.0, 1.0)
         d = min(d, float(np.linalg.norm(p - (a + t * e))))
         inside &= (e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])) >= 0     # hull vertices run counter-clockwise
-    del k
     return d if inside else -d
 
 
@@ -283,6 +279,7 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
                       signs: dict | None = None) -> pd.DataFrame:
     """Our joint torques (N m/kg) against Plug-in Gait's joint moments stored in the file (N mm/kg,
     converted; the sign per ``MOMENT_SIGNS``), per joint and plane, during frames both know."""
+    from .kinematics import comparison
     rows = []
     if outputs is None or outputs.empty:
         return pd.DataFrame(rows)
@@ -300,16 +297,9 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
                 scale = 1e-3 if "mm" in unit else 1.0
                 r = ref.set_index("frame")["xyz"[comp]] * scale
                 o = ours.set_index("frame")["torque_nm_per_kg"] * signs.get((joint, dof), 1.0)
-                both = pd.concat([o, r], axis=1, keys=["ours", "ref"]).dropna()
-                both = both[both["ref"] != 0]
-                if len(both) < 5:
-                    continue
-                diff = both["ours"] - both["ref"]
-                rows.append({"capture_id": cid, "quantity": "moment", "joint": f"{joint}_{side}", "dof": dof,
-                             "plane": plane, "reference": "vicon_pig", "reference_output": S + label,
-                             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
-                             "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
-                             "n_frames": int(len(both)), "units": "N m/kg"})
+                row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, S + label, o, r, "N m/kg", 5)
+                if row:
+                    rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -320,52 +310,23 @@ MOMENT_SIGNS = {("hip", "flexion"): -1.0, ("hip", "adduction"): -1.0, ("hip", "i
                 ("knee", "flexion"): -1.0, ("ankle", "dorsiflexion"): -1.0, ("ankle", "inversion"): -1.0}
 
 
-def _read(derived, table, dataset, cid):
-    p = store.table_path(derived, table, dataset, cid)
-    return pd.read_parquet(p) if p.exists() else None
-
-
 TABLES = ("zmp", "zmp_agreement", "joint_loads", "residuals", "residual_summary", "stability")
 
 
 def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = False) -> dict:
-    derived = Path(derived).resolve()
-    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
-    subj_files = list((derived / "tables" / "subjects").rglob("*.parquet"))
-    subjects = {r["subject_id"]: r for p in subj_files for r in pd.read_parquet(p).to_dict("records")
-                if r["status"] == "ok"}
-    todo = [r for r in caps.to_dict("records")
-            if store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()
-            and store.table_path(derived, "force_plates_point", r["dataset"], r["capture_id"]).exists()
-            and f"{r['dataset']}.{r['subject']}" in subjects]
-    n, written, t0 = 0, 0, time.monotonic()
-    for r in todo:
-        cid, ds = r["capture_id"], r["dataset"]
-        sub = subjects[f"{ds}.{r['subject']}"]
-        inputs = [store.table_path(derived, t, ds, cid) for t in ("joint_angles", "pelvis_pose", "force_plates_point",
-                                                                  "force_plates", "plates", "model_outputs")]
-        key = {"inputs": [store.sha256_file(p) for p in inputs if p.exists()], "version": DYNAMICS_VERSION,
-               "options": asdict(opts), "model": store.sha256_file(derived / sub["model_path"])}
-        state = derived / "state" / "dynamics" / f"{cid}.json"
-        old = store.read_json(state)
-        n += 1
-        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
-            continue
-        model = human.load_urdf(derived / sub["model_path"])
-        tables = analyse(model, cid, r["point_rate_hz"], _read(derived, "joint_angles", ds, cid),
-                         _read(derived, "pelvis_pose", ds, cid), _read(derived, "force_plates_point", ds, cid),
-                         _read(derived, "force_plates", ds, cid), _read(derived, "plates", ds, cid), opts,
-                         sub["mass_kg"])
-        outputs = [store.write_table(derived, t, ds, cid, tables[t]).relative_to(derived).as_posix()
-                   for t in TABLES if len(tables[t])]
-        val = moment_validation(cid, tables["joint_loads"], _read(derived, "model_outputs", ds, cid), sub["mass_kg"])
-        if len(val):
-            # beside the kinematics stage's rows for the same capture: one `validation` table
-            outputs.append(store.write_table(derived, "validation", ds, f"{cid}.kinetics", val)
-                           .relative_to(derived).as_posix())
-        if old:
-            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
-        store.write_json(state, {"key": key, "outputs": outputs})
-        written += 1
-        print(f"[dynamics] {n}/{len(todo)} captures, {time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
-    return {"captures": n, "written": written}
+    from . import stage
+
+    def work(row, sub, t):
+        cid = row["capture_id"]
+        model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
+        out = analyse(model, cid, row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"], t["force_plates_point"],
+                      t["force_plates"], t["plates"], opts, sub["mass_kg"])
+        files = [(name, cid, out[name]) for name in TABLES]
+        # beside the kinematics stage's rows for the same capture: one `validation` table
+        files.append(("validation", f"{cid}.kinetics",
+                      moment_validation(cid, out["joint_loads"], t["model_outputs"], sub["mass_kg"])))
+        return files
+
+    return stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),
+                     ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "model_outputs"),
+                     work, force)

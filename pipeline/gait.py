@@ -11,15 +11,13 @@ higher-trust one of the same side and kind is the same event and is dropped.
 """
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from . import human, store
+from . import human
 
 GAIT_VERSION = "3"
 MERGE_S = 0.15
@@ -311,46 +309,16 @@ def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: Ga
     return {"gait_events": ev, "gait_cycles": cyc, "cycle_curves": cur}
 
 
-def _read(derived, table, dataset, cid):
-    p = store.table_path(derived, table, dataset, cid)
-    return pd.read_parquet(p) if p.exists() else None
-
-
 def run(derived: Path, opts: GaitOptions = GaitOptions(), force: bool = False) -> dict:
-    derived = Path(derived).resolve()
-    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
-    subj_files = list((derived / "tables" / "subjects").rglob("*.parquet"))
-    subjects = {r["subject_id"]: r for p in subj_files for r in pd.read_parquet(p).to_dict("records")
-                if r["status"] == "ok"}
-    todo = [r for r in caps.to_dict("records")
-            if store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()
-            and f"{r['dataset']}.{r['subject']}" in subjects]
-    n, written, t0 = 0, 0, time.monotonic()
-    for r in todo:
-        cid, ds = r["capture_id"], r["dataset"]
-        sub = subjects[f"{ds}.{r['subject']}"]
-        inputs = [store.table_path(derived, t, ds, cid) for t in ("joint_angles", "pelvis_pose", "force_plates_point",
-                                                                  "events", "markers", "plates",
-                                                                  "force_plates")]
-        key = {"inputs": [store.sha256_file(p) for p in inputs if p.exists()], "version": GAIT_VERSION,
-               "options": asdict(opts), "model": store.sha256_file(derived / sub["model_path"])}
-        state = derived / "state" / "gait" / f"{cid}.json"
-        old = store.read_json(state)
-        n += 1
-        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
-            continue
-        from . import markersets
-        model = human.load_urdf(derived / sub["model_path"])
+    from . import markersets, stage
+
+    def work(row, sub, t):
+        model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
         ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
-        tables = analyse(model, cid, r["point_rate_hz"], _read(derived, "joint_angles", ds, cid),
-                         _read(derived, "pelvis_pose", ds, cid), _read(derived, "force_plates_point", ds, cid),
-                         _read(derived, "events", ds, cid), opts, _read(derived, "markers", ds, cid), ms,
-                         _read(derived, "plates", ds, cid), _read(derived, "force_plates", ds, cid))
-        outputs = [store.write_table(derived, t, ds, cid, df).relative_to(derived).as_posix()
-                   for t, df in tables.items() if len(df)]
-        if old:
-            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
-        store.write_json(state, {"key": key, "outputs": outputs})
-        written += 1
-        print(f"[gait] {n}/{len(todo)} captures, {time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
-    return {"captures": n, "written": written}
+        out = analyse(model, row["capture_id"], row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
+                      t["force_plates_point"], t["events"], opts, t["markers"], ms, t["plates"], t["force_plates"])
+        return [(name, row["capture_id"], df) for name, df in out.items()]
+
+    return stage.run(derived, "gait", GAIT_VERSION, asdict(opts), ("pelvis_pose",),
+                     ("joint_angles", "pelvis_pose", "force_plates_point", "events", "markers", "plates",
+                      "force_plates"), work, force)

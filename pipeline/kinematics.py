@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import filters, fit, human, ik, schema, store
+from . import filters, fit, human, ik, store
 
 KINEMATICS_VERSION = "3"
 # markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
@@ -159,6 +159,22 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
     return pd.concat(parts, ignore_index=True)
 
 
+def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, reference_output: str,
+               ours: pd.Series, ref: pd.Series, units: str, min_frames: int = 3) -> dict | None:
+    """One ``validation`` row: ours against the vendor's series (both indexed by frame) over the
+    frames both have, the vendor's zeros (its "not computed") left out."""
+    both = pd.concat([ours, ref], axis=1, keys=["ours", "ref"]).dropna()
+    both = both[both["ref"] != 0]
+    if len(both) < min_frames:
+        return None
+    diff = both["ours"] - both["ref"]
+    return {"capture_id": cid, "quantity": quantity, "joint": joint, "dof": dof, "plane": plane,
+            "reference": "vicon_pig", "reference_output": reference_output,
+            "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
+            "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
+            "n_frames": int(len(both)), "units": units}
+
+
 def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame | None) -> pd.DataFrame:
     """Ours against Vicon Plug-in Gait's angles stored in the same file (degrees; Plug-in Gait
     signs: flexion, adduction, internal rotation, dorsiflexion, inversion positive, as ours;
@@ -177,16 +193,9 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
                 scale = 1.0 if unit.startswith("deg") or unit == "" else np.degrees(1.0)
                 r = ref.set_index("frame")["xyz"[comp]] * scale
                 o = np.degrees(ours.set_index("frame")["angle_rad"])
-                both = pd.concat([o, r], axis=1, keys=["ours", "ref"]).dropna()
-                both = both[(both["ref"] != 0)]
-                if len(both) < 3:
-                    continue
-                diff = both["ours"] - both["ref"]
-                rows.append({"capture_id": capture_id, "quantity": "angle", "joint": f"{joint}_{side}", "dof": dof,
-                             "plane": plane, "reference": "vicon_pig", "reference_output": S + label,
-                             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
-                             "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
-                             "n_frames": int(len(both)), "units": "deg"})
+                row = comparison(capture_id, "angle", f"{joint}_{side}", dof, plane, S + label, o, r, "deg")
+                if row:
+                    rows.append(row)
     return pd.DataFrame(rows)
 
 

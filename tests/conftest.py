@@ -36,3 +36,24 @@ def sample_db(tmp_path_factory):
     dynamics.run(derived)
     catalog.build(derived)
     return derived, summary
+
+
+def phantom_walk_lab(root: Path, rate: float = 100.0):
+    """A fitted phantom (Plug-in Gait full body, 1.70 m, 68 kg) with a 330-frame walk, run
+    through every stage with no filtering. Returns (model, true Q, write_c3d truth, DERIVED)."""
+    from pipeline import dynamics, fit, gait, human, ingest, kinematics, phantom
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = human.build_model(body)
+    subj = root / "raw" / "phantom" / "p1"
+    subj.mkdir(parents=True)
+    params = phantom.file_params(body, "plugingait_fullbody")
+    phantom.write_c3d(subj / "static.c3d", body, phantom.standing(model, body, 60), rate, params=params)
+    Q = phantom.walking(model, body, 330, rate)
+    truth = phantom.write_c3d(subj / "walk.c3d", body, Q, rate, params=params)
+    derived = root / "derived"
+    ingest.run(root / "raw", derived)
+    fit.run(derived, raw=root / "raw")
+    kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=0.0))
+    gait.run(derived)
+    dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=0.0))
+    return model, Q, truth, derived

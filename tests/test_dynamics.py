@@ -4,7 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import catalog, dynamics, fit, gait, human, ingest, kinematics, phantom, zmp
+from conftest import phantom_walk_lab
+from pipeline import catalog, dynamics, human, kinematics, phantom, zmp
 from pipeline.c3dtables import plate_tables
 
 RATE = 100.0
@@ -56,21 +57,7 @@ def test_double_pendulum_torques_by_hand():
 
 @pytest.fixture(scope="module")
 def phantom_dynamics(tmp_path_factory):
-    root = tmp_path_factory.mktemp("dyn")
-    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
-    model = human.build_model(body)
-    subj = root / "raw" / "phantom" / "p1"
-    subj.mkdir(parents=True)
-    params = phantom.file_params(body, "plugingait_fullbody")
-    phantom.write_c3d(subj / "static.c3d", body, phantom.standing(model, body, 60), RATE, params=params)
-    Q = phantom.walking(model, body, 330, RATE)
-    truth = phantom.write_c3d(subj / "walk.c3d", body, Q, RATE, params=params)
-    derived = root / "derived"
-    ingest.run(root / "raw", derived)
-    fit.run(derived, raw=root / "raw")
-    kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=0.0))
-    gait.run(derived)
-    dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=0.0))
+    model, Q, truth, derived = phantom_walk_lab(tmp_path_factory.mktemp("dyn"), RATE)
     catalog.build(derived)
     return model, Q, truth, derived, catalog.connect(derived)
 

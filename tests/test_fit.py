@@ -59,7 +59,6 @@ def test_hip_regressions_by_hand():
 def test_chord_finds_a_known_knee_centre():
     # hip straight above a knee centre at the origin, knee marker 50 mm lateral (+z, a right knee)
     hjc = np.array([[0.0, 0.4, 0.0]])
-    kjc = np.zeros((1, 3))
     kne = np.array([[0.0, 0.0, 0.05]])
     thi = np.array([[0.02, 0.2, 0.06]])     # anywhere in the plane of hip, knee axis
     got = landmarks.chord(hjc, kne, thi, 0.05, medial_hint=np.array([[0.0, 0.4, -0.2]]))

@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import shared_path
-from pipeline import catalog, fit, gait, human, ingest, kinematics, phantom
+from conftest import phantom_walk_lab, shared_path
+from pipeline import catalog, fit, gait, human, kinematics
 from pipeline.c3dfile import read_c3d
 from pipeline.c3dtables import event_table, plate_tables, point_tables, subject_parameters
 
@@ -14,20 +14,7 @@ RATE = 100.0
 
 @pytest.fixture(scope="module")
 def phantom_lab(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ik")
-    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
-    model = human.build_model(body)
-    subj = root / "raw" / "phantom" / "p1"
-    subj.mkdir(parents=True)
-    params = phantom.file_params(body, "plugingait_fullbody")
-    phantom.write_c3d(subj / "static.c3d", body, phantom.standing(model, body, 60), RATE, params=params)
-    Q = phantom.walking(model, body, 330, RATE)
-    truth = phantom.write_c3d(subj / "walk.c3d", body, Q, RATE, params=params)
-    derived = root / "derived"
-    ingest.run(root / "raw", derived)
-    fit.run(derived, raw=root / "raw")
-    kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=0.0))
-    gait.run(derived)
+    model, Q, truth, derived = phantom_walk_lab(tmp_path_factory.mktemp("ik"), RATE)
     catalog.build(derived)
     return model, Q, truth, catalog.connect(derived)
 
