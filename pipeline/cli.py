@@ -80,8 +80,9 @@ def cmd_dynamics(args) -> int:
     from . import catalog, dynamics, store
     _, derived = _paths(args)
     with store.run_lock(derived):
-        s = dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events),
-                         force=args.force)
+        opts = dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events,
+                                        loads=tuple(getattr(args, "load", None) or ()))
+        s = dynamics.run(derived, opts, force=args.force)
         catalog.build(derived)
     print(f"dynamics: {s['captures']} captures with plates, {s['written']} (re)written; "
           f"gaitware sql \"SELECT * FROM residual_summary\"")
@@ -176,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     dy = sub.add_parser("dynamics", parents=[common, kin_opts, gait_opts], help="stage 5: ZMP, joint loads, "
                         "residuals, stability (zmp, zmp_agreement, joint_loads, residuals, residual_summary, stability)")
+    dy.add_argument("--load", action="append", metavar="SITE=MASSkg",
+                    help="also compute the walk carrying a rigid mass: hand_left, hand_right, hands or back "
+                         "(e.g. hand_right=10kg; repeat for more variants)")
     dy.add_argument("--force", action="store_true")
     dy.set_defaults(func=cmd_dynamics)
 
@@ -209,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     from .store import LockedError
     try:
         return args.func(args)
-    except (FileNotFoundError, LockedError) as exc:
+    except (FileNotFoundError, LockedError, ValueError) as exc:
         print(f"gaitware: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - SQL errors and the like: one line, no traceback

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import filters, gait, human, zmp
+from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "2"
+DYNAMICS_VERSION = "3"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
@@ -34,6 +34,7 @@ LEG = ("hip", "knee", "ankle")
 class DynamicsOptions:
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     fz_threshold_n: float = 20.0
+    loads: tuple = ()          # "hand_right=10kg", ...: one more variant each (pipeline.loads)
 
 
 def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_hz: float):
@@ -66,12 +67,14 @@ def foot_frames(model) -> dict:
     return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in gait.SIDES}
 
 
-def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list | None = None):
+def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list | None = None,
+                     M_extra: np.ndarray | None = None):
     """RNEA per frame with plate k's wrench on the foot ``carrier[i, k]`` ('' for none).
 
     Returns tau (n, nv) (tau[:, :6] is the base residual in the pelvis frame), the spatial
     forces (n, len(joints), 6) transmitted by ``joints`` (default all) in their frames, and the
-    base placement (n, 4, 4)."""
+    base placement (n, 4, 4). ``M_extra`` (n, P, 3): more moment about the lab origin on plate
+    k's foot (a carried load's share)."""
     import pinocchio as pin
     data = model.createData()
     feet = foot_frames(model)
@@ -92,6 +95,8 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
                 j = feet[carrier[i, k]]
                 m = np.cross(C[i, k], F[i, k])
                 m[2] += T[i, k]
+                if M_extra is not None:
+                    m = m + M_extra[i, k]
                 fext[j] = fext[j] + data.oMi[j].actInv(pin.Force(F[i, k], m))
                 used.append(j)
         tau[i] = pin.rnea(model, data, Q[i], V[i], A[i], fext)
@@ -159,9 +164,37 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
     return d if inside else -d
 
 
+def load_share(model, Q, V, A, parts, F, carrier):
+    """A carried load's gravito-inertial wrench, m (a - g) at each of its points (``model`` has
+    its ``load_<k>`` frames; accelerations from the same V, A as the inverse dynamics), shared
+    among the feet on loaded plates in proportion to their vertical force: (extra force (n, P, 3),
+    extra moment about the lab origin (n, P, 3)). The shares sum to the load's wrench exactly."""
+    import pinocchio as pin
+    data = model.createData()
+    n = len(Q)
+    dF, dM = np.zeros((n, 3)), np.zeros((n, 3))
+    frames = [(model.getFrameId(f"load_{k}"), mass) for k, (_, _, mass) in enumerate(parts)]
+    for i in range(n):
+        pin.forwardKinematics(model, data, Q[i], V[i], A[i])
+        for fid, mass in frames:
+            p = pin.updateFramePlacement(model, data, fid).translation
+            acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
+            f = mass * (acc - zmp.G)
+            dF[i] += f
+            dM[i] += np.cross(p, f)
+    fz = np.where((carrier != "") & np.isfinite(F[:, :, 2]), np.nan_to_num(F[:, :, 2]), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = fz / fz.sum(axis=1, keepdims=True)
+    share = np.nan_to_num(share)
+    return share[:, :, None] * dF[:, None, :], share[:, :, None] * dM[:, None, :]
+
+
 def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, geometry,
-            opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None) -> dict:
-    """Every dynamics table for one capture."""
+            opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None,
+            load=None, lengths: dict | None = None) -> dict:
+    """Every dynamics table for one capture; with ``load`` (pipeline.loads.Load) the model carries
+    it and each foot on a plate takes its share of the load's wrench (``lengths``: segment ->
+    length, to place it); the tables' ``variant`` says which."""
     frames, Q = gait.configurations(model, angles, pose)
     dt = 1.0 / rate
     V, A = zmp.velocities(model, Q, dt)
@@ -181,13 +214,24 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     for plate, side, f_on, f_off, *_ in contacts:
         m = (frames >= f_on) & (frames < f_off)
         carrier[m, col[plate]] = side
+    M_extra = None
+    variant = "as_measured"
+    if load is not None:
+        from . import loads
+        parts = loads.points(model, lengths, load)
+        model = loads.with_load(model, parts)
+        dF, dM = load_share(model, Q, V, A, parts, F, carrier)
+        F = np.where(np.isfinite(F), F + dF, F)
+        # the plates' wrench is C x F + T: the share's force now acts at C, so keep only the rest
+        M_extra = dM - np.cross(np.nan_to_num(C), dF)
+        variant = load.name
     loaded = np.isfinite(F[:, :, 2]) & (F[:, :, 2] > opts.fz_threshold_n)
     down = contact_state(feet, rate, floor_z)
     on_plate = {s: (carrier == s).any(axis=1) for s in gait.SIDES}
     orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
     unknown = {s: (down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
-    tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts)
+    tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
     slot = {j: c for c, j in enumerate(firsts)}
     t = (frames - 1) / rate
     mass = subject_mass_kg or human.total_mass(model)
@@ -211,7 +255,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
                 "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
                 "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
                 "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
-    loads = pd.concat(rows, ignore_index=True)
+    loads_df = pd.concat(rows, ignore_index=True)
     # residuals: the base wrench, in the lab frame at the pelvis origin
     R = base[:, :3, :3]
     f_res = np.einsum("nij,nj->ni", R, tau[:, :3])
@@ -232,10 +276,12 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         "force_pass": bool(ok.any() and np.nanmax(fmag) < RESIDUAL_FORCE_N),
         "moment_pass": bool(ok.any() and np.nanmax(mmag) < RESIDUAL_MOMENT_NM)}])
     # ZMP: model (the wrench the motion needs, Kagami-Kuffner eq. 1) and plates
+    extra = np.nan_to_num(M_extra).sum(axis=1) if M_extra is not None else 0.0
     Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
-    fz, mz = required_from_residual(tau, base, Ft, Mt)
+    fz, mz = required_from_residual(tau, base, Ft, Mt + extra)
     z_model = zmp.zmp_of_wrench(fz, mz, floor_z)
     Ft, Mt = zmp.plates_wrench(F, C, T)
+    Mt = Mt + extra
     z_plates = zmp.zmp_of_wrench(Ft, Mt, floor_z, fz_min=opts.fz_threshold_n)
     z_plates[~loaded.any(axis=1)] = np.nan
     z = pd.concat([pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "source": src,
@@ -261,8 +307,11 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     stab = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
                          "left_down": down["left"], "right_down": down["right"],
                          "margin_model_m": marg_model, "margin_plates_m": marg_plates})
-    return {"zmp": z, "zmp_agreement": pd.DataFrame(agree), "joint_loads": loads, "residuals": res,
-            "residual_summary": summary, "stability": stab,
+    tables = {"zmp": z, "zmp_agreement": pd.DataFrame(agree), "joint_loads": loads_df, "residuals": res,
+              "residual_summary": summary, "stability": stab}
+    for df in tables.values():
+        df.insert(1, "variant", variant)
+    return {**tables,
             "_arrays": {"frames": frames, "Q": Q, "V": V, "A": A, "tau": tau, "F": F, "C": C, "T": T,
                         "carrier": carrier, "z_model": z_model, "z_plates": z_plates}}
 
@@ -316,15 +365,24 @@ TABLES = ("zmp", "zmp_agreement", "joint_loads", "residuals", "residual_summary"
 def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = False) -> dict:
     from . import stage
 
+    from . import loads as carried
+    variants = [None] + [carried.parse(x) for x in opts.loads]
+
     def work(row, sub, t):
         cid = row["capture_id"]
         model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
-        out = analyse(model, cid, row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"], t["force_plates_point"],
-                      t["force_plates"], t["plates"], opts, sub["mass_kg"])
-        files = [(name, cid, out[name]) for name in TABLES]
-        # beside the kinematics stage's rows for the same capture: one `validation` table
-        files.append(("validation", f"{cid}.kinetics",
-                      moment_validation(cid, out["joint_loads"], t["model_outputs"], sub["mass_kg"])))
+        seg = stage.read(Path(derived).resolve(), "segments", row["dataset"], store.safe_name(sub["subject_id"]))
+        lengths = dict(zip(seg["segment"], seg["length_m"])) if seg is not None else {}
+        files = []
+        for load in variants:
+            out = analyse(model, cid, row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
+                          t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"], load, lengths)
+            fname = cid if load is None else f"{cid}.{load.name}"
+            files += [(name, fname, out[name]) for name in TABLES]
+            if load is None:
+                # beside the kinematics stage's rows for the same capture: one `validation` table
+                files.append(("validation", f"{cid}.kinetics",
+                              moment_validation(cid, out["joint_loads"], t["model_outputs"], sub["mass_kg"])))
         return files
 
     return stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),

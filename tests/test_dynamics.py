@@ -153,3 +153,31 @@ def test_moments_against_vicon_plugin_gait():
     assert sag["rms"].max()["ankle"] < 0.07 and sag["corr"].min()["ankle"] > 0.98
     assert sag["rms"].max()["knee"] < 0.2 and sag["corr"].mean()["knee"] > 0.8
     assert sag["rms"].max()["hip"] < 0.4 and sag["corr"].mean()["hip"] > 0.75
+
+
+def test_a_carried_load_is_the_weight_it_should_be(phantom_dynamics):
+    """10 kg in the right hand: the model is 10 kg heavier; the feet take exactly the load's
+    wrench, so the residuals stay ~0; the shoulder holds about m g times its lever arm more."""
+    from pipeline import loads
+    model, Q, truth, derived, con = phantom_dynamics
+    rd = lambda t: pd.read_parquet(derived / "tables" / t / "dataset=phantom" / "phantom.p1.walk.parquet")  # noqa: E731
+    seg = pd.read_parquet(next((derived / "tables" / "segments").rglob("*.parquet")))
+    lengths = dict(zip(seg["segment"], seg["length_m"]))
+    args = (model, "c", RATE, rd("joint_angles"), rd("pelvis_pose"), rd("force_plates_point"), rd("force_plates"),
+            rd("plates"), dynamics.DynamicsOptions(cutoff_hz=0.0))
+    base = dynamics.analyse(*args)
+    load = loads.parse("hand_right=10kg")
+    carried = dynamics.analyse(*args, load=load, lengths=lengths)
+    assert (carried["joint_loads"]["variant"] == "load_hand_right_10kg").all()
+    parts = loads.points(model, lengths, load)
+    assert human.total_mass(loads.with_load(model, parts)) == pytest.approx(human.total_mass(model) + 10.0)
+    assert carried["residual_summary"]["peak_force_n"].iloc[0] < 1.0
+    assert carried["residual_summary"]["peak_moment_nm"].iloc[0] < 0.2
+    sh = lambda out: out["joint_loads"].query("joint == 'shoulder_r' and dof == 'flexion'")["torque_nm"].to_numpy()  # noqa: E731
+    # the phantom's arm swings (shoulder 0.3 rad, elbow 0.2-0.4 rad): the extra torque is a real
+    # fraction of m g times the arm's length, never more than all of it
+    lever = lengths["upper_arm_r"] + lengths["forearm_r"] + 0.5 * lengths["hand_r"]
+    extra = np.abs(sh(carried) - sh(base)).max()
+    assert 0.2 * 10 * 9.81 * lever < extra < 10 * 9.81 * lever, (extra, lever)
+    with pytest.raises(loads.LoadError, match="SITE=MASSkg"):
+        loads.parse("pocket=2kg")
