@@ -81,11 +81,16 @@ def cmd_dynamics(args) -> int:
     _, derived = _paths(args)
     with store.run_lock(derived):
         opts = dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events,
-                                        loads=tuple(getattr(args, "load", None) or ()))
+                                        loads=tuple(getattr(args, "load", None) or ()),
+                                        refit_masses=bool(getattr(args, "refit_masses", False)))
         s = dynamics.run(derived, opts, force=args.force)
         catalog.build(derived)
     print(f"dynamics: {s['captures']} captures with plates, {s['written']} (re)written; "
           f"gaitware sql \"SELECT * FROM residual_summary\"")
+    for r in s.get("refits", []):
+        worst = max(r["scale"].items(), key=lambda kv: abs(kv[1] - 1))
+        print(f"dynamics: {r['subject_id']}: masses refitted on {r['frames']} frames, residual force RMS "
+              f"{r['rms_before_n']:.1f} -> {r['rms_after_n']:.1f} N (largest change {worst[0]} x{worst[1]:.2f})")
     return 0
 
 
@@ -180,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     dy.add_argument("--load", action="append", metavar="SITE=MASSkg",
                     help="also compute the walk carrying a rigid mass: hand_left, hand_right, hands or back "
                          "(e.g. hand_right=10kg; repeat for more variants)")
+    dy.add_argument("--refit-masses", action="store_true",
+                    help="refit segment masses (within +-30%% of de Leva, total fixed) against the plates and "
+                         "write the refit_masses variant")
     dy.add_argument("--force", action="store_true")
     dy.set_defaults(func=cmd_dynamics)
 

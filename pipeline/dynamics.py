@@ -22,7 +22,7 @@ import pandas as pd
 
 from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "3"
+DYNAMICS_VERSION = "4"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
@@ -35,6 +35,7 @@ class DynamicsOptions:
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     fz_threshold_n: float = 20.0
     loads: tuple = ()          # "hand_right=10kg", ...: one more variant each (pipeline.loads)
+    refit_masses: bool = False  # refit segment masses per subject against its plates (pipeline.massfit)
 
 
 def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_hz: float):
@@ -179,7 +180,7 @@ def load_share(model, Q, V, A, parts, F, carrier):
         for fid, mass in frames:
             p = pin.updateFramePlacement(model, data, fid).translation
             acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
-            f = mass * (acc - zmp.G)
+            f = mass * (acc - zmp.gravity(model))
             dF[i] += f
             dM[i] += np.cross(p, f)
     fz = np.where((carrier != "") & np.isfinite(F[:, :, 2]), np.nan_to_num(F[:, :, 2]), 0.0)
@@ -385,6 +386,60 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
                               moment_validation(cid, out["joint_loads"], t["model_outputs"], sub["mass_kg"])))
         return files
 
-    return stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),
-                     ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "model_outputs"),
-                     work, force)
+    summary = stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),
+                        ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "model_outputs"),
+                        work, force)
+    if opts.refit_masses:
+        summary["refits"] = refit_masses(Path(derived).resolve(), opts)
+    return summary
+
+
+def refit_masses(derived: Path, opts: DynamicsOptions) -> list:
+    """Per subject: refit the segment masses on every loaded, fully known frame of its captures
+    (pipeline.massfit), write the refitted ``segments`` (masses = refit) and each capture's
+    dynamics again as the ``refit_masses`` variant. Returns one report per subject."""
+    from . import massfit, stage
+    reports = []
+    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
+    for sid, sub in stage.fitted_subjects(derived).items():
+        rows = [r for r in caps.to_dict("records") if f"{r['dataset']}.{r['subject']}" == sid
+                and store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()
+                and store.table_path(derived, "force_plates_point", r["dataset"], r["capture_id"]).exists()]
+        if not rows:
+            continue
+        model = human.load_urdf(derived / sub["model_path"])
+        ds = rows[0]["dataset"]
+        seg = stage.read(derived, "segments", ds, store.safe_name(sid))
+        lengths = dict(zip(seg["segment"], seg["length_m"]))
+        segments = massfit.segment_joints(model, list(seg["segment"]))
+        inputs, samples = {}, []
+        for r in rows:
+            t = {name: stage.read(derived, name, r["dataset"], r["capture_id"]) for name in
+                 ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates")}
+            out = analyse(model, r["capture_id"], r["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
+                          t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"])
+            a = out["_arrays"]
+            use = out["residuals"]["known"].to_numpy() & np.isfinite(a["tau"]).all(axis=1)
+            use[:3] = use[-3:] = False            # the differences' ends
+            if use.sum() > 10:
+                samples.append((a["Q"][use], a["V"][use], a["A"][use], a["tau"][use, :6]))
+            inputs[r["capture_id"]] = (r, t)
+        if not samples:
+            continue
+        fit = massfit.refit(model, samples, segments, lengths, float(sub["mass_kg"]))
+        refitted = massfit.apply(model, fit, segments)
+        for cid, (r, t) in inputs.items():
+            out = analyse(refitted, cid, r["point_rate_hz"], t["joint_angles"], t["pelvis_pose"], t["force_plates_point"],
+                          t["force_plates"], t["plates"], opts, sub["mass_kg"])
+            for name in TABLES:
+                out[name]["variant"] = "refit_masses"
+                store.write_table(derived, name, r["dataset"], f"{cid}.refit_masses", out[name])
+        new = seg.copy()
+        new["masses"] = "refit"
+        new["mass_kg"] = new["segment"].map(fit.masses)
+        for axis, k in (("com_x_m", 0), ("com_y_m", 1), ("com_z_m", 2)):
+            new[axis] = [fit.coms[s][k] for s in new["segment"]]
+        store.write_table(derived, "segments", ds, f"{store.safe_name(sid)}.refit", new)
+        reports.append({"subject_id": sid, "frames": fit.frames, "rms_before_n": fit.rms_before,
+                        "rms_after_n": fit.rms_after, "scale": fit.scale})
+    return reports

@@ -22,8 +22,8 @@ from . import calibration, human, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "4"
-G = 9.80665
+FIT_VERSION = "5"
+from .human import STANDARD_GRAVITY as G
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
 
@@ -164,7 +164,7 @@ def _tables(subject_id: str, cal, definition) -> tuple[pd.DataFrame, pd.DataFram
                          "length_source": s.length_source, "mass_kg": s.mass_kg,
                          "com_x_m": s.com_m[0], "com_y_m": s.com_m[1], "com_z_m": s.com_m[2],
                          "ixx_kgm2": s.inertia_kgm2[0], "iyy_kgm2": s.inertia_kgm2[1], "izz_kgm2": s.inertia_kgm2[2],
-                         "joint": joint_of.get(name, "root_joint"),
+                         "joint": joint_of.get(name, "root_joint"), "masses": "de_leva",
                          "joint_x_m": p[0], "joint_y_m": p[1], "joint_z_m": p[2]})
     res_rows = [{"subject_id": subject_id, "marker": r["marker"], "segment": r["segment"],
                  "offset_x_m": r["offset"][0], "offset_y_m": r["offset"][1], "offset_z_m": r["offset"][2],

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 DEFINITION = Path(__file__).resolve().parents[1] / "schema" / "digital_human.toml"
+STANDARD_GRAVITY = 9.80665    # m/s^2 (CGPM 1901); Pinocchio's default is 9.81
 SIDES = {"l": "left", "r": "right"}
 MIRROR = np.array([-1.0, -1.0, 1.0])   # a rotation axis reflected through the sagittal plane
 
@@ -153,6 +154,7 @@ def build_model(body: Body, variant: str = "full", definition: Definition | None
     definition = definition or load_definition()
     model = pin.Model()
     model.name = f"digital_human_{body.subject_id}"
+    model.gravity = pin.Motion(np.array([0.0, 0.0, -STANDARD_GRAVITY, 0.0, 0.0, 0.0]))
     big = np.array([1e3])
     root = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root_joint")
     attach = {"pelvis": (root, model.addJointFrame(root, 0))}
@@ -247,7 +249,9 @@ def load_urdf(path_or_xml: str | Path):
     """A URDF (a path, or the XML text) as a Pinocchio model with a free-flyer root."""
     import pinocchio as pin
     text = Path(path_or_xml).read_text() if not str(path_or_xml).lstrip().startswith("<") else str(path_or_xml)
-    return pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
+    model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
+    model.gravity = pin.Motion(np.array([0.0, 0.0, -STANDARD_GRAVITY, 0.0, 0.0, 0.0]))
+    return model
 
 
 def total_mass(model) -> float:

@@ -182,6 +182,12 @@ def walking(model, body: human.Body, n_frames: int, rate_hz: float, speed_m_s: f
         Q[:, idx(f"ankle_{side}_dorsiflexion")] = 0.1 * np.sin(ph - 0.5)
         Q[:, idx(f"shoulder_{side}_flexion")] = -0.3 * np.sin(ph)
         Q[:, idx(f"elbow_{side}_flexion")] = 0.3 + 0.1 * np.sin(ph)
+    # the trunk and head sway too, so that every segment's mass shows in the ground reaction
+    Q[:, idx("lumbar_flexion")] = 0.05 + 0.05 * np.sin(2 * w * t)
+    Q[:, idx("lumbar_lateral_bending")] = 0.04 * np.sin(w * t)
+    Q[:, idx("lumbar_axial_rotation")] = 0.06 * np.sin(w * t + 0.5)
+    Q[:, idx("neck_flexion")] = 0.08 * np.sin(2 * w * t + 1.0)
+    Q[:, idx("neck_axial_rotation")] = 0.1 * np.sin(w * t)
     Q[:, 0] = 0.5 + speed_m_s * t
     from scipy.ndimage import gaussian_filter1d
     data = model.createData()

@@ -16,7 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-G = np.array([0.0, 0.0, -9.80665])
+
+
+def gravity(model) -> np.ndarray:
+    """The model's gravity (Pinocchio's default: 9.81 m/s^2 down): the same one RNEA uses."""
+    return np.asarray(model.gravity.linear, float)
 
 
 def zmp_of_wrench(force: np.ndarray, moment_origin: np.ndarray, floor_z: float = 0.0,
@@ -44,7 +48,7 @@ def required_wrench(model, Q: np.ndarray, V: np.ndarray, A: np.ndarray) -> tuple
         pin.computeCentroidalMomentumTimeVariation(model, data, Q[i], V[i], A[i])
         dh[i], com[i] = data.dhg.vector, data.com[0]
     mass = float(sum(inert.mass for inert in model.inertias))
-    force = dh[:, :3] - mass * G
+    force = dh[:, :3] - mass * gravity(model)
     moment = dh[:, 3:] + np.cross(com, force)
     return force, moment, com
 

@@ -81,7 +81,7 @@ def test_model_zmp_from_residuals_equals_the_centroidal_one(phantom_dynamics):
     got = con.execute("SELECT x_m, y_m FROM zmp WHERE capture_id = 'phantom.p1.walk' AND source = 'model' "
                       "ORDER BY frame").fetchnumpy()
     xy = np.column_stack([got["x_m"], got["y_m"]])
-    assert np.nanmax(np.abs(xy[3:-3] - direct[3:-3])) < 1e-4
+    assert np.nanmax(np.abs(xy[3:-3] - direct[3:-3])) < 5e-4     # the IK's 1e-8 deg, differentiated twice
 
 
 def test_phantom_joint_torques_residuals_and_zmp(phantom_dynamics):
@@ -181,3 +181,60 @@ def test_a_carried_load_is_the_weight_it_should_be(phantom_dynamics):
     assert 0.2 * 10 * 9.81 * lever < extra < 10 * 9.81 * lever, (extra, lever)
     with pytest.raises(loads.LoadError, match="SITE=MASSkg"):
         loads.parse("pocket=2kg")
+
+
+def test_refit_recovers_deliberately_wrong_masses():
+    """The phantom's plates carry its true masses; a model with each segment's mass off by up to
+    20 % (total kept) is refitted to within 2 % of the truth and its residuals fall."""
+    import pinocchio as pin
+    from pipeline import massfit
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    true = human.build_model(body)
+    Q = phantom.walking(true, body, 330, RATE)
+    V, A = zmp.velocities(true, Q, 1.0 / RATE)
+    w = phantom.required_wrench(true, Q, RATE)
+    share, centre = phantom.foot_split(true, Q)
+    F = share[:, :, None] * w["force"][:, None, :]
+    C = np.repeat(w["cop"][:, None, :], 2, axis=1)           # both shares at the ZMP: the same wrench
+    T = share * w["free_moment"][:, None]
+    carrier = np.where(share > 0, np.array(["left", "right"])[None, :], "").astype(object)
+    segs = list(human.load_definition().segments)
+    joints = massfit.segment_joints(true, segs)
+    rng = np.random.default_rng(1)
+    wrong = true.copy()
+    factors = {s: rng.uniform(0.8, 1.2) for s in segs}
+    k = 68.0 / sum(true.inertias[j].mass * factors[s] for s, j in joints.items())
+    for s, j in joints.items():
+        inert = true.inertias[j]
+        wrong.inertias[j] = pin.Inertia(inert.mass * factors[s] * k, inert.lever, inert.inertia * factors[s] * k)
+    tau, _, _ = dynamics.inverse_dynamics(wrong, Q, V, A, F, C, T, carrier, [])
+    keep = slice(3, -3)
+    lengths = {s: body.segments[s].length_m for s in segs}
+    fit = massfit.refit(wrong, [(Q[keep], V[keep], A[keep], tau[keep, :6])], joints, lengths, 68.0)
+    errors = {s: fit.masses[s] / true.inertias[j].mass - 1 for s, j in joints.items()}
+    assert max(abs(e) for e in errors.values()) < 0.02, errors
+    assert sum(fit.masses.values()) == pytest.approx(68.0, rel=1e-6)
+    refitted = massfit.apply(wrong, fit, joints)
+    tau2, _, _ = dynamics.inverse_dynamics(refitted, Q, V, A, F, C, T, carrier, [])
+    before = np.abs(tau[keep, 3:6]).max()
+    after = np.abs(tau2[keep, 3:6]).max()
+    assert after < 0.1 * before, (before, after)
+
+
+def test_refit_on_the_sample_stays_in_bounds(sample_db, tmp_path):
+    import shutil
+    derived, _ = sample_db
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    s = dynamics.run(work, dynamics.DynamicsOptions(refit_masses=True))
+    assert s["refits"] and s["refits"][0]["rms_after_n"] <= s["refits"][0]["rms_before_n"]
+    catalog.build(work)
+    con = catalog.connect(work)
+    seg = con.execute("SELECT d.segment, d.mass_kg, r.mass_kg FROM segments d JOIN segments r USING (subject_id, segment) "
+                      "WHERE d.masses = 'de_leva' AND r.masses = 'refit'").fetchall()
+    assert len(seg) == 15
+    assert all(0.7 - 1e-9 <= r / d <= 1.3 + 1e-9 for _, d, r in seg)
+    assert sum(r for *_, r in seg) == pytest.approx(sum(d for _, d, _ in seg), rel=1e-4)
+    variants = {v for (v,) in con.execute("SELECT DISTINCT variant FROM residual_summary").fetchall()}
+    assert variants == {"as_measured", "refit_masses"}
+    con.close()
