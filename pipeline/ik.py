@@ -232,14 +232,14 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
 
 def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | None = None,
           q0: np.ndarray | None = None, max_iter: int = 10, first_iter: int = 100,
-          prior: np.ndarray | None = None, recover_m: float = 0.05):
+          prior: np.ndarray | None = None, recover_m: float = 0.08):
     """IK over frames. ``targets`` (n, M, 3) lab metres, NaN where unseen.
 
     Returns Q (n, nq), residuals (n, M) m, iterations (n,). A frame with no marker seen
-    keeps the previous frame's q (its residuals are NaN; the caller marks it). A frame whose
-    worst fitted marker stays over ``recover_m`` from the model (a limb tracked into the wrong
-    basin: an arm turned round at its limits) is solved again from a fresh segment-by-segment
-    start, and the better of the two kept.
+    keeps the previous frame's q (its residuals are NaN; the caller marks it). When a frame's
+    worst fitted marker is over ``recover_m`` from the model (a limb tracked into the wrong basin:
+    an arm turned round at its limits), it is solved again from a fresh segment-by-segment start
+    (at most every tenth frame) and the better of the two kept.
     """
     data = model.createData()
     n, M = targets.shape[:2]
@@ -252,6 +252,7 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
     q = None if q0 is None else np.asarray(q0, float)
     at_q, q_before = None, None
     any_seen = np.isfinite(targets).all(axis=2).any(axis=1)
+    last_try = -10
     for i in range(n):
         if not any_seen[i]:
             Q[i] = q if q is not None else initial_pose(model, mm, targets[i])
@@ -268,9 +269,11 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
                                                     weights=weights, max_iter=first_iter if first else max_iter,
                                                     at_q=None if first else at_q, prior=prior)
         fitted = weights > 0
-        if not first and np.nanmax(res[i][fitted], initial=0.0) > recover_m:
+        # at most every tenth frame: some marker may always sit that far off (a wand, a toe)
+        if not first and i - last_try >= 10 and np.nanmax(res[i][fitted], initial=0.0) > recover_m:
+            last_try = i
             alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=initial_pose(model, mm, targets[i]),
-                              weights=weights, max_iter=first_iter, prior=prior)
+                              weights=weights, max_iter=20, prior=prior)
             if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
                 q_new, res[i], it_alt, at_q = alt
                 iters[i] += it_alt

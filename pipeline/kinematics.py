@@ -20,7 +20,7 @@ import pandas as pd
 
 from . import filters, fit, human, ik, store
 
-KINEMATICS_VERSION = "3"
+KINEMATICS_VERSION = "4"
 # markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
 MIN_MARKERS = {"pelvis": 3}
 DEFAULT_MIN = 2

@@ -94,7 +94,7 @@ def pig_results():
 
 def test_plugingait_marker_residuals(pig_results):
     rms = {k: float(v[5]["kinematics_quality"].set_index("marker").loc["all", "rms_m"]) for k, v in pig_results.items()}
-    # measured over the tracked markers: 8.9-12.7 mm, mean 10.3 mm (issue 4 asks under 10 mm)
+    # measured over the tracked markers: 8.9-12.7 mm, mean 10.4 mm (issue 4 asks under 10 mm)
     assert np.mean(list(rms.values())) < 0.011, rms
     assert max(rms.values()) < 0.0135, rms
 
