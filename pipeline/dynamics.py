@@ -8,8 +8,8 @@ Inverse dynamics is Pinocchio's RNEA along the measured kinematics (generalised 
 and accelerations by central differences on the configuration manifold) with each plate's
 wrench applied to the foot on it (the foot over the plate, as the gait stage assigns it). The
 plates are low-pass filtered with the markers' cutoff so kinetics and kinematics stay
-consistent. Where a foot is down (its sole within ``CONTACT_HEIGHT_M`` of the floor and
-nearly still) but on no loaded plate, its ground reaction is unknown: that leg's loads and the
+consistent. Where a foot is down (nearly still, its sole within ``CONTACT_HEIGHT_M`` of the
+ground under it) but on no loaded plate, its ground reaction is unknown: that leg's loads and the
 frame's residuals are NaN with ``known = false``, never silently wrong.
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ import pandas as pd
 
 from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "4"
+DYNAMICS_VERSION = "5"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
@@ -119,11 +119,17 @@ def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.nd
     return plate_force + f, plate_moment + m
 
 
-def contact_state(feet: dict, rate: float, floor_z: float) -> dict:
-    """side -> (n,) bool: the foot is down (sole low and nearly still)."""
+def contact_state(feet: dict, rate: float, window_s: float = 0.3) -> dict:
+    """side -> (n,) bool: the foot is down: nearly still, and its sole within CONTACT_HEIGHT_M of
+    the lowest it gets within +-window_s/2 (the ground under it, whatever its height: a level
+    floor, a stair tread, a landing without a plate)."""
+    from scipy.ndimage import minimum_filter1d
     out = {}
+    size = max(3, int(round(window_s * rate)) | 1)
     for s, pts in feet.items():
-        low = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2]) - floor_z < CONTACT_HEIGHT_M
+        sole = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2])
+        ground = minimum_filter1d(np.nan_to_num(sole, nan=np.inf), size=size, mode="nearest")
+        low = sole - ground < CONTACT_HEIGHT_M
         mid = 0.5 * (pts["heel"] + pts["toe"])
         speed = np.linalg.norm(np.gradient(mid[:, :2], 1.0 / rate, axis=0), axis=1)
         out[s] = low & (speed < CONTACT_SPEED_M_S)
@@ -227,10 +233,11 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         M_extra = dM - np.cross(np.nan_to_num(C), dF)
         variant = load.name
     loaded = np.isfinite(F[:, :, 2]) & (F[:, :, 2] > opts.fz_threshold_n)
-    down = contact_state(feet, rate, floor_z)
     on_plate = {s: (carrier == s).any(axis=1) for s in gait.SIDES}
+    kin_down = contact_state(feet, rate)
+    down = {s: kin_down[s] | on_plate[s] for s in gait.SIDES}     # a foot a loaded plate carries is down
     orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
-    unknown = {s: (down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
+    unknown = {s: (kin_down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
     slot = {j: c for c, j in enumerate(firsts)}
@@ -277,13 +284,18 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         "force_pass": bool(ok.any() and np.nanmax(fmag) < RESIDUAL_FORCE_N),
         "moment_pass": bool(ok.any() and np.nanmax(mmag) < RESIDUAL_MOMENT_NM)}])
     # ZMP: model (the wrench the motion needs, Kagami-Kuffner eq. 1) and plates
+    # the ZMP's plane: where the feet stand on plates (their treads on stairs), else the floor
+    w_fz = np.where((carrier != "") & np.isfinite(F[:, :, 2]), np.nan_to_num(F[:, :, 2]), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        plane = (w_fz * np.nan_to_num(C[:, :, 2])).sum(axis=1) / w_fz.sum(axis=1)
+    plane = np.where(np.isfinite(plane), plane, floor_z)
     extra = np.nan_to_num(M_extra).sum(axis=1) if M_extra is not None else 0.0
     Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
     fz, mz = required_from_residual(tau, base, Ft, Mt + extra)
-    z_model = zmp.zmp_of_wrench(fz, mz, floor_z)
+    z_model = zmp.zmp_of_wrench(fz, mz, plane)
     Ft, Mt = zmp.plates_wrench(F, C, T)
     Mt = Mt + extra
-    z_plates = zmp.zmp_of_wrench(Ft, Mt, floor_z, fz_min=opts.fz_threshold_n)
+    z_plates = zmp.zmp_of_wrench(Ft, Mt, plane, fz_min=opts.fz_threshold_n)
     z_plates[~loaded.any(axis=1)] = np.nan
     z = pd.concat([pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "source": src,
                                  "x_m": xy[:, 0], "y_m": xy[:, 1]}) for src, xy in (("model", z_model),
@@ -391,6 +403,9 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
                         work, force)
     if opts.refit_masses:
         summary["refits"] = refit_masses(Path(derived).resolve(), opts)
+    else:   # a refit from an earlier run no longer matches what was just computed
+        for p in (Path(derived).resolve() / "tables").rglob("*.refit*.parquet"):
+            p.unlink()
     return summary
 
 

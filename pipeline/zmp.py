@@ -23,10 +23,11 @@ def gravity(model) -> np.ndarray:
     return np.asarray(model.gravity.linear, float)
 
 
-def zmp_of_wrench(force: np.ndarray, moment_origin: np.ndarray, floor_z: float = 0.0,
+def zmp_of_wrench(force: np.ndarray, moment_origin: np.ndarray, floor_z: float | np.ndarray = 0.0,
                   fz_min: float = 1e-6) -> np.ndarray:
-    """(n, 2) ZMP on the plane z = floor_z of ground reactions ``force`` (n, 3) N whose moment
-    about the lab origin is ``moment_origin`` (n, 3) N m; NaN where |F_z| <= fz_min."""
+    """(n, 2) ZMP on the plane z = floor_z (a height, or one per frame) of ground reactions
+    ``force`` (n, 3) N whose moment about the lab origin is ``moment_origin`` (n, 3) N m; NaN
+    where |F_z| <= fz_min."""
     F, M = np.asarray(force, float), np.asarray(moment_origin, float)
     with np.errstate(invalid="ignore", divide="ignore"):
         x = (floor_z * F[:, 0] - M[:, 1]) / F[:, 2]
