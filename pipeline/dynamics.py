@@ -22,7 +22,7 @@ import pandas as pd
 
 from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "5"
+DYNAMICS_VERSION = "6"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
@@ -198,7 +198,7 @@ def load_share(model, Q, V, A, parts, F, carrier):
 
 def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, geometry,
             opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None,
-            load=None, lengths: dict | None = None) -> dict:
+            load=None, lengths: dict | None = None, events: pd.DataFrame | None = None) -> dict:
     """Every dynamics table for one capture; with ``load`` (pipeline.loads.Load) the model carries
     it and each foot on a plate takes its share of the load's wrench (``lengths``: segment ->
     length, to place it); the tables' ``variant`` says which."""
@@ -234,7 +234,11 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         variant = load.name
     loaded = np.isfinite(F[:, :, 2]) & (F[:, :, 2] > opts.fz_threshold_n)
     on_plate = {s: (carrier == s).any(axis=1) for s in gait.SIDES}
+    # feet down: low and still, or in stance by the gait stage's events (strike to off); either
+    # is enough, so that a foot on the ground off the plates is never taken for one in the air
     kin_down = contact_state(feet, rate)
+    for side, st in gait.stance(events, frames).items():
+        kin_down[side] = kin_down[side] | st
     down = {s: kin_down[s] | on_plate[s] for s in gait.SIDES}     # a foot a loaded plate carries is down
     orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
     unknown = {s: (kin_down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
@@ -389,7 +393,8 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
         files = []
         for load in variants:
             out = analyse(model, cid, row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
-                          t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"], load, lengths)
+                          t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"], load, lengths,
+                          t["gait_events"])
             fname = cid if load is None else f"{cid}.{load.name}"
             files += [(name, fname, out[name]) for name in TABLES]
             if load is None:
@@ -399,8 +404,8 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
         return files
 
     summary = stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),
-                        ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "model_outputs"),
-                        work, force)
+                        ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "model_outputs",
+                         "gait_events"), work, force)
     if opts.refit_masses:
         summary["refits"] = refit_masses(Path(derived).resolve(), opts)
     else:   # a refit from an earlier run no longer matches what was just computed
@@ -430,9 +435,10 @@ def refit_masses(derived: Path, opts: DynamicsOptions) -> list:
         inputs, samples = {}, []
         for r in rows:
             t = {name: stage.read(derived, name, r["dataset"], r["capture_id"]) for name in
-                 ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates")}
+                 ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "gait_events")}
             out = analyse(model, r["capture_id"], r["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
-                          t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"])
+                          t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"],
+                          events=t["gait_events"])
             a = out["_arrays"]
             use = out["residuals"]["known"].to_numpy() & np.isfinite(a["tau"]).all(axis=1)
             use[:3] = use[-3:] = False            # the differences' ends
@@ -445,7 +451,7 @@ def refit_masses(derived: Path, opts: DynamicsOptions) -> list:
         refitted = massfit.apply(model, fit, segments)
         for cid, (r, t) in inputs.items():
             out = analyse(refitted, cid, r["point_rate_hz"], t["joint_angles"], t["pelvis_pose"], t["force_plates_point"],
-                          t["force_plates"], t["plates"], opts, sub["mass_kg"])
+                          t["force_plates"], t["plates"], opts, sub["mass_kg"], events=t["gait_events"])
             for name in TABLES:
                 out[name]["variant"] = "refit_masses"
                 store.write_table(derived, name, r["dataset"], f"{cid}.refit_masses", out[name])

@@ -189,6 +189,27 @@ def calibrated(kin: list, plate: list, rate: float) -> list:
     return out
 
 
+def stance(events: pd.DataFrame | None, frames: np.ndarray) -> dict:
+    """side -> (n,) bool: the foot is on the ground, from foot strike to the next foot off (before
+    a side's first event, the opposite of what that event starts); sides without events absent."""
+    out = {}
+    if events is None or events.empty:
+        return out
+    for side in SIDES:
+        ev = events[events.side == side].sort_values("frame")
+        if ev.empty:
+            continue
+        down = np.zeros(len(frames), bool)
+        state = ev.iloc[0]["event"] == "foot_off"          # a foot that comes off was down before
+        last = frames[0]
+        for e in ev.itertuples():
+            down[(frames >= last) & (frames < e.frame)] = state
+            state, last = e.event == "foot_strike", e.frame
+        down[frames >= last] = state
+        out[side] = down
+    return out
+
+
 def merge_events(sources: list[list], rate: float) -> pd.DataFrame:
     """Most trusted first; a later source's event near an earlier one's (same side and kind) is
     the same event."""
