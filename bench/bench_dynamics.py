@@ -10,16 +10,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from common import G2354, best_of, gait2354_folder  # noqa: E402
 from pipeline import dynamics, fit, gait, human, ingest, kinematics, zmp  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-G2354 = ROOT.parent / "shared" / "data" / "opensim-gait2354"
 
 
 def ours(tmp: Path):
@@ -47,37 +45,23 @@ def ours(tmp: Path):
     carrier = np.full((len(frames), len(ids)), "", dtype=object)
     for plate, side, f_on, f_off, *_ in gait.plate_contacts(plates, feet, frames, rate, gait.GaitOptions()):
         carrier[(frames >= f_on) & (frames < f_off), ids.index(plate)] = side
-    best = np.inf
-    for _ in range(20):
-        t0 = time.perf_counter()
+    def id_and_zmp():
         tau, fj, base = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, [])
         Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
-        zmp.zmp_of_wrench(*dynamics.required_from_residual(tau, base, Ft, Mt))
-        best = min(best, time.perf_counter() - t0)
+        return zmp.zmp_of_wrench(*dynamics.required_from_residual(tau, base, Ft, Mt))
+
+    best, _ = best_of(id_and_zmp, 20)
     return len(frames) / best, len(frames)
 
 
-def opensim_id(tmp: Path):
+def opensim_id():
     import opensim as osim
-    work = tmp / "osim"
-    work.mkdir()
-    for p in G2354.iterdir():
-        shutil.copy(p, work)
-    cwd = os.getcwd()
-    os.chdir(work)
-    try:
+    with gait2354_folder() as work:
         osim.ScaleTool("subject01_Setup_Scale.xml").run()
         osim.InverseKinematicsTool("subject01_Setup_IK.xml").run()
-        best = np.inf
-        for _ in range(3):
-            tool = osim.InverseDynamicsTool("subject01_Setup_InverseDynamics.xml")
-            t0 = time.perf_counter()
-            tool.run()
-            best = min(best, time.perf_counter() - t0)
+        dt, _ = best_of(lambda: osim.InverseDynamicsTool("subject01_Setup_InverseDynamics.xml").run(), 3)
         n = len(pd.read_csv(work / "ResultsInverseDynamics" / "inverse_dynamics.sto", sep="\t", skiprows=6))
-    finally:
-        os.chdir(cwd)
-    return n / best
+    return n / dt
 
 
 def main():
@@ -86,7 +70,7 @@ def main():
         print(f"bench: dynamics_frames_per_s = {fps:.0f} frames/s  (RNEA with plate wrenches + residuals + model "
               f"and plate ZMP, 35-DOF model, {n} frames of gait2354 walk1, one core)")
         try:
-            ofps = opensim_id(Path(tmp))
+            ofps = opensim_id()
         except ImportError:
             print("bench: opensim not installed (pip install opensim); the comparison is skipped")
             return

@@ -1,10 +1,10 @@
 """Fit benchmarks: `bench: name = value unit` lines for the closing notes."""
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from common import best_of
 from pipeline import calibration, fit, human, markersets, phantom
 from pipeline.c3dfile import read_c3d
 from pipeline.c3dtables import point_tables, subject_parameters
@@ -12,26 +12,17 @@ from pipeline.c3dtables import point_tables, subject_parameters
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def best(fn, n=5):
-    t = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        out = fn()
-        t.append(time.perf_counter() - t0)
-    return min(t), out
-
-
 def main():
     f = read_c3d(ROOT / "raw" / "pycgm" / "subject01" / "Static_trial.c3d")
     markers, _ = point_tables(f, "x", [])
     row = subject_parameters(f)
     row["point_rate_hz"] = f.point_rate
-    t, (cal, *_rest) = best(lambda: fit.fit_subject("s", row, markers, None, fit.FitOptions()))
+    t, (cal, *_rest) = best_of(lambda: fit.fit_subject("s", row, markers, None, fit.FitOptions()))
     print(f"bench: fit_static_pycgm_ms = {t * 1000:.1f} ms  ({f.n_frames} frames, {len(f.point_labels)} points)")
     print(f"bench: fit_static_frames_per_s = {f.n_frames / t:.0f} frames/s")
-    t, model = best(lambda: human.build_model(cal.body))
+    t, model = best_of(lambda: human.build_model(cal.body))
     print(f"bench: build_model_ms = {t * 1000:.2f} ms")
-    t, _ = best(lambda: human.load_urdf(human.to_urdf(cal.body)))
+    t, _ = best_of(lambda: human.load_urdf(human.to_urdf(cal.body)))
     print(f"bench: urdf_write_and_load_ms = {t * 1000:.2f} ms")
     for s in "LR":
         ref = {"hip": "FEP", "knee": "FEO", "ankle": "TIO", "wrist": "RAO", "elbow": "HUO"}
@@ -47,7 +38,7 @@ def main():
     m = human.build_model(body)
     with tempfile.TemporaryDirectory() as tmp:
         Q = phantom.walking(m, body, 1000, 100.0)
-        t, _ = best(lambda: phantom.write_c3d(Path(tmp) / "w.c3d", body, Q), n=2)
+        t, _ = best_of(lambda: phantom.write_c3d(Path(tmp) / "w.c3d", body, Q), n=2)
         print(f"bench: phantom_write_frames_per_s = {len(Q) / t:.0f} frames/s")
         ms = markersets.load("lyon_isb")["lyon_isb"]
         for noise in (0.0, 0.002):

@@ -8,22 +8,16 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import shutil  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from common import G2354, SHARED, best_of, gait2354_folder  # noqa: E402
 from pipeline import calibration, human, kinematics, markersets, opensim_files  # noqa: E402
 from pipeline.c3dfile import read_c3d  # noqa: E402
 from pipeline.c3dtables import point_tables, subject_parameters  # noqa: E402
 from pipeline import fit  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data"
-G2354 = SHARED / "opensim-gait2354"
 
 
 def trc_long(path):
@@ -45,41 +39,22 @@ def ours_on_gait2354():
     rate = trc.rate if hasattr(trc, "rate") else 60.0
     t = (walk["frame"] - 1) / rate
     walk = walk[(t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)]          # OpenSim's setup: 0.4-1.6 s
-    best, sol = np.inf, None
-    for _ in range(40):       # a 73-frame run takes ~30 ms: the best of many is the stable figure
-        t0 = time.perf_counter()
-        sol = kinematics.solve_capture(model, walk, rate)
-        best = min(best, time.perf_counter() - t0)
+    # a 73-frame run takes ~30 ms: the best of many is the stable figure
+    best, sol = best_of(lambda: kinematics.solve_capture(model, walk, rate), 40)
     r = sol["residuals"][:, sol["tracked"]]
     return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r))
 
 
 def opensim_on_gait2354():
     import opensim as osim
-    with tempfile.TemporaryDirectory() as tmp:
-        for p in G2354.iterdir():
-            shutil.copy(p, tmp)
-        cwd = os.getcwd()
-        os.chdir(tmp)
-        try:
-            osim.ScaleTool("subject01_Setup_Scale.xml").run()
-            ik = osim.InverseKinematicsTool("subject01_Setup_IK.xml")
-            ik.setResultsDir(tmp)
-            dt = np.inf
-            for _ in range(5):
-                t0 = time.perf_counter()
-                ik.run()
-                dt = min(dt, time.perf_counter() - t0)
-            mot = opensim_files.read_mot(Path(tmp) / "subject01_walk1_ik.mot")
-            err_files = list(Path(tmp).glob("*marker_errors*.sto"))
-            rms = mx = float("nan")
-            if err_files:
-                e = opensim_files.read_mot(err_files[0])
-                rms = float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2)))
-                mx = float(e["marker_error_max"].max())
-        finally:
-            os.chdir(cwd)
-    return len(mot) / dt, rms, mx
+    with gait2354_folder() as work:
+        osim.ScaleTool("subject01_Setup_Scale.xml").run()
+        tool = osim.InverseKinematicsTool("subject01_Setup_IK.xml")
+        tool.setResultsDir(str(work))
+        dt, _ = best_of(tool.run, 5)
+        mot = opensim_files.read_mot(work / "subject01_walk1_ik.mot")
+        e = opensim_files.read_mot(next(work.glob("*marker_errors*.sto")))
+    return len(mot) / dt, float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2))), float(e["marker_error_max"].max())
 
 
 def ours_on_plugingait():
@@ -93,11 +68,7 @@ def ours_on_plugingait():
     g = read_c3d(pg / "PiG_Motion-FlatFoot-Full.c3d")
     markers, _ = point_tables(g, "x", [])
     untracked = kinematics.untracked_labels(ms)
-    dt = np.inf
-    for _ in range(10):
-        t0 = time.perf_counter()
-        sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked)
-        dt = min(dt, time.perf_counter() - t0)
+    dt, sol = best_of(lambda: kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked), 10)
     r = sol["residuals"][:, sol["tracked"]]
     return len(sol["frames"]) / dt, int(sol["tracked"].sum()), float(np.sqrt(np.nanmean(r ** 2)))
 

@@ -13,17 +13,90 @@ def _paths(args) -> tuple[Path, Path]:
     return Path(args.raw), Path(args.derived)
 
 
-def cmd_ingest(args) -> int:
-    from . import catalog, ingest, store
+FAILURES_SQL = "gaitware sql \"SELECT * FROM stage_failures\""
+
+
+def _ingest(args, raw, derived) -> list[str]:
+    from . import ingest
+    s = ingest.run(raw, derived, ingest.IngestOptions(fz_min_n=args.fz_min, zeroing=args.zeroing), force=args.force)
+    return [f"ingest: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+            f"failures: gaitware sql \"SELECT relpath, error FROM captures WHERE status = 'failed'\""]
+
+
+def _fit(args, raw, derived) -> list[str]:
+    from .fit import FitOptions, run
+    opts = FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
+                      flat_foot=args.flat_foot)
+    s = run(derived, opts, force=args.force, raw=raw)
+    return [f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+            f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
+            f"WHERE status = 'failed'\""]
+
+
+def _stage_line(name: str, s: dict) -> str:
+    return (f"{name}: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+            f"{s['skipped_no_subject']} dynamic captures have no fitted subject; failures: {FAILURES_SQL}")
+
+
+def _kinematics(args, raw, derived) -> list[str]:
+    from . import kinematics
+    return [_stage_line("kinematics", kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=args.cutoff),
+                                                      force=args.force))]
+
+
+def _gait(args, raw, derived) -> list[str]:
+    from . import gait
+    return [_stage_line("gait", gait.run(derived, gait.GaitOptions(fz_threshold_n=args.fz_events), force=args.force))]
+
+
+def _dynamics(args, raw, derived) -> list[str]:
+    from . import dynamics
+    opts = dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events,
+                                    loads=tuple(getattr(args, "load", None) or ()),
+                                    refit_masses=bool(getattr(args, "refit_masses", False)))
+    s = dynamics.run(derived, opts, force=args.force)
+    lines = [_stage_line("dynamics", s)]
+    for r in s.get("refits", []):
+        worst = max(r["scale"].items(), key=lambda kv: abs(kv[1] - 1))
+        lines.append(f"dynamics: {r['subject_id']}: masses refitted on {r['frames']} frames, residual force RMS "
+                     f"{r['rms_before_n']:.1f} -> {r['rms_after_n']:.1f} N (largest change {worst[0]} x{worst[1]:.2f})")
+    return lines
+
+
+def _run(args, steps) -> int:
+    """The steps in order under one lock on DERIVED, then the catalog once."""
+    from . import catalog, store
     raw, derived = _paths(args)
     with store.run_lock(derived):
-        opts = ingest.IngestOptions(fz_min_n=args.fz_min, zeroing=args.zeroing)
-        s = ingest.run(raw, derived, opts, force=args.force)
+        for step in steps:
+            for line in step(args, raw, derived):
+                print(line)
         catalog.build(derived)
-    print(f"ingest: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed "
-          f"({s['written']} (re)written); failures are listed by "
-          f"gaitware sql \"SELECT relpath, error FROM captures WHERE status = 'failed'\"")
     return 0
+
+
+def cmd_ingest(args) -> int:
+    return _run(args, [_ingest])
+
+
+def cmd_fit(args) -> int:
+    return _run(args, [_fit])
+
+
+def cmd_kinematics(args) -> int:
+    return _run(args, [_kinematics])
+
+
+def cmd_gait(args) -> int:
+    return _run(args, [_gait])
+
+
+def cmd_dynamics(args) -> int:
+    return _run(args, [_dynamics])
+
+
+def cmd_all(args) -> int:
+    return _run(args, [_ingest, _fit, _kinematics, _gait, _dynamics])
 
 
 def cmd_catalog(args) -> int:
@@ -33,69 +106,6 @@ def cmd_catalog(args) -> int:
         wrote = catalog.build(derived)
     print(f"catalog: {derived / catalog.DB_NAME} {'rewritten' if wrote else 'unchanged'}")
     return 0
-
-
-def cmd_fit(args) -> int:
-    from . import catalog, fit, store
-    raw, derived = _paths(args)
-    with store.run_lock(derived):
-        s = fit.run(derived, _fit_options(args), force=args.force, raw=raw)
-        catalog.build(derived)
-    print(f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
-          f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
-          f"WHERE status = 'failed'\"")
-    return 0
-
-
-def _fit_options(args):
-    from .fit import FitOptions
-    return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
-                      flat_foot=args.flat_foot)
-
-
-def cmd_kinematics(args) -> int:
-    from . import catalog, kinematics, store
-    _, derived = _paths(args)
-    with store.run_lock(derived):
-        s = kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=args.cutoff), force=args.force)
-        catalog.build(derived)
-    print(f"kinematics: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
-          f"{s['skipped_no_subject']} dynamic captures skipped because their subject has no fitted model "
-          f"(gaitware sql \"SELECT subject_id, error FROM subjects WHERE status = 'failed'\")")
-    return 0
-
-
-def cmd_gait(args) -> int:
-    from . import catalog, gait, store
-    _, derived = _paths(args)
-    with store.run_lock(derived):
-        s = gait.run(derived, gait.GaitOptions(fz_threshold_n=args.fz_events), force=args.force)
-        catalog.build(derived)
-    print(f"gait: {s['captures']} captures, {s['written']} (re)written; "
-          f"gaitware sql \"SELECT * FROM gait_cycles\"")
-    return 0
-
-
-def cmd_dynamics(args) -> int:
-    from . import catalog, dynamics, store
-    _, derived = _paths(args)
-    with store.run_lock(derived):
-        opts = dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events,
-                                        loads=tuple(getattr(args, "load", None) or ()),
-                                        refit_masses=bool(getattr(args, "refit_masses", False)))
-        s = dynamics.run(derived, opts, force=args.force)
-        catalog.build(derived)
-    print(f"dynamics: {s['captures']} captures with plates, {s['written']} (re)written; "
-          f"gaitware sql \"SELECT * FROM residual_summary\"")
-    for r in s.get("refits", []):
-        worst = max(r["scale"].items(), key=lambda kv: abs(kv[1] - 1))
-        print(f"dynamics: {r['subject_id']}: masses refitted on {r['frames']} frames, residual force RMS "
-              f"{r['rms_before_n']:.1f} -> {r['rms_after_n']:.1f} N (largest change {worst[0]} x{worst[1]:.2f})")
-    return 0
-
-
-def cmd_all(args) -> int:
-    return cmd_ingest(args) or cmd_fit(args) or cmd_kinematics(args) or cmd_gait(args) or cmd_dynamics(args)
 
 
 def cmd_sql(args) -> int:

@@ -136,7 +136,7 @@ def contact_state(feet: dict, rate: float, window_s: float = 0.3) -> dict:
     return out
 
 
-def support_polygon(feet: dict, model, Q, down: dict, i: int):
+def support_polygon(feet: dict, down: dict, i: int):
     """Corners (k, 2) of the support polygon at frame i: each down foot's sole rectangle (heel
     to toe, +-FOOT_HALF_WIDTH_M across), convex hull."""
     pts = []
@@ -318,7 +318,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     # stability margin
     marg_model, marg_plates = np.full(len(frames), np.nan), np.full(len(frames), np.nan)
     for i in range(len(frames)):
-        poly = support_polygon(feet, model, Q, down, i)
+        poly = support_polygon(feet, down, i)
         marg_model[i] = margin(poly, z_model[i])
         marg_plates[i] = margin(poly, z_plates[i])
     stab = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,

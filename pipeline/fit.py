@@ -84,13 +84,14 @@ def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None
     widths = {(j, side): mm(f"{side[0].upper()}{j.upper()}WIDTH") for j in ("knee", "ankle", "elbow", "wrist")
               for side in ("left", "right")}
     legs = {"left": row.get("leg_length_left_m"), "right": row.get("leg_length_right_m")}
-    info = SubjectInfo(mass, sex, height, {k: v for k, v in legs.items() if _finite(v) and v > 0},
-                       {k: v for k, v in widths.items() if v},
-                       {s: mm(f"{s[0].upper()}ASISTROCANTERDISTANCE") for s in ("left", "right")
-                        if mm(f"{s[0].upper()}ASISTROCANTERDISTANCE")},
-                       mm("INTERASISDISTANCE"),
-                       {s: params[f"{s[0].upper()}THIGHROTATION"] for s in ("left", "right")
-                        if params.get(f"{s[0].upper()}THIGHROTATION")}, bool(opts.flat_foot))
+    sided = lambda name: {s: params[f"{s[0].upper()}{name}"] for s in ("left", "right")  # noqa: E731
+                          if params.get(f"{s[0].upper()}{name}")}
+    info = SubjectInfo(body_mass_kg=mass, sex=sex, height_m=height,
+                       leg_length_m={k: v for k, v in legs.items() if _finite(v) and v > 0},
+                       widths_m={k: v for k, v in widths.items() if v},
+                       asis_trochanter_m={s: v / 1000.0 for s, v in sided("ASISTROCANTERDISTANCE").items()},
+                       inter_asis_m=mm("INTERASISDISTANCE"), thigh_rotation_rad=sided("THIGHROTATION"),
+                       flat_foot=bool(opts.flat_foot))
     return info, src
 
 
@@ -192,11 +193,6 @@ def choose_static(caps: pd.DataFrame) -> tuple[dict, str]:
     return caps.sort_values("trial").iloc[0].to_dict(), "quietest"
 
 
-def _read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
-    p = store.table_path(derived, table, dataset, cid)
-    return pd.read_parquet(p) if p.exists() else None
-
-
 def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions, force: bool = False,
             raw: Path | None = None) -> tuple[dict, bool]:
     """Fit one subject and write its rows and URDF; skip when its inputs are unchanged."""
@@ -214,10 +210,11 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     outputs: list[str] = []
     try:
         opts = merged(opts, parse_config(config, f"{dataset}/{row['subject']}/subject.toml"))
-        markers = _read(derived, "markers", dataset, cid)
+        from .stage import read
+        markers = read(derived, "markers", dataset, cid)
         if markers is None:
             raise CalibrationError("the capture has no marker data")
-        cal, src, frames, ms = fit_subject(subject_id, row, markers, _read(derived, "force_plates_point", dataset, cid),
+        cal, src, frames, ms = fit_subject(subject_id, row, markers, read(derived, "force_plates_point", dataset, cid),
                                            opts, quiet=how == "quietest")
         definition = human.load_definition()
         model = human.build_model(cal.body, definition=definition)

@@ -20,6 +20,9 @@ import numpy as np
 DEFINITION = Path(__file__).resolve().parents[1] / "schema" / "digital_human.toml"
 STANDARD_GRAVITY = 9.80665    # m/s^2 (CGPM 1901); Pinocchio's default is 9.81
 SIDES = {"l": "left", "r": "right"}
+# the pelvis of a subject standing in the anatomical position, facing lab +x in a z-up lab:
+# ISB x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
+R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 MIRROR = np.array([-1.0, -1.0, 1.0])   # a rotation axis reflected through the sagittal plane
 
 
@@ -258,8 +261,14 @@ def total_mass(model) -> float:
     return float(sum(i.mass for i in model.inertias))
 
 
-def dof_table(definition: Definition | None = None) -> list[tuple[str, str, str, float, float, str]]:
-    """(joint, dof, axis, lower deg, upper deg, meaning) for the README."""
+def dof_markdown(definition: Definition | None = None) -> str:
+    """The README's table of DOFs: axis, range and what a positive angle means."""
     definition = definition or load_definition()
-    return [(j.name, d.dof, _vec(d.axis), float(np.degrees(d.lower_rad)), float(np.degrees(d.upper_rad)),
-             d.meaning) for j in definition.joints.values() for d in j.dofs]
+    lines = ["| joint | DOF (URDF joint `<joint>_<dof>`) | axis (parent frame) | range, deg | positive means |",
+             "|---|---|---|---|---|"]
+    for j in definition.joints.values():
+        for d in j.dofs:
+            axis = " ".join(f"{x:g}" for x in d.axis + 0.0)     # + 0.0: no "-0"
+            lines.append(f"| `{j.name}` | `{d.dof}` | {axis} | {np.degrees(d.lower_rad):g} to "
+                         f"{np.degrees(d.upper_rad):g} | {d.meaning} |")
+    return "\n".join(lines)

@@ -10,15 +10,13 @@ stay neutral and are listed in ``kinematics_quality.neutral_segments``.
 """
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from . import filters, fit, human, ik, store
+from . import filters, fit, human, ik
 
 KINEMATICS_VERSION = "4"
 # markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
@@ -63,7 +61,7 @@ def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     in rad, relative to the direction of progression (the sign of the mean horizontal pelvis
     velocity along the lab axis it mostly moves on); and that direction (3,)."""
     from scipy.spatial.transform import Rotation
-    from .phantom import R_STAND
+    from .human import R_STAND
     R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
     d = np.nanmean(np.diff(Q[:, :2], axis=0), axis=0) if len(Q) > 1 else np.array([1.0, 0.0])
     axis = int(np.argmax(np.abs(d)))
@@ -74,16 +72,6 @@ def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rel = np.einsum("ij,njk->nik", (P @ R_STAND).T, R)
     a = cardan_zxy(rel)
     return np.column_stack([-a[:, 0], a[:, 1], a[:, 2]]), heading
-
-
-def segment_of_joint(model) -> dict:
-    """joint index -> segment name (the body frame carried by the joint's last DOF)."""
-    names = set(human.load_definition().segments)
-    out = {}
-    for f in model.frames:
-        if f.name in names:
-            out[f.parentJoint] = f.name
-    return out
 
 
 def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
@@ -117,13 +105,12 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
                 prior[model.idx_vs[j]] = mu
     Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter, prior=prior)
     seen = np.isfinite(Y).all(axis=2)
-    seg_of = segment_of_joint(model)
     # markers per segment per frame, and which segments have none at all
     segs = sorted(set(mm.segment))
     counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
     known = {s: counts[s] >= MIN_MARKERS.get(s, DEFAULT_MIN) for s in segs}
     return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
-            "seen": seen, "known": known, "segment_of_joint": seg_of, "markered": set(segs),
+            "seen": seen, "known": known, "markered": set(segs),
             "tracked": w > 0}
 
 
@@ -135,8 +122,7 @@ def untracked_labels(ms) -> set:
             for lab in ms.labels(role, side)}
 
 
-def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np.ndarray, known: dict,
-               markered: set) -> pd.DataFrame:
+def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np.ndarray, known: dict) -> pd.DataFrame:
     """``joint_angles`` rows: every DOF, plus the pelvis angles; ``valid`` false where the
     child segment lacks markers in that frame (or the pelvis does)."""
     defs = human.load_definition()
@@ -202,7 +188,7 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
 def _tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | None, opts: KinematicsOptions):
     frames, Q, res = sol["frames"], sol["Q"], sol["residuals"]
     t = (frames - 1) / rate
-    angles = angle_rows(model, cid, frames, rate, Q, sol["known"], sol["markered"])
+    angles = angle_rows(model, cid, frames, rate, Q, sol["known"])
     pose = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t,
                          "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2],
                          "qx": Q[:, 3], "qy": Q[:, 4], "qz": Q[:, 5], "qw": Q[:, 6]})
@@ -229,70 +215,18 @@ def _tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | Non
             "kinematics_quality": pd.DataFrame(q_rows), "validation": validation_rows(cid, angles, outputs)}
 
 
-def _read(derived, table, dataset, cid):
-    p = store.table_path(derived, table, dataset, cid)
-    return pd.read_parquet(p) if p.exists() else None
-
-
 TABLES = ("joint_angles", "pelvis_pose", "marker_residuals", "kinematics_quality", "validation")
 
 
-def kinematics_one(derived: Path, row: dict, subject: dict, opts: KinematicsOptions, force: bool = False):
-    """One capture: (status row for the state file, written?)."""
-    cid, dataset = row["capture_id"], row["dataset"]
-    state_path = derived / "state" / "kinematics" / f"{cid}.json"
-    model_path = derived / subject["model_path"]
-    key = {"sha256": row["sha256"], "model": store.sha256_file(model_path), "version": KINEMATICS_VERSION,
-           "options": asdict(opts)}
-    old = store.read_json(state_path)
-    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
-        return old["row"], False
-    out = {"capture_id": cid, "status": "ok", "error": None}
-    outputs = []
-    try:
-        model = human.load_urdf(model_path)
-        markers = _read(derived, "markers", dataset, cid)
-        if markers is None:
-            raise KinematicsError("no marker data")
-        from . import markersets
-        ms = markersets.load(subject["marker_set"])[subject["marker_set"]]
-        sol = solve_capture(model, markers, row["point_rate_hz"], opts, untracked=untracked_labels(ms))
-        tables = _tables(model, cid, row["point_rate_hz"], sol, _read(derived, "model_outputs", dataset, cid), opts)
-        for name in TABLES:
-            if len(tables[name]):
-                outputs.append(store.write_table(derived, name, dataset, cid, tables[name]).relative_to(derived).as_posix())
-    except KinematicsError as exc:
-        out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})
-    if old:
-        store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
-    store.write_json(state_path, {"key": key, "row": out, "outputs": outputs})
-    return out, True
-
-
 def run(derived: Path, opts: KinematicsOptions = KinematicsOptions(), force: bool = False) -> dict:
-    derived = Path(derived).resolve()
-    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
-    subj_files = list((derived / "tables" / "subjects").rglob("*.parquet"))
-    subjects = pd.concat([pd.read_parquet(p) for p in subj_files]) if subj_files else pd.DataFrame()
-    ok_subjects = {r["subject_id"]: r for r in subjects.to_dict("records") if r["status"] == "ok"}
-    todo = [r for r in caps.to_dict("records") if r["status"] == "ok" and r["kind"] == "dynamic"
-            and f"{r['dataset']}.{r['subject']}" in ok_subjects]
-    rows, written, t0 = [], 0, time.monotonic()
-    for i, r in enumerate(todo, start=1):
-        out, wrote = kinematics_one(derived, r, ok_subjects[f"{r['dataset']}.{r['subject']}"], opts, force)
-        rows.append(out)
-        written += wrote
-        print(f"[kinematics] {i}/{len(todo)} captures, {sum(x['status'] != 'ok' for x in rows)} failed, "
-              f"{time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
-    ids = {r["capture_id"] for r in todo}
-    state = derived / "state" / "kinematics"
-    if state.exists():
-        for sp in state.glob("*.json"):
-            if sp.stem not in ids:
-                store.remove_outputs(derived, (store.read_json(sp) or {}).get("outputs", []))
-                sp.unlink()
-                written += 1
-    ok = sum(r["status"] == "ok" for r in rows)
-    return {"captures": len(rows), "ok": ok, "failed": len(rows) - ok, "written": written,
-            "skipped_no_subject": sum(1 for r in caps.to_dict("records") if r["status"] == "ok" and
-                                      r["kind"] == "dynamic" and f"{r['dataset']}.{r['subject']}" not in ok_subjects)}
+    from . import markersets, stage
+
+    def work(row, sub, t):
+        model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
+        ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
+        sol = solve_capture(model, t["markers"], row["point_rate_hz"], opts, untracked=untracked_labels(ms))
+        tables = _tables(model, row["capture_id"], row["point_rate_hz"], sol, t["model_outputs"], opts)
+        return [(name, row["capture_id"], tables[name]) for name in TABLES]
+
+    return stage.run(derived, "kinematics", KINEMATICS_VERSION, asdict(opts), ("markers",),
+                     ("markers", "model_outputs"), work, force)

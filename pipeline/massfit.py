@@ -45,68 +45,50 @@ def refit(model, samples: list, segments: dict, lengths: dict, total_mass_kg: fl
     reactions are all known; ``segments``: segment -> joint id; returns the refitted masses.
 
     ``com=False`` (default) refits the masses with each centre of mass at de Leva's place along
-    its segment: on the phantom that recovers every mass within 1.5 %. With ``com=True`` the first
+    its segment: on the phantom that recovers every mass within 1 %. With ``com=True`` the first
     moments are free too (within the bounds); a walk seldom tells a segment's mass from where its
-    centre of mass sits (on the phantom the masses then come back only within ~8 %)."""
+    centre of mass sits (on the phantom the masses then come back only within 7 %)."""
     from scipy.optimize import lsq_linear
-    rows, rhs = [], []
     names = list(segments)
     p0 = np.array([model.inertias[segments[s]].toDynamicParameters() for s in names])   # (S, 10)
+    k = 4 if com else 1                                          # unknowns per segment
+    rows, rhs = [], []
     for Q, V, A, r0 in samples:
-        Y = base_regressor(model, Q, V, A)                      # (n, 6, 10 J)
-        e = np.einsum("nij,j->ni", Y, np.concatenate([model.inertias[j].toDynamicParameters()
-                                                       for j in range(1, model.njoints)])) - r0
-        # unknowns per segment: m (with the rotational part scaled), and m c (3)
-        cols = []
+        Y = base_regressor(model, Q, V, A)                       # (n, 6, 10 J)
+        cols, known = [], -r0
         for s, p in zip(names, p0):
-            base = 10 * (segments[s] - 1)
-            Ys = Y[:, :, base:base + 10]
+            Ys = Y[:, :, 10 * (segments[s] - 1):10 * segments[s]]
+            known = known + Ys @ p                                # the base wrench these masses need
+            rot = Ys[:, :, 4:10] @ (p[4:10] / p[0])              # rotational part scales with m
             if com:
-                cols.append(Ys[:, :, 0] + Ys[:, :, 4:10] @ (p[4:10] / p[0]))
-                cols += [Ys[:, :, 1], Ys[:, :, 2], Ys[:, :, 3]]
-            else:     # the centre of mass stays where de Leva puts it: m is the only unknown
-                cols.append(Ys[:, :, 0] + Ys[:, :, 1:4] @ (p[1:4] / p[0]) + Ys[:, :, 4:10] @ (p[4:10] / p[0]))
-                cols += [np.zeros_like(Ys[:, :, 1])] * 3
-        X = np.stack(cols, axis=-1)                             # (n, 6, 4 S)
-        # what the other (massless) links and nothing else contribute stays on the right side
-        known = np.einsum("nij,j->ni", Y, _rest_params(model, segments))
-        rows.append(X.reshape(-1, X.shape[-1]))
-        rhs.append((e - known).reshape(-1))
+                cols += [Ys[:, :, 0] + rot, Ys[:, :, 1], Ys[:, :, 2], Ys[:, :, 3]]
+            else:
+                cols.append(Ys[:, :, 0] + rot + Ys[:, :, 1:4] @ (p[1:4] / p[0]))
+        rows.append(np.stack(cols, axis=-1).reshape(-1, k * len(names)))
+        rhs.append(known.reshape(-1))                            # the plates' part: Y pi0 - r0
     X, b = np.vstack(rows), np.concatenate(rhs)
-    x0 = np.concatenate([[p[0], *p[1:4]] for p in p0])
+    x0 = np.concatenate([p[:k] for p in p0])
+    lo, hi = np.empty_like(x0), np.empty_like(x0)
+    for i, (s, p) in enumerate(zip(names, p0)):
+        m0 = p[0]
+        lo[k * i], hi[k * i] = (1 - bound) * m0, (1 + bound) * m0
+        if com:
+            reach = bound * lengths.get(s, 0.3) * m0
+            lo[k * i + 1:k * i + 4] = p[1:4] - (1 + bound) * reach
+            hi[k * i + 1:k * i + 4] = p[1:4] + (1 + bound) * reach
     scale = np.sqrt(np.mean(b ** 2)) or 1.0
-    S = len(names)
-    total = np.zeros((1, 4 * S))
-    total[0, 0::4] = 1.0
-    w_total = 1e3 * np.sqrt(len(b))
-    reg = np.sqrt(ridge) * np.sqrt(len(b)) * np.eye(4 * S) * scale / np.maximum(np.abs(x0), 1e-3)
-    A_ = np.vstack([X, w_total * total * scale / total_mass_kg, reg])
-    b_ = np.concatenate([b, [w_total * scale], reg @ x0])
-    lo, hi = np.empty(4 * S), np.empty(4 * S)
-    for k, (s, p) in enumerate(zip(names, p0)):
-        m0, c0 = p[0], p[1:4] / p[0]
-        lo[4 * k], hi[4 * k] = (1 - bound) * m0, (1 + bound) * m0
-        reach = bound * lengths.get(s, 0.3)
-        lo[4 * k + 1:4 * k + 4] = np.minimum((1 - bound) * m0 * (c0 - reach), (1 + bound) * m0 * (c0 - reach))
-        hi[4 * k + 1:4 * k + 4] = np.maximum((1 - bound) * m0 * (c0 + reach), (1 + bound) * m0 * (c0 + reach))
-    sol = lsq_linear(A_, b_, bounds=(lo, hi), method="bvls")
-    x = sol.x
-    before = X @ x0 - b
-    after = X @ x - b
+    total = np.zeros((1, len(x0)))
+    total[0, 0::k] = 1.0
+    w_total = 1e3 * np.sqrt(len(b)) * scale / total_mass_kg     # the body mass holds
+    reg = np.diag(np.sqrt(ridge * len(b)) * scale / np.maximum(np.abs(x0), 1e-3))
+    x = lsq_linear(np.vstack([X, w_total * total, reg]), np.concatenate([b, [w_total * total_mass_kg], reg @ x0]),
+                   bounds=(lo, hi), method="bvls").x
     force_rows = np.tile(np.r_[np.ones(3), np.zeros(3)].astype(bool), len(b) // 6)
-    masses = {s: float(x[4 * k]) for k, s in enumerate(names)}
-    coms = {s: (x[4 * k + 1:4 * k + 4] / x[4 * k]) if com else p0[k][1:4] / p0[k][0] for k, s in enumerate(names)}
-    return Refit(masses, coms, {s: masses[s] / p0[k][0] for k, s in enumerate(names)},
-                 float(np.sqrt(np.mean(before[force_rows] ** 2))), float(np.sqrt(np.mean(after[force_rows] ** 2))),
+    rms = lambda v: float(np.sqrt(np.mean((X @ v - b)[force_rows] ** 2)))  # noqa: E731
+    masses = {s: float(x[k * i]) for i, s in enumerate(names)}
+    coms = {s: (x[k * i + 1:k * i + 4] / x[k * i]) if com else p0[i][1:4] / p0[i][0] for i, s in enumerate(names)}
+    return Refit(masses, coms, {s: masses[s] / p0[i][0] for i, s in enumerate(names)}, rms(x0), rms(x),
                  int(len(b) // 6))
-
-
-def _rest_params(model, segments: dict) -> np.ndarray:
-    """All links' parameters with the refitted segments' zeroed: the part that stays known."""
-    p = np.concatenate([model.inertias[j].toDynamicParameters() for j in range(1, model.njoints)])
-    for j in segments.values():
-        p[10 * (j - 1):10 * j] = 0.0
-    return p
 
 
 def apply(model, fit: Refit, segments: dict):

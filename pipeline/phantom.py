@@ -26,8 +26,6 @@ from . import anthropometry, human, markersets
 from .calibration import LUMBAR_FRACTION
 from .landmarks import MARKER_RADIUS_M
 
-# a standing subject faces lab +x: pelvis x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
-R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 WIDTH_M = {"knee": 0.10, "ankle": 0.07, "elbow": 0.07, "wrist": 0.05}
 PELVIS_DEPTH_M = 0.16
 PLATE_WIDTH_M, PLATE_LENGTH_M = 0.30, 6.0
@@ -159,7 +157,7 @@ def standing(model, body: human.Body, n_frames: int) -> np.ndarray:
     """(n, nq) configurations of quiet standing in the anatomical position, soles on z = 0."""
     import pinocchio as pin
     q = pin.neutral(model)
-    q[3:7] = pin.Quaternion(R_STAND).coeffs()
+    q[3:7] = pin.Quaternion(human.R_STAND).coeffs()
     hip_height = body.segments["thigh_l"].length_m + body.segments["shank_l"].length_m - body.sole["foot_l"]["heel"][1]
     q[:3] = [0.5, 0.0, hip_height]
     return np.tile(q, (n_frames, 1))

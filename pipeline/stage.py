@@ -1,16 +1,19 @@
-"""The per-capture loop the later stages share: find the captures whose inputs exist and whose
-subject is fitted, skip those whose inputs, model, stage version and options are unchanged,
-run the stage's work on the rest, write its tables atomically and drop what it no longer writes.
+"""The per-capture loop the stages after fit share: find the dynamic captures of fitted subjects
+that have the stage's inputs, skip those whose inputs, model, stage version and options are
+unchanged, run the stage's work on the rest, write its tables atomically, drop what it no longer
+writes (and everything of captures that are gone), and record each failure with its reason in
+``stage_failures`` without stopping the others.
 """
 from __future__ import annotations
 
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import pandas as pd
 
-from . import store
+from . import schema, store
 
 
 def fitted_subjects(derived: Path) -> dict:
@@ -23,17 +26,26 @@ def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | No
     return pd.read_parquet(p) if p.exists() else None
 
 
+def _reason(row: dict, exc: Exception) -> str:
+    if isinstance(exc, ValueError):          # the stages' own errors say what is wrong
+        return f"{row['relpath']}: {exc}"
+    tb = traceback.extract_tb(exc.__traceback__)[-1]
+    return f"{row['relpath']}: {type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno})"
+
+
 def run(derived: Path, name: str, version: str, options: dict, requires: tuple, reads: tuple, work,
         force: bool = False) -> dict:
     """``work(row, subject, tables)`` -> [(table, file name, DataFrame)] for one capture (the file
     name is the capture id, or more than one file of a table per capture); ``requires`` are tables
     the capture must have, ``reads`` every table whose content keys the skip."""
     derived = Path(derived).resolve()
-    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
+    caps = [r for r in pd.read_parquet(derived / "tables" / "captures" / "captures.parquet").to_dict("records")
+            if r["status"] == "ok" and r["kind"] == "dynamic"]
     subjects = fitted_subjects(derived)
-    todo = [r for r in caps.to_dict("records") if f"{r['dataset']}.{r['subject']}" in subjects
+    no_subject = [r for r in caps if f"{r['dataset']}.{r['subject']}" not in subjects]
+    todo = [r for r in caps if f"{r['dataset']}.{r['subject']}" in subjects
             and all(store.table_path(derived, t, r["dataset"], r["capture_id"]).exists() for t in requires)]
-    written, t0 = 0, time.monotonic()
+    written, failures, t0 = 0, [], time.monotonic()
     for n, r in enumerate(todo, start=1):
         cid, ds = r["capture_id"], r["dataset"]
         sub = subjects[f"{ds}.{r['subject']}"]
@@ -43,13 +55,30 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
         state = derived / "state" / name / f"{cid}.json"
         old = store.read_json(state)
         if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
+            if old.get("error"):
+                failures.append({"stage": name, "capture_id": cid, "error": old["error"]})
             continue
-        tables = {t: read(derived, t, ds, cid) for t in reads}
-        outputs = [store.write_table(derived, table, ds, fname, df).relative_to(derived).as_posix()
-                   for table, fname, df in work(r, sub, tables) if df is not None and len(df)]
+        error, outputs = None, []
+        try:
+            files = work(r, sub, {t: read(derived, t, ds, cid) for t in reads})
+            outputs = [store.write_table(derived, table, ds, fname, df).relative_to(derived).as_posix()
+                       for table, fname, df in files if df is not None and len(df)]
+        except Exception as exc:  # noqa: BLE001 - one capture's failure must not stop the others
+            error = _reason(r, exc)
+            failures.append({"stage": name, "capture_id": cid, "error": error})
         if old:
             store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
-        store.write_json(state, {"key": key, "outputs": outputs})
+        store.write_json(state, {"key": key, "outputs": outputs, "error": error})
         written += 1
-        print(f"[{name}] {n}/{len(todo)} captures, {time.monotonic() - t0:.1f}s", file=sys.stderr, flush=True)
-    return {"captures": len(todo), "written": written}
+        print(f"[{name}] {n}/{len(todo)} captures, {len(failures)} failed, {time.monotonic() - t0:.1f}s",
+              file=sys.stderr, flush=True)
+    ids = {r["capture_id"] for r in todo}
+    for sp in (derived / "state" / name).glob("*.json") if (derived / "state" / name).exists() else []:
+        if sp.stem not in ids:
+            store.remove_outputs(derived, (store.read_json(sp) or {}).get("outputs", []))
+            sp.unlink()
+            written += 1
+    store.write_parquet(derived / "tables" / "stage_failures" / f"{name}.parquet",
+                        schema.to_arrow("stage_failures", pd.DataFrame(failures, columns=["stage", "capture_id", "error"])))
+    return {"captures": len(todo), "written": written, "failed": len(failures), "ok": len(todo) - len(failures),
+            "skipped_no_subject": len(no_subject)}

@@ -110,39 +110,63 @@ def test_plugingait_sagittal_angles_against_vicon(pig_results):
     assert (sag["corr"] > 0.9).mean() > 0.9
 
 
-def test_events_from_plates_agree_with_vicon(pig_results):
-    diffs = []
+@pytest.fixture(scope="module")
+def pig_events(pig_results):
+    """Per motion trial with events: (the file's events, ours from the gait stage)."""
+    out = {}
     for name, (model, ms, g, markers, sol, tabs) in pig_results.items():
         file_ev = gait.file_events(event_table(g, "c"))
-        if not file_ev:
-            continue
-        geometry, analog, plates = plate_tables(g, "c", [])
-        pose = tabs["pelvis_pose"]
-        t = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], pose, plates, None, markers=markers,
-                         marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
-        ours = t[t.source == "force_plate"]
+        if file_ev:
+            geometry, analog, plates = plate_tables(g, "c", [])
+            out[name] = (file_ev, gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"],
+                                               plates, None, markers=markers, marker_set=ms, geometry=geometry,
+                                               analog=analog)["gait_events"])
+    return out
+
+
+def _event_errors(pig_events, source: str, same_step: int) -> list[int]:
+    """|ours - Vicon's| in frames for each file event that our ``source`` also found (within
+    ``same_step`` frames: the same step, seen by both)."""
+    diffs = []
+    for file_ev, t in pig_events.values():
+        ours = t[t.source == source]
         for side, kind, frame, *_ in file_ev:
             o = ours[(ours.side == side) & (ours.event == kind)]
-            if len(o) and (o.frame - frame).abs().min() < 10:     # the same step, seen by both
+            if len(o) and (o.frame - frame).abs().min() < same_step:
                 diffs.append(int((o.frame - frame).abs().min()))
+    return diffs
+
+
+def test_events_from_plates_agree_with_vicon(pig_events):
+    diffs = _event_errors(pig_events, "force_plate", 10)
     # measured: 0-1 frames but one foot off 3 frames early (the foot rolls off onto the next plate)
     assert len(diffs) >= 12 and np.mean(diffs) <= 0.8 and sum(d <= 2 for d in diffs) >= len(diffs) - 1, diffs
 
 
-def test_kinematic_events_agree_with_vicon(pig_results):
-    diffs = []
-    for name, (model, ms, g, markers, sol, tabs) in pig_results.items():
-        file_ev = gait.file_events(event_table(g, "c"))
-        if not file_ev:
-            continue
-        geometry, analog, plates = plate_tables(g, "c", [])
-        t = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
-                         markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
-        ours = t[t.source == "kinematics"]
-        for side, kind, frame, *_ in file_ev:
-            o = ours[(ours.side == side) & (ours.event == kind)]
-            if len(o) and (o.frame - frame).abs().min() < 15:
-                diffs.append(int((o.frame - frame).abs().min()))
-    assert len(diffs) >= 6, diffs
+def test_kinematic_events_agree_with_vicon(pig_events):
+    diffs = _event_errors(pig_events, "kinematics", 15)
     # measured: mean 1.2 frames, 12 of 13 within 2, one 3
+    assert len(diffs) >= 6, diffs
     assert np.mean(diffs) <= 1.5 and max(diffs) <= 3 and sum(d <= 2 for d in diffs) >= len(diffs) - 1, diffs
+
+
+def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_path):
+    """The pycgm walk's markers replaced by four unknown labels: kinematics fails on it with the
+    reason in stage_failures, the run finishes, and the capture's old outputs are gone."""
+    import shutil
+    from pipeline import schema, store
+    derived, _ = sample_db
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    cid = "pycgm.subject01.Movement_trial"
+    bogus = pd.DataFrame({"capture_id": cid, "frame": np.arange(1, 5, dtype=np.int32), "time_s": 0.0,
+                          "marker": ["X1", "X2", "X3", "X4"], "x_m": 0.0, "y_m": 0.0, "z_m": 0.0, "residual_m": 0.0})
+    store.write_parquet(store.table_path(work, "markers", "pycgm", cid), schema.to_arrow("markers", bogus))
+    s = kinematics.run(work)
+    assert s["failed"] == 1 and s["ok"] == s["captures"] - 1
+    catalog.build(work)
+    con = catalog.connect(work)
+    (stage, got, error), = con.execute("SELECT * FROM stage_failures").fetchall()
+    assert stage == "kinematics" and got == cid and "Movement_trial.c3d" in error and "markers" in error
+    assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}'").fetchone()[0] == 0
+    con.close()

@@ -67,3 +67,9 @@ def test_catalog_answers_over_files_older_than_a_column(tmp_path):
     row = con.execute("SELECT marker, rms_m, tracked FROM kinematics_quality").fetchone()
     con.close()
     assert row == ("all", 0.01, None)
+
+
+def test_readme_dof_table_is_the_definition():
+    from pipeline import human
+    assert human.dof_markdown() in (ROOT / "README.md").read_text(), \
+        "README's DOF table is stale: paste pipeline.human.dof_markdown()"

@@ -1,0 +1,38 @@
+"""What the benchmarks share: best-of-N timing, and OpenSim's gait2354 example in a scratch folder."""
+import contextlib
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+G2354 = SHARED / "opensim-gait2354"
+
+
+def best_of(fn, n: int = 5):
+    """(the shortest of n runs in s, the last result): the figure least disturbed by the machine."""
+    best, out = np.inf, None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+@contextlib.contextmanager
+def gait2354_folder():
+    """A scratch copy of OpenSim's gait2354 example, as the working directory (its setup files
+    name their inputs relative to themselves); yields its path."""
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory() as tmp:
+        for p in G2354.iterdir():
+            shutil.copy(p, tmp)
+        os.chdir(tmp)
+        try:
+            yield Path(tmp)
+        finally:
+            os.chdir(cwd)
