@@ -63,6 +63,23 @@ def _dynamics(args, raw, derived) -> list[str]:
     return lines
 
 
+def _synthesize_line(s: dict) -> str:
+    return (f"synthesize: {s['walks']} walks, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+            f"results: gaitware sql \"SELECT * FROM walks\"; failures: {FAILURES_SQL}")
+
+
+def _synthesize(args, raw, derived) -> list[str]:
+    from . import synthesize as sy
+    if getattr(args, "steps", None) is None:        # gaitware all: the default walks
+        return [_synthesize_line(sy.run(derived, sy.default_specs(derived), force=args.force))]
+    who = {"body": "generic", "height_m": args.height, "mass_kg": args.mass, "sex": args.sex or "M"} \
+        if args.height or args.mass else {"body": args.subject or args.robot}
+    spec = sy.WalkSpec(**who, steps=args.steps, step_length_m=args.step_length, swing_s=args.swing,
+                       double_support_s=args.double_support, dt_s=args.dt, method=args.method, gain_k=args.gain,
+                       tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations, walk_id=args.walk_id)
+    return [_synthesize_line(sy.run(derived, [spec], force=args.force))]
+
+
 def _run(args, steps) -> int:
     """The steps in order under one lock on DERIVED, then the catalog once."""
     from . import catalog, store
@@ -95,8 +112,13 @@ def cmd_dynamics(args) -> int:
     return _run(args, [_dynamics])
 
 
+def cmd_synthesize(args) -> int:
+    return _run(args, [_synthesize])
+
+
 def cmd_all(args) -> int:
-    return _run(args, [_ingest, _fit, _kinematics, _gait, _dynamics])
+    args.steps = None
+    return _run(args, [_ingest, _fit, _kinematics, _gait, _dynamics, _synthesize])
 
 
 def cmd_catalog(args) -> int:
@@ -200,6 +222,28 @@ def build_parser() -> argparse.ArgumentParser:
                          "write the refit_masses variant")
     dy.add_argument("--force", action="store_true")
     dy.set_defaults(func=cmd_dynamics)
+
+    sy = sub.add_parser("synthesize", parents=[common], help="stage 6: a walk from footsteps, ZMP-stabilized by "
+                        "torso compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
+    who = sy.add_mutually_exclusive_group()
+    who.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7)")
+    who.add_argument("--subject", help="a fitted subject_id (see SELECT subject_id FROM subjects)")
+    sy.add_argument("--height", type=float, help="a generic digital human: stature, m (with --mass, --sex)")
+    sy.add_argument("--mass", type=float, help="a generic digital human: mass, kg")
+    sy.add_argument("--sex", choices=["F", "M"], help="a generic digital human: de Leva table (default M)")
+    sy.add_argument("--steps", type=int, default=4, help="footsteps (default 4; the last closes the feet)")
+    sy.add_argument("--step-length", type=float, help="forward advance per step, m (default: robots 0.28, humans 0.30)")
+    sy.add_argument("--swing", type=float, default=0.8, help="single support per step, s (default 0.8)")
+    sy.add_argument("--double-support", type=float, default=0.2, help="double support, s (default 0.2)")
+    sy.add_argument("--dt", type=float, default=0.05, help="sample step, s (default 0.05, the paper's)")
+    sy.add_argument("--method", choices=["paper", "newton"], default="paper",
+                    help="paper: Kagami-Kuffner with gain K; newton: the faster option (default paper)")
+    sy.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
+    sy.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
+    sy.add_argument("--max-iterations", type=int, default=20)
+    sy.add_argument("--walk-id", help="name of the walk (default: from the body and the settings)")
+    sy.add_argument("--force", action="store_true")
+    sy.set_defaults(func=cmd_synthesize)
 
     al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts], help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)

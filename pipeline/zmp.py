@@ -84,3 +84,34 @@ def velocities(model, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
     A[1:-1] = (D[1:] - D[:-1]) / dt
     A[0], A[-1] = A[1], A[-2]
     return V, A
+
+
+def second_difference(x: np.ndarray, dt: float) -> np.ndarray:
+    """Central second difference along axis 0, the end rows copied from their neighbours (as
+    ``velocities`` does)."""
+    a = np.empty_like(x)
+    a[1:-1] = (x[2:] - 2.0 * x[1:-1] + x[:-2]) / (dt * dt)
+    a[0], a[-1] = a[1], a[-2]
+    return a
+
+
+def link_wrench(mass: np.ndarray, com: np.ndarray, R: np.ndarray, inertia: np.ndarray, dt: float,
+                g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kagami & Kuffner eq. (1) link by link: the ground reaction (force (n, 3) N, moment about
+    the lab origin (n, 3) N m) that links of masses (k,) kg with centres of mass com (n, k, 3) m,
+    orientations R (n, k, 3, 3) and inertias (k, 3, 3) kg m^2 (about the centre of mass, link
+    frame) need, by central differences at step dt s."""
+    acc = second_difference(com, dt) - g
+    f = mass[None, :, None] * acc
+    # angular momentum about each centre of mass, R I R^T w, w from the central difference of R
+    Rd = np.empty_like(R)
+    Rd[1:-1] = (R[2:] - R[:-2]) / (2.0 * dt)
+    Rd[0], Rd[-1] = (R[1] - R[0]) / dt, (R[-1] - R[-2]) / dt
+    W = Rd @ np.swapaxes(R, -1, -2)
+    w = 0.5 * np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]], -1)
+    body_w = np.einsum("nkji,nkj->nki", R, w)
+    L = np.einsum("nkij,nkj->nki", R, np.einsum("kij,nkj->nki", inertia, body_w))
+    dL = np.gradient(L, dt, axis=0)
+    force = f.sum(axis=1)
+    moment = (np.cross(com, f) + dL).sum(axis=1)
+    return force, moment

@@ -1,0 +1,184 @@
+"""Walks from footsteps (Kagami & Kuffner §3.4.1): from each foot's landing pose and the swing
+and double-support durations, the initial whole-body trajectory (pelvis path, swing-foot paths,
+leg IK, arm swing) and a target ZMP inside the support polygon. Pure functions.
+
+Timeline: stand still (``hold_s``), move the ZMP onto the first stance foot (``shift_s``), then
+per step a single support of ``swing_s`` (the ZMP on the stance sole) and a double
+support of ``double_s`` (the ZMP moving linearly to the foot that landed); the ZMP sits on the
+sole's midline ``zmp_along_sole`` of the way from heel to toe (0.3: under the ankle of H7,
+3 cm ahead of the digital human's); after the last step
+the ZMP returns to between the feet (``shift_s``) and the body stands still (``hold_s``).
+The swing foot follows a cycloid forward and a raised cosine up (``clearance_m``), both with
+zero velocity at lift-off and touch-down; it stays flat (robots) or points its toes down by the
+biped's ``swing_pitch_deg`` at mid-swing (the digital human, whose ankle cannot dorsiflex a flat
+foot under a swinging shank). The initial pelvis
+follows the target ZMP smoothed over one step (so the initial trajectory is statically
+plausible but not dynamically stable: the stabilizer's job); its height bends the knees to
+``knee_deg`` with the ankle under the hip.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import biped as bp
+
+OTHER = {"l": "r", "r": "l"}
+REACH_TOL_M = 1e-5   # an ankle the leg IK leaves farther than this from its footstep is out of reach
+SMOOTH_STEPS = 1.0
+
+
+@dataclass(frozen=True)
+class Footsteps:
+    steps: tuple                 # ((side, x, y, z, yaw), ...): landing footstep frames in order
+    start: dict = field(default_factory=dict)   # side -> (x, y, z, yaw) standing at the start
+    swing_s: float = 0.8
+    double_s: float = 0.2
+    dt_s: float = 0.05
+    hold_s: float = 0.5
+    shift_s: float = 0.5
+    clearance_m: float = 0.05
+    knee_deg: float | None = None    # None: the biped's own (robots 60, the digital human 25)
+    arm_swing_rad: float = 0.2
+    elbow_rad: float = 0.3
+    zmp_along_sole: float = 0.3      # single support: the target ZMP this far from heel (0) to toe (1)
+
+
+def forward(b: bp.Biped, steps: int = 4, step_m: float = 0.28, first: str = "r", **timing) -> Footsteps:
+    """A straight walk of ``steps`` steps of ``step_m`` from standing, the last step closing the
+    feet together (the paper's H7 scenario: 4 steps of 280 mm)."""
+    start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in bp.SIDES}
+    out, side = [], first
+    for k in range(steps):
+        x = step_m * (k + 1) if k < steps - 1 else step_m * (steps - 1)
+        out.append((side, x, start[side][1], 0.0, 0.0))
+        side = OTHER[side]
+    return Footsteps(tuple(out), start, **timing)
+
+
+@dataclass
+class Walk:
+    t: np.ndarray            # (n,) s
+    feet: dict               # side -> (n, 5) the foot's frame x, y, z, yaw, pitch (in the air: swinging)
+    down: dict               # side -> (n,) bool
+    target: np.ndarray       # (n, 2) target ZMP, m
+    floor_z: np.ndarray      # (n,) height of the support plane, m
+    base_p: np.ndarray       # (n, 3) initial base position
+    yaw: np.ndarray          # (n,) heading
+    Q: np.ndarray            # (n, nq) the initial whole-body trajectory
+    phase: np.ndarray        # (n,) "double" | "single"
+    foot_error_m: float      # the largest ankle error the leg IK left
+
+
+def _sole_point(b: bp.Biped, side: str, pose, along: float) -> np.ndarray:
+    """The point ``along`` (0 heel ... 1 toe) of the sole's midline, lab x, y."""
+    heel, toe = b.sole[side][0, 0], b.sole[side][1, 0]
+    c = np.array([heel + along * (toe - heel), 0.5 * (b.sole[side][0, 1] + b.sole[side][2, 1])])
+    cy, sy = np.cos(pose[3]), np.sin(pose[3])
+    return np.array([pose[0] + cy * c[0] - sy * c[1], pose[1] + sy * c[0] + cy * c[1]])
+
+
+def _smooth(x: np.ndarray, width: int) -> np.ndarray:
+    if width < 3:
+        return x.copy()
+    w = np.hanning(width + 2)[1:-1]
+    w /= w.sum()
+    pad = width // 2
+    xp = np.concatenate([np.repeat(x[:1], pad, 0), x, np.repeat(x[-1:], width - 1 - pad, 0)])
+    return np.stack([np.convolve(xp[:, j], w, mode="valid") for j in range(x.shape[1])], 1)
+
+
+def plan(b: bp.Biped, fs: Footsteps) -> Walk:
+    """The initial trajectory and target ZMP of footsteps on biped b."""
+    if not fs.steps:
+        raise ValueError("a walk needs at least one footstep")
+    pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
+    # phases: (kind, duration, moving side or None, ZMP from, ZMP to)
+    mid = lambda: 0.5 * (_sole_point(b, "l", pose["l"], fs.zmp_along_sole) + _sole_point(b, "r", pose["r"], fs.zmp_along_sole))  # noqa: E731
+    segs = [("double", fs.hold_s, None, mid(), mid(), None)]
+    segs.append(("double", fs.shift_s, None, mid(), _sole_point(b, OTHER[fs.steps[0][0]], pose[OTHER[fs.steps[0][0]]], fs.zmp_along_sole), None))
+    for k, (side, *land) in enumerate(fs.steps):
+        stance = OTHER[side]
+        z = _sole_point(b, stance, pose[stance], fs.zmp_along_sole)
+        frm, to = pose[side].copy(), np.asarray(land, float)
+        segs.append(("single", fs.swing_s, side, z, z, (frm, to)))
+        pose[side] = to
+        if k < len(fs.steps) - 1:
+            segs.append(("double", fs.double_s, None, z, _sole_point(b, side, to, fs.zmp_along_sole), None))
+    end = mid()
+    segs.append(("double", fs.shift_s, None, segs[-1][4], end, None))
+    segs.append(("double", fs.hold_s, None, end, end, None))
+
+    bounds = np.cumsum([0.0] + [s[1] for s in segs])
+    n = int(round(bounds[-1] / fs.dt_s)) + 1
+    t = np.arange(n) * fs.dt_s
+    seg = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(segs) - 1)
+    tau = np.clip((t - bounds[seg]) / np.array([s[1] for s in segs])[seg], 0.0, 1.0)
+    target = np.zeros((n, 2))
+    feet = {s: np.zeros((n, 5)) for s in bp.SIDES}
+    down = {s: np.ones(n, bool) for s in bp.SIDES}
+    phase = np.array([segs[i][0] for i in seg])
+    pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
+    for i, (kind, _dur, side, z0, z1, move) in enumerate(segs):
+        m = seg == i
+        u = tau[m][:, None]
+        target[m] = z0 + (z1 - z0) * u
+        for s in bp.SIDES:
+            feet[s][m, :4] = pose[s]
+        if move is not None:
+            frm, to = move
+            s_h = u - np.sin(2 * np.pi * u) / (2 * np.pi)         # cycloid: zero speed at both ends
+            f = frm + (to - frm) * s_h
+            f[:, 2] += fs.clearance_m * 0.5 * (1 - np.cos(2 * np.pi * u[:, 0]))
+            feet[side][m, :4] = f
+            feet[side][m, 4] = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2
+            down[side][m] = (u[:, 0] <= 0.0) | (u[:, 0] >= 1.0)
+            pose[side] = to
+    floor_z = np.where(down["l"] & down["r"], np.minimum(feet["l"][:, 2], feet["r"][:, 2]),
+                       np.where(down["l"], feet["l"][:, 2], feet["r"][:, 2]))
+
+    stand = b.stand
+    width = int(round(SMOOTH_STEPS * (fs.swing_s + fs.double_s) / fs.dt_s))
+    yaw = np.unwrap(np.arctan2(np.sin(feet["l"][:, 3]) + np.sin(feet["r"][:, 3]),
+                               np.cos(feet["l"][:, 3]) + np.cos(feet["r"][:, 3])))
+    l1, l2 = b.thigh_m, b.shank_m
+    knee = np.radians(b.knee_deg if fs.knee_deg is None else fs.knee_deg)
+    drop = (l1 + l2) - np.sqrt(l1 ** 2 + l2 ** 2 + 2 * l1 * l2 * np.cos(knee))
+    z = stand[2] - drop + floor_z.min()
+    offset = _com_offset(b, z, target[0])
+    base_p = np.column_stack([_smooth(target, width) - offset[:2], np.full(n, z)])
+
+    rest = np.tile(stand, (n, 1))
+    for s in bp.SIDES:
+        ahead = feet[OTHER[s]][:, 0] - feet[s][:, 0]
+        span = max(np.abs(ahead).max(), 1e-9)
+        qi, sign = b.arm_swing[s]
+        rest[:, qi] = sign * fs.arm_swing_rad * _smooth((ahead / span)[:, None], width // 2)[:, 0]
+        qe, esign = b.elbow[s]
+        rest[:, qe] = esign * fs.elbow_rad
+    Q, legs = bp.configurations(b, base_p, bp.base_rotation(b, yaw), foot_frames(feet), rest)
+    bad = np.flatnonzero(legs.error.max(axis=0) > REACH_TOL_M)
+    if bad.size:
+        raise ValueError(f"{b.model.name}: a foot is out of the leg's reach from t = {t[bad[0]]:.2f} s "
+                         f"({bad.size} of {n} samples); shorten the steps or bend the knees more (knee_deg)")
+    return Walk(t, feet, down, target, floor_z, base_p, yaw, Q, phase, float(legs.error.max()))
+
+
+def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray) -> np.ndarray:
+    """Centre of mass minus base position standing on both feet, the base at base_z and the
+    centre of mass over the point ``over`` (a fixed point: the legs' share moves with the base)."""
+    import pinocchio as pin
+    feet = {s: bp.step_frames(np.array([[*b.step_at_stand[s], 0.0, 0.0]])) for s in bp.SIDES}
+    data = b.model.createData()
+    offset = np.zeros(3)
+    for _ in range(4):
+        base = np.array([[*(over - offset[:2]), base_z]])
+        Q, _ = bp.configurations(b, base, b.base_R[None], feet, b.stand[None])
+        offset = pin.centerOfMass(b.model, data, Q[0]) - Q[0, :3]
+    return offset
+
+
+def foot_frames(feet: dict) -> dict:
+    """side -> (n, 4, 4) footstep frames of side -> (n, 4 or 5) x, y, z, yaw[, pitch]."""
+    return {s: bp.step_frames(f) for s, f in feet.items()}

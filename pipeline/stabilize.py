@@ -1,0 +1,180 @@
+"""ZMP stabilization by torso compensation (Kagami & Kuffner §3.3). Pure functions.
+
+Only the horizontal position of the upper body changes (the floating base with everything above
+it moves together); the legs re-solve so that the feet stay where they are. Per axis, the ZMP
+error e = target - model ZMP (eq. 1 on the full multi-link model) is turned into an upper-body
+shift x^e by the linearised, decoupled ZMP equation (5)
+
+    -(sum m_i z_i / sum m_i (z''_i + g)) x^e'' + x^e = e,
+
+discretised by the central difference (6) into a tridiagonal system with x^e(0) = x^e(t_m) = 0
+and solved by a banded solver in O(n). The paper's scheme applies K x^e (K < 1) and repeats
+until the mean error at the control points is under the tolerance.
+
+``method="newton"`` is the faster option: eq. (5) predicts the ZMP of the centre of mass, but a
+shift of the base moves the centre of mass less than itself (the stance leg stays behind). One
+probe measures that gain per frame (d CoM / d base, feet fixed), and each step solves eq. (5)
+for the centre-of-mass shift and divides by the gain: a Newton step on the ZMP map with its
+Jacobian approximated by eq. (5) times the gain, taken in full (no K).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_banded
+
+from . import biped as bp
+from . import zmp as zmpk
+
+
+def eq5_banded(a: np.ndarray, dt: float) -> np.ndarray:
+    """Banded form (3, n - 2) of eq. (5)-(6) for the interior samples: row i reads
+    -a_i/dt^2 x_{i-1} + (1 + 2 a_i/dt^2) x_i - a_i/dt^2 x_{i+1} = e_i (a_i = z/(z''+g), s^2)."""
+    c = np.asarray(a, float)[1:-1] / (dt * dt)
+    ab = np.zeros((3, len(c)))
+    ab[0, 1:] = -c[:-1]      # super-diagonal: row i's coefficient of x_{i+1}
+    ab[1] = 1.0 + 2.0 * c
+    ab[2, :-1] = -c[1:]      # sub-diagonal: row i+1's coefficient of x_i
+    return ab
+
+
+def solve_eq5(a: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
+    """x^e (n,) or (n, k) solving eq. (5)-(6) for the error e, zero at both ends."""
+    e = np.asarray(e, float)
+    x = np.zeros_like(e)
+    x[1:-1] = solve_banded((1, 1), eq5_banded(a, dt), e[1:-1])
+    return x
+
+
+@dataclass
+class Result:
+    base_p: np.ndarray      # (n, 3) final base positions
+    Q: np.ndarray           # (n, nq) final configurations
+    zmp: np.ndarray         # (n, 2) final model ZMP
+    initial_zmp: np.ndarray
+    log: list               # one dict per iteration (0: the initial trajectory)
+    converged: bool
+    foot_error_m: float     # largest ankle placement error of the leg IK, m or rad
+
+
+def model_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ZMP (n, 2) m on the floor z = floor_z, centre of mass (n, 3) m) of configurations Q
+    sampled at dt: eq. (1) over every link (pipeline/zmp.link_wrench)."""
+    from scipy.spatial.transform import Rotation
+    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    R, p = bp.tree_fk(tree, base_R, Q[:, :3], Q)
+    com = p + np.einsum("nkij,kj->nki", R, tree.com)
+    force, moment = zmpk.link_wrench(tree.mass, com, R, tree.inertia, dt, g)
+    c = (tree.mass[None, :, None] * com).sum(axis=1) / tree.mass.sum()
+    return zmpk.zmp_of_wrench(force, moment, floor_z), c
+
+
+@dataclass
+class Upper:
+    """What the links off the legs contribute to eq. (1), for the base path base0: they only
+    translate with the base while the stabilizer works, so a shift d(t) of it changes their
+    force by m d'' and their moment by S x d'' + d x F + m d x d'' (S: first mass moment)."""
+    base0: np.ndarray
+    mass: float
+    force: np.ndarray     # (n, 3) N
+    moment: np.ndarray    # (n, 3) N m about the lab origin
+    first: np.ndarray     # (n, 3) kg m, sum of m_i c_i
+
+
+def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarray) -> Upper:
+    from scipy.spatial.transform import Rotation
+    R, p = bp.tree_fk(tree, Rotation.from_quat(Q[:, 3:7]).as_matrix(), Q[:, :3], Q)
+    keep = ~np.isin(np.append(tree.joints, 1), b.legs.joints)
+    com = p[:, keep] + np.einsum("nkij,kj->nki", R[:, keep], tree.com[keep])
+    force, moment = zmpk.link_wrench(tree.mass[keep], com, R[:, keep], tree.inertia[keep], dt, g)
+    m = tree.mass[keep]
+    return Upper(Q[:, :3].copy(), float(m.sum()), force, moment, (m[None, :, None] * com).sum(axis=1))
+
+
+def walk_zmp(b: bp.Biped, up: Upper, base_p: np.ndarray, sol: bp.LegSolution, dt: float, floor_z,
+             g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ZMP (n, 2), centre of mass (n, 3)) of the walk with the base at base_p and the legs as
+    solved (biped.configurations): eq. (1) as model_zmp, the upper body's part reused."""
+    legs = b.legs
+    R, p = sol.R, sol.p
+    n = len(base_p)
+    com = (p + np.einsum("snkij,skj->snki", R, legs.com)).transpose(1, 0, 2, 3).reshape(n, -1, 3)
+    Rl = R.transpose(1, 0, 2, 3, 4).reshape(n, -1, 3, 3)
+    f, m = zmpk.link_wrench(legs.mass.reshape(-1), com, Rl, legs.inertia.reshape(-1, 3, 3), dt, g)
+    d = base_p - up.base0
+    dd = zmpk.second_difference(d, dt)
+    force = f + up.force + up.mass * dd
+    moment = m + up.moment + np.cross(up.first, dd) + np.cross(d, up.force) + up.mass * np.cross(d, dd)
+    first = up.first + up.mass * d + (legs.mass.reshape(-1)[None, :, None] * com).sum(axis=1)
+    return zmpk.zmp_of_wrench(force, moment, floor_z), first / (up.mass + legs.mass.sum())
+
+
+def com_gain(b: bp.Biped, up: Upper, sol: bp.LegSolution) -> np.ndarray:
+    """(n, 2) d CoM / d base along x and y with the ankles fixed: the upper body moves with the
+    base, the legs' links by their IK's response dq = -J^-1 (d, 0) (the ankle's Jacobian)."""
+    legs, C = b.legs, bp.CHAIN
+    R, p = sol.R[:, :, :C], sol.p[:, :, :C]
+    w = np.einsum("snkij,skj->snki", R, legs.axis[:, :C])
+    c = p + np.einsum("snkij,skj->snki", R, legs.com[:, :C])
+    two, n = R.shape[:2]
+    rhs = np.zeros((two, n, 6, 2))
+    rhs[..., 0, 0] = rhs[..., 1, 1] = -1.0
+    dq = np.linalg.solve(np.swapaxes(sol.J, -1, -2), rhs)           # (2, n, C, 2)
+    # link i moves by d + sum_{j <= i} dq_j w_j x (c_i - o_j); the last (the foot) not at all
+    lever = np.cross(w[:, :, None, :, :], c[:, :, :, None, :] - p[:, :, None, :, :])   # (2, n, i, j, 3)
+    lever = lever * np.tril(np.ones((C, C)))[None, None, :, :, None]
+    move = np.einsum("snijx,snjd->snixd", lever, dq) + np.eye(3)[:, :2]
+    move[:, :, C - 1] = 0.0
+    m = legs.mass[:, :C]
+    legs_share = np.einsum("si,snixd->nxd", m, move)
+    total = up.mass + legs.mass.sum()
+    G = (up.mass * np.eye(3)[None, :, :2] + legs_share) / total
+    return np.clip(np.stack([G[:, 0, 0], G[:, 1, 1]], axis=1), 0.2, 1.0)
+
+
+def _stats(e: np.ndarray) -> dict:
+    e = e[1:-1]          # the control points: eq. (5) pins the shift at the two ends
+    d = np.linalg.norm(e, axis=1)
+    return {"mean_mm": 1e3 * d.mean(), "max_mm": 1e3 * d.max(),
+            "mean_x_mm": 1e3 * np.abs(e[:, 0]).mean(), "max_x_mm": 1e3 * np.abs(e[:, 0]).max(),
+            "mean_y_mm": 1e3 * np.abs(e[:, 1]).mean(), "max_y_mm": 1e3 * np.abs(e[:, 1]).max()}
+
+
+def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor_z: np.ndarray, dt: float,
+              K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20, method: str = "paper",
+              tree: bp.Tree | None = None) -> Result:
+    """Shift the upper body of the walk Q0 (n, nq), sampled every dt s, until the model's ZMP
+    follows ``target`` (n, 2) m on the support planes z = floor_z (n,) m; the ankles keep their
+    footstep frames feet: side -> (n, 4, 4).
+    """
+    from scipy.spatial.transform import Rotation
+    if method not in ("paper", "newton"):
+        raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
+    if not 0.0 < K <= 1.0:
+        raise ValueError(f"gain K = {K} must be in (0, 1]")
+    t0 = time.perf_counter()
+    tree = tree or bp.tree(b.model)
+    g = zmpk.gravity(b.model)
+    base = np.array(Q0[:, :3], float)
+    base_R = Rotation.from_quat(Q0[:, 3:7]).as_matrix()
+    Q, legs = bp.configurations(b, base, base_R, feet, Q0)
+    up = upper_part(b, tree, Q, dt, g)
+    z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
+    initial = z
+    log = [dict(iteration=0, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0))]
+    gain = com_gain(b, up, legs) if method == "newton" else 1.0
+    converged = log[0]["mean_mm"] < 1e3 * tol_m
+    for it in range(1, max_iter + 1):
+        if converged:
+            break
+        zc = com[:, 2] - floor_z
+        a = zc / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
+        x = solve_eq5(a, target - z, dt)
+        base[:, :2] += (x / gain) if method == "newton" else K * x
+        Q, legs = bp.configurations(b, base, base_R, feet, Q0, start=legs)
+        z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
+        log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
+        converged = log[-1]["mean_mm"] < 1e3 * tol_m
+    return Result(base, Q, z, initial, log, converged, float(legs.error.max()))

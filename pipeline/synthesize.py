@@ -1,0 +1,211 @@
+"""Stage ``synthesize``: walks from footsteps, made dynamically stable (Kagami & Kuffner §3.4.1).
+
+For a body (the H7 robot, a fitted subject, or a generic digital human of a given height, mass
+and sex) and a footstep plan, build the initial whole-body trajectory and target ZMP
+(pipeline/footsteps.py), stabilize it by torso compensation (pipeline/stabilize.py), and write,
+under dataset ``synthetic`` with the walk id as capture id: ``joint_angles`` and ``pelvis_pose``
+(variants ``initial`` and ``stabilized``), ``zmp`` (source ``target`` and ``model``),
+``stability`` (support polygon margins), ``stabilization`` (the per-iteration log) and ``walks``.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import biped as bp
+from . import dynamics, footsteps, human, phantom, robots, schema, stabilize, store
+
+SYNTHESIZE_VERSION = "1"
+DATASET = "synthetic"
+TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
+HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
+
+
+@dataclass(frozen=True)
+class WalkSpec:
+    body: str = "h7"                  # a robot in schema/robots/, a fitted subject_id, or "generic"
+    height_m: float | None = None     # generic digital human
+    mass_kg: float | None = None
+    sex: str = "M"
+    steps: int = 4
+    step_length_m: float | None = None
+    swing_s: float = 0.8
+    double_support_s: float = 0.2
+    dt_s: float = 0.05
+    method: str = "paper"
+    gain_k: float = 0.6
+    tolerance_mm: float = 1.0
+    max_iterations: int = 20
+    walk_id: str | None = None
+
+    def label(self) -> str:
+        if self.body == "generic":
+            return f"generic_{self.height_m:g}m_{self.mass_kg:g}kg_{self.sex}"
+        return self.body
+
+    def id(self) -> str:
+        if self.walk_id:
+            return store.safe_name(self.walk_id)
+        step = f"{self.step_length_m * 1e3:g}mm" if self.step_length_m else "default"
+        return store.safe_name(f"{self.label()}-{self.steps}steps-{step}-dt{self.dt_s * 1e3:g}ms-{self.method}")
+
+
+def body(derived: Path, spec: WalkSpec):
+    """(Pinocchio model, biped, kind, model file or None) for a walk's body."""
+    if (robots.ROBOTS / f"{spec.body}.toml").exists():
+        model, params = robots.load(spec.body)
+        return model, bp.of_robot(model, params), "robot", robots.ROBOTS / f"{spec.body}.toml"
+    if spec.body == "generic":
+        if not (spec.height_m and spec.mass_kg):
+            raise ValueError("a generic body needs --height and --mass (and --sex)")
+        if not (0.5 <= spec.height_m <= 2.5 and 5.0 <= spec.mass_kg <= 300.0):
+            raise ValueError(f"body of {spec.height_m} m, {spec.mass_kg} kg is out of range (0.5-2.5 m, 5-300 kg)")
+        b = phantom.phantom_body(spec.height_m, spec.mass_kg, spec.sex, subject_id=spec.label())
+        model = human.build_model(b)
+        return model, bp.of_human(model), "generic", None
+    path = derived / "models" / f"{store.safe_name(spec.body)}.urdf"
+    if not path.exists():
+        raise ValueError(f"no body {spec.body!r}: not a robot in schema/robots/ nor a fitted subject "
+                         f"(no {path}); run `gaitware fit`, or use --robot h7 or --height/--mass/--sex")
+    model = human.load_urdf(path)
+    return model, bp.of_human(model), "subject", path
+
+
+def _joint_dof(name: str) -> tuple[str, str]:
+    parts = name.split("_")
+    k = 2 if len(parts) > 2 and parts[1] in ("l", "r") else 1
+    return "_".join(parts[:k]), "_".join(parts[k:])
+
+
+def angle_rows(model, wid: str, variant: str, t: np.ndarray, Q: np.ndarray) -> pd.DataFrame:
+    frames = np.arange(1, len(t) + 1, dtype=np.int32)
+    parts = []
+    for j in range(2, model.njoints):
+        joint, dof = _joint_dof(model.names[j])
+        parts.append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                                   "joint": joint, "dof": dof, "angle_rad": Q[:, model.joints[j].idx_q],
+                                   "valid": True}))
+    return pd.concat(parts, ignore_index=True)
+
+
+def support(b: bp.Biped, walk: footsteps.Walk) -> list:
+    """The support polygon (k, 2) of each sample: the convex hull of the soles down."""
+    from scipy.spatial import ConvexHull
+    polys = []
+    for i in range(len(walk.t)):
+        pts = []
+        for s in bp.SIDES:
+            if walk.down[s][i]:
+                x, y, _, yaw = walk.feet[s][i, :4]
+                c, si = np.cos(yaw), np.sin(yaw)
+                pts.append(b.sole[s] @ np.array([[c, si], [-si, c]]) + [x, y])
+        P = np.concatenate(pts)
+        polys.append(P[ConvexHull(P).vertices])
+    return polys
+
+
+def foot_slide_m(b: bp.Biped, Q: np.ndarray, walk: footsteps.Walk) -> float:
+    """Largest distance of an ankle from its footstep while the foot is down, by Pinocchio's
+    forward kinematics of the result (independent of the stabilizer's own kinematics)."""
+    import pinocchio as pin
+    model, data = b.model, b.model.createData()
+    frames = footsteps.foot_frames(walk.feet)
+    worst = 0.0
+    for i in range(len(Q)):
+        pin.forwardKinematics(model, data, Q[i])
+        for k, s in enumerate(bp.SIDES):
+            if walk.down[s][i]:
+                target = (frames[s][i] @ b.ankle_in_step[s])[:3, 3]
+                worst = max(worst, float(np.linalg.norm(data.oMi[int(b.legs.joints[k, bp.CHAIN - 1])].translation - target)))
+    return worst
+
+
+def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
+    """Every table of one walk (pure: no I/O)."""
+    wid = spec.id()
+    step = spec.step_length_m or b.step_m or HUMAN_STEP_PER_LEG * (b.thigh_m + b.shank_m)
+    fs = footsteps.forward(b, steps=spec.steps, step_m=step, swing_s=spec.swing_s,
+                           double_s=spec.double_support_s, dt_s=spec.dt_s)
+    walk = footsteps.plan(b, fs)
+    res = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), walk.target, walk.floor_z, spec.dt_s,
+                              K=spec.gain_k, tol_m=spec.tolerance_mm * 1e-3, max_iter=spec.max_iterations,
+                              method=spec.method)
+    t = walk.t
+    frames = np.arange(1, len(t) + 1, dtype=np.int32)
+    polys = support(b, walk)
+    out = {"joint_angles": [], "pelvis_pose": [], "zmp": [], "stability": []}
+    margins = {}
+    for variant, Q, z in (("initial", walk.Q, res.initial_zmp), ("stabilized", res.Q, res.zmp)):
+        out["joint_angles"].append(angle_rows(model, wid, variant, t, Q))
+        out["pelvis_pose"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                                                "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2], "qx": Q[:, 3],
+                                                "qy": Q[:, 4], "qz": Q[:, 5], "qw": Q[:, 6]}))
+        for source, p in (("target", walk.target), ("model", z)):
+            out["zmp"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                                            "source": source, "x_m": p[:, 0], "y_m": p[:, 1]}))
+        margins[variant] = np.array([dynamics.margin(poly, p) for poly, p in zip(polys, z)])
+        out["stability"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                                              "phase": walk.phase, "left_down": walk.down["l"],
+                                              "right_down": walk.down["r"], "margin_model_m": margins[variant],
+                                              "margin_plates_m": np.nan}))
+    tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items()}
+    tables["stabilization"] = pd.DataFrame([{"walk_id": wid, **row} for row in res.log])
+    first, last = res.log[0], res.log[-1]
+    tables["walks"] = pd.DataFrame([{
+        "walk_id": wid, "body": spec.label(), "body_kind": kind, "body_mass_kg": human.total_mass(model),
+        "steps": spec.steps, "step_length_m": step, "swing_s": spec.swing_s,
+        "double_support_s": spec.double_support_s, "dt_s": spec.dt_s, "samples": len(t), "method": spec.method,
+        "gain_k": spec.gain_k if spec.method == "paper" else None, "tolerance_mm": spec.tolerance_mm,
+        "iterations": last["iteration"], "converged": res.converged,
+        "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"],
+        "final_mean_mm": last["mean_mm"], "final_max_mm": last["max_mm"], "stabilize_ms": last["elapsed_ms"],
+        "foot_slide_mm": 1e3 * foot_slide_m(b, res.Q, walk),
+        "min_margin_mm": 1e3 * float(np.nanmin(margins["stabilized"][1:-1]))}])
+    return tables
+
+
+def default_specs(derived: Path) -> list[WalkSpec]:
+    """What ``gaitware all`` synthesizes: the paper's H7 scenario and a walk per fitted subject."""
+    from . import stage
+    return [WalkSpec("h7")] + [WalkSpec(sid) for sid in sorted(stage.fitted_subjects(derived))]
+
+
+def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
+    """Synthesize each walk, skipping those whose spec, model and stage version are unchanged;
+    a walk that fails is recorded in ``stage_failures`` and the others go on."""
+    derived = Path(derived).resolve()
+    failures, written, t0 = [], 0, time.monotonic()
+    for n, spec in enumerate(specs, start=1):
+        wid = spec.id()
+        state = derived / "state" / "synthesize" / f"{wid}.json"
+        old = store.read_json(state)
+        error, outputs = None, []
+        try:
+            model, b, kind, path = body(derived, spec)
+            key = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION,
+                   "model": store.sha256_file(path) if path else None}
+            if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
+                if old.get("error"):
+                    failures.append({"stage": "synthesize", "capture_id": wid, "error": old["error"]})
+                continue
+            tables = synthesize(model, b, spec, kind)
+            outputs = [store.write_table(derived, name, DATASET, wid, tables[name]).relative_to(derived).as_posix()
+                       for name in TABLES]
+        except ValueError as exc:      # the body, the footsteps or the reach: say which walk and why
+            key = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION}
+            error = f"walk {wid}: {exc}"
+            failures.append({"stage": "synthesize", "capture_id": wid, "error": error})
+        if old:
+            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+        store.write_json(state, {"key": key, "outputs": outputs, "error": error})
+        written += 1
+        print(f"[synthesize] {n}/{len(specs)} walks, {len(failures)} failed, {time.monotonic() - t0:.1f}s",
+              file=sys.stderr, flush=True)
+    store.write_parquet(derived / "tables" / "stage_failures" / "synthesize.parquet",
+                        schema.to_arrow("stage_failures", pd.DataFrame(failures, columns=["stage", "capture_id", "error"])))
+    return {"walks": len(specs), "written": written, "failed": len(failures), "ok": len(specs) - len(failures)}
