@@ -194,9 +194,19 @@ def legs_fk(legs: Legs, base_R: np.ndarray, base_p: np.ndarray, q: np.ndarray, u
     s, c = np.sin(q[..., :k]), np.cos(q[..., :k])
     for i in range(k):
         a = legs.parent[i]
-        Ra, pa = (base_R[None], base_p[None]) if a < 0 else (R[:, :, a], p[:, :, a])
-        p[:, :, i] = pa + (Ra @ legs.M[:, None, i, :3, 3:])[..., 0]
-        Rb = Ra if legs.plain[i] else Ra @ legs.M[:, None, i, :3, :3]
+        Ra, pa = (np.broadcast_to(base_R, (two, n, 3, 3)), base_p[None]) if a < 0 else (R[:, :, a], p[:, :, a])
+        # small stacked matrix products are slow in numpy; columns times scalars are not
+        pi = np.array(pa, copy=True) if pa.shape[0] == two else np.repeat(pa, two, 0)
+        for j in range(3):
+            tj = legs.M[:, i, j, 3]
+            if np.any(tj):
+                pi += tj[:, None, None] * Ra[..., :, j]
+        p[:, :, i] = pi
+        if legs.plain[i]:
+            Rb = Ra
+        else:
+            M = legs.M[:, i, :3, :3]
+            Rb = np.stack([sum(M[:, m, col][:, None, None] * Ra[..., :, m] for m in range(3)) for col in range(3)], -1)
         ax = legs.coord[i]
         if ax >= 0:     # about a coordinate axis (+-): mix two columns, no matrix product
             sg = legs.sign[:, i, None]

@@ -69,6 +69,7 @@ def markdown() -> str:
                      + ", ".join(f"`{k}`" for k in t["keys"]) + ".\n")
         lines.append("| column | type | unit | meaning |\n|---|---|---|---|")
         for c in t["columns"]:
-            lines.append(f"| `{c['name']}` | {c['type']} | {c['unit']} | {c['description']} |")
+            meaning = c["description"].replace("|", "\\|")     # a | inside a cell ends it in Markdown
+            lines.append(f"| `{c['name']}` | {c['type']} | {c['unit']} | {meaning} |")
         lines.append("")
     return "\n".join(lines)
