@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import dynamics, human
+from . import dynamics, human, zmp
 
 HUMAN_LEGS = ("hip_{s}_flexion", "hip_{s}_adduction", "hip_{s}_internal_rotation", "knee_{s}_flexion",
               "ankle_{s}_dorsiflexion", "ankle_{s}_inversion")
@@ -43,6 +43,7 @@ class Legs:
     plain: np.ndarray     # (k,) the placement does not rotate (a shortcut)
     coord: np.ndarray     # (k,) 0, 1, 2: the axis is +-x, y, z on both sides; -1: another axis
     sign: np.ndarray      # (2, k) its sign per side
+    offset_axes: tuple    # per joint, the components its placement translates along
 
 
 @dataclass
@@ -107,7 +108,8 @@ def _legs(model, templates: tuple) -> Legs:
                 np.array([[model.inertias[int(j)].mass for j in row] for row in ids]),
                 np.array([[model.inertias[int(j)].lever for j in row] for row in ids]),
                 np.array([[model.inertias[int(j)].inertia for j in row] for row in ids]),
-                np.all(np.abs(M[:, :, :3, :3] - np.eye(3)) < 1e-15, axis=(0, 2, 3)), *_coordinate_axes(axis))
+                np.all(np.abs(M[:, :, :3, :3] - np.eye(3)) < 1e-15, axis=(0, 2, 3)), *_coordinate_axes(axis),
+                tuple(tuple(np.flatnonzero(np.any(M[:, i, :3, 3] != 0, axis=0))) for i in range(len(parent))))
 
 
 def _coordinate_axes(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,10 +199,8 @@ def legs_fk(legs: Legs, base_R: np.ndarray, base_p: np.ndarray, q: np.ndarray, u
         Ra, pa = (np.broadcast_to(base_R, (two, n, 3, 3)), base_p[None]) if a < 0 else (R[:, :, a], p[:, :, a])
         # small stacked matrix products are slow in numpy; columns times scalars are not
         pi = np.array(pa, copy=True) if pa.shape[0] == two else np.repeat(pa, two, 0)
-        for j in range(3):
-            tj = legs.M[:, i, j, 3]
-            if np.any(tj):
-                pi += tj[:, None, None] * Ra[..., :, j]
+        for j in legs.offset_axes[i]:
+            pi += legs.M[:, i, j, 3][:, None, None] * Ra[..., :, j]
         p[:, :, i] = pi
         if legs.plain[i]:
             Rb = Ra
@@ -268,7 +268,7 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
         end_R, end_p = R[:, :, CHAIN - 1], p[:, :, CHAIN - 1]
         e = np.concatenate([target_p - end_p, rotvec(target_R @ np.swapaxes(end_R, -1, -2))], axis=-1)
         err = np.abs(e).max(axis=-1)
-        J = np.concatenate([np.cross(w[:, :, :CHAIN], end_p[:, :, None] - p[:, :, :CHAIN]), w[:, :, :CHAIN]], axis=-1)
+        J = np.concatenate([zmp.cross(w[:, :, :CHAIN], end_p[:, :, None] - p[:, :, :CHAIN]), w[:, :, :CHAIN]], axis=-1)
         if err.max() < tol:
             break
         q = np.clip(q + step(J, e), lo, hi)
@@ -306,6 +306,24 @@ def bent_guess(biped: Biped, n: int) -> np.ndarray:
     return q
 
 
+def leg_targets(biped: Biped, feet: dict, rest: np.ndarray):
+    """The ankles' target rotations (2, n, 3, 3) and positions (2, n, 3) for footstep frames
+    feet: side -> (n, 4, 4), and the legs' angles in rest (n, nq) as (2, n, k)."""
+    T = np.stack([feet[s] @ biped.ankle_in_step[s] for s in SIDES])
+    below = np.stack([rest[:, biped.legs.idx_q[k]] for k in range(2)])
+    return T[..., :3, :3], T[..., :3, 3], below
+
+
+def assemble(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, rest: np.ndarray, sol: LegSolution) -> np.ndarray:
+    """(n, nq) configurations: rest with the base pose and the legs' solution."""
+    Q = rest.copy()
+    Q[:, :3] = base_p
+    Q[:, 3:7] = _quat(base_R)
+    for k in range(2):
+        Q[:, biped.legs.idx_q[k, :CHAIN]] = sol.q[k]
+    return Q
+
+
 def configurations(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, feet: dict, rest: np.ndarray,
                    start: LegSolution | None = None) -> tuple[np.ndarray, LegSolution]:
     """(n, nq) configurations with the base at base_p (n, 3) turned base_R (n, 3, 3), each ankle
@@ -313,20 +331,12 @@ def configurations(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, feet: d
     angles are the first guess (zero: a bent knee instead); and the legs' solution (its
     ``error`` the ankle error left, its frames the legs' kinematics). ``start``: a previous
     solution with the same rotations, feet and rest (see solve_legs)."""
-    legs = biped.legs
-    R = base_R
-    T = np.stack([feet[s] @ biped.ankle_in_step[s] for s in SIDES])
-    below = np.stack([rest[:, legs.idx_q[k]] for k in range(2)])
+    TR, Tp, below = leg_targets(biped, feet, rest)
     guess = below[..., :CHAIN]
     if not np.any(guess):
         guess = bent_guess(biped, len(base_p))
-    sol = solve_legs(legs, R, base_p, T[..., :3, :3], T[..., :3, 3], guess, below, start=start)
-    Q = rest.copy()
-    Q[:, :3] = base_p
-    Q[:, 3:7] = _quat(R)
-    for k in range(2):
-        Q[:, legs.idx_q[k, :CHAIN]] = sol.q[k]
-    return Q, sol
+    sol = solve_legs(biped.legs, base_R, base_p, TR, Tp, guess, below, start=start)
+    return assemble(biped, base_p, base_R, rest, sol), sol
 
 
 @dataclass
@@ -357,15 +367,18 @@ def tree(model) -> Tree:
                 np.array([model.inertias[int(j)].inertia for j in bodies]))
 
 
-def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
+            skip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """World rotation (n, k + 1, 3, 3) and origin (n, k + 1, 3) of every joint frame (the base
-    last) for base poses and configurations Q (n, nq)."""
+    last) for base poses and configurations Q (n, nq); joints in ``skip`` (whole subtrees, by
+    Pinocchio id) are left uncomputed."""
     n, k = len(Q), len(t.joints)
     R = np.empty((n, k + 1, 3, 3))
     p = np.empty((n, k + 1, 3))
     R[:, k], p[:, k] = base_R, base_p
     s, c = np.sin(Q[:, t.idx_q]), np.cos(Q[:, t.idx_q])
-    for i in range(k):
+    todo = np.ones(k, bool) if skip is None else ~np.isin(t.joints, skip)
+    for i in np.flatnonzero(todo):
         a = t.parent[i]
         Ra = R[:, a]
         p[:, i] = p[:, a] + Ra @ t.M[i, :3, 3]

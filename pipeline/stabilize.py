@@ -85,7 +85,7 @@ class Upper:
 
 def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarray) -> Upper:
     from scipy.spatial.transform import Rotation
-    R, p = bp.tree_fk(tree, Rotation.from_quat(Q[:, 3:7]).as_matrix(), Q[:, :3], Q)
+    R, p = bp.tree_fk(tree, Rotation.from_quat(Q[:, 3:7]).as_matrix(), Q[:, :3], Q, skip=b.legs.joints)
     keep = ~np.isin(np.append(tree.joints, 1), b.legs.joints)
     com = p[:, keep] + np.einsum("nkij,kj->nki", R[:, keep], tree.com[keep])
     force, moment = zmpk.link_wrench(tree.mass[keep], com, R[:, keep], tree.inertia[keep], dt, g)
@@ -106,7 +106,7 @@ def walk_zmp(b: bp.Biped, up: Upper, base_p: np.ndarray, sol: bp.LegSolution, dt
     d = base_p - up.base0
     dd = zmpk.second_difference(d, dt)
     force = f + up.force + up.mass * dd
-    moment = m + up.moment + np.cross(up.first, dd) + np.cross(d, up.force) + up.mass * np.cross(d, dd)
+    moment = m + up.moment + zmpk.cross(up.first, dd) + zmpk.cross(d, up.force) + up.mass * zmpk.cross(d, dd)
     first = up.first + up.mass * d + (legs.mass.reshape(-1)[None, :, None] * com).sum(axis=1)
     return zmpk.zmp_of_wrench(force, moment, floor_z), first / (up.mass + legs.mass.sum())
 
@@ -159,7 +159,9 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     g = zmpk.gravity(b.model)
     base = np.array(Q0[:, :3], float)
     base_R = Rotation.from_quat(Q0[:, 3:7]).as_matrix()
-    Q, legs = bp.configurations(b, base, base_R, feet, Q0)
+    TR, Tp, below = bp.leg_targets(b, feet, Q0)
+    legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, below[..., :bp.CHAIN], below)
+    Q = bp.assemble(b, base, base_R, Q0, legs)
     up = upper_part(b, tree, Q, dt, g)
     z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
     initial = z
@@ -173,8 +175,8 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
         a = zc / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
         x = solve_eq5(a, target - z, dt)
         base[:, :2] += (x / gain) if method == "newton" else K * x
-        Q, legs = bp.configurations(b, base, base_R, feet, Q0, start=legs)
+        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs)
         z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
         converged = log[-1]["mean_mm"] < 1e3 * tol_m
-    return Result(base, Q, z, initial, log, converged, float(legs.error.max()))
+    return Result(base, bp.assemble(b, base, base_R, Q0, legs), z, initial, log, converged, float(legs.error.max()))

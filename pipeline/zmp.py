@@ -86,6 +86,15 @@ def velocities(model, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
     return V, A
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (numpy's cross spends its time moving axes)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def second_difference(x: np.ndarray, dt: float) -> np.ndarray:
     """Central second difference along axis 0, the end rows copied from their neighbours (as
     ``velocities`` does)."""
@@ -113,5 +122,5 @@ def link_wrench(mass: np.ndarray, com: np.ndarray, R: np.ndarray, inertia: np.nd
     L = np.einsum("nkij,nkj->nki", R, np.einsum("kij,nkj->nki", inertia, body_w))
     dL = np.gradient(L, dt, axis=0)
     force = f.sum(axis=1)
-    moment = (np.cross(com, f) + dL).sum(axis=1)
+    moment = (cross(com, f) + dL).sum(axis=1)
     return force, moment
