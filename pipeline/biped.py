@@ -22,6 +22,7 @@ HUMAN_SWING_PITCH_DEG = 25.0   # the swinging foot's toes point down (the ankle'
 
 
 CHAIN = 6   # joints from the base to the ankle
+DAMPING = 1e-6   # Levenberg-Marquardt term of the leg IK (m^2): a straight knee is singular
 
 
 @dataclass
@@ -60,6 +61,7 @@ class Biped:
     thigh_m: float
     shank_m: float
     knee_deg: float       # knee bend with the ankle under the hip, for planned walks
+    leg_m: np.ndarray     # (2,) hip to ankle with the knee straight
     swing_pitch_deg: float   # toes-down pitch of a swinging foot at mid-swing, for planned walks
     step_m: float | None = None   # the default step of planned walks (robots; None: from the legs)
 
@@ -154,9 +156,11 @@ def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing:
         sole[s] = np.array([[hx, -half_width_m], [tx, -half_width_m], [tx, half_width_m], [hx, half_width_m]])
     thigh = float(np.linalg.norm(built.M[0, 3, :3, 3]))
     shank = float(np.linalg.norm(built.M[0, 4, :3, 3]))
+    legs_len = np.array([np.linalg.norm(data.oMi[int(built.joints[k, CHAIN - 1])].translation
+                                         - data.oMi[int(built.joints[k, 0])].translation) for k in range(2)])
     return Biped(model, built, base_R, q, ankle_in_step, at_stand, sole,
                  {s: (_qi(model, arm_swing[0].format(s=s)), float(arm_swing[1])) for s in SIDES},
-                 {s: (_qi(model, elbow[0].format(s=s)), float(elbow[1])) for s in SIDES}, thigh, shank, knee_deg,
+                 {s: (_qi(model, elbow[0].format(s=s)), float(elbow[1])) for s in SIDES}, thigh, shank, knee_deg, legs_len,
                  swing_pitch_deg)
 
 
@@ -244,19 +248,20 @@ class LegSolution:
 
 
 def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, rest: np.ndarray,
-               tol: float = 1e-6, max_iter: int = 30, start: LegSolution | None = None) -> LegSolution:
+               tol: float = 1e-6, max_iter: int = 30, start: LegSolution | None = None,
+               limits: tuple | None = None) -> LegSolution:
     """Chain angles placing each ankle at its target pose (2, n, 3, 3), (2, n, 3): Newton on the
     geometric Jacobian (damped near a straight knee) projected on the joint limits, so that the
     knee never flips to bend backwards; every frame of both legs at once. ``rest`` (2, n, k):
     the angles below the ankle. ``start``: the solution for the same targets and base rotations
     with the base elsewhere; a translated base leaves the Jacobian as it was, so its first Newton
-    step needs no new kinematics."""
+    step needs no new kinematics. ``limits``: (lower, upper) (2, n, CHAIN) instead of the model's."""
     q = q0.astype(float).copy()
-    lo, hi = legs.lower[:, None], legs.upper[:, None]
+    lo, hi = limits if limits is not None else (legs.lower[:, None], legs.upper[:, None])
     full = rest.copy()
 
     def step(J, e):
-        A = J @ np.swapaxes(J, -1, -2) + 1e-9 * np.eye(CHAIN)
+        A = J @ np.swapaxes(J, -1, -2) + DAMPING * np.eye(CHAIN)
         return np.clip(np.linalg.solve(A, J @ e[..., None])[..., 0], -0.5, 0.5)
 
     if start is not None:

@@ -80,6 +80,15 @@ def _synthesize(args, raw, derived) -> list[str]:
     return [_synthesize_line(sy.run(derived, [spec], force=args.force))]
 
 
+def _stabilize(args, raw, derived) -> list[str]:
+    from . import retime
+    opts = retime.StabilizeOptions(method=getattr(args, "method", "paper"), gain_k=getattr(args, "gain", 0.6),
+                                   tolerance_mm=getattr(args, "tolerance_mm", 1.0),
+                                   max_iterations=getattr(args, "max_iterations", 20))
+    s = retime.run(derived, opts, force=args.force)
+    return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
+
+
 def _run(args, steps) -> int:
     """The steps in order under one lock on DERIVED, then the catalog once."""
     from . import catalog, store
@@ -116,9 +125,13 @@ def cmd_synthesize(args) -> int:
     return _run(args, [_synthesize])
 
 
+def cmd_stabilize(args) -> int:
+    return _run(args, [_stabilize])
+
+
 def cmd_all(args) -> int:
     args.steps = None
-    return _run(args, [_ingest, _fit, _kinematics, _gait, _dynamics, _synthesize])
+    return _run(args, [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize])
 
 
 def cmd_catalog(args) -> int:
@@ -223,7 +236,16 @@ def build_parser() -> argparse.ArgumentParser:
     dy.add_argument("--force", action="store_true")
     dy.set_defaults(func=cmd_dynamics)
 
-    sy = sub.add_parser("synthesize", parents=[common], help="stage 6: a walk from footsteps, ZMP-stabilized by "
+    st = sub.add_parser("stabilize", parents=[common], help="stage 6: every captured walk ZMP-stabilized by torso "
+                        "compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
+    st.add_argument("--method", choices=["paper", "newton"], default="paper")
+    st.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
+    st.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
+    st.add_argument("--max-iterations", type=int, default=20)
+    st.add_argument("--force", action="store_true")
+    st.set_defaults(func=cmd_stabilize)
+
+    sy = sub.add_parser("synthesize", parents=[common], help="stage 7: a walk from footsteps, ZMP-stabilized by "
                         "torso compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
     who = sy.add_mutually_exclusive_group()
     who.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7)")

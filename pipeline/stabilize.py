@@ -134,6 +134,30 @@ def com_gain(b: bp.Biped, up: Upper, sol: bp.LegSolution) -> np.ndarray:
     return np.clip(np.stack([G[:, 0, 0], G[:, 1, 1]], axis=1), 0.2, 1.0)
 
 
+LIMIT_WINDOW = np.radians(30.0)   # how far the stabilizer may turn a leg joint from the initial walk
+LIMIT_SLACK = np.radians(15.0)    # how far past the model's limits
+REACH = 0.995          # of a leg's straight length: a knee kept at least ~11 deg from straight
+REACH_SMOOTH_S = 0.2   # the base's drop is smoothed over this, so that it adds no jerk
+
+
+def reach_drop(b: bp.Biped, base: np.ndarray, base_R: np.ndarray, ankle_p: np.ndarray, dt: float) -> np.ndarray:
+    """(n,) how far to lower the base so that no hip is farther than REACH of the leg's straight
+    length from its ankle target (2, n, 3): captured walks keep the stance knee nearly straight,
+    so a horizontal shift of the upper body alone could pull a foot off its footprint."""
+    from scipy.ndimage import maximum_filter1d
+    hip = base[None] + np.einsum("nij,sj->sni", base_R, b.legs.M[:, 0, :3, 3])
+    allowed = REACH * b.leg_m[:, None]
+    dxy2 = ((hip[..., :2] - ankle_p[..., :2]) ** 2).sum(-1)
+    dz = hip[..., 2] - ankle_p[..., 2]
+    need = np.clip(dz - np.sqrt(np.clip(allowed ** 2 - dxy2, 0.0, None)), 0.0, None).max(axis=0)
+    if not need.any():
+        return need
+    w = max(3, int(round(REACH_SMOOTH_S / dt)) | 1)
+    wide = maximum_filter1d(need, size=2 * w + 1, mode="nearest")
+    k = np.hanning(w + 2)[1:-1]
+    return np.maximum(np.convolve(np.pad(wide, w, mode="edge"), k / k.sum(), mode="same")[w:-w], need)
+
+
 def _stats(e: np.ndarray) -> dict:
     e = e[1:-1]          # the control points: eq. (5) pins the shift at the two ends
     d = np.linalg.norm(e, axis=1)
@@ -160,7 +184,18 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     base = np.array(Q0[:, :3], float)
     base_R = Rotation.from_quat(Q0[:, 3:7]).as_matrix()
     TR, Tp, below = bp.leg_targets(b, feet, Q0)
-    legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, below[..., :bp.CHAIN], below)
+    # each leg joint stays within LIMIT_WINDOW of where the initial walk had it (so the knee keeps
+    # its side of straight) and within the model's limits widened by LIMIT_SLACK (a measured walk
+    # may sit at a limit, where a foot would otherwise have no way to stay)
+    q0 = below[..., :bp.CHAIN]
+    lower, upper = b.legs.lower[:, None] - LIMIT_SLACK, b.legs.upper[:, None] + LIMIT_SLACK
+    limits = (np.minimum(np.maximum(lower, q0 - LIMIT_WINDOW), q0), np.maximum(np.minimum(upper, q0 + LIMIT_WINDOW), q0))
+    # the knee bends one way only: a hyperextended knee would flip sides as the base drops for reach
+    knee = 3
+    bend = np.sign(b.legs.upper[:, knee])[:, None]
+    limits[0][..., knee] = np.where(bend > 0, np.maximum(limits[0][..., knee], 0.0), limits[0][..., knee])
+    limits[1][..., knee] = np.where(bend < 0, np.minimum(limits[1][..., knee], 0.0), limits[1][..., knee])
+    legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, q0, below, limits=limits)
     Q = bp.assemble(b, base, base_R, Q0, legs)
     up = upper_part(b, tree, Q, dt, g)
     z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
@@ -175,7 +210,8 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
         a = zc / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
         x = solve_eq5(a, target - z, dt)
         base[:, :2] += (x / gain) if method == "newton" else K * x
-        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs)
+        base[:, 2] = Q0[:, 2] - reach_drop(b, base, base_R, Tp, dt)
+        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits)
         z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
         converged = log[-1]["mean_mm"] < 1e3 * tol_m

@@ -20,7 +20,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, footsteps, human, phantom, robots, schema, stabilize, store
 
-SYNTHESIZE_VERSION = "1"
+SYNTHESIZE_VERSION = "2"
 DATASET = "synthetic"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
@@ -154,10 +154,10 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
                                               "right_down": walk.down["r"], "margin_model_m": margins[variant],
                                               "margin_plates_m": np.nan}))
     tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items()}
-    tables["stabilization"] = pd.DataFrame([{"walk_id": wid, **row} for row in res.log])
+    tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": "stabilized", **row} for row in res.log])
     first, last = res.log[0], res.log[-1]
     tables["walks"] = pd.DataFrame([{
-        "walk_id": wid, "body": spec.label(), "body_kind": kind, "body_mass_kg": human.total_mass(model),
+        "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": human.total_mass(model),
         "steps": spec.steps, "step_length_m": step, "swing_s": spec.swing_s,
         "double_support_s": spec.double_support_s, "dt_s": spec.dt_s, "samples": len(t), "method": spec.method,
         "gain_k": spec.gain_k if spec.method == "paper" else None, "tolerance_mm": spec.tolerance_mm,
