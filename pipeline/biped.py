@@ -64,6 +64,7 @@ class Biped:
     leg_m: np.ndarray     # (2,) hip to ankle with the knee straight
     swing_pitch_deg: float   # toes-down pitch of a swinging foot at mid-swing, for planned walks
     step_m: float | None = None   # the default step of planned walks (robots; None: from the legs)
+    trunk: tuple | None = None    # (idx_q, sign) of the joint that leans the trunk forward, if any
 
 
 def _axis(joint) -> np.ndarray:
@@ -166,9 +167,12 @@ def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing:
 
 def of_human(model) -> Biped:
     """The digital human's biped (schema/digital_human.toml)."""
-    return make(model, HUMAN_LEGS, human.R_STAND, dynamics.FOOT_HALF_WIDTH_M,
-                ("shoulder_{s}_flexion", 1.0), ("elbow_{s}_flexion", 1.0), HUMAN_KNEE_DEG,
-                HUMAN_SWING_PITCH_DEG)
+    out = make(model, HUMAN_LEGS, human.R_STAND, dynamics.FOOT_HALF_WIDTH_M,
+               ("shoulder_{s}_flexion", 1.0), ("elbow_{s}_flexion", 1.0), HUMAN_KNEE_DEG,
+               HUMAN_SWING_PITCH_DEG)
+    if model.existJointName("lumbar_flexion"):
+        out.trunk = (_qi(model, "lumbar_flexion"), 1.0)
+    return out
 
 
 def of_robot(model, params: dict) -> Biped:

@@ -74,7 +74,14 @@ def _synthesize(args, raw, derived) -> list[str]:
         return [_synthesize_line(sy.run(derived, sy.default_specs(derived), force=args.force))]
     who = {"body": "generic", "height_m": args.height, "mass_kg": args.mass, "sex": args.sex or "M"} \
         if args.height or args.mass else {"body": args.subject or args.robot}
-    spec = sy.WalkSpec(**who, steps=args.steps, step_length_m=args.step_length, swing_s=args.swing,
+    stairs = None
+    if args.stairs:
+        try:
+            kv = dict(part.split("=") for part in args.stairs.split(","))
+            stairs = (float(kv["rise"]), float(kv["run"]), int(kv["steps"]))
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"--stairs {args.stairs!r}: give rise=M,run=M,steps=N, e.g. rise=0.16,run=0.28,steps=6") from exc
+    spec = sy.WalkSpec(**who, stairs=stairs, steps=args.steps, step_length_m=args.step_length, swing_s=args.swing,
                        double_support_s=args.double_support, dt_s=args.dt, method=args.method, gain_k=args.gain,
                        tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations, walk_id=args.walk_id)
     return [_synthesize_line(sy.run(derived, [spec], force=args.force))]
@@ -255,8 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--sex", choices=["F", "M"], help="a generic digital human: de Leva table (default M)")
     sy.add_argument("--steps", type=int, default=4, help="footsteps (default 4; the last closes the feet)")
     sy.add_argument("--step-length", type=float, help="forward advance per step, m (default: robots 0.28, humans 0.30)")
-    sy.add_argument("--swing", type=float, default=0.8, help="single support per step, s (default 0.8)")
-    sy.add_argument("--double-support", type=float, default=0.2, help="double support, s (default 0.2)")
+    sy.add_argument("--swing", type=float, help="single support per step, s (default 0.8; a digital human: "
+                    "Froude-scaled to its legs)")
+    sy.add_argument("--double-support", type=float, help="double support, s (default 0.2; Froude-scaled likewise)")
+    sy.add_argument("--stairs", help="up a stair instead: rise=0.16,run=0.28,steps=6 (rise < 0: down)")
     sy.add_argument("--dt", type=float, default=0.05, help="sample step, s (default 0.05, the paper's)")
     sy.add_argument("--method", choices=["paper", "newton"], default="paper",
                     help="paper: Kagami-Kuffner with gain K; newton: the faster option (default paper)")

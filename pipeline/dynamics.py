@@ -171,6 +171,34 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
     return d if inside else -d
 
 
+def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.ndarray, fj: np.ndarray,
+                    firsts: list, V: np.ndarray, mass: float, unknown: dict) -> pd.DataFrame:
+    """``joint_loads`` rows from RNEA's torques tau (n, nv) and the spatial forces fj (n, J, 6)
+    of the joints ``firsts`` (each joint's first DOF); a leg's loads are NaN where
+    ``unknown[side]``."""
+    slot = {j: c for c, j in enumerate(firsts)}
+    rows = []
+    for j in human.load_definition().joints.values():
+        side = {"_l": "left", "_r": "right"}.get(j.name[-2:])
+        bad = unknown[side] if (side and j.name.split("_")[0] in LEG) else np.zeros(len(frames), bool)
+        first = model.getJointId(j.dofs[0].name)
+        # reaction force transmitted at the joint, in the proximal segment's frame
+        lin = fj[:, slot[first], :3]
+        Rp = np.array(model.jointPlacements[first].rotation)
+        react = lin @ Rp.T
+        for d in j.dofs:
+            if not model.existJointName(d.name):
+                continue
+            iv = model.idx_vs[model.getJointId(d.name)]
+            torque = np.where(bad, np.nan, tau[:, iv])
+            rows.append(pd.DataFrame({
+                "capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
+                "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
+                "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
+                "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
+    return pd.concat(rows, ignore_index=True)
+
+
 def load_share(model, Q, V, A, parts, F, carrier):
     """A carried load's gravito-inertial wrench, m (a - g) at each of its points (``model`` has
     its ``load_<k>`` frames; accelerations from the same V, A as the inverse dynamics), shared
@@ -244,30 +272,9 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     unknown = {s: (kin_down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
-    slot = {j: c for c, j in enumerate(firsts)}
     t = (frames - 1) / rate
     mass = subject_mass_kg or human.total_mass(model)
-    # joint loads
-    defs = human.load_definition()
-    rows = []
-    for j in defs.joints.values():
-        side = {"_l": "left", "_r": "right"}.get(j.name[-2:])
-        bad = unknown[side] if (side and j.name.split("_")[0] in LEG) else np.zeros(len(frames), bool)
-        first = model.getJointId(j.dofs[0].name)
-        # reaction force transmitted at the joint, in the proximal segment's frame
-        lin = fj[:, slot[first], :3]
-        Rp = np.array(model.jointPlacements[first].rotation)
-        react = lin @ Rp.T
-        for d in j.dofs:
-            jid = model.getJointId(d.name)
-            iv = model.idx_vs[jid]
-            torque = np.where(bad, np.nan, tau[:, iv])
-            rows.append(pd.DataFrame({
-                "capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
-                "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
-                "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
-                "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
-    loads_df = pd.concat(rows, ignore_index=True)
+    loads_df = joint_load_rows(model, cid, frames, t, tau, fj, firsts, V, mass, unknown)
     # residuals: the base wrench, in the lab frame at the pelvis origin
     R = base[:, :3, :3]
     f_res = np.einsum("nij,nj->ni", R, tau[:, :3])

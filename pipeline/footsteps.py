@@ -27,6 +27,7 @@ from . import biped as bp
 OTHER = {"l": "r", "r": "l"}
 REACH_TOL_M = 1e-5   # an ankle the leg IK leaves farther than this from its footstep is out of reach
 SMOOTH_STEPS = 1.0
+REACH = 0.97         # of a leg's straight length: the most a planned walk stretches it
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,37 @@ class Footsteps:
     arm_swing_rad: float = 0.2
     elbow_rad: float = 0.3
     zmp_along_sole: float = 0.3      # single support: the target ZMP this far from heel (0) to toe (1)
+    stair_lean_deg: float = 20.0     # on stairs the trunk leans forward (a biped with a trunk joint)
+
+
+STEP_TO_STRIDE = 0.75   # a stride over two treads longer than this x leg length: step-to instead
+
+
+def stairs(b: bp.Biped, treads: int = 6, rise_m: float = 0.16, run_m: float = 0.28, first: str = "r",
+           pattern: str | None = None, **timing) -> Footsteps:
+    """Up a straight stair of ``treads`` treads (``rise_m`` high, ``run_m`` deep; down when
+    rise_m < 0), the sole centred on each tread, the first riser 2 cm ahead of the toes.
+    ``pattern``: "over" (step over step, one foot per tread, the other closing on the top one) or
+    "to" (step-to: the lead foot up a tread, the other beside it, as young children climb);
+    default "over" unless a stride over two treads exceeds STEP_TO_STRIDE leg lengths."""
+    start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in bp.SIDES}
+    centre = 0.5 * (b.sole["l"][0, 0] + b.sole["l"][1, 0])        # the sole's centre, ahead of the ankle
+    first_riser = b.sole["l"][1, 0] + 0.02
+    if pattern is None:
+        pattern = "to" if 2 * run_m > STEP_TO_STRIDE * float(b.leg_m.mean()) else "over"
+    if pattern not in ("over", "to"):
+        raise ValueError(f"stair pattern {pattern!r}: use over or to")
+    x = lambda k: first_riser + (k - 0.5) * run_m - centre     # noqa: E731 - tread k's foot
+    out, side = [], first
+    for k in range(1, treads + 1):
+        out.append((side, x(k), start[side][1], k * rise_m, 0.0))
+        if pattern == "to":
+            out.append((OTHER[side], x(k), start[OTHER[side]][1], k * rise_m, 0.0))
+        else:
+            side = OTHER[side]
+    if pattern == "over":
+        out.append((side, out[-1][1], start[side][1], treads * rise_m, 0.0))
+    return Footsteps(tuple(out), start, **timing)
 
 
 def forward(b: bp.Biped, steps: int = 4, step_m: float = 0.28, first: str = "r", **timing) -> Footsteps:
@@ -130,12 +162,15 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
             frm, to = move
             s_h = u - np.sin(2 * np.pi * u) / (2 * np.pi)         # cycloid: zero speed at both ends
             f = frm + (to - frm) * s_h
+            # height: the same cycloid from tread to tread (the stair's edges are not modelled) and
+            # the clearance on top
             f[:, 2] += fs.clearance_m * 0.5 * (1 - np.cos(2 * np.pi * u[:, 0]))
             feet[side][m, :4] = f
             feet[side][m, 4] = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2
             down[side][m] = (u[:, 0] <= 0.0) | (u[:, 0] >= 1.0)
             pose[side] = to
-    floor_z = np.where(down["l"] & down["r"], np.minimum(feet["l"][:, 2], feet["r"][:, 2]),
+    # the ZMP's plane: the stance tread; across two treads the level plane half-way between them
+    floor_z = np.where(down["l"] & down["r"], 0.5 * (feet["l"][:, 2] + feet["r"][:, 2]),
                        np.where(down["l"], feet["l"][:, 2], feet["r"][:, 2]))
 
     stand = b.stand
@@ -145,11 +180,12 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     l1, l2 = b.thigh_m, b.shank_m
     knee = np.radians(b.knee_deg if fs.knee_deg is None else fs.knee_deg)
     drop = (l1 + l2) - np.sqrt(l1 ** 2 + l2 ** 2 + 2 * l1 * l2 * np.cos(knee))
-    z = stand[2] - drop + floor_z.min()
-    offset = _com_offset(b, z, target[0])
-    base_p = np.column_stack([_smooth(target, width) - offset[:2], np.full(n, z)])
-
+    z = stand[2] - drop
     rest = np.tile(stand, (n, 1))
+    if b.trunk is not None and any(st[3] != 0 for st in fs.steps):
+        # climbing, people lean forward: the centre of mass goes ahead of the hips, so the hips can
+        # stay behind the foot on the higher tread and its ankle need not dorsiflex past its range
+        rest[:, b.trunk[0]] = b.trunk[1] * np.radians(fs.stair_lean_deg)
     for s in bp.SIDES:
         ahead = feet[OTHER[s]][:, 0] - feet[s][:, 0]
         span = max(np.abs(ahead).max(), 1e-9)
@@ -157,6 +193,22 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
         rest[:, qi] = sign * fs.arm_swing_rad * _smooth((ahead / span)[:, None], width // 2)[:, 0]
         qe, esign = b.elbow[s]
         rest[:, qe] = esign * fs.elbow_rad
+    offset = _com_offset(b, z, target[0], rest[0])
+    # the base's height: the knees bent by knee_deg under the higher foot, but no higher than the
+    # other foot's leg reaches (REACH of its length, hip to ankle): on level ground the first,
+    # on stairs the lower leg nearly straight and the upper one bent more; the lowest within a
+    # step, smoothed, so that it never rises before a foot leaves its tread
+    from scipy.ndimage import minimum_filter1d
+    xy = _smooth(target, width) - offset[:2]
+    R = bp.base_rotation(b, yaw)
+    hip = np.einsum("nij,sj->sni", R, b.legs.M[:, 0, :3, 3])           # hips from the base (2, n, 3)
+    ankle = np.stack([(foot_frames(feet)[s] @ b.ankle_in_step[s])[:, :3, 3] for s in bp.SIDES])
+    dxy2 = ((xy[None] + hip[..., :2] - ankle[..., :2]) ** 2).sum(-1)
+    reach = ankle[..., 2] - hip[..., 2] + np.sqrt(np.clip((REACH * b.leg_m[:, None]) ** 2 - dxy2, 0.0, None))
+    upper = np.maximum(feet["l"][:, 2], feet["r"][:, 2])
+    height = minimum_filter1d(np.minimum(z + upper, reach.min(axis=0)), size=width // 2 + 1, mode="nearest")
+    base_p = np.column_stack([xy, _smooth(height[:, None], width)[:, 0]])
+
     Q, legs = bp.configurations(b, base_p, bp.base_rotation(b, yaw), foot_frames(feet), rest)
     bad = np.flatnonzero(legs.error.max(axis=0) > REACH_TOL_M)
     if bad.size:
@@ -165,16 +217,17 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     return Walk(t, feet, down, target, floor_z, base_p, yaw, Q, phase, float(legs.error.max()))
 
 
-def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray) -> np.ndarray:
-    """Centre of mass minus base position standing on both feet, the base at base_z and the
-    centre of mass over the point ``over`` (a fixed point: the legs' share moves with the base)."""
+def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """Centre of mass minus base position standing on both feet in the posture ``rest`` (nq,),
+    the base at base_z and the centre of mass over the point ``over`` (a fixed point: the legs'
+    share moves with the base)."""
     import pinocchio as pin
     feet = {s: bp.step_frames(np.array([[*b.step_at_stand[s], 0.0, 0.0]])) for s in bp.SIDES}
     data = b.model.createData()
     offset = np.zeros(3)
     for _ in range(4):
         base = np.array([[*(over - offset[:2]), base_z]])
-        Q, _ = bp.configurations(b, base, b.base_R[None], feet, b.stand[None])
+        Q, _ = bp.configurations(b, base, b.base_R[None], feet, rest[None])
         offset = pin.centerOfMass(b.model, data, Q[0]) - Q[0, :3]
     return offset
 

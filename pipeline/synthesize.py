@@ -5,7 +5,8 @@ and sex) and a footstep plan, build the initial whole-body trajectory and target
 (pipeline/footsteps.py), stabilize it by torso compensation (pipeline/stabilize.py), and write,
 under dataset ``synthetic`` with the walk id as capture id: ``joint_angles`` and ``pelvis_pose``
 (variants ``initial`` and ``stabilized``), ``zmp`` (source ``target`` and ``model``),
-``stability`` (support polygon margins), ``stabilization`` (the per-iteration log) and ``walks``.
+``stability`` (support polygon margins), ``stabilization`` (the per-iteration log), ``walks``
+and, for a digital human, ``joint_loads`` (RNEA with the ground reaction shared between the feet).
 """
 from __future__ import annotations
 
@@ -22,8 +23,20 @@ from . import dynamics, footsteps, human, phantom, robots, schema, stabilize, st
 
 SYNTHESIZE_VERSION = "2"
 DATASET = "synthetic"
-TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
+TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks", "joint_loads")
 HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
+PAPER_TIMING_S = (0.8, 0.2)  # swing, double support: the paper's
+REFERENCE_LEG_M = 0.82       # the leg the paper's timing is taken for, for a digital human
+
+
+def timing(b: bp.Biped, spec: WalkSpec, kind: str) -> tuple[float, float]:
+    """(swing, double support) s. Robots take the paper's; a digital human the paper's scaled
+    by dynamic similarity to its leg length L: equal Froude number v^2 / (g L) with step length
+    proportional to L (HUMAN_STEP_PER_LEG) makes every duration scale as sqrt(L / L_ref)
+    (Alexander 1984, *The gaits of bipedal and quadrupedal animals*), so that joint moments
+    scale as m g L and powers as m g^1.5 L^0.5."""
+    scale = 1.0 if kind == "robot" else float(np.sqrt((b.thigh_m + b.shank_m) / REFERENCE_LEG_M))
+    return (spec.swing_s or PAPER_TIMING_S[0] * scale, spec.double_support_s or PAPER_TIMING_S[1] * scale)
 
 
 @dataclass(frozen=True)
@@ -34,8 +47,9 @@ class WalkSpec:
     sex: str = "M"
     steps: int = 4
     step_length_m: float | None = None
-    swing_s: float = 0.8
-    double_support_s: float = 0.2
+    swing_s: float | None = None      # None: 0.8 s (the paper's), Froude-scaled for a digital human
+    double_support_s: float | None = None   # None: 0.2 s, likewise
+    stairs: tuple | None = None       # (rise m, run m, treads): up (or down: rise < 0) a straight stair
     dt_s: float = 0.05
     method: str = "paper"
     gain_k: float = 0.6
@@ -52,6 +66,9 @@ class WalkSpec:
         if self.walk_id:
             return store.safe_name(self.walk_id)
         step = f"{self.step_length_m * 1e3:g}mm" if self.step_length_m else "default"
+        if self.stairs:
+            rise, run, treads = self.stairs
+            return store.safe_name(f"{self.label()}-stairs{treads}x{rise * 1e3:g}x{run * 1e3:g}mm-dt{self.dt_s * 1e3:g}ms-{self.method}")
         return store.safe_name(f"{self.label()}-{self.steps}steps-{step}-dt{self.dt_s * 1e3:g}ms-{self.method}")
 
 
@@ -129,8 +146,14 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     """Every table of one walk (pure: no I/O)."""
     wid = spec.id()
     step = spec.step_length_m or b.step_m or HUMAN_STEP_PER_LEG * (b.thigh_m + b.shank_m)
-    fs = footsteps.forward(b, steps=spec.steps, step_m=step, swing_s=spec.swing_s,
-                           double_s=spec.double_support_s, dt_s=spec.dt_s)
+    swing, double = timing(b, spec, kind)
+    if spec.stairs:
+        rise, run, treads = spec.stairs
+        fs = footsteps.stairs(b, treads=int(treads), rise_m=rise, run_m=run, swing_s=swing, double_s=double,
+                              dt_s=spec.dt_s)
+        step = run
+    else:
+        fs = footsteps.forward(b, steps=spec.steps, step_m=step, swing_s=swing, double_s=double, dt_s=spec.dt_s)
     walk = footsteps.plan(b, fs)
     res = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), walk.target, walk.floor_z, spec.dt_s,
                               K=spec.gain_k, tol_m=spec.tolerance_mm * 1e-3, max_iter=spec.max_iterations,
@@ -156,10 +179,12 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items()}
     tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": "stabilized", **row} for row in res.log])
     first, last = res.log[0], res.log[-1]
+    if kind != "robot":
+        tables["joint_loads"] = walk_loads(model, b, wid, walk, res.Q, spec.dt_s, fs.zmp_along_sole)
     tables["walks"] = pd.DataFrame([{
         "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": human.total_mass(model),
-        "steps": spec.steps, "step_length_m": step, "swing_s": spec.swing_s,
-        "double_support_s": spec.double_support_s, "dt_s": spec.dt_s, "samples": len(t), "method": spec.method,
+        "steps": len(fs.steps), "step_length_m": step, "swing_s": swing,
+        "double_support_s": double, "dt_s": spec.dt_s, "samples": len(t), "method": spec.method,
         "gain_k": spec.gain_k if spec.method == "paper" else None, "tolerance_mm": spec.tolerance_mm,
         "iterations": last["iteration"], "converged": res.converged,
         "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"],
@@ -167,6 +192,42 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
         "foot_slide_mm": 1e3 * foot_slide_m(b, res.Q, walk),
         "min_margin_mm": 1e3 * float(np.nanmin(margins["stabilized"][1:-1]))}])
     return tables
+
+
+def walk_loads(model, b: bp.Biped, wid: str, walk: footsteps.Walk, Q: np.ndarray, dt: float,
+               along: float) -> pd.DataFrame:
+    """``joint_loads`` of a digital human's walk: RNEA with the ground reaction the motion needs
+    (Kagami & Kuffner eq. 1's wrench) on the feet down. In double support it is shared by where
+    the ZMP lies between the two feet's points ``along`` their soles, both points shifted alike
+    so that the shares' centre of pressure is the ZMP (the total wrench is kept exactly)."""
+    from . import zmp as zmpk
+    V, A = zmpk.velocities(model, Q, dt)
+    F, M, _ = zmpk.required_wrench(model, Q, V, A)
+    p = zmpk.zmp_of_wrench(F, M, walk.floor_z)
+    pts = {s: np.array([footsteps._sole_point(b, s, f, along) for f in walk.feet[s]]) for s in bp.SIDES}
+    wl = np.where(walk.down["l"], 1.0, 0.0)
+    both = walk.down["l"] & walk.down["r"]
+    seg = pts["r"] - pts["l"]
+    u = np.clip(((p - pts["l"]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0.0, 1.0)
+    wl = np.where(both, 1.0 - u, wl)
+    w = {"l": wl, "r": 1.0 - wl}
+    shift = p - (w["l"][:, None] * pts["l"] + w["r"][:, None] * pts["r"])
+    n = len(Q)
+    Fs, Cs, Ts = np.zeros((n, 2, 3)), np.zeros((n, 2, 3)), np.zeros((n, 2))
+    free = M[:, 2] - (p[:, 0] * F[:, 1] - p[:, 1] * F[:, 0])
+    carrier = np.full((n, 2), "", dtype=object)
+    for k, (s, side) in enumerate((("l", "left"), ("r", "right"))):
+        Fs[:, k] = w[s][:, None] * F
+        Cs[:, k, :2], Cs[:, k, 2] = pts[s] + shift, walk.floor_z
+        Ts[:, k] = w[s] * free
+        carrier[w[s] > 0, k] = side
+    firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
+    tau, fj, _ = dynamics.inverse_dynamics(model, Q, V, A, Fs, Cs, Ts, carrier, firsts)
+    frames = np.arange(1, n + 1)
+    rows = dynamics.joint_load_rows(model, wid, frames, walk.t, tau, fj, firsts, V, human.total_mass(model),
+                                    {"left": np.zeros(n, bool), "right": np.zeros(n, bool)})
+    rows.insert(1, "variant", "stabilized")
+    return rows
 
 
 def default_specs(derived: Path) -> list[WalkSpec]:
@@ -195,7 +256,7 @@ def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
                 continue
             tables = synthesize(model, b, spec, kind)
             outputs = [store.write_table(derived, name, DATASET, wid, tables[name]).relative_to(derived).as_posix()
-                       for name in TABLES]
+                       for name in TABLES if name in tables]
         except ValueError as exc:      # the body, the footsteps or the reach: say which walk and why
             key = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION}
             error = f"walk {wid}: {exc}"
@@ -206,6 +267,11 @@ def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
         written += 1
         print(f"[synthesize] {n}/{len(specs)} walks, {len(failures)} failed, {time.monotonic() - t0:.1f}s",
               file=sys.stderr, flush=True)
+    # every walk's last error, not only this run's (one `synthesize` call may make one walk)
+    failures = [{"stage": "synthesize", "capture_id": p.stem, "error": st["error"]}
+                for p in sorted((derived / "state" / "synthesize").glob("*.json"))
+                if (st := store.read_json(p)) and st.get("error")]
     store.write_parquet(derived / "tables" / "stage_failures" / "synthesize.parquet",
                         schema.to_arrow("stage_failures", pd.DataFrame(failures, columns=["stage", "capture_id", "error"])))
-    return {"walks": len(specs), "written": written, "failed": len(failures), "ok": len(specs) - len(failures)}
+    failed = sum(1 for f in failures if f["capture_id"] in {spec.id() for spec in specs})
+    return {"walks": len(specs), "written": written, "failed": failed, "ok": len(specs) - failed}
