@@ -65,6 +65,7 @@ class Biped:
     swing_pitch_deg: float   # toes-down pitch of a swinging foot at mid-swing, for planned walks
     step_m: float | None = None   # the default step of planned walks (robots; None: from the legs)
     trunk: tuple | None = None    # (idx_q, sign) of the joint that leans the trunk forward, if any
+    trunk_lateral: tuple | None = None   # (idx_q, sign) of the one that bends it to the right
 
 
 def _axis(joint) -> np.ndarray:
@@ -172,6 +173,7 @@ def of_human(model) -> Biped:
                HUMAN_SWING_PITCH_DEG)
     if model.existJointName("lumbar_flexion"):
         out.trunk = (_qi(model, "lumbar_flexion"), 1.0)
+        out.trunk_lateral = (_qi(model, "lumbar_lateral_bending"), 1.0)
     return out
 
 

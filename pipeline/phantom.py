@@ -94,8 +94,8 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
         "tibia": ("shank", lambda s: [0, -0.5 * L["shank_l"], s * 0.06]),
         "ankle_lat": ("shank", lambda s: [0, -L["shank_l"], s * (WIDTH_M["ankle"] / 2 + mm)]),
         "ankle_med": ("shank", lambda s: [0, -L["shank_l"], -s * (WIDTH_M["ankle"] / 2 + mm)]),
-        "heel": ("foot", lambda s: [-0.05, -ankle_h + mm, 0]),
-        "toe": ("foot", lambda s: [0.15, -ankle_h + mm, 0]),
+        "heel": ("foot", lambda s: [-0.05 * H / 1.75, -ankle_h + mm, 0]),     # feet scale with stature
+        "toe": ("foot", lambda s: [0.15 * H / 1.75, -ankle_h + mm, 0]),
         "c7": ("torso", lambda s: [-0.06, L["torso"], 0]),
         "clav": ("torso", lambda s: [0.06, L["torso"], 0]),
         "t10": ("torso", lambda s: [-0.11, 0.5 * L["torso"], 0]),
@@ -148,7 +148,7 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
         heel_toe[f"foot_{side}"] = (heel, toe)
     inertial = human.segment_inertias(mass_kg, L, sex, d, anthropometry.read_de_leva(), heel_toe)
     segments = {n: human.Segment(n, L[n], *inertial[n], "markers") for n in d.segments}
-    sole = {f: {"heel": np.array([h[0], -ankle_h, 0.0]), "toe": np.array([t[0] + 0.05, -ankle_h, 0.0])}
+    sole = {f: {"heel": np.array([h[0], -ankle_h, 0.0]), "toe": np.array([t[0] + 0.05 * H / 1.75, -ankle_h, 0.0])}
             for f, (h, t) in heel_toe.items()}
     return human.Body(subject_id, sex, mass_kg, height_m, segments, placements, markers=markers, sole=sole)
 

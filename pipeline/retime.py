@@ -40,6 +40,7 @@ class StabilizeOptions:
     tolerance_mm: float = 1.0
     max_iterations: int = 20
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ   # the walk low-passed like the markers: IK jitter is no motion
+    compensate: str = "trunk"     # trunk: lumbar angles, legs as measured; base: the paper's upper-body shift
 
 
 def contacts(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
@@ -145,8 +146,12 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
         A = np.zeros((len(Q), 4, 4))
         A[:, :3, :3], A[:, :3, 3], A[:, 3, 3] = R[k, :, bp.CHAIN - 1], p[k, :, bp.CHAIN - 1], 1.0
         feet[s] = A @ np.linalg.inv(b.ankle_in_step[s])        # the footstep frame that puts the ankle there
-    res = stabilize.stabilize(b, Q, feet, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
-                              max_iter=opts.max_iterations, method=opts.method)
+    if opts.compensate == "trunk":
+        res = stabilize.stabilize_trunk(b, Q, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
+                                        max_iter=opts.max_iterations, method=opts.method)
+    else:
+        res = stabilize.stabilize(b, Q, feet, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
+                                  max_iter=opts.max_iterations, method=opts.method)
     t = (frames - 1) / rate
     polys = sole_polygons(sole, down)
     phase = np.where(down["l"] & down["r"], "double", "single")

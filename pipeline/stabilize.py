@@ -216,3 +216,62 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
         converged = log[-1]["mean_mm"] < 1e3 * tol_m
     return Result(base, bp.assemble(b, base, base_R, Q0, legs), z, initial, log, converged, float(legs.error.max()))
+
+
+TRUNK_EPS = 0.01   # rad, the finite step of the trunk's gain
+
+
+def trunk_gain(b: bp.Biped, tree: bp.Tree, Q: np.ndarray) -> np.ndarray:
+    """(n, 2, 2) d CoM (x, y) / d (trunk flexion, lateral bending), by central differences."""
+    from scipy.spatial.transform import Rotation
+    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    cols = []
+    for qi in (b.trunk[0], b.trunk_lateral[0]):
+        c = []
+        for h in (TRUNK_EPS, -TRUNK_EPS):
+            Qh = Q.copy()
+            Qh[:, qi] += h
+            R, p = bp.tree_fk(tree, base_R, Q[:, :3], Qh)
+            com = p + np.einsum("nkij,kj->nki", R, tree.com)
+            c.append((tree.mass[None, :, None] * com).sum(axis=1)[:, :2] / tree.mass.sum())
+        cols.append((c[0] - c[1]) / (2 * TRUNK_EPS))
+    return np.stack(cols, axis=-1)
+
+
+def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np.ndarray, dt: float,
+                    K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20, method: str = "paper",
+                    tree: bp.Tree | None = None) -> Result:
+    """The same compensation made by the trunk alone: eq. (5) gives the centre-of-mass shift per
+    axis, the trunk's gain (d CoM / d lumbar flexion and lateral bending) turns it into trunk
+    angles, and the pelvis and legs stay exactly as they were (so the feet cannot slide). For
+    walks whose stance knee is nearly straight, as measured walking is, where moving the pelvis
+    would pull a foot off its footprint or fold a knee backwards. ``method="paper"`` applies K of
+    the step, ``"newton"`` all of it with the gain re-evaluated each iteration."""
+    if b.trunk is None or b.trunk_lateral is None:
+        raise ValueError(f"{b.model.name} has no trunk joint to compensate with; stabilize its base instead")
+    if method not in ("paper", "newton"):
+        raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
+    t0 = time.perf_counter()
+    tree = tree or bp.tree(b.model)
+    g = zmpk.gravity(b.model)
+    Q = np.array(Q0, float)
+    idx = [b.trunk[0], b.trunk_lateral[0]]
+    lo, hi = b.model.lowerPositionLimit[idx], b.model.upperPositionLimit[idx]
+    z, com = model_zmp(tree, Q, dt, floor_z, g)
+    initial = z
+    log = [dict(iteration=0, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0))]
+    G = trunk_gain(b, tree, Q)
+    converged = log[0]["mean_mm"] < 1e3 * tol_m
+    for it in range(1, max_iter + 1):
+        if converged:
+            break
+        a = (com[:, 2] - floor_z) / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
+        x = solve_eq5(a, target - z, dt)
+        step = np.linalg.solve(G, x[..., None])[..., 0]
+        Q[:, idx] = np.clip(Q[:, idx] + (step if method == "newton" else K * step), lo, hi)
+        z, com = model_zmp(tree, Q, dt, floor_z, g)
+        if method == "newton":
+            G = trunk_gain(b, tree, Q)
+        log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
+        converged = log[-1]["mean_mm"] < 1e3 * tol_m
+    return Result(Q[:, :3].copy(), Q, z, initial, log, converged, 0.0)

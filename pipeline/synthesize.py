@@ -147,13 +147,16 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     wid = spec.id()
     step = spec.step_length_m or b.step_m or HUMAN_STEP_PER_LEG * (b.thigh_m + b.shank_m)
     swing, double = timing(b, spec, kind)
+    # a digital human's foot clearance scales with its legs too (geometric similarity)
+    clear = {} if kind == "robot" else {"clearance_m": 0.05 * (b.thigh_m + b.shank_m) / REFERENCE_LEG_M}
     if spec.stairs:
         rise, run, treads = spec.stairs
         fs = footsteps.stairs(b, treads=int(treads), rise_m=rise, run_m=run, swing_s=swing, double_s=double,
-                              dt_s=spec.dt_s)
+                              dt_s=spec.dt_s, **clear)
         step = run
     else:
-        fs = footsteps.forward(b, steps=spec.steps, step_m=step, swing_s=swing, double_s=double, dt_s=spec.dt_s)
+        fs = footsteps.forward(b, steps=spec.steps, step_m=step, swing_s=swing, double_s=double, dt_s=spec.dt_s,
+                               **clear)
     walk = footsteps.plan(b, fs)
     res = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), walk.target, walk.floor_z, spec.dt_s,
                               K=spec.gain_k, tol_m=spec.tolerance_mm * 1e-3, max_iter=spec.max_iterations,

@@ -27,13 +27,14 @@ def read_sto(path: Path):
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
-    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, synthesize
+    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, retime, synthesize
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
     fit.run(derived, raw=ROOT / "raw")
     kinematics.run(derived)
     gait.run(derived)
     dynamics.run(derived)
+    retime.run(derived)
     synthesize.run(derived, synthesize.default_specs(derived))
     catalog.build(derived)
     return derived, summary

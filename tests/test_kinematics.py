@@ -168,5 +168,12 @@ def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_pa
     con = catalog.connect(work)
     (stage, got, error), = con.execute("SELECT * FROM stage_failures").fetchall()
     assert stage == "kinematics" and got == cid and "Movement_trial.c3d" in error and "markers" in error
+    assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}' AND variant = 'as_measured'").fetchone()[0] == 0
+    con.close()
+    # the stages after it drop their outputs of the capture when they run
+    from pipeline import retime
+    retime.run(work)
+    catalog.build(work)
+    con = catalog.connect(work)
     assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}'").fetchone()[0] == 0
     con.close()

@@ -155,7 +155,7 @@ def test_synthesize_on_the_sample(sample_db):
     from pipeline import catalog
     derived, _ = sample_db
     con = catalog.connect(derived)
-    walks = con.execute("SELECT * FROM walks ORDER BY walk_id").df()
+    walks = con.execute("SELECT * FROM walks WHERE body_kind <> 'capture' ORDER BY walk_id").df()
     assert len(walks) >= 2 and set(walks.body_kind) == {"robot", "subject"}
     assert walks.converged.all() and (walks.final_mean_mm < 1.0).all()
     assert (walks.foot_slide_mm < 0.1).all() and (walks.min_margin_mm > 0).all()

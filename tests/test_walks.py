@@ -1,0 +1,85 @@
+"""Captured walks stabilized; any body shape by dynamic similarity; stairs (issue 7)."""
+import numpy as np
+import pytest
+
+from pipeline import human, phantom, synthesize
+
+
+def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
+    from pipeline import catalog
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    caps = con.execute("SELECT capture_id FROM captures WHERE kind = 'dynamic' AND status = 'ok' AND capture_id IN "
+                       "(SELECT DISTINCT capture_id FROM joint_angles WHERE variant = 'as_measured')").df()
+    walks = con.execute("SELECT * FROM walks WHERE body_kind = 'capture'").df().set_index("walk_id")
+    assert len(caps) >= 1 and set(caps.capture_id) <= set(walks.index)
+    for cid, w in walks.iterrows():
+        # measured on the stair descent: 69.2 mm mean (366 max) before, 0.48 (1.1) after 4 iterations
+        assert w.converged and w.final_mean_mm < 1.0 and w.initial_mean_mm > 20 * w.final_mean_mm, w
+        assert w.foot_slide_mm < 0.1 and w.min_margin_mm > 0, w
+        log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? ORDER BY iteration",
+                          [cid]).df()
+        assert log.mean_mm.iloc[0] == pytest.approx(w.initial_mean_mm) and log.mean_mm.iloc[-1] == pytest.approx(w.final_mean_mm)
+        # the stabilized variant beside the measured one, frame for frame
+        n = con.execute("SELECT count(*) FROM joint_angles a JOIN joint_angles s USING (capture_id, frame, joint, dof) "
+                        "WHERE a.variant = 'as_measured' AND s.variant = 'stabilized' AND capture_id = ?", [cid]).fetchone()[0]
+        assert n == w.samples * con.execute("SELECT count(DISTINCT joint || dof) FROM joint_angles WHERE capture_id = ? "
+                                            "AND variant = 'stabilized'", [cid]).fetchone()[0]
+
+
+def _walk(height, mass, sex, stairs=None):
+    spec = synthesize.WalkSpec("generic", height_m=height, mass_kg=mass, sex=sex, stairs=stairs)
+    model = human.build_model(phantom.phantom_body(height, mass, sex, subject_id=spec.label()))
+    from pipeline import biped
+    b = biped.of_human(model)
+    return b, synthesize.synthesize(model, b, spec, "generic")
+
+
+def _peaks(tables, b):
+    loads = tables["joint_loads"]
+    leg = float(b.leg_m.mean())
+    mass = human.total_mass(b.model)
+    out = {}
+    for joint, dof, sign in (("knee", "flexion", -1), ("hip", "flexion", 1), ("ankle", "dorsiflexion", -1)):
+        rows = loads[loads.joint.str.startswith(joint) & (loads.dof == dof)]
+        out[joint] = float((sign * rows.torque_nm).max()) / (mass * 9.80665 * leg)
+    return out
+
+
+@pytest.fixture(scope="module")
+def bodies():
+    # the same walk for two bodies of one sex (de Leva's tables differ by sex)
+    return {name: _walk(*args) for name, args in {"child": (1.20, 25.0, "M"), "adult": (1.90, 95.0, "M")}.items()}
+
+
+def test_dynamic_similarity_of_a_child_and_an_adult(bodies):
+    peaks = {}
+    for name, (b, t) in bodies.items():
+        w = t["walks"].iloc[0]
+        assert w.converged and w.final_mean_mm < 1.0 and w.foot_slide_mm < 0.1 and w.min_margin_mm > 0
+        peaks[name] = _peaks(t, b)
+    # Froude scaling: every duration as sqrt(leg length)
+    (bc, tc), (ba, ta) = bodies["child"], bodies["adult"]
+    ratio = tc["walks"].swing_s.iloc[0] / ta["walks"].swing_s.iloc[0]
+    assert ratio == pytest.approx(np.sqrt(bc.leg_m.mean() / ba.leg_m.mean()), rel=1e-6)
+    # moments / (m g L) agree within 10 % (measured: knee 0.1508 / 0.1506, hip 0.0753 / 0.0760,
+    # ankle 0.0374 / 0.0381: within 2 %)
+    for joint in ("knee", "hip", "ankle"):
+        c, a = peaks["child"][joint], peaks["adult"][joint]
+        assert abs(c - a) / a < 0.10, (joint, c, a)
+
+
+def test_stairs_load_the_knee_more_than_level_ground(bodies):
+    for name, height, mass, sex, rise in (("adult", 1.90, 95.0, "M", 0.16), ("child", 1.20, 25.0, "M", 0.08)):
+        b, stair = _walk(height, mass, sex, stairs=(rise, 0.28, 6))
+        w = stair["walks"].iloc[0]
+        assert w.converged and w.final_mean_mm < 1.0 and w.foot_slide_mm < 0.1 and w.min_margin_mm > 0
+        assert _peaks(stair, b)["knee"] > _peaks(bodies[name][1], bodies[name][0])["knee"]
+        treads = stair["walks"].steps.iloc[0]
+        assert treads >= 7
+
+
+def test_a_stair_too_high_for_a_child_is_a_clear_error():
+    with pytest.raises(ValueError, match="out of the leg's reach"):
+        _walk(1.20, 25.0, "F", stairs=(0.16, 0.28, 6))
+
