@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet "opensim>=4.5,<5" && $(BIN)/python bench/bench_kinematics.py
 	$(BIN)/python bench/bench_dynamics.py
 	$(BIN)/python bench/bench_stabilize.py
+	$(BIN)/python bench/bench_walks.py
 
 report: $(STAMP)
 	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""

@@ -91,7 +91,10 @@ def _stabilize(args, raw, derived) -> list[str]:
     from . import retime
     opts = retime.StabilizeOptions(method=getattr(args, "method", "paper"), gain_k=getattr(args, "gain", 0.6),
                                    tolerance_mm=getattr(args, "tolerance_mm", 1.0),
-                                   max_iterations=getattr(args, "max_iterations", 20))
+                                   max_iterations=getattr(args, "max_iterations", 20),
+                                   periods=tuple(getattr(args, "period", None) or ()),
+                                   step_lengths=tuple(getattr(args, "step_length", None) or ()),
+                                   compensate=getattr(args, "compensate", "trunk"))
     s = retime.run(derived, opts, force=args.force)
     return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
 
@@ -249,6 +252,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
     st.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
     st.add_argument("--max-iterations", type=int, default=20)
+    st.add_argument("--period", type=float, action="append", metavar="T",
+                    help="also a variant re-timed so that every gait cycle lasts T s (repeatable)")
+    st.add_argument("--step-length", type=float, action="append", metavar="L",
+                    help="also a variant with the foot placements stretched to steps of L m (repeatable)")
+    st.add_argument("--compensate", choices=["trunk", "base"], default="trunk",
+                    help="trunk: lumbar flexion and lateral bending, legs as measured (default); base: the "
+                         "paper's horizontal upper-body shift with the legs re-solved")
     st.add_argument("--force", action="store_true")
     st.set_defaults(func=cmd_stabilize)
 

@@ -161,13 +161,12 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
     """Signed distance (m) from p to the polygon's boundary: positive inside."""
     if poly is None or not np.isfinite(p).all():
         return float("nan")
-    d = np.inf
-    inside = True
-    for a, b in zip(poly, np.roll(poly, -1, axis=0)):
-        e = b - a
-        t = np.clip(np.dot(p - a, e) / np.dot(e, e), 0.0, 1.0)
-        d = min(d, float(np.linalg.norm(p - (a + t * e))))
-        inside &= (e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])) >= 0     # hull vertices run counter-clockwise
+    a = poly
+    e = np.roll(poly, -1, axis=0) - a
+    ap = p - a
+    t = np.clip((ap * e).sum(1) / (e * e).sum(1), 0.0, 1.0)
+    d = float(np.sqrt(((ap - t[:, None] * e) ** 2).sum(1)).min())
+    inside = bool(np.all(e[:, 0] * ap[:, 1] - e[:, 1] * ap[:, 0] >= 0))    # hull vertices run counter-clockwise
     return d if inside else -d
 
 

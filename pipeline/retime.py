@@ -41,6 +41,8 @@ class StabilizeOptions:
     max_iterations: int = 20
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ   # the walk low-passed like the markers: IK jitter is no motion
     compensate: str = "trunk"     # trunk: lumbar angles, legs as measured; base: the paper's upper-body shift
+    periods: tuple = ()           # re-timed variants: each cycle warped to this many seconds
+    step_lengths: tuple = ()      # variants with the foot placements stretched to this step, m
 
 
 def contacts(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
@@ -117,9 +119,148 @@ def sole_polygons(sole: dict, down: dict) -> list:
     return [dynamics.support_polygon(sole, down, i) for i in range(len(down["l"]))]
 
 
+def _ankles(b: bp.Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Base rotations (n, 3, 3) and each foot's footstep frame (n, 4, 4) putting its ankle where Q has it."""
+    from scipy.spatial.transform import Rotation
+    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    R, p, _ = bp.legs_fk(b.legs, base_R, Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
+    feet = {}
+    for k, s in enumerate(bp.SIDES):
+        A = np.zeros((len(Q), 4, 4))
+        A[:, :3, :3], A[:, :3, 3], A[:, 3, 3] = R[k, :, bp.CHAIN - 1], p[k, :, bp.CHAIN - 1], 1.0
+        feet[s] = A @ np.linalg.inv(b.ankle_in_step[s])
+    return base_R, feet
+
+
+def cycle_warp(t: np.ndarray, strikes: np.ndarray, period_s: float) -> np.ndarray:
+    """New times of the samples t (s): the phase-based time warp that gives every cycle (one
+    foot's strike to its next, ``strikes`` s) the duration period_s, linear in between; before
+    the first and after the last strike the nearest cycle's scale."""
+    knots = np.asarray(strikes, float)
+    if len(knots) < 2:
+        raise ValueError("re-timing needs a whole gait cycle (two strikes of one foot)")
+    new = knots[0] + period_s * np.arange(len(knots))
+    first, last = period_s / (knots[1] - knots[0]), period_s / (knots[-1] - knots[-2])
+    return np.where(t < knots[0], new[0] + (t - knots[0]) * first,
+                    np.where(t > knots[-1], new[-1] + (t - knots[-1]) * last, np.interp(t, knots, new)))
+
+
+def resample(Q: np.ndarray, t_old: np.ndarray, t_new: np.ndarray) -> np.ndarray:
+    """Configurations at times t_new, linear between samples (quaternions renormalised)."""
+    out = np.stack([np.interp(t_new, t_old, Q[:, j]) for j in range(Q.shape[1])], axis=1)
+    out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
+    return out
+
+
+def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: np.ndarray, t: np.ndarray,
+                Q: np.ndarray, down: dict, opts: StabilizeOptions, subject: str, feet: dict | None = None,
+                step_length_m: float | None = None) -> dict:
+    """One variant's tables: the walk Q (its initial state named ``before``) stabilized."""
+    dt = float(np.median(np.diff(t)))
+    pts = gait.foot_points(model, Q)
+    sole = {"l": pts["left"], "r": pts["right"]}
+    target, floor, _ = target_zmp(sole, down)
+    if opts.compensate == "trunk":
+        res = stabilize.stabilize_trunk(b, Q, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
+                                        max_iter=opts.max_iterations, method=opts.method)
+    else:
+        feet = feet if feet is not None else _ankles(b, Q)[1]
+        res = stabilize.stabilize(b, Q, feet, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
+                                  max_iter=opts.max_iterations, method=opts.method)
+    polys = sole_polygons(sole, down)
+    phase = np.where(down["l"] & down["r"], "double", "single")
+    fr = frames.astype(np.int32)
+    zmp_rows, stab_rows, margins = [], [], {}
+    for name, z in ((before, res.initial_zmp), (variant, res.zmp)):
+        for source, pz in (("target", target), ("model", z)):
+            zmp_rows.append(pd.DataFrame({"capture_id": cid, "variant": name, "frame": fr, "time_s": t,
+                                          "source": source, "x_m": pz[:, 0], "y_m": pz[:, 1]}))
+        margins[name] = np.array([dynamics.margin(P, zz) for P, zz in zip(polys, z)])
+        stab_rows.append(pd.DataFrame({"capture_id": cid, "variant": name, "frame": fr, "time_s": t,
+                                       "phase": phase, "left_down": down["l"], "right_down": down["r"],
+                                       "margin_model_m": margins[name], "margin_plates_m": np.nan}))
+    Qs = res.Q
+    angles_out = synthesize.angle_rows(model, cid, variant, t, Qs)
+    angles_out["frame"] = np.tile(fr, len(angles_out) // len(fr))
+    pose_out = pd.DataFrame({"capture_id": cid, "variant": variant, "frame": fr, "time_s": t,
+                             "x_m": Qs[:, 0], "y_m": Qs[:, 1], "z_m": Qs[:, 2], "qx": Qs[:, 3], "qy": Qs[:, 4],
+                             "qz": Qs[:, 5], "qw": Qs[:, 6]})
+    slide = 0.0
+    after = gait.foot_points(model, Qs)
+    for s, gs in (("l", "left"), ("r", "right")):
+        for w in ("heel", "toe"):
+            d = np.linalg.norm(after[gs][w] - sole[s][w], axis=1)[down[s]]
+            slide = max(slide, float(d.max()) if d.size else 0.0)
+    first, last = res.log[0], res.log[-1]
+    cycles = _cycles(t, down)
+    walks = pd.DataFrame([{
+        "walk_id": cid, "variant": variant, "body": subject, "body_kind": "capture",
+        "body_mass_kg": human.total_mass(model), "steps": sum(len(_stances(d)) for d in down.values()),
+        "step_length_m": step_length_m, "swing_s": None, "double_support_s": None, "dt_s": dt, "samples": len(t),
+        "method": opts.method, "gain_k": opts.gain_k if opts.method == "paper" else None,
+        "tolerance_mm": opts.tolerance_mm, "iterations": last["iteration"], "converged": res.converged,
+        "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"], "final_mean_mm": last["mean_mm"],
+        "final_max_mm": last["max_mm"], "stabilize_ms": last["elapsed_ms"], "foot_slide_mm": 1e3 * slide,
+        "min_margin_mm": 1e3 * float(np.nanmin(margins[variant][1:-1])),
+        "cycle_s": float(np.mean(cycles)) if cycles else None}])
+    log = pd.DataFrame([{"walk_id": cid, "variant": variant, **row} for row in res.log])
+    return {"joint_angles": angles_out, "pelvis_pose": pose_out, "zmp": pd.concat(zmp_rows, ignore_index=True),
+            "stability": pd.concat(stab_rows, ignore_index=True), "stabilization": log, "walks": walks}
+
+
+def _cycles(t: np.ndarray, down: dict) -> list:
+    """Durations (s) of the whole cycles in the samples: strike to next strike of one foot."""
+    out = []
+    for s in bp.SIDES:
+        strikes = [t[a] for a, _ in _stances(down[s]) if a > 0]
+        out += list(np.diff(strikes))
+    return out
+
+
+def _strikes(t: np.ndarray, down: dict) -> np.ndarray:
+    """Strike times of the foot with more whole cycles."""
+    best = max(bp.SIDES, key=lambda s: len([a for a, _ in _stances(down[s]) if a > 0]))
+    return np.array([t[a] for a, _ in _stances(down[best]) if a > 0])
+
+
+def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mean step length m along the walk's direction, that unit direction (2,), the first base
+    position): the distance between the ankles of consecutive opposite-foot strikes."""
+    _, feet = _ankles(b, Q)
+    d = Q[-1, :2] - Q[0, :2]
+    d = d / (np.linalg.norm(d) or 1.0)
+    strikes = sorted((a, s) for s in bp.SIDES for a, _ in _stances(down[s]) if a > 0)
+    steps = [abs(float((feet[s2][a2, :2, 3] - feet[s1][a1, :2, 3]) @ d))
+             for (a1, s1), (a2, s2) in zip(strikes, strikes[1:]) if s1 != s2]
+    if not steps:
+        raise ValueError("scaling the step length needs two strikes of opposite feet")
+    return float(np.mean(steps)), d, Q[0, :2].copy()
+
+
+def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: float) -> tuple[np.ndarray, dict]:
+    """The walk with every foot placement and the base's path stretched along the walk's
+    direction so that the mean step is ``length_m``; the legs re-solved to the new footprints."""
+    L, d, p0 = step_length(b, Q, down)
+    k = length_m / L
+    base_R, feet = _ankles(b, Q)
+    stretch = lambda xy: xy + (k - 1.0) * ((xy - p0) @ d)[:, None] * d     # noqa: E731
+    out = Q.copy()
+    out[:, :2] = stretch(Q[:, :2])
+    for s in bp.SIDES:
+        feet[s] = feet[s].copy()
+        feet[s][:, :2, 3] = stretch(feet[s][:, :2, 3])
+    TR, Tp, below = bp.leg_targets(b, feet, Q)
+    out[:, 2] -= stabilize.reach_drop(b, out[:, :3], base_R, Tp, dt)      # longer steps: a lower pelvis
+    q0 = below[..., :bp.CHAIN]
+    sol = bp.solve_legs(b.legs, base_R, out[:, :3], TR, Tp, q0, below, limits=stabilize.leg_limits(b, q0))
+    if sol.error.max() > 1e-5:
+        raise ValueError(f"steps of {length_m:g} m (measured {L:.3f} m) are out of the legs' reach")
+    return bp.assemble(b, out[:, :3], base_R, Q, sol), feet
+
+
 def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame,
             opts: StabilizeOptions, subject: str) -> dict:
-    """Every table of one captured walk's stabilization (pure)."""
+    """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
     if events is None or events.empty:
         raise ValueError("no gait events: the target ZMP needs the foot contacts (run gaitware gait)")
     frames, Q = gait.configurations(model, angles[angles.variant.fillna("as_measured") == "as_measured"]
@@ -133,63 +274,24 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
     frames, Q = frames[keep], filters.lowpass(Q[keep], rate, opts.cutoff_hz)
     Q[:, 3:7] /= np.linalg.norm(Q[:, 3:7], axis=1, keepdims=True)
     down = {s: d[keep] for s, d in down.items()}
-    dt = 1.0 / rate
-    b = bp.of_human(model)
-    pts = gait.foot_points(model, Q)
-    sole = {"l": pts["left"], "r": pts["right"]}
-    target, floor, _ = target_zmp(sole, down)
-    from scipy.spatial.transform import Rotation
-    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
-    R, p, _ = bp.legs_fk(b.legs, base_R, Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
-    feet = {}
-    for k, s in enumerate(bp.SIDES):
-        A = np.zeros((len(Q), 4, 4))
-        A[:, :3, :3], A[:, :3, 3], A[:, 3, 3] = R[k, :, bp.CHAIN - 1], p[k, :, bp.CHAIN - 1], 1.0
-        feet[s] = A @ np.linalg.inv(b.ankle_in_step[s])        # the footstep frame that puts the ankle there
-    if opts.compensate == "trunk":
-        res = stabilize.stabilize_trunk(b, Q, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
-                                        max_iter=opts.max_iterations, method=opts.method)
-    else:
-        res = stabilize.stabilize(b, Q, feet, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
-                                  max_iter=opts.max_iterations, method=opts.method)
     t = (frames - 1) / rate
-    polys = sole_polygons(sole, down)
-    phase = np.where(down["l"] & down["r"], "double", "single")
-    fr = frames.astype(np.int32)
-    zmp_rows, stab_rows, margins = [], [], {}
-    for variant, z in (("captured", res.initial_zmp), ("stabilized", res.zmp)):
-        for source, pz in (("target", target), ("model", z)):
-            zmp_rows.append(pd.DataFrame({"capture_id": cid, "variant": variant, "frame": fr, "time_s": t,
-                                          "source": source, "x_m": pz[:, 0], "y_m": pz[:, 1]}))
-        margins[variant] = np.array([dynamics.margin(P, zz) for P, zz in zip(polys, z)])
-        stab_rows.append(pd.DataFrame({"capture_id": cid, "variant": variant, "frame": fr, "time_s": t,
-                                       "phase": phase, "left_down": down["l"], "right_down": down["r"],
-                                       "margin_model_m": margins[variant], "margin_plates_m": np.nan}))
-    angles_out = synthesize.angle_rows(model, cid, "stabilized", t, res.Q)
-    angles_out["frame"] = np.tile(fr, len(angles_out) // len(fr))
-    Qs = res.Q
-    pose_out = pd.DataFrame({"capture_id": cid, "variant": "stabilized", "frame": fr, "time_s": t,
-                             "x_m": Qs[:, 0], "y_m": Qs[:, 1], "z_m": Qs[:, 2], "qx": Qs[:, 3], "qy": Qs[:, 4],
-                             "qz": Qs[:, 5], "qw": Qs[:, 6]})
-    first, last = res.log[0], res.log[-1]
-    slide = 0.0
-    pts_after = gait.foot_points(model, Qs)
-    for s, gs in (("l", "left"), ("r", "right")):
-        for w in ("heel", "toe"):
-            d = np.linalg.norm(pts_after[gs][w] - sole[s][w], axis=1)[down[s]]
-            slide = max(slide, float(d.max()) if d.size else 0.0)
-    walks = pd.DataFrame([{
-        "walk_id": cid, "variant": "stabilized", "body": subject, "body_kind": "capture",
-        "body_mass_kg": human.total_mass(model), "steps": sum(len(_stances(d)) for d in down.values()),
-        "step_length_m": None, "swing_s": None, "double_support_s": None, "dt_s": dt, "samples": len(t),
-        "method": opts.method, "gain_k": opts.gain_k if opts.method == "paper" else None,
-        "tolerance_mm": opts.tolerance_mm, "iterations": last["iteration"], "converged": res.converged,
-        "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"], "final_mean_mm": last["mean_mm"],
-        "final_max_mm": last["max_mm"], "stabilize_ms": last["elapsed_ms"], "foot_slide_mm": 1e3 * slide,
-        "min_margin_mm": 1e3 * float(np.nanmin(margins["stabilized"][1:-1]))}])
-    log = pd.DataFrame([{"walk_id": cid, "variant": "stabilized", **row} for row in res.log])
-    return {"joint_angles": angles_out, "pelvis_pose": pose_out, "zmp": pd.concat(zmp_rows, ignore_index=True),
-            "stability": pd.concat(stab_rows, ignore_index=True), "stabilization": log, "walks": walks}
+    b = bp.of_human(model)
+    parts = [_stabilized(model, b, cid, "stabilized", "captured", frames, t, Q, down, opts, subject)]
+    for period in opts.periods:
+        warped = cycle_warp(t, _strikes(t, down), period)
+        t_new = np.arange(warped[0], warped[-1] + 0.5 / rate, 1.0 / rate)
+        old = np.interp(t_new, warped, t)                       # the captured time of each new sample
+        Qn = resample(Q, t, old)
+        dn = {s: np.interp(old, t, d.astype(float)) > 0.5 for s, d in down.items()}
+        name = f"period_{period:g}s"
+        parts.append(_stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(t_new) + 1), t_new,
+                                 Qn, dn, opts, subject))
+    for length in opts.step_lengths:
+        Qn, feet = scaled_steps(b, Q, down, length, 1.0 / rate)
+        name = f"step_{length:g}m"
+        parts.append(_stabilized(model, b, cid, name, f"{name}_initial", frames, t, Qn, down, opts, subject,
+                                 feet=feet, step_length_m=length))
+    return {k: pd.concat([p[k] for p in parts], ignore_index=True) for k in TABLES}
 
 
 def run(derived: Path, opts: StabilizeOptions = StabilizeOptions(), force: bool = False) -> dict:

@@ -158,6 +158,23 @@ def reach_drop(b: bp.Biped, base: np.ndarray, base_R: np.ndarray, ankle_p: np.nd
     return np.maximum(np.convolve(np.pad(wide, w, mode="edge"), k / k.sum(), mode="same")[w:-w], need)
 
 
+def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) (2, n, CHAIN) for re-solving the legs of a walk whose leg angles are q0:
+    each joint within LIMIT_WINDOW of q0 (so the knee keeps its side of straight) and within the
+    model's limits widened by LIMIT_SLACK (a measured walk may sit at a limit, where a foot would
+    otherwise have no way to stay); with ``one_sided_knee`` the knee may not pass straight (a
+    hyperextended one would flip sides as the base drops for reach)."""
+    lower, upper = b.legs.lower[:, None] - LIMIT_SLACK, b.legs.upper[:, None] + LIMIT_SLACK
+    lo = np.minimum(np.maximum(lower, q0 - LIMIT_WINDOW), q0)
+    hi = np.maximum(np.minimum(upper, q0 + LIMIT_WINDOW), q0)
+    if one_sided_knee:
+        knee = 3
+        bend = np.sign(b.legs.upper[:, knee])[:, None]
+        lo[..., knee] = np.where(bend > 0, np.maximum(lo[..., knee], 0.0), lo[..., knee])
+        hi[..., knee] = np.where(bend < 0, np.minimum(hi[..., knee], 0.0), hi[..., knee])
+    return lo, hi
+
+
 def _stats(e: np.ndarray) -> dict:
     e = e[1:-1]          # the control points: eq. (5) pins the shift at the two ends
     d = np.linalg.norm(e, axis=1)
@@ -184,17 +201,8 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     base = np.array(Q0[:, :3], float)
     base_R = Rotation.from_quat(Q0[:, 3:7]).as_matrix()
     TR, Tp, below = bp.leg_targets(b, feet, Q0)
-    # each leg joint stays within LIMIT_WINDOW of where the initial walk had it (so the knee keeps
-    # its side of straight) and within the model's limits widened by LIMIT_SLACK (a measured walk
-    # may sit at a limit, where a foot would otherwise have no way to stay)
     q0 = below[..., :bp.CHAIN]
-    lower, upper = b.legs.lower[:, None] - LIMIT_SLACK, b.legs.upper[:, None] + LIMIT_SLACK
-    limits = (np.minimum(np.maximum(lower, q0 - LIMIT_WINDOW), q0), np.maximum(np.minimum(upper, q0 + LIMIT_WINDOW), q0))
-    # the knee bends one way only: a hyperextended knee would flip sides as the base drops for reach
-    knee = 3
-    bend = np.sign(b.legs.upper[:, knee])[:, None]
-    limits[0][..., knee] = np.where(bend > 0, np.maximum(limits[0][..., knee], 0.0), limits[0][..., knee])
-    limits[1][..., knee] = np.where(bend < 0, np.minimum(limits[1][..., knee], 0.0), limits[1][..., knee])
+    limits = leg_limits(b, q0)
     legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, q0, below, limits=limits)
     Q = bp.assemble(b, base, base_R, Q0, legs)
     up = upper_part(b, tree, Q, dt, g)

@@ -100,14 +100,12 @@ def _joint_dof(name: str) -> tuple[str, str]:
 
 
 def angle_rows(model, wid: str, variant: str, t: np.ndarray, Q: np.ndarray) -> pd.DataFrame:
-    frames = np.arange(1, len(t) + 1, dtype=np.int32)
-    parts = []
-    for j in range(2, model.njoints):
-        joint, dof = _joint_dof(model.names[j])
-        parts.append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
-                                   "joint": joint, "dof": dof, "angle_rad": Q[:, model.joints[j].idx_q],
-                                   "valid": True}))
-    return pd.concat(parts, ignore_index=True)
+    names = [_joint_dof(model.names[j]) for j in range(2, model.njoints)]
+    idx = [model.joints[j].idx_q for j in range(2, model.njoints)]
+    n, k = len(t), len(idx)
+    return pd.DataFrame({"capture_id": wid, "variant": variant, "frame": np.tile(np.arange(1, n + 1, dtype=np.int32), k),
+                         "time_s": np.tile(t, k), "joint": np.repeat([a for a, _ in names], n),
+                         "dof": np.repeat([b for _, b in names], n), "angle_rad": Q[:, idx].T.ravel(), "valid": True})
 
 
 def support(b: bp.Biped, walk: footsteps.Walk) -> list:

@@ -83,3 +83,26 @@ def test_a_stair_too_high_for_a_child_is_a_clear_error():
     with pytest.raises(ValueError, match="out of the leg's reach"):
         _walk(1.20, 25.0, "F", stairs=(0.16, 0.28, 6))
 
+
+
+def test_a_captured_walk_retimed_and_restepped(sample_db):
+    from pipeline import biped, gait, retime, stage
+    derived, _ = sample_db
+    cid, ds = "pycgm.subject01.Movement_trial", "pycgm"
+    model = human.load_urdf(derived / "models" / "pycgm.subject01.urdf")
+    opts = retime.StabilizeOptions(periods=(0.9, 1.3), step_lengths=(0.26,))
+    t = {name: stage.read(derived, name, ds, cid) for name in ("joint_angles", "pelvis_pose", "gait_events")}
+    out = retime.analyse(model, cid, 120.0, t["joint_angles"], t["pelvis_pose"], t["gait_events"], opts, "s")
+    walks = out["walks"].set_index("variant")
+    assert set(walks.index) == {"stabilized", "period_0.9s", "period_1.3s", "step_0.26m"}
+    assert walks.converged.all() and (walks.final_mean_mm < 1.0).all() and (walks.foot_slide_mm < 0.1).all()
+    for period in (0.9, 1.3):       # every whole cycle lasts the period asked, to one sample
+        assert abs(walks.loc[f"period_{period:g}s", "cycle_s"] - period) <= 1 / 120
+    # the stretched walk's steps, measured again on its stabilized configurations
+    b = biped.of_human(model)
+    q = out["joint_angles"][out["joint_angles"].variant == "step_0.26m"]
+    pose = out["pelvis_pose"][out["pelvis_pose"].variant == "step_0.26m"]
+    _, Q = gait.configurations(model, q, pose)
+    frames = pose.frame.to_numpy()
+    down, _ = retime.contacts(t["gait_events"], frames)
+    assert retime.step_length(b, Q, down)[0] == pytest.approx(0.26, abs=0.005)
