@@ -50,8 +50,8 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
         cid, ds = r["capture_id"], r["dataset"]
         sub = subjects[f"{ds}.{r['subject']}"]
         paths = [store.table_path(derived, t, ds, cid) for t in reads]
-        key = {"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
-               "options": options, "model": store.sha256_file(derived / sub["model_path"])}
+        key = store.as_json({"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
+                             "options": options, "model": store.sha256_file(derived / sub["model_path"])})
         state = derived / "state" / name / f"{cid}.json"
         old = store.read_json(state)
         if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):

@@ -74,6 +74,11 @@ def write_text(path: Path, text: str) -> None:
     _replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
 
 
+def as_json(obj):
+    """obj as it reads back from JSON (tuples become lists), so that a stored key compares equal."""
+    return json.loads(json.dumps(obj))
+
+
 def read_json(path: Path):
     try:
         with open(path) as fh:

@@ -249,8 +249,8 @@ def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
         error, outputs = None, []
         try:
             model, b, kind, path = body(derived, spec)
-            key = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION,
-                   "model": store.sha256_file(path) if path else None}
+            key = store.as_json({"spec": asdict(spec), "version": SYNTHESIZE_VERSION,
+                                 "model": store.sha256_file(path) if path else None})
             if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
                 if old.get("error"):
                     failures.append({"stage": "synthesize", "capture_id": wid, "error": old["error"]})
@@ -259,7 +259,7 @@ def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
             outputs = [store.write_table(derived, name, DATASET, wid, tables[name]).relative_to(derived).as_posix()
                        for name in TABLES if name in tables]
         except ValueError as exc:      # the body, the footsteps or the reach: say which walk and why
-            key = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION}
+            key = store.as_json({"spec": asdict(spec), "version": SYNTHESIZE_VERSION})
             error = f"walk {wid}: {exc}"
             failures.append({"stage": "synthesize", "capture_id": wid, "error": error})
         if old:

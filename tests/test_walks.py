@@ -106,3 +106,14 @@ def test_a_captured_walk_retimed_and_restepped(sample_db):
     frames = pose.frame.to_numpy()
     down, _ = retime.contacts(t["gait_events"], frames)
     assert retime.step_length(b, Q, down)[0] == pytest.approx(0.26, abs=0.005)
+
+
+def test_rerunning_every_stage_rewrites_nothing(sample_db, tmp_path):
+    import shutil
+    from pipeline import dynamics, gait, kinematics, retime
+    derived, _ = sample_db
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    for run in (kinematics.run, gait.run, dynamics.run, retime.run):
+        assert run(work)["written"] == 0, run
+    assert synthesize.run(work, synthesize.default_specs(work))["written"] == 0
