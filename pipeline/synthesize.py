@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, footsteps, human, phantom, robots, schema, stabilize, store
+from . import dynamics, footsteps, human, loads, phantom, robots, schema, stabilize, store
 
 SYNTHESIZE_VERSION = "2"
 DATASET = "synthetic"
@@ -50,6 +50,7 @@ class WalkSpec:
     swing_s: float | None = None      # None: 0.8 s (the paper's), Froude-scaled for a digital human
     double_support_s: float | None = None   # None: 0.2 s, likewise
     stairs: tuple | None = None       # (rise m, run m, treads): up (or down: rise < 0) a straight stair
+    load: str | None = None           # a carried load, SITE=MASSkg (pipeline/loads.py): hand_right=3kg, back=3kg
     dt_s: float = 0.05
     method: str = "paper"
     gain_k: float = 0.6
@@ -66,17 +67,31 @@ class WalkSpec:
         if self.walk_id:
             return store.safe_name(self.walk_id)
         step = f"{self.step_length_m * 1e3:g}mm" if self.step_length_m else "default"
+        load = f"-{loads.parse(self.load).name}" if self.load else ""
         if self.stairs:
             rise, run, treads = self.stairs
-            return store.safe_name(f"{self.label()}-stairs{treads}x{rise * 1e3:g}x{run * 1e3:g}mm-dt{self.dt_s * 1e3:g}ms-{self.method}")
-        return store.safe_name(f"{self.label()}-{self.steps}steps-{step}-dt{self.dt_s * 1e3:g}ms-{self.method}")
+            return store.safe_name(f"{self.label()}-stairs{treads}x{rise * 1e3:g}x{run * 1e3:g}mm{load}"
+                                   f"-dt{self.dt_s * 1e3:g}ms-{self.method}")
+        return store.safe_name(f"{self.label()}-{self.steps}steps-{step}{load}-dt{self.dt_s * 1e3:g}ms-{self.method}")
 
 
 def body(derived: Path, spec: WalkSpec):
-    """(Pinocchio model, biped, kind, model file or None) for a walk's body."""
+    """(Pinocchio model, biped, kind, model file or None) for a walk's body, carrying the walk's
+    load if it has one (the biped's model then includes it; its mass is model mass - load)."""
+    model, biped_, kind, path, lengths = _body(derived, spec)
+    if spec.load:
+        if kind == "robot":
+            raise ValueError("carried loads are for the digital human (its hands and back)")
+        load = loads.parse(spec.load)
+        model = loads.with_load(model, loads.points(model, lengths, load))
+        biped_ = bp.of_human(model)
+    return model, biped_, kind, path
+
+
+def _body(derived: Path, spec: WalkSpec):
     if (robots.ROBOTS / f"{spec.body}.toml").exists():
         model, params = robots.load(spec.body)
-        return model, bp.of_robot(model, params), "robot", robots.ROBOTS / f"{spec.body}.toml"
+        return model, bp.of_robot(model, params), "robot", robots.ROBOTS / f"{spec.body}.toml", {}
     if spec.body == "generic":
         if not (spec.height_m and spec.mass_kg):
             raise ValueError("a generic body needs --height and --mass (and --sex)")
@@ -84,13 +99,15 @@ def body(derived: Path, spec: WalkSpec):
             raise ValueError(f"body of {spec.height_m} m, {spec.mass_kg} kg is out of range (0.5-2.5 m, 5-300 kg)")
         b = phantom.phantom_body(spec.height_m, spec.mass_kg, spec.sex, subject_id=spec.label())
         model = human.build_model(b)
-        return model, bp.of_human(model), "generic", None
+        return model, bp.of_human(model), "generic", None, {k: v.length_m for k, v in b.segments.items()}
     path = derived / "models" / f"{store.safe_name(spec.body)}.urdf"
     if not path.exists():
         raise ValueError(f"no body {spec.body!r}: not a robot in schema/robots/ nor a fitted subject "
                          f"(no {path}); run `gaitware fit`, or use --robot h7 or --height/--mass/--sex")
     model = human.load_urdf(path)
-    return model, bp.of_human(model), "subject", path
+    seg = [pd.read_parquet(p) for p in (derived / "tables" / "segments").glob(f"*/{store.safe_name(spec.body)}.parquet")]
+    lengths = dict(zip(seg[0]["segment"], seg[0]["length_m"])) if seg else {}
+    return model, bp.of_human(model), "subject", path, lengths
 
 
 def _joint_dof(name: str) -> tuple[str, str]:
@@ -143,6 +160,7 @@ def foot_slide_m(b: bp.Biped, Q: np.ndarray, walk: footsteps.Walk) -> float:
 def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     """Every table of one walk (pure: no I/O)."""
     wid = spec.id()
+    body_kg = human.total_mass(model) - (loads.parse(spec.load).mass_kg if spec.load else 0.0)
     step = spec.step_length_m or b.step_m or HUMAN_STEP_PER_LEG * (b.thigh_m + b.shank_m)
     swing, double = timing(b, spec, kind)
     # a digital human's foot clearance scales with its legs too (geometric similarity)
@@ -181,9 +199,9 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": "stabilized", **row} for row in res.log])
     first, last = res.log[0], res.log[-1]
     if kind != "robot":
-        tables["joint_loads"] = walk_loads(model, b, wid, walk, res.Q, spec.dt_s, fs.zmp_along_sole)
+        tables["joint_loads"] = walk_loads(model, b, wid, walk, res.Q, spec.dt_s, fs.zmp_along_sole, body_kg)
     tables["walks"] = pd.DataFrame([{
-        "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": human.total_mass(model),
+        "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": body_kg,
         "steps": len(fs.steps), "step_length_m": step, "swing_s": swing,
         "double_support_s": double, "dt_s": spec.dt_s, "samples": len(t), "method": spec.method,
         "gain_k": spec.gain_k if spec.method == "paper" else None, "tolerance_mm": spec.tolerance_mm,
@@ -196,11 +214,12 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
 
 
 def walk_loads(model, b: bp.Biped, wid: str, walk: footsteps.Walk, Q: np.ndarray, dt: float,
-               along: float) -> pd.DataFrame:
+               along: float, body_kg: float) -> pd.DataFrame:
     """``joint_loads`` of a digital human's walk: RNEA with the ground reaction the motion needs
     (Kagami & Kuffner eq. 1's wrench) on the feet down. In double support it is shared by where
     the ZMP lies between the two feet's points ``along`` their soles, both points shifted alike
-    so that the shares' centre of pressure is the ZMP (the total wrench is kept exactly)."""
+    so that the shares' centre of pressure is the ZMP (the total wrench is kept exactly). Per kg
+    is per ``body_kg``, the body without what it carries."""
     from . import zmp as zmpk
     V, A = zmpk.velocities(model, Q, dt)
     F, M, _ = zmpk.required_wrench(model, Q, V, A)
@@ -225,7 +244,7 @@ def walk_loads(model, b: bp.Biped, wid: str, walk: footsteps.Walk, Q: np.ndarray
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, _ = dynamics.inverse_dynamics(model, Q, V, A, Fs, Cs, Ts, carrier, firsts)
     frames = np.arange(1, n + 1)
-    rows = dynamics.joint_load_rows(model, wid, frames, walk.t, tau, fj, firsts, V, human.total_mass(model),
+    rows = dynamics.joint_load_rows(model, wid, frames, walk.t, tau, fj, firsts, V, body_kg,
                                     {"left": np.zeros(n, bool), "right": np.zeros(n, bool)})
     rows.insert(1, "variant", "stabilized")
     return rows

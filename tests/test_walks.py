@@ -117,3 +117,21 @@ def test_rerunning_every_stage_rewrites_nothing(sample_db, tmp_path):
     for run in (kinematics.run, gait.run, dynamics.run, retime.run):
         assert run(work)["written"] == 0, run
     assert synthesize.run(work, synthesize.default_specs(work))["written"] == 0
+
+
+def test_a_child_with_a_school_bag():
+    from pipeline import loads
+    spec = synthesize.WalkSpec("generic", height_m=1.20, mass_kg=25.0, sex="F", load="back=3kg")
+    model, b, kind, _ = synthesize.body(None, spec)
+    assert human.total_mass(model) == pytest.approx(28.0)
+    bag = synthesize.synthesize(model, b, spec, kind)
+    w = bag["walks"].iloc[0]
+    assert w.converged and w.final_mean_mm < 1.0 and w.foot_slide_mm < 0.1 and w.body_mass_kg == pytest.approx(25.0)
+    plain_spec = synthesize.WalkSpec("generic", height_m=1.20, mass_kg=25.0, sex="F")
+    m0, b0, _, _ = synthesize.body(None, plain_spec)
+    plain = synthesize.synthesize(m0, b0, plain_spec, kind)
+    knee = lambda t: float(-t["joint_loads"].query("joint.str.startswith('knee') and dof == 'flexion'", engine="python")
+                           .torque_nm_per_kg.min())  # noqa: E731 - peak extension, per kg of body
+    # measured: 0.87 -> 1.09 N m/kg
+    assert knee(bag) > 1.1 * knee(plain)
+    assert loads.parse("back=3kg").name in spec.id()
