@@ -81,7 +81,8 @@ def _synthesize(args, raw, derived) -> list[str]:
             stairs = (float(kv["rise"]), float(kv["run"]), int(kv["steps"]))
         except (KeyError, ValueError) as exc:
             raise ValueError(f"--stairs {args.stairs!r}: give rise=M,run=M,steps=N, e.g. rise=0.16,run=0.28,steps=6") from exc
-    spec = sy.WalkSpec(**who, stairs=stairs, load=args.load, steps=args.steps, step_length_m=args.step_length, swing_s=args.swing,
+    spec = sy.WalkSpec(**who, stairs=stairs, load=args.load, from_capture=getattr(args, "from_capture", None),
+                       steps=args.steps, step_length_m=args.step_length, swing_s=args.swing,
                        double_support_s=args.double_support, dt_s=args.dt, method=args.method, gain_k=args.gain,
                        tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations, walk_id=args.walk_id)
     return [_synthesize_line(sy.run(derived, [spec], force=args.force))]
@@ -276,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "Froude-scaled to its legs)")
     sy.add_argument("--double-support", type=float, help="double support, s (default 0.2; Froude-scaled likewise)")
     sy.add_argument("--stairs", help="up a stair instead: rise=0.16,run=0.28,steps=6 (rise < 0: down)")
+    sy.add_argument("--from", dest="from_capture", metavar="CAPTURE",
+                    help="instead of footsteps, a captured walk (capture_id) carried over to the body by dynamic "
+                         "similarity, then stabilized")
     sy.add_argument("--load", metavar="SITE=MASSkg", help="a digital human carrying a rigid mass: hand_left, "
                     "hand_right, hands or back (e.g. back=3kg)")
     sy.add_argument("--dt", type=float, default=0.05, help="sample step, s (default 0.05, the paper's)")

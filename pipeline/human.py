@@ -257,6 +257,22 @@ def load_urdf(path_or_xml: str | Path):
     return model
 
 
+def scaled(model, length: float, mass: float):
+    """A copy of ``model`` scaled as a whole (geometric similarity): every length by ``length``,
+    every mass by ``mass`` (so inertias by mass x length^2): de Leva's fractions on scaled
+    lengths, the same body grown or shrunk."""
+    import pinocchio as pin
+    m = model.copy()
+    for j in range(1, m.njoints):
+        P = m.jointPlacements[j]
+        m.jointPlacements[j] = pin.SE3(P.rotation, P.translation * length)
+        I = m.inertias[j]
+        m.inertias[j] = pin.Inertia(I.mass * mass, I.lever * length, I.inertia * mass * length ** 2)
+    for f in m.frames:
+        f.placement = pin.SE3(f.placement.rotation, f.placement.translation * length)
+    return m
+
+
 def total_mass(model) -> float:
     return float(sum(i.mass for i in model.inertias))
 

@@ -154,12 +154,13 @@ def resample(Q: np.ndarray, t_old: np.ndarray, t_new: np.ndarray) -> np.ndarray:
 
 def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: np.ndarray, t: np.ndarray,
                 Q: np.ndarray, down: dict, opts: StabilizeOptions, subject: str, feet: dict | None = None,
-                step_length_m: float | None = None) -> dict:
-    """One variant's tables: the walk Q (its initial state named ``before``) stabilized."""
+                step_length_m: float | None = None, body_kind: str = "capture", body_kg: float | None = None) -> dict:
+    """One variant's tables: the walk Q (its initial state named ``before``) stabilized; with
+    ``body_kg`` (the body without what it carries) also its ``joint_loads``."""
     dt = float(np.median(np.diff(t)))
     pts = gait.foot_points(model, Q)
     sole = {"l": pts["left"], "r": pts["right"]}
-    target, floor, _ = target_zmp(sole, down)
+    target, floor, cops = target_zmp(sole, down)
     if opts.compensate == "trunk":
         res = stabilize.stabilize_trunk(b, Q, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
                                         max_iter=opts.max_iterations, method=opts.method)
@@ -194,8 +195,8 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
     first, last = res.log[0], res.log[-1]
     cycles = _cycles(t, down)
     walks = pd.DataFrame([{
-        "walk_id": cid, "variant": variant, "body": subject, "body_kind": "capture",
-        "body_mass_kg": human.total_mass(model), "steps": sum(len(_stances(d)) for d in down.values()),
+        "walk_id": cid, "variant": variant, "body": subject, "body_kind": body_kind,
+        "body_mass_kg": human.total_mass(model) if body_kg is None else body_kg, "steps": sum(len(_stances(d)) for d in down.values()),
         "step_length_m": step_length_m, "swing_s": None, "double_support_s": None, "dt_s": dt, "samples": len(t),
         "method": opts.method, "gain_k": opts.gain_k if opts.method == "paper" else None,
         "tolerance_mm": opts.tolerance_mm, "iterations": last["iteration"], "converged": res.converged,
@@ -204,7 +205,10 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
         "min_margin_mm": 1e3 * float(np.nanmin(margins[variant][1:-1])),
         "cycle_s": float(np.mean(cycles)) if cycles else None}])
     log = pd.DataFrame([{"walk_id": cid, "variant": variant, **row} for row in res.log])
-    return {"joint_angles": angles_out, "pelvis_pose": pose_out, "zmp": pd.concat(zmp_rows, ignore_index=True),
+    extra = {}
+    if body_kg is not None:
+        extra["joint_loads"] = synthesize.walk_loads(model, cid, t, Qs, dt, down, floor, cops, body_kg, frames)
+    return extra | {"joint_angles": angles_out, "pelvis_pose": pose_out, "zmp": pd.concat(zmp_rows, ignore_index=True),
             "stability": pd.concat(stab_rows, ignore_index=True), "stabilization": log, "walks": walks}
 
 
@@ -258,9 +262,10 @@ def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: fl
     return bp.assemble(b, out[:, :3], base_R, Q, sol), feet
 
 
-def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame,
-            opts: StabilizeOptions, subject: str) -> dict:
-    """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
+def captured_walk(model, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame | None,
+                  cutoff_hz: float) -> tuple:
+    """(frames, t s, Q, feet down) of a capture over the frames where both feet's contacts are
+    known, low-passed at cutoff_hz."""
     if events is None or events.empty:
         raise ValueError("no gait events: the target ZMP needs the foot contacts (run gaitware gait)")
     frames, Q = gait.configurations(model, angles[angles.variant.fillna("as_measured") == "as_measured"]
@@ -271,15 +276,43 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
     if keep.stop - keep.start < 10:
         raise ValueError(f"only {keep.stop - keep.start} frames with known foot contacts and kinematics; "
                          "a walk needs gait events on both feet")
-    frames, Q = frames[keep], filters.lowpass(Q[keep], rate, opts.cutoff_hz)
+    frames, Q = frames[keep], filters.lowpass(Q[keep], rate, cutoff_hz)
     Q[:, 3:7] /= np.linalg.norm(Q[:, 3:7], axis=1, keepdims=True)
     down = {s: d[keep] for s, d in down.items()}
-    t = (frames - 1) / rate
+    return frames, (frames - 1) / rate, Q, down
+
+
+def to_body(src, dst, t: np.ndarray, Q: np.ndarray, down: dict, rate: float) -> tuple:
+    """A walk of the model ``src`` carried over to ``dst``, the same body scaled
+    (human.scaled), by dynamic similarity (Alexander 1984): the same joint angles, the base's
+    path and every height scaled by the legs' ratio k = L_dst / L_src, time by sqrt(k) (equal
+    Froude number), resampled at ``rate``. The feet then keep their footprints exactly as the
+    capture did. Returns (t, Q, down)."""
+    import pinocchio as pin
+    k = float(bp.of_human(dst).leg_m.mean() / bp.of_human(src).leg_m.mean())
+    Qd = np.tile(pin.neutral(dst), (len(Q), 1))
+    for j in range(2, src.njoints):
+        name = src.names[j]
+        if dst.existJointName(name):
+            Qd[:, dst.joints[dst.getJointId(name)].idx_q] = Q[:, src.joints[j].idx_q]
+    Qd[:, 3:7] = Q[:, 3:7]
+    Qd[:, :3] = k * Q[:, :3]
+    s = np.sqrt(k)
+    t_new = np.arange(t[0], t[0] + s * (t[-1] - t[0]) + 1e-9, 1.0 / rate)     # not past the end
+    old = t[0] + (t_new - t[0]) / s
+    dn = {side: np.interp(old, t, d.astype(float)) > 0.5 for side, d in down.items()}
+    return t_new, resample(Qd, t, old), dn
+
+
+def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame,
+            opts: StabilizeOptions, subject: str) -> dict:
+    """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
+    frames, t, Q, down = captured_walk(model, rate, angles, pose, events, opts.cutoff_hz)
     b = bp.of_human(model)
     parts = [_stabilized(model, b, cid, "stabilized", "captured", frames, t, Q, down, opts, subject)]
     for period in opts.periods:
         warped = cycle_warp(t, _strikes(t, down), period)
-        t_new = np.arange(warped[0], warped[-1] + 0.5 / rate, 1.0 / rate)
+        t_new = np.arange(warped[0], warped[-1] + 1e-9, 1.0 / rate)
         old = np.interp(t_new, warped, t)                       # the captured time of each new sample
         Qn = resample(Q, t, old)
         dn = {s: np.interp(old, t, d.astype(float)) > 0.5 for s, d in down.items()}

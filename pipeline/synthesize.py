@@ -51,6 +51,7 @@ class WalkSpec:
     double_support_s: float | None = None   # None: 0.2 s, likewise
     stairs: tuple | None = None       # (rise m, run m, treads): up (or down: rise < 0) a straight stair
     load: str | None = None           # a carried load, SITE=MASSkg (pipeline/loads.py): hand_right=3kg, back=3kg
+    from_capture: str | None = None   # a captured walk (capture_id) carried over to this body
     dt_s: float = 0.05
     method: str = "paper"
     gain_k: float = 0.6
@@ -68,6 +69,8 @@ class WalkSpec:
             return store.safe_name(self.walk_id)
         step = f"{self.step_length_m * 1e3:g}mm" if self.step_length_m else "default"
         load = f"-{loads.parse(self.load).name}" if self.load else ""
+        if self.from_capture:
+            return store.safe_name(f"{self.label()}-from-{self.from_capture}{load}-{self.method}")
         if self.stairs:
             rise, run, treads = self.stairs
             return store.safe_name(f"{self.label()}-stairs{treads}x{rise * 1e3:g}x{run * 1e3:g}mm{load}"
@@ -77,8 +80,18 @@ class WalkSpec:
 
 def body(derived: Path, spec: WalkSpec):
     """(Pinocchio model, biped, kind, model file or None) for a walk's body, carrying the walk's
-    load if it has one (the biped's model then includes it; its mass is model mass - load)."""
+    load if it has one (the biped's model then includes it; its mass is model mass - load). A
+    generic body for a captured walk (``from_capture``) is the capture's subject scaled to the
+    height and mass asked (human.scaled), so that the walk carries over exactly."""
     model, biped_, kind, path, lengths = _body(derived, spec)
+    if spec.from_capture and kind == "generic":
+        src, _, sub = _capture_source(derived, spec.from_capture)
+        k = spec.height_m / float(sub["height_m"])
+        model = human.scaled(src, k, spec.mass_kg / float(sub["mass_kg"]))
+        model.name = f"digital_human_{spec.label()}"
+        biped_ = bp.of_human(model)
+        seg = [pd.read_parquet(p) for p in (derived / "tables" / "segments").glob(f"*/{store.safe_name(sub['subject_id'])}.parquet")]
+        lengths = {a: b * k for a, b in zip(seg[0]["segment"], seg[0]["length_m"])} if seg else {}
     if spec.load:
         if kind == "robot":
             raise ValueError("carried loads are for the digital human (its hands and back)")
@@ -199,7 +212,9 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": "stabilized", **row} for row in res.log])
     first, last = res.log[0], res.log[-1]
     if kind != "robot":
-        tables["joint_loads"] = walk_loads(model, b, wid, walk, res.Q, spec.dt_s, fs.zmp_along_sole, body_kg)
+        pts = {s: np.array([footsteps._sole_point(b, s, f, fs.zmp_along_sole) for f in walk.feet[s]])
+               for s in bp.SIDES}
+        tables["joint_loads"] = walk_loads(model, wid, walk.t, res.Q, spec.dt_s, walk.down, walk.floor_z, pts, body_kg)
     tables["walks"] = pd.DataFrame([{
         "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": body_kg,
         "steps": len(fs.steps), "step_length_m": step, "swing_s": swing,
@@ -213,20 +228,20 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     return tables
 
 
-def walk_loads(model, b: bp.Biped, wid: str, walk: footsteps.Walk, Q: np.ndarray, dt: float,
-               along: float, body_kg: float) -> pd.DataFrame:
+def walk_loads(model, wid: str, t: np.ndarray, Q: np.ndarray, dt: float, down: dict, floor_z: np.ndarray,
+               pts: dict, body_kg: float, frames: np.ndarray | None = None) -> pd.DataFrame:
     """``joint_loads`` of a digital human's walk: RNEA with the ground reaction the motion needs
     (Kagami & Kuffner eq. 1's wrench) on the feet down. In double support it is shared by where
-    the ZMP lies between the two feet's points ``along`` their soles, both points shifted alike
-    so that the shares' centre of pressure is the ZMP (the total wrench is kept exactly). Per kg
-    is per ``body_kg``, the body without what it carries."""
+    the ZMP lies between the two feet's points ``pts``: side -> (n, 2) (their own centres of
+    pressure), both points shifted alike so that the shares' centre of pressure is the ZMP (the
+    total wrench is kept exactly). Per kg is per ``body_kg``, the body without what it carries."""
     from . import zmp as zmpk
     V, A = zmpk.velocities(model, Q, dt)
     F, M, _ = zmpk.required_wrench(model, Q, V, A)
-    p = zmpk.zmp_of_wrench(F, M, walk.floor_z)
-    pts = {s: np.array([footsteps._sole_point(b, s, f, along) for f in walk.feet[s]]) for s in bp.SIDES}
-    wl = np.where(walk.down["l"], 1.0, 0.0)
-    both = walk.down["l"] & walk.down["r"]
+    p = zmpk.zmp_of_wrench(F, M, floor_z)
+    pts = {s: np.nan_to_num(pts[s]) for s in bp.SIDES}
+    wl = np.where(down["l"], 1.0, 0.0)
+    both = down["l"] & down["r"]
     seg = pts["r"] - pts["l"]
     u = np.clip(((p - pts["l"]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0.0, 1.0)
     wl = np.where(both, 1.0 - u, wl)
@@ -238,16 +253,54 @@ def walk_loads(model, b: bp.Biped, wid: str, walk: footsteps.Walk, Q: np.ndarray
     carrier = np.full((n, 2), "", dtype=object)
     for k, (s, side) in enumerate((("l", "left"), ("r", "right"))):
         Fs[:, k] = w[s][:, None] * F
-        Cs[:, k, :2], Cs[:, k, 2] = pts[s] + shift, walk.floor_z
+        Cs[:, k, :2], Cs[:, k, 2] = pts[s] + shift, floor_z
         Ts[:, k] = w[s] * free
         carrier[w[s] > 0, k] = side
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, _ = dynamics.inverse_dynamics(model, Q, V, A, Fs, Cs, Ts, carrier, firsts)
-    frames = np.arange(1, n + 1)
-    rows = dynamics.joint_load_rows(model, wid, frames, walk.t, tau, fj, firsts, V, body_kg,
+    frames = np.arange(1, n + 1) if frames is None else frames
+    rows = dynamics.joint_load_rows(model, wid, frames, t, tau, fj, firsts, V, body_kg,
                                     {"left": np.zeros(n, bool), "right": np.zeros(n, bool)})
     rows.insert(1, "variant", "stabilized")
     return rows
+
+
+def from_capture(model, b: bp.Biped, spec: WalkSpec, kind: str, src_model, rate: float, angles: pd.DataFrame,
+                 pose: pd.DataFrame, events: pd.DataFrame) -> dict:
+    """Every table of a captured walk carried over to this body by dynamic similarity
+    (pipeline/retime.to_body) and stabilized by the trunk (pure)."""
+    from . import retime
+    frames, t, Q, down = retime.captured_walk(src_model, rate, angles, pose, events, retime.StabilizeOptions().cutoff_hz)
+    t2, Q2, d2 = retime.to_body(src_model, model, t, Q, down, rate)
+    opts = retime.StabilizeOptions(method=spec.method, gain_k=spec.gain_k, tolerance_mm=spec.tolerance_mm,
+                                   max_iterations=spec.max_iterations)
+    body_kg = human.total_mass(model) - (loads.parse(spec.load).mass_kg if spec.load else 0.0)
+    return retime._stabilized(model, b, spec.id(), "stabilized", "initial", np.arange(1, len(t2) + 1), t2, Q2, d2,
+                              opts, spec.label(), body_kind=kind, body_kg=body_kg)
+
+
+def _capture_source(derived: Path, cid: str) -> tuple:
+    """(the capture's subject's model, its captures row, its subjects row)."""
+    from . import stage
+    caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
+    row = caps[caps.capture_id == cid]
+    if row.empty:
+        raise ValueError(f"--from {cid}: no such capture (see SELECT capture_id FROM captures)")
+    r = row.iloc[0]
+    sub = stage.fitted_subjects(derived).get(f"{r['dataset']}.{r['subject']}")
+    if sub is None:
+        raise ValueError(f"--from {cid}: its subject is not fitted (run gaitware fit)")
+    return human.load_urdf(derived / sub["model_path"]), r, sub
+
+
+def _capture_inputs(derived: Path, cid: str) -> tuple:
+    """(source model, point rate, joint_angles, pelvis_pose, gait_events) of a capture."""
+    from . import stage
+    src, r, _ = _capture_source(derived, cid)
+    t = {n: stage.read(derived, n, r["dataset"], cid) for n in ("joint_angles", "pelvis_pose", "gait_events")}
+    if any(v is None for v in t.values()):
+        raise ValueError(f"--from {cid}: the capture has no kinematics or gait events yet (run gaitware all)")
+    return src, float(r["point_rate_hz"]), t["joint_angles"], t["pelvis_pose"], t["gait_events"]
 
 
 def default_specs(derived: Path) -> list[WalkSpec]:
@@ -268,13 +321,19 @@ def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
         error, outputs = None, []
         try:
             model, b, kind, path = body(derived, spec)
+            if kind == "robot" and spec.from_capture:
+                raise ValueError("--from carries a captured walk to a digital human (H7's is the retarget issue)")
+            src = _capture_inputs(derived, spec.from_capture) if spec.from_capture else None
             key = store.as_json({"spec": asdict(spec), "version": SYNTHESIZE_VERSION,
-                                 "model": store.sha256_file(path) if path else None})
+                                 "model": store.sha256_file(path) if path else None,
+                                 "source": [store.sha256_file(store.table_path(derived, n, spec.from_capture.split(".")[0],
+                                                                               spec.from_capture))
+                                            for n in ("joint_angles", "pelvis_pose", "gait_events")] if src else None})
             if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
                 if old.get("error"):
                     failures.append({"stage": "synthesize", "capture_id": wid, "error": old["error"]})
                 continue
-            tables = synthesize(model, b, spec, kind)
+            tables = from_capture(model, b, spec, kind, *src) if src else synthesize(model, b, spec, kind)
             outputs = [store.write_table(derived, name, DATASET, wid, tables[name]).relative_to(derived).as_posix()
                        for name in TABLES if name in tables]
         except ValueError as exc:      # the body, the footsteps or the reach: say which walk and why

@@ -135,3 +135,28 @@ def test_a_child_with_a_school_bag():
     # measured: 0.87 -> 1.09 N m/kg
     assert knee(bag) > 1.1 * knee(plain)
     assert loads.parse("back=3kg").name in spec.id()
+
+
+def test_a_captured_walk_for_a_child_and_a_tall_adult(sample_db, tmp_path):
+    """The shipped stair descent carried over by dynamic similarity to 1.2 m / 25 kg and
+    1.9 m / 95 kg (its subject scaled), then stabilized."""
+    import shutil
+    derived, _ = sample_db
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    specs = [synthesize.WalkSpec("generic", height_m=h, mass_kg=m, from_capture="pycgm.subject01.Movement_trial")
+             for h, m in ((1.20, 25.0), (1.90, 95.0))]
+    s = synthesize.run(work, specs)
+    assert s["ok"] == 2, s
+    import pandas as pd
+    peaks = []
+    for spec in specs:
+        w = pd.read_parquet(next((work / "tables" / "walks").rglob(f"{spec.id()}.parquet"))).iloc[0]
+        assert w.converged and w.final_mean_mm < 1.0 and w.foot_slide_mm < 0.1 and w.min_margin_mm > 0
+        loads = pd.read_parquet(next((work / "tables" / "joint_loads").rglob(f"{spec.id()}.parquet")))
+        leg = 0.5 * spec.height_m      # both bodies are the subject scaled: any length will do
+        peaks.append({j: float((sign * loads[loads.joint.str.startswith(j) & (loads.dof == d)].torque_nm).max())
+                      / (spec.mass_kg * 9.80665 * leg)
+                      for j, d, sign in (("knee", "flexion", -1), ("hip", "flexion", 1), ("ankle", "dorsiflexion", -1))})
+    for j in peaks[0]:
+        assert abs(peaks[0][j] - peaks[1][j]) / peaks[1][j] < 0.10, (j, peaks)
