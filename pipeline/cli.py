@@ -95,6 +95,7 @@ def _stabilize(args, raw, derived) -> list[str]:
                                    max_iterations=getattr(args, "max_iterations", 20),
                                    periods=tuple(getattr(args, "period", None) or ()),
                                    step_lengths=tuple(getattr(args, "step_length", None) or ()),
+                                   steps=tuple(getattr(args, "steps", None) or ()),
                                    compensate=getattr(args, "compensate", "trunk"))
     s = retime.run(derived, opts, force=args.force)
     return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
@@ -257,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also a variant re-timed so that every gait cycle lasts T s (repeatable)")
     st.add_argument("--step-length", type=float, action="append", metavar="L",
                     help="also a variant with the foot placements stretched to steps of L m (repeatable)")
+    st.add_argument("--steps", type=int, action="append", metavar="N",
+                    help="also a variant of N steps, the first whole gait cycle repeated (repeatable)")
     st.add_argument("--compensate", choices=["trunk", "base"], default="trunk",
                     help="trunk: lumbar flexion and lateral bending, legs as measured (default); base: the "
                          "paper's horizontal upper-body shift with the legs re-solved")

@@ -43,6 +43,7 @@ class StabilizeOptions:
     compensate: str = "trunk"     # trunk: lumbar angles, legs as measured; base: the paper's upper-body shift
     periods: tuple = ()           # re-timed variants: each cycle warped to this many seconds
     step_lengths: tuple = ()      # variants with the foot placements stretched to this step, m
+    steps: tuple = ()             # variants of this many steps: the first whole cycle repeated
 
 
 def contacts(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
@@ -304,6 +305,42 @@ def to_body(src, dst, t: np.ndarray, Q: np.ndarray, down: dict, rate: float) -> 
     return t_new, resample(Qd, t, old), dn
 
 
+BLEND = 0.3   # of a cycle: how long a repeated cycle blends into the next copy
+
+
+def repeated_cycles(t: np.ndarray, Q: np.ndarray, down: dict, steps: int) -> tuple:
+    """A walk of ``steps`` steps made of copies of the capture's first whole gait cycle (two
+    steps), each copy moved on by the cycle's displacement (a stair's drop included). Measured
+    cycles are not quite periodic: over the last BLEND of each copy a cubic blend takes on the
+    difference, in position and velocity, between where the capture went next and where the next
+    copy starts. Returns (t, Q, down)."""
+    strikes = _strikes(t, down)
+    if len(strikes) < 2:
+        raise ValueError("repeating cycles needs a whole gait cycle (two strikes of one foot)")
+    a, e = (int(np.searchsorted(t, x)) for x in strikes[:2])
+    if e >= len(t):
+        raise ValueError("repeating cycles needs a frame after the first whole cycle")
+    n = e - a
+    cyc = Q[a:e]
+    shift = np.r_[Q[e, :3] - Q[a, :3], np.zeros(Q.shape[1] - 3)]
+    total = int(round(steps / 2 * n))
+    reps = int(np.ceil(total / n)) + 1
+    out = np.concatenate([cyc + k * shift for k in range(reps)])
+    # a cubic Hermite correction over the last w frames: zero and still where it starts, at the
+    # next copy's first frame (u = 1) the difference in position and in velocity (per frame)
+    dpos = cyc[0] + shift - Q[e]
+    dvel = (cyc[1] - cyc[0]) - (Q[e] - Q[e - 1])
+    w = max(3, int(BLEND * n))
+    u = (np.arange(1, w + 1) / (w + 1))[:, None]
+    corr = dpos * (3 * u ** 2 - 2 * u ** 3) + dvel * (w + 1) * (u ** 3 - u ** 2)
+    for k in range(reps - 1):
+        out[(k + 1) * n - w:(k + 1) * n] += corr
+    out = out[:total]
+    out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
+    dn = {s: np.tile(d[a:e], reps)[:total] for s, d in down.items()}
+    return t[a] + np.arange(total) * float(np.median(np.diff(t))), out, dn
+
+
 def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame,
             opts: StabilizeOptions, subject: str) -> dict:
     """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
@@ -319,6 +356,11 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
         name = f"period_{period:g}s"
         parts.append(_stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(t_new) + 1), t_new,
                                  Qn, dn, opts, subject))
+    for n_steps in opts.steps:
+        tn, Qn, dn = repeated_cycles(t, Q, down, n_steps)
+        name = f"steps_{n_steps}"
+        parts.append(_stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(tn) + 1), tn, Qn, dn,
+                                 opts, subject))
     for length in opts.step_lengths:
         Qn, feet = scaled_steps(b, Q, down, length, 1.0 / rate)
         name = f"step_{length:g}m"

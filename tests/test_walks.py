@@ -90,11 +90,12 @@ def test_a_captured_walk_retimed_and_restepped(sample_db):
     derived, _ = sample_db
     cid, ds = "pycgm.subject01.Movement_trial", "pycgm"
     model = human.load_urdf(derived / "models" / "pycgm.subject01.urdf")
-    opts = retime.StabilizeOptions(periods=(0.9, 1.3), step_lengths=(0.26,))
+    opts = retime.StabilizeOptions(periods=(0.9, 1.3), step_lengths=(0.26,), steps=(8,))
     t = {name: stage.read(derived, name, ds, cid) for name in ("joint_angles", "pelvis_pose", "gait_events")}
     out = retime.analyse(model, cid, 120.0, t["joint_angles"], t["pelvis_pose"], t["gait_events"], opts, "s")
     walks = out["walks"].set_index("variant")
-    assert set(walks.index) == {"stabilized", "period_0.9s", "period_1.3s", "step_0.26m"}
+    assert set(walks.index) == {"stabilized", "period_0.9s", "period_1.3s", "step_0.26m", "steps_8"}
+    assert walks.loc["steps_8", "steps"] >= 8 and walks.loc["steps_8", "samples"] > 2 * walks.loc["stabilized", "samples"]
     assert walks.converged.all() and (walks.final_mean_mm < 1.0).all() and (walks.foot_slide_mm < 0.1).all()
     for period in (0.9, 1.3):       # every whole cycle lasts the period asked, to one sample
         assert abs(walks.loc[f"period_{period:g}s", "cycle_s"] - period) <= 1 / 120
