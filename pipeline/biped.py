@@ -255,13 +255,16 @@ class LegSolution:
 
 def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, rest: np.ndarray,
                tol: float = 1e-6, max_iter: int = 30, start: LegSolution | None = None,
-               limits: tuple | None = None) -> LegSolution:
+               limits: tuple | None = None, one_pass: bool = False) -> LegSolution:
     """Chain angles placing each ankle at its target pose (2, n, 3, 3), (2, n, 3): Newton on the
     geometric Jacobian (damped near a straight knee) projected on the joint limits, so that the
     knee never flips to bend backwards; every frame of both legs at once. ``rest`` (2, n, k):
     the angles below the ankle. ``start``: the solution for the same targets and base rotations
     with the base elsewhere; a translated base leaves the Jacobian as it was, so its first Newton
-    step needs no new kinematics. ``limits``: (lower, upper) (2, n, CHAIN) instead of the model's."""
+    step needs no new kinematics. ``limits``: (lower, upper) (2, n, CHAIN) instead of the model's.
+    ``one_pass``: one kinematics pass and one Newton step after it; the frames and ``error`` are
+    of the angles before that step (the stabilizer's inner iterations, whose last is redone in
+    full)."""
     q = q0.astype(float).copy()
     lo, hi = limits if limits is not None else (legs.lower[:, None], legs.upper[:, None])
     full = rest.copy()
@@ -283,6 +286,8 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
         if err.max() < tol:
             break
         q = np.clip(q + step(J, e), lo, hi)
+        if one_pass:
+            break
     return LegSolution(q, err, R, p, J, base_p.copy())
 
 

@@ -219,10 +219,16 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
         x = solve_eq5(a, target - z, dt)
         base[:, :2] += (x / gain) if method == "newton" else K * x
         base[:, 2] = Q0[:, 2] - reach_drop(b, base, base_R, Tp, dt)
-        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits)
+        # one kinematics pass per iteration (the legs then within ~0.1 mm, ~1 um of ZMP), then
+        # the feet exactly where they belong before the iteration that stops is judged
+        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits, one_pass=True)
         z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
+        converged = _stats(target - z)["mean_mm"] < 1e3 * tol_m
+        if converged or it == max_iter:
+            legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits)
+            z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
+            converged = _stats(target - z)["mean_mm"] < 1e3 * tol_m
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
-        converged = log[-1]["mean_mm"] < 1e3 * tol_m
     return Result(base, bp.assemble(b, base, base_R, Q0, legs), z, initial, log, converged, float(legs.error.max()))
 
 
