@@ -19,6 +19,7 @@ HUMAN_LEGS = ("hip_{s}_flexion", "hip_{s}_adduction", "hip_{s}_internal_rotation
 SIDES = ("l", "r")
 HUMAN_KNEE_DEG = 40.0          # a careful walk's knee bend with the ankle under the hip
 HUMAN_SWING_PITCH_DEG = 25.0   # the swinging foot's toes point down (the ankle's range is small)
+HUMAN_HEEL_OFF_DEG = 30.0      # on stairs the trailing heel rises before the foot leaves the tread
 
 
 CHAIN = 6   # joints from the base to the ankle
@@ -66,6 +67,7 @@ class Biped:
     step_m: float | None = None   # the default step of planned walks (robots; None: from the legs)
     trunk: tuple | None = None    # (idx_q, sign) of the joint that leans the trunk forward, if any
     trunk_lateral: tuple | None = None   # (idx_q, sign) of the one that bends it to the right
+    heel_off_deg: float = 0.0     # on stairs, how far the trailing heel rises before the foot swings
 
 
 def _axis(joint) -> np.ndarray:
@@ -171,6 +173,7 @@ def of_human(model) -> Biped:
     out = make(model, HUMAN_LEGS, human.R_STAND, dynamics.FOOT_HALF_WIDTH_M,
                ("shoulder_{s}_flexion", 1.0), ("elbow_{s}_flexion", 1.0), HUMAN_KNEE_DEG,
                HUMAN_SWING_PITCH_DEG)
+    out.heel_off_deg = HUMAN_HEEL_OFF_DEG
     if model.existJointName("lumbar_flexion"):
         out.trunk = (_qi(model, "lumbar_flexion"), 1.0)
         out.trunk_lateral = (_qi(model, "lumbar_lateral_bending"), 1.0)

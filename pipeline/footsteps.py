@@ -28,6 +28,7 @@ OTHER = {"l": "r", "r": "l"}
 REACH_TOL_M = 1e-5   # an ankle the leg IK leaves farther than this from its footstep is out of reach
 SMOOTH_STEPS = 1.0
 REACH = 0.97         # of a leg's straight length: the most a planned walk stretches it
+LIFT_S = 0.1        # after lift-off a swinging leg still limits how high the base may go
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class Footsteps:
     elbow_rad: float = 0.3
     zmp_along_sole: float = 0.3      # single support: the target ZMP this far from heel (0) to toe (1)
     stair_lean_deg: float = 20.0     # on stairs the trunk leans forward (a biped with a trunk joint)
+    heel_off_deg: float | None = None   # the trailing heel's rise in double support (None: on stairs, the biped's)
 
 
 STEP_TO_STRIDE = 0.75   # a stride over two treads longer than this x leg length: step-to instead
@@ -99,6 +101,8 @@ class Walk:
     base_p: np.ndarray       # (n, 3) initial base position
     yaw: np.ndarray          # (n,) heading
     Q: np.ndarray            # (n, nq) the initial whole-body trajectory
+    heel_off: dict           # side -> (n,) bool: the foot down on its toe only
+    planted: dict            # side -> (n, 4) x, y, z, yaw of the foot's footprint (the last one in the air)
     phase: np.ndarray        # (n,) "double" | "single"
     foot_error_m: float      # the largest ankle error the leg IK left
 
@@ -128,19 +132,23 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
     # phases: (kind, duration, moving side or None, ZMP from, ZMP to)
     mid = lambda: 0.5 * (_sole_point(b, "l", pose["l"], fs.zmp_along_sole) + _sole_point(b, "r", pose["r"], fs.zmp_along_sole))  # noqa: E731
-    segs = [("double", fs.hold_s, None, mid(), mid(), None)]
-    segs.append(("double", fs.shift_s, None, mid(), _sole_point(b, OTHER[fs.steps[0][0]], pose[OTHER[fs.steps[0][0]]], fs.zmp_along_sole), None))
+    stairs = any(st[3] != 0 for st in fs.steps)
+    heel_deg = b.heel_off_deg if (stairs and fs.heel_off_deg is None) else (fs.heel_off_deg or 0.0)
+    segs = [("double", fs.hold_s, None, mid(), mid(), None, None)]
+    segs.append(("double", fs.shift_s, None, mid(), _sole_point(b, OTHER[fs.steps[0][0]], pose[OTHER[fs.steps[0][0]]], fs.zmp_along_sole), None, None))
     for k, (side, *land) in enumerate(fs.steps):
         stance = OTHER[side]
         z = _sole_point(b, stance, pose[stance], fs.zmp_along_sole)
         frm, to = pose[side].copy(), np.asarray(land, float)
-        segs.append(("single", fs.swing_s, side, z, z, (frm, to)))
+        segs.append(("single", fs.swing_s, side, z, z, (frm, to), None))
         pose[side] = to
         if k < len(fs.steps) - 1:
-            segs.append(("double", fs.double_s, None, z, _sole_point(b, side, to, fs.zmp_along_sole), None))
+            trail = fs.steps[k + 1][0]         # the foot that swings next rolls onto its toe
+            segs.append(("double", fs.double_s, None, z, _sole_point(b, side, to, fs.zmp_along_sole), None,
+                         trail if heel_deg else None))
     end = mid()
-    segs.append(("double", fs.shift_s, None, segs[-1][4], end, None))
-    segs.append(("double", fs.hold_s, None, end, end, None))
+    segs.append(("double", fs.shift_s, None, segs[-1][4], end, None, None))
+    segs.append(("double", fs.hold_s, None, end, end, None, None))
 
     bounds = np.cumsum([0.0] + [s[1] for s in segs])
     n = int(round(bounds[-1] / fs.dt_s)) + 1
@@ -152,21 +160,49 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     down = {s: np.ones(n, bool) for s in bp.SIDES}
     phase = np.array([segs[i][0] for i in seg])
     pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
-    for i, (kind, _dur, side, z0, z1, move) in enumerate(segs):
+    heel = {s: np.zeros(n, bool) for s in bp.SIDES}
+    planted = {s: np.zeros((n, 4)) for s in bp.SIDES}
+    theta = np.radians(heel_deg)
+    rolled = {}          # side -> its pose on its toe at the end of the double support
+    for i, (kind, _dur, side, z0, z1, move, trail) in enumerate(segs):
         m = seg == i
         u = tau[m][:, None]
         target[m] = z0 + (z1 - z0) * u
         for s in bp.SIDES:
             feet[s][m, :4] = pose[s]
+            planted[s][m] = pose[s]
+        if trail is not None:
+            # heel off: late in the double support the trailing foot turns about its toe line
+            # (the ZMP goes by its toe on the way to the other foot, and is past it by then)
+            toe = _sole_point(b, trail, pose[trail], 0.95)
+            target[m] = np.where(u < 0.4, z0 + (toe - z0) * u / 0.4, toe + (z1 - toe) * (u - 0.4) / 0.6)
+            v = np.clip(2 * u[:, 0] - 1, 0, 1)     # the ZMP past the toe by then: inside the polygon
+            th = theta * (v - np.sin(2 * np.pi * v) / (2 * np.pi))
+            xt = b.sole[trail][1, 0]
+            cy, sy = np.cos(pose[trail][3]), np.sin(pose[trail][3])
+            f = np.tile(pose[trail], (m.sum(), 1))
+            f[:, 0] += xt * (1 - np.cos(th)) * cy
+            f[:, 1] += xt * (1 - np.cos(th)) * sy
+            f[:, 2] += xt * np.sin(th)
+            feet[trail][m, :4] = f
+            feet[trail][m, 4] = th
+            heel[trail][m] = th > 0
+            rolled[trail] = (f[-1].copy(), theta)
         if move is not None:
             frm, to = move
+            frm0, th0 = rolled.pop(side, (frm, 0.0))
+            frm = frm0
             s_h = u - np.sin(2 * np.pi * u) / (2 * np.pi)         # cycloid: zero speed at both ends
             f = frm + (to - frm) * s_h
-            # height: the same cycloid from tread to tread (the stair's edges are not modelled) and
-            # the clearance on top
+            # height: from tread to tread by mid-swing going up (the leg behind folds up first),
+            # by the same cycloid going down (the stair's edges are not modelled); the
+            # clearance on top
+            if to[2] > frm[2]:
+                v = np.clip(u[:, 0] / 0.5, 0.0, 1.0)
+                f[:, 2] = frm[2] + (to[2] - frm[2]) * (v - np.sin(2 * np.pi * v) / (2 * np.pi))
             f[:, 2] += fs.clearance_m * 0.5 * (1 - np.cos(2 * np.pi * u[:, 0]))
             feet[side][m, :4] = f
-            feet[side][m, 4] = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2
+            feet[side][m, 4] = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2 + th0 * (1 - s_h[:, 0])
             down[side][m] = (u[:, 0] <= 0.0) | (u[:, 0] >= 1.0)
             pose[side] = to
     # the ZMP's plane: the stance tread; across two treads the level plane half-way between them
@@ -205,6 +241,11 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     ankle = np.stack([(foot_frames(feet)[s] @ b.ankle_in_step[s])[:, :3, 3] for s in bp.SIDES])
     dxy2 = ((xy[None] + hip[..., :2] - ankle[..., :2]) ** 2).sum(-1)
     reach = ankle[..., 2] - hip[..., 2] + np.sqrt(np.clip((REACH * b.leg_m[:, None]) ** 2 - dxy2, 0.0, None))
+    # the feet down hold the base down, and a foot just lifted (its leg still long); later in
+    # its swing the leg folds
+    lift = max(1, int(round(LIFT_S / fs.dt_s)))
+    held = np.stack([down[s] | np.r_[np.zeros(lift, bool), down[s][:-lift]] for s in bp.SIDES])
+    reach = np.where(held, reach, np.inf)
     upper = np.maximum(feet["l"][:, 2], feet["r"][:, 2])
     height = minimum_filter1d(np.minimum(z + upper, reach.min(axis=0)), size=width // 2 + 1, mode="nearest")
     base_p = np.column_stack([xy, _smooth(height[:, None], width)[:, 0]])
@@ -214,7 +255,7 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     if bad.size:
         raise ValueError(f"{b.model.name}: a foot is out of the leg's reach from t = {t[bad[0]]:.2f} s "
                          f"({bad.size} of {n} samples); shorten the steps or bend the knees more (knee_deg)")
-    return Walk(t, feet, down, target, floor_z, base_p, yaw, Q, phase, float(legs.error.max()))
+    return Walk(t, feet, down, target, floor_z, base_p, yaw, Q, heel, planted, phase, float(legs.error.max()))
 
 
 def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray, rest: np.ndarray) -> np.ndarray:

@@ -139,16 +139,18 @@ def angle_rows(model, wid: str, variant: str, t: np.ndarray, Q: np.ndarray) -> p
 
 
 def support(b: bp.Biped, walk: footsteps.Walk) -> list:
-    """The support polygon (k, 2) of each sample: the convex hull of the soles down."""
+    """The support polygon (k, 2) of each sample: the convex hull of the soles down (of a foot
+    on its toe, its toe edge)."""
     from scipy.spatial import ConvexHull
     polys = []
     for i in range(len(walk.t)):
         pts = []
         for s in bp.SIDES:
             if walk.down[s][i]:
-                x, y, _, yaw = walk.feet[s][i, :4]
+                x, y, _, yaw = walk.planted[s][i]
                 c, si = np.cos(yaw), np.sin(yaw)
-                pts.append(b.sole[s] @ np.array([[c, si], [-si, c]]) + [x, y])
+                corners = b.sole[s][1:3] if walk.heel_off[s][i] else b.sole[s]    # on its toe: the toe edge
+                pts.append(corners @ np.array([[c, si], [-si, c]]) + [x, y])
         P = np.concatenate(pts)
         polys.append(P[ConvexHull(P).vertices])
     return polys
@@ -212,8 +214,8 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": "stabilized", **row} for row in res.log])
     first, last = res.log[0], res.log[-1]
     if kind != "robot":
-        pts = {s: np.array([footsteps._sole_point(b, s, f, fs.zmp_along_sole) for f in walk.feet[s]])
-               for s in bp.SIDES}
+        pts = {s: np.array([footsteps._sole_point(b, s, f, 0.95 if h else fs.zmp_along_sole)
+                            for f, h in zip(walk.planted[s], walk.heel_off[s])]) for s in bp.SIDES}
         tables["joint_loads"] = walk_loads(model, wid, walk.t, res.Q, spec.dt_s, walk.down, walk.floor_z, pts, body_kg)
     tables["walks"] = pd.DataFrame([{
         "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": body_kg,

@@ -70,7 +70,7 @@ def test_dynamic_similarity_of_a_child_and_an_adult(bodies):
 
 
 def test_stairs_load_the_knee_more_than_level_ground(bodies):
-    for name, height, mass, sex, rise in (("adult", 1.90, 95.0, "M", 0.16), ("child", 1.20, 25.0, "M", 0.08)):
+    for name, height, mass, sex, rise in (("adult", 1.90, 95.0, "M", 0.16), ("child", 1.20, 25.0, "M", 0.16)):
         b, stair = _walk(height, mass, sex, stairs=(rise, 0.28, 6))
         w = stair["walks"].iloc[0]
         assert w.converged and w.final_mean_mm < 1.0 and w.foot_slide_mm < 0.1 and w.min_margin_mm > 0
@@ -81,7 +81,7 @@ def test_stairs_load_the_knee_more_than_level_ground(bodies):
 
 def test_a_stair_too_high_for_a_child_is_a_clear_error():
     with pytest.raises(ValueError, match="out of the leg's reach"):
-        _walk(1.20, 25.0, "F", stairs=(0.16, 0.28, 6))
+        _walk(1.20, 25.0, "F", stairs=(0.30, 0.28, 6))
 
 
 
