@@ -21,7 +21,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, footsteps, human, loads, phantom, robots, schema, stabilize, store
 
-SYNTHESIZE_VERSION = "2"
+SYNTHESIZE_VERSION = "3"
 DATASET = "synthetic"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks", "joint_loads")
 HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
