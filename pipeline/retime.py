@@ -3,19 +3,25 @@
 Measured motion is not dynamically consistent (Kagami & Kuffner's point): the model's ZMP of a
 walk after inverse kinematics wanders off the feet. Per dynamic capture with kinematics and gait
 events, this stage takes the walk over the frames where the contacts are known (from the first
-gait event to the last), builds the target ZMP from its own footsteps and stabilizes it by torso
-compensation (pipeline/stabilize.py), the legs re-solved so that each foot follows exactly the
-path it was measured on. Target ZMP: over each stance a foot's own centre of pressure rolls
+gait event to the last), low-passes it at the markers' cutoff, builds the target ZMP from its
+own footsteps and stabilizes it by torso compensation (pipeline/stabilize.py): by default with
+the trunk's joints, the pelvis and legs as measured (a measured stance knee is nearly straight,
+so the pelvis cannot move without pulling a foot off its footprint); with ``compensate="base"``
+by the paper's shift of the pelvis, the legs re-solved to the measured foot paths. Target ZMP: over each stance a foot's own centre of pressure rolls
 along the sole's midline from 20 % to 90 % of the way from heel to toe (heel strike to toe
 off); in single support the target is the stance foot's, in double support it moves linearly
 from the trailing foot's to the leading foot's. On stairs each foot's ground is its lowest sole
 height in that stance, and the ZMP of a double support across treads is taken on the level plane
 half-way between the two (an approximation: the plane through both soles is not level).
 
+Re-timed variants: every cycle warped to a period, the foot placements stretched to a step
+length, or the first cycle repeated to N steps (``StabilizeOptions``); ``to_body`` carries a
+walk to a scaled body by dynamic similarity (``gaitware synthesize --from``).
+
 Writes, beside the other stages' rows for the capture (files ``<capture>.stabilize``):
-``joint_angles`` and ``pelvis_pose`` (variant ``stabilized``), ``zmp`` and ``stability``
-(variants ``captured`` and ``stabilized``; ``zmp`` with the ``target``), ``stabilization`` and
-``walks`` (walk_id = capture_id).
+``joint_angles`` and ``pelvis_pose`` (variant ``stabilized``, and one per re-timed variant),
+``zmp`` and ``stability`` (variants ``captured`` and ``stabilized``, ``<variant>_initial`` and
+``<variant>``; ``zmp`` with the ``target``), ``stabilization`` and ``walks`` (walk_id = capture_id).
 """
 from __future__ import annotations
 
@@ -266,7 +272,8 @@ def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: fl
 def captured_walk(model, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame | None,
                   cutoff_hz: float) -> tuple:
     """(frames, t s, Q, feet down) of a capture over the frames where both feet's contacts are
-    known, low-passed at cutoff_hz."""
+    known, low-passed at cutoff_hz (the inverse kinematics' frame-to-frame jitter would
+    otherwise read as accelerations of several g)."""
     if events is None or events.empty:
         raise ValueError("no gait events: the target ZMP needs the foot contacts (run gaitware gait)")
     frames, Q = gait.configurations(model, angles[angles.variant.fillna("as_measured") == "as_measured"]

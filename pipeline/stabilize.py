@@ -12,10 +12,14 @@ and solved by a banded solver in O(n). The paper's scheme applies K x^e (K < 1) 
 until the mean error at the control points is under the tolerance.
 
 ``method="newton"`` is the faster option: eq. (5) predicts the ZMP of the centre of mass, but a
-shift of the base moves the centre of mass less than itself (the stance leg stays behind). One
-probe measures that gain per frame (d CoM / d base, feet fixed), and each step solves eq. (5)
-for the centre-of-mass shift and divides by the gain: a Newton step on the ZMP map with its
-Jacobian approximated by eq. (5) times the gain, taken in full (no K).
+shift of the base moves the centre of mass less than itself (the stance leg stays behind). The
+legs' IK Jacobians give that gain per frame (d CoM / d base, feet fixed, ``com_gain``), and each
+step solves eq. (5) for the centre-of-mass shift and divides by the gain: a Newton step on the
+ZMP map with its Jacobian approximated by eq. (5) times the gain, taken in full (no K).
+
+Where a leg would overstretch, the base also drops (``reach_drop``), and each leg joint stays
+within a window of the initial walk (``leg_limits``). ``stabilize_trunk`` is the same
+compensation made by the trunk's joints alone, for measured walks whose stance knee is straight.
 """
 from __future__ import annotations
 
