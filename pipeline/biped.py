@@ -195,6 +195,12 @@ def _quat(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R).as_quat()      # x, y, z, w: Pinocchio's order
 
 
+def base_rotations(Q: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) the floating base's rotation in configurations Q (n, nq)."""
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_quat(Q[:, 3:7]).as_matrix()
+
+
 _PLANE = ((1, 2), (2, 0), (0, 1))   # the columns a rotation about x, y, z mixes
 
 
@@ -404,3 +410,9 @@ def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
         rot = np.eye(3) + s[:, i, None, None] * t.K[i] + (1.0 - c[:, i, None, None]) * t.K2[i]
         R[:, i] = Ra @ (t.M[i, :3, :3] @ rot)
     return R, p
+
+
+def tree_coms(t: Tree, Q: np.ndarray, skip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation (n, k + 1, 3, 3), centre of mass (n, k + 1, 3)) of every body (tree_fk)."""
+    R, p = tree_fk(t, base_rotations(Q), Q[:, :3], Q, skip)
+    return R, p + np.einsum("nkij,kj->nki", R, t.com)

@@ -70,7 +70,7 @@ def _synthesize_line(s: dict) -> str:
 
 def _synthesize(args, raw, derived) -> list[str]:
     from . import synthesize as sy
-    if getattr(args, "steps", None) is None:        # gaitware all: the default walks
+    if args.command == "all":                       # the default walks
         return [_synthesize_line(sy.run(derived, sy.default_specs(derived), force=args.force))]
     who = {"body": "generic", "height_m": args.height, "mass_kg": args.mass, "sex": args.sex or "M"} \
         if args.height or args.mass else {"body": args.subject or args.robot}
@@ -95,10 +95,20 @@ def _stabilize(args, raw, derived) -> list[str]:
                                    max_iterations=getattr(args, "max_iterations", 20),
                                    periods=tuple(getattr(args, "period", None) or ()),
                                    step_lengths=tuple(getattr(args, "step_length", None) or ()),
-                                   steps=tuple(getattr(args, "steps", None) or ()),
+                                   steps=tuple(getattr(args, "repeat_steps", None) or ()),
                                    compensate=getattr(args, "compensate", "trunk"))
     s = retime.run(derived, opts, force=args.force)
     return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
+
+
+STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait": [_gait],
+         "dynamics": [_dynamics], "stabilize": [_stabilize], "synthesize": [_synthesize],
+         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize]}
+
+
+def cmd_stages(args) -> int:
+    """The command's stages in order (STEPS) under one lock, then the catalog."""
+    return _run(args, STEPS[args.command])
 
 
 def _run(args, steps) -> int:
@@ -111,39 +121,6 @@ def _run(args, steps) -> int:
                 print(line)
         catalog.build(derived)
     return 0
-
-
-def cmd_ingest(args) -> int:
-    return _run(args, [_ingest])
-
-
-def cmd_fit(args) -> int:
-    return _run(args, [_fit])
-
-
-def cmd_kinematics(args) -> int:
-    return _run(args, [_kinematics])
-
-
-def cmd_gait(args) -> int:
-    return _run(args, [_gait])
-
-
-def cmd_dynamics(args) -> int:
-    return _run(args, [_dynamics])
-
-
-def cmd_synthesize(args) -> int:
-    return _run(args, [_synthesize])
-
-
-def cmd_stabilize(args) -> int:
-    return _run(args, [_stabilize])
-
-
-def cmd_all(args) -> int:
-    args.steps = None
-    return _run(args, [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize])
 
 
 def cmd_catalog(args) -> int:
@@ -207,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--zeroing", choices=["file", "start", "none"], default="file",
                      help="force-plate baseline: FORCE_PLATFORM:ZERO (file), first 0.1 s (start), none")
     ing.add_argument("--force", action="store_true", help="re-read every capture even if unchanged")
-    ing.set_defaults(func=cmd_ingest)
+    ing.set_defaults(func=cmd_stages)
 
     fit_opts = argparse.ArgumentParser(add_help=False)
     fit_opts.add_argument("--mass", type=float, help="body mass, kg (overrides the file and the force plates)")
@@ -220,7 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
                         "(subjects, segments, fit_residuals, models/<subject>.urdf)")
     ft.add_argument("--force", action="store_true", help="refit every subject even if unchanged")
-    ft.set_defaults(func=cmd_fit)
+    ft.set_defaults(func=cmd_stages)
 
     kin_opts = argparse.ArgumentParser(add_help=False)
     kin_opts.add_argument("--cutoff", type=float, default=6.0,
@@ -228,14 +205,14 @@ def build_parser() -> argparse.ArgumentParser:
     kn = sub.add_parser("kinematics", parents=[common, kin_opts], help="stage 3: inverse kinematics of every "
                         "dynamic capture (joint_angles, pelvis_pose, marker_residuals, kinematics_quality, validation)")
     kn.add_argument("--force", action="store_true")
-    kn.set_defaults(func=cmd_kinematics)
+    kn.set_defaults(func=cmd_stages)
 
     gait_opts = argparse.ArgumentParser(add_help=False)
     gait_opts.add_argument("--fz-events", type=float, default=20.0, help="plate contact threshold, N (default 20)")
     gt = sub.add_parser("gait", parents=[common, gait_opts], help="stage 4: gait events, cycles and "
                         "time-normalised curves (gait_events, gait_cycles, cycle_curves)")
     gt.add_argument("--force", action="store_true")
-    gt.set_defaults(func=cmd_gait)
+    gt.set_defaults(func=cmd_stages)
 
     dy = sub.add_parser("dynamics", parents=[common, kin_opts, gait_opts], help="stage 5: ZMP, joint loads, "
                         "residuals, stability (zmp, zmp_agreement, joint_loads, residuals, residual_summary, stability)")
@@ -246,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="refit segment masses (within +-30%% of de Leva, total fixed) against the plates and "
                          "write the refit_masses variant")
     dy.add_argument("--force", action="store_true")
-    dy.set_defaults(func=cmd_dynamics)
+    dy.set_defaults(func=cmd_stages)
 
     st = sub.add_parser("stabilize", parents=[common], help="stage 6: every captured walk ZMP-stabilized by torso "
                         "compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
@@ -258,13 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also a variant re-timed so that every gait cycle lasts T s (repeatable)")
     st.add_argument("--step-length", type=float, action="append", metavar="L",
                     help="also a variant with the foot placements stretched to steps of L m (repeatable)")
-    st.add_argument("--steps", type=int, action="append", metavar="N",
+    st.add_argument("--steps", type=int, action="append", metavar="N", dest="repeat_steps",
                     help="also a variant of N steps, the first whole gait cycle repeated (repeatable)")
     st.add_argument("--compensate", choices=["trunk", "base"], default="trunk",
                     help="trunk: lumbar flexion and lateral bending, legs as measured (default); base: the "
                          "paper's horizontal upper-body shift with the legs re-solved")
     st.add_argument("--force", action="store_true")
-    st.set_defaults(func=cmd_stabilize)
+    st.set_defaults(func=cmd_stages)
 
     sy = sub.add_parser("synthesize", parents=[common], help="stage 7: a walk from footsteps, ZMP-stabilized by "
                         "torso compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
@@ -293,13 +270,13 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--max-iterations", type=int, default=20)
     sy.add_argument("--walk-id", help="name of the walk (default: from the body and the settings)")
     sy.add_argument("--force", action="store_true")
-    sy.set_defaults(func=cmd_synthesize)
+    sy.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts], help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)
     al.add_argument("--zeroing", choices=["file", "start", "none"], default="file")
     al.add_argument("--force", action="store_true")
-    al.set_defaults(func=cmd_all)
+    al.set_defaults(func=cmd_stages)
 
     cat = sub.add_parser("catalog", parents=[common], help="rewrite DERIVED/gait.duckdb views (after moving DERIVED)")
     cat.set_defaults(func=cmd_catalog)

@@ -26,8 +26,7 @@ from . import biped as bp
 
 OTHER = {"l": "r", "r": "l"}
 REACH_TOL_M = 1e-5   # an ankle the leg IK leaves farther than this from its footstep is out of reach
-SMOOTH_STEPS = 1.0
-REACH = 0.97         # of a leg's straight length: the most a planned walk stretches it
+PLANNED_REACH = 0.97   # of a leg's straight length: the most a planned walk stretches it
 LIFT_S = 0.1        # after lift-off a swinging leg still limits how high the base may go
 
 
@@ -41,7 +40,7 @@ class Footsteps:
     hold_s: float = 0.5
     shift_s: float = 0.5
     clearance_m: float = 0.05
-    knee_deg: float | None = None    # None: the biped's own (robots 60, the digital human 25)
+    knee_deg: float | None = None    # None: the biped's own (H7 60, the digital human 40)
     arm_swing_rad: float = 0.2
     elbow_rad: float = 0.3
     zmp_along_sole: float = 0.3      # single support: the target ZMP this far from heel (0) to toe (1)
@@ -98,21 +97,22 @@ class Walk:
     down: dict               # side -> (n,) bool
     target: np.ndarray       # (n, 2) target ZMP, m
     floor_z: np.ndarray      # (n,) height of the support plane, m
-    base_p: np.ndarray       # (n, 3) initial base position
-    yaw: np.ndarray          # (n,) heading
     Q: np.ndarray            # (n, nq) the initial whole-body trajectory
     heel_off: dict           # side -> (n,) bool: the foot down on its toe only
     planted: dict            # side -> (n, 4) x, y, z, yaw of the foot's footprint (the last one in the air)
-    phase: np.ndarray        # (n,) "double" | "single"
-    foot_error_m: float      # the largest ankle error the leg IK left
 
 
-def _sole_point(b: bp.Biped, side: str, pose, along: float) -> np.ndarray:
+def sole_point(b: bp.Biped, side: str, pose, along: float) -> np.ndarray:
     """The point ``along`` (0 heel ... 1 toe) of the sole's midline, lab x, y."""
     heel, toe = b.sole[side][0, 0], b.sole[side][1, 0]
     c = np.array([heel + along * (toe - heel), 0.5 * (b.sole[side][0, 1] + b.sole[side][2, 1])])
     cy, sy = np.cos(pose[3]), np.sin(pose[3])
     return np.array([pose[0] + cy * c[0] - sy * c[1], pose[1] + sy * c[0] + cy * c[1]])
+
+
+def _cycloid(u: np.ndarray) -> np.ndarray:
+    """0 -> 1 over u in [0, 1] with zero slope at both ends."""
+    return u - np.sin(2 * np.pi * u) / (2 * np.pi)
 
 
 def _smooth(x: np.ndarray, width: int) -> np.ndarray:
@@ -130,21 +130,22 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     if not fs.steps:
         raise ValueError("a walk needs at least one footstep")
     pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
-    # phases: (kind, duration, moving side or None, ZMP from, ZMP to)
-    mid = lambda: 0.5 * (_sole_point(b, "l", pose["l"], fs.zmp_along_sole) + _sole_point(b, "r", pose["r"], fs.zmp_along_sole))  # noqa: E731
+    # phases: (kind, duration, swinging side, ZMP from, ZMP to, (from, to) of the swing, the
+    # trailing foot rolling onto its toe in a double support)
+    mid = lambda: 0.5 * (sole_point(b, "l", pose["l"], fs.zmp_along_sole) + sole_point(b, "r", pose["r"], fs.zmp_along_sole))  # noqa: E731
     stairs = any(st[3] != 0 for st in fs.steps)
     heel_deg = b.heel_off_deg if (stairs and fs.heel_off_deg is None) else (fs.heel_off_deg or 0.0)
     segs = [("double", fs.hold_s, None, mid(), mid(), None, None)]
-    segs.append(("double", fs.shift_s, None, mid(), _sole_point(b, OTHER[fs.steps[0][0]], pose[OTHER[fs.steps[0][0]]], fs.zmp_along_sole), None, None))
+    segs.append(("double", fs.shift_s, None, mid(), sole_point(b, OTHER[fs.steps[0][0]], pose[OTHER[fs.steps[0][0]]], fs.zmp_along_sole), None, None))
     for k, (side, *land) in enumerate(fs.steps):
         stance = OTHER[side]
-        z = _sole_point(b, stance, pose[stance], fs.zmp_along_sole)
+        z = sole_point(b, stance, pose[stance], fs.zmp_along_sole)
         frm, to = pose[side].copy(), np.asarray(land, float)
         segs.append(("single", fs.swing_s, side, z, z, (frm, to), None))
         pose[side] = to
         if k < len(fs.steps) - 1:
             trail = fs.steps[k + 1][0]         # the foot that swings next rolls onto its toe
-            segs.append(("double", fs.double_s, None, z, _sole_point(b, side, to, fs.zmp_along_sole), None,
+            segs.append(("double", fs.double_s, None, z, sole_point(b, side, to, fs.zmp_along_sole), None,
                          trail if heel_deg else None))
     end = mid()
     segs.append(("double", fs.shift_s, None, segs[-1][4], end, None, None))
@@ -158,13 +159,12 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     target = np.zeros((n, 2))
     feet = {s: np.zeros((n, 5)) for s in bp.SIDES}
     down = {s: np.ones(n, bool) for s in bp.SIDES}
-    phase = np.array([segs[i][0] for i in seg])
     pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
     heel = {s: np.zeros(n, bool) for s in bp.SIDES}
     planted = {s: np.zeros((n, 4)) for s in bp.SIDES}
     theta = np.radians(heel_deg)
     rolled = {}          # side -> its pose on its toe at the end of the double support
-    for i, (kind, _dur, side, z0, z1, move, trail) in enumerate(segs):
+    for i, (_kind, _dur, side, z0, z1, move, trail) in enumerate(segs):
         m = seg == i
         u = tau[m][:, None]
         target[m] = z0 + (z1 - z0) * u
@@ -174,10 +174,10 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
         if trail is not None:
             # heel off: late in the double support the trailing foot turns about its toe line
             # (the ZMP goes by its toe on the way to the other foot, and is past it by then)
-            toe = _sole_point(b, trail, pose[trail], 0.95)
+            toe = sole_point(b, trail, pose[trail], 0.95)
             target[m] = np.where(u < 0.4, z0 + (toe - z0) * u / 0.4, toe + (z1 - toe) * (u - 0.4) / 0.6)
             v = np.clip(2 * u[:, 0] - 1, 0, 1)     # the ZMP past the toe by then: inside the polygon
-            th = theta * (v - np.sin(2 * np.pi * v) / (2 * np.pi))
+            th = theta * _cycloid(v)
             xt = b.sole[trail][1, 0]
             cy, sy = np.cos(pose[trail][3]), np.sin(pose[trail][3])
             f = np.tile(pose[trail], (m.sum(), 1))
@@ -190,16 +190,15 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
             rolled[trail] = (f[-1].copy(), theta)
         if move is not None:
             frm, to = move
-            frm0, th0 = rolled.pop(side, (frm, 0.0))
-            frm = frm0
-            s_h = u - np.sin(2 * np.pi * u) / (2 * np.pi)         # cycloid: zero speed at both ends
+            frm, th0 = rolled.pop(side, (frm, 0.0))       # from its toe, if it rolled onto it
+            s_h = _cycloid(u)                                 # zero speed at both ends
             f = frm + (to - frm) * s_h
             # height: from tread to tread by mid-swing going up (the leg behind folds up first),
             # by the same cycloid going down (the stair's edges are not modelled); the
             # clearance on top
             if to[2] > frm[2]:
                 v = np.clip(u[:, 0] / 0.5, 0.0, 1.0)
-                f[:, 2] = frm[2] + (to[2] - frm[2]) * (v - np.sin(2 * np.pi * v) / (2 * np.pi))
+                f[:, 2] = frm[2] + (to[2] - frm[2]) * _cycloid(v)
             f[:, 2] += fs.clearance_m * 0.5 * (1 - np.cos(2 * np.pi * u[:, 0]))
             feet[side][m, :4] = f
             feet[side][m, 4] = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2 + th0 * (1 - s_h[:, 0])
@@ -210,7 +209,7 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
                        np.where(down["l"], feet["l"][:, 2], feet["r"][:, 2]))
 
     stand = b.stand
-    width = int(round(SMOOTH_STEPS * (fs.swing_s + fs.double_s) / fs.dt_s))
+    width = int(round((fs.swing_s + fs.double_s) / fs.dt_s))
     yaw = np.unwrap(np.arctan2(np.sin(feet["l"][:, 3]) + np.sin(feet["r"][:, 3]),
                                np.cos(feet["l"][:, 3]) + np.cos(feet["r"][:, 3])))
     l1, l2 = b.thigh_m, b.shank_m
@@ -218,7 +217,7 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     drop = (l1 + l2) - np.sqrt(l1 ** 2 + l2 ** 2 + 2 * l1 * l2 * np.cos(knee))
     z = stand[2] - drop
     rest = np.tile(stand, (n, 1))
-    if b.trunk is not None and any(st[3] != 0 for st in fs.steps):
+    if b.trunk is not None and stairs:
         # climbing, people lean forward: the centre of mass goes ahead of the hips, so the hips can
         # stay behind the foot on the higher tread and its ankle need not dorsiflex past its range
         rest[:, b.trunk[0]] = b.trunk[1] * np.radians(fs.stair_lean_deg)
@@ -231,16 +230,17 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
         rest[:, qe] = esign * fs.elbow_rad
     offset = _com_offset(b, z, target[0], rest[0])
     # the base's height: the knees bent by knee_deg under the higher foot, but no higher than the
-    # other foot's leg reaches (REACH of its length, hip to ankle): on level ground the first,
+    # other foot's leg reaches (PLANNED_REACH of its length, hip to ankle): on level ground the first,
     # on stairs the lower leg nearly straight and the upper one bent more; the lowest within a
     # step, smoothed, so that it never rises before a foot leaves its tread
     from scipy.ndimage import minimum_filter1d
     xy = _smooth(target, width) - offset[:2]
     R = bp.base_rotation(b, yaw)
+    frames = foot_frames(feet)
     hip = np.einsum("nij,sj->sni", R, b.legs.M[:, 0, :3, 3])           # hips from the base (2, n, 3)
-    ankle = np.stack([(foot_frames(feet)[s] @ b.ankle_in_step[s])[:, :3, 3] for s in bp.SIDES])
+    ankle = np.stack([(frames[s] @ b.ankle_in_step[s])[:, :3, 3] for s in bp.SIDES])
     dxy2 = ((xy[None] + hip[..., :2] - ankle[..., :2]) ** 2).sum(-1)
-    reach = ankle[..., 2] - hip[..., 2] + np.sqrt(np.clip((REACH * b.leg_m[:, None]) ** 2 - dxy2, 0.0, None))
+    reach = ankle[..., 2] - hip[..., 2] + np.sqrt(np.clip((PLANNED_REACH * b.leg_m[:, None]) ** 2 - dxy2, 0.0, None))
     # the feet down hold the base down, and a foot just lifted (its leg still long); later in
     # its swing the leg folds
     lift = max(1, int(round(LIFT_S / fs.dt_s)))
@@ -250,12 +250,12 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     height = minimum_filter1d(np.minimum(z + upper, reach.min(axis=0)), size=width // 2 + 1, mode="nearest")
     base_p = np.column_stack([xy, _smooth(height[:, None], width)[:, 0]])
 
-    Q, legs = bp.configurations(b, base_p, bp.base_rotation(b, yaw), foot_frames(feet), rest)
+    Q, legs = bp.configurations(b, base_p, R, frames, rest)
     bad = np.flatnonzero(legs.error.max(axis=0) > REACH_TOL_M)
     if bad.size:
         raise ValueError(f"{b.model.name}: a foot is out of the leg's reach from t = {t[bad[0]]:.2f} s "
                          f"({bad.size} of {n} samples); shorten the steps or bend the knees more (knee_deg)")
-    return Walk(t, feet, down, target, floor_z, base_p, yaw, Q, heel, planted, phase, float(legs.error.max()))
+    return Walk(t, feet, down, target, floor_z, Q, heel, planted)
 
 
 def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray, rest: np.ndarray) -> np.ndarray:

@@ -53,26 +53,15 @@ class StabilizeOptions:
 
 
 def contacts(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
-    """side -> (n,) bool foot down from the gait events, and (n,) bool where both feet's states
-    are known (after each side's first event and up to the last event of the capture)."""
-    down, known = {}, np.ones(len(frames), bool)
-    last = events["frame"].max()
-    for s, side in (("l", "left"), ("r", "right")):
+    """side -> (n,) bool foot down from the gait events (gait.stance), and (n,) bool where both
+    feet's states are known: after each side's first event (before it, if that is a foot off)
+    and up to the capture's last event."""
+    stance = gait.stance(events, frames)
+    down = {s: stance.get(side, np.zeros(len(frames), bool)) for side, s in gait.SIDES.items()}
+    known = frames <= events["frame"].max()
+    for side in gait.SIDES:
         ev = events[events.side == side].sort_values("frame")
-        d = np.zeros(len(frames), bool)
-        if ev.empty:
-            known[:] = False
-            down[s] = d
-            continue
-        state = ev.iloc[0].event == "foot_off"        # before a first foot off the foot was down
-        prev = frames[0]
-        for fr, kind in zip(ev.frame, ev.event):
-            d[(frames >= prev) & (frames < fr)] = state
-            state, prev = kind == "foot_strike", fr
-        d[frames >= prev] = state
-        known &= (frames >= ev.frame.iloc[0]) | (ev.iloc[0].event == "foot_off")
-        down[s] = d
-    known &= frames <= last
+        known &= (frames >= ev.frame.iloc[0]) | (ev.iloc[0].event == "foot_off") if len(ev) else False
     return down, known
 
 
@@ -128,8 +117,7 @@ def sole_polygons(sole: dict, down: dict) -> list:
 
 def _ankles(b: bp.Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
     """Base rotations (n, 3, 3) and each foot's footstep frame (n, 4, 4) putting its ankle where Q has it."""
-    from scipy.spatial.transform import Rotation
-    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    base_R = bp.base_rotations(Q)
     R, p, _ = bp.legs_fk(b.legs, base_R, Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
     feet = {}
     for k, s in enumerate(bp.SIDES):
@@ -175,48 +163,25 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
         feet = feet if feet is not None else _ankles(b, Q)[1]
         res = stabilize.stabilize(b, Q, feet, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
                                   max_iter=opts.max_iterations, method=opts.method)
-    polys = sole_polygons(sole, down)
-    phase = np.where(down["l"] & down["r"], "double", "single")
-    fr = frames.astype(np.int32)
-    zmp_rows, stab_rows, margins = [], [], {}
-    for name, z in ((before, res.initial_zmp), (variant, res.zmp)):
-        for source, pz in (("target", target), ("model", z)):
-            zmp_rows.append(pd.DataFrame({"capture_id": cid, "variant": name, "frame": fr, "time_s": t,
-                                          "source": source, "x_m": pz[:, 0], "y_m": pz[:, 1]}))
-        margins[name] = np.array([dynamics.margin(P, zz) for P, zz in zip(polys, z)])
-        stab_rows.append(pd.DataFrame({"capture_id": cid, "variant": name, "frame": fr, "time_s": t,
-                                       "phase": phase, "left_down": down["l"], "right_down": down["r"],
-                                       "margin_model_m": margins[name], "margin_plates_m": np.nan}))
-    Qs = res.Q
-    angles_out = synthesize.angle_rows(model, cid, variant, t, Qs)
-    angles_out["frame"] = np.tile(fr, len(angles_out) // len(fr))
-    pose_out = pd.DataFrame({"capture_id": cid, "variant": variant, "frame": fr, "time_s": t,
-                             "x_m": Qs[:, 0], "y_m": Qs[:, 1], "z_m": Qs[:, 2], "qx": Qs[:, 3], "qy": Qs[:, 4],
-                             "qz": Qs[:, 5], "qw": Qs[:, 6]})
     slide = 0.0
-    after = gait.foot_points(model, Qs)
+    after = gait.foot_points(model, res.Q)
     for s, gs in (("l", "left"), ("r", "right")):
         for w in ("heel", "toe"):
             d = np.linalg.norm(after[gs][w] - sole[s][w], axis=1)[down[s]]
             slide = max(slide, float(d.max()) if d.size else 0.0)
-    first, last = res.log[0], res.log[-1]
     cycles = _cycles(t, down)
-    walks = pd.DataFrame([{
-        "walk_id": cid, "variant": variant, "body": subject, "body_kind": body_kind,
-        "body_mass_kg": human.total_mass(model) if body_kg is None else body_kg, "steps": sum(len(_stances(d)) for d in down.values()),
-        "step_length_m": step_length_m, "swing_s": None, "double_support_s": None, "dt_s": dt, "samples": len(t),
-        "method": opts.method, "gain_k": opts.gain_k if opts.method == "paper" else None,
-        "tolerance_mm": opts.tolerance_mm, "iterations": last["iteration"], "converged": res.converged,
-        "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"], "final_mean_mm": last["mean_mm"],
-        "final_max_mm": last["max_mm"], "stabilize_ms": last["elapsed_ms"], "foot_slide_mm": 1e3 * slide,
-        "min_margin_mm": 1e3 * float(np.nanmin(margins[variant][1:-1])),
-        "cycle_s": float(np.mean(cycles)) if cycles else None}])
-    log = pd.DataFrame([{"walk_id": cid, "variant": variant, **row} for row in res.log])
-    extra = {}
+    tables = synthesize.walk_tables(model, cid, frames, t, res, target, sole_polygons(sole, down), down, before,
+                                    variant, {
+                                        "body": subject, "body_kind": body_kind,
+                                        "body_mass_kg": human.total_mass(model) if body_kg is None else body_kg,
+                                        "steps": sum(len(_stances(d)) for d in down.values()),
+                                        "step_length_m": step_length_m, "dt_s": dt, "method": opts.method,
+                                        "gain_k": opts.gain_k if opts.method == "paper" else None,
+                                        "tolerance_mm": opts.tolerance_mm, "foot_slide_mm": 1e3 * slide,
+                                        "cycle_s": float(np.mean(cycles)) if cycles else None})
     if body_kg is not None:
-        extra["joint_loads"] = synthesize.walk_loads(model, cid, t, Qs, dt, down, floor, cops, body_kg, frames)
-    return extra | {"joint_angles": angles_out, "pelvis_pose": pose_out, "zmp": pd.concat(zmp_rows, ignore_index=True),
-            "stability": pd.concat(stab_rows, ignore_index=True), "stabilization": log, "walks": walks}
+        tables["joint_loads"] = synthesize.walk_loads(model, cid, t, res.Q, dt, down, floor, cops, body_kg, frames)
+    return tables
 
 
 def _cycles(t: np.ndarray, down: dict) -> list:

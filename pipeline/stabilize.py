@@ -54,22 +54,17 @@ def solve_eq5(a: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclass
 class Result:
-    base_p: np.ndarray      # (n, 3) final base positions
     Q: np.ndarray           # (n, nq) final configurations
     zmp: np.ndarray         # (n, 2) final model ZMP
     initial_zmp: np.ndarray
     log: list               # one dict per iteration (0: the initial trajectory)
     converged: bool
-    foot_error_m: float     # largest ankle placement error of the leg IK, m or rad
 
 
 def model_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(ZMP (n, 2) m on the floor z = floor_z, centre of mass (n, 3) m) of configurations Q
     sampled at dt: eq. (1) over every link (pipeline/zmp.link_wrench)."""
-    from scipy.spatial.transform import Rotation
-    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
-    R, p = bp.tree_fk(tree, base_R, Q[:, :3], Q)
-    com = p + np.einsum("nkij,kj->nki", R, tree.com)
+    R, com = bp.tree_coms(tree, Q)
     force, moment = zmpk.link_wrench(tree.mass, com, R, tree.inertia, dt, g)
     c = (tree.mass[None, :, None] * com).sum(axis=1) / tree.mass.sum()
     return zmpk.zmp_of_wrench(force, moment, floor_z), c
@@ -88,11 +83,10 @@ class Upper:
 
 
 def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarray) -> Upper:
-    from scipy.spatial.transform import Rotation
-    R, p = bp.tree_fk(tree, Rotation.from_quat(Q[:, 3:7]).as_matrix(), Q[:, :3], Q, skip=b.legs.joints)
+    R, com = bp.tree_coms(tree, Q, skip=b.legs.joints)
     keep = ~np.isin(np.append(tree.joints, 1), b.legs.joints)
-    com = p[:, keep] + np.einsum("nkij,kj->nki", R[:, keep], tree.com[keep])
-    force, moment = zmpk.link_wrench(tree.mass[keep], com, R[:, keep], tree.inertia[keep], dt, g)
+    R, com = R[:, keep], com[:, keep]
+    force, moment = zmpk.link_wrench(tree.mass[keep], com, R, tree.inertia[keep], dt, g)
     m = tree.mass[keep]
     return Upper(Q[:, :3].copy(), float(m.sum()), force, moment, (m[None, :, None] * com).sum(axis=1))
 
@@ -179,6 +173,12 @@ def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True) -> tupl
     return lo, hi
 
 
+def lever(com: np.ndarray, floor_z, dt: float, g: np.ndarray) -> np.ndarray:
+    """(n,) s^2, eq. (5)'s sum m_i z_i / sum m_i (z''_i + g) = z_c / (z_c'' + g) for the centre of
+    mass's height z_c over the floor."""
+    return (com[:, 2] - floor_z) / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
+
+
 def _stats(e: np.ndarray) -> dict:
     e = e[1:-1]          # the control points: eq. (5) pins the shift at the two ends
     d = np.linalg.norm(e, axis=1)
@@ -194,7 +194,6 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     follows ``target`` (n, 2) m on the support planes z = floor_z (n,) m; the ankles keep their
     footstep frames feet: side -> (n, 4, 4).
     """
-    from scipy.spatial.transform import Rotation
     if method not in ("paper", "newton"):
         raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
     if not 0.0 < K <= 1.0:
@@ -203,7 +202,7 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     tree = tree or bp.tree(b.model)
     g = zmpk.gravity(b.model)
     base = np.array(Q0[:, :3], float)
-    base_R = Rotation.from_quat(Q0[:, 3:7]).as_matrix()
+    base_R = bp.base_rotations(Q0)
     TR, Tp, below = bp.leg_targets(b, feet, Q0)
     q0 = below[..., :bp.CHAIN]
     limits = leg_limits(b, q0)
@@ -212,28 +211,27 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     up = upper_part(b, tree, Q, dt, g)
     z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
     initial = z
-    log = [dict(iteration=0, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0))]
+    stats = _stats(target - z)
+    log = [dict(iteration=0, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0))]
     gain = com_gain(b, up, legs) if method == "newton" else 1.0
-    converged = log[0]["mean_mm"] < 1e3 * tol_m
     for it in range(1, max_iter + 1):
-        if converged:
+        if stats["mean_mm"] < 1e3 * tol_m:
             break
-        zc = com[:, 2] - floor_z
-        a = zc / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
-        x = solve_eq5(a, target - z, dt)
+        x = solve_eq5(lever(com, floor_z, dt, g), target - z, dt)
         base[:, :2] += (x / gain) if method == "newton" else K * x
         base[:, 2] = Q0[:, 2] - reach_drop(b, base, base_R, Tp, dt)
         # one kinematics pass per iteration (the legs then within ~0.1 mm, ~1 um of ZMP), then
         # the feet exactly where they belong before the iteration that stops is judged
         legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits, one_pass=True)
         z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
-        converged = _stats(target - z)["mean_mm"] < 1e3 * tol_m
-        if converged or it == max_iter:
+        stats = _stats(target - z)
+        if stats["mean_mm"] < 1e3 * tol_m or it == max_iter:
             legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits)
             z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
-            converged = _stats(target - z)["mean_mm"] < 1e3 * tol_m
-        log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
-    return Result(base, bp.assemble(b, base, base_R, Q0, legs), z, initial, log, converged, float(legs.error.max()))
+            stats = _stats(target - z)
+        log.append(dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0)))
+    converged = stats["mean_mm"] < 1e3 * tol_m
+    return Result(bp.assemble(b, base, base_R, Q0, legs), z, initial, log, converged)
 
 
 TRUNK_EPS = 0.01   # rad, the finite step of the trunk's gain
@@ -241,16 +239,13 @@ TRUNK_EPS = 0.01   # rad, the finite step of the trunk's gain
 
 def trunk_gain(b: bp.Biped, tree: bp.Tree, Q: np.ndarray) -> np.ndarray:
     """(n, 2, 2) d CoM (x, y) / d (trunk flexion, lateral bending), by central differences."""
-    from scipy.spatial.transform import Rotation
-    base_R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
     cols = []
     for qi in (b.trunk[0], b.trunk_lateral[0]):
         c = []
         for h in (TRUNK_EPS, -TRUNK_EPS):
             Qh = Q.copy()
             Qh[:, qi] += h
-            R, p = bp.tree_fk(tree, base_R, Q[:, :3], Qh)
-            com = p + np.einsum("nkij,kj->nki", R, tree.com)
+            _, com = bp.tree_coms(tree, Qh)
             c.append((tree.mass[None, :, None] * com).sum(axis=1)[:, :2] / tree.mass.sum())
         cols.append((c[0] - c[1]) / (2 * TRUNK_EPS))
     return np.stack(cols, axis=-1)
@@ -283,8 +278,7 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
     for it in range(1, max_iter + 1):
         if converged:
             break
-        a = (com[:, 2] - floor_z) / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
-        x = solve_eq5(a, target - z, dt)
+        x = solve_eq5(lever(com, floor_z, dt, g), target - z, dt)
         step = np.linalg.solve(G, x[..., None])[..., 0]
         Q[:, idx] = np.clip(Q[:, idx] + (step if method == "newton" else K * step), lo, hi)
         z, com = model_zmp(tree, Q, dt, floor_z, g)
@@ -292,4 +286,4 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
             G = trunk_gain(b, tree, Q)
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
         converged = log[-1]["mean_mm"] < 1e3 * tol_m
-    return Result(Q[:, :3].copy(), Q, z, initial, log, converged, 0.0)
+    return Result(Q, z, initial, log, converged)

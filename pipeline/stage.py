@@ -26,11 +26,36 @@ def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | No
     return pd.read_parquet(p) if p.exists() else None
 
 
-def _reason(row: dict, exc: Exception) -> str:
+def reason(where: str, exc: Exception) -> str:
+    """One line for a failure of ``where`` (a file, a walk)."""
     if isinstance(exc, ValueError):          # the stages' own errors say what is wrong
-        return f"{row['relpath']}: {exc}"
+        return f"{where}: {exc}"
     tb = traceback.extract_tb(exc.__traceback__)[-1]
-    return f"{row['relpath']}: {type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno})"
+    return f"{where}: {type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno})"
+
+
+def refresh(derived: Path, name: str, uid: str, dataset: str, key: dict, produce, where: str,
+            force: bool = False) -> tuple[bool, str | None]:
+    """One unit of stage ``name`` (a capture, a walk): skip it when its key and outputs are
+    unchanged; else ``produce()`` -> [(table, file name, DataFrame)], written atomically, the
+    outputs it no longer writes dropped, and the key, outputs and error kept in
+    DERIVED/state/<name>/<uid>.json. A failure is caught and described (``where`` names the
+    input). Returns (rewritten, error)."""
+    key = store.as_json(key)
+    state = derived / "state" / name / f"{uid}.json"
+    old = store.read_json(state)
+    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
+        return False, old.get("error")
+    error, outputs = None, []
+    try:
+        outputs = [store.write_table(derived, table, dataset, fname, df).relative_to(derived).as_posix()
+                   for table, fname, df in produce() if df is not None and len(df)]
+    except Exception as exc:  # noqa: BLE001 - one unit's failure must not stop the others
+        error = reason(where, exc)
+    if old:
+        store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
+    store.write_json(state, {"key": key, "outputs": outputs, "error": error})
+    return True, error
 
 
 def run(derived: Path, name: str, version: str, options: dict, requires: tuple, reads: tuple, work,
@@ -45,40 +70,37 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
     no_subject = [r for r in caps if f"{r['dataset']}.{r['subject']}" not in subjects]
     todo = [r for r in caps if f"{r['dataset']}.{r['subject']}" in subjects
             and all(store.table_path(derived, t, r["dataset"], r["capture_id"]).exists() for t in requires)]
-    written, failures, t0 = 0, [], time.monotonic()
+    written, failed, t0 = 0, 0, time.monotonic()
     for n, r in enumerate(todo, start=1):
         cid, ds = r["capture_id"], r["dataset"]
         sub = subjects[f"{ds}.{r['subject']}"]
         paths = [store.table_path(derived, t, ds, cid) for t in reads]
-        key = store.as_json({"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
-                             "options": options, "model": store.sha256_file(derived / sub["model_path"])})
-        state = derived / "state" / name / f"{cid}.json"
-        old = store.read_json(state)
-        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
-            if old.get("error"):
-                failures.append({"stage": name, "capture_id": cid, "error": old["error"]})
-            continue
-        error, outputs = None, []
-        try:
-            files = work(r, sub, {t: read(derived, t, ds, cid) for t in reads})
-            outputs = [store.write_table(derived, table, ds, fname, df).relative_to(derived).as_posix()
-                       for table, fname, df in files if df is not None and len(df)]
-        except Exception as exc:  # noqa: BLE001 - one capture's failure must not stop the others
-            error = _reason(r, exc)
-            failures.append({"stage": name, "capture_id": cid, "error": error})
-        if old:
-            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
-        store.write_json(state, {"key": key, "outputs": outputs, "error": error})
-        written += 1
-        print(f"[{name}] {n}/{len(todo)} captures, {len(failures)} failed, {time.monotonic() - t0:.1f}s",
-              file=sys.stderr, flush=True)
+        key = {"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
+               "options": options, "model": store.sha256_file(derived / sub["model_path"])}
+        rewritten, error = refresh(derived, name, cid, ds, key,
+                                   lambda: work(r, sub, {t: read(derived, t, ds, cid) for t in reads}),  # noqa: B023
+                                   r["relpath"], force)
+        failed += error is not None
+        if rewritten:
+            written += 1
+            print(f"[{name}] {n}/{len(todo)} captures, {failed} failed, {time.monotonic() - t0:.1f}s",
+                  file=sys.stderr, flush=True)
     ids = {r["capture_id"] for r in todo}
     for sp in (derived / "state" / name).glob("*.json") if (derived / "state" / name).exists() else []:
         if sp.stem not in ids:
             store.remove_outputs(derived, (store.read_json(sp) or {}).get("outputs", []))
             sp.unlink()
             written += 1
-    store.write_parquet(derived / "tables" / "stage_failures" / f"{name}.parquet",
-                        schema.to_arrow("stage_failures", pd.DataFrame(failures, columns=["stage", "capture_id", "error"])))
-    return {"captures": len(todo), "written": written, "failed": len(failures), "ok": len(todo) - len(failures),
+    write_failures(derived, name)
+    return {"captures": len(todo), "written": written, "failed": failed, "ok": len(todo) - failed,
             "skipped_no_subject": len(no_subject)}
+
+
+def write_failures(derived: Path, name: str) -> None:
+    """``stage_failures`` of stage ``name``: the last error of each of its units (their state files)."""
+    folder = derived / "state" / name
+    rows = [{"stage": name, "capture_id": p.stem, "error": st["error"]}
+            for p in sorted(folder.glob("*.json") if folder.exists() else [])
+            if (st := store.read_json(p)) and st.get("error")]
+    store.write_parquet(derived / "tables" / "stage_failures" / f"{name}.parquet",
+                        schema.to_arrow("stage_failures", pd.DataFrame(rows, columns=["stage", "capture_id", "error"])))

@@ -19,11 +19,10 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, footsteps, human, loads, phantom, robots, schema, stabilize, store
+from . import dynamics, footsteps, human, loads, phantom, robots, stabilize, store
 
 SYNTHESIZE_VERSION = "3"
 DATASET = "synthetic"
-TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks", "joint_loads")
 HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
 PAPER_TIMING_S = (0.8, 0.2)  # swing, double support: the paper's
 REFERENCE_LEG_M = 0.82       # the leg the paper's timing is taken for, for a digital human
@@ -90,8 +89,7 @@ def body(derived: Path, spec: WalkSpec):
         model = human.scaled(src, k, spec.mass_kg / float(sub["mass_kg"]))
         model.name = f"digital_human_{spec.label()}"
         biped_ = bp.of_human(model)
-        seg = [pd.read_parquet(p) for p in (derived / "tables" / "segments").glob(f"*/{store.safe_name(sub['subject_id'])}.parquet")]
-        lengths = {a: b * k for a, b in zip(seg[0]["segment"], seg[0]["length_m"])} if seg else {}
+        lengths = {a: v * k for a, v in _lengths(derived, sub["subject_id"]).items()}
     if spec.load:
         if kind == "robot":
             raise ValueError("carried loads are for the digital human (its hands and back)")
@@ -118,9 +116,14 @@ def _body(derived: Path, spec: WalkSpec):
         raise ValueError(f"no body {spec.body!r}: not a robot in schema/robots/ nor a fitted subject "
                          f"(no {path}); run `gaitware fit`, or use --robot h7 or --height/--mass/--sex")
     model = human.load_urdf(path)
-    seg = [pd.read_parquet(p) for p in (derived / "tables" / "segments").glob(f"*/{store.safe_name(spec.body)}.parquet")]
-    lengths = dict(zip(seg[0]["segment"], seg[0]["length_m"])) if seg else {}
-    return model, bp.of_human(model), "subject", path, lengths
+    return model, bp.of_human(model), "subject", path, _lengths(derived, spec.body)
+
+
+def _lengths(derived: Path, subject_id: str) -> dict:
+    """segment -> length (m) of a fitted subject (its ``segments`` rows)."""
+    files = list((derived / "tables" / "segments").glob(f"*/{store.safe_name(subject_id)}.parquet"))
+    seg = pd.read_parquet(files[0]) if files else None
+    return dict(zip(seg["segment"], seg["length_m"])) if seg is not None else {}
 
 
 def _joint_dof(name: str) -> tuple[str, str]:
@@ -172,6 +175,46 @@ def foot_slide_m(b: bp.Biped, Q: np.ndarray, walk: footsteps.Walk) -> float:
     return worst
 
 
+def pose_rows(wid: str, variant: str, frames: np.ndarray, t: np.ndarray, Q: np.ndarray) -> pd.DataFrame:
+    return pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                         "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2], "qx": Q[:, 3], "qy": Q[:, 4],
+                         "qz": Q[:, 5], "qw": Q[:, 6]})
+
+
+def walk_tables(model, wid: str, frames: np.ndarray, t: np.ndarray, res: stabilize.Result, target: np.ndarray,
+                polys: list, down: dict, before: str, after: str, walk: dict, Q_before: np.ndarray | None = None) -> dict:
+    """The tables of one stabilized walk: its angles and base pose (of the walk before, too, when
+    ``Q_before`` is given), ``zmp`` (target and model) and ``stability`` before and after, the
+    iteration log and its ``walks`` row (``walk``: the row's fields that say what walk it is)."""
+    frames = frames.astype(np.int32)
+    phase = np.where(down["l"] & down["r"], "double", "single")
+    out = {"joint_angles": [], "pelvis_pose": [], "zmp": [], "stability": []}
+    margins = {}
+    for variant, Q, z in ((before, Q_before, res.initial_zmp), (after, res.Q, res.zmp)):
+        if Q is not None:
+            angles = angle_rows(model, wid, variant, t, Q)
+            angles["frame"] = np.tile(frames, len(angles) // len(frames))
+            out["joint_angles"].append(angles)
+            out["pelvis_pose"].append(pose_rows(wid, variant, frames, t, Q))
+        for source, p in (("target", target), ("model", z)):
+            out["zmp"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                                            "source": source, "x_m": p[:, 0], "y_m": p[:, 1]}))
+        margins[variant] = np.array([dynamics.margin(poly, p) for poly, p in zip(polys, z)])
+        out["stability"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+                                              "phase": phase, "left_down": down["l"], "right_down": down["r"],
+                                              "margin_model_m": margins[variant], "margin_plates_m": np.nan}))
+    tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items()}
+    tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": after, **row} for row in res.log])
+    first, last = res.log[0], res.log[-1]
+    tables["walks"] = pd.DataFrame([{
+        "walk_id": wid, "variant": after, **walk, "samples": len(t),
+        "iterations": last["iteration"], "converged": res.converged,
+        "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"],
+        "final_mean_mm": last["mean_mm"], "final_max_mm": last["max_mm"], "stabilize_ms": last["elapsed_ms"],
+        "min_margin_mm": 1e3 * float(np.nanmin(margins[after][1:-1]))}])
+    return tables
+
+
 def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     """Every table of one walk (pure: no I/O)."""
     wid = spec.id()
@@ -192,41 +235,17 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     res = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), walk.target, walk.floor_z, spec.dt_s,
                               K=spec.gain_k, tol_m=spec.tolerance_mm * 1e-3, max_iter=spec.max_iterations,
                               method=spec.method)
-    t = walk.t
-    frames = np.arange(1, len(t) + 1, dtype=np.int32)
-    polys = support(b, walk)
-    out = {"joint_angles": [], "pelvis_pose": [], "zmp": [], "stability": []}
-    margins = {}
-    for variant, Q, z in (("initial", walk.Q, res.initial_zmp), ("stabilized", res.Q, res.zmp)):
-        out["joint_angles"].append(angle_rows(model, wid, variant, t, Q))
-        out["pelvis_pose"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
-                                                "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2], "qx": Q[:, 3],
-                                                "qy": Q[:, 4], "qz": Q[:, 5], "qw": Q[:, 6]}))
-        for source, p in (("target", walk.target), ("model", z)):
-            out["zmp"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
-                                            "source": source, "x_m": p[:, 0], "y_m": p[:, 1]}))
-        margins[variant] = np.array([dynamics.margin(poly, p) for poly, p in zip(polys, z)])
-        out["stability"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
-                                              "phase": walk.phase, "left_down": walk.down["l"],
-                                              "right_down": walk.down["r"], "margin_model_m": margins[variant],
-                                              "margin_plates_m": np.nan}))
-    tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items()}
-    tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": "stabilized", **row} for row in res.log])
-    first, last = res.log[0], res.log[-1]
+    tables = walk_tables(model, wid, np.arange(1, len(walk.t) + 1), walk.t, res, walk.target, support(b, walk),
+                         walk.down, "initial", "stabilized", {
+                             "body": spec.label(), "body_kind": kind, "body_mass_kg": body_kg, "steps": len(fs.steps),
+                             "step_length_m": step, "swing_s": swing, "double_support_s": double, "dt_s": spec.dt_s,
+                             "method": spec.method, "gain_k": spec.gain_k if spec.method == "paper" else None,
+                             "tolerance_mm": spec.tolerance_mm, "foot_slide_mm": 1e3 * foot_slide_m(b, res.Q, walk)},
+                         Q_before=walk.Q)
     if kind != "robot":
-        pts = {s: np.array([footsteps._sole_point(b, s, f, 0.95 if h else fs.zmp_along_sole)
+        pts = {s: np.array([footsteps.sole_point(b, s, f, 0.95 if h else fs.zmp_along_sole)
                             for f, h in zip(walk.planted[s], walk.heel_off[s])]) for s in bp.SIDES}
         tables["joint_loads"] = walk_loads(model, wid, walk.t, res.Q, spec.dt_s, walk.down, walk.floor_z, pts, body_kg)
-    tables["walks"] = pd.DataFrame([{
-        "walk_id": wid, "variant": "stabilized", "body": spec.label(), "body_kind": kind, "body_mass_kg": body_kg,
-        "steps": len(fs.steps), "step_length_m": step, "swing_s": swing,
-        "double_support_s": double, "dt_s": spec.dt_s, "samples": len(t), "method": spec.method,
-        "gain_k": spec.gain_k if spec.method == "paper" else None, "tolerance_mm": spec.tolerance_mm,
-        "iterations": last["iteration"], "converged": res.converged,
-        "initial_mean_mm": first["mean_mm"], "initial_max_mm": first["max_mm"],
-        "final_mean_mm": last["mean_mm"], "final_max_mm": last["max_mm"], "stabilize_ms": last["elapsed_ms"],
-        "foot_slide_mm": 1e3 * foot_slide_m(b, res.Q, walk),
-        "min_margin_mm": 1e3 * float(np.nanmin(margins["stabilized"][1:-1]))}])
     return tables
 
 
@@ -295,14 +314,18 @@ def _capture_source(derived: Path, cid: str) -> tuple:
     return human.load_urdf(derived / sub["model_path"]), r, sub
 
 
+SOURCE_TABLES = ("joint_angles", "pelvis_pose", "gait_events")
+
+
 def _capture_inputs(derived: Path, cid: str) -> tuple:
-    """(source model, point rate, joint_angles, pelvis_pose, gait_events) of a capture."""
+    """(source model, point rate, joint_angles, pelvis_pose, gait_events, their files) of a capture."""
     from . import stage
     src, r, _ = _capture_source(derived, cid)
-    t = {n: stage.read(derived, n, r["dataset"], cid) for n in ("joint_angles", "pelvis_pose", "gait_events")}
+    t = {n: stage.read(derived, n, r["dataset"], cid) for n in SOURCE_TABLES}
     if any(v is None for v in t.values()):
         raise ValueError(f"--from {cid}: the capture has no kinematics or gait events yet (run gaitware all)")
-    return src, float(r["point_rate_hz"]), t["joint_angles"], t["pelvis_pose"], t["gait_events"]
+    return (src, float(r["point_rate_hz"]), t["joint_angles"], t["pelvis_pose"], t["gait_events"],
+            [store.table_path(derived, n, r["dataset"], cid) for n in SOURCE_TABLES])
 
 
 def default_specs(derived: Path) -> list[WalkSpec]:
@@ -311,48 +334,42 @@ def default_specs(derived: Path) -> list[WalkSpec]:
     return [WalkSpec("h7")] + [WalkSpec(sid) for sid in sorted(stage.fitted_subjects(derived))]
 
 
+def _prepare(derived: Path, spec: WalkSpec):
+    """(the walk's key, a function making its tables) once its body and source are found."""
+    model, b, kind, path = body(derived, spec)
+    if kind == "robot" and spec.from_capture:
+        raise ValueError("--from carries a captured walk to a digital human (H7's is the retarget issue)")
+    src = _capture_inputs(derived, spec.from_capture) if spec.from_capture else None
+    key = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION, "model": store.sha256_file(path) if path else None,
+           "source": [store.sha256_file(p) for p in src[-1]] if src else None}
+    return key, lambda: from_capture(model, b, spec, kind, *src[:-1]) if src else synthesize(model, b, spec, kind)
+
+
+def _failing(exc: Exception):
+    def make():
+        raise exc
+    return make
+
+
 def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
-    """Synthesize each walk, skipping those whose spec, model and stage version are unchanged;
-    a walk that fails is recorded in ``stage_failures`` and the others go on."""
+    """Synthesize each walk, skipping those whose spec, model (and source capture) and stage
+    version are unchanged; a walk that fails is recorded in ``stage_failures`` and the others go on."""
+    from . import stage
     derived = Path(derived).resolve()
-    failures, written, t0 = [], 0, time.monotonic()
+    written, failed, t0 = 0, 0, time.monotonic()
     for n, spec in enumerate(specs, start=1):
         wid = spec.id()
-        state = derived / "state" / "synthesize" / f"{wid}.json"
-        old = store.read_json(state)
-        error, outputs = None, []
         try:
-            model, b, kind, path = body(derived, spec)
-            if kind == "robot" and spec.from_capture:
-                raise ValueError("--from carries a captured walk to a digital human (H7's is the retarget issue)")
-            src = _capture_inputs(derived, spec.from_capture) if spec.from_capture else None
-            key = store.as_json({"spec": asdict(spec), "version": SYNTHESIZE_VERSION,
-                                 "model": store.sha256_file(path) if path else None,
-                                 "source": [store.sha256_file(store.table_path(derived, n, spec.from_capture.split(".")[0],
-                                                                               spec.from_capture))
-                                            for n in ("joint_angles", "pelvis_pose", "gait_events")] if src else None})
-            if not force and old and old.get("key") == key and all((derived / p).exists() for p in old["outputs"]):
-                if old.get("error"):
-                    failures.append({"stage": "synthesize", "capture_id": wid, "error": old["error"]})
-                continue
-            tables = from_capture(model, b, spec, kind, *src) if src else synthesize(model, b, spec, kind)
-            outputs = [store.write_table(derived, name, DATASET, wid, tables[name]).relative_to(derived).as_posix()
-                       for name in TABLES if name in tables]
-        except ValueError as exc:      # the body, the footsteps or the reach: say which walk and why
-            key = store.as_json({"spec": asdict(spec), "version": SYNTHESIZE_VERSION})
-            error = f"walk {wid}: {exc}"
-            failures.append({"stage": "synthesize", "capture_id": wid, "error": error})
-        if old:
-            store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
-        store.write_json(state, {"key": key, "outputs": outputs, "error": error})
-        written += 1
-        print(f"[synthesize] {n}/{len(specs)} walks, {len(failures)} failed, {time.monotonic() - t0:.1f}s",
-              file=sys.stderr, flush=True)
-    # every walk's last error, not only this run's (one `synthesize` call may make one walk)
-    failures = [{"stage": "synthesize", "capture_id": p.stem, "error": st["error"]}
-                for p in sorted((derived / "state" / "synthesize").glob("*.json"))
-                if (st := store.read_json(p)) and st.get("error")]
-    store.write_parquet(derived / "tables" / "stage_failures" / "synthesize.parquet",
-                        schema.to_arrow("stage_failures", pd.DataFrame(failures, columns=["stage", "capture_id", "error"])))
-    failed = sum(1 for f in failures if f["capture_id"] in {spec.id() for spec in specs})
+            key, make = _prepare(derived, spec)
+        except ValueError as exc:      # no such body or capture: recorded as the walk's failure
+            key, make = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION}, _failing(exc)
+        rewritten, error = stage.refresh(derived, "synthesize", wid, DATASET, key,
+                                         lambda: [(name, wid, t) for name, t in make().items()],  # noqa: B023
+                                         f"walk {wid}", force)
+        failed += error is not None
+        if rewritten:
+            written += 1
+            print(f"[synthesize] {n}/{len(specs)} walks, {failed} failed, {time.monotonic() - t0:.1f}s",
+                  file=sys.stderr, flush=True)
+    stage.write_failures(derived, "synthesize")       # every walk's, not only this run's
     return {"walks": len(specs), "written": written, "failed": failed, "ok": len(specs) - failed}
