@@ -62,8 +62,8 @@ def test_dynamic_similarity_of_a_child_and_an_adult(bodies):
     (bc, tc), (ba, ta) = bodies["child"], bodies["adult"]
     ratio = tc["walks"].swing_s.iloc[0] / ta["walks"].swing_s.iloc[0]
     assert ratio == pytest.approx(np.sqrt(bc.leg_m.mean() / ba.leg_m.mean()), rel=1e-6)
-    # moments / (m g L) agree within 10 % (measured: knee 0.1508 / 0.1506, hip 0.0753 / 0.0760,
-    # ankle 0.0374 / 0.0381: within 2 %)
+    # moments / (m g L) agree within 10 % (measured per kg of body: knee 0.1374 / 0.1362, hip
+    # 0.0763 / 0.0770, ankle 0.0372 / 0.0378: within 2 %)
     for joint in ("knee", "hip", "ankle"):
         c, a = peaks["child"][joint], peaks["adult"][joint]
         assert abs(c - a) / a < 0.10, (joint, c, a)
@@ -133,7 +133,7 @@ def test_a_child_with_a_school_bag():
     plain = synthesize.synthesize(m0, b0, plain_spec, kind)
     knee = lambda t: float(-t["joint_loads"].query("joint.str.startswith('knee') and dof == 'flexion'", engine="python")
                            .torque_nm_per_kg.min())  # noqa: E731 - peak extension, per kg of body
-    # measured: 0.87 -> 1.09 N m/kg
+    # measured: 0.80 -> 1.10 N m/kg
     assert knee(bag) > 1.1 * knee(plain)
     assert loads.parse("back=3kg").name in spec.id()
 
