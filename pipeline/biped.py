@@ -416,3 +416,18 @@ def tree_coms(t: Tree, Q: np.ndarray, skip: np.ndarray | None = None) -> tuple[n
     """(rotation (n, k + 1, 3, 3), centre of mass (n, k + 1, 3)) of every body (tree_fk)."""
     R, p = tree_fk(t, base_rotations(Q), Q[:, :3], Q, skip)
     return R, p + np.einsum("nkij,kj->nki", R, t.com)
+
+
+def sole_points(b: Biped, Q: np.ndarray) -> dict:
+    """side -> {"heel": (n, 3), "toe": (n, 3)}: the model's sole points foot_<side>_heel/_toe
+    (frames on the legs' links) in configurations Q (n, nq), by legs_fk (all frames at once)."""
+    R, p, _ = legs_fk(b.legs, base_rotations(Q), Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
+    out = {}
+    for k, s in enumerate(SIDES):
+        out[s] = {}
+        for w in ("heel", "toe"):
+            f = b.model.frames[b.model.getFrameId(f"foot_{s}_{w}")]
+            i = int(np.flatnonzero(b.legs.joints[k] == f.parentJoint)[0])
+            M = f.placement.homogeneous
+            out[s][w] = p[k, :, i] + R[k, :, i] @ M[:3, 3]
+    return out

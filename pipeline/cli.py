@@ -101,9 +101,22 @@ def _stabilize(args, raw, derived) -> list[str]:
     return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
 
 
+def _retarget(args, raw, derived) -> list[str]:
+    from . import retarget
+    opts = retarget.RetargetOptions(robot=getattr(args, "robot", "h7"), mapping=getattr(args, "mapping", None),
+                                    variants=tuple(getattr(args, "variant", None) or ("stabilized",)),
+                                    method=getattr(args, "method", "paper"), gain_k=getattr(args, "gain", 0.6),
+                                    tolerance_mm=getattr(args, "tolerance_mm", 1.0),
+                                    max_iterations=getattr(args, "max_iterations", 20))
+    s = retarget.run(derived, opts, force=args.force)
+    return [f"retarget: {s['walks']} walks, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+            f"trajectories in {derived / s['robot']}; results: gaitware sql \"SELECT * FROM retarget_quality\"; "
+            f"failures: {FAILURES_SQL}"]
+
+
 STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait": [_gait],
-         "dynamics": [_dynamics], "stabilize": [_stabilize], "synthesize": [_synthesize],
-         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize]}
+         "dynamics": [_dynamics], "stabilize": [_stabilize], "synthesize": [_synthesize], "retarget": [_retarget],
+         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget]}
 
 
 def cmd_stages(args) -> int:
@@ -271,6 +284,20 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--walk-id", help="name of the walk (default: from the body and the settings)")
     sy.add_argument("--force", action="store_true")
     sy.set_defaults(func=cmd_stages)
+
+    rt = sub.add_parser("retarget", parents=[common], help="stage 8: every stabilized human walk as a "
+                        "re-stabilized robot walk (h7_trajectories, retarget_quality, DERIVED/<robot>/<walk>.mcap)")
+    rt.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7), or a URDF file "
+                    "(then --mapping must describe its legs: see schema/robots/README.md)")
+    rt.add_argument("--mapping", help="the human-to-robot mapping, TOML (default schema/robots/<robot>_mapping.toml)")
+    rt.add_argument("--variant", action="append", help="the walks' variant(s) to retarget (default stabilized; "
+                    "repeatable, e.g. --variant period_1.2s)")
+    rt.add_argument("--method", choices=["paper", "newton"], default="paper")
+    rt.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
+    rt.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
+    rt.add_argument("--max-iterations", type=int, default=20)
+    rt.add_argument("--force", action="store_true")
+    rt.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts], help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)

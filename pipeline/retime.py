@@ -83,16 +83,20 @@ def _stances(d: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2], edges[1::2]))
 
 
-def target_zmp(sole: dict, down: dict) -> tuple[np.ndarray, np.ndarray, dict]:
+def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Target ZMP (n, 2), support height (n,) and each foot's own centre of pressure (n, 2),
-    from sole points side -> {"heel", "toe"} (n, 3) and the feet down."""
+    from sole points side -> {"heel", "toe"} (n, 3) and the feet down. ``roll``: side -> (n,)
+    where the centre of pressure is, 0 heel ... 1 toe (default: COP_ROLL over each stance)."""
     n = len(next(iter(down.values())))
     cop, ground = {}, {}
     for s in bp.SIDES:
         c = np.full((n, 2), np.nan)
         gz = np.full(n, np.nan)
         for a, b in _stances(down[s]):
-            u = np.linspace(COP_ROLL[0], COP_ROLL[1], b - a)[:, None] if b - a > 1 else np.full((1, 1), COP_ROLL[0])
+            if roll is not None:
+                u = roll[s][a:b, None]
+            else:
+                u = np.linspace(COP_ROLL[0], COP_ROLL[1], b - a)[:, None] if b - a > 1 else np.full((1, 1), COP_ROLL[0])
             heel, toe = sole[s]["heel"][a:b, :2], sole[s]["toe"][a:b, :2]
             c[a:b] = heel + u * (toe - heel)
             gz[a:b] = min(sole[s]["heel"][a:b, 2].min(), sole[s]["toe"][a:b, 2].min())

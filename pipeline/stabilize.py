@@ -156,13 +156,14 @@ def reach_drop(b: bp.Biped, base: np.ndarray, base_R: np.ndarray, ankle_p: np.nd
     return np.maximum(np.convolve(np.pad(wide, w, mode="edge"), k / k.sum(), mode="same")[w:-w], need)
 
 
-def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True,
+               slack: float = LIMIT_SLACK) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) (2, n, CHAIN) for re-solving the legs of a walk whose leg angles are q0:
     each joint within LIMIT_WINDOW of q0 (so the knee keeps its side of straight) and within the
-    model's limits widened by LIMIT_SLACK (a measured walk may sit at a limit, where a foot would
-    otherwise have no way to stay); with ``one_sided_knee`` the knee may not pass straight (a
+    model's limits widened by ``slack`` (a measured walk may sit at a limit, where a foot would
+    otherwise have no way to stay; a robot's limits are hard: 0); with ``one_sided_knee`` the knee may not pass straight (a
     hyperextended one would flip sides as the base drops for reach)."""
-    lower, upper = b.legs.lower[:, None] - LIMIT_SLACK, b.legs.upper[:, None] + LIMIT_SLACK
+    lower, upper = b.legs.lower[:, None] - slack, b.legs.upper[:, None] + slack
     lo = np.minimum(np.maximum(lower, q0 - LIMIT_WINDOW), q0)
     hi = np.maximum(np.minimum(upper, q0 + LIMIT_WINDOW), q0)
     if one_sided_knee:
@@ -189,10 +190,11 @@ def _stats(e: np.ndarray) -> dict:
 
 def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor_z: np.ndarray, dt: float,
               K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20, method: str = "paper",
-              tree: bp.Tree | None = None) -> Result:
+              tree: bp.Tree | None = None, slack: float = LIMIT_SLACK) -> Result:
     """Shift the upper body of the walk Q0 (n, nq), sampled every dt s, until the model's ZMP
     follows ``target`` (n, 2) m on the support planes z = floor_z (n,) m; the ankles keep their
-    footstep frames feet: side -> (n, 4, 4).
+    footstep frames feet: side -> (n, 4, 4). ``slack``: how far past the model's limits a leg
+    joint may go (leg_limits).
     """
     if method not in ("paper", "newton"):
         raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
@@ -205,7 +207,7 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     base_R = bp.base_rotations(Q0)
     TR, Tp, below = bp.leg_targets(b, feet, Q0)
     q0 = below[..., :bp.CHAIN]
-    limits = leg_limits(b, q0)
+    limits = leg_limits(b, q0, slack=slack)
     legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, q0, below, limits=limits)
     Q = bp.assemble(b, base, base_R, Q0, legs)
     up = upper_part(b, tree, Q, dt, g)

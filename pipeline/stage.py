@@ -37,7 +37,8 @@ def reason(where: str, exc: Exception) -> str:
 def refresh(derived: Path, name: str, uid: str, dataset: str, key: dict, produce, where: str,
             force: bool = False) -> tuple[bool, str | None]:
     """One unit of stage ``name`` (a capture, a walk): skip it when its key and outputs are
-    unchanged; else ``produce()`` -> [(table, file name, DataFrame)], written atomically, the
+    unchanged; else ``produce()`` -> [(table, file name, DataFrame)] (or (None, path under
+    DERIVED, bytes) for a file that is not a table), written atomically, the
     outputs it no longer writes dropped, and the key, outputs and error kept in
     DERIVED/state/<name>/<uid>.json. A failure is caught and described (``where`` names the
     input). Returns (rewritten, error)."""
@@ -48,8 +49,12 @@ def refresh(derived: Path, name: str, uid: str, dataset: str, key: dict, produce
         return False, old.get("error")
     error, outputs = None, []
     try:
-        outputs = [store.write_table(derived, table, dataset, fname, df).relative_to(derived).as_posix()
-                   for table, fname, df in produce() if df is not None and len(df)]
+        for table, fname, df in produce():
+            if table is None:
+                store.write_bytes(derived / fname, df)
+                outputs.append(Path(fname).as_posix())
+            elif df is not None and len(df):
+                outputs.append(store.write_table(derived, table, dataset, fname, df).relative_to(derived).as_posix())
     except Exception as exc:  # noqa: BLE001 - one unit's failure must not stop the others
         error = reason(where, exc)
     if old:

@@ -74,6 +74,10 @@ def write_text(path: Path, text: str) -> None:
     _replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
 
 
+def write_bytes(path: Path, data: bytes) -> None:
+    _replace_atomically(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
 def as_json(obj):
     """obj as it reads back from JSON (tuples become lists), so that a stored key compares equal."""
     return json.loads(json.dumps(obj))

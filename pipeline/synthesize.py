@@ -141,18 +141,23 @@ def angle_rows(model, wid: str, variant: str, t: np.ndarray, Q: np.ndarray) -> p
                          "dof": np.repeat([b for _, b in names], n), "angle_rad": Q[:, idx].T.ravel(), "valid": True})
 
 
-def support(b: bp.Biped, walk: footsteps.Walk) -> list:
-    """The support polygon (k, 2) of each sample: the convex hull of the soles down (of a foot
-    on its toe, its toe edge)."""
+def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict | None = None) -> list:
+    """The support polygon (k, 2) of each sample: the convex hull of the soles down at their
+    footprints planted: side -> (n, 4) x, y, z, yaw; of a foot on its toe (heel_off), the toe
+    edge, or with ``toe_x`` (side -> x in the footstep frame where a toe link starts) the sole
+    ahead of it."""
     from scipy.spatial import ConvexHull
     polys = []
-    for i in range(len(walk.t)):
+    for i in range(len(down["l"])):
         pts = []
         for s in bp.SIDES:
-            if walk.down[s][i]:
-                x, y, _, yaw = walk.planted[s][i]
+            if down[s][i]:
+                x, y, _, yaw = planted[s][i]
                 c, si = np.cos(yaw), np.sin(yaw)
-                corners = b.sole[s][1:3] if walk.heel_off[s][i] else b.sole[s]    # on its toe: the toe edge
+                corners = b.sole[s]
+                if heel_off[s][i]:          # on its toe: the toe edge, or the toe link's sole
+                    corners = corners[1:3] if toe_x is None else np.array(
+                        [[toe_x[s], corners[0, 1]], *corners[1:3], [toe_x[s], corners[3, 1]]])
                 pts.append(corners @ np.array([[c, si], [-si, c]]) + [x, y])
         P = np.concatenate(pts)
         polys.append(P[ConvexHull(P).vertices])
@@ -235,7 +240,8 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
     res = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), walk.target, walk.floor_z, spec.dt_s,
                               K=spec.gain_k, tol_m=spec.tolerance_mm * 1e-3, max_iter=spec.max_iterations,
                               method=spec.method)
-    tables = walk_tables(model, wid, np.arange(1, len(walk.t) + 1), walk.t, res, walk.target, support(b, walk),
+    tables = walk_tables(model, wid, np.arange(1, len(walk.t) + 1), walk.t, res, walk.target,
+                         support(b, walk.planted, walk.down, walk.heel_off),
                          walk.down, "initial", "stabilized", {
                              "body": spec.label(), "body_kind": kind, "body_mass_kg": body_kg, "steps": len(fs.steps),
                              "step_length_m": step, "swing_s": swing, "double_support_s": double, "dt_s": spec.dt_s,

@@ -306,14 +306,14 @@
     <child link="toe_l" />
     <origin xyz="0.14 0 -0.09" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.174532925" upper="1.04719755" velocity="6" effort="40" />
+    <limit lower="-1.04719755" upper="0.174532925" velocity="6" effort="40" />
   </joint>
   <joint name="toe_r_pitch" type="revolute">
     <parent link="foot_r" />
     <child link="toe_r" />
     <origin xyz="0.14 0 -0.09" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.174532925" upper="1.04719755" velocity="6" effort="40" />
+    <limit lower="-1.04719755" upper="0.174532925" velocity="6" effort="40" />
   </joint>
   <joint name="shoulder_l_pitch" type="revolute">
     <parent link="waist" />
