@@ -9,19 +9,23 @@ steps, for every frame at once:
    the human's step width relative to its own hips, and do not collide), time by sqrt(k): equal
    Froude number (Alexander 1984), as pipeline/retime.to_body does for digital humans.
 2. Footsteps: each human stance becomes a footprint, the robot's sole flat on the scaled ground
-   (within ``LEVEL_M`` the grounds of a level walk are one floor) where the human foot was
-   flattest, turned as it was. From the human heel-off to toe-off the robot's foot pivots
-   about its toe joint by the human foot's rise, the toe link flat on the footprint (the toe
-   joint driven by the heel-off phase); in swing, the scaled human foot path, blended from
-   where the robot's foot left to where it lands, kept above the floor.
+   (within ``LEVEL_M`` the grounds of a level walk are one floor) where the human sole was at
+   its flattest, turned as it was. The toe joint follows the human foot's pitch over that flat:
+   from heel-off to toe-off the robot's foot pivots about its toe joint by the human foot's
+   rise, the toe link flat on the footprint; where the human landed on the forefoot (stair
+   descent) the robot does too, on its toe link at the footprint, and lowers its heel as the
+   human did. In swing, the scaled human foot path, blended from where the robot's foot left to
+   where it lands, kept above the floor.
 3. Pose: the waist follows the human hip centres' midpoint (scaled) and the pelvis's heading,
    upright (H7 has no waist joint); arms and neck take the mapped angles, clamped to the robot's
    limits (every clamp counted); the legs are solved (biped.solve_legs, within the robot's
    limits) so that the ankles sit on the foot frames, lowered where a leg would overstretch.
    Joint speeds over the robot's limits slow the whole walk down, never clip it.
 4. Re-stabilize on the robot's own masses (pipeline/stabilize.py, the paper's torso
-   compensation): the target ZMP from the robot's footprints, each stance's centre of pressure
-   rolling from heel to toe and on the toe link while the heel is up.
+   compensation, hard joint limits) to a target ZMP on the robot's footprints: the human
+   target's distance ahead of the ankle along the stance sole, scaled by k (dynamic
+   similarity), kept on the toe link while the foot pivots; in double support moving from the
+   trailing foot's to the leading foot's (retime.target_zmp).
 
 Quality, by Pinocchio's kinematics of the result (independent of the solver's): foot slide in
 stance, floor penetration, joint position and speed limits, the ZMP's margin, the sagittal
@@ -163,8 +167,6 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
         rows, off, toe = mapped.copy(), np.zeros(n, bool), np.zeros(n)
         planted, ground, roll = np.zeros((n, 4)), np.zeros(n), np.full(n, 0.5)
         stances = _stances(down[s])
-        if not stances:
-            raise ValueError(f"the {'left' if s == 'l' else 'right'} foot is never down: nothing to stand on")
         grounds = _levels([float(centre[s][a:b, 2].min()) for a, b in stances])
         # the flattest frame of a stance: its heel and toe both lowest; its pitch is the foot's flat
         # (a stance the walk starts in may have no flat frame: it takes the other stances')
@@ -284,6 +286,9 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
     t0 = time.perf_counter()
     rm = rb.model
     check_mapping(mapping, hb.model, rm)
+    for s, side in (("l", "left"), ("r", "right")):
+        if not down[s].any():
+            raise ValueError(f"the {side} foot is never down: no footprint to put the robot's foot on")
     n = len(t)
     k = standing_hip_height(rb) / standing_hip_height(hb)
     hip_w = lambda b: float(np.linalg.norm(b.legs.M[0, 0, :3, 3] - b.legs.M[1, 0, :3, 3]))     # noqa: E731
@@ -313,7 +318,12 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
         top[s] = np.maximum(heel[:, 2], toe[:, 2])
         yaw[s] = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
         pitch[s] = np.arctan2(-v[:, 2], np.linalg.norm(v[:, :2], axis=1))
-    feet = robot_feet(rb, mapping, centre, top, yaw, pitch, down, along_soles(sole, down, target_h))
+    # the human target's distance ahead of the ankle, scaled by k, is the robot's (dynamic similarity)
+    along = along_soles(sole, down, target_h)
+    for s in bp.SIDES:
+        (hx, tx), (rx, rtx) = hb.sole[s][:2, 0], rb.sole[s][:2, 0]
+        along[s] = np.clip((k * (hx + along[s] * (tx - hx)) - rx) / (rtx - rx), *ALONG)
+    feet = robot_feet(rb, mapping, centre, top, yaw, pitch, down, along)
 
     # the robot's pose: waist upright on the pelvis's heading, at the scaled hips
     Q = np.tile(rb.stand, (n, 1))

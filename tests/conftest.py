@@ -27,7 +27,7 @@ def read_sto(path: Path):
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
-    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, retime, synthesize
+    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, retarget, retime, synthesize
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
     fit.run(derived, raw=ROOT / "raw")
@@ -36,6 +36,7 @@ def sample_db(tmp_path_factory):
     dynamics.run(derived)
     retime.run(derived)
     synthesize.run(derived, synthesize.default_specs(derived))
+    retarget.run(derived)
     catalog.build(derived)
     return derived, summary
 

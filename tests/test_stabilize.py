@@ -97,7 +97,7 @@ def _check_walk(b, fs, method="paper", K=0.6, tol_m=1e-3, max_iter=20):
     feet = footsteps.foot_frames(walk.feet)
     res = stabilize.stabilize(b, walk.Q, feet, walk.target, walk.floor_z, fs.dt_s, K=K, tol_m=tol_m,
                               max_iter=max_iter, method=method)
-    polys = synthesize.support(b, walk)
+    polys = synthesize.support(b, walk.planted, walk.down, walk.heel_off)
     from pipeline import dynamics
     margin = np.array([dynamics.margin(P, z) for P, z in zip(polys, res.zmp)])[1:-1]
     target_margin = np.array([dynamics.margin(P, z) for P, z in zip(polys, walk.target)])
@@ -160,7 +160,7 @@ def test_synthesize_on_the_sample(sample_db):
     assert walks.converged.all() and (walks.final_mean_mm < 1.0).all()
     assert (walks.foot_slide_mm < 0.1).all() and (walks.min_margin_mm > 0).all()
     h7_walk = walks[walks.body == "h7"].iloc[0]
-    log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? ORDER BY iteration",
+    log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? AND variant = 'stabilized' ORDER BY iteration",
                       [h7_walk.walk_id]).df()
     assert log.iteration.tolist() == list(range(int(h7_walk.iterations) + 1))
     assert np.isclose(log.mean_mm.iloc[-1], h7_walk.final_mean_mm)

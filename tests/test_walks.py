@@ -17,7 +17,7 @@ def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
         # measured on the stair descent: 69.2 mm mean (366 max) before, 0.48 (1.1) after 4 iterations
         assert w.converged and w.final_mean_mm < 1.0 and w.initial_mean_mm > 20 * w.final_mean_mm, w
         assert w.foot_slide_mm < 0.1 and w.min_margin_mm > 0, w
-        log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? ORDER BY iteration",
+        log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? AND variant = 'stabilized' ORDER BY iteration",
                           [cid]).df()
         assert log.mean_mm.iloc[0] == pytest.approx(w.initial_mean_mm) and log.mean_mm.iloc[-1] == pytest.approx(w.final_mean_mm)
         # the stabilized variant beside the measured one, frame for frame
@@ -111,13 +111,14 @@ def test_a_captured_walk_retimed_and_restepped(sample_db):
 
 def test_rerunning_every_stage_rewrites_nothing(sample_db, tmp_path):
     import shutil
-    from pipeline import dynamics, gait, kinematics, retime
+    from pipeline import dynamics, gait, kinematics, retarget, retime
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
     for run in (kinematics.run, gait.run, dynamics.run, retime.run):
         assert run(work)["written"] == 0, run
     assert synthesize.run(work, synthesize.default_specs(work))["written"] == 0
+    assert retarget.run(work)["written"] == 0
 
 
 def test_a_child_with_a_school_bag():
