@@ -46,7 +46,7 @@ import pandas as pd
 from . import biped as bp
 from . import gait, retime, robots, stabilize, store, synthesize
 
-RETARGET_VERSION = "1"
+RETARGET_VERSION = "2"
 LEVEL_M = 0.01         # grounds within this (robot scale) are one level floor
 TOE_INSIDE = 0.25      # a pivoting foot's centre of pressure at least this far along its toe link
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
@@ -217,8 +217,12 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
             g1 = ground[nxt] if nxt < n else g0
             ground[a:b] = min(g0, g1)
             planted[a:b] = planted[last] if last >= 0 else planted[nxt]
-            # the lowest sole point (heel or toe edge, pitched) stays on or above the floor
-            low = rows[a:b, 2] - np.maximum(np.sin(rows[a:b, 4]) * tx, np.sin(rows[a:b, 4]) * hx)
+            # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) stays
+            # on or above the floor
+            z, sp = rows[a:b, 2], np.sin(rows[a:b, 4])
+            joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
+            tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
+            low = np.minimum(np.minimum(z - sp * hx, joint), tip)
             rows[a:b, 2] += np.clip(ground[a:b] - low, 0.0, None)
         out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
         out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
