@@ -54,7 +54,7 @@ def main():
     dt = 0.05
     walk, feet = scenario(b, dt)
 
-    t, res = best_of(lambda: run(b, tree, walk, feet, dt, K=0.6, tol_m=1e-3, max_iter=20, method="paper"), 7)
+    t, res = best_of(lambda: run(b, tree, walk, feet, dt, K=0.6, tol_m=1e-3, max_iter=20, method="paper"), 25)
     print(f"H7 paper scenario, {len(walk.t)} control points at dt {dt * 1e3:g} ms; ours vs the paper (mean / max mm):")
     for row in res.log:
         ref = PAPER.get("initial" if row["iteration"] == 0 else row["iteration"])
@@ -68,7 +68,7 @@ def main():
     print(f"bench: stab_paper_final_max_mm = {res.log[-1]['max_mm']:.3f} mm")
     print(f"bench: stab_paper_iterations = {len(res.log) - 1}")
 
-    t, fast = best_of(lambda: run(b, tree, walk, feet, dt, tol_m=1e-4, max_iter=5, method="newton"), 7)
+    t, fast = best_of(lambda: run(b, tree, walk, feet, dt, tol_m=1e-4, max_iter=5, method="newton"), 25)
     print(f"bench: stab_best_ms = {t * 1e3:.1f} ms")
     print(f"bench: stab_best_final_mean_mm = {fast.log[-1]['mean_mm']:.3f} mm")
     print(f"bench: stab_best_final_max_mm = {fast.log[-1]['max_mm']:.3f} mm")

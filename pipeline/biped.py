@@ -260,6 +260,7 @@ class LegSolution:
     p: np.ndarray
     J: np.ndarray         # (2, n, CHAIN, 6) the ankle's Jacobian at q, a row per joint
     base_p: np.ndarray    # (n, 3) the base positions solved for
+    e: np.ndarray         # (2, n, 6) the ankle's pose error at q (position, rotation vector)
 
 
 def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, rest: np.ndarray,
@@ -270,10 +271,9 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
     knee never flips to bend backwards; every frame of both legs at once. ``rest`` (2, n, k):
     the angles below the ankle. ``start``: the solution for the same targets and base rotations
     with the base elsewhere; a translated base leaves the Jacobian as it was, so its first Newton
-    step needs no new kinematics. ``limits``: (lower, upper) (2, n, CHAIN) instead of the model's.
-    ``one_pass``: one kinematics pass and one Newton step after it; the frames and ``error`` are
-    of the angles before that step (the stabilizer's inner iterations, whose last is redone in
-    full)."""
+    step (for the base's move and the error left there) needs no new kinematics. ``limits``:
+    (lower, upper) (2, n, CHAIN) instead of the model's. ``one_pass``: that first step and one
+    kinematics pass, no more (the stabilizer's inner iterations, whose last is redone in full)."""
     q = q0.astype(float).copy()
     lo, hi = limits if limits is not None else (legs.lower[:, None], legs.upper[:, None])
     full = rest.copy()
@@ -283,8 +283,8 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
         return np.clip(np.linalg.solve(A, J @ e[..., None])[..., 0], -0.5, 0.5)
 
     if start is not None:
-        q = np.clip(start.q + step(start.J, np.concatenate([start.base_p - base_p, np.zeros_like(base_p)], -1)[None]),
-                    lo, hi)
+        move = np.concatenate([start.base_p - base_p, np.zeros_like(base_p)], -1)[None]
+        q = np.clip(start.q + step(start.J, start.e + move), lo, hi)
     for _ in range(max_iter):
         full[..., :CHAIN] = q
         R, p, w = legs_fk(legs, base_R, base_p, full)
@@ -292,12 +292,10 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
         e = np.concatenate([target_p - end_p, rotvec(target_R @ np.swapaxes(end_R, -1, -2))], axis=-1)
         err = np.abs(e).max(axis=-1)
         J = np.concatenate([zmp.cross(w[:, :, :CHAIN], end_p[:, :, None] - p[:, :, :CHAIN]), w[:, :, :CHAIN]], axis=-1)
-        if err.max() < tol:
+        if err.max() < tol or one_pass:
             break
         q = np.clip(q + step(J, e), lo, hi)
-        if one_pass:
-            break
-    return LegSolution(q, err, R, p, J, base_p.copy())
+    return LegSolution(q, err, R, p, J, base_p.copy(), e)
 
 
 def step_frames(steps: np.ndarray) -> np.ndarray:
@@ -339,11 +337,13 @@ def leg_targets(biped: Biped, feet: dict, rest: np.ndarray):
     return T[..., :3, :3], T[..., :3, 3], below
 
 
-def assemble(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, rest: np.ndarray, sol: LegSolution) -> np.ndarray:
-    """(n, nq) configurations: rest with the base pose and the legs' solution."""
+def assemble(biped: Biped, base_p: np.ndarray, base_R: np.ndarray | None, rest: np.ndarray, sol: LegSolution) -> np.ndarray:
+    """(n, nq) configurations: rest with the base pose (base_R None: rest's orientation) and the
+    legs' solution."""
     Q = rest.copy()
     Q[:, :3] = base_p
-    Q[:, 3:7] = _quat(base_R)
+    if base_R is not None:
+        Q[:, 3:7] = _quat(base_R)
     for k in range(2):
         Q[:, biped.legs.idx_q[k, :CHAIN]] = sol.q[k]
     return Q
@@ -376,6 +376,8 @@ class Tree:
     mass: np.ndarray      # (k + 1,) body masses, the base's last
     com: np.ndarray       # (k + 1, 3) centre of mass in the joint frame
     inertia: np.ndarray   # (k + 1, 3, 3) about the centre of mass, joint frame
+    coord: np.ndarray     # (k,) 0, 1, 2: an identity placement rotation and an axis +-x, y, z; -1: other
+    sign: np.ndarray      # (k,) that axis's sign
 
 
 def tree(model) -> Tree:
@@ -384,12 +386,15 @@ def tree(model) -> Tree:
     axes = np.array([_axis(model.joints[int(j)]) for j in ids])
     K = np.array([[[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]] for u in axes])
     bodies = list(ids) + [1]
+    M = np.array([model.jointPlacements[int(j)].homogeneous for j in ids])
+    k_ax = np.abs(axes).argmax(axis=1)
+    plain = np.all(np.abs(M[:, :3, :3] - np.eye(3)) < 1e-15, axis=(1, 2)) & np.isclose(np.abs(axes).max(axis=1), 1.0)
     return Tree(ids, np.array([pos.get(int(model.parents[int(j)]), -1) for j in ids]),
-                np.array([model.joints[int(j)].idx_q for j in ids]),
-                np.array([model.jointPlacements[int(j)].homogeneous for j in ids]), K, K @ K,
+                np.array([model.joints[int(j)].idx_q for j in ids]), M, K, K @ K,
                 np.array([model.inertias[int(j)].mass for j in bodies]),
                 np.array([model.inertias[int(j)].lever for j in bodies]),
-                np.array([model.inertias[int(j)].inertia for j in bodies]))
+                np.array([model.inertias[int(j)].inertia for j in bodies]),
+                np.where(plain, k_ax, -1), np.sign(axes[np.arange(len(ids)), k_ax]))
 
 
 def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
@@ -407,8 +412,16 @@ def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
         a = t.parent[i]
         Ra = R[:, a]
         p[:, i] = p[:, a] + Ra @ t.M[i, :3, 3]
-        rot = np.eye(3) + s[:, i, None, None] * t.K[i] + (1.0 - c[:, i, None, None]) * t.K2[i]
-        R[:, i] = Ra @ (t.M[i, :3, :3] @ rot)
+        ax = t.coord[i]
+        if ax >= 0:     # a plain placement about a coordinate axis: mix two columns (as legs_fk)
+            j1, j2 = _PLANE[ax]
+            ss, cc = t.sign[i] * s[:, i, None], c[:, i, None]
+            R[:, i] = Ra
+            R[:, i, :, j1] = cc * Ra[..., :, j1] + ss * Ra[..., :, j2]
+            R[:, i, :, j2] = cc * Ra[..., :, j2] - ss * Ra[..., :, j1]
+        else:
+            rot = np.eye(3) + s[:, i, None, None] * t.K[i] + (1.0 - c[:, i, None, None]) * t.K2[i]
+            R[:, i] = Ra @ (t.M[i, :3, :3] @ rot)
     return R, p
 
 

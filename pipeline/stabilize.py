@@ -83,9 +83,12 @@ class Upper:
 
 
 def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarray) -> Upper:
-    R, com = bp.tree_coms(tree, Q, skip=b.legs.joints)
-    keep = ~np.isin(np.append(tree.joints, 1), b.legs.joints)
-    R, com = R[:, keep], com[:, keep]
+    R, p = bp.tree_fk(tree, bp.base_rotations(Q), Q[:, :3], Q, skip=b.legs.joints)
+    keep = np.flatnonzero(~np.isin(np.append(tree.joints, 1), b.legs.joints))
+    R, com = R[:, keep], p[:, keep]
+    for j in range(3):          # + R c, column by column, skipping the zero components of c
+        if np.any(tree.com[keep, j]):
+            com += R[..., :, j] * tree.com[keep, None, j]
     force, moment = zmpk.link_wrench(tree.mass[keep], com, R, tree.inertia[keep], dt, g)
     m = tree.mass[keep]
     return Upper(Q[:, :3].copy(), float(m.sum()), force, moment, (m[None, :, None] * com).sum(axis=1))
@@ -98,7 +101,11 @@ def walk_zmp(b: bp.Biped, up: Upper, base_p: np.ndarray, sol: bp.LegSolution, dt
     legs = b.legs
     R, p = sol.R, sol.p
     n = len(base_p)
-    com = (p + np.einsum("snkij,skj->snki", R, legs.com)).transpose(1, 0, 2, 3).reshape(n, -1, 3)
+    com = p.copy()
+    for j in range(3):          # R c column by column, skipping the zero components of c
+        if np.any(legs.com[..., j]):
+            com += R[..., :, j] * legs.com[:, None, :, j, None]
+    com = com.transpose(1, 0, 2, 3).reshape(n, -1, 3)
     Rl = R.transpose(1, 0, 2, 3, 4).reshape(n, -1, 3, 3)
     f, m = zmpk.link_wrench(legs.mass.reshape(-1), com, Rl, legs.inertia.reshape(-1, 3, 3), dt, g)
     d = base_p - up.base0
@@ -209,7 +216,7 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     q0 = below[..., :bp.CHAIN]
     limits = leg_limits(b, q0, slack=slack)
     legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, q0, below, limits=limits)
-    Q = bp.assemble(b, base, base_R, Q0, legs)
+    Q = bp.assemble(b, base, None, Q0, legs)
     up = upper_part(b, tree, Q, dt, g)
     z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
     initial = z
@@ -233,7 +240,7 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
             stats = _stats(target - z)
         log.append(dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0)))
     converged = stats["mean_mm"] < 1e3 * tol_m
-    return Result(bp.assemble(b, base, base_R, Q0, legs), z, initial, log, converged)
+    return Result(bp.assemble(b, base, None, Q0, legs), z, initial, log, converged)
 
 
 TRUNK_EPS = 0.01   # rad, the finite step of the trunk's gain

@@ -116,11 +116,22 @@ def link_wrench(mass: np.ndarray, com: np.ndarray, R: np.ndarray, inertia: np.nd
     Rd = np.empty_like(R)
     Rd[1:-1] = (R[2:] - R[:-2]) / (2.0 * dt)
     Rd[0], Rd[-1] = (R[1] - R[0]) / dt, (R[-1] - R[-2]) / dt
-    W = Rd @ np.swapaxes(R, -1, -2)
-    w = 0.5 * np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]], -1)
-    body_w = np.einsum("nkji,nkj->nki", R, w)
-    L = np.einsum("nkij,nkj->nki", R, np.einsum("kij,nkj->nki", inertia, body_w))
-    dL = np.gradient(L, dt, axis=0)
+    # w = vee(Rd R^T), only the three entries it needs of the product (small stacked matrix
+    # products are slow in numpy)
+    dot = lambda a, b: Rd[..., a, 0] * R[..., b, 0] + Rd[..., a, 1] * R[..., b, 1] + Rd[..., a, 2] * R[..., b, 2]  # noqa: E731
+    w = 0.5 * np.stack([dot(2, 1) - dot(1, 2), dot(0, 2) - dot(2, 0), dot(1, 0) - dot(0, 1)], -1)
+    diagonal = np.einsum("kii->ki", inertia)
+    if np.array_equal(np.einsum("ki,ij->kij", diagonal, np.eye(3)), inertia):
+        # principal axes along the link frame: L = sum_j I_j (r_j . w) r_j over R's columns r_j
+        L = np.zeros_like(w)
+        for j in range(3):
+            col = R[..., :, j]
+            L += (diagonal[None, :, j] * (col * w).sum(-1))[..., None] * col
+    else:
+        L = np.einsum("nkij,nkj->nki", R, np.einsum("kij,nkj->nki", inertia, np.einsum("nkji,nkj->nki", R, w)))
+    dL = np.empty_like(L)       # central differences, one-sided at the ends (np.gradient's, cheaper)
+    dL[1:-1] = (L[2:] - L[:-2]) / (2.0 * dt)
+    dL[0], dL[-1] = (L[1] - L[0]) / dt, (L[-1] - L[-2]) / dt
     force = f.sum(axis=1)
     moment = (cross(com, f) + dL).sum(axis=1)
     return force, moment
