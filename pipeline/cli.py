@@ -148,13 +148,20 @@ def cmd_catalog(args) -> int:
 def cmd_sql(args) -> int:
     from . import catalog
     import pandas as pd
+    from . import queries
     _, derived = _paths(args)
-    if not args.query:
-        print("sql: give a query, e.g. gaitware sql \"SELECT * FROM captures\"", file=sys.stderr)
+    if args.queries:
+        for name in queries.names():
+            print(f"{name}: {queries.description(name)}")
+        return 0
+    if bool(args.query) == bool(args.named):
+        print("sql: give a query, e.g. gaitware sql \"SELECT * FROM captures\", or a named one: "
+              "gaitware sql --query NAME (gaitware sql --queries lists them)", file=sys.stderr)
         return 2
+    sql = args.query or queries.text(args.named)
     con = catalog.connect(derived)
     try:
-        df = con.execute(args.query).df()
+        df = con.execute(sql).df()
     finally:
         con.close()
     if args.format == "table":
@@ -310,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sq = sub.add_parser("sql", parents=[common], help="run SQL against DERIVED/gait.duckdb (read-only)")
     sq.add_argument("query", nargs="?", help="the SQL query")
+    sq.add_argument("--query", dest="named", metavar="NAME", help="a named query of schema/queries/ instead")
+    sq.add_argument("--queries", action="store_true", help="list the named queries and what each answers")
     sq.add_argument("--format", choices=["table", "csv", "json", "parquet"], default="table")
     sq.add_argument("--out", help="write to FILE instead of standard output")
     sq.add_argument("--max-rows", type=int, default=200, help="rows shown in table format (default 200)")

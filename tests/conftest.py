@@ -24,6 +24,9 @@ def read_sto(path: Path):
     return pd.DataFrame(data, columns=cols)
 
 
+SAMPLE_LOADS = ("back=10kg",)    # the sample also carries a 10 kg bag: schema/queries/bag_loads.sql
+
+
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
@@ -33,7 +36,7 @@ def sample_db(tmp_path_factory):
     fit.run(derived, raw=ROOT / "raw")
     kinematics.run(derived)
     gait.run(derived)
-    dynamics.run(derived)
+    dynamics.run(derived, dynamics.DynamicsOptions(loads=SAMPLE_LOADS))
     retime.run(derived)
     synthesize.run(derived, synthesize.default_specs(derived))
     retarget.run(derived)

@@ -115,7 +115,9 @@ def test_rerunning_every_stage_rewrites_nothing(sample_db, tmp_path):
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
-    for run in (kinematics.run, gait.run, dynamics.run, retime.run):
+    from conftest import SAMPLE_LOADS
+    for run in (kinematics.run, gait.run, lambda d: dynamics.run(d, dynamics.DynamicsOptions(loads=SAMPLE_LOADS)),
+                retime.run):
         assert run(work)["written"] == 0, run
     assert synthesize.run(work, synthesize.default_specs(work))["written"] == 0
     assert retarget.run(work)["written"] == 0

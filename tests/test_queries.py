@@ -1,0 +1,94 @@
+"""The named example queries (schema/queries/) against the sample, each checked against the
+tables read directly (pandas over the Parquet files), and the command line that runs them."""
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import ROOT
+from pipeline import queries
+
+
+def _table(derived, name):
+    return pd.concat([pd.read_parquet(p) for p in (derived / "tables" / name).rglob("*.parquet")], ignore_index=True)
+
+
+def _run(derived, name):
+    from pipeline import catalog
+    con = catalog.connect(derived)
+    try:
+        return con.execute(queries.text(name)).df()
+    finally:
+        con.close()
+
+
+def test_every_named_query_answers_on_the_sample(sample_db):
+    derived, _ = sample_db
+    assert set(queries.names()) >= {"peak_knee_moment", "speed_vs_stride", "bag_loads", "zmp_stabilization",
+                                    "h7_retarget_quality"}
+    for name in queries.names():
+        assert queries.description(name), name
+        assert len(_run(derived, name)) > 0, name
+
+
+def test_peak_knee_moment_is_the_largest_in_the_table(sample_db):
+    derived, _ = sample_db
+    out = _run(derived, "peak_knee_moment").set_index("side")
+    loads = _table(derived, "joint_loads")
+    for side, joint in (("left", "knee_l"), ("right", "knee_r")):
+        k = loads[(loads.variant == "as_measured") & (loads.joint == joint) & (loads.dof == "flexion") & loads.known]
+        assert out.loc[side, "peak_flexion_nm_per_kg"] == pytest.approx(k.torque_nm_per_kg.max(), abs=5e-4)
+        assert out.loc[side, "peak_extension_nm_per_kg"] == pytest.approx(-k.torque_nm_per_kg.min(), abs=5e-4)
+        assert out.loc[side, "peak_extension_nm_per_kg"] > 0.5       # a stair descent loads the knee extensors
+
+
+def test_speed_vs_stride_means_the_cycles(sample_db):
+    derived, _ = sample_db
+    out = _run(derived, "speed_vs_stride")
+    cycles = _table(derived, "gait_cycles")
+    for r in out.itertuples():
+        c = cycles[cycles.capture_id.str.endswith(r.trial) & (cycles.side == r.side)]
+        assert r.cycles == len(c)
+        assert r.speed_m_s == pytest.approx(c.speed_m_s.mean(), abs=5e-4)
+        assert r.stride_length_m == pytest.approx(c.stride_length_m.mean(), abs=5e-4)
+
+
+def test_a_10kg_bag_loads_the_hips_and_knees_more(sample_db):
+    derived, _ = sample_db
+    out = _run(derived, "bag_loads")
+    assert set(out["load"]) == {"load_back_10kg"}
+    loads = _table(derived, "joint_loads")
+    hip = out[(out.joint == "hip_l") & (out.dof == "flexion")].iloc[0]
+    k = loads[(loads.joint == "hip_l") & (loads.dof == "flexion") & loads.known]
+    assert hip.peak_nm_loaded == pytest.approx(k[k.variant == "load_back_10kg"].torque_nm.abs().max(), abs=0.05)
+    assert hip.ratio == pytest.approx(hip.peak_nm_loaded / hip.peak_nm, abs=2e-3)
+    sagittal = out[out.dof.isin(["flexion", "dorsiflexion"])]
+    assert (sagittal.ratio > 1.0).mean() >= 0.5, sagittal       # most sagittal peaks rise with 10 kg on the back
+
+
+def test_zmp_and_retarget_queries_match_their_tables(sample_db):
+    derived, _ = sample_db
+    walks = _table(derived, "walks").set_index(["walk_id", "variant"])
+    for r in _run(derived, "zmp_stabilization").itertuples():
+        w = walks.loc[(r.walk_id, r.variant)]
+        assert r.after_mean_mm == pytest.approx(w.final_mean_mm, abs=5e-4)
+        assert r.before_mean_mm == pytest.approx(w.initial_mean_mm, abs=5e-3)
+    q = _table(derived, "retarget_quality").set_index("walk_id")
+    out = _run(derived, "h7_retarget_quality").set_index("walk_id")
+    assert set(out.index) == set(q.index)
+    assert np.allclose(out.corr_knee, q.loc[out.index, "corr_knee"], atol=5e-4)
+
+
+def test_the_command_line_runs_a_named_query(sample_db, tmp_path):
+    derived, _ = sample_db
+    cmd = [sys.executable, "-m", "pipeline", "sql", "--derived", str(derived)]
+    out = subprocess.run(cmd + ["--query", "speed_vs_stride", "--format", "csv"], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0].startswith("dataset,subject,trial,side,cycles,speed_m_s")
+    listed = subprocess.run(cmd + ["--queries"], capture_output=True, text=True, cwd=ROOT)
+    assert "bag_loads:" in listed.stdout
+    bad = subprocess.run(cmd + ["--query", "no_such"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "no query 'no_such'" in bad.stderr
