@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_stabilize.py
 	$(BIN)/python bench/bench_walks.py
 	$(BIN)/python bench/bench_retarget.py
+	$(BIN)/python bench/bench_sql.py
 
 report: $(STAMP)
 	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""

@@ -1,7 +1,7 @@
 """``gait.duckdb``: one DuckDB view per derived table, over its Parquet files.
 
-Views hold absolute paths to DERIVED/tables, so the database answers from any working
-directory. After DERIVED is moved or copied, ``gaitware catalog`` (or any run) rewrites the
+Views hold absolute paths to DERIVED/tables (and DERIVED/compacted, pipeline/compact.py), so
+the database answers from any working directory. After DERIVED is moved or copied, ``gaitware catalog`` (or any run) rewrites the
 views for the new place. Tables with no files yet are empty views with the contract's types.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 import duckdb
 import pyarrow.parquet as pq
 
-from . import schema, store
+from . import compact, schema, store
 
 DB_NAME = "gait.duckdb"
 
@@ -29,22 +29,27 @@ def _quote_str(text: str) -> str:
 def view_sql(derived: Path, table: str) -> str:
     cols = schema.duck_columns(table)
     root = derived / "tables" / table
-    files = list(root.rglob("*.parquet")) if root.exists() else []
+    files = compact.files(derived, table)
     if not files:
         sel = ", ".join(f"CAST(NULL AS {t}) AS {_quote_ident(c)}" for c, t in cols)
         return f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} WHERE false"
-    pattern = (root / "**" / "*.parquet").as_posix()
+    compacted = [f for f in files if root not in f.parents]
+    # every file under the table's folder by one pattern; compacted partitions file by file
+    source = (_quote_str((root / "**" / "*.parquet").as_posix()) if not compacted else
+              "[" + ", ".join(_quote_str(f.as_posix()) for f in files) + "]")
     # files written before a column was added to the contract still answer, with NULL there
     present = set().union(*(pq.read_schema(f).names for f in files))
     sel = ", ".join(f"CAST({_quote_ident(c) if c in present else 'NULL'} AS {t}) AS {_quote_ident(c)}"
                     for c, t in cols)
-    return (f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} FROM read_parquet({_quote_str(pattern)}, "
+    return (f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} FROM read_parquet({source}, "
             f"hive_partitioning = true, union_by_name = true)")
 
 
 def build(derived: Path) -> bool:
     """(Re)write gait.duckdb when its view definitions changed. Returns True if written."""
     derived = Path(derived).resolve()
+    for t in schema.contracts():
+        compact.compact(derived, t)
     statements = [view_sql(derived, t) for t in schema.contracts()]
     cols = [(t, c["name"], c["type"], c["unit"], c["description"])
             for t, spec in schema.contracts().items() for c in spec["columns"]]
