@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from common import ROOT
-from pipeline import catalog, compact, fit, ingest, kinematics
+from pipeline import catalog, compact, fit, ingest, kinematics, store
 
 CAPTURES = 1000
 QUERY = "SELECT joint, dof, count(*) AS frames, avg(angle_rad), min(angle_rad), max(angle_rad) FROM {} GROUP BY ALL"
@@ -39,7 +39,7 @@ def main():
         col = t.schema.get_field_index("capture_id")
         for i in range(CAPTURES - 1):
             pq.write_table(t.set_column(col, "capture_id", pa.array([f"copy{i:04d}"] * t.num_rows)),
-                           src.parent / f"copy{i:04d}.parquet", row_group_size=1 << 17, compression="zstd")
+                           src.parent / f"copy{i:04d}.parquet", row_group_size=store.ROW_GROUP_ROWS, compression="zstd")
         raw = duckdb.connect()
         pattern = (derived / "tables" / "joint_angles" / "**" / "*.parquet").as_posix()
         t_files = best(raw, QUERY.format(f"read_parquet('{pattern}', hive_partitioning = true)"))
