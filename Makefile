@@ -5,6 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RAW     ?= raw
 DERIVED ?= derived
+REPORTS ?= reports
 
 .PHONY: all test bench report install clean
 
@@ -18,6 +19,7 @@ $(STAMP): pyproject.toml
 
 all: $(STAMP)
 	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED)
+	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -33,7 +35,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_sql.py
 
 report: $(STAMP)
-	@echo "report: no report stage yet (issue 9); the tables are queryable with: $(BIN)/gaitware sql \"SELECT * FROM captures\""
+	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS)
 
 clean:
 	rm -rf $(VENV) $(DERIVED)/tables $(DERIVED)/state $(DERIVED)/gait.duckdb

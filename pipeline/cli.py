@@ -183,6 +183,19 @@ def cmd_sql(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from . import report
+    _, derived = _paths(args)
+    out = Path(args.out)
+    if args.compare:
+        path = report.compare(derived, out, *args.compare)
+        print(f"report: {path}")
+        return 0
+    s = report.build(derived, out)
+    print(f"report: {out / 'index.html'}: {s['captures']} capture pages, {s['walks']} walk pages")
+    return 0
+
+
 def cmd_schema(args) -> int:
     from . import schema
     print(schema.markdown())
@@ -323,6 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
     sq.add_argument("--out", help="write to FILE instead of standard output")
     sq.add_argument("--max-rows", type=int, default=200, help="rows shown in table format (default 200)")
     sq.set_defaults(func=cmd_sql)
+
+    rp = sub.add_parser("report", parents=[common], help="self-contained HTML reports under --out (default reports/)")
+    rp.add_argument("--out", default=os.environ.get("REPORTS", "reports"), help="folder (default reports, or $REPORTS)")
+    rp.add_argument("--compare", nargs=2, metavar=("A", "B"),
+                    help="a page setting two selections side by side, each subject=ID, capture=ID and/or "
+                         "variant=NAME, comma-separated (e.g. --compare variant=as_measured variant=load_back_10kg)")
+    rp.set_defaults(func=cmd_report)
 
     sc = sub.add_parser("schema", help="print the table contracts (schema/tables.toml) as Markdown")
     sc.set_defaults(func=cmd_schema)

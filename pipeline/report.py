@@ -1,0 +1,334 @@
+"""Stage ``report``: self-contained HTML pages over the database (``gaitware report``).
+
+Every number on a page is read with SQL from DERIVED/gait.duckdb (the same views a user
+queries); figures are inline SVG (pipeline/figures.py), so a page needs no network and no other
+file. Pages, under REPORTS (default ``reports/``):
+
+- ``index.html``: captures (ok / failed with the reason), subjects, kinematic quality (marker
+  RMS), residuals against OpenSim's thresholds, walks and H7 retargets, with links;
+- ``captures/<capture>.html``: marker quality, sagittal angles and moments over the gait cycle
+  (mean ± SD over cycles, left vs right), ground reaction and ZMP (plates vs model), support
+  margin, and ours against the vendor's outputs (``validation``);
+- ``walks/<walk>__<variant>.html``: the paper's Fig. 2/3 (target, initial and final model ZMP,
+  x and y), the convergence table and, where the walk was retargeted, human vs H7 curves and
+  the retarget's quality;
+- ``compare/<A>_vs_<B>.html`` (``--compare A B``): two selections side by side.
+"""
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import catalog, figures, store
+
+SAGITTAL = (("hip", "flexion", "hip flexion"), ("knee", "flexion", "knee flexion"),
+            ("ankle", "dorsiflexion", "ankle dorsiflexion"))
+CSS = """body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:72em;color:#222}
+table{border-collapse:collapse;margin:.5em 0 1.2em;font-size:.85em}td,th{border:1px solid #ccc;padding:.2em .5em}
+th{background:#f3f3f3}td.num{text-align:right;font-variant-numeric:tabular-nums}.fail{color:#b00}.ok{color:#070}
+.figs{display:flex;flex-wrap:wrap;gap:1em}.figs svg{max-width:100%;height:auto}nav a{margin-right:1em}"""
+
+
+def _esc(x) -> str:
+    return html.escape(str(x))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (float, np.floating)):
+        return "" if np.isnan(v) else f"{v:.3g}" if abs(v) < 0.01 and v != 0 else f"{v:.2f}"
+    return _esc("" if v is None else v)
+
+
+def table(df: pd.DataFrame, key: list | None = None, links: dict | None = None, name: str = "") -> str:
+    """An HTML table; ``key`` columns name each row (data-row="name:a|b", a test finds a row by it),
+    ``links`` column -> href per row."""
+    if df.empty:
+        return "<p><em>none</em></p>"
+    head = "".join(f"<th>{_esc(c)}</th>" for c in df.columns)
+    rows = []
+    for i, r in enumerate(df.itertuples(index=False)):
+        attr = f' data-row="{_esc(name + ":" + "|".join(str(getattr(r, k)) for k in key))}"' if key else ""
+        cells = []
+        for c, v in zip(df.columns, r):
+            text = _fmt(v)
+            if links and c in links and links[c][i]:
+                text = f'<a href="{_esc(links[c][i])}">{text}</a>'
+            cls = ' class="num"' if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else ""
+            cells.append(f"<td{cls}>{text}</td>")
+        rows.append(f"<tr{attr}>{''.join(cells)}</tr>")
+    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+
+
+def page(title: str, body: str, depth: int) -> str:
+    home = "../" * depth + "index.html"
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{_esc(title)}</title><style>{CSS}</style>"
+            f"</head><body><nav><a href='{home}'>gaitware: index</a></nav><h1>{_esc(title)}</h1>{body}</body></html>")
+
+
+def _q(con, sql: str, params=()) -> pd.DataFrame:
+    return con.execute(sql, list(params)).df()
+
+
+def capture_name(cid: str) -> str:
+    return f"captures/{store.safe_name(cid)}.html"
+
+
+def walk_name(wid: str, variant: str) -> str:
+    return f"walks/{store.safe_name(f'{wid}__{variant}')}.html"
+
+
+def _in(ids) -> str:
+    return "(" + ", ".join("'" + str(i).replace("'", "''") + "'" for i in ids) + ")"
+
+
+def cycle_angles(con, ids, joint: str, dof: str) -> pd.DataFrame:
+    """side, pct, mean and SD (deg) over the captures' cycles of a sided joint's DOF."""
+    return _q(con, f"""SELECT side, pct, degrees(avg(angle_rad)) AS mean, degrees(stddev_samp(angle_rad)) AS sd,
+                      count(*) AS n FROM cycle_curves WHERE capture_id IN {_in(ids)} AND dof = ?
+                      AND joint = CASE side WHEN 'left' THEN ? ELSE ? END GROUP BY ALL ORDER BY side, pct""",
+              (dof, f"{joint}_l", f"{joint}_r"))
+
+
+def cycle_moments(con, ids, joint: str, dof: str, variant: str = "as_measured") -> pd.DataFrame:
+    """side, pct, mean and SD (N m/kg) over the captures' cycles (joint_loads on gait_cycles)."""
+    return _q(con, f"""SELECT g.side, CAST(round(100.0 * (l.frame - g.start_frame) / (g.end_frame - g.start_frame))
+                      AS INTEGER) AS pct, avg(l.torque_nm_per_kg) AS mean, stddev_samp(l.torque_nm_per_kg) AS sd,
+                      count(*) AS n
+                      FROM joint_loads l JOIN gait_cycles g ON l.capture_id = g.capture_id
+                        AND l.frame BETWEEN g.start_frame AND g.end_frame
+                      WHERE l.capture_id IN {_in(ids)} AND l.variant = ? AND l.known AND l.dof = ?
+                        AND l.joint = CASE g.side WHEN 'left' THEN ? ELSE ? END
+                      GROUP BY ALL ORDER BY g.side, pct""", (variant, dof, f"{joint}_l", f"{joint}_r"))
+
+
+def _sides(df: pd.DataFrame, label: str = "") -> list:
+    out = []
+    for side in ("left", "right"):
+        d = df[df.side == side]
+        if len(d):
+            out.append((f"{label}{side}".strip(), d.pct.to_numpy(), d["mean"].to_numpy(),
+                        np.nan_to_num(d["sd"].to_numpy())))
+    return out
+
+
+def _band_fig(series: list, title: str, ylabel: str) -> str:
+    if not series:
+        return ""
+    x = series[0][1]
+    return figures.bands(x, [(lab, np.interp(x, px, m), np.interp(x, px, s)) for lab, px, m, s in series],
+                         title, "% of the gait cycle", ylabel)
+
+
+def capture_page(con, cid: str) -> str:
+    cap = _q(con, "SELECT * FROM captures WHERE capture_id = ?", (cid,)).iloc[0]
+    parts = [f"<p>{_esc(cap.relpath)}: {_esc(cap.kind)}, {cap.frame_count} frames at {cap.point_rate_hz:g} Hz, "
+             f"{cap.marker_count} markers, {cap.plate_count} plates.</p>"]
+    kq = _q(con, """SELECT marker, round(1000 * rms_m, 2) AS rms_mm, round(1000 * max_m, 2) AS max_mm, frames_seen,
+                    frames_total, frames_dropped FROM kinematics_quality WHERE capture_id = ?
+                    ORDER BY marker = 'all' DESC, rms_m DESC LIMIT 13""", (cid,))
+    parts += ["<h2>Markers' quality (inverse kinematics)</h2>", table(kq, key=["marker"])]
+    cyc = _q(con, "SELECT side, count(*) AS cycles, round(avg(speed_m_s), 3) AS speed_m_s, round(avg(stride_length_m), 3) "
+                  "AS stride_m, round(avg(cadence_steps_min), 1) AS cadence, round(avg(stance_pct), 1) AS stance_pct "
+                  "FROM gait_cycles WHERE capture_id = ? GROUP BY side ORDER BY side", (cid,))
+    parts += ["<h2>Gait cycles</h2>", table(cyc, key=["side"])]
+    angle_figs = [_band_fig(_sides(cycle_angles(con, [cid], j, d)), name, "deg") for j, d, name in SAGITTAL]
+    moment_figs = [_band_fig(_sides(cycle_moments(con, [cid], j, d)), f"{name} moment", "N m/kg")
+                   for j, d, name in SAGITTAL]
+    parts += ["<h2>Joint angles over the gait cycle (mean ± SD over cycles)</h2>",
+              f"<div class='figs'>{''.join(angle_figs)}</div>",
+              "<h2>Joint moments over the gait cycle (internal, mean ± SD)</h2>",
+              f"<div class='figs'>{''.join(moment_figs)}</div>"]
+    grf = _q(con, "SELECT plate, time_s, fz_n FROM force_plates_point WHERE capture_id = ? ORDER BY plate, time_s", (cid,))
+    z = _q(con, "SELECT source, time_s, x_m, y_m FROM zmp WHERE capture_id = ? AND variant = 'as_measured' "
+                "ORDER BY source, time_s", (cid,))
+    figs = []
+    if len(grf):
+        figs.append(figures.lines([(f"plate {p}", d.time_s.to_numpy(), d.fz_n.to_numpy()) for p, d in grf.groupby("plate")],
+                                  "vertical ground reaction", "s", "N"))
+    for axis in ("x_m", "y_m"):
+        if len(z):
+            figs.append(figures.lines([(s, d.time_s.to_numpy(), d[axis].to_numpy()) for s, d in z.groupby("source")],
+                                      f"ZMP {axis[0]}: plates vs model", "s", "m"))
+    st = _q(con, "SELECT time_s, margin_model_m, margin_plates_m FROM stability WHERE capture_id = ? AND "
+                 "variant = 'as_measured' ORDER BY time_s", (cid,))
+    if len(st):
+        figs.append(figures.lines([("model ZMP", st.time_s.to_numpy(), st.margin_model_m.to_numpy()),
+                                   ("plates CoP", st.time_s.to_numpy(), st.margin_plates_m.to_numpy())],
+                                  "support margin (+ inside)", "s", "m"))
+    agree = _q(con, "SELECT phase, frames, round(1000 * rms_m, 1) AS rms_mm, round(1000 * max_m, 1) AS max_mm "
+                    "FROM zmp_agreement WHERE capture_id = ? AND variant = 'as_measured'", (cid,))
+    parts += ["<h2>Ground reaction, ZMP and support margin</h2>", f"<div class='figs'>{''.join(figs)}</div>",
+              "<p>ZMP of the model against the plates' centre of pressure:</p>", table(agree, key=["phase"])]
+    res = _q(con, "SELECT variant, round(peak_force_n, 1) AS peak_force_n, force_pass, round(peak_moment_nm, 1) AS "
+                  "peak_moment_nm, moment_pass FROM residual_summary WHERE capture_id = ?", (cid,))
+    parts += ["<h2>Residuals (OpenSim's guidelines: force &lt; 25 N, moment &lt; 75 N m)</h2>", table(res, key=["variant"])]
+    val = _q(con, "SELECT quantity, joint, dof, plane, reference_output, round(rms, 2) AS rms, round(max_abs, 2) AS "
+                  "max_abs, round(corr, 3) AS corr, units FROM validation WHERE capture_id = ? "
+                  "ORDER BY quantity, plane, joint", (cid,))
+    parts += ["<h2>Ours against the vendor's outputs (Plug-in Gait)</h2>", table(val, key=["quantity", "joint", "dof"])]
+    return page(f"Capture {cid}", "".join(parts), 1)
+
+
+def _before(con, wid: str, variant: str) -> str | None:
+    """The variant a walk was stabilized from: <variant>_initial, or initial (synthesized from
+    footsteps), or captured (a captured walk's stabilized variant)."""
+    have = set(_q(con, "SELECT DISTINCT variant FROM zmp WHERE capture_id = ?", (wid,)).variant)
+    for name in (f"{variant}_initial", "initial", "captured"):
+        if name in have and (name == f"{variant}_initial" or variant == "stabilized"):
+            return name
+    return None
+
+
+def walk_page(con, wid: str, variant: str) -> str:
+    w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant)).iloc[0]
+    parts = [f"<p>{_esc(w.body)} ({_esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
+             f"{1e3 * w.dt_s:.3g} ms; method {_esc(w.method)}.</p>"]
+    before = _before(con, wid, variant)
+    z = _q(con, f"SELECT variant, source, time_s, x_m, y_m FROM zmp WHERE capture_id = ? AND variant IN {_in([variant, before])} "
+                "ORDER BY time_s", (wid,))
+    figs = []
+    for axis in ("x_m", "y_m"):
+        series, styles = [], []
+        for label, v, src, style in (("target", variant, "target", "--"), ("initial", before, "model", ":"),
+                                     ("final", variant, "model", "-")):
+            d = z[(z.variant == v) & (z.source == src)]
+            if len(d):
+                series.append((label, d.time_s.to_numpy(), d[axis].to_numpy()))
+                styles.append(style)
+        figs.append(figures.lines(series, f"ZMP {axis[0]} (the paper's Fig. {2 if axis == 'x_m' else 3})", "s", "m",
+                                  styles))
+    log = _q(con, "SELECT iteration, round(mean_mm, 3) AS mean_mm, round(max_mm, 3) AS max_mm, round(mean_x_mm, 3) AS "
+                  "mean_x_mm, round(mean_y_mm, 3) AS mean_y_mm, round(elapsed_ms, 1) AS elapsed_ms FROM stabilization "
+                  "WHERE walk_id = ? AND variant = ? ORDER BY iteration", (wid, variant))
+    parts += ["<h2>Target, initial and final model ZMP</h2>", f"<div class='figs'>{''.join(figs)}</div>",
+              "<p>The log keeps each iteration's errors; the ZMP itself is kept for the walk before and after.</p>",
+              "<h2>Convergence</h2>", table(log, key=["iteration"])]
+    rq = _q(con, "SELECT * FROM retarget_quality WHERE walk_id = ? AND source_variant = ?", (wid, variant))
+    if len(rq):
+        r = rq.iloc[0]
+        parts += [f"<h2>Retargeted to {_esc(r.robot)}</h2>",
+                  f"<p><a href='{_esc(Path(walk_name(wid, r.variant)).name)}'>the robot's walk</a></p>",
+                  table(rq.drop(columns=["walk_id", "robot"]).round(4), key=["variant"]), _retarget_figs(con, wid, variant,
+                                                                                                      r.variant)]
+    return page(f"Walk {wid} ({variant})", "".join(parts), 1)
+
+
+def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
+    from . import retarget
+    mapping = retarget.load_mapping()
+    figs = []
+    for name, (rt, ht, gain) in mapping.sagittal.items():
+        h = _q(con, "SELECT time_s, degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND variant = ? AND "
+                    "joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
+        r = _q(con, "SELECT frame, degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? AND variant = ? AND "
+                    "joint = ? ORDER BY frame", (wid, rv, rt.format(s="l")))
+        if len(h) and len(r):
+            u = np.linspace(0, 100, len(h))
+            figs.append(figures.lines([("human", u, h.deg.to_numpy()), ("robot x gain", np.linspace(0, 100, len(r)),
+                                                                        gain * r.deg.to_numpy())],
+                                      f"left {name}: human vs robot", "% of the walk", "deg"))
+    return f"<div class='figs'>{''.join(figs)}</div>"
+
+
+def index_page(con, pages: dict) -> str:
+    caps = _q(con, "SELECT capture_id, dataset, subject, trial, kind, status, error, frame_count FROM captures ORDER BY capture_id")
+    parts = ["<h2>Captures</h2>",
+             table(caps, key=["capture_id"], links={"capture_id": [pages.get(c) for c in caps.capture_id]})]
+    subs = _q(con, "SELECT subject_id, status, error, sex, mass_kg, height_m, static_capture FROM subjects ORDER BY subject_id")
+    parts += ["<h2>Subjects</h2>", table(subs, key=["subject_id"])]
+    kq = _q(con, "SELECT capture_id, round(1000 * rms_m, 2) AS marker_rms_mm, round(1000 * max_m, 1) AS marker_max_mm, "
+                 "frames_dropped FROM kinematics_quality WHERE marker = 'all' ORDER BY capture_id")
+    parts += ["<h2>Kinematic quality</h2>", table(kq, key=["capture_id"], name="quality")]
+    res = _q(con, "SELECT capture_id, variant, round(peak_force_n, 1) AS peak_force_n, force_pass, "
+                  "round(peak_moment_nm, 1) AS peak_moment_nm, moment_pass FROM residual_summary ORDER BY capture_id, variant")
+    parts += ["<h2>Residuals against OpenSim's thresholds (25 N, 75 N m)</h2>", table(res, key=["capture_id", "variant"])]
+    walks = _q(con, "SELECT walk_id, variant, body, body_kind, samples, iterations, converged, round(initial_mean_mm, 2) "
+                    "AS before_mean_mm, round(final_mean_mm, 3) AS after_mean_mm, round(min_margin_mm, 1) AS min_margin_mm "
+                    "FROM walks ORDER BY body_kind, walk_id, variant")
+    parts += ["<h2>Stabilized walks</h2>",
+              table(walks, key=["walk_id", "variant"], name="walks",
+                    links={"walk_id": [walk_name(w, v) for w, v in zip(walks.walk_id, walks.variant)]})]
+    rq = _q(con, "SELECT walk_id, variant, round(foot_slide_mm, 4) AS foot_slide_mm, limit_violations, round(min_margin_mm, 1) "
+                 "AS min_margin_mm, round(final_mean_mm, 3) AS final_mean_mm, round(corr_hip, 3) AS corr_hip, "
+                 "round(corr_knee, 3) AS corr_knee, round(corr_ankle, 3) AS corr_ankle FROM retarget_quality ORDER BY walk_id")
+    parts += ["<h2>H7 retargets</h2>", table(rq, key=["walk_id", "variant"],
+                                             links={"walk_id": [walk_name(w, v) for w, v in zip(rq.walk_id, rq.variant)]})]
+    return page("gaitware: the database at a glance", "".join(parts), 0)
+
+
+def build(derived: Path, out: Path) -> dict:
+    """Every page of the database under ``out``; returns the counts written."""
+    con = catalog.connect(Path(derived))
+    try:
+        ids = _q(con, "SELECT DISTINCT capture_id FROM kinematics_quality ORDER BY capture_id").capture_id.tolist()
+        pages = {cid: capture_name(cid) for cid in ids}
+        for cid in ids:
+            store.write_text(out / pages[cid], capture_page(con, cid))
+        walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
+        for w in walks.itertuples():
+            store.write_text(out / walk_name(w.walk_id, w.variant), walk_page(con, w.walk_id, w.variant))
+        store.write_text(out / "index.html", index_page(con, pages))
+    finally:
+        con.close()
+    return {"captures": len(ids), "walks": len(walks)}
+
+
+def _selection(con, text: str) -> tuple[str, list, str]:
+    """(label, capture ids, variant) of a filter 'subject=A', 'capture=C', with ',variant=V'."""
+    terms = dict(part.split("=", 1) for part in text.split(",") if "=" in part)
+    unknown = set(terms) - {"subject", "capture", "variant"}
+    if unknown or not terms:
+        raise ValueError(f"--compare {text!r}: give subject=ID, capture=ID and/or variant=NAME (comma-separated)")
+    sql, params = "SELECT DISTINCT k.capture_id FROM kinematics_quality k JOIN captures c USING (capture_id) WHERE true", []
+    if "subject" in terms:
+        sql += " AND (c.dataset || '.' || c.subject = ? OR c.subject = ?)"
+        params += [terms["subject"]] * 2
+    if "capture" in terms:
+        sql += " AND k.capture_id = ?"
+        params.append(terms["capture"])
+    ids = _q(con, sql, params).capture_id.tolist()
+    if not ids:
+        raise ValueError(f"--compare {text!r}: no capture with kinematics matches")
+    return text, ids, terms.get("variant", "as_measured")
+
+
+def compare(derived: Path, out: Path, a: str, b: str) -> Path:
+    """A page setting two selections side by side: curves and a table of differences."""
+    con = catalog.connect(Path(derived))
+    try:
+        sel = [_selection(con, a), _selection(con, b)]
+        figs = []
+        for j, d, name in SAGITTAL:
+            figs.append(_band_fig([s for lab, ids, _ in sel for s in _sides(cycle_angles(con, ids, j, d), f"{lab} ")],
+                                  name, "deg"))
+            figs.append(_band_fig([s for lab, ids, v in sel for s in _sides(cycle_moments(con, ids, j, d, v), f"{lab} ")],
+                                  f"{name} moment", "N m/kg"))
+        rows = []
+        for lab, ids, v in sel:
+            g = _q(con, f"SELECT avg(speed_m_s) s, avg(stride_length_m) l, avg(cadence_steps_min) c FROM gait_cycles "
+                        f"WHERE capture_id IN {_in(ids)}").iloc[0]
+            row = {"selection": lab, "captures": len(ids), "speed_m_s": g.s, "stride_m": g.l, "cadence": g.c}
+            for j, d, name in SAGITTAL:
+                ang = cycle_angles(con, ids, j, d)
+                mom = cycle_moments(con, ids, j, d, v)
+                row[f"peak {name}, deg"] = ang["mean"].max() if len(ang) else np.nan
+                row[f"peak {name} moment, N m/kg"] = mom["mean"].abs().max() if len(mom) else np.nan
+            m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE capture_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
+            row["min ZMP margin, mm"] = 1e3 * m.m if m.m is not None else np.nan
+            rows.append(row)
+        diff = pd.DataFrame(rows)
+        numeric = diff.columns[1:]
+        delta = {"selection": "B - A", **{c: diff[c].iloc[1] - diff[c].iloc[0] for c in numeric}}
+        body = (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
+                f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
+                f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
+        name = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
+        store.write_text(name, page(f"{a} vs {b}", body, 1))
+    finally:
+        con.close()
+    return name

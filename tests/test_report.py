@@ -1,0 +1,80 @@
+"""The HTML reports of the sample (pipeline/report.py): every page builds, every link resolves,
+every figure has content, and the numbers shown equal SQL on the same tables."""
+import re
+
+import numpy as np
+import pytest
+
+from pipeline import catalog, report
+
+
+@pytest.fixture(scope="module")
+def reports(sample_db, tmp_path_factory):
+    derived, _ = sample_db
+    out = tmp_path_factory.mktemp("reports")
+    counts = report.build(derived, out)
+    return derived, out, counts
+
+
+def _row(text: str, key: str) -> list[str]:
+    m = re.search(r'<tr data-row="' + re.escape(key) + r'">(.*?)</tr>', text)
+    assert m, key
+    return [re.sub("<.*?>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", m.group(1))]
+
+
+def test_every_page_builds_and_every_link_resolves(reports):
+    derived, out, counts = reports
+    pages = sorted(out.rglob("*.html"))
+    assert counts["captures"] >= 1 and counts["walks"] >= 4
+    assert len(pages) == 1 + counts["captures"] + counts["walks"]
+    for p in pages:
+        text = p.read_text()
+        # nothing to fetch: no scripts, styles or images from elsewhere (xmlns URIs are names, not loads)
+        assert not re.search(r"<script|<link|<img|<iframe|src=|@import|url\((?!#)", text), p
+        for href in re.findall(r"href=['\"]([^'\"]+)['\"]", text):
+            if href.startswith("#"):            # an SVG's own marker or clip path
+                assert f'id="{href[1:]}"' in text, (p, href)
+            else:
+                assert not href.startswith(("http:", "https:", "//")) and (p.parent / href).resolve().exists(), (p, href)
+        if p.name != "index.html":
+            svgs = re.findall(r"<svg.*?</svg>", text, flags=re.S)
+            assert svgs and all(s.count("<path") >= 3 for s in svgs), p       # axes, and data drawn
+
+
+def test_the_numbers_shown_are_the_databases(reports):
+    derived, out, _ = reports
+    con = catalog.connect(derived)
+    index = (out / "index.html").read_text()
+    for w in con.execute("SELECT walk_id, variant, final_mean_mm, iterations FROM walks").df().itertuples():
+        cells = _row(index, f"walks:{w.walk_id}|{w.variant}")
+        assert report._fmt(round(w.final_mean_mm, 3)) in cells and str(w.iterations) in cells, (w, cells)
+    cid = con.execute("SELECT capture_id FROM kinematics_quality LIMIT 1").fetchone()[0]
+    rms = con.execute("SELECT round(1000 * rms_m, 2) FROM kinematics_quality WHERE capture_id = ? AND marker = 'all'",
+                      [cid]).fetchone()[0]
+    page = (out / report.capture_name(cid)).read_text()
+    assert _row(page, ":all")[1] == report._fmt(rms)
+    assert _row(index, f"quality:{cid}")[1] == report._fmt(rms)
+    # the convergence table of a walk page is its stabilization log
+    w = con.execute("SELECT walk_id, variant FROM walks WHERE body_kind = 'capture' LIMIT 1").fetchone()
+    log = con.execute("SELECT iteration, round(mean_mm, 3) FROM stabilization WHERE walk_id = ? AND variant = ?",
+                      list(w)).fetchall()
+    page = (out / report.walk_name(*w)).read_text()
+    for it, mean in log:
+        assert _row(page, f":{it}")[1] == report._fmt(mean)
+
+
+def test_compare_with_and_without_a_bag(reports):
+    derived, out, _ = reports
+    path = report.compare(derived, out, "variant=as_measured", "variant=load_back_10kg")
+    text = path.read_text()
+    assert text.count("<svg") == 6
+    con = catalog.connect(derived)
+    ids = con.execute("SELECT DISTINCT capture_id FROM kinematics_quality").df().capture_id.tolist()
+    for variant, key in (("as_measured", "variant=as_measured"), ("load_back_10kg", "variant=load_back_10kg")):
+        peak = report.cycle_moments(con, ids, "knee", "flexion", variant)["mean"].abs().max()
+        head = re.findall(r"<th>(.*?)</th>", text)
+        col = head.index("peak knee flexion moment, N m/kg")
+        assert _row(text, f":{key}")[col] == report._fmt(peak)
+    assert np.isfinite(peak)
+    with pytest.raises(ValueError, match="give subject"):
+        report.compare(derived, out, "walk=x", "variant=as_measured")
