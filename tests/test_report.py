@@ -78,3 +78,28 @@ def test_compare_with_and_without_a_bag(reports):
     assert np.isfinite(peak)
     with pytest.raises(ValueError, match="give subject"):
         report.compare(derived, out, "walk=x", "variant=as_measured")
+
+
+def _chromium():
+    import shutil
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if not exe:
+        pytest.skip("headless Chromium not installed (Debian: apt-get install chromium; .ci/run does)")
+    return exe
+
+
+def test_pages_render_in_headless_chromium(reports, tmp_path):
+    import subprocess
+    from PIL import Image
+    exe = _chromium()
+    derived, out, _ = reports
+    cid = catalog.connect(derived).execute("SELECT capture_id FROM kinematics_quality LIMIT 1").fetchone()[0]
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run"]
+    for page, height in ((out / "index.html", 1400), (out / report.capture_name(cid), 2400)):
+        dom = subprocess.run([exe, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=60).stdout
+        assert dom.count("<svg") == page.read_text().count("<svg") and "<table" in dom, page
+        shot = tmp_path / f"{page.stem}.png"
+        subprocess.run([exe, *flags, f"--window-size=1200,{height}", f"--screenshot={shot}", page.as_uri()],
+                       capture_output=True, timeout=60)
+        img = np.asarray(Image.open(shot).convert("L"))
+        assert img.shape[0] == height and (img < 200).mean() > 0.02, page      # drawn, not a blank page
