@@ -80,7 +80,7 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
 
 def test_the_mcap_file_round_trips(sample_db):
     from mcap.reader import make_reader
-    from mcap_ros2.reader import read_ros2_messages
+    from mcap_ros2.decoder import DecoderFactory
     from pipeline import catalog
     import xml.etree.ElementTree as ET
     derived, _ = sample_db
@@ -88,12 +88,13 @@ def test_the_mcap_file_round_trips(sample_db):
     urdf = (robots.ROBOTS / "h7.urdf").read_text()
     joints = [j.get("name") for j in ET.fromstring(urdf).iter("joint") if j.get("type") == "revolute"]
     states, tf, last = [], 0, -1
-    for m in read_ros2_messages(str(path)):
-        if m.channel.topic == "/joint_states":
-            assert m.log_time_ns > last
-            last = m.log_time_ns
-            states.append(m.ros_msg)
-        tf += m.channel.topic == "/tf"
+    with open(path, "rb") as f:
+        for _, channel, message, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic == "/joint_states":
+                assert message.log_time > last
+                last = message.log_time
+                states.append(msg)
+            tf += channel.topic == "/tf"
     con = catalog.connect(derived)
     traj = con.execute("SELECT frame, joint, angle_rad FROM h7_trajectories WHERE walk_id = ? ORDER BY frame",
                        [CAPTURE]).df()
