@@ -170,8 +170,31 @@ def capture_page(con, cid: str) -> str:
     val = _q(con, "SELECT quantity, joint, dof, plane, reference_output, round(rms, 2) AS rms, round(max_abs, 2) AS "
                   "max_abs, round(corr, 3) AS corr, units FROM validation WHERE capture_id = ? "
                   "ORDER BY quantity, plane, joint", (cid,))
-    parts += ["<h2>Ours against the vendor's outputs (Plug-in Gait)</h2>", table(val, key=["quantity", "joint", "dof"])]
+    parts += ["<h2>Ours against the vendor's outputs (Plug-in Gait)</h2>", table(val, key=["quantity", "joint", "dof"]),
+              f"<div class='figs'>{''.join(_vendor_figs(con, cid))}</div>"]
     return page(f"Capture {cid}", "".join(parts), 1)
+
+
+def _vendor_figs(con, cid: str) -> list:
+    """Left sagittal angles over time, ours against the vendor's outputs stored in the file (the
+    convention mapping of pipeline/kinematics.PIG_REFERENCE: same signs, degrees)."""
+    from .kinematics import PIG_REFERENCE
+    figs = []
+    for joint, dof, name in SAGITTAL:
+        for ref_dof, label, comp, plane in PIG_REFERENCE.get(joint, []):
+            if ref_dof != dof:
+                continue
+            ref = _q(con, f"SELECT time_s, {'xyz'[comp]} AS v, unit FROM model_outputs WHERE capture_id = ? AND output = ? "
+                          "ORDER BY frame", (cid, "L" + label))
+            ours = _q(con, "SELECT time_s, degrees(angle_rad) AS v FROM joint_angles WHERE capture_id = ? AND variant = "
+                           "'as_measured' AND joint = ? AND dof = ? AND valid ORDER BY frame", (cid, f"{joint}_l", dof))
+            if len(ref) and len(ours):
+                scale = 1.0 if str(ref.unit.iloc[0]).lower().startswith("deg") else np.degrees(1.0)
+                ref = ref[ref.v != 0]          # the vendor's zeros: not computed
+                figs.append(figures.lines([("ours", ours.time_s.to_numpy(), ours.v.to_numpy()),
+                                           (f"Vicon L{label}", ref.time_s.to_numpy(), scale * ref.v.to_numpy())],
+                                          f"left {name}: ours vs the vendor's", "s", "deg"))
+    return figs
 
 
 def _before(con, wid: str, variant: str) -> str | None:
