@@ -9,8 +9,8 @@ file. Pages, under REPORTS (default ``reports/``):
 - ``captures/<capture>.html``: marker quality, sagittal angles and moments over the gait cycle
   (mean ± SD over cycles, left vs right), ground reaction and ZMP (plates vs model), support
   margin, and ours against the vendor's outputs (``validation``);
-- ``walks/<walk>__<variant>.html``: the paper's Fig. 2/3 (target, initial and final model ZMP,
-  x and y), the convergence table and, where the walk was retargeted, human vs H7 curves and
+- ``walks/<walk>__<variant>.html``: the paper's Fig. 2/3 (target, initial, per-iteration and
+  final model ZMP, x and y), the convergence table and, where the walk was retargeted, human vs H7 curves and
   the retarget's quality;
 - ``compare/<A>_vs_<B>.html`` (``--compare A B``): two selections side by side.
 """
@@ -217,7 +217,9 @@ def walk_page(con, wid: str, variant: str) -> str:
     figs = []
     for axis in ("x_m", "y_m"):
         series, styles = [], []
+        steps = sorted({src for src in z.source if src.startswith("iteration_")}, key=lambda x: int(x.split("_")[1]))
         for label, v, src, style in (("target", variant, "target", "--"), ("initial", before, "model", ":"),
+                                     *[(f"iteration {x.split('_')[1]}", variant, x, "-") for x in steps],
                                      ("final", variant, "model", "-")):
             d = z[(z.variant == v) & (z.source == src)]
             if len(d):
@@ -228,8 +230,7 @@ def walk_page(con, wid: str, variant: str) -> str:
     log = _q(con, "SELECT iteration, round(mean_mm, 3) AS mean_mm, round(max_mm, 3) AS max_mm, round(mean_x_mm, 3) AS "
                   "mean_x_mm, round(mean_y_mm, 3) AS mean_y_mm, round(elapsed_ms, 1) AS elapsed_ms FROM stabilization "
                   "WHERE walk_id = ? AND variant = ? ORDER BY iteration", (wid, variant))
-    parts += ["<h2>Target, initial and final model ZMP</h2>", f"<div class='figs'>{''.join(figs)}</div>",
-              "<p>The log keeps each iteration's errors; the ZMP itself is kept for the walk before and after.</p>",
+    parts += ["<h2>Target ZMP, and the model's initially, after each iteration and finally</h2>", f"<div class='figs'>{''.join(figs)}</div>",
               "<h2>Convergence</h2>", table(log, key=["iteration"])]
     rq = _q(con, "SELECT * FROM retarget_quality WHERE walk_id = ? AND source_variant = ?", (wid, variant))
     if len(rq):

@@ -24,7 +24,7 @@ compensation made by the trunk's joints alone, for measured walks whose stance k
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import solve_banded
@@ -59,6 +59,7 @@ class Result:
     initial_zmp: np.ndarray
     log: list               # one dict per iteration (0: the initial trajectory)
     converged: bool
+    history: list = field(default_factory=list)   # the model ZMP (n, 2) after each iteration, the last = zmp
 
 
 def model_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -222,6 +223,7 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     initial = z
     stats = _stats(target - z)
     log = [dict(iteration=0, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0))]
+    history = []
     gain = com_gain(b, up, legs) if method == "newton" else 1.0
     for it in range(1, max_iter + 1):
         if stats["mean_mm"] < 1e3 * tol_m:
@@ -239,8 +241,9 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
             z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
             stats = _stats(target - z)
         log.append(dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0)))
+        history.append(z)
     converged = stats["mean_mm"] < 1e3 * tol_m
-    return Result(bp.assemble(b, base, None, Q0, legs), z, initial, log, converged)
+    return Result(bp.assemble(b, base, None, Q0, legs), z, initial, log, converged, history)
 
 
 TRUNK_EPS = 0.01   # rad, the finite step of the trunk's gain
@@ -282,6 +285,7 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
     z, com = model_zmp(tree, Q, dt, floor_z, g)
     initial = z
     log = [dict(iteration=0, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0))]
+    history = []
     G = trunk_gain(b, tree, Q)
     converged = log[0]["mean_mm"] < 1e3 * tol_m
     for it in range(1, max_iter + 1):
@@ -294,5 +298,6 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
         if method == "newton":
             G = trunk_gain(b, tree, Q)
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))
+        history.append(z)
         converged = log[-1]["mean_mm"] < 1e3 * tol_m
-    return Result(Q, z, initial, log, converged)
+    return Result(Q, z, initial, log, converged, history)

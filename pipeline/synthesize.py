@@ -21,7 +21,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, footsteps, human, loads, phantom, robots, stabilize, store
 
-SYNTHESIZE_VERSION = "4"
+SYNTHESIZE_VERSION = "5"
 DATASET = "synthetic"
 HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
 PAPER_TIMING_S = (0.8, 0.2)  # swing, double support: the paper's
@@ -201,7 +201,9 @@ def walk_tables(model, wid: str, frames: np.ndarray, t: np.ndarray, res: stabili
             angles["frame"] = np.tile(frames, len(angles) // len(frames))
             out["joint_angles"].append(angles)
             out["pelvis_pose"].append(pose_rows(wid, variant, frames, t, Q))
-        for source, p in (("target", target), ("model", z)):
+        # after: the model ZMP of every iteration before the last too (the paper's Fig. 2/3)
+        steps = [(f"iteration_{k}", h) for k, h in enumerate(res.history[:-1], start=1)] if variant == after else []
+        for source, p in (("target", target), ("model", z), *steps):
             out["zmp"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
                                             "source": source, "x_m": p[:, 0], "y_m": p[:, 1]}))
         margins[variant] = np.array([dynamics.margin(poly, p) for poly, p in zip(polys, z)])

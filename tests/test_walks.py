@@ -164,3 +164,19 @@ def test_a_captured_walk_for_a_child_and_a_tall_adult(sample_db, tmp_path):
                       for j, d, sign in (("knee", "flexion", -1), ("hip", "flexion", 1), ("ankle", "dorsiflexion", -1))})
     for j in peaks[0]:
         assert abs(peaks[0][j] - peaks[1][j]) / peaks[1][j] < 0.10, (j, peaks)
+
+
+def test_each_iterations_zmp_is_kept_and_matches_the_log(sample_db):
+    from pipeline import catalog
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    for wid, variant in con.execute("SELECT walk_id, variant FROM walks").fetchall():
+        z = con.execute("SELECT frame, source, x_m, y_m FROM zmp WHERE capture_id = ? AND variant = ? ORDER BY frame",
+                        [wid, variant]).df()
+        log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? AND variant = ? ORDER BY "
+                          "iteration", [wid, variant]).df()
+        target = z[z.source == "target"][["x_m", "y_m"]].to_numpy()
+        for it, mean in zip(log.iteration[1:], log.mean_mm[1:]):
+            src = "model" if it == log.iteration.max() else f"iteration_{it}"
+            p = z[z.source == src][["x_m", "y_m"]].to_numpy()
+            assert 1e3 * np.linalg.norm(target - p, axis=1)[1:-1].mean() == pytest.approx(mean, rel=1e-6), (wid, it)
