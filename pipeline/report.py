@@ -307,7 +307,8 @@ def _selection(con, text: str) -> tuple[str, list, str]:
     terms = dict(part.split("=", 1) for part in text.split(",") if "=" in part)
     unknown = set(terms) - {"subject", "capture", "variant"}
     if unknown or not terms:
-        raise ValueError(f"--compare {text!r}: give subject=ID, capture=ID and/or variant=NAME (comma-separated)")
+        raise ValueError(f"--compare {text!r}: give subject=ID, capture=ID and/or variant=NAME (comma-separated), "
+                         "or walk=ID[,variant=V] for walks")
     sql, params = "SELECT DISTINCT k.capture_id FROM kinematics_quality k JOIN captures c USING (capture_id) WHERE true", []
     if "subject" in terms:
         sql += " AND (c.dataset || '.' || c.subject = ? OR c.subject = ?)"
@@ -321,10 +322,57 @@ def _selection(con, text: str) -> tuple[str, list, str]:
     return text, ids, terms.get("variant", "as_measured")
 
 
+def _walk_selection(con, text: str) -> dict:
+    """A walk 'walk=ID' with ',variant=V' (default stabilized; a robot's: h7): its walks row and
+    its left sagittal curves (deg) over the walk, a robot's through the mapping's gains."""
+    terms = dict(part.split("=", 1) for part in text.split(",") if "=" in part)
+    wid, variant = terms.get("walk"), terms.get("variant", "stabilized")
+    w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant))
+    if w.empty:
+        raise ValueError(f"--compare {text!r}: no walk {wid!r} of variant {variant!r} (see SELECT walk_id, variant FROM walks)")
+    from . import retarget
+    curves = {}
+    for name, (rt, ht, gain) in retarget.load_mapping().sagittal.items():
+        if w.body_kind.iloc[0] == "robot" and variant != "stabilized":
+            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? AND variant = ? AND "
+                        "joint = ? ORDER BY frame", (wid, variant, rt.format(s="l")))
+            curves[name] = gain * d.deg.to_numpy()
+        else:
+            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND variant = ? AND "
+                        "joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
+            curves[name] = d.deg.to_numpy()
+    return {"label": text, "row": w.iloc[0], "curves": curves}
+
+
+def _compare_walks(con, a: str, b: str) -> str:
+    sel = [_walk_selection(con, a), _walk_selection(con, b)]
+    figs = []
+    for name in sel[0]["curves"]:
+        series = [(s["label"], np.linspace(0, 100, len(s["curves"][name])), s["curves"][name]) for s in sel
+                  if len(s["curves"].get(name, []))]
+        figs.append(figures.lines(series, f"left {name}", "% of the walk", "deg"))
+    cols = ["body", "body_kind", "steps", "samples", "dt_s", "iterations", "initial_mean_mm", "final_mean_mm",
+            "final_max_mm", "min_margin_mm"]
+    rows = pd.DataFrame([{"selection": s["label"], **{c: s["row"][c] for c in cols},
+                          **{f"peak {n}, deg": float(np.max(v)) if len(v) else np.nan for n, v in s["curves"].items()}}
+                         for s in sel])
+    return (f"<p>A: {_esc(a)}; B: {_esc(b)}. The robot's curves are its joints times the mapping's gains "
+            f"(schema/robots/h7_mapping.toml).</p><h2>The two walks</h2>{table(rows, key=['selection'])}"
+            f"<h2>Sagittal curves over the walk</h2><div class='figs'>{''.join(figs)}</div>")
+
+
 def compare(derived: Path, out: Path, a: str, b: str) -> Path:
-    """A page setting two selections side by side: curves and a table of differences."""
+    """A page setting two selections side by side: curves and a table of differences. Walks
+    ('walk=ID[,variant=V]', human or robot) compare with walks; captures ('subject=', 'capture=',
+    with ',variant=' for the loads' variant) with captures."""
     con = catalog.connect(Path(derived))
     try:
+        name = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
+        if a.startswith("walk=") or b.startswith("walk="):
+            if not (a.startswith("walk=") and b.startswith("walk=")):
+                raise ValueError("--compare: a walk compares with a walk (walk=ID[,variant=V] both)")
+            store.write_text(name, page(f"{a} vs {b}", _compare_walks(con, a, b), 1))
+            return name
         sel = [_selection(con, a), _selection(con, b)]
         figs = []
         for j, d, name in SAGITTAL:
@@ -351,7 +399,6 @@ def compare(derived: Path, out: Path, a: str, b: str) -> Path:
         body = (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
                 f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
                 f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
-        name = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
         store.write_text(name, page(f"{a} vs {b}", body, 1))
     finally:
         con.close()

@@ -103,3 +103,21 @@ def test_pages_render_in_headless_chromium(reports, tmp_path):
                        capture_output=True, timeout=60)
         img = np.asarray(Image.open(shot).convert("L"))
         assert img.shape[0] == height and (img < 200).mean() > 0.02, page      # drawn, not a blank page
+
+
+def test_compare_a_human_walk_with_its_h7_retarget(reports):
+    derived, out, _ = reports
+    con = catalog.connect(derived)
+    wid = con.execute("SELECT walk_id FROM retarget_quality ORDER BY walk_id LIMIT 1").fetchone()[0]
+    a, b = f"walk={wid}", f"walk={wid},variant=h7"
+    text = report.compare(derived, out, a, b).read_text()
+    assert text.count("<svg") == 3
+    head = re.findall(r"<th>(.*?)</th>", text)
+    col = head.index("peak knee, deg")
+    human = con.execute("SELECT max(degrees(angle_rad)) FROM joint_angles WHERE capture_id = ? AND variant = 'stabilized' "
+                        "AND joint = 'knee_l' AND dof = 'flexion'", [wid]).fetchone()[0]
+    robot = con.execute("SELECT max(degrees(angle_rad)) FROM h7_trajectories WHERE walk_id = ? AND variant = 'h7' AND "
+                        "joint = 'knee_l_pitch'", [wid]).fetchone()[0]
+    assert _row(text, f":{a}")[col] == report._fmt(human) and _row(text, f":{b}")[col] == report._fmt(robot)
+    with pytest.raises(ValueError, match="a walk compares with a walk"):
+        report.compare(derived, out, a, "variant=as_measured")
