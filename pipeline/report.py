@@ -367,12 +367,12 @@ def compare(derived: Path, out: Path, a: str, b: str) -> Path:
     with ',variant=' for the loads' variant) with captures."""
     con = catalog.connect(Path(derived))
     try:
-        name = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
+        path = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
         if a.startswith("walk=") or b.startswith("walk="):
             if not (a.startswith("walk=") and b.startswith("walk=")):
                 raise ValueError("--compare: a walk compares with a walk (walk=ID[,variant=V] both)")
-            store.write_text(name, page(f"{a} vs {b}", _compare_walks(con, a, b), 1))
-            return name
+            store.write_text(path, page(f"{a} vs {b}", _compare_walks(con, a, b), 1))
+            return path
         sel = [_selection(con, a), _selection(con, b)]
         figs = []
         for j, d, name in SAGITTAL:
@@ -399,7 +399,7 @@ def compare(derived: Path, out: Path, a: str, b: str) -> Path:
         body = (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
                 f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
                 f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
-        store.write_text(name, page(f"{a} vs {b}", body, 1))
+        store.write_text(path, page(f"{a} vs {b}", body, 1))
     finally:
         con.close()
-    return name
+    return path
