@@ -77,7 +77,7 @@ def test_compare_with_and_without_a_bag(reports):
         assert _row(text, f":{key}")[col] == report._fmt(peak)
     assert np.isfinite(peak)
     with pytest.raises(ValueError, match="give subject"):
-        report.compare(derived, out, "walk=x", "variant=as_measured")
+        report.compare(derived, out, "session=x", "variant=as_measured")
 
 
 def _chromium():
