@@ -125,10 +125,10 @@ def cmd_stages(args) -> int:
 
 
 def _run(args, steps) -> int:
-    """The steps in order under one lock on DERIVED, then the catalog once."""
-    from . import catalog, store
+    """The steps in order under one lock on DERIVED, with the run's workers, then the catalog once."""
+    from . import catalog, parallel, store
     raw, derived = _paths(args)
-    with store.run_lock(derived):
+    with store.run_lock(derived), parallel.settings(args.jobs, args.scheduler, args.executor):
         for step in steps:
             for line in step(args, raw, derived):
                 print(line)
@@ -210,6 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--raw", default=os.environ.get("RAW", "raw"), help="capture folder (default: raw, or $RAW)")
     common.add_argument("--derived", default=os.environ.get("DERIVED", "derived"),
                         help="output folder (default: derived, or $DERIVED)")
+    common.add_argument("-j", "--jobs", type=int, default=None,
+                        help="worker processes for the per-capture stages (default: every core)")
+    common.add_argument("--executor", choices=["local", "dask"], default="local",
+                        help="local processes, or a dask.distributed cluster (pip install 'gaitware[dask]')")
+    common.add_argument("--scheduler", help="with --executor dask: the scheduler's address, e.g. tcp://host:8786 "
+                        "(default: a LocalCluster of --jobs workers); DERIVED must be on a filesystem they share")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     ing = sub.add_parser("ingest", parents=[common], help="stage 1: read every C3D/TRC under RAW into tables")

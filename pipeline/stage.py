@@ -6,14 +6,13 @@ writes (and everything of captures that are gone), and record each failure with 
 """
 from __future__ import annotations
 
-import sys
-import time
 import traceback
+from functools import partial
 from pathlib import Path
 
 import pandas as pd
 
-from . import schema, store
+from . import parallel, schema, store
 
 
 def fitted_subjects(derived: Path) -> dict:
@@ -63,6 +62,10 @@ def refresh(derived: Path, name: str, uid: str, dataset: str, key: dict, produce
     return True, error
 
 
+def _produce(work, row: dict, sub: dict, derived: Path, reads: tuple):
+    return work(row, sub, {t: read(derived, t, row["dataset"], row["capture_id"]) for t in reads})
+
+
 def run(derived: Path, name: str, version: str, options: dict, requires: tuple, reads: tuple, work,
         force: bool = False) -> dict:
     """``work(row, subject, tables)`` -> [(table, file name, DataFrame)] for one capture (the file
@@ -75,21 +78,18 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
     no_subject = [r for r in caps if f"{r['dataset']}.{r['subject']}" not in subjects]
     todo = [r for r in caps if f"{r['dataset']}.{r['subject']}" in subjects
             and all(store.table_path(derived, t, r["dataset"], r["capture_id"]).exists() for t in requires)]
-    written, failed, t0 = 0, 0, time.monotonic()
-    for n, r in enumerate(todo, start=1):
+    units = []
+    for r in todo:
         cid, ds = r["capture_id"], r["dataset"]
         sub = subjects[f"{ds}.{r['subject']}"]
         paths = [store.table_path(derived, t, ds, cid) for t in reads]
         key = {"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
                "options": options, "model": store.sha256_file(derived / sub["model_path"])}
-        rewritten, error = refresh(derived, name, cid, ds, key,
-                                   lambda: work(r, sub, {t: read(derived, t, ds, cid) for t in reads}),  # noqa: B023
-                                   r["relpath"], force)
-        failed += error is not None
-        if rewritten:
-            written += 1
-            print(f"[{name}] {n}/{len(todo)} captures, {failed} failed, {time.monotonic() - t0:.1f}s",
-                  file=sys.stderr, flush=True)
+        produce = partial(_produce, work, r, sub, derived, reads)
+        units.append((refresh, (derived, name, cid, ds, key, produce, r["relpath"], force)))
+    results = parallel.run_units(name, units, failed=lambda res: res[1] is not None)
+    written = sum(rewritten for rewritten, _ in results)
+    failed = sum(error is not None for _, error in results)
     ids = {r["capture_id"] for r in todo}
     for sp in (derived / "state" / name).glob("*.json") if (derived / "state" / name).exists() else []:
         if sp.stem not in ids:

@@ -1,0 +1,56 @@
+"""Stages over worker processes (-j N) and a dask.distributed cluster give the same tables as one
+process (pipeline/parallel.py)."""
+import shutil
+
+import pandas as pd
+import pytest
+
+from conftest import ROOT
+from pipeline import dynamics, fit, gait, ingest, kinematics, parallel, retime
+
+STAGES = (kinematics.run, gait.run, dynamics.run, retime.run)
+
+
+@pytest.fixture(scope="module")
+def two_walks(tmp_path_factory):
+    """The sample's Plug-in Gait subject with its walk twice (two captures to share out)."""
+    root = tmp_path_factory.mktemp("par")
+    shutil.copytree(ROOT / "raw" / "pycgm", root / "raw" / "pycgm")
+    sub = root / "raw" / "pycgm" / "subject01"
+    shutil.copy(sub / "Movement_trial.c3d", sub / "Movement_copy.c3d")
+    derived = root / "serial"
+    ingest.run(root / "raw", derived)
+    fit.run(derived, raw=root / "raw")
+    base = root / "base"
+    shutil.copytree(derived, base)           # ingested and fitted, before the per-capture stages
+    for run in STAGES:
+        assert run(derived)["failed"] == 0
+    return base, derived
+
+
+def _tables(derived):
+    out = {}
+    for p in sorted((derived / "tables").rglob("*.parquet")):
+        if p.parts[-3] not in ("captures", "subjects", "stage_failures"):
+            d = pd.read_parquet(p)
+            out[p.relative_to(derived).as_posix()] = d.drop(columns=[c for c in d if c.endswith("_ms")])  # wall times
+    return out
+
+
+def _same(a, b):
+    assert a.keys() == b.keys() and len(a) > 10
+    for k in a:
+        pd.testing.assert_frame_equal(a[k], b[k], check_exact=False, rtol=1e-9, atol=1e-12, obj=k)
+
+
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_workers_write_what_one_process_writes(two_walks, tmp_path, executor):
+    base, serial = two_walks
+    work = tmp_path / "derived"
+    shutil.copytree(base, work)
+    with parallel.settings(jobs=2, executor=executor) as s:
+        assert (s.client is not None) == (executor == "dask")
+        for run in STAGES:
+            r = run(work)
+            assert r["captures"] == 2 and r["failed"] == 0
+    _same(_tables(serial), _tables(work))
