@@ -7,7 +7,7 @@ RAW     ?= raw
 DERIVED ?= derived
 REPORTS ?= reports
 
-.PHONY: all test bench report install clean
+.PHONY: all test bench report fuzz install clean
 
 install: $(STAMP)
 
@@ -33,6 +33,9 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_walks.py
 	$(BIN)/python bench/bench_retarget.py
 	$(BIN)/python bench/bench_sql.py
+
+fuzz: $(STAMP)
+	GAITWARE_FUZZ_EXAMPLES=$${FUZZ_EXAMPLES:-500} $(BIN)/python -m pytest -q tests/test_production.py -k mutated
 
 report: $(STAMP)
 	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS)

@@ -24,7 +24,8 @@ import pandas as pd
 from . import __version__, c3dtables, opensim_files, schema, store
 from .c3dfile import C3DError, read_c3d
 
-INGEST_VERSION = "1"
+INGEST_VERSION = "2"
+MIN_FRAMES = 3       # a walk's velocities and accelerations need a frame either side
 EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
 STATIC_NAME = re.compile(r"(static|calib|standing|neutral|(^|[_\-\s])cal($|[_\-\s\d]))", re.IGNORECASE)
@@ -159,6 +160,10 @@ def ingest_capture(raw: Path, relpath: str, derived: Path, opts: IngestOptions, 
             meta, tables, notes = _c3d_tables(path, cid, opts)
         else:
             meta, tables, notes = _trc_tables(path, cid, opts)
+        if meta["frame_count"] < MIN_FRAMES and not STATIC_NAME.search(ident["trial"]):
+            raise C3DError(f"{path.name}: {meta['frame_count']} frame(s), too few for a walk (at least {MIN_FRAMES}: "
+                           "a velocity and an acceleration need a frame either side); name a standing trial "
+                           "'static' or 'calibration' to use it as one")
         movement = c3dtables.movement_extent_m(tables["markers"])
         for name in PER_CAPTURE_TABLES:
             df = tables.get(name)

@@ -125,6 +125,11 @@ def run_lock(derived: Path):
     try:
         fh.write(str(os.getpid()))
         fh.flush()
+        # a run killed mid-write leaves its temporaries (never read: they are not *.parquet); the
+        # lock says no writer is alive, so they go
+        for tmp in derived.rglob(".*.tmp"):
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
         yield
     finally:
         fcntl.flock(fh, fcntl.LOCK_UN)

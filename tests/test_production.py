@@ -1,0 +1,162 @@
+"""Production behaviour (issue 10): one run at a time, a killed run leaves readable tables and is
+completed by the next, incremental re-runs, odd names from files, and bad C3D files fuzzed from
+real ones (hypothesis; more examples with `make fuzz`)."""
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import ROOT
+from pipeline import catalog, fit, gait, ingest, kinematics, store
+
+CLI = [sys.executable, "-m", "pipeline"]
+FUZZ_EXAMPLES = int(os.environ.get("GAITWARE_FUZZ_EXAMPLES", "25"))
+
+
+def test_a_second_run_on_the_same_derived_is_told_to_wait(tmp_path):
+    derived = tmp_path / "derived"
+    with store.run_lock(derived):
+        out = subprocess.run(CLI + ["ingest", "--raw", str(ROOT / "raw"), "--derived", str(derived)],
+                             capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2 and "another gaitware run holds" in out.stderr and "wait" in out.stderr
+    assert not (derived / "tables").exists()          # it wrote nothing
+
+
+def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path):
+    derived = tmp_path / "derived"
+    cmd = CLI + ["all", "--raw", str(ROOT / "raw"), "--derived", str(derived), "-j", "1"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    # kill it while it works: once the kinematics stage has started writing
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60 and not list((derived / "tables").glob("joint_angles/**/*.parquet")):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    for f in (derived / "tables").rglob("*.parquet"):
+        pq.read_table(f)                               # every file whole: writes are atomic
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert not list(derived.rglob("*.tmp"))            # the killed run's temporaries are gone
+    con = catalog.connect(derived)
+    assert con.execute("SELECT count(*) FROM retarget_quality").fetchone()[0] >= 1
+    assert con.execute("SELECT count(*) FROM stage_failures").fetchone()[0] == 0
+
+
+@pytest.fixture()
+def two_captures(tmp_path):
+    shutil.copytree(ROOT / "raw" / "pycgm", tmp_path / "raw" / "pycgm")
+    sub = tmp_path / "raw" / "pycgm" / "subject01"
+    shutil.copy(sub / "Movement_trial.c3d", sub / "Movement_copy.c3d")
+    derived = tmp_path / "derived"
+    ingest.run(tmp_path / "raw", derived)
+    fit.run(derived, raw=tmp_path / "raw")
+    kinematics.run(derived)
+    gait.run(derived)
+    return tmp_path / "raw", derived, sub
+
+
+def test_touching_one_capture_reruns_only_its_stages(two_captures, monkeypatch):
+    raw, derived, sub = two_captures
+    blob = bytearray((sub / "Movement_copy.c3d").read_bytes())
+    start = 512 * (int.from_bytes(blob[16:18], "little") - 1)     # the data section (float samples)
+    for at in range(start, len(blob) - 4, 4 * 997):
+        blob[at] ^= 0x01                               # the lowest mantissa bit of samples across it
+    (sub / "Movement_copy.c3d").write_bytes(bytes(blob))
+    assert ingest.run(raw, derived)["written"] == 1
+    assert kinematics.run(derived)["written"] == 1 and gait.run(derived)["written"] == 1
+    assert kinematics.run(derived)["written"] == 0
+    # a new version of a stage's code re-runs that stage for every capture, and only that stage
+    monkeypatch.setattr(kinematics, "KINEMATICS_VERSION", kinematics.KINEMATICS_VERSION + "-next")
+    assert kinematics.run(derived)["written"] == 2
+    assert ingest.run(raw, derived)["written"] == 0
+
+
+def test_odd_names_from_files_stay_inside_derived_and_query_cleanly(tmp_path):
+    from pipeline import phantom
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = __import__("pipeline.human", fromlist=["build_model"]).build_model(body)
+    name = "O'Brien; DROP TABLE captures; --" + "x" * 150
+    subj = tmp_path / "raw" / "lab 'one'" / name[:120]
+    subj.mkdir(parents=True)
+    phantom.write_c3d(subj / "walk 'a'.c3d", body, phantom.standing(model, body, 20), 100.0,
+                      params=phantom.file_params(body, "plugingait_fullbody"))
+    derived = tmp_path / "derived"
+    s = ingest.run(tmp_path / "raw", derived)
+    assert s["ok"] == 1
+    catalog.build(derived)
+    for f in derived.rglob("*"):
+        assert derived in f.resolve().parents and len(f.name) <= 255
+    con = catalog.connect(derived)
+    cid, subject = con.execute("SELECT capture_id, subject FROM captures").fetchone()
+    assert subject == name[:120]
+    assert con.execute("SELECT count(*) FROM markers WHERE capture_id = ?", [cid]).fetchone()[0] > 0
+
+
+def test_a_capture_of_two_frames_is_a_clear_error(tmp_path):
+    from pipeline import human, phantom
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = human.build_model(body)
+    subj = tmp_path / "raw" / "lab" / "s1"
+    subj.mkdir(parents=True)
+    params = phantom.file_params(body, "plugingait_fullbody")
+    phantom.write_c3d(subj / "static.c3d", body, phantom.standing(model, body, 60), 100.0, params=params)
+    phantom.write_c3d(subj / "walk.c3d", body, phantom.walking(model, body, 2, 100.0), 100.0, params=params)
+    s = ingest.run(tmp_path / "raw", tmp_path / "derived")
+    caps = pd.read_parquet(tmp_path / "derived" / "tables" / "captures" / "captures.parquet").set_index("trial")
+    assert s["ok"] == 1 and caps.loc["static", "status"] == "ok"
+    assert caps.loc["walk", "status"] == "failed" and caps.loc["walk", "error"].startswith("walk.c3d: 2 frame(s)")
+
+
+BLOB = (ROOT / "raw" / "opensim" / "subject01" / "walking2.c3d").read_bytes()
+
+
+@st.composite
+def mutated(draw):
+    blob = bytearray(BLOB)
+    kind = draw(st.sampled_from(["truncate", "header", "parameters", "counts", "nan"]))
+    if kind == "truncate":
+        blob = blob[:draw(st.integers(0, len(blob) - 1))]
+    elif kind == "header":
+        for _ in range(draw(st.integers(1, 8))):
+            blob[draw(st.integers(0, 511))] = draw(st.integers(0, 255))
+    elif kind == "parameters":
+        start = 512 * (blob[0] - 1) if blob[0] else 512
+        for _ in range(draw(st.integers(1, 16))):
+            blob[draw(st.integers(start, min(start + 4096, len(blob) - 1)))] = draw(st.integers(0, 255))
+    elif kind == "counts":
+        at = draw(st.sampled_from([2, 4, 6, 8, 20]))          # point count, analog, first/last frame, rate
+        blob[at:at + 2] = draw(st.integers(0, 65535)).to_bytes(2, "little")
+    else:
+        import struct
+        nan = struct.pack("<f", float(draw(st.sampled_from(["nan", "inf", "-inf"]))))
+        for _ in range(draw(st.integers(1, 50))):
+            at = draw(st.integers(len(blob) // 2, len(blob) - 4)) & ~3
+            blob[at:at + 4] = nan
+    return kind, bytes(blob)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")     # inf and NaN samples are the point
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                             HealthCheck.too_slow])
+@given(case=mutated())
+def test_mutated_c3d_files_end_ok_or_failed_with_a_reason(tmp_path_factory, case):
+    kind, blob = case
+    root = tmp_path_factory.mktemp("fuzz")
+    sub = root / "raw" / "lab" / "s1"
+    sub.mkdir(parents=True)
+    (sub / "mutant.c3d").write_bytes(blob)
+    t0 = time.monotonic()
+    s = ingest.run(root / "raw", root / "derived")
+    assert time.monotonic() - t0 < 30, kind
+    cap = pd.read_parquet(root / "derived" / "tables" / "captures" / "captures.parquet").iloc[0]
+    assert s["ok"] + s["failed"] == 1
+    assert cap.status in ("ok", "failed") and (cap.status == "ok" or (cap.error and "mutant.c3d" in cap.error)), cap
