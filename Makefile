@@ -33,6 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_walks.py
 	$(BIN)/python bench/bench_retarget.py
 	$(BIN)/python bench/bench_sql.py
+	$(BIN)/python bench/bench_scale.py
 
 fuzz: $(STAMP)
 	GAITWARE_FUZZ_EXAMPLES=$${FUZZ_EXAMPLES:-500} $(BIN)/python -m pytest -q tests/test_production.py -k mutated

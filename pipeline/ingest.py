@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import re
-import sys
-import time
 import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -21,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import __version__, c3dtables, opensim_files, schema, store
+from . import __version__, c3dtables, opensim_files, parallel, schema, store
 from .c3dfile import C3DError, read_c3d
 
 INGEST_VERSION = "2"
@@ -187,29 +185,16 @@ def ingest_capture(raw: Path, relpath: str, derived: Path, opts: IngestOptions, 
     return row, True
 
 
-def _progress(stage: str, done: int, total: int, failed: int, t0: float, stream=sys.stderr):
-    el = time.monotonic() - t0
-    eta = el / done * (total - done) if done else 0.0
-    end = "\n" if done == total or not stream.isatty() else "\r"
-    if stream.isatty() or done == total or done % max(1, total // 10) == 0:
-        print(f"[{stage}] {done}/{total} captures, {failed} failed, {el:.1f}s elapsed, eta {eta:.0f}s", end=end,
-              file=stream, flush=True)
-
-
 def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: bool = False) -> dict:
     """Ingest every capture under ``raw``; write ``captures``; drop outputs of vanished files."""
     raw, derived = Path(raw).resolve(), Path(derived).resolve()
     if not raw.is_dir():
         raise FileNotFoundError(f"RAW folder {raw} does not exist; pass RAW=<folder of captures>")
     rels = discover(raw)
-    rows, written, t0 = [], 0, time.monotonic()
-    failed = 0
-    for i, rel in enumerate(rels, start=1):
-        row, wrote = ingest_capture(raw, rel, derived, opts, force=force)
-        rows.append(row)
-        written += wrote
-        failed += row["status"] != "ok"
-        _progress("ingest", i, len(rels), failed, t0)
+    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in rels],
+                                 failed=lambda res: res[0]["status"] != "ok")
+    rows = [row for row, _ in results]
+    written = sum(wrote for _, wrote in results)
     ids = {r["capture_id"] for r in rows}
     state_dir = derived / "state" / "ingest"
     if state_dir.exists():

@@ -33,7 +33,6 @@ curves' correlation with the human's. Pure functions; the stage is ``run``.
 """
 from __future__ import annotations
 
-import sys
 import time
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -538,13 +537,29 @@ def robot(opts: RetargetOptions) -> tuple:
     return model, params, robots.urdf(params), path
 
 
+def _walk_outputs(derived: Path, opts: RetargetOptions, row: dict, rv: str, uid: str) -> list:
+    """One walk's outputs: [(table, file name, rows)] and its MCAP file (a worker's unit: it loads
+    the robot and the human walk itself)."""
+    from . import trajectory
+    model, params, urdf, _ = robot(opts)
+    rb = bp.of_robot(model, params)
+    mapping = load_mapping(opts.mapping, params["robot"]["name"])
+    hm, frames, t, Qh, down, target, _ = human_walk(derived, row)
+    r = retarget(bp.of_human(hm), rb, mapping, t, Qh, down, target, opts.method, opts.gain_k, opts.tolerance_mm,
+                 opts.max_iterations)
+    tables = walk_tables(rb, mapping, row, frames, r, opts)
+    mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid)
+    name = row["walk_id"] if row["variant"] == "stabilized" else uid
+    return [(tname, uid, df) for tname, df in tables.items()] + [(None, f"{model.name}/{name}.mcap", mcap)]
+
+
 def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = False) -> dict:
     """Retarget every stabilized human walk (``walks`` rows of the options' variants) onto the
-    robot; a walk that fails is recorded in ``stage_failures`` and the others go on."""
-    from . import stage, trajectory
+    robot, walks shared out over the run's workers (pipeline/parallel.py); a walk that fails is
+    recorded in ``stage_failures`` and the others go on."""
+    from . import parallel, stage
     derived = Path(derived).resolve()
     model, params, urdf, robot_file = robot(opts)
-    rb = bp.of_robot(model, params)
     mapping = load_mapping(opts.mapping, params["robot"]["name"])
     map_file = Path(opts.mapping) if opts.mapping else robots.ROBOTS / f"{mapping.robot}_mapping.toml"
     rows = []
@@ -552,36 +567,24 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
         w = pd.read_parquet(p)
         w["dataset"] = p.parent.name.split("=", 1)[-1]
         rows += [r for r in w.to_dict("records") if r["body_kind"] != "robot" and r["variant"] in opts.variants]
-    written, failed, t0 = 0, 0, time.monotonic()
-    for i, row in enumerate(rows, start=1):
+    units = []
+    for row in rows:
         rv = robot_variant(model.name, row["variant"])
         uid = f"{row['walk_id']}.{rv}"
         ident = {k: row[k] for k in ("walk_id", "variant", "dataset", "body_kind")}
-
-        def make(row=row, rv=rv, uid=uid, walk=None):
-            hm, frames, t, Qh, down, target, _ = walk
-            r = retarget(bp.of_human(hm), rb, mapping, t, Qh, down, target, opts.method, opts.gain_k,
-                         opts.tolerance_mm, opts.max_iterations)
-            tables = walk_tables(rb, mapping, row, frames, r, opts)
-            mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid)
-            name = row["walk_id"] if row["variant"] == "stabilized" else uid
-            return [(tname, uid, df) for tname, df in tables.items()] + [(None, f"{model.name}/{name}.mcap", mcap)]
-
         try:
-            walk = human_walk(derived, row)
-            key = {"inputs": [store.sha256_file(f) for f in walk[-1]], "walk": ident, "options": asdict(opts),
+            files = human_walk(derived, row)[-1]
+            key = {"inputs": [store.sha256_file(f) for f in files], "walk": ident, "options": asdict(opts),
                    "robot": store.sha256_file(robot_file), "mapping": store.sha256_file(map_file),
                    "version": RETARGET_VERSION}
-            produce = partial(make, walk=walk)
+            produce = partial(_walk_outputs, derived, opts, row, rv, uid)
         except ValueError as exc:
             key, produce = {"walk": ident, "options": asdict(opts), "version": RETARGET_VERSION}, synthesize._failing(exc)
-        rewritten, error = stage.refresh(derived, "retarget", uid, row["dataset"], key, produce,
-                                         f"walk {row['walk_id']} ({row['variant']})", force)
-        failed += error is not None
-        if rewritten:
-            written += 1
-            print(f"[retarget] {i}/{len(rows)} walks, {failed} failed, {time.monotonic() - t0:.1f}s",
-                  file=sys.stderr, flush=True)
+        units.append((stage.refresh, (derived, "retarget", uid, row["dataset"], key, produce,
+                                      f"walk {row['walk_id']} ({row['variant']})", force)))
+    results = parallel.run_units("retarget", units, failed=lambda res: res[1] is not None, noun="walks")
+    written = sum(rewritten for rewritten, _ in results)
+    failed = sum(error is not None for _, error in results)
     ids = {f"{r['walk_id']}.{robot_variant(model.name, r['variant'])}" for r in rows}
     folder = derived / "state" / "retarget"
     for sp in folder.glob("*.json") if folder.exists() else []:
