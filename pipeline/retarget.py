@@ -144,6 +144,13 @@ class Feet:
     toe_clamps: int = 0
 
 
+def toe_pivot(rb: bp.Biped, k: int, s: str) -> np.ndarray:
+    """(3,) the toe joint of leg k (side s) in its footstep frame; a foot without one: its tip."""
+    if rb.legs.parent.size > bp.CHAIN:
+        return (rb.ankle_in_step[s] @ np.r_[rb.legs.M[k, bp.CHAIN, :3, 3], 1.0])[:3]
+    return np.array([rb.sole[s][1, 0], 0.0, 0.0])
+
+
 def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dict, pitch: dict, down: dict,
                along: dict) -> Feet:
     """The robot's foot frames from the scaled human sole centres side -> (n, 3), the higher of
@@ -155,8 +162,7 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
     for k, s in enumerate(bp.SIDES):
         hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
         cx = 0.5 * (hx + tx)
-        P = (rb.ankle_in_step[s] @ np.r_[rb.legs.M[k, bp.CHAIN, :3, 3], 1.0])[:3] if rb.legs.parent.size > bp.CHAIN \
-            else np.array([tx, 0.0, 0.0])
+        P = toe_pivot(rb, k, s)
         f = (P[0] - hx) / (tx - hx)                      # where the toe link starts along the sole
         mapped = np.column_stack([centre[s], yaw[s], pitch[s]])
         cp, sp = np.cos(mapped[:, 4]), np.sin(mapped[:, 4])
@@ -198,8 +204,8 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
             roll[a:b] = np.where(piv, np.maximum(along[s][a:b], u_toe), along[s][a:b])
             out.footprints.append((a, s, *fp[:4]))
         # swings: the human path, blended from where the robot's foot left to where it lands
-        for i, (a, b) in enumerate([(0, stances[0][0])] + [(stances[j][1], stances[j + 1][0]) for j in range(len(stances) - 1)]
-                                   + [(stances[-1][1], n)]):
+        for a, b in [(0, stances[0][0])] + [(stances[j][1], stances[j + 1][0]) for j in range(len(stances) - 1)] \
+                + [(stances[-1][1], n)]:
             if b <= a:
                 continue
             last, nxt = a - 1, b
@@ -232,10 +238,7 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
 def support(rb: bp.Biped, feet: Feet) -> list:
     """Per frame, the support polygon: the convex hull of the flat soles down and, for a foot
     on its toe, the toe link's part of the sole."""
-    toe_x = {}
-    for k, s in enumerate(bp.SIDES):
-        toe_x[s] = (rb.ankle_in_step[s] @ np.r_[rb.legs.M[k, bp.CHAIN, :3, 3], 1.0])[0] \
-            if rb.legs.parent.size > bp.CHAIN else rb.sole[s][1, 0]
+    toe_x = {s: toe_pivot(rb, k, s)[0] for k, s in enumerate(bp.SIDES)}
     return synthesize.support(rb, feet.planted, feet.down, feet.heel_off, toe_x)
 
 
