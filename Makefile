@@ -1,4 +1,4 @@
-# gaitware: make all | make test | make bench | make report
+# gaitware: make all | make test | make bench | make report | make fuzz
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
