@@ -259,7 +259,7 @@ def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
     return f"<div class='figs'>{''.join(figs)}</div>"
 
 
-def index_page(con, pages: dict) -> str:
+def index_page(con, pages: dict, compares: list = ()) -> str:
     caps = _q(con, "SELECT capture_id, dataset, subject, trial, kind, status, error, frame_count FROM captures ORDER BY capture_id")
     parts = ["<h2>Captures</h2>",
              table(caps, key=["capture_id"], links={"capture_id": [pages.get(c) for c in caps.capture_id]})]
@@ -282,7 +282,17 @@ def index_page(con, pages: dict) -> str:
                  "round(corr_knee, 3) AS corr_knee, round(corr_ankle, 3) AS corr_ankle FROM retarget_quality ORDER BY walk_id")
     parts += ["<h2>H7 retargets</h2>", table(rq, key=["walk_id", "variant"],
                                              links={"walk_id": [walk_name(w, v) for w, v in zip(rq.walk_id, rq.variant)]})]
+    if compares:
+        parts += ["<h2>Comparisons</h2><ul>"] + [f"<li><a href='compare/{_esc(c)}'>{_esc(c[:-5])}</a></li>"
+                                                  for c in compares] + ["</ul>"]
     return page("gaitware: the database at a glance", "".join(parts), 0)
+
+
+def write_index(con, out: Path) -> None:
+    """``index.html``, linking every capture page, walk page and comparison there is."""
+    ids = _q(con, "SELECT DISTINCT capture_id FROM kinematics_quality ORDER BY capture_id").capture_id.tolist()
+    compares = sorted(p.name for p in (out / "compare").glob("*.html")) if (out / "compare").exists() else []
+    store.write_text(out / "index.html", index_page(con, {cid: capture_name(cid) for cid in ids}, compares))
 
 
 def build(derived: Path, out: Path) -> dict:
@@ -296,7 +306,7 @@ def build(derived: Path, out: Path) -> dict:
         walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
         for w in walks.itertuples():
             store.write_text(out / walk_name(w.walk_id, w.variant), walk_page(con, w.walk_id, w.variant))
-        store.write_text(out / "index.html", index_page(con, pages))
+        write_index(con, out)
     finally:
         con.close()
     return {"captures": len(ids), "walks": len(walks)}
@@ -361,45 +371,49 @@ def _compare_walks(con, a: str, b: str) -> str:
             f"<h2>Sagittal curves over the walk</h2><div class='figs'>{''.join(figs)}</div>")
 
 
+def _compare_captures(con, a: str, b: str) -> str:
+    sel = [_selection(con, a), _selection(con, b)]
+    figs = []
+    for j, d, name in SAGITTAL:
+        figs.append(_band_fig([s for lab, ids, _ in sel for s in _sides(cycle_angles(con, ids, j, d), f"{lab} ")],
+                              name, "deg"))
+        figs.append(_band_fig([s for lab, ids, v in sel for s in _sides(cycle_moments(con, ids, j, d, v), f"{lab} ")],
+                              f"{name} moment", "N m/kg"))
+    rows = []
+    for lab, ids, v in sel:
+        g = _q(con, f"SELECT avg(speed_m_s) s, avg(stride_length_m) l, avg(cadence_steps_min) c FROM gait_cycles "
+                    f"WHERE capture_id IN {_in(ids)}").iloc[0]
+        row = {"selection": lab, "captures": len(ids), "speed_m_s": g.s, "stride_m": g.l, "cadence": g.c}
+        for j, d, name in SAGITTAL:
+            ang = cycle_angles(con, ids, j, d)
+            mom = cycle_moments(con, ids, j, d, v)
+            row[f"peak {name}, deg"] = ang["mean"].max() if len(ang) else np.nan
+            row[f"peak {name} moment, N m/kg"] = mom["mean"].abs().max() if len(mom) else np.nan
+        m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE capture_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
+        row["min ZMP margin, mm"] = 1e3 * m.m if m.m is not None else np.nan
+        rows.append(row)
+    diff = pd.DataFrame(rows)
+    numeric = diff.columns[1:]
+    delta = {"selection": "B - A", **{c: diff[c].iloc[1] - diff[c].iloc[0] for c in numeric}}
+    body = (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
+            f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
+            f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
+    return body
+
+
 def compare(derived: Path, out: Path, a: str, b: str) -> Path:
     """A page setting two selections side by side: curves and a table of differences. Walks
     ('walk=ID[,variant=V]', human or robot) compare with walks; captures ('subject=', 'capture=',
-    with ',variant=' for the loads' variant) with captures."""
+    with ',variant=' for the loads' variant) with captures. The index is rebuilt to list it."""
+    path = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
+    walks = a.startswith("walk=") or b.startswith("walk=")
+    if walks and not (a.startswith("walk=") and b.startswith("walk=")):
+        raise ValueError("--compare: a walk compares with a walk (walk=ID[,variant=V] both)")
     con = catalog.connect(Path(derived))
     try:
-        path = out / "compare" / f"{store.safe_name(a)}_vs_{store.safe_name(b)}.html"
-        if a.startswith("walk=") or b.startswith("walk="):
-            if not (a.startswith("walk=") and b.startswith("walk=")):
-                raise ValueError("--compare: a walk compares with a walk (walk=ID[,variant=V] both)")
-            store.write_text(path, page(f"{a} vs {b}", _compare_walks(con, a, b), 1))
-            return path
-        sel = [_selection(con, a), _selection(con, b)]
-        figs = []
-        for j, d, name in SAGITTAL:
-            figs.append(_band_fig([s for lab, ids, _ in sel for s in _sides(cycle_angles(con, ids, j, d), f"{lab} ")],
-                                  name, "deg"))
-            figs.append(_band_fig([s for lab, ids, v in sel for s in _sides(cycle_moments(con, ids, j, d, v), f"{lab} ")],
-                                  f"{name} moment", "N m/kg"))
-        rows = []
-        for lab, ids, v in sel:
-            g = _q(con, f"SELECT avg(speed_m_s) s, avg(stride_length_m) l, avg(cadence_steps_min) c FROM gait_cycles "
-                        f"WHERE capture_id IN {_in(ids)}").iloc[0]
-            row = {"selection": lab, "captures": len(ids), "speed_m_s": g.s, "stride_m": g.l, "cadence": g.c}
-            for j, d, name in SAGITTAL:
-                ang = cycle_angles(con, ids, j, d)
-                mom = cycle_moments(con, ids, j, d, v)
-                row[f"peak {name}, deg"] = ang["mean"].max() if len(ang) else np.nan
-                row[f"peak {name} moment, N m/kg"] = mom["mean"].abs().max() if len(mom) else np.nan
-            m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE capture_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
-            row["min ZMP margin, mm"] = 1e3 * m.m if m.m is not None else np.nan
-            rows.append(row)
-        diff = pd.DataFrame(rows)
-        numeric = diff.columns[1:]
-        delta = {"selection": "B - A", **{c: diff[c].iloc[1] - diff[c].iloc[0] for c in numeric}}
-        body = (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
-                f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
-                f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
+        body = _compare_walks(con, a, b) if walks else _compare_captures(con, a, b)
         store.write_text(path, page(f"{a} vs {b}", body, 1))
+        write_index(con, out)
     finally:
         con.close()
     return path

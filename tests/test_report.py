@@ -67,6 +67,7 @@ def test_compare_with_and_without_a_bag(reports):
     derived, out, _ = reports
     path = report.compare(derived, out, "variant=as_measured", "variant=load_back_10kg")
     text = path.read_text()
+    assert f"href='compare/{path.name}'" in (out / "index.html").read_text()     # the index links it
     assert text.count("<svg") == 6
     con = catalog.connect(derived)
     ids = con.execute("SELECT DISTINCT capture_id FROM kinematics_quality").df().capture_id.tolist()
