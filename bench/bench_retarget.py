@@ -8,22 +8,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import tempfile  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import pandas as pd  # noqa: E402
 
-from common import ROOT, best_of  # noqa: E402
-from pipeline import biped, dynamics, fit, gait, ingest, kinematics, retarget, retime, robots, synthesize, trajectory  # noqa: E402
+from common import best_of, sample_derived  # noqa: E402
+from pipeline import biped, dynamics, gait, kinematics, retarget, retime, robots, synthesize, trajectory  # noqa: E402
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
-        derived = Path(tmp) / "derived"
-        ingest.run(ROOT / "raw", derived)
-        fit.run(derived, raw=ROOT / "raw")
-        for run in (kinematics.run, gait.run, dynamics.run, retime.run):
-            run(derived)
-        synthesize.run(derived, synthesize.default_specs(derived))
+        derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, retime.run,
+                                       lambda d: synthesize.run(d, synthesize.default_specs(d))))
         rows = []
         for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
             w = pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1])

@@ -5,14 +5,13 @@ compacted file, and over the 1,000 files themselves. Prints `bench: name = value
 """
 import tempfile
 import time
-from pathlib import Path
 
 import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from common import ROOT
-from pipeline import catalog, compact, fit, ingest, kinematics, store
+from common import sample_derived
+from pipeline import catalog, compact, kinematics, store
 
 CAPTURES = 1000
 QUERY = "SELECT joint, dof, count(*) AS frames, avg(angle_rad), min(angle_rad), max(angle_rad) FROM {} GROUP BY ALL"
@@ -30,10 +29,7 @@ def best(con, sql, n=5):
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
-        derived = Path(tmp) / "derived"
-        ingest.run(ROOT / "raw", derived)
-        fit.run(derived, raw=ROOT / "raw")
-        kinematics.run(derived)
+        derived = sample_derived(tmp, (kinematics.run,))
         src = next((derived / "tables" / "joint_angles").rglob("*.parquet"))
         t = pq.read_table(src)
         col = t.schema.get_field_index("capture_id")

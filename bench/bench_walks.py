@@ -10,19 +10,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
-from common import ROOT, best_of  # noqa: E402
-from pipeline import biped, fit, gait, human, ingest, kinematics, phantom, retime, stage, synthesize  # noqa: E402
+from common import best_of, sample_derived  # noqa: E402
+from pipeline import biped, gait, human, kinematics, phantom, retime, stage, synthesize  # noqa: E402
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
-        derived = Path(tmp) / "derived"
-        ingest.run(ROOT / "raw", derived)
-        fit.run(derived, raw=ROOT / "raw")
-        kinematics.run(derived)
-        gait.run(derived)
+        derived = sample_derived(tmp, (kinematics.run, gait.run))
         subjects = stage.fitted_subjects(derived)
         import pandas as pd
         caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")

@@ -36,3 +36,15 @@ def gait2354_folder():
             yield Path(tmp)
         finally:
             os.chdir(cwd)
+
+
+def sample_derived(tmp, stages=()) -> Path:
+    """The shipped sample ingested and fitted into tmp/derived, then run through ``stages``
+    (functions of DERIVED, e.g. kinematics.run)."""
+    from pipeline import fit, ingest
+    derived = Path(tmp) / "derived"
+    ingest.run(ROOT / "raw", derived)
+    fit.run(derived, raw=ROOT / "raw")
+    for run in stages:
+        run(derived)
+    return derived

@@ -90,9 +90,8 @@ def _synthesize(args, raw, derived) -> list[str]:
 
 def _stabilize(args, raw, derived) -> list[str]:
     from . import retime
-    opts = retime.StabilizeOptions(method=getattr(args, "method", "paper"), gain_k=getattr(args, "gain", 0.6),
-                                   tolerance_mm=getattr(args, "tolerance_mm", 1.0),
-                                   max_iterations=getattr(args, "max_iterations", 20),
+    opts = retime.StabilizeOptions(method=args.method, gain_k=args.gain, tolerance_mm=args.tolerance_mm,
+                                   max_iterations=args.max_iterations,
                                    periods=tuple(getattr(args, "period", None) or ()),
                                    step_lengths=tuple(getattr(args, "step_length", None) or ()),
                                    steps=tuple(getattr(args, "repeat_steps", None) or ()),
@@ -105,9 +104,8 @@ def _retarget(args, raw, derived) -> list[str]:
     from . import retarget
     opts = retarget.RetargetOptions(robot=getattr(args, "robot", "h7"), mapping=getattr(args, "mapping", None),
                                     variants=tuple(getattr(args, "variant", None) or ("stabilized",)),
-                                    method=getattr(args, "method", "paper"), gain_k=getattr(args, "gain", 0.6),
-                                    tolerance_mm=getattr(args, "tolerance_mm", 1.0),
-                                    max_iterations=getattr(args, "max_iterations", 20))
+                                    method=args.method, gain_k=args.gain, tolerance_mm=args.tolerance_mm,
+                                    max_iterations=args.max_iterations)
     s = retarget.run(derived, opts, force=args.force)
     return [f"retarget: {s['walks']} walks, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             f"trajectories in {derived / s['robot']}; results: gaitware sql \"SELECT * FROM retarget_quality\"; "
@@ -264,12 +262,15 @@ def build_parser() -> argparse.ArgumentParser:
     dy.add_argument("--force", action="store_true")
     dy.set_defaults(func=cmd_stages)
 
-    st = sub.add_parser("stabilize", parents=[common], help="stage 6: every captured walk ZMP-stabilized by torso "
+    stab_opts = argparse.ArgumentParser(add_help=False)     # the stabilizer's, for every stage that runs it
+    stab_opts.add_argument("--method", choices=["paper", "newton"], default="paper",
+                           help="paper: Kagami-Kuffner with gain K; newton: the faster option (default paper)")
+    stab_opts.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
+    stab_opts.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
+    stab_opts.add_argument("--max-iterations", type=int, default=20)
+    st = sub.add_parser("stabilize", parents=[common, stab_opts],
+                        help="stage 6: every captured walk ZMP-stabilized by torso "
                         "compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
-    st.add_argument("--method", choices=["paper", "newton"], default="paper")
-    st.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
-    st.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
-    st.add_argument("--max-iterations", type=int, default=20)
     st.add_argument("--period", type=float, action="append", metavar="T",
                     help="also a variant re-timed so that every gait cycle lasts T s (repeatable)")
     st.add_argument("--step-length", type=float, action="append", metavar="L",
@@ -282,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--force", action="store_true")
     st.set_defaults(func=cmd_stages)
 
-    sy = sub.add_parser("synthesize", parents=[common], help="stage 7: a walk from footsteps, ZMP-stabilized by "
+    sy = sub.add_parser("synthesize", parents=[common, stab_opts],
+                        help="stage 7: a walk from footsteps, ZMP-stabilized by "
                         "torso compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
     who = sy.add_mutually_exclusive_group()
     who.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7)")
@@ -302,30 +304,22 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--load", metavar="SITE=MASSkg", help="a digital human carrying a rigid mass: hand_left, "
                     "hand_right, hands or back (e.g. back=3kg)")
     sy.add_argument("--dt", type=float, default=0.05, help="sample step, s (default 0.05, the paper's)")
-    sy.add_argument("--method", choices=["paper", "newton"], default="paper",
-                    help="paper: Kagami-Kuffner with gain K; newton: the faster option (default paper)")
-    sy.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
-    sy.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
-    sy.add_argument("--max-iterations", type=int, default=20)
     sy.add_argument("--walk-id", help="name of the walk (default: from the body and the settings)")
     sy.add_argument("--force", action="store_true")
     sy.set_defaults(func=cmd_stages)
 
-    rt = sub.add_parser("retarget", parents=[common], help="stage 8: every stabilized human walk as a "
+    rt = sub.add_parser("retarget", parents=[common, stab_opts], help="stage 8: every stabilized human walk as a "
                         "re-stabilized robot walk (h7_trajectories, retarget_quality, DERIVED/<robot>/<walk>.mcap)")
     rt.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7), or a URDF file "
                     "(then --mapping must describe its legs: see schema/robots/README.md)")
     rt.add_argument("--mapping", help="the human-to-robot mapping, TOML (default schema/robots/<robot>_mapping.toml)")
     rt.add_argument("--variant", action="append", help="the walks' variant(s) to retarget (default stabilized; "
                     "repeatable, e.g. --variant period_1.2s)")
-    rt.add_argument("--method", choices=["paper", "newton"], default="paper")
-    rt.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
-    rt.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
-    rt.add_argument("--max-iterations", type=int, default=20)
     rt.add_argument("--force", action="store_true")
     rt.set_defaults(func=cmd_stages)
 
-    al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts], help="run every stage in order (what `make all` calls)")
+    al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts, stab_opts],
+                        help="run every stage in order (what `make all` calls)")
     al.add_argument("--fz-min", type=float, default=20.0)
     al.add_argument("--zeroing", choices=["file", "start", "none"], default="file")
     al.add_argument("--force", action="store_true")

@@ -196,14 +196,7 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
     rows = [row for row, _ in results]
     written = sum(wrote for _, wrote in results)
     ids = {r["capture_id"] for r in rows}
-    state_dir = derived / "state" / "ingest"
-    if state_dir.exists():
-        for sp in state_dir.glob("*.json"):
-            if sp.stem not in ids:
-                st = store.read_json(sp) or {}
-                store.remove_outputs(derived, st.get("outputs", []))
-                sp.unlink()
-                written += 1
+    written += store.forget(derived, "ingest", ids)
     cap = pd.DataFrame(rows, columns=[c["name"] for c in schema.contracts()["captures"]["columns"]])
     cap_path = derived / "tables" / "captures" / "captures.parquet"
     digest = json.dumps(rows, sort_keys=True, default=str)

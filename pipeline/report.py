@@ -373,11 +373,13 @@ def _compare_walks(con, a: str, b: str) -> str:
 
 def _compare_captures(con, a: str, b: str) -> str:
     sel = [_selection(con, a), _selection(con, b)]
+    # each selection's cycle curves, once: (label, joint) -> (angles, moments)
+    curves = {(lab, j): (cycle_angles(con, ids, j, d), cycle_moments(con, ids, j, d, v))
+              for lab, ids, v in sel for j, d, _ in SAGITTAL}
     figs = []
     for j, d, name in SAGITTAL:
-        figs.append(_band_fig([s for lab, ids, _ in sel for s in _sides(cycle_angles(con, ids, j, d), f"{lab} ")],
-                              name, "deg"))
-        figs.append(_band_fig([s for lab, ids, v in sel for s in _sides(cycle_moments(con, ids, j, d, v), f"{lab} ")],
+        figs.append(_band_fig([s for lab, _, _ in sel for s in _sides(curves[lab, j][0], f"{lab} ")], name, "deg"))
+        figs.append(_band_fig([s for lab, _, _ in sel for s in _sides(curves[lab, j][1], f"{lab} ")],
                               f"{name} moment", "N m/kg"))
     rows = []
     for lab, ids, v in sel:
@@ -385,8 +387,7 @@ def _compare_captures(con, a: str, b: str) -> str:
                     f"WHERE capture_id IN {_in(ids)}").iloc[0]
         row = {"selection": lab, "captures": len(ids), "speed_m_s": g.s, "stride_m": g.l, "cadence": g.c}
         for j, d, name in SAGITTAL:
-            ang = cycle_angles(con, ids, j, d)
-            mom = cycle_moments(con, ids, j, d, v)
+            ang, mom = curves[lab, j]
             row[f"peak {name}, deg"] = ang["mean"].max() if len(ang) else np.nan
             row[f"peak {name} moment, N m/kg"] = mom["mean"].abs().max() if len(mom) else np.nan
         m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE capture_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
@@ -395,10 +396,9 @@ def _compare_captures(con, a: str, b: str) -> str:
     diff = pd.DataFrame(rows)
     numeric = diff.columns[1:]
     delta = {"selection": "B - A", **{c: diff[c].iloc[1] - diff[c].iloc[0] for c in numeric}}
-    body = (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
+    return (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
             f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
             f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
-    return body
 
 
 def compare(derived: Path, out: Path, a: str, b: str) -> Path:

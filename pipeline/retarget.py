@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import gait, retime, robots, stabilize, store, synthesize
+from . import dynamics, gait, retime, robots, stabilize, store, synthesize
 
 RETARGET_VERSION = "4"
 LEVEL_M = 0.01         # grounds within this (robot scale) are one level floor
@@ -418,7 +418,7 @@ def quality(rb: bp.Biped, mapping: Mapping, hb: bp.Biped, Qh: np.ndarray, r: Ret
     over = np.maximum(Q[:, 7:] - hi, lo - Q[:, 7:])
     V = np.gradient(Q[:, 7:], r.t, axis=0)
     vratio = np.abs(V) / rm.velocityLimit[6:]
-    margins = np.array([synthesize.dynamics.margin(p, z) for p, z in zip(r.polys, r.res.zmp)])[1:-1]
+    margins = np.array([dynamics.margin(p, z) for p, z in zip(r.polys, r.res.zmp)])[1:-1]
     legs_q = rb.legs.idx_q[:, :bp.CHAIN].ravel()
     at_limit = int((np.isclose(Q[:, legs_q], rm.lowerPositionLimit[legs_q]) |
                     np.isclose(Q[:, legs_q], rm.upperPositionLimit[legs_q])).sum())
@@ -457,22 +457,36 @@ def robot_variant(robot: str, variant: str) -> str:
     return robot if variant == "stabilized" else f"{robot}_{variant}"
 
 
-def _walk_rows(derived: Path, table: str, ds: str, wid: str, variant: str) -> tuple:
-    """(rows of one walk's variant in a table, the file): synthesize's file, or the stabilize stage's."""
-    for name in (wid, f"{wid}.stabilize"):
-        p = store.table_path(derived, table, ds, name)
-        if p.exists():
-            d = pd.read_parquet(p)
-            d = d[(d.capture_id == wid) & (d.variant == variant)]
-            if len(d):
-                return d, p
-    raise ValueError(f"walk {wid}: no {table} rows of variant {variant!r} (run gaitware all)")
+WALK_TABLES = ("joint_angles", "pelvis_pose", "stability", "zmp")
+
+
+def _candidates(derived: Path, table: str, row: dict) -> list[Path]:
+    """A walk's files of a table: synthesize's, and the stabilize stage's (a capture's walks)."""
+    return [p for name in (row["walk_id"], f"{row['walk_id']}.stabilize")
+            if (p := store.table_path(derived, table, row["dataset"], name)).exists()]
+
+
+def walk_sources(derived: Path, row: dict) -> list[Path]:
+    """The files a walk's retarget reads (its tables' files), to key the stage's skip."""
+    files = [f for t in WALK_TABLES for f in _candidates(derived, t, row)]
+    if not files:
+        raise ValueError(f"walk {row['walk_id']}: no tables (run gaitware all)")
+    return files
+
+
+def _walk_rows(derived: Path, table: str, row: dict) -> pd.DataFrame:
+    for p in _candidates(derived, table, row):
+        d = pd.read_parquet(p)
+        d = d[(d.capture_id == row["walk_id"]) & (d.variant == row["variant"])]
+        if len(d):
+            return d
+    raise ValueError(f"walk {row['walk_id']}: no {table} rows of variant {row['variant']!r} (run gaitware all)")
 
 
 def human_walk(derived: Path, row: dict) -> tuple:
-    """(human model, frames, t s, Q, feet down, target ZMP (n, 2), the files read) of a
-    stabilized walk's ``walks`` row."""
-    wid, ds, variant = row["walk_id"], row["dataset"], row["variant"]
+    """(human model, frames, t s, Q, feet down, target ZMP (n, 2)) of a stabilized walk's
+    ``walks`` row."""
+    wid = row["walk_id"]
     if row["body_kind"] == "capture":
         model = synthesize._capture_source(derived, wid)[0]
     else:
@@ -480,16 +494,13 @@ def human_walk(derived: Path, row: dict) -> tuple:
         if not state:
             raise ValueError(f"walk {wid}: no record of how it was synthesized (run gaitware synthesize)")
         model = synthesize.body(derived, synthesize.WalkSpec(**state["key"]["spec"]))[0]
-    (angles, f1), (pose, f2), (stab, f3), (zmp, f4) = (_walk_rows(derived, t, ds, wid, variant)
-                                                       for t in ("joint_angles", "pelvis_pose", "stability", "zmp"))
-    files = [f1, f2, f3, f4]
-    stab = stab.sort_values("frame")
+    angles, pose, stab, zmp = (_walk_rows(derived, t, row) for t in WALK_TABLES)
     frames, Q = gait.configurations(model, angles, pose)
     stab = stab.set_index("frame").reindex(frames)
     down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
     t = pose.sort_values("frame")["time_s"].to_numpy()
     target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
-    return model, frames, t, Q, down, target, files
+    return model, frames, t, Q, down, target
 
 
 def walk_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r: Retargeted, opts: RetargetOptions) -> dict:
@@ -501,8 +512,7 @@ def walk_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r
         "body": rm.name, "body_kind": "robot", "body_mass_kg": float(sum(i.mass for i in rm.inertias)),
         "steps": len(r.feet.footprints), "dt_s": float(np.median(np.diff(r.t))), "method": opts.method,
         "gain_k": opts.gain_k if opts.method == "paper" else None, "tolerance_mm": opts.tolerance_mm,
-        "foot_slide_mm": r.quality["foot_slide_mm"]})
-    del tables["joint_angles"]          # the robot's joints are h7_trajectories'
+        "foot_slide_mm": r.quality["foot_slide_mm"]}, angles=False)
     names = [rm.names[j] for j in range(2, rm.njoints)]
     iq = np.array([rm.joints[j].idx_q for j in range(2, rm.njoints)])
     V = np.gradient(r.Q[:, iq], r.t, axis=0)
@@ -547,7 +557,7 @@ def _walk_outputs(derived: Path, opts: RetargetOptions, row: dict, rv: str, uid:
     model, params, urdf, _ = robot(opts)
     rb = bp.of_robot(model, params)
     mapping = load_mapping(opts.mapping, params["robot"]["name"])
-    hm, frames, t, Qh, down, target, _ = human_walk(derived, row)
+    hm, frames, t, Qh, down, target = human_walk(derived, row)
     r = retarget(bp.of_human(hm), rb, mapping, t, Qh, down, target, opts.method, opts.gain_k, opts.tolerance_mm,
                  opts.max_iterations)
     tables = walk_tables(rb, mapping, row, frames, r, opts)
@@ -576,8 +586,7 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
         uid = f"{row['walk_id']}.{rv}"
         ident = {k: row[k] for k in ("walk_id", "variant", "dataset", "body_kind")}
         try:
-            files = human_walk(derived, row)[-1]
-            key = {"inputs": [store.sha256_file(f) for f in files], "walk": ident, "options": asdict(opts),
+            key = {"inputs": [store.sha256_file(f) for f in walk_sources(derived, row)], "walk": ident, "options": asdict(opts),
                    "robot": store.sha256_file(robot_file), "mapping": store.sha256_file(map_file),
                    "version": RETARGET_VERSION}
             produce = partial(_walk_outputs, derived, opts, row, rv, uid)
@@ -589,11 +598,6 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
     written = sum(rewritten for rewritten, _ in results)
     failed = sum(error is not None for _, error in results)
     ids = {f"{r['walk_id']}.{robot_variant(model.name, r['variant'])}" for r in rows}
-    folder = derived / "state" / "retarget"
-    for sp in folder.glob("*.json") if folder.exists() else []:
-        st = store.read_json(sp) or {}
-        if sp.stem not in ids and st.get("key", {}).get("options", {}).get("robot") == opts.robot:
-            store.remove_outputs(derived, st.get("outputs", []))
-            sp.unlink()
+    store.forget(derived, "retarget", ids, mine=lambda st: st.get("key", {}).get("options", {}).get("robot") == opts.robot)
     stage.write_failures(derived, "retarget")
     return {"walks": len(rows), "written": written, "failed": failed, "ok": len(rows) - failed, "robot": model.name}

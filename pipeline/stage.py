@@ -90,12 +90,7 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
     results = parallel.run_units(name, units, failed=lambda res: res[1] is not None)
     written = sum(rewritten for rewritten, _ in results)
     failed = sum(error is not None for _, error in results)
-    ids = {r["capture_id"] for r in todo}
-    for sp in (derived / "state" / name).glob("*.json") if (derived / "state" / name).exists() else []:
-        if sp.stem not in ids:
-            store.remove_outputs(derived, (store.read_json(sp) or {}).get("outputs", []))
-            sp.unlink()
-            written += 1
+    written += store.forget(derived, name, {r["capture_id"] for r in todo})
     write_failures(derived, name)
     return {"captures": len(todo), "written": written, "failed": failed, "ok": len(todo) - failed,
             "skipped_no_subject": len(no_subject)}

@@ -107,6 +107,21 @@ def remove_outputs(derived: Path, paths) -> None:
             (derived / p).unlink()
 
 
+def forget(derived: Path, stage: str, keep: set, mine=lambda state: True) -> int:
+    """Drop the units of ``stage`` (DERIVED/state/<stage>/<uid>.json) not in ``keep`` and their
+    outputs (a capture or walk that is gone); ``mine(state)``: only those this run owns. Returns
+    the number dropped."""
+    folder = derived / "state" / stage
+    dropped = 0
+    for sp in sorted(folder.glob("*.json")) if folder.exists() else []:
+        st = read_json(sp) or {}
+        if sp.stem not in keep and mine(st):
+            remove_outputs(derived, st.get("outputs", []))
+            sp.unlink()
+            dropped += 1
+    return dropped
+
+
 class LockedError(RuntimeError):
     pass
 

@@ -187,19 +187,22 @@ def pose_rows(wid: str, variant: str, frames: np.ndarray, t: np.ndarray, Q: np.n
 
 
 def walk_tables(model, wid: str, frames: np.ndarray, t: np.ndarray, res: stabilize.Result, target: np.ndarray,
-                polys: list, down: dict, before: str, after: str, walk: dict, Q_before: np.ndarray | None = None) -> dict:
-    """The tables of one stabilized walk: its angles and base pose (of the walk before, too, when
-    ``Q_before`` is given), ``zmp`` (target and model) and ``stability`` before and after, the
-    iteration log and its ``walks`` row (``walk``: the row's fields that say what walk it is)."""
+                polys: list, down: dict, before: str, after: str, walk: dict, Q_before: np.ndarray | None = None,
+                angles: bool = True) -> dict:
+    """The tables of one stabilized walk: its angles (unless ``angles`` is false: a robot's go to
+    its own table) and base pose (of the walk before, too, when ``Q_before`` is given), ``zmp``
+    (target, model, each iteration's) and ``stability`` before and after, the iteration log and
+    its ``walks`` row (``walk``: the row's fields that say what walk it is)."""
     frames = frames.astype(np.int32)
     phase = np.where(down["l"] & down["r"], "double", "single")
     out = {"joint_angles": [], "pelvis_pose": [], "zmp": [], "stability": []}
     margins = {}
     for variant, Q, z in ((before, Q_before, res.initial_zmp), (after, res.Q, res.zmp)):
         if Q is not None:
-            angles = angle_rows(model, wid, variant, t, Q)
-            angles["frame"] = np.tile(frames, len(angles) // len(frames))
-            out["joint_angles"].append(angles)
+            if angles:
+                rows = angle_rows(model, wid, variant, t, Q)
+                rows["frame"] = np.tile(frames, len(rows) // len(frames))
+                out["joint_angles"].append(rows)
             out["pelvis_pose"].append(pose_rows(wid, variant, frames, t, Q))
         # after: the model ZMP of every iteration before the last too (the paper's Fig. 2/3)
         steps = [(f"iteration_{k}", h) for k, h in enumerate(res.history[:-1], start=1)] if variant == after else []
@@ -210,7 +213,7 @@ def walk_tables(model, wid: str, frames: np.ndarray, t: np.ndarray, res: stabili
         out["stability"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
                                               "phase": phase, "left_down": down["l"], "right_down": down["r"],
                                               "margin_model_m": margins[variant], "margin_plates_m": np.nan}))
-    tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items()}
+    tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items() if v}
     tables["stabilization"] = pd.DataFrame([{"walk_id": wid, "variant": after, **row} for row in res.log])
     first, last = res.log[0], res.log[-1]
     tables["walks"] = pd.DataFrame([{

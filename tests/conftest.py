@@ -24,6 +24,16 @@ def read_sto(path: Path):
     return pd.DataFrame(data, columns=cols)
 
 
+def two_walks_raw(root: Path) -> Path:
+    """A RAW folder under root: the sample's Plug-in Gait subject with its walk twice
+    (Movement_trial and Movement_copy), for what needs two captures to tell apart or share out."""
+    import shutil
+    shutil.copytree(ROOT / "raw" / "pycgm", root / "raw" / "pycgm")
+    sub = root / "raw" / "pycgm" / "subject01"
+    shutil.copy(sub / "Movement_trial.c3d", sub / "Movement_copy.c3d")
+    return root / "raw"
+
+
 SAMPLE_LOADS = ("back=10kg",)    # the sample also carries a 10 kg bag: schema/queries/bag_loads.sql
 
 

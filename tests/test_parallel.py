@@ -5,7 +5,7 @@ import shutil
 import pandas as pd
 import pytest
 
-from conftest import ROOT
+from conftest import two_walks_raw
 from pipeline import dynamics, fit, gait, ingest, kinematics, parallel, retime
 
 STAGES = (kinematics.run, gait.run, dynamics.run, retime.run)
@@ -15,12 +15,10 @@ STAGES = (kinematics.run, gait.run, dynamics.run, retime.run)
 def two_walks(tmp_path_factory):
     """The sample's Plug-in Gait subject with its walk twice (two captures to share out)."""
     root = tmp_path_factory.mktemp("par")
-    shutil.copytree(ROOT / "raw" / "pycgm", root / "raw" / "pycgm")
-    sub = root / "raw" / "pycgm" / "subject01"
-    shutil.copy(sub / "Movement_trial.c3d", sub / "Movement_copy.c3d")
+    raw = two_walks_raw(root)
     derived = root / "serial"
-    ingest.run(root / "raw", derived)
-    fit.run(derived, raw=root / "raw")
+    ingest.run(raw, derived)
+    fit.run(derived, raw=raw)
     base = root / "base"
     shutil.copytree(derived, base)           # ingested and fitted, before the per-capture stages
     for run in STAGES:

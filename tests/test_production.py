@@ -2,7 +2,6 @@
 completed by the next, incremental re-runs, odd names from files, and bad C3D files fuzzed from
 real ones (hypothesis; more examples with `make fuzz`)."""
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -14,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import ROOT
+from conftest import ROOT, two_walks_raw
 from pipeline import catalog, fit, gait, ingest, kinematics, store
 
 CLI = [sys.executable, "-m", "pipeline"]
@@ -53,15 +52,13 @@ def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path)
 
 @pytest.fixture()
 def two_captures(tmp_path):
-    shutil.copytree(ROOT / "raw" / "pycgm", tmp_path / "raw" / "pycgm")
-    sub = tmp_path / "raw" / "pycgm" / "subject01"
-    shutil.copy(sub / "Movement_trial.c3d", sub / "Movement_copy.c3d")
+    raw = two_walks_raw(tmp_path)
     derived = tmp_path / "derived"
-    ingest.run(tmp_path / "raw", derived)
-    fit.run(derived, raw=tmp_path / "raw")
+    ingest.run(raw, derived)
+    fit.run(derived, raw=raw)
     kinematics.run(derived)
     gait.run(derived)
-    return tmp_path / "raw", derived, sub
+    return raw, derived, raw / "pycgm" / "subject01"
 
 
 def test_touching_one_capture_reruns_only_its_stages(two_captures, monkeypatch):

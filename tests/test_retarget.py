@@ -123,7 +123,7 @@ def test_a_robot_given_as_urdf_and_mapping_retargets_the_same(sample_db, h7, tmp
     opts = retarget.RetargetOptions(robot=str(robots.ROBOTS / "h7.urdf"), mapping=str(mapping))
     model, p, _, _ = retarget.robot(opts)
     other = bp.of_robot(model, p)
-    hm, _, t, Qh, down, target, _ = _walk(derived)
+    hm, _, t, Qh, down, target = _walk(derived)
     hb = bp.of_human(hm)
     a = retarget.retarget(hb, h7, retarget.load_mapping(), t, Qh, down, target)
     b = retarget.retarget(hb, other, retarget.load_mapping(mapping), t, Qh, down, target)
@@ -134,7 +134,7 @@ def test_a_robot_given_as_urdf_and_mapping_retargets_the_same(sample_db, h7, tmp
 
 def test_a_walk_too_fast_for_the_motors_is_slowed_not_clipped(sample_db, h7):
     derived, _ = sample_db
-    hm, _, t, Qh, down, target, _ = _walk(derived)
+    hm, _, t, Qh, down, target = _walk(derived)
     fast = t[0] + (t - t[0]) / 3.0
     r = retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(), fast, Qh, down, target)
     q = r.quality
@@ -147,7 +147,7 @@ def test_a_mapping_with_a_joint_the_models_lack_is_a_clear_error(sample_db, h7, 
     derived, _ = sample_db
     bad = tmp_path / "bad.toml"
     bad.write_text((robots.ROBOTS / "h7_mapping.toml").read_text().replace('"neck_yaw"', '"neck_twist"'))
-    hm, _, t, Qh, down, target, _ = _walk(derived)
+    hm, _, t, Qh, down, target = _walk(derived)
     with pytest.raises(ValueError, match="neck_twist"):
         retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(bad), t, Qh, down, target)
     with pytest.raises(ValueError, match="never down"):
