@@ -32,6 +32,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_stabilize.py
 	$(BIN)/python bench/bench_walks.py
 	$(BIN)/python bench/bench_retarget.py
+	$(BIN)/python bench/bench_simulate.py
 	$(BIN)/python bench/bench_sql.py
 	$(BIN)/python bench/bench_scale.py
 

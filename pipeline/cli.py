@@ -112,9 +112,20 @@ def _retarget(args, raw, derived) -> list[str]:
             f"failures: {FAILURES_SQL}"]
 
 
+def _simulate(args, raw, derived) -> list[str]:
+    from . import simulate
+    opts = simulate.SimulateOptions(walks=tuple(getattr(args, "walk", None) or ()),
+                                    strip=not getattr(args, "no_strip", False))
+    s = simulate.run(derived, opts, force=args.force)
+    return [f"simulate: {s['walks']} walks, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
+            "results: gaitware sql \"SELECT walk_id, variant, trajectory, fell, cop_rms_mm, foot_slip_mm FROM "
+            f"simulation\"; failures: {FAILURES_SQL}"]
+
+
 STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait": [_gait],
          "dynamics": [_dynamics], "stabilize": [_stabilize], "synthesize": [_synthesize], "retarget": [_retarget],
-         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget]}
+         "simulate": [_simulate],
+         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget, _simulate]}
 
 
 def cmd_stages(args) -> int:
@@ -317,6 +328,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "repeatable, e.g. --variant period_1.2s)")
     rt.add_argument("--force", action="store_true")
     rt.set_defaults(func=cmd_stages)
+
+    sm = sub.add_parser("simulate", parents=[common], help="stage 9: every walk replayed in MuJoCo, as planned and "
+                        "before stabilization (simulation, simulation_frames, DERIVED/simulation/<walk>.png)")
+    sm.add_argument("--walk", action="append", help="only this walk_id (repeatable; default every walk)")
+    sm.add_argument("--no-strip", action="store_true", help="no PNG strips (they need OSMesa or EGL)")
+    sm.add_argument("--force", action="store_true")
+    sm.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts, stab_opts],
                         help="run every stage in order (what `make all` calls)")

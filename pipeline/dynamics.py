@@ -68,17 +68,45 @@ def foot_frames(model) -> dict:
     return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in gait.SIDES}
 
 
+def share_ground_reaction(F: np.ndarray, M: np.ndarray, floor_z, pts: dict, down: dict) -> tuple:
+    """The ground reaction a motion needs (force F (n, 3) N, moment M (n, 3) N m about the lab
+    origin) shared between the feet down: in double support by where its ZMP lies between the
+    two feet's points ``pts`` (side -> (n, 2), their own centres of pressure), both points
+    shifted alike so that the shares' centre of pressure is the ZMP (the total wrench is kept
+    exactly). Returns inverse_dynamics' (F, C, T, carrier) with 'left' / 'right' carriers."""
+    from . import zmp as zmpk
+    p = zmpk.zmp_of_wrench(F, M, floor_z)
+    pts = {s: np.nan_to_num(pts[s]) for s in ("l", "r")}
+    both = down["l"] & down["r"]
+    seg = pts["r"] - pts["l"]
+    u = np.clip(((p - pts["l"]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0.0, 1.0)
+    wl = np.where(both, 1.0 - u, np.where(down["l"], 1.0, 0.0))
+    w = {"l": wl, "r": 1.0 - wl}
+    shift = p - (w["l"][:, None] * pts["l"] + w["r"][:, None] * pts["r"])
+    n = len(F)
+    Fs, Cs, Ts = np.zeros((n, 2, 3)), np.zeros((n, 2, 3)), np.zeros((n, 2))
+    free = M[:, 2] - (p[:, 0] * F[:, 1] - p[:, 1] * F[:, 0])
+    carrier = np.full((n, 2), "", dtype=object)
+    for k, (s, side) in enumerate((("l", "left"), ("r", "right"))):
+        Fs[:, k] = w[s][:, None] * F
+        Cs[:, k, :2], Cs[:, k, 2] = pts[s] + shift, floor_z
+        Ts[:, k] = w[s] * free
+        carrier[w[s] > 0, k] = side
+    return Fs, Cs, Ts, carrier
+
+
 def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list | None = None,
-                     M_extra: np.ndarray | None = None):
+                     M_extra: np.ndarray | None = None, feet: dict | None = None):
     """RNEA per frame with plate k's wrench on the foot ``carrier[i, k]`` ('' for none).
 
     Returns tau (n, nv) (tau[:, :6] is the base residual in the pelvis frame), the spatial
     forces (n, len(joints), 6) transmitted by ``joints`` (default all) in their frames, and the
     base placement (n, 4, 4). ``M_extra`` (n, P, 3): more moment about the lab origin on plate
-    k's foot (a carried load's share)."""
+    k's foot (a carried load's share). ``feet``: carrier -> joint id (default the digital
+    human's ankles)."""
     import pinocchio as pin
     data = model.createData()
-    feet = foot_frames(model)
+    feet = feet or foot_frames(model)
     joints = list(range(model.njoints)) if joints is None else list(joints)
     n = len(Q)
     tau = np.zeros((n, model.nv))

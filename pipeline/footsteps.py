@@ -200,8 +200,11 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
                 v = np.clip(u[:, 0] / 0.5, 0.0, 1.0)
                 f[:, 2] = frm[2] + (to[2] - frm[2]) * _cycloid(v)
             f[:, 2] += fs.clearance_m * 0.5 * (1 - np.cos(2 * np.pi * u[:, 0]))
+            pitch = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2
+            # the clearance is the sole's: toes pointed down drop its front edge by toe x sin(pitch)
+            f[:, 2] += max(b.sole[side][1, 0], 0.0) * np.sin(pitch)
             feet[side][m, :4] = f
-            feet[side][m, 4] = np.radians(b.swing_pitch_deg) * np.sin(np.pi * u[:, 0]) ** 2 + th0 * (1 - s_h[:, 0])
+            feet[side][m, 4] = pitch + th0 * (1 - s_h[:, 0])
             down[side][m] = (u[:, 0] <= 0.0) | (u[:, 0] >= 1.0)
             pose[side] = to
     # the ZMP's plane: the stance tread; across two treads the level plane half-way between them

@@ -207,7 +207,7 @@ def _before(con, wid: str, variant: str) -> str | None:
     return None
 
 
-def walk_page(con, wid: str, variant: str) -> str:
+def walk_page(con, wid: str, variant: str, derived: Path | None = None) -> str:
     w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant)).iloc[0]
     parts = [f"<p>{_esc(w.body)} ({_esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
              f"{1e3 * w.dt_s:.3g} ms; method {_esc(w.method)}.</p>"]
@@ -239,7 +239,47 @@ def walk_page(con, wid: str, variant: str) -> str:
                   f"<p><a href='{_esc(Path(walk_name(wid, r.variant)).name)}'>the robot's walk</a></p>",
                   table(rq.drop(columns=["walk_id", "robot"]).round(4), key=["variant"]), _retarget_figs(con, wid, variant,
                                                                                                       r.variant)]
+    parts += _simulation(con, wid, variant, derived)
     return page(f"Walk {wid} ({variant})", "".join(parts), 1)
+
+
+SIM_COLUMNS = ("trajectory", "trajectory_variant", "fell", "time_to_fall_s", "distance_m", "planned_distance_m",
+               "foot_slip_mm", "cop_rms_mm", "cop_max_mm", "peak_torque_ratio", "peak_torque_joint", "saturated_pct",
+               "realtime_x")
+
+
+def _simulation(con, wid: str, variant: str, derived: Path | None) -> list:
+    """The walk replayed in MuJoCo, as planned and before stabilization: the numbers, the
+    simulated CoP against the planned ZMP, and the PNG strip (inline)."""
+    import base64
+    sim = _q(con, f"SELECT {', '.join(SIM_COLUMNS)}, strip_png, strip_note FROM simulation WHERE walk_id = ? AND variant = ? "
+                  "ORDER BY trajectory DESC", (wid, variant))
+    if not len(sim):
+        return []
+    f = _q(con, "SELECT trajectory, time_s, cop_x_m, cop_y_m, planned_x_m, planned_y_m FROM simulation_frames "
+                "WHERE walk_id = ? AND variant = ? ORDER BY time_s", (wid, variant))
+    figs = []
+    for axis in ("x", "y"):
+        planned = f[f.trajectory == "after"]
+        series = [("planned ZMP", planned.time_s.to_numpy(), planned[f"planned_{axis}_m"].to_numpy())]
+        for which in ("after", "before"):
+            d = f[f.trajectory == which]
+            if len(d):
+                series.append((f"simulated CoP, {'as planned' if which == 'after' else 'before stabilization'}",
+                               d.time_s.to_numpy(), d[f"cop_{axis}_m"].to_numpy()))
+        figs.append(figures.lines(series, f"simulated CoP {axis} vs the planned ZMP", "s", "m", ["--", "-", ":"]))
+    fell = sim[sim.fell]
+    verdict = ("<p><b>Fell</b>: " + ", ".join(f"{_esc(r.trajectory)} at {r.time_to_fall_s:.2f} s" for r in fell.itertuples())
+               + ".</p>") if len(fell) else "<p>Walked the whole plan without falling.</p>"
+    parts = ["<h2>Simulated in MuJoCo (1 kHz, position servos, the base free)</h2>", verdict,
+             table(sim[list(SIM_COLUMNS)].round(3), key=["trajectory"]), f"<div class='figs'>{''.join(figs)}</div>"]
+    png, note = sim.strip_png.iloc[0], sim.strip_note.iloc[0]
+    if png and derived is not None and (Path(derived) / png).exists():
+        data = base64.b64encode((Path(derived) / png).read_bytes()).decode()
+        parts.append(f"<p><img alt='the simulated walk' src='data:image/png;base64,{data}' style='max-width:100%'></p>")
+    elif note:
+        parts.append(f"<p>{_esc(note)}</p>")
+    return parts
 
 
 def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
@@ -282,6 +322,17 @@ def index_page(con, pages: dict, compares: list = ()) -> str:
                  "round(corr_knee, 3) AS corr_knee, round(corr_ankle, 3) AS corr_ankle FROM retarget_quality ORDER BY walk_id")
     parts += ["<h2>H7 retargets</h2>", table(rq, key=["walk_id", "variant"],
                                              links={"walk_id": [walk_name(w, v) for w, v in zip(rq.walk_id, rq.variant)]})]
+    sim = _q(con, "SELECT walk_id, variant, trajectory, fell, round(time_to_fall_s, 2) AS time_to_fall_s, "
+                  "round(cop_rms_mm, 1) AS cop_rms_mm, round(foot_slip_mm, 1) AS foot_slip_mm FROM simulation "
+                  "ORDER BY walk_id, variant, trajectory DESC")
+    fell = sim[sim.fell & (sim.trajectory == "after")]
+    parts += ["<h2>Walks that fell in simulation (as planned)</h2>",
+              table(fell, key=["walk_id", "variant"], name="fell",
+                    links={"walk_id": [walk_name(w, v) for w, v in zip(fell.walk_id, fell.variant)]})
+              if len(fell) else "<p>None.</p>",
+              "<h2>Every walk in simulation, as planned and before stabilization</h2>",
+              table(sim, key=["walk_id", "variant", "trajectory"], name="simulation",
+                    links={"walk_id": [walk_name(w, v) for w, v in zip(sim.walk_id, sim.variant)]})]
     if compares:
         parts += ["<h2>Comparisons</h2><ul>"] + [f"<li><a href='compare/{_esc(c)}'>{_esc(c[:-5])}</a></li>"
                                                   for c in compares] + ["</ul>"]
@@ -305,7 +356,7 @@ def build(derived: Path, out: Path) -> dict:
             store.write_text(out / pages[cid], capture_page(con, cid))
         walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
         for w in walks.itertuples():
-            store.write_text(out / walk_name(w.walk_id, w.variant), walk_page(con, w.walk_id, w.variant))
+            store.write_text(out / walk_name(w.walk_id, w.variant), walk_page(con, w.walk_id, w.variant, derived))
         write_index(con, out)
     finally:
         con.close()

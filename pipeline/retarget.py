@@ -45,11 +45,12 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, gait, retime, robots, stabilize, store, synthesize
 
-RETARGET_VERSION = "4"
+RETARGET_VERSION = "5"
 LEVEL_M = 0.01         # grounds within this (robot scale) are one level floor
 TOE_INSIDE = 0.25      # a pivoting foot's centre of pressure at least this far along its toe link
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
 SPEED_MARGIN = 1.05    # a walk slowed for the speed limits leaves this much in hand
+SWING_CLEARANCE_M = 0.01   # a swinging sole's least height over the floor mid-swing (less near its ends)
 TABLES = ("h7_trajectories", "retarget_quality", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 
 
@@ -159,6 +160,13 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
     sole goes where the scaled human sole was."""
     n = len(down["l"])
     out = Feet({}, down, {}, {}, {}, {}, {}, [])
+    # one floor for both feet: the grounds of all stances in the order they begin
+    stance_of = {s: _stances(down[s]) for s in bp.SIDES}
+    order = sorted((a, s, j) for s in bp.SIDES for j, (a, _) in enumerate(stance_of[s]))
+    levels = _levels([float(centre[s][stance_of[s][j][0]:stance_of[s][j][1], 2].min()) for _, s, j in order])
+    ground_of = {s: [0.0] * len(stance_of[s]) for s in bp.SIDES}
+    for (_, s, j), level in zip(order, levels):
+        ground_of[s][j] = level
     for k, s in enumerate(bp.SIDES):
         hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
         cx = 0.5 * (hx + tx)
@@ -171,8 +179,7 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
         mapped[:, 2] += cx * sp
         rows, off, toe = mapped.copy(), np.zeros(n, bool), np.zeros(n)
         planted, ground, roll = np.zeros((n, 4)), np.zeros(n), np.full(n, 0.5)
-        stances = _stances(down[s])
-        grounds = _levels([float(centre[s][a:b, 2].min()) for a, b in stances])
+        stances, grounds = stance_of[s], ground_of[s]
         # the flattest frame of a stance: its heel and toe both lowest; its pitch is the foot's flat
         # (a stance the walk starts in may have no flat frame: it takes the other stances')
         flats = [a + int(np.argmin(top[s][a:b])) for a, b in stances]
@@ -222,13 +229,14 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
             g1 = ground[nxt] if nxt < n else g0
             ground[a:b] = min(g0, g1)
             planted[a:b] = planted[last] if last >= 0 else planted[nxt]
-            # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) stays
-            # on or above the floor
+            # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) clears
+            # the floor by SWING_CLEARANCE_M mid-swing: the scaled human toe skims it, and a
+            # robot's toe that skims it trips (the physics replay showed it, pipeline/simulate.py)
             z, sp = rows[a:b, 2], np.sin(rows[a:b, 4])
             joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
             tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
             low = np.minimum(np.minimum(z - sp * hx, joint), tip)
-            rows[a:b, 2] += np.clip(ground[a:b] - low, 0.0, None)
+            rows[a:b, 2] += np.clip(ground[a:b] + SWING_CLEARANCE_M * np.sin(np.pi * u) - low, 0.0, None)
         out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
         out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
     out.footprints = [fp[1:] for fp in sorted(out.footprints)]
@@ -460,27 +468,30 @@ def robot_variant(robot: str, variant: str) -> str:
 WALK_TABLES = ("joint_angles", "pelvis_pose", "stability", "zmp")
 
 
-def _candidates(derived: Path, table: str, row: dict) -> list[Path]:
-    """A walk's files of a table: synthesize's, and the stabilize stage's (a capture's walks)."""
-    return [p for name in (row["walk_id"], f"{row['walk_id']}.stabilize")
+def walk_files(derived: Path, table: str, row: dict) -> list[Path]:
+    """A walk's files of a table: synthesize's, the stabilize stage's (a capture's walks) and,
+    for a robot's walk, the retarget's."""
+    return [p for name in (row["walk_id"], f"{row['walk_id']}.stabilize", f"{row['walk_id']}.{row['variant']}")
             if (p := store.table_path(derived, table, row["dataset"], name)).exists()]
 
 
 def walk_sources(derived: Path, row: dict) -> list[Path]:
     """The files a walk's retarget reads (its tables' files), to key the stage's skip."""
-    files = [f for t in WALK_TABLES for f in _candidates(derived, t, row)]
+    files = [f for t in WALK_TABLES for f in walk_files(derived, t, row)]
     if not files:
         raise ValueError(f"walk {row['walk_id']}: no tables (run gaitware all)")
     return files
 
 
-def _walk_rows(derived: Path, table: str, row: dict) -> pd.DataFrame:
-    for p in _candidates(derived, table, row):
+def walk_rows(derived: Path, table: str, row: dict, variant: str | None = None) -> pd.DataFrame:
+    """A walk's rows of a table, of its own variant or ``variant`` (one of its files' others)."""
+    variant = variant or row["variant"]
+    for p in walk_files(derived, table, row):
         d = pd.read_parquet(p)
-        d = d[(d.capture_id == row["walk_id"]) & (d.variant == row["variant"])]
+        d = d[(d["capture_id" if "capture_id" in d else "walk_id"] == row["walk_id"]) & (d.variant == variant)]
         if len(d):
             return d
-    raise ValueError(f"walk {row['walk_id']}: no {table} rows of variant {row['variant']!r} (run gaitware all)")
+    raise ValueError(f"walk {row['walk_id']}: no {table} rows of variant {variant!r} (run gaitware all)")
 
 
 def human_walk(derived: Path, row: dict) -> tuple:
@@ -494,7 +505,7 @@ def human_walk(derived: Path, row: dict) -> tuple:
         if not state:
             raise ValueError(f"walk {wid}: no record of how it was synthesized (run gaitware synthesize)")
         model = synthesize.body(derived, synthesize.WalkSpec(**state["key"]["spec"]))[0]
-    angles, pose, stab, zmp = (_walk_rows(derived, t, row) for t in WALK_TABLES)
+    angles, pose, stab, zmp = (walk_rows(derived, t, row) for t in WALK_TABLES)
     frames, Q = gait.configurations(model, angles, pose)
     stab = stab.set_index("frame").reindex(frames)
     down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
@@ -512,15 +523,16 @@ def walk_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r
         "body": rm.name, "body_kind": "robot", "body_mass_kg": float(sum(i.mass for i in rm.inertias)),
         "steps": len(r.feet.footprints), "dt_s": float(np.median(np.diff(r.t))), "method": opts.method,
         "gain_k": opts.gain_k if opts.method == "paper" else None, "tolerance_mm": opts.tolerance_mm,
-        "foot_slide_mm": r.quality["foot_slide_mm"]}, angles=False)
+        "foot_slide_mm": r.quality["foot_slide_mm"]}, Q_before=r.Q_initial, angles=False)
     names = [rm.names[j] for j in range(2, rm.njoints)]
     iq = np.array([rm.joints[j].idx_q for j in range(2, rm.njoints)])
-    V = np.gradient(r.Q[:, iq], r.t, axis=0)
     n = len(r.t)
-    tables["h7_trajectories"] = pd.DataFrame({
-        "walk_id": wid, "variant": rv, "robot": rm.name, "frame": np.tile(frames.astype(np.int32), len(names)),
-        "time_s": np.tile(r.t, len(names)), "joint": np.repeat(names, n), "angle_rad": r.Q[:, iq].T.ravel(),
-        "velocity_rad_s": V.T.ravel()})
+    # the walk before re-stabilization too: the physics replay (pipeline/simulate.py) runs both
+    tables["h7_trajectories"] = pd.concat([pd.DataFrame({
+        "walk_id": wid, "variant": variant, "robot": rm.name, "frame": np.tile(frames.astype(np.int32), len(names)),
+        "time_s": np.tile(r.t, len(names)), "joint": np.repeat(names, n), "angle_rad": Q[:, iq].T.ravel(),
+        "velocity_rad_s": np.gradient(Q[:, iq], r.t, axis=0).T.ravel()})
+        for variant, Q in ((rv, r.Q), (f"{rv}_initial", r.Q_initial))], ignore_index=True)
     tables["retarget_quality"] = pd.DataFrame([{"walk_id": wid, "variant": rv, "robot": rm.name,
                                                 "source_variant": row["variant"], **r.quality}])
     return tables

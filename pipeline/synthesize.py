@@ -21,7 +21,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, footsteps, human, loads, phantom, robots, stabilize, store
 
-SYNTHESIZE_VERSION = "5"
+SYNTHESIZE_VERSION = "6"
 DATASET = "synthetic"
 HUMAN_STEP_PER_LEG = 0.36   # a careful digital-human step: 0.30 m for legs of 0.82 m
 PAPER_TIMING_S = (0.8, 0.2)  # swing, double support: the paper's
@@ -270,24 +270,8 @@ def walk_loads(model, wid: str, t: np.ndarray, Q: np.ndarray, dt: float, down: d
     from . import zmp as zmpk
     V, A = zmpk.velocities(model, Q, dt)
     F, M, _ = zmpk.required_wrench(model, Q, V, A)
-    p = zmpk.zmp_of_wrench(F, M, floor_z)
-    pts = {s: np.nan_to_num(pts[s]) for s in bp.SIDES}
-    wl = np.where(down["l"], 1.0, 0.0)
-    both = down["l"] & down["r"]
-    seg = pts["r"] - pts["l"]
-    u = np.clip(((p - pts["l"]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0.0, 1.0)
-    wl = np.where(both, 1.0 - u, wl)
-    w = {"l": wl, "r": 1.0 - wl}
-    shift = p - (w["l"][:, None] * pts["l"] + w["r"][:, None] * pts["r"])
+    Fs, Cs, Ts, carrier = dynamics.share_ground_reaction(F, M, floor_z, pts, down)
     n = len(Q)
-    Fs, Cs, Ts = np.zeros((n, 2, 3)), np.zeros((n, 2, 3)), np.zeros((n, 2))
-    free = M[:, 2] - (p[:, 0] * F[:, 1] - p[:, 1] * F[:, 0])
-    carrier = np.full((n, 2), "", dtype=object)
-    for k, (s, side) in enumerate((("l", "left"), ("r", "right"))):
-        Fs[:, k] = w[s][:, None] * F
-        Cs[:, k, :2], Cs[:, k, 2] = pts[s] + shift, floor_z
-        Ts[:, k] = w[s] * free
-        carrier[w[s] > 0, k] = side
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, _ = dynamics.inverse_dynamics(model, Q, V, A, Fs, Cs, Ts, carrier, firsts)
     frames = np.arange(1, n + 1) if frames is None else frames

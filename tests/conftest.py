@@ -34,13 +34,21 @@ def two_walks_raw(root: Path) -> Path:
     return root / "raw"
 
 
+@pytest.fixture(scope="session")
+def h7():
+    """H7's biped (schema/robots/h7.toml)."""
+    from pipeline import biped, robots
+    model, params = robots.load("h7")
+    return biped.of_robot(model, params)
+
+
 SAMPLE_LOADS = ("back=10kg",)    # the sample also carries a 10 kg bag: schema/queries/bag_loads.sql
 
 
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
-    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, retarget, retime, synthesize
+    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, retarget, retime, simulate, synthesize
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
     fit.run(derived, raw=ROOT / "raw")
@@ -50,6 +58,7 @@ def sample_db(tmp_path_factory):
     retime.run(derived)
     synthesize.run(derived, synthesize.default_specs(derived))
     retarget.run(derived)
+    simulate.run(derived)
     catalog.build(derived)
     return derived, summary
 

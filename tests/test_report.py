@@ -29,8 +29,9 @@ def test_every_page_builds_and_every_link_resolves(reports):
     assert len(pages) == 1 + counts["captures"] + counts["walks"]
     for p in pages:
         text = p.read_text()
-        # nothing to fetch: no scripts, styles or images from elsewhere (xmlns URIs are names, not loads)
-        assert not re.search(r"<script|<link|<img|<iframe|src=|@import|url\((?!#)", text), p
+        # nothing to fetch: no scripts, styles or images from elsewhere (xmlns URIs are names, not
+        # loads; a simulation's PNG strip is inline, a data: URI)
+        assert not re.search(r"<script|<link|<iframe|src=(?!'data:image/png;base64,)|@import|url\((?!#)", text), p
         for href in re.findall(r"href=['\"]([^'\"]+)['\"]", text):
             if href.startswith("#"):            # an SVG's own marker or clip path
                 assert f'id="{href[1:]}"' in text, (p, href)
@@ -122,3 +123,20 @@ def test_compare_a_human_walk_with_its_h7_retarget(reports):
     assert _row(text, f":{a}")[col] == report._fmt(human) and _row(text, f":{b}")[col] == report._fmt(robot)
     with pytest.raises(ValueError, match="a walk compares with a walk"):
         report.compare(derived, out, a, "variant=as_measured")
+
+
+def test_walk_pages_show_the_simulation_and_the_index_lists_the_walks_that_fell(reports):
+    derived, out, _ = reports
+    con = catalog.connect(derived)
+    index = (out / "index.html").read_text()
+    fell = con.execute("SELECT walk_id, variant FROM simulation WHERE fell AND trajectory = 'after'").fetchall()
+    shown = re.findall(r'data-row="fell:([^"|]*)\|([^"]*)"', index)
+    assert sorted(shown) == sorted(fell)
+    sims = con.execute("SELECT walk_id, variant, trajectory, cop_rms_mm, fell, strip_png FROM simulation").df()
+    assert len(sims) and len(re.findall(r'data-row="simulation:', index)) == len(sims)
+    for r in sims.itertuples():
+        text = (out / report.walk_name(r.walk_id, r.variant)).read_text()
+        cells = _row(text, f":{r.trajectory}")
+        assert report._fmt(round(r.cop_rms_mm, 3)) in cells and report._fmt(r.fell) in cells, (r, cells)
+        assert "simulated CoP x vs the planned ZMP" in text
+        assert ("data:image/png;base64," in text) == bool(r.strip_png)

@@ -11,12 +11,6 @@ from pipeline import human, retarget, robots
 CAPTURE = "pycgm.subject01.Movement_trial"
 
 
-@pytest.fixture(scope="module")
-def h7():
-    model, params = robots.load("h7")
-    return bp.of_robot(model, params)
-
-
 def _walk(derived, walk_id=CAPTURE, variant="stabilized"):
     row = {"walk_id": walk_id, "variant": variant, "dataset": walk_id.split(".")[0],
            "body_kind": "capture" if walk_id == CAPTURE else "subject"}
@@ -66,16 +60,15 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
         # the robot's own walk sits beside the human's in the shared tables
         w = con.execute("SELECT * FROM walks WHERE walk_id = ? AND variant = 'h7'", [wid]).df().iloc[0]
         assert w.body_kind == "robot" and w.final_mean_mm == pytest.approx(r.final_mean_mm)
-        n = con.execute("SELECT count(DISTINCT frame), count(DISTINCT joint) FROM h7_trajectories WHERE walk_id = ?",
-                        [wid]).fetchone()
+        n = con.execute("SELECT count(DISTINCT frame), count(DISTINCT joint) FROM h7_trajectories WHERE walk_id = ? "
+                        "AND variant = 'h7'", [wid]).fetchone()
         assert n == (r.frames, 30)
     # the captured walk keeps the human's sagittal curves (measured 0.93 hip, 0.98 knee and ankle)
     cap = q.loc[CAPTURE]
     assert min(cap.corr_hip, cap.corr_knee, cap.corr_ankle) > 0.9, cap
-    # a walk planned from footsteps keeps less of its (small) stance knee motion: 0.84 measured,
-    # under the 0.9 (open); the assertion guards against losing more
+    # and so does the walk planned from footsteps (measured 0.925 hip, 0.973 knee, 0.974 ankle)
     planned = q.drop(CAPTURE)
-    assert (planned[["corr_hip", "corr_knee", "corr_ankle"]] > 0.8).all().all(), planned
+    assert (planned[["corr_hip", "corr_knee", "corr_ankle"]] > 0.9).all().all(), planned
 
 
 def test_the_mcap_file_round_trips(sample_db):
@@ -96,7 +89,8 @@ def test_the_mcap_file_round_trips(sample_db):
                 states.append(msg)
             tf += channel.topic == "/tf"
     con = catalog.connect(derived)
-    traj = con.execute("SELECT frame, joint, angle_rad FROM h7_trajectories WHERE walk_id = ? ORDER BY frame",
+    traj = con.execute("SELECT frame, joint, angle_rad FROM h7_trajectories WHERE walk_id = ? AND variant = 'h7' "
+                       "ORDER BY frame",
                        [CAPTURE]).df()
     frames = traj.frame.nunique()
     assert len(states) == frames == tf

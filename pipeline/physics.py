@@ -1,0 +1,261 @@
+"""Physics replay of a planned walk in MuJoCo: the joint trajectory tracked by position servos at
+1 kHz with the floating base free, and what an independent engine says of it: did it fall, how far
+it walked, how much the stance feet slipped, where its centre of pressure went against the plan's
+ZMP, and the joint torques it took (pure: arrays in, arrays and numbers out).
+
+The stabilized walk's ZMP is the planned one only if the body follows the plan; the engine is the
+test of that (Kagami & Kuffner validated theirs on the real H7, section 4).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import biped as bp, mjcf
+
+TILT_FALL_DEG = 30.0      # the base tilted further than this from its planned attitude: fallen
+DROP_FALL = 0.5           # the base sank by half its starting height below the plan: fallen
+HOLD_S = 0.5              # the final posture is held this long after the plan ends
+MIN_LOAD = 0.1            # CoP only where the soles carry more than this fraction of body weight
+PLATE_M = 0.0005          # a stance this much above the floor stands on a box of its own
+STRIP = 6                 # states kept for pictures
+
+
+@dataclass
+class Simulation:
+    summary: dict            # the ``simulation`` row's numbers
+    cop: np.ndarray          # (n, 2) simulated CoP at the trajectory's samples (NaN: unloaded, fallen)
+    base: np.ndarray         # (n, 3) simulated base position (NaN after a fall)
+    tilt_deg: np.ndarray     # (n,) base tilt from its planned attitude
+    load: np.ndarray         # (n,) normal force on the soles / body weight
+    strip_qpos: np.ndarray   # (STRIP, nq) MuJoCo qpos at evenly spaced times, for pictures
+    feet: dict               # (side, "heel" | "toe") -> (n, 3) simulated sole points
+
+
+def _stances(down: np.ndarray) -> list[tuple[int, int]]:
+    """[first, last] frame of each run of True."""
+    d = np.diff(np.r_[0, down.astype(int), 0])
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+
+
+def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
+    """(floor z, [(centre x, centre y, yaw rad, half length, half width, top z)] tread boxes):
+    the ground the plan's stance feet stand on and nothing else. The lowest stance level is the
+    floor; every stance above it stands on a box of its sole (at its flattest sample, the sole's
+    size), cut back wherever the plan passes a sole below the box's top (a scaled stair's feet
+    can be longer than its treads: the plan assumes ground only under its footprints)."""
+    grid = mjcf.sole_grid(b, Q)
+    half_w = float(np.abs(b.sole["l"][0, 1]))
+    prints = []
+    for s in bp.SIDES:
+        for a, e in _stances(down[s]):
+            z = grid[s][a:e + 1, :, 2]
+            k = int(np.argmin(z.max(axis=1) - z.min(axis=1)))     # the stance's flattest sample
+            g = grid[s][a + k]
+            heel, toe = g[:3].mean(axis=0), g[-3:].mean(axis=0)    # the sole's rear and front edges
+            prints.append((float(g[:, 2].min()), heel, toe, s, a, e))
+    if not prints:
+        raise ValueError("no foot is ever on the ground: nothing to stand on")
+    floor = min(p[0] for p in prints)
+    boxes = []
+    for z, h, t, s, a, e in prints:
+        if z - floor < PLATE_M:
+            continue
+        d = t[:2] - h[:2]
+        c, yaw = (h[:2] + t[:2]) / 2, float(np.arctan2(d[1], d[0]))
+        hl, hw = float(np.linalg.norm(d)) / 2, half_w
+        own = np.zeros(len(Q), bool)
+        own[a:e + 1] = True
+        others = np.concatenate([grid[o][~own if o == s else slice(None)].reshape(-1, 3) for o in bp.SIDES])
+        low = others[others[:, 2] < z - 0.002]
+        R = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+        uv = (low[:, :2] - c) @ R.T
+        lo, hi = np.array([-hl, -hw]), np.array([hl, hw])
+        for _ in range(50):           # shave the side nearest each intruding point
+            inside = np.all((uv > lo) & (uv < hi), axis=1)
+            if not inside.any():
+                break
+            p = uv[np.flatnonzero(inside)[0]]
+            gaps = np.r_[p - lo, hi - p] / np.r_[hi - lo, hi - lo]
+            k = int(np.argmin(gaps))
+            if k < 2:
+                lo[k] = p[k] + 0.002
+            else:
+                hi[k - 2] = p[k - 2] - 0.002
+        if np.all(hi - lo > 0.02):
+            mid = c + R.T @ ((lo + hi) / 2)
+            boxes.append((float(mid[0]), float(mid[1]), yaw, float(hi[0] - lo[0]) / 2, float(hi[1] - lo[1]) / 2, z))
+    return floor, boxes
+
+
+def feedforward(b: bp.Biped, t: np.ndarray, Q: np.ndarray, down: dict) -> np.ndarray:
+    """(n, njoints - 2) joint torques N m the plan needs: RNEA along it with the ground reaction
+    its motion requires (zmp.required_wrench) shared between the feet down by where the ZMP lies
+    (dynamics.share_ground_reaction), applied to each ankle. The servos add them to their PD,
+    so their error is the plan's deviation, not the body's weight."""
+    from . import dynamics, zmp as zmpk
+    m = b.model
+    dt = float(np.median(np.diff(t)))
+    V, A = zmpk.velocities(m, Q, dt)
+    F, M, _ = zmpk.required_wrench(m, Q, V, A)
+    pts = bp.sole_points(b, Q)
+    mid = {s: (pts[s]["heel"] + pts[s]["toe"]) / 2 for s in bp.SIDES}
+    low = np.stack([np.where(down[s], np.minimum(pts[s]["heel"][:, 2], pts[s]["toe"][:, 2]), np.inf) for s in bp.SIDES])
+    floor_z = np.min(low, axis=0)
+    floor_z = np.where(np.isfinite(floor_z), floor_z, np.nanmin(np.where(np.isfinite(low), low, np.nan)))
+    Fs, Cs, Ts, carrier = dynamics.share_ground_reaction(F, M, floor_z, {s: mid[s][:, :2] for s in bp.SIDES}, down)
+    feet = {"left": int(b.legs.joints[0, bp.CHAIN - 1]), "right": int(b.legs.joints[1, bp.CHAIN - 1])}
+    tau, _, _ = dynamics.inverse_dynamics(m, Q, V, A, Fs, Cs, Ts, carrier, joints=[], feet=feet)
+    return tau[:, [m.joints[j].idx_v for j in range(2, m.njoints)]]
+
+
+def model_xml(b: bp.Biped, body_mass_kg: float, Q: np.ndarray, down: dict) -> str:
+    """The MJCF of biped ``b`` on the terrain its planned walk Q stands on."""
+    return mjcf.mjcf(b, body_mass_kg, terrain(b, Q, down))
+
+
+def _mj_state(Q: np.ndarray) -> np.ndarray:
+    """Pinocchio (x y z qx qy qz qw, joints) -> MuJoCo (x y z qw qx qy qz, joints)."""
+    out = Q.copy()
+    out[..., 3:7] = Q[..., [6, 3, 4, 5]]
+    return out
+
+
+def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, down: dict,
+             planned_zmp: np.ndarray) -> Simulation:
+    """Replay configurations Q (n, nq) at times t (s) of biped ``b`` in MuJoCo (pipeline/mjcf.py),
+    starting at Q[0] with the plan's velocity, then holding the last posture HOLD_S; the soles'
+    planned contact ``down`` (side -> (n,) bool) scores slip, ``planned_zmp`` (n, 2) m the CoP."""
+    import mujoco
+    import pinocchio as pin
+    from mujoco import rollout
+    from scipy.interpolate import CubicSpline
+
+    wall0 = time.perf_counter()
+    model = mujoco.MjModel.from_xml_string(model_xml(b, body_mass_kg, Q, down))
+    data = mujoco.MjData(model)
+    pm = b.model
+    names = [pm.names[j] for j in range(2, pm.njoints)]
+    adr = np.array([model.jnt_qposadr[model.joint(nm).id] for nm in names])
+    vadr = np.array([model.jnt_dofadr[model.joint(nm).id] for nm in names])
+    iq = np.array([pm.joints[j].idx_q for j in range(2, pm.njoints)])
+    act = np.array([model.actuator(nm).id for nm in names])
+    dt = model.opt.timestep
+    spline = CubicSpline(t, Q[:, iq], axis=0)
+    steps = int(round((t[-1] - t[0] + HOLD_S) / dt))
+    ts = t[0] + dt * np.arange(1, steps + 1)
+    held = np.minimum(ts, t[-1])
+    ref = spline(held) + mjcf.SERVO_TAU_S * np.where((ts <= t[-1])[:, None], spline(held, 1), 0.0)
+    kp = mjcf.servo_gains(b, body_mass_kg)[0]
+    tau_ff = feedforward(b, t, Q, down)
+    ref += np.column_stack([np.interp(held, t, tau_ff[:, j]) for j in range(len(kp))]) / kp
+    ctrl = np.empty((steps, model.nu))
+    ctrl[:, act] = ref
+
+    data.qpos[:7] = _mj_state(Q[0])[:7]
+    data.qpos[adr] = Q[0, iq]
+    v0 = pin.difference(pm, Q[0], Q[1]) / (t[1] - t[0])
+    R0 = bp.base_rotations(Q[:1])[0]
+    data.qvel[:3], data.qvel[3:6] = R0 @ v0[:3], v0[3:6]
+    data.qvel[vadr] = spline(t[0], 1)
+    mujoco.mj_forward(model, data)
+
+    # the whole run in MuJoCo's C rollout: sensors (pipeline/mjcf.py) record every step
+    state0 = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(model, data, state0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    states, sens = rollout.rollout(model, data, state0, ctrl[None])
+    sens = sens[0]
+    strip_qpos = []
+    for k in np.linspace(0, steps - 1, STRIP).astype(int):
+        mujoco.mj_setState(model, data, states[0, k], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        strip_qpos.append(data.qpos.copy())
+    col = {}
+    for k in range(model.nsensor):
+        col[model.sensor(k).name] = slice(model.sensor_adr[k], model.sensor_adr[k] + model.sensor_dim[k])
+    ground = sens[:, col["ground"]]
+    force = np.linalg.norm(ground[:, 1:4], axis=1) * (ground[:, 0] > 0)
+    base_p = sens[:, col["base_pos"]]
+    torque = np.abs(np.column_stack([sens[:, col[f"torque_{nm}"]][:, 0] for nm in names]))
+
+    z_start = Q[0, 2] - terrain(b, Q[:1], {s: np.ones(1, bool) for s in bp.SIDES})[0]
+    plan_z = np.interp(ts, t, Q[:, 2])
+    # tilt: the base's up axis against the plan's at that time (a digital human's pelvis frame is not upright)
+    plan_up = bp.base_rotations(Q)[:, :, 2][np.clip(np.searchsorted(t, ts), 0, len(t) - 1)]
+    up = np.einsum("ij,ij->i", sens[:, col["base_up"]], plan_up)
+    fallen = (up < np.cos(np.radians(TILT_FALL_DEG))) | (base_p[:, 2] < plan_z - DROP_FALL * z_start)
+    done = int(np.argmax(fallen)) + 1 if fallen.any() else steps
+    fell_at = ts[done - 1] if fallen.any() else None
+    n = len(t)
+    frame_of = np.clip(np.searchsorted((t[:-1] + t[1:]) / 2, ts[:done]), 0, n - 1)
+    weight = body_mass_kg * 9.81
+    counts = np.bincount(frame_of, minlength=n)
+    fz_sum = np.bincount(frame_of, force[:done], minlength=n)
+    px_sum = np.bincount(frame_of, force[:done] * ground[:done, 4], minlength=n)
+    py_sum = np.bincount(frame_of, force[:done] * ground[:done, 5], minlength=n)
+    last = np.flatnonzero(np.r_[frame_of[1:] != frame_of[:-1], True])     # a sample's last step
+    base, tilt = np.full((n, 3), np.nan), np.full(n, np.nan)
+    base[frame_of[last]] = base_p[last]
+    tilt[frame_of[last]] = np.degrees(np.arccos(np.clip(up[last], -1, 1)))
+    feet = {}
+    for s in bp.SIDES:
+        for w in ("heel", "toe"):
+            feet[(s, w)] = np.full((n, 3), np.nan)
+            feet[(s, w)][frame_of[last]] = sens[last, col[f"{s}_{w}"]]
+    limit = np.array([mjcf_limit(model, nm) for nm in names])
+    peak = torque[:done].max(axis=0)
+    saturated = int(np.any(torque[:done] >= 0.999 * limit, axis=1).sum())
+    wall = time.perf_counter() - wall0
+
+    load = np.where(counts > 0, fz_sum / np.maximum(counts, 1) / weight, np.nan)
+    ok = (load > MIN_LOAD) & ~np.isnan(base[:, 0])
+    cop = np.full((n, 2), np.nan)
+    cop[ok] = np.column_stack([px_sum, py_sum])[ok] / fz_sum[ok, None]
+    err = 1e3 * np.linalg.norm(cop[ok] - planned_zmp[ok], axis=1)
+    slip = _slip(b, Q, down, feet)
+    planned = Q[-1, :2] - Q[0, :2]
+    last = np.flatnonzero(~np.isnan(base[:, 0]))
+    walked = base[last[-1], :2] - Q[0, :2] if len(last) else np.zeros(2)
+    direction = planned / max(np.linalg.norm(planned), 1e-9)
+    worst = int(np.argmax(np.where(np.isfinite(limit), peak / limit, 0.0)))
+    need = np.abs(tau_ff).max(axis=0)
+    hardest = int(np.argmax(np.where(np.isfinite(limit), need / limit, 0.0)))
+    summary = {
+        "fell": fell_at is not None, "time_to_fall_s": None if fell_at is None else float(fell_at - t[0]),
+        "duration_s": float(t[-1] - t[0]), "simulated_s": float(done * dt),
+        "distance_m": float(walked @ direction), "planned_distance_m": float(np.linalg.norm(planned)),
+        "foot_slip_mm": slip, "cop_rms_mm": float(np.sqrt(np.mean(err ** 2))) if len(err) else None,
+        "cop_max_mm": float(err.max()) if len(err) else None, "cop_frames": int(ok.sum()),
+        "peak_torque_ratio": float(peak[worst] / limit[worst]) if np.isfinite(limit[worst]) else None,
+        "peak_torque_joint": names[worst], "peak_torque_nm": float(peak.max()),
+        "planned_torque_ratio": float(need[hardest] / limit[hardest]) if np.isfinite(limit[hardest]) else None,
+        "planned_torque_joint": names[hardest],
+        "saturated_pct": 100.0 * saturated / done, "physics_hz": 1.0 / dt, "friction": mjcf.FRICTION,
+        "wall_s": wall, "realtime_x": float(done * dt / wall)}
+    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet)
+
+
+def mjcf_limit(model, actuator: str) -> float:
+    """The effort limit N m of a MuJoCo model's actuator (inf: none)."""
+    a = model.actuator(actuator)
+    return float(a.forcerange[1]) if model.actuator_forcelimited[a.id] else np.inf
+
+
+def _slip(b: bp.Biped, Q: np.ndarray, down: dict, feet: dict) -> float | None:
+    """Worst horizontal slip (mm) of a planted sole's midpoint against the plan's own motion of
+    it (a toe-pivoting heel moves as planned), over each planned stance without its first and
+    last sample."""
+    plan = bp.sole_points(b, Q)
+    worst = None
+    for s in bp.SIDES:
+        sim = (feet[(s, "heel")] + feet[(s, "toe")]) / 2
+        ref = (plan[s]["heel"] + plan[s]["toe"]) / 2
+        for a, e in _stances(down[s]):
+            a, e = a + 1, e - 1
+            if e <= a or np.isnan(sim[a, 0]):
+                continue
+            d = (sim[a:e + 1, :2] - sim[a, :2]) - (ref[a:e + 1, :2] - ref[a, :2])
+            d = np.linalg.norm(d[~np.isnan(d[:, 0])], axis=1)
+            worst = max(worst or 0.0, 1e3 * float(d.max()))
+    return worst

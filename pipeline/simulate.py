@@ -1,0 +1,185 @@
+"""Stage ``simulate``: every walk of the ``walks`` table replayed in MuJoCo (pipeline/physics.py),
+as planned and, where its tables keep it, as it was before stabilization, so that the report can
+show what the method buys: ``simulation`` (one row per walk and trajectory), ``simulation_frames``
+(the simulated CoP and base per sample) and a PNG strip per walk where the machine can render.
+"""
+from __future__ import annotations
+
+import ctypes.util
+import os
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import biped as bp
+from . import physics, retarget, robots, store
+
+SIMULATE_VERSION = "3"
+STRIP_FRAMES = 6               # pictures in a walk's PNG strip
+STRIP_SIZE = (240, 200)        # width, height of each, px
+
+# offscreen rendering without a display: EGL needs a GPU, OSMesa renders in software
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("OSMesa"):
+    os.environ["MUJOCO_GL"] = "osmesa"
+
+
+@dataclass(frozen=True)
+class SimulateOptions:
+    walks: tuple = ()          # walk ids (default: every walk)
+    strip: bool = True         # a PNG strip of each walk, where the machine can render
+
+
+def _configurations(model, pose: pd.DataFrame, angles: pd.DataFrame, name_of) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, Q) from ``pelvis_pose`` rows and angle rows named by ``name_of(angles)``."""
+    import pinocchio as pin
+    pose = pose.sort_values("frame")
+    frames = pose["frame"].to_numpy()
+    Q = np.tile(pin.neutral(model), (len(frames), 1))
+    Q[:, :7] = pose[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy()
+    wide = angles.assign(name=name_of(angles)).pivot_table(index="frame", columns="name", values="angle_rad").reindex(frames)
+    for name in wide.columns:
+        if model.existJointName(name):
+            Q[:, model.joints[model.getJointId(name)].idx_q] = wide[name].to_numpy()
+    return frames, Q
+
+
+def _trajectory(derived: Path, row: dict, model, variant: str, frames: np.ndarray | None = None):
+    """(frames, t, Q) of a walk's trajectory ``variant`` (None where its tables do not keep it)."""
+    try:
+        pose = retarget.walk_rows(derived, "pelvis_pose", row, variant)
+        if row["body_kind"] == "robot" and row["variant"] != "stabilized":     # a retarget's
+            angles = retarget.walk_rows(derived, "h7_trajectories", row, variant)
+            f, Q = _configurations(model, pose, angles, lambda d: d["joint"])
+        else:
+            angles = retarget.walk_rows(derived, "joint_angles", row, variant)
+            f, Q = _configurations(model, pose, angles[angles.joint != "pelvis"], lambda d: d["joint"] + "_" + d["dof"])
+    except ValueError:
+        return None
+    keep = np.isin(f, frames) if frames is not None else np.ones(len(f), bool)
+    if frames is not None and keep.sum() != len(frames):
+        return None
+    t = pose.sort_values("frame")["time_s"].to_numpy()
+    return f[keep], t[keep], Q[keep]
+
+
+def before_variant(row: dict) -> str:
+    """The walk's trajectory before stabilization: a capture's is the measured motion."""
+    if row["body_kind"] == "capture":
+        return "as_measured"
+    return "initial" if row["variant"] == "stabilized" else f"{row['variant']}_initial"
+
+
+def walk(derived: Path, row: dict) -> tuple:
+    """(biped, mass kg, frames, t, {"after": Q, "before": Q or None}, feet down, planned ZMP)
+    of a ``walks`` row: the planned (stabilized) trajectory, the one before it, the soles'
+    planned contact and the target ZMP."""
+    if row["body_kind"] == "robot":
+        name = row["body"]
+        if not (robots.ROBOTS / f"{name}.toml").exists():
+            raise ValueError(f"walk {row['walk_id']}: robot {name!r} is not in schema/robots/ (simulate loads robots by name)")
+        model, params = robots.load(name)
+        b = bp.of_robot(model, params)
+    else:
+        model = retarget.human_walk(derived, row)[0]
+        b = bp.of_human(model)
+    frames, t, Q = _trajectory(derived, row, model, row["variant"])
+    before = _trajectory(derived, row, model, before_variant(row), frames)
+    stab = retarget.walk_rows(derived, "stability", row).set_index("frame").reindex(frames)
+    down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
+    zmp = retarget.walk_rows(derived, "zmp", row)
+    target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
+    mass = float(sum(i.mass for i in model.inertias))
+    return b, mass, frames, t, {"after": Q, "before": None if before is None else before[2]}, down, target
+
+
+def _strip(b: bp.Biped, mass: float, sim: physics.Simulation, Q: np.ndarray, down: dict) -> bytes:
+    """A PNG strip of STRIP_FRAMES pictures of the simulated walk (MuJoCo's offscreen renderer)."""
+    import io
+
+    import matplotlib
+    import mujoco
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+    model = mujoco.MjModel.from_xml_string(physics.model_xml(b, mass, Q, down))
+    data = mujoco.MjData(model)
+    renderer = mujoco.Renderer(model, STRIP_SIZE[1], STRIP_SIZE[0])
+    cam = mujoco.MjvCamera()
+    cam.azimuth, cam.elevation, cam.distance = 90.0, -5.0, 4.0 * max(float(Q[0, 2]), 0.4)
+    pics = []
+    for q in sim.strip_qpos:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        cam.lookat[:] = [q[0], q[1], 1.1 * float(Q[0, 2])]
+        renderer.update_scene(data, cam)
+        pics.append(renderer.render())
+    renderer.close()
+    fig = plt.figure(figsize=(len(pics) * STRIP_SIZE[0] / 100, STRIP_SIZE[1] / 100), dpi=100)
+    fig.figimage(np.concatenate(pics, axis=1))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
+    """One walk's tables (and its strip): a worker's unit."""
+    b, mass, frames, t, trajs, down, target = walk(derived, row)
+    summaries, per_frame, strip, note = [], [], None, None
+    for which, Q in trajs.items():
+        if Q is None:
+            continue
+        sim = physics.simulate(b, mass, t, Q, down, target)
+        variant = row["variant"] if which == "after" else before_variant(row)
+        summaries.append({"walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
+                          "trajectory_variant": variant, "body": row["body"], "body_kind": row["body_kind"],
+                          "body_mass_kg": mass, **sim.summary})
+        per_frame.append(pd.DataFrame({
+            "walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
+            "frame": frames.astype(np.int32), "time_s": t, "cop_x_m": sim.cop[:, 0], "cop_y_m": sim.cop[:, 1],
+            "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
+            "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load}))
+        if which == "after" and opts.strip:
+            try:
+                strip = _strip(b, mass, sim, Q, down)
+            except Exception as exc:  # noqa: BLE001 - no OpenGL here: the strip is optional
+                note = f"no PNG strip: MuJoCo cannot render offscreen on this machine ({type(exc).__name__}: {exc}); " \
+                       "install OSMesa (Debian: libosmesa6) or set MUJOCO_GL=egl on a GPU"
+    png = f"simulation/{store.safe_name(uid)}.png" if strip else None
+    for s in summaries:
+        s["strip_png"], s["strip_note"] = png, note if opts.strip else "not asked (--no-strip)"
+    out = [("simulation", uid, pd.DataFrame(summaries)), ("simulation_frames", uid, pd.concat(per_frame, ignore_index=True))]
+    return out + ([(None, png, strip)] if strip else [])
+
+
+def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = False) -> dict:
+    """Simulate every walk (or ``opts.walks``), each once as planned and once before its
+    stabilization where kept; a walk whose simulation fails is recorded in ``stage_failures``
+    (a fall is a result, not a failure)."""
+    from . import parallel, stage
+    derived = Path(derived).resolve()
+    rows = []
+    for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
+        w = pd.read_parquet(p)
+        w["dataset"] = p.parent.name.split("=", 1)[-1]
+        rows += [r for r in w.to_dict("records") if not opts.walks or r["walk_id"] in opts.walks]
+    units = []
+    for row in rows:
+        uid = f"{row['walk_id']}.{row['variant']}"
+        tables = ("pelvis_pose", "joint_angles", "h7_trajectories", "stability", "zmp")
+        files = sorted({f for t in tables for f in retarget.walk_files(derived, t, row)})
+        robot = robots.ROBOTS / f"{row['body']}.toml"
+        key = {"inputs": [store.sha256_file(f) for f in files], "options": asdict(opts), "version": SIMULATE_VERSION,
+               "robot": store.sha256_file(robot) if row["body_kind"] == "robot" and robot.exists() else None}
+        produce = partial(_outputs, derived, row, opts, uid)
+        units.append((stage.refresh, (derived, "simulate", uid, row["dataset"], key, produce,
+                                      f"walk {row['walk_id']} ({row['variant']})", force)))
+    results = parallel.run_units("simulate", units, failed=lambda res: res[1] is not None, noun="walks")
+    written = sum(rewritten for rewritten, _ in results)
+    failed = sum(error is not None for _, error in results)
+    if not opts.walks:
+        written += store.forget(derived, "simulate", {f"{r['walk_id']}.{r['variant']}" for r in rows})
+    stage.write_failures(derived, "simulate")
+    return {"walks": len(rows), "written": written, "failed": failed, "ok": len(rows) - failed}

@@ -1,0 +1,157 @@
+"""Walks replayed in MuJoCo (issue 11): the generated model against Pinocchio's, a standing
+phantom whose centre of pressure is known, a lean that must fall, the paper's H7 walk as planned
+and before stabilization, every sample walk recorded, and the same numbers twice."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import biped as bp
+from pipeline import catalog, mjcf, physics, simulate
+
+PAPER = "h7-4steps-default-dt50ms-paper"
+
+
+def _walk(derived, walk_id=PAPER, variant="stabilized"):
+    w = pd.concat(pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1])
+                  for p in (derived / "tables" / "walks").rglob("*.parquet"))
+    return simulate.walk(derived, w[(w.walk_id == walk_id) & (w.variant == variant)].iloc[0].to_dict())
+
+
+def _standing(b, lean_m=0.0, n=40, dt=0.05):
+    """The robot standing still on both feet (knees bent as in planned walks), its base
+    ``lean_m`` ahead of the ankles: (t, Q, down)."""
+    base = np.tile([0.0, 0.0, 0.0], (n, 1))
+    q0 = np.tile(b.stand, (n, 1))
+    knee = np.radians(b.knee_deg)
+    base[:, 2] = b.stand[2] - (b.thigh_m + b.shank_m) * (1 - np.cos(knee / 2))
+    base[:, 0] = lean_m
+    feet = {s: np.tile(np.eye(4), (n, 1, 1)) for s in bp.SIDES}
+    for s in bp.SIDES:
+        feet[s][:, :2, 3] = b.step_at_stand[s]
+    R = np.tile(b.base_R, (n, 1, 1))
+    Q, sol = bp.configurations(b, base, R, feet, q0)
+    assert np.abs(sol.error).max() < 1e-4
+    return dt * np.arange(n), Q, {s: np.ones(n, bool) for s in bp.SIDES}
+
+
+def test_the_mujoco_model_is_the_pinocchio_model(h7, sample_db):
+    """Mass, centre of mass and joint limits agree at a random configuration, for H7 and the
+    fitted digital human; the sole boxes lie flat on the floor standing."""
+    import mujoco
+    import pinocchio as pin
+    from pipeline import human
+    derived, _ = sample_db
+    hb = bp.of_human(human.load_urdf(derived / "models" / "pycgm.subject01.urdf"))
+    pin.seed(0)
+    for b in (h7, hb):
+        pm = b.model
+        mass = float(sum(i.mass for i in pm.inertias))
+        mm = mujoco.MjModel.from_xml_string(mjcf.mjcf(b, mass))
+        # a digital human's massless intermediate bodies (hip, ankle) get 0.1 g each in MuJoCo
+        assert mm.body_mass.sum() == pytest.approx(mass, abs=5e-3)
+        q = pin.randomConfiguration(pm, np.maximum(pm.lowerPositionLimit, -3), np.minimum(pm.upperPositionLimit, 3))
+        d = mujoco.MjData(mm)
+        d.qpos[:] = physics._mj_state(q)
+        mujoco.mj_kinematics(mm, d)
+        mujoco.mj_comPos(mm, d)
+        assert d.subtree_com[0] == pytest.approx(pin.centerOfMass(pm, pm.createData(), q), abs=1e-5)
+        for j in range(2, pm.njoints):
+            jid = mm.joint(pm.names[j]).id
+            assert mm.jnt_qposadr[jid] == pm.joints[j].idx_q
+            assert mm.jnt_range[jid] == pytest.approx([pm.lowerPositionLimit[pm.joints[j].idx_q],
+                                                       pm.upperPositionLimit[pm.joints[j].idx_q]])
+        grid = mjcf.sole_grid(b, b.stand[None])
+        for s in bp.SIDES:
+            assert np.abs(grid[s][..., 2]).max() < 1e-9
+
+
+def test_standing_still_its_centre_of_pressure_is_under_its_centre_of_mass(h7):
+    """Static equilibrium (a phantom with a known answer): the CoP is the CoM's ground
+    projection, nothing slips or falls."""
+    import pinocchio as pin
+    t, Q, down = _standing(h7)
+    com = pin.centerOfMass(h7.model, h7.model.createData(), Q[0])
+    sim = physics.simulate(h7, 55.6, t, Q, down, np.tile(com[:2], (len(t), 1)))
+    s = sim.summary
+    assert not s["fell"] and s["foot_slip_mm"] < 0.5
+    settled = sim.cop[5:]
+    assert np.abs(settled - com[:2]).max() < 0.002, np.abs(settled - com[:2]).max()
+    assert s["cop_rms_mm"] < 2.0 and np.nanmean(sim.load[5:]) == pytest.approx(1.0, abs=0.01)
+
+
+def test_a_body_leaning_past_its_toes_falls_and_that_is_a_result(h7):
+    t, Q, down = _standing(h7, lean_m=0.25)
+    sim = physics.simulate(h7, 55.6, t, Q, down, np.zeros((len(t), 2)))
+    assert sim.summary["fell"] and 0 < sim.summary["time_to_fall_s"] < t[-1]
+    assert np.isnan(sim.base[-1]).all()          # nothing scored after the fall
+
+
+def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(sample_db):
+    """Kagami & Kuffner's H7 scenario, as planned: its 4 steps without falling, the simulated
+    CoP within 20 mm RMS of the planned ZMP (measured 12.9 mm); the same walk before
+    stabilization strays further (measured 38.3 mm)."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    r = con.execute("SELECT * FROM simulation WHERE walk_id = ? ORDER BY trajectory", [PAPER]).df() \
+        .set_index("trajectory")
+    after, before = r.loc["after"], r.loc["before"]
+    assert not after.fell and after.cop_rms_mm < 20.0, after
+    assert after.foot_slip_mm < 5.0 and after.distance_m == pytest.approx(after.planned_distance_m, rel=0.05)
+    assert after.peak_torque_ratio < 1.0 and after.saturated_pct == 0.0
+    assert before.cop_rms_mm > after.cop_rms_mm + 10.0, (before.cop_rms_mm, after.cop_rms_mm)
+    assert after.physics_hz >= 1000 and after.friction == mjcf.FRICTION
+    frames = con.execute("SELECT count(*), count(cop_x_m) FROM simulation_frames WHERE walk_id = ? "
+                         "AND trajectory = 'after'", [PAPER]).fetchone()
+    samples = con.execute("SELECT samples FROM walks WHERE walk_id = ?", [PAPER]).fetchone()[0]
+    assert frames[0] == samples and frames[1] == after.cop_frames == samples
+
+
+def test_every_walk_of_the_sample_is_simulated_and_recorded(sample_db):
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    assert con.execute("SELECT count(*) FROM stage_failures WHERE stage = 'simulate'").fetchone()[0] == 0
+    missing = con.execute("SELECT w.walk_id, w.variant FROM walks w ANTI JOIN simulation s "
+                          "ON s.walk_id = w.walk_id AND s.variant = w.variant AND s.trajectory = 'after'").fetchall()
+    assert missing == []
+    # every robot walk (retargets too) is replayed before its stabilization as well
+    robots_ = con.execute("SELECT count(*), count(DISTINCT s.walk_id || s.variant) FROM walks w JOIN simulation s "
+                          "USING (walk_id, variant) WHERE w.body_kind = 'robot' AND trajectory = 'before'").fetchone()
+    assert robots_[0] == con.execute("SELECT count(*) FROM walks WHERE body_kind = 'robot'").fetchone()[0]
+    sims = con.execute("SELECT * FROM simulation").df()
+    assert sims.fell.notna().all()
+    assert (sims.fell == sims.time_to_fall_s.notna()).all()
+    assert (sims.simulated_s <= sims.duration_s + physics.HOLD_S + mjcf.TIMESTEP_S).all()
+    for _, r in sims.iterrows():
+        assert r.strip_png or r.strip_note
+        if r.strip_png:
+            assert (derived / r.strip_png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_same_walk_simulates_to_the_same_numbers(sample_db, h7):
+    derived, _ = sample_db
+    b, mass, frames, t, trajs, down, target = _walk(derived)
+    one, two = (physics.simulate(b, mass, t, trajs["after"], down, target) for _ in range(2))
+    clock = ("wall_s", "realtime_x")
+    assert {k: v for k, v in one.summary.items() if k not in clock} == \
+        {k: v for k, v in two.summary.items() if k not in clock}
+    np.testing.assert_array_equal(one.cop, two.cop)
+    np.testing.assert_array_equal(one.base, two.base)
+
+
+def test_a_stair_plans_treads_hold_its_feet_and_nothing_else(h7):
+    """Up 3 treads of 0.10 m: one box per raised stance at its height, no planned sole below a
+    box's top inside it."""
+    from pipeline import footsteps
+    fs = footsteps.stairs(h7, treads=3, rise_m=0.10, run_m=0.30, swing_s=0.8, double_s=0.2, dt_s=0.05)
+    walk = footsteps.plan(h7, fs)
+    floor, boxes = physics.terrain(h7, walk.Q, walk.down)
+    assert floor == pytest.approx(0.0, abs=1e-6)
+    tops = sorted({round(b[5], 3) for b in boxes})
+    assert tops == pytest.approx([0.1, 0.2, 0.3], abs=1e-3)
+    grid = mjcf.sole_grid(h7, walk.Q)
+    pts = np.concatenate([grid[s].reshape(-1, 3) for s in bp.SIDES])
+    for cx, cy, yaw, hl, hw, top in boxes:
+        R = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+        uv = (pts[:, :2] - [cx, cy]) @ R.T
+        inside = (np.abs(uv[:, 0]) < hl - 1e-3) & (np.abs(uv[:, 1]) < hw - 1e-3)
+        assert (pts[inside, 2] > top - 0.003).all()
