@@ -253,7 +253,7 @@ def _simulation(con, wid: str, variant: str, derived: Path | None) -> list:
     simulated CoP against the planned ZMP, and the PNG strip (inline)."""
     import base64
     sim = _q(con, f"SELECT {', '.join(SIM_COLUMNS)}, strip_png, strip_note FROM simulation WHERE walk_id = ? AND variant = ? "
-                  "ORDER BY trajectory DESC", (wid, variant))
+                  "ORDER BY trajectory", (wid, variant))
     if not len(sim):
         return []
     f = _q(con, "SELECT trajectory, time_s, cop_x_m, cop_y_m, planned_x_m, planned_y_m FROM simulation_frames "
@@ -324,7 +324,7 @@ def index_page(con, pages: dict, compares: list = ()) -> str:
                                              links={"walk_id": [walk_name(w, v) for w, v in zip(rq.walk_id, rq.variant)]})]
     sim = _q(con, "SELECT walk_id, variant, trajectory, fell, round(time_to_fall_s, 2) AS time_to_fall_s, "
                   "round(cop_rms_mm, 1) AS cop_rms_mm, round(foot_slip_mm, 1) AS foot_slip_mm FROM simulation "
-                  "ORDER BY walk_id, variant, trajectory DESC")
+                  "ORDER BY walk_id, variant, trajectory")
     fell = sim[sim.fell & (sim.trajectory == "after")]
     parts += ["<h2>Walks that fell in simulation (as planned)</h2>",
               table(fell, key=["walk_id", "variant"], name="fell",

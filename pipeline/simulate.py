@@ -17,13 +17,15 @@ import pandas as pd
 from . import biped as bp
 from . import physics, retarget, robots, store
 
-SIMULATE_VERSION = "3"
+SIMULATE_VERSION = "4"
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
 STRIP_SIZE = (240, 200)        # width, height of each, px
 
-# offscreen rendering without a display: EGL needs a GPU, OSMesa renders in software
+# offscreen rendering without a display: EGL needs a GPU, OSMesa renders in software, on one
+# thread (its llvmpipe takes every core otherwise; the run's workers share them out already)
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("OSMesa"):
     os.environ["MUJOCO_GL"] = "osmesa"
+    os.environ.setdefault("LP_NUM_THREADS", "1")
 
 
 @dataclass(frozen=True)
@@ -96,14 +98,14 @@ def walk(derived: Path, row: dict) -> tuple:
 
 
 def _strip(b: bp.Biped, mass: float, sim: physics.Simulation, Q: np.ndarray, down: dict) -> bytes:
-    """A PNG strip of STRIP_FRAMES pictures of the simulated walk (MuJoCo's offscreen renderer)."""
+    """A PNG strip of STRIP_FRAMES pictures of the simulated walk (MuJoCo's offscreen renderer;
+    no multisampling, shadows or reflections: in software rendering they cost 5x the picture)."""
     import io
 
-    import matplotlib
     import mujoco
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    from matplotlib import image
     model = mujoco.MjModel.from_xml_string(physics.model_xml(b, mass, Q, down))
+    model.vis.quality.offsamples = 0
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, STRIP_SIZE[1], STRIP_SIZE[0])
     cam = mujoco.MjvCamera()
@@ -114,13 +116,12 @@ def _strip(b: bp.Biped, mass: float, sim: physics.Simulation, Q: np.ndarray, dow
         mujoco.mj_forward(model, data)
         cam.lookat[:] = [q[0], q[1], 1.1 * float(Q[0, 2])]
         renderer.update_scene(data, cam)
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+            renderer.scene.flags[flag] = False
         pics.append(renderer.render())
     renderer.close()
-    fig = plt.figure(figsize=(len(pics) * STRIP_SIZE[0] / 100, STRIP_SIZE[1] / 100), dpi=100)
-    fig.figimage(np.concatenate(pics, axis=1))
     buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
+    image.imsave(buf, np.concatenate(pics, axis=1), format="png")
     return buf.getvalue()
 
 
