@@ -203,7 +203,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
         for w in ("heel", "toe"):
             feet[(s, w)] = np.full((n, 3), np.nan)
             feet[(s, w)][frame_of[last]] = sens[last, col[f"{s}_{w}"]]
-    limit = np.array([mjcf_limit(model, nm) for nm in names])
+    limit = np.array([_effort_limit(model, nm) for nm in names])
     peak = torque[:done].max(axis=0)
     saturated = int(np.any(torque[:done] >= 0.999 * limit, axis=1).sum())
     wall = time.perf_counter() - wall0
@@ -236,7 +236,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet)
 
 
-def mjcf_limit(model, actuator: str) -> float:
+def _effort_limit(model, actuator: str) -> float:
     """The effort limit N m of a MuJoCo model's actuator (inf: none)."""
     a = model.actuator(actuator)
     return float(a.forcerange[1]) if model.actuator_forcelimited[a.id] else np.inf
