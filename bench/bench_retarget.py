@@ -9,20 +9,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import tempfile  # noqa: E402
 
-import pandas as pd  # noqa: E402
-
 from common import best_of, sample_derived  # noqa: E402
-from pipeline import biped, dynamics, gait, kinematics, retarget, retime, robots, synthesize, trajectory  # noqa: E402
+from pipeline import biped, dynamics, gait, kinematics, retarget, retime, robots, stage, synthesize, trajectory  # noqa: E402
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, retime.run,
                                        lambda d: synthesize.run(d, synthesize.default_specs(d))))
-        rows = []
-        for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
-            w = pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1])
-            rows += [r for r in w.to_dict("records") if r["body_kind"] != "robot" and r["variant"] == "stabilized"]
+        rows = [r for r in stage.walks(derived) if r["body_kind"] != "robot" and r["variant"] == "stabilized"]
         walks = [(r, retarget.human_walk(derived, r)) for r in rows]
     model, params = robots.load("h7")
     rb = biped.of_robot(model, params)

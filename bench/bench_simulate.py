@@ -9,10 +9,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import tempfile  # noqa: E402
 
-import pandas as pd  # noqa: E402
-
 from common import best_of, sample_derived  # noqa: E402
-from pipeline import dynamics, gait, kinematics, physics, retarget, retime, simulate, synthesize  # noqa: E402
+from pipeline import dynamics, gait, kinematics, physics, retarget, retime, simulate, stage, synthesize  # noqa: E402
 
 PAPER = "h7-4steps-default-dt50ms-paper"
 
@@ -21,10 +19,7 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, retime.run,
                                        lambda d: synthesize.run(d, synthesize.default_specs(d)), retarget.run))
-        rows = []
-        for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
-            rows += pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1]).to_dict("records")
-        walks = [(r, simulate.walk(derived, r)) for r in rows]
+        walks = [(r, simulate.walk(derived, r)) for r in stage.walks(derived)]
     for row, (b, mass, _, t, trajs, down, target) in walks:
         for which, Q in trajs.items():
             if Q is None:

@@ -298,6 +298,12 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
     return LegSolution(q, err, R, p, J, base_p.copy(), e)
 
 
+def stances(down: np.ndarray) -> list[tuple[int, int]]:
+    """[(first, end)) frame ranges of each run of True in ``down`` (n,): a foot's stances."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(int), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
 def step_frames(steps: np.ndarray) -> np.ndarray:
     """(n, 4, 4) footstep frames of (n, 4) rows x, y, z, yaw, or (n, 5) with a pitch (toes
     down +) about the frame's own lateral axis (a swinging foot)."""

@@ -26,10 +26,10 @@ def _quote_str(text: str) -> str:
     return "'" + text.replace("'", "''") + "'"
 
 
-def view_sql(derived: Path, table: str) -> str:
+def view_sql(derived: Path, table: str, files: list[Path]) -> str:
+    """The view of a table over ``files`` (compact.compact's: per-capture files or compacted)."""
     cols = schema.duck_columns(table)
     root = derived / "tables" / table
-    files = compact.files(derived, table)
     if not files:
         sel = ", ".join(f"CAST(NULL AS {t}) AS {_quote_ident(c)}" for c, t in cols)
         return f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} WHERE false"
@@ -48,9 +48,7 @@ def view_sql(derived: Path, table: str) -> str:
 def build(derived: Path) -> bool:
     """(Re)write gait.duckdb when its view definitions changed. Returns True if written."""
     derived = Path(derived).resolve()
-    for t in schema.contracts():
-        compact.compact(derived, t)
-    statements = [view_sql(derived, t) for t in schema.contracts()]
+    statements = [view_sql(derived, t, compact.compact(derived, t)) for t in schema.contracts()]
     cols = [(t, c["name"], c["type"], c["unit"], c["description"])
             for t, spec in schema.contracts().items() for c in spec["columns"]]
     digest = hashlib.sha256("\n".join(statements + [repr(cols)]).encode()).hexdigest()

@@ -39,39 +39,45 @@ def _paths(derived: Path, table: str, part: str) -> tuple[Path, Path]:
             derived / "state" / FOLDER / table / f"{part.replace('/', '__')}.json")
 
 
-def compact(derived: Path, table: str) -> int:
+def _current(derived: Path, table: str, part: str, files: list[Path]) -> tuple[bool, list]:
+    """(the compacted copy of a partition matches its files, their manifest)."""
+    data, state = _paths(derived, table, part)
+    manifest = _manifest(derived, files)
+    return data.exists() and (store.read_json(state) or {}).get("sources") == manifest, manifest
+
+
+def compact(derived: Path, table: str) -> list[Path]:
     """Rewrite the compacted copies of a table's partitions that hold COMPACT_MIN_FILES files or
-    more and changed since; drop those of smaller partitions. Returns the partitions rewritten."""
+    more and changed since; drop those of smaller partitions (and of partitions gone). Returns
+    what to read for the table, as ``files`` does."""
     derived = Path(derived)
-    written = 0
     parts = _partitions(derived, table)
-    for part, files in parts.items():
+    out = []
+    for part, fs in parts.items():
         data, state = _paths(derived, table, part)
-        if len(files) < COMPACT_MIN_FILES:
+        if len(fs) < COMPACT_MIN_FILES:
             store.remove_outputs(derived, [data.relative_to(derived), state.relative_to(derived)])
+            out += fs
             continue
-        manifest = _manifest(derived, files)
-        if data.exists() and (store.read_json(state) or {}).get("sources") == manifest:
-            continue
-        merged = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
-        store.write_parquet(data, merged)
-        store.write_json(state, {"sources": manifest})
-        written += 1
+        current, manifest = _current(derived, table, part, fs)
+        if not current:
+            store.write_parquet(data, pa.concat_tables([pq.read_table(f) for f in fs], promote_options="default"))
+            store.write_json(state, {"sources": manifest})
+        out.append(data)
     gone = derived / FOLDER / table
     for d in (p for p in gone.glob("*") if p.is_dir()) if gone.exists() else []:
         part = d.relative_to(gone).as_posix()
         if part not in parts:
             data, state = _paths(derived, table, part)
             store.remove_outputs(derived, [data.relative_to(derived), state.relative_to(derived)])
-    return written
+    return out
 
 
 def files(derived: Path, table: str) -> list[Path]:
-    """What to read for a table: per partition, its compacted file if that is current, else its files."""
+    """What to read for a table, without writing: per partition, its compacted file if that is
+    current, else its files."""
     derived = Path(derived)
     out = []
     for part, fs in _partitions(derived, table).items():
-        data, state = _paths(derived, table, part)
-        current = data.exists() and (store.read_json(state) or {}).get("sources") == _manifest(derived, fs)
-        out += [data] if current else fs
+        out += [_paths(derived, table, part)[0]] if _current(derived, table, part, fs)[0] else fs
     return out

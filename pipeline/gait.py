@@ -32,14 +32,16 @@ class GaitOptions:
 
 
 def configurations(model, angles: pd.DataFrame, pose: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, Q) rebuilt from ``pelvis_pose`` and ``joint_angles`` rows of one capture."""
+    """(frames, Q) rebuilt from ``pelvis_pose`` and ``joint_angles`` rows of one capture (or
+    ``h7_trajectories`` rows: their ``joint`` is the model's joint name, without a ``dof``)."""
     import pinocchio as pin
     pose = pose.sort_values("frame")
     frames = pose["frame"].to_numpy()
     Q = np.tile(pin.neutral(model), (len(frames), 1))
     Q[:, :7] = pose[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy()
-    wide = angles[angles["joint"] != "pelvis"].assign(name=lambda d: d["joint"] + "_" + d["dof"]) \
-        .pivot(index="frame", columns="name", values="angle_rad").reindex(frames)
+    angles = angles[angles["joint"] != "pelvis"]
+    names = angles["joint"] + "_" + angles["dof"] if "dof" in angles else angles["joint"]
+    wide = angles.assign(name=names).pivot(index="frame", columns="name", values="angle_rad").reindex(frames)
     for name in wide.columns:
         if model.existJointName(name):
             Q[:, model.joints[model.getJointId(name)].idx_q] = wide[name].to_numpy()

@@ -24,6 +24,7 @@ SIDES = {"l": "left", "r": "right"}
 # ISB x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
 R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 MIRROR = np.array([-1.0, -1.0, 1.0])   # a rotation axis reflected through the sagittal plane
+NO_EFFORT_LIMIT_NM = 1000.0   # URDF needs an effort limit; the digital human's joints have none (this marks it)
 
 
 @dataclass(frozen=True)
@@ -225,7 +226,8 @@ def to_urdf(body: Body, definition: Definition | None = None) -> str:
         ET.SubElement(el, "origin", xyz=_vec(xyz), rpy=" ".join(f"{x:.12g}" for x in rpy))
         if axis is not None:
             ET.SubElement(el, "axis", xyz=_vec(axis))
-            ET.SubElement(el, "limit", lower=f"{lo:.9g}", upper=f"{hi:.9g}", effort="1000", velocity="20")
+            ET.SubElement(el, "limit", lower=f"{lo:.9g}", upper=f"{hi:.9g}", effort=f"{NO_EFFORT_LIMIT_NM:g}",
+                          velocity="20")
 
     link("pelvis", body.segments["pelvis"])
     for j in definition.joints.values():

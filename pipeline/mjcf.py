@@ -13,6 +13,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from . import biped as bp
+from . import human
 
 TIMESTEP_S = 0.001            # 1 kHz physics
 FRICTION = 1.0                # sliding friction of soles on the floor (rubber on a lab floor: 0.8-1.2)
@@ -24,7 +25,6 @@ JOINT_DAMPING = 0.1           # N m s/rad viscous friction per joint
 SERVO_SATURATION_RAD = 0.01   # kp = effort limit / this: a servo saturates at ~3 deg of error
 NOMINAL_LEVER_M = 0.3         # m: a joint without an effort limit is servoed as if it held its load there
 SERVO_TAU_S = 0.02            # kv = kp * this
-UNLIMITED_EFFORT = 1e3        # N m: from this up an URDF effort limit is a placeholder (the digital human's)
 
 
 def _v(v) -> str:
@@ -49,7 +49,7 @@ def servo_gains(b: bp.Biped, body_mass_kg: float) -> tuple[np.ndarray, np.ndarra
     m = b.model
     idx = [m.joints[j].idx_v for j in range(2, m.njoints)]
     effort = np.asarray(m.effortLimit, float)[idx]
-    limited = np.isfinite(effort) & (effort > 0) & (effort < UNLIMITED_EFFORT)
+    limited = np.isfinite(effort) & (effort > 0) & (effort != human.NO_EFFORT_LIMIT_NM)
     subtree = np.array([inertia.mass for inertia in m.inertias], float)
     for j in range(m.njoints - 1, 1, -1):
         subtree[m.parents[j]] += subtree[j]

@@ -32,12 +32,7 @@ class Simulation:
     load: np.ndarray         # (n,) normal force on the soles / body weight
     strip_qpos: np.ndarray   # (STRIP, nq) MuJoCo qpos at evenly spaced times, for pictures
     feet: dict               # (side, "heel" | "toe") -> (n, 3) simulated sole points
-
-
-def _stances(down: np.ndarray) -> list[tuple[int, int]]:
-    """[first, last] frame of each run of True."""
-    d = np.diff(np.r_[0, down.astype(int), 0])
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+    xml: str                 # the MJCF simulated (the pictures render it again)
 
 
 def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
@@ -50,8 +45,8 @@ def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
     half_w = float(np.abs(b.sole["l"][0, 1]))
     prints = []
     for s in bp.SIDES:
-        for a, e in _stances(down[s]):
-            z = grid[s][a:e + 1, :, 2]
+        for a, e in bp.stances(down[s]):
+            z = grid[s][a:e, :, 2]
             k = int(np.argmin(z.max(axis=1) - z.min(axis=1)))     # the stance's flattest sample
             g = grid[s][a + k]
             heel, toe = g[:3].mean(axis=0), g[-3:].mean(axis=0)    # the sole's rear and front edges
@@ -67,7 +62,7 @@ def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
         c, yaw = (h[:2] + t[:2]) / 2, float(np.arctan2(d[1], d[0]))
         hl, hw = float(np.linalg.norm(d)) / 2, half_w
         own = np.zeros(len(Q), bool)
-        own[a:e + 1] = True
+        own[a:e] = True
         others = np.concatenate([grid[o][~own if o == s else slice(None)].reshape(-1, 3) for o in bp.SIDES])
         low = others[others[:, 2] < z - 0.002]
         R = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
@@ -111,11 +106,6 @@ def feedforward(b: bp.Biped, t: np.ndarray, Q: np.ndarray, down: dict) -> np.nda
     return tau[:, [m.joints[j].idx_v for j in range(2, m.njoints)]]
 
 
-def model_xml(b: bp.Biped, body_mass_kg: float, Q: np.ndarray, down: dict) -> str:
-    """The MJCF of biped ``b`` on the terrain its planned walk Q stands on."""
-    return mjcf.mjcf(b, body_mass_kg, terrain(b, Q, down))
-
-
 def _mj_state(Q: np.ndarray) -> np.ndarray:
     """Pinocchio (x y z qx qy qz qw, joints) -> MuJoCo (x y z qw qx qy qz, joints)."""
     out = Q.copy()
@@ -131,10 +121,11 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     import mujoco
     import pinocchio as pin
     from mujoco import rollout
-    from scipy.interpolate import CubicSpline
+    from scipy.interpolate import CubicSpline, interp1d
 
     wall0 = time.perf_counter()
-    model = mujoco.MjModel.from_xml_string(model_xml(b, body_mass_kg, Q, down))
+    xml = mjcf.mjcf(b, body_mass_kg, terrain(b, Q, down))     # on the ground its stances stand on
+    model = mujoco.MjModel.from_xml_string(xml)
     data = mujoco.MjData(model)
     pm = b.model
     names = [pm.names[j] for j in range(2, pm.njoints)]
@@ -150,7 +141,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     ref = spline(held) + mjcf.SERVO_TAU_S * np.where((ts <= t[-1])[:, None], spline(held, 1), 0.0)
     kp = mjcf.servo_gains(b, body_mass_kg)[0]
     tau_ff = feedforward(b, t, Q, down)
-    ref += np.column_stack([np.interp(held, t, tau_ff[:, j]) for j in range(len(kp))]) / kp
+    ref += interp1d(t, tau_ff, axis=0)(held) / kp
     ctrl = np.empty((steps, model.nu))
     ctrl[:, act] = ref
 
@@ -179,7 +170,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     base_p = sens[:, col["base_pos"]]
     torque = np.abs(np.column_stack([sens[:, col[f"torque_{nm}"]][:, 0] for nm in names]))
 
-    z_start = Q[0, 2] - terrain(b, Q[:1], {s: np.ones(1, bool) for s in bp.SIDES})[0]
+    z_start = Q[0, 2] - min(g[0, :, 2].min() for g in mjcf.sole_grid(b, Q[:1]).values())   # over the lower sole
     plan_z = np.interp(ts, t, Q[:, 2])
     # tilt: the base's up axis against the plan's at that time (a digital human's pelvis frame is not upright)
     plan_up = bp.base_rotations(Q)[:, :, 2][np.clip(np.searchsorted(t, ts), 0, len(t) - 1)]
@@ -233,7 +224,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
         "planned_torque_joint": names[hardest],
         "saturated_pct": 100.0 * saturated / done, "physics_hz": 1.0 / dt, "friction": mjcf.FRICTION,
         "wall_s": wall, "realtime_x": float(done * dt / wall)}
-    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet)
+    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, xml)
 
 
 def _effort_limit(model, actuator: str) -> float:
@@ -251,8 +242,8 @@ def _slip(b: bp.Biped, Q: np.ndarray, down: dict, feet: dict) -> float | None:
     for s in bp.SIDES:
         sim = (feet[(s, "heel")] + feet[(s, "toe")]) / 2
         ref = (plan[s]["heel"] + plan[s]["toe"]) / 2
-        for a, e in _stances(down[s]):
-            a, e = a + 1, e - 1
+        for a, e in bp.stances(down[s]):
+            a, e = a + 1, e - 2
             if e <= a or np.isnan(sim[a, 0]):
                 continue
             d = (sim[a:e + 1, :2] - sim[a, :2]) - (ref[a:e + 1, :2] - ref[a, :2])

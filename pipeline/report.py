@@ -207,7 +207,7 @@ def _before(con, wid: str, variant: str) -> str | None:
     return None
 
 
-def walk_page(con, wid: str, variant: str, derived: Path | None = None) -> str:
+def walk_page(con, wid: str, variant: str, derived: Path) -> str:
     w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant)).iloc[0]
     parts = [f"<p>{_esc(w.body)} ({_esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
              f"{1e3 * w.dt_s:.3g} ms; method {_esc(w.method)}.</p>"]
@@ -248,7 +248,7 @@ SIM_COLUMNS = ("trajectory", "trajectory_variant", "fell", "time_to_fall_s", "di
                "realtime_x")
 
 
-def _simulation(con, wid: str, variant: str, derived: Path | None) -> list:
+def _simulation(con, wid: str, variant: str, derived: Path) -> list:
     """The walk replayed in MuJoCo, as planned and before stabilization: the numbers, the
     simulated CoP against the planned ZMP, and the PNG strip (inline)."""
     import base64
@@ -274,7 +274,7 @@ def _simulation(con, wid: str, variant: str, derived: Path | None) -> list:
     parts = ["<h2>Simulated in MuJoCo (1 kHz, position servos, the base free)</h2>", verdict,
              table(sim[list(SIM_COLUMNS)].round(3), key=["trajectory"]), f"<div class='figs'>{''.join(figs)}</div>"]
     png, note = sim.strip_png.iloc[0], sim.strip_note.iloc[0]
-    if png and derived is not None and (Path(derived) / png).exists():
+    if png and (Path(derived) / png).exists():
         data = base64.b64encode((Path(derived) / png).read_bytes()).decode()
         parts.append(f"<p><img alt='the simulated walk' src='data:image/png;base64,{data}' style='max-width:100%'></p>")
     elif note:
@@ -282,20 +282,29 @@ def _simulation(con, wid: str, variant: str, derived: Path | None) -> list:
     return parts
 
 
-def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
+def sagittal_curves(con, wid: str, variant: str, robot: bool) -> dict:
+    """name -> a walk's left sagittal curve (deg, frame by frame) of the mapping's pairs: the
+    human's joint angle, or the robot's (``h7_trajectories``) times the mapping's gain."""
     from . import retarget
-    mapping = retarget.load_mapping()
-    figs = []
-    for name, (rt, ht, gain) in mapping.sagittal.items():
-        h = _q(con, "SELECT time_s, degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND variant = ? AND "
-                    "joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
-        r = _q(con, "SELECT frame, degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? AND variant = ? AND "
-                    "joint = ? ORDER BY frame", (wid, rv, rt.format(s="l")))
-        if len(h) and len(r):
-            u = np.linspace(0, 100, len(h))
-            figs.append(figures.lines([("human", u, h.deg.to_numpy()), ("robot x gain", np.linspace(0, 100, len(r)),
-                                                                        gain * r.deg.to_numpy())],
-                                      f"left {name}: human vs robot", "% of the walk", "deg"))
+    out = {}
+    for name, (rt, ht, gain) in retarget.load_mapping().sagittal.items():
+        if robot:
+            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? AND variant = ? AND "
+                        "joint = ? ORDER BY frame", (wid, variant, rt.format(s="l")))
+            out[name] = gain * d.deg.to_numpy()
+        else:
+            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND variant = ? AND "
+                        "joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
+            out[name] = d.deg.to_numpy()
+    return out
+
+
+def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
+    human, robot = sagittal_curves(con, wid, variant, False), sagittal_curves(con, wid, rv, True)
+    figs = [figures.lines([("human", np.linspace(0, 100, len(human[n])), human[n]),
+                           ("robot x gain", np.linspace(0, 100, len(robot[n])), robot[n])],
+                          f"left {n}: human vs robot", "% of the walk", "deg")
+            for n in human if len(human[n]) and len(robot[n])]
     return f"<div class='figs'>{''.join(figs)}</div>"
 
 
@@ -391,17 +400,7 @@ def _walk_selection(con, text: str) -> dict:
     w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant))
     if w.empty:
         raise ValueError(f"--compare {text!r}: no walk {wid!r} of variant {variant!r} (see SELECT walk_id, variant FROM walks)")
-    from . import retarget
-    curves = {}
-    for name, (rt, ht, gain) in retarget.load_mapping().sagittal.items():
-        if w.body_kind.iloc[0] == "robot" and variant != "stabilized":
-            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? AND variant = ? AND "
-                        "joint = ? ORDER BY frame", (wid, variant, rt.format(s="l")))
-            curves[name] = gain * d.deg.to_numpy()
-        else:
-            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND variant = ? AND "
-                        "joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
-            curves[name] = d.deg.to_numpy()
+    curves = sagittal_curves(con, wid, variant, robot=w.body_kind.iloc[0] == "robot" and variant != "stabilized")
     return {"label": text, "row": w.iloc[0], "curves": curves}
 
 

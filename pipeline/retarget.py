@@ -93,11 +93,6 @@ def _qi(model, name: str) -> int:
     return model.joints[model.getJointId(name)].idx_q
 
 
-def _stances(d: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], d.astype(int), [0]])))
-    return list(zip(edges[::2], edges[1::2]))
-
-
 def standing_hip_height(b: bp.Biped) -> float:
     """Hip joint centres' mean height over the soles, standing straight (m)."""
     R, p, _ = bp.legs_fk(b.legs, b.base_R[None], b.stand[None, :3], np.zeros((2, 1, b.legs.parent.size)), upto=1)
@@ -161,7 +156,7 @@ def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dic
     n = len(down["l"])
     out = Feet({}, down, {}, {}, {}, {}, {}, [])
     # one floor for both feet: the grounds of all stances in the order they begin
-    stance_of = {s: _stances(down[s]) for s in bp.SIDES}
+    stance_of = {s: bp.stances(down[s]) for s in bp.SIDES}
     order = sorted((a, s, j) for s in bp.SIDES for j, (a, _) in enumerate(stance_of[s]))
     levels = _levels([float(centre[s][stance_of[s][j][0]:stance_of[s][j][1], 2].min()) for _, s, j in order])
     ground_of = {s: [0.0] * len(stance_of[s]) for s in bp.SIDES}
@@ -261,7 +256,7 @@ def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
         u = np.full(n, np.nan)
         other = down[bp.SIDES[1 - bp.SIDES.index(s)]]
         heel, toe = sole[s]["heel"][:, :2], sole[s]["toe"][:, :2]
-        for a, b in _stances(down[s]):
+        for a, b in bp.stances(down[s]):
             if target is None:
                 u[a:b] = np.linspace(*retime.COP_ROLL, b - a)
                 continue
@@ -415,7 +410,7 @@ def quality(rb: bp.Biped, mapping: Mapping, hb: bp.Biped, Qh: np.ndarray, r: Ret
     slide, pen = 0.0, 0.0
     for s in bp.SIDES:
         heel, toe, low = pts[s]
-        for a, b in _stances(feet.down[s]):
+        for a, b in bp.stances(feet.down[s]):
             flat = ~feet.heel_off[s][a:b]
             slide = max(slide, float(np.linalg.norm(toe[a:b] - toe[a], axis=1).max()))
             if flat.any():
@@ -587,11 +582,7 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
     model, params, urdf, robot_file = robot(opts)
     mapping = load_mapping(opts.mapping, params["robot"]["name"])
     map_file = Path(opts.mapping) if opts.mapping else robots.ROBOTS / f"{mapping.robot}_mapping.toml"
-    rows = []
-    for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
-        w = pd.read_parquet(p)
-        w["dataset"] = p.parent.name.split("=", 1)[-1]
-        rows += [r for r in w.to_dict("records") if r["body_kind"] != "robot" and r["variant"] in opts.variants]
+    rows = [r for r in stage.walks(derived) if r["body_kind"] != "robot" and r["variant"] in opts.variants]
     units = []
     for row in rows:
         rv = robot_variant(model.name, row["variant"])

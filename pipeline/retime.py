@@ -78,11 +78,6 @@ def _block(mask: np.ndarray) -> slice:
     return out
 
 
-def _stances(d: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], d.astype(int), [0]])))
-    return list(zip(edges[::2], edges[1::2]))
-
-
 def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Target ZMP (n, 2), support height (n,) and each foot's own centre of pressure (n, 2),
     from sole points side -> {"heel", "toe"} (n, 3) and the feet down. ``roll``: side -> (n,)
@@ -92,7 +87,7 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
     for s in bp.SIDES:
         c = np.full((n, 2), np.nan)
         gz = np.full(n, np.nan)
-        for a, b in _stances(down[s]):
+        for a, b in bp.stances(down[s]):
             if roll is not None:
                 u = roll[s][a:b, None]
             else:
@@ -104,7 +99,7 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
     both = down["l"] & down["r"]
     target = np.where(down["l"][:, None], cop["l"], cop["r"])
     floor = np.where(down["l"], ground["l"], ground["r"])
-    for a, b in _stances(both):
+    for a, b in bp.stances(both):
         # the trailing foot is the one whose stance ends with this double support
         trail = "l" if (b >= n or not down["l"][b]) else "r"
         lead = "r" if trail == "l" else "l"
@@ -178,7 +173,7 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
                                     variant, {
                                         "body": subject, "body_kind": body_kind,
                                         "body_mass_kg": human.total_mass(model) if body_kg is None else body_kg,
-                                        "steps": sum(len(_stances(d)) for d in down.values()),
+                                        "steps": sum(len(bp.stances(d)) for d in down.values()),
                                         "step_length_m": step_length_m, "dt_s": dt, "method": opts.method,
                                         "gain_k": opts.gain_k if opts.method == "paper" else None,
                                         "tolerance_mm": opts.tolerance_mm, "foot_slide_mm": 1e3 * slide,
@@ -192,15 +187,15 @@ def _cycles(t: np.ndarray, down: dict) -> list:
     """Durations (s) of the whole cycles in the samples: strike to next strike of one foot."""
     out = []
     for s in bp.SIDES:
-        strikes = [t[a] for a, _ in _stances(down[s]) if a > 0]
+        strikes = [t[a] for a, _ in bp.stances(down[s]) if a > 0]
         out += list(np.diff(strikes))
     return out
 
 
 def _strikes(t: np.ndarray, down: dict) -> np.ndarray:
     """Strike times of the foot with more whole cycles."""
-    best = max(bp.SIDES, key=lambda s: len([a for a, _ in _stances(down[s]) if a > 0]))
-    return np.array([t[a] for a, _ in _stances(down[best]) if a > 0])
+    best = max(bp.SIDES, key=lambda s: len([a for a, _ in bp.stances(down[s]) if a > 0]))
+    return np.array([t[a] for a, _ in bp.stances(down[best]) if a > 0])
 
 
 def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarray, np.ndarray]:
@@ -209,7 +204,7 @@ def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarr
     _, feet = _ankles(b, Q)
     d = Q[-1, :2] - Q[0, :2]
     d = d / (np.linalg.norm(d) or 1.0)
-    strikes = sorted((a, s) for s in bp.SIDES for a, _ in _stances(down[s]) if a > 0)
+    strikes = sorted((a, s) for s in bp.SIDES for a, _ in bp.stances(down[s]) if a > 0)
     steps = [abs(float((feet[s2][a2, :2, 3] - feet[s1][a1, :2, 3]) @ d))
              for (a1, s1), (a2, s2) in zip(strikes, strikes[1:]) if s1 != s2]
     if not steps:

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import physics, retarget, robots, store
+from . import gait, physics, retarget, robots, store
 
 SIMULATE_VERSION = "4"
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
@@ -34,30 +34,13 @@ class SimulateOptions:
     strip: bool = True         # a PNG strip of each walk, where the machine can render
 
 
-def _configurations(model, pose: pd.DataFrame, angles: pd.DataFrame, name_of) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, Q) from ``pelvis_pose`` rows and angle rows named by ``name_of(angles)``."""
-    import pinocchio as pin
-    pose = pose.sort_values("frame")
-    frames = pose["frame"].to_numpy()
-    Q = np.tile(pin.neutral(model), (len(frames), 1))
-    Q[:, :7] = pose[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy()
-    wide = angles.assign(name=name_of(angles)).pivot_table(index="frame", columns="name", values="angle_rad").reindex(frames)
-    for name in wide.columns:
-        if model.existJointName(name):
-            Q[:, model.joints[model.getJointId(name)].idx_q] = wide[name].to_numpy()
-    return frames, Q
-
-
 def _trajectory(derived: Path, row: dict, model, variant: str, frames: np.ndarray | None = None):
     """(frames, t, Q) of a walk's trajectory ``variant`` (None where its tables do not keep it)."""
     try:
         pose = retarget.walk_rows(derived, "pelvis_pose", row, variant)
-        if row["body_kind"] == "robot" and row["variant"] != "stabilized":     # a retarget's
-            angles = retarget.walk_rows(derived, "h7_trajectories", row, variant)
-            f, Q = _configurations(model, pose, angles, lambda d: d["joint"])
-        else:
-            angles = retarget.walk_rows(derived, "joint_angles", row, variant)
-            f, Q = _configurations(model, pose, angles[angles.joint != "pelvis"], lambda d: d["joint"] + "_" + d["dof"])
+        retargeted = row["body_kind"] == "robot" and row["variant"] != "stabilized"
+        angles = retarget.walk_rows(derived, "h7_trajectories" if retargeted else "joint_angles", row, variant)
+        f, Q = gait.configurations(model, angles, pose)
     except ValueError:
         return None
     keep = np.isin(f, frames) if frames is not None else np.ones(len(f), bool)
@@ -97,14 +80,14 @@ def walk(derived: Path, row: dict) -> tuple:
     return b, mass, frames, t, {"after": Q, "before": None if before is None else before[2]}, down, target
 
 
-def _strip(b: bp.Biped, mass: float, sim: physics.Simulation, Q: np.ndarray, down: dict) -> bytes:
+def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
     """A PNG strip of STRIP_FRAMES pictures of the simulated walk (MuJoCo's offscreen renderer;
     no multisampling, shadows or reflections: in software rendering they cost 5x the picture)."""
     import io
 
     import mujoco
     from matplotlib import image
-    model = mujoco.MjModel.from_xml_string(physics.model_xml(b, mass, Q, down))
+    model = mujoco.MjModel.from_xml_string(sim.xml)
     model.vis.quality.offsamples = 0
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, STRIP_SIZE[1], STRIP_SIZE[0])
@@ -144,7 +127,7 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
             "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load}))
         if which == "after" and opts.strip:
             try:
-                strip = _strip(b, mass, sim, Q, down)
+                strip = _strip(sim, Q)
             except Exception as exc:  # noqa: BLE001 - no OpenGL here: the strip is optional
                 note = f"no PNG strip: MuJoCo cannot render offscreen on this machine ({type(exc).__name__}: {exc}); " \
                        "install OSMesa (Debian: libosmesa6) or set MUJOCO_GL=egl on a GPU"
@@ -161,11 +144,7 @@ def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = 
     (a fall is a result, not a failure)."""
     from . import parallel, stage
     derived = Path(derived).resolve()
-    rows = []
-    for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
-        w = pd.read_parquet(p)
-        w["dataset"] = p.parent.name.split("=", 1)[-1]
-        rows += [r for r in w.to_dict("records") if not opts.walks or r["walk_id"] in opts.walks]
+    rows = [r for r in stage.walks(derived) if not opts.walks or r["walk_id"] in opts.walks]
     units = []
     for row in rows:
         uid = f"{row['walk_id']}.{row['variant']}"

@@ -20,6 +20,14 @@ def fitted_subjects(derived: Path) -> dict:
     return {r["subject_id"]: r for p in files for r in pd.read_parquet(p).to_dict("records") if r["status"] == "ok"}
 
 
+def walks(derived: Path) -> list[dict]:
+    """Every ``walks`` row, with the dataset its file is under."""
+    rows = []
+    for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
+        rows += pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1]).to_dict("records")
+    return rows
+
+
 def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
     p = store.table_path(derived, table, dataset, cid)
     return pd.read_parquet(p) if p.exists() else None

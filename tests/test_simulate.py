@@ -2,19 +2,17 @@
 phantom whose centre of pressure is known, a lean that must fall, the paper's H7 walk as planned
 and before stabilization, every sample walk recorded, and the same numbers twice."""
 import numpy as np
-import pandas as pd
 import pytest
 
 from pipeline import biped as bp
-from pipeline import catalog, mjcf, physics, simulate
+from pipeline import catalog, mjcf, physics, simulate, stage
 
 PAPER = "h7-4steps-default-dt50ms-paper"
 
 
 def _walk(derived, walk_id=PAPER, variant="stabilized"):
-    w = pd.concat(pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1])
-                  for p in (derived / "tables" / "walks").rglob("*.parquet"))
-    return simulate.walk(derived, w[(w.walk_id == walk_id) & (w.variant == variant)].iloc[0].to_dict())
+    row = next(r for r in stage.walks(derived) if r["walk_id"] == walk_id and r["variant"] == variant)
+    return simulate.walk(derived, row)
 
 
 def _standing(b, lean_m=0.0, n=40, dt=0.05):
@@ -114,9 +112,9 @@ def test_every_walk_of_the_sample_is_simulated_and_recorded(sample_db):
                           "ON s.walk_id = w.walk_id AND s.variant = w.variant AND s.trajectory = 'after'").fetchall()
     assert missing == []
     # every robot walk (retargets too) is replayed before its stabilization as well
-    robots_ = con.execute("SELECT count(*), count(DISTINCT s.walk_id || s.variant) FROM walks w JOIN simulation s "
-                          "USING (walk_id, variant) WHERE w.body_kind = 'robot' AND trajectory = 'before'").fetchone()
-    assert robots_[0] == con.execute("SELECT count(*) FROM walks WHERE body_kind = 'robot'").fetchone()[0]
+    before = con.execute("SELECT count(*) FROM walks w JOIN simulation s USING (walk_id, variant) "
+                         "WHERE w.body_kind = 'robot' AND trajectory = 'before'").fetchone()[0]
+    assert before == con.execute("SELECT count(*) FROM walks WHERE body_kind = 'robot'").fetchone()[0]
     sims = con.execute("SELECT * FROM simulation").df()
     assert sims.fell.notna().all()
     assert (sims.fell == sims.time_to_fall_s.notna()).all()
