@@ -15,7 +15,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 import preview  # noqa: E402
-from common import best_of  # noqa: E402
+from common import best_of, times_of  # noqa: E402
 from pipeline import biped, footsteps, robots, stabilize, zmp  # noqa: E402
 
 PAPER = {"initial": (28.0, 83.3), 1: (11.8, 31.6), 5: (0.46, 2.1), "ms": 594}
@@ -54,7 +54,9 @@ def main():
     dt = 0.05
     walk, feet = scenario(b, dt)
 
-    t, res = best_of(lambda: run(b, tree, walk, feet, dt, K=0.6, tol_m=1e-3, max_iter=20, method="paper"), 25)
+    # the shortest of 100 runs (this machine's timings swing by tens of percent), and the median
+    times, res = times_of(lambda: run(b, tree, walk, feet, dt, K=0.6, tol_m=1e-3, max_iter=20, method="paper"), 100)
+    t = times.min()
     print(f"H7 paper scenario, {len(walk.t)} control points at dt {dt * 1e3:g} ms; ours vs the paper (mean / max mm):")
     for row in res.log:
         ref = PAPER.get("initial" if row["iteration"] == 0 else row["iteration"])
@@ -62,14 +64,16 @@ def main():
         print(f"  iteration {row['iteration']}: {row['mean_mm']:7.2f} / {row['max_mm']:7.2f}{ref_s}")
     print(f"  total {t * 1e3:.1f} ms here; the paper {PAPER['ms']} ms on a Pentium III 733 MHz")
     print(f"bench: stab_paper_ms = {t * 1e3:.1f} ms")
+    print(f"bench: stab_paper_median_ms = {np.median(times) * 1e3:.1f} ms")
     print(f"bench: stab_paper_initial_mean_mm = {res.log[0]['mean_mm']:.2f} mm")
     print(f"bench: stab_paper_first_mean_mm = {res.log[1]['mean_mm']:.2f} mm")
     print(f"bench: stab_paper_final_mean_mm = {res.log[-1]['mean_mm']:.3f} mm")
     print(f"bench: stab_paper_final_max_mm = {res.log[-1]['max_mm']:.3f} mm")
     print(f"bench: stab_paper_iterations = {len(res.log) - 1}")
 
-    t, fast = best_of(lambda: run(b, tree, walk, feet, dt, tol_m=1e-4, max_iter=5, method="newton"), 25)
-    print(f"bench: stab_best_ms = {t * 1e3:.1f} ms")
+    times, fast = times_of(lambda: run(b, tree, walk, feet, dt, tol_m=1e-4, max_iter=5, method="newton"), 100)
+    print(f"bench: stab_best_ms = {times.min() * 1e3:.1f} ms")
+    print(f"bench: stab_best_median_ms = {np.median(times) * 1e3:.1f} ms")
     print(f"bench: stab_best_final_mean_mm = {fast.log[-1]['mean_mm']:.3f} mm")
     print(f"bench: stab_best_final_max_mm = {fast.log[-1]['max_mm']:.3f} mm")
     print(f"bench: stab_best_iterations = {len(fast.log) - 1}")

@@ -13,14 +13,20 @@ SHARED = ROOT.parent / "shared" / "data"
 G2354 = SHARED / "opensim-gait2354"
 
 
-def best_of(fn, n: int = 5):
-    """(the shortest of n runs in s, the last result): the figure least disturbed by the machine."""
-    best, out = np.inf, None
-    for _ in range(n):
+def times_of(fn, n: int = 5):
+    """(the wall times of n runs in s (n,), the last result)."""
+    times, out = np.empty(n), None
+    for i in range(n):
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        times[i] = time.perf_counter() - t0
+    return times, out
+
+
+def best_of(fn, n: int = 5):
+    """(the shortest of n runs in s, the last result): the figure least disturbed by the machine."""
+    times, out = times_of(fn, n)
+    return times.min(), out
 
 
 @contextlib.contextmanager

@@ -211,34 +211,37 @@ def legs_fk(legs: Legs, base_R: np.ndarray, base_p: np.ndarray, q: np.ndarray, u
     two, n = q.shape[:2]
     R = np.empty((two, n, k, 3, 3))
     p = np.empty((two, n, k, 3))
-    w = np.empty((two, n, k, 3))
-    s, c = np.sin(q[..., :k]), np.cos(q[..., :k])
+    ss_all, c = legs.sign[:, None, :k] * np.sin(q[..., :k]), np.cos(q[..., :k])
+    # small stacked matrix products are slow in numpy; columns times scalars are not
     for i in range(k):
         a = legs.parent[i]
-        Ra, pa = (np.broadcast_to(base_R, (two, n, 3, 3)), base_p[None]) if a < 0 else (R[:, :, a], p[:, :, a])
-        # small stacked matrix products are slow in numpy; columns times scalars are not
-        pi = np.array(pa, copy=True) if pa.shape[0] == two else np.repeat(pa, two, 0)
+        Ra, pa = (base_R[None], base_p[None]) if a < 0 else (R[:, :, a], p[:, :, a])
+        pi = p[:, :, i]
+        pi[...] = pa
         for j in legs.offset_axes[i]:
             pi += legs.M[:, i, j, 3][:, None, None] * Ra[..., :, j]
-        p[:, :, i] = pi
         if legs.plain[i]:
             Rb = Ra
         else:
             M = legs.M[:, i, :3, :3]
             Rb = np.stack([sum(M[:, m, col][:, None, None] * Ra[..., :, m] for m in range(3)) for col in range(3)], -1)
         ax = legs.coord[i]
-        if ax >= 0:     # about a coordinate axis (+-): mix two columns, no matrix product
-            sg = legs.sign[:, i, None]
-            w[:, :, i] = sg[..., None] * Rb[..., :, ax]
+        Ri = R[:, :, i]
+        if ax >= 0:     # about a coordinate axis (+-): that column kept, the other two mixed
             j1, j2 = _PLANE[ax]
-            ss, cc = (sg * s[:, :, i])[..., None], c[:, :, i, None]
-            R[:, :, i] = Rb
-            R[:, :, i, :, j1] = cc * Rb[..., :, j1] + ss * Rb[..., :, j2]
-            R[:, :, i, :, j2] = cc * Rb[..., :, j2] - ss * Rb[..., :, j1]
+            ss, cc = ss_all[:, :, i, None], c[:, :, i, None]
+            Ri[..., :, ax] = Rb[..., :, ax]
+            Ri[..., :, j1] = cc * Rb[..., :, j1] + ss * Rb[..., :, j2]
+            Ri[..., :, j2] = cc * Rb[..., :, j2] - ss * Rb[..., :, j1]
         else:
-            w[:, :, i] = (Rb @ legs.axis[:, None, i, :, None])[..., 0]
-            R[:, :, i] = Rb + Rb @ (s[:, :, i, None, None] * legs.K[:, None, i]
-                                    + (1.0 - c[:, :, i, None, None]) * legs.K2[:, None, i])
+            Ri[...] = Rb + Rb @ (np.sin(q[:, :, i, None, None]) * legs.K[:, None, i]
+                                 + (1.0 - c[:, :, i, None, None]) * legs.K2[:, None, i])
+    # each joint's axis, fixed in its own frame
+    coord = legs.coord[:k]
+    if np.all(coord >= 0):
+        w = np.moveaxis(R[:, :, np.arange(k), :, coord], 0, 2) * legs.sign[:, None, :k, None]
+    else:
+        w = np.einsum("snkij,skj->snki", R, legs.axis[:, :k])
     return R, p, w
 
 
@@ -413,6 +416,7 @@ def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
     p = np.empty((n, k + 1, 3))
     R[:, k], p[:, k] = base_R, base_p
     s, c = np.sin(Q[:, t.idx_q]), np.cos(Q[:, t.idx_q])
+    ss_all = t.sign * s
     todo = np.ones(k, bool) if skip is None else ~np.isin(t.joints, skip)
     for i in np.flatnonzero(todo):
         a = t.parent[i]
@@ -421,8 +425,8 @@ def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
         ax = t.coord[i]
         if ax >= 0:     # a plain placement about a coordinate axis: mix two columns (as legs_fk)
             j1, j2 = _PLANE[ax]
-            ss, cc = t.sign[i] * s[:, i, None], c[:, i, None]
-            R[:, i] = Ra
+            ss, cc = ss_all[:, i, None], c[:, i, None]
+            R[:, i, :, ax] = Ra[..., :, ax]
             R[:, i, :, j1] = cc * Ra[..., :, j1] + ss * Ra[..., :, j2]
             R[:, i, :, j2] = cc * Ra[..., :, j2] - ss * Ra[..., :, j1]
         else:

@@ -45,7 +45,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, gait, retime, robots, stabilize, store, synthesize
 
-RETARGET_VERSION = "5"
+RETARGET_VERSION = "6"
 LEVEL_M = 0.01         # grounds within this (robot scale) are one level floor
 TOE_INSIDE = 0.25      # a pivoting foot's centre of pressure at least this far along its toe link
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these

@@ -34,7 +34,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, filters, gait, human, stabilize, synthesize
 
-STABILIZE_VERSION = "4"
+STABILIZE_VERSION = "5"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 COP_ROLL = (0.2, 0.9)     # a stance's centre of pressure from heel (0) to toe (1), strike to off
 

@@ -112,8 +112,9 @@ def walk_zmp(b: bp.Biped, up: Upper, base_p: np.ndarray, sol: bp.LegSolution, dt
     d = base_p - up.base0
     dd = zmpk.second_difference(d, dt)
     force = f + up.force + up.mass * dd
-    moment = m + up.moment + zmpk.cross(up.first, dd) + zmpk.cross(d, up.force) + up.mass * zmpk.cross(d, dd)
-    first = up.first + up.mass * d + (legs.mass.reshape(-1)[None, :, None] * com).sum(axis=1)
+    first_up = up.first + up.mass * d
+    moment = m + up.moment + zmpk.cross(first_up, dd) + zmpk.cross(d, up.force)
+    first = first_up + (legs.mass.reshape(-1)[None, :, None] * com).sum(axis=1)
     return zmpk.zmp_of_wrench(force, moment, floor_z), first / (up.mass + legs.mass.sum())
 
 
@@ -188,6 +189,9 @@ def lever(com: np.ndarray, floor_z, dt: float, g: np.ndarray) -> np.ndarray:
     return (com[:, 2] - floor_z) / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
 
 
+FOOT_TOL = 1e-5   # m and rad: how far the last iteration's ankles may be from their footprints
+
+
 def _stats(e: np.ndarray) -> dict:
     e = e[1:-1]          # the control points: eq. (5) pins the shift at the two ends
     d = np.linalg.norm(e, axis=1)
@@ -232,11 +236,11 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
         base[:, :2] += (x / gain) if method == "newton" else K * x
         base[:, 2] = Q0[:, 2] - reach_drop(b, base, base_R, Tp, dt)
         # one kinematics pass per iteration (the legs then within ~0.1 mm, ~1 um of ZMP), then
-        # the feet exactly where they belong before the iteration that stops is judged
+        # the feet within FOOT_TOL before the iteration that stops is judged
         legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits, one_pass=True)
         z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
         stats = _stats(target - z)
-        if stats["mean_mm"] < 1e3 * tol_m or it == max_iter:
+        if (stats["mean_mm"] < 1e3 * tol_m or it == max_iter) and legs.error.max() > FOOT_TOL:
             legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, legs.q, below, start=legs, limits=limits)
             z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
             stats = _stats(target - z)

@@ -112,26 +112,24 @@ def link_wrench(mass: np.ndarray, com: np.ndarray, R: np.ndarray, inertia: np.nd
     frame) need, by central differences at step dt s."""
     acc = second_difference(com, dt) - g
     f = mass[None, :, None] * acc
-    # angular momentum about each centre of mass, R I R^T w, w from the central difference of R
+    # angular momentum about each centre of mass, R I W, W the body angular velocity from the
+    # central difference of R
     Rd = np.empty_like(R)
     Rd[1:-1] = (R[2:] - R[:-2]) / (2.0 * dt)
     Rd[0], Rd[-1] = (R[1] - R[0]) / dt, (R[-1] - R[-2]) / dt
-    # w = vee(Rd R^T), only the three entries it needs of the product (small stacked matrix
-    # products are slow in numpy)
-    dot = lambda a, b: Rd[..., a, 0] * R[..., b, 0] + Rd[..., a, 1] * R[..., b, 1] + Rd[..., a, 2] * R[..., b, 2]  # noqa: E731
-    w = 0.5 * np.stack([dot(2, 1) - dot(1, 2), dot(0, 2) - dot(2, 0), dot(1, 0) - dot(0, 1)], -1)
+    # body angular velocity vee(R^T Rd) (= R^T vee(Rd R^T)), only the three entries it needs of
+    # the product (small stacked matrix products are slow in numpy)
+    dot = lambda a, b: R[..., 0, a] * Rd[..., 0, b] + R[..., 1, a] * Rd[..., 1, b] + R[..., 2, a] * Rd[..., 2, b]  # noqa: E731
+    body_w = 0.5 * np.stack([dot(2, 1) - dot(1, 2), dot(0, 2) - dot(2, 0), dot(1, 0) - dot(0, 1)], -1)
     diagonal = np.einsum("kii->ki", inertia)
-    if np.array_equal(np.einsum("ki,ij->kij", diagonal, np.eye(3)), inertia):
-        # principal axes along the link frame: L = sum_j I_j (r_j . w) r_j over R's columns r_j
-        L = np.zeros_like(w)
-        for j in range(3):
-            col = R[..., :, j]
-            L += (diagonal[None, :, j] * (col * w).sum(-1))[..., None] * col
+    if np.count_nonzero(inertia) == np.count_nonzero(diagonal):     # principal axes along the link frame
+        Iw = body_w * diagonal
     else:
-        L = np.einsum("nkij,nkj->nki", R, np.einsum("kij,nkj->nki", inertia, np.einsum("nkji,nkj->nki", R, w)))
+        Iw = np.einsum("kij,nkj->nki", inertia, body_w)
+    L = np.einsum("nkij,nkj->nki", R, Iw).sum(axis=1)    # summed over the links first: the difference is linear
     dL = np.empty_like(L)       # central differences, one-sided at the ends (np.gradient's, cheaper)
     dL[1:-1] = (L[2:] - L[:-2]) / (2.0 * dt)
     dL[0], dL[-1] = (L[1] - L[0]) / dt, (L[-1] - L[-2]) / dt
     force = f.sum(axis=1)
-    moment = (cross(com, f) + dL).sum(axis=1)
+    moment = cross(com, f).sum(axis=1) + dL
     return force, moment
