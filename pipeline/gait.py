@@ -4,7 +4,8 @@ Reads ``events``, ``force_plates_point``, ``pelvis_pose`` and ``joint_angles`` (
 subject's URDF for the heel and toe); writes ``gait_events``, ``gait_cycles`` and
 ``cycle_curves``. Events come, in this order of trust, from the file's EVENT group, from the
 force plates (vertical force crossing a threshold; the foot is the one nearest the centre of
-pressure; one foot per plate contact) and from the kinematics (Zeni, Richards & Higginson 2008,
+pressure; one foot per plate contact; its offset is a foot off only with the toe over the plate)
+and from the kinematics (Zeni, Richards & Higginson 2008,
 Gait Posture 27:710-714: foot strike at the heel's most anterior position relative to the
 pelvis, foot off at the toe's most posterior); a lower-trust event within ``MERGE_S`` of a
 higher-trust one of the same side and kind is the same event and is dropped.
@@ -19,7 +20,7 @@ import pandas as pd
 
 from . import human
 
-GAIT_VERSION = "3"
+GAIT_VERSION = "4"
 MERGE_S = 0.15
 SIDES = {"left": "l", "right": "r"}
 FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
@@ -97,6 +98,15 @@ def contacts(fz: np.ndarray, t: np.ndarray, threshold_n: float, min_s: float) ->
     return out
 
 
+def floor_plates(geometry: pd.DataFrame | None, tol_m: float = 0.02) -> set:
+    """The plates whose surface is level with the lowest one's (within tol_m): those in the
+    floor, not a step's."""
+    if geometry is None or geometry.empty or "centre_z_m" not in geometry:
+        return set()
+    z = geometry.set_index("plate")["centre_z_m"]
+    return {int(p) for p, h in z.items() if np.isfinite(h) and h - z.min() < tol_m}
+
+
 def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
                    geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
     """Each plate contact: (plate, side, first frame, end frame (exclusive), onset seen, offset
@@ -107,6 +117,8 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     if plates is None or plates.empty:
         return out
     over = {s: over_plates(0.5 * (feet[s]["heel"] + feet[s]["toe"])[:, :2], geometry) for s in SIDES}
+    toe_over = {s: over_plates(feet[s]["toe"][:, :2], geometry, margin_m=0.0) for s in SIDES}
+    level = floor_plates(geometry)
     index = {f: i for i, f in enumerate(frames)}
     for plate, g in plates.groupby("plate"):
         g = g.sort_values("frame")
@@ -132,7 +144,12 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
                 dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]
                                                              - cop[k[ok]], axis=1))) for s in SIDES}
                 side = min(dist, key=dist.get)
-            out.append((int(plate), side, f_on, f_off, t_on is not None, t_off is not None))
+            # a plate in the floor unloads before the foot leaves the floor if the foot rolls off
+            # its edge: its offset is the foot off only with the toe (the marker, behind the toes'
+            # last contact) over it. Off a raised plate (a step) there is no floor to roll onto.
+            toe = toe_over[side].get(int(plate)) if int(plate) in level else None
+            seen_off = t_off is not None and (toe is None or bool(toe[at[-1]]))
+            out.append((int(plate), side, f_on, f_off, t_on is not None, seen_off))
     return out
 
 
@@ -152,10 +169,10 @@ def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: flo
 def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: float,
                      geometry: pd.DataFrame | None = None) -> list:
     """Zeni et al. (2008): heel-minus-pelvis maxima (strike) and toe-minus-pelvis minima (off)
-    along the direction of progression; only where that foot is over no force plate (the plates
-    see those steps better). Each kind is shifted by the median lag between the plates' events
-    and this detector's on the same steps of the capture, where there are any (Zeni's foot
-    strike runs early of the force onset, here by 2-8 frames at 100 Hz)."""
+    along the direction of progression; each flagged where a plate times it instead (a strike
+    with the heel near a plate, a foot off with the toe over one: plate_contacts' rule). Shifted
+    to the plates' timing by ``calibrated`` (Zeni's foot strike runs early of the force onset,
+    here by 2-8 frames at 100 Hz)."""
     from scipy.signal import find_peaks
     d = progression(pelvis[:, :2])
     out = []
@@ -167,8 +184,8 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
                 continue
             peaks, _ = find_peaks(np.nan_to_num(sig, nan=-np.inf), distance=max(1, int(0.4 * rate)),
                                   prominence=0.05)
-            part = "heel" if kind == "foot_strike" else "toe"
-            plated = over_plates(feet[s][part][:, :2], geometry)
+            strike = kind == "foot_strike"
+            plated = over_plates(feet[s]["heel" if strike else "toe"][:, :2], geometry, 0.05 if strike else 0.0)
             on_plate = np.any(list(plated.values()), axis=0) if plated else np.zeros(len(sig), bool)
             out += [(s, kind, int(frames[p]), "kinematics", bool(on_plate[p])) for p in peaks
                     if 0 < p < len(sig) - 1]
@@ -177,8 +194,7 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
 
 def calibrated(kin: list, plate: list, rate: float) -> list:
     """Kinematic events shifted by their median lag to the plate events of the same steps (per
-    side and kind where that side has any, else per kind); those on a plate are then dropped
-    (the plate saw them)."""
+    side and kind where that side has any, else per kind); those a plate times are then dropped."""
     def lags(kind, side=None):
         return [p[2] - k[2] for k in kin if k[1] == kind and (side is None or k[0] == side) for p in plate
                 if p[1] == kind and p[0] == k[0] and abs(p[2] - k[2]) / rate < MERGE_S]

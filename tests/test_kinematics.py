@@ -139,15 +139,16 @@ def _event_errors(pig_events, source: str, same_step: int) -> list[int]:
 
 def test_events_from_plates_agree_with_vicon(pig_events):
     diffs = _event_errors(pig_events, "force_plate", 10)
-    # measured: 0-1 frames but one foot off 3 frames early (the foot rolls off onto the next plate)
-    assert len(diffs) >= 12 and np.mean(diffs) <= 0.8 and sum(d <= 2 for d in diffs) >= len(diffs) - 1, diffs
+    # issue 4: within 2 frames. Measured: 13 events, 0-2 frames, mean 0.4. A foot that rolls off
+    # the plate's edge (FlatFoot-One, left, frame 548) unloads it 3 frames early: not a plate event
+    assert len(diffs) >= 12 and np.mean(diffs) <= 0.8 and max(diffs) <= 2, diffs
 
 
 def test_kinematic_events_agree_with_vicon(pig_events):
     diffs = _event_errors(pig_events, "kinematics", 15)
-    # measured: mean 1.2 frames, 12 of 13 within 2, one 3
-    assert len(diffs) >= 6, diffs
-    assert np.mean(diffs) <= 1.5 and max(diffs) <= 3 and sum(d <= 2 for d in diffs) >= len(diffs) - 1, diffs
+    # issue 4: within 2 frames. Measured: 14 events, mean 1.0 frame, 0-2
+    assert len(diffs) >= 12, diffs
+    assert np.mean(diffs) <= 1.5 and max(diffs) <= 2, diffs
 
 
 def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_path):
