@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+import tracemalloc
 
 import pandas as pd
 import pyarrow.parquet as pq
@@ -152,8 +153,16 @@ def test_mutated_c3d_files_end_ok_or_failed_with_a_reason(tmp_path_factory, case
     sub.mkdir(parents=True)
     (sub / "mutant.c3d").write_bytes(blob)
     t0 = time.monotonic()
-    s = ingest.run(root / "raw", root / "derived")
+    tracemalloc.start()
+    try:
+        s = ingest.run(root / "raw", root / "derived")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
     assert time.monotonic() - t0 < 30, kind
+    # memory (numpy's and Python's allocations): measured 12.4 MB at most over 150 mutants of
+    # this 1.4 MB file; an absurd count or pointer must fail before it allocates for it
+    assert peak < 64 * 2 ** 20, (kind, peak)
     cap = pd.read_parquet(root / "derived" / "tables" / "captures" / "captures.parquet").iloc[0]
     assert s["ok"] + s["failed"] == 1
     assert cap.status in ("ok", "failed") and (cap.status == "ok" or (cap.error and "mutant.c3d" in cap.error)), cap
