@@ -116,17 +116,21 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     for _ in range(model.njoints):
         fext.append(pin.Force.Zero())
     applied = np.isfinite(F).all(axis=2) & (carrier != "")
+    # each plate's moment about the lab origin, every frame at once (np.cross per vector is slow)
+    M = zmp.cross(C, F)
+    M[..., 2] += T
+    if M_extra is not None:
+        M += M_extra
+    on = [[] for _ in range(n)]        # the plates applied in each frame
+    for i, k in zip(*np.nonzero(applied)):
+        on[i].append(k)
     for i in range(n):
         used = []
-        if applied[i].any():
+        if on[i]:
             pin.forwardKinematics(model, data, Q[i])
-            for k in np.flatnonzero(applied[i]):
+            for k in on[i]:
                 j = feet[carrier[i, k]]
-                m = np.cross(C[i, k], F[i, k])
-                m[2] += T[i, k]
-                if M_extra is not None:
-                    m = m + M_extra[i, k]
-                fext[j] = fext[j] + data.oMi[j].actInv(pin.Force(F[i, k], m))
+                fext[j] = fext[j] + data.oMi[j].actInv(pin.Force(F[i, k], M[i, k]))
                 used.append(j)
         tau[i] = pin.rnea(model, data, Q[i], V[i], A[i], fext)
         for c, j in enumerate(joints):
