@@ -22,7 +22,7 @@ import pandas as pd
 
 from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "6"
+DYNAMICS_VERSION = "7"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
@@ -379,20 +379,41 @@ PIG_MOMENTS = {   # ours (joint, dof) -> Plug-in Gait output, component, plane
 }
 
 
+def vendor_stance(outputs: pd.DataFrame | None, side: str, fraction: float = 0.02) -> np.ndarray | None:
+    """Frames where the vendor's own kinetics had that foot on a plate: its ground reaction on the
+    side (Plug-in Gait's LGroundReactionForce / R..., per kg whatever its unit says) over
+    ``fraction`` of its peak; None where the file has none."""
+    if outputs is None or outputs.empty:
+        return None
+    g = outputs[outputs["output"] == f"{side}GroundReactionForce"]
+    fz = g["z"].abs()
+    if g.empty or not (fz > 0).any():
+        return None
+    return g.loc[fz > fraction * fz.max(), "frame"].to_numpy()
+
+
 def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | None, body_mass_kg: float,
-                      signs: dict | None = None) -> pd.DataFrame:
+                      stability: pd.DataFrame | None = None, signs: dict | None = None) -> pd.DataFrame:
     """Our joint torques (N m/kg) against Plug-in Gait's joint moments stored in the file (N mm/kg,
-    converted; the sign per ``MOMENT_SIGNS``), per joint and plane, during frames both know."""
+    converted; the sign per ``MOMENT_SIGNS``), per joint and plane, during that leg's stance:
+    the frames where the vendor's kinetics had the foot on a plate (``vendor_stance``; a plate
+    it left unassigned gives it swing-phase moments), else those where ours had the foot down
+    (``stability``)."""
     from .kinematics import comparison
     rows = []
     if outputs is None or outputs.empty:
         return pd.DataFrame(rows)
     signs = signs or MOMENT_SIGNS
     for joint, maps in PIG_MOMENTS.items():
-        for side, S in (("l", "L"), ("r", "R")):
+        for side, S, down in (("l", "L", "left_down"), ("r", "R", "right_down")):
+            stance = vendor_stance(outputs, S)
+            if stance is None and stability is not None and not stability.empty:
+                stance = stability.loc[stability[down].astype(bool), "frame"].to_numpy()
             for dof, label, comp, plane in maps:
                 ref = outputs[outputs["output"] == S + label]
                 ours = loads[(loads.joint == f"{joint}_{side}") & (loads.dof == dof) & loads.known]
+                if stance is not None:
+                    ours = ours[ours.frame.isin(stance)]
                 if ref.empty or ours.empty:
                     continue
                 # Plug-in Gait writes its moments normalised to body mass whatever POINT:MOMENT_UNITS
@@ -401,7 +422,8 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
                 scale = 1e-3 if "mm" in unit else 1.0
                 r = ref.set_index("frame")["xyz"[comp]] * scale
                 o = ours.set_index("frame")["torque_nm_per_kg"] * signs.get((joint, dof), 1.0)
-                row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, S + label, o, r, "N m/kg", 5)
+                row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, S + label, o, r, "N m/kg", 5,
+                                 "all" if stance is None else "stance")
                 if row:
                     rows.append(row)
     return pd.DataFrame(rows)
@@ -438,7 +460,8 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
             if load is None:
                 # beside the kinematics stage's rows for the same capture: one `validation` table
                 files.append(("validation", f"{cid}.kinetics",
-                              moment_validation(cid, out["joint_loads"], t["model_outputs"], sub["mass_kg"])))
+                              moment_validation(cid, out["joint_loads"], t["model_outputs"], sub["mass_kg"],
+                                                out["stability"])))
         return files
 
     summary = stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),

@@ -148,9 +148,10 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
 
 
 def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, reference_output: str,
-               ours: pd.Series, ref: pd.Series, units: str, min_frames: int = 3) -> dict | None:
+               ours: pd.Series, ref: pd.Series, units: str, min_frames: int = 3, phase: str = "all") -> dict | None:
     """One ``validation`` row: ours against the vendor's series (both indexed by frame) over the
-    frames both have, the vendor's zeros (its "not computed") left out."""
+    frames both have, the vendor's zeros (its "not computed") left out; ``phase`` names the
+    frames the caller kept."""
     both = pd.concat([ours, ref], axis=1, keys=["ours", "ref"]).dropna()
     both = both[both["ref"] != 0]
     if len(both) < min_frames:
@@ -160,7 +161,7 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
             "reference": "vicon_pig", "reference_output": reference_output,
             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
             "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
-            "n_frames": int(len(both)), "units": units}
+            "n_frames": int(len(both)), "units": units, "phase": phase}
 
 
 def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame | None) -> pd.DataFrame:

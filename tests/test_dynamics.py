@@ -145,14 +145,18 @@ def test_moments_against_vicon_plugin_gait():
         mass = g.params[("PROCESSING", "BODYMASS")].float_value
         out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
                                geometry, dynamics.DynamicsOptions(), mass)
-        rows.append(dynamics.moment_validation("c", out["joint_loads"], outputs, mass).assign(trial=mot))
+        rows.append(dynamics.moment_validation("c", out["joint_loads"], outputs, mass, out["stability"])
+                    .assign(trial=mot))
     v = pd.concat(rows, ignore_index=True)
+    # during each leg's stance as Vicon's own ground reaction on that side has it
+    assert (v.phase == "stance").all() and v.n_frames.between(40, 100).all(), v.n_frames
     v = v[v.plane == "sagittal"]
     sag = v.groupby(v.joint.str[:-2])
-    # measured (N m/kg): ankle 0.02-0.05 (r >= 0.99), knee 0.08-0.16 (r 0.75-0.92), hip 0.14-0.35
-    assert sag["rms"].max()["ankle"] < 0.07 and sag["corr"].min()["ankle"] > 0.98
-    assert sag["rms"].max()["knee"] < 0.2 and sag["corr"].mean()["knee"] > 0.8
-    assert sag["rms"].max()["hip"] < 0.4 and sag["corr"].mean()["hip"] > 0.75
+    # measured (N m/kg): ankle 0.03-0.08 (r >= 0.99), knee 0.08-0.20 (r 0.92-0.96), hip 0.11-0.29
+    # (r 0.77-0.96)
+    assert sag["rms"].max()["ankle"] < 0.1 and sag["corr"].min()["ankle"] > 0.98
+    assert sag["rms"].max()["knee"] < 0.22 and sag["corr"].mean()["knee"] > 0.9
+    assert sag["rms"].max()["hip"] < 0.32 and sag["corr"].mean()["hip"] > 0.8
 
 
 def test_a_carried_load_is_the_weight_it_should_be(phantom_dynamics):
@@ -238,3 +242,21 @@ def test_refit_on_the_sample_stays_in_bounds(sample_db, tmp_path):
     variants = {v for (v,) in con.execute("SELECT DISTINCT variant FROM residual_summary").fetchall()}
     assert variants == {"as_measured", "refit_masses"}
     con.close()
+
+
+def test_the_sample_stair_descents_moments_against_nexus(sample_db):
+    """Issue 5's real-data check on samples/pycgm: sagittal moments against Vicon's own in the same
+    file (Nexus' Movement_trial.csv holds the same numbers) during each leg's stance as Vicon's
+    kinetics had it. The ankle meets the issue's 0.2 N m/kg and r > 0.9; the knee and hip do not:
+    this trial's markers are not rigid against its static (Vicon's own shank, LFEO-LTIO, is
+    401 mm in the static and 314-389 mm in the motion), which Plug-in Gait's frame-by-frame
+    segments absorb and a rigid multi-link model cannot."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    v = con.execute("SELECT joint, rms, corr, n_frames, phase FROM validation WHERE quantity = 'moment' "
+                    "AND plane = 'sagittal' AND capture_id = 'pycgm.subject01.Movement_trial'").df().set_index("joint")
+    con.close()
+    assert (v.phase == "stance").all() and v.n_frames.between(70, 100).all(), v
+    # measured: ankle 0.112 / 0.095 N m/kg, r 0.95 / 0.94; knee 0.59 / 0.41 (r 0.85 / 0.96); hip 0.62 / 0.70
+    assert v.loc[["ankle_l", "ankle_r"], "rms"].max() < 0.2 and v.loc[["ankle_l", "ankle_r"], "corr"].min() > 0.9
+    assert v.loc[["knee_l", "knee_r"], "corr"].min() > 0.8
