@@ -57,27 +57,54 @@ def opensim_on_gait2354():
     return len(mot) / dt, float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2))), float(e["marker_error_max"].max())
 
 
-def ours_on_plugingait():
+PIG_PAIRS = [("PiG_Calibration-FlatFoot-Full", "PiG_Motion-FlatFoot-Full"),
+             ("PiG_Calibration-FlatFoot-One", "PiG_Motion-FlatFoot-One"),
+             ("PiG_Calibration3_FF", "PiG_Motion3_FF"),
+             ("PiGKad_Calibration", "PiGKad_Motion"),
+             ("PiGKadMed_Calibration", "PiGKadMed_Motion")]
+
+
+def plugingait_walk(cal_name, motion_name):
+    """(model, marker set, motion C3D, its markers): fitted as the fit stage does it (the foot-flat
+    option where the calibration's name says so, the shoulders placed for walking)."""
     pg = SHARED / "plugingait"
-    f = read_c3d(pg / "PiG_Calibration-FlatFoot-Full.c3d")
+    f = read_c3d(pg / f"{cal_name}.c3d")
     mk, _ = point_tables(f, "x", [])
     row = subject_parameters(f)
+    flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
     cal, _s, _f, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
-                                                                          flat_foot=True))
-    model = human.build_model(cal.body)
-    g = read_c3d(pg / "PiG_Motion-FlatFoot-Full.c3d")
+                                                                          flat_foot=flat))
+    g = read_c3d(pg / f"{motion_name}.c3d")
     markers, _ = point_tables(g, "x", [])
-    untracked = kinematics.untracked_labels(ms)
-    dt, sol = best_of(lambda: kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked), 10)
-    r = sol["residuals"][:, sol["tracked"]]
-    return len(sol["frames"]) / dt, int(sol["tracked"].sum()), float(np.sqrt(np.nanmean(r ** 2)))
+    body, _ = calibration.walking_shoulders(cal.body, ms, [fit.marker_arrays(markers)[0]])
+    return human.build_model(body), ms, g, markers
+
+
+def ours_on_plugingait():
+    """(frames/s on the full-body walk, its tracked markers, marker RMS per motion trial)."""
+    rms, speed = {}, None
+    for cal_name, motion_name in PIG_PAIRS:
+        model, ms, g, markers = plugingait_walk(cal_name, motion_name)
+        untracked = kinematics.untracked_labels(ms)
+        run = lambda: kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked)  # noqa: E731
+        if speed is None:
+            dt, sol = best_of(run, 10)
+            speed = (len(sol["frames"]) / dt, int(sol["tracked"].sum()))
+        else:
+            sol = run()
+        r = sol["residuals"][:, sol["tracked"]]
+        rms[motion_name] = float(np.sqrt(np.nanmean(r ** 2)))
+    return speed[0], speed[1], rms
 
 
 def main():
     fps_pig, n_markers, rms_pig = ours_on_plugingait()
     print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} tracked markers, "
           f"35-DOF model, filter included, one core)")
-    print(f"bench: ik_plugingait_marker_rms_mm = {rms_pig * 1000:.1f} mm")
+    for name, r in rms_pig.items():
+        print(f"  {name}: marker RMS {r * 1000:.2f} mm")
+    print(f"bench: ik_plugingait_marker_rms_mm = {np.mean(list(rms_pig.values())) * 1000:.2f} mm  "
+          f"(mean over {len(rms_pig)} Plug-in Gait motion trials)")
     fps, rms, mx = ours_on_gait2354()
     print(f"bench: ik_gait2354_frames_per_s = {fps:.0f} frames/s")
     print(f"bench: ik_gait2354_marker_rms_mm = {rms * 1000:.1f} mm (max {mx * 1000:.0f} mm)")

@@ -257,6 +257,54 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
     return Calibration(body, c, residuals, legs, warn)
 
 
+TRUNK_ROLES = ("c7", "t10", "clav", "strn")   # on the thorax (RBAK rides on the scapula)
+MIN_WALKING_FRAMES = 20
+
+
+def walking_shoulders(body: Body, ms: MarkerSet, trials: list[dict]) -> tuple[Body, dict]:
+    """The body with its shoulder centres where they sit while walking, and side -> the shift
+    (3,) m in the trunk frame (sides without enough frames: none).
+
+    Plug-in Gait puts the shoulder centre below the acromion marker, which rides on the scapula;
+    a static with the arms held out lifts it (2-3 cm on the Plug-in Gait fixtures), and a fixed
+    shoulder then leaves the elbow that far from its marker all walk long. So each shoulder
+    centre, and its acromion marker, move by the acromion's median place in the trunk frame
+    over the dynamic ``trials`` (label -> (n, 3) lab m): the trunk posed in each frame by a rigid
+    fit (Kabsch) of its own markers."""
+    from dataclasses import replace
+    from .ik import kabsch
+    trunk = [lab for role in TRUNK_ROLES for lab in ms.labels(role, None)
+             if body.markers.get(lab, ("",))[0] == "torso"]
+    if len(trunk) < 3:
+        return body, {}
+    local = np.array([body.markers[lab][1] for lab in trunk])
+    seen = {side: [] for side in SIDE}
+    for arrays in trials:
+        if not all(lab in arrays for lab in trunk):
+            continue
+        W = np.stack([arrays[lab] for lab in trunk], axis=1)
+        ok = np.isfinite(W).all(axis=(1, 2))
+        if not ok.any():
+            continue
+        R, t = kabsch(local, W[ok])
+        for side in SIDE:
+            for lab in ms.labels("shoulder", side):
+                if lab in arrays and body.markers.get(lab, ("",))[0] == "torso":
+                    p = np.einsum("nji,nj->ni", R, arrays[lab][ok] - t)
+                    seen[side].append(p[np.isfinite(p).all(axis=1)])
+    placements, markers, shifts = dict(body.placements), dict(body.markers), {}
+    for side, (s, _) in SIDE.items():
+        labs = [lab for lab in ms.labels("shoulder", side) if lab in markers]
+        pts = np.concatenate(seen[side]) if seen[side] else np.empty((0, 3))
+        if len(labs) != 1 or len(pts) < MIN_WALKING_FRAMES or f"shoulder_{s}" not in placements:
+            continue
+        d = np.median(pts, axis=0) - markers[labs[0]][1]
+        placements[f"shoulder_{s}"] = placements[f"shoulder_{s}"] + d
+        markers[labs[0]] = ("torso", markers[labs[0]][1] + d)
+        shifts[side] = d
+    return replace(body, placements=placements, markers=markers), shifts
+
+
 CENTROID_ROLES = ("wrist",)
 
 

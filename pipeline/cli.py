@@ -26,7 +26,7 @@ def _ingest(args, raw, derived) -> list[str]:
 def _fit(args, raw, derived) -> list[str]:
     from .fit import FitOptions, run
     opts = FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
-                      flat_foot=args.flat_foot)
+                      flat_foot=args.flat_foot, static_shoulders=args.static_shoulders)
     s = run(derived, opts, force=args.force, raw=raw)
     return [f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
@@ -241,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit_opts.add_argument("--marker-set", help="force one of schema/markersets/ (default: the one that fits)")
     fit_opts.add_argument("--flat-foot", action="store_true", default=None,
                           help="the feet were flat in the static trial (Plug-in Gait's option): level foot axes")
+    fit_opts.add_argument("--static-shoulders", action="store_true", default=None,
+                          help="keep the static's shoulder centres (default: moved to where the acromion sits "
+                               "while walking, over the subject's dynamic trials)")
 
     ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
                         "(subjects, segments, fit_residuals, models/<subject>.urdf)")

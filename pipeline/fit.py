@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from . import calibration, human, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "5"
+FIT_VERSION = "6"
 from .human import STANDARD_GRAVITY as G
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -35,6 +35,7 @@ class FitOptions:
     height_m: float | None = None
     marker_set: str | None = None
     flat_foot: bool | None = None     # Plug-in Gait's "foot flat" static option
+    static_shoulders: bool | None = None   # keep the static's shoulder centres (calibration.walking_shoulders)
 
 
 def subject_config(raw: Path | None, dataset: str, subject: str) -> str | None:
@@ -44,7 +45,8 @@ def subject_config(raw: Path | None, dataset: str, subject: str) -> str | None:
 
 
 def parse_config(text: str | None, where: str) -> FitOptions:
-    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set, flat_foot (true | false)."""
+    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set, flat_foot and
+    static_shoulders (true | false)."""
     import tomllib
     if not text:
         return FitOptions()
@@ -53,7 +55,8 @@ def parse_config(text: str | None, where: str) -> FitOptions:
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{where}: not valid TOML ({exc})") from None
     return FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
-                      marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"))
+                      marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"),
+                      static_shoulders=d.get("static_shoulders"))
 
 
 def merged(opts: FitOptions, config: FitOptions) -> FitOptions:
@@ -199,9 +202,11 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     row, how = choose_static(caps)
     dataset, cid = row["dataset"], row["capture_id"]
     config = subject_config(raw, dataset, row["subject"])
+    walks = caps[(caps["capture_id"] != cid) & (caps["kind"] != "static")].sort_values("capture_id")
     state_path = derived / "state" / "fit" / f"{store.safe_name(subject_id)}.json"
     key = {"capture": cid, "sha256": row["sha256"], "version": FIT_VERSION, "options": asdict(opts),
-           "config": config, "schema": schema_digest()}
+           "config": config, "schema": schema_digest(),
+           "walks": [[c, h] for c, h in zip(walks["capture_id"], walks["sha256"])]}
     old = store.read_json(state_path)
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False
@@ -216,6 +221,12 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
             raise CalibrationError("the capture has no marker data")
         cal, src, frames, ms = fit_subject(subject_id, row, markers, read(derived, "force_plates_point", dataset, cid),
                                            opts, quiet=how == "quietest")
+        shifts = {}
+        if not opts.static_shoulders:
+            trials = [marker_arrays(m)[0] for m in (read(derived, "markers", dataset, w) for w in walks["capture_id"])
+                      if m is not None]
+            body, shifts = calibration.walking_shoulders(cal.body, ms, trials)
+            cal = replace(cal, body=body)
         definition = human.load_definition()
         model = human.build_model(cal.body, definition=definition)
         urdf = derived / "models" / f"{store.safe_name(subject_id)}.urdf"
@@ -231,6 +242,8 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
                     "static_first_frame": int(frames[0]), "static_frames": len(frames), "marker_set": ms.name,
                     "leg_length_left_m": cal.leg_length_m["left"], "leg_length_right_m": cal.leg_length_m["right"],
                     "model_mass_kg": human.total_mass(model), "model_path": outputs[0],
+                    "shoulder_shift_left_mm": 1e3 * float(np.linalg.norm(shifts["left"])) if "left" in shifts else None,
+                    "shoulder_shift_right_mm": 1e3 * float(np.linalg.norm(shifts["right"])) if "right" in shifts else None,
                     "warnings": "; ".join(cal.warnings) or None})
     except (CalibrationError, MarkerSetError) as exc:
         out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})

@@ -102,12 +102,14 @@ def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: boo
 
 
 def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation R and translation t with world ~ R local + t (least squares; Kabsch 1976)."""
-    cl, cw = local.mean(axis=0), world.mean(axis=0)
-    H = (local - cl).T @ (world - cw)
+    """Rotation R and translation t with world ~ R local + t (least squares; Kabsch 1976) for
+    points local (k, 3) seen at world (k, 3), or at world (n, k, 3) in n frames: R (n, 3, 3)."""
+    cl, cw = local.mean(axis=0), world.mean(axis=-2)
+    H = np.einsum("ki,...kj->...ij", local - cl, world - cw[..., None, :])
     U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
+    D = np.ones(H.shape[:-1])
+    D[..., 2] = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    R = np.swapaxes(Vt, -1, -2) @ (D[..., :, None] * np.swapaxes(U, -1, -2))
     return R, cw - R @ cl
 
 
@@ -280,4 +282,35 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
                 q = None          # no velocity across a restart
         q_before, q = (None if first or q is None else q), q_new
         Q[i] = q
+    backfill(model, data, mm, targets, weights, Q, res, iters, max_iter, prior)
     return Q, res, iters
+
+
+ATYPICAL = 2.0   # a frame whose fitted cost is over this many times the capture's median
+
+
+def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_iter: int,
+             prior: np.ndarray | None) -> None:
+    """Each run of atypical frames (cost over ATYPICAL x the median) followed by a typical one
+    solved again backwards from it, each frame warm-started from the one after; a frame keeps
+    the better solution (Q, res, iters updated in place). A forward sweep that starts in a
+    wrong basin (a hand turned round at the first frame) tracks every frame until it finds
+    its way out; only those frames are solved twice."""
+    cost = np.nansum(weights * res ** 2, axis=1)
+    seen = np.isfinite(res).any(axis=1)
+    if not seen.any():
+        return
+    bad = seen & (cost > ATYPICAL * np.median(cost[seen]))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b >= len(Q):
+            continue           # no typical frame after the run to start from
+        q, at_q = Q[b].copy(), None
+        for i in range(b - 1, a - 1, -1):
+            if not seen[i]:
+                continue
+            q, r, it, at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=q, weights=weights,
+                                         max_iter=max_iter, at_q=at_q, prior=prior)
+            iters[i] += it
+            if np.nansum(weights * r ** 2) < cost[i]:
+                Q[i], res[i] = q, r

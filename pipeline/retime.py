@@ -34,7 +34,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, filters, gait, human, stabilize, synthesize
 
-STABILIZE_VERSION = "5"
+STABILIZE_VERSION = "6"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 COP_ROLL = (0.2, 0.9)     # a stance's centre of pressure from heel (0) to toe (1), strike to off
 
@@ -320,7 +320,8 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
     parts = [_stabilized(model, b, cid, "stabilized", "captured", frames, t, Q, down, opts, subject)]
     for period in opts.periods:
         warped = cycle_warp(t, _strikes(t, down), period)
-        t_new = np.arange(warped[0], warped[-1] + 1e-9, 1.0 / rate)
+        # end to end (a strike on the walk's last frame stays a strike), at the rate to within 1/2 sample
+        t_new = np.linspace(warped[0], warped[-1], int(round((warped[-1] - warped[0]) * rate)) + 1)
         old = np.interp(t_new, warped, t)                       # the captured time of each new sample
         Qn = resample(Q, t, old)
         dn = {s: np.interp(old, t, d.astype(float)) > 0.5 for s, d in down.items()}

@@ -231,3 +231,34 @@ def test_plugingait_joint_centres_match_vicon_on_every_calibration():
                 errors.append(err)
                 compared += 1
     assert compared >= 60 and np.median(errors) < 0.001, (compared, np.median(errors))
+
+
+def test_shoulders_are_placed_where_the_acromion_sits_while_walking():
+    """calibration.walking_shoulders on the phantom: its walk's acromion markers moved 22 mm down
+    and 9 mm forward in the trunk frame (an arm held out in the static lifts them); the shoulder
+    centres and the acromion markers move by exactly that, nothing else does."""
+    import pinocchio as pin
+    from pipeline import calibration, ik, markersets, phantom
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = human.build_model(body)
+    Q = phantom.walking(model, body, 80, 100.0)
+    mm = ik.marker_model(model, sorted(body.markers))
+    data = model.createData()
+    P = np.stack([ik.positions_and_jacobian(model, data, mm, q, jac=False)[0] for q in Q])
+    arrays = {lab: P[:, k].copy() for k, lab in enumerate(mm.labels)}
+    torso = model.getJointId("lumbar_axial_rotation")
+    shift = np.array([0.009, -0.022, 0.0])
+    for k, q in enumerate(Q):
+        pin.forwardKinematics(model, data, q)
+        for lab in ("LSHO", "RSHO"):
+            arrays[lab][k] += data.oMi[torso].rotation @ shift
+    ms = markersets.load("plugingait_fullbody")["plugingait_fullbody"]
+    moved, shifts = calibration.walking_shoulders(body, ms, [arrays])
+    for side, s, lab in (("left", "l", "LSHO"), ("right", "r", "RSHO")):
+        assert np.allclose(shifts[side], shift, atol=1e-6), shifts
+        assert np.allclose(moved.placements[f"shoulder_{s}"], body.placements[f"shoulder_{s}"] + shift, atol=1e-6)
+        assert np.allclose(moved.markers[lab][1], body.markers[lab][1] + shift, atol=1e-6)
+    same = [k for k in body.placements if not k.startswith("shoulder")]
+    assert all(np.array_equal(moved.placements[k], body.placements[k]) for k in same)
+    # a static kept as it is when the walks do not show the trunk
+    assert calibration.walking_shoulders(body, ms, [{"LSHO": arrays["LSHO"]}])[1] == {}

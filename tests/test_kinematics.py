@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from conftest import phantom_walk_lab, shared_path
-from pipeline import catalog, fit, gait, human, kinematics
+from pipeline import calibration, catalog, fit, gait, human, kinematics
 from pipeline.c3dfile import read_c3d
 from pipeline.c3dtables import event_table, plate_tables, point_tables, subject_parameters
 
@@ -75,9 +75,11 @@ def _fit_and_solve(cal_name, motion_name):
     flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
     cal, _src, _fr, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
                                                                             flat_foot=flat))
-    model = human.build_model(cal.body)
     g = read_c3d(folder / f"{motion_name}.c3d")
     markers, outputs = point_tables(g, "x", [])
+    # as the fit stage does with the subject's walks: the shoulders where they sit while walking
+    body, _ = calibration.walking_shoulders(cal.body, ms, [fit.marker_arrays(markers)[0]])
+    model = human.build_model(body)
     sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))
     return model, ms, g, markers, outputs, sol
 
@@ -94,9 +96,10 @@ def pig_results():
 
 def test_plugingait_marker_residuals(pig_results):
     rms = {k: float(v[5]["kinematics_quality"].set_index("marker").loc["all", "rms_m"]) for k, v in pig_results.items()}
-    # measured over the tracked markers: 8.9-12.7 mm, mean 10.4 mm (issue 4 asks under 10 mm)
-    assert np.mean(list(rms.values())) < 0.011, rms
-    assert max(rms.values()) < 0.0135, rms
+    # issue 4: under 10 mm on average. Measured over the tracked markers: 8.5-10.7 mm, mean 9.5 mm
+    # (10.4 with the static's shoulder centres and no backward re-solve of a wrong start)
+    assert np.mean(list(rms.values())) < 0.010, rms
+    assert max(rms.values()) < 0.011, rms
 
 
 def test_plugingait_sagittal_angles_against_vicon(pig_results):
@@ -178,3 +181,29 @@ def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_pa
     con = catalog.connect(work)
     assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}'").fetchone()[0] == 0
     con.close()
+
+
+def test_frames_tracked_in_a_wrong_basin_are_solved_again_backwards():
+    """ik.backfill: the phantom's walk with its first 12 frames' right arm turned round (as a
+    forward sweep that starts in a wrong basin leaves it) comes back to the truth, solved
+    backwards from the first typical frame; the other frames are left as they were."""
+    from pipeline import ik, phantom
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = human.build_model(body)
+    Q = phantom.walking(model, body, 60, 100.0)
+    labels = sorted(body.markers)
+    mm = ik.marker_model(model, labels)
+    data = model.createData()
+    targets = np.stack([ik.positions_and_jacobian(model, data, mm, q, jac=False)[0] for q in Q])
+    w = np.ones(len(mm.labels))
+    bad = Q.copy()
+    for name, turn in (("shoulder_r_internal_rotation", 1.2), ("elbow_r_flexion", 0.9)):
+        i = model.joints[model.getJointId(name)].idx_q
+        bad[:12, i] = np.clip(bad[:12, i] + turn, model.lowerPositionLimit[i], model.upperPositionLimit[i])
+    res = np.stack([np.linalg.norm(targets[i] - ik.positions_and_jacobian(model, data, mm, q, jac=False)[0], axis=1)
+                    for i, q in enumerate(bad)])
+    assert res[:12].max() > 0.05 and res[12:].max() < 1e-9
+    iters = np.zeros(len(Q), dtype=int)
+    ik.backfill(model, data, mm, targets, w, bad, res, iters, 10, None)
+    assert res.max() < 1e-4, res.max(axis=1)
+    assert np.abs(bad[12:] - Q[12:]).max() == 0.0 and (iters[:12] > 0).all() and (iters[12:] == 0).all()
