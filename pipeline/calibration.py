@@ -269,8 +269,8 @@ def walking_shoulders(body: Body, ms: MarkerSet, trials: list[dict]) -> tuple[Bo
     a static with the arms held out lifts it (2-3 cm on the Plug-in Gait fixtures), and a fixed
     shoulder then leaves the elbow that far from its marker all walk long. So each shoulder
     centre, and its acromion marker, move by the acromion's median place in the trunk frame
-    over the dynamic ``trials`` (label -> (n, 3) lab m): the trunk posed in each frame by a rigid
-    fit (Kabsch) of its own markers."""
+    over the dynamic ``trials`` (label -> (n, 3) lab m; the fit stage gives the subject's first
+    walk): the trunk posed in each frame by a rigid fit (Kabsch) of its own markers."""
     from dataclasses import replace
     from .ik import kabsch
     trunk = [lab for role in TRUNK_ROLES for lab in ms.labels(role, None)

@@ -243,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="the feet were flat in the static trial (Plug-in Gait's option): level foot axes")
     fit_opts.add_argument("--static-shoulders", action="store_true", default=None,
                           help="keep the static's shoulder centres (default: moved to where the acromion sits "
-                               "while walking, over the subject's dynamic trials)")
+                               "while walking, in the subject's first dynamic capture)")
 
     ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
                         "(subjects, segments, fit_residuals, models/<subject>.urdf)")

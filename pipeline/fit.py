@@ -202,11 +202,13 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     row, how = choose_static(caps)
     dataset, cid = row["dataset"], row["capture_id"]
     config = subject_config(raw, dataset, row["subject"])
-    walks = caps[(caps["capture_id"] != cid) & (caps["kind"] != "static")].sort_values("capture_id")
+    # the walk the shoulders are placed on (calibration.walking_shoulders): the subject's first
+    # dynamic capture, so that a new or changed walk other than it refits nothing
+    walks = caps[(caps["capture_id"] != cid) & (caps["kind"] != "static")].sort_values("capture_id").head(1)
     state_path = derived / "state" / "fit" / f"{store.safe_name(subject_id)}.json"
     key = {"capture": cid, "sha256": row["sha256"], "version": FIT_VERSION, "options": asdict(opts),
            "config": config, "schema": schema_digest(),
-           "walks": [[c, h] for c, h in zip(walks["capture_id"], walks["sha256"])]}
+           "walk": [[c, h] for c, h in zip(walks["capture_id"], walks["sha256"])]}
     old = store.read_json(state_path)
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False

@@ -122,7 +122,7 @@ def link_wrench(mass: np.ndarray, com: np.ndarray, R: np.ndarray, inertia: np.nd
     dot = lambda a, b: R[..., 0, a] * Rd[..., 0, b] + R[..., 1, a] * Rd[..., 1, b] + R[..., 2, a] * Rd[..., 2, b]  # noqa: E731
     body_w = 0.5 * np.stack([dot(2, 1) - dot(1, 2), dot(0, 2) - dot(2, 0), dot(1, 0) - dot(0, 1)], -1)
     diagonal = np.einsum("kii->ki", inertia)
-    if np.count_nonzero(inertia) == np.count_nonzero(diagonal):     # principal axes along the link frame
+    if not np.any(inertia - diagonal[:, :, None] * np.eye(3)):     # principal axes along the link frame
         Iw = body_w * diagonal
     else:
         Iw = np.einsum("kij,nkj->nki", inertia, body_w)

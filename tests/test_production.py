@@ -64,12 +64,14 @@ def two_captures(tmp_path):
 
 def test_touching_one_capture_reruns_only_its_stages(two_captures, monkeypatch):
     raw, derived, sub = two_captures
-    blob = bytearray((sub / "Movement_copy.c3d").read_bytes())
+    # Movement_trial: not the walk the subject's shoulders are placed on (its first, Movement_copy)
+    blob = bytearray((sub / "Movement_trial.c3d").read_bytes())
     start = 512 * (int.from_bytes(blob[16:18], "little") - 1)     # the data section (float samples)
     for at in range(start, len(blob) - 4, 4 * 997):
         blob[at] ^= 0x01                               # the lowest mantissa bit of samples across it
-    (sub / "Movement_copy.c3d").write_bytes(bytes(blob))
+    (sub / "Movement_trial.c3d").write_bytes(bytes(blob))
     assert ingest.run(raw, derived)["written"] == 1
+    assert fit.run(derived, raw=raw)["written"] == 0
     assert kinematics.run(derived)["written"] == 1 and gait.run(derived)["written"] == 1
     assert kinematics.run(derived)["written"] == 0
     # a new version of a stage's code re-runs that stage for every capture, and only that stage
