@@ -257,6 +257,6 @@ def test_the_sample_stair_descents_moments_against_nexus(sample_db):
                     "AND plane = 'sagittal' AND capture_id = 'pycgm.subject01.Movement_trial'").df().set_index("joint")
     con.close()
     assert (v.phase == "stance").all() and v.n_frames.between(70, 100).all(), v
-    # measured: ankle 0.112 / 0.095 N m/kg, r 0.95 / 0.94; knee 0.59 / 0.41 (r 0.85 / 0.96); hip 0.62 / 0.70
+    # measured: ankle 0.11 / 0.10 N m/kg, r 0.95 / 0.94; knee 0.57 / 0.38 (r 0.85 / 0.96); hip 0.62 / 0.70
     assert v.loc[["ankle_l", "ankle_r"], "rms"].max() < 0.2 and v.loc[["ankle_l", "ankle_r"], "corr"].min() > 0.9
     assert v.loc[["knee_l", "knee_r"], "corr"].min() > 0.8
