@@ -266,7 +266,7 @@ def walking_shoulders(body: Body, ms: MarkerSet, trials: list[dict]) -> tuple[Bo
     (3,) m in the trunk frame (sides without enough frames: none).
 
     Plug-in Gait puts the shoulder centre below the acromion marker, which rides on the scapula;
-    a static with the arms held out lifts it (2-3 cm on the Plug-in Gait fixtures), and a fixed
+    a static with the arms held out lifts it (1.4-3.1 cm on the Plug-in Gait fixtures), and a fixed
     shoulder then leaves the elbow that far from its marker all walk long. So each shoulder
     centre, and its acromion marker, move by the acromion's median place in the trunk frame
     over the dynamic ``trials`` (label -> (n, 3) lab m; the fit stage gives the subject's first
