@@ -57,34 +57,29 @@ def opensim_on_gait2354():
     return len(mot) / dt, float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2))), float(e["marker_error_max"].max())
 
 
-PIG_PAIRS = [("PiG_Calibration-FlatFoot-Full", "PiG_Motion-FlatFoot-Full"),
-             ("PiG_Calibration-FlatFoot-One", "PiG_Motion-FlatFoot-One"),
-             ("PiG_Calibration3_FF", "PiG_Motion3_FF"),
-             ("PiGKad_Calibration", "PiGKad_Motion"),
-             ("PiGKadMed_Calibration", "PiGKadMed_Motion")]
-
-
 def plugingait_walk(cal_name, motion_name):
     """(model, marker set, motion C3D, its markers): fitted as the fit stage does it (the foot-flat
-    option where the calibration's name says so, the shoulders placed for walking)."""
+    option where the calibration's name says so, the shoulders placed on the walk)."""
     pg = SHARED / "plugingait"
     f = read_c3d(pg / f"{cal_name}.c3d")
     mk, _ = point_tables(f, "x", [])
     row = subject_parameters(f)
-    flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
-    cal, _s, _f, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
-                                                                          flat_foot=flat))
     g = read_c3d(pg / f"{motion_name}.c3d")
     markers, _ = point_tables(g, "x", [])
-    body, _ = calibration.walking_shoulders(cal.body, ms, [fit.marker_arrays(markers)[0]])
-    return human.build_model(body), ms, g, markers
+    flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
+    cal, _s, _f, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
+                                                                          flat_foot=flat), walks=[markers])
+    return human.build_model(cal.body), ms, g, markers
 
 
 def ours_on_plugingait():
-    """(frames/s on the full-body walk, its tracked markers, marker RMS per motion trial)."""
+    """(frames/s on the full-body walk FlatFoot-Full, its tracked markers, marker RMS per motion
+    trial: every Plug-in Gait motion trial of ../shared/data/plugingait/, with its calibration)."""
     rms, speed = {}, None
-    for cal_name, motion_name in PIG_PAIRS:
-        model, ms, g, markers = plugingait_walk(cal_name, motion_name)
+    motions = sorted(p.stem for p in (SHARED / "plugingait").glob("*Motion*.c3d"))
+    motions.sort(key=lambda m: m != "PiG_Motion-FlatFoot-Full")      # the speed is timed on the first
+    for motion_name in motions:
+        model, ms, g, markers = plugingait_walk(motion_name.replace("Motion", "Calibration"), motion_name)
         untracked = kinematics.untracked_labels(ms)
         run = lambda: kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked)  # noqa: E731
         if speed is None:

@@ -58,6 +58,7 @@ class Calibration:
     residuals: list          # dicts: marker, segment, offset, rms, max
     leg_length_m: dict       # side -> ASIS marker to medial malleolus skin, the tape taut over the knee (Plug-in Gait's leg length)
     warnings: list
+    shoulder_shift_m: dict = field(default_factory=dict)   # side -> (3,) m the walk moved it (walking_shoulders)
 
 
 def _median(a):

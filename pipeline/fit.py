@@ -140,8 +140,10 @@ def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_
 
 
 def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.DataFrame | None,
-                opts: FitOptions, quiet: bool = False):
-    """(calibration, info sources, frames used, marker set) for one subject's static capture."""
+                opts: FitOptions, quiet: bool = False, walks: list | tuple = ()):
+    """(calibration, info sources, frames used, marker set) for one subject's static capture;
+    ``walks``: the ``markers`` rows of dynamic captures to place the shoulders on
+    (calibration.walking_shoulders; none, or ``opts.static_shoulders``: the static's)."""
     arrays, frames = marker_arrays(markers)
     if not arrays:
         raise CalibrationError("the capture has no marker data")
@@ -155,6 +157,9 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
     ms = markersets.identify(present, markersets.load(opts.marker_set))
     info, src = subject_info(row, opts, plates)
     cal = calibration.calibrate({k: arrays[k] for k in present}, ms, info, subject_id)
+    if walks and not opts.static_shoulders:
+        body, shifts = calibration.walking_shoulders(cal.body, ms, [marker_arrays(w)[0] for w in walks])
+        cal = replace(cal, body=body, shoulder_shift_m=shifts)
     return cal, src, frames, ms
 
 
@@ -221,14 +226,9 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
         markers = read(derived, "markers", dataset, cid)
         if markers is None:
             raise CalibrationError("the capture has no marker data")
+        walk_markers = [m for m in (read(derived, "markers", dataset, w) for w in walks["capture_id"]) if m is not None]
         cal, src, frames, ms = fit_subject(subject_id, row, markers, read(derived, "force_plates_point", dataset, cid),
-                                           opts, quiet=how == "quietest")
-        shifts = {}
-        if not opts.static_shoulders:
-            trials = [marker_arrays(m)[0] for m in (read(derived, "markers", dataset, w) for w in walks["capture_id"])
-                      if m is not None]
-            body, shifts = calibration.walking_shoulders(cal.body, ms, trials)
-            cal = replace(cal, body=body)
+                                           opts, quiet=how == "quietest", walks=walk_markers)
         definition = human.load_definition()
         model = human.build_model(cal.body, definition=definition)
         urdf = derived / "models" / f"{store.safe_name(subject_id)}.urdf"
@@ -239,13 +239,13 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
             outputs.append(store.write_table(derived, name, dataset, store.safe_name(subject_id), df)
                            .relative_to(derived).as_posix())
         b = cal.body
+        shift_mm = {side: 1e3 * float(np.linalg.norm(d)) for side, d in cal.shoulder_shift_m.items()}
         out.update({"status": "ok", "error": None, "sex": b.sex, "sex_source": src["sex"], "mass_kg": b.mass_kg,
                     "mass_source": src["mass"], "height_m": b.height_m, "height_source": src["height"],
                     "static_first_frame": int(frames[0]), "static_frames": len(frames), "marker_set": ms.name,
                     "leg_length_left_m": cal.leg_length_m["left"], "leg_length_right_m": cal.leg_length_m["right"],
                     "model_mass_kg": human.total_mass(model), "model_path": outputs[0],
-                    "shoulder_shift_left_mm": 1e3 * float(np.linalg.norm(shifts["left"])) if "left" in shifts else None,
-                    "shoulder_shift_right_mm": 1e3 * float(np.linalg.norm(shifts["right"])) if "right" in shifts else None,
+                    "shoulder_shift_left_mm": shift_mm.get("left"), "shoulder_shift_right_mm": shift_mm.get("right"),
                     "warnings": "; ".join(cal.warnings) or None})
     except (CalibrationError, MarkerSetError) as exc:
         out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})

@@ -4,7 +4,8 @@ Reads ``events``, ``force_plates_point``, ``pelvis_pose`` and ``joint_angles`` (
 subject's URDF for the heel and toe); writes ``gait_events``, ``gait_cycles`` and
 ``cycle_curves``. Events come, in this order of trust, from the file's EVENT group, from the
 force plates (vertical force crossing a threshold; the foot is the one nearest the centre of
-pressure; one foot per plate contact; its offset is a foot off only with the toe over the plate)
+pressure; one foot per plate contact; a floor plate's onset is a strike only with the heel near
+it, its offset a foot off only with the toe over it)
 and from the kinematics (Zeni, Richards & Higginson 2008,
 Gait Posture 27:710-714: foot strike at the heel's most anterior position relative to the
 pelvis, foot off at the toe's most posterior); a lower-trust event within ``MERGE_S`` of a
@@ -20,8 +21,9 @@ import pandas as pd
 
 from . import human
 
-GAIT_VERSION = "4"
+GAIT_VERSION = "5"
 MERGE_S = 0.15
+HEEL_MARGIN_M = 0.05   # the heel marker at a strike lies up to this far behind the heel's first contact
 SIDES = {"left": "l", "right": "r"}
 FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
 
@@ -117,6 +119,12 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     if plates is None or plates.empty:
         return out
     over = {s: over_plates(0.5 * (feet[s]["heel"] + feet[s]["toe"])[:, :2], geometry) for s in SIDES}
+    # a floor plate times a foot's landing and leaving only where the foot lands and leaves on
+    # it: the heel marker (behind and above the heel's first contact) within HEEL_MARGIN_M of it
+    # at the onset, the toe marker (behind the toes' last contact) over it at the offset. A foot
+    # that lands beside the plate and rolls on, or rolls off its edge, is on the floor meanwhile
+    # (those events come from the kinematics); off a raised plate (a step) there is no floor.
+    heel_over = {s: over_plates(feet[s]["heel"][:, :2], geometry, margin_m=HEEL_MARGIN_M) for s in SIDES}
     toe_over = {s: over_plates(feet[s]["toe"][:, :2], geometry, margin_m=0.0) for s in SIDES}
     level = floor_plates(geometry)
     index = {f: i for i, f in enumerate(frames)}
@@ -144,12 +152,10 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
                 dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]
                                                              - cop[k[ok]], axis=1))) for s in SIDES}
                 side = min(dist, key=dist.get)
-            # a plate in the floor unloads before the foot leaves the floor if the foot rolls off
-            # its edge: its offset is the foot off only with the toe (the marker, behind the toes'
-            # last contact) over it. Off a raised plate (a step) there is no floor to roll onto.
-            toe = toe_over[side].get(int(plate)) if int(plate) in level else None
+            heel, toe = (m[side].get(int(plate)) if int(plate) in level else None for m in (heel_over, toe_over))
+            seen_on = t_on is not None and (heel is None or bool(heel[at[0]]))
             seen_off = t_off is not None and (toe is None or bool(toe[at[-1]]))
-            out.append((int(plate), side, f_on, f_off, t_on is not None, seen_off))
+            out.append((int(plate), side, f_on, f_off, seen_on, seen_off))
     return out
 
 
@@ -185,7 +191,7 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
             peaks, _ = find_peaks(np.nan_to_num(sig, nan=-np.inf), distance=max(1, int(0.4 * rate)),
                                   prominence=0.05)
             strike = kind == "foot_strike"
-            plated = over_plates(feet[s]["heel" if strike else "toe"][:, :2], geometry, 0.05 if strike else 0.0)
+            plated = over_plates(feet[s]["heel" if strike else "toe"][:, :2], geometry, HEEL_MARGIN_M if strike else 0.0)
             on_plate = np.any(list(plated.values()), axis=0) if plated else np.zeros(len(sig), bool)
             out += [(s, kind, int(frames[p]), "kinematics", bool(on_plate[p])) for p in peaks
                     if 0 < p < len(sig) - 1]

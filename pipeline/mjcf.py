@@ -55,7 +55,7 @@ def servo_gains(b: bp.Biped, body_mass_kg: float) -> tuple[np.ndarray, np.ndarra
         subtree[m.parents[j]] += subtree[j]
     legs = set(int(j) for j in b.legs.joints.ravel())
     held = np.array([body_mass_kg if j in legs else subtree[j] for j in range(2, m.njoints)])
-    nominal = 9.81 * NOMINAL_LEVER_M * held
+    nominal = float(np.linalg.norm(m.gravity.linear)) * NOMINAL_LEVER_M * held
     kp = np.where(limited, effort, nominal) / SERVO_SATURATION_RAD
     return kp, kp * SERVO_TAU_S, np.where(limited, effort, np.inf)
 
@@ -117,7 +117,8 @@ def mjcf(b: bp.Biped, body_mass_kg: float, terrain: tuple = (0.0, [])) -> str:
     m = b.model
     root = ET.Element("mujoco", model=m.name or "biped")
     ET.SubElement(root, "compiler", angle="radian", boundmass="1e-4", boundinertia="1e-8")
-    ET.SubElement(root, "option", timestep=f"{TIMESTEP_S}", integrator="implicitfast")
+    # the plan's gravity (a digital human's is the standard 9.80665, Pinocchio's default 9.81)
+    ET.SubElement(root, "option", timestep=f"{TIMESTEP_S}", integrator="implicitfast", gravity=_v(m.gravity.linear))
     default = ET.SubElement(root, "default")
     ET.SubElement(default, "joint", armature=f"{ARMATURE}", damping=f"{JOINT_DAMPING}")
     ET.SubElement(default, "geom", contype="0", conaffinity="0", rgba="0.7 0.7 0.75 1")

@@ -180,20 +180,20 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     fell_at = ts[done - 1] if fallen.any() else None
     n = len(t)
     frame_of = np.clip(np.searchsorted((t[:-1] + t[1:]) / 2, ts[:done]), 0, n - 1)
-    weight = body_mass_kg * 9.81
+    weight = body_mass_kg * float(np.linalg.norm(b.model.gravity.linear))
     counts = np.bincount(frame_of, minlength=n)
     fz_sum = np.bincount(frame_of, force[:done], minlength=n)
     px_sum = np.bincount(frame_of, force[:done] * ground[:done, 4], minlength=n)
     py_sum = np.bincount(frame_of, force[:done] * ground[:done, 5], minlength=n)
-    last = np.flatnonzero(np.r_[frame_of[1:] != frame_of[:-1], True])     # a sample's last step
+    ends = np.flatnonzero(np.r_[frame_of[1:] != frame_of[:-1], True])     # each sample's last step
     base, tilt = np.full((n, 3), np.nan), np.full(n, np.nan)
-    base[frame_of[last]] = base_p[last]
-    tilt[frame_of[last]] = np.degrees(np.arccos(np.clip(up[last], -1, 1)))
+    base[frame_of[ends]] = base_p[ends]
+    tilt[frame_of[ends]] = np.degrees(np.arccos(np.clip(up[ends], -1, 1)))
     feet = {}
     for s in bp.SIDES:
         for w in ("heel", "toe"):
             feet[(s, w)] = np.full((n, 3), np.nan)
-            feet[(s, w)][frame_of[last]] = sens[last, col[f"{s}_{w}"]]
+            feet[(s, w)][frame_of[ends]] = sens[ends, col[f"{s}_{w}"]]
     limit = np.array([_effort_limit(model, nm) for nm in names])
     peak = torque[:done].max(axis=0)
     saturated = int(np.any(torque[:done] >= 0.999 * limit, axis=1).sum())
@@ -206,8 +206,8 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     err = 1e3 * np.linalg.norm(cop[ok] - planned_zmp[ok], axis=1)
     slip = _slip(b, Q, down, feet)
     planned = Q[-1, :2] - Q[0, :2]
-    last = np.flatnonzero(~np.isnan(base[:, 0]))
-    walked = base[last[-1], :2] - Q[0, :2] if len(last) else np.zeros(2)
+    alive = np.flatnonzero(~np.isnan(base[:, 0]))
+    walked = base[alive[-1], :2] - Q[0, :2] if len(alive) else np.zeros(2)
     direction = planned / max(np.linalg.norm(planned), 1e-9)
     worst = int(np.argmax(np.where(np.isfinite(limit), peak / limit, 0.0)))
     need = np.abs(tau_ff).max(axis=0)

@@ -15,9 +15,9 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import gait, physics, retarget, robots, store
+from . import gait, human, physics, retarget, robots, store
 
-SIMULATE_VERSION = "4"
+SIMULATE_VERSION = "5"
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
 STRIP_SIZE = (240, 200)        # width, height of each, px
 
@@ -76,7 +76,7 @@ def walk(derived: Path, row: dict) -> tuple:
     down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
     zmp = retarget.walk_rows(derived, "zmp", row)
     target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
-    mass = float(sum(i.mass for i in model.inertias))
+    mass = human.total_mass(model)
     return b, mass, frames, t, {"after": Q, "before": None if before is None else before[2]}, down, target
 
 

@@ -43,7 +43,7 @@ def test_the_mujoco_model_is_the_pinocchio_model(h7, sample_db):
     pin.seed(0)
     for b in (h7, hb):
         pm = b.model
-        mass = float(sum(i.mass for i in pm.inertias))
+        mass = human.total_mass(pm)
         mm = mujoco.MjModel.from_xml_string(mjcf.mjcf(b, mass))
         # a digital human's massless intermediate bodies (hip, ankle) get 0.1 g each in MuJoCo
         assert mm.body_mass.sum() == pytest.approx(mass, abs=5e-3)
@@ -86,8 +86,8 @@ def test_a_body_leaning_past_its_toes_falls_and_that_is_a_result(h7):
 
 def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(sample_db):
     """Kagami & Kuffner's H7 scenario, as planned: its 4 steps without falling, the simulated
-    CoP within 20 mm RMS of the planned ZMP (measured 12.9 mm); the same walk before
-    stabilization strays further (measured 38.3 mm)."""
+    CoP within 20 mm RMS of the planned ZMP (measured 12.3 mm); the same walk before
+    stabilization strays further (measured 38.4 mm)."""
     derived, _ = sample_db
     con = catalog.connect(derived)
     r = con.execute("SELECT * FROM simulation WHERE walk_id = ? ORDER BY trajectory", [PAPER]).df() \
