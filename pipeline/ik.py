@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+_DIAG = [0, 1, 2]
+
 
 @dataclass(frozen=True)
 class MarkerModel:
@@ -24,6 +26,7 @@ class MarkerModel:
     joints: tuple = ()       # the distinct joints markers ride on
     slot: np.ndarray = None  # (M,) index of each marker's joint in ``joints``
     plan: tuple = ()         # per anatomical joint, what initial_pose needs (see _plan)
+    mask: np.ndarray = None  # (3M, nv) float: ``support`` per coordinate row
 
 
 def marker_model(model, labels: list[str]) -> MarkerModel:
@@ -53,7 +56,7 @@ def marker_model(model, labels: list[str]) -> MarkerModel:
     uj = tuple(sorted(set(joints)))
     slot = np.array([uj.index(j) for j in joints], dtype=int)
     return MarkerModel(keep, np.array(joints, dtype=int), np.array(offsets).reshape(-1, 3), support, segs, uj, slot,
-                       _plan(model))
+                       _plan(model), np.repeat(support, 3, axis=0).astype(float))
 
 
 def _plan(model) -> tuple:
@@ -90,15 +93,16 @@ def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: boo
         p = np.einsum("mij,mj->mi", T[mm.slot, :3, :3], mm.offset) + T[mm.slot, :3, 3]
     if not jac:
         return p, None
-    v, w = data.J[:3], data.J[3:]
-    # velocity of a point p fixed to the body: v0 + w x p (world-frame spatial Jacobian)
-    px, py, pz = p[:, 0, None], p[:, 1, None], p[:, 2, None]
-    J = np.empty((len(p), 3, model.nv))
-    J[:, 0] = v[0] + w[1] * pz - w[2] * py
-    J[:, 1] = v[1] + w[2] * px - w[0] * pz
-    J[:, 2] = v[2] + w[0] * py - w[1] * px
-    J *= mm.support[:, None, :]
-    return p, J
+    # velocity of a point p fixed to the body: v0 + w x p = [I, -[p]x] (v0, w), from the
+    # world-frame spatial Jacobian; one product for every marker
+    S = np.zeros((len(p), 3, 6))
+    S[:, _DIAG, _DIAG] = 1.0
+    S[:, 0, 4], S[:, 0, 5] = p[:, 2], -p[:, 1]
+    S[:, 1, 3], S[:, 1, 5] = -p[:, 2], p[:, 0]
+    S[:, 2, 3], S[:, 2, 4] = p[:, 1], -p[:, 0]
+    J = S.reshape(-1, 6) @ data.J
+    J *= mm.mask
+    return p, J.reshape(len(p), 3, -1)
 
 
 def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,6 +194,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     mu = np.zeros(model.nv) if prior is None else np.asarray(prior, float)
     mu_q = mu[6:]
     p, J = at_q if at_q is not None else positions_and_jacobian(model, data, mm, q)
+    J_q = None if at_q is not None else J      # the Jacobian at q itself, once known
     cost = float(np.sum(w * (y - p).ravel() ** 2) + np.sum(mu_q * q[7:] ** 2))
     Jf = J.reshape(-1, model.nv)
     A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
@@ -200,13 +205,16 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         g = Jf.T @ (w * (y - p).ravel())
         g[6:] -= mu_q * q[7:]
         dq = _solve(factor, g)
+        if it > 1 and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
+            break        # the step's predicted gain is below the tolerance: not worth evaluating
         qn = pin.integrate(model, q, dq)
         qn[7:] = np.clip(qn[7:], lo, hi)
-        pn, Jn = positions_and_jacobian(model, data, mm, qn, jac=fresh)
+        # with its Jacobian: the frame usually ends here, and the next frame holds that Jacobian
+        pn, Jn = positions_and_jacobian(model, data, mm, qn)
         cn = float(np.sum(w * (y - pn).ravel() ** 2) + np.sum(mu_q * qn[7:] ** 2))
         if cn <= cost:
             done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
-            q, p, cost = qn, pn, cn
+            q, p, cost, J_q = qn, pn, cn, Jn
             if fresh:
                 J, lam = Jn, max(lam / 10, 1e-9)
             if done:
@@ -214,7 +222,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             if not fresh and it >= 2:
                 # two held-Jacobian steps were not enough: Gauss-Newton proper from here
                 fresh = True
-                p, J = positions_and_jacobian(model, data, mm, q)
+                J = J_q
         else:
             if cn - cost <= rel_tol * cost:
                 break        # at the minimum to within rounding: the step neither helps nor hurts
@@ -222,12 +230,16 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             if lam > 1e6:
                 break
             fresh = True     # the held Jacobian is too far off: fresh ones from here on
-            p, J = positions_and_jacobian(model, data, mm, q)
+            if J_q is None:
+                p, J_q = positions_and_jacobian(model, data, mm, q)
+            J = J_q
         if fresh:
             Jf = J.reshape(-1, model.nv)
             A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
             factor = _factor(A, lam)
-    _, J = positions_and_jacobian(model, data, mm, q, p=p)     # for the next frame to hold
+    if J_q is None:
+        _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
+    J = J_q                                                     # for the next frame to hold
     res = np.where(seen, np.linalg.norm(target - p, axis=1), np.nan)
     return q, res, it, (p, J)
 

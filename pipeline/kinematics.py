@@ -18,7 +18,7 @@ import pandas as pd
 
 from . import filters, fit, human, ik
 
-KINEMATICS_VERSION = "6"
+KINEMATICS_VERSION = "7"
 # markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
 MIN_MARKERS = {"pelvis": 3}
 DEFAULT_MIN = 2
