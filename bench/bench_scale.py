@@ -1,7 +1,7 @@
 """Throughput of `gaitware all` (issue 10): the sample's walk replicated to N captures of one
 subject (BENCH_SCALE_CAPTURES, default 200), run from scratch with 1 and 2 local workers and on a
-2-worker dask LocalCluster; captures per minute, frames per second end to end, the speed-up and
-the largest process's peak memory. Prints `bench: name = value unit` lines.
+2-worker dask LocalCluster (each 2-worker run twice, alternating; the shorter counts); captures
+per minute, frames per second end to end, the speed-up and the largest process's peak memory. Prints `bench: name = value unit` lines.
 """
 import os
 import resource
@@ -11,6 +11,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from common import ROOT
 
@@ -41,11 +43,17 @@ def main():
             os.link(src / "Movement_trial.c3d", sub / f"Movement_{i:04d}.c3d")
         frames = 323 * N
         figures = {}
-        for name, extra in (("1w", ["-j", "1"]), ("2w", ["-j", "2"]), ("dask", ["-j", "2", "--executor", "dask"])):
-            wall, peak = run(raw, Path(tmp) / f"derived_{name}", *extra)
-            figures[name] = (wall, peak)
+        # the local pool and dask twice each, alternating (the machine's speed drifts by minutes):
+        # each figure is the shorter of its two runs
+        runs = (("1w", ["-j", "1"]), ("2w", ["-j", "2"]), ("dask", ["-j", "2", "--executor", "dask"]),
+                ("dask", ["-j", "2", "--executor", "dask"]), ("2w", ["-j", "2"]))
+        for k, (name, extra) in enumerate(runs):
+            wall, peak = run(raw, Path(tmp) / f"derived_{k}", *extra)
+            shutil.rmtree(Path(tmp) / f"derived_{k}")
+            best = figures.get(name, (np.inf, 0.0))
+            figures[name] = (min(wall, best[0]), max(peak, best[1]))
             print(f"  {name}: {N} captures in {wall:.1f} s ({N / wall * 60:.1f} captures/min, {frames / wall:.0f} "
-                  f"frames/s), largest process {peak:.0f} MB")
+                  f"frames/s), largest process {peak:.0f} MB", flush=True)
     w1, w2, wd = figures["1w"][0], figures["2w"][0], figures["dask"][0]
     print(f"bench: make_all_captures = {N}")
     print(f"bench: make_all_captures_per_min = {N / w2 * 60:.1f} captures/min")

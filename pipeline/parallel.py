@@ -25,6 +25,16 @@ class Settings:
 
 
 SETTINGS = Settings()
+# A LocalCluster shares the machine's cores with its scheduler, nannies and client. Their periodic
+# work (the workers' statistical profiler every 10 ms, event-loop ticks every 20 ms, the system
+# monitor, work stealing, which units of one stage never need) made a 2-core run of 24 captures
+# use 16 % more CPU than the local pool; 8 % with these settings
+_LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.scheduler.work-stealing": False,
+}
 
 
 @contextlib.contextmanager
@@ -43,8 +53,10 @@ def settings(jobs: int | None = None, scheduler: str | None = None, executor: st
         if scheduler:
             client = Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            import dask
+            with dask.config.set(_LOCAL_CLUSTER_CONFIG):
+                cluster = LocalCluster(n_workers=jobs or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
             client = Client(cluster)
     elif executor != "local":
         raise ValueError(f"unknown executor {executor!r}; use local or dask")
