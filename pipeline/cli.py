@@ -9,8 +9,13 @@ from pathlib import Path
 from . import __version__
 
 
-def _paths(args) -> tuple[Path, Path]:
-    return Path(args.raw), Path(args.derived)
+def _paths(args) -> tuple:
+    from . import rawfs
+    if rawfs.is_url(args.derived):
+        raise ValueError(f"DERIVED {args.derived}: a URL; DERIVED must be a folder (local or a shared "
+                         "filesystem): its writes are renames into place, under a lock, and gait.duckdb "
+                         "is a database file")
+    return (args.raw if rawfs.is_url(args.raw) else Path(args.raw)), Path(args.derived)
 
 
 FAILURES_SQL = "gaitware sql \"SELECT * FROM stage_failures\""
@@ -216,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 "queryable tables out.")
     p.add_argument("--version", action="version", version=f"gaitware {__version__}")
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--raw", default=os.environ.get("RAW", "raw"), help="capture folder (default: raw, or $RAW)")
+    common.add_argument("--raw", default=os.environ.get("RAW", "raw"), help="capture folder or fsspec URL such as s3://bucket/lab (default: raw, or $RAW)")
     common.add_argument("--derived", default=os.environ.get("DERIVED", "derived"),
                         help="output folder (default: derived, or $DERIVED)")
     common.add_argument("-j", "--jobs", type=int, default=None,

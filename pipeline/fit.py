@@ -38,10 +38,11 @@ class FitOptions:
     static_shoulders: bool | None = None   # keep the static's shoulder centres (calibration.walking_shoulders)
 
 
-def subject_config(raw: Path | None, dataset: str, subject: str) -> str | None:
-    """The text of ``RAW/<dataset>/<subject>/subject.toml``, the lab's own record, if any."""
-    p = Path(raw) / dataset / subject / "subject.toml" if raw else None
-    return p.read_text() if p and p.exists() else None
+def subject_config(raw, dataset: str, subject: str) -> str | None:
+    """The text of ``RAW/<dataset>/<subject>/subject.toml``, the lab's own record, if any (RAW:
+    a folder or an fsspec URL)."""
+    from . import rawfs
+    return rawfs.read_text(raw, f"{dataset}/{subject}/subject.toml") if raw else None
 
 
 def parse_config(text: str | None, where: str) -> FitOptions:

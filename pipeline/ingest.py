@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import __version__, c3dtables, opensim_files, parallel, schema, store
+from . import __version__, c3dtables, opensim_files, parallel, rawfs, schema, store
 from .c3dfile import C3DError, read_c3d
 
 INGEST_VERSION = "2"
@@ -34,15 +34,6 @@ STATIC_MOVEMENT_M = 0.15
 class IngestOptions:
     fz_min_n: float = 20.0       # CoP threshold on the normal force, N
     zeroing: str = "file"        # file | start | none (see c3dtables.plate_tables)
-
-
-def discover(raw: Path) -> list[str]:
-    """Relative paths (POSIX) of every capture file under ``raw``, sorted."""
-    found = []
-    for p in raw.rglob("*"):
-        if p.is_file() and p.suffix.lower() in EXTENSIONS and not any(s.startswith(".") for s in p.relative_to(raw).parts):
-            found.append(p.relative_to(raw).as_posix())
-    return sorted(found)
 
 
 def identify(relpath: str) -> dict:
@@ -139,11 +130,16 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
     return meta, tables, notes
 
 
-def ingest_capture(raw: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool = False) -> tuple[dict, bool]:
-    """Ingest one capture. Returns (its captures row, whether anything was written)."""
+def ingest_capture(raw, relpath: str, derived: Path, opts: IngestOptions, force: bool = False) -> tuple[dict, bool]:
+    """Ingest one capture of RAW (a path or an fsspec URL, pipeline.rawfs). Returns (its
+    captures row, whether anything was written)."""
+    with rawfs.local(raw, relpath) as path:
+        return _ingest_file(path, relpath, derived, opts, force)
+
+
+def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool) -> tuple[dict, bool]:
     ident = identify(relpath)
     cid = ident["capture_id"]
-    path = raw / relpath
     state_path = derived / "state" / "ingest" / f"{cid}.json"
     sha = store.sha256_file(path)
     key = {"sha256": sha, "version": INGEST_VERSION, "options": asdict(opts), "relpath": relpath}
@@ -186,11 +182,12 @@ def ingest_capture(raw: Path, relpath: str, derived: Path, opts: IngestOptions, 
 
 
 def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: bool = False) -> dict:
-    """Ingest every capture under ``raw``; write ``captures``; drop outputs of vanished files."""
-    raw, derived = Path(raw).resolve(), Path(derived).resolve()
-    if not raw.is_dir():
+    """Ingest every capture under ``raw`` (a folder or an fsspec URL); write ``captures``; drop
+    outputs of vanished files."""
+    raw, derived = rawfs.root(raw), Path(derived).resolve()
+    if not rawfs.is_dir(raw):
         raise FileNotFoundError(f"RAW folder {raw} does not exist; pass RAW=<folder of captures>")
-    rels = discover(raw)
+    rels = rawfs.discover(raw, EXTENSIONS)
     results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in rels],
                                  failed=lambda res: res[0]["status"] != "ok")
     rows = [row for row, _ in results]

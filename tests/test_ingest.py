@@ -177,3 +177,50 @@ def test_duckdb_answers_from_anywhere_and_after_a_move(tmp_path, sample_db):
     views = con.execute("SELECT sql FROM duckdb_views() WHERE view_name = 'markers'").fetchone()[0]
     assert str(moved) in views
     con.close()
+
+
+def _tables(derived, name):
+    return pd.read_parquet(derived / "tables" / name).sort_values(["capture_id", "frame", "marker"]
+                                                                 if name == "markers" else "capture_id")
+
+
+def test_raw_at_a_url_ingests_as_the_folder_does(tmp_path, sample_db):
+    """RAW as an fsspec URL (here fsspec's in-memory filesystem, which stands for s3:// and the
+    like: each file is fetched, read and dropped) gives the same captures, byte for byte, as
+    the folder; an OpenSim TRC brings its _grf.mot and ExternalLoads xml along."""
+    import fsspec
+    from pipeline import fit
+    fs = fsspec.filesystem("memory")
+    for src, dst in ((ROOT / "raw", "/lab/raw"), (shared_path("opensim-gait2354"), "/lab/g2354/opensim/s1")):
+        for p in src.rglob("*"):
+            if p.is_file():
+                fs.pipe_file(f"{dst}/{p.relative_to(src).as_posix()}", p.read_bytes())
+    fs.pipe_file("/lab/raw/pycgm/subject01/subject.toml", b"mass_kg = 84.0\n")
+    try:
+        s = ingest.run("memory://lab/raw", tmp_path / "d")
+        assert s == {"captures": 4, "ok": 4, "failed": 0, "written": 4}
+        derived, _ = sample_db
+        cols = ["capture_id", "relpath", "sha256", "size_bytes", "frame_count", "marker_count", "plate_count", "kind"]
+        pd.testing.assert_frame_equal(_tables(tmp_path / "d", "captures")[cols].reset_index(drop=True),
+                                      _tables(derived, "captures")[cols].reset_index(drop=True))
+        a, b = _tables(tmp_path / "d", "markers"), _tables(derived, "markers")
+        assert len(a) == len(b) > 100_000 and np.array_equal(a.x_m.to_numpy(), b.x_m.to_numpy(), equal_nan=True)
+        # a second run fetches each file again to hash it, and rewrites nothing
+        assert ingest.run("memory://lab/raw", tmp_path / "d")["written"] == 0
+        assert fit.subject_config("memory://lab/raw", "pycgm", "subject01") == "mass_kg = 84.0\n"
+        assert fit.subject_config("memory://lab/raw", "opensim", "subject01") is None
+        g = ingest.run("memory://lab/g2354", tmp_path / "g")
+        assert g["ok"] == 2
+        fp = pd.read_parquet(tmp_path / "g" / "tables" / "force_plates_point")
+        assert set(fp.plate) == {1, 2} and fp.fz_n.max() > 600      # the GRF came with the TRC
+        with pytest.raises(FileNotFoundError, match="memory://lab/nothing"):
+            ingest.run("memory://lab/nothing", tmp_path / "n")
+    finally:
+        fs.rm("/lab", recursive=True)
+
+
+def test_derived_at_a_url_is_refused(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "pipeline", "ingest", "--raw", str(ROOT / "raw"), "--derived",
+                          "s3://bucket/derived"], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode != 0 and "DERIVED s3://bucket/derived: a URL" in out.stderr
+    assert not any(tmp_path.iterdir())
