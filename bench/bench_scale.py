@@ -1,9 +1,11 @@
 """Throughput of `gaitware all` (issue 10): the sample's walk replicated to N captures of one
 subject (BENCH_SCALE_CAPTURES, default 200), run from scratch with 1 and 2 local workers and on a
-2-worker dask LocalCluster (each 2-worker run twice, alternating; the shorter counts); captures
-per minute, frames per second end to end, the speed-up and the largest process's peak memory. Prints `bench: name = value unit` lines.
+2-worker dask LocalCluster (each 2-worker setting twice, local-dask-dask-local, their mean
+counts); captures per minute, frames per second end to end, the speed-up and the largest
+worker's peak memory (and the largest of every process the run started). Prints `bench: name = value unit` lines.
 """
 import os
+import re
 import resource
 import shutil
 import subprocess
@@ -19,8 +21,9 @@ from common import ROOT
 N = int(os.environ.get("BENCH_SCALE_CAPTURES", "200"))
 
 
-def run(raw: Path, derived: Path, *extra) -> tuple[float, float]:
-    """(wall s, peak RSS MB of the largest process it ran) of one `gaitware all`."""
+def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float]:
+    """(wall s, the largest worker's peak RSS MB as the progress lines report it, the largest
+    peak RSS MB among every process the run started) of one `gaitware all`."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-m", "pipeline", "all", "--raw", str(raw), "--derived", str(derived),
@@ -28,8 +31,9 @@ def run(raw: Path, derived: Path, *extra) -> tuple[float, float]:
     wall = time.perf_counter() - t0
     if out.returncode:
         raise RuntimeError(out.stderr[-2000:])
+    worker = max(float(m) for m in re.findall(r"worker peak (\d+) MB", out.stderr))
     peak = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024.0
-    return wall, peak
+    return wall, worker, peak
 
 
 def main():
@@ -42,26 +46,29 @@ def main():
         for i in range(N):
             os.link(src / "Movement_trial.c3d", sub / f"Movement_{i:04d}.c3d")
         frames = 323 * N
-        figures = {}
-        # the local pool and dask twice each, alternating (the machine's speed drifts by minutes):
-        # each figure is the shorter of its two runs
+        walls, workers, peaks = {}, [], []
+        # the 2-worker runs in the order local, dask, dask, local: the machine's speed drifts by
+        # minutes (10-15 % between the two local runs), and the ratio of the sums cancels a
+        # linear drift
         runs = (("1w", ["-j", "1"]), ("2w", ["-j", "2"]), ("dask", ["-j", "2", "--executor", "dask"]),
                 ("dask", ["-j", "2", "--executor", "dask"]), ("2w", ["-j", "2"]))
         for k, (name, extra) in enumerate(runs):
-            wall, peak = run(raw, Path(tmp) / f"derived_{k}", *extra)
+            wall, worker, peak = run(raw, Path(tmp) / f"derived_{k}", *extra)
             shutil.rmtree(Path(tmp) / f"derived_{k}")
-            best = figures.get(name, (np.inf, 0.0))
-            figures[name] = (min(wall, best[0]), max(peak, best[1]))
+            walls.setdefault(name, []).append(wall)
+            workers.append(worker)
+            peaks.append(peak)
             print(f"  {name}: {N} captures in {wall:.1f} s ({N / wall * 60:.1f} captures/min, {frames / wall:.0f} "
-                  f"frames/s), largest process {peak:.0f} MB", flush=True)
-    w1, w2, wd = figures["1w"][0], figures["2w"][0], figures["dask"][0]
+                  f"frames/s), largest worker {worker:.0f} MB, largest process so far {peak:.0f} MB", flush=True)
+    w1, w2, wd = walls["1w"][0], float(np.mean(walls["2w"])), float(np.mean(walls["dask"]))
     print(f"bench: make_all_captures = {N}")
     print(f"bench: make_all_captures_per_min = {N / w2 * 60:.1f} captures/min")
     print(f"bench: make_all_frames_per_s = {frames / w2:.0f} frames/s")
     print(f"bench: make_all_captures_per_min_1w = {N / w1 * 60:.1f} captures/min")
     print(f"bench: parallel_speedup_2w = {w1 / w2:.2f} x")
     print(f"bench: dask_vs_local_ratio = {wd / w2:.2f} x")
-    print(f"bench: peak_rss_mb_per_worker = {max(p for _, p in figures.values()):.0f} MB")
+    print(f"bench: peak_rss_mb_per_worker = {max(workers):.0f} MB")
+    print(f"bench: peak_rss_mb_any_process = {max(peaks):.0f} MB")
 
 
 if __name__ == "__main__":

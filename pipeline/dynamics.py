@@ -22,7 +22,7 @@ import pandas as pd
 
 from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "7"
+DYNAMICS_VERSION = "8"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
@@ -257,10 +257,12 @@ def load_share(model, Q, V, A, parts, F, carrier):
 
 def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, geometry,
             opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None,
-            load=None, lengths: dict | None = None, events: pd.DataFrame | None = None) -> dict:
+            load=None, lengths: dict | None = None, events: pd.DataFrame | None = None,
+            trunk_tracked: bool | None = None) -> dict:
     """Every dynamics table for one capture; with ``load`` (pipeline.loads.Load) the model carries
     it and each foot on a plate takes its share of the load's wrench (``lengths``: segment ->
-    length, to place it); the tables' ``variant`` says which."""
+    length, to place it); the tables' ``variant`` says which. ``trunk_tracked``: the torso had
+    markers (``zmp_agreement`` says so: without them the model's ZMP is no measurement)."""
     frames, Q = gait.configurations(model, angles, pose)
     dt = 1.0 / rate
     V, A = zmp.velocities(model, Q, dt)
@@ -350,7 +352,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     for ph in ("single", "double"):
         m = (phase == ph) & all_on & np.isfinite(z_plates).all(axis=1)
         d = np.linalg.norm(z_model[m] - z_plates[m], axis=1)
-        agree.append({"capture_id": cid, "phase": ph, "frames": int(m.sum()),
+        agree.append({"capture_id": cid, "phase": ph, "frames": int(m.sum()), "trunk_tracked": trunk_tracked,
                       "rms_m": float(np.sqrt(np.mean(d ** 2))) if m.any() else None,
                       "max_m": float(d.max()) if m.any() else None})
     # stability margin
@@ -439,6 +441,15 @@ MOMENT_SIGNS = {("hip", "flexion"): -1.0, ("hip", "adduction"): -1.0, ("hip", "i
 TABLES = ("zmp", "zmp_agreement", "joint_loads", "residuals", "residual_summary", "stability")
 
 
+def trunk_tracked(quality: pd.DataFrame | None) -> bool | None:
+    """Whether the torso had markers, from a capture's ``kinematics_quality`` (its
+    ``neutral_segments``); None without that table."""
+    if quality is None or quality.empty:
+        return None
+    neutral = quality["neutral_segments"].dropna()
+    return not (len(neutral) and "torso" in str(neutral.iloc[0]).split(", "))
+
+
 def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = False) -> dict:
     from . import stage
 
@@ -451,10 +462,11 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
         seg = stage.read(Path(derived).resolve(), "segments", row["dataset"], store.safe_name(sub["subject_id"]))
         lengths = dict(zip(seg["segment"], seg["length_m"])) if seg is not None else {}
         files = []
+        trunk = trunk_tracked(t["kinematics_quality"])
         for load in variants:
             out = analyse(model, cid, row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
                           t["force_plates_point"], t["force_plates"], t["plates"], opts, sub["mass_kg"], load, lengths,
-                          t["gait_events"])
+                          t["gait_events"], trunk)
             fname = cid if load is None else f"{cid}.{load.name}"
             files += [(name, fname, out[name]) for name in TABLES]
             if load is None:
@@ -466,7 +478,7 @@ def run(derived: Path, opts: DynamicsOptions = DynamicsOptions(), force: bool = 
 
     summary = stage.run(derived, "dynamics", DYNAMICS_VERSION, asdict(opts), ("pelvis_pose", "force_plates_point"),
                         ("joint_angles", "pelvis_pose", "force_plates_point", "force_plates", "plates", "model_outputs",
-                         "gait_events"), work, force)
+                         "gait_events", "kinematics_quality"), work, force)
     if opts.refit_masses:
         summary["refits"] = refit_masses(Path(derived).resolve(), opts)
     else:   # a refit from an earlier run no longer matches what was just computed

@@ -71,26 +71,34 @@ def settings(jobs: int | None = None, scheduler: str | None = None, executor: st
             cluster.close()
 
 
+def _peak_mb() -> float:
+    """This process's peak resident set so far, MB (Linux reports kB)."""
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def _invoke(payload: bytes):
     import cloudpickle
     fn, args = cloudpickle.loads(payload)
-    return fn(*args)
+    return fn(*args), _peak_mb()
 
 
 def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures") -> list:
     """Results of units [(function, args), ...] in their order, run with SETTINGS; prints a
-    progress line per unit done (``failed(result)`` says which count as failures)."""
+    progress line per unit done (``failed(result)`` says which count as failures), with the
+    largest peak resident set of the processes that ran the units so far."""
     import cloudpickle
-    n, results, done, failures, t0 = len(units), [None] * len(units), 0, 0, time.monotonic()
+    n, results, done, failures, t0, peak = len(units), [None] * len(units), 0, 0, time.monotonic(), 0.0
 
-    def progress(i, result):
-        nonlocal done, failures
-        results[i] = result
+    def progress(i, out):
+        nonlocal done, failures, peak
+        results[i], unit_peak = out
         done += 1
-        failures += bool(failed(result))
+        failures += bool(failed(results[i]))
+        peak = max(peak, unit_peak)
         el = time.monotonic() - t0
-        print(f"[{label}] {done}/{n} {noun}, {failures} failed, {el:.1f}s elapsed, eta {el / done * (n - done):.0f}s",
-              file=sys.stderr, flush=True)
+        print(f"[{label}] {done}/{n} {noun}, {failures} failed, {el:.1f}s elapsed, eta {el / done * (n - done):.0f}s, "
+              f"worker peak {peak:.0f} MB", file=sys.stderr, flush=True)
 
     s = SETTINGS
     if s.client is not None and n:
@@ -101,7 +109,7 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
             progress(index[f.key], f.result())
     elif s.jobs <= 1 or n <= 1:
         for i, (fn, args) in enumerate(units):
-            progress(i, fn(*args))
+            progress(i, (fn(*args), _peak_mb()))
     else:
         with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("fork")) as pool:
             futures = {pool.submit(_invoke, cloudpickle.dumps(u)): i for i, u in enumerate(units)}

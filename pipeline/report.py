@@ -160,8 +160,8 @@ def capture_page(con, cid: str) -> str:
         figs.append(figures.lines([("model ZMP", st.time_s.to_numpy(), st.margin_model_m.to_numpy()),
                                    ("plates CoP", st.time_s.to_numpy(), st.margin_plates_m.to_numpy())],
                                   "support margin (+ inside)", "s", "m"))
-    agree = _q(con, "SELECT phase, frames, round(1000 * rms_m, 1) AS rms_mm, round(1000 * max_m, 1) AS max_mm "
-                    "FROM zmp_agreement WHERE capture_id = ? AND variant = 'as_measured'", (cid,))
+    agree = _q(con, "SELECT phase, frames, round(1000 * rms_m, 1) AS rms_mm, round(1000 * max_m, 1) AS max_mm, "
+                    "trunk_tracked FROM zmp_agreement WHERE capture_id = ? AND variant = 'as_measured'", (cid,))
     parts += ["<h2>Ground reaction, ZMP and support margin</h2>", f"<div class='figs'>{''.join(figs)}</div>",
               "<p>ZMP of the model against the plates' centre of pressure:</p>", table(agree, key=["phase"])]
     res = _q(con, "SELECT variant, round(peak_force_n, 1) AS peak_force_n, force_pass, round(peak_moment_nm, 1) AS "

@@ -159,6 +159,34 @@ def test_moments_against_vicon_plugin_gait():
     assert sag["rms"].max()["hip"] < 0.32 and sag["corr"].mean()["hip"] > 0.8
 
 
+def test_model_zmp_against_the_plates_on_every_plugin_gait_trial():
+    """Single support, model ZMP (de Leva masses) against the plates' CoP on every Plug-in Gait
+    motion trial with plates. Issue 5's target is under 30 mm: not met. The three full-body
+    trials (FlatFoot-*) measure 48.6, 61.9 and 49.8 mm, most of it in the last frames before the
+    other foot lands; the seven lower-body ones carry no torso markers, so the torso rides rigidly
+    on the pelvis and their model ZMP (135-255 mm off) is flagged as no measurement."""
+    import sys
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_kinematics import _fit_and_solve, plugingait_pairs
+    from pipeline import gait
+    got = {}
+    for cal, mot in plugingait_pairs():
+        model, ms, g, markers, outputs, sol = _fit_and_solve(cal, mot)
+        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+        geometry, analog, plates = plate_tables(g, "c", [])
+        ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
+                          markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
+        out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+                               geometry, events=ev, trunk_tracked=dynamics.trunk_tracked(tabs["kinematics_quality"]))
+        a = out["zmp_agreement"].set_index("phase").loc["single"]
+        got[mot] = (bool(a.trunk_tracked), float(a.rms_m), int(a.frames))
+    full = {k: v for k, v in got.items() if v[0]}
+    assert sorted(full) == ["PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-Hole", "PiG_Motion-FlatFoot-One"], got
+    assert all(v[2] >= 75 for v in got.values()), got
+    assert all(0.040 < v[1] < 0.065 for v in full.values()), got
+    assert all(v[1] > 0.1 for k, v in got.items() if k not in full), got
+
+
 def test_a_carried_load_is_the_weight_it_should_be(phantom_dynamics):
     """10 kg in the right hand: the model is 10 kg heavier; the feet take exactly the load's
     wrench, so the residuals stay ~0; the shoulder holds about m g times its lever arm more."""
