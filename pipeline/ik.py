@@ -231,7 +231,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
                 break
             fresh = True     # the held Jacobian is too far off: fresh ones from here on
             if J_q is None:
-                p, J_q = positions_and_jacobian(model, data, mm, q)
+                _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
             J = J_q
         if fresh:
             Jf = J.reshape(-1, model.nv)

@@ -82,3 +82,37 @@ def phantom_walk_lab(root: Path, rate: float = 100.0):
     gait.run(derived)
     dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=0.0))
     return model, Q, truth, derived
+
+
+def plugingait_pairs() -> list[tuple[str, str]]:
+    """Every Plug-in Gait motion trial of ../shared/data/plugingait/ with its calibration (the
+    same name, Motion -> Calibration)."""
+    folder = shared_path("plugingait")
+    return [(m.replace("Motion", "Calibration"), m) for m in sorted(p.stem for p in folder.glob("*Motion*.c3d"))]
+
+
+@pytest.fixture(scope="session")
+def pig_results():
+    """motion trial -> (model, marker set, its C3D, markers, model outputs, the kinematics
+    stage's tables) for every Plug-in Gait motion trial, each fitted on its calibration as the fit
+    stage does it (the foot-flat option where the calibration's name says so, the shoulders
+    placed on the walk) and solved once for every test that needs it."""
+    from pipeline import fit, human, kinematics
+    from pipeline.c3dfile import read_c3d
+    from pipeline.c3dtables import point_tables, subject_parameters
+    folder = shared_path("plugingait")
+    out = {}
+    for cal_name, motion_name in plugingait_pairs():
+        f = read_c3d(folder / f"{cal_name}.c3d")
+        mk, _ = point_tables(f, "x", [])
+        row = subject_parameters(f)
+        g = read_c3d(folder / f"{motion_name}.c3d")
+        markers, outputs = point_tables(g, "x", [])
+        flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
+        cal, _src, _fr, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(
+            mass_kg=row.get("body_mass_kg") or 70.0, flat_foot=flat), walks=[markers])
+        model = human.build_model(cal.body)
+        sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))
+        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+        out[motion_name] = (model, ms, g, markers, outputs, tabs)
+    return out

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from conftest import phantom_walk_lab
-from pipeline import catalog, dynamics, human, kinematics, phantom, zmp
+from pipeline import catalog, dynamics, human, phantom, zmp
 from pipeline.c3dtables import plate_tables
 
 RATE = 100.0
@@ -128,19 +128,13 @@ def test_a_foot_down_off_the_plates_is_unknown_not_wrong(phantom_dynamics):
     assert loads[(loads.joint == "knee_l")]["known"].mean() > 0.5
 
 
-PAIRS = [("PiG_Calibration-FlatFoot-Full", "PiG_Motion-FlatFoot-Full"),
-         ("PiG_Calibration-FlatFoot-One", "PiG_Motion-FlatFoot-One"),
-         ("PiGKad_Calibration", "PiGKad_Motion")]
+MOMENT_TRIALS = ("PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-One", "PiGKad_Motion")
 
 
-def test_moments_against_vicon_plugin_gait():
-    import sys
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from test_kinematics import _fit_and_solve
+def test_moments_against_vicon_plugin_gait(pig_results):
     rows = []
-    for cal, mot in PAIRS:
-        model, ms, g, markers, outputs, sol = _fit_and_solve(cal, mot)
-        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+    for mot in MOMENT_TRIALS:
+        model, ms, g, markers, outputs, tabs = pig_results[mot]
         geometry, analog, plates = plate_tables(g, "c", [])
         mass = g.params[("PROCESSING", "BODYMASS")].float_value
         out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
@@ -159,20 +153,15 @@ def test_moments_against_vicon_plugin_gait():
     assert sag["rms"].max()["hip"] < 0.32 and sag["corr"].mean()["hip"] > 0.8
 
 
-def test_model_zmp_against_the_plates_on_every_plugin_gait_trial():
+def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     """Single support, model ZMP (de Leva masses) against the plates' CoP on every Plug-in Gait
     motion trial with plates. Issue 5's target is under 30 mm: not met. The three full-body
     trials (FlatFoot-*) measure 48.6, 61.9 and 49.8 mm, most of it in the last frames before the
     other foot lands; the seven lower-body ones carry no torso markers, so the torso rides rigidly
     on the pelvis and their model ZMP (135-255 mm off) is flagged as no measurement."""
-    import sys
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from test_kinematics import _fit_and_solve, plugingait_pairs
     from pipeline import gait
     got = {}
-    for cal, mot in plugingait_pairs():
-        model, ms, g, markers, outputs, sol = _fit_and_solve(cal, mot)
-        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+    for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         geometry, analog, plates = plate_tables(g, "c", [])
         ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
                           markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]

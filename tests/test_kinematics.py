@@ -4,10 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import phantom_walk_lab, shared_path
-from pipeline import catalog, fit, gait, human, kinematics
-from pipeline.c3dfile import read_c3d
-from pipeline.c3dtables import event_table, plate_tables, point_tables, subject_parameters
+from conftest import phantom_walk_lab
+from pipeline import catalog, gait, human, kinematics
+from pipeline.c3dtables import event_table, plate_tables
 
 RATE = 100.0
 
@@ -59,40 +58,6 @@ def test_cycles_of_the_phantom(phantom_lab):
     assert n == 101 * len(c)
 
 
-def plugingait_pairs() -> list[tuple[str, str]]:
-    """Every Plug-in Gait motion trial of ../shared/data/plugingait/ with its calibration (the
-    same name, Motion -> Calibration)."""
-    folder = shared_path("plugingait")
-    return [(m.replace("Motion", "Calibration"), m) for m in sorted(p.stem for p in folder.glob("*Motion*.c3d"))]
-
-
-def _fit_and_solve(cal_name, motion_name):
-    folder = shared_path("plugingait")
-    f = read_c3d(folder / f"{cal_name}.c3d")
-    mk, _ = point_tables(f, "x", [])
-    row = subject_parameters(f)
-    g = read_c3d(folder / f"{motion_name}.c3d")
-    markers, outputs = point_tables(g, "x", [])
-    # the fixtures name the calibrations made with Plug-in Gait's foot-flat option; the shoulders
-    # are placed on the walk, as the fit stage does with a subject's first walk
-    flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
-    cal, _src, _fr, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(mass_kg=row.get("body_mass_kg") or 70.0,
-                                                                            flat_foot=flat), walks=[markers])
-    model = human.build_model(cal.body)
-    sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))
-    return model, ms, g, markers, outputs, sol
-
-
-@pytest.fixture(scope="module")
-def pig_results():
-    out = {}
-    for cal_name, motion_name in plugingait_pairs():
-        model, ms, g, markers, outputs, sol = _fit_and_solve(cal_name, motion_name)
-        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
-        out[motion_name] = (model, ms, g, markers, sol, tabs)
-    return out
-
-
 def test_plugingait_marker_residuals(pig_results):
     rms = {k: float(v[5]["kinematics_quality"].set_index("marker").loc["all", "rms_m"]) for k, v in pig_results.items()}
     # issue 4: under 10 mm on average. Measured over the tracked markers of the ten trials:
@@ -117,7 +82,7 @@ def test_plugingait_sagittal_angles_against_vicon(pig_results):
 def pig_events(pig_results):
     """Per motion trial with events: (the file's events, ours from the gait stage)."""
     out = {}
-    for name, (model, ms, g, markers, sol, tabs) in pig_results.items():
+    for name, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         file_ev = gait.file_events(event_table(g, "c"))
         if file_ev:
             geometry, analog, plates = plate_tables(g, "c", [])
