@@ -10,7 +10,9 @@ wrench applied to the foot on it (the foot over the plate, as the gait stage ass
 plates are low-pass filtered with the markers' cutoff so kinetics and kinematics stay
 consistent. Where a foot is down (nearly still, its sole within ``CONTACT_HEIGHT_M`` of the
 ground under it) but on no loaded plate, its ground reaction is unknown: that leg's loads and the
-frame's residuals are NaN with ``known = false``, never silently wrong.
+frame's residuals are NaN with ``known = false``, never silently wrong. So are a foot's partly on
+its floor plate (its heel or toe point bearing on the floor beyond the plate's edge: a heel landing
+behind it), where the plate measures only part of that foot's reaction.
 """
 from __future__ import annotations
 
@@ -22,10 +24,15 @@ import pandas as pd
 
 from . import filters, gait, human, store, zmp
 
-DYNAMICS_VERSION = "8"
+DYNAMICS_VERSION = "9"
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_M_S = 0.3
 FOOT_HALF_WIDTH_M = 0.045
+BEARING_HEIGHT_M = 0.01     # a sole point within this of the ground under it bears load
+# the sole points (markers' projections) against the plates' corners are good to about this: the
+# sample's toe marker lands 2-2.5 cm past plate 1's edge while the plates carry 95-97 % of what
+# the motion needs
+EDGE_MARGIN_M = 0.03
 RESIDUAL_FORCE_N, RESIDUAL_MOMENT_NM = 25.0, 75.0     # OpenSim's guideline peaks (Hicks et al. 2015)
 LEG = ("hip", "knee", "ankle")
 
@@ -155,16 +162,49 @@ def contact_state(feet: dict, rate: float, window_s: float = 0.3) -> dict:
     """side -> (n,) bool: the foot is down: nearly still, and its sole within CONTACT_HEIGHT_M of
     the lowest it gets within +-window_s/2 (the ground under it, whatever its height: a level
     floor, a stair tread, a landing without a plate)."""
-    from scipy.ndimage import minimum_filter1d
     out = {}
-    size = max(3, int(round(window_s * rate)) | 1)
+    ground = ground_level(feet, rate, window_s)
     for s, pts in feet.items():
         sole = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2])
-        ground = minimum_filter1d(np.nan_to_num(sole, nan=np.inf), size=size, mode="nearest")
-        low = sole - ground < CONTACT_HEIGHT_M
+        low = sole - ground[s] < CONTACT_HEIGHT_M
         mid = 0.5 * (pts["heel"] + pts["toe"])
         speed = np.linalg.norm(np.gradient(mid[:, :2], 1.0 / rate, axis=0), axis=1)
         out[s] = low & (speed < CONTACT_SPEED_M_S)
+    return out
+
+
+def ground_level(feet: dict, rate: float, window_s: float = 0.3) -> dict:
+    """side -> (n,) height of the ground under the foot: the lowest its sole gets within
+    +-window_s/2 (a level floor, a stair tread, a landing without a plate)."""
+    from scipy.ndimage import minimum_filter1d
+    size = max(3, int(round(window_s * rate)) | 1)
+    return {s: minimum_filter1d(np.nan_to_num(np.minimum(p["heel"][:, 2], p["toe"][:, 2]), nan=np.inf),
+                                size=size, mode="nearest") for s, p in feet.items()}
+
+
+def partly_off(feet: dict, ground: dict, carrier: np.ndarray, ids: list, geometry: pd.DataFrame | None) -> dict:
+    """side -> (n,) bool: the foot a floor plate carries also bears on the floor beyond the plate:
+    its heel or toe point is within BEARING_HEIGHT_M of the ground and more than EDGE_MARGIN_M
+    outside every plate that carries the foot. Raised plates (steps) are not judged: beyond a
+    step's edge there is no floor to bear on. The toes beyond the toe marker are not judged either
+    (where the marker sits differs between marker sets by more than the toes' length)."""
+    n = len(carrier)
+    out = {s: np.zeros(n, bool) for s in feet}
+    level = gait.floor_plates(geometry)
+    floor_cols = [k for k, pid in enumerate(ids) if int(pid) in level]
+    if not floor_cols:
+        return out
+    for s, p in feet.items():
+        carried = carrier == s
+        on_floor_plate = carried[:, floor_cols].any(axis=1)
+        if not on_floor_plate.any():
+            continue
+        for xyz in (p["heel"], p["toe"]):
+            over = gait.over_plates(xyz[:, :2], geometry, margin_m=EDGE_MARGIN_M)
+            inside = np.zeros(n, bool)
+            for k, pid in enumerate(ids):
+                inside |= carried[:, k] & over.get(int(pid), np.zeros(n, bool))
+            out[s] |= on_floor_plate & (xyz[:, 2] - ground[s] < BEARING_HEIGHT_M) & ~inside
     return out
 
 
@@ -302,7 +342,8 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         kin_down[side] = kin_down[side] | st
     down = {s: kin_down[s] | on_plate[s] for s in gait.SIDES}     # a foot a loaded plate carries is down
     orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
-    unknown = {s: (kin_down[s] & ~on_plate[s]) | orphan for s in gait.SIDES}
+    partial = partly_off(feet, ground_level(feet, rate), carrier, ids, geometry)
+    unknown = {s: (kin_down[s] & ~on_plate[s]) | partial[s] | orphan for s in gait.SIDES}
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
     t = (frames - 1) / rate

@@ -21,11 +21,15 @@ SIMULATE_VERSION = "5"
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
 STRIP_SIZE = (240, 200)        # width, height of each, px
 
-# offscreen rendering without a display: EGL needs a GPU, OSMesa renders in software, on one
-# thread (its llvmpipe takes every core otherwise; the run's workers share them out already)
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("OSMesa"):
-    os.environ["MUJOCO_GL"] = "osmesa"
-    os.environ.setdefault("LP_NUM_THREADS", "1")
+# offscreen rendering without a display: OSMesa, else EGL (Mesa's renders in software without a
+# GPU), on one thread (llvmpipe takes every core otherwise; the run's workers share them out
+# already). With neither MuJoCo's default (GLFW) aborts the process, so the strip is skipped.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    _backend = next((b for b, lib in (("osmesa", "OSMesa"), ("egl", "EGL")) if ctypes.util.find_library(lib)), None)
+    if _backend:
+        os.environ["MUJOCO_GL"] = _backend
+        os.environ.setdefault("LP_NUM_THREADS", "1")
+GL_BACKEND = os.environ.get("MUJOCO_GL") or ("glfw" if os.environ.get("DISPLAY") else None)
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,8 @@ def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
     no multisampling, shadows or reflections: in software rendering they cost 5x the picture)."""
     import io
 
+    if GL_BACKEND is None:
+        raise RuntimeError("no OpenGL for offscreen rendering: no display, no OSMesa, no EGL")
     import mujoco
     from matplotlib import image
     model = mujoco.MjModel.from_xml_string(sim.xml)
@@ -130,7 +136,7 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
                 strip = _strip(sim, Q)
             except Exception as exc:  # noqa: BLE001 - no OpenGL here: the strip is optional
                 note = f"no PNG strip: MuJoCo cannot render offscreen on this machine ({type(exc).__name__}: {exc}); " \
-                       "install OSMesa (Debian: libosmesa6) or set MUJOCO_GL=egl on a GPU"
+                       "install OSMesa (Debian: libosmesa6) or EGL (libegl1), or set MUJOCO_GL"
     png = f"simulation/{store.safe_name(uid)}.png" if strip else None
     for s in summaries:
         s["strip_png"], s["strip_note"] = png, note if opts.strip else "not asked (--no-strip)"

@@ -155,10 +155,11 @@ def test_moments_against_vicon_plugin_gait(pig_results):
 
 def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     """Single support, model ZMP (de Leva masses) against the plates' CoP on every Plug-in Gait
-    motion trial with plates. Issue 5's target is under 30 mm: not met. The three full-body
-    trials (FlatFoot-*) measure 48.6, 61.9 and 49.8 mm, most of it in the last frames before the
-    other foot lands; the seven lower-body ones carry no torso markers, so the torso rides rigidly
-    on the pelvis and their model ZMP (135-255 mm off) is flagged as no measurement."""
+    motion trial with plates, on the frames whose ground reaction the plates measure whole.
+    Issue 5's target is under 30 mm: not met. The three full-body trials (FlatFoot-*) measure
+    49.7, 61.9 and 49.8 mm, most of it in the last frames before the other foot lands; the seven
+    lower-body ones carry no torso markers, so the torso rides rigidly on the pelvis and their
+    model ZMP (135-257 mm off) is flagged as no measurement."""
     from pipeline import gait
     got = {}
     for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
@@ -171,9 +172,36 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
         got[mot] = (bool(a.trunk_tracked), float(a.rms_m), int(a.frames))
     full = {k: v for k, v in got.items() if v[0]}
     assert sorted(full) == ["PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-Hole", "PiG_Motion-FlatFoot-One"], got
-    assert all(v[2] >= 75 for v in got.values()), got
+    assert all(v[2] >= 60 for v in got.values()), got
     assert all(0.040 < v[1] < 0.065 for v in full.values()), got
     assert all(v[1] > 0.1 for k, v in got.items() if k not in full), got
+
+
+def test_a_foot_partly_off_its_plate_is_unknown(pig_results):
+    """A heel bearing on the floor behind a plate's edge: the plate measures part of that foot's
+    reaction, so the frame is unknown. Independent check, the vertical force: on the 87 frames
+    flagged (FlatFoot-Full, FlatFoot-Hole, PiGKadMed, PiGKad_FootFlat) the plates carry a third
+    of what the measured motion needs (m (g + z'')); on the frames kept, nearly all of it."""
+    from pipeline import gait
+    flagged, kept = [], []
+    for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
+        geometry, analog, plates = plate_tables(g, "c", [])
+        out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+                               geometry)
+        a = out["_arrays"]
+        feet = gait.foot_points(model, a["Q"])
+        part = dynamics.partly_off(feet, dynamics.ground_level(feet, g.point_rate), a["carrier"],
+                                   sorted(plates.plate.unique()), geometry)
+        need = zmp.required_wrench(model, a["Q"], a["V"], a["A"])[0][:, 2]
+        measured = zmp.plates_wrench(a["F"], a["C"], a["T"])[0][:, 2]
+        off = part["left"] | part["right"]
+        known = out["residuals"]["known"].to_numpy() & (measured > 20)
+        assert not (off & known).any(), mot
+        flagged.append(measured[off] / need[off])
+        kept.append(measured[known] / need[known])
+    flagged, kept = np.concatenate(flagged), np.concatenate(kept)
+    assert len(flagged) > 80 and len(kept) > 1000, (len(flagged), len(kept))
+    assert np.median(flagged) < 0.5 < 0.9 < np.median(kept) < 1.05, (np.median(flagged), np.median(kept))
 
 
 def test_a_carried_load_is_the_weight_it_should_be(phantom_dynamics):
