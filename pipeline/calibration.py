@@ -59,6 +59,7 @@ class Calibration:
     leg_length_m: dict       # side -> ASIS marker to medial malleolus skin, the tape taut over the knee (Plug-in Gait's leg length)
     warnings: list
     shoulder_shift_m: dict = field(default_factory=dict)   # side -> (3,) m the walk moved it (walking_shoulders)
+    standing_com_shift_m: np.ndarray | None = None         # (2,) m the trunk moved the body's CoM (standing_trunk_com)
 
 
 def _median(a):
@@ -410,3 +411,60 @@ def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, he
         else:
             out[j.name] = np.array([0.0, -lengths[j.parent], 0.0])
     return out
+
+
+STANDING_LOAD_TOLERANCE = 0.1      # the plates carry the body's weight to within 10 %: standing on them
+TRUNK_COM_BOUND = 0.3              # the trunk's centre of mass moves by at most this fraction of its length
+
+
+def standing_cop(plates, frames: np.ndarray, body_mass_kg: float, g: float) -> np.ndarray | None:
+    """(n, 2) lab centre of pressure of all plates together at ``frames``, NaN where they do not carry
+    the body's weight (within STANDING_LOAD_TOLERANCE); None if they never do. ``plates``: the
+    ``force_plates_point`` rows of a standing capture."""
+    if plates is None or plates.empty:
+        return None
+    p = plates[plates["frame"].isin(frames)].dropna(subset=["fz_n", "cop_x_m", "cop_y_m"])
+    if p.empty:
+        return None
+    w = p.assign(mx=p["fz_n"] * p["cop_x_m"], my=p["fz_n"] * p["cop_y_m"]).groupby("frame")[["fz_n", "mx", "my"]].sum()
+    w = w.reindex(frames)
+    standing = (w["fz_n"] - body_mass_kg * g).abs() < STANDING_LOAD_TOLERANCE * body_mass_kg * g
+    if not standing.any():
+        return None
+    cop = np.column_stack([w["mx"] / w["fz_n"], w["my"] / w["fz_n"]])
+    cop[~standing.to_numpy()] = np.nan
+    return cop
+
+
+def standing_trunk_com(body: Body, model, Q: np.ndarray, cop: np.ndarray) -> tuple[Body, np.ndarray, bool]:
+    """The body with its trunk's centre of mass moved so that, standing still in the configurations
+    ``Q`` (n, nq), the whole body's centre of mass lies over the plates' mean centre of pressure
+    ``cop`` (n, 2) lab m (NaN rows skipped); the whole body's horizontal shift (2,) m; whether the
+    move was clamped to TRUNK_COM_BOUND of the trunk's length.
+
+    Standing still the mean of the inertial terms vanishes, so the mean CoP is the centre of mass's
+    ground projection (Winter 2009, sec. 7.3). de Leva (1996) places each segment's centre of mass
+    along its long axis only; the trunk's, the largest mass, sits in front of or behind that line by
+    centimetres, which the static's plates measure. Only the trunk moves: the limbs' centres lie
+    close to their long bones."""
+    import pinocchio as pin
+    from dataclasses import replace
+    ok = np.isfinite(cop).all(axis=1)
+    data = model.createData()
+    j = model.frames[model.getFrameId("torso")].parentJoint
+    com, rot = [], []
+    for q in Q[ok]:
+        com.append(pin.centerOfMass(model, data, q)[:2])
+        rot.append(data.oMi[j].rotation.copy())
+    d = np.nanmean(cop[ok], axis=0) - np.mean(com, axis=0)
+    seg = body.segments["torso"]
+    R = np.mean(rot, axis=0)
+    move = R.T @ np.array([d[0], d[1], 0.0]) * body.mass_kg / seg.mass_kg     # in the joint frame
+    limit = TRUNK_COM_BOUND * seg.length_m
+    clamped = bool(np.linalg.norm(move) > limit)
+    if clamped:
+        move *= limit / np.linalg.norm(move)
+    E = body.frame_rotations.get("torso", np.eye(3))
+    segments = dict(body.segments)
+    segments["torso"] = replace(seg, com_m=seg.com_m + E.T @ move)
+    return replace(body, segments=segments), (R @ move)[:2] * seg.mass_kg / body.mass_kg, clamped

@@ -31,7 +31,8 @@ def _ingest(args, raw, derived) -> list[str]:
 def _fit(args, raw, derived) -> list[str]:
     from .fit import FitOptions, run
     opts = FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
-                      flat_foot=args.flat_foot, static_shoulders=args.static_shoulders)
+                      flat_foot=args.flat_foot, static_shoulders=args.static_shoulders,
+                      table_trunk_com=args.table_trunk_com)
     s = run(derived, opts, force=args.force, raw=raw)
     return [f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
@@ -249,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit_opts.add_argument("--static-shoulders", action="store_true", default=None,
                           help="keep the static's shoulder centres (default: moved to where the acromion sits "
                                "while walking, in the subject's first dynamic capture)")
+    fit_opts.add_argument("--table-trunk-com", action="store_true", default=None,
+                          help="keep de Leva's trunk centre of mass (default: moved over the plates' centre of "
+                               "pressure where the subject stands on plates in the static)")
 
     ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
                         "(subjects, segments, fit_residuals, models/<subject>.urdf)")

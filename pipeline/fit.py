@@ -22,7 +22,7 @@ from . import calibration, human, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "6"
+FIT_VERSION = "7"
 from .human import STANDARD_GRAVITY as G
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -36,6 +36,7 @@ class FitOptions:
     marker_set: str | None = None
     flat_foot: bool | None = None     # Plug-in Gait's "foot flat" static option
     static_shoulders: bool | None = None   # keep the static's shoulder centres (calibration.walking_shoulders)
+    table_trunk_com: bool | None = None    # keep de Leva's trunk centre of mass (calibration.standing_trunk_com)
 
 
 def subject_config(raw, dataset: str, subject: str) -> str | None:
@@ -46,8 +47,8 @@ def subject_config(raw, dataset: str, subject: str) -> str | None:
 
 
 def parse_config(text: str | None, where: str) -> FitOptions:
-    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set, flat_foot and
-    static_shoulders (true | false)."""
+    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set, flat_foot, static_shoulders
+    and table_trunk_com (true | false)."""
     import tomllib
     if not text:
         return FitOptions()
@@ -57,7 +58,7 @@ def parse_config(text: str | None, where: str) -> FitOptions:
         raise CalibrationError(f"{where}: not valid TOML ({exc})") from None
     return FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
                       marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"),
-                      static_shoulders=d.get("static_shoulders"))
+                      static_shoulders=d.get("static_shoulders"), table_trunk_com=d.get("table_trunk_com"))
 
 
 def merged(opts: FitOptions, config: FitOptions) -> FitOptions:
@@ -161,7 +162,30 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
     if walks and not opts.static_shoulders:
         body, shifts = calibration.walking_shoulders(cal.body, ms, [marker_arrays(w)[0] for w in walks])
         cal = replace(cal, body=body, shoulder_shift_m=shifts)
+    if not opts.table_trunk_com:
+        rate = row.get("point_rate_hz") or 1.0 / float(np.median(np.diff(np.unique(markers["time_s"]))))
+        cal = standing_com(cal, markers[markers["frame"].isin(frames)], plates, rate, ms)
     return cal, src, frames, ms
+
+
+def standing_com(cal, markers: pd.DataFrame, plates: pd.DataFrame | None, rate_hz: float, ms):
+    """The calibration with its trunk's centre of mass placed over the plates' mean centre of
+    pressure, where the subject stands on plates in the static (calibration.standing_trunk_com);
+    as it was otherwise."""
+    frames = np.sort(markers["frame"].unique())
+    cop = calibration.standing_cop(plates, frames, cal.body.mass_kg, G)
+    if cop is None:
+        return cal
+    from . import kinematics
+    model = human.build_model(cal.body)
+    sol = kinematics.solve_capture(model, markers, rate_hz, untracked=kinematics.untracked_labels(ms))
+    Q = sol["Q"][np.searchsorted(sol["frames"], frames)]
+    body, shift, clamped = calibration.standing_trunk_com(cal.body, model, Q, cop)
+    warnings = list(cal.warnings)
+    if clamped:
+        warnings.append(f"the trunk's centre of mass would move more than {calibration.TRUNK_COM_BOUND:.0%} of its "
+                        "length to stand over the plates' centre of pressure: moved that far")
+    return replace(cal, body=body, standing_com_shift_m=shift, warnings=warnings)
 
 
 def _tables(subject_id: str, cal, definition) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -247,6 +271,8 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
                     "leg_length_left_m": cal.leg_length_m["left"], "leg_length_right_m": cal.leg_length_m["right"],
                     "model_mass_kg": human.total_mass(model), "model_path": outputs[0],
                     "shoulder_shift_left_mm": shift_mm.get("left"), "shoulder_shift_right_mm": shift_mm.get("right"),
+                    "standing_com_shift_mm": None if cal.standing_com_shift_m is None
+                    else 1e3 * float(np.linalg.norm(cal.standing_com_shift_m)),
                     "warnings": "; ".join(cal.warnings) or None})
     except (CalibrationError, MarkerSetError) as exc:
         out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})

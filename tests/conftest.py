@@ -99,17 +99,18 @@ def pig_results():
     placed on the walk) and solved once for every test that needs it."""
     from pipeline import fit, human, kinematics
     from pipeline.c3dfile import read_c3d
-    from pipeline.c3dtables import point_tables, subject_parameters
+    from pipeline.c3dtables import plate_tables, point_tables, subject_parameters
     folder = shared_path("plugingait")
     out = {}
     for cal_name, motion_name in plugingait_pairs():
         f = read_c3d(folder / f"{cal_name}.c3d")
         mk, _ = point_tables(f, "x", [])
+        standing = plate_tables(f, "x", [])[2]
         row = subject_parameters(f)
         g = read_c3d(folder / f"{motion_name}.c3d")
         markers, outputs = point_tables(g, "x", [])
         flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))
-        cal, _src, _fr, ms = fit.fit_subject("s", row, mk, None, fit.FitOptions(
+        cal, _src, _fr, ms = fit.fit_subject("s", row, mk, standing, fit.FitOptions(
             mass_kg=row.get("body_mass_kg") or 70.0, flat_foot=flat), walks=[markers])
         model = human.build_model(cal.body)
         sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import phantom_walk_lab
+from conftest import phantom_walk_lab, shared_path
 from pipeline import catalog, dynamics, human, phantom, zmp
 from pipeline.c3dtables import plate_tables
 
@@ -154,26 +154,40 @@ def test_moments_against_vicon_plugin_gait(pig_results):
 
 
 def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
-    """Single support, model ZMP (de Leva masses) against the plates' CoP on every Plug-in Gait
-    motion trial with plates, on the frames whose ground reaction the plates measure whole.
-    Issue 5's target is under 30 mm: not met. The three full-body trials (FlatFoot-*) measure
-    49.7, 61.9 and 49.8 mm, most of it in the last frames before the other foot lands; the seven
-    lower-body ones carry no torso markers, so the torso rides rigidly on the pelvis and their
+    """Single support, model ZMP (de Leva masses, the trunk's centre of mass placed over the
+    static's plates) against the plates' CoP on every Plug-in Gait motion trial with plates, on the
+    frames whose ground reaction the plates measure whole. Issue 5's target is under 30 mm: not
+    met. The three full-body trials (FlatFoot-*) measure 43.8, 59.8 and 46.1 mm (49.7, 61.9 and
+    49.8 with de Leva's trunk), most of it in the last frames before the other foot lands; the
+    seven lower-body ones carry no torso markers, so the torso rides rigidly on the pelvis and their
     model ZMP (135-257 mm off) is flagged as no measurement."""
-    from pipeline import gait
-    got = {}
+    from pipeline import fit, gait
+    from pipeline.c3dfile import read_c3d
+    from pipeline.c3dtables import point_tables, subject_parameters
+    got, table = {}, {}
     for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         geometry, analog, plates = plate_tables(g, "c", [])
         ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
                           markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
-        out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
-                               geometry, events=ev, trunk_tracked=dynamics.trunk_tracked(tabs["kinematics_quality"]))
-        a = out["zmp_agreement"].set_index("phase").loc["single"]
-        got[mot] = (bool(a.trunk_tracked), float(a.rms_m), int(a.frames))
+        tracked = dynamics.trunk_tracked(tabs["kinematics_quality"])
+
+        def single(m):
+            out = dynamics.analyse(m, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+                                   geometry, events=ev, trunk_tracked=tracked)
+            a = out["zmp_agreement"].set_index("phase").loc["single"]
+            return bool(a.trunk_tracked), float(a.rms_m), int(a.frames)
+        got[mot] = single(model)
+        if tracked:       # the same walk with de Leva's trunk (the inertias do not change the IK)
+            f = read_c3d(shared_path("plugingait") / f"{mot.replace('Motion', 'Calibration')}.c3d")
+            cal, *_ = fit.fit_subject("s", subject_parameters(f), point_tables(f, "x", [])[0], plate_tables(f, "x", [])[2],
+                                      fit.FitOptions(flat_foot=True, table_trunk_com=True), walks=[markers])
+            table[mot] = single(human.build_model(cal.body))[1]
     full = {k: v for k, v in got.items() if v[0]}
     assert sorted(full) == ["PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-Hole", "PiG_Motion-FlatFoot-One"], got
     assert all(v[2] >= 60 for v in got.values()), got
-    assert all(0.040 < v[1] < 0.065 for v in full.values()), got
+    measured = {"PiG_Motion-FlatFoot-Full": 0.0438, "PiG_Motion-FlatFoot-Hole": 0.0598, "PiG_Motion-FlatFoot-One": 0.0461}
+    assert all(abs(full[k][1] - v) < 0.003 for k, v in measured.items()), got
+    assert all(full[k][1] < table[k] - 0.0015 for k in full), (got, table)
     assert all(v[1] > 0.1 for k, v in got.items() if k not in full), got
 
 

@@ -262,3 +262,42 @@ def test_shoulders_are_placed_where_the_acromion_sits_while_walking():
     assert all(np.array_equal(moved.placements[k], body.placements[k]) for k in same)
     # a static kept as it is when the walks do not show the trunk
     assert calibration.walking_shoulders(body, ms, [{"LSHO": arrays["LSHO"]}])[1] == {}
+
+
+def test_trunk_centre_of_mass_stands_over_the_static_plates():
+    """Three Plug-in Gait statics stand on two plates. Standing still, the whole body's centre of
+    mass lies over the plates' mean centre of pressure; with de Leva's trunk it lies 14-25 mm in
+    front of it. calibration.standing_trunk_com moves the trunk's centre so that it does (to
+    0.1 mm), and nothing else; --table-trunk-com keeps de Leva's."""
+    import pinocchio as pin
+    from pipeline import kinematics
+    from pipeline.c3dtables import plate_tables
+    folder = shared_path("plugingait")
+    for name, expect_mm in (("PiG_Calibration-FlatFoot-Full", 25.5), ("PiG_Calibration-FlatFoot-One", 14.8),
+                            ("PiG_Calibration-FlatFoot-Hole", 14.2)):
+        f = read_c3d(folder / f"{name}.c3d")
+        markers, _ = point_tables(f, "x", [])
+        plates = plate_tables(f, "x", [])[2]
+        row = subject_parameters(f)
+        kept, *_ = fit.fit_subject("s", row, markers, plates, fit.FitOptions(flat_foot=True, table_trunk_com=True))
+        cal, _src, frames, ms = fit.fit_subject("s", row, markers, plates, fit.FitOptions(flat_foot=True))
+        assert kept.standing_com_shift_m is None
+        assert 1e3 * np.linalg.norm(cal.standing_com_shift_m) == pytest.approx(expect_mm, abs=1.5)
+        moved = [s for s in cal.body.segments if not np.array_equal(cal.body.segments[s].com_m, kept.body.segments[s].com_m)]
+        assert moved == ["torso"]
+        cop = calibration.standing_cop(plates, frames, cal.body.mass_kg, 9.81)
+        for c, off_mm in ((kept, (10, 30)), (cal, (0, 0.1))):
+            model = human.build_model(c.body)
+            sol = kinematics.solve_capture(model, markers, f.point_rate, untracked=kinematics.untracked_labels(ms))
+            data = model.createData()
+            com = np.mean([pin.centerOfMass(model, data, q)[:2] for q in sol["Q"]], axis=0)
+            assert off_mm[0] <= 1e3 * np.linalg.norm(com - np.nanmean(cop, axis=0)) <= off_mm[1], (name, com)
+    # the sample's static stands beside its plates (they read 1-4 N): nothing moves
+    f = read_c3d(ROOT / "raw" / "pycgm" / "subject01" / "Static_trial.c3d")
+    markers, _ = point_tables(f, "x", [])
+    row = subject_parameters(f)
+    row["point_rate_hz"] = f.point_rate
+    plates = plate_tables(f, "x", [])[2]
+    assert len(plates) > 100
+    cal, *_ = fit.fit_subject("s", row, markers, plates, fit.FitOptions())
+    assert cal.standing_com_shift_m is None
