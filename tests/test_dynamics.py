@@ -303,6 +303,43 @@ def test_refit_on_the_sample_stays_in_bounds(sample_db, tmp_path):
     con.close()
 
 
+def test_refit_brings_the_model_zmp_closer_to_the_plates_on_plugin_gait_walks(pig_results):
+    """Issue 5: after the refit the single-support ZMP agreement improves on real data. On
+    FlatFoot-Full and -One (43.8 -> 36.4 and 46.1 -> 39.5 mm measured) every mass stays within
+    +-30 % of de Leva and the total is kept. FlatFoot-Hole is left out: its plates carry a median
+    78 % of the vertical force the motion needs on the frames they are trusted (the left heel lands
+    on the seam between its two plates), and a refit against a reaction they only partly measure
+    makes its agreement worse (59.8 -> 63.1 mm). Most masses end on a bound, and not the same one
+    in the two walks (thigh_l +30 % in -Full, -30 % in -One): the refit absorbs kinematic error,
+    so the better agreement is no proof of better masses."""
+    import pinocchio as pin
+    from pipeline import gait, massfit
+    for mot, before_mm, after_mm in (("PiG_Motion-FlatFoot-Full", 43.8, 36.4), ("PiG_Motion-FlatFoot-One", 46.1, 39.5)):
+        model, ms, g, markers, outputs, tabs = pig_results[mot]
+        geometry, analog, plates = plate_tables(g, "c", [])
+        ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
+                          markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
+        run = lambda m: dynamics.analyse(m, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates,  # noqa: E731
+                                         analog, geometry, events=ev, trunk_tracked=True)
+        out = run(model)
+        a = out["_arrays"]
+        use = out["residuals"]["known"].to_numpy() & np.isfinite(a["tau"]).all(axis=1)
+        use[:3] = use[-3:] = False
+        segments = massfit.segment_joints(model, [f.name for f in model.frames if f.type == pin.FrameType.BODY
+                                                  and not f.name.endswith("_link")])
+        assert len(segments) == 15
+        lengths = {s: 0.0 for s in segments}      # the masses alone (the centres stay at de Leva's)
+        fit = massfit.refit(model, [(a["Q"][use], a["V"][use], a["A"][use], a["tau"][use, :6])], segments, lengths,
+                            human.total_mass(model))
+        refitted = massfit.apply(model, fit, segments)
+        assert fit.rms_after < fit.rms_before
+        assert all(0.7 - 1e-9 <= r <= 1.3 + 1e-9 for r in fit.scale.values()), fit.scale
+        assert human.total_mass(refitted) == pytest.approx(human.total_mass(model), rel=1e-4)
+        rms = [1e3 * float(o["zmp_agreement"].set_index("phase").loc["single", "rms_m"]) for o in (out, run(refitted))]
+        assert rms[0] == pytest.approx(before_mm, abs=2.0) and rms[1] == pytest.approx(after_mm, abs=2.0), (mot, rms)
+        assert rms[1] < rms[0] - 4.0, (mot, rms)
+
+
 def test_the_sample_stair_descents_moments_against_nexus(sample_db):
     """Issue 5's real-data check on samples/pycgm: sagittal moments against Vicon's own in the same
     file (Nexus' Movement_trial.csv holds the same numbers) during each leg's stance as Vicon's
