@@ -163,7 +163,8 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
         body, shifts = calibration.walking_shoulders(cal.body, ms, [marker_arrays(w)[0] for w in walks])
         cal = replace(cal, body=body, shoulder_shift_m=shifts)
     if not opts.table_trunk_com:
-        rate = row.get("point_rate_hz") or 1.0 / float(np.median(np.diff(np.unique(markers["time_s"]))))
+        times = np.unique(markers["time_s"])       # a one-frame static has no rate, nor anything to filter
+        rate = row.get("point_rate_hz") or (1.0 / float(np.median(np.diff(times))) if len(times) > 1 else 100.0)
         cal = standing_com(cal, markers[markers["frame"].isin(frames)], plates, rate, ms)
     return cal, src, frames, ms
 
