@@ -116,6 +116,8 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     feet = feet or foot_frames(model)
     joints = list(range(model.njoints)) if joints is None else list(joints)
     n = len(Q)
+    if not joints and model.joints[1].shortname() == "JointModelFreeFlyer":
+        return _torques_by_jacobians(pin, model, data, Q, V, A, F, C, T, carrier, M_extra, feet)
     tau = np.zeros((n, model.nv))
     fj = np.zeros((n, len(joints), 6))
     base = np.zeros((n, 4, 4))
@@ -146,6 +148,52 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
         for j in used:
             fext[j] = pin.Force.Zero()
     return tau, fj, base
+
+
+def _torques_by_jacobians(pin, model, data, Q, V, A, F, C, T, carrier, M_extra, feet):
+    """inverse_dynamics without joint forces: RNEA without external forces, then each foot's
+    plate wrench (lab axes, about the origin) through its world Jacobian, tau -= J^T w: the same
+    torques (a test checks), with two Pinocchio calls per frame instead of a forward kinematics
+    pass and a Force per plate (each call from Python costs more than RNEA's own arithmetic)."""
+    n = len(Q)
+    applied = np.isfinite(F).all(axis=2) & (carrier != "")
+    M = zmp.cross(C, F)
+    M[..., 2] += T
+    if M_extra is not None:
+        M += M_extra
+    tau = np.zeros((n, model.nv))
+    Js = np.zeros((n, 6, model.nv))
+    loaded = applied.any(axis=1)
+    for i in range(n):
+        tau[i] = pin.rnea(model, data, Q[i], V[i], A[i])
+        if loaded[i]:
+            Js[i] = pin.computeJointJacobians(model, data, Q[i])
+    F0, M0 = np.nan_to_num(F), np.nan_to_num(M)
+    idx_v, nvs = list(model.idx_vs), list(model.nvs)       # model.joints[s] copies a joint per call
+    for name, j in feet.items():
+        on = (applied & (carrier == name))[..., None]
+        if not on.any():
+            continue
+        w = np.concatenate([np.where(on, F0, 0.0).sum(axis=1), np.where(on, M0, 0.0).sum(axis=1)], axis=1)
+        # joint j's world Jacobian: the columns of the joints supporting it
+        cols = np.concatenate([np.arange(idx_v[s], idx_v[s] + nvs[s]) for s in model.supports[j] if s > 0])
+        tau[:, cols] -= np.einsum("nkc,nk->nc", Js[:, :, cols], w)
+    return tau, np.zeros((n, 0, 6)), free_flyer_placements(model, Q)
+
+
+def free_flyer_placements(model, Q: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) placement of joint 1, a free flyer, from the configurations' position and unit
+    quaternion (x, y, z, w), after the joint's fixed placement: what RNEA's data.oMi[1] holds."""
+    x, y, z, w = Q[:, 3], Q[:, 4], Q[:, 5], Q[:, 6]
+    Rq = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                   np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                   np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    J = model.jointPlacements[1]
+    out = np.zeros((len(Q), 4, 4))
+    out[:, :3, :3] = J.rotation @ Rq
+    out[:, :3, 3] = Q[:, :3] @ J.rotation.T + J.translation
+    out[:, 3, 3] = 1.0
+    return out
 
 
 def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.ndarray,

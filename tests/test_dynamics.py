@@ -72,6 +72,26 @@ def _truth_torques(model, Q, truth):
     return tau
 
 
+def test_torques_by_jacobians_equal_rnea_with_external_forces(phantom_dynamics):
+    """Without joint forces asked, inverse_dynamics applies the plates through each foot's world
+    Jacobian (tau -= J^T w) instead of as RNEA's external forces: the same torques and base
+    placement, to rounding, on the phantom's walk with its plates on both feet and a carried
+    load's extra moment."""
+    model, Q, truth, derived, con = phantom_dynamics
+    V, A = zmp.velocities(model, Q, 1.0 / RATE)
+    F = np.stack([truth["plates"][k]["force"] for k in range(2)], axis=1)
+    C = np.stack([truth["plates"][k]["cop"] for k in range(2)], axis=1)
+    T = np.stack([truth["plates"][k]["free_moment"] for k in range(2)], axis=1)
+    carrier = np.where(truth["share"] > 0, np.array(["left", "right"])[None, :], "").astype(object)
+    extra = np.random.default_rng(1).normal(0.0, 5.0, F.shape)
+    for M_extra in (None, extra):
+        tau, fj, base = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, None, M_extra)
+        tau_j, fj_j, base_j = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, [], M_extra)
+        assert fj_j.shape == (len(Q), 0, 6) and (carrier != "").any(axis=1).mean() > 0.9
+        assert np.abs(tau_j - tau).max() < 1e-8 * max(1.0, np.abs(tau).max())
+        assert np.abs(base_j - base).max() < 1e-12
+
+
 def test_model_zmp_from_residuals_equals_the_centroidal_one(phantom_dynamics):
     """The model ZMP the stage computes from RNEA's base wrench plus the applied plates equals
     Kagami & Kuffner's eq. (1) evaluated directly on the centroidal momentum."""
