@@ -50,7 +50,7 @@ def ours(tmp: Path):
         Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
         return zmp.zmp_of_wrench(*dynamics.required_from_residual(tau, base, Ft, Mt))
 
-    best, _ = best_of(id_and_zmp, 20)
+    best, _ = best_of(id_and_zmp, 200)
     return len(frames) / best, len(frames)
 
 
