@@ -456,7 +456,7 @@ def standing_trunk_com(body: Body, model, Q: np.ndarray, cop: np.ndarray) -> tup
     for q in Q[ok]:
         com.append(pin.centerOfMass(model, data, q)[:2])
         rot.append(data.oMi[j].rotation.copy())
-    d = np.nanmean(cop[ok], axis=0) - np.mean(com, axis=0)
+    d = cop[ok].mean(axis=0) - np.mean(com, axis=0)
     seg = body.segments["torso"]
     R = np.mean(rot, axis=0)
     move = R.T @ np.array([d[0], d[1], 0.0]) * body.mass_kg / seg.mass_kg     # in the joint frame

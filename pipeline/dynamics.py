@@ -117,7 +117,7 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     joints = list(range(model.njoints)) if joints is None else list(joints)
     n = len(Q)
     if not joints and model.joints[1].shortname() == "JointModelFreeFlyer":
-        return _torques_by_jacobians(pin, model, data, Q, V, A, F, C, T, carrier, M_extra, feet)
+        return _torques_by_jacobians(model, data, Q, V, A, F, C, T, carrier, M_extra, feet)
     tau = np.zeros((n, model.nv))
     fj = np.zeros((n, len(joints), 6))
     base = np.zeros((n, 4, 4))
@@ -150,11 +150,12 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     return tau, fj, base
 
 
-def _torques_by_jacobians(pin, model, data, Q, V, A, F, C, T, carrier, M_extra, feet):
+def _torques_by_jacobians(model, data, Q, V, A, F, C, T, carrier, M_extra, feet):
     """inverse_dynamics without joint forces: RNEA without external forces, then each foot's
     plate wrench (lab axes, about the origin) through its world Jacobian, tau -= J^T w: the same
     torques (a test checks), with two Pinocchio calls per frame instead of a forward kinematics
     pass and a Force per plate (each call from Python costs more than RNEA's own arithmetic)."""
+    import pinocchio as pin
     n = len(Q)
     applied = np.isfinite(F).all(axis=2) & (carrier != "")
     M = zmp.cross(C, F)
