@@ -53,7 +53,7 @@ def point_tables(f: C3DFile, capture_id: str, notes: list[str]) -> tuple[pd.Data
     """(markers, model_outputs) in long format; markers in metres, model outputs as declared."""
     labels = unique_labels(f.point_labels, notes)
     kinds = model_output_kinds(f)
-    n_frames, n_points = f.n_frames, len(labels)
+    n_frames = f.n_frames
     frames = f.first_frame + np.arange(n_frames)
     times = (frames - 1) / f.point_rate
     is_model = np.array([lab in kinds for lab in labels], dtype=bool)

@@ -207,12 +207,11 @@ def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.nd
     return plate_force + f, plate_moment + m
 
 
-def contact_state(feet: dict, rate: float, window_s: float = 0.3) -> dict:
+def contact_state(feet: dict, rate: float, ground: dict) -> dict:
     """side -> (n,) bool: the foot is down: nearly still, and its sole within CONTACT_HEIGHT_M of
-    the lowest it gets within +-window_s/2 (the ground under it, whatever its height: a level
-    floor, a stair tread, a landing without a plate)."""
+    the ground under it (``ground_level``: whatever its height, a level floor, a stair tread, a
+    landing without a plate)."""
     out = {}
-    ground = ground_level(feet, rate, window_s)
     for s, pts in feet.items():
         sole = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2])
         low = sole - ground[s] < CONTACT_HEIGHT_M
@@ -386,12 +385,13 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     on_plate = {s: (carrier == s).any(axis=1) for s in gait.SIDES}
     # feet down: low and still, or in stance by the gait stage's events (strike to off); either
     # is enough, so that a foot on the ground off the plates is never taken for one in the air
-    kin_down = contact_state(feet, rate)
+    ground = ground_level(feet, rate)
+    kin_down = contact_state(feet, rate, ground)
     for side, st in gait.stance(events, frames).items():
         kin_down[side] = kin_down[side] | st
     down = {s: kin_down[s] | on_plate[s] for s in gait.SIDES}     # a foot a loaded plate carries is down
     orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
-    partial = partly_off(feet, ground_level(feet, rate), carrier, ids, geometry)
+    partial = partly_off(feet, ground, carrier, ids, geometry)
     unknown = {s: (kin_down[s] & ~on_plate[s]) | partial[s] | orphan for s in gait.SIDES}
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
