@@ -413,27 +413,7 @@ def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, he
     return out
 
 
-STANDING_LOAD_TOLERANCE = 0.1      # the plates carry the body's weight to within 10 %: standing on them
 TRUNK_COM_BOUND = 0.3              # the trunk's centre of mass moves by at most this fraction of its length
-
-
-def standing_cop(plates, frames: np.ndarray, body_mass_kg: float, g: float) -> np.ndarray | None:
-    """(n, 2) lab centre of pressure of all plates together at ``frames``, NaN where they do not carry
-    the body's weight (within STANDING_LOAD_TOLERANCE); None if they never do. ``plates``: the
-    ``force_plates_point`` rows of a standing capture."""
-    if plates is None or plates.empty:
-        return None
-    p = plates[plates["frame"].isin(frames)].dropna(subset=["fz_n", "cop_x_m", "cop_y_m"])
-    if p.empty:
-        return None
-    w = p.assign(mx=p["fz_n"] * p["cop_x_m"], my=p["fz_n"] * p["cop_y_m"]).groupby("frame")[["fz_n", "mx", "my"]].sum()
-    w = w.reindex(frames)
-    standing = (w["fz_n"] - body_mass_kg * g).abs() < STANDING_LOAD_TOLERANCE * body_mass_kg * g
-    if not standing.any():
-        return None
-    cop = np.column_stack([w["mx"] / w["fz_n"], w["my"] / w["fz_n"]])
-    cop[~standing.to_numpy()] = np.nan
-    return cop
 
 
 def standing_trunk_com(body: Body, model, Q: np.ndarray, cop: np.ndarray) -> tuple[Body, np.ndarray, bool]:

@@ -110,26 +110,32 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     forces (n, len(joints), 6) transmitted by ``joints`` (default all) in their frames, and the
     base placement (n, 4, 4). ``M_extra`` (n, P, 3): more moment about the lab origin on plate
     k's foot (a carried load's share). ``feet``: carrier -> joint id (default the digital
-    human's ankles)."""
+    human's ankles).
+
+    Without joint forces asked (and a free-flying base) the plates' wrenches enter through each
+    foot's world Jacobian, tau -= J^T w, after RNEA without external forces: the same torques (a
+    test checks) with two Pinocchio calls per frame instead of a forward kinematics pass and a
+    Force per plate; each call from Python costs more than RNEA's own arithmetic."""
     import pinocchio as pin
     data = model.createData()
     feet = feet or foot_frames(model)
     joints = list(range(model.njoints)) if joints is None else list(joints)
     n = len(Q)
-    if not joints and model.joints[1].shortname() == "JointModelFreeFlyer":
-        return _torques_by_jacobians(model, data, Q, V, A, F, C, T, carrier, M_extra, feet)
-    tau = np.zeros((n, model.nv))
-    fj = np.zeros((n, len(joints), 6))
-    base = np.zeros((n, 4, 4))
-    fext = pin.StdVec_Force()
-    for _ in range(model.njoints):
-        fext.append(pin.Force.Zero())
     applied = np.isfinite(F).all(axis=2) & (carrier != "")
     # each plate's moment about the lab origin, every frame at once (np.cross per vector is slow)
     M = zmp.cross(C, F)
     M[..., 2] += T
     if M_extra is not None:
         M += M_extra
+    free = model.joints[1].shortname() == "JointModelFreeFlyer"
+    base = free_flyer_placements(model, Q) if free else np.zeros((n, 4, 4))
+    if not joints and free:
+        return _minus_jacobian_wrenches(model, data, Q, V, A, F, M, applied, carrier, feet), np.zeros((n, 0, 6)), base
+    tau = np.zeros((n, model.nv))
+    fj = np.zeros((n, len(joints), 6))
+    fext = pin.StdVec_Force()
+    for _ in range(model.njoints):
+        fext.append(pin.Force.Zero())
     on = [[] for _ in range(n)]        # the plates applied in each frame
     for i, k in zip(*np.nonzero(applied)):
         on[i].append(k)
@@ -144,24 +150,18 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
         tau[i] = pin.rnea(model, data, Q[i], V[i], A[i], fext)
         for c, j in enumerate(joints):
             fj[i, c] = data.f[j].vector
-        base[i] = data.oMi[1].homogeneous
+        if not free:
+            base[i] = data.oMi[1].homogeneous
         for j in used:
             fext[j] = pin.Force.Zero()
     return tau, fj, base
 
 
-def _torques_by_jacobians(model, data, Q, V, A, F, C, T, carrier, M_extra, feet):
-    """inverse_dynamics without joint forces: RNEA without external forces, then each foot's
-    plate wrench (lab axes, about the origin) through its world Jacobian, tau -= J^T w: the same
-    torques (a test checks), with two Pinocchio calls per frame instead of a forward kinematics
-    pass and a Force per plate (each call from Python costs more than RNEA's own arithmetic)."""
+def _minus_jacobian_wrenches(model, data, Q, V, A, F, M, applied, carrier, feet) -> np.ndarray:
+    """tau (n, nv): RNEA without external forces, less J^T w for each foot's plate wrench w (lab
+    axes, force F and moment M about the origin, summed over the plates ``applied`` to it)."""
     import pinocchio as pin
     n = len(Q)
-    applied = np.isfinite(F).all(axis=2) & (carrier != "")
-    M = zmp.cross(C, F)
-    M[..., 2] += T
-    if M_extra is not None:
-        M += M_extra
     tau = np.zeros((n, model.nv))
     Js = np.zeros((n, 6, model.nv))
     loaded = applied.any(axis=1)
@@ -179,19 +179,17 @@ def _torques_by_jacobians(model, data, Q, V, A, F, C, T, carrier, M_extra, feet)
         # joint j's world Jacobian: the columns of the joints supporting it
         cols = np.concatenate([np.arange(idx_v[s], idx_v[s] + nvs[s]) for s in model.supports[j] if s > 0])
         tau[:, cols] -= np.einsum("nkc,nk->nc", Js[:, :, cols], w)
-    return tau, np.zeros((n, 0, 6)), free_flyer_placements(model, Q)
+    return tau
 
 
 def free_flyer_placements(model, Q: np.ndarray) -> np.ndarray:
     """(n, 4, 4) placement of joint 1, a free flyer, from the configurations' position and unit
-    quaternion (x, y, z, w), after the joint's fixed placement: what RNEA's data.oMi[1] holds."""
-    x, y, z, w = Q[:, 3], Q[:, 4], Q[:, 5], Q[:, 6]
-    Rq = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                   np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                   np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    quaternion (x, y, z, w, Pinocchio's and scipy's order), after the joint's fixed placement:
+    what RNEA's data.oMi[1] holds."""
+    from scipy.spatial.transform import Rotation
     J = model.jointPlacements[1]
     out = np.zeros((len(Q), 4, 4))
-    out[:, :3, :3] = J.rotation @ Rq
+    out[:, :3, :3] = J.rotation @ Rotation.from_quat(Q[:, 3:7]).as_matrix()
     out[:, :3, 3] = Q[:, :3] @ J.rotation.T + J.translation
     out[:, 3, 3] = 1.0
     return out
@@ -460,7 +458,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         df.insert(1, "variant", variant)
     return {**tables,
             "_arrays": {"frames": frames, "Q": Q, "V": V, "A": A, "tau": tau, "F": F, "C": C, "T": T,
-                        "carrier": carrier, "z_model": z_model, "z_plates": z_plates}}
+                        "carrier": carrier, "partial": partial, "z_model": z_model, "z_plates": z_plates}}
 
 
 PIG_MOMENTS = {   # ours (joint, dof) -> Plug-in Gait output, component, plane

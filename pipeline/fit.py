@@ -115,6 +115,28 @@ def standing_mass_kg(plates: pd.DataFrame | None, max_cv: float = 0.05) -> float
     return float(np.median(fz) / G)
 
 
+STANDING_LOAD_TOLERANCE = 0.1      # the plates carry the body's weight to within 10 %: standing on them
+
+
+def standing_cop(plates: pd.DataFrame | None, frames: np.ndarray, body_mass_kg: float) -> np.ndarray | None:
+    """(n, 2) lab centre of pressure of all plates together at ``frames``, NaN where they do not carry
+    the body's weight (within STANDING_LOAD_TOLERANCE); None if they never do. ``plates``: the
+    ``force_plates_point`` rows of a standing capture."""
+    if plates is None or plates.empty:
+        return None
+    p = plates[plates["frame"].isin(frames)].dropna(subset=["fz_n", "cop_x_m", "cop_y_m"])
+    if p.empty:
+        return None
+    w = p.assign(mx=p["fz_n"] * p["cop_x_m"], my=p["fz_n"] * p["cop_y_m"]).groupby("frame")[["fz_n", "mx", "my"]].sum()
+    w = w.reindex(frames)
+    standing = (w["fz_n"] - body_mass_kg * G).abs() < STANDING_LOAD_TOLERANCE * body_mass_kg * G
+    if not standing.any():
+        return None
+    cop = np.column_stack([w["mx"] / w["fz_n"], w["my"] / w["fz_n"]])
+    cop[~standing.to_numpy()] = np.nan
+    return cop
+
+
 def marker_arrays(markers: pd.DataFrame) -> tuple[dict, np.ndarray]:
     """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers."""
     frames = np.sort(markers["frame"].unique())
@@ -163,23 +185,20 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
         body, shifts = calibration.walking_shoulders(cal.body, ms, [marker_arrays(w)[0] for w in walks])
         cal = replace(cal, body=body, shoulder_shift_m=shifts)
     if not opts.table_trunk_com:
-        times = np.unique(markers["time_s"])       # a one-frame static has no rate, nor anything to filter
-        rate = row.get("point_rate_hz") or (1.0 / float(np.median(np.diff(times))) if len(times) > 1 else 100.0)
-        cal = standing_com(cal, markers[markers["frame"].isin(frames)], plates, rate, ms)
+        cal = standing_com(cal, markers[markers["frame"].isin(frames)], frames, plates, row, ms)
     return cal, src, frames, ms
 
 
-def standing_com(cal, markers: pd.DataFrame, plates: pd.DataFrame | None, rate_hz: float, ms):
+def standing_com(cal, markers: pd.DataFrame, frames: np.ndarray, plates: pd.DataFrame | None, row: dict, ms):
     """The calibration with its trunk's centre of mass placed over the plates' mean centre of
-    pressure, where the subject stands on plates in the static (calibration.standing_trunk_com);
-    as it was otherwise."""
-    frames = np.sort(markers["frame"].unique())
-    cop = calibration.standing_cop(plates, frames, cal.body.mass_kg, G)
+    pressure, where the subject stands on plates in the static's ``frames``
+    (calibration.standing_trunk_com); as it was otherwise."""
+    cop = standing_cop(plates, frames, cal.body.mass_kg)
     if cop is None:
         return cal
     from . import kinematics
     model = human.build_model(cal.body)
-    sol = kinematics.solve_capture(model, markers, rate_hz, untracked=kinematics.untracked_labels(ms))
+    sol = kinematics.solve_capture(model, markers, row["point_rate_hz"], untracked=kinematics.untracked_labels(ms))
     Q = sol["Q"][np.searchsorted(sol["frames"], frames)]
     body, shift, clamped = calibration.standing_trunk_com(cal.body, model, Q, cop)
     warnings = list(cal.warnings)

@@ -106,7 +106,7 @@ def pig_results():
         f = read_c3d(folder / f"{cal_name}.c3d")
         mk, _ = point_tables(f, "x", [])
         standing = plate_tables(f, "x", [])[2]
-        row = subject_parameters(f)
+        row = subject_parameters(f) | {"point_rate_hz": f.point_rate}
         g = read_c3d(folder / f"{motion_name}.c3d")
         markers, outputs = point_tables(g, "x", [])
         flat = any(k in cal_name for k in ("FlatFoot", "FootFlat", "_FF"))

@@ -199,8 +199,9 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
         got[mot] = single(model)
         if tracked:       # the same walk with de Leva's trunk (the inertias do not change the IK)
             f = read_c3d(shared_path("plugingait") / f"{mot.replace('Motion', 'Calibration')}.c3d")
-            cal, *_ = fit.fit_subject("s", subject_parameters(f), point_tables(f, "x", [])[0], plate_tables(f, "x", [])[2],
-                                      fit.FitOptions(flat_foot=True, table_trunk_com=True), walks=[markers])
+            cal, *_ = fit.fit_subject("s", subject_parameters(f) | {"point_rate_hz": f.point_rate}, point_tables(f, "x", [])[0],
+                                      plate_tables(f, "x", [])[2], fit.FitOptions(flat_foot=True, table_trunk_com=True),
+                                      walks=[markers])
             table[mot] = single(human.build_model(cal.body))[1]
     full = {k: v for k, v in got.items() if v[0]}
     assert sorted(full) == ["PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-Hole", "PiG_Motion-FlatFoot-One"], got
@@ -216,16 +217,13 @@ def test_a_foot_partly_off_its_plate_is_unknown(pig_results):
     reaction, so the frame is unknown. Independent check, the vertical force: on the 87 frames
     flagged (FlatFoot-Full, FlatFoot-Hole, PiGKadMed, PiGKad_FootFlat) the plates carry a third
     of what the measured motion needs (m (g + z'')); on the frames kept, nearly all of it."""
-    from pipeline import gait
     flagged, kept = [], []
     for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         geometry, analog, plates = plate_tables(g, "c", [])
         out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
                                geometry)
         a = out["_arrays"]
-        feet = gait.foot_points(model, a["Q"])
-        part = dynamics.partly_off(feet, dynamics.ground_level(feet, g.point_rate), a["carrier"],
-                                   sorted(plates.plate.unique()), geometry)
+        part = a["partial"]
         need = zmp.required_wrench(model, a["Q"], a["V"], a["A"])[0][:, 2]
         measured = zmp.plates_wrench(a["F"], a["C"], a["T"])[0][:, 2]
         off = part["left"] | part["right"]

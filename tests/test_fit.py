@@ -278,14 +278,14 @@ def test_trunk_centre_of_mass_stands_over_the_static_plates():
         f = read_c3d(folder / f"{name}.c3d")
         markers, _ = point_tables(f, "x", [])
         plates = plate_tables(f, "x", [])[2]
-        row = subject_parameters(f)
+        row = subject_parameters(f) | {"point_rate_hz": f.point_rate}
         kept, *_ = fit.fit_subject("s", row, markers, plates, fit.FitOptions(flat_foot=True, table_trunk_com=True))
         cal, _src, frames, ms = fit.fit_subject("s", row, markers, plates, fit.FitOptions(flat_foot=True))
         assert kept.standing_com_shift_m is None
         assert 1e3 * np.linalg.norm(cal.standing_com_shift_m) == pytest.approx(expect_mm, abs=1.5)
         moved = [s for s in cal.body.segments if not np.array_equal(cal.body.segments[s].com_m, kept.body.segments[s].com_m)]
         assert moved == ["torso"]
-        cop = calibration.standing_cop(plates, frames, cal.body.mass_kg, 9.81)
+        cop = fit.standing_cop(plates, frames, cal.body.mass_kg)
         for c, off_mm in ((kept, (10, 30)), (cal, (0, 0.1))):
             model = human.build_model(c.body)
             sol = kinematics.solve_capture(model, markers, f.point_rate, untracked=kinematics.untracked_labels(ms))
