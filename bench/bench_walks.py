@@ -23,7 +23,7 @@ def main():
         caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
         jobs = []
         for r in caps.to_dict("records"):
-            key = f"{r['dataset']}.{r['subject']}"
+            key = r["subject_id"]
             if r["kind"] != "dynamic" or key not in subjects:
                 continue
             t = {n: stage.read(derived, n, r["dataset"], r["capture_id"]) for n in ("joint_angles", "pelvis_pose", "gait_events")}

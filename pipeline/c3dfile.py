@@ -328,9 +328,13 @@ def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:
         raise C3DError(f"{name}: truncated or corrupt: the header declares {n_frames} frames "
                        f"({n_frames * frame_words * word} bytes of data) but the data section holds "
                        f"{size - offset} bytes ({fit} frames)")
-    unsigned = out.storage == "int" and (out.strings("ANALOG", "FORMAT") or ["SIGNED"])[0].upper() == "UNSIGNED"
+    # ANALOG:FORMAT UNSIGNED: integer samples are unsigned words, and the OFFSETs (an int16
+    # parameter whatever the storage) "must be interpreted as an unsigned integer" (C3D.org, Notes
+    # for programmers: integer analog data, 2): the float-stored files of the corpus carry such
+    # offsets, which read -32750 for 32786 (ezc3d takes |offset|, 32750)
+    unsigned = (out.strings("ANALOG", "FORMAT") or ["SIGNED"])[0].strip().upper() == "UNSIGNED"
     out.layout = {"offset": offset, "n_frames": n_frames, "n_points": n_points, "n_analog_words": n_analog_words,
-                  "processor": processor, "scale": scale, "unsigned": unsigned}
+                  "processor": processor, "scale": scale, "unsigned": unsigned and out.storage == "int"}
     out.points, out.residuals, analog_raw = read_data_section(blob, **out.layout)
     out.point_labels = _labels(out, "POINT", "LABELS", n_points)
     units = out.strings("POINT", "UNITS")

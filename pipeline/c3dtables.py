@@ -38,6 +38,24 @@ def unique_labels(labels: list[str], notes: list[str]) -> list[str]:
     return out
 
 
+def strip_prefixes(labels: list[str], notes: list[str]) -> tuple[list[str], str | None]:
+    """Labels without Vicon's subject prefix (``Subject:LASI`` -> ``LASI``), and the subject the
+    prefixes name (the one with most labels when several do)."""
+    counts: dict[str, int] = {}
+    for lab in labels:
+        if ":" in lab and lab.split(":", 1)[0].strip() and lab.split(":", 1)[1].strip():
+            counts[lab.split(":", 1)[0].strip()] = counts.get(lab.split(":", 1)[0].strip(), 0) + 1
+    if not counts:
+        return labels, None
+    main = max(sorted(counts), key=lambda k: counts[k])
+    out = [lab.split(":", 1)[1].strip() if ":" in lab and lab.split(":", 1)[0].strip() in counts else lab
+           for lab in labels]
+    notes.append(f"subject prefix{'es' if len(counts) > 1 else ''} stripped from the point labels: "
+                 + ", ".join(f"'{k}:' ({counts[k]})" for k in sorted(counts, key=lambda k: -counts[k]))
+                 + (f"; the capture is taken as {main}'s" if len(counts) > 1 else ""))
+    return out, main
+
+
 def model_output_kinds(f: C3DFile) -> dict[str, tuple[str, str]]:
     """label -> (kind, unit) for points that are a vendor model's outputs (POINT:ANGLES, ...)."""
     kinds: dict[str, tuple[str, str]] = {}
@@ -50,13 +68,18 @@ def model_output_kinds(f: C3DFile) -> dict[str, tuple[str, str]]:
 
 
 def point_tables(f: C3DFile, capture_id: str, notes: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(markers, model_outputs) in long format; markers in metres, model outputs as declared."""
-    labels = unique_labels(f.point_labels, notes)
+    """(markers, model_outputs) in long format; markers in metres, model outputs as declared;
+    labels without their subject prefix (strip_prefixes)."""
     kinds = model_output_kinds(f)
+    stripped, _ = strip_prefixes(f.point_labels, notes)
+    of = lambda orig, bare: kinds.get(orig) or kinds.get(bare)  # noqa: E731 - POINT:ANGLES may list either
+    is_output = [of(o, b) is not None for o, b in zip(f.point_labels, stripped)]
+    labels = unique_labels(stripped, notes)
+    kinds = {lab: of(o, b) for lab, o, b in zip(labels, f.point_labels, stripped) if of(o, b)}
     n_frames = f.n_frames
     frames = f.first_frame + np.arange(n_frames)
     times = (frames - 1) / f.point_rate
-    is_model = np.array([lab in kinds for lab in labels], dtype=bool)
+    is_model = np.array(is_output, dtype=bool)
     scale = length_factor(f.point_units)
     pts = f.points.copy()
     # exact zeros are a vendor's "no data", never a position
@@ -98,12 +121,15 @@ def _plate_params(f: C3DFile, n_used: int, notes: list[str]):
 
 
 def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 20.0,
-                 zeroing: str = "file") -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+                 zeroing: str = "file", moving: bool = False) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """(plates, force_plates at the analog rate, force_plates_point at the point rate).
 
     ``zeroing``: ``file`` subtracts the baseline over FORCE_PLATFORM:ZERO frames when the file
-    asks for it (1 <= first <= last) and the plate is unloaded there; ``start`` uses the
-    first 0.1 s when unloaded; ``none`` leaves the channels as recorded.
+    asks for it (1 <= first <= last) and the plate is unloaded there, and otherwise, when the
+    plate's unloaded level is more than ``fz_min`` from zero, the mean of its quietest unloaded
+    window (forceplate.unloaded_window: where a load comes and goes, or through a walk
+    (``moving``) that never loads it), with a warning naming the plate and the offset;
+    ``start`` uses the first 0.1 s when unloaded; ``none`` leaves the channels as recorded.
     A plate that cannot be computed (unsupported type, channel past the last) is reported in
     ``plates.error`` and the others go on.
     """
@@ -153,8 +179,21 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
                 if cal is None:
                     raise ValueError(f"plate {p + 1}: type 4 without FORCE_PLATFORM:CAL_MATRIX")
                 cm = forceplate.calibration_matrix(cal, p)
-            data = _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes)
+            data, how = _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes)
             force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale, cop_scale=lscale)
+            win, level, spread = forceplate.unloaded_window(force[:, 2], max(10, round(BASELINE_WINDOW_S * f.analog_rate)))
+            removed = 0.0
+            if (how is None and zeroing == "file" and win is not None and abs(level) > fz_min
+                    and (spread > forceplate.LOAD_SPREAD_N or moving)):
+                data, how, removed = _zero_on(data, ptype, win), "quietest", level
+                force, moment = forceplate.plate_wrench(ptype, data, o, cm, mscale, cop_scale=lscale)
+                t0, t1 = (win.start / f.analog_rate, win.stop / f.analog_rate)
+                notes.append(f"plate {p + 1}: its unloaded baseline read {abs(level):.0f} N (no FORCE_PLATFORM:ZERO); "
+                             f"zeroed on its quietest unloaded window, {t0:.2f}-{t1:.2f} s")
+            # an unloaded level is known where a load came and went, through a walk, or near zero;
+            # a standing subject's steady weight is no baseline
+            known = win is not None and (spread > forceplate.LOAD_SPREAD_N or moving or abs(level) <= fz_min)
+            baseline = abs(float(np.nanmean(force[win, 2]))) if known else float("nan")
             if forceplate.polarity_inverted(force, fz_min):
                 notes.append(f"plate {p + 1}: the normal force points into the plate under load; "
                              f"channel polarity inverted so the reaction points up")
@@ -167,7 +206,8 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
                         **{f"corner{i + 1}_{a}_m": corners[p][i][j] * lscale
                            for i in range(4) for j, a in enumerate("xyz")},
                         "origin_x_m": o[0], "origin_y_m": o[1], "origin_z_m": o[2],
-                        "channels": ",".join(str(c) for c in chans)})
+                        "channels": ",".join(str(c) for c in chans), "zeroing": how or "none",
+                        "baseline_fz_n": baseline, "offset_removed_n": abs(removed)})
             analog_rows.append(wrench_frame(capture_id, p + 1, w, {"sample": sample.astype(np.int32),
                                                                      "frame": frame_of_sample.astype(np.int32),
                                                                      "time_s": t_sample}))
@@ -181,9 +221,20 @@ def plate_tables(f: C3DFile, capture_id: str, notes: list[str], fz_min: float = 
     return pd.DataFrame(plates), cat(analog_rows), cat(point_rows)
 
 
+BASELINE_WINDOW_S = 0.05
+
+
+def _zero_on(data, ptype, window):
+    cols = [0, 1, 2, 5] if ptype == 1 else list(range(data.shape[1]))   # type 1: forces, Tz; not the CoP
+    out = data.copy()
+    out[:, cols] = forceplate.zero_offsets(data[:, cols], window)
+    return out
+
+
 def _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes):
+    """(channels, how they were zeroed: file | start | None)."""
     if zeroing == "none":
-        return data
+        return data, None
     window = None
     if zeroing == "file" and zero is not None and zero.size >= 2:
         a, b = int(zero.ravel()[0]), int(zero.ravel()[1])
@@ -192,16 +243,13 @@ def _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes):
     elif zeroing == "start":
         window = slice(0, max(1, int(round(0.1 * f.analog_rate))))
     if window is None:
-        return data
+        return data, None
     fz_cols = {1: [2], 2: [2], 4: [2], 3: [4, 5, 6, 7]}[ptype]
     fz = data[window][:, fz_cols].sum(axis=1)
     if len(fz) and np.nanmax(np.abs(fz - np.nanmedian(fz))) > fz_min:
         notes.append(f"plate {p + 1}: the baseline window is loaded; not zeroed")
-        return data
-    cols = [0, 1, 2, 5] if ptype == 1 else list(range(data.shape[1]))
-    out = data.copy()
-    out[:, cols] = forceplate.zero_offsets(data[:, cols], window)
-    return out
+        return data, None
+    return _zero_on(data, ptype, window), zeroing
 
 
 def wrench_frame(capture_id, plate, w, index: dict) -> pd.DataFrame:
@@ -227,7 +275,7 @@ def event_table(f: C3DFile, capture_id: str) -> pd.DataFrame:
     side = [{"left": "left", "right": "right"}.get(c.lower(), "general") for c in ctx]
     return pd.DataFrame({"capture_id": capture_id, "side": side, "label": pad(f.strings("EVENT", "LABELS")),
                          "time_s": t, "frame": (np.round(t * f.point_rate) + 1).astype(np.int32),
-                         "subject": pad(f.strings("EVENT", "SUBJECTS")), "source": "c3d_event"})
+                         "subject_name": pad(f.strings("EVENT", "SUBJECTS")), "source": "c3d_event"})
 
 
 def subject_parameters(f: C3DFile) -> dict:
@@ -236,8 +284,8 @@ def subject_parameters(f: C3DFile) -> dict:
     PROCESSING (Vicon: Bodymass kg, Height mm, LLegLength mm, ...) and SUBJECTS.
     """
     out: dict = {}
-    names = f.strings("SUBJECTS", "NAMES")
-    out["subject_name"] = names[0] if names else None
+    names = [n for n in f.strings("SUBJECTS", "NAMES") if n.strip()]
+    out["subject_name"] = names[0].strip() if names else strip_prefixes(f.point_labels, [])[1]
     sets = f.strings("SUBJECTS", "MARKER_SETS")
     out["marker_set"] = sets[0] if sets else None
     raw = {}
@@ -247,10 +295,12 @@ def subject_parameters(f: C3DFile) -> dict:
             if v is not None and v.size == 1 and np.isfinite(v[0]):
                 raw[n] = float(v[0])
     mm = 1e-3
-    out["body_mass_kg"] = raw.get("BODYMASS")
-    out["height_m"] = raw["HEIGHT"] * mm if "HEIGHT" in raw else None
-    out["leg_length_left_m"] = raw["LLEGLENGTH"] * mm if "LLEGLENGTH" in raw else None
-    out["leg_length_right_m"] = raw["RLEGLENGTH"] * mm if "RLEGLENGTH" in raw else None
+    # a measurement of 0 (or less) is a field left empty, not a value
+    given = lambda k, scale=1.0: raw[k] * scale if raw.get(k, 0) > 0 else None  # noqa: E731
+    out["body_mass_kg"] = given("BODYMASS")
+    out["height_m"] = given("HEIGHT", mm)
+    out["leg_length_left_m"] = given("LLEGLENGTH", mm)
+    out["leg_length_right_m"] = given("RLEGLENGTH", mm)
     out["subject_params"] = json.dumps(raw, sort_keys=True) if raw else None
     return out
 

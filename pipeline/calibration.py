@@ -103,11 +103,11 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,
     width = float(np.nanmedian(lm.distance(lasi, rasi)))
     if info.inter_asis_m:
         width = info.inter_asis_m
-    if ms.hip == "davis":
-        legs = [info.leg_length_m.get(s) for s in ("left", "right")]
-        if not all(legs):
-            raise CalibrationError("the Davis hip regression needs the leg lengths (PROCESSING:LLegLength, "
-                                   "RLegLength); give them or use a marker set with the Harrington regression")
+    legs = [info.leg_length_m.get(s) for s in ("left", "right")]
+    if ms.hip == "davis" and not all(legs):
+        warn.append("no leg lengths (PROCESSING:LLegLength, RLegLength) for the Davis hip regression: hip "
+                    "centres by Harrington et al. (2007) from the pelvis markers")
+    if ms.hip == "davis" and all(legs):
         leg = float(np.mean(legs))
         hips = (lm.hip_davis(width, leg, info.asis_trochanter_m.get("left"), mm)[0],
                 lm.hip_davis(width, leg, info.asis_trochanter_m.get("right"), mm)[1])

@@ -141,14 +141,28 @@ def cmd_stages(args) -> int:
 
 def _run(args, steps) -> int:
     """The steps in order under one lock on DERIVED, with the run's workers, then the catalog once."""
-    from . import catalog, parallel, store
+    from . import parallel, quality, store
     raw, derived = _paths(args)
     with store.run_lock(derived), parallel.settings(args.jobs, args.scheduler, args.executor):
         for step in steps:
             for line in step(args, raw, derived):
                 print(line)
-        catalog.build(derived)
+        quality.refresh(derived)
+        print(quality_line(derived))
     return 0
+
+
+def quality_line(derived: Path) -> str:
+    """How many captures are ok, implausible and failed, and where to read why."""
+    from . import catalog, quality
+    con = catalog.connect(derived)
+    try:
+        n = quality.summary(con)["status"].value_counts()
+    finally:
+        con.close()
+    return (f"quality: {n.get('ok', 0)} captures ok, {n.get('implausible', 0)} implausible, {n.get('failed', 0)} "
+            "failed; why: gaitware sql \"SELECT capture_id, stage, status, reasons FROM capture_quality "
+            "WHERE status <> 'ok'\"")
 
 
 def cmd_catalog(args) -> int:
@@ -176,6 +190,8 @@ def cmd_sql(args) -> int:
     sql = args.query or queries.text(args.named)
     con = catalog.connect(derived)
     try:
+        if args.named and not args.include_implausible:
+            queries.plausible_only(con)
         df = con.execute(sql).df()
     finally:
         con.close()
@@ -203,7 +219,7 @@ def cmd_report(args) -> int:
     _, derived = _paths(args)
     out = Path(args.out)
     if args.compare:
-        path = report.compare(derived, out, *args.compare)
+        path = report.compare(derived, out, *args.compare, include_implausible=args.include_implausible)
         print(f"report: {path}")
         return 0
     s = report.build(derived, out)
@@ -365,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     sq.add_argument("--format", choices=["table", "csv", "json", "parquet"], default="table")
     sq.add_argument("--out", help="write to FILE instead of standard output")
     sq.add_argument("--max-rows", type=int, default=200, help="rows shown in table format (default 200)")
+    sq.add_argument("--include-implausible", action="store_true",
+                    help="with --query: keep the captures capture_quality calls implausible (left out by default)")
     sq.set_defaults(func=cmd_sql)
 
     rp = sub.add_parser("report", parents=[common], help="self-contained HTML reports under --out (default reports/)")
@@ -372,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--compare", nargs=2, metavar=("A", "B"),
                     help="a page setting two selections side by side, each subject=ID, capture=ID and/or "
                          "variant=NAME, comma-separated (e.g. --compare variant=as_measured variant=load_back_10kg)")
+    rp.add_argument("--include-implausible", action="store_true",
+                    help="with --compare: keep the captures capture_quality calls implausible or failed (left out by default)")
     rp.set_defaults(func=cmd_report)
 
     sc = sub.add_parser("schema", help="print the table contracts (schema/tables.toml) as Markdown")

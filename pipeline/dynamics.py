@@ -583,7 +583,7 @@ def refit_masses(derived: Path, opts: DynamicsOptions) -> list:
     reports = []
     caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
     for sid, sub in stage.fitted_subjects(derived).items():
-        rows = [r for r in caps.to_dict("records") if f"{r['dataset']}.{r['subject']}" == sid
+        rows = [r for r in caps.to_dict("records") if r["subject_id"] == sid
                 and store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()
                 and store.table_path(derived, "force_plates_point", r["dataset"], r["capture_id"]).exists()]
         if not rows:

@@ -1,11 +1,15 @@
-"""Stage ``fit``: one digital human per subject, from its static trial.
+"""Stage ``fit``: one digital human per subject (``captures.subject_id``), from its static trial.
 
-Reads ``captures``, ``markers``, ``force_plates_point`` and the optional
-``RAW/<dataset>/<subject>/subject.toml`` (mass_kg, sex, height_m, marker_set); writes ``subjects``, ``segments``,
-``fit_residuals`` and ``DERIVED/models/<subject_id>.urdf``. A subject without a static trial is
-fitted on the stillest second of its first dynamic trial (``static_source = quietest``). Body
-mass: ``--mass``, else subject.toml, else the file's PROCESSING:Bodymass, else the standing weight on the force
-plates, else the subject fails with the reason.
+Reads ``captures``, ``markers``, ``force_plates_point`` and the lab's records in RAW
+(pipeline.labconfig: the subject folder's ``subject.toml``, gaitware.toml's ``[subjects.NAME]``,
+``markers.toml`` aliases); writes ``subjects``, ``segments``, ``fit_residuals``,
+``static_choice`` and ``DERIVED/models/<subject_id>.urdf``. The static is the standing trial
+with most frames among those that fit a marker set; a stray file (an export, another program's
+output) is passed over with its reason in ``static_choice``. A subject without such a static is
+fitted on the stillest second of its first dynamic trial that fits one (``static_source =
+quietest``). Body mass, in this order: ``--mass``, subject.toml, gaitware.toml, the files
+(PROCESSING:Bodymass, an OpenSim ScaleTool's mass), the standing weight on the force plates;
+else the subject fails with the reason. A value of 0 or less is missing, never a mass.
 """
 from __future__ import annotations
 
@@ -18,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import calibration, human, markersets, schema, store
+from . import calibration, human, labconfig, markersets, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "7"
+FIT_VERSION = "8"
 from .human import STANDARD_GRAVITY as G
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -39,53 +43,89 @@ class FitOptions:
     table_trunk_com: bool | None = None    # keep de Leva's trunk centre of mass (calibration.standing_trunk_com)
 
 
-def subject_config(raw, dataset: str, subject: str) -> str | None:
-    """The text of ``RAW/<dataset>/<subject>/subject.toml``, the lab's own record, if any (RAW:
-    a folder or an fsspec URL)."""
-    from . import rawfs
-    return rawfs.read_text(raw, f"{dataset}/{subject}/subject.toml") if raw else None
+MASS_RANGE_KG = (10.0, 400.0)
+HEIGHT_RANGE_M = (0.5, 2.6)
 
 
-def parse_config(text: str | None, where: str) -> FitOptions:
-    """subject.toml keys: mass_kg, sex (F | M), height_m, marker_set, flat_foot, static_shoulders
-    and table_trunk_com (true | false)."""
+def check_options(opts: FitOptions, where: str) -> FitOptions:
+    """``opts`` if every value is one a body can have; else a CalibrationError naming ``where``
+    (the command line, a subject.toml) and the value."""
+    m, h = opts.mass_kg, opts.height_m
+    if m is not None and not (isinstance(m, (int, float)) and MASS_RANGE_KG[0] <= m <= MASS_RANGE_KG[1]):
+        raise CalibrationError(f"{where}: mass {m!r} kg is not a body mass ({MASS_RANGE_KG[0]:g}-"
+                               f"{MASS_RANGE_KG[1]:g} kg); leave it out to take the files' or the plates'")
+    if h is not None and not (isinstance(h, (int, float)) and HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1]):
+        hint = f" (in centimetres? give {h / 100:g})" if isinstance(h, (int, float)) and 50 <= h <= 260 else ""
+        raise CalibrationError(f"{where}: height {h!r} m is not a stature ({HEIGHT_RANGE_M[0]:g}-"
+                               f"{HEIGHT_RANGE_M[1]:g} m){hint}")
+    if opts.sex is not None and opts.sex not in ("F", "M"):
+        raise CalibrationError(f"{where}: sex {opts.sex!r} is not F or M")
+    return opts
+
+
+def parse_config(text: str | dict | None, where: str) -> FitOptions:
+    """A subject's record (subject.toml's text, or gaitware.toml's ``[subjects.NAME]`` table):
+    mass_kg, sex (F | M), height_m, marker_set, flat_foot, static_shoulders and table_trunk_com
+    (true | false)."""
     import tomllib
     if not text:
         return FitOptions()
     try:
-        d = tomllib.loads(text)
+        d = tomllib.loads(text) if isinstance(text, str) else text
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{where}: not valid TOML ({exc})") from None
-    return FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
-                      marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"),
-                      static_shoulders=d.get("static_shoulders"), table_trunk_com=d.get("table_trunk_com"))
+    known = set(FitOptions.__dataclass_fields__)
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise CalibrationError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    return check_options(FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
+                                    marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"),
+                                    static_shoulders=d.get("static_shoulders"),
+                                    table_trunk_com=d.get("table_trunk_com")), where)
 
 
-def merged(opts: FitOptions, config: FitOptions) -> FitOptions:
-    """Command-line options win over the subject's configuration file."""
-    return FitOptions(**{k: v if v is not None else getattr(config, k) for k, v in asdict(opts).items()})
+def layered(layers: list[tuple[str, FitOptions]]) -> tuple[FitOptions, dict]:
+    """Each option from the first layer that gives it (the command line first, then the lab's
+    records), and field -> the name of the layer it came from."""
+    values, sources = {}, {}
+    for name, layer in layers:
+        for k, v in asdict(layer).items():
+            if v is not None and k not in values:
+                values[k], sources[k] = v, name
+    return FitOptions(**values), sources
 
 
-def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None) -> tuple[SubjectInfo, dict]:
-    """What is known of the subject (from the capture's row and options) and where each came from."""
+def _file_source(row: dict) -> str:
+    """How the subjects table names a body value read from a capture's row."""
+    return "opensim_scale" if str(row.get("body_source") or "").lower().endswith(".xml") else "file"
+
+
+def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None,
+                 sources: dict | None = None) -> tuple[SubjectInfo, dict]:
+    """What is known of the subject (from the capture's row and options) and where each came
+    from; ``sources``: option field -> where it was given (pipeline.fit.layered; default
+    "option")."""
     params = json.loads(row["subject_params"]) if isinstance(row.get("subject_params"), str) else {}
     mm = lambda k: params[k] / 1000.0 if params.get(k) else None  # noqa: E731 - Vicon stores mm
+    given = lambda k: (sources or {}).get(k, "option")  # noqa: E731
     src = {}
     mass = opts.mass_kg
-    src["mass"] = "option"
+    src["mass"] = given("mass_kg")
     if mass is None and _finite(row.get("body_mass_kg")) and row["body_mass_kg"] > 0:
-        mass, src["mass"] = float(row["body_mass_kg"]), "file"
+        mass, src["mass"] = float(row["body_mass_kg"]), _file_source(row)
     if mass is None:
         mass, src["mass"] = standing_mass_kg(plates), "force_plates"
     if mass is None:
-        raise CalibrationError("no body mass: the file has no PROCESSING:Bodymass and no force plate carries a "
-                               "steady standing weight; give it with gaitware fit --mass KG")
-    sex, src["sex"] = (opts.sex, "option") if opts.sex else (None, None)
+        raise CalibrationError("no body mass: no file gives it (PROCESSING:Bodymass, an OpenSim Scale setup) "
+                               "and no force plate carries a steady standing weight; give it in the subject's "
+                               "subject.toml (mass_kg = ...), gaitware.toml ([subjects.NAME]) or with "
+                               "gaitware fit --mass KG")
+    sex, src["sex"] = (opts.sex, given("sex")) if opts.sex else (None, None)
     if sex is None:
         code = params.get("GENDER", params.get("SEX"))
         sex, src["sex"] = ({0: "M", 1: "F"}.get(int(code)), "file") if code is not None else (DEFAULT_SEX, "default")
     height = opts.height_m or (row.get("height_m") if _finite(row.get("height_m")) and row["height_m"] > 0 else None)
-    src["height"] = "option" if opts.height_m else ("file" if height else "markers")
+    src["height"] = given("height_m") if opts.height_m else (_file_source(row) if height else "markers")
     widths = {(j, side): mm(f"{side[0].upper()}{j.upper()}WIDTH") for j in ("knee", "ankle", "elbow", "wrist")
               for side in ("left", "right")}
     legs = {"left": row.get("leg_length_left_m"), "right": row.get("leg_length_right_m")}
@@ -137,13 +177,24 @@ def standing_cop(plates: pd.DataFrame | None, frames: np.ndarray, body_mass_kg: 
     return cop
 
 
-def marker_arrays(markers: pd.DataFrame) -> tuple[dict, np.ndarray]:
-    """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers."""
+def marker_arrays(markers: pd.DataFrame, rename: dict | None = None) -> tuple[dict, np.ndarray]:
+    """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers.
+    ``rename``: capture label -> a marker set's (markersets.MarkerSet.match)."""
     frames = np.sort(markers["frame"].unique())
     code, labels = pd.factorize(markers["marker"])
     X = np.full((len(labels), len(frames), 3), np.nan)
     X[code, np.searchsorted(frames, markers["frame"].to_numpy())] = markers[["x_m", "y_m", "z_m"]].to_numpy()
-    return {str(lab): X[k] for k, lab in enumerate(labels) if np.isfinite(X[k]).any()}, frames
+    arrays = {str(lab): X[k] for k, lab in enumerate(labels) if np.isfinite(X[k]).any()}
+    return (markersets.rename_arrays(arrays, rename) if rename else arrays), frames
+
+
+def present_labels(markers: pd.DataFrame, share: float = 0.5) -> set[str]:
+    """Labels seen in more than ``share`` of a capture's frames (a marker that is mostly gaps
+    cannot calibrate or identify a set)."""
+    if markers is None or markers.empty:
+        return set()
+    seen = markers["x_m"].notna().groupby(markers["marker"]).mean()
+    return {str(k) for k, v in seen.items() if v > share}
 
 
 def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_S) -> slice:
@@ -164,10 +215,12 @@ def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_
 
 
 def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.DataFrame | None,
-                opts: FitOptions, quiet: bool = False, walks: list | tuple = ()):
+                opts: FitOptions, quiet: bool = False, walks: list | tuple = (), aliases: dict | None = None,
+                sources: dict | None = None):
     """(calibration, info sources, frames used, marker set) for one subject's static capture;
     ``walks``: the ``markers`` rows of dynamic captures to place the shoulders on
-    (calibration.walking_shoulders; none, or ``opts.static_shoulders``: the static's)."""
+    (calibration.walking_shoulders; none, or ``opts.static_shoulders``: the static's);
+    ``aliases``: the lab's marker names (markers.toml); ``sources``: where each option was given."""
     arrays, frames = marker_arrays(markers)
     if not arrays:
         raise CalibrationError("the capture has no marker data")
@@ -178,14 +231,17 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
         if plates is not None:
             plates = plates[plates["frame"].between(frames[0], frames[-1])]
     present = {k for k, v in arrays.items() if np.isfinite(v).all(axis=1).mean() > 0.5}
-    ms = markersets.identify(present, markersets.load(opts.marker_set))
-    info, src = subject_info(row, opts, plates)
-    cal = calibration.calibrate({k: arrays[k] for k in present}, ms, info, subject_id)
+    ms, rename = markersets.identify(present, markersets.load(opts.marker_set), aliases)
+    arrays = markersets.rename_arrays({k: arrays[k] for k in present}, rename)
+    info, src = subject_info(row, opts, plates, sources)
+    cal = calibration.calibrate(arrays, ms, info, subject_id)
     if walks and not opts.static_shoulders:
-        body, shifts = calibration.walking_shoulders(cal.body, ms, [marker_arrays(w)[0] for w in walks])
+        trials = [marker_arrays(w, ms.match(w["marker"].unique(), aliases))[0] for w in walks]
+        body, shifts = calibration.walking_shoulders(cal.body, ms, trials)
         cal = replace(cal, body=body, shoulder_shift_m=shifts)
     if not opts.table_trunk_com:
-        cal = standing_com(cal, markers[markers["frame"].isin(frames)], frames, plates, row, ms)
+        static = markers[markers["frame"].isin(frames)]
+        cal = standing_com(cal, static.assign(marker=static["marker"].replace(rename)), frames, plates, row, ms)
     return cal, src, frames, ms
 
 
@@ -237,84 +293,171 @@ def schema_digest() -> str:
     return h.hexdigest()
 
 
-def choose_static(caps: pd.DataFrame) -> tuple[dict, str]:
-    """The subject's static trial (most frames among those named or measured static), else
-    its first dynamic trial to be searched for a quiet second."""
+def choose_static(caps: pd.DataFrame, labels_of, sets: dict, aliases: dict | None = None):
+    """(the subject's static row, static | quietest, [static_choice rows]): the standing trial
+    with most frames among those whose labels fit a marker set, else the first dynamic trial
+    that fits one, to be searched for a quiet
+    second (``labels_of(row, share)``: the labels seen in more than ``share`` of its frames).
+    Captures passed over are listed with why; with none that fits, a MarkerSetError names the
+    closest set for the first candidate."""
     statics = caps[caps["kind"] == "static"].sort_values(["frame_count", "trial"], ascending=[False, True])
-    if len(statics):
-        return statics.iloc[0].to_dict(), "static"
-    return caps.sort_values("trial").iloc[0].to_dict(), "quietest"
+    walks = caps[caps["kind"] != "static"].sort_values("trial")
+    rows, first_error = [], None
+    for how, pool in (("static", statics), ("quietest", walks)):
+        for r in pool.to_dict("records"):
+            try:
+                # a walk's stillest second is found later: here, every label it shows at all
+                ms, _ = markersets.identify(labels_of(r, 0.5 if how == "static" else 0.0), sets, aliases)
+            except MarkerSetError as exc:
+                first_error = first_error or exc
+                if how == "static":
+                    rows.append({"capture_id": r["capture_id"], "chosen": False, "marker_set": None,
+                                 "reason": f"not used as the static: {exc}"})
+                continue
+            rows.append({"capture_id": r["capture_id"], "chosen": True, "marker_set": ms.name, "reason":
+                         "the standing trial with most frames that fits a marker set" if how == "static" else
+                         "no standing trial fits a marker set: its stillest second"})
+            for o in pool.to_dict("records"):
+                if how == "static" and o["capture_id"] != r["capture_id"] and \
+                        o["capture_id"] not in {x["capture_id"] for x in rows}:
+                    rows.append({"capture_id": o["capture_id"], "chosen": False, "marker_set": None,
+                                 "reason": f"another standing trial ({r['capture_id']}) has more frames"})
+            return r, how, rows
+    raise first_error or CalibrationError("the subject has no capture")
+
+
+def _labels_reader(derived: Path):
+    from .stage import read
+    cache = {}
+
+    def labels_of(row: dict, share: float) -> set[str]:
+        if row["capture_id"] not in cache:
+            cache[row["capture_id"]] = read(derived, "markers", row["dataset"], row["capture_id"])
+        return present_labels(cache[row["capture_id"]], share)
+    return labels_of
+
+
+def _mass_row(row: dict, caps: pd.DataFrame) -> dict:
+    """The static's row, with the body mass and height of the subject's other captures where
+    the static's file gives none (an OpenSim Scale setup names one TRC; Vicon may write the
+    subject's mass into the walks only)."""
+    out = dict(row)
+    for col in ("body_mass_kg", "height_m"):
+        if _finite(out.get(col)) and out[col] > 0:
+            continue
+        vals = caps[caps[col].notna() & (caps[col] > 0)] if col in caps else caps.iloc[:0]
+        if len(vals):
+            out[col] = float(vals[col].median())
+            out["body_source"] = vals["body_source"].iloc[0]
+    return out
 
 
 def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions, force: bool = False,
-            raw: Path | None = None) -> tuple[dict, bool]:
-    """Fit one subject and write its rows and URDF; skip when its inputs are unchanged."""
-    row, how = choose_static(caps)
-    dataset, cid = row["dataset"], row["capture_id"]
-    config = subject_config(raw, dataset, row["subject"])
-    # the walk the shoulders are placed on (calibration.walking_shoulders): the subject's first
-    # dynamic capture, so that a new or changed walk other than it refits nothing
-    walks = caps[(caps["capture_id"] != cid) & (caps["kind"] != "static")].sort_values("capture_id").head(1)
+            raw: Path | None = None, configs: dict | None = None) -> tuple[dict, bool]:
+    """Fit one subject and write its rows and URDF; skip when its inputs are unchanged.
+    ``configs``: the gaitware.toml files (labconfig.gaitware_configs)."""
+    caps = caps.sort_values("capture_id")
+    first = caps.iloc[0].to_dict()
+    dataset, folder = first["dataset"], first.get("subject_folder") or ""
+    name = first.get("subject_name")
+    out = {"subject_id": subject_id, "dataset": dataset, "subject_name": name, "folder": folder,
+           "identity_source": first.get("identity_source"), "fit_version": FIT_VERSION}
     state_path = derived / "state" / "fit" / f"{store.safe_name(subject_id)}.json"
-    key = {"capture": cid, "sha256": row["sha256"], "version": FIT_VERSION, "options": asdict(opts),
-           "config": config, "schema": schema_digest(),
-           "walk": [[c, h] for c, h in zip(walks["capture_id"], walks["sha256"])]}
     old = store.read_json(state_path)
-    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
-        return old["row"], False
-    out = {"subject_id": subject_id, "dataset": dataset, "subject": row["subject"], "static_capture": cid,
-           "static_source": how, "fit_version": FIT_VERSION}
+    config, config_path = labconfig.subject_toml(raw, folder)
+    record, record_path = labconfig.subject_record(configs or {}, dataset, name)
     outputs: list[str] = []
+    aliases = None
     try:
-        opts = merged(opts, parse_config(config, f"{dataset}/{row['subject']}/subject.toml"))
+        aliases, _ = labconfig.marker_aliases(raw, folder)
+        # a walk other than the first refits nothing, unless the body came from a walk's quiet second
+        fitted_on = (old or {}).get("row", {}).get("static_source")
+        key = _fit_key(caps, opts, config, record, aliases, [name, folder], walks=fitted_on != "static")
+        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
+            return old["row"], False
+        layers = [("option", opts), ("subject.toml", parse_config(config, config_path))]
+        if record:
+            layers.append(("gaitware.toml", parse_config(record, f"{record_path} [subjects.{name}]")))
+        merged_opts, sources = layered(layers)
+        sets = markersets.load(merged_opts.marker_set)
+        row, how, choice = choose_static(caps, _labels_reader(derived), sets, aliases)
+        outputs.append(store.write_table(derived, "static_choice", dataset, store.safe_name(subject_id),
+                                         pd.DataFrame(choice).assign(subject_id=subject_id)).relative_to(derived).as_posix())
+        row = _mass_row(row, caps)
+        cid = row["capture_id"]
+        out.update({"static_capture": cid, "static_source": how})
         from .stage import read
         markers = read(derived, "markers", dataset, cid)
         if markers is None:
             raise CalibrationError("the capture has no marker data")
+        # the walk the shoulders are placed on (calibration.walking_shoulders): the subject's first
+        # dynamic capture
+        walks = caps[(caps["capture_id"] != cid) & (caps["kind"] != "static")].head(1)
         walk_markers = [m for m in (read(derived, "markers", dataset, w) for w in walks["capture_id"]) if m is not None]
         cal, src, frames, ms = fit_subject(subject_id, row, markers, read(derived, "force_plates_point", dataset, cid),
-                                           opts, quiet=how == "quietest", walks=walk_markers)
+                                           merged_opts, quiet=how == "quietest", walks=walk_markers,
+                                           aliases=aliases, sources=sources)
         definition = human.load_definition()
         model = human.build_model(cal.body, definition=definition)
         urdf = derived / "models" / f"{store.safe_name(subject_id)}.urdf"
         store.write_text(urdf, human.to_urdf(cal.body, definition))
-        outputs.append(urdf.relative_to(derived).as_posix())
+        outputs.insert(0, urdf.relative_to(derived).as_posix())
         seg, res = _tables(subject_id, cal, definition)
-        for name, df in (("segments", seg), ("fit_residuals", res)):
-            outputs.append(store.write_table(derived, name, dataset, store.safe_name(subject_id), df)
+        for tname, df in (("segments", seg), ("fit_residuals", res)):
+            outputs.append(store.write_table(derived, tname, dataset, store.safe_name(subject_id), df)
                            .relative_to(derived).as_posix())
         b = cal.body
         shift_mm = {side: 1e3 * float(np.linalg.norm(d)) for side, d in cal.shoulder_shift_m.items()}
         out.update({"status": "ok", "error": None, "sex": b.sex, "sex_source": src["sex"], "mass_kg": b.mass_kg,
                     "mass_source": src["mass"], "height_m": b.height_m, "height_source": src["height"],
                     "static_first_frame": int(frames[0]), "static_frames": len(frames), "marker_set": ms.name,
+                    "marker_aliases": json.dumps(aliases, sort_keys=True) if aliases else None,
                     "leg_length_left_m": cal.leg_length_m["left"], "leg_length_right_m": cal.leg_length_m["right"],
                     "model_mass_kg": human.total_mass(model), "model_path": outputs[0],
                     "shoulder_shift_left_mm": shift_mm.get("left"), "shoulder_shift_right_mm": shift_mm.get("right"),
                     "standing_com_shift_mm": None if cal.standing_com_shift_m is None
                     else 1e3 * float(np.linalg.norm(cal.standing_com_shift_m)),
                     "warnings": "; ".join(cal.warnings) or None})
-    except (CalibrationError, MarkerSetError) as exc:
-        out.update({"status": "failed", "error": f"{row['relpath']}: {exc}"})
+    except (CalibrationError, MarkerSetError, labconfig.LabConfigError) as exc:
+        where = out.get("static_capture") and caps.set_index("capture_id").loc[out["static_capture"], "relpath"]
+        out.update({"status": "failed", "error": f"{where or folder or dataset}: {exc}"})
+    key = _fit_key(caps, opts, config, record, aliases, [name, folder], walks=out.get("static_source") != "static")
     if old:
         store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
     store.write_json(state_path, {"key": key, "row": out, "outputs": outputs})
     return out, True
 
 
+def _fit_key(caps: pd.DataFrame, opts: FitOptions, config, record, aliases, identity: list, walks: bool) -> dict:
+    """What a subject's fit is made from: the options and the lab's records, the body's
+    definition, each standing trial's content and what the files say of the body, the first
+    walk (the shoulders'), and every walk when the body came (or may come) from a walk."""
+    cols = [c for c in ("capture_id", "sha256", "kind", "frame_count", "body_mass_kg", "height_m", "body_source")
+            if c in caps]
+    static = caps["kind"] == "static"
+    return store.as_json({"version": FIT_VERSION, "options": asdict(opts), "config": config, "record": record,
+                          "aliases": aliases, "schema": schema_digest(), "identity": identity,
+                          "statics": caps.loc[static, cols].to_dict("records"),
+                          "walks": caps.loc[~static, cols].to_dict("records") if walks else
+                          caps.loc[~static, cols].head(1).to_dict("records")})
+
+
 def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw: Path | None = None) -> dict:
-    """Fit every subject with an ingested capture; write ``subjects``. ``raw`` is where the
-    optional per-subject ``subject.toml`` files live."""
+    """Fit every subject with an ingested capture; write ``subjects``. ``raw`` is where the lab's
+    records (subject.toml, gaitware.toml, markers.toml) live. Options that no body can have
+    are refused before anything is written."""
+    check_options(opts, "the command line")
     derived = Path(derived).resolve()
     cap_path = derived / "tables" / "captures" / "captures.parquet"
     if not cap_path.exists():
         raise FileNotFoundError(f"{cap_path} is missing; run gaitware ingest first")
     caps = pd.read_parquet(cap_path)
     caps = caps[caps["status"] == "ok"]
-    groups = {f"{d}.{s}": g for (d, s), g in caps.groupby(["dataset", "subject"], sort=True)}
+    configs = labconfig.gaitware_configs(raw, caps["dataset"].unique())[0] if raw else {}
+    groups = {sid: g for sid, g in caps.groupby("subject_id", sort=True)}
     rows, written, t0 = [], 0, time.monotonic()
     for i, (sid, g) in enumerate(groups.items(), start=1):
-        row, wrote = fit_one(derived, sid, g, opts, force, raw)
+        row, wrote = fit_one(derived, sid, g, opts, force, raw, configs)
         rows.append(row)
         written += wrote
         print(f"[fit] {i}/{len(groups)} subjects, {sum(r['status'] != 'ok' for r in rows)} failed, "
@@ -329,9 +472,13 @@ def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw
                 written += 1
     cols = [c["name"] for c in schema.contracts()["subjects"]["columns"]]
     df = pd.DataFrame(rows, columns=cols)
+    folder = derived / "tables" / "subjects"
     for dataset, part in df.groupby("dataset"):
-        path = derived / "tables" / "subjects" / f"dataset={store.safe_name(dataset)}" / "subjects.parquet"
+        path = folder / f"dataset={store.safe_name(dataset)}" / "subjects.parquet"
         if written or not path.exists():
             store.write_parquet(path, schema.to_arrow("subjects", part))
+    for stale in folder.glob("dataset=*/subjects.parquet") if folder.exists() else []:
+        if stale.parent.name.split("=", 1)[1] not in {store.safe_name(d) for d in df["dataset"]}:
+            stale.unlink()
     ok = int((df["status"] == "ok").sum()) if len(df) else 0
     return {"subjects": len(df), "ok": ok, "failed": len(df) - ok, "written": int(written)}

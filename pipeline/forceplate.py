@@ -130,6 +130,44 @@ def zero_offsets(channels: np.ndarray, samples: slice | None) -> np.ndarray:
     return channels - np.nanmean(base, axis=0)
 
 
+LOAD_SPREAD_N = 100.0     # a foot on the plate changes its normal force by more than this
+EXTREME_SHARE = 0.02      # an unloaded level has (almost) no window beyond it on the unloaded side
+QUIET_SD_N = 5.0          # an empty plate's noise; a walking foot moves the force far more in 50 ms
+
+
+def unloaded_window(fz: np.ndarray, width: int) -> tuple[slice | None, float, float]:
+    """The quietest window of a plate's normal force ``fz`` (samples,) N in which nothing stands
+    on it, its mean level (N) and how far the signal strays from that level (N).
+
+    Windows of ``width`` samples (half overlapping) are ranked by their standard deviation; the
+    first whose mean lies at one extreme of all the windows' means (fewer than EXTREME_SHARE of
+    them beyond it by more than the noise) is taken: a foot only ever pushes the force one way
+    from its unloaded level, so a quiet window with loaded windows on both sides is a subject
+    standing still, not an empty plate; and it must be as quiet as an empty plate (QUIET_SD_N, or
+    2 % of the spread). Returns (None, nan, nan) when there is no such window.
+    The caller decides whether the level is an offset (it is when the plate is loaded elsewhere:
+    spread > LOAD_SPREAD_N)."""
+    fz = np.asarray(fz, dtype=float)
+    width = max(2, int(width))
+    if len(fz) < 2 * width or not np.isfinite(fz).any():
+        return None, float("nan"), float("nan")
+    step = max(1, width // 2)
+    starts = np.arange(0, len(fz) - width + 1, step)
+    W = np.lib.stride_tricks.sliding_window_view(fz, width)[starts]
+    mean, sd = np.nanmean(W, axis=1), np.nanstd(W, axis=1)
+    ok = np.isfinite(mean) & np.isfinite(sd)
+    if not ok.any():
+        return None, float("nan"), float("nan")
+    for k in np.argsort(np.where(ok, sd, np.inf))[: max(5, len(starts) // 10)]:
+        tol = max(5.0 * sd[k], 1.0)
+        above, below = np.mean(mean[ok] > mean[k] + tol), np.mean(mean[ok] < mean[k] - tol)
+        spread = float(np.nanmax(np.abs(mean[ok] - mean[k])))
+        # quiet as an empty plate is, not the trough of a foot's push (a single-belt treadmill)
+        if min(above, below) < EXTREME_SHARE and sd[k] <= max(QUIET_SD_N, 0.02 * spread):
+            return slice(int(starts[k]), int(starts[k]) + width), float(mean[k]), spread
+    return None, float("nan"), float("nan")
+
+
 def to_point_rate(x: np.ndarray, per_frame: int) -> np.ndarray:
     """Resample analog-rate samples (n_frames * per_frame, k) to the point rate.
 

@@ -311,14 +311,16 @@ def file_events(events: pd.DataFrame | None) -> list:
     return out
 
 
-def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: float, feet: dict) -> dict:
+def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: float, feet: dict,
+                aliases: dict | None = None) -> dict:
     """side -> {"heel", "toe"}: the marker set's heel and toe markers (low-pass 6 Hz) where the
-    capture has them, else the model's sole points (Zeni et al. used the markers)."""
+    capture has them, else the model's sole points (Zeni et al. used the markers); ``aliases``:
+    the lab's marker names."""
     from .filters import lowpass
     from .fit import marker_arrays
     if markers is None or ms is None:
         return feet
-    arrays, mframes = marker_arrays(markers)
+    arrays, mframes = marker_arrays(markers, ms.match(markers["marker"].unique(), aliases))
     idx = np.searchsorted(mframes, frames)
     out = {}
     for side in SIDES:
@@ -334,14 +336,14 @@ def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: floa
 
 def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: GaitOptions = GaitOptions(),
             markers: pd.DataFrame | None = None, marker_set=None, geometry: pd.DataFrame | None = None,
-            analog: pd.DataFrame | None = None):
+            analog: pd.DataFrame | None = None, aliases: dict | None = None):
     """All three tables for one capture (``plates``: its ``force_plates_point`` rows,
     ``geometry``: its ``plates`` rows, ``analog``: its ``force_plates`` rows)."""
     frames, Q = configurations(model, angles, pose)
     feet = foot_points(model, Q)
     pelvis = Q[:, :3]
     on_plates = plate_events(plates, feet, frames, rate, opts, geometry, analog)
-    kin = kinematic_events(marker_feet(markers, marker_set, frames, rate, feet), pelvis, frames, rate, geometry)
+    kin = kinematic_events(marker_feet(markers, marker_set, frames, rate, feet, aliases), pelvis, frames, rate, geometry)
     ev = merge_events([file_events(events), on_plates, calibrated(kin, on_plates, rate)], rate)
     ev.insert(0, "capture_id", cid)
     ev["time_s"] = (ev["frame"] - 1) / rate
@@ -355,13 +357,14 @@ def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: Ga
 
 
 def run(derived: Path, opts: GaitOptions = GaitOptions(), force: bool = False) -> dict:
-    from . import markersets, stage
+    from . import kinematics, markersets, stage
 
     def work(row, sub, t):
         model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
         ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
         out = analyse(model, row["capture_id"], row["point_rate_hz"], t["joint_angles"], t["pelvis_pose"],
-                      t["force_plates_point"], t["events"], opts, t["markers"], ms, t["plates"], t["force_plates"])
+                      t["force_plates_point"], t["events"], opts, t["markers"], ms, t["plates"], t["force_plates"],
+                      kinematics.aliases_of(sub))
         return [(name, row["capture_id"], df) for name, df in out.items()]
 
     return stage.run(derived, "gait", GAIT_VERSION, asdict(opts), ("pelvis_pose",),

@@ -1,8 +1,10 @@
 """Ingest stage: every capture file under RAW into the per-capture tables and ``captures``.
 
 Inputs: ``*.c3d`` and OpenSim ``*.trc`` (+ ``<name>_grf.mot`` and its ``.xml``) anywhere under
-RAW, laid out as ``<dataset>/<subject>/<trial>.<ext>``. Outputs (schema/tables.toml):
-captures, markers, model_outputs, plates, force_plates, force_plates_point, events.
+RAW (the first folder is the dataset); the optional ``gaitware.toml`` of RAW and of each dataset
+(pipeline.identity) and OpenSim Scale/IK setups beside TRC files (their subject, mass, height).
+Outputs (schema/tables.toml): captures, markers, model_outputs, plates, force_plates,
+force_plates_point, events. Each capture's subject and condition come from pipeline.identity.
 
 Each capture is independent: a bad file becomes a ``failed`` row with its reason and costs
 nothing else. A capture whose content hash, stage version and options are unchanged is
@@ -19,15 +21,24 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import __version__, c3dtables, opensim_files, parallel, rawfs, schema, store
+from . import __version__, c3dtables, identity, labconfig, opensim_files, parallel, rawfs, schema, store
 from .c3dfile import C3DError, read_c3d
 
-INGEST_VERSION = "2"
+INGEST_VERSION = "3"
 MIN_FRAMES = 3       # a walk's velocities and accelerations need a frame either side
 EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
 STATIC_NAME = re.compile(r"(static|calib|standing|neutral|(^|[_\-\s])cal($|[_\-\s\d]))", re.IGNORECASE)
+# a folder holding standing trials (a study's P01/Static/P01_01.c3d)
+STATIC_FOLDER = re.compile(r"^(static|statics|standing|calib|calibration|calibrations|cal|neutral)[\s_\-]*\d*$",
+                           re.IGNORECASE)
 STATIC_MOVEMENT_M = 0.15
+
+
+def named_static(relpath: str) -> bool:
+    """The file's name, or a folder it sits in below its dataset, says it is a standing trial."""
+    parts = relpath.split("/")
+    return bool(STATIC_NAME.search(parts[-1].rsplit(".", 1)[0])) or any(STATIC_FOLDER.match(p) for p in parts[1:-1])
 
 
 @dataclass(frozen=True)
@@ -37,30 +48,31 @@ class IngestOptions:
 
 
 def identify(relpath: str) -> dict:
-    """dataset, subject, trial and the stable capture_id of a relative path."""
+    """dataset, trial and the stable capture_id of a relative path (who the capture is of is
+    pipeline.identity's, over all captures)."""
     parts = relpath.split("/")
     stem = parts[-1].rsplit(".", 1)[0]
     dataset = parts[0] if len(parts) > 1 else "default"
-    subject = parts[-2] if len(parts) > 1 else "default"
     body = ".".join(parts[:-1] + [stem]) if len(parts) > 1 else stem
-    return {"dataset": dataset, "subject": subject, "trial": stem, "capture_id": store.safe_name(body)}
+    return {"dataset": dataset, "trial": stem, "capture_id": store.safe_name(body)}
 
 
-def _kind(trial: str, movement_m: float) -> str:
-    if STATIC_NAME.search(trial):
+def _kind(relpath: str, movement_m: float) -> str:
+    if named_static(relpath):
         return "static"
     if np.isfinite(movement_m) and movement_m < STATIC_MOVEMENT_M:
         return "static"
     return "dynamic"
 
 
-def _c3d_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, list[str]]:
+def _c3d_tables(path: Path, cid: str, opts: IngestOptions, relpath: str) -> tuple[dict, dict, list[str]]:
     f = read_c3d(path)
     notes = list(f.warnings)
     if f.n_frames < 1:
         raise C3DError(f"{path.name}: no frames")
     markers, model = c3dtables.point_tables(f, cid, notes)
-    plates, fp, fpp = c3dtables.plate_tables(f, cid, notes, fz_min=opts.fz_min_n, zeroing=opts.zeroing)
+    moving = _kind(relpath, c3dtables.movement_extent_m(markers)) == "dynamic"
+    plates, fp, fpp = c3dtables.plate_tables(f, cid, notes, fz_min=opts.fz_min_n, zeroing=opts.zeroing, moving=moving)
     events = c3dtables.event_table(f, cid)
     company = (f.strings("MANUFACTURER", "COMPANY") or [None])[0]
     software = " ".join(x for x in (f.strings("MANUFACTURER", "SOFTWARE")[:1] + f.strings("MANUFACTURER", "VERSION_LABEL")[:1]) if x) or None
@@ -72,6 +84,7 @@ def _c3d_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
             "model_output_count": int(model["output"].nunique()) if len(model) else 0,
             "analog_count": int(f.analog.shape[1]), "plate_count": int(f.number("FORCE_PLATFORM", "USED", 0) or 0),
             "event_count": len(events), "vertical_axis": yscreen, **c3dtables.subject_parameters(f)}
+    meta["body_source"] = "PROCESSING" if meta.get("body_mass_kg") or meta.get("height_m") else None
     tables = {"markers": markers, "model_outputs": model, "plates": plates, "force_plates": fp,
               "force_plates_point": fpp, "events": events}
     return meta, tables, notes
@@ -151,10 +164,10 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
     outputs: list[str] = []
     try:
         if path.suffix.lower() == ".c3d":
-            meta, tables, notes = _c3d_tables(path, cid, opts)
+            meta, tables, notes = _c3d_tables(path, cid, opts, relpath)
         else:
             meta, tables, notes = _trc_tables(path, cid, opts)
-        if meta["frame_count"] < MIN_FRAMES and not STATIC_NAME.search(ident["trial"]):
+        if meta["frame_count"] < MIN_FRAMES and not named_static(relpath):
             raise C3DError(f"{path.name}: {meta['frame_count']} frame(s), too few for a walk (at least {MIN_FRAMES}: "
                            "a velocity and an acceleration need a frame either side); name a standing trial "
                            "'static' or 'calibration' to use it as one")
@@ -166,7 +179,7 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
                 outputs.append(p.relative_to(derived).as_posix())
         row.update(meta)
         row.update({"status": "ok", "error": None, "warnings": "; ".join(notes) or None,
-                    "movement_m": movement, "kind": _kind(ident["trial"], movement)})
+                    "movement_m": movement, "kind": _kind(relpath, movement)})
     except (C3DError, opensim_files.OpenSimFileError) as exc:
         row.update({"status": "failed", "error": str(exc), "kind": None})
     except MemoryError:
@@ -181,19 +194,62 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
     return row, True
 
 
+SETUP_NAME = re.compile(r"(setup|scale)", re.IGNORECASE)
+
+
+def opensim_setups(raw) -> tuple[dict, list[str]]:
+    """TRC relpath -> what an OpenSim Scale or IK setup beside it says of its subject
+    (``subject_name``, and from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``);
+    and the setups that could not be read, with why."""
+    out, bad = {}, []
+    for rel in rawfs.discover(raw, (".xml",)):
+        if not SETUP_NAME.search(rel.rsplit("/", 1)[-1]):
+            continue
+        try:
+            st = opensim_files.read_setup(rawfs.read_text(raw, rel) or "", rel)
+        except opensim_files.OpenSimFileError as exc:
+            bad.append(str(exc))
+            continue
+        if not st:
+            continue
+        folder = rel.rsplit("/", 1)[0] + "/" if "/" in rel else ""
+        for trc in st["marker_files"]:
+            info = out.setdefault(folder + trc, {})
+            if st["subject"] and not info.get("subject_name"):
+                info["subject_name"] = st["subject"]
+            if st["mass_kg"] or st["height_m"]:
+                info.update({"body_mass_kg": st["mass_kg"], "height_m": st["height_m"], "body_source": rel})
+    return out, bad
+
+
 def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: bool = False) -> dict:
-    """Ingest every capture under ``raw`` (a folder or an fsspec URL); write ``captures``; drop
-    outputs of vanished files."""
+    """Ingest every capture under ``raw`` (a folder or an fsspec URL); name each capture's
+    subject (pipeline.identity); write ``captures``; drop outputs of vanished files."""
     raw, derived = rawfs.root(raw), Path(derived).resolve()
     if not rawfs.is_dir(raw):
-        raise FileNotFoundError(f"RAW folder {raw} does not exist; pass RAW=<folder of captures>")
+        raise FileNotFoundError(f"RAW folder {raw} does not exist; give the folder of captures with --raw "
+                                "(or RAW=<folder> with make)")
     rels = rawfs.discover(raw, EXTENSIONS)
-    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in rels],
+    cfgs, cfg_errors = labconfig.gaitware_configs(raw, [r.split("/")[0] for r in rels if "/" in r])
+    scope = lambda rel: rel.split("/")[0] if "/" in rel and rel.split("/")[0] in cfg_errors else ""  # noqa: E731
+    blocked = {rel: cfg_errors[scope(rel)] for rel in rels if scope(rel) in cfg_errors}
+    todo = [rel for rel in rels if rel not in blocked]
+    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in todo],
                                  failed=lambda res: res[0]["status"] != "ok")
     rows = [row for row, _ in results]
+    rows += [{**identify(rel), "relpath": rel, "format": rel.rsplit(".", 1)[-1].lower(), "status": "failed",
+              "error": err, "kind": None, "ingest_version": INGEST_VERSION} for rel, err in blocked.items()]
+    setups, bad_setups = opensim_setups(raw)
+    for row in rows:
+        for k, v in setups.get(row["relpath"], {}).items():
+            if v is not None and (k != "subject_name" or not row.get("subject_name")):
+                row[k] = v
+    who = identity.assign(rows, cfgs)
+    for row in rows:
+        ident = who[row["relpath"]]
+        row.update({k: v for k, v in ident.items() if k != "subject_label"}, subject_name=ident["subject_label"])
     written = sum(wrote for _, wrote in results)
-    ids = {r["capture_id"] for r in rows}
-    written += store.forget(derived, "ingest", ids)
+    written += store.forget(derived, "ingest", {r["capture_id"] for r in rows if r["relpath"] not in blocked})
     cap = pd.DataFrame(rows, columns=[c["name"] for c in schema.contracts()["captures"]["columns"]])
     cap_path = derived / "tables" / "captures" / "captures.parquet"
     digest = json.dumps(rows, sort_keys=True, default=str)
@@ -202,4 +258,5 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
         store.write_parquet(cap_path, schema.to_arrow("captures", cap))
         store.write_json(cap_state, {"digest": digest, "pipeline": __version__})
     ok = int((cap["status"] == "ok").sum()) if len(cap) else 0
-    return {"captures": len(rows), "ok": ok, "failed": len(rows) - ok, "written": int(written)}
+    return {"captures": len(rows), "ok": ok, "failed": len(rows) - ok, "written": int(written),
+            "notes": bad_setups + sorted(set(cfg_errors.values()))}

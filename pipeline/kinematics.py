@@ -18,10 +18,24 @@ import pandas as pd
 
 from . import filters, fit, human, ik
 
-KINEMATICS_VERSION = "7"
-# markers a segment needs in a frame for its pose to be known (the pelvis carries the chain)
+KINEMATICS_VERSION = "8"
+# markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
+# (6 DOF: three markers); others two, but one where its joint turns in one DOF (knee, elbow)
+# or where the DOFs a single marker cannot tell apart stay as in the static
+# (SINGLE_MARKER_LOCKED: a walk without the heel marker keeps its foot from the toe marker, as
+# Plug-in Gait does). A hand on its finger marker alone is not known: the wrist's two turns
+# would place that one point anyhow.
 MIN_MARKERS = {"pelvis": 3}
 DEFAULT_MIN = 2
+LOCK_PRIOR = 1.0      # m^2/rad^2: a DOF its one marker cannot see stays as in the static
+SINGLE_MARKER_LOCKED = ("inversion",)
+
+
+def min_markers(segment: str) -> int:
+    j = next((j for j in human.load_definition().joints.values() if j.child == segment), None)
+    if segment in MIN_MARKERS or j is None:
+        return MIN_MARKERS.get(segment, DEFAULT_MIN)
+    return 1 if all(d.dof in SINGLE_MARKER_LOCKED for d in j.dofs[1:]) else DEFAULT_MIN
 # IK weights by segment: the legs and pelvis carry gait; an arm without a pronation DOF (the
 # paper's 6-DOF arm) cannot follow its wrist markers exactly and must not pull the trunk
 SEGMENT_WEIGHTS = {"pelvis": 1.0, "thigh": 1.0, "shank": 1.0, "foot": 1.0, "torso": 0.5, "head": 0.5,
@@ -40,8 +54,11 @@ class KinematicsOptions:
     max_iter: int = 5
     # m^2/rad^2 pull toward zero (ik.solve_frame) by DOF name: a foot carrying only heel and toe
     # markers hardly sees its inversion, which otherwise swings to its limits absorbing what the
-    # 2-DOF ankle cannot follow (measured on Plug-in Gait: 6-7 deg less sagittal ankle error)
-    prior: tuple = (("inversion", 1e-3),)
+    # 2-DOF ankle cannot follow (measured on Plug-in Gait: 6-7 deg less sagittal ankle error at
+    # 1e-3 than none; 1e-2 then takes the frontal ankle error against Vicon from 6.2 to 1.9 deg
+    # over the ten trials and the sample's sagittal from 11.1/6.5 to 4.7/4.9 deg, for 0.2 mm
+    # more marker RMS, and keeps the sample's inversion off its 35 deg limit)
+    prior: tuple = (("inversion", 1e-2),)
 
 
 class KinematicsError(ValueError):
@@ -75,11 +92,12 @@ def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
-                  weights: dict | None = None, untracked: set | frozenset = frozenset()):
+                  weights: dict | None = None, untracked: set | frozenset = frozenset(), rename: dict | None = None):
     """IK of one capture's ``markers`` rows (``weights``: label -> weight, default by segment;
     ``untracked``: labels reported but not fitted, e.g. acromion markers, which ride on a
-    scapula the model does not have); returns a dict of arrays and the tables' inputs."""
-    arrays, frames = fit.marker_arrays(markers)
+    scapula the model does not have; ``rename``: the capture's labels in the subject's marker
+    set, walk_labels); returns a dict of arrays and the tables' inputs."""
+    arrays, frames = fit.marker_arrays(markers, rename)
     # virtual centroid markers (``A+B``, calibration.CENTROID_ROLES) are tracked in place of A, B
     virtual = [f.name[7:] for f in model.frames if f.name.startswith("marker_") and "+" in f.name]
     replaced = set()
@@ -103,18 +121,54 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
         for name, mu in by_dof.items():
             if model.names[j].endswith("_" + name):
                 prior[model.idx_vs[j]] = mu
+    for name in single_marker_dofs(mm, w):
+        if model.existJointName(name):
+            prior[model.idx_vs[model.getJointId(name)]] = LOCK_PRIOR
     Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter, prior=prior)
     seen = np.isfinite(Y).all(axis=2)
     # markers per segment per frame, and which segments have none at all
     segs = sorted(set(mm.segment))
     counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
-    known = {s: counts[s] >= MIN_MARKERS.get(s, DEFAULT_MIN) for s in segs}
+    known = {s: counts[s] >= min_markers(s) for s in segs}
     return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
             "tracked": w > 0}
 
 
 UNTRACKED_ROLES = ("shoulder",)   # the acromion moves with the scapula, which the model lacks
+
+
+def single_marker_dofs(mm, weights: np.ndarray) -> list[str]:
+    """The inversion of each foot that carries a single tracked marker in this capture (its toe
+    marker, no heel marker in the walk): one point places it exactly with two turns, so the
+    second (inversion) would take up every error the 2-DOF ankle cannot follow (the foot's
+    toe-out) and swing to its limits. It stays as in the static instead, as Plug-in Gait keeps
+    such a foot from its static calibration."""
+    tracked = {}
+    for lab, seg, wt in zip(mm.labels, mm.segment, weights):
+        if wt > 0:
+            tracked.setdefault(seg, []).append(lab)
+    return [d.name for j in human.load_definition().joints.values() if len(tracked.get(j.child, [])) == 1
+            for d in j.dofs if d.dof in SINGLE_MARKER_LOCKED]
+
+
+def walk_labels(markers: pd.DataFrame, ms, aliases: dict | None = None) -> dict:
+    """capture label -> the subject's marker set's (MarkerSet.match) for a walk; a KinematicsError
+    naming what the walk lacks of the set's required labels (a stray export beside the captures,
+    a trial with another marker set), so that it is left out with its reason."""
+    rename = ms.match(markers["marker"].unique(), aliases)
+    seen = {rename.get(lab, lab) for lab in fit.present_labels(markers)}
+    lacks = ms.missing(seen, dynamic=True)
+    if lacks:
+        raise KinematicsError(f"the markers fit the subject's marker set ({ms.name}) only in part: it lacks "
+                              f"{', '.join(lacks[:12])}{' ...' if len(lacks) > 12 else ''} in most frames")
+    return rename
+
+
+def aliases_of(sub: dict) -> dict:
+    """The lab's marker names a subject was fitted with (subjects.marker_aliases)."""
+    import json
+    return json.loads(sub["marker_aliases"]) if isinstance(sub.get("marker_aliases"), str) else {}
 
 
 def untracked_labels(ms) -> set:
@@ -227,7 +281,9 @@ def run(derived: Path, opts: KinematicsOptions = KinematicsOptions(), force: boo
     def work(row, sub, t):
         model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
         ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
-        sol = solve_capture(model, t["markers"], row["point_rate_hz"], opts, untracked=untracked_labels(ms))
+        rename = walk_labels(t["markers"], ms, aliases_of(sub))
+        sol = solve_capture(model, t["markers"], row["point_rate_hz"], opts, untracked=untracked_labels(ms),
+                            rename=rename)
         tables = _tables(model, row["capture_id"], row["point_rate_hz"], sol, t["model_outputs"], opts)
         return [(name, row["capture_id"], tables[name]) for name in TABLES]
 

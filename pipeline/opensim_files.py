@@ -138,3 +138,34 @@ def external_wrenches(mot: pd.DataFrame, loads: list[dict], name: str) -> list[d
 def trc_markers_m(trc: Trc) -> np.ndarray:
     """Marker positions in metres, z-up."""
     return (trc.xyz * length_factor(trc.units)) @ Y_UP_TO_Z_UP.T
+
+
+SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool")
+
+
+def read_setup(text: str, name: str) -> dict | None:
+    """What an OpenSim Scale or IK setup says of its subject: ``tool``, ``subject`` (the tool's
+    name), ``marker_files`` (the TRC names it reads) and, for a ScaleTool, ``mass_kg`` and
+    ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset). None for other XML."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise OpenSimFileError(f"{name}: not valid XML ({exc})") from None
+    tool = next((el for el in root.iter() if el.tag in SETUP_TOOLS), None)
+    if tool is None:
+        return None
+    files = sorted({Path((el.text or "").strip()).name for el in tool.iter("marker_file")
+                    if (el.text or "").strip() and (el.text or "").strip().lower() != "unassigned"})
+    num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
+    height_mm = num("height")
+    return {"tool": tool.tag, "subject": (tool.get("name") or "").strip() or None, "marker_files": files,
+            "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
+            "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None}
+
+
+def _positive_number(text: str | None) -> float | None:
+    try:
+        v = float((text or "").strip())
+    except ValueError:
+        return None
+    return v if np.isfinite(v) and v > 0 else None

@@ -1,5 +1,6 @@
 """Named example queries (schema/queries/<name>.sql): what a lab asks of the database, runnable
-as ``gaitware sql --query NAME``. Each file starts with comment lines saying what it answers."""
+as ``gaitware sql --query NAME``. Each file starts with comment lines saying what it answers.
+They read ``captures`` as the plausible captures only (plausible_only) unless asked otherwise."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -26,3 +27,12 @@ def description(name: str) -> str:
             break
         lines.append(line[2:].strip())
     return " ".join(lines)
+
+
+def plausible_only(con) -> None:
+    """Make ``captures`` on this connection the captures no stage calls implausible or failed
+    (pipeline.quality), for the queries run on it after; the database is not changed."""
+    db = con.execute("SELECT current_database()").fetchone()[0]
+    q = '"' + db.replace('"', '""') + '"'
+    con.execute(f"CREATE OR REPLACE TEMP VIEW captures AS SELECT * FROM {q}.main.captures WHERE capture_id NOT IN "
+                f"(SELECT capture_id FROM {q}.main.capture_quality WHERE status IN ('implausible', 'failed'))")

@@ -4,7 +4,10 @@ Every number on a page is read with SQL from DERIVED/gait.duckdb (the same views
 queries); figures are inline SVG (pipeline/figures.py), so a page needs no network and no other
 file. Pages, under REPORTS (default ``reports/``):
 
-- ``index.html``: captures (ok / failed with the reason), subjects, kinematic quality (marker
+An implausible or failed capture (pipeline.quality) keeps its page, which opens with a red banner
+listing why; comparisons leave such captures out unless asked (``--include-implausible``).
+
+- ``index.html``: captures (ok / failed with the reason, their quality), subjects, kinematic quality (marker
   RMS), residuals against OpenSim's thresholds, walks and H7 retargets, with links;
 - ``captures/<capture>.html``: marker quality, sagittal angles and moments over the gait cycle
   (mean ± SD over cycles, left vs right), ground reaction and ZMP (plates vs model), support
@@ -22,14 +25,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import catalog, figures, store
+from . import catalog, figures, quality, store
 
 SAGITTAL = (("hip", "flexion", "hip flexion"), ("knee", "flexion", "knee flexion"),
             ("ankle", "dorsiflexion", "ankle dorsiflexion"))
 CSS = """body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:72em;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1.2em;font-size:.85em}td,th{border:1px solid #ccc;padding:.2em .5em}
 th{background:#f3f3f3}td.num{text-align:right;font-variant-numeric:tabular-nums}.fail{color:#b00}.ok{color:#070}
-.figs{display:flex;flex-wrap:wrap;gap:1em}.figs svg{max-width:100%;height:auto}nav a{margin-right:1em}"""
+.figs{display:flex;flex-wrap:wrap;gap:1em}.figs svg{max-width:100%;height:auto}nav a{margin-right:1em}
+.banner{background:#b00;color:#fff;padding:.6em 1em;border-radius:.3em;margin:.5em 0 1em}.banner li{margin:.2em 0}"""
 
 
 def _esc(x) -> str:
@@ -124,10 +128,25 @@ def _band_fig(series: list, title: str, ylabel: str) -> str:
                          title, "% of the gait cycle", ylabel)
 
 
+def quality_banner(con, cid: str) -> str:
+    """A red banner listing each stage at which the capture is implausible or failed, and why;
+    '' when every stage is ok."""
+    bad = _q(con, "SELECT stage, status, reasons FROM capture_quality WHERE capture_id = ? AND status <> 'ok' "
+                  "ORDER BY status = 'failed' DESC, stage", (cid,))
+    if bad.empty:
+        return ""
+    items = "".join(f"<li><b>{_esc(r.stage)}: {_esc(r.status)}</b>: {_esc(r.reasons)}</li>" for r in bad.itertuples())
+    worst = "failed" if (bad.status == "failed").any() else "implausible"
+    return (f"<div class='banner' data-quality='{worst}'><b>This capture's results are {worst}.</b> They are kept, and "
+            f"left out of named queries and comparisons unless asked (--include-implausible).<ul>{items}</ul></div>")
+
+
 def capture_page(con, cid: str) -> str:
     cap = _q(con, "SELECT * FROM captures WHERE capture_id = ?", (cid,)).iloc[0]
-    parts = [f"<p>{_esc(cap.relpath)}: {_esc(cap.kind)}, {cap.frame_count} frames at {cap.point_rate_hz:g} Hz, "
-             f"{cap.marker_count} markers, {cap.plate_count} plates.</p>"]
+    parts = [quality_banner(con, cid),
+             f"<p>{_esc(cap.relpath)}: {_esc(cap.kind)}, {cap.frame_count} frames at {cap.point_rate_hz:g} Hz, "
+             f"{cap.marker_count} markers, {cap.plate_count} plates; subject {_esc(cap.subject_id)}"
+             f"{', condition ' + _esc(cap.condition) if isinstance(cap.condition, str) else ''}.</p>"]
     kq = _q(con, """SELECT marker, round(1000 * rms_m, 2) AS rms_mm, round(1000 * max_m, 2) AS max_mm, frames_seen,
                     frames_total, frames_dropped FROM kinematics_quality WHERE capture_id = ?
                     ORDER BY marker = 'all' DESC, rms_m DESC LIMIT 13""", (cid,))
@@ -309,7 +328,9 @@ def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
 
 
 def index_page(con, pages: dict, compares: list = ()) -> str:
-    caps = _q(con, "SELECT capture_id, dataset, subject, trial, kind, status, error, frame_count FROM captures ORDER BY capture_id")
+    caps = _q(con, "SELECT c.capture_id, c.subject_id, c.condition, c.trial, c.kind, c.status, c.error, c.frame_count, "
+                   "q.status AS quality, q.reasons AS quality_reasons FROM captures c LEFT JOIN (" + quality.SUMMARY_SQL + ") q "
+                   "USING (capture_id) ORDER BY c.capture_id")
     parts = ["<h2>Captures</h2>",
              table(caps, key=["capture_id"], links={"capture_id": [pages.get(c) for c in caps.capture_id]})]
     subs = _q(con, "SELECT subject_id, status, error, sex, mass_kg, height_m, static_capture FROM subjects ORDER BY subject_id")
@@ -372,8 +393,9 @@ def build(derived: Path, out: Path) -> dict:
     return {"captures": len(ids), "walks": len(walks)}
 
 
-def _selection(con, text: str) -> tuple[str, list, str]:
-    """(label, capture ids, variant) of a filter 'subject=A', 'capture=C', with ',variant=V'."""
+def _selection(con, text: str, include_implausible: bool = False) -> tuple[str, list, str, list]:
+    """(label, capture ids, variant, ids left out as implausible) of a filter 'subject=A',
+    'capture=C', with ',variant=V'."""
     terms = dict(part.split("=", 1) for part in text.split(",") if "=" in part)
     unknown = set(terms) - {"subject", "capture", "variant"}
     if unknown or not terms:
@@ -381,7 +403,7 @@ def _selection(con, text: str) -> tuple[str, list, str]:
                          "or walk=ID[,variant=V] for walks")
     sql, params = "SELECT DISTINCT k.capture_id FROM kinematics_quality k JOIN captures c USING (capture_id) WHERE true", []
     if "subject" in terms:
-        sql += " AND (c.dataset || '.' || c.subject = ? OR c.subject = ?)"
+        sql += " AND (c.subject_id = ? OR c.subject_name = ?)"
         params += [terms["subject"]] * 2
     if "capture" in terms:
         sql += " AND k.capture_id = ?"
@@ -389,7 +411,13 @@ def _selection(con, text: str) -> tuple[str, list, str]:
     ids = _q(con, sql, params).capture_id.tolist()
     if not ids:
         raise ValueError(f"--compare {text!r}: no capture with kinematics matches")
-    return text, ids, terms.get("variant", "as_measured")
+    bad = set(_q(con, "SELECT capture_id FROM capture_quality WHERE status IN ('implausible', 'failed')").capture_id)
+    left_out = [] if include_implausible else [c for c in ids if c in bad]
+    ids = [c for c in ids if c not in left_out]
+    if not ids:
+        raise ValueError(f"--compare {text!r}: every capture it selects is implausible or failed ("
+                         f"{', '.join(left_out[:5])}); see capture_quality, or add --include-implausible")
+    return text, ids, terms.get("variant", "as_measured"), left_out
 
 
 def _walk_selection(con, text: str) -> dict:
@@ -421,8 +449,10 @@ def _compare_walks(con, a: str, b: str) -> str:
             f"<h2>Sagittal curves over the walk</h2><div class='figs'>{''.join(figs)}</div>")
 
 
-def _compare_captures(con, a: str, b: str) -> str:
-    sel = [_selection(con, a), _selection(con, b)]
+def _compare_captures(con, a: str, b: str, include_implausible: bool = False) -> str:
+    picked = [_selection(con, a, include_implausible), _selection(con, b, include_implausible)]
+    sel = [s[:3] for s in picked]
+    left_out = sorted({c for s in picked for c in s[3]})
     # each selection's cycle curves, once: (label, joint) -> (angles, moments)
     curves = {(lab, j): (cycle_angles(con, ids, j, d), cycle_moments(con, ids, j, d, v))
               for lab, ids, v in sel for j, d, _ in SAGITTAL}
@@ -446,12 +476,14 @@ def _compare_captures(con, a: str, b: str) -> str:
     diff = pd.DataFrame(rows)
     numeric = diff.columns[1:]
     delta = {"selection": "B - A", **{c: diff[c].iloc[1] - diff[c].iloc[0] for c in numeric}}
-    return (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p><h2>Differences</h2>"
+    note = (f"<p>Left out as implausible or failed (capture_quality; --include-implausible keeps them): "
+            f"{_esc(', '.join(left_out))}.</p>" if left_out else "")
+    return (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p>{note}<h2>Differences</h2>"
             f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
             f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
 
 
-def compare(derived: Path, out: Path, a: str, b: str) -> Path:
+def compare(derived: Path, out: Path, a: str, b: str, include_implausible: bool = False) -> Path:
     """A page setting two selections side by side: curves and a table of differences. Walks
     ('walk=ID[,variant=V]', human or robot) compare with walks; captures ('subject=', 'capture=',
     with ',variant=' for the loads' variant) with captures. The index is rebuilt to list it."""
@@ -461,7 +493,7 @@ def compare(derived: Path, out: Path, a: str, b: str) -> Path:
         raise ValueError("--compare: a walk compares with a walk (walk=ID[,variant=V] both)")
     con = catalog.connect(Path(derived))
     try:
-        body = _compare_walks(con, a, b) if walks else _compare_captures(con, a, b)
+        body = _compare_walks(con, a, b) if walks else _compare_captures(con, a, b, include_implausible)
         store.write_text(path, page(f"{a} vs {b}", body, 1))
         write_index(con, out)
     finally:

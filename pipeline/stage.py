@@ -83,16 +83,17 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
     caps = [r for r in pd.read_parquet(derived / "tables" / "captures" / "captures.parquet").to_dict("records")
             if r["status"] == "ok" and r["kind"] == "dynamic"]
     subjects = fitted_subjects(derived)
-    no_subject = [r for r in caps if f"{r['dataset']}.{r['subject']}" not in subjects]
-    todo = [r for r in caps if f"{r['dataset']}.{r['subject']}" in subjects
+    no_subject = [r for r in caps if r["subject_id"] not in subjects]
+    todo = [r for r in caps if r["subject_id"] in subjects
             and all(store.table_path(derived, t, r["dataset"], r["capture_id"]).exists() for t in requires)]
     units = []
     for r in todo:
         cid, ds = r["capture_id"], r["dataset"]
-        sub = subjects[f"{ds}.{r['subject']}"]
+        sub = subjects[r["subject_id"]]
         paths = [store.table_path(derived, t, ds, cid) for t in reads]
         key = {"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
-               "options": options, "model": store.sha256_file(derived / sub["model_path"])}
+               "options": options, "model": store.sha256_file(derived / sub["model_path"]),
+               "markers": [sub.get("marker_set"), sub.get("marker_aliases")]}
         produce = partial(_produce, work, r, sub, derived, reads)
         units.append((refresh, (derived, name, cid, ds, key, produce, r["relpath"], force)))
     results = parallel.run_units(name, units, failed=lambda res: res[1] is not None)

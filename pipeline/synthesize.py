@@ -303,7 +303,7 @@ def _capture_source(derived: Path, cid: str) -> tuple:
     if row.empty:
         raise ValueError(f"--from {cid}: no such capture (see SELECT capture_id FROM captures)")
     r = row.iloc[0]
-    sub = stage.fitted_subjects(derived).get(f"{r['dataset']}.{r['subject']}")
+    sub = stage.fitted_subjects(derived).get(r["subject_id"])
     if sub is None:
         raise ValueError(f"--from {cid}: its subject is not fitted (run gaitware fit)")
     return human.load_urdf(derived / sub["model_path"]), r, sub

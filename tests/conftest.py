@@ -48,7 +48,7 @@ SAMPLE_LOADS = ("back=10kg",)    # the sample also carries a 10 kg bag: schema/q
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
-    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, retarget, retime, simulate, synthesize
+    from pipeline import dynamics, fit, gait, ingest, kinematics, quality, retarget, retime, simulate, synthesize
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
     fit.run(derived, raw=ROOT / "raw")
@@ -59,7 +59,7 @@ def sample_db(tmp_path_factory):
     synthesize.run(derived, synthesize.default_specs(derived))
     retarget.run(derived)
     simulate.run(derived)
-    catalog.build(derived)
+    quality.refresh(derived)
     return derived, summary
 
 

@@ -132,9 +132,9 @@ def test_paper_variant_locks_the_lumbar_joint(pycgm_static):
 
 def test_marker_sets_are_told_apart():
     lyon = set(read_c3d(shared_path("lyon", "GaitCalib.c3d")).point_labels)
-    assert markersets.identify(lyon).name == "lyon_isb"
+    assert markersets.identify(lyon)[0].name == "lyon_isb"
     walk = set(read_c3d(ROOT / "raw" / "opensim" / "subject01" / "walking2.c3d").point_labels)
-    assert markersets.identify(walk).name == "opensim_walk"
+    assert markersets.identify(walk) == (markersets.load()["opensim_walk"], {})
     with pytest.raises(markersets.MarkerSetError, match=r"closest is opensim_walk .* lacks RLFC, RMFC"):
         markersets.identify(walk - {"RLFC", "RMFC"})
 
@@ -199,7 +199,8 @@ def test_gait2354_static_trc_fits():
     trc = opensim_files.read_trc(shared_path("opensim-gait2354", "subject01_static.trc"))
     X = opensim_files.trc_markers_m(trc)
     markers = {lab: X[:, i] for i, lab in enumerate(trc.labels)}
-    ms = markersets.identify(set(markers))
+    ms, rename = markersets.identify(set(markers))
+    assert rename == {}
     cal = calibration.calibrate(markers, ms, calibration.SubjectInfo(72.6), "g")
     assert ms.name == "gait2354"
     # OpenSim's subject01: thighs and shanks of an adult, arms from markers (elbow width assumed, said so)

@@ -23,7 +23,7 @@ def q(derived, sql):
 
 def test_sample_ingests_completely(sample_db):
     derived, summary = sample_db
-    assert summary == {"captures": 4, "ok": 4, "failed": 0, "written": 4}
+    assert summary == {"captures": 4, "ok": 4, "failed": 0, "written": 4, "notes": []}
     cap = q(derived, "SELECT * FROM captures ORDER BY capture_id").set_index("trial")
     assert cap.loc["Static_trial", "kind"] == "static" and cap.loc["Movement_trial", "kind"] == "dynamic"
     assert cap.loc["walking2", "kind"] == "dynamic"
@@ -77,7 +77,7 @@ def test_rerun_rewrites_nothing_and_tracks_changes(tmp_path):
     # a bad file costs nothing else and is recorded with its reason
     (raw / "pycgm" / "subject01" / "broken.c3d").write_bytes(b"\x02P" + b"\x00" * 100)
     third = ingest.run(raw, derived)
-    assert third == {"captures": 5, "ok": 4, "failed": 1, "written": 1}
+    assert third == {"captures": 5, "ok": 4, "failed": 1, "written": 1, "notes": []}
     catalog.build(derived)
     bad = q(derived, "SELECT * FROM captures WHERE status = 'failed'")
     assert bad.relpath.tolist() == ["pycgm/subject01/broken.c3d"]
@@ -147,7 +147,7 @@ def test_plugingait_fixtures_all_ingest_with_events(tmp_path):
 
 def test_opensim_trc_with_grf_is_a_capture(tmp_path):
     s = ingest.run(shared_path("opensim-gait2354"), tmp_path / "d")
-    assert s == {"captures": 2, "ok": 2, "failed": 0, "written": 2}
+    assert s == {"captures": 2, "ok": 2, "failed": 0, "written": 2, "notes": []}
     cap = pd.read_parquet(tmp_path / "d" / "tables" / "captures" / "captures.parquet").set_index("trial")
     assert cap.loc["subject01_walk1", "marker_count"] == 41 and cap.loc["subject01_walk1", "frame_count"] == 151
     assert cap.loc["subject01_static", "kind"] == "static" and cap.loc["subject01_walk1", "kind"] == "dynamic"
@@ -189,7 +189,7 @@ def test_raw_at_a_url_ingests_as_the_folder_does(tmp_path, sample_db):
     like: each file is fetched, read and dropped) gives the same captures, byte for byte, as
     the folder; an OpenSim TRC brings its _grf.mot and ExternalLoads xml along."""
     import fsspec
-    from pipeline import fit
+    from pipeline import labconfig
     fs = fsspec.filesystem("memory")
     for src, dst in ((ROOT / "raw", "/lab/raw"), (shared_path("opensim-gait2354"), "/lab/g2354/opensim/s1")):
         for p in src.rglob("*"):
@@ -198,7 +198,7 @@ def test_raw_at_a_url_ingests_as_the_folder_does(tmp_path, sample_db):
     fs.pipe_file("/lab/raw/pycgm/subject01/subject.toml", b"mass_kg = 84.0\n")
     try:
         s = ingest.run("memory://lab/raw", tmp_path / "d")
-        assert s == {"captures": 4, "ok": 4, "failed": 0, "written": 4}
+        assert s == {"captures": 4, "ok": 4, "failed": 0, "written": 4, "notes": []}
         derived, _ = sample_db
         cols = ["capture_id", "relpath", "sha256", "size_bytes", "frame_count", "marker_count", "plate_count", "kind"]
         pd.testing.assert_frame_equal(_tables(tmp_path / "d", "captures")[cols].reset_index(drop=True),
@@ -207,10 +207,13 @@ def test_raw_at_a_url_ingests_as_the_folder_does(tmp_path, sample_db):
         assert len(a) == len(b) > 100_000 and np.array_equal(a.x_m.to_numpy(), b.x_m.to_numpy(), equal_nan=True)
         # a second run fetches each file again to hash it, and rewrites nothing
         assert ingest.run("memory://lab/raw", tmp_path / "d")["written"] == 0
-        assert fit.subject_config("memory://lab/raw", "pycgm", "subject01") == "mass_kg = 84.0\n"
-        assert fit.subject_config("memory://lab/raw", "opensim", "subject01") is None
+        assert labconfig.subject_toml("memory://lab/raw", "pycgm/subject01")[0] == "mass_kg = 84.0\n"
+        assert labconfig.subject_toml("memory://lab/raw", "opensim/subject01")[0] is None
         g = ingest.run("memory://lab/g2354", tmp_path / "g")
         assert g["ok"] == 2
+        # the OpenSim Scale setup beside the static names its subject and mass, read at the URL too
+        cap = pd.read_parquet(tmp_path / "g" / "tables" / "captures").set_index("trial")
+        assert cap.loc["subject01_static", "body_mass_kg"] == 72.6 and set(cap.subject_name) == {"subject01"}
         fp = pd.read_parquet(tmp_path / "g" / "tables" / "force_plates_point")
         assert set(fp.plate) == {1, 2} and fp.fz_n.max() > 600      # the GRF came with the TRC
         with pytest.raises(FileNotFoundError, match="memory://lab/nothing"):

@@ -70,7 +70,7 @@ def test_fit_recovers_the_phantom(lab):
     row = con.execute("SELECT status, mass_kg, mass_source, marker_set, static_source, sex, sex_source FROM subjects "
                       "WHERE subject_id = 'phantom.p1'").fetchone()
     assert row[0] == "ok" and row[2] == "force_plates" and row[3] == "lyon_isb" and row[4] == "static"
-    assert row[5:] == ("F", "option")
+    assert row[5:] == ("F", "subject.toml")
     assert row[1] == pytest.approx(TRUTH["mass_kg"], rel=0.005)
     got = dict(con.execute("SELECT segment, length_m FROM segments WHERE subject_id = 'phantom.p1'").fetchall())
     for name, seg in body.segments.items():

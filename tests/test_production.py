@@ -96,8 +96,8 @@ def test_odd_names_from_files_stay_inside_derived_and_query_cleanly(tmp_path):
     for f in derived.rglob("*"):
         assert derived in f.resolve().parents and len(f.name) <= 255
     con = catalog.connect(derived)
-    cid, subject = con.execute("SELECT capture_id, subject FROM captures").fetchone()
-    assert subject == name[:120]
+    cid, subject, sid = con.execute("SELECT capture_id, subject_name, subject_id FROM captures").fetchone()
+    assert subject == name[:120] and sid.startswith("lab__one_.O_Brien__DROP_TABLE")
     assert con.execute("SELECT count(*) FROM markers WHERE capture_id = ?", [cid]).fetchone()[0] > 0
 
 

@@ -87,7 +87,7 @@ def test_the_command_line_runs_a_named_query(sample_db, tmp_path):
     out = subprocess.run(cmd + ["--query", "speed_vs_stride", "--format", "csv"], capture_output=True, text=True,
                          cwd=ROOT)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.splitlines()[0].startswith("dataset,subject,trial,side,cycles,speed_m_s")
+    assert out.stdout.splitlines()[0].startswith("dataset,subject_id,trial,side,cycles,speed_m_s")
     listed = subprocess.run(cmd + ["--queries"], capture_output=True, text=True, cwd=ROOT)
     assert "bag_loads:" in listed.stdout
     bad = subprocess.run(cmd + ["--query", "no_such"], capture_output=True, text=True, cwd=ROOT)

@@ -30,9 +30,9 @@ def test_every_column_is_documented_once():
             assert c["type"] in {"string", "int32", "int64", "float64", "bool"}
 
 
-def test_readme_table_list_is_the_rendered_contract():
-    readme = (ROOT / "README.md").read_text()
-    assert schema.markdown().strip() in readme, "README table list is stale: run `gaitware schema`"
+def test_docs_table_list_is_the_rendered_contract():
+    page = (ROOT / "docs" / "tables.md").read_text()
+    assert schema.markdown().strip() in page, "docs/tables.md is stale: run `gaitware schema`"
 
 
 def test_help_lists_stages_and_sql():

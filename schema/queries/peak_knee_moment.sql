@@ -2,7 +2,7 @@
 -- internal moment about the knee's flexion axis, N m per kg of body mass; flexion is positive,
 -- so the extensor peak of loading response is the most negative. Frames whose loads are unknown
 -- (a foot down off the plates) are left out.
-SELECT c.dataset, c.subject,
+SELECT c.dataset, c.subject_id,
        CASE WHEN l.joint = 'knee_l' THEN 'left' ELSE 'right' END AS side,
        round(max(l.torque_nm_per_kg), 3) AS peak_flexion_nm_per_kg,
        round(-min(l.torque_nm_per_kg), 3) AS peak_extension_nm_per_kg,

@@ -1,0 +1,170 @@
+"""``capture_quality``: one row per capture and stage (ingest, fit, kinematics, gait, dynamics):
+``ok``, ``implausible`` (a check of ``schema/quality.toml`` crossed: the numbers are there, and
+wrong-looking) or ``failed`` (the stage could not compute it), with the reasons.
+
+Run after every command (pipeline.cli), over the database it just catalogued: the checks are
+SQL over the derived tables, so they scale with DuckDB, not with Python loops. An implausible
+capture keeps every table; pipeline.report opens its page with the reasons, and named queries
+and comparison reports leave it out unless asked (``--include-implausible``).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import human, schema, store
+
+CHECKS_FILE = schema.SCHEMA_DIR / "quality.toml"
+STAGES = ("ingest", "fit", "kinematics", "gait", "dynamics")
+LIMIT_MARGIN_RAD = np.radians(1.0)
+TABLE_PATH = ("capture_quality", "capture_quality.parquet")
+G = human.STANDARD_GRAVITY
+
+
+@functools.cache
+def checks() -> dict:
+    """name -> the check's stage, limit (low), unit, what it reads and why (schema/quality.toml)."""
+    return tomllib.loads(CHECKS_FILE.read_text())
+
+
+def _df(con, sql: str, params=()) -> pd.DataFrame:
+    return con.execute(sql, list(params)).df()
+
+
+def _limits() -> pd.DataFrame:
+    rows = [{"joint": j.name, "dof": d.dof, "lo": d.lower_rad, "hi": d.upper_rad}
+            for j in human.load_definition().joints.values() for d in j.dofs]
+    return pd.DataFrame(rows)
+
+
+def _reasons(con) -> pd.DataFrame:
+    """(capture_id, stage, reason) for every check a capture crosses."""
+    c = checks()
+    parts = []
+    mass = ("JOIN captures cap USING (capture_id) JOIN subjects s ON s.subject_id = cap.subject_id "
+            "AND s.status = 'ok' AND s.mass_kg > 0")
+    b = _df(con, f"SELECT capture_id, arg_max(plate, baseline_fz_n) AS plate, max(baseline_fz_n) AS n, "
+                 f"max(baseline_fz_n) / (any_value(s.mass_kg) * {G}) AS bw FROM plates {mass} "
+                 f"GROUP BY capture_id HAVING max(baseline_fz_n) / (any_value(s.mass_kg) * {G}) > ?",
+            [c["plate_baseline"]["limit"]])
+    parts += [(r.capture_id, "ingest", f"plate {int(r.plate)}'s unloaded baseline is {r.n:.0f} N, {100 * r.bw:.1f} % "
+               f"of body weight (limit {100 * c['plate_baseline']['limit']:.0f} %)") for r in b.itertuples()]
+    k = _df(con, "SELECT capture_id, rms_m FROM kinematics_quality WHERE marker = 'all' AND rms_m > ?",
+            [c["marker_rms"]["limit"]])
+    parts += [(r.capture_id, "kinematics", f"marker RMS {1e3 * r.rms_m:.1f} mm (limit {1e3 * c['marker_rms']['limit']:.0f} mm)")
+              for r in k.itertuples()]
+    con.register("gaitware_limits", _limits())
+    try:
+        j = _df(con, "SELECT capture_id, arg_max(a.joint || ' ' || a.dof, share) AS dof, max(share) AS share FROM ("
+                     "SELECT capture_id, joint, dof, avg(CASE WHEN angle_rad <= lo + ? OR angle_rad >= hi - ? "
+                     "THEN 1.0 ELSE 0.0 END) AS share FROM joint_angles JOIN gaitware_limits USING (joint, dof) "
+                     "WHERE variant = 'as_measured' AND valid GROUP BY ALL) a GROUP BY capture_id HAVING max(share) > ?",
+                [LIMIT_MARGIN_RAD, LIMIT_MARGIN_RAD, c["joint_on_limit"]["limit"]])
+    finally:
+        con.unregister("gaitware_limits")
+    parts += [(r.capture_id, "kinematics", f"{r.dof} on the end of its range in {100 * r.share:.0f} % of the walk "
+               f"(limit {100 * c['joint_on_limit']['limit']:.0f} %)") for r in j.itertuples()]
+    w = c["walking_speed"]
+    v = _df(con, "WITH cyc AS (SELECT capture_id, avg(speed_m_s) AS v FROM gait_cycles GROUP BY ALL), "
+                 "pel AS (SELECT capture_id, sqrt(power(arg_max(x_m, frame) - arg_min(x_m, frame), 2) + "
+                 "power(arg_max(y_m, frame) - arg_min(y_m, frame), 2)) / nullif(max(time_s) - min(time_s), 0) AS v "
+                 "FROM pelvis_pose WHERE variant = 'as_measured' GROUP BY ALL) "
+                 "SELECT capture_id, coalesce(cyc.v, pel.v) AS v, cyc.v IS NOT NULL AS cycles "
+                 "FROM pel LEFT JOIN cyc USING (capture_id) WHERE coalesce(cyc.v, pel.v) < ? OR coalesce(cyc.v, pel.v) > ?",
+            [w["low"], w["limit"]])
+    parts += [(r.capture_id, "gait", f"walking speed {r.v:.2f} m/s ({'its gait cycles' if r.cycles else 'the pelvis'}; "
+               f"limits {w['low']:g}-{w['limit']:g} m/s)") for r in v.itertuples()]
+    rf = _df(con, f"SELECT capture_id, peak_force_n / (s.mass_kg * {G}) AS bw FROM residual_summary {mass} "
+                  f"WHERE variant = 'as_measured' AND peak_force_n / (s.mass_kg * {G}) > ?", [c["residual_force"]["limit"]])
+    parts += [(r.capture_id, "dynamics", f"residual force peaks at {r.bw:.2f} body weights (limit "
+               f"{c['residual_force']['limit']:g})") for r in rf.itertuples()]
+    t = _df(con, "SELECT capture_id, arg_max(joint || ' ' || dof, abs(torque_nm_per_kg)) AS dof, "
+                 "max(abs(torque_nm_per_kg)) AS t FROM joint_loads WHERE variant = 'as_measured' AND known "
+                 "GROUP BY capture_id HAVING max(abs(torque_nm_per_kg)) > ?", [c["joint_torque"]["limit"]])
+    parts += [(r.capture_id, "dynamics", f"{r.dof} torque {r.t:.1f} N m/kg (limit {c['joint_torque']['limit']:g})")
+              for r in t.itertuples()]
+    return pd.DataFrame(parts, columns=["capture_id", "stage", "reason"])
+
+
+def _stage_states(derived: Path, stage: str) -> dict:
+    """capture_id -> the stage's last error (None: ran fine), from DERIVED/state/<stage>/."""
+    folder = derived / "state" / stage
+    return {p.stem: (store.read_json(p) or {}).get("error") for p in sorted(folder.glob("*.json"))} if folder.exists() else {}
+
+
+def table(con, derived: Path) -> pd.DataFrame:
+    """The capture_quality rows of the database behind ``con`` (DERIVED: its stage states)."""
+    caps = _df(con, "SELECT capture_id, subject_id, status, error, kind FROM captures")
+    subs = _df(con, "SELECT subject_id, status, error FROM subjects").set_index("subject_id")
+    passed = _df(con, "SELECT capture_id, reason FROM static_choice WHERE NOT chosen AND reason LIKE 'not used%'")
+    passed = dict(zip(passed["capture_id"], passed["reason"]))
+    states = {s: _stage_states(derived, s) for s in ("kinematics", "gait", "dynamics")}
+    rows = []
+    for r in caps.itertuples():
+        rows.append((r.capture_id, r.subject_id, "ingest", "failed" if r.status != "ok" else "ok",
+                     r.error if r.status != "ok" else None))
+        if r.status != "ok":
+            continue
+        sub = subs.loc[r.subject_id] if r.subject_id in subs.index else None
+        if sub is None or sub["status"] != "ok":
+            why = f"its subject {r.subject_id} is not fitted: {sub['error'] if sub is not None else 'no fit has run'}"
+            rows.append((r.capture_id, r.subject_id, "fit", "failed", why))
+            continue
+        rows.append((r.capture_id, r.subject_id, "fit", "failed" if r.capture_id in passed else "ok",
+                     passed.get(r.capture_id)))
+        for stage, st in states.items():
+            if r.capture_id in st:
+                err = st[r.capture_id]
+                rows.append((r.capture_id, r.subject_id, stage, "failed" if err else "ok", err))
+    out = pd.DataFrame(rows, columns=["capture_id", "subject_id", "stage", "status", "reasons"])
+    why = _reasons(con).groupby(["capture_id", "stage"])["reason"].agg("; ".join)
+    keyed = out.set_index(["capture_id", "stage"])
+    hit = keyed.index.isin(why.index) & (keyed["status"] == "ok").to_numpy()
+    keyed.loc[hit, "status"] = "implausible"
+    keyed.loc[hit, "reasons"] = why.reindex(keyed.index[hit]).to_numpy()
+    return keyed.reset_index()[["capture_id", "subject_id", "stage", "status", "reasons"]]
+
+
+def refresh(derived: Path) -> None:
+    """The catalog, then capture_quality over it, then the catalog again if that table changed:
+    what every command ends with."""
+    from . import catalog
+    catalog.build(derived)
+    if build(derived):
+        catalog.build(derived)
+
+
+def build(derived: Path) -> bool:
+    """Rewrite DERIVED's capture_quality from its catalogued tables when it changed. Returns
+    True if written."""
+    from . import catalog
+    derived = Path(derived).resolve()
+    con = catalog.connect(derived)
+    try:
+        df = table(con, derived)
+    finally:
+        con.close()
+    path = derived / "tables" / TABLE_PATH[0] / TABLE_PATH[1]
+    digest = hashlib.sha256(json.dumps(df.to_dict("records"), sort_keys=True, default=str).encode()).hexdigest()
+    state = derived / "state" / "capture_quality.json"
+    if path.exists() and (store.read_json(state) or {}).get("digest") == digest:
+        return False
+    store.write_parquet(path, schema.to_arrow("capture_quality", df))
+    store.write_json(state, {"digest": digest})
+    return True
+
+
+SUMMARY_SQL = ("SELECT capture_id, CASE WHEN bool_or(status = 'failed') THEN 'failed' WHEN bool_or(status = "
+               "'implausible') THEN 'implausible' ELSE 'ok' END AS status, string_agg(CASE WHEN status <> 'ok' THEN "
+               "stage || ': ' || reasons END, '; ') AS reasons FROM capture_quality GROUP BY capture_id")
+
+
+def summary(con) -> pd.DataFrame:
+    """capture_id -> its worst status over the stages and every reason (for pages and filters)."""
+    return _df(con, SUMMARY_SQL)
