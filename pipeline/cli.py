@@ -28,12 +28,16 @@ def _ingest(args, raw, derived) -> list[str]:
             f"failures: gaitware sql \"SELECT relpath, error FROM captures WHERE status = 'failed'\""]
 
 
-def _fit(args, raw, derived) -> list[str]:
-    from .fit import FitOptions, run
-    opts = FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
+def _fit_options(args):
+    from .fit import FitOptions
+    return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
                       flat_foot=args.flat_foot, static_shoulders=args.static_shoulders,
                       table_trunk_com=args.table_trunk_com)
-    s = run(derived, opts, force=args.force, raw=raw)
+
+
+def _fit(args, raw, derived) -> list[str]:
+    from .fit import run
+    s = run(derived, _fit_options(args), force=args.force, raw=raw)
     return [f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
             f"WHERE status = 'failed'\""]
@@ -135,7 +139,11 @@ STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait"
 
 
 def cmd_stages(args) -> int:
-    """The command's stages in order (STEPS) under one lock, then the catalog."""
+    """The command's stages in order (STEPS) under one lock, then the catalog. A body option no
+    body can have is refused before any stage runs."""
+    if _fit in STEPS[args.command]:
+        from .fit import check_options
+        check_options(_fit_options(args), "the command line")
     return _run(args, STEPS[args.command])
 
 

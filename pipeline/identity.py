@@ -10,8 +10,10 @@ In this order, per capture:
    or one repeated under sibling folders), is the subject's folder;
 3. the file's own subject (``SUBJECTS:NAMES``, Vicon's label prefix, an OpenSim setup's name)
    then splits that folder: captures whose files name different subjects are never one subject;
-   files that name none, in a folder of several named subjects, stay apart; unnamed files of
-   one folder whose ``PROCESSING`` body masses differ are split by mass.
+   a file that names nobody joins the one person its folder's files name only when its
+   ``PROCESSING`` body mass is that person's, and stays apart otherwise (``<folder>.unnamed``:
+   the person keeps the folder's id); unnamed files of one folder whose body masses differ are
+   split by mass.
 
 A subject never spans two subject folders: one person's sessions in two folders are two
 subjects, each calibrated by its own static.
@@ -157,24 +159,32 @@ def assign(rows: list[dict], configs: dict[str, Config]) -> dict[str, dict]:
         groups.setdefault(folder, []).append({"rel": rel, "name": name, "mass": r.get("body_mass_kg"), "cond": cond})
     for folder, members in groups.items():
         names = sorted({m["name"] for m in members if m["name"]})
-        for m in members:
-            if not m["name"] and len(names) == 1:
-                m["name"] = names[0]
+        if len(names) == 1:
+            # a file naming nobody is that person's only if its body mass says the same
+            named = {round(float(m["mass"]), 1) for m in members if m["name"] and _positive(m["mass"])}
+            for m in members:
+                if not m["name"] and _positive(m["mass"]) and any(abs(float(m["mass"]) - x) <= MASS_SPLIT_KG for x in named):
+                    m["name"] = names[0]
         unnamed = [m for m in members if not m["name"]]
         masses = sorted({round(float(m["mass"]), 1) for m in unnamed if _positive(m["mass"])})
         split_by_mass = len(masses) > 1 and masses[-1] - masses[0] > MASS_SPLIT_KG
-        people = {m["name"] for m in members}
+        named = {m["name"] for m in members if m["name"]}
         root = "/" not in folder            # the dataset's own folder: its files name their people
         base = folder.replace("/", ".") or "default"
         for m in members:
             parts, source, label = [base], "folder", m["name"] or (None if root else PurePosixPath(folder).name)
-            if m["name"] and (len(people) > 1 or root):
+            if m["name"] and (len(named) > 1 or root):
                 parts.append(m["name"])
                 source = "file"
             elif not m["name"] and split_by_mass and _positive(m["mass"]):
                 label = f"bodymass_{round(float(m['mass']), 1)}kg"
                 parts.append(label)
                 source = "file"
+            elif not m["name"] and named:
+                # beside a named person, a file naming nobody (an export) is apart, and the
+                # person keeps the folder's id
+                label = "unnamed"
+                parts.append(label)
             out[m["rel"]] = {"subject_id": safe_name(".".join(parts)), "subject_label": label,
                              "condition": m["cond"], "identity_source": source, "subject_folder": folder}
     return out

@@ -157,11 +157,12 @@ def walk_labels(markers: pd.DataFrame, ms, aliases: dict | None = None) -> dict:
     naming what the walk lacks of the set's required labels (a stray export beside the captures,
     a trial with another marker set), so that it is left out with its reason."""
     rename = ms.match(markers["marker"].unique(), aliases)
-    seen = {rename.get(lab, lab) for lab in fit.present_labels(markers)}
+    # a walk's gaps are the frames' business (kinematics_quality): here, labels seen at all
+    seen = {rename.get(lab, lab) for lab in fit.present_labels(markers, 0.0)}
     lacks = ms.missing(seen, dynamic=True)
     if lacks:
         raise KinematicsError(f"the markers fit the subject's marker set ({ms.name}) only in part: it lacks "
-                              f"{', '.join(lacks[:12])}{' ...' if len(lacks) > 12 else ''} in most frames")
+                              f"{', '.join(lacks[:12])}{' ...' if len(lacks) > 12 else ''}")
     return rename
 
 

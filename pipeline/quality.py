@@ -33,6 +33,15 @@ def checks() -> dict:
     return tomllib.loads(CHECKS_FILE.read_text())
 
 
+def markdown() -> str:
+    """The checks as a Markdown table (docs/quality.md)."""
+    lines = ["| check | stage | implausible when | reads | why |", "|---|---|---|---|---|"]
+    for name, c in checks().items():
+        when = (f"outside {c['low']:g}-{c['limit']:g} {c['unit']}" if "low" in c else f"over {c['limit']:g} {c['unit']}")
+        lines.append(f"| `{name}` | {c['stage']} | {when} | {c['reads']} | {c['why']} |")
+    return "\n".join(lines)
+
+
 def _df(con, sql: str, params=()) -> pd.DataFrame:
     return con.execute(sql, list(params)).df()
 

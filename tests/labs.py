@@ -141,6 +141,10 @@ def int_copies(src: Path, signed: Path, unsigned: Path) -> None:
         fp.add("ORIGIN", "", 4, "", origin.astype(np.float32).tobytes(), 3, used)
         mapped = np.vectorize(lambda c: remap.get(int(c), 0))(chan).astype(np.int16)
         fp.add("CHANNEL", "", 2, "", mapped.tobytes(), mapped.shape[1], used)
+        name = (f.strings("SUBJECTS", "NAMES") or [""])[0]
+        if name:                                  # who it is of, as the export keeps it
+            w.add_group(4, "SUBJECTS", "subjects").add_str("NAMES", "", name.ljust(32), 32, 1)
+            w.add_group(5, "PROCESSING", "subject").add("Bodymass", "", 4, "<f", float(f.number("PROCESSING", "Bodymass")))
         with open(path, "wb") as fh:
             w.write(fh)
         # the analog scales the counts stand for, and for the unsigned copy its words and offsets
@@ -224,10 +228,17 @@ def lay_out(root: Path, shared: Path) -> Path:
         copy(pig(static), raw / "study" / sub / "Static" / f"{sub}_01.c3d")
         for rel, name in walks.items():
             copy(pig(name), raw / "study" / sub / f"{rel}.c3d")
+    # exports beside the captures: TRC files naming nobody, and another program's C3D outputs
+    # that name the subject but keep a few markers (one in the Static folder, longer than the
+    # static: the longest standing trial, were marker sets not asked)
     write_trc(raw / "study/P01/Static/P01_01_export.trc", pig("PiG_Calibration-FlatFoot-One"),
               ["LASI", "RASI", "LKNE", "RKNE", "LANK", "RANK"], repeat=3)
     write_trc(raw / "study/P02/Straight/P02_06_export.trc", pig("PiG_Motion-FlatFoot-Full"),
               ["LASI", "RASI", "LPSI", "RPSI", "LKNE", "RKNE", "LANK", "RANK"])
+    keep = {"LASI", "RASI", "LPSI", "RPSI", "LKNE", "RKNE", "LANK", "RANK"}
+    few = lambda lab: lab if lab in keep else "Z" + lab  # noqa: E731
+    relabel(pig("PiG_Motion-FlatFoot-One"), raw / "study/P01/Static/P01_01_processed.c3d", few)
+    relabel(pig("PiG_Motion-FlatFoot-Full"), raw / "study/P02/Straight/P02_06_processed.c3d", few)
     # a vendor's sample folder: several people in one folder
     for name in ("PiGKadMed_Calibration2", "PiGKadMed_Motion2", "PiG_Calibration3_noFF", "PiG_Motion3_noFF",
                  "PiG_Calibration2-NoOption"):

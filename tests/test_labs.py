@@ -21,15 +21,20 @@ def lab(tmp_path_factory):
     root = tmp_path_factory.mktemp("labs")
     raw = labs.lay_out(root, SHARED)
     derived = root / "derived"
+    _measure(raw, derived)
+    con = catalog.connect(derived)
+    yield raw, derived, con
+    con.close()
+
+
+def _measure(raw, derived):
+    """RAW through every stage that measures (ingest to dynamics), then capture_quality."""
     ingest.run(raw, derived)
     fit.run(derived, raw=raw)
     kinematics.run(derived)
     gait.run(derived)
     dynamics.run(derived)
     quality.refresh(derived)
-    con = catalog.connect(derived)
-    yield raw, derived, con
-    con.close()
 
 
 def q(con, sql, params=()):
@@ -40,7 +45,8 @@ def test_every_subject_is_identified_as_the_files_say(lab):
     _, _, con = lab
     subs = q(con, "SELECT s.subject_id, s.subject_name, s.status, s.marker_set, c.relpath AS static FROM subjects s "
                   "LEFT JOIN captures c ON c.capture_id = s.static_capture").set_index("subject_id")
-    assert set(subs.index) == set(labs.EXPECTED) | {"hh.H02"}
+    # the TRC exports name nobody: apart from the person beside them, who keeps the folder's id
+    assert set(subs.index) == set(labs.EXPECTED) | {"hh.H02", "study.P01.unnamed", "study.P02.unnamed"}
     for sid, (name, static, ms) in labs.EXPECTED.items():
         row = subs.loc[sid]
         assert (row.subject_name, row.static, row.marker_set, row.status) == (name, static, ms, "ok"), sid
@@ -57,8 +63,8 @@ def test_every_subject_is_identified_as_the_files_say(lab):
 
 def test_no_capture_is_assigned_to_another_person(lab):
     """Every C3D of a subject that names anybody (SUBJECTS:NAMES, else its labels' prefix, read
-    back from the file, not from the tables) names that subject; the files that name nobody (the
-    integer copies) sit in a folder of one named person and join that person."""
+    back from the file, not from the tables) names that subject; the files that name nobody
+    (their names blanked) are the lab's mapping's."""
     raw, _, con = lab
     caps = q(con, "SELECT relpath, subject_id, identity_source FROM captures WHERE relpath LIKE '%.c3d'")
     names, unnamed = {}, set()
@@ -69,7 +75,7 @@ def test_no_capture_is_assigned_to_another_person(lab):
             unnamed.add((r.relpath, r.subject_id))
         elif r.identity_source != "mapping":
             names.setdefault(r.subject_id, set()).add(named)
-    assert {s for _, s in unnamed} == {"unsigned.U01", "mapped.P07"}, unnamed
+    assert {s for _, s in unnamed} == {"mapped.P07"}, unnamed
     assert all(len(v) == 1 for v in names.values()), names
     for sid, (name, _, _) in labs.EXPECTED.items():
         if sid in names:
@@ -150,13 +156,19 @@ def test_stray_exports_beside_the_captures_do_not_fail_their_subject(lab):
     _, _, con = lab
     choice = q(con, "SELECT capture_id, chosen, reason FROM static_choice WHERE subject_id = 'study.P01'").set_index("capture_id")
     assert choice.loc["study.P01.Static.P01_01", "chosen"]
-    assert not choice.loc["study.P01.Static.P01_01_export", "chosen"]
-    assert "fit no known marker set" in choice.loc["study.P01.Static.P01_01_export", "reason"]
-    cq = q(con, "SELECT capture_id, stage, status, reasons FROM capture_quality WHERE status = 'failed'")
-    export = cq.set_index("capture_id").loc["study.P02.Straight.P02_06_export"]
-    assert export.stage == "kinematics" and "lacks LTHI" in export.reasons
-    assert set(cq.capture_id) == {"study.P01.Static.P01_01_export", "study.P02.Straight.P02_06_export",
-                                  "hh.H02.H02_static", "hh.H02.H02_walk"}
+    assert not choice.loc["study.P01.Static.P01_01_processed", "chosen"]
+    assert "fit no known marker set" in choice.loc["study.P01.Static.P01_01_processed", "reason"]
+    cq = q(con, "SELECT capture_id, stage, status, reasons FROM capture_quality WHERE status = 'failed'").set_index("capture_id")
+    assert cq.loc["study.P01.Static.P01_01_processed", "stage"] == "fit"
+    processed = cq.loc["study.P02.Straight.P02_06_processed"]
+    assert processed.stage == "kinematics" and "lacks LTHI" in processed.reasons
+    assert "fit no known marker set" in cq.loc["study.P02.Straight.P02_06_export", "reasons"]
+    assert set(cq.index) == {"study.P01.Static.P01_01_processed", "study.P02.Straight.P02_06_processed",
+                             "study.P01.Static.P01_01_export", "study.P02.Straight.P02_06_export",
+                             "hh.H02.H02_static", "hh.H02.H02_walk"}
+    # the people beside them are whole
+    ok = q(con, "SELECT subject_id, status FROM subjects WHERE subject_id IN ('study.P01', 'study.P02')")
+    assert (ok.status == "ok").all() and len(ok) == 2
 
 
 def test_unsigned_analog_reads_as_its_signed_twin(lab):
@@ -247,12 +259,7 @@ def test_implausible_results_are_flagged_kept_and_left_out(lab, tmp_path):
     shutil.copytree(raw / "mass", work_raw / "mass")
     shutil.copytree(raw / "study" / "P02", work_raw / "study" / "P02")
     (work_raw / "mass" / "M01" / "subject.toml").write_text("mass_kg = 24.0\n")
-    ingest.run(work_raw, work)
-    fit.run(work, raw=work_raw)
-    kinematics.run(work)
-    gait.run(work)
-    dynamics.run(work)
-    quality.refresh(work)
+    _measure(work_raw, work)
     con = catalog.connect(work)
     try:
         cq = q(con, "SELECT stage, status, reasons FROM capture_quality WHERE capture_id = 'mass.M01.M01_walk'")

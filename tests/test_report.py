@@ -66,7 +66,11 @@ def test_the_numbers_shown_are_the_databases(reports):
 
 def test_compare_with_and_without_a_bag(reports):
     derived, out, _ = reports
-    path = report.compare(derived, out, "variant=as_measured", "variant=load_back_10kg")
+    # the sample's walk is implausible (its ankle sits on the model's 35 deg dorsiflexion for 30 %
+    # of the walk, where Vicon's angle reaches 45): a comparison leaves it out unless asked
+    with pytest.raises(ValueError, match="every capture it selects is implausible.*--include-implausible"):
+        report.compare(derived, out, "variant=as_measured", "variant=load_back_10kg")
+    path = report.compare(derived, out, "variant=as_measured", "variant=load_back_10kg", include_implausible=True)
     text = path.read_text()
     assert f"href='compare/{path.name}'" in (out / "index.html").read_text()     # the index links it
     assert text.count("<svg") == 6

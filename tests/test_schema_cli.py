@@ -35,6 +35,11 @@ def test_docs_table_list_is_the_rendered_contract():
     assert schema.markdown().strip() in page, "docs/tables.md is stale: run `gaitware schema`"
 
 
+def test_docs_quality_checks_are_the_rendered_schema():
+    from pipeline import quality
+    assert quality.markdown() in (ROOT / "docs" / "quality.md").read_text(), "docs/quality.md is stale"
+
+
 def test_help_lists_stages_and_sql():
     out = subprocess.run([sys.executable, "-m", "pipeline", "--help"], capture_output=True, text=True, check=True)
     for cmd in ("ingest", "sql", "catalog", "all"):
