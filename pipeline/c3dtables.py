@@ -40,7 +40,9 @@ def unique_labels(labels: list[str], notes: list[str]) -> list[str]:
 
 def strip_prefixes(labels: list[str], notes: list[str]) -> tuple[list[str], str | None]:
     """Labels without Vicon's subject prefix (``Subject:LASI`` -> ``LASI``), and the subject the
-    prefixes name (the one with most labels when several do)."""
+    prefixes name. Where several subjects' prefixes stand (a person and an object, or two
+    people), only the one with most labels is stripped: the others keep theirs, so that no
+    marker of another subject takes a label of this one's."""
     counts: dict[str, int] = {}
     for lab in labels:
         if ":" in lab and lab.split(":", 1)[0].strip() and lab.split(":", 1)[1].strip():
@@ -48,11 +50,11 @@ def strip_prefixes(labels: list[str], notes: list[str]) -> tuple[list[str], str 
     if not counts:
         return labels, None
     main = max(sorted(counts), key=lambda k: counts[k])
-    out = [lab.split(":", 1)[1].strip() if ":" in lab and lab.split(":", 1)[0].strip() in counts else lab
+    out = [lab.split(":", 1)[1].strip() if ":" in lab and lab.split(":", 1)[0].strip() == main else lab
            for lab in labels]
-    notes.append(f"subject prefix{'es' if len(counts) > 1 else ''} stripped from the point labels: "
-                 + ", ".join(f"'{k}:' ({counts[k]})" for k in sorted(counts, key=lambda k: -counts[k]))
-                 + (f"; the capture is taken as {main}'s" if len(counts) > 1 else ""))
+    others = ", ".join(f"'{k}:' ({counts[k]})" for k in sorted(counts, key=lambda k: -counts[k]) if k != main)
+    notes.append(f"subject prefix '{main}:' stripped from {counts[main]} point labels"
+                 + (f"; the capture is taken as {main}'s, the labels of {others} keep their prefix" if others else ""))
     return out, main
 
 

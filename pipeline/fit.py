@@ -17,7 +17,7 @@ import json
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 import pandas as pd
@@ -193,7 +193,7 @@ def present_labels(markers: pd.DataFrame, share: float = 0.5) -> set[str]:
     cannot calibrate or identify a set)."""
     if markers is None or markers.empty:
         return set()
-    seen = markers["x_m"].notna().groupby(markers["marker"]).mean()
+    seen = markers[["x_m", "y_m", "z_m"]].notna().all(axis=1).groupby(markers["marker"]).mean()
     return {str(k) for k, v in seen.items() if v > share}
 
 
@@ -358,26 +358,36 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     ``configs``: the gaitware.toml files (labconfig.gaitware_configs)."""
     caps = caps.sort_values("capture_id")
     first = caps.iloc[0].to_dict()
-    dataset, folder = first["dataset"], first.get("subject_folder") or ""
-    name = first.get("subject_name")
+    text = lambda v: v if isinstance(v, str) else None  # noqa: E731 - NULL reads back as NaN
+    dataset, folder, name = first["dataset"], text(first.get("subject_folder")) or "", text(first.get("subject_name"))
     out = {"subject_id": subject_id, "dataset": dataset, "subject_name": name, "folder": folder,
            "identity_source": first.get("identity_source"), "fit_version": FIT_VERSION}
     state_path = derived / "state" / "fit" / f"{store.safe_name(subject_id)}.json"
     old = store.read_json(state_path)
-    config, config_path = labconfig.subject_toml(raw, folder)
-    record, record_path = labconfig.subject_record(configs or {}, dataset, name)
+    # a folder's subject.toml is the record of the subject that keeps the folder's id (not of
+    # the others its files name, nor of an export beside them)
+    owns = first.get("identity_source") == "mapping" or subject_id == store.safe_name(folder.replace("/", ".") or "default")
+    config, config_path = labconfig.subject_toml(raw, folder) if folder and owns else (None, "")
+    record, record_path, record_name = labconfig.subject_record(configs or {}, dataset,
+                                                                [name, subject_id, PurePosixPath(folder).name])
     outputs: list[str] = []
-    aliases = None
     try:
         aliases, _ = labconfig.marker_aliases(raw, folder)
-        # a walk other than the first refits nothing, unless the body came from a walk's quiet second
-        fitted_on = (old or {}).get("row", {}).get("static_source")
-        key = _fit_key(caps, opts, config, record, aliases, [name, folder], walks=fitted_on != "static")
-        if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
-            return old["row"], False
+    except labconfig.LabConfigError as exc:
+        aliases, alias_error = None, str(exc)
+    else:
+        alias_error = None
+    # a walk other than the first refits nothing, unless the body came from a walk's quiet second
+    fitted_on = (old or {}).get("row", {}).get("static_source")
+    key = _fit_key(caps, opts, config, record, aliases or alias_error, [name, folder], walks=fitted_on != "static")
+    if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
+        return old["row"], False
+    try:
+        if alias_error:
+            raise labconfig.LabConfigError(alias_error)
         layers = [("option", opts), ("subject.toml", parse_config(config, config_path))]
         if record:
-            layers.append(("gaitware.toml", parse_config(record, f"{record_path} [subjects.{name}]")))
+            layers.append(("gaitware.toml", parse_config(record, f"{record_path} [subjects.{record_name}]")))
         merged_opts, sources = layered(layers)
         sets = markersets.load(merged_opts.marker_set)
         row, how, choice = choose_static(caps, _labels_reader(derived), sets, aliases)
@@ -421,7 +431,8 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     except (CalibrationError, MarkerSetError, labconfig.LabConfigError) as exc:
         where = out.get("static_capture") and caps.set_index("capture_id").loc[out["static_capture"], "relpath"]
         out.update({"status": "failed", "error": f"{where or folder or dataset}: {exc}"})
-    key = _fit_key(caps, opts, config, record, aliases, [name, folder], walks=out.get("static_source") != "static")
+    key = _fit_key(caps, opts, config, record, aliases or alias_error, [name, folder],
+                   walks=out.get("static_source") != "static")
     if old:
         store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
     store.write_json(state_path, {"key": key, "row": out, "outputs": outputs})
@@ -430,14 +441,16 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
 
 def _fit_key(caps: pd.DataFrame, opts: FitOptions, config, record, aliases, identity: list, walks: bool) -> dict:
     """What a subject's fit is made from: the options and the lab's records, the body's
-    definition, each standing trial's content and what the files say of the body, the first
-    walk (the shoulders'), and every walk when the body came (or may come) from a walk."""
-    cols = [c for c in ("capture_id", "sha256", "kind", "frame_count", "body_mass_kg", "height_m", "body_source")
-            if c in caps]
+    definition, each standing trial's content, what every capture's file says of the body (the
+    mass may come from a walk), the first walk (the shoulders'), and every walk's content when
+    the body came (or may come) from a walk."""
+    cols = [c for c in ("capture_id", "sha256", "ingest_version", "kind", "frame_count") if c in caps]
+    body = [c for c in ("capture_id", "body_mass_kg", "height_m", "body_source") if c in caps]
     static = caps["kind"] == "static"
     return store.as_json({"version": FIT_VERSION, "options": asdict(opts), "config": config, "record": record,
                           "aliases": aliases, "schema": schema_digest(), "identity": identity,
                           "statics": caps.loc[static, cols].to_dict("records"),
+                          "bodies": caps[body].to_dict("records"),
                           "walks": caps.loc[~static, cols].to_dict("records") if walks else
                           caps.loc[~static, cols].head(1).to_dict("records")})
 

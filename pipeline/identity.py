@@ -35,7 +35,7 @@ CONDITION_WORDS = re.compile(
     r"brace|pre|post|preop|postop|baseline|followup|visit|visits|session|sessions|day|days|condition|conditions|"
     r"trial|trials|test|tests|motion|motions|raw|c3d|data|export|exports|processed)\d{0,2}[a-z]?$")
 # folder names that look like a subject's code (P01, S_12, sub-3, Patient 4, 017)
-SUBJECT_LIKE = re.compile(r"^(p|s|sub|subj|subject|patient|pat|participant|part|pt|id|child|c|a|h|v)?\d+[a-z]?$")
+SUBJECT_LIKE = re.compile(r"^((sub|subj|subject|patient|pat|participant|part|pt|id|child)\d+[a-z]?|[pscahv]?\d+)$")
 MASS_SPLIT_KG = 1.0        # unnamed files of one folder whose body masses differ by more are two people
 
 
@@ -63,6 +63,11 @@ def read_config(text: str, folder: str) -> Config:
     if layout is not None and (not isinstance(layout, str) or "{subject}" not in layout):
         raise IdentityError(f"{where}: layout must be a pattern naming {{subject}}, e.g. "
                             "\"{subject}/{condition}/{trial}\"")
+    if layout is not None:
+        try:
+            _layout_regex(layout)
+        except (IdentityError, re.error) as exc:
+            raise IdentityError(f"{where}: layout {layout!r}: {str(exc).split(': ', 1)[-1]}") from None
     files, subjects = d.get("files", {}), d.get("subjects", {})
     if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
         raise IdentityError(f"{where}: [files] maps a glob to a subject name, e.g. \"P01_*.c3d\" = \"P01\"")
@@ -84,22 +89,28 @@ def _layout_regex(layout: str) -> re.Pattern:
                                 "{session}, {trial}, {dataset}, *)")
         else:
             rx += re.escape(p)
+        if p.startswith("{") and rx.count(f"?P<{p[1:-1]}>") > 1:
+            raise IdentityError(f"layout {layout!r}: {p} named twice")
     return re.compile(rx + r"$")
 
 
-def _from_config(cfg: Config, relpath: str) -> tuple[str, str | None] | None:
-    """(subject, condition) the configuration gives a capture, or None."""
+def _from_config(cfg: Config, relpath: str) -> tuple[str, str | None, str | None] | None:
+    """(subject, condition, the subject's folder relative to RAW: the path through a layout's
+    {subject} folder, else None) the configuration gives a capture, or None."""
     rel = relpath[len(cfg.folder) + 1:] if cfg.folder else relpath
     for glob, subject in cfg.files.items():
         if fnmatch.fnmatch(rel, glob):
-            return subject, None
+            return subject, None, None
     if cfg.layout:
         stem = str(PurePosixPath(rel).with_suffix(""))
         m = _layout_regex(cfg.layout).match(stem)
         if m:
             g = m.groupdict()
             cond = "/".join(v for v in (g.get("session"), g.get("condition")) if v) or None
-            return g["subject"], cond
+            before, after = stem[:m.start("subject")], stem[m.end("subject"):]
+            whole = (not before or before.endswith("/")) and after.startswith("/")
+            folder = "/".join(p for p in (cfg.folder, stem[:m.end("subject")]) if p) if whole else None
+            return g["subject"], cond, folder
     return None
 
 
@@ -112,7 +123,9 @@ def subject_folders(relpaths: list[str], dataset_of) -> dict[str, tuple[str, str
     """relpath -> (its subject folder, the condition folders below it joined by '/', or None).
 
     A folder is a condition folder when the vocabulary knows its name, or when the same name is
-    repeated under two or more parents of the dataset and does not look like a subject's code."""
+    repeated under two or more parents of the dataset, does not look like a subject's code and
+    sits in a folder that is neither a condition nor the dataset's own (``w/Pre/Zoe`` and
+    ``w/Post/Zoe`` are two folders of Zoe's, not one condition of everybody's)."""
     parents: dict[tuple[str, str], set] = {}
     for rel in relpaths:
         parts = PurePosixPath(rel).parts[:-1]
@@ -127,7 +140,8 @@ def subject_folders(relpaths: list[str], dataset_of) -> dict[str, tuple[str, str
         while len(parts) > 1:
             name = parts[-1]
             n = re.sub(r"[^a-z0-9]", "", name.lower())
-            repeated = len(parents.get((ds, name.lower()), ())) >= 2 and not SUBJECT_LIKE.match(n)
+            repeated = (len(parents.get((ds, name.lower()), ())) >= 2 and not SUBJECT_LIKE.match(n)
+                        and len(parts) > 2 and not is_condition(parts[-2]))
             if not (is_condition(name) or repeated):
                 break
             cond.insert(0, parts.pop())
@@ -153,7 +167,7 @@ def assign(rows: list[dict], configs: dict[str, Config]) -> dict[str, dict]:
         folder, cond = folders[rel]
         if mapped:
             out[rel] = {"subject_id": safe_name(f"{ds or 'default'}.{mapped[0]}"), "subject_label": mapped[0],
-                        "condition": mapped[1] or cond, "identity_source": "mapping", "subject_folder": folder}
+                        "condition": mapped[1] or cond, "identity_source": "mapping", "subject_folder": mapped[2]}
             continue
         name = str(r.get("subject_name") or "").strip() or None
         groups.setdefault(folder, []).append({"rel": rel, "name": name, "mass": r.get("body_mass_kg"), "cond": cond})
@@ -161,9 +175,9 @@ def assign(rows: list[dict], configs: dict[str, Config]) -> dict[str, dict]:
         names = sorted({m["name"] for m in members if m["name"]})
         if len(names) == 1:
             # a file naming nobody is that person's only if its body mass says the same
-            named = {round(float(m["mass"]), 1) for m in members if m["name"] and _positive(m["mass"])}
+            weighed = {round(float(m["mass"]), 1) for m in members if m["name"] and _positive(m["mass"])}
             for m in members:
-                if not m["name"] and _positive(m["mass"]) and any(abs(float(m["mass"]) - x) <= MASS_SPLIT_KG for x in named):
+                if not m["name"] and _positive(m["mass"]) and any(abs(float(m["mass"]) - x) <= MASS_SPLIT_KG for x in weighed):
                     m["name"] = names[0]
         unnamed = [m for m in members if not m["name"]]
         masses = sorted({round(float(m["mass"]), 1) for m in unnamed if _positive(m["mass"])})

@@ -120,7 +120,8 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
         plates, fa, fp = [], [], []
         for i, w in enumerate(wrenches, start=1):
             plates.append({"capture_id": cid, "plate": i, "type": 0, "error": None, "centre_x_m": 0.0,
-                           "centre_y_m": 0.0, "centre_z_m": 0.0, "channels": f"{w['name']} -> {w['body']}"})
+                           "centre_y_m": 0.0, "centre_z_m": 0.0, "channels": f"{w['name']} -> {w['body']}",
+                           "zeroing": "none", "offset_removed_n": 0.0})
             loaded = np.abs(w["force"][:, 2]) >= opts.fz_min_n
             cop = np.where(loaded[:, None], w["cop"], np.nan)
             ts = w["time"] - t0
@@ -231,7 +232,8 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
                                 "(or RAW=<folder> with make)")
     rels = rawfs.discover(raw, EXTENSIONS)
     cfgs, cfg_errors = labconfig.gaitware_configs(raw, [r.split("/")[0] for r in rels if "/" in r])
-    scope = lambda rel: rel.split("/")[0] if "/" in rel and rel.split("/")[0] in cfg_errors else ""  # noqa: E731
+    # the file that speaks for a capture: its dataset's own gaitware.toml, else RAW's
+    scope = lambda rel: rel.split("/")[0] if "/" in rel and rel.split("/")[0] in (cfgs.keys() | cfg_errors.keys()) else ""  # noqa: E731
     blocked = {rel: cfg_errors[scope(rel)] for rel in rels if scope(rel) in cfg_errors}
     todo = [rel for rel in rels if rel not in blocked]
     results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in todo],

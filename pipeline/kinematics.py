@@ -21,21 +21,23 @@ from . import filters, fit, human, ik
 KINEMATICS_VERSION = "8"
 # markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
 # (6 DOF: three markers); others two, but one where its joint turns in one DOF (knee, elbow)
-# or where the DOFs a single marker cannot tell apart stay as in the static
-# (SINGLE_MARKER_LOCKED: a walk without the heel marker keeps its foot from the toe marker, as
+# or where the capture holds the DOFs a single marker cannot tell apart as in the static
+# (single_marker_dofs: a walk without the heel marker keeps its foot from the toe marker, as
 # Plug-in Gait does). A hand on its finger marker alone is not known: the wrist's two turns
 # would place that one point anyhow.
 MIN_MARKERS = {"pelvis": 3}
 DEFAULT_MIN = 2
-LOCK_PRIOR = 1.0      # m^2/rad^2: a DOF its one marker cannot see stays as in the static
+LOCK_PRIOR = 1.0      # m^2/rad^2: held at zero, the static's angle (the static poses the model at zero)
 SINGLE_MARKER_LOCKED = ("inversion",)
 
 
-def min_markers(segment: str) -> int:
+def min_markers(segment: str, locked: set | frozenset = frozenset()) -> int:
+    """Markers ``segment`` needs in a frame; ``locked``: the segments whose second DOF the
+    capture holds (single_marker_dofs)."""
     j = next((j for j in human.load_definition().joints.values() if j.child == segment), None)
     if segment in MIN_MARKERS or j is None:
         return MIN_MARKERS.get(segment, DEFAULT_MIN)
-    return 1 if all(d.dof in SINGLE_MARKER_LOCKED for d in j.dofs[1:]) else DEFAULT_MIN
+    return 1 if len(j.dofs) == 1 or segment in locked else DEFAULT_MIN
 # IK weights by segment: the legs and pelvis carry gait; an arm without a pronation DOF (the
 # paper's 6-DOF arm) cannot follow its wrist markers exactly and must not pull the trunk
 SEGMENT_WEIGHTS = {"pelvis": 1.0, "thigh": 1.0, "shank": 1.0, "foot": 1.0, "torso": 0.5, "head": 0.5,
@@ -121,15 +123,17 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
         for name, mu in by_dof.items():
             if model.names[j].endswith("_" + name):
                 prior[model.idx_vs[j]] = mu
-    for name in single_marker_dofs(mm, w):
+    held = single_marker_dofs(mm, w)
+    for name in held:
         if model.existJointName(name):
             prior[model.idx_vs[model.getJointId(name)]] = LOCK_PRIOR
+    locked = {j.child for j in human.load_definition().joints.values() for d in j.dofs if d.name in held}
     Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter, prior=prior)
     seen = np.isfinite(Y).all(axis=2)
     # markers per segment per frame, and which segments have none at all
     segs = sorted(set(mm.segment))
     counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
-    known = {s: counts[s] >= min_markers(s) for s in segs}
+    known = {s: counts[s] >= min_markers(s, locked) for s in segs}
     return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
             "tracked": w > 0}

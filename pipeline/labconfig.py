@@ -36,14 +36,17 @@ def gaitware_configs(raw, datasets) -> tuple[dict, dict]:
     return found, errors
 
 
-def subject_record(configs: dict, dataset: str, name: str | None) -> tuple[dict, str | None]:
-    """gaitware.toml's ``[subjects.NAME]`` for a subject (the dataset's file, else RAW's), and
-    where it came from."""
+def subject_record(configs: dict, dataset: str, names: list) -> tuple[dict, str | None, str | None]:
+    """gaitware.toml's ``[subjects.NAME]`` for a subject (the dataset's file, else RAW's), NAME
+    the first of ``names`` it holds (the name the files give, the subject_id, the folder's);
+    where it came from and the NAME."""
     for scope in (dataset, ""):
         cfg = configs.get(scope)
-        if cfg and name and name in cfg.subjects:
-            return dict(cfg.subjects[name]), f"{scope}/{identity.CONFIG_NAME}" if scope else identity.CONFIG_NAME
-    return {}, None
+        for name in names:
+            if cfg and name and name in cfg.subjects:
+                where = f"{scope}/{identity.CONFIG_NAME}" if scope else identity.CONFIG_NAME
+                return dict(cfg.subjects[name]), where, name
+    return {}, None, None
 
 
 def subject_toml(raw, folder: str) -> tuple[str | None, str]:

@@ -51,10 +51,9 @@ def readings(label: str) -> set[tuple[str | None, str]]:
     ``L_``, ``l.``) or suffix (``_L``, ``.l``, ``Left``, ``ASISl``) on a stem."""
     side_of = lambda s: "left" if s.lower().startswith("l") else "right"  # noqa: E731
     out = {_key(None, label)}
-    for rx in (_PREFIX,):
-        m = rx.match(label)
-        if m and _norm(m.group(2)):
-            out.add(_key(side_of(m.group(1)), m.group(2)))
+    m = _PREFIX.match(label)
+    if m and _norm(m.group(2)):
+        out.add(_key(side_of(m.group(1)), m.group(2)))
     for rx in (_SUFFIX, _SUFFIX_WORD, _SUFFIX_LOWER):
         m = rx.match(label)
         if m and _norm(m.group(1)):

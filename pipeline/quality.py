@@ -85,7 +85,9 @@ def _reasons(con) -> pd.DataFrame:
                  "power(arg_max(y_m, frame) - arg_min(y_m, frame), 2)) / nullif(max(time_s) - min(time_s), 0) AS v "
                  "FROM pelvis_pose WHERE variant = 'as_measured' GROUP BY ALL) "
                  "SELECT capture_id, coalesce(cyc.v, pel.v) AS v, cyc.v IS NOT NULL AS cycles "
-                 "FROM pel LEFT JOIN cyc USING (capture_id) WHERE coalesce(cyc.v, pel.v) < ? OR coalesce(cyc.v, pel.v) > ?",
+                 "FROM pel LEFT JOIN cyc USING (capture_id) JOIN captures c USING (capture_id) "
+                 "WHERE (coalesce(cyc.v, pel.v) < ? OR coalesce(cyc.v, pel.v) > ?) "
+                 "AND NOT regexp_matches(lower(c.relpath), 'treadmill')",
             [w["low"], w["limit"]])
     parts += [(r.capture_id, "gait", f"walking speed {r.v:.2f} m/s ({'its gait cycles' if r.cycles else 'the pelvis'}; "
                f"limits {w['low']:g}-{w['limit']:g} m/s)") for r in v.itertuples()]

@@ -403,8 +403,16 @@ def _selection(con, text: str, include_implausible: bool = False) -> tuple[str, 
                          "or walk=ID[,variant=V] for walks")
     sql, params = "SELECT DISTINCT k.capture_id FROM kinematics_quality k JOIN captures c USING (capture_id) WHERE true", []
     if "subject" in terms:
-        sql += " AND (c.subject_id = ? OR c.subject_name = ?)"
-        params += [terms["subject"]] * 2
+        # a subject_id, else a name that only one subject goes by
+        sid = terms["subject"]
+        if _q(con, "SELECT count(*) AS n FROM captures WHERE subject_id = ?", (sid,)).n.iloc[0] == 0:
+            named = sorted(_q(con, "SELECT DISTINCT subject_id FROM captures WHERE subject_name = ?", (sid,)).subject_id)
+            if len(named) > 1:
+                raise ValueError(f"--compare {text!r}: {sid!r} names {len(named)} subjects "
+                                 f"({', '.join(named[:6])}); give one subject_id")
+            sid = named[0] if named else sid
+        sql += " AND c.subject_id = ?"
+        params.append(sid)
     if "capture" in terms:
         sql += " AND k.capture_id = ?"
         params.append(terms["capture"])

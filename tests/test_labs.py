@@ -281,6 +281,14 @@ def test_implausible_results_are_flagged_kept_and_left_out(lab, tmp_path):
     out = run("report", "--out", str(tmp_path / "r"), "--compare", "subject=mass.M01", "subject=study.P02",
               "--include-implausible")
     assert out.returncode == 0, out.stderr
+    # a name several subjects go by selects none of them
+    (work_raw / "mass" / "M02").mkdir()
+    for p in (work_raw / "mass" / "M01").glob("*.c3d"):
+        shutil.copy(p, work_raw / "mass" / "M02" / p.name.replace("M01", "M02"))
+    _measure(work_raw, work)
+    out = run("report", "--out", str(tmp_path / "r"), "--compare", "subject=noFlatFoot", "subject=study.P02",
+              "--include-implausible")
+    assert out.returncode == 2 and "'noFlatFoot' names 2 subjects (mass.M01, mass.M02)" in out.stderr
 
 
 def test_identity_rules_by_hand():
@@ -292,7 +300,8 @@ def test_identity_rules_by_hand():
         ("s/P01/Static/a.c3d", "P01", 30), ("s/P01/Session 2/Walk/b.c3d", "P01", 30), ("s/Anna/Pre/c.c3d", None, None),
         ("s/Ben/Pre/d.c3d", None, None), ("v/x/e.c3d", "Ann", 50), ("v/x/f.c3d", "Bob", 80), ("v/x/g.c3d", None, None),
         ("u/y/h.c3d", None, 50.0), ("u/y/i.c3d", None, 81.0), ("w/Pre/Zoe/j.c3d", None, None),
-        ("w/Post/Zoe/k.c3d", None, None)]]
+        ("w/Post/Zoe/k.c3d", None, None), ("w/Pre/Max/l.c3d", None, None), ("w/Post/Max/m.c3d", None, None),
+        ("lab/Anna/C3D/n.c3d", None, None), ("s/P07/Barfuss/o.c3d", None, None), ("s/P08/Barfuss/p.c3d", None, None)]]
     who = identity.assign(rows, {})
     sid = {k: v["subject_id"] for k, v in who.items()}
     assert sid["s/P01/Static/a.c3d"] == sid["s/P01/Session 2/Walk/b.c3d"] == "s.P01"
@@ -300,15 +309,45 @@ def test_identity_rules_by_hand():
     assert (sid["s/Anna/Pre/c.c3d"], sid["s/Ben/Pre/d.c3d"]) == ("s.Anna", "s.Ben")
     assert len({sid["v/x/e.c3d"], sid["v/x/f.c3d"], sid["v/x/g.c3d"]}) == 3
     assert sid["u/y/h.c3d"] != sid["u/y/i.c3d"]                   # unnamed, 31 kg apart: two people
-    # "Zoe" repeated under Pre and Post, both conditions: without help the subject is the dataset's
-    # only (nobody named); the lab's layout names her
-    assert sid["w/Pre/Zoe/j.c3d"] == sid["w/Post/Zoe/k.c3d"] == "w"
+    # a name repeated under conditions is a person seen twice, not a condition of everybody's:
+    # Zoe and Max stay apart, each twice, until the lab's layout says who is who
+    assert len({sid[p] for p in ("w/Pre/Zoe/j.c3d", "w/Post/Zoe/k.c3d", "w/Pre/Max/l.c3d", "w/Post/Max/m.c3d")}) == 4
+    assert sid["lab/Anna/C3D/n.c3d"] == "lab.Anna"                 # a folder of C3D files is no subject
+    assert (sid["s/P07/Barfuss/o.c3d"], who["s/P07/Barfuss/o.c3d"]["condition"]) == ("s.P07", "Barfuss")
     cfg = identity.read_config('layout = "{condition}/{subject}/{trial}"\n', "w")
     mapped = identity.assign(rows, {"w": cfg})
     assert mapped["w/Pre/Zoe/j.c3d"]["subject_id"] == mapped["w/Post/Zoe/k.c3d"]["subject_id"] == "w.Zoe"
     assert (mapped["w/Pre/Zoe/j.c3d"]["condition"], mapped["w/Pre/Zoe/j.c3d"]["identity_source"]) == ("Pre", "mapping")
-    with pytest.raises(identity.IdentityError, match=r"w/gaitware.toml: layout must be a pattern naming \{subject\}"):
-        identity.read_config('layout = "{trial}"\n', "w")
+    assert mapped["w/Pre/Zoe/j.c3d"]["subject_folder"] == "w/Pre/Zoe"
+    for bad, why in (('layout = "{trial}"', r"layout must be a pattern naming \{subject\}"),
+                     ('layout = "{subject}/{cond}/{trial}"', r"unknown field \{cond\}"),
+                     ('layout = "{subject}/{subject}_{trial}"', r"\{subject\} named twice"),
+                     ('layout = [1', "not valid TOML")):
+        with pytest.raises(identity.IdentityError, match=r"w/gaitware.toml: .*" + why):
+            identity.read_config(bad + "\n", "w")
+
+
+def test_a_bad_gaitware_toml_fails_the_captures_it_speaks_for_and_nothing_else(tmp_path):
+    from conftest import ROOT
+    raw = tmp_path / "raw"
+    shutil.copytree(ROOT / "raw", raw)
+    (raw / "pycgm" / "gaitware.toml").write_text('layout = "{subject}/{cond}/{trial}"\n')
+    s = ingest.run(raw, tmp_path / "d")
+    cap = pd.read_parquet(tmp_path / "d" / "tables" / "captures" / "captures.parquet").set_index("relpath")
+    bad = cap[cap.dataset == "pycgm"]
+    assert s["failed"] == 2 and (bad.status == "failed").all()
+    assert bad.error.str.contains(r"pycgm/gaitware.toml: layout .* unknown field \{cond\}").all()
+    assert (cap[cap.dataset == "opensim"].status == "ok").all()
+    assert not list((tmp_path / "d" / "tables" / "markers").glob("dataset=pycgm/*.parquet"))
+
+
+def test_two_subjects_prefixes_keep_each_to_its_own():
+    """Two people's markers in one capture (Bob: 2 labels, Ann: 3): the capture is Ann's, her
+    prefix alone is stripped, and Bob's markers keep theirs, so no label of Ann's is his."""
+    notes = []
+    out, main = c3dtables.strip_prefixes(["Bob:LASI", "Bob:RASI", "Ann:LASI", "Ann:RASI", "Ann:LKNE"], notes)
+    assert (out, main) == (["Bob:LASI", "Bob:RASI", "LASI", "RASI", "LKNE"], "Ann")
+    assert "the labels of 'Bob:' (2) keep their prefix" in notes[0]
 
 
 def test_spellings_of_one_landmark_are_recognised():
