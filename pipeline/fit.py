@@ -230,7 +230,8 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
         frames = frames[win]
         if plates is not None:
             plates = plates[plates["frame"].between(frames[0], frames[-1])]
-    present = {k for k, v in arrays.items() if np.isfinite(v).all(axis=1).mean() > 0.5}
+    static = markers[markers["frame"].isin(frames)]
+    present = present_labels(static) & set(arrays)
     ms, rename = markersets.identify(present, markersets.load(opts.marker_set), aliases)
     arrays = markersets.rename_arrays({k: arrays[k] for k in present}, rename)
     info, src = subject_info(row, opts, plates, sources)
@@ -240,7 +241,6 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
         body, shifts = calibration.walking_shoulders(cal.body, ms, trials)
         cal = replace(cal, body=body, shoulder_shift_m=shifts)
     if not opts.table_trunk_com:
-        static = markers[markers["frame"].isin(frames)]
         cal = standing_com(cal, static.assign(marker=static["marker"].replace(rename)), frames, plates, row, ms)
     return cal, src, frames, ms
 
@@ -293,11 +293,11 @@ def schema_digest() -> str:
     return h.hexdigest()
 
 
-def choose_static(caps: pd.DataFrame, labels_of, sets: dict, aliases: dict | None = None):
+def choose_static(caps: pd.DataFrame, markers_of, sets: dict, aliases: dict | None = None):
     """(the subject's static row, static | quietest, [static_choice rows]): the standing trial
     with most frames among those whose labels fit a marker set, else the first dynamic trial
     that fits one, to be searched for a quiet
-    second (``labels_of(row, share)``: the labels seen in more than ``share`` of its frames).
+    second (``markers_of(row)``: the capture's ``markers`` rows).
     Captures passed over are listed with why; with none that fits, a MarkerSetError names the
     closest set for the first candidate."""
     statics = caps[caps["kind"] == "static"].sort_values(["frame_count", "trial"], ascending=[False, True])
@@ -307,7 +307,7 @@ def choose_static(caps: pd.DataFrame, labels_of, sets: dict, aliases: dict | Non
         for r in pool.to_dict("records"):
             try:
                 # a walk's stillest second is found later: here, every label it shows at all
-                ms, _ = markersets.identify(labels_of(r, 0.5 if how == "static" else 0.0), sets, aliases)
+                ms, _ = markersets.identify(present_labels(markers_of(r), 0.5 if how == "static" else 0.0), sets, aliases)
             except MarkerSetError as exc:
                 first_error = first_error or exc
                 if how == "static":
@@ -326,15 +326,16 @@ def choose_static(caps: pd.DataFrame, labels_of, sets: dict, aliases: dict | Non
     raise first_error or CalibrationError("the subject has no capture")
 
 
-def _labels_reader(derived: Path):
+def _markers_reader(derived: Path):
+    """row -> its capture's ``markers`` rows (None without any), each read once."""
     from .stage import read
     cache = {}
 
-    def labels_of(row: dict, share: float) -> set[str]:
+    def markers_of(row: dict):
         if row["capture_id"] not in cache:
             cache[row["capture_id"]] = read(derived, "markers", row["dataset"], row["capture_id"])
-        return present_labels(cache[row["capture_id"]], share)
-    return labels_of
+        return cache[row["capture_id"]]
+    return markers_of
 
 
 def _mass_row(row: dict, caps: pd.DataFrame) -> dict:
@@ -390,22 +391,25 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
             layers.append(("gaitware.toml", parse_config(record, f"{record_path} [subjects.{record_name}]")))
         merged_opts, sources = layered(layers)
         sets = markersets.load(merged_opts.marker_set)
-        row, how, choice = choose_static(caps, _labels_reader(derived), sets, aliases)
+        markers_of = _markers_reader(derived)
+        row, how, choice = choose_static(caps, markers_of, sets, aliases)
         outputs.append(store.write_table(derived, "static_choice", dataset, store.safe_name(subject_id),
                                          pd.DataFrame(choice).assign(subject_id=subject_id)).relative_to(derived).as_posix())
         row = _mass_row(row, caps)
         cid = row["capture_id"]
         out.update({"static_capture": cid, "static_source": how})
         from .stage import read
-        markers = read(derived, "markers", dataset, cid)
+        markers = markers_of(row)
         if markers is None:
             raise CalibrationError("the capture has no marker data")
         # the walk the shoulders are placed on (calibration.walking_shoulders): the subject's first
         # dynamic capture
         walks = caps[(caps["capture_id"] != cid) & (caps["kind"] != "static")].head(1)
-        walk_markers = [m for m in (read(derived, "markers", dataset, w) for w in walks["capture_id"]) if m is not None]
+        walk_markers = [m for m in map(markers_of, walks.to_dict("records")) if m is not None]
+        # the set the static was chosen by (the only one fit_subject tries again)
+        chosen = replace(merged_opts, marker_set=next(c["marker_set"] for c in choice if c["chosen"]))
         cal, src, frames, ms = fit_subject(subject_id, row, markers, read(derived, "force_plates_point", dataset, cid),
-                                           merged_opts, quiet=how == "quietest", walks=walk_markers,
+                                           chosen, quiet=how == "quietest", walks=walk_markers,
                                            aliases=aliases, sources=sources)
         definition = human.load_definition()
         model = human.build_model(cal.body, definition=definition)

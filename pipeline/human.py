@@ -280,7 +280,7 @@ def total_mass(model) -> float:
 
 
 def dof_markdown(definition: Definition | None = None) -> str:
-    """The README's table of DOFs: axis, range and what a positive angle means."""
+    """The table of DOFs in docs/digital-human.md: axis, range and what a positive angle means."""
     definition = definition or load_definition()
     lines = ["| joint | DOF (URDF joint `<joint>_<dof>`) | axis (parent frame) | range, deg | positive means |",
              "|---|---|---|---|---|"]

@@ -27,9 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import PurePosixPath
 
 CONFIG_NAME = "gaitware.toml"
-# folder names that say what was done, not who did it (case-insensitive, a number may follow)
+# folder names of standing trials (ingest reads them as static), and of what was done, not
+# who did it (case-insensitive, a number may follow)
+STATIC_WORDS = "static|statics|standing|calib|calibration|calibrations|cal|neutral"
 CONDITION_WORDS = re.compile(
-    r"^(static|statics|standing|calib|calibration|calibrations|neutral|dynamic|dynamics|walk|walks|walking|gait|"
+    rf"^({STATIC_WORDS}|dynamic|dynamics|walk|walks|walking|gait|"
     r"straight|turn|turns|turning|run|runs|running|sprint|stair|stairs|ramp|ramps|slope|slow|fast|normal|"
     r"preferred|selfselected|comfortable|treadmill|overground|barefoot|shod|shoe|shoes|orthosis|orthoses|afo|"
     r"brace|pre|post|preop|postop|baseline|followup|visit|visits|session|sessions|day|days|condition|conditions|"

@@ -30,8 +30,7 @@ EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
 STATIC_NAME = re.compile(r"(static|calib|standing|neutral|(^|[_\-\s])cal($|[_\-\s\d]))", re.IGNORECASE)
 # a folder holding standing trials (a study's P01/Static/P01_01.c3d)
-STATIC_FOLDER = re.compile(r"^(static|statics|standing|calib|calibration|calibrations|cal|neutral)[\s_\-]*\d*$",
-                           re.IGNORECASE)
+STATIC_FOLDER = re.compile(rf"^({identity.STATIC_WORDS})[\s_\-]*\d*$", re.IGNORECASE)
 STATIC_MOVEMENT_M = 0.15
 
 
@@ -71,7 +70,8 @@ def _c3d_tables(path: Path, cid: str, opts: IngestOptions, relpath: str) -> tupl
     if f.n_frames < 1:
         raise C3DError(f"{path.name}: no frames")
     markers, model = c3dtables.point_tables(f, cid, notes)
-    moving = _kind(relpath, c3dtables.movement_extent_m(markers)) == "dynamic"
+    movement = c3dtables.movement_extent_m(markers)
+    moving = _kind(relpath, movement) == "dynamic"
     plates, fp, fpp = c3dtables.plate_tables(f, cid, notes, fz_min=opts.fz_min_n, zeroing=opts.zeroing, moving=moving)
     events = c3dtables.event_table(f, cid)
     company = (f.strings("MANUFACTURER", "COMPANY") or [None])[0]
@@ -83,7 +83,8 @@ def _c3d_tables(path: Path, cid: str, opts: IngestOptions, relpath: str) -> tupl
             "marker_count": int(markers["marker"].nunique()) if len(markers) else 0,
             "model_output_count": int(model["output"].nunique()) if len(model) else 0,
             "analog_count": int(f.analog.shape[1]), "plate_count": int(f.number("FORCE_PLATFORM", "USED", 0) or 0),
-            "event_count": len(events), "vertical_axis": yscreen, **c3dtables.subject_parameters(f)}
+            "event_count": len(events), "vertical_axis": yscreen, "movement_m": movement,
+            **c3dtables.subject_parameters(f)}
     meta["body_source"] = "PROCESSING" if meta.get("body_mass_kg") or meta.get("height_m") else None
     tables = {"markers": markers, "model_outputs": model, "plates": plates, "force_plates": fp,
               "force_plates_point": fpp, "events": events}
@@ -140,7 +141,7 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
     meta = {"format": "trc", "manufacturer": None, "software": "OpenSim TRC", "processor": "", "storage": "text",
             "point_rate_hz": trc.rate, "analog_rate_hz": analog_rate, "frame_count": n, "first_frame": 1,
             "marker_count": k, "model_output_count": 0, "analog_count": 0, "plate_count": plate_count,
-            "event_count": 0, "vertical_axis": "+Z"}
+            "event_count": 0, "vertical_axis": "+Z", "movement_m": c3dtables.movement_extent_m(markers)}
     return meta, tables, notes
 
 
@@ -172,7 +173,6 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
             raise C3DError(f"{path.name}: {meta['frame_count']} frame(s), too few for a walk (at least {MIN_FRAMES}: "
                            "a velocity and an acceleration need a frame either side); name a standing trial "
                            "'static' or 'calibration' to use it as one")
-        movement = c3dtables.movement_extent_m(tables["markers"])
         for name in PER_CAPTURE_TABLES:
             df = tables.get(name)
             if df is not None and len(df):
@@ -180,7 +180,7 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
                 outputs.append(p.relative_to(derived).as_posix())
         row.update(meta)
         row.update({"status": "ok", "error": None, "warnings": "; ".join(notes) or None,
-                    "movement_m": movement, "kind": _kind(relpath, movement)})
+                    "kind": _kind(relpath, meta["movement_m"])})
     except (C3DError, opensim_files.OpenSimFileError) as exc:
         row.update({"status": "failed", "error": str(exc), "kind": None})
     except MemoryError:

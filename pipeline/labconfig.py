@@ -32,7 +32,7 @@ def gaitware_configs(raw, datasets) -> tuple[dict, dict]:
         try:
             found[scope] = identity.read_config(text, scope)
         except identity.IdentityError as exc:
-            errors[scope] = f"{exc}; fix it (README: the capture folder) and run again"
+            errors[scope] = f"{exc}; fix it (docs/capture-folder.md) and run again"
     return found, errors
 
 

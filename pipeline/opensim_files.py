@@ -144,7 +144,7 @@ SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool")
 
 
 def read_setup(text: str, name: str) -> dict | None:
-    """What an OpenSim Scale or IK setup says of its subject: ``tool``, ``subject`` (the tool's
+    """What an OpenSim Scale or IK setup says of its subject: ``subject`` (the tool's
     name), ``marker_files`` (the TRC names it reads) and, for a ScaleTool, ``mass_kg`` and
     ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset). None for other XML."""
     try:
@@ -158,7 +158,7 @@ def read_setup(text: str, name: str) -> dict | None:
                     if (el.text or "").strip() and (el.text or "").strip().lower() != "unassigned"})
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
-    return {"tool": tool.tag, "subject": (tool.get("name") or "").strip() or None, "marker_files": files,
+    return {"subject": (tool.get("name") or "").strip() or None, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
             "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None}
 

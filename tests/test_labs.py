@@ -133,11 +133,11 @@ def test_a_walk_without_heel_markers_keeps_its_foot(lab):
     v = q(con, "SELECT joint, dof, rms, n_frames FROM validation WHERE capture_id = 'noheel.F01.F01_walk' AND "
                "quantity = 'angle' AND joint LIKE 'ankle%' AND dof = 'dorsiflexion'")
     assert len(v) == 2 and (v.n_frames > 100).all()
-    # measured 3.6 / 3.1 deg (with the heels, the same walk: 1.9 / 1.7)
+    # measured 2.9 / 3.8 deg left / right (with the heels, the same walk as study.P03: 2.8 / 2.3)
     assert v.rms.max() < 5.0, v
     inv = q(con, "SELECT max(abs(angle_rad)) AS m FROM joint_angles WHERE capture_id = 'noheel.F01.F01_walk' AND "
                  "dof = 'inversion' AND valid").m.iloc[0]
-    assert np.degrees(inv) < 2.0
+    assert np.degrees(inv) < 0.5                     # measured 0.01 deg (with the heels: 0.97)
 
 
 def test_body_mass_from_where_the_lab_keeps_it(lab):

@@ -74,7 +74,7 @@ def test_catalog_answers_over_files_older_than_a_column(tmp_path):
     assert row == ("all", 0.01, None)
 
 
-def test_readme_dof_table_is_the_definition():
+def test_docs_dof_table_is_the_definition():
     from pipeline import human
-    assert human.dof_markdown() in (ROOT / "README.md").read_text(), \
-        "README's DOF table is stale: paste pipeline.human.dof_markdown()"
+    assert human.dof_markdown() in (ROOT / "docs" / "digital-human.md").read_text(), \
+        "docs/digital-human.md's DOF table is stale: paste pipeline.human.dof_markdown()"
