@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from common import sample_derived
-from pipeline import catalog, compact, kinematics, store
+from pipeline import catalog, compact, kinematics, readonly, store
 
 CAPTURES = 1000
 QUERY = "SELECT joint, dof, count(*) AS frames, avg(angle_rad), min(angle_rad), max(angle_rad) FROM {} GROUP BY ALL"
@@ -55,6 +55,12 @@ def main():
         print(f"bench: sql_uncompacted_files_vs_compacted_x = {t_files / t_one:.2f} x")
         print(f"bench: sql_compaction_s = {t_build:.2f} s")
         print(f"bench: sql_rows_per_s = {rows / t_db:.0f} rows/s")
+        t_check = float("inf")
+        for _ in range(5):      # what gaitware sql spends telling that a statement only reads
+            t0 = time.perf_counter()
+            readonly.check_reads(QUERY.format("joint_angles"))
+            t_check = min(t_check, time.perf_counter() - t0)
+        print(f"bench: sql_read_check_ms = {t_check * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":

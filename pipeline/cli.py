@@ -9,13 +9,36 @@ from pathlib import Path
 from . import __version__
 
 
-def _paths(args) -> tuple:
+def _derived(args) -> Path:
     from . import rawfs
     if rawfs.is_url(args.derived):
         raise ValueError(f"DERIVED {args.derived}: a URL; DERIVED must be a folder (local or a shared "
                          "filesystem): its writes are renames into place, under a lock, and gait.duckdb "
                          "is a database file")
-    return (args.raw if rawfs.is_url(args.raw) else Path(args.raw)), Path(args.derived)
+    return Path(args.derived)
+
+
+def _paths(args) -> tuple:
+    """(RAW, DERIVED); RAW: --raw, else $RAW, else (for a command that does not ingest) the RAW
+    the last ingest into DERIVED read, else ./raw."""
+    from . import ingest, rawfs
+    derived = _derived(args)
+    raw = getattr(args, "raw", None) or os.environ.get("RAW") or \
+        (ingest.recorded_raw(derived) if args.command not in INGESTS else None) or "raw"
+    return (raw if rawfs.is_url(raw) else Path(raw)), derived
+
+
+def _outside_data(path: str, derived: Path, what: str) -> Path:
+    """``path`` as a Path, if it lies outside DERIVED and every RAW in sight (the one the last
+    ingest read, $RAW, ./raw)."""
+    from . import ingest, rawfs
+    out = Path(path).resolve()
+    raws = [ingest.recorded_raw(derived), os.environ.get("RAW"), "raw" if Path("raw").is_dir() else None]
+    for name, folder in [("DERIVED", derived)] + [("RAW", r) for r in raws]:
+        if folder and not rawfs.is_url(folder) and (Path(folder).resolve() == out or Path(folder).resolve() in out.parents):
+            raise ValueError(f"{what} {path}: inside {name} ({folder}), which gaitware never writes into this way; "
+                             "give a path elsewhere")
+    return out
 
 
 FAILURES_SQL = "gaitware sql \"SELECT * FROM stage_failures\""
@@ -29,8 +52,20 @@ def _ingest(args, raw, derived) -> list[str]:
 
 
 def _fit_options(args):
+    """FitOptions from the command line: each body option once globally (KG) and/or per subject
+    (SUBJECT=KG)."""
     from .fit import FitOptions
-    return FitOptions(mass_kg=args.mass, sex=args.sex, height_m=args.height, marker_set=args.marker_set,
+    glob, per = {}, []
+    for field, flag in (("mass_kg", "--mass"), ("sex", "--sex"), ("height_m", "--height")):
+        for who, value in getattr(args, field) or ():
+            if who is not None:
+                per.append((who, field, value))
+            elif field in glob and glob[field] != value:
+                raise ValueError(f"{flag} given twice for every subject ({glob[field]} and {value}); give it once, "
+                                 f"or per subject as {flag} SUBJECT_ID=VALUE")
+            else:
+                glob[field] = value
+    return FitOptions(**glob, subjects=tuple(per), override=args.override, marker_set=args.marker_set,
                       flat_foot=args.flat_foot, static_shoulders=args.static_shoulders,
                       table_trunk_com=args.table_trunk_com)
 
@@ -82,16 +117,15 @@ def _synthesize(args, raw, derived) -> list[str]:
     from . import synthesize as sy
     if args.command == "all":                       # the default walks
         return [_synthesize_line(sy.run(derived, sy.default_specs(derived), force=args.force))]
-    who = {"body": "generic", "height_m": args.height, "mass_kg": args.mass, "sex": args.sex or "M"} \
-        if args.height or args.mass else {"body": args.subject or args.robot}
-    stairs = None
-    if args.stairs:
-        try:
-            kv = dict(part.split("=") for part in args.stairs.split(","))
-            stairs = (float(kv["rise"]), float(kv["run"]), int(kv["steps"]))
-        except (KeyError, ValueError) as exc:
-            raise ValueError(f"--stairs {args.stairs!r}: give rise=M,run=M,steps=N, e.g. rise=0.16,run=0.28,steps=6") from exc
-    spec = sy.WalkSpec(**who, stairs=stairs, load=args.load, from_capture=getattr(args, "from_capture", None),
+    from . import robots, stage
+    if args.subject and args.subject not in stage.fitted_subjects(derived):
+        raise ValueError(f"--subject {args.subject}: no fitted subject of that id (gaitware sql \"SELECT subject_id "
+                         "FROM subjects WHERE status = 'ok'\")")
+    if not args.subject and not (robots.ROBOTS / f"{args.robot}.toml").exists():
+        raise ValueError(f"--robot {args.robot}: no such robot in {robots.ROBOTS}")
+    who = {"body": "generic", "height_m": args.generic_height, "mass_kg": args.generic_mass, "sex": args.sex or "M"} \
+        if args.generic_height or args.generic_mass else {"body": args.subject or args.robot}
+    spec = sy.WalkSpec(**who, stairs=args.stairs, load=args.load, from_capture=getattr(args, "from_capture", None),
                        steps=args.steps, step_length_m=args.step_length, swing_s=args.swing,
                        double_support_s=args.double_support, dt_s=args.dt, method=args.method, gain_k=args.gain,
                        tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations, walk_id=args.walk_id)
@@ -138,20 +172,41 @@ STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait"
          "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget, _simulate]}
 
 
+INGESTS = ("ingest", "all")       # the commands that read RAW's captures
+
+
 def cmd_stages(args) -> int:
-    """The command's stages in order (STEPS) under one lock, then the catalog. A body option no
-    body can have is refused before any stage runs."""
+    """The command's stages in order (STEPS) under one lock, then the catalog. Every value was
+    checked by the parser; here, before anything is written: the options no body can have, and
+    a RAW or DERIVED that is not there (or holds nothing to work on)."""
+    from . import ingest, rawfs
+    raw, derived = _paths(args)
     if _fit in STEPS[args.command]:
         from .fit import check_options
         check_options(_fit_options(args), "the command line")
+    if args.command in INGESTS:
+        ingest.captures_in(raw)
+    elif args.command == "fit" and not rawfs.is_dir(raw):
+        raise FileNotFoundError(f"RAW folder {raw} does not exist (fit reads the lab's subject.toml, gaitware.toml "
+                                f"and markers.toml there); {ingest.HOW_TO_GIVE_RAW}")
+    if args.command not in INGESTS + ("synthesize",):
+        _must_hold_a_run(derived)
     return _run(args, STEPS[args.command])
+
+
+def _must_hold_a_run(derived: Path) -> None:
+    if not (derived / "tables" / "captures" / "captures.parquet").exists():
+        raise FileNotFoundError(f"DERIVED folder {derived} holds no gaitware run (no tables/captures); give it with "
+                                "--derived DIR (or DERIVED=DIR with make), or run gaitware ingest (or make all) first")
 
 
 def _run(args, steps) -> int:
     """The steps in order under one lock on DERIVED, with the run's workers, then the catalog once."""
     from . import parallel, quality, store
     raw, derived = _paths(args)
-    with store.run_lock(derived), parallel.settings(args.jobs, args.scheduler, args.executor):
+    jobs, scheduler, executor = (getattr(args, k, d) for k, d in (("jobs", None), ("scheduler", None),
+                                                                    ("executor", "local")))
+    with store.run_lock(derived), parallel.settings(jobs, scheduler, executor):
         for step in steps:
             for line in step(args, raw, derived):
                 print(line)
@@ -175,7 +230,8 @@ def quality_line(derived: Path) -> str:
 
 def cmd_catalog(args) -> int:
     from . import catalog, store
-    _, derived = _paths(args)
+    derived = _derived(args)
+    _must_hold_a_run(derived)
     with store.run_lock(derived):
         wrote = catalog.build(derived)
     print(f"catalog: {derived / catalog.DB_NAME} {'rewritten' if wrote else 'unchanged'}")
@@ -183,10 +239,11 @@ def cmd_catalog(args) -> int:
 
 
 def cmd_sql(args) -> int:
-    from . import catalog
-    import pandas as pd
-    from . import queries
-    _, derived = _paths(args)
+    """Run statements that only read (queries.check_reads) on a connection that reads DERIVED
+    alone (catalog.connect); print or write the last one's result."""
+    import pyarrow as pa
+    from . import catalog, queries, readonly
+    derived = _derived(args)
     if args.queries:
         for name in queries.names():
             print(f"{name}: {queries.description(name)}")
@@ -196,36 +253,55 @@ def cmd_sql(args) -> int:
               "gaitware sql --query NAME (gaitware sql --queries lists them)", file=sys.stderr)
         return 2
     sql = args.query or queries.text(args.named)
-    con = catalog.connect(derived)
-    try:
+    readonly.check_reads(sql)
+    out = _outside_data(args.out, derived, "--out") if args.out else None
+    if args.format == "parquet" and out is None:
+        print("sql: --format parquet needs --out FILE", file=sys.stderr)
+        return 2
+    _relocatable(derived)
+    with catalog.sandbox(derived) as con:
         if args.named and not args.include_implausible:
             queries.plausible_only(con)
-        df = con.execute(sql).df()
-    finally:
-        con.close()
+        rel = con.sql(sql)
+        result = rel.to_arrow_table() if rel is not None else pa.table({})
+    from . import tableprint
     if args.format == "table":
-        with pd.option_context("display.max_rows", args.max_rows, "display.max_columns", None,
-                               "display.width", 200, "display.max_colwidth", 60):
-            print(df.to_string(index=False, max_rows=args.max_rows))
+        text = tableprint.table(result, args.limit)
+    elif args.format == "parquet":
+        from . import store
+        store.write_parquet(out, result)
+        return 0
     else:
-        out = args.out or "-"
-        if args.format == "parquet" and out == "-":
-            print("sql: --format parquet needs --out FILE", file=sys.stderr)
-            return 2
-        if args.format == "csv":
-            df.to_csv(sys.stdout if out == "-" else out, index=False)
-        elif args.format == "json":
-            text = df.to_json(orient="records", indent=1)
-            sys.stdout.write(text + "\n") if out == "-" else Path(out).write_text(text)
-        else:
-            df.to_parquet(out, index=False)
+        text = tableprint.csv(result) if args.format == "csv" else tableprint.json_records(result)
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        from . import store
+        store.write_text(out, text)
     return 0
+
+
+def _relocatable(derived: Path) -> None:
+    """Remake a gait.duckdb made by an older gaitware, whose views read the folder they were
+    made in, with one line saying so."""
+    from . import catalog, store
+    if (derived / catalog.DB_NAME).exists() and not catalog.relocatable(derived):
+        try:
+            with store.run_lock(derived):
+                catalog.build(derived, force=True)
+        except OSError as exc:
+            raise ValueError(f"{derived / catalog.DB_NAME} was made by an older gaitware and names its files where it "
+                             f"was made; it cannot be remade here ({exc.strerror}): run gaitware catalog --derived DIR "
+                             "where DERIVED can be written") from None
+        print(f"catalog: {derived / catalog.DB_NAME} named its files where it was made; remade to read "
+              f"{derived.resolve()}", file=sys.stderr)
 
 
 def cmd_report(args) -> int:
     from . import report
-    _, derived = _paths(args)
-    out = Path(args.out)
+    derived = _derived(args)
+    out = _outside_data(args.out, derived, "--out")
+    _relocatable(derived)
     if args.compare:
         path = report.compare(derived, out, *args.compare, include_implausible=args.include_implausible)
         print(f"report: {path}")
@@ -241,34 +317,118 @@ def cmd_schema(args) -> int:
     return 0
 
 
+def checked(name: str, integer: bool = False):
+    """An argparse type: a number in ranges.RANGES[name], else a usage error naming the range."""
+    from . import ranges
+
+    def parse(text: str):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if integer else 'a number'}") from None
+        why = ranges.problem(name, value)
+        if why:
+            raise argparse.ArgumentTypeError(why)
+        return value
+    parse.__name__ = name
+    return parse
+
+
+def per_subject(name: str, choices: tuple = ()):
+    """An argparse type for a body value given to every subject (``70``) or to one
+    (``SUBJECT_ID=70``): (subject or None, value)."""
+    plain = checked(name) if not choices else None
+
+    def parse(text: str):
+        who, _, value = text.rpartition("=")
+        if choices:
+            if value not in choices:
+                raise argparse.ArgumentTypeError(f"{value!r} is not one of {', '.join(choices)}")
+            return who or None, value
+        return who or None, plain(value)
+    parse.__name__ = name
+    return parse
+
+
+def load_text(text: str) -> str:
+    from . import loads
+    try:
+        loads.parse(text)
+    except loads.LoadError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def stairs_text(text: str) -> tuple:
+    """rise=M,run=M,steps=N -> (rise, run, steps), each in its range."""
+    try:
+        kv = dict(part.split("=") for part in text.split(","))
+        stairs = (float(kv["rise"]), float(kv["run"]), int(kv["steps"]))
+    except (KeyError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r}: give rise=M,run=M,steps=N, e.g. rise=0.16,run=0.28,steps=6") \
+            from None
+    from . import ranges
+    for name, value in zip(("stair_rise_m", "stair_run_m", "stair_steps"), stairs):
+        if why := ranges.problem(name, value):
+            raise argparse.ArgumentTypeError(why)
+    return stairs
+
+
+def marker_set_name(text: str) -> str:
+    from . import markersets
+    known = markersets.names()
+    if text not in known:
+        raise argparse.ArgumentTypeError(f"no marker set {text!r}; known: {', '.join(known)}")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """Each command lists the options it uses, and every value is checked here, before any
+    stage runs: a value out of its range is a usage error (exit 2) that changes nothing."""
     p = argparse.ArgumentParser(prog="gaitware", description="A digital-human gait database: C3D captures in, "
                                 "queryable tables out.")
     p.add_argument("--version", action="version", version=f"gaitware {__version__}")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--raw", default=os.environ.get("RAW", "raw"), help="capture folder or fsspec URL such as s3://bucket/lab (default: raw, or $RAW)")
-    common.add_argument("--derived", default=os.environ.get("DERIVED", "derived"),
-                        help="output folder (default: derived, or $DERIVED)")
-    common.add_argument("-j", "--jobs", type=int, default=None,
-                        help="worker processes for the per-capture stages (default: every core)")
-    common.add_argument("--executor", choices=["local", "dask"], default="local",
-                        help="local processes, or a dask.distributed cluster (pip install 'gaitware[dask]')")
-    common.add_argument("--scheduler", help="with --executor dask: the scheduler's address, e.g. tcp://host:8786 "
-                        "(default: a LocalCluster of --jobs workers); DERIVED must be on a filesystem they share")
+    derived_opt = argparse.ArgumentParser(add_help=False)
+    derived_opt.add_argument("--derived", default=os.environ.get("DERIVED", "derived"),
+                             help="output folder (default: derived, or $DERIVED)")
+    raw_opt = argparse.ArgumentParser(add_help=False)
+    raw_opt.add_argument("--raw", help="capture folder or fsspec URL such as s3://bucket/lab (default: $RAW, else "
+                         "the one the last ingest read, else raw)")
+    workers = argparse.ArgumentParser(add_help=False)
+    workers.add_argument("-j", "--jobs", type=checked("jobs", integer=True), default=None,
+                         help="worker processes for the per-capture stages (default: every core)")
+    workers.add_argument("--executor", choices=["local", "dask"], default="local",
+                         help="local processes, or a dask.distributed cluster (pip install 'gaitware[dask]')")
+    workers.add_argument("--scheduler", help="with --executor dask: the scheduler's address, e.g. tcp://host:8786 "
+                         "(default: a LocalCluster of --jobs workers); DERIVED must be on a filesystem they share")
+    force = argparse.ArgumentParser(add_help=False)
+    force.add_argument("--force", action="store_true", help="redo every unit even if unchanged")
+    stage = [derived_opt, workers, force]
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    ing = sub.add_parser("ingest", parents=[common], help="stage 1: read every C3D/TRC under RAW into tables")
-    ing.add_argument("--fz-min", type=float, default=20.0, help="CoP threshold on the normal force, N (default 20)")
-    ing.add_argument("--zeroing", choices=["file", "start", "none"], default="file",
-                     help="force-plate baseline: FORCE_PLATFORM:ZERO (file), first 0.1 s (start), none")
-    ing.add_argument("--force", action="store_true", help="re-read every capture even if unchanged")
+    ingest_opts = argparse.ArgumentParser(add_help=False)
+    ingest_opts.add_argument("--fz-min", type=checked("force_threshold_n"), default=20.0,
+                             help="CoP threshold on the normal force, N (default 20)")
+    ingest_opts.add_argument("--zeroing", choices=["file", "start", "none"], default="file",
+                             help="force-plate baseline: FORCE_PLATFORM:ZERO (file), first 0.1 s (start), none")
+    ing = sub.add_parser("ingest", parents=[raw_opt, *stage, ingest_opts],
+                         help="stage 1: read every C3D/TRC under RAW into tables")
     ing.set_defaults(func=cmd_stages)
 
     fit_opts = argparse.ArgumentParser(add_help=False)
-    fit_opts.add_argument("--mass", type=float, help="body mass, kg (overrides the file and the force plates)")
-    fit_opts.add_argument("--sex", choices=["F", "M"], help="de Leva table to use (default: the file's, else M)")
-    fit_opts.add_argument("--height", type=float, help="stature, m (default: the file's, else from the markers)")
-    fit_opts.add_argument("--marker-set", help="force one of schema/markersets/ (default: the one that fits)")
+    fit_opts.add_argument("--mass", dest="mass_kg", action="append", type=per_subject("mass_kg"),
+                          metavar="[SUBJECT_ID=]KG",
+                          help="body mass: KG for the subjects without one of their own (subject.toml, "
+                               "gaitware.toml, the files), SUBJECT_ID=KG for one subject (repeatable)")
+    fit_opts.add_argument("--sex", dest="sex", action="append", type=per_subject("sex", ("F", "M")),
+                          metavar="[SUBJECT_ID=]F|M", help="de Leva table, as --mass (default: the file's, else M)")
+    fit_opts.add_argument("--height", dest="height_m", action="append", type=per_subject("height_m"),
+                          metavar="[SUBJECT_ID=]M", help="stature in metres, as --mass (default: the file's, "
+                          "else from the markers)")
+    fit_opts.add_argument("--override", action="store_true",
+                          help="the global --mass, --sex and --height win over the subjects' own values")
+    fit_opts.add_argument("--marker-set", type=marker_set_name,
+                          help="force one of schema/markersets/ (default: the one that fits)")
     fit_opts.add_argument("--flat-foot", action="store_true", default=None,
                           help="the feet were flat in the static trial (Plug-in Gait's option): level foot axes")
     fit_opts.add_argument("--static-shoulders", action="store_true", default=None,
@@ -278,123 +438,129 @@ def build_parser() -> argparse.ArgumentParser:
                           help="keep de Leva's trunk centre of mass (default: moved over the plates' centre of "
                                "pressure where the subject stands on plates in the static)")
 
-    ft = sub.add_parser("fit", parents=[common, fit_opts], help="stage 2: fit a digital human per subject "
-                        "(subjects, segments, fit_residuals, models/<subject>.urdf)")
-    ft.add_argument("--force", action="store_true", help="refit every subject even if unchanged")
+    ft = sub.add_parser("fit", parents=[raw_opt, derived_opt, force, fit_opts],
+                        help="stage 2: fit a digital human per subject (subjects, segments, fit_residuals, "
+                        "models/<subject>.urdf)")
     ft.set_defaults(func=cmd_stages)
 
     kin_opts = argparse.ArgumentParser(add_help=False)
-    kin_opts.add_argument("--cutoff", type=float, default=6.0,
+    kin_opts.add_argument("--cutoff", type=checked("cutoff_hz"), default=6.0,
                           help="low-pass cutoff for markers (and, in dynamics, plates), Hz; 0 = none (default 6)")
-    kn = sub.add_parser("kinematics", parents=[common, kin_opts], help="stage 3: inverse kinematics of every "
+    kn = sub.add_parser("kinematics", parents=[*stage, kin_opts], help="stage 3: inverse kinematics of every "
                         "dynamic capture (joint_angles, pelvis_pose, marker_residuals, kinematics_quality, validation)")
-    kn.add_argument("--force", action="store_true")
     kn.set_defaults(func=cmd_stages)
 
     gait_opts = argparse.ArgumentParser(add_help=False)
-    gait_opts.add_argument("--fz-events", type=float, default=20.0, help="plate contact threshold, N (default 20)")
-    gt = sub.add_parser("gait", parents=[common, gait_opts], help="stage 4: gait events, cycles and "
+    gait_opts.add_argument("--fz-events", type=checked("force_threshold_n"), default=20.0,
+                           help="plate contact threshold, N (default 20)")
+    gt = sub.add_parser("gait", parents=[*stage, gait_opts], help="stage 4: gait events, cycles and "
                         "time-normalised curves (gait_events, gait_cycles, cycle_curves)")
-    gt.add_argument("--force", action="store_true")
     gt.set_defaults(func=cmd_stages)
 
-    dy = sub.add_parser("dynamics", parents=[common, kin_opts, gait_opts], help="stage 5: ZMP, joint loads, "
-                        "residuals, stability (zmp, zmp_agreement, joint_loads, residuals, residual_summary, stability)")
-    dy.add_argument("--load", action="append", metavar="SITE=MASSkg",
-                    help="also compute the walk carrying a rigid mass: hand_left, hand_right, hands or back "
-                         "(e.g. hand_right=10kg; repeat for more variants)")
-    dy.add_argument("--refit-masses", action="store_true",
-                    help="refit segment masses (within +-30%% of de Leva, total fixed) against the plates and "
-                         "write the refit_masses variant")
-    dy.add_argument("--force", action="store_true")
+    dyn_opts = argparse.ArgumentParser(add_help=False)
+    dyn_opts.add_argument("--load", action="append", metavar="SITE=MASSkg", type=load_text,
+                          help="also compute the walk carrying a rigid mass: hand_left, hand_right, hands or back "
+                               "(e.g. hand_right=10kg; repeat for more variants)")
+    dyn_opts.add_argument("--refit-masses", action="store_true",
+                          help="refit segment masses (within +-30%% of de Leva, total fixed) against the plates and "
+                               "write the refit_masses variant")
+    dy = sub.add_parser("dynamics", parents=[*stage, kin_opts, gait_opts, dyn_opts], help="stage 5: ZMP, joint "
+                        "loads, residuals, stability (zmp, zmp_agreement, joint_loads, residuals, residual_summary, "
+                        "stability)")
     dy.set_defaults(func=cmd_stages)
 
     stab_opts = argparse.ArgumentParser(add_help=False)     # the stabilizer's, for every stage that runs it
     stab_opts.add_argument("--method", choices=["paper", "newton"], default="paper",
                            help="paper: Kagami-Kuffner with gain K; newton: the faster option (default paper)")
-    stab_opts.add_argument("--gain", type=float, default=0.6, help="K of the paper's scheme (default 0.6)")
-    stab_opts.add_argument("--tolerance-mm", type=float, default=1.0, help="stop when the mean ZMP error is under this")
-    stab_opts.add_argument("--max-iterations", type=int, default=20)
-    st = sub.add_parser("stabilize", parents=[common, stab_opts],
+    stab_opts.add_argument("--gain", type=checked("gain_k"), default=0.6, help="K of the paper's scheme, in (0, 1] "
+                           "(default 0.6)")
+    stab_opts.add_argument("--tolerance-mm", type=checked("tolerance_mm"), default=1.0,
+                           help="stop when the mean ZMP error is under this, mm (default 1)")
+    stab_opts.add_argument("--max-iterations", type=checked("iterations", integer=True), default=20)
+    st = sub.add_parser("stabilize", parents=[*stage, stab_opts],
                         help="stage 6: every captured walk ZMP-stabilized by torso "
                         "compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
-    st.add_argument("--period", type=float, action="append", metavar="T",
+    st.add_argument("--period", type=checked("period_s"), action="append", metavar="T",
                     help="also a variant re-timed so that every gait cycle lasts T s (repeatable)")
-    st.add_argument("--step-length", type=float, action="append", metavar="L",
+    st.add_argument("--step-length", type=checked("step_length_m"), action="append", metavar="L",
                     help="also a variant with the foot placements stretched to steps of L m (repeatable)")
-    st.add_argument("--steps", type=int, action="append", metavar="N", dest="repeat_steps",
-                    help="also a variant of N steps, the first whole gait cycle repeated (repeatable)")
+    st.add_argument("--steps", type=checked("repeat_steps", integer=True), action="append", metavar="N",
+                    dest="repeat_steps", help="also a variant of N steps, the first whole gait cycle repeated "
+                    "(repeatable)")
     st.add_argument("--compensate", choices=["trunk", "base"], default="trunk",
                     help="trunk: lumbar flexion and lateral bending, legs as measured (default); base: the "
                          "paper's horizontal upper-body shift with the legs re-solved")
-    st.add_argument("--force", action="store_true")
     st.set_defaults(func=cmd_stages)
 
-    sy = sub.add_parser("synthesize", parents=[common, stab_opts],
+    sy = sub.add_parser("synthesize", parents=[derived_opt, force, stab_opts],
                         help="stage 7: a walk from footsteps, ZMP-stabilized by "
                         "torso compensation (joint_angles, pelvis_pose, zmp, stability, stabilization, walks)")
     who = sy.add_mutually_exclusive_group()
     who.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7)")
     who.add_argument("--subject", help="a fitted subject_id (see SELECT subject_id FROM subjects)")
-    sy.add_argument("--height", type=float, help="a generic digital human: stature, m (with --mass, --sex)")
-    sy.add_argument("--mass", type=float, help="a generic digital human: mass, kg")
+    sy.add_argument("--height", dest="generic_height", type=checked("height_m"),
+                    help="a generic digital human: stature, m (with --mass, --sex)")
+    sy.add_argument("--mass", dest="generic_mass", type=checked("mass_kg"), help="a generic digital human: mass, kg")
     sy.add_argument("--sex", choices=["F", "M"], help="a generic digital human: de Leva table (default M)")
-    sy.add_argument("--steps", type=int, default=4, help="footsteps (default 4; the last closes the feet)")
-    sy.add_argument("--step-length", type=float, help="forward advance per step, m (default: robots 0.28, humans 0.30)")
-    sy.add_argument("--swing", type=float, help="single support per step, s (default 0.8; a digital human: "
-                    "Froude-scaled to its legs)")
-    sy.add_argument("--double-support", type=float, help="double support, s (default 0.2; Froude-scaled likewise)")
-    sy.add_argument("--stairs", help="up a stair instead: rise=0.16,run=0.28,steps=6 (rise < 0: down)")
+    sy.add_argument("--steps", type=checked("footsteps", integer=True), default=4,
+                    help="footsteps (default 4; the last closes the feet)")
+    sy.add_argument("--step-length", type=checked("step_length_m"),
+                    help="forward advance per step, m (default: robots 0.28, humans 0.30)")
+    sy.add_argument("--swing", type=checked("swing_s"), help="single support per step, s (default 0.8; a digital "
+                    "human: Froude-scaled to its legs)")
+    sy.add_argument("--double-support", type=checked("double_support_s"),
+                    help="double support, s (default 0.2; Froude-scaled likewise)")
+    sy.add_argument("--stairs", type=stairs_text, help="up a stair instead: rise=0.16,run=0.28,steps=6 (rise < 0: down)")
     sy.add_argument("--from", dest="from_capture", metavar="CAPTURE",
                     help="instead of footsteps, a captured walk (capture_id) carried over to the body by dynamic "
                          "similarity, then stabilized")
-    sy.add_argument("--load", metavar="SITE=MASSkg", help="a digital human carrying a rigid mass: hand_left, "
-                    "hand_right, hands or back (e.g. back=3kg)")
-    sy.add_argument("--dt", type=float, default=0.05, help="sample step, s (default 0.05, the paper's)")
+    sy.add_argument("--load", metavar="SITE=MASSkg", type=load_text, help="a digital human carrying a rigid mass: "
+                    "hand_left, hand_right, hands or back (e.g. back=3kg)")
+    sy.add_argument("--dt", type=checked("dt_s"), default=0.05, help="sample step, s (default 0.05, the paper's)")
     sy.add_argument("--walk-id", help="name of the walk (default: from the body and the settings)")
-    sy.add_argument("--force", action="store_true")
     sy.set_defaults(func=cmd_stages)
 
-    rt = sub.add_parser("retarget", parents=[common, stab_opts], help="stage 8: every stabilized human walk as a "
+    rt = sub.add_parser("retarget", parents=[*stage, stab_opts], help="stage 8: every stabilized human walk as a "
                         "re-stabilized robot walk (h7_trajectories, retarget_quality, DERIVED/<robot>/<walk>.mcap)")
     rt.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7), or a URDF file "
                     "(then --mapping must describe its legs: see schema/robots/README.md)")
     rt.add_argument("--mapping", help="the human-to-robot mapping, TOML (default schema/robots/<robot>_mapping.toml)")
     rt.add_argument("--variant", action="append", help="the walks' variant(s) to retarget (default stabilized; "
                     "repeatable, e.g. --variant period_1.2s)")
-    rt.add_argument("--force", action="store_true")
     rt.set_defaults(func=cmd_stages)
 
-    sm = sub.add_parser("simulate", parents=[common], help="stage 9: every walk replayed in MuJoCo, as planned and "
+    sm = sub.add_parser("simulate", parents=stage, help="stage 9: every walk replayed in MuJoCo, as planned and "
                         "before stabilization (simulation, simulation_frames, DERIVED/simulation/<walk>.png)")
     sm.add_argument("--walk", action="append", help="only this walk_id (repeatable; default every walk)")
     sm.add_argument("--no-strip", action="store_true", help="no PNG strips (they need OSMesa or EGL)")
-    sm.add_argument("--force", action="store_true")
     sm.set_defaults(func=cmd_stages)
 
-    al = sub.add_parser("all", parents=[common, fit_opts, kin_opts, gait_opts, stab_opts],
+    al = sub.add_parser("all", parents=[raw_opt, *stage, ingest_opts, fit_opts, kin_opts, gait_opts, stab_opts],
                         help="run every stage in order (what `make all` calls)")
-    al.add_argument("--fz-min", type=float, default=20.0)
-    al.add_argument("--zeroing", choices=["file", "start", "none"], default="file")
-    al.add_argument("--force", action="store_true")
     al.set_defaults(func=cmd_stages)
 
-    cat = sub.add_parser("catalog", parents=[common], help="rewrite DERIVED/gait.duckdb views (after moving DERIVED)")
+    cat = sub.add_parser("catalog", parents=[derived_opt], help="rewrite DERIVED/gait.duckdb's views")
     cat.set_defaults(func=cmd_catalog)
 
-    sq = sub.add_parser("sql", parents=[common], help="run SQL against DERIVED/gait.duckdb (read-only)")
-    sq.add_argument("query", nargs="?", help="the SQL query")
+    sq = sub.add_parser("sql", parents=[derived_opt], help="run SQL that reads DERIVED/gait.duckdb (statements "
+                        "that would write are refused)")
+    sq.add_argument("query", nargs="?", help="the SQL: SELECT, WITH, DESCRIBE, SHOW, SUMMARIZE, EXPLAIN, "
+                    "read-only PRAGMAs")
     sq.add_argument("--query", dest="named", metavar="NAME", help="a named query of schema/queries/ instead")
     sq.add_argument("--queries", action="store_true", help="list the named queries and what each answers")
-    sq.add_argument("--format", choices=["table", "csv", "json", "parquet"], default="table")
-    sq.add_argument("--out", help="write to FILE instead of standard output")
-    sq.add_argument("--max-rows", type=int, default=200, help="rows shown in table format (default 200)")
+    sq.add_argument("--format", choices=["table", "csv", "json", "parquet"], default="table",
+                    help="table (NULL shown as NULL), csv (an empty field), json (null), parquet (needs --out)")
+    sq.add_argument("--out", help="write to FILE instead of standard output (never inside DERIVED or RAW)")
+    sq.add_argument("--limit", "--max-rows", dest="limit", type=checked("rows", integer=True), default=200,
+                    help="rows shown in table format; 0 = all (default 200)")
     sq.add_argument("--include-implausible", action="store_true",
                     help="with --query: keep the captures capture_quality calls implausible (left out by default)")
     sq.set_defaults(func=cmd_sql)
 
-    rp = sub.add_parser("report", parents=[common], help="self-contained HTML reports under --out (default reports/)")
-    rp.add_argument("--out", default=os.environ.get("REPORTS", "reports"), help="folder (default reports, or $REPORTS)")
+    rp = sub.add_parser("report", parents=[derived_opt], help="self-contained HTML reports under --out "
+                        "(default reports/)")
+    rp.add_argument("--out", default=os.environ.get("REPORTS", "reports"), help="folder (default reports, or "
+                    "$REPORTS; never inside DERIVED or RAW)")
     rp.add_argument("--compare", nargs=2, metavar=("A", "B"),
                     help="a page setting two selections side by side, each subject=ID, capture=ID and/or "
                          "variant=NAME, comma-separated (e.g. --compare variant=as_measured variant=load_back_10kg)")
@@ -407,6 +573,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+OUTPUT_COMMANDS = ("sql", "schema")    # what a reader pipes into head
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -416,12 +585,22 @@ def main(argv: list[str] | None = None) -> int:
     from .store import LockedError
     try:
         return args.func(args)
+    except BrokenPipeError:
+        # the reader closed the pipe (| head): stop quietly; Python would complain again on exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        if args.command in OUTPUT_COMMANDS:
+            return 0
+        print(f"gaitware {args.command}: its output was closed, so it stopped; run it again to finish "
+              "(what was written stays)", file=sys.stderr)
+        return 1
     except (FileNotFoundError, LockedError, ValueError) as exc:
         print(f"gaitware: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - SQL errors and the like: one line, no traceback
         import duckdb
         if isinstance(exc, duckdb.Error):
-            print(f"gaitware sql: {exc}", file=sys.stderr)
+            hint = ("; the catalog names files that are gone: run gaitware catalog --derived DIR"
+                    if "No files found that match the pattern" in str(exc) else "")
+            print(f"gaitware sql: {' '.join(str(exc).split())}{hint}", file=sys.stderr)
             return 2
         raise

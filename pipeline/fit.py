@@ -7,9 +7,11 @@ Reads ``captures``, ``markers``, ``force_plates_point`` and the lab's records in
 with most frames among those that fit a marker set; a stray file (an export, another program's
 output) is passed over with its reason in ``static_choice``. A subject without such a static is
 fitted on the stillest second of its first dynamic trial that fits one (``static_source =
-quietest``). Body mass, in this order: ``--mass``, subject.toml, gaitware.toml, the files
-(PROCESSING:Bodymass, an OpenSim ScaleTool's mass), the standing weight on the force plates;
-else the subject fails with the reason. A value of 0 or less is missing, never a mass.
+quietest``). Body mass, in this order: ``--mass SUBJECT_ID=KG``, subject.toml, gaitware.toml,
+the files (PROCESSING:Bodymass, an OpenSim ScaleTool's mass), a global ``--mass KG``, the standing
+weight on the force plates; else the subject fails with the reason. ``--override`` puts the
+global value first. Height and sex likewise (then the markers, the default). A value of 0 or
+less is missing, never a mass.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 import pandas as pd
 
-from . import calibration, human, labconfig, markersets, schema, store
+from . import calibration, human, labconfig, markersets, ranges, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
@@ -41,26 +43,55 @@ class FitOptions:
     flat_foot: bool | None = None     # Plug-in Gait's "foot flat" static option
     static_shoulders: bool | None = None   # keep the static's shoulder centres (calibration.walking_shoulders)
     table_trunk_com: bool | None = None    # keep de Leva's trunk centre of mass (calibration.standing_trunk_com)
+    subjects: tuple = ()               # ((subject_id or name, field, value), ...): --mass SUBJECT=KG and the like
+    override: bool = False             # the global mass_kg, sex, height_m win over a subject's own
+
+    def for_subject(self, names: set) -> tuple[FitOptions, FitOptions]:
+        """(the options given for the subject known by ``names``, the global body values that
+        only fill what the subject's records and files leave out); with ``override`` the
+        global values are given outright."""
+        glob = {f: getattr(self, f) for f in BODY_FIELDS if getattr(self, f) is not None}
+        own = {f: v for who, f, v in self.subjects if who in names}
+        base = replace(self, subjects=(), override=False, **dict.fromkeys(BODY_FIELDS))
+        if self.override:
+            return replace(base, **(glob | own)), FitOptions()
+        return replace(base, **own), FitOptions(**glob)
 
 
-MASS_RANGE_KG = (10.0, 400.0)
-HEIGHT_RANGE_M = (0.5, 2.6)
+BODY_FIELDS = ("mass_kg", "sex", "height_m")
 
 
 def check_options(opts: FitOptions, where: str) -> FitOptions:
     """``opts`` if every value is one a body can have; else a CalibrationError naming ``where``
     (the command line, a subject.toml) and the value."""
-    m, h = opts.mass_kg, opts.height_m
-    if m is not None and not (isinstance(m, (int, float)) and MASS_RANGE_KG[0] <= m <= MASS_RANGE_KG[1]):
-        raise CalibrationError(f"{where}: mass {m!r} kg is not a body mass ({MASS_RANGE_KG[0]:g}-"
-                               f"{MASS_RANGE_KG[1]:g} kg); leave it out to take the files' or the plates'")
-    if h is not None and not (isinstance(h, (int, float)) and HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1]):
-        hint = f" (in centimetres? give {h / 100:g})" if isinstance(h, (int, float)) and 50 <= h <= 260 else ""
-        raise CalibrationError(f"{where}: height {h!r} m is not a stature ({HEIGHT_RANGE_M[0]:g}-"
-                               f"{HEIGHT_RANGE_M[1]:g} m){hint}")
+    for field in ("mass_kg", "height_m"):
+        value = getattr(opts, field)
+        if value is not None and (why := ranges.problem(field, value)):
+            raise CalibrationError(f"{where}: {field} {why}; leave it out to take the files' (or the plates' or "
+                                   "the markers')")
     if opts.sex is not None and opts.sex not in ("F", "M"):
         raise CalibrationError(f"{where}: sex {opts.sex!r} is not F or M")
+    for who, field, value in opts.subjects:
+        if field not in BODY_FIELDS:
+            raise CalibrationError(f"{where}: {field!r} is not given per subject (only {', '.join(BODY_FIELDS)})")
+        check_options(FitOptions(**{field: value}), f"{where} ({who})")
     return opts
+
+
+def check_subjects(opts: FitOptions, subjects: pd.DataFrame) -> None:
+    """Refuse per-subject values for a subject the captures do not hold, or for a name that
+    several subjects go by (``subjects``: subject_id, subject_name)."""
+    for who in dict.fromkeys(w for w, _, _ in opts.subjects):
+        if who in set(subjects["subject_id"]):
+            continue
+        ids = sorted(set(subjects.loc[subjects["subject_name"] == who, "subject_id"]))
+        if len(ids) > 1:
+            raise CalibrationError(f"the command line: {len(ids)} subjects are named {who!r} ({', '.join(ids)}); "
+                                   "give the subject_id")
+        if not ids:
+            known = ", ".join(sorted(set(subjects["subject_id"]))[:8])
+            raise CalibrationError(f"the command line: no subject {who!r} (subject_id or name; the subjects are "
+                                   f"{known or 'none'}: gaitware sql \"SELECT DISTINCT subject_id, subject_name FROM captures\")")
 
 
 def parse_config(text: str | dict | None, where: str) -> FitOptions:
@@ -74,7 +105,7 @@ def parse_config(text: str | dict | None, where: str) -> FitOptions:
         d = tomllib.loads(text) if isinstance(text, str) else text
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"{where}: not valid TOML ({exc})") from None
-    known = set(FitOptions.__dataclass_fields__)
+    known = set(FitOptions.__dataclass_fields__) - {"subjects", "override"}     # the command line's alone
     unknown = sorted(set(d) - known)
     if unknown:
         raise CalibrationError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
@@ -101,10 +132,10 @@ def _file_source(row: dict) -> str:
 
 
 def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None,
-                 sources: dict | None = None) -> tuple[SubjectInfo, dict]:
-    """What is known of the subject (from the capture's row and options) and where each came
-    from; ``sources``: option field -> where it was given (pipeline.fit.layered; default
-    "option")."""
+                 sources: dict | None = None, fallback: FitOptions = FitOptions()) -> tuple[SubjectInfo, dict]:
+    """What is known of the subject (from the options, the capture's row, then ``fallback``'s
+    body values) and where each came from; ``sources``: option field -> where it was given
+    (pipeline.fit.layered; default "option")."""
     params = json.loads(row["subject_params"]) if isinstance(row.get("subject_params"), str) else {}
     mm = lambda k: params[k] / 1000.0 if params.get(k) else None  # noqa: E731 - Vicon stores mm
     given = lambda k: (sources or {}).get(k, "option")  # noqa: E731
@@ -113,19 +144,26 @@ def subject_info(row: dict, opts: FitOptions, plates: pd.DataFrame | None = None
     src["mass"] = given("mass_kg")
     if mass is None and _finite(row.get("body_mass_kg")) and row["body_mass_kg"] > 0:
         mass, src["mass"] = float(row["body_mass_kg"]), _file_source(row)
+    if mass is None and fallback.mass_kg is not None:
+        mass, src["mass"] = fallback.mass_kg, "option"
     if mass is None:
         mass, src["mass"] = standing_mass_kg(plates), "force_plates"
     if mass is None:
         raise CalibrationError("no body mass: no file gives it (PROCESSING:Bodymass, an OpenSim Scale setup) "
                                "and no force plate carries a steady standing weight; give it in the subject's "
                                "subject.toml (mass_kg = ...), gaitware.toml ([subjects.NAME]) or with "
-                               "gaitware fit --mass KG")
+                               "gaitware fit --mass SUBJECT_ID=KG")
     sex, src["sex"] = (opts.sex, given("sex")) if opts.sex else (None, None)
+    code = params.get("GENDER", params.get("SEX"))
+    if sex is None and code is not None:
+        sex, src["sex"] = {0: "M", 1: "F"}.get(int(code)), "file"
     if sex is None:
-        code = params.get("GENDER", params.get("SEX"))
-        sex, src["sex"] = ({0: "M", 1: "F"}.get(int(code)), "file") if code is not None else (DEFAULT_SEX, "default")
+        sex, src["sex"] = (fallback.sex, "option") if fallback.sex else (DEFAULT_SEX, "default")
     height = opts.height_m or (row.get("height_m") if _finite(row.get("height_m")) and row["height_m"] > 0 else None)
-    src["height"] = given("height_m") if opts.height_m else (_file_source(row) if height else "markers")
+    src["height"] = given("height_m") if opts.height_m else (_file_source(row) if height else None)
+    if height is None and fallback.height_m is not None:
+        height, src["height"] = fallback.height_m, "option"
+    src["height"] = src["height"] or "markers"
     widths = {(j, side): mm(f"{side[0].upper()}{j.upper()}WIDTH") for j in ("knee", "ankle", "elbow", "wrist")
               for side in ("left", "right")}
     legs = {"left": row.get("leg_length_left_m"), "right": row.get("leg_length_right_m")}
@@ -216,11 +254,12 @@ def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_
 
 def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.DataFrame | None,
                 opts: FitOptions, quiet: bool = False, walks: list | tuple = (), aliases: dict | None = None,
-                sources: dict | None = None):
+                sources: dict | None = None, fallback: FitOptions = FitOptions()):
     """(calibration, info sources, frames used, marker set) for one subject's static capture;
     ``walks``: the ``markers`` rows of dynamic captures to place the shoulders on
     (calibration.walking_shoulders; none, or ``opts.static_shoulders``: the static's);
-    ``aliases``: the lab's marker names (markers.toml); ``sources``: where each option was given."""
+    ``aliases``: the lab's marker names (markers.toml); ``sources``: where each option was given;
+    ``fallback``: body values that only fill what the options and the files leave out."""
     arrays, frames = marker_arrays(markers)
     if not arrays:
         raise CalibrationError("the capture has no marker data")
@@ -234,7 +273,7 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
     present = present_labels(static) & set(arrays)
     ms, rename = markersets.identify(present, markersets.load(opts.marker_set), aliases)
     arrays = markersets.rename_arrays({k: arrays[k] for k in present}, rename)
-    info, src = subject_info(row, opts, plates, sources)
+    info, src = subject_info(row, opts, plates, sources, fallback)
     cal = calibration.calibrate(arrays, ms, info, subject_id)
     if walks and not opts.static_shoulders:
         trials = [marker_arrays(w, ms.match(w["marker"].unique(), aliases))[0] for w in walks]
@@ -380,13 +419,15 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
         alias_error = None
     # a walk other than the first refits nothing, unless the body came from a walk's quiet second
     fitted_on = (old or {}).get("row", {}).get("static_source")
-    key = _fit_key(caps, opts, config, record, aliases or alias_error, [name, folder], walks=fitted_on != "static")
+    given, fallback = opts.for_subject({subject_id, name})
+    key = _fit_key(caps, (given, fallback), config, record, aliases or alias_error, [name, folder],
+                   walks=fitted_on != "static")
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False
     try:
         if alias_error:
             raise labconfig.LabConfigError(alias_error)
-        layers = [("option", opts), ("subject.toml", parse_config(config, config_path))]
+        layers = [("option", given), ("subject.toml", parse_config(config, config_path))]
         if record:
             layers.append(("gaitware.toml", parse_config(record, f"{record_path} [subjects.{record_name}]")))
         merged_opts, sources = layered(layers)
@@ -410,7 +451,7 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
         chosen = replace(merged_opts, marker_set=next(c["marker_set"] for c in choice if c["chosen"]))
         cal, src, frames, ms = fit_subject(subject_id, row, markers, read(derived, "force_plates_point", dataset, cid),
                                            chosen, quiet=how == "quietest", walks=walk_markers,
-                                           aliases=aliases, sources=sources)
+                                           aliases=aliases, sources=sources, fallback=fallback)
         definition = human.load_definition()
         model = human.build_model(cal.body, definition=definition)
         urdf = derived / "models" / f"{store.safe_name(subject_id)}.urdf"
@@ -435,7 +476,7 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     except (CalibrationError, MarkerSetError, labconfig.LabConfigError) as exc:
         where = out.get("static_capture") and caps.set_index("capture_id").loc[out["static_capture"], "relpath"]
         out.update({"status": "failed", "error": f"{where or folder or dataset}: {exc}"})
-    key = _fit_key(caps, opts, config, record, aliases or alias_error, [name, folder],
+    key = _fit_key(caps, (given, fallback), config, record, aliases or alias_error, [name, folder],
                    walks=out.get("static_source") != "static")
     if old:
         store.remove_outputs(derived, set(old.get("outputs", [])) - set(outputs))
@@ -443,7 +484,7 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     return out, True
 
 
-def _fit_key(caps: pd.DataFrame, opts: FitOptions, config, record, aliases, identity: list, walks: bool) -> dict:
+def _fit_key(caps: pd.DataFrame, opts: tuple, config, record, aliases, identity: list, walks: bool) -> dict:
     """What a subject's fit is made from: the options and the lab's records, the body's
     definition, each standing trial's content, what every capture's file says of the body (the
     mass may come from a walk), the first walk (the shoulders'), and every walk's content when
@@ -451,7 +492,7 @@ def _fit_key(caps: pd.DataFrame, opts: FitOptions, config, record, aliases, iden
     cols = [c for c in ("capture_id", "sha256", "ingest_version", "kind", "frame_count") if c in caps]
     body = [c for c in ("capture_id", "body_mass_kg", "height_m", "body_source") if c in caps]
     static = caps["kind"] == "static"
-    return store.as_json({"version": FIT_VERSION, "options": asdict(opts), "config": config, "record": record,
+    return store.as_json({"version": FIT_VERSION, "options": [asdict(o) for o in opts], "config": config, "record": record,
                           "aliases": aliases, "schema": schema_digest(), "identity": identity,
                           "statics": caps.loc[static, cols].to_dict("records"),
                           "bodies": caps[body].to_dict("records"),
@@ -470,6 +511,7 @@ def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw
         raise FileNotFoundError(f"{cap_path} is missing; run gaitware ingest first")
     caps = pd.read_parquet(cap_path)
     caps = caps[caps["status"] == "ok"]
+    check_subjects(opts, caps)
     configs = labconfig.gaitware_configs(raw, caps["dataset"].unique())[0] if raw else {}
     groups = {sid: g for sid, g in caps.groupby("subject_id", sort=True)}
     rows, written, t0 = [], 0, time.monotonic()

@@ -223,14 +223,34 @@ def opensim_setups(raw) -> tuple[dict, list[str]]:
     return out, bad
 
 
+RAW_RECORD = "state/raw.json"     # the RAW the last ingest read: what sql --out never writes into
+HOW_TO_GIVE_RAW = "give the capture folder with --raw DIR (or RAW=DIR with make)"
+
+
+def captures_in(raw) -> list[str]:
+    """The capture files under ``raw`` (relative paths); FileNotFoundError when ``raw`` is not a
+    folder, ValueError when it holds none, so that a wrong RAW changes nothing."""
+    raw = rawfs.root(raw)
+    if not rawfs.is_dir(raw):
+        raise FileNotFoundError(f"RAW folder {raw} does not exist; {HOW_TO_GIVE_RAW}")
+    rels = rawfs.discover(raw, EXTENSIONS)
+    if not rels:
+        raise ValueError(f"RAW folder {raw} holds no captures ({', '.join(sorted(EXTENSIONS))}); {HOW_TO_GIVE_RAW}")
+    return rels
+
+
+def recorded_raw(derived: Path) -> str | None:
+    """The RAW the last ingest into ``derived`` read."""
+    return (store.read_json(Path(derived) / RAW_RECORD) or {}).get("raw")
+
+
 def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: bool = False) -> dict:
     """Ingest every capture under ``raw`` (a folder or an fsspec URL); name each capture's
     subject (pipeline.identity); write ``captures``; drop outputs of vanished files."""
     raw, derived = rawfs.root(raw), Path(derived).resolve()
-    if not rawfs.is_dir(raw):
-        raise FileNotFoundError(f"RAW folder {raw} does not exist; give the folder of captures with --raw "
-                                "(or RAW=<folder> with make)")
-    rels = rawfs.discover(raw, EXTENSIONS)
+    rels = captures_in(raw)
+    if store.read_json(derived / RAW_RECORD) != {"raw": str(raw)}:
+        store.write_json(derived / RAW_RECORD, {"raw": str(raw)})
     cfgs, cfg_errors = labconfig.gaitware_configs(raw, [r.split("/")[0] for r in rels if "/" in r])
     # the file that speaks for a capture: its dataset's own gaitware.toml, else RAW's
     scope = lambda rel: rel.split("/")[0] if "/" in rel and rel.split("/")[0] in (cfgs.keys() | cfg_errors.keys()) else ""  # noqa: E731

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import ranges
+
 SITES = {"hand_left": [("hand_l", (0.0, -0.5, 0.0))], "hand_right": [("hand_r", (0.0, -0.5, 0.0))],
          "hands": [("hand_l", (0.0, -0.5, 0.0)), ("hand_r", (0.0, -0.5, 0.0))],
          "back": [("torso", (-0.15, 0.5, 0.0))]}
@@ -36,8 +38,8 @@ def parse(text: str) -> Load:
     if not m or m.group(1) not in SITES:
         raise LoadError(f"--load {text!r}: give SITE=MASSkg with SITE one of {', '.join(SITES)} (e.g. hand_right=10kg)")
     mass = float(m.group(2))
-    if not 0 < mass <= 100:
-        raise LoadError(f"--load {text!r}: a carried mass between 0 and 100 kg")
+    if why := ranges.problem("load_kg", mass):
+        raise LoadError(f"--load {text!r}: {why}")
     return Load(m.group(1), mass)
 
 

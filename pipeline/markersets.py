@@ -174,6 +174,11 @@ class MarkerSet:
         return sorted(set(out), key=lambda t: (t[0], t[1] or "", t[2]))
 
 
+def names(folder: Path = FOLDER) -> list[str]:
+    """The marker sets of schema/markersets/, by name."""
+    return list(load(folder=folder))
+
+
 def load(name: str | None = None, folder: Path = FOLDER) -> dict[str, MarkerSet]:
     sets = {}
     for path in sorted(folder.glob("*.toml")):

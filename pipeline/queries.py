@@ -44,3 +44,4 @@ def plausible_only(con) -> None:
         if key and name != "capture_quality":
             con.execute(f'CREATE OR REPLACE TEMP VIEW "{name}" AS SELECT * FROM {q}.main."{name}" '
                         f"WHERE {key} NOT IN (SELECT id FROM gaitware_left_out)")
+

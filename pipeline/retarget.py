@@ -582,7 +582,12 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
     model, params, urdf, robot_file = robot(opts)
     mapping = load_mapping(opts.mapping, params["robot"]["name"])
     map_file = Path(opts.mapping) if opts.mapping else robots.ROBOTS / f"{mapping.robot}_mapping.toml"
-    rows = [r for r in stage.walks(derived) if r["body_kind"] != "robot" and r["variant"] in opts.variants]
+    human = [r for r in stage.walks(derived) if r["body_kind"] != "robot"]
+    known = sorted({r["variant"] for r in human})
+    if human and (missing := [v for v in opts.variants if v not in known]):
+        # a variant no walk has would retarget nothing, and drop every trajectory made before
+        raise ValueError(f"--variant {missing[0]}: no human walk has it; the variants are {', '.join(known)}")
+    rows = [r for r in human if r["variant"] in opts.variants]
     units = []
     for row in rows:
         rv = robot_variant(model.name, row["variant"])

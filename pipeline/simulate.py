@@ -150,7 +150,10 @@ def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = 
     (a fall is a result, not a failure)."""
     from . import parallel, stage
     derived = Path(derived).resolve()
-    rows = [r for r in stage.walks(derived) if not opts.walks or r["walk_id"] in opts.walks]
+    every = stage.walks(derived)
+    if missing := sorted(set(opts.walks) - {r["walk_id"] for r in every}):
+        raise ValueError(f"--walk {missing[0]}: no such walk (gaitware sql \"SELECT DISTINCT walk_id FROM walks\")")
+    rows = [r for r in every if not opts.walks or r["walk_id"] in opts.walks]
     units = []
     for row in rows:
         uid = f"{row['walk_id']}.{row['variant']}"

@@ -163,19 +163,20 @@ def test_opensim_trc_with_grf_is_a_capture(tmp_path):
     assert d.notna().sum() > 10 and d.median() < 0.3
 
 
-def test_duckdb_answers_from_anywhere_and_after_a_move(tmp_path, sample_db):
+def test_duckdb_answers_from_inside_derived_and_with_its_search_path(tmp_path, sample_db):
+    """The views name their files relative to DERIVED (pipeline/catalog.py): a stock client
+    reads them from inside DERIVED, or from anywhere with DuckDB's file_search_path set to it."""
     derived, _ = sample_db
     moved = tmp_path / "elsewhere" / "derived"
     shutil.copytree(derived, moved)
-    catalog.build(moved)
     code = ("import duckdb; c = duckdb.connect('gait.duckdb', read_only=True); "
             "print(c.execute('SELECT count(*) FROM markers').fetchone()[0])")
     n = subprocess.run([sys.executable, "-c", code], cwd=moved, capture_output=True, text=True, check=True)
-    # from another working directory, by absolute path, with a stock duckdb client
     con = duckdb.connect(str(moved / "gait.duckdb"), read_only=True)
-    assert con.execute("SELECT count(*) FROM markers").fetchone()[0] == int(n.stdout) > 100_000
     views = con.execute("SELECT sql FROM duckdb_views() WHERE view_name = 'markers'").fetchone()[0]
-    assert str(moved) in views
+    assert str(tmp_path) not in views and str(derived) not in views and "'tables/markers/**/*.parquet'" in views
+    con.execute(f"SET file_search_path = '{moved}'")
+    assert con.execute("SELECT count(*) FROM markers").fetchone()[0] == int(n.stdout) > 100_000
     con.close()
 
 
