@@ -41,6 +41,16 @@ def _outside_data(path: str, derived: Path, what: str) -> Path:
     return out
 
 
+def _out_file(path: str, derived: Path) -> Path:
+    """sql --out: a file (not a folder) in a folder that exists, outside DERIVED and RAW."""
+    out = _outside_data(path, derived, "--out")
+    if out.is_dir():
+        raise ValueError(f"--out {path}: a folder; give the file to write, e.g. {Path(path) / 'result.csv'}")
+    if not out.parent.is_dir():
+        raise ValueError(f"--out {path}: the folder {out.parent} does not exist")
+    return out
+
+
 FAILURES_SQL = "gaitware sql \"SELECT * FROM stage_failures\""
 
 
@@ -254,7 +264,7 @@ def cmd_sql(args) -> int:
         return 2
     sql = args.query or queries.text(args.named)
     readonly.check_reads(sql)
-    out = _outside_data(args.out, derived, "--out") if args.out else None
+    out = _out_file(args.out, derived) if args.out else None
     if args.format == "parquet" and out is None:
         print("sql: --format parquet needs --out FILE", file=sys.stderr)
         return 2
@@ -263,7 +273,7 @@ def cmd_sql(args) -> int:
         if args.named and not args.include_implausible:
             queries.plausible_only(con)
         rel = con.sql(sql)
-        result = rel.to_arrow_table() if rel is not None else pa.table({})
+        result = _arrow(rel, args.format) if rel is not None else pa.table({})
     from . import tableprint
     if args.format == "table":
         text = tableprint.table(result, args.limit)
@@ -279,6 +289,24 @@ def cmd_sql(args) -> int:
         from . import store
         store.write_text(out, text)
     return 0
+
+
+# what text cannot hold from Python's values (infinite dates, years before 1) or Parquet from
+# Arrow's (intervals, unions): DuckDB renders these columns as text first
+AS_TEXT = {"table": ("DATE", "TIME", "INTERVAL", "UNION"), "csv": ("DATE", "TIME", "INTERVAL", "UNION"),
+           "json": ("DATE", "TIME", "INTERVAL", "UNION"), "parquet": ("INTERVAL", "UNION")}
+
+
+def _arrow(rel, fmt: str):
+    """The relation's rows as Arrow, the columns the format cannot hold as they are cast to
+    text by DuckDB."""
+    types = [str(t).upper() for t in rel.types]
+    cast = [any(k in t for k in AS_TEXT[fmt]) for t in types]
+    if any(cast) and len(set(rel.columns)) == len(rel.columns):
+        q = lambda c: '"' + c.replace('"', '""') + '"'  # noqa: E731
+        rel = rel.project(", ".join(f"CAST({q(c)} AS VARCHAR) AS {q(c)}" if k else q(c)
+                                    for c, k in zip(rel.columns, cast)))
+    return rel.to_arrow_table()
 
 
 def _relocatable(derived: Path) -> None:
@@ -599,8 +627,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - SQL errors and the like: one line, no traceback
         import duckdb
         if isinstance(exc, duckdb.Error):
-            hint = ("; the catalog names files that are gone: run gaitware catalog --derived DIR"
-                    if "No files found that match the pattern" in str(exc) else "")
+            gone = any(f'pattern "{f}/' in str(exc) for f in ("tables", "compacted"))
+            hint = "; the catalog names files that are gone: run gaitware catalog --derived DIR" if gone else ""
             print(f"gaitware sql: {' '.join(str(exc).split())}{hint}", file=sys.stderr)
             return 2
         raise

@@ -14,7 +14,7 @@ def names() -> list[str]:
 
 def text(name: str) -> str:
     p = QUERIES / f"{name}.sql"
-    if not p.exists():
+    if name not in names():
         raise ValueError(f"no query {name!r}; the named queries are: {', '.join(names())}")
     return p.read_text()
 

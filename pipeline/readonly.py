@@ -25,7 +25,7 @@ READ_TABLE_FUNCTIONS = {"range", "generate_series", "unnest", "repeat", "repeat_
                         "which_secret", "seq_scan"}
 READ_TABLE_PREFIXES = ("read_", "parquet_", "duckdb_", "pragma_")
 # scalar functions with effects beyond their result
-EFFECT_FUNCTIONS = {"write_log", "nextval", "setval", "sleep_ms"}
+EFFECT_FUNCTIONS = {"write_log", "nextval", "setval", "sleep_ms", "pg_sleep"}
 
 
 class RefusedStatement(ValueError):
@@ -53,20 +53,26 @@ def _called(tree) -> set:
 
 
 def _check_select(con, sql: str, where: str) -> None:
-    tree = json.loads(con.execute("SELECT json_serialize_sql(?)", [sql]).fetchone()[0])
+    try:
+        tree = json.loads(con.execute("SELECT json_serialize_sql(?)", [sql]).fetchone()[0])
+        called = _called(tree)
+    except RecursionError:
+        raise _refuse(where, "is nested too deeply to be checked") from None
     if tree.get("error"):
         raise _refuse(where, f"cannot be checked ({tree.get('error_message', 'not a plain SELECT')})")
     tables = _table_functions(con)
-    for name in sorted(_called(tree)):
+    for name in sorted(called):
         if name in EFFECT_FUNCTIONS or (name in tables and name not in READ_TABLE_FUNCTIONS
                                         and not name.startswith(READ_TABLE_PREFIXES)):
             raise _refuse(where, f"calls {name}(), which changes DuckDB's state, writes or runs a text")
 
 
 def _words(sql: str) -> list[tuple[int, str]]:
-    """(offset, text) of each token but comments, by DuckDB's tokenizer."""
+    """(byte offset, text) of each token but comments, by DuckDB's tokenizer (whose offsets
+    count UTF-8 bytes, not characters)."""
+    raw = sql.encode()
     tokens = [pos for pos, kind in duckdb.tokenize(sql) if kind != duckdb.token_type.comment]
-    return [(pos, sql[pos:].split(None, 1)[0]) for pos in tokens]
+    return [(pos, raw[pos:].split(None, 1)[0].decode(errors="replace")) for pos in tokens]
 
 
 def _explained(sql: str, where: str) -> str:
@@ -76,7 +82,7 @@ def _explained(sql: str, where: str) -> str:
     if len(words) < 2 or words[1][1].upper().startswith(("ANALYZE", "(")):
         raise _refuse(where, "is EXPLAIN ANALYZE or EXPLAIN with options, which run what they explain: use EXPLAIN "
                       "alone")
-    return sql[words[1][0]:]
+    return sql.encode()[words[1][0]:].decode()
 
 
 def check_reads(sql: str) -> None:
@@ -84,6 +90,8 @@ def check_reads(sql: str) -> None:
     RefusedStatement names the first and why."""
     try:
         statements = duckdb.extract_statements(sql)
+    except (TypeError, UnicodeError):                 # DuckDB's binding refuses text that is not UTF-8
+        raise RefusedStatement("the SQL is not UTF-8 text") from None
     except duckdb.Error as exc:
         raise RefusedStatement(f"the SQL does not parse: {str(exc).splitlines()[0]}") from None
     con = duckdb.connect()

@@ -78,9 +78,16 @@ WRITES = {  # statement -> its type as refused
     "SELECT * FROM query('SELECT * FROM enable_profiling()')": "query()",
     "SELECT write_log('x')": "write_log()",
     "UPDATE EXTENSIONS": "of a kind gaitware does not know",
+    "SELECT pg_sleep(1)": "pg_sleep()",
+    # DuckDB's tokenizer counts bytes: a comment of two-byte characters must not shift what is checked
+    "EXPLAIN /*" + "é" * 11 + "*/ ANALYZE /*\nSELECT 1; --*/ COPY (SELECT 'gone' AS capture_id) TO "
+    "'tables/captures/captures.parquet' (FORMAT parquet)\n-- " + "p" * 200: "EXPLAIN ANALYZE",
+    "SELECT 1; PRAGMA /*" + "é" * 20 + "*/ enable_profiling -- version\n-- " + "p" * 100: "PRAGMA enable_profiling",
+    "SELECT " + "+".join(["1"] * 600): "nested too deeply",
 }
 READS = ["SELECT count(*) FROM captures", "WITH c AS (SELECT * FROM captures) SELECT count(*) FROM c",
-         "/* first */ EXPLAIN SELECT 1", "FROM captures LIMIT 1", "DESCRIBE captures", "SHOW TABLES", "SUMMARIZE captures",
+         "/* first */ EXPLAIN SELECT 1", "EXPLAIN SELECT * FROM captures WHERE subject_name = 'Müller'",
+         "FROM captures LIMIT 1", "DESCRIBE captures", "SHOW TABLES", "SUMMARIZE captures",
          "EXPLAIN SELECT * FROM captures", "PRAGMA table_info('captures')", "PRAGMA show_tables",
          "VALUES (1, 'a')", "PIVOT captures ON kind IN ('static', 'dynamic') USING count(*) GROUP BY dataset"]
 
@@ -267,6 +274,26 @@ def test_results_say_null_empty_and_what_was_left_out(sample_db, capsys):
     assert len(out.splitlines()) == 202 and out.splitlines()[-1] == "50 more rows (use --format csv or --limit)"
     _, out, _ = gw(capsys, "sql", "--derived", derived, "SELECT * FROM range(250)", "--limit", "0")
     assert len(out.splitlines()) == 251
+
+
+def test_results_of_every_type_print_and_save(sample_db, tmp_path, capsys):
+    """Values Python or Parquet cannot hold as they are (infinite dates, years BC, intervals,
+    unions) are shown as DuckDB writes them; --out takes a file in a folder that exists."""
+    derived, _ = sample_db
+    sql = ("SELECT 'infinity'::DATE AS d, 'infinity'::TIMESTAMP AS t, INTERVAL 1 DAY AS i, "
+           "DATE '0001-01-01' - 1 AS bc, union_value(a := 1) AS u")
+    for fmt in ("table", "csv", "json"):
+        rc, out, err = gw(capsys, "sql", "--derived", derived, sql, "--format", fmt)
+        assert rc == 0 and "infinity" in out and "1 day" in out and "(BC)" in out, (fmt, err)
+    assert gw(capsys, "sql", "--derived", derived, sql, "--format", "parquet", "--out", tmp_path / "t.parquet")[0] == 0
+    assert pq.read_table(tmp_path / "t.parquet").column("i").to_pylist() == ["1 day"]
+    assert gw(capsys, "sql", "--derived", derived, "SELECT count(*) FROM test_all_types()")[0] == 0
+    for out, why in ((tmp_path, "a folder"), (tmp_path / "none" / "x.csv", "does not exist")):
+        rc, _, err = gw(capsys, "sql", "--derived", derived, "SELECT 1", "--format", "csv", "--out", out)
+        assert rc == 2 and why in err
+    assert not (tmp_path / "none").exists()
+    rc, _, err = gw(capsys, "sql", "--derived", derived, "--query", str(ROOT / "schema" / "queries" / "bag_loads"))
+    assert rc == 2 and "no query" in err
 
 
 def test_a_missing_or_empty_raw_creates_nothing(tmp_path, capsys):
