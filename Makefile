@@ -33,6 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_walks.py
 	$(BIN)/python bench/bench_retarget.py
 	$(BIN)/python bench/bench_simulate.py
+	$(BIN)/python bench/bench_captured_walks.py
 	$(BIN)/python bench/bench_sql.py
 	$(BIN)/python bench/bench_database.py
 	$(BIN)/python bench/bench_scale.py

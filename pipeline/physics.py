@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import biped as bp, mjcf
+from . import biped as bp, falls, mjcf
 
 TILT_FALL_DEG = 30.0      # the base tilted further than this from its planned attitude: fallen
 DROP_FALL = 0.5           # the base sank by half its starting height below the plan: fallen
@@ -124,7 +124,8 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     from scipy.interpolate import CubicSpline, interp1d
 
     wall0 = time.perf_counter()
-    xml = mjcf.mjcf(b, body_mass_kg, terrain(b, Q, down))     # on the ground its stances stand on
+    ground_z, treads = terrain(b, Q, down)
+    xml = mjcf.mjcf(b, body_mass_kg, (ground_z, treads))     # on the ground its stances stand on
     model = mujoco.MjModel.from_xml_string(xml)
     data = mujoco.MjData(model)
     pm = b.model
@@ -212,6 +213,10 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     worst = int(np.argmax(np.where(np.isfinite(limit), peak / limit, 0.0)))
     need = np.abs(tau_ff).max(axis=0)
     hardest = int(np.argmax(np.where(np.isfinite(limit), need / limit, 0.0)))
+    qpos = states[0, :done, 1:1 + model.nq]          # mjSTATE_FULLPHYSICS: time, then qpos
+    cause, cause_at, where = falls.first_cause(fell_at, _triggers(
+        b, Q, t, ts[:done], down, sens[:done], col, planned_zmp, feet, names, ground_z,
+        torque[:done] >= 0.999 * limit, qpos[:, adr] - spline(held[:done]), dt))
     summary = {
         "fell": fell_at is not None, "time_to_fall_s": None if fell_at is None else float(fell_at - t[0]),
         "duration_s": float(t[-1] - t[0]), "simulated_s": float(done * dt),
@@ -222,9 +227,47 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
         "peak_torque_joint": names[worst], "peak_torque_nm": float(peak.max()),
         "planned_torque_ratio": float(need[hardest] / limit[hardest]) if np.isfinite(limit[hardest]) else None,
         "planned_torque_joint": names[hardest],
+        "fall_cause": cause, "fall_cause_s": None if cause_at is None else float(cause_at - t[0]),
+        "fall_cause_where": where,
         "saturated_pct": 100.0 * saturated / done, "physics_hz": 1.0 / dt, "friction": mjcf.FRICTION,
         "wall_s": wall, "realtime_x": float(done * dt / wall)}
     return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, xml)
+
+
+def _triggers(b: bp.Biped, Q, t, ts, down, sens, col, planned_zmp, feet, names, floor_z, saturated, lag,
+              dt) -> dict:
+    """(cause, where) -> (times, flags) for pipeline.falls.first_cause: the feet's slip, tipping
+    and sinking against the plan (through the floor at ``floor_z``, or down to it from a stance
+    the plan holds in the air) at each physics step ``ts``, joints held at their limits or
+    lagging, and the plan's ZMP against the simulated soles at each sample ``t``."""
+    plan = bp.sole_points(b, Q)
+    frame = np.clip(np.searchsorted((t[:-1] + t[1:]) / 2, ts), 0, len(t) - 1)
+    at_steps = lambda x: np.column_stack([np.interp(ts, t, x[:, k]) for k in range(x.shape[1])])  # noqa: E731
+    out = {}
+    for s in bp.SIDES:
+        side, stance = falls.SIDE_NAMES[s], down[s][frame]
+        heel, toe = sens[:, col[f"{s}_heel"]], sens[:, col[f"{s}_toe"]]
+        p_heel, p_toe = at_steps(plan[s]["heel"]), at_steps(plan[s]["toe"])
+        out[("foot_slip", side)] = (ts, falls.slipped((heel + toe)[:, :2] / 2, (p_heel + p_toe)[:, :2] / 2, stance))
+        tipped, edge = falls.tipping(heel[:, 2] - p_heel[:, 2], toe[:, 2] - p_toe[:, 2], stance)
+        for e in ("toe", "heel", "side"):
+            out[("sole_tipping", f"{side} {e} edge")] = (ts, tipped & (edge == e))
+        sink = 1e3 * np.maximum(p_heel[:, 2] - heel[:, 2], p_toe[:, 2] - toe[:, 2]) > falls.SINK_MM
+        through = 1e3 * (floor_z - np.minimum(heel[:, 2], toe[:, 2])) > falls.SINK_MM
+        out[("foot_through_floor", side)] = (ts, stance & sink & through)
+        out[("stance_above_floor", side)] = (ts, stance & sink & ~through)
+    at_limit = falls.held(saturated, max(1, int(round(falls.SATURATED_S / dt))))
+    lagging = np.abs(lag) > falls.TRACK_RAD
+    for j, name in enumerate(names):
+        if at_limit[:, j].any():
+            out[("torque_limit", name)] = (ts, at_limit[:, j])
+        if lagging[:, j].any():
+            out[("tracking_error", name)] = (ts, lagging[:, j])
+    half_width = float(np.abs(b.sole["l"][0, 1]))
+    gap = falls.outside(planned_zmp, {s: feet[(s, "heel")] for s in bp.SIDES}, {s: feet[(s, "toe")] for s in bp.SIDES},
+                        half_width, down)
+    out[("zmp_outside_sole", None)] = (t, np.nan_to_num(1e3 * gap) > falls.ZMP_OUT_MM)
+    return out
 
 
 def _effort_limit(model, actuator: str) -> float:

@@ -1,0 +1,69 @@
+"""Captured walks in MuJoCo (issue 28): every capture of the shipped sample and of ../shared/data
+that reaches the stabilize stage, stabilized, retargeted to H7 and replayed. Prints the share of
+walks that walk to their end after stabilization (digital human and H7) and before, the H7
+retargets' largest slowing and foot slide, and the census of why each fall happened
+(``simulation.fall_cause``, pipeline/falls.py), as `bench: name = value unit` lines and tables.
+"""
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from common import ROOT, SHARED
+
+sys.path.insert(0, str(ROOT))
+
+
+def main():
+    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, quality, retarget, retime, simulate
+    with tempfile.TemporaryDirectory() as tmp:
+        raw, derived = Path(tmp) / "raw", Path(tmp) / "derived"
+        shutil.copytree(ROOT / "raw", raw / "sample")
+        if SHARED.exists():
+            shutil.copytree(SHARED, raw / "shared", symlinks=True)
+        else:
+            print(f"  {SHARED} is absent: the sample alone")
+        t0 = time.perf_counter()
+        ingest.run(raw, derived)
+        fit.run(derived, raw=raw)
+        for stage in (kinematics.run, gait.run, dynamics.run, retime.run, retarget.run):
+            stage(derived)
+        simulate.run(derived, simulate.SimulateOptions(strip=False))
+        quality.refresh(derived)
+        wall = time.perf_counter() - t0
+        con = catalog.connect(derived)
+        sims = con.execute("SELECT s.walk_id, s.variant, s.trajectory, s.fell, s.time_to_fall_s, s.fall_cause, "
+                           "s.fall_cause_where FROM simulation s JOIN walks w USING (walk_id, variant) "
+                           "WHERE w.body_kind = 'capture' OR (w.body_kind = 'robot' AND w.walk_id IN "
+                           "(SELECT walk_id FROM walks WHERE body_kind = 'capture'))").df()
+        rq = con.execute("SELECT max(time_scale) AS scale, max(foot_slide_mm) AS slide FROM retarget_quality "
+                         "WHERE walk_id IN (SELECT walk_id FROM walks WHERE body_kind = 'capture')").df().iloc[0]
+        con.close()
+        human = sims[sims.variant == "stabilized"]
+        robot = sims[sims.variant == "h7"]
+
+        def standing(part, which):
+            p = part[part.trajectory == which]
+            return 100.0 * (~p.fell.astype(bool)).mean() if len(p) else float("nan"), len(p)
+
+        for name, part in (("captured_walks", human), ("captured_h7_walks", robot)):
+            after, n = standing(part, "after")
+            before, _ = standing(part, "before")
+            print(f"bench: {name}_standing_pct = {after:.1f} %")
+            print(f"bench: {name}_standing_before_pct = {before:.1f} %")
+            print(f"bench: {name}_count = {n} walks")
+        print(f"bench: captured_h7_time_scale_max = {rq.scale:.2f}")
+        print(f"bench: captured_h7_foot_slide_max_mm = {rq.slide:.1f} mm")
+        print(f"bench: captured_walks_run_s = {wall:.0f} s")
+        fell = sims[sims.fell.astype(bool)].assign(body=lambda d: d.variant.map({"h7": "h7"}).fillna("human"))
+        if len(fell):
+            census = fell.groupby(["body", "trajectory", "fall_cause"]).agg(
+                walks=("walk_id", "size"), median_fall_s=("time_to_fall_s", "median")).reset_index()
+            print(census.to_string(index=False))
+            where = fell.groupby(["body", "trajectory", "fall_cause", "fall_cause_where"]).size().rename("walks")
+            print(where.reset_index().sort_values("walks", ascending=False).head(15).to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()
