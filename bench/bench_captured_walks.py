@@ -61,7 +61,7 @@ def main():
             census = fell.groupby(["body", "trajectory", "fall_cause"]).agg(
                 walks=("walk_id", "size"), median_fall_s=("time_to_fall_s", "median")).reset_index()
             print(census.to_string(index=False))
-            where = fell.groupby(["body", "trajectory", "fall_cause", "fall_cause_where"]).size().rename("walks")
+            where = fell.groupby(["body", "trajectory", "fall_cause", "fall_cause_where"], dropna=False).size().rename("walks")
             print(where.reset_index().sort_values("walks", ascending=False).head(15).to_string(index=False))
 
 

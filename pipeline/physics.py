@@ -235,38 +235,37 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
 
 
 def _triggers(b: bp.Biped, Q, t, ts, down, sens, col, planned_zmp, feet, names, floor_z, saturated, lag,
-              dt) -> dict:
-    """(cause, where) -> (times, flags) for pipeline.falls.first_cause: the feet's slip, tipping
+              dt) -> list:
+    """[(cause, where, times, flags[, since])] for pipeline.falls.first_cause: the feet's slip, tipping
     and sinking against the plan (through the floor at ``floor_z``, or down to it from a stance
     the plan holds in the air) at each physics step ``ts``, joints held at their limits or
     lagging, and the plan's ZMP against the simulated soles at each sample ``t``."""
     plan = bp.sole_points(b, Q)
     frame = np.clip(np.searchsorted((t[:-1] + t[1:]) / 2, ts), 0, len(t) - 1)
     at_steps = lambda x: np.column_stack([np.interp(ts, t, x[:, k]) for k in range(x.shape[1])])  # noqa: E731
-    out = {}
+    out = []
     for s in bp.SIDES:
         side, stance = falls.SIDE_NAMES[s], down[s][frame]
         heel, toe = sens[:, col[f"{s}_heel"]], sens[:, col[f"{s}_toe"]]
         p_heel, p_toe = at_steps(plan[s]["heel"]), at_steps(plan[s]["toe"])
-        out[("foot_slip", side)] = (ts, falls.slipped((heel + toe)[:, :2] / 2, (p_heel + p_toe)[:, :2] / 2, stance))
-        tipped, edge = falls.tipping(heel[:, 2] - p_heel[:, 2], toe[:, 2] - p_toe[:, 2], stance)
-        for e in ("toe", "heel", "side"):
-            out[("sole_tipping", f"{side} {e} edge")] = (ts, tipped & (edge == e))
-        sink = 1e3 * np.maximum(p_heel[:, 2] - heel[:, 2], p_toe[:, 2] - toe[:, 2]) > falls.SINK_MM
-        through = 1e3 * (floor_z - np.minimum(heel[:, 2], toe[:, 2])) > falls.SINK_MM
-        out[("foot_through_floor", side)] = (ts, stance & sink & through)
-        out[("stance_above_floor", side)] = (ts, stance & sink & ~through)
+        out.append(("foot_slip", side, ts, falls.slipped((heel + toe)[:, :2] / 2, (p_heel + p_toe)[:, :2] / 2, stance)))
+        tipped, what = falls.tipping(falls.rise(heel[:, 2], p_heel[:, 2], floor_z),
+                                     falls.rise(toe[:, 2], p_toe[:, 2], floor_z), stance)
+        out.append(("sole_tipping", np.char.add(side + " ", what), ts, tipped))
+        sunk, cause = falls.sinking(np.column_stack([heel[:, 2], toe[:, 2]]),
+                                    np.column_stack([p_heel[:, 2], p_toe[:, 2]]), floor_z, stance)
+        out.append((cause, side, ts, sunk))
     at_limit = falls.held(saturated, max(1, int(round(falls.SATURATED_S / dt))))
     lagging = np.abs(lag) > falls.TRACK_RAD
     for j, name in enumerate(names):
         if at_limit[:, j].any():
-            out[("torque_limit", name)] = (ts, at_limit[:, j])
+            out.append(("torque_limit", name, ts, at_limit[:, j], saturated[:, j]))
         if lagging[:, j].any():
-            out[("tracking_error", name)] = (ts, lagging[:, j])
+            out.append(("tracking_error", name, ts, lagging[:, j]))
     half_width = float(np.abs(b.sole["l"][0, 1]))
     gap = falls.outside(planned_zmp, {s: feet[(s, "heel")] for s in bp.SIDES}, {s: feet[(s, "toe")] for s in bp.SIDES},
                         half_width, down)
-    out[("zmp_outside_sole", None)] = (t, np.nan_to_num(1e3 * gap) > falls.ZMP_OUT_MM)
+    out.append(("zmp_outside_sole", None, t, np.nan_to_num(1e3 * gap) > falls.ZMP_OUT_MM))
     return out
 
 
