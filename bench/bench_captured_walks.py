@@ -39,6 +39,8 @@ def main():
                            "(SELECT walk_id FROM walks WHERE body_kind = 'capture'))").df()
         rq = con.execute("SELECT max(time_scale) AS scale, max(foot_slide_mm) AS slide FROM retarget_quality "
                          "WHERE walk_id IN (SELECT walk_id FROM walks WHERE body_kind = 'capture')").df().iloc[0]
+        judged = con.execute("SELECT count(*) FILTER (WHERE status = 'implausible'), count(*) FROM capture_quality "
+                             "WHERE stage = 'retarget'").fetchone()
         con.close()
         human = sims[sims.variant == "stabilized"]
         robot = sims[sims.variant == "h7"]
@@ -55,6 +57,7 @@ def main():
             print(f"bench: {name}_count = {n} walks")
         print(f"bench: captured_h7_time_scale_max = {rq.scale:.2f}")
         print(f"bench: captured_h7_foot_slide_max_mm = {rq.slide:.1f} mm")
+        print(f"bench: captured_h7_retargets_implausible = {judged[0]} of {judged[1]} walks")
         print(f"bench: captured_walks_run_s = {wall:.0f} s")
         fell = sims[sims.fell.astype(bool)].assign(body=lambda d: d.variant.map({"h7": "h7"}).fillna("human"))
         if len(fell):

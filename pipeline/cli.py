@@ -231,10 +231,13 @@ def quality_line(derived: Path) -> str:
     con = catalog.connect(derived)
     try:
         n = quality.summary(con)["status"].value_counts()
+        robots = con.execute("SELECT count(DISTINCT capture_id) FILTER (WHERE status <> 'ok'), count(DISTINCT capture_id) "
+                             "FROM capture_quality WHERE stage IN ('retarget')").fetchone()
     finally:
         con.close()
+    retargets = f"; {robots[0]} of {robots[1]} captured walks' robot retargets implausible" if robots[1] else ""
     return (f"quality: {n.get('ok', 0)} captures ok, {n.get('implausible', 0)} implausible, {n.get('failed', 0)} "
-            "failed; why: gaitware sql \"SELECT capture_id, stage, status, reasons FROM capture_quality "
+            f"failed{retargets}; why: gaitware sql \"SELECT capture_id, stage, status, reasons FROM capture_quality "
             "WHERE status <> 'ok'\"")
 
 

@@ -1,4 +1,5 @@
-"""``capture_quality``: one row per capture and stage (ingest, fit, kinematics, gait, dynamics):
+"""``capture_quality``: one row per capture and stage (ingest, fit, kinematics, gait, dynamics;
+retarget for a captured walk's robot retarget, judged apart from the capture's own numbers):
 ``ok``, ``implausible`` (a check of ``schema/quality.toml`` crossed: the numbers are there, and
 wrong-looking) or ``failed`` (the stage could not compute it), with the reasons.
 
@@ -21,7 +22,8 @@ import pandas as pd
 from . import human, schema, store
 
 CHECKS_FILE = schema.SCHEMA_DIR / "quality.toml"
-STAGES = ("ingest", "fit", "kinematics", "gait", "dynamics")
+STAGES = ("ingest", "fit", "kinematics", "gait", "dynamics")      # the capture's own numbers
+ROBOT_STAGES = ("retarget",)        # what was made of them for a robot: judged apart (plausible_only)
 LIMIT_MARGIN_RAD = np.radians(1.0)
 TABLE_PATH = ("capture_quality", "capture_quality.parquet")
 G = human.STANDARD_GRAVITY
@@ -37,7 +39,8 @@ def markdown() -> str:
     """The checks as a Markdown table (docs/quality.md)."""
     lines = ["| check | stage | implausible when | reads | why |", "|---|---|---|---|---|"]
     for name, c in checks().items():
-        when = (f"outside {c['low']:g}-{c['limit']:g} {c['unit']}" if "low" in c else f"over {c['limit']:g} {c['unit']}")
+        when = (f"outside {c['low']:g}-{c['limit']:g} {c['unit']}" if "low" in c else
+                f"under {c['below']:g} {c['unit']}" if "below" in c else f"over {c['limit']:g} {c['unit']}")
         lines.append(f"| `{name}` | {c['stage']} | {when} | {c['reads']} | {c['why']} |")
     return "\n".join(lines)
 
@@ -100,7 +103,26 @@ def _reasons(con) -> pd.DataFrame:
                  "GROUP BY capture_id HAVING max(abs(torque_nm_per_kg)) > ?", [c["joint_torque"]["limit"]])
     parts += [(r.capture_id, "dynamics", f"{r.dof} torque {r.t:.1f} N m/kg (limit {c['joint_torque']['limit']:g})")
               for r in t.itertuples()]
+    parts += _retarget_reasons(con, c)
     return pd.DataFrame(parts, columns=["capture_id", "stage", "reason"])
+
+
+def _retarget_reasons(con, c: dict) -> list:
+    """(capture_id, "retarget", reason) for each captured walk's robot retarget over a bound."""
+    rq = _df(con, "SELECT walk_id AS capture_id, variant, foot_slide_mm, max_velocity_ratio, min_margin_mm, "
+                  "time_scale / sqrt(scale) AS slowing FROM retarget_quality WHERE walk_id IN (SELECT capture_id "
+                  "FROM captures)")
+    out = []
+    for r in rq.itertuples():
+        for value, name, text in ((r.foot_slide_mm, "retarget_foot_slide", "a foot slides {:.1f} mm"),
+                                  (r.max_velocity_ratio, "retarget_speed", "a joint at {:.2f} x its speed limit"),
+                                  (r.slowing, "retarget_slowing", "slowed {:.2f} x sqrt(k)")):
+            if value is not None and np.isfinite(value) and value > c[name]["limit"]:
+                out.append((r.capture_id, "retarget", f"{r.variant}: {text.format(value)} (limit {c[name]['limit']:g})"))
+        m = c["retarget_margin"]["below"]
+        if r.min_margin_mm is not None and np.isfinite(r.min_margin_mm) and r.min_margin_mm < m:
+            out.append((r.capture_id, "retarget", f"{r.variant}: the ZMP {-r.min_margin_mm:.0f} mm outside the feet"))
+    return out
 
 
 def _stage_states(derived: Path, stage: str) -> dict:
@@ -116,6 +138,7 @@ def table(con, derived: Path) -> pd.DataFrame:
     passed = _df(con, "SELECT capture_id, reason FROM static_choice WHERE NOT chosen AND reason LIKE 'not used%'")
     passed = dict(zip(passed["capture_id"], passed["reason"]))
     states = {s: _stage_states(derived, s) for s in ("kinematics", "gait", "dynamics")}
+    retargeted = set(_df(con, "SELECT DISTINCT walk_id FROM retarget_quality")["walk_id"])
     rows = []
     for r in caps.itertuples():
         rows.append((r.capture_id, r.subject_id, "ingest", "failed" if r.status != "ok" else "ok",
@@ -133,6 +156,8 @@ def table(con, derived: Path) -> pd.DataFrame:
             if r.capture_id in st:
                 err = st[r.capture_id]
                 rows.append((r.capture_id, r.subject_id, stage, "failed" if err else "ok", err))
+        if r.capture_id in retargeted:
+            rows.append((r.capture_id, r.subject_id, "retarget", "ok", None))
     out = pd.DataFrame(rows, columns=["capture_id", "subject_id", "stage", "status", "reasons"])
     why = _reasons(con).groupby(["capture_id", "stage"])["reason"].agg("; ".join)
     keyed = out.set_index(["capture_id", "stage"])
@@ -173,9 +198,11 @@ def build(derived: Path) -> bool:
 
 SUMMARY_SQL = ("SELECT capture_id, CASE WHEN bool_or(status = 'failed') THEN 'failed' WHEN bool_or(status = "
                "'implausible') THEN 'implausible' ELSE 'ok' END AS status, string_agg(CASE WHEN status <> 'ok' THEN "
-               "stage || ': ' || reasons END, '; ') AS reasons FROM capture_quality GROUP BY capture_id")
+               "stage || ': ' || reasons END, '; ') AS reasons FROM capture_quality WHERE stage IN "
+               f"({', '.join(repr(s) for s in STAGES)}) GROUP BY capture_id")
 
 
 def summary(con) -> pd.DataFrame:
-    """capture_id -> its worst status over the stages and every reason (for pages and filters)."""
+    """capture_id -> its worst status over its own stages (STAGES, not a robot's retarget) and
+    every reason (for pages and filters)."""
     return _df(con, SUMMARY_SQL)

@@ -30,18 +30,24 @@ def description(name: str) -> str:
 
 
 def plausible_only(con) -> None:
-    """Make every table on this connection hold only the captures no stage calls implausible or
-    failed (pipeline.quality), and only the walks made of them (a captured walk's walk_id is its
-    capture_id), for the queries run on it after; the database is not changed."""
-    from . import schema
+    """Make every table on this connection hold only the captures none of their own stages calls
+    implausible or failed (pipeline.quality.STAGES), and only the walks made of them (a captured
+    walk's walk_id is its capture_id); a robot's tables (stage retarget) also leave out the
+    retargets called implausible. For the queries run on it after; the database is not changed."""
+    from . import quality, schema
     db = con.execute("SELECT current_database()").fetchone()[0]
     q = '"' + db.replace('"', '""') + '"'
-    con.execute(f"CREATE OR REPLACE TEMP TABLE gaitware_left_out AS SELECT DISTINCT capture_id AS id FROM "
-                f"{q}.main.capture_quality WHERE status IN ('implausible', 'failed')")
+    stages = lambda names: ", ".join(f"'{s}'" for s in names)  # noqa: E731
+    # a capture's own tables answer for its own stages; a robot's tables for the retarget too
+    for left_out, names in (("gaitware_left_out", quality.STAGES),
+                            ("gaitware_left_out_robot", quality.STAGES + quality.ROBOT_STAGES)):
+        con.execute(f"CREATE OR REPLACE TEMP TABLE {left_out} AS SELECT DISTINCT capture_id AS id FROM "
+                    f"{q}.main.capture_quality WHERE status IN ('implausible', 'failed') AND stage IN ({stages(names)})")
     for name, t in schema.contracts().items():
         cols = {c["name"] for c in t["columns"]}
         key = "capture_id" if "capture_id" in cols else "walk_id" if "walk_id" in cols else None
+        left_out = "gaitware_left_out_robot" if t.get("stage") in quality.ROBOT_STAGES else "gaitware_left_out"
         if key and name != "capture_quality":
             con.execute(f'CREATE OR REPLACE TEMP VIEW "{name}" AS SELECT * FROM {q}.main."{name}" '
-                        f"WHERE {key} NOT IN (SELECT id FROM gaitware_left_out)")
+                        f"WHERE {key} NOT IN (SELECT id FROM {left_out})")
 

@@ -2,6 +2,7 @@
 tables read directly (pandas over the Parquet files), and the command line that runs them."""
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -92,3 +93,36 @@ def test_the_command_line_runs_a_named_query(sample_db, tmp_path):
     assert "bag_loads:" in listed.stdout
     bad = subprocess.run(cmd + ["--query", "no_such"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "no query 'no_such'" in bad.stderr
+
+
+def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_db, tmp_path):
+    """capture_quality's retarget row is recomputed from retarget_quality by hand (slowing
+    time_scale / sqrt(scale) over 1.5, the sample's 1.53); then, on a copy whose capture is ok
+    in its own stages and implausible only at retarget, named queries keep its human tables and
+    leave its robot tables out."""
+    import shutil
+
+    import pyarrow.parquet as pq
+    from pipeline import catalog, queries, quality
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    rq = con.execute("SELECT walk_id, time_scale, scale, foot_slide_mm, max_velocity_ratio, min_margin_mm FROM "
+                     "retarget_quality WHERE walk_id IN (SELECT capture_id FROM captures)").df()
+    cq = con.execute("SELECT capture_id, status, reasons FROM capture_quality WHERE stage = 'retarget'").df()
+    con.close()
+    bad = set(rq[(rq.time_scale / rq.scale ** 0.5 > 1.5) | (rq.foot_slide_mm > 5) | (rq.max_velocity_ratio > 1)
+                 | (rq.min_margin_mm < 0)].walk_id)
+    assert bad == {"pycgm.subject01.Movement_trial"}
+    assert set(cq[cq.status == "implausible"].capture_id) == bad and "slowed 1.53 x sqrt(k)" in cq.reasons.iloc[0]
+    work = Path(shutil.copytree(derived, tmp_path / "d"))
+    path = work / "tables" / "capture_quality" / "capture_quality.parquet"
+    t = pq.read_table(path).to_pandas()
+    t.loc[t.stage != "retarget", ["status", "reasons"]] = ["ok", None]
+    pq.write_table(pq.read_table(path).from_pandas(t, preserve_index=False), path)
+    con = catalog.connect(work)
+    queries.plausible_only(con)
+    human = con.execute("SELECT count(*) FROM joint_angles WHERE capture_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
+    robot = con.execute("SELECT count(*) FROM h7_trajectories WHERE walk_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
+    ok = quality.summary(con).set_index("capture_id").status.to_dict()
+    con.close()
+    assert human > 1000 and robot == 0 and ok["pycgm.subject01.Movement_trial"] == "ok"
