@@ -10,13 +10,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import ROOT, SHARED
+from common import ROOT, SHARED, derived_of
 
 sys.path.insert(0, str(ROOT))
 
 
 def main():
-    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, quality, retarget, retime, simulate
+    from pipeline import catalog, dynamics, gait, kinematics, retarget, retime, simulate
     with tempfile.TemporaryDirectory() as tmp:
         raw, derived = Path(tmp) / "raw", Path(tmp) / "derived"
         shutil.copytree(ROOT / "raw", raw / "sample")
@@ -25,12 +25,8 @@ def main():
         else:
             print(f"  {SHARED} is absent: the sample alone")
         t0 = time.perf_counter()
-        ingest.run(raw, derived)
-        fit.run(derived, raw=raw)
-        for stage in (kinematics.run, gait.run, dynamics.run, retime.run, retarget.run):
-            stage(derived)
-        simulate.run(derived, simulate.SimulateOptions(strip=False))
-        quality.refresh(derived)
+        derived_of(raw, derived, (kinematics.run, gait.run, dynamics.run, retime.run, retarget.run,
+                                  lambda d: simulate.run(d, simulate.SimulateOptions(strip=False))))
         wall = time.perf_counter() - t0
         con = catalog.connect(derived)
         sims = con.execute("SELECT s.walk_id, s.variant, s.trajectory, s.fell, s.time_to_fall_s, s.fall_cause, "

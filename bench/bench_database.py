@@ -13,25 +13,20 @@ from pathlib import Path
 
 import pandas as pd
 
-from common import ROOT, SHARED
+from common import ROOT, SHARED, derived_of
 
 sys.path.insert(0, str(ROOT))
 
 
 def main():
-    from pipeline import catalog, dynamics, fit, gait, ingest, kinematics, markersets, quality, stage
+    from pipeline import catalog, dynamics, gait, kinematics, markersets, quality
     if not SHARED.exists():
         print(f"bench: database_coverage skipped: {SHARED} is absent")
         return
     with tempfile.TemporaryDirectory() as tmp:
         derived = Path(tmp) / "derived"
         t0 = time.perf_counter()
-        ingest.run(SHARED, derived)
-        fit.run(derived, raw=SHARED)
-        kinematics.run(derived)
-        gait.run(derived)
-        dynamics.run(derived)
-        quality.refresh(derived)
+        derived_of(SHARED, derived, (kinematics.run, gait.run, dynamics.run))
         wall = time.perf_counter() - t0
         con = catalog.connect(derived)
         caps = con.execute("SELECT capture_id, dataset, relpath, subject_id, status, kind FROM captures").df()
@@ -39,19 +34,22 @@ def main():
         subs = con.execute("SELECT subject_id, status FROM subjects").df()
         loads = set(con.execute("SELECT DISTINCT capture_id FROM joint_loads WHERE variant = 'as_measured' AND known")
                     .df().capture_id)
+        # the labels each dynamic capture shows at all (fit.present_labels with share 0), in one query
+        seen = con.execute("SELECT capture_id, list(DISTINCT marker) AS labels FROM markers JOIN captures USING "
+                           "(capture_id) WHERE status = 'ok' AND kind = 'dynamic' AND x_m IS NOT NULL AND y_m IS NOT "
+                           "NULL AND z_m IS NOT NULL GROUP BY capture_id").fetchall()
+        status = quality.summary(con).set_index("capture_id").status
         con.close()
         sets = markersets.load()
         known = set()
-        for r in caps[(caps.status == "ok") & (caps.kind == "dynamic")].itertuples():
-            labels = fit.present_labels(stage.read(derived, "markers", r.dataset, r.capture_id), 0.0)
+        for cid, labels in seen:
             try:
-                markersets.identify(labels, sets, dynamic=True)
-                known.add(r.capture_id)
+                markersets.identify(set(labels), sets, dynamic=True)
+                known.add(cid)
             except markersets.MarkerSetError:
                 pass
-        worst = cq.assign(rank=cq.status.map({"ok": 0, "implausible": 1, "failed": 2})).groupby("capture_id")["rank"].max()
-        ok = {c for c in known if c in loads and worst.get(c, 2) == 0}
-        implausible = {c for c in known if c in loads and worst.get(c, 2) == 1}
+        ok = {c for c in known & loads if status.get(c) == "ok"}
+        implausible = {c for c in known & loads if status.get(c) == "implausible"}
         print(f"bench: database_coverage_pct = {100 * len(ok) / max(len(known), 1):.1f} %")
         print(f"bench: database_dynamic_known_set_captures = {len(known)} captures")
         print(f"bench: database_run_s = {wall:.0f} s")

@@ -44,13 +44,18 @@ def gait2354_folder():
             os.chdir(cwd)
 
 
-def sample_derived(tmp, stages=()) -> Path:
-    """The shipped sample ingested and fitted into tmp/derived, then run through ``stages``
-    (functions of DERIVED, e.g. kinematics.run)."""
-    from pipeline import fit, ingest
-    derived = Path(tmp) / "derived"
-    ingest.run(ROOT / "raw", derived)
-    fit.run(derived, raw=ROOT / "raw")
+def derived_of(raw: Path, derived: Path, stages=()) -> Path:
+    """RAW ingested and fitted into DERIVED, then run through ``stages`` (functions of DERIVED,
+    e.g. kinematics.run), then capture_quality."""
+    from pipeline import fit, ingest, quality
+    ingest.run(raw, derived)
+    fit.run(derived, raw=raw)
     for run in stages:
         run(derived)
+    quality.refresh(derived)
     return derived
+
+
+def sample_derived(tmp, stages=()) -> Path:
+    """The shipped sample into tmp/derived (derived_of)."""
+    return derived_of(ROOT / "raw", Path(tmp) / "derived", stages)

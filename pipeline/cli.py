@@ -296,15 +296,15 @@ def cmd_sql(args) -> int:
 
 # what text cannot hold from Python's values (infinite dates, years before 1) or Parquet from
 # Arrow's (intervals, unions): DuckDB renders these columns as text first
-AS_TEXT = {"table": ("DATE", "TIME", "INTERVAL", "UNION"), "csv": ("DATE", "TIME", "INTERVAL", "UNION"),
-           "json": ("DATE", "TIME", "INTERVAL", "UNION"), "parquet": ("INTERVAL", "UNION")}
+AS_TEXT = ("DATE", "TIME", "INTERVAL", "UNION")
+AS_TEXT_IN_PARQUET = ("INTERVAL", "UNION")
 
 
 def _arrow(rel, fmt: str):
     """The relation's rows as Arrow, the columns the format cannot hold as they are cast to
     text by DuckDB."""
     types = [str(t).upper() for t in rel.types]
-    cast = [any(k in t for k in AS_TEXT[fmt]) for t in types]
+    cast = [any(k in t for k in (AS_TEXT_IN_PARQUET if fmt == "parquet" else AS_TEXT)) for t in types]
     if any(cast) and len(set(rel.columns)) == len(rel.columns):
         q = lambda c: '"' + c.replace('"', '""') + '"'  # noqa: E731
         rel = rel.project(", ".join(f"CAST({q(c)} AS VARCHAR) AS {q(c)}" if k else q(c)

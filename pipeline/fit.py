@@ -15,6 +15,7 @@ less is missing, never a mass.
 """
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -109,10 +110,7 @@ def parse_config(text: str | dict | None, where: str) -> FitOptions:
     unknown = sorted(set(d) - known)
     if unknown:
         raise CalibrationError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    return check_options(FitOptions(mass_kg=d.get("mass_kg"), sex=d.get("sex"), height_m=d.get("height_m"),
-                                    marker_set=d.get("marker_set"), flat_foot=d.get("flat_foot"),
-                                    static_shoulders=d.get("static_shoulders"),
-                                    table_trunk_com=d.get("table_trunk_com")), where)
+    return check_options(FitOptions(**d), where)
 
 
 def layered(layers: list[tuple[str, FitOptions]]) -> tuple[FitOptions, dict]:
@@ -321,6 +319,7 @@ def _tables(subject_id: str, cal, definition) -> tuple[pd.DataFrame, pd.DataFram
     return pd.DataFrame(seg_rows), pd.DataFrame(res_rows)
 
 
+@functools.cache
 def schema_digest() -> str:
     """What the body is built from besides the capture: the definition, marker sets, de Leva."""
     import hashlib
@@ -356,11 +355,10 @@ def choose_static(caps: pd.DataFrame, markers_of, sets: dict, aliases: dict | No
             rows.append({"capture_id": r["capture_id"], "chosen": True, "marker_set": ms.name, "reason":
                          "the standing trial with most frames that fits a marker set" if how == "static" else
                          "no standing trial fits a marker set: its stillest second"})
-            for o in pool.to_dict("records"):
-                if how == "static" and o["capture_id"] != r["capture_id"] and \
-                        o["capture_id"] not in {x["capture_id"] for x in rows}:
-                    rows.append({"capture_id": o["capture_id"], "chosen": False, "marker_set": None,
-                                 "reason": f"another standing trial ({r['capture_id']}) has more frames"})
+            listed = {x["capture_id"] for x in rows}
+            rows += [{"capture_id": o, "chosen": False, "marker_set": None,
+                      "reason": f"another standing trial ({r['capture_id']}) has more frames"}
+                     for o in statics["capture_id"] if o not in listed]
             return r, how, rows
     raise first_error or CalibrationError("the subject has no capture")
 
@@ -412,7 +410,7 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
                                                                 [name, subject_id, PurePosixPath(folder).name])
     outputs: list[str] = []
     try:
-        aliases, _ = labconfig.marker_aliases(raw, folder)
+        aliases = labconfig.marker_aliases(raw, folder)
     except labconfig.LabConfigError as exc:
         aliases, alias_error = None, str(exc)
     else:

@@ -55,13 +55,13 @@ def subject_toml(raw, folder: str) -> tuple[str | None, str]:
     return (rawfs.read_text(raw, rel) if raw else None), rel
 
 
-def marker_aliases(raw, folder: str) -> tuple[dict, list[str]]:
+def marker_aliases(raw, folder: str) -> dict:
     """label -> label the markers.toml files on the way from RAW's root to ``folder`` give (the
-    nearest wins), and the files read. Either ``[aliases]`` or top-level pairs."""
+    nearest wins). Either ``[aliases]`` or top-level pairs."""
     if not raw:
-        return {}, []
+        return {}
     parts = PurePosixPath(folder).parts if folder else ()
-    aliases, read = {}, []
+    aliases = {}
     for i in range(len(parts) + 1):
         rel = "/".join(parts[:i] + (MARKERS_FILE,))
         text = rawfs.read_text(raw, rel)
@@ -77,5 +77,4 @@ def marker_aliases(raw, folder: str) -> tuple[dict, list[str]]:
             raise LabConfigError(f"{rel}: each entry maps a lab's label to a known one, e.g. \"L.Hip.Front\" = "
                                  f"\"LASI\"; {bad[0]!r} does not")
         aliases.update(table)
-        read.append(rel)
-    return aliases, read
+    return aliases

@@ -85,17 +85,17 @@ def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
     return floor, boxes
 
 
-def feedforward(b: bp.Biped, t: np.ndarray, Q: np.ndarray, down: dict) -> np.ndarray:
+def feedforward(b: bp.Biped, t: np.ndarray, Q: np.ndarray, down: dict, pts: dict) -> np.ndarray:
     """(n, njoints - 2) joint torques N m the plan needs: RNEA along it with the ground reaction
     its motion requires (zmp.required_wrench) shared between the feet down by where the ZMP lies
     (dynamics.share_ground_reaction), applied to each ankle. The servos add them to their PD,
-    so their error is the plan's deviation, not the body's weight."""
+    so their error is the plan's deviation, not the body's weight. ``pts``: the plan's sole
+    points (biped.sole_points of Q)."""
     from . import dynamics, zmp as zmpk
     m = b.model
     dt = float(np.median(np.diff(t)))
     V, A = zmpk.velocities(m, Q, dt)
     F, M, _ = zmpk.required_wrench(m, Q, V, A)
-    pts = bp.sole_points(b, Q)
     mid = {s: (pts[s]["heel"] + pts[s]["toe"]) / 2 for s in bp.SIDES}
     low = np.stack([np.where(down[s], np.minimum(pts[s]["heel"][:, 2], pts[s]["toe"][:, 2]), np.inf) for s in bp.SIDES])
     floor_z = np.min(low, axis=0)
@@ -141,7 +141,8 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     held = np.minimum(ts, t[-1])
     ref = spline(held) + mjcf.SERVO_TAU_S * np.where((ts <= t[-1])[:, None], spline(held, 1), 0.0)
     kp = mjcf.servo_gains(b, body_mass_kg)[0]
-    tau_ff = feedforward(b, t, Q, down)
+    plan_soles = bp.sole_points(b, Q)
+    tau_ff = feedforward(b, t, Q, down, plan_soles)
     ref += interp1d(t, tau_ff, axis=0)(held) / kp
     ctrl = np.empty((steps, model.nu))
     ctrl[:, act] = ref
@@ -205,7 +206,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     cop = np.full((n, 2), np.nan)
     cop[ok] = np.column_stack([px_sum, py_sum])[ok] / fz_sum[ok, None]
     err = 1e3 * np.linalg.norm(cop[ok] - planned_zmp[ok], axis=1)
-    slip = _slip(b, Q, down, feet)
+    slip = _slip(plan_soles, down, feet)
     planned = Q[-1, :2] - Q[0, :2]
     alive = np.flatnonzero(~np.isnan(base[:, 0]))
     walked = base[alive[-1], :2] - Q[0, :2] if len(alive) else np.zeros(2)
@@ -213,10 +214,12 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     worst = int(np.argmax(np.where(np.isfinite(limit), peak / limit, 0.0)))
     need = np.abs(tau_ff).max(axis=0)
     hardest = int(np.argmax(np.where(np.isfinite(limit), need / limit, 0.0)))
-    qpos = states[0, :done, 1:1 + model.nq]          # mjSTATE_FULLPHYSICS: time, then qpos
-    cause, cause_at, where = falls.first_cause(fell_at, _triggers(
-        b, Q, t, ts[:done], down, sens[:done], col, planned_zmp, feet, names, ground_z,
-        torque[:done] >= 0.999 * limit, qpos[:, adr] - spline(held[:done]), dt))
+    cause = cause_at = where = None
+    if fell_at is not None:      # why it fell: only a fall has a cause
+        qpos = states[0, :done, 1:1 + model.nq]          # mjSTATE_FULLPHYSICS: time, then qpos
+        cause, cause_at, where = falls.first_cause(fell_at, _triggers(
+            b, plan_soles, t, ts[:done], down, sens[:done], col, planned_zmp, feet, names, ground_z,
+            torque[:done] >= 0.999 * limit, qpos[:, adr] - spline(held[:done]), dt))
     summary = {
         "fell": fell_at is not None, "time_to_fall_s": None if fell_at is None else float(fell_at - t[0]),
         "duration_s": float(t[-1] - t[0]), "simulated_s": float(done * dt),
@@ -234,13 +237,13 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, xml)
 
 
-def _triggers(b: bp.Biped, Q, t, ts, down, sens, col, planned_zmp, feet, names, floor_z, saturated, lag,
-              dt) -> list:
+def _triggers(b: bp.Biped, plan: dict, t, ts, down, sens, col, planned_zmp, feet, names, floor_z, saturated,
+              lag, dt) -> list:
     """[(cause, where, times, flags[, since])] for pipeline.falls.first_cause: the feet's slip, tipping
     and sinking against the plan (through the floor at ``floor_z``, or down to it from a stance
     the plan holds in the air) at each physics step ``ts``, joints held at their limits or
-    lagging, and the plan's ZMP against the simulated soles at each sample ``t``."""
-    plan = bp.sole_points(b, Q)
+    lagging, and the plan's ZMP against the simulated soles at each sample ``t``; ``plan``: the
+    plan's sole points (biped.sole_points)."""
     frame = np.clip(np.searchsorted((t[:-1] + t[1:]) / 2, ts), 0, len(t) - 1)
     at_steps = lambda x: np.column_stack([np.interp(ts, t, x[:, k]) for k in range(x.shape[1])])  # noqa: E731
     out = []
@@ -275,11 +278,10 @@ def _effort_limit(model, actuator: str) -> float:
     return float(a.forcerange[1]) if model.actuator_forcelimited[a.id] else np.inf
 
 
-def _slip(b: bp.Biped, Q: np.ndarray, down: dict, feet: dict) -> float | None:
+def _slip(plan: dict, down: dict, feet: dict) -> float | None:
     """Worst horizontal slip (mm) of a planted sole's midpoint against the plan's own motion of
     it (a toe-pivoting heel moves as planned), over each planned stance without its first and
-    last sample."""
-    plan = bp.sole_points(b, Q)
+    last sample; ``plan``: the plan's sole points (biped.sole_points)."""
     worst = None
     for s in bp.SIDES:
         sim = (feet[(s, "heel")] + feet[(s, "toe")]) / 2

@@ -107,21 +107,23 @@ def _reasons(con) -> pd.DataFrame:
     return pd.DataFrame(parts, columns=["capture_id", "stage", "reason"])
 
 
+RETARGET_CHECKS = (  # check -> what it reads of retarget_quality, how the reason says it
+    ("retarget_foot_slide", "foot_slide_mm", "a foot slides {:.1f} mm"),
+    ("retarget_speed", "max_velocity_ratio", "a joint at {:.2f} x its speed limit"),
+    ("retarget_slowing", "time_scale / sqrt(scale)", "slowed {:.2f} x sqrt(k)"),
+    ("retarget_margin", "-min_margin_mm", "the ZMP {:.0f} mm outside the feet"))
+
+
 def _retarget_reasons(con, c: dict) -> list:
-    """(capture_id, "retarget", reason) for each captured walk's robot retarget over a bound."""
-    rq = _df(con, "SELECT walk_id AS capture_id, variant, foot_slide_mm, max_velocity_ratio, min_margin_mm, "
-                  "time_scale / sqrt(scale) AS slowing FROM retarget_quality WHERE walk_id IN (SELECT capture_id "
-                  "FROM captures)")
+    """(capture_id, "retarget", reason) for each captured walk's robot retarget over a bound
+    (a margin under its ``below`` is an outside distance over minus it)."""
     out = []
-    for r in rq.itertuples():
-        for value, name, text in ((r.foot_slide_mm, "retarget_foot_slide", "a foot slides {:.1f} mm"),
-                                  (r.max_velocity_ratio, "retarget_speed", "a joint at {:.2f} x its speed limit"),
-                                  (r.slowing, "retarget_slowing", "slowed {:.2f} x sqrt(k)")):
-            if value is not None and np.isfinite(value) and value > c[name]["limit"]:
-                out.append((r.capture_id, "retarget", f"{r.variant}: {text.format(value)} (limit {c[name]['limit']:g})"))
-        m = c["retarget_margin"]["below"]
-        if r.min_margin_mm is not None and np.isfinite(r.min_margin_mm) and r.min_margin_mm < m:
-            out.append((r.capture_id, "retarget", f"{r.variant}: the ZMP {-r.min_margin_mm:.0f} mm outside the feet"))
+    for name, value, text in RETARGET_CHECKS:
+        limit = c[name]["limit"] if "limit" in c[name] else -c[name]["below"]
+        rows = _df(con, f"SELECT walk_id AS capture_id, variant, {value} AS v FROM retarget_quality WHERE walk_id IN "
+                        f"(SELECT capture_id FROM captures) AND {value} > ?", [limit])
+        out += [(r.capture_id, "retarget", f"{r.variant}: {text.format(r.v)} (limit {c[name].get('limit', c[name].get('below')):g})")
+                for r in rows.itertuples()]
     return out
 
 

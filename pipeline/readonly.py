@@ -9,6 +9,7 @@ statement from writing there.
 """
 from __future__ import annotations
 
+import functools
 import json
 
 import duckdb
@@ -37,9 +38,15 @@ def _refuse(where: str, what: str) -> RefusedStatement:
                             "--format csv|json|parquet --out FILE")
 
 
-def _table_functions(con) -> set:
-    return {r[0] for r in con.execute("SELECT DISTINCT function_name FROM duckdb_functions() "
-                                      "WHERE function_type = 'table'").fetchall()}
+@functools.cache
+def _table_functions() -> frozenset:
+    """DuckDB's table functions, by name (the built-in ones: read once per process)."""
+    con = duckdb.connect()
+    try:
+        return frozenset(r[0] for r in con.execute("SELECT DISTINCT function_name FROM duckdb_functions() "
+                                                   "WHERE function_type = 'table'").fetchall())
+    finally:
+        con.close()
 
 
 def _called(tree) -> set:
@@ -60,7 +67,7 @@ def _check_select(con, sql: str, where: str) -> None:
         raise _refuse(where, "is nested too deeply to be checked") from None
     if tree.get("error"):
         raise _refuse(where, f"cannot be checked ({tree.get('error_message', 'not a plain SELECT')})")
-    tables = _table_functions(con)
+    tables = _table_functions()
     for name in sorted(called):
         if name in EFFECT_FUNCTIONS or (name in tables and name not in READ_TABLE_FUNCTIONS
                                         and not name.startswith(READ_TABLE_PREFIXES)):

@@ -129,10 +129,12 @@ def _band_fig(series: list, title: str, ylabel: str) -> str:
 
 
 def quality_banner(con, cid: str) -> str:
-    """A red banner listing each stage at which the capture is implausible or failed, and why;
-    '' when every stage is ok."""
+    """A red banner listing each of the capture's own stages (quality.STAGES) at which it is
+    implausible or failed, and why; '' when every one is ok. A robot retarget's verdict is the
+    walk's, not the capture's."""
     bad = _q(con, "SELECT stage, status, reasons FROM capture_quality WHERE capture_id = ? AND status <> 'ok' "
-                  "ORDER BY status = 'failed' DESC, stage", (cid,))
+                  f"AND stage IN ({', '.join(repr(s) for s in quality.STAGES)}) ORDER BY status = 'failed' DESC, stage",
+             (cid,))
     if bad.empty:
         return ""
     items = "".join(f"<li><b>{_esc(r.stage)}: {_esc(r.status)}</b>: {_esc(r.reasons)}</li>" for r in bad.itertuples())
@@ -419,7 +421,8 @@ def _selection(con, text: str, include_implausible: bool = False) -> tuple[str, 
     ids = _q(con, sql, params).capture_id.tolist()
     if not ids:
         raise ValueError(f"--compare {text!r}: no capture with kinematics matches")
-    bad = set(_q(con, "SELECT capture_id FROM capture_quality WHERE status IN ('implausible', 'failed')").capture_id)
+    # the capture's own verdict (its stages, not a robot's retarget of it)
+    bad = set(quality.summary(con).query("status != 'ok'").capture_id)
     left_out = [] if include_implausible else [c for c in ids if c in bad]
     ids = [c for c in ids if c not in left_out]
     if not ids:

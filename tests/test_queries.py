@@ -103,7 +103,7 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     import shutil
 
     import pyarrow.parquet as pq
-    from pipeline import catalog, queries, quality
+    from pipeline import catalog, queries, quality, report
     derived, _ = sample_db
     con = catalog.connect(derived)
     rq = con.execute("SELECT walk_id, time_scale, scale, foot_slide_mm, max_velocity_ratio, min_margin_mm FROM "
@@ -124,5 +124,10 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     human = con.execute("SELECT count(*) FROM joint_angles WHERE capture_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
     robot = con.execute("SELECT count(*) FROM h7_trajectories WHERE walk_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
     ok = quality.summary(con).set_index("capture_id").status.to_dict()
+    banner = report.quality_banner(con, "pycgm.subject01.Movement_trial")
     con.close()
-    assert human > 1000 and robot == 0 and ok["pycgm.subject01.Movement_trial"] == "ok"
+    assert human > 1000 and robot == 0 and ok["pycgm.subject01.Movement_trial"] == "ok" and banner == ""
+    # a comparison of the capture's own walks keeps it (its robot's verdict is not the capture's)
+    cap = "capture=pycgm.subject01.Movement_trial"
+    page = report.compare(work, tmp_path / "r", cap, cap + ",variant=load_back_10kg").read_text()
+    assert "Left out as implausible" not in page
