@@ -338,6 +338,19 @@ def bent_guess(biped: Biped, n: int) -> np.ndarray:
     return q
 
 
+def footstep_frames(biped: Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
+    """(base rotations (n, 3, 3), side -> (n, 4, 4) each foot's footstep frame) of configurations
+    Q (n, nq): the frame ``ankle_in_step`` puts under the ankle where Q has it."""
+    base_R = base_rotations(Q)
+    R, p, _ = legs_fk(biped.legs, base_R, Q[:, :3], np.stack([Q[:, biped.legs.idx_q[k]] for k in range(2)]))
+    feet = {}
+    for k, s in enumerate(SIDES):
+        A = np.zeros((len(Q), 4, 4))
+        A[:, :3, :3], A[:, :3, 3], A[:, 3, 3] = R[k, :, CHAIN - 1], p[k, :, CHAIN - 1], 1.0
+        feet[s] = A @ np.linalg.inv(biped.ankle_in_step[s])
+    return base_R, feet
+
+
 def leg_targets(biped: Biped, feet: dict, rest: np.ndarray):
     """The ankles' target rotations (2, n, 3, 3) and positions (2, n, 3) for footstep frames
     feet: side -> (n, 4, 4), and the legs' angles in rest (n, nq) as (2, n, k)."""

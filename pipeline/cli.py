@@ -149,7 +149,8 @@ def _stabilize(args, raw, derived) -> list[str]:
                                    periods=tuple(getattr(args, "period", None) or ()),
                                    step_lengths=tuple(getattr(args, "step_length", None) or ()),
                                    steps=tuple(getattr(args, "repeat_steps", None) or ()),
-                                   compensate=getattr(args, "compensate", "trunk"))
+                                   compensate=getattr(args, "compensate", None) or retime.StabilizeOptions.compensate,
+                                   plant=not getattr(args, "no_plant", False))
     s = retime.run(derived, opts, force=args.force)
     return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
 
@@ -518,9 +519,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--steps", type=checked("repeat_steps", integer=True), action="append", metavar="N",
                     dest="repeat_steps", help="also a variant of N steps, the first whole gait cycle repeated "
                     "(repeatable)")
-    st.add_argument("--compensate", choices=["trunk", "base"], default="trunk",
-                    help="trunk: lumbar flexion and lateral bending, legs as measured (default); base: the "
-                         "paper's horizontal upper-body shift with the legs re-solved")
+    st.add_argument("--compensate", choices=["trunk+base", "trunk", "base"], default="trunk+base",
+                    help="trunk+base (default): the trunk's lumbar flexion and lateral bending, then the "
+                         "paper's horizontal upper-body shift where the trunk's range falls short; trunk or "
+                         "base: one alone")
+    st.add_argument("--no-plant", action="store_true",
+                    help="stabilize the feet as captured instead of planting each stance foot on the floor "
+                         "(docs/stabilization.md)")
     st.set_defaults(func=cmd_stages)
 
     sy = sub.add_parser("synthesize", parents=[derived_opt, force, stab_opts],

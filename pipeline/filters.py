@@ -32,3 +32,20 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
             if b - a > pad:
                 out[a:b, col] = sosfiltfilt(sos, flat[a:b, col])
     return out.reshape(x.shape)
+
+
+def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
+    """x (n, k) with no step faster than vmax (k,) per second: the mean of x limited running
+    forward (each sample within vmax dt of its predecessor, which lags) and running backward
+    (which leads), so the limited curve is centred on the original. Sequential by nature: a
+    loop over samples, vectorised over columns."""
+    x = np.asarray(x, dtype=float)
+    step = np.asarray(vmax, float) * dt
+    out = []
+    for order in (range(1, len(x)), range(len(x) - 2, -1, -1)):
+        y = x.copy()
+        for i in order:
+            prev = y[i - 1] if order.step == 1 else y[i + 1]
+            y[i] = prev + np.clip(y[i] - prev, -step, step)
+        out.append(y)
+    return 0.5 * (out[0] + out[1])

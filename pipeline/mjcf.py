@@ -82,29 +82,30 @@ def sole_grid(b: bp.Biped, Q: np.ndarray) -> dict:
 
 def _soles(b: bp.Biped) -> dict:
     """joint id -> [(centre (3,), rotation (3, 3), half sizes (3,), name)] of the sole boxes in
-    that joint's frame, from the standing pose (soles flat on z = 0)."""
+    that joint's frame: the biped's sole rectangle (``b.sole``, in the footstep frame, the plane
+    z = 0), split at the toe joint where the foot has one. The stabilizer's support polygon and
+    the replay's soles are then one shape."""
     import pinocchio as pin
     m = b.model
     data = m.createData()
-    pin.framesForwardKinematics(m, data, b.stand)
+    pin.forwardKinematics(m, data, b.stand)
     half_w = float(np.abs(b.sole["l"][0, 1]))
     out: dict = {}
-    for s in bp.SIDES:
-        heel, toe = (m.frames[m.getFrameId(f"foot_{s}_{w}")] for w in ("heel", "toe"))
-        ph, pt = data.oMf[m.getFrameId(f"foot_{s}_heel")].translation, data.oMf[m.getFrameId(f"foot_{s}_toe")].translation
-        pieces = [(heel.parentJoint, ph, pt)]
-        if toe.parentJoint != heel.parentJoint:      # an active toe: the foot ends at the toe joint
-            pj = data.oMi[toe.parentJoint].translation
-            pieces = [(heel.parentJoint, ph, pj), (toe.parentJoint, pj, pt)]
-        for k, (j, a, c) in enumerate(pieces):
-            a, c = np.array([a[0], a[1], 0.0]), np.array([c[0], c[1], 0.0])
-            x = (c - a) / np.linalg.norm(c - a)
-            R_world = np.column_stack([x, np.cross([0, 0, 1.0], x), [0, 0, 1.0]])
-            centre_world = (a + c) / 2 + [0, 0, SOLE_THICKNESS_M / 2]
+    for k, s in enumerate(bp.SIDES):
+        ankle = int(b.legs.joints[k, bp.CHAIN - 1])
+        F = data.oMi[ankle].homogeneous @ np.linalg.inv(b.ankle_in_step[s])     # the footstep frame standing
+        hx, tx = float(b.sole[s][0, 0]), float(b.sole[s][1, 0])
+        toe = m.frames[m.getFrameId(f"foot_{s}_toe")].parentJoint
+        pieces = [(ankle, hx, tx)]
+        if toe != ankle:      # an active toe: the foot ends at the toe joint
+            jx = float(np.linalg.solve(F, np.r_[data.oMi[toe].translation, 1.0])[0])
+            pieces = [(ankle, hx, jx), (toe, jx, tx)]
+        for i, (j, a, c) in enumerate(pieces):
+            centre_world = F[:3, :3] @ [(a + c) / 2, 0.0, SOLE_THICKNESS_M / 2] + F[:3, 3]
             Mi = data.oMi[j]
-            out.setdefault(j, []).append((Mi.rotation.T @ (centre_world - Mi.translation), Mi.rotation.T @ R_world,
-                                          np.array([np.linalg.norm(c - a) / 2, half_w, SOLE_THICKNESS_M / 2]),
-                                          f"sole_{s}" if k == 0 else f"toe_sole_{s}"))
+            out.setdefault(j, []).append((Mi.rotation.T @ (centre_world - Mi.translation), Mi.rotation.T @ F[:3, :3],
+                                          np.array([(c - a) / 2, half_w, SOLE_THICKNESS_M / 2]),
+                                          f"sole_{s}" if i == 0 else f"toe_sole_{s}"))
     return out
 
 

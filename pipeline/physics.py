@@ -17,7 +17,9 @@ from . import biped as bp, falls, mjcf
 
 TILT_FALL_DEG = 30.0      # the base tilted further than this from its planned attitude: fallen
 DROP_FALL = 0.5           # the base sank by half its starting height below the plan: fallen
-HOLD_S = 0.5              # the final posture is held this long after the plan ends
+HOLD_S = 0.5              # the final posture is held this long after a plan that ends at rest
+REST_MPS = 0.3            # a plan whose base moves faster than this at its end ends walking (a stride: 1 m/s): no hold
+END_S = 0.25              # ... over its last this long
 MIN_LOAD = 0.1            # CoP only where the soles carry more than this fraction of body weight
 PLATE_M = 0.0005          # a stance this much above the floor stands on a box of its own
 STRIP = 6                 # states kept for pictures
@@ -116,8 +118,10 @@ def _mj_state(Q: np.ndarray) -> np.ndarray:
 def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, down: dict,
              planned_zmp: np.ndarray) -> Simulation:
     """Replay configurations Q (n, nq) at times t (s) of biped ``b`` in MuJoCo (pipeline/mjcf.py),
-    starting at Q[0] with the plan's velocity, then holding the last posture HOLD_S; the soles'
-    planned contact ``down`` (side -> (n,) bool) scores slip, ``planned_zmp`` (n, 2) m the CoP."""
+    starting at Q[0] with the plan's velocity, then, if the plan ends at rest, holding its last
+    posture HOLD_S (a captured walk ends in mid stride: holding that posture at walking speed
+    is a fall the plan never asked for); the soles' planned contact ``down`` (side -> (n,)
+    bool) scores slip, ``planned_zmp`` (n, 2) m the CoP."""
     import mujoco
     import pinocchio as pin
     from mujoco import rollout
@@ -136,7 +140,9 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     act = np.array([model.actuator(nm).id for nm in names])
     dt = model.opt.timestep
     spline = CubicSpline(t, Q[:, iq], axis=0)
-    steps = int(round((t[-1] - t[0] + HOLD_S) / dt))
+    last = max(1, int(np.searchsorted(t, t[-1] - END_S)))      # the base's mean speed over the plan's last END_S
+    end_speed = float(np.linalg.norm(Q[-1, :2] - Q[min(last, len(t) - 2), :2]) / (t[-1] - t[min(last, len(t) - 2)]))
+    steps = int(round((t[-1] - t[0] + (HOLD_S if end_speed < REST_MPS else 0.0)) / dt))
     ts = t[0] + dt * np.arange(1, steps + 1)
     held = np.minimum(ts, t[-1])
     ref = spline(held) + mjcf.SERVO_TAU_S * np.where((ts <= t[-1])[:, None], spline(held, 1), 0.0)

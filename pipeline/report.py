@@ -304,28 +304,29 @@ def _simulation(con, wid: str, variant: str, derived: Path) -> list:
 
 
 def sagittal_curves(con, wid: str, variant: str, robot: bool) -> dict:
-    """name -> a walk's left sagittal curve (deg, frame by frame) of the mapping's pairs: the
-    human's joint angle, or the robot's (``h7_trajectories``) times the mapping's gain."""
+    """name -> (% of the walk, deg) a walk's left sagittal curve of the mapping's pairs: the
+    human's joint angle frame by frame, or the robot's (``h7_trajectories``) times the
+    mapping's gain at the human frame each robot sample plays (a slowed robot walk has more)."""
     from . import retarget
     out = {}
     for name, (rt, ht, gain) in retarget.load_mapping().sagittal.items():
         if robot:
-            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? AND variant = ? AND "
-                        "joint = ? ORDER BY frame", (wid, variant, rt.format(s="l")))
-            out[name] = gain * d.deg.to_numpy()
+            d = _q(con, "SELECT human_frame AS at, degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? "
+                        "AND variant = ? AND joint = ? ORDER BY frame", (wid, variant, rt.format(s="l")))
+            d["deg"] *= gain
         else:
-            d = _q(con, "SELECT degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND variant = ? AND "
-                        "joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
-            out[name] = d.deg.to_numpy()
+            d = _q(con, "SELECT frame AS at, degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND "
+                        "variant = ? AND joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
+        span = d["at"].max() - d["at"].min() if len(d) else 0
+        out[name] = (100.0 * (d["at"].to_numpy() - d["at"].min()) / (span or 1.0), d.deg.to_numpy())
     return out
 
 
 def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
     human, robot = sagittal_curves(con, wid, variant, False), sagittal_curves(con, wid, rv, True)
-    figs = [figures.lines([("human", np.linspace(0, 100, len(human[n])), human[n]),
-                           ("robot x gain", np.linspace(0, 100, len(robot[n])), robot[n])],
-                          f"left {n}: human vs robot", "% of the walk", "deg")
-            for n in human if len(human[n]) and len(robot[n])]
+    figs = [figures.lines([("human", *human[n]), ("robot x gain", *robot[n])],
+                          f"left {n}: human vs robot (at the human frame each robot sample plays)", "% of the walk", "deg")
+            for n in human if len(human[n][0]) and len(robot[n][0])]
     return f"<div class='figs'>{''.join(figs)}</div>"
 
 
@@ -447,13 +448,12 @@ def _compare_walks(con, a: str, b: str) -> str:
     sel = [_walk_selection(con, a), _walk_selection(con, b)]
     figs = []
     for name in sel[0]["curves"]:
-        series = [(s["label"], np.linspace(0, 100, len(s["curves"][name])), s["curves"][name]) for s in sel
-                  if len(s["curves"].get(name, []))]
+        series = [(s["label"], *s["curves"][name]) for s in sel if name in s["curves"] and len(s["curves"][name][0])]
         figs.append(figures.lines(series, f"left {name}", "% of the walk", "deg"))
     cols = ["body", "body_kind", "steps", "samples", "dt_s", "iterations", "initial_mean_mm", "final_mean_mm",
             "final_max_mm", "min_margin_mm"]
     rows = pd.DataFrame([{"selection": s["label"], **{c: s["row"][c] for c in cols},
-                          **{f"peak {n}, deg": float(np.max(v)) if len(v) else np.nan for n, v in s["curves"].items()}}
+                          **{f"peak {n}, deg": float(np.max(v)) if len(v) else np.nan for n, (_, v) in s["curves"].items()}}
                          for s in sel])
     return (f"<p>A: {_esc(a)}; B: {_esc(b)}. The robot's curves are its joints times the mapping's gains "
             f"(schema/robots/h7_mapping.toml).</p><h2>The two walks</h2>{table(rows, key=['selection'])}"

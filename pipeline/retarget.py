@@ -9,7 +9,7 @@ steps, for every frame at once:
    the human's step width relative to its own hips, and do not collide), time by sqrt(k): equal
    Froude number (Alexander 1984), as pipeline/retime.to_body does for digital humans.
 2. Footsteps: each human stance becomes a footprint, the robot's sole flat on the scaled ground
-   (within ``LEVEL_M`` the grounds of a level walk are one floor) where the human sole was at
+   (within ``planting.LEVEL_M`` the grounds of a level walk are one floor) where the human sole was at
    its flattest, turned as it was. The toe joint follows the human foot's pitch over that flat:
    from heel-off to toe-off the robot's foot pivots about its toe joint by the human foot's
    rise, the toe link flat on the footprint; where the human landed on the forefoot (stair
@@ -18,9 +18,10 @@ steps, for every frame at once:
    where it lands, kept above the floor.
 3. Pose: the waist follows the human hip centres' midpoint (scaled) and the pelvis's heading,
    upright (H7 has no waist joint); arms and neck take the mapped angles, clamped to the robot's
-   limits (every clamp counted); the legs are solved (biped.solve_legs, within the robot's
-   limits) so that the ankles sit on the foot frames, lowered where a leg would overstretch.
-   Joint speeds over the robot's limits slow the whole walk down, never clip it.
+   limits (every clamp counted) and, rate-limited, to their speed limits; the legs are solved
+   (biped.solve_legs, within the robot's limits) so that the ankles sit on the foot frames,
+   lowered where a leg would overstretch. Leg speeds over the robot's limits slow the walk
+   where they are (a time warp), never clip it.
 4. Re-stabilize on the robot's own masses (pipeline/stabilize.py, the paper's torso
    compensation, hard joint limits) to a target ZMP on the robot's footprints: the human
    target's distance ahead of the ankle along the stance sole, scaled by k (dynamic
@@ -43,14 +44,13 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, gait, retime, robots, stabilize, store, synthesize
+from . import dynamics, filters, gait, planting, retime, robots, stabilize, store, synthesize
 
-RETARGET_VERSION = "6"
-LEVEL_M = 0.01         # grounds within this (robot scale) are one level floor
-TOE_INSIDE = 0.25      # a pivoting foot's centre of pressure at least this far along its toe link
+RETARGET_VERSION = "7"
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
 SPEED_MARGIN = 1.05    # a walk slowed for the speed limits leaves this much in hand
-SWING_CLEARANCE_M = 0.01   # a swinging sole's least height over the floor mid-swing (less near its ends)
+SLOWING_PASSES = 8     # slow where the legs are too fast: up to half for the IK's walk, the rest re-stabilized
+SLOWING_SPREAD_S = 0.15   # a moment's slowing spreads this far either side, eased
 TABLES = ("h7_trajectories", "retarget_quality", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 
 
@@ -105,150 +105,17 @@ def _hips(b: bp.Biped, Q: np.ndarray) -> np.ndarray:
     return p[:, :, 0].mean(axis=0)
 
 
-def _levels(z: list[float]) -> list[float]:
-    """Grounds within LEVEL_M of the previous one's level are that level (one floor, not steps of mm)."""
-    out, level = [], None
-    for v in z:
-        level = v if level is None or abs(v - level) > LEVEL_M else level
-        out.append(level)
-    return out
-
-
-def _pivot(row: np.ndarray, P: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Foot frame rows (x, y, z, yaw, pitch) of flat rows pitched by theta (toes down +) about
-    the point P (3,) of the footstep frame (the toe joint) instead of the frame's origin."""
-    c, s = np.cos(theta), np.sin(theta)
-    dx, dz = P[0] - (c * P[0] + s * P[2]), P[2] - (-s * P[0] + c * P[2])
-    out = row.copy()
-    out[:, 0] += np.cos(row[:, 3]) * dx
-    out[:, 1] += np.sin(row[:, 3]) * dx
-    out[:, 2] += dz
-    out[:, 4] = theta
-    return out
-
-
-@dataclass
-class Feet:
-    rows: dict            # side -> (n, 5) the robot foot frames x, y, z, yaw, pitch
-    down: dict            # side -> (n,) bool
-    heel_off: dict        # side -> (n,) bool: pivoting on the toe
-    toe: dict             # side -> (n,) toe joint angle, rad
-    planted: dict         # side -> (n, 4) x, y, z, yaw of the current (or last) footprint
-    ground: dict          # side -> (n,) floor height under the foot (its footprint's; in swing the lower)
-    roll: dict            # side -> (n,) centre of pressure along the sole, 0 heel ... 1 toe
-    footprints: list      # (side, x, y, z, yaw) in order of landing
-    toe_clamps: int = 0
-
-
-def toe_pivot(rb: bp.Biped, k: int, s: str) -> np.ndarray:
-    """(3,) the toe joint of leg k (side s) in its footstep frame; a foot without one: its tip."""
-    if rb.legs.parent.size > bp.CHAIN:
-        return (rb.ankle_in_step[s] @ np.r_[rb.legs.M[k, bp.CHAIN, :3, 3], 1.0])[:3]
-    return np.array([rb.sole[s][1, 0], 0.0, 0.0])
-
-
-def robot_feet(rb: bp.Biped, mapping: Mapping, centre: dict, top: dict, yaw: dict, pitch: dict, down: dict,
-               along: dict) -> Feet:
-    """The robot's foot frames from the scaled human sole centres side -> (n, 3), the higher of
-    the heel and toe (n,), the human feet's yaw and pitch (toes down +), contacts and where the
-    human's target ZMP was along each sole (n,) (see the module's steps 2 and 4): the robot's
-    sole goes where the scaled human sole was."""
-    n = len(down["l"])
-    out = Feet({}, down, {}, {}, {}, {}, {}, [])
-    # one floor for both feet: the grounds of all stances in the order they begin
-    stance_of = {s: bp.stances(down[s]) for s in bp.SIDES}
-    order = sorted((a, s, j) for s in bp.SIDES for j, (a, _) in enumerate(stance_of[s]))
-    levels = _levels([float(centre[s][stance_of[s][j][0]:stance_of[s][j][1], 2].min()) for _, s, j in order])
-    ground_of = {s: [0.0] * len(stance_of[s]) for s in bp.SIDES}
-    for (_, s, j), level in zip(order, levels):
-        ground_of[s][j] = level
-    for k, s in enumerate(bp.SIDES):
-        hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
-        cx = 0.5 * (hx + tx)
-        P = toe_pivot(rb, k, s)
-        f = (P[0] - hx) / (tx - hx)                      # where the toe link starts along the sole
-        mapped = np.column_stack([centre[s], yaw[s], pitch[s]])
-        cp, sp = np.cos(mapped[:, 4]), np.sin(mapped[:, 4])
-        mapped[:, 0] -= cx * np.cos(mapped[:, 3]) * cp
-        mapped[:, 1] -= cx * np.sin(mapped[:, 3]) * cp
-        mapped[:, 2] += cx * sp
-        rows, off, toe = mapped.copy(), np.zeros(n, bool), np.zeros(n)
-        planted, ground, roll = np.zeros((n, 4)), np.zeros(n), np.full(n, 0.5)
-        stances, grounds = stance_of[s], ground_of[s]
-        # the flattest frame of a stance: its heel and toe both lowest; its pitch is the foot's flat
-        # (a stance the walk starts in may have no flat frame: it takes the other stances')
-        flats = [a + int(np.argmin(top[s][a:b])) for a, b in stances]
-        whole = [pitch[s][f] for (a, b), f in zip(stances, flats) if a > 0 and b < n]
-        for (a, b), gz, flat in zip(stances, grounds, flats):
-            ref = float(np.median(whole)) if a == 0 and whole else pitch[s][flat]
-            rise = pitch[s][a:b] - ref
-            # the footprint: the foot at its flattest, its pitch about the toe undone
-            fp = _pivot(mapped[flat:flat + 1], P, -np.atleast_1d(max(rise[flat - a], 0.0)))[0]
-            fp[2], fp[4] = gz, 0.0
-            after = np.arange(a, b) >= flat
-            below = np.flatnonzero(after & (rise <= mapping.heel_off_rad))
-            h = a + int(below[-1]) + 1 if below.size else b
-            piv = np.arange(a, b) >= h
-            # landed on the forefoot (stair descent), the heel still coming down: it pivots until flat
-            flat_at = np.flatnonzero(rise <= mapping.heel_off_rad)
-            piv[:flat_at[0] if flat_at.size else b - a] = True
-            theta = np.where(piv, np.clip(rise - mapping.heel_off_rad, 0.0, None), 0.0)
-            out.toe_clamps += int((theta > mapping.toe_max_rad).sum())
-            theta = np.minimum(theta, mapping.toe_max_rad)
-            rows[a:b] = np.where(piv[:, None], _pivot(np.tile(fp, (b - a, 1)), P, theta), fp)
-            off[a:b] = piv
-            toe[a:b] = mapping.toe_sign * theta
-            planted[a:b] = fp[:4]
-            ground[a:b] = gz
-            # the centre of pressure where the human's target was along the sole, on the toe link
-            # while the foot pivots
-            u_toe = f + TOE_INSIDE * (1 - f)
-            roll[a:b] = np.where(piv, np.maximum(along[s][a:b], u_toe), along[s][a:b])
-            out.footprints.append((a, s, *fp[:4]))
-        # swings: the human path, blended from where the robot's foot left to where it lands
-        for a, b in [(0, stances[0][0])] + [(stances[j][1], stances[j + 1][0]) for j in range(len(stances) - 1)] \
-                + [(stances[-1][1], n)]:
-            if b <= a:
-                continue
-            last, nxt = a - 1, b
-            d0 = rows[last] - mapped[last] if last >= 0 else None
-            d1 = rows[nxt] - mapped[nxt] if nxt < n else None
-            d0 = d1 if d0 is None else d0
-            d1 = d0 if d1 is None else d1
-            span = (nxt - last) if last >= 0 and nxt < n else max(b - a, 1)
-            u = (np.arange(a, b) - (last if last >= 0 else a - 1)) / span
-            w = (3 * u ** 2 - 2 * u ** 3)[:, None]
-            rows[a:b] = mapped[a:b] + (1 - w) * d0 + w * d1
-            toe[a:b] = (toe[last] if last >= 0 else 0.0) * (1 - w[:, 0]) + (toe[nxt] if nxt < n else 0.0) * w[:, 0]
-            g0 = ground[last] if last >= 0 else ground[nxt]
-            g1 = ground[nxt] if nxt < n else g0
-            ground[a:b] = min(g0, g1)
-            planted[a:b] = planted[last] if last >= 0 else planted[nxt]
-            # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) clears
-            # the floor by SWING_CLEARANCE_M mid-swing: the scaled human toe skims it, and a
-            # robot's toe that skims it trips (the physics replay showed it, pipeline/simulate.py)
-            z, sp = rows[a:b, 2], np.sin(rows[a:b, 4])
-            joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
-            tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
-            low = np.minimum(np.minimum(z - sp * hx, joint), tip)
-            rows[a:b, 2] += np.clip(ground[a:b] + SWING_CLEARANCE_M * np.sin(np.pi * u) - low, 0.0, None)
-        out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
-        out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
-    out.footprints = [fp[1:] for fp in sorted(out.footprints)]
-    return out
-
-
-def support(rb: bp.Biped, feet: Feet) -> list:
+def support(rb: bp.Biped, feet: planting.Feet) -> list:
     """Per frame, the support polygon: the convex hull of the flat soles down and, for a foot
     on its toe, the toe link's part of the sole."""
-    toe_x = {s: toe_pivot(rb, k, s)[0] for k, s in enumerate(bp.SIDES)}
+    toe_x = {s: planting.toe_pivot(rb, k, s)[0] for k, s in enumerate(bp.SIDES)}
     return synthesize.support(rb, feet.planted, feet.down, feet.heel_off, toe_x)
 
 
 def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
     """side -> (n,) where the human's target ZMP lies along each sole down (0 heel ... 1 toe):
     its projection on the heel-to-toe line while that foot alone is down, held over the stance's
-    double supports (where the target is between the feet); without a target, retime.COP_ROLL's
+    double supports (where the target is between the feet); without a target, planting.ROLL's
     roll over each stance."""
     out = {}
     for s in bp.SIDES:
@@ -258,7 +125,7 @@ def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
         heel, toe = sole[s]["heel"][:, :2], sole[s]["toe"][:, :2]
         for a, b in bp.stances(down[s]):
             if target is None:
-                u[a:b] = np.linspace(*retime.COP_ROLL, b - a)
+                u[a:b] = np.linspace(*planting.ROLL, b - a)
                 continue
             v = toe[a:b] - heel[a:b]
             proj = ((target[a:b] - heel[a:b]) * v).sum(1) / np.maximum((v * v).sum(1), 1e-12)
@@ -279,11 +146,12 @@ class Retargeted:
     res: stabilize.Result
     target: np.ndarray
     floor: np.ndarray
-    feet: Feet
+    feet: planting.Feet
     polys: list
     quality: dict
     scale: float               # the legs' ratio k
-    time_scale: float          # robot time / human time
+    time_scale: float          # robot time / human time, overall
+    frames: np.ndarray | None = None   # where each robot sample falls on the human walk (fractional frame index)
 
 
 def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np.ndarray, down: dict,
@@ -332,56 +200,152 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
     for s in bp.SIDES:
         (hx, tx), (rx, rtx) = hb.sole[s][:2, 0], rb.sole[s][:2, 0]
         along[s] = np.clip((k * (hx + along[s] * (tx - hx)) - rx) / (rtx - rx), *ALONG)
-    feet = robot_feet(rb, mapping, centre, top, yaw, pitch, down, along)
+    feet = planting.robot_feet(rb, mapping, centre, top, yaw, pitch, down, along)
 
     # the robot's pose: waist upright on the pelvis's heading, at the scaled hips
     Q = np.tile(rb.stand, (n, 1))
-    base_R = bp.base_rotation(rb, heading)
     hip_off = rb.legs.M[:, 0, :3, 3].mean(axis=0)
-    base = scale(hips) - base_R @ hip_off
+    base = scale(hips) - bp.base_rotation(rb, heading) @ hip_off
     clamps, worst = 0, 0.0
     lo, hi = rm.lowerPositionLimit, rm.upperPositionLimit
+    dt_h = float(np.median(np.diff(t)))
+    vlim = rm.velocityLimit[6:]
+    carrying = np.isin(np.arange(7, rm.nq), rb.legs.idx_q)
     for rj, (hj, gain, offset) in mapping.joints.items():
         i = _qi(rm, rj)
         v = gain * Qh[:, _qi(hb.model, hj)] + offset
         c = np.clip(v, lo[i], hi[i])
-        legs_joint = i in rb.legs.idx_q
-        if not legs_joint:        # a leg's is only the IK's first guess
-            clamps += int((c != v).sum())
+        if not carrying[i - 7]:   # a leg's is only the IK's first guess
+            # a joint that does not carry the walk is clamped to its speed limit at the walk's
+            # own pace, not a reason to slow the walk
+            c = filters.rate_limit(c[:, None], np.sqrt(k) * dt_h, vlim[i - 7:i - 6] / SPEED_MARGIN)[:, 0]
+            changed = ~np.isclose(c, v, rtol=0.0, atol=1e-9)
+            clamps += int(changed.sum())
             worst = max(worst, float(np.abs(c - v).max()))
         Q[:, i] = c
     if mapping.toe:
         for s in bp.SIDES:
             i = _qi(rm, mapping.toe.format(s=s))
             Q[:, i] = np.clip(feet.toe[s], lo[i], hi[i])
-    frames_ = {s: bp.step_frames(feet.rows[s]) for s in bp.SIDES}
-    TR, Tp, below = bp.leg_targets(rb, frames_, Q)
-    dt_h = float(np.median(np.diff(t)))
-    base[:, 2] -= stabilize.reach_drop(rb, base, base_R, Tp, dt_h)
-    sol = bp.solve_legs(rb.legs, base_R, base, TR, Tp, below[..., :bp.CHAIN], below)
-    Q = bp.assemble(rb, base, base_R, Q, sol)
 
-    # joint speeds over the limits slow the walk down (the path is kept)
-    ts = float(np.sqrt(k))
-    vlim = rm.velocityLimit[6:]
-    ratio = float((np.abs(np.gradient(Q[:, 7:], ts * dt_h, axis=0)) / vlim).max())
-    if ratio > 1.0:
-        ts *= ratio * SPEED_MARGIN
-    tr = t[0] + (t - t[0]) * ts
-    dt = ts * dt_h
-
-    sole_r = {s: {"heel": np.column_stack([feet.planted[s][:, :2] + rb.sole[s][0, 0] * np.column_stack(
-        [np.cos(feet.planted[s][:, 3]), np.sin(feet.planted[s][:, 3])]), feet.ground[s]]),
-        "toe": np.column_stack([feet.planted[s][:, :2] + rb.sole[s][1, 0] * np.column_stack(
-            [np.cos(feet.planted[s][:, 3]), np.sin(feet.planted[s][:, 3])]), feet.ground[s]])} for s in bp.SIDES}
-    target, floor, _ = retime.target_zmp(sole_r, down, feet.roll)
-    res = stabilize.stabilize(rb, Q, frames_, target, floor, dt, K=gain_k, tol_m=tolerance_mm * 1e-3,
-                              max_iter=max_iterations, method=method, slack=0.0)
-    polys = support(rb, feet)
-    out = Retargeted(tr, res.Q, Q, res, target, floor, feet, polys, {}, k, ts)
-    out.quality = quality(rb, mapping, hb, Qh, out, clamps, worst)
+    # leg joints over their speed limits slow the walk where they are, the path kept: first
+    # for the speeds the legs' inverse kinematics asks, then for the stabilized walk's
+    slow, best = np.ones(n), None
+    pivots = {s: planting.toe_pivot(rb, i, s) for i, s in enumerate(bp.SIDES)}
+    too_fast = lambda Qx, dt: (np.abs(np.gradient(Qx[:, 7:], dt, axis=0)) / vlim)[:, carrying].max(axis=1)  # noqa: E731
+    for attempt in range(SLOWING_PASSES):
+        w = _warp(slow, t)
+        dt = np.sqrt(k) * w.step
+        Qw, feet_w = _at(w, Q), _feet_at(w, feet, pivots)
+        down_w = feet_w.down
+        frames_ = {s: bp.step_frames(feet_w.rows[s]) for s in bp.SIDES}
+        base_w, base_R = _at(w, base), bp.base_rotation(rb, _at(w, heading))
+        TR, Tp, below = bp.leg_targets(rb, frames_, Qw)
+        base_w[:, 2] -= stabilize.reach_drop(rb, base_w, base_R, Tp, dt)
+        sol = bp.solve_legs(rb.legs, base_R, base_w, TR, Tp, planting.bent_start(rb, below[..., :bp.CHAIN]), below)
+        Qw = bp.assemble(rb, base_w, base_R, Qw, sol)
+        fast = too_fast(Qw, dt)
+        if fast.max() > 1.0 and attempt < SLOWING_PASSES // 2:
+            slow = _slower(w, slow, fast)
+            continue
+        target, floor, _ = retime.target_zmp(planting.footprint_soles(rb, feet_w), down_w, feet_w.roll)
+        res = stabilize.stabilize(rb, Qw, frames_, target, floor, dt, K=gain_k, tol_m=tolerance_mm * 1e-3,
+                                  max_iter=max_iterations, method=method, slack=0.0)
+        fast = too_fast(res.Q, dt)
+        score = (not res.converged, fast.max() > 1.0, res.log[-1]["mean_mm"])
+        if best is None or score < best[0]:
+            best = (score, w, Qw, feet_w, target, floor, res)
+        if fast.max() <= 1.0 or not res.converged:
+            break
+        slow = _slower(w, slow, fast)
+    _, w, Qw, feet_w, target, floor, res = best
+    dt = np.sqrt(k) * w.step
+    tr = t[0] + dt * np.arange(len(w.x))
+    polys = support(rb, feet_w)
+    out = Retargeted(tr, res.Q, Qw, res, target, floor, feet_w, polys, {}, k, float((tr[-1] - t[0]) / (t[-1] - t[0])))
+    out.quality = quality(rb, mapping, hb, _at(w, Qh, quaternion=True), out, clamps, worst)
+    out.quality["slowed_max"] = float(w.slow.max())
+    out.quality["slowed_pct"] = 100.0 * float(np.mean(w.slow > 1.0 + 1e-6))
     out.quality["retarget_ms"] = 1e3 * (time.perf_counter() - t0)
+    out.frames = w.x
     return out
+
+
+@dataclass
+class Warp:
+    x: np.ndarray          # (m,) where each robot sample falls on the human walk (fractional frame index)
+    slow: np.ndarray       # (n,) each human frame's slowing beyond sqrt(k) (>= 1)
+    step: float            # human seconds per robot sample, before sqrt(k)
+
+
+def _warp(slow: np.ndarray, t: np.ndarray) -> Warp:
+    """The robot's clock for a human walk at times t (s, evenly sampled) slowed by ``slow``
+    (n,) per frame beyond the dynamic similarity's sqrt(k): the slowing spread over
+    SLOWING_SPREAD_S and eased in and out (no jerk), robot samples evenly spaced from the walk's
+    first frame to its last, about one human step apart in slowed time."""
+    from scipy.ndimage import maximum_filter1d
+    dt = float(np.median(np.diff(t)))
+    f = np.maximum(np.asarray(slow, float), 1.0)
+    if f.max() > 1.0:
+        w = max(3, int(round(SLOWING_SPREAD_S / dt)) | 1)
+        wide = maximum_filter1d(f, size=2 * w + 1, mode="nearest")
+        hann = np.hanning(w + 2)[1:-1]
+        f = np.maximum(np.convolve(np.pad(wide, w, mode="edge"), hann / hann.sum(), mode="same")[w:-w], f)
+    tau = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))])     # human seconds, slowed
+    m = max(2, int(round(tau[-1] / dt)) + 1)
+    return Warp(np.interp(np.linspace(0.0, tau[-1], m), tau, np.arange(len(t), dtype=float)), f, tau[-1] / (m - 1))
+
+
+def _slower(w: Warp, slow: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """``slow`` (n,) raised where the walk sampled by ``w`` still exceeds the speed limits
+    (``ratio`` per robot sample): the slowing applied there (spread included) times how much
+    too fast it is, with SPEED_MARGIN in hand."""
+    over = np.ones(len(slow))
+    for i in (np.floor(w.x), np.ceil(w.x)):
+        np.maximum.at(over, np.clip(i.astype(int), 0, len(slow) - 1), np.where(ratio > 1.0, ratio * SPEED_MARGIN, 1.0))
+    return np.where(over > 1.0, np.maximum(slow, w.slow * over), slow)
+
+
+def _at(w: Warp, a: np.ndarray, quaternion: bool = False) -> np.ndarray:
+    """a (n, ...) linearly interpolated at the warp's robot samples (a base quaternion renormalised)."""
+    i0 = np.clip(np.floor(w.x).astype(int), 0, len(a) - 1)
+    i1 = np.minimum(i0 + 1, len(a) - 1)
+    u = (w.x - i0).reshape((-1,) + (1,) * (np.ndim(a) - 1))
+    out = (1 - u) * a[i0] + u * a[i1]
+    if quaternion:
+        out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
+    return out
+
+
+def _nearest(w: Warp, a: np.ndarray) -> np.ndarray:
+    return a[np.clip(np.rint(w.x).astype(int), 0, len(a) - 1)]
+
+
+def _around(w: Warp, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A flag on the two human frames around each of the warp's robot samples."""
+    i0 = np.clip(np.floor(w.x).astype(int), 0, len(a) - 1)
+    return a[i0], a[np.minimum(i0 + 1 - (w.x == i0), len(a) - 1)]
+
+
+def _feet_at(w: Warp, f: planting.Feet, pivot: dict) -> planting.Feet:
+    """The feet at the warp's robot samples: paths interpolated, contacts and footprints nearest,
+    and a foot on its toe pitched about its toe joint ``pivot`` (side -> (3,)) by the
+    interpolated pitch (interpolating its frame would move the toe along a chord)."""
+    lin = lambda d: {s: _at(w, v) for s, v in d.items()}       # noqa: E731
+    near = lambda d: {s: _nearest(w, v) for s, v in d.items()}  # noqa: E731
+    rows, planted = lin(f.rows), near(f.planted)
+    # a foot is down between two frames it is down on (an interpolated foot never slides), and on
+    # its toe next to a frame it is on its toe (its pitch interpolated is no flat)
+    down = {s: np.logical_and(*_around(w, v)) for s, v in f.down.items()}
+    heel_off = {s: np.logical_or(*_around(w, v)) for s, v in f.heel_off.items()}
+    roll = lin(f.roll)
+    for s in rows:
+        on = down[s] & heel_off[s]
+        flat = np.column_stack([planted[s][on], np.zeros(on.sum())])
+        rows[s][on] = planting.pivot_rows(flat, pivot[s], rows[s][on, 4])
+        roll[s][on] = np.maximum(*_around(w, f.roll[s]))[on]     # the centre of pressure on the toe's part
+    return planting.Feet(rows, down, heel_off, lin(f.toe), planted, near(f.ground), roll, f.footprints,
+                         f.toe_clamps, near(f.heel_on))
 
 
 def _corners(rb: bp.Biped, Q: np.ndarray) -> dict:
@@ -526,7 +490,8 @@ def walk_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r
     tables["h7_trajectories"] = pd.concat([pd.DataFrame({
         "walk_id": wid, "variant": variant, "robot": rm.name, "frame": np.tile(frames.astype(np.int32), len(names)),
         "time_s": np.tile(r.t, len(names)), "joint": np.repeat(names, n), "angle_rad": Q[:, iq].T.ravel(),
-        "velocity_rad_s": np.gradient(Q[:, iq], r.t, axis=0).T.ravel()})
+        "velocity_rad_s": np.gradient(Q[:, iq], r.t, axis=0).T.ravel(),
+        "human_frame": np.tile(frames[0] + (r.frames if r.frames is not None else np.arange(n)), len(names))})
         for variant, Q in ((rv, r.Q), (f"{rv}_initial", r.Q_initial))], ignore_index=True)
     tables["retarget_quality"] = pd.DataFrame([{"walk_id": wid, "variant": rv, "robot": rm.name,
                                                 "source_variant": row["variant"], **r.quality}])
@@ -567,6 +532,7 @@ def _walk_outputs(derived: Path, opts: RetargetOptions, row: dict, rv: str, uid:
     hm, frames, t, Qh, down, target = human_walk(derived, row)
     r = retarget(bp.of_human(hm), rb, mapping, t, Qh, down, target, opts.method, opts.gain_k, opts.tolerance_mm,
                  opts.max_iterations)
+    frames = int(frames[0]) + np.arange(len(r.t))     # the robot's own samples (more where it slowed)
     tables = walk_tables(rb, mapping, row, frames, r, opts)
     mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid)
     name = row["walk_id"] if row["variant"] == "stabilized" else uid

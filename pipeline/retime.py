@@ -32,11 +32,10 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, filters, gait, human, stabilize, synthesize
+from . import dynamics, filters, gait, human, planting, stabilize, synthesize
 
-STABILIZE_VERSION = "6"
+STABILIZE_VERSION = "7"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
-COP_ROLL = (0.2, 0.9)     # a stance's centre of pressure from heel (0) to toe (1), strike to off
 
 
 @dataclass(frozen=True)
@@ -46,7 +45,8 @@ class StabilizeOptions:
     tolerance_mm: float = 1.0
     max_iterations: int = 20
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ   # the walk low-passed like the markers: IK jitter is no motion
-    compensate: str = "trunk"     # trunk: lumbar angles, legs as measured; base: the paper's upper-body shift
+    compensate: str = "trunk+base"   # trunk: lumbar angles; base: the paper's upper-body shift; trunk+base: base where the trunk falls short
+    plant: bool = True            # stance feet planted on the floor, legs re-solved (pipeline/planting.py)
     periods: tuple = ()           # re-timed variants: each cycle warped to this many seconds
     step_lengths: tuple = ()      # variants with the foot placements stretched to this step, m
     steps: tuple = ()             # variants of this many steps: the first whole cycle repeated
@@ -81,7 +81,7 @@ def _block(mask: np.ndarray) -> slice:
 def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Target ZMP (n, 2), support height (n,) and each foot's own centre of pressure (n, 2),
     from sole points side -> {"heel", "toe"} (n, 3) and the feet down. ``roll``: side -> (n,)
-    where the centre of pressure is, 0 heel ... 1 toe (default: COP_ROLL over each stance)."""
+    where the centre of pressure is, 0 heel ... 1 toe (default: planting.ROLL over each stance)."""
     n = len(next(iter(down.values())))
     cop, ground = {}, {}
     for s in bp.SIDES:
@@ -91,7 +91,7 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
             if roll is not None:
                 u = roll[s][a:b, None]
             else:
-                u = np.linspace(COP_ROLL[0], COP_ROLL[1], b - a)[:, None] if b - a > 1 else np.full((1, 1), COP_ROLL[0])
+                u = np.linspace(*planting.ROLL, b - a)[:, None] if b - a > 1 else np.full((1, 1), planting.ROLL[0])
             heel, toe = sole[s]["heel"][a:b, :2], sole[s]["toe"][a:b, :2]
             c[a:b] = heel + u * (toe - heel)
             gz[a:b] = min(sole[s]["heel"][a:b, 2].min(), sole[s]["toe"][a:b, 2].min())
@@ -112,18 +112,6 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
 def sole_polygons(sole: dict, down: dict) -> list:
     """Per frame, the convex hull (k, 2) of the down soles' heel-to-toe rectangles."""
     return [dynamics.support_polygon(sole, down, i) for i in range(len(down["l"]))]
-
-
-def _ankles(b: bp.Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Base rotations (n, 3, 3) and each foot's footstep frame (n, 4, 4) putting its ankle where Q has it."""
-    base_R = bp.base_rotations(Q)
-    R, p, _ = bp.legs_fk(b.legs, base_R, Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
-    feet = {}
-    for k, s in enumerate(bp.SIDES):
-        A = np.zeros((len(Q), 4, 4))
-        A[:, :3, :3], A[:, :3, 3], A[:, 3, 3] = R[k, :, bp.CHAIN - 1], p[k, :, bp.CHAIN - 1], 1.0
-        feet[s] = A @ np.linalg.inv(b.ankle_in_step[s])
-    return base_R, feet
 
 
 def cycle_warp(t: np.ndarray, strikes: np.ndarray, period_s: float) -> np.ndarray:
@@ -154,14 +142,23 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
     dt = float(np.median(np.diff(t)))
     pts = gait.foot_points(model, Q)
     sole = {"l": pts["left"], "r": pts["right"]}
-    target, floor, cops = target_zmp(sole, down)
-    if opts.compensate == "trunk":
-        res = stabilize.stabilize_trunk(b, Q, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
-                                        max_iter=opts.max_iterations, method=opts.method)
+    planted = {}
+    if opts.plant:
+        p = planting.planted_walk(b, Q, down, dt)
+        Q, feet = p.Q, p.frames
+        target, floor, cops = target_zmp(planting.footprint_soles(b, p.feet), down, p.feet.roll)
+        polys = synthesize.support(b, p.feet.planted, down, p.feet.heel_off, heel_on=p.feet.heel_on)
+        planted = {"feet_planted": True, "plant_drop_mm": 1e3 * p.base_drop_m, "plant_error_mm": 1e3 * p.ik_error_m}
+        pts = gait.foot_points(model, Q)
+        sole = {"l": pts["left"], "r": pts["right"]}
     else:
-        feet = feet if feet is not None else _ankles(b, Q)[1]
-        res = stabilize.stabilize(b, Q, feet, target, floor, dt, K=opts.gain_k, tol_m=opts.tolerance_mm * 1e-3,
-                                  max_iter=opts.max_iterations, method=opts.method)
+        target, floor, cops = target_zmp(sole, down)
+        polys = sole_polygons(sole, down)
+        planted = {"feet_planted": False}
+    if feet is None and opts.compensate != "trunk":
+        feet = bp.footstep_frames(b, Q)[1]
+    res, how = stabilize.compensate(b, Q, feet, target, floor, dt, how=opts.compensate, K=opts.gain_k,
+                                    tol_m=opts.tolerance_mm * 1e-3, max_iter=opts.max_iterations, method=opts.method)
     slide = 0.0
     after = gait.foot_points(model, res.Q)
     for s, gs in (("l", "left"), ("r", "right")):
@@ -169,7 +166,7 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
             d = np.linalg.norm(after[gs][w] - sole[s][w], axis=1)[down[s]]
             slide = max(slide, float(d.max()) if d.size else 0.0)
     cycles = _cycles(t, down)
-    tables = synthesize.walk_tables(model, cid, frames, t, res, target, sole_polygons(sole, down), down, before,
+    tables = synthesize.walk_tables(model, cid, frames, t, res, target, polys, down, before,
                                     variant, {
                                         "body": subject, "body_kind": body_kind,
                                         "body_mass_kg": human.total_mass(model) if body_kg is None else body_kg,
@@ -177,7 +174,8 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
                                         "step_length_m": step_length_m, "dt_s": dt, "method": opts.method,
                                         "gain_k": opts.gain_k if opts.method == "paper" else None,
                                         "tolerance_mm": opts.tolerance_mm, "foot_slide_mm": 1e3 * slide,
-                                        "cycle_s": float(np.mean(cycles)) if cycles else None})
+                                        "cycle_s": float(np.mean(cycles)) if cycles else None,
+                                        "compensation": how, **planted})
     if body_kg is not None:
         tables["joint_loads"] = synthesize.walk_loads(model, cid, t, res.Q, dt, down, floor, cops, body_kg, frames)
     return tables
@@ -201,7 +199,7 @@ def _strikes(t: np.ndarray, down: dict) -> np.ndarray:
 def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarray, np.ndarray]:
     """(mean step length m along the walk's direction, that unit direction (2,), the first base
     position): the distance between the ankles of consecutive opposite-foot strikes."""
-    _, feet = _ankles(b, Q)
+    _, feet = bp.footstep_frames(b, Q)
     d = Q[-1, :2] - Q[0, :2]
     d = d / (np.linalg.norm(d) or 1.0)
     strikes = sorted((a, s) for s in bp.SIDES for a, _ in bp.stances(down[s]) if a > 0)
@@ -217,7 +215,7 @@ def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: fl
     direction so that the mean step is ``length_m``; the legs re-solved to the new footprints."""
     L, d, p0 = step_length(b, Q, down)
     k = length_m / L
-    base_R, feet = _ankles(b, Q)
+    base_R, feet = bp.footstep_frames(b, Q)
     stretch = lambda xy: xy + (k - 1.0) * ((xy - p0) @ d)[:, None] * d     # noqa: E731
     out = Q.copy()
     out[:, :2] = stretch(Q[:, :2])

@@ -17,7 +17,7 @@ import pandas as pd
 from . import biped as bp
 from . import gait, human, physics, retarget, robots, store
 
-SIMULATE_VERSION = "6"
+SIMULATE_VERSION = "7"
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
 STRIP_SIZE = (240, 200)        # width, height of each, px
 

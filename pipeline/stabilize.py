@@ -166,15 +166,15 @@ def reach_drop(b: bp.Biped, base: np.ndarray, base_R: np.ndarray, ankle_p: np.nd
 
 
 def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True,
-               slack: float = LIMIT_SLACK) -> tuple[np.ndarray, np.ndarray]:
+               slack: float = LIMIT_SLACK, window: float = LIMIT_WINDOW) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) (2, n, CHAIN) for re-solving the legs of a walk whose leg angles are q0:
-    each joint within LIMIT_WINDOW of q0 (so the knee keeps its side of straight) and within the
+    each joint within ``window`` of q0 (so the knee keeps its side of straight) and within the
     model's limits widened by ``slack`` (a measured walk may sit at a limit, where a foot would
     otherwise have no way to stay; a robot's limits are hard: 0); with ``one_sided_knee`` the knee may not pass straight (a
     hyperextended one would flip sides as the base drops for reach)."""
     lower, upper = b.legs.lower[:, None] - slack, b.legs.upper[:, None] + slack
-    lo = np.minimum(np.maximum(lower, q0 - LIMIT_WINDOW), q0)
-    hi = np.maximum(np.minimum(upper, q0 + LIMIT_WINDOW), q0)
+    lo = np.minimum(np.maximum(lower, q0 - window), q0)
+    hi = np.maximum(np.minimum(upper, q0 + window), q0)
     if one_sided_knee:
         knee = 3
         bend = np.sign(b.legs.upper[:, knee])[:, None]
@@ -305,3 +305,33 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
         history.append(z)
         converged = log[-1]["mean_mm"] < 1e3 * tol_m
     return Result(Q, z, initial, log, converged, history)
+
+
+COMPENSATIONS = ("trunk", "base", "trunk+base")
+
+
+def compensate(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor_z: np.ndarray, dt: float,
+               how: str = "trunk+base", K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20,
+               method: str = "paper", tree: bp.Tree | None = None) -> tuple[Result, str]:
+    """(result, what compensated) of stabilizing the walk Q0 by ``how``: ``trunk``
+    (stabilize_trunk), ``base`` (the paper's shift of the upper body, the ankles kept on their
+    footstep frames ``feet``: side -> (n, 4, 4)), or ``trunk+base``: the trunk first, and where
+    its limits leave the error over the tolerance, the base from there (the log goes on, the
+    result is the closer of the two)."""
+    if how not in COMPENSATIONS:
+        raise ValueError(f"unknown compensation {how!r}; use one of {', '.join(COMPENSATIONS)}")
+    tree = tree or bp.tree(b.model)
+    args = dict(K=K, tol_m=tol_m, max_iter=max_iter, method=method, tree=tree)
+    if how == "base":
+        return stabilize(b, Q0, feet, target, floor_z, dt, **args), "base"
+    res = stabilize_trunk(b, Q0, target, floor_z, dt, **args)
+    if how == "trunk" or res.converged:
+        return res, "trunk"
+    more = stabilize(b, res.Q, feet, target, floor_z, dt, **args)
+    if more.log[-1]["mean_mm"] >= res.log[-1]["mean_mm"]:
+        return res, "trunk"
+    done = res.log[-1]["iteration"]
+    t_done = res.log[-1]["elapsed_ms"]
+    log = res.log + [dict(row, iteration=done + row["iteration"], elapsed_ms=t_done + row["elapsed_ms"])
+                     for row in more.log[1:]]
+    return Result(more.Q, more.zmp, res.initial_zmp, log, more.converged, res.history + more.history), "trunk+base"

@@ -141,12 +141,13 @@ def angle_rows(model, wid: str, variant: str, t: np.ndarray, Q: np.ndarray) -> p
                          "dof": np.repeat([b for _, b in names], n), "angle_rad": Q[:, idx].T.ravel(), "valid": True})
 
 
-def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict | None = None) -> list:
+def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict | None = None,
+            heel_on: dict | None = None) -> list:
     """The support polygon (k, 2) of each sample: the convex hull of the soles down at their
     footprints planted: side -> (n, 4) x, y, z, yaw; of a foot on its toe (heel_off), the toe
     edge, or with ``toe_x`` (side -> x in the footstep frame where a toe link starts) the sole
-    ahead of it."""
-    from scipy.spatial import ConvexHull
+    ahead of it; of a foot on its heel (``heel_on``: side -> (n,) bool), the heel edge."""
+    from scipy.spatial import ConvexHull, QhullError
     polys = []
     for i in range(len(down["l"])):
         pts = []
@@ -158,9 +159,16 @@ def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict 
                 if heel_off[s][i]:          # on its toe: the toe edge, or the toe link's sole
                     corners = corners[1:3] if toe_x is None else np.array(
                         [[toe_x[s], corners[0, 1]], *corners[1:3], [toe_x[s], corners[3, 1]]])
+                elif heel_on is not None and heel_on[s][i]:
+                    corners = corners[[0, 3]]
                 pts.append(corners @ np.array([[c, si], [-si, c]]) + [x, y])
         P = np.concatenate(pts)
-        polys.append(P[ConvexHull(P).vertices])
+        try:
+            polys.append(P[ConvexHull(P).vertices])
+        except QhullError:          # one foot on one edge: a segment, its two ends
+            d = P - P.mean(axis=0)
+            u = np.linalg.svd(d, full_matrices=False)[2][0]
+            polys.append(P[[np.argmin(d @ u), np.argmax(d @ u)]])
     return polys
 
 
@@ -284,7 +292,8 @@ def walk_loads(model, wid: str, t: np.ndarray, Q: np.ndarray, dt: float, down: d
 def from_capture(model, b: bp.Biped, spec: WalkSpec, kind: str, src_model, rate: float, angles: pd.DataFrame,
                  pose: pd.DataFrame, events: pd.DataFrame) -> dict:
     """Every table of a captured walk carried over to this body by dynamic similarity
-    (pipeline/retime.to_body) and stabilized by the trunk (pure)."""
+    (pipeline/retime.to_body), its feet planted and stabilized as a captured walk is
+    (retime.StabilizeOptions' defaults; pure)."""
     from . import retime
     frames, t, Q, down = retime.captured_walk(src_model, rate, angles, pose, events, retime.StabilizeOptions().cutoff_hz)
     t2, Q2, d2 = retime.to_body(src_model, model, t, Q, down, rate)

@@ -96,25 +96,38 @@ def test_the_command_line_runs_a_named_query(sample_db, tmp_path):
 
 
 def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_db, tmp_path):
-    """capture_quality's retarget row is recomputed from retarget_quality by hand (slowing
-    time_scale / sqrt(scale) over 1.5, the sample's 1.53); then, on a copy whose capture is ok
-    in its own stages and implausible only at retarget, named queries keep its human tables and
-    leave its robot tables out."""
+    """capture_quality's retarget row is recomputed from retarget_quality by hand (a foot
+    sliding over 5 mm, a joint over its speed limit, slowed over 1.5 x sqrt(k), a ZMP outside
+    the feet): the sample's H7 retarget passes them all (slowed 1.31 x sqrt(k) where its legs
+    were too fast, 0.9 mm of slide); on a copy whose retarget slides its feet 12 mm, the
+    capture is implausible at retarget only, and named queries keep its human tables and leave
+    its robot tables out."""
     import shutil
 
     import pyarrow.parquet as pq
     from pipeline import catalog, queries, quality, report
     derived, _ = sample_db
-    con = catalog.connect(derived)
-    rq = con.execute("SELECT walk_id, time_scale, scale, foot_slide_mm, max_velocity_ratio, min_margin_mm FROM "
-                     "retarget_quality WHERE walk_id IN (SELECT capture_id FROM captures)").df()
-    cq = con.execute("SELECT capture_id, status, reasons FROM capture_quality WHERE stage = 'retarget'").df()
-    con.close()
-    bad = set(rq[(rq.time_scale / rq.scale ** 0.5 > 1.5) | (rq.foot_slide_mm > 5) | (rq.max_velocity_ratio > 1)
-                 | (rq.min_margin_mm < 0)].walk_id)
-    assert bad == {"pycgm.subject01.Movement_trial"}
-    assert set(cq[cq.status == "implausible"].capture_id) == bad and "slowed 1.53 x sqrt(k)" in cq.reasons.iloc[0]
+
+    def judged(d):
+        con = catalog.connect(d)
+        rq = con.execute("SELECT walk_id, time_scale, scale, foot_slide_mm, max_velocity_ratio, min_margin_mm FROM "
+                         "retarget_quality WHERE walk_id IN (SELECT capture_id FROM captures)").df()
+        cq = con.execute("SELECT capture_id, status, reasons FROM capture_quality WHERE stage = 'retarget'").df()
+        con.close()
+        bad = set(rq[(rq.time_scale / rq.scale ** 0.5 > 1.5) | (rq.foot_slide_mm > 5) | (rq.max_velocity_ratio > 1)
+                     | (rq.min_margin_mm < 0)].walk_id)
+        return rq, cq, bad
+
+    rq, cq, bad = judged(derived)
+    assert len(rq) == 1 and bad == set() and set(cq.status) == {"ok"}
     work = Path(shutil.copytree(derived, tmp_path / "d"))
+    rq_path = next((work / "tables" / "retarget_quality").rglob("pycgm.subject01.Movement_trial.h7.parquet"))
+    t = pq.read_table(rq_path).to_pandas().assign(foot_slide_mm=12.0)
+    pq.write_table(pq.read_table(rq_path).from_pandas(t, preserve_index=False), rq_path)
+    quality.refresh(work)
+    _, cq, bad = judged(work)
+    assert bad == {"pycgm.subject01.Movement_trial"}
+    assert set(cq[cq.status == "implausible"].capture_id) == bad and "a foot slides 12.0 mm" in cq.reasons.iloc[0]
     path = work / "tables" / "capture_quality" / "capture_quality.parquet"
     t = pq.read_table(path).to_pandas()
     t.loc[t.stage != "retarget", ["status", "reasons"]] = ["ok", None]

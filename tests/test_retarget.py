@@ -138,6 +138,45 @@ def test_a_walk_too_fast_for_the_motors_is_slowed_not_clipped(sample_db, h7):
     assert q["foot_slide_mm"] < 1.0 and q["converged"]
 
 
+def test_a_walk_too_fast_in_its_second_half_is_slowed_there_only(sample_db, h7):
+    """The capture with its second half played 3 x faster: the robot slows where its legs are
+    too fast; its first part keeps (nearly) the dynamic similarity's pace, sqrt(k)."""
+    derived, _ = sample_db
+    hm, _, t, Qh, down, target = _walk(derived)
+    mid = t[len(t) // 2]
+    warped = np.where(t < mid, t, mid + (t - mid) / 3.0)
+    r = retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(), warped, Qh, down, target)
+    q = r.quality
+    assert q["max_velocity_ratio"] <= 1.0 and q["converged"] and q["foot_slide_mm"] < 1.0, q
+    # how much each part is slowed beyond sqrt(k): robot seconds per human second, over sqrt(k)
+    # (r.frames: where each robot sample falls on the human walk)
+    human_s = np.interp(r.frames, np.arange(len(t)), warped)
+    slowing = np.gradient(r.t) / np.gradient(human_s) / np.sqrt(q["scale"])
+    first, last = slowing[r.frames < len(t) / 3].mean(), slowing[r.frames > 2 * len(t) / 3].mean()
+    assert first < 1.5 and last > 2.0 * first, (first, last)
+    assert q["slowed_max"] >= last and q["time_scale"] < last * np.sqrt(q["scale"])
+
+
+def test_an_arm_too_fast_for_its_motor_is_clamped_not_a_reason_to_slow(sample_db, h7):
+    """A 6 Hz, 0.4 rad flutter of the human's shoulders: H7's arms follow it only as fast as
+    their motors go (counted in clamps), and the walk's pace is the legs' alone."""
+    derived, _ = sample_db
+    hm, _, t, Qh, down, target = _walk(derived)
+    hb, mapping = bp.of_human(hm), retarget.load_mapping()
+    calm = retarget.retarget(hb, h7, mapping, t, Qh, down, target).quality
+    Qf = Qh.copy()
+    for s in ("l", "r"):
+        Qf[:, hm.joints[hm.getJointId(f"shoulder_{s}_flexion")].idx_q] += 0.4 * np.sin(2 * np.pi * 6.0 * t)
+    r = retarget.retarget(hb, h7, mapping, t, Qf, down, target)
+    q = r.quality
+    # not slower (the arms' masses move the stabilized legs a little: 1.145 against 1.172 measured)
+    assert q["time_scale"] < 1.02 * calm["time_scale"] and q["clamps"] > calm["clamps"] + 50
+    rm = h7.model
+    arm = [rm.joints[rm.getJointId(f"shoulder_{s}_pitch")].idx_v for s in ("l", "r")]
+    speed = np.abs(np.gradient(r.Q[:, [i + 1 for i in arm]], r.t, axis=0))
+    assert speed.max() <= rm.velocityLimit[arm].min() + 1e-9
+
+
 def test_a_mapping_with_a_joint_the_models_lack_is_a_clear_error(sample_db, h7, tmp_path):
     derived, _ = sample_db
     bad = tmp_path / "bad.toml"

@@ -2,6 +2,7 @@
 phantom whose centre of pressure is known, a lean that must fall, the paper's H7 walk as planned
 and before stabilization, every sample walk recorded, and the same numbers twice."""
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline import biped as bp
@@ -102,6 +103,24 @@ def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(s
                          "AND trajectory = 'after'", [PAPER]).fetchone()
     samples = con.execute("SELECT samples FROM walks WHERE walk_id = ?", [PAPER]).fetchone()[0]
     assert frames[0] == samples and frames[1] == after.cop_frames == samples
+
+
+def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
+    """Issue 28: the shipped stair descent, its feet planted (pipeline/planting.py) and its
+    trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.64 s of 1.64, slip
+    40 mm); as measured it falls (a foot slipping at 0.19 s, down at 1.0 s). A walk that ends in
+    mid stride is replayed to its end, not held there."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    r = con.execute("SELECT * FROM simulation WHERE walk_id = 'pycgm.subject01.Movement_trial' AND variant = "
+                    "'stabilized' ORDER BY trajectory").df().set_index("trajectory")
+    w = con.execute("SELECT * FROM walks WHERE walk_id = 'pycgm.subject01.Movement_trial' AND variant = "
+                    "'stabilized'").df().iloc[0]
+    after, before = r.loc["after"], r.loc["before"]
+    assert w.feet_planted and w.compensation == "trunk" and w.converged
+    assert not after.fell and after.simulated_s == pytest.approx(after.duration_s, abs=2 * mjcf.TIMESTEP_S), after
+    assert pd.isna(after.fall_cause) and after.foot_slip_mm < before.foot_slip_mm
+    assert before.fell and pd.notna(before.fall_cause) and before.fall_cause != 'unknown', before
 
 
 def test_every_walk_of_the_sample_is_simulated_and_recorded(sample_db):

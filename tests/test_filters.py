@@ -1,0 +1,20 @@
+"""Signal kernels (pipeline/filters.py) on cases with a known answer."""
+import numpy as np
+
+from pipeline import filters
+
+
+def test_a_rate_limited_step_is_a_ramp_at_the_limit_and_a_slow_signal_is_untouched():
+    dt, vmax = 0.01, np.array([5.0, 5.0])
+    x = np.zeros((101, 2))
+    x[50:, 0] = 1.0                                  # a step of 1 in one sample
+    x[:, 1] = 0.2 * np.sin(np.linspace(0, np.pi, 101))   # at most 0.63 /s: under the limit
+    y = filters.rate_limit(x, dt, vmax)
+    assert np.abs(np.diff(y, axis=0)).max() <= vmax[0] * dt + 1e-12
+    assert np.allclose(y[:, 1], x[:, 1])
+    # the mean of a ramp lagging the step and one leading it (0.05 a sample each): from sample
+    # 30 to 70, symmetric about the step
+    ramp = np.flatnonzero((y[:, 0] > 1e-9) & (y[:, 0] < 1 - 1e-9))
+    assert ramp[0] == 31 and ramp[-1] == 68
+    assert np.allclose(y[:50, 0] + y[99:49:-1, 0], 1.0)        # y(49.5 - i) + y(49.5 + i) = 1
+    assert y[0, 0] == 0.0 and y[-1, 0] == 1.0

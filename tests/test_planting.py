@@ -1,0 +1,137 @@
+"""Planted feet (pipeline/planting.py): a phantom's planned walk with its stance feet spoiled the
+way measured feet are (sliding, floating, tilted, landing toes up, rolling off the toes) must
+come back planted, with known answers; and the shipped capture's planted walk is exact."""
+import numpy as np
+import pytest
+
+from pipeline import biped as bp
+from pipeline import footsteps, human, mjcf, phantom, planting
+
+SLIDE_M, FLOAT_M, TILT_RAD = 0.02, 0.008, np.radians(5.0)
+STRIKE_RAD, TOE_OFF_RAD = np.radians(15.0), np.radians(35.0)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    b = bp.of_human(human.build_model(phantom.phantom_body(1.75, 70.0, "M")))
+    return b, footsteps.plan(b, footsteps.forward(b, steps=4, step_m=0.3, dt_s=0.01))
+
+
+def _spoiled(b, w):
+    """Footstep frames (side -> (n, 4, 4)) of the planned feet as a capture shows them: each
+    stance drifting SLIDE_M forward and FLOAT_M up, tilted TILT_RAD across, landing STRIKE_RAD
+    toes up (about the heel) and leaving TOE_OFF_RAD toes down (about the toe), linearly over
+    its first and last quarter; each swing carrying that from one stance to the next."""
+    out = {}
+    for s in bp.SIDES:
+        rows = w.feet[s].copy()
+        roll = np.zeros(len(rows))
+        H, P = np.array([b.sole[s][0, 0], 0, 0]), np.array([b.sole[s][1, 0], 0, 0])
+        for a, e in bp.stances(w.down[s]):
+            k = e - a
+            u = np.linspace(0.0, 1.0, k)
+            flat = rows[a:e].copy()
+            flat[:, 0] += SLIDE_M * u * np.cos(flat[:, 3])
+            flat[:, 1] += SLIDE_M * u * np.sin(flat[:, 3])
+            flat[:, 2] += FLOAT_M * u
+            strike = np.clip(1 - u / 0.25, 0, 1) * -STRIKE_RAD
+            off = np.clip((u - 0.75) / 0.25, 0, 1) * TOE_OFF_RAD
+            rows[a:e] = np.where((u < 0.5)[:, None], planting.pivot_rows(flat, H, strike),
+                                 planting.pivot_rows(flat, P, off))
+            roll[a:e] = TILT_RAD
+        # and continuous: the spoiling eased out and in over each swing, as a capture's would be
+        n = len(rows)
+        delta = rows - w.feet[s]
+        for a, e in planting.swings(bp.stances(w.down[s]), n):
+            d0 = delta[a - 1] if a > 0 else delta[e]
+            d1 = delta[e] if e < n else d0
+            u = ((np.arange(a, e) - a + 1) / (e - a + 1))[:, None]
+            rows[a:e] = w.feet[s][a:e] + d0 + (d1 - d0) * (3 * u ** 2 - 2 * u ** 3)
+            roll[a:e] = TILT_RAD
+        F = bp.step_frames(rows)
+        c, sn = np.cos(roll), np.sin(roll)
+        Rx = np.zeros((len(rows), 3, 3))
+        Rx[:, 0, 0], Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = 1, c, -sn, sn, c
+        F[:, :3, :3] = F[:, :3, :3] @ Rx
+        out[s] = F
+    return out
+
+
+def test_spoiled_stance_feet_come_back_planted_on_one_floor(walk):
+    b, w = walk
+    feet = planting.human_feet(b, _spoiled(b, w), w.down)
+    # a level walk: one floor, the lowest the spoiled soles reach (floating by FLOAT_M does not lift it)
+    assert len({fp[3] for fp in feet.footprints}) == 1
+    assert feet.footprints[0][3] == pytest.approx(0.0, abs=1e-9)
+    for s in bp.SIDES:
+        for a, e in bp.stances(w.down[s]):
+            fp = feet.planted[s][a]
+            assert np.allclose(feet.planted[s][a:e], fp)       # one footprint for the whole stance
+            flat = ~(feet.heel_off[s][a:e] | feet.heel_on[s][a:e])
+            assert flat.sum() > 0.2 * (e - a)
+            assert np.allclose(feet.rows[s][a:e][flat, :4], fp) and np.allclose(feet.rows[s][a:e][flat, 4], 0.0)
+            # the footprint is where the spoiled foot lay at its flattest: within the drift
+            assert np.hypot(*(fp[:2] - w.feet[s][a, :2])) < SLIDE_M + 1e-9
+
+
+def test_a_rolling_foot_keeps_its_edge_and_its_centre_of_pressure_on_it(walk):
+    b, w = walk
+    feet = planting.human_feet(b, _spoiled(b, w), w.down)
+    for s in bp.SIDES:
+        F = bp.step_frames(feet.rows[s])
+        plant = bp.step_frames(np.column_stack([feet.planted[s], np.zeros(len(F))]))
+        for edge, mask, u in ((b.sole[s][1, 0], feet.heel_off[s], 1.0), (b.sole[s][0, 0], feet.heel_on[s], 0.0)):
+            assert mask.any()
+            p = np.array([edge, 0.0, 0.0, 1.0])
+            assert np.allclose((F[mask] @ p)[:, :3], (plant[mask] @ p)[:, :3], atol=1e-12)
+            assert np.allclose(feet.roll[s][mask], u)
+        # the roll is the spoiled one less HEEL_OFF_RAD (eased): at toe off 35 - 2 - 0.75 deg
+        for a, e in bp.stances(w.down[s]):
+            if 0 < a and e < len(F):
+                assert np.degrees(feet.rows[s][e - 1, 4]) == pytest.approx(
+                    np.degrees(TOE_OFF_RAD - planting.HEEL_OFF_RAD - planting.EASE_RAD / 2), abs=1e-6)
+
+
+def test_swings_leave_and_land_as_planted_without_a_jump(walk):
+    b, w = walk
+    feet = planting.human_feet(b, _spoiled(b, w), w.down)
+    for s in bp.SIDES:
+        rows = feet.rows[s]
+        step = np.abs(np.diff(rows[:, :3], axis=0)).max()
+        assert step < 0.05                                   # no sample jumps (a swing moves < 5 cm a sample)
+        for a, e in planting.swings(bp.stances(w.down[s]), len(rows)):
+            if 0 < a and e < len(rows) - 1:
+                v_off = rows[a] - rows[a - 1]                # leaves moving as the planted foot did...
+                v_planted = rows[a - 1] - rows[a - 2]
+                assert np.abs(v_off - v_planted)[:3].max() < 0.2 * np.abs(rows[a + 5] - rows[a + 4])[:3].max() + 1e-3
+                assert np.abs(rows[e] - rows[e - 1])[:3].max() < 2e-3   # ...and lands all but still
+
+
+def test_floor_levels_make_a_level_walk_one_floor_and_keep_a_stairs_treads():
+    assert planting.floor_levels([0.010, 0.004, 0.030, 0.012], 0.03, 0.08) == [0.011] * 4
+    stairs = [0.0, -0.18, -0.36, -0.355, -0.54]
+    assert planting.floor_levels(stairs, 0.03, 0.08) == [0.0, -0.18, -0.36, -0.36, -0.54]
+    assert planting.floor_levels([0.0, 0.012, 0.025], 0.01) == [0.0, 0.012, 0.025]     # a robot's 1 cm rule
+
+
+def test_the_captured_walk_is_planted_exactly_and_its_soles_are_the_replays(sample_db):
+    """The shipped capture: the legs re-solved to every planted foot, and the physics replay's
+    sole boxes (pipeline/mjcf.py) flat on each stance's floor wherever the foot is flat."""
+    from pipeline import retime, stage
+    derived, _ = sample_db
+    model = human.load_urdf(derived / "models" / "pycgm.subject01.urdf")
+    t = {n: stage.read(derived, n, "pycgm", "pycgm.subject01.Movement_trial")
+         for n in ("joint_angles", "pelvis_pose", "gait_events")}
+    _, tt, Q, down = retime.captured_walk(model, 120.0, t["joint_angles"], t["pelvis_pose"], t["gait_events"], 6.0)
+    b = bp.of_human(model)
+    p = planting.planted_walk(b, Q, down, float(np.median(np.diff(tt))))
+    assert p.ik_error_m < 1e-6 and 0.0 < p.base_drop_m < 0.1        # measured 58 mm on the stair descent
+    grid = mjcf.sole_grid(b, p.Q)
+    for s in bp.SIDES:
+        flat = down[s] & ~p.feet.heel_off[s] & ~p.feet.heel_on[s]
+        assert flat.sum() > 30
+        z = grid[s][flat, :, 2]
+        assert np.abs(z - p.feet.ground[s][flat, None]).max() < 1e-6
+    # the stair descent keeps its treads: five floors 0.16-0.21 m apart
+    levels = sorted({round(fp[3], 4) for fp in p.feet.footprints})
+    assert len(levels) == 5 and 0.15 < np.diff(levels).min() and np.diff(levels).max() < 0.22
