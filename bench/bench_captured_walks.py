@@ -10,6 +10,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from common import ROOT, SHARED, derived_of
 
 sys.path.insert(0, str(ROOT))
@@ -62,6 +64,12 @@ def main():
             print(census.to_string(index=False))
             where = fell.groupby(["body", "trajectory", "fall_cause", "fall_cause_where"], dropna=False).size().rename("walks")
             print(where.reset_index().sort_values("walks", ascending=False).head(15).to_string(index=False))
+        # walk by walk: which stand, and why the others fell
+        per = sims.assign(body=lambda d: d.variant.map({"h7": "h7"}).fillna("human"),
+                          result=lambda d: np.where(d.fell.astype(bool), d.fall_cause.fillna("unknown") + " at "
+                                                    + d.time_to_fall_s.round(2).astype(str) + " s", "stands"))
+        table = per.pivot_table(index="walk_id", columns=["body", "trajectory"], values="result", aggfunc="first")
+        print(table.to_string())
 
 
 if __name__ == "__main__":

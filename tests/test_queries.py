@@ -98,8 +98,8 @@ def test_the_command_line_runs_a_named_query(sample_db, tmp_path):
 def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_db, tmp_path):
     """capture_quality's retarget row is recomputed from retarget_quality by hand (a foot
     sliding over 5 mm, a joint over its speed limit, slowed over 1.5 x sqrt(k), a ZMP outside
-    the feet): the sample's H7 retarget passes them all (slowed 1.31 x sqrt(k) where its legs
-    were too fast, 0.9 mm of slide); on a copy whose retarget slides its feet 12 mm, the
+    the feet): the sample's H7 retarget passes them all (slowed 1.34 x sqrt(k) overall where its
+    legs were too fast, no slide); on a copy whose retarget slides its feet 12 mm, the
     capture is implausible at retarget only, and named queries keep its human tables and leave
     its robot tables out."""
     import shutil

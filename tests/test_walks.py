@@ -14,7 +14,7 @@ def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
     walks = con.execute("SELECT * FROM walks WHERE body_kind = 'capture'").df().set_index("walk_id")
     assert len(caps) >= 1 and set(caps.capture_id) <= set(walks.index)
     for cid, w in walks.iterrows():
-        # measured on the stair descent, its feet planted: 107 mm mean before, 0.8 after 4 iterations
+        # measured on the stair descent, its feet planted: 111 mm mean before, 0.58 after 3 iterations
         assert w.converged and w.final_mean_mm < 1.0 and w.initial_mean_mm > 20 * w.final_mean_mm, w
         # the feet planted (pipeline/planting.py): a rolling foot's centre of pressure is on the
         # edge it rolls about, so the margin there is the stabilizer's error (the ZMP a little
