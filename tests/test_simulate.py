@@ -87,8 +87,8 @@ def test_a_body_leaning_past_its_toes_falls_and_that_is_a_result(h7):
 
 def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(sample_db):
     """Kagami & Kuffner's H7 scenario, as planned: its 4 steps without falling, the simulated
-    CoP within 20 mm RMS of the planned ZMP (measured 12.3 mm); the same walk before
-    stabilization strays further (measured 38.4 mm)."""
+    CoP within 20 mm RMS of the planned ZMP (measured 6.9 mm); the same walk before
+    stabilization strays further (measured 30.7 mm)."""
     derived, _ = sample_db
     con = catalog.connect(derived)
     r = con.execute("SELECT * FROM simulation WHERE walk_id = ? ORDER BY trajectory", [PAPER]).df() \
@@ -108,7 +108,7 @@ def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(s
 def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     """Issue 28: the shipped stair descent, its feet planted (pipeline/planting.py) and its
     trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.64 s of 1.64, slip
-    40 mm); as measured it falls (a foot slipping at 0.19 s, down at 1.0 s). A walk that ends in
+    20 mm); as measured it falls (a sole off the floor, down at 1.58 s). A walk that ends in
     mid stride is replayed to its end, not held there."""
     derived, _ = sample_db
     con = catalog.connect(derived)
