@@ -288,15 +288,15 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
     if start is not None:
         move = np.concatenate([start.base_p - base_p, np.zeros_like(base_p)], -1)[None]
         q = np.clip(start.q + step(start.J, start.e + move), lo, hi)
-    for _ in range(max_iter):
+    for it in range(max_iter + 1):
         full[..., :CHAIN] = q
         R, p, w = legs_fk(legs, base_R, base_p, full)
         end_R, end_p = R[:, :, CHAIN - 1], p[:, :, CHAIN - 1]
         e = np.concatenate([target_p - end_p, rotvec(target_R @ np.swapaxes(end_R, -1, -2))], axis=-1)
         err = np.abs(e).max(axis=-1)
         J = np.concatenate([zmp.cross(w[:, :, :CHAIN], end_p[:, :, None] - p[:, :, :CHAIN]), w[:, :, :CHAIN]], axis=-1)
-        if err.max() < tol or one_pass:
-            break
+        if err.max() < tol or one_pass or it == max_iter:
+            break       # the kinematics, error and Jacobian returned are those of q, converged or not
         q = np.clip(q + step(J, e), lo, hi)
     return LegSolution(q, err, R, p, J, base_p.copy(), e)
 

@@ -206,7 +206,8 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     """Shift the upper body of the walk Q0 (n, nq), sampled every dt s, until the model's ZMP
     follows ``target`` (n, 2) m on the support planes z = floor_z (n,) m; the ankles keep their
     footstep frames feet: side -> (n, 4, 4). ``slack``: how far past the model's limits a leg
-    joint may go (leg_limits).
+    joint may go (leg_limits). Where the iterations diverge, the result is the best iterate
+    (the log and history end there).
     """
     if method not in ("paper", "newton"):
         raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
@@ -229,6 +230,7 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     log = [dict(iteration=0, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0))]
     history = []
     gain = com_gain(b, up, legs) if method == "newton" else 1.0
+    best = (stats["mean_mm"], 0, base.copy(), legs.q.copy())
     for it in range(1, max_iter + 1):
         if stats["mean_mm"] < 1e3 * tol_m:
             break
@@ -246,6 +248,17 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
             stats = _stats(target - z)
         log.append(dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0)))
         history.append(z)
+        if stats["mean_mm"] < best[0]:
+            best = (stats["mean_mm"], it, base.copy(), legs.q.copy())
+    if best[1] < log[-1]["iteration"] and best[0] < 0.9 * stats["mean_mm"]:
+        # the iteration diverged (a captured walk's robot, whose base alone compensates): it
+        # stops at its best iterate, the legs solved in full there
+        _, it, base, q = best
+        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, q, below, limits=limits)
+        z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
+        stats = _stats(target - z)
+        log = log[:it] + [dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0))]
+        history = history[:it - 1] + [z] if it > 0 else []
     converged = stats["mean_mm"] < 1e3 * tol_m
     return Result(bp.assemble(b, base, None, Q0, legs), z, initial, log, converged, history)
 
