@@ -23,11 +23,11 @@ SOLE_THICKNESS_M = 0.01       # the collision box's depth above the sole plane
 ARMATURE = 0.01               # kg m^2 reflected rotor inertia per joint (a harmonic-drive humanoid's order)
 JOINT_DAMPING = 0.1           # N m s/rad viscous friction per joint
 SERVO_SATURATION_RAD = 0.04   # kp = effort limit / this: a servo saturates at 2.3 deg of error.
-# The stiffest servos are a foot's (a digital human's foot with its joints' armature, 0.015-0.021
-# kg m2): 87-103 Hz, 0.55-0.65 rad per 1 ms step. At effort / 0.01 rad they sat at 174-206 Hz,
-# sampled about five times a cycle; stance feet then chattered on the floor at heel-off (the load
-# alternating 0 / 1.5 body weights every 20 ms) and slid while unloaded: 12 of 14 planted
-# captured walks fell, 7 of 14 at 0.04 (issue 28's census, make bench)
+# At effort / 0.01 rad (until issue 28; a digital human's foot servos then at 174-206 Hz natural
+# frequency, overdamped) the stance feet of planted captured walks chattered on the floor from
+# heel-off (measured on one: the load alternating 0 / 1.5 body weights every 20 ms) and slid;
+# 12 of 14 fell. At 0.04 (87-103 Hz) 7 of 14 fall (issue 28's census, make bench); why the
+# stiffer servos chattered is not separated (servo against contact, or the 1 ms step)
 NOMINAL_LEVER_M = 0.3         # m: a joint without an effort limit is servoed as if it held its load there
 SERVO_TAU_S = 0.02            # kv = kp * this
 

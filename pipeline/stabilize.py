@@ -206,8 +206,9 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
     """Shift the upper body of the walk Q0 (n, nq), sampled every dt s, until the model's ZMP
     follows ``target`` (n, 2) m on the support planes z = floor_z (n,) m; the ankles keep their
     footstep frames feet: side -> (n, 4, 4). ``slack``: how far past the model's limits a leg
-    joint may go (leg_limits). Where the iterations diverge, the result is the best iterate
-    (the log and history end there).
+    joint may go (leg_limits). Where the iterations diverge (the best iterate's error under 0.9
+    of the last's), the result is that iterate, its legs solved in full, if it is then still the
+    better (the log and history end there).
     """
     if method not in ("paper", "newton"):
         raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
@@ -252,13 +253,15 @@ def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor
             best = (stats["mean_mm"], it, base.copy(), legs.q.copy())
     if best[1] < log[-1]["iteration"] and best[0] < 0.9 * stats["mean_mm"]:
         # the iteration diverged (a captured walk's robot, whose base alone compensates): it
-        # stops at its best iterate, the legs solved in full there
-        _, it, base, q = best
-        legs = bp.solve_legs(b.legs, base_R, base, TR, Tp, q, below, limits=limits)
-        z, com = walk_zmp(b, up, base, legs, dt, floor_z, g)
-        stats = _stats(target - z)
-        log = log[:it] + [dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0))]
-        history = history[:it - 1] + [z] if it > 0 else []
+        # stops at its best iterate, the legs solved in full there, if that is still the better
+        it, b_base = best[1], best[2]
+        b_legs = bp.solve_legs(b.legs, base_R, b_base, TR, Tp, best[3], below, limits=limits)
+        b_z, _ = walk_zmp(b, up, b_base, b_legs, dt, floor_z, g)
+        b_stats = _stats(target - b_z)
+        if b_stats["mean_mm"] < stats["mean_mm"]:
+            base, legs, z, stats = b_base, b_legs, b_z, b_stats
+            log = log[:it] + [dict(iteration=it, **stats, elapsed_ms=1e3 * (time.perf_counter() - t0))]
+            history = history[:it - 1] + [z] if it > 0 else []
     converged = stats["mean_mm"] < 1e3 * tol_m
     return Result(bp.assemble(b, base, None, Q0, legs), z, initial, log, converged, history)
 

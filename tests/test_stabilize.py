@@ -114,6 +114,7 @@ def test_the_papers_h7_scenario(h7):
     assert 15 < log[0]["mean_mm"] < 45 and log[0]["max_mm"] > 40
     assert 0.3 < log[1]["mean_mm"] / log[0]["mean_mm"] < 0.6
     assert res.converged and log[-1]["mean_mm"] < 1.0 and len(log) - 1 <= 6
+    assert synthesize.foot_slide_m(b, res.Q, walk) < 1e-4
     assert target_margin.min() > 0.0 and margin.min() > 0.0
     # the stabilizer's ZMP (eq. 1 link by link) agrees with Pinocchio's centroidal dynamics
     V, A = zmp.velocities(model, res.Q, fs.dt_s)
@@ -140,6 +141,7 @@ def test_a_digital_human_walk(height, mass, sex):
     walk, res, margin, target_margin = _check_walk(b, fs)
     assert res.converged and res.log[-1]["mean_mm"] < 1.0
     assert res.log[0]["mean_mm"] > 10 * res.log[-1]["mean_mm"]
+    assert synthesize.foot_slide_m(b, res.Q, walk) < 1e-4
     assert target_margin.min() > 0.0 and margin.min() > 0.0
 
 
@@ -179,8 +181,8 @@ def test_synthesize_on_the_sample(sample_db):
 def test_an_unreachable_target_stops_at_the_best_iterate(h7):
     """A target ZMP 1 m to the side for the middle third of the paper's walk: the paper's
     iteration cannot follow it and diverges; the result is its best iterate (measured 352 ->
-    112 mm mean at the 3rd; its legs cannot reach the feet there either), the log ending there,
-    and the ZMP it reports is the one its configurations have (eq. 1, recomputed)."""
+    98 mm mean at the 3rd, larger after it; its legs cannot reach the feet there either), the log ending there, and the ZMP it reports is the one its configurations have
+    (eq. 1, recomputed: before the leg IK returned the kinematics of its angles, 0.59 m off)."""
     b = h7[2]
     walk = footsteps.plan(b, footsteps.forward(b, dt_s=0.05))
     target = walk.target.copy()
@@ -189,6 +191,11 @@ def test_an_unreachable_target_stops_at_the_best_iterate(h7):
     res = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), target, walk.floor_z, 0.05, max_iter=20)
     means = [row["mean_mm"] for row in res.log]
     assert not res.converged and len(means) < 21 and means[-1] == min(means) < means[0]
-    assert len(res.history) == res.log[-1]["iteration"] and np.array_equal(res.history[-1], res.zmp)
+    assert len(res.history) == res.log[-1]["iteration"]
+    # the iterations before the best are those of a run stopped short of it (whose own last
+    # iteration solves its legs in full, so it is left out)
+    short = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), target, walk.floor_z, 0.05,
+                                max_iter=res.log[-1]["iteration"] - 1)
+    assert [row["mean_mm"] for row in short.log[:-1]] == pytest.approx(means[:-2])
     z, _ = stabilize.model_zmp(biped.tree(b.model), res.Q, 0.05, walk.floor_z, zmp.gravity(b.model))
     assert np.abs(z - res.zmp)[1:-1].max() < 1e-6
