@@ -338,11 +338,21 @@ def bent_guess(biped: Biped, n: int) -> np.ndarray:
     return q
 
 
+def leg_angles(biped: Biped, Q: np.ndarray) -> np.ndarray:
+    """(2, n, k) each leg's joint angles in configurations Q (n, nq)."""
+    return np.moveaxis(Q[:, biped.legs.idx_q], 1, 0)
+
+
+def legs_at(biped: Biped, Q: np.ndarray, upto: int | None = None):
+    """The legs' forward kinematics (legs_fk) in configurations Q (n, nq)."""
+    return legs_fk(biped.legs, base_rotations(Q), Q[:, :3], leg_angles(biped, Q), upto=upto)
+
+
 def footstep_frames(biped: Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
     """(base rotations (n, 3, 3), side -> (n, 4, 4) each foot's footstep frame) of configurations
     Q (n, nq): the frame ``ankle_in_step`` puts under the ankle where Q has it."""
     base_R = base_rotations(Q)
-    R, p, _ = legs_fk(biped.legs, base_R, Q[:, :3], np.stack([Q[:, biped.legs.idx_q[k]] for k in range(2)]))
+    R, p, _ = legs_fk(biped.legs, base_R, Q[:, :3], leg_angles(biped, Q))
     feet = {}
     for k, s in enumerate(SIDES):
         A = np.zeros((len(Q), 4, 4))
@@ -355,7 +365,7 @@ def leg_targets(biped: Biped, feet: dict, rest: np.ndarray):
     """The ankles' target rotations (2, n, 3, 3) and positions (2, n, 3) for footstep frames
     feet: side -> (n, 4, 4), and the legs' angles in rest (n, nq) as (2, n, k)."""
     T = np.stack([feet[s] @ biped.ankle_in_step[s] for s in SIDES])
-    below = np.stack([rest[:, biped.legs.idx_q[k]] for k in range(2)])
+    below = leg_angles(biped, rest)
     return T[..., :3, :3], T[..., :3, 3], below
 
 
@@ -457,7 +467,7 @@ def tree_coms(t: Tree, Q: np.ndarray, skip: np.ndarray | None = None) -> tuple[n
 def sole_points(b: Biped, Q: np.ndarray) -> dict:
     """side -> {"heel": (n, 3), "toe": (n, 3)}: the model's sole points foot_<side>_heel/_toe
     (frames on the legs' links) in configurations Q (n, nq), by legs_fk (all frames at once)."""
-    R, p, _ = legs_fk(b.legs, base_rotations(Q), Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
+    R, p, _ = legs_at(b, Q)
     out = {}
     for k, s in enumerate(SIDES):
         out[s] = {}

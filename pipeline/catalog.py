@@ -24,7 +24,7 @@ DB_NAME = "gait.duckdb"
 LAYOUT = "relative"      # gaitware_catalog's paths: where the views' files are named from
 
 
-def _quote_ident(name: str) -> str:
+def quote_ident(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
 
@@ -38,16 +38,16 @@ def view_sql(derived: Path, table: str, files: list[Path]) -> str:
     root = derived / "tables" / table
     rel = lambda f: _quote_str(f.relative_to(derived).as_posix())  # noqa: E731
     if not files:
-        sel = ", ".join(f"CAST(NULL AS {t}) AS {_quote_ident(c)}" for c, t in cols)
-        return f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} WHERE false"
+        sel = ", ".join(f"CAST(NULL AS {t}) AS {quote_ident(c)}" for c, t in cols)
+        return f"CREATE VIEW {quote_ident(table)} AS SELECT {sel} WHERE false"
     compacted = [f for f in files if root not in f.parents]
     # every file under the table's folder by one pattern; compacted partitions file by file
     source = rel(root / "**" / "*.parquet") if not compacted else "[" + ", ".join(map(rel, files)) + "]"
     # files written before a column was added to the contract still answer, with NULL there
     present = set().union(*(pq.read_schema(f).names for f in files))
-    sel = ", ".join(f"CAST({_quote_ident(c) if c in present else 'NULL'} AS {t}) AS {_quote_ident(c)}"
+    sel = ", ".join(f"CAST({quote_ident(c) if c in present else 'NULL'} AS {t}) AS {quote_ident(c)}"
                     for c, t in cols)
-    return (f"CREATE VIEW {_quote_ident(table)} AS SELECT {sel} FROM read_parquet({source}, "
+    return (f"CREATE VIEW {quote_ident(table)} AS SELECT {sel} FROM read_parquet({source}, "
             f"hive_partitioning = true, union_by_name = true)")
 
 

@@ -233,7 +233,7 @@ def quality_line(derived: Path) -> str:
     try:
         n = quality.summary(con)["status"].value_counts()
         robots = con.execute("SELECT count(DISTINCT capture_id) FILTER (WHERE status <> 'ok'), count(DISTINCT capture_id) "
-                             "FROM capture_quality WHERE stage IN ('retarget')").fetchone()
+                             f"FROM capture_quality WHERE stage IN ({quality.stage_list(quality.ROBOT_STAGES)})").fetchone()
     finally:
         con.close()
     retargets = f"; {robots[0]} of {robots[1]} captured walks' robot retargets implausible" if robots[1] else ""
@@ -307,7 +307,7 @@ def _arrow(rel, fmt: str):
     types = [str(t).upper() for t in rel.types]
     cast = [any(k in t for k in (AS_TEXT_IN_PARQUET if fmt == "parquet" else AS_TEXT)) for t in types]
     if any(cast) and len(set(rel.columns)) == len(rel.columns):
-        q = lambda c: '"' + c.replace('"', '""') + '"'  # noqa: E731
+        from .catalog import quote_ident as q
         rel = rel.project(", ".join(f"CAST({q(c)} AS VARCHAR) AS {q(c)}" if k else q(c)
                                     for c, k in zip(rel.columns, cast)))
     return rel.to_arrow_table()

@@ -69,7 +69,7 @@ def sole_grid(b: bp.Biped, Q: np.ndarray) -> dict:
     """side -> (n, m, 3) points over the bottom of that foot's sole boxes (5 along each box by 3
     across) in configurations Q (n, nq), by the legs' forward kinematics: the surface that
     touches the ground in the physics replay."""
-    R, p, _ = bp.legs_fk(b.legs, bp.base_rotations(Q), Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]))
+    R, p, _ = bp.legs_at(b, Q)
     u, v = np.meshgrid(np.linspace(-1, 1, 5), (-1.0, 0.0, 1.0), indexing="ij")
     out = {}
     for k, s in enumerate(bp.SIDES):

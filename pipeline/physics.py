@@ -140,8 +140,8 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     act = np.array([model.actuator(nm).id for nm in names])
     dt = model.opt.timestep
     spline = CubicSpline(t, Q[:, iq], axis=0)
-    last = max(1, int(np.searchsorted(t, t[-1] - END_S)))      # the base's mean speed over the plan's last END_S
-    end_speed = float(np.linalg.norm(Q[-1, :2] - Q[min(last, len(t) - 2), :2]) / (t[-1] - t[min(last, len(t) - 2)]))
+    k = min(max(1, int(np.searchsorted(t, t[-1] - END_S))), len(t) - 2)     # the base's speed over the last END_S
+    end_speed = float(np.linalg.norm(Q[-1, :2] - Q[k, :2]) / (t[-1] - t[k]))
     steps = int(round((t[-1] - t[0] + (HOLD_S if end_speed < REST_MPS else 0.0)) / dt))
     ts = t[0] + dt * np.arange(1, steps + 1)
     held = np.minimum(ts, t[-1])
@@ -287,16 +287,12 @@ def _effort_limit(model, actuator: str) -> float:
 def _slip(plan: dict, down: dict, feet: dict) -> float | None:
     """Worst horizontal slip (mm) of a planted sole's midpoint against the plan's own motion of
     it (a toe-pivoting heel moves as planned), over each planned stance without its first and
-    last sample; ``plan``: the plan's sole points (biped.sole_points)."""
-    worst = None
+    last sample (falls.since_start); ``plan``: the plan's sole points (biped.sole_points)."""
+    worst = []
     for s in bp.SIDES:
-        sim = (feet[(s, "heel")] + feet[(s, "toe")]) / 2
-        ref = (plan[s]["heel"] + plan[s]["toe"]) / 2
-        for a, e in bp.stances(down[s]):
-            a, e = a + 1, e - 2
-            if e <= a or np.isnan(sim[a, 0]):
-                continue
-            d = (sim[a:e + 1, :2] - sim[a, :2]) - (ref[a:e + 1, :2] - ref[a, :2])
-            d = np.linalg.norm(d[~np.isnan(d[:, 0])], axis=1)
-            worst = max(worst or 0.0, 1e3 * float(d.max()))
-    return worst
+        inner = down[s] & np.r_[False, down[s][:-1]] & np.r_[down[s][1:], False]
+        sim = (feet[(s, "heel")] + feet[(s, "toe")])[:, :2] / 2
+        ref = (plan[s]["heel"] + plan[s]["toe"])[:, :2] / 2
+        d = np.linalg.norm(falls.since_start(sim, inner) - falls.since_start(ref, inner), axis=1)
+        worst += list(d[np.isfinite(d)])
+    return 1e3 * float(max(worst)) if worst else None

@@ -198,10 +198,15 @@ def build(derived: Path) -> bool:
     return True
 
 
+def stage_list(names) -> str:
+    """SQL's list of the stage names: 'a', 'b'."""
+    return ", ".join(f"'{s}'" for s in names)
+
+
 SUMMARY_SQL = ("SELECT capture_id, CASE WHEN bool_or(status = 'failed') THEN 'failed' WHEN bool_or(status = "
                "'implausible') THEN 'implausible' ELSE 'ok' END AS status, string_agg(CASE WHEN status <> 'ok' THEN "
                "stage || ': ' || reasons END, '; ') AS reasons FROM capture_quality WHERE stage IN "
-               f"({', '.join(repr(s) for s in STAGES)}) GROUP BY capture_id")
+               f"({stage_list(STAGES)}) GROUP BY capture_id")
 
 
 def summary(con) -> pd.DataFrame:

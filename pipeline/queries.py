@@ -34,15 +34,14 @@ def plausible_only(con) -> None:
     implausible or failed (pipeline.quality.STAGES), and only the walks made of them (a captured
     walk's walk_id is its capture_id); a robot's tables (stage retarget) also leave out the
     retargets called implausible. For the queries run on it after; the database is not changed."""
-    from . import quality, schema
+    from . import catalog, quality, schema
     db = con.execute("SELECT current_database()").fetchone()[0]
-    q = '"' + db.replace('"', '""') + '"'
-    stages = lambda names: ", ".join(f"'{s}'" for s in names)  # noqa: E731
+    q = catalog.quote_ident(db)
     # a capture's own tables answer for its own stages; a robot's tables for the retarget too
     for left_out, names in (("gaitware_left_out", quality.STAGES),
                             ("gaitware_left_out_robot", quality.STAGES + quality.ROBOT_STAGES)):
         con.execute(f"CREATE OR REPLACE TEMP TABLE {left_out} AS SELECT DISTINCT capture_id AS id FROM "
-                    f"{q}.main.capture_quality WHERE status IN ('implausible', 'failed') AND stage IN ({stages(names)})")
+                    f"{q}.main.capture_quality WHERE status IN ('implausible', 'failed') AND stage IN ({quality.stage_list(names)})")
     for name, t in schema.contracts().items():
         cols = {c["name"] for c in t["columns"]}
         key = "capture_id" if "capture_id" in cols else "walk_id" if "walk_id" in cols else None

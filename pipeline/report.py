@@ -133,7 +133,7 @@ def quality_banner(con, cid: str) -> str:
     implausible or failed, and why; '' when every one is ok. A robot retarget's verdict is the
     walk's, not the capture's."""
     bad = _q(con, "SELECT stage, status, reasons FROM capture_quality WHERE capture_id = ? AND status <> 'ok' "
-                  f"AND stage IN ({', '.join(repr(s) for s in quality.STAGES)}) ORDER BY status = 'failed' DESC, stage",
+                  f"AND stage IN ({quality.stage_list(quality.STAGES)}) ORDER BY status = 'failed' DESC, stage",
              (cid,))
     if bad.empty:
         return ""

@@ -101,7 +101,7 @@ def standing_hip_height(b: bp.Biped) -> float:
 
 def _hips(b: bp.Biped, Q: np.ndarray) -> np.ndarray:
     """(n, 3) midpoint of the hip joint centres."""
-    _, p, _ = bp.legs_fk(b.legs, bp.base_rotations(Q), Q[:, :3], np.stack([Q[:, b.legs.idx_q[k]] for k in range(2)]), upto=1)
+    _, p, _ = bp.legs_at(b, Q, upto=1)
     return p[:, :, 0].mean(axis=0)
 
 

@@ -140,17 +140,14 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
     """One variant's tables: the walk Q (its initial state named ``before``) stabilized; with
     ``body_kg`` (the body without what it carries) also its ``joint_loads``."""
     dt = float(np.median(np.diff(t)))
-    pts = gait.foot_points(model, Q)
-    sole = {"l": pts["left"], "r": pts["right"]}
-    planted = {}
     if opts.plant:
         p = planting.planted_walk(b, Q, down, dt)
         Q, feet = p.Q, p.frames
+    sole = bp.sole_points(b, Q)           # the walk the stabilizer starts from: its feet must stay
+    if opts.plant:
         target, floor, cops = target_zmp(planting.footprint_soles(b, p.feet), down, p.feet.roll)
         polys = synthesize.support(b, p.feet.planted, down, p.feet.heel_off, heel_on=p.feet.heel_on)
         planted = {"feet_planted": True, "plant_drop_mm": 1e3 * p.base_drop_m, "plant_error_mm": 1e3 * p.ik_error_m}
-        pts = gait.foot_points(model, Q)
-        sole = {"l": pts["left"], "r": pts["right"]}
     else:
         target, floor, cops = target_zmp(sole, down)
         polys = sole_polygons(sole, down)
@@ -160,10 +157,10 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
     res, how = stabilize.compensate(b, Q, feet, target, floor, dt, how=opts.compensate, K=opts.gain_k,
                                     tol_m=opts.tolerance_mm * 1e-3, max_iter=opts.max_iterations, method=opts.method)
     slide = 0.0
-    after = gait.foot_points(model, res.Q)
-    for s, gs in (("l", "left"), ("r", "right")):
+    after = bp.sole_points(b, res.Q)
+    for s in bp.SIDES:
         for w in ("heel", "toe"):
-            d = np.linalg.norm(after[gs][w] - sole[s][w], axis=1)[down[s]]
+            d = np.linalg.norm(after[s][w] - sole[s][w], axis=1)[down[s]]
             slide = max(slide, float(d.max()) if d.size else 0.0)
     cycles = _cycles(t, down)
     tables = synthesize.walk_tables(model, cid, frames, t, res, target, polys, down, before,

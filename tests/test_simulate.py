@@ -117,7 +117,7 @@ def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     w = con.execute("SELECT * FROM walks WHERE walk_id = 'pycgm.subject01.Movement_trial' AND variant = "
                     "'stabilized'").df().iloc[0]
     after, before = r.loc["after"], r.loc["before"]
-    assert w.feet_planted and w.compensation == "trunk" and w.converged
+    assert w.feet_planted and w.compensation in ("trunk", "trunk+base") and w.converged
     assert not after.fell and after.simulated_s == pytest.approx(after.duration_s, abs=2 * mjcf.TIMESTEP_S), after
     assert pd.isna(after.fall_cause) and after.foot_slip_mm < before.foot_slip_mm
     assert before.fell and pd.notna(before.fall_cause) and before.fall_cause != 'unknown', before

@@ -199,3 +199,21 @@ def test_an_unreachable_target_stops_at_the_best_iterate(h7):
     assert [row["mean_mm"] for row in short.log[:-1]] == pytest.approx(means[:-2])
     z, _ = stabilize.model_zmp(biped.tree(b.model), res.Q, 0.05, walk.floor_z, zmp.gravity(b.model))
     assert np.abs(z - res.zmp)[1:-1].max() < 1e-6
+
+
+def test_the_pelvis_takes_over_where_the_trunks_range_falls_short():
+    """A digital human's planned walk asked for a ZMP 0.2 m to the side over its middle third:
+    the trunk's lateral bending alone leaves 55.6 mm (measured), the pelvis shift goes on from
+    there and converges (0.7 mm), one log numbered on, the feet on their footprints."""
+    b = biped.of_human(human.build_model(phantom.phantom_body(1.75, 70.0, "M")))
+    walk = footsteps.plan(b, footsteps.forward(b, steps=4, step_m=0.3, dt_s=0.02))
+    target = walk.target.copy()
+    n = len(target)
+    target[n // 3: 2 * n // 3, 1] += 0.2
+    trunk = stabilize.stabilize_trunk(b, walk.Q, target, walk.floor_z, 0.02)
+    res, how = stabilize.compensate(b, walk.Q, footsteps.foot_frames(walk.feet), target, walk.floor_z, 0.02)
+    assert not trunk.converged and trunk.log[-1]["mean_mm"] > 20
+    assert how == "trunk+base" and res.converged and res.log[-1]["mean_mm"] < 1.0
+    assert [row["iteration"] for row in res.log] == list(range(len(res.log)))
+    assert len(res.history) == res.log[-1]["iteration"] and res.log[0]["mean_mm"] == trunk.log[0]["mean_mm"]
+    assert synthesize.foot_slide_m(b, res.Q, walk) < 1e-4
