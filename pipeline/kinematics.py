@@ -6,7 +6,9 @@ Reads ``captures``, ``subjects``, ``markers``, ``model_outputs`` and the subject
 the dynamics stage applies to the force plates too), then solved frame by frame
 (:mod:`pipeline.ik`). A frame where a segment has fewer markers than it needs is kept, its
 angles marked ``valid = false``; segments with no markers at all (arms of a lower-body set)
-stay neutral and are listed in ``kinematics_quality.neutral_segments``.
+stay neutral and are listed in ``kinematics_quality.neutral_segments``, except a torso without
+markers, which is held upright on average and keeps the pelvis's slow turns (``held_torso``)
+instead of riding on its forward tilt and its stride-frequency obliquity and rotation.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import pandas as pd
 
 from . import filters, fit, human, ik
 
-KINEMATICS_VERSION = "8"
+KINEMATICS_VERSION = "9"
 # markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
 # (6 DOF: three markers); others two, but one where its joint turns in one DOF (knee, elbow)
 # or where the capture holds the DOFs a single marker cannot tell apart as in the static
@@ -29,6 +31,12 @@ MIN_MARKERS = {"pelvis": 3}
 DEFAULT_MIN = 2
 LOCK_PRIOR = 1.0      # m^2/rad^2: held at zero, the static's angle (the static poses the model at zero)
 SINGLE_MARKER_LOCKED = ("inversion",)
+# A torso without markers (a lower-body marker set) would ride rigidly on the pelvis, whose
+# obliquity and rotation swing a few degrees at the stride frequency (about 1 Hz) while the
+# thorax counter-rotates (Perry & Burnfield 2010, ch. 9); carried onto the heaviest segment that
+# swing moved the model's ZMP by 0.2-0.3 m on Plug-in Gait's lower-body fixtures. Below the
+# stride frequency the trunk follows the pelvis (a curved path, a lean held throughout).
+TORSO_HOLD_HZ = 0.3
 
 
 def min_markers(segment: str, locked: set | frozenset = frozenset()) -> int:
@@ -134,9 +142,45 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     segs = sorted(set(mm.segment))
     counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
     known = {s: counts[s] >= min_markers(s, locked) for s in segs}
+    if "torso" not in segs and model.existJointName("lumbar_flexion"):
+        Q = held_torso(model, Q, rate_hz)
     return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
             "tracked": w > 0}
+
+
+def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HOLD_HZ) -> np.ndarray:
+    """Q (n, nq) with the lumbar angles set so that the torso keeps the pelvis's attitude
+    low-passed at ``cutoff_hz`` (the pelvis rotation about its mean attitude, as a rotation
+    vector, through filters.lowpass), turned so that its long axis is vertical on average: the
+    posture of a torso the capture has no markers on. Frames whose pelvis is not finite keep
+    their angles."""
+    from scipy.spatial.transform import Rotation
+
+    first = model.getJointId("lumbar_flexion")
+    names = ("lumbar_flexion", "lumbar_lateral_bending", "lumbar_axial_rotation")
+    iq = [model.joints[model.getJointId(nm)].idx_q for nm in names]
+    ok = np.isfinite(Q[:, 3:7]).all(axis=1)
+    out = Q.copy()
+    if ok.sum() < 2:
+        return out
+    pelvis = Rotation.from_quat(Q[ok, 3:7])
+    mean = pelvis.mean()
+    slow = mean * Rotation.from_rotvec(filters.lowpass((mean.inv() * pelvis).as_rotvec(), rate_hz, cutoff_hz))
+    place = model.jointPlacements[first].rotation
+    # held upright on average: its long axis (y) turned onto the vertical (a pelvis tilts
+    # forward by 5-20 deg in these captures; the tracked torsos lean 0-2 deg)
+    # (turned in the slow pelvis's frame: the vertical seen from it keeps its place as the walk turns)
+    up = (slow.as_matrix().transpose(0, 2, 1) @ np.array([0.0, 0.0, 1.0])).mean(axis=0)
+    axis = np.cross(place[:, 1], up)
+    angle = np.arctan2(np.linalg.norm(axis), place[:, 1] @ up)
+    slow = slow * Rotation.from_rotvec(axis / max(np.linalg.norm(axis), 1e-12) * angle)
+    # the lumbar joint's rotation D = Rz(-flexion) Rx(lateral bending) Ry(axial rotation)
+    # (schema/digital_human.toml's axes, in order) that turns the pelvis's child frame into the slow one's
+    D = np.einsum("ji,njk,nkl,lm->nim", place, pelvis.as_matrix().transpose(0, 2, 1), slow.as_matrix(), place)
+    a = cardan_zxy(D)
+    out[np.ix_(ok, iq)] = np.column_stack([-a[:, 0], a[:, 1], a[:, 2]])
+    return out
 
 
 UNTRACKED_ROLES = ("shoulder",)   # the acromion moves with the scapula, which the model lacks

@@ -179,24 +179,30 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     frames whose ground reaction the plates measure whole. Issue 5's target is under 30 mm: not
     met. The three full-body trials (FlatFoot-*) measure 43.8, 59.8 and 46.1 mm (49.7, 61.9 and
     49.8 with de Leva's trunk), most of it in the last frames before the other foot lands; the
-    seven lower-body ones carry no torso markers, so the torso rides rigidly on the pelvis and their
-    model ZMP (135-257 mm off) is flagged as no measurement."""
+    seven lower-body ones carry no torso markers, so their torso is held upright against the
+    pelvis's sway (kinematics.held_torso): 60-127 mm off, against 135-257 mm with the torso
+    riding rigidly on the pelvis (the same walks, lumbar angles zeroed), and flagged as no
+    measurement."""
     from pipeline import fit, gait
     from pipeline.c3dfile import read_c3d
     from pipeline.c3dtables import point_tables, subject_parameters
-    got, table = {}, {}
+    got, table, rigid = {}, {}, {}
     for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         geometry, analog, plates = plate_tables(g, "c", [])
         ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
                           markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
         tracked = dynamics.trunk_tracked(tabs["kinematics_quality"])
 
-        def single(m):
-            out = dynamics.analyse(m, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+        def single(m, angles=tabs["joint_angles"]):
+            out = dynamics.analyse(m, "c", g.point_rate, angles, tabs["pelvis_pose"], plates, analog,
                                    geometry, events=ev, trunk_tracked=tracked)
             a = out["zmp_agreement"].set_index("phase").loc["single"]
             return bool(a.trunk_tracked), float(a.rms_m), int(a.frames)
         got[mot] = single(model)
+        if not tracked:
+            riding = tabs["joint_angles"].copy()
+            riding.loc[riding.joint == "lumbar", "angle_rad"] = 0.0
+            rigid[mot] = single(model, riding)[1]
         if tracked:       # the same walk with de Leva's trunk (the inertias do not change the IK)
             f = read_c3d(shared_path("plugingait") / f"{mot.replace('Motion', 'Calibration')}.c3d")
             cal, *_ = fit.fit_subject("s", subject_parameters(f) | {"point_rate_hz": f.point_rate}, point_tables(f, "x", [])[0],
@@ -209,7 +215,11 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     measured = {"PiG_Motion-FlatFoot-Full": 0.0438, "PiG_Motion-FlatFoot-Hole": 0.0598, "PiG_Motion-FlatFoot-One": 0.0461}
     assert all(abs(full[k][1] - v) < 0.003 for k, v in measured.items()), got
     assert all(full[k][1] < table[k] - 0.0015 for k in full), (got, table)
-    assert all(v[1] > 0.1 for k, v in got.items() if k not in full), got
+    lower = {k: v[1] for k, v in got.items() if k not in full}
+    assert sorted(lower) == sorted(rigid) and len(lower) == 7, (got, rigid)
+    assert all(0.05 < v < 0.13 for v in lower.values()), lower
+    assert all(0.13 < v < 0.26 for v in rigid.values()), rigid
+    assert all(lower[k] < 0.7 * rigid[k] for k in lower), (lower, rigid)
 
 
 def test_a_foot_partly_off_its_plate_is_unknown(pig_results):
