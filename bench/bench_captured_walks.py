@@ -15,6 +15,9 @@ import numpy as np
 from common import ROOT, SHARED, derived_of
 
 sys.path.insert(0, str(ROOT))
+# a walk that stands but whose stance feet slid farther than this from their footprints walked
+# to its end on skates, not as planned: counted apart (``*_steady_pct``)
+STEADY_SLIP_MM = 50.0
 
 
 def main():
@@ -32,7 +35,7 @@ def main():
         wall = time.perf_counter() - t0
         con = catalog.connect(derived)
         sims = con.execute("SELECT s.walk_id, s.variant, s.trajectory, s.fell, s.time_to_fall_s, s.fall_cause, "
-                           "s.fall_cause_where FROM simulation s JOIN walks w USING (walk_id, variant) "
+                           "s.fall_cause_where, s.foot_slip_mm FROM simulation s JOIN walks w USING (walk_id, variant) "
                            "WHERE w.body_kind = 'capture' OR (w.body_kind = 'robot' AND w.walk_id IN "
                            "(SELECT walk_id FROM walks WHERE body_kind = 'capture'))").df()
         rq = con.execute("SELECT max(time_scale) AS scale, max(foot_slide_mm) AS slide FROM retarget_quality "
@@ -59,6 +62,9 @@ def main():
             print(f"bench: {name}_standing_pct = {after:.1f} %")
             print(f"bench: {name}_standing_before_pct = {before:.1f} %")
             print(f"bench: {name}_count = {n} walks")
+            p = part[part.trajectory == "after"]
+            steady = 100.0 * ((~p.fell.astype(bool)) & (p.foot_slip_mm <= STEADY_SLIP_MM)).mean() if len(p) else float("nan")
+            print(f"bench: {name}_steady_pct = {steady:.1f} % (standing, feet within {STEADY_SLIP_MM:.0f} mm of their footprints)")
             ok = set(verdict[(verdict.stage == stage) & (verdict.status == "ok")].walk_id)
             plausible, m = standing(part[part.walk_id.isin(ok)], "after")
             print(f"bench: {name}_plausible_standing_pct = {plausible:.1f} % of {m} walks ({stage} ok)")
@@ -79,7 +85,9 @@ def main():
         # walk by walk: which stand, and why the others fell
         per = sims.assign(body=lambda d: d.variant.map({"h7": "h7"}).fillna("human"),
                           result=lambda d: np.where(d.fell.astype(bool), d.fall_cause.fillna("unknown") + " at "
-                                                    + d.time_to_fall_s.round(2).astype(str) + " s", "stands"))
+                                                    + d.time_to_fall_s.round(2).astype(str) + " s",
+                                                    np.where(d.foot_slip_mm > STEADY_SLIP_MM, "stands, slid "
+                                                             + d.foot_slip_mm.round().astype(str) + " mm", "stands")))
         table = per.pivot_table(index="walk_id", columns=["body", "trajectory"], values="result", aggfunc="first")
         print(table.to_string())
 

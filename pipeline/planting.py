@@ -9,8 +9,9 @@ turned as it was, at the stance's floor height (the grounds of a level walk are 
 ``floor_levels``). Within the stance the foot only rolls about an edge of that footprint:
 
 - the digital human (``human_feet``): from heel strike, toes up, on its heel edge to foot flat,
-  and from heel-off on its toe edge to toe off, by the measured pitch less HEEL_OFF_RAD (the
-  clip to flat rounded, ``EASE_RAD``, so that no joint acceleration jumps); its centre of
+  and from heel-off on its toe edge to toe off, by the measured pitch less HEEL_OFF_RAD (on a
+  level walk, less TOE_OFF_RAD from heel-off: held flat on its forefoot; the clip to flat
+  rounded, ``EASE_RAD``, so that no joint acceleration jumps); its centre of
   pressure, rolling from heel to toe over the stance (``ROLL``), reaches the edge before the
   foot leaves its flat and leaves it after the foot is flat again (over EDGE_EASE of the
   stance), so that the target ZMP is on the support whenever a foot is on an edge;
@@ -38,6 +39,13 @@ TOE_INSIDE = 0.25         # a pivoting robot foot's centre of pressure at least 
 SWING_CLEARANCE_M = 0.01  # a swinging sole's least height over the floor mid-swing (less near its ends)
 BLEND = 0.3               # of a swing: how long its velocity is matched to the planted foot's at each end
 HEEL_OFF_RAD = np.radians(2.0)   # a human foot's pitch past its flat before it rolls (a rigid sole's noise)
+# On a level walk the foot stays flat until its measured pitch has risen this far past its flat:
+# the rigid sole ends at the toe marker (the second metatarsal head), so it has no toes to
+# stand on while the heel rises; held flat, its front keeps the support a foot has on its
+# forefoot and toes (issue 28's census, make bench: 10 of 15 captured walks stand at 2 deg,
+# 13 at 6, 14 at 10, 12 and 20; the pelvis comes down 5-10 mm more for the leg's reach). A
+# stair keeps HEEL_OFF_RAD: stepping down, the trailing heel's rise is how the leg reaches.
+TOE_OFF_RAD = np.radians(10.0)
 EASE_RAD = np.radians(1.5)       # the softness of the human foot's clip to flat
 ROLL = (0.2, 0.9)         # a flat human stance's centre of pressure from heel (0) to toe (1), strike to off
 EDGE_EASE = 0.2           # of a stance: how long its centre of pressure takes to reach or leave an edge
@@ -224,6 +232,8 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
     down = lifted(low, down, _grounds(low, down, HUMAN_LEVEL_M, ONE_FLOOR_M))
     grounds = _grounds(low, down, HUMAN_LEVEL_M, ONE_FLOOR_M)
     out = Feet({}, down, {}, {}, {}, {}, {}, [], heel_on={})
+    level = len({g for s in bp.SIDES for g in grounds[s]}) == 1      # one floor: no stair
+    toe_off = TOE_OFF_RAD if level else HEEL_OFF_RAD
     for s in bp.SIDES:
         hx, tx = b.sole[s][0, 0], b.sole[s][1, 0]
         H, P = np.array([hx, 0.0, 0.0]), np.array([tx, 0.0, 0.0])
@@ -242,7 +252,7 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
             m = max(1, int(round(EDGE_EASE * k)))
             before = np.arange(k) < flat - a
             heel = before & (rise < -HEEL_OFF_RAD)
-            theta = np.where(heel, -_ease(-(rise + HEEL_OFF_RAD)), _ease(rise - HEEL_OFF_RAD))
+            theta = np.where(heel, -_ease(-(rise + HEEL_OFF_RAD)), _ease(rise - toe_off))
             theta[before & ~heel & (rise < 0)] = 0.0
             tile = np.tile(fp, (k, 1))
             rows[a:e] = np.where(heel[:, None], pivot_rows(tile, H, theta), pivot_rows(tile, P, theta))

@@ -8,7 +8,7 @@ from pipeline import biped as bp
 from pipeline import footsteps, human, mjcf, phantom, planting
 
 SLIDE_M, FLOAT_M, TILT_RAD = 0.02, 0.008, np.radians(5.0)
-STRIKE_RAD, TOE_OFF_RAD = np.radians(15.0), np.radians(35.0)
+STRIKE_RAD, OFF_RAD = np.radians(15.0), np.radians(35.0)
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def walk():
 def _spoiled(b, w):
     """Footstep frames (side -> (n, 4, 4)) of the planned feet as a capture shows them: each
     stance drifting SLIDE_M forward and FLOAT_M up, tilted TILT_RAD across, landing STRIKE_RAD
-    toes up (about the heel) and leaving TOE_OFF_RAD toes down (about the toe), linearly over
+    toes up (about the heel) and leaving OFF_RAD toes down (about the toe), linearly over
     its first and last quarter; each swing carrying that from one stance to the next."""
     out = {}
     for s in bp.SIDES:
@@ -35,7 +35,7 @@ def _spoiled(b, w):
             flat[:, 1] += SLIDE_M * u * np.sin(flat[:, 3])
             flat[:, 2] += FLOAT_M * u
             strike = np.clip(1 - u / 0.25, 0, 1) * -STRIKE_RAD
-            off = np.clip((u - 0.75) / 0.25, 0, 1) * TOE_OFF_RAD
+            off = np.clip((u - 0.75) / 0.25, 0, 1) * OFF_RAD
             rows[a:e] = np.where((u < 0.5)[:, None], planting.pivot_rows(flat, H, strike),
                                  planting.pivot_rows(flat, P, off))
             roll[a:e] = TILT_RAD
@@ -85,11 +85,34 @@ def test_a_rolling_foot_keeps_its_edge_and_its_centre_of_pressure_on_it(walk):
             p = np.array([edge, 0.0, 0.0, 1.0])
             assert np.allclose((F[mask] @ p)[:, :3], (plant[mask] @ p)[:, :3], atol=1e-12)
             assert np.allclose(feet.roll[s][mask], u)
-        # the roll is the spoiled one less HEEL_OFF_RAD (eased): at toe off 35 - 2 - 0.75 deg
+        # a level walk: the roll is the spoiled one less TOE_OFF_RAD (eased): at toe off 35 - 10 - 0.75 deg
         for a, e in bp.stances(w.down[s]):
             if 0 < a and e < len(F):
                 assert np.degrees(feet.rows[s][e - 1, 4]) == pytest.approx(
-                    np.degrees(TOE_OFF_RAD - planting.HEEL_OFF_RAD - planting.EASE_RAD / 2), abs=1e-6)
+                    np.degrees(OFF_RAD - planting.TOE_OFF_RAD - planting.EASE_RAD / 2), abs=1e-6)
+
+
+def test_a_foot_on_a_level_floor_stays_flat_longer_than_on_a_stair(walk):
+    """The same spoiled feet on a level walk and on stairs (footsteps.stairs, 16 cm risers):
+    from heel-off the level walk's foot stays flat until the spoiled pitch has risen TOE_OFF_RAD
+    (10 deg), the stair's only HEEL_OFF_RAD (2 deg), where the trailing heel's rise is the leg's
+    reach; at toe off both have rolled the rest (35 deg less the threshold and half the ease)."""
+    b, w = walk
+    stairs = footsteps.plan(b, footsteps.stairs(b, treads=3, dt_s=0.01))
+    for plan, off, level in ((w, planting.TOE_OFF_RAD, True), (stairs, planting.HEEL_OFF_RAD, False)):
+        feet = planting.human_feet(b, _spoiled(b, plan), plan.down)
+        assert (len({fp[3] for fp in feet.footprints}) == 1) == level
+        for s in bp.SIDES:
+            for a, e in bp.stances(plan.down[s]):
+                if 0 < a and e < len(plan.down[s]):
+                    k = e - a
+                    u = np.linspace(0.0, 1.0, k)
+                    rise = np.clip((u - 0.75) / 0.25, 0, 1) * OFF_RAD
+                    pitch = feet.rows[s][a:e, 4]
+                    assert np.all(pitch[(u > 0.5) & (rise <= off)] == 0.0)          # flat up to the threshold
+                    # (within 0.1 deg: the stair plan's own feet pitch a little in stance)
+                    assert np.degrees(pitch[-1]) == pytest.approx(
+                        np.degrees(OFF_RAD - off - planting.EASE_RAD / 2), abs=0.1)
 
 
 def test_swings_leave_and_land_as_planted_without_a_jump(walk):
