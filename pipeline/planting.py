@@ -42,7 +42,7 @@ HEEL_OFF_RAD = np.radians(2.0)   # a human foot's pitch past its flat before it 
 # On a level walk the foot stays flat until its measured pitch has risen this far past its flat:
 # the rigid sole ends at the toe marker (the second metatarsal head), so it has no toes to
 # stand on while the heel rises; held flat, its front keeps the support a foot has on its
-# forefoot and toes (issue 28's census, make bench: 10 of 15 captured walks stand at 2 deg,
+# forefoot and toes (issue 28's 15 captured walks as make bench builds them: 10 stand at 2 deg,
 # 13 at 6, 14 at 10, 12 and 20; the pelvis comes down 5-10 mm more for the leg's reach). A
 # stair keeps HEEL_OFF_RAD: stepping down, the trailing heel's rise is how the leg reaches.
 TOE_OFF_RAD = np.radians(10.0)
