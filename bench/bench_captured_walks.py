@@ -63,8 +63,10 @@ def main():
             print(f"bench: {name}_standing_before_pct = {before:.1f} %")
             print(f"bench: {name}_count = {n} walks")
             p = part[part.trajectory == "after"]
-            steady = 100.0 * ((~p.fell.astype(bool)) & (p.foot_slip_mm <= STEADY_SLIP_MM)).mean() if len(p) else float("nan")
-            print(f"bench: {name}_steady_pct = {steady:.1f} % (standing, feet within {STEADY_SLIP_MM:.0f} mm of their footprints)")
+            on_feet = (~p.fell.astype(bool)) & ~(p.foot_slip_mm > STEADY_SLIP_MM)
+            steady = 100.0 * on_feet.mean() if len(p) else float("nan")
+            print(f"bench: {name}_steady_pct = {steady:.1f} % "
+                  f"(standing, feet within {STEADY_SLIP_MM:.0f} mm of their footprints)")
             ok = set(verdict[(verdict.stage == stage) & (verdict.status == "ok")].walk_id)
             plausible, m = standing(part[part.walk_id.isin(ok)], "after")
             print(f"bench: {name}_plausible_standing_pct = {plausible:.1f} % of {m} walks ({stage} ok)")

@@ -29,7 +29,7 @@ from . import calibration, human, labconfig, markersets, ranges, schema, store
 from .calibration import CalibrationError, SubjectInfo
 from .markersets import MarkerSetError
 
-FIT_VERSION = "9"
+FIT_VERSION = "10"
 from .human import STANDARD_GRAVITY as G
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0

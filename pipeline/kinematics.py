@@ -20,7 +20,7 @@ import pandas as pd
 
 from . import filters, fit, human, ik
 
-KINEMATICS_VERSION = "9"
+KINEMATICS_VERSION = "10"
 # markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
 # (6 DOF: three markers); others two, but one where its joint turns in one DOF (knee, elbow)
 # or where the capture holds the DOFs a single marker cannot tell apart as in the static
@@ -34,8 +34,9 @@ SINGLE_MARKER_LOCKED = ("inversion",)
 # A torso without markers (a lower-body marker set) would ride rigidly on the pelvis, whose
 # obliquity and rotation swing a few degrees at the stride frequency (about 1 Hz) while the
 # thorax counter-rotates (Perry & Burnfield 2010, ch. 9); carried onto the heaviest segment that
-# swing moved the model's ZMP by 0.2-0.3 m on Plug-in Gait's lower-body fixtures. Below the
-# stride frequency the trunk follows the pelvis (a curved path, a lean held throughout).
+# swing, with the pelvis's forward tilt, put the model's ZMP 135-257 mm RMS off the plates on
+# Plug-in Gait's lower-body fixtures (60-127 mm held). Below the stride frequency the trunk
+# follows the pelvis (a curved path, a lean held throughout).
 TORSO_HOLD_HZ = 0.3
 
 
@@ -142,7 +143,7 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     segs = sorted(set(mm.segment))
     counts = {s: seen[:, [k for k, g in enumerate(mm.segment) if g == s]].sum(axis=1) for s in segs}
     known = {s: counts[s] >= min_markers(s, locked) for s in segs}
-    if "torso" not in segs and model.existJointName("lumbar_flexion"):
+    if not carried_by_lumbar(segs) and model.existJointName("lumbar_flexion"):
         Q = held_torso(model, Q, rate_hz)
     return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
@@ -150,11 +151,13 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
 
 
 def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HOLD_HZ) -> np.ndarray:
-    """Q (n, nq) with the lumbar angles set so that the torso keeps the pelvis's attitude
-    low-passed at ``cutoff_hz`` (the pelvis rotation about its mean attitude, as a rotation
-    vector, through filters.lowpass), turned so that its long axis is vertical on average: the
-    posture of a torso the capture has no markers on. Frames whose pelvis is not finite keep
-    their angles."""
+    """The posture of a torso the capture has no markers on: a copy of the configurations Q
+    (n, nq; base m and unit quaternion x, y, z, w, joints rad) sampled at ``rate_hz`` with the
+    lumbar angles set so that the torso keeps the pelvis's attitude low-passed at ``cutoff_hz``
+    (filters.lowpass; the heading, unwrapped through turns, apart from the tilt and obliquity,
+    which are rotation vectors about their mean), turned so that its long axis is vertical on
+    average, within the lumbar joint's limits. Frames whose pelvis is not finite keep their
+    angles."""
     from scipy.spatial.transform import Rotation
 
     first = model.getJointId("lumbar_flexion")
@@ -165,12 +168,19 @@ def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HO
     if ok.sum() < 2:
         return out
     pelvis = Rotation.from_quat(Q[ok, 3:7])
-    mean = pelvis.mean()
-    slow = mean * Rotation.from_rotvec(filters.lowpass((mean.inv() * pelvis).as_rotvec(), rate_hz, cutoff_hz))
+    forward = pelvis.as_matrix()[:, :, 0]
+    heading = np.unwrap(np.arctan2(forward[:, 1], forward[:, 0]))
+    rest = Rotation.from_euler("z", heading[:, None]).inv() * pelvis
+    mean = rest.mean()
+    # a steady turn is a ramp, which the filter's ends would bend: filtered about its chord
+    chord = np.linspace(heading[0], heading[-1], len(heading))
+    slow_heading = chord + filters.lowpass(heading - chord, rate_hz, cutoff_hz)
+    slow = (Rotation.from_euler("z", slow_heading[:, None]) * mean
+            * Rotation.from_rotvec(filters.lowpass((mean.inv() * rest).as_rotvec(), rate_hz, cutoff_hz)))
     place = model.jointPlacements[first].rotation
-    # held upright on average: its long axis (y) turned onto the vertical (a pelvis tilts
-    # forward by 5-20 deg in these captures; the tracked torsos lean 0-2 deg)
-    # (turned in the slow pelvis's frame: the vertical seen from it keeps its place as the walk turns)
+    # upright on average: its long axis (y) turned onto the vertical as the slow pelvis sees it,
+    # which a turn leaves in place (the pelvis tilts 5-20 deg forward in these captures; the
+    # tracked torsos lean 0-2 deg)
     up = (slow.as_matrix().transpose(0, 2, 1) @ np.array([0.0, 0.0, 1.0])).mean(axis=0)
     axis = np.cross(place[:, 1], up)
     angle = np.arctan2(np.linalg.norm(axis), place[:, 1] @ up)
@@ -179,8 +189,20 @@ def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HO
     # (schema/digital_human.toml's axes, in order) that turns the pelvis's child frame into the slow one's
     D = np.einsum("ji,njk,nkl,lm->nim", place, pelvis.as_matrix().transpose(0, 2, 1), slow.as_matrix(), place)
     a = cardan_zxy(D)
-    out[np.ix_(ok, iq)] = np.column_stack([-a[:, 0], a[:, 1], a[:, 2]])
+    angles = np.column_stack([-a[:, 0], a[:, 1], a[:, 2]])
+    out[np.ix_(ok, iq)] = np.clip(angles, model.lowerPositionLimit[iq], model.upperPositionLimit[iq])
     return out
+
+
+def carried_by_lumbar(segments) -> bool:
+    """Whether any of ``segments`` (markered segment names) rides on the lumbar joint: the
+    torso, the head or an arm (schema/digital_human.toml's tree)."""
+    joints = human.load_definition().joints.values()
+    above, grown = {"torso"}, True
+    while grown:
+        new = {j.child for j in joints if j.parent in above} - above
+        above, grown = above | new, bool(new)
+    return bool(above & set(segments))
 
 
 UNTRACKED_ROLES = ("shoulder",)   # the acromion moves with the scapula, which the model lacks

@@ -232,7 +232,7 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
     down = lifted(low, down, _grounds(low, down, HUMAN_LEVEL_M, ONE_FLOOR_M))
     grounds = _grounds(low, down, HUMAN_LEVEL_M, ONE_FLOOR_M)
     out = Feet({}, down, {}, {}, {}, {}, {}, [], heel_on={})
-    level = len({g for s in bp.SIDES for g in grounds[s]}) == 1      # one floor: no stair
+    level = len({g for s in bp.SIDES for g in grounds[s]}) <= 1      # one floor: no stair
     toe_off = TOE_OFF_RAD if level else HEEL_OFF_RAD
     for s in bp.SIDES:
         hx, tx = b.sole[s][0, 0], b.sole[s][1, 0]
@@ -252,7 +252,7 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
             m = max(1, int(round(EDGE_EASE * k)))
             before = np.arange(k) < flat - a
             heel = before & (rise < -HEEL_OFF_RAD)
-            theta = np.where(heel, -_ease(-(rise + HEEL_OFF_RAD)), _ease(rise - toe_off))
+            theta = np.where(heel, -_ease(-(rise + HEEL_OFF_RAD)), _ease(rise - np.where(before, HEEL_OFF_RAD, toe_off)))
             theta[before & ~heel & (rise < 0)] = 0.0
             tile = np.tile(fp, (k, 1))
             rows[a:e] = np.where(heel[:, None], pivot_rows(tile, H, theta), pivot_rows(tile, P, theta))

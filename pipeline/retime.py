@@ -34,7 +34,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, filters, gait, human, planting, stabilize, synthesize
 
-STABILIZE_VERSION = "11"
+STABILIZE_VERSION = "12"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 
 

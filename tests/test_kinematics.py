@@ -179,19 +179,22 @@ def test_frames_tracked_in_a_wrong_basin_are_solved_again_backwards():
     assert np.abs(bad[12:] - Q[12:]).max() == 0.0 and (iters[:12] > 0).all() and (iters[12:] == 0).all()
 
 
-def test_a_torso_without_markers_is_held_upright_against_the_pelvis_sway():
+@pytest.mark.parametrize("turn_deg, duration_s", [(20.0, 4.0), (360.0, 6.0)])
+def test_a_torso_without_markers_is_held_upright_against_the_pelvis_sway(turn_deg, duration_s):
     """A lower-body marker set leaves the torso without markers. Analytic case: a pelvis tilted
     12 deg forward, its obliquity swinging +-6 deg and its rotation +-8 deg at 1 Hz, heading
-    turning slowly (a curved path, 20 deg over the 4 s). By Pinocchio's forward kinematics of
-    the held walk, the torso's long axis stays within 1 deg of vertical (riding on the pelvis it
-    leaned 12-16 deg), and its heading follows the slow turn within 2 deg (the 1 Hz sway was 8)."""
+    turning steadily (a curved path, 20 deg over 4 s, or a full circle over 6 s). By
+    Pinocchio's forward kinematics of the held walk, the torso's long axis stays within 1 deg
+    of vertical (riding on the pelvis it leaned 12-16 deg), its heading follows the slow turn
+    within 2 deg (the 1 Hz sway was 8), and the lumbar axial rotation stays within 12 deg (the
+    sway's counter-rotation; a heading filtered across the turn's wrap would spin the torso)."""
     import pinocchio as pin
     from scipy.spatial.transform import Rotation
 
     from pipeline import phantom
     model = human.build_model(phantom.phantom_body())
-    t = np.arange(0.0, 4.0, 1 / RATE)
-    yaw = np.radians(20.0) * t / t[-1]
+    t = np.arange(0.0, duration_s, 1 / RATE)
+    yaw = np.radians(turn_deg) * t / t[-1]
     pelvis = Rotation.from_euler("ZXY", np.column_stack([
         yaw + np.radians(8.0) * np.sin(2 * np.pi * t),        # rotation, turned about the vertical
         np.radians(6.0) * np.sin(2 * np.pi * t),              # obliquity
@@ -207,11 +210,14 @@ def test_a_torso_without_markers_is_held_upright_against_the_pelvis_sway():
     lean, lean_before, heading = [], [], []
     inner = slice(50, -50)         # the filter's ends
     for k in range(len(t))[inner]:
-        for q, out in ((Q[k], lean_before), (held[k], lean)):
-            pin.forwardKinematics(model, data, q)
-            R = data.oMi[torso].rotation
-            out.append(np.degrees(np.arccos(np.clip(R[2, 1], -1, 1))))
+        pin.forwardKinematics(model, data, Q[k])
+        lean_before.append(np.degrees(np.arccos(np.clip(data.oMi[torso].rotation[2, 1], -1, 1))))
+        pin.forwardKinematics(model, data, held[k])
+        R = data.oMi[torso].rotation
+        lean.append(np.degrees(np.arccos(np.clip(R[2, 1], -1, 1))))
         heading.append(np.arctan2(R[1, 0], R[0, 0]))
     assert min(lean_before) > 11.0
     assert max(lean) < 1.0, max(lean)
     assert np.degrees(np.max(np.abs(np.unwrap(heading) - yaw[inner]))) < 2.0
+    axial = held[:, model.joints[torso].idx_q]
+    assert np.degrees(np.abs(axial[inner]).max()) < 12.0
