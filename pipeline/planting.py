@@ -157,6 +157,27 @@ def clear(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, u: np.ndarray) 
     return out
 
 
+APPROACH_SLOPE = 0.15    # a robot's swinging sole: at least this x its horizontal distance from the nearer footprint
+
+
+def approach(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, far: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Rows of a robot's swing lifted so that its lowest sole point ``low`` (m) is at least
+    APPROACH_SLOPE x ``far`` (m, its horizontal distance from the footprint it left or lands on)
+    over ``ground``: it comes down onto its footprint from above instead of skimming the floor
+    toward it (an open-loop replay's swing lags by centimetres and catches the floor short).
+    The lift is the need's smoothed envelope, eased to zero at both ends (u: 0 ... 1)."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+    need = np.clip(ground + APPROACH_SLOPE * far - low, 0.0, None)
+    if not need.any():
+        return rows
+    w = max(1, len(rows) // 10)
+    lift = 1.1 * gaussian_filter1d(maximum_filter1d(need, size=2 * w + 1, mode="nearest"), w / 2, mode="nearest")
+    e = np.clip(np.minimum(u, 1 - u) / 0.15, 0.0, 1.0)
+    out = rows.copy()
+    out[:, 2] += lift * (3 * e ** 2 - 2 * e ** 3)
+    return out
+
+
 def _grounds(low: dict, down: dict, level_m: float, one_floor_m: float | None) -> dict:
     """side -> [floor height of each stance]: its lowest sole point, grounds made levels."""
     stance_of = {s: bp.stances(down[s]) for s in bp.SIDES}
@@ -353,6 +374,12 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
                 joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
                 tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
                 rows[a:b] = clear(rows[a:b], np.minimum(np.minimum(z - sp * hx, joint), tip), ground[a:b], u)
+                z, sp = rows[a:b, 2], np.sin(rows[a:b, 4])
+                joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
+                tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
+                far = np.minimum(np.linalg.norm(rows[a:b, :2] - planted[last, :2], axis=1),
+                                 np.linalg.norm(rows[a:b, :2] - planted[nxt, :2], axis=1))
+                rows[a:b] = approach(rows[a:b], np.minimum(np.minimum(z - sp * hx, joint), tip), ground[a:b], far, u)
         out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
         out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
     out.footprints = [fp[1:] for fp in sorted(out.footprints)]

@@ -46,7 +46,7 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, filters, gait, planting, quality, retime, robots, stabilize, store, synthesize
 
-RETARGET_VERSION = "8"
+RETARGET_VERSION = "9"
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
 SPEED_MARGIN = 1.05    # a walk slowed for the speed limits leaves this much in hand
 SLOWING_PASSES = 8     # slow where the legs are too fast: up to half for the IK's walk, the rest re-stabilized

@@ -213,3 +213,25 @@ def test_a_stance_lifted_from_its_first_double_support_is_shortened_at_its_end_o
     out = planting.lifted(low, down, {"l": [0.0], "r": [0.0, 0.0]})
     assert bp.stances(out["l"]) == [(10, 40 + planting.OVERLAP)]
     assert np.array_equal(out["r"], down["r"])
+
+
+def test_a_robot_swing_comes_down_onto_its_footprint_from_above():
+    """A swing skimming 2 mm over the floor for 0.4 m between two footprints: lifted so that its
+    lowest point is at least APPROACH_SLOPE x its distance from the nearer footprint (within
+    the envelope's 10 % margin everywhere but the eased ends), untouched where it is already
+    that high, zero lift at both ends, and smooth (no sample's lift changes by more than 5 mm)."""
+    n = 41
+    u = planting.swing_phase(1, n + 1, n + 2)
+    x = 0.4 * u
+    rows = np.column_stack([x, np.zeros(n), np.full(n, 0.002), np.zeros(n), np.zeros(n)])
+    far = np.minimum(x, 0.4 - x)
+    out = planting.approach(rows, rows[:, 2], np.zeros(n), far, u)
+    lift = out[:, 2] - rows[:, 2]
+    inner = (u > 0.15) & (u < 0.85)
+    assert np.all(out[inner, 2] >= planting.APPROACH_SLOPE * far[inner] - 1e-9)
+    assert lift.max() == pytest.approx(1.1 * (planting.APPROACH_SLOPE * 0.2 - 0.002), rel=0.05)
+    assert lift[0] < 1e-3 and lift[-1] < 1e-3
+    assert np.abs(np.diff(lift)).max() < 0.005
+    high = rows.copy()
+    high[:, 2] = 0.1
+    assert np.array_equal(planting.approach(high, high[:, 2], np.zeros(n), far, u), high)
