@@ -301,6 +301,11 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
     return LegSolution(q, err, R, p, J, base_p.copy(), e)
 
 
+def other_side(s: str) -> str:
+    """The other of SIDES ("l" <-> "r")."""
+    return SIDES[1 - SIDES.index(s)]
+
+
 def stances(down: np.ndarray) -> list[tuple[int, int]]:
     """[(first, end)) frame ranges of each run of True in ``down`` (n,): a foot's stances."""
     edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(int), [0]])))

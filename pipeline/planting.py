@@ -227,7 +227,7 @@ def lifted(low: dict, down: dict, grounds: dict) -> dict:
     is level."""
     out = {s: d.copy() for s, d in down.items()}
     for s in bp.SIDES:
-        other = down[bp.SIDES[1 - bp.SIDES.index(s)]]
+        other = down[bp.other_side(s)]
         for (a, e), gz in zip(bp.stances(down[s]), grounds[s]):
             # only within the stance's last double support (no flight, no split)
             near = np.flatnonzero(low[s][a:e] - gz <= LIFT_M)
@@ -370,16 +370,14 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
             # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) clears
             # the floor: the scaled human toe skims it, and a robot's toe that skims it trips
             if 0 < a and b < n:       # a swing the walk begins or ends in heads to a ground it does not show
-                z, sp = rows[a:b, 2], np.sin(rows[a:b, 4])
-                joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
-                tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
-                rows[a:b] = clear(rows[a:b], np.minimum(np.minimum(z - sp * hx, joint), tip), ground[a:b], u)
-                z, sp = rows[a:b, 2], np.sin(rows[a:b, 4])
-                joint = z - sp * P[0] + np.cos(rows[a:b, 4]) * P[2]
-                tip = joint - np.sin(rows[a:b, 4] + toe[a:b]) * (tx - P[0])
+                def lowest(r):        # heel, toe joint or toe tip, the toe link bent as blended
+                    joint = r[:, 2] - np.sin(r[:, 4]) * P[0] + np.cos(r[:, 4]) * P[2]
+                    tip = joint - np.sin(r[:, 4] + toe[a:b]) * (tx - P[0])
+                    return np.minimum(np.minimum(r[:, 2] - np.sin(r[:, 4]) * hx, joint), tip)
+                rows[a:b] = clear(rows[a:b], lowest(rows[a:b]), ground[a:b], u)
                 far = np.minimum(np.linalg.norm(rows[a:b, :2] - planted[last, :2], axis=1),
                                  np.linalg.norm(rows[a:b, :2] - planted[nxt, :2], axis=1))
-                rows[a:b] = approach(rows[a:b], np.minimum(np.minimum(z - sp * hx, joint), tip), ground[a:b], far, u)
+                rows[a:b] = approach(rows[a:b], lowest(rows[a:b]), ground[a:b], far, u)
         out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
         out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
     out.footprints = [fp[1:] for fp in sorted(out.footprints)]

@@ -124,7 +124,7 @@ def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
     for s in bp.SIDES:
         n = len(down[s])
         u = np.full(n, np.nan)
-        other = down[bp.SIDES[1 - bp.SIDES.index(s)]]
+        other = down[bp.other_side(s)]
         heel, toe = sole[s]["heel"][:, :2], sole[s]["toe"][:, :2]
         for a, b in bp.stances(down[s]):
             if target is None:

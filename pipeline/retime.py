@@ -102,7 +102,7 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
     for a, b in bp.stances(both):
         # the trailing foot is the one whose stance ends with this double support
         trail = "l" if (b >= n or not down["l"][b]) else "r"
-        lead = "r" if trail == "l" else "l"
+        lead = bp.other_side(trail)
         w = np.linspace(0.0, 1.0, b - a)[:, None] if b - a > 1 else np.full((1, 1), 0.5)
         target[a:b] = (1 - w) * cop[trail][a:b] + w * cop[lead][a:b]
         floor[a:b] = 0.5 * (ground["l"][a:b] + ground["r"][a:b])

@@ -235,3 +235,29 @@ def test_a_robot_swing_comes_down_onto_its_footprint_from_above():
     high = rows.copy()
     high[:, 2] = 0.1
     assert np.array_equal(planting.approach(high, high[:, 2], np.zeros(n), far, u), high)
+
+
+def test_a_robot_swing_skimming_toward_its_footprint_is_planned_from_above():
+    """H7's planted feet (robot_feet) for a human swing that skims 2 mm over the floor for the
+    whole 0.4 m between two footprints of a flat foot, the other foot standing: in the middle
+    70 % of the swing the robot's sole is at least APPROACH_SLOPE x its horizontal distance from
+    the nearer footprint over the floor (the mid-swing clearance alone gave 10 mm, the cone asks
+    30 mm there), and it leaves and lands on its footprints."""
+    from pipeline import retarget, robots
+    rb = bp.of_robot(*robots.load("h7"))
+    n, a, e = 100, 30, 70
+    x = np.clip((np.arange(n) - (a - 1)) / (e - a + 1), 0.0, 1.0) * 0.4
+    z = np.where((np.arange(n) >= a) & (np.arange(n) < e), 0.002, 0.0)
+    centre = {"l": np.column_stack([x, np.full(n, 0.1), z]), "r": np.tile([0.2, -0.1, 0.0], (n, 1))}
+    down = {"l": (np.arange(n) < a) | (np.arange(n) >= e), "r": np.ones(n, bool)}
+    flat = {s: np.zeros(n) for s in bp.SIDES}
+    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in bp.SIDES},
+                               flat, flat, down, {s: np.full(n, 0.5) for s in bp.SIDES})
+    rows, fp = feet.rows["l"], feet.planted["l"]
+    u = planting.swing_phase(a, e, n)
+    far = np.minimum(np.linalg.norm(rows[a:e, :2] - fp[a - 1, :2], axis=1), np.linalg.norm(rows[a:e, :2] - fp[e, :2], axis=1))
+    mid = (u > 0.15) & (u < 0.85)
+    assert np.all(np.abs(rows[a:e, 4]) < 1e-9)         # flat: its frame's height is its sole's
+    assert np.all(rows[a:e, 2][mid] - feet.ground["l"][a:e][mid] >= planting.APPROACH_SLOPE * far[mid] - 1e-9)
+    assert rows[a:e, 2].max() > 0.025
+    assert np.allclose(rows[a - 1, :3], fp[a - 1, :3]) and np.allclose(rows[e, :3], fp[e, :3])
