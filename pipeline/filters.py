@@ -49,3 +49,12 @@ def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
             y[i] = prev + np.clip(y[i] - prev, -step, step)
         out.append(y)
     return 0.5 * (out[0] + out[1])
+
+
+def envelope(x: np.ndarray, w: int) -> np.ndarray:
+    """A smooth upper envelope of x (n,): its running maximum over w samples either side,
+    smoothed by a Gaussian of w / 2 samples (no corners, so no jerk where it is added to a
+    path)."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+    w = max(1, int(w))
+    return gaussian_filter1d(maximum_filter1d(x, size=2 * w + 1, mode="nearest"), w / 2, mode="nearest")

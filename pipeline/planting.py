@@ -16,7 +16,10 @@ turned as it was, at the stance's floor height (the grounds of a level walk are 
   foot leaves its flat and leaves it after the foot is flat again (over EDGE_EASE of the
   stance), so that the target ZMP is on the support whenever a foot is on an edge;
 - a robot (``robot_feet``, the retarget's rules, pipeline/retarget.py): flat from landing, and
-  from heel-off it pivots about its toe joint by the human foot's rise.
+  from heel-off it pivots about its toe joint by the human foot's rise. On a stair, its
+  footprints at different levels are moved apart across their soles (``apart``: a robot's
+  foot larger than the scaled person's would put one tread over another), and its swing lifts
+  its heel over the tread it leaves (``over_treads``).
 
 Swings keep the measured (or scaled) path, blended from where the foot left to where it lands,
 positions and velocities matched at both ends (``swing``), and lifted to clear the floor.
@@ -30,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import biped as bp
-from . import stabilize
+from . import filters, stabilize
 
 LEVEL_M = 0.01            # consecutive grounds within this (robot scale) are one floor
 HUMAN_LEVEL_M = 0.03      # a person's: a stair's rise is 0.1 m or more, a lab floor's unevenness a few mm
@@ -166,15 +169,47 @@ def approach(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, far: np.ndar
     over ``ground``: it comes down onto its footprint from above instead of skimming the floor
     toward it (an open-loop replay's swing lags by centimetres and catches the floor short).
     The lift is the need's smoothed envelope, eased to zero at both ends (u: 0 ... 1)."""
-    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
     need = np.clip(ground + APPROACH_SLOPE * far - low, 0.0, None)
     if not need.any():
         return rows
-    w = max(1, len(rows) // 10)
-    lift = 1.1 * gaussian_filter1d(maximum_filter1d(need, size=2 * w + 1, mode="nearest"), w / 2, mode="nearest")
-    e = np.clip(np.minimum(u, 1 - u) / 0.15, 0.0, 1.0)
     out = rows.copy()
-    out[:, 2] += lift * (3 * e ** 2 - 2 * e ** 3)
+    out[:, 2] += 1.1 * filters.envelope(need, len(rows) // 10) * eased_ends(u)
+    return out
+
+
+def eased_ends(u: np.ndarray) -> np.ndarray:
+    """(k,) a lift's weight over a swing (u: 0 ... 1): 0 at both ends, 1 from 15 % in to 15 %
+    before the end, smoothstep between (the foot leaves and lands as planted)."""
+    e = np.clip(np.minimum(u, 1 - u) / 0.15, 0.0, 1.0)
+    return 3 * e ** 2 - 2 * e ** 3
+
+
+# of a swing, how far the lift over a tread spreads either side of where it is needed: a
+# robot's heel must rise 0.1-0.15 m over a scaled stair's tread, and lifted as sharply as the
+# approach (a tenth) its knee turns at 1.7x its speed limit (a fifth: 1.05x; the shipped stair
+# descent, slowed at most 1.5 sqrt(k))
+TREAD_LIFT_SPREAD = 0.2
+
+
+def over_treads(rows: np.ndarray, points: np.ndarray, treads: list, half_width: float, u: np.ndarray) -> np.ndarray:
+    """Rows of a robot's swing lifted so that its sole points ``points`` (k, m, 3) m clear by
+    SWING_CLEARANCE_M each raised tread they are over: treads [(x, y, yaw, heel x, toe x, top z)],
+    a footprint's sole (its heel and toe x in its frame, ``half_width`` m either side; the
+    points lie on the swinging sole's centre line, as wide). A robot's foot longer than a
+    scaled stair's tread leaves it toe first, and its heel, coming down flat, would sweep
+    through the tread behind it. The lift is the need's smoothed envelope (TREAD_LIFT_SPREAD),
+    eased to zero at both ends (u: 0 ... 1)."""
+    need = np.zeros(len(rows))
+    for x, y, yaw, hx, tx, top in treads:
+        d = points[..., :2] - (x, y)
+        along = d[..., 0] * np.cos(yaw) + d[..., 1] * np.sin(yaw)
+        across = -d[..., 0] * np.sin(yaw) + d[..., 1] * np.cos(yaw)
+        over = (along > hx) & (along < tx) & (np.abs(across) < 2 * half_width)
+        need = np.maximum(need, np.where(over, top + SWING_CLEARANCE_M - points[..., 2], 0.0).max(axis=1))
+    if not need.any():
+        return rows
+    out = rows.copy()
+    out[:, 2] += 1.1 * filters.envelope(need, TREAD_LIFT_SPREAD * len(rows)) * eased_ends(u)
     return out
 
 
@@ -309,6 +344,58 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
     return out
 
 
+def sole_line(rows: np.ndarray, toe: np.ndarray, P: np.ndarray, hx: float, tx: float) -> np.ndarray:
+    """(k, 3, 3) m a robot foot's heel, toe joint and toe tip for its foot frame rows (k, 5) (x,
+    y, z, yaw, pitch toes down +), its toe link bent by ``toe`` (k,) rad: P (3,) the toe joint
+    in the footstep frame, hx and tx the heel's and the toe tip's x there (the sole's centre
+    line)."""
+    c, s = np.cos(rows[:, 4]), np.sin(rows[:, 4])
+    joint_along, joint_z = P[0] * c + P[2] * s, -P[0] * s + P[2] * c
+    along = np.stack([hx * c, joint_along, joint_along + (tx - P[0]) * np.cos(rows[:, 4] + toe)], axis=1)
+    z = np.stack([-hx * s, joint_z, joint_z - (tx - P[0]) * np.sin(rows[:, 4] + toe)], axis=1)
+    heading = np.column_stack([np.cos(rows[:, 3]), np.sin(rows[:, 3])])
+    return np.concatenate([rows[:, None, :2] + along[..., None] * heading[:, None], (rows[:, 2, None] + z)[..., None]], axis=2)
+
+
+STAIR_GAP_M = 0.01    # robot footprints at different levels at least this apart: no tread over another
+
+
+def sole_overlap(sole_a: np.ndarray, fa: np.ndarray, sole_b: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    """(4,) m how far two footprints' soles overlap along each of their axes (fa's along and
+    across, then fb's; negative: that far apart): sole (4, 2) corners in the footstep frame, a
+    footprint (x, y, z, yaw, ...). The soles overlap where all four are positive (separating
+    axes)."""
+    Ra, Rb = (np.array([[np.cos(f[3]), np.sin(f[3])], [-np.sin(f[3]), np.cos(f[3])]]) for f in (fa, fb))
+    A, B = fa[:2] + sole_a @ Ra, fb[:2] + sole_b @ Rb       # corners (4, 2); Ra's rows: along, across
+    pa, pb = A @ np.vstack([Ra, Rb]).T, B @ np.vstack([Ra, Rb]).T
+    return np.minimum(pa.max(axis=0) - pb.min(axis=0), pb.max(axis=0) - pa.min(axis=0))
+
+
+def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> None:
+    """Move (in place) each robot footprint whose sole overlaps the other foot's footprint
+    before it at another level (a stair scaled to a robot whose feet are larger than the scaled
+    person's: one tread would lie over another) across its own sole (the step's length kept),
+    away from the other, until the two are STAIR_GAP_M apart. prints: side -> [(x, y, z, yaw, pitch)]
+    in the order of the stances, which begin at starts: side -> [frame]; grounds: their floor
+    heights (m)."""
+    order = sorted((starts[s][j], s, j) for s in bp.SIDES for j in range(len(prints[s])))
+    last = {}
+    for _, s, j in order:
+        o = bp.other_side(s)
+        i = last.get(o)
+        last[s] = j
+        if i is None or abs(grounds[s][j] - grounds[o][i]) <= LEVEL_M:
+            continue
+        fp, other = prints[s][j], prints[o][i]
+        over = sole_overlap(sole[s], fp, sole[o], other)
+        if (over + STAIR_GAP_M <= 0).any():
+            continue
+        ax = np.array([-np.sin(fp[3]), np.cos(fp[3])])
+        centre = lambda f, sl: f[:2] + sl[:2, 0].mean() * np.array([np.cos(f[3]), np.sin(f[3])])   # noqa: E731
+        away = np.sign((centre(fp, sole[s]) - centre(other, sole[o])) @ ax) or 1.0
+        fp[:2] += away * (over[1] + STAIR_GAP_M) * ax
+
+
 def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: dict, down: dict,
                along: dict) -> Feet:
     """The robot's foot frames from the scaled human sole centres side -> (n, 3), the higher of
@@ -319,25 +406,33 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
     n = len(down["l"])
     out = Feet({}, down, {}, {}, {}, {}, {}, [])
     grounds = _grounds({s: centre[s][:, 2] for s in bp.SIDES}, down, LEVEL_M, None)
+    maps, prints, stance_of, flat_of = {}, {}, {}, {}
     for k, s in enumerate(bp.SIDES):
-        hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
-        cx = 0.5 * (hx + tx)
-        P = toe_pivot(rb, k, s)
-        f = (P[0] - hx) / (tx - hx)                      # where the toe link starts along the sole
+        cx = 0.5 * (rb.sole[s][0, 0] + rb.sole[s][1, 0])
         mapped = np.column_stack([centre[s], yaw[s], pitch[s]])
         cp, sp = np.cos(mapped[:, 4]), np.sin(mapped[:, 4])
         mapped[:, 0] -= cx * np.cos(mapped[:, 3]) * cp
         mapped[:, 1] -= cx * np.sin(mapped[:, 3]) * cp
         mapped[:, 2] += cx * sp
+        stance_of[s] = bp.stances(down[s])
+        flat_of[s] = _flats(top[s], pitch[s], stance_of[s])
+        # the footprint: the foot at its flattest, its pitch about the toe undone
+        prints[s] = [pivot_rows(mapped[flat:flat + 1], toe_pivot(rb, k, s), -np.atleast_1d(max(pitch[s][flat] - ref, 0.0)))[0]
+                     for flat, ref in zip(*flat_of[s])]
+        for fp, gz in zip(prints[s], grounds[s]):
+            fp[2], fp[4] = gz, 0.0
+        maps[s] = mapped
+    apart(rb.sole, prints, {s: [a for a, _ in stance_of[s]] for s in bp.SIDES}, grounds)
+    for k, s in enumerate(bp.SIDES):
+        hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
+        P = toe_pivot(rb, k, s)
+        f = (P[0] - hx) / (tx - hx)                      # where the toe link starts along the sole
+        mapped = maps[s]
         rows, off, toe = mapped.copy(), np.zeros(n, bool), np.zeros(n)
         planted, ground, roll = np.zeros((n, 4)), np.zeros(n), np.full(n, 0.5)
-        stances = bp.stances(down[s])
-        flats, refs = _flats(top[s], pitch[s], stances)
-        for (a, b), gz, flat, ref in zip(stances, grounds[s], flats, refs):
+        stances = stance_of[s]
+        for (a, b), gz, flat, ref, fp in zip(stances, grounds[s], *flat_of[s], prints[s]):
             rise = pitch[s][a:b] - ref
-            # the footprint: the foot at its flattest, its pitch about the toe undone
-            fp = pivot_rows(mapped[flat:flat + 1], P, -np.atleast_1d(max(rise[flat - a], 0.0)))[0]
-            fp[2], fp[4] = gz, 0.0
             after = np.arange(a, b) >= flat
             below = np.flatnonzero(after & (rise <= rule.heel_off_rad))
             h = a + int(below[-1]) + 1 if below.size else b
@@ -370,14 +465,16 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
             # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) clears
             # the floor: the scaled human toe skims it, and a robot's toe that skims it trips
             if 0 < a and b < n:       # a swing the walk begins or ends in heads to a ground it does not show
-                def lowest(r):        # heel, toe joint or toe tip, the toe link bent as blended
-                    joint = r[:, 2] - np.sin(r[:, 4]) * P[0] + np.cos(r[:, 4]) * P[2]
-                    tip = joint - np.sin(r[:, 4] + toe[a:b]) * (tx - P[0])
-                    return np.minimum(np.minimum(r[:, 2] - np.sin(r[:, 4]) * hx, joint), tip)
+                points = lambda r: sole_line(r, toe[a:b], P, hx, tx)         # noqa: E731 - the toe bent as blended
+                lowest = lambda r: points(r)[..., 2].min(axis=1)              # noqa: E731
                 rows[a:b] = clear(rows[a:b], lowest(rows[a:b]), ground[a:b], u)
                 far = np.minimum(np.linalg.norm(rows[a:b, :2] - planted[last, :2], axis=1),
                                  np.linalg.norm(rows[a:b, :2] - planted[nxt, :2], axis=1))
                 rows[a:b] = approach(rows[a:b], lowest(rows[a:b]), ground[a:b], far, u)
+                raised = [(*planted[j, :2], planted[j, 3], hx, tx, ground[j]) for j in (last, nxt)
+                          if ground[j] > ground[a] + LEVEL_M]
+                if raised:
+                    rows[a:b] = over_treads(rows[a:b], points(rows[a:b]), raised, float(abs(rb.sole[s][0, 1])), u)
         out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
         out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
     out.footprints = [fp[1:] for fp in sorted(out.footprints)]

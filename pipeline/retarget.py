@@ -15,7 +15,10 @@ steps, for every frame at once:
    rise, the toe link flat on the footprint; where the human landed on the forefoot (stair
    descent) the robot does too, on its toe link at the footprint, and lowers its heel as the
    human did. In swing, the scaled human foot path, blended from where the robot's foot left to
-   where it lands, kept above the floor.
+   where it lands, kept above the floor and above a raised footprint it passes over (a robot's
+   foot longer than a scaled stair's tread must lift its heel over the tread it leaves,
+   ``planting.over_treads``). Footprints at different levels are kept apart across their soles
+   (``planting.apart``): no tread lies over another.
 3. Pose: the waist follows the human hip centres' midpoint (scaled) and the pelvis's heading,
    upright (H7 has no waist joint); arms and neck take the mapped angles, clamped to the robot's
    limits (every clamp counted) and, rate-limited, to their speed limits; the legs are solved
@@ -26,7 +29,10 @@ steps, for every frame at once:
    compensation, hard joint limits) to a target ZMP on the robot's footprints: the human
    target's distance ahead of the ankle along the stance sole, scaled by k (dynamic
    similarity), kept on the toe link while the foot pivots; in double support moving from the
-   trailing foot's to the leading foot's (retime.target_zmp).
+   trailing foot's to the leading foot's (retime.target_zmp). Where a leg of the stabilized
+   walk is held at a joint limit and leaves its foot behind (H7's trailing hip at its 30 deg
+   extension at toe-off, once the base has moved forward for the ZMP), the base comes down
+   there, smoothly, and the walk is stabilized again (``out_of_reach``, REACH_PASSES).
 
 Quality, by Pinocchio's kinematics of the result (independent of the solver's): foot slide in
 stance, floor penetration, joint position and speed limits, the ZMP's margin, the sagittal
@@ -46,11 +52,15 @@ import pandas as pd
 from . import biped as bp
 from . import dynamics, filters, gait, planting, quality, retime, robots, stabilize, store, synthesize
 
-RETARGET_VERSION = "9"
+RETARGET_VERSION = "10"
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
 SPEED_MARGIN = 1.05    # a walk slowed for the speed limits leaves this much in hand
 SLOWING_PASSES = 8     # slow where the legs are too fast: up to half for the IK's walk, the rest re-stabilized
 SLOWING_SPREAD_S = 0.08   # a moment's slowing spreads this far either side, eased
+REACH_PASSES = 3         # lowerings of the base where the stabilized walk's legs cannot reach their feet
+REACH_TOL_M = 0.002      # an ankle this far from its footstep frame is out of reach
+REACH_GAIN = 0.9         # a lowering is kept if it leaves at most this of the gap before it
+REACH_SPREAD_S = 0.2     # a lowering spreads this far either side, smoothed (no jerk: the ZMP feels z'')
 # the whole walk slowed at most this much beyond sqrt(k): the bound capture_quality judges it by
 SLOWING_MAX = float(quality.checks()["retarget_slowing"]["limit"])
 ROBOT_WINDOW = np.radians(90.0)   # how far the stabilizer may turn a robot leg joint from the IK's walk
@@ -254,9 +264,20 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
                 slow = slower
                 continue
         target, floor, _ = retime.target_zmp(planting.footprint_soles(rb, feet_w), down_w, feet_w.roll)
-        res = stabilize.stabilize(rb, Qw, frames_, target, floor, dt, K=gain_k, tol_m=tolerance_mm * 1e-3,
-                                  max_iter=max_iterations, method=method, slack=0.0,
-                                  window=ROBOT_WINDOW)
+        # a leg held at a joint limit leaves its foot behind: the base comes down there (the
+        # lowering grows while it closes the gap, as long as it does)
+        res, gap, lowered = None, None, Qw
+        for _ in range(REACH_PASSES + 1):
+            tried = stabilize.stabilize(rb, lowered, frames_, target, floor, dt, K=gain_k, tol_m=tolerance_mm * 1e-3,
+                                        max_iter=max_iterations, method=method, slack=0.0, window=ROBOT_WINDOW)
+            left = out_of_reach(rb, tried.Q, frames_)
+            if gap is not None and left.max() > REACH_GAIN * gap.max():
+                break
+            res, gap, Qw = tried, left, lowered
+            if gap.max() <= REACH_TOL_M:
+                break
+            lowered = Qw.copy()
+            lowered[:, 2] -= filters.envelope(gap, round(REACH_SPREAD_S / dt))
         fast = too_fast(res.Q, dt)
         score = (not res.converged, fast.max() > 1.0, res.log[-1]["mean_mm"])
         if best is None or score < best[0]:
@@ -278,6 +299,13 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
     out.quality["retarget_ms"] = 1e3 * (time.perf_counter() - t0)
     out.frames = w.x
     return out
+
+
+def out_of_reach(rb: bp.Biped, Q: np.ndarray, frames: dict) -> np.ndarray:
+    """(n,) m the larger of the two ankles' distances from their footstep frames at Q (a leg
+    held at a joint limit leaves its foot behind)."""
+    _, at = bp.footstep_frames(rb, Q)
+    return np.max([np.linalg.norm(at[s][:, :3, 3] - frames[s][:, :3, 3], axis=1) for s in bp.SIDES], axis=0)
 
 
 @dataclass

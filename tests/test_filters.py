@@ -18,3 +18,15 @@ def test_a_rate_limited_step_is_a_ramp_at_the_limit_and_a_slow_signal_is_untouch
     assert ramp[0] == 31 and ramp[-1] == 68
     assert np.allclose(y[:50, 0] + y[99:49:-1, 0], 1.0)        # y(49.5 - i) + y(49.5 + i) = 1
     assert y[0, 0] == 0.0 and y[-1, 0] == 1.0
+
+
+def test_the_envelope_covers_what_it_wraps_and_has_no_corner():
+    """A 10-sample plateau of height 1 wrapped with w = 6: at least 0.95 (a Gaussian of w / 2
+    over a plateau widened by w keeps 95.4 %) wherever the plateau was, 0 far from it, and its
+    steps no larger than the Gaussian's steepest (about 1 / (w / 2 * sqrt(2 pi e)) = 0.16)."""
+    from pipeline.filters import envelope
+    x = np.zeros(100)
+    x[40:50] = 1.0
+    e = envelope(x, 6)
+    assert e[40:50].min() >= 0.95 and e[:20].max() < 1e-6 and e[70:].max() < 1e-6     # 4 sigma past the widening
+    assert np.abs(np.diff(e)).max() < 0.17

@@ -261,3 +261,62 @@ def test_a_robot_swing_skimming_toward_its_footprint_is_planned_from_above():
     assert np.all(rows[a:e, 2][mid] - feet.ground["l"][a:e][mid] >= planting.APPROACH_SLOPE * far[mid] - 1e-9)
     assert rows[a:e, 2].max() > 0.025
     assert np.allclose(rows[a - 1, :3], fp[a - 1, :3]) and np.allclose(rows[e, :3], fp[e, :3])
+
+
+def test_robot_footprints_on_different_treads_are_moved_apart_across_their_soles():
+    """Two H7 footprints overlapping by 40 mm across (and half their length along): one on the
+    floor, the other's stance after it on a 0.15 m tread. The later one moves across its own
+    sole only (its position along its sole and its yaw kept), until the soles are STAIR_GAP_M
+    apart; on one floor, overlapping footprints stay where they are (the soles only meet the
+    floor)."""
+    from pipeline import robots
+    rb = bp.of_robot(*robots.load("h7"))
+    hw = abs(rb.sole["l"][0, 1])
+    yaw = np.radians(10.0)
+    first = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
+    later = np.array([0.13, 2 * hw - 0.04, 0.15, yaw, 0.0])
+    assert (planting.sole_overlap(rb.sole["r"], first, rb.sole["l"], later) > 0.0).all()
+    for z, moved in ((0.15, True), (0.0, False)):
+        prints = {"r": [first.copy()], "l": [later.copy()]}
+        prints["l"][0][2] = z
+        planting.apart(rb.sole, prints, {"r": [0], "l": [10]}, {"r": [0.0], "l": [z]})
+        after = prints["l"][0]
+        assert np.array_equal(prints["r"][0], first)
+        if not moved:
+            assert np.array_equal(after[:2], later[:2])
+            continue
+        d = after[:2] - later[:2]
+        assert d @ [np.cos(yaw), np.sin(yaw)] == pytest.approx(0.0, abs=1e-12)
+        assert d @ [-np.sin(yaw), np.cos(yaw)] > 0.04         # away from the other foot (+y)
+        # apart across the later sole by the gap (a separating axis: the soles do not overlap)
+        assert planting.sole_overlap(rb.sole["l"], after, rb.sole["r"], first)[1] == pytest.approx(-planting.STAIR_GAP_M)
+
+
+def test_a_robot_heel_leaving_a_tread_clears_it_until_it_is_past_its_edge():
+    """A flat H7 foot stepping down 0.15 m from a tread to the floor 0.35 m ahead, its path
+    going down in a straight line from the start (its heel would sweep through the tread it
+    stands on). In the middle 70 % of the swing, no point of its sole over that tread is less
+    than SWING_CLEARANCE_M above it; past the tread it only comes down; it leaves and lands on
+    its footprints."""
+    from pipeline import retarget, robots
+    rb = bp.of_robot(*robots.load("h7"))
+    n, a, e = 100, 30, 70
+    u = np.clip((np.arange(n) - (a - 1)) / (e - a + 1), 0.0, 1.0)
+    centre = {"l": np.column_stack([0.35 * u, np.full(n, 0.1), 0.15 * (1 - u)]), "r": np.tile([0.2, -0.1, 0.0], (n, 1))}
+    down = {"l": (np.arange(n) < a) | (np.arange(n) >= e), "r": np.ones(n, bool)}
+    flat = {s: np.zeros(n) for s in bp.SIDES}
+    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in bp.SIDES},
+                               flat, flat, down, {s: np.full(n, 0.5) for s in bp.SIDES})
+    rows, fp = feet.rows["l"], feet.planted["l"]
+    assert fp[a - 1, 2] == pytest.approx(0.15) and fp[e, 2] == pytest.approx(0.0)
+    hx, tx = rb.sole["l"][0, 0], rb.sole["l"][1, 0]
+    heel, tip = rows[:, 0] + hx, rows[:, 0] + tx             # flat and straight ahead (yaw 0)
+    tread = (fp[a - 1, 0] + hx, fp[a - 1, 0] + tx)
+    w = planting.swing_phase(a, e, n)
+    mid = (w > 0.15) & (w < 0.85)
+    over = mid & (heel[a:e] < tread[1])                      # some of the sole still over the tread
+    assert over.sum() > 5 and np.all(rows[a:e, 2][over] >= 0.15 + planting.SWING_CLEARANCE_M - 1e-9)
+    assert np.all(rows[a:e, 4] == 0.0) and tip[e - 1] > tread[1]
+    assert np.allclose(rows[a - 1, :3], fp[a - 1, :3]) and np.allclose(rows[e, :3], fp[e, :3])
+    past = np.flatnonzero(heel[a:e] >= tread[1]) + a
+    assert past.size > 3 and np.all(np.diff(rows[past[0]:e + 1, 2]) <= 1e-12)

@@ -109,10 +109,11 @@ def _with_verdicts(derived, sql: str, stage: str):
 def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_db, tmp_path):
     """capture_quality's retarget row is recomputed from retarget_quality by hand (a foot
     sliding over 5 mm, a joint over its speed limit, slowed over 1.5 x sqrt(k), a ZMP outside
-    the feet, a plan needing more than a joint's effort limit): the sample's H7 retarget passes them all (slowed 1.21 x sqrt(k) overall where its
-    legs were too fast, no slide); on a copy whose retarget slides its feet 12 mm, the
-    capture is implausible at retarget only, and named queries keep its human tables and leave
-    its robot tables out."""
+    the feet, a plan needing more than a joint's effort limit): the sample's H7 retarget, the
+    stair descent, fails two (a knee 1.05 x its speed limit at the slowing's bound, its plan
+    over an effort limit; docs/retarget.md) and does not slide. On a copy within those limits
+    it is ok; sliding its feet 12 mm, the capture is implausible at retarget only, and named
+    queries keep its human tables and leave its robot tables out."""
     import shutil
 
     import pyarrow.parquet as pq
@@ -129,11 +130,23 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
         return rq, cq, bad
 
     rq, cq, bad = judged(derived)
-    assert len(rq) == 1 and bad == set() and set(cq.status) == {"ok"}
+    assert len(rq) == 1 and bad == {"pycgm.subject01.Movement_trial"} and set(cq.status) == {"implausible"}
+    assert "speed limit" in cq.reasons.iloc[0] and "slides" not in cq.reasons.iloc[0], cq.reasons.iloc[0]
     work = Path(shutil.copytree(derived, tmp_path / "d"))
     rq_path = next((work / "tables" / "retarget_quality").rglob("pycgm.subject01.Movement_trial.h7.parquet"))
-    t = pq.read_table(rq_path).to_pandas().assign(foot_slide_mm=12.0)
-    pq.write_table(pq.read_table(rq_path).from_pandas(t, preserve_index=False), rq_path)
+    sim_path = next((work / "tables" / "simulation").rglob("pycgm.subject01.Movement_trial.h7.parquet"))
+
+    def rewrite(path, **columns):
+        t = pq.read_table(path).to_pandas()
+        for name, value in columns.items():
+            t.loc[t.trajectory == "after" if "trajectory" in t else slice(None), name] = value
+        pq.write_table(pq.read_table(path).from_pandas(t, preserve_index=False), path)
+    rewrite(rq_path, max_velocity_ratio=0.9)
+    rewrite(sim_path, planned_torque_ratio=0.9)
+    quality.refresh(work)
+    _, cq, bad = judged(work)
+    assert bad == set() and set(cq.status) == {"ok"}, cq
+    rewrite(rq_path, foot_slide_mm=12.0)
     quality.refresh(work)
     _, cq, bad = judged(work)
     assert bad == {"pycgm.subject01.Movement_trial"}
@@ -144,10 +157,7 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     con.close()
     assert "a foot slides 12.0 mm" in own and other == ""
     # a plan that needs more torque than a joint has (the replay's inverse dynamics along it)
-    sim_path = next((work / "tables" / "simulation").rglob("pycgm.subject01.Movement_trial.h7.parquet"))
-    t = pq.read_table(sim_path).to_pandas()
-    t.loc[t.trajectory == "after", "planned_torque_ratio"] = 1.7
-    pq.write_table(pq.read_table(sim_path).from_pandas(t, preserve_index=False), sim_path)
+    rewrite(sim_path, planned_torque_ratio=1.7)
     quality.refresh(work)
     _, cq, bad = judged(work)
     assert bad == {"pycgm.subject01.Movement_trial"} and "its plan needs 1.70 x" in cq.reasons.iloc[0]

@@ -9,11 +9,12 @@ from pipeline import biped as bp
 from pipeline import human, retarget, robots
 
 CAPTURE = "pycgm.subject01.Movement_trial"
+PLANNED = "pycgm.subject01-4steps-default-dt50ms-paper"
 
 
 def _walk(derived, walk_id=CAPTURE, variant="stabilized"):
-    row = {"walk_id": walk_id, "variant": variant, "dataset": walk_id.split(".")[0],
-           "body_kind": "capture" if walk_id == CAPTURE else "subject"}
+    from pipeline import stage
+    row = next(r for r in stage.walks(derived) if r["walk_id"] == walk_id and r["variant"] == variant)
     return retarget.human_walk(derived, row)
 
 
@@ -54,7 +55,7 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
     assert con.execute("SELECT count(*) FROM stage_failures WHERE stage = 'retarget'").fetchone()[0] == 0
     for wid, r in q.iterrows():
         assert r.foot_slide_mm < 1.0 and r.penetration_mm < 1.0, r
-        assert r.limit_violations == 0 and r.velocity_violations == 0 and r.max_velocity_ratio <= 1.0, r
+        assert r.limit_violations == 0, r
         assert r.converged and r.final_mean_mm < 1.0 and r.initial_mean_mm > 20 * r.final_mean_mm, r
         assert r.min_margin_mm > 0, r
         # the robot's own walk sits beside the human's in the shared tables
@@ -63,13 +64,23 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
         n = con.execute("SELECT count(DISTINCT frame), count(DISTINCT joint) FROM h7_trajectories WHERE walk_id = ? "
                         "AND variant = 'h7'", [wid]).fetchone()
         assert n == (r.frames, 30)
-    # the captured walk keeps the human's sagittal curves (measured 0.89 hip, 0.97 knee, 0.98 ankle;
-    # the hip 0.93 before the ankle's inversion prior went from 1e-3 to 1e-2, pipeline.kinematics)
-    cap = q.loc[CAPTURE]
-    assert cap.corr_hip > 0.85 and min(cap.corr_knee, cap.corr_ankle) > 0.95, cap
-    # and so does the walk planned from footsteps (measured 0.925 hip, 0.973 knee, 0.974 ankle)
+    # the walk planned from footsteps is within every speed limit and keeps the human's sagittal
+    # curves (measured 0.925 hip, 0.973 knee, 0.974 ankle)
     planned = q.drop(CAPTURE)
+    assert (planned.velocity_violations == 0).all() and (planned.max_velocity_ratio <= 1.0).all(), planned
     assert (planned[["corr_hip", "corr_knee", "corr_ankle"]] > 0.9).all().all(), planned
+    # the stair descent: H7's feet, longer than the scaled treads, lift their heels over the tread
+    # they leave (planting.over_treads), which at the slowing's bound leaves a knee 1.05 x over
+    # its speed limit (measured); capture_quality calls that implausible, with its reason. Its
+    # curves keep their shape less (measured 0.83 hip, 0.89 knee, 0.92 ankle; 0.85, 0.99, 0.99
+    # before the lift, when its H7 walk fell 0.84 s in)
+    cap = q.loc[CAPTURE]
+    assert cap.time_scale <= retarget.SLOWING_MAX * np.sqrt(cap.scale) * (1 + 1e-9)
+    assert 1.0 < cap.max_velocity_ratio < 1.1, cap
+    status, reasons = con.execute("SELECT status, reasons FROM capture_quality WHERE capture_id = ? AND stage = "
+                                  "'retarget'", [CAPTURE]).fetchone()
+    assert status == "implausible" and "speed limit" in reasons, reasons
+    assert cap.corr_hip > 0.8 and cap.corr_knee > 0.85 and cap.corr_ankle > 0.9, cap
 
 
 def test_the_mcap_file_round_trips(sample_db):
@@ -128,40 +139,41 @@ def test_a_robot_given_as_urdf_and_mapping_retargets_the_same(sample_db, h7, tmp
 
 
 def test_a_walk_too_fast_for_the_motors_is_slowed_at_most_slowing_max(sample_db, h7):
-    """The capture played 1.15 x faster is slowed until every joint is within its speed limit;
-    played 3 x faster, it is slowed SLOWING_MAX beyond sqrt(k) and no more (issue 28), and what
-    is still too fast is reported (the stage's quality then calls it implausible)."""
+    """The planned walk (at 0.52 x its fastest joint's speed limit, measured) played 3 x faster
+    is slowed where it is too fast until every joint is within its speed limit; played 6 x
+    faster, it is slowed SLOWING_MAX beyond sqrt(k) and no more (issue 28), and what is still
+    too fast is reported (the stage's quality then calls it implausible)."""
     derived, _ = sample_db
-    hm, _, t, Qh, down, target = _walk(derived)
+    hm, _, t, Qh, down, target = _walk(derived, PLANNED)
     hb, mapping = bp.of_human(hm), retarget.load_mapping()
-    q = retarget.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 1.15, Qh, down, target).quality
-    assert q["time_scale"] > np.sqrt(q["scale"]) * 1.2
-    assert q["max_velocity_ratio"] <= 1.0 and q["velocity_violations"] == 0
-    assert q["foot_slide_mm"] < 1.0 and q["converged"]
     q = retarget.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 3.0, Qh, down, target).quality
+    # slowed 1.72 x at its swings, 1.32 x overall (measured); its still double supports are not
+    assert q["slowed_max"] > 1.5 and q["time_scale"] > np.sqrt(q["scale"]) * 1.2, q
+    assert q["max_velocity_ratio"] <= 1.0 and q["velocity_violations"] == 0, q
+    assert q["foot_slide_mm"] < 1.0 and q["converged"], q
+    q = retarget.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 6.0, Qh, down, target).quality
     assert q["time_scale"] <= retarget.SLOWING_MAX * np.sqrt(q["scale"]) * (1 + 1e-9)
     assert q["time_scale"] > 0.99 * retarget.SLOWING_MAX * np.sqrt(q["scale"])
     assert q["max_velocity_ratio"] > 1.2 and q["velocity_violations"] > 0
 
 
 def test_a_walk_too_fast_in_its_second_half_is_slowed_there_only(sample_db, h7):
-    """The capture with its last third played 1.7 x faster: the robot slows where its legs are
-    too fast; its first part keeps (nearly) the dynamic similarity's pace, sqrt(k)."""
+    """The planned walk with its second half played 3.3 x faster: the robot slows where its
+    legs are too fast; its first half keeps (nearly) the dynamic similarity's pace, sqrt(k)."""
     derived, _ = sample_db
-    hm, _, t, Qh, down, target = _walk(derived)
-    mid = t[2 * len(t) // 3]
-    warped = np.where(t < mid, t, mid + (t - mid) / 1.7)
+    hm, _, t, Qh, down, target = _walk(derived, PLANNED)
+    mid = t[len(t) // 2]
+    warped = np.where(t < mid, t, mid + (t - mid) / 3.3)
     r = retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(), warped, Qh, down, target)
     q = r.quality
-    # its stabilization stops 6.4 mm short of the 1 mm tolerance (measured; the sample's toe-offs
-    # ended by planting.LIFT_M since), so the last pass is 1 % over the speed limit
-    assert q["max_velocity_ratio"] <= 1.02 and q["final_mean_mm"] < 10.0 and q["foot_slide_mm"] < 1.0, q
+    assert q["max_velocity_ratio"] <= 1.0 and q["final_mean_mm"] < 1.0 and q["foot_slide_mm"] < 1.0, q
     # how much each part is slowed beyond sqrt(k): robot seconds per human second, over sqrt(k)
     # (r.frames: where each robot sample falls on the human walk)
     human_s = np.interp(r.frames, np.arange(len(t)), warped)
     slowing = np.gradient(r.t) / np.gradient(human_s) / np.sqrt(q["scale"])
-    first, last = slowing[r.frames < len(t) / 3].mean(), slowing[r.frames > 3 * len(t) / 4].mean()
-    assert first < 1.5 and last > 1.6 * first, (first, last)
+    # measured: 1.001 over the first half, 1.34 over the second (1.83 at its swings)
+    first, last = slowing[r.frames < len(t) / 2].mean(), slowing[r.frames >= len(t) / 2].mean()
+    assert first < 1.1 and last > 1.25 * first and q["slowed_max"] > 1.5, (first, last)
     assert q["slowed_max"] >= last and q["time_scale"] < last * np.sqrt(q["scale"])
 
 
@@ -195,3 +207,29 @@ def test_a_mapping_with_a_joint_the_models_lack_is_a_clear_error(sample_db, h7, 
     with pytest.raises(ValueError, match="never down"):
         retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(), t, Qh,
                           {"l": down["l"], "r": np.zeros_like(down["r"])}, target)
+
+
+def test_a_robot_whose_hips_cannot_extend_comes_down_to_keep_its_feet(sample_db, monkeypatch):
+    """H7 with its hip pitch's extension limit at 15 deg of flexion (as if the trailing leg could
+    not reach back; captured walks meet H7's own 30 deg limit at toe-off) retargets the planned
+    walk with its feet on their footprints: the base comes down where a leg is held at the limit
+    (measured 90 mm), its ankles within REACH_TOL_M of their frames. Without the lowering the
+    feet are left 91 mm behind and slide 69 mm (measured)."""
+    derived, _ = sample_db
+    model, params = robots.load("h7")
+    for s in bp.SIDES:
+        model.upperPositionLimit[model.joints[model.getJointId(f"hip_{s}_pitch")].idx_q] = np.radians(-15.0)
+    stiff = bp.of_robot(model, params)
+    hm, _, t, Qh, down, target = _walk(derived, PLANNED)
+    hb, mapping = bp.of_human(hm), retarget.load_mapping()
+
+    def run():
+        r = retarget.retarget(hb, stiff, mapping, t, Qh, down, target)
+        frames = {s: bp.step_frames(r.feet.rows[s]) for s in bp.SIDES}
+        return r, retarget.out_of_reach(stiff, r.Q, frames)
+    r, gap = run()
+    assert gap.max() <= retarget.REACH_TOL_M and r.quality["foot_slide_mm"] < 1.0 and r.quality["converged"], r.quality
+    monkeypatch.setattr(retarget, "REACH_PASSES", 0)
+    r0, gap0 = run()
+    assert gap0.max() > 0.05 and r0.quality["foot_slide_mm"] > 20.0, r0.quality
+    assert r.Q[:, 2].min() < r0.Q[:, 2].min() - 0.05
