@@ -52,9 +52,9 @@ def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
 
 
 def envelope(x: np.ndarray, w: int) -> np.ndarray:
-    """A smooth upper envelope of x (n,): its running maximum over w samples either side,
-    smoothed by a Gaussian of w / 2 samples (no corners, so no jerk where it is added to a
-    path)."""
+    """(n,) a smooth upper envelope of x (n,): its running maximum over w samples either side
+    (an integer, at least 1), smoothed by a Gaussian of w / 2 samples (no corners, so no jerk
+    where it is added to a path); at least 0.95 x wherever x was."""
     from scipy.ndimage import gaussian_filter1d, maximum_filter1d
-    w = max(1, int(w))
+    w = max(1, w)
     return gaussian_filter1d(maximum_filter1d(x, size=2 * w + 1, mode="nearest"), w / 2, mode="nearest")

@@ -18,8 +18,8 @@ turned as it was, at the stance's floor height (the grounds of a level walk are 
 - a robot (``robot_feet``, the retarget's rules, pipeline/retarget.py): flat from landing, and
   from heel-off it pivots about its toe joint by the human foot's rise. On a stair, its
   footprints at different levels are moved apart across their soles (``apart``: a robot's
-  foot larger than the scaled person's would put one tread over another), and its swing lifts
-  its heel over the tread it leaves (``over_treads``).
+  foot larger than the scaled person's would put one tread over another), and mid-swing its
+  sole clears the tread it leaves or lands on (``over_treads``).
 
 Swings keep the measured (or scaled) path, blended from where the foot left to where it lands,
 positions and velocities matched at both ends (``swing``), and lifted to clear the floor.
@@ -122,6 +122,11 @@ def swing_phase(a: int, e: int, n: int) -> np.ndarray:
     return (np.arange(a, e) - (last if last >= 0 else a - 1)) / span
 
 
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    """3 x^2 - 2 x^3 of x in [0, 1]: 0 to 1 with zero slope at both ends."""
+    return 3 * x ** 2 - 2 * x ** 3
+
+
 def swing(rows: np.ndarray, mapped: np.ndarray, a: int, e: int) -> np.ndarray:
     """The foot rows (e - a, k) of the swing [a, e): the mapped path plus a correction that
     takes the planted rows' offset at the frame before a to the one at e (smoothstep; at an end
@@ -136,7 +141,7 @@ def swing(rows: np.ndarray, mapped: np.ndarray, a: int, e: int) -> np.ndarray:
     span = (nxt - last) if last >= 0 and nxt < n else max(e - a, 1)
     i = np.arange(a, e)
     u = swing_phase(a, e, n)[:, None]
-    w = 3 * u ** 2 - 2 * u ** 3
+    w = smoothstep(u)
     v0 = (rows[last] - rows[last - 1]) - (mapped[last + 1] - mapped[last]) if 1 <= last < n - 1 else 0 * d0
     v1 = (rows[nxt + 1] - rows[nxt]) - (mapped[nxt] - mapped[nxt - 1]) if 1 <= nxt < n - 1 else 0 * d1
     W = max(2.0, BLEND * span)
@@ -180,8 +185,7 @@ def approach(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, far: np.ndar
 def eased_ends(u: np.ndarray) -> np.ndarray:
     """(k,) a lift's weight over a swing (u: 0 ... 1): 0 at both ends, 1 from 15 % in to 15 %
     before the end, smoothstep between (the foot leaves and lands as planted)."""
-    e = np.clip(np.minimum(u, 1 - u) / 0.15, 0.0, 1.0)
-    return 3 * e ** 2 - 2 * e ** 3
+    return smoothstep(np.clip(np.minimum(u, 1 - u) / 0.15, 0.0, 1.0))
 
 
 # of a swing, how far the lift over a tread spreads either side of where it is needed: a
@@ -192,13 +196,14 @@ TREAD_LIFT_SPREAD = 0.2
 
 
 def over_treads(rows: np.ndarray, points: np.ndarray, treads: list, half_width: float, u: np.ndarray) -> np.ndarray:
-    """Rows of a robot's swing lifted so that its sole points ``points`` (k, m, 3) m clear by
-    SWING_CLEARANCE_M each raised tread they are over: treads [(x, y, yaw, heel x, toe x, top z)],
-    a footprint's sole (its heel and toe x in its frame, ``half_width`` m either side; the
-    points lie on the swinging sole's centre line, as wide). A robot's foot longer than a
-    scaled stair's tread leaves it toe first, and its heel, coming down flat, would sweep
-    through the tread behind it. The lift is the need's smoothed envelope (TREAD_LIFT_SPREAD),
-    eased to zero at both ends (u: 0 ... 1)."""
+    """Rows of a robot's swing lifted so that, mid-swing, its sole points ``points`` (k, m, 3) m
+    clear by SWING_CLEARANCE_M each raised tread they are over (the footprint it leaves or lands
+    on, where higher than the swing's floor): treads [(x, y, yaw, heel x, toe x, top z)], a
+    footprint's sole (its heel and toe x in its frame, ``half_width`` m either side; the points
+    lie on the swinging sole's centre line, as wide). A robot's foot longer than a scaled
+    stair's tread leaves it toe first, and its heel, coming down flat, would sweep through the
+    tread behind it. The lift is the need's smoothed envelope (TREAD_LIFT_SPREAD), eased to
+    zero at both ends (u: 0 ... 1, ``eased_ends``: at its very ends a swing is on its treads)."""
     need = np.zeros(len(rows))
     for x, y, yaw, hx, tx, top in treads:
         d = points[..., :2] - (x, y)
@@ -209,7 +214,7 @@ def over_treads(rows: np.ndarray, points: np.ndarray, treads: list, half_width: 
     if not need.any():
         return rows
     out = rows.copy()
-    out[:, 2] += 1.1 * filters.envelope(need, TREAD_LIFT_SPREAD * len(rows)) * eased_ends(u)
+    out[:, 2] += 1.1 * filters.envelope(need, int(TREAD_LIFT_SPREAD * len(rows))) * eased_ends(u)
     return out
 
 
@@ -245,8 +250,7 @@ def _ease(x: np.ndarray) -> np.ndarray:
 def _to_edge(n: int, start: int, m: int, lin: np.ndarray, edge: float) -> np.ndarray:
     """(n,) a stance's centre of pressure: ``lin`` (0 heel ... 1 toe) up to m samples before
     ``start``, then eased (smoothstep) to ``edge`` at ``start`` and held there."""
-    u = np.clip((np.arange(n) - (start - m)) / max(m, 1), 0.0, 1.0)
-    w = 3 * u ** 2 - 2 * u ** 3
+    w = smoothstep(np.clip((np.arange(n) - (start - m)) / max(m, 1), 0.0, 1.0))
     out = (1 - w) * lin + w * edge
     out[start:] = edge
     return out
@@ -347,12 +351,13 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
 def sole_line(rows: np.ndarray, toe: np.ndarray, P: np.ndarray, hx: float, tx: float) -> np.ndarray:
     """(k, 3, 3) m a robot foot's heel, toe joint and toe tip for its foot frame rows (k, 5) (x,
     y, z, yaw, pitch toes down +), its toe link bent by ``toe`` (k,) rad: P (3,) the toe joint
-    in the footstep frame, hx and tx the heel's and the toe tip's x there (the sole's centre
-    line)."""
+    in the footstep frame, hx and tx the heel's and the toe tip's x there (on the sole's centre
+    line; the tip P[2] under the joint, on the toe link's sole)."""
     c, s = np.cos(rows[:, 4]), np.sin(rows[:, 4])
+    ct, st = np.cos(rows[:, 4] + toe), np.sin(rows[:, 4] + toe)
     joint_along, joint_z = P[0] * c + P[2] * s, -P[0] * s + P[2] * c
-    along = np.stack([hx * c, joint_along, joint_along + (tx - P[0]) * np.cos(rows[:, 4] + toe)], axis=1)
-    z = np.stack([-hx * s, joint_z, joint_z - (tx - P[0]) * np.sin(rows[:, 4] + toe)], axis=1)
+    along = np.stack([hx * c, joint_along, joint_along + (tx - P[0]) * ct - P[2] * st], axis=1)
+    z = np.stack([-hx * s, joint_z, joint_z - (tx - P[0]) * st - P[2] * ct], axis=1)
     heading = np.column_stack([np.cos(rows[:, 3]), np.sin(rows[:, 3])])
     return np.concatenate([rows[:, None, :2] + along[..., None] * heading[:, None], (rows[:, 2, None] + z)[..., None]], axis=2)
 
@@ -371,14 +376,15 @@ def sole_overlap(sole_a: np.ndarray, fa: np.ndarray, sole_b: np.ndarray, fb: np.
     return np.minimum(pa.max(axis=0) - pb.min(axis=0), pb.max(axis=0) - pa.min(axis=0))
 
 
-def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> None:
-    """Move (in place) each robot footprint whose sole overlaps the other foot's footprint
-    before it at another level (a stair scaled to a robot whose feet are larger than the scaled
-    person's: one tread would lie over another) across its own sole (the step's length kept),
-    away from the other, until the two are STAIR_GAP_M apart. prints: side -> [(x, y, z, yaw, pitch)]
-    in the order of the stances, which begin at starts: side -> [frame]; grounds: their floor
-    heights (m)."""
-    order = sorted((starts[s][j], s, j) for s in bp.SIDES for j in range(len(prints[s])))
+def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> dict:
+    """Robot footprints side -> [(x, y, z, yaw, pitch)] (in the order of the stances, which
+    begin at ``starts``: side -> [frame]; ``grounds``: their floor heights, m) with each one
+    whose sole overlaps the other foot's footprint before it at another level (a stair scaled
+    to a robot whose feet are larger than the scaled person's: one tread would lie over
+    another) moved across its own sole (the step's length kept), away from the other, until
+    the two are STAIR_GAP_M apart. ``sole``: side -> (4, 2) corners in the footstep frame."""
+    out = {s: [fp.copy() for fp in prints[s]] for s in bp.SIDES}
+    order = sorted((starts[s][j], s, j) for s in bp.SIDES for j in range(len(out[s])))
     last = {}
     for _, s, j in order:
         o = bp.other_side(s)
@@ -386,14 +392,21 @@ def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> None:
         last[s] = j
         if i is None or abs(grounds[s][j] - grounds[o][i]) <= LEVEL_M:
             continue
-        fp, other = prints[s][j], prints[o][i]
+        fp, other = out[s][j], out[o][i]
         over = sole_overlap(sole[s], fp, sole[o], other)
-        if (over + STAIR_GAP_M <= 0).any():
+        if not (over > 0).all():
             continue
-        ax = np.array([-np.sin(fp[3]), np.cos(fp[3])])
-        centre = lambda f, sl: f[:2] + sl[:2, 0].mean() * np.array([np.cos(f[3]), np.sin(f[3])])   # noqa: E731
-        away = np.sign((centre(fp, sole[s]) - centre(other, sole[o])) @ ax) or 1.0
-        fp[:2] += away * (over[1] + STAIR_GAP_M) * ax
+        across = np.array([-np.sin(fp[3]), np.cos(fp[3])])
+        away = np.sign((sole_centre(sole[s], fp) - sole_centre(sole[o], other)) @ across) or 1.0
+        fp[:2] += away * (over[1] + STAIR_GAP_M) * across
+    return out
+
+
+def sole_centre(sole: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """(2,) m the middle of a footprint's sole: sole (4, 2) corners in the footstep frame, the
+    footprint (x, y, z, yaw, ...)."""
+    c, s = np.cos(fp[3]), np.sin(fp[3])
+    return fp[:2] + sole.mean(axis=0) @ np.array([[c, s], [-s, c]])
 
 
 def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: dict, down: dict,
@@ -422,7 +435,7 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
         for fp, gz in zip(prints[s], grounds[s]):
             fp[2], fp[4] = gz, 0.0
         maps[s] = mapped
-    apart(rb.sole, prints, {s: [a for a, _ in stance_of[s]] for s in bp.SIDES}, grounds)
+    prints = apart(rb.sole, prints, {s: [a for a, _ in stance_of[s]] for s in bp.SIDES}, grounds)
     for k, s in enumerate(bp.SIDES):
         hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
         P = toe_pivot(rb, k, s)
@@ -455,7 +468,7 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
             last, nxt = a - 1, b
             rows[a:b] = swing(rows, mapped, a, b)
             u = swing_phase(a, b, n)
-            w = 3 * u ** 2 - 2 * u ** 3
+            w = smoothstep(u)
             # a swing the walk begins or ends in keeps the toe as it is at its other end
             t0 = toe[last] if last >= 0 else toe[nxt]
             toe[a:b] = t0 * (1 - w) + (toe[nxt] if nxt < n else t0) * w
@@ -465,16 +478,17 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
             # the lowest sole point (heel, toe joint or toe tip, the toe link bent as blended) clears
             # the floor: the scaled human toe skims it, and a robot's toe that skims it trips
             if 0 < a and b < n:       # a swing the walk begins or ends in heads to a ground it does not show
-                points = lambda r: sole_line(r, toe[a:b], P, hx, tx)         # noqa: E731 - the toe bent as blended
-                lowest = lambda r: points(r)[..., 2].min(axis=1)              # noqa: E731
-                rows[a:b] = clear(rows[a:b], lowest(rows[a:b]), ground[a:b], u)
+                # the sole's heel, toe joint and toe tip (sole_line), the toe link bent as blended
+                rows[a:b] = clear(rows[a:b], sole_line(rows[a:b], toe[a:b], P, hx, tx)[..., 2].min(axis=1), ground[a:b], u)
                 far = np.minimum(np.linalg.norm(rows[a:b, :2] - planted[last, :2], axis=1),
                                  np.linalg.norm(rows[a:b, :2] - planted[nxt, :2], axis=1))
-                rows[a:b] = approach(rows[a:b], lowest(rows[a:b]), ground[a:b], far, u)
+                rows[a:b] = approach(rows[a:b], sole_line(rows[a:b], toe[a:b], P, hx, tx)[..., 2].min(axis=1),
+                                     ground[a:b], far, u)
                 raised = [(*planted[j, :2], planted[j, 3], hx, tx, ground[j]) for j in (last, nxt)
                           if ground[j] > ground[a] + LEVEL_M]
                 if raised:
-                    rows[a:b] = over_treads(rows[a:b], points(rows[a:b]), raised, float(abs(rb.sole[s][0, 1])), u)
+                    rows[a:b] = over_treads(rows[a:b], sole_line(rows[a:b], toe[a:b], P, hx, tx), raised,
+                                            float(abs(rb.sole[s][0, 1])), u)
         out.rows[s], out.heel_off[s], out.toe[s] = rows, off, toe
         out.planted[s], out.ground[s], out.roll[s] = planted, ground, roll
     out.footprints = [fp[1:] for fp in sorted(out.footprints)]

@@ -15,9 +15,9 @@ steps, for every frame at once:
    rise, the toe link flat on the footprint; where the human landed on the forefoot (stair
    descent) the robot does too, on its toe link at the footprint, and lowers its heel as the
    human did. In swing, the scaled human foot path, blended from where the robot's foot left to
-   where it lands, kept above the floor and above a raised footprint it passes over (a robot's
-   foot longer than a scaled stair's tread must lift its heel over the tread it leaves,
-   ``planting.over_treads``). Footprints at different levels are kept apart across their soles
+   where it lands, kept above the floor and, mid-swing, above the raised footprint it leaves or
+   lands on (a robot's foot longer than a scaled stair's tread must lift its heel over the tread
+   it leaves, ``planting.over_treads``). Footprints at different levels are kept apart across their soles
    (``planting.apart``): no tread lies over another.
 3. Pose: the waist follows the human hip centres' midpoint (scaled) and the pelvis's heading,
    upright (H7 has no waist joint); arms and neck take the mapped angles, clamped to the robot's
@@ -29,10 +29,10 @@ steps, for every frame at once:
    compensation, hard joint limits) to a target ZMP on the robot's footprints: the human
    target's distance ahead of the ankle along the stance sole, scaled by k (dynamic
    similarity), kept on the toe link while the foot pivots; in double support moving from the
-   trailing foot's to the leading foot's (retime.target_zmp). Where a leg of the stabilized
-   walk is held at a joint limit and leaves its foot behind (H7's trailing hip at its 30 deg
-   extension at toe-off, once the base has moved forward for the ZMP), the base comes down
-   there, smoothly, and the walk is stabilized again (``out_of_reach``, REACH_PASSES).
+   trailing foot's to the leading foot's (retime.target_zmp). Where an ankle of the stabilized
+   walk is left off its footstep frame (a leg held at a joint limit: H7's trailing hip at its
+   30 deg extension at toe-off, once the base has moved forward for the ZMP), the base comes
+   down there, smoothly, and the walk is stabilized again (``out_of_reach``, REACH_PASSES).
 
 Quality, by Pinocchio's kinematics of the result (independent of the solver's): foot slide in
 stance, floor penetration, joint position and speed limits, the ZMP's margin, the sagittal
@@ -264,19 +264,20 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
                 slow = slower
                 continue
         target, floor, _ = retime.target_zmp(planting.footprint_soles(rb, feet_w), down_w, feet_w.roll)
-        # a leg held at a joint limit leaves its foot behind: the base comes down there (the
-        # lowering grows while it closes the gap, as long as it does)
+        # a leg held at a joint limit leaves its foot behind: the base comes down there and the
+        # walk is stabilized again, while that closes the gap and keeps the stabilization's
+        # convergence (Qw, the walk before re-stabilization, is kept as the IK solved it)
         res, gap, lowered = None, None, Qw
         for _ in range(REACH_PASSES + 1):
             tried = stabilize.stabilize(rb, lowered, frames_, target, floor, dt, K=gain_k, tol_m=tolerance_mm * 1e-3,
                                         max_iter=max_iterations, method=method, slack=0.0, window=ROBOT_WINDOW)
             left = out_of_reach(rb, tried.Q, frames_)
-            if gap is not None and left.max() > REACH_GAIN * gap.max():
+            if res is not None and (left.max() > REACH_GAIN * gap.max() or (res.converged and not tried.converged)):
                 break
-            res, gap, Qw = tried, left, lowered
+            res, gap = tried, left
             if gap.max() <= REACH_TOL_M:
                 break
-            lowered = Qw.copy()
+            lowered = lowered.copy()
             lowered[:, 2] -= filters.envelope(gap, round(REACH_SPREAD_S / dt))
         fast = too_fast(res.Q, dt)
         score = (not res.converged, fast.max() > 1.0, res.log[-1]["mean_mm"])

@@ -266,30 +266,31 @@ def test_a_robot_swing_skimming_toward_its_footprint_is_planned_from_above():
 def test_robot_footprints_on_different_treads_are_moved_apart_across_their_soles():
     """Two H7 footprints overlapping by 40 mm across (and half their length along): one on the
     floor, the other's stance after it on a 0.15 m tread. The later one moves across its own
-    sole only (its position along its sole and its yaw kept), until the soles are STAIR_GAP_M
-    apart; on one floor, overlapping footprints stay where they are (the soles only meet the
-    floor)."""
+    sole only (its position along its sole and its yaw kept), away from the other (either way),
+    until the soles are STAIR_GAP_M apart; the footprints given are not changed. On one floor,
+    or 5 mm apart in line on different treads, footprints stay where they are."""
     from pipeline import robots
     rb = bp.of_robot(*robots.load("h7"))
     hw = abs(rb.sole["l"][0, 1])
+    length = rb.sole["l"][1, 0] - rb.sole["l"][0, 0]
     yaw = np.radians(10.0)
     first = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
-    later = np.array([0.13, 2 * hw - 0.04, 0.15, yaw, 0.0])
-    assert (planting.sole_overlap(rb.sole["r"], first, rb.sole["l"], later) > 0.0).all()
-    for z, moved in ((0.15, True), (0.0, False)):
-        prints = {"r": [first.copy()], "l": [later.copy()]}
-        prints["l"][0][2] = z
-        planting.apart(rb.sole, prints, {"r": [0], "l": [10]}, {"r": [0.0], "l": [z]})
-        after = prints["l"][0]
-        assert np.array_equal(prints["r"][0], first)
-        if not moved:
-            assert np.array_equal(after[:2], later[:2])
-            continue
-        d = after[:2] - later[:2]
+    for side in (1.0, -1.0):
+        later = np.array([0.13, side * (2 * hw - 0.04), 0.15, yaw, 0.0])
+        assert (planting.sole_overlap(rb.sole["r"], first, rb.sole["l"], later) > 0.0).all()
+        given = {"r": [first.copy()], "l": [later.copy()]}
+        out = planting.apart(rb.sole, given, {"r": [0], "l": [10]}, {"r": [0.0], "l": [0.15]})
+        assert np.array_equal(given["l"][0], later) and np.array_equal(out["r"][0], first)
+        d = out["l"][0][:2] - later[:2]
         assert d @ [np.cos(yaw), np.sin(yaw)] == pytest.approx(0.0, abs=1e-12)
-        assert d @ [-np.sin(yaw), np.cos(yaw)] > 0.04         # away from the other foot (+y)
+        assert side * (d @ [-np.sin(yaw), np.cos(yaw)]) > 0.04          # away from the other foot
         # apart across the later sole by the gap (a separating axis: the soles do not overlap)
-        assert planting.sole_overlap(rb.sole["l"], after, rb.sole["r"], first)[1] == pytest.approx(-planting.STAIR_GAP_M)
+        assert planting.sole_overlap(rb.sole["l"], out["l"][0], rb.sole["r"], first)[1] == pytest.approx(-planting.STAIR_GAP_M)
+        level = planting.apart(rb.sole, given, {"r": [0], "l": [10]}, {"r": [0.0], "l": [0.0]})
+        assert np.array_equal(level["l"][0], later)
+    ahead = np.array([length + 0.005, 0.0, 0.15, 0.0, 0.0])        # 5 mm beyond the first's toe, in line
+    out = planting.apart(rb.sole, {"r": [first], "l": [ahead]}, {"r": [0], "l": [10]}, {"r": [0.0], "l": [0.15]})
+    assert np.array_equal(out["l"][0], ahead)
 
 
 def test_a_robot_heel_leaving_a_tread_clears_it_until_it_is_past_its_edge():
