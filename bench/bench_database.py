@@ -34,7 +34,7 @@ def main():
         subs = con.execute("SELECT subject_id, status FROM subjects").df()
         loads = set(con.execute("SELECT DISTINCT capture_id FROM joint_loads WHERE variant = 'as_measured' AND known")
                     .df().capture_id)
-        # the labels each dynamic capture shows at all (fit.present_labels with share 0), in one query
+        # the labels each dynamic capture shows at all (markersets.present_labels with share 0), in one query
         seen = con.execute("SELECT capture_id, list(DISTINCT marker) AS labels FROM markers JOIN captures USING "
                            "(capture_id) WHERE status = 'ok' AND kind = 'dynamic' AND x_m IS NOT NULL AND y_m IS NOT "
                            "NULL AND z_m IS NOT NULL GROUP BY capture_id").fetchall()

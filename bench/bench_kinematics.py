@@ -31,7 +31,7 @@ def trc_long(path):
 
 def ours_on_gait2354():
     static, _ = trc_long(G2354 / "subject01_static.trc")
-    arrays, _ = fit.marker_arrays(static)
+    arrays, _ = markersets.marker_arrays(static)
     ms = markersets.load("gait2354")["gait2354"]
     cal = calibration.calibrate(arrays, ms, calibration.SubjectInfo(72.6, "M", 1.80), "subject01")
     model = human.build_model(cal.body)

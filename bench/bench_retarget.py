@@ -40,7 +40,7 @@ def main():
     print(f"bench: retarget_frames_per_s = {frames / secs:.0f} frames/s")
     print(f"bench: retarget_walks = {len(results)}")
     urdf = robots.urdf(params)
-    mcap_s, _ = best_of(lambda: [trajectory.mcap_bytes(rb, row, "h7", w[1], r, urdf, "bench")
+    mcap_s, _ = best_of(lambda: [trajectory.mcap_bytes(rb, row, "h7", w[1], r, urdf, "bench", retarget.RETARGET_VERSION)
                                  for (row, w), r in zip(walks, results)], 3)
     print(f"bench: retarget_mcap_frames_per_s = {frames / mcap_s:.0f} frames/s")
     worst = min(min(r.quality[f"corr_{c}"] for c in ("hip", "knee", "ankle")) for r in results)

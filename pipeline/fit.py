@@ -213,26 +213,6 @@ def standing_cop(plates: pd.DataFrame | None, frames: np.ndarray, body_mass_kg: 
     return cop
 
 
-def marker_arrays(markers: pd.DataFrame, rename: dict | None = None) -> tuple[dict, np.ndarray]:
-    """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers.
-    ``rename``: capture label -> a marker set's (markersets.MarkerSet.match)."""
-    frames = np.sort(markers["frame"].unique())
-    code, labels = pd.factorize(markers["marker"])
-    X = np.full((len(labels), len(frames), 3), np.nan)
-    X[code, np.searchsorted(frames, markers["frame"].to_numpy())] = markers[["x_m", "y_m", "z_m"]].to_numpy()
-    arrays = {str(lab): X[k] for k, lab in enumerate(labels) if np.isfinite(X[k]).any()}
-    return (markersets.rename_arrays(arrays, rename) if rename else arrays), frames
-
-
-def present_labels(markers: pd.DataFrame, share: float = 0.5) -> set[str]:
-    """Labels seen in more than ``share`` of a capture's frames (a marker that is mostly gaps
-    cannot calibrate or identify a set)."""
-    if markers is None or markers.empty:
-        return set()
-    seen = markers[["x_m", "y_m", "z_m"]].notna().all(axis=1).groupby(markers["marker"]).mean()
-    return {str(k) for k, v in seen.items() if v > share}
-
-
 def quietest_window(arrays: dict, rate_hz: float, seconds: float = QUIET_WINDOW_S) -> slice:
     """The stillest ``seconds`` of a trial: least summed marker speed over a sliding window."""
     X = np.stack(list(arrays.values()), axis=1)                  # frames, markers, 3
@@ -258,7 +238,7 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
     (calibration.walking_shoulders; none, or ``opts.static_shoulders``: the static's);
     ``aliases``: the lab's marker names (markers.toml); ``sources``: where each option was given;
     ``fallback``: body values that only fill what the options and the files leave out."""
-    arrays, frames = marker_arrays(markers)
+    arrays, frames = markersets.marker_arrays(markers)
     if not arrays:
         raise CalibrationError("the capture has no marker data")
     if quiet:
@@ -268,13 +248,13 @@ def fit_subject(subject_id: str, row: dict, markers: pd.DataFrame, plates: pd.Da
         if plates is not None:
             plates = plates[plates["frame"].between(frames[0], frames[-1])]
     static = markers[markers["frame"].isin(frames)]
-    present = present_labels(static) & set(arrays)
+    present = markersets.present_labels(static) & set(arrays)
     ms, rename = markersets.identify(present, markersets.load(opts.marker_set), aliases)
     arrays = markersets.rename_arrays({k: arrays[k] for k in present}, rename)
     info, src = subject_info(row, opts, plates, sources, fallback)
     cal = calibration.calibrate(arrays, ms, info, subject_id)
     if walks and not opts.static_shoulders:
-        trials = [marker_arrays(w, ms.match(w["marker"].unique(), aliases))[0] for w in walks]
+        trials = [markersets.marker_arrays(w, ms.match(w["marker"].unique(), aliases))[0] for w in walks]
         body, shifts = calibration.walking_shoulders(cal.body, ms, trials)
         cal = replace(cal, body=body, shoulder_shift_m=shifts)
     if not opts.table_trunk_com:
@@ -345,7 +325,7 @@ def choose_static(caps: pd.DataFrame, markers_of, sets: dict, aliases: dict | No
         for r in pool.to_dict("records"):
             try:
                 # a walk's stillest second is found later: here, every label it shows at all
-                ms, _ = markersets.identify(present_labels(markers_of(r), 0.5 if how == "static" else 0.0), sets, aliases)
+                ms, _ = markersets.identify(markersets.present_labels(markers_of(r), 0.5 if how == "static" else 0.0), sets, aliases)
             except MarkerSetError as exc:
                 first_error = first_error or exc
                 if how == "static":

@@ -317,7 +317,7 @@ def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: floa
     capture has them, else the model's sole points (Zeni et al. used the markers); ``aliases``:
     the lab's marker names."""
     from .filters import lowpass
-    from .fit import marker_arrays
+    from .markersets import marker_arrays
     if markers is None or ms is None:
         return feet
     arrays, mframes = marker_arrays(markers, ms.match(markers["marker"].unique(), aliases))

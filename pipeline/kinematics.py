@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import filters, fit, human, ik
+from . import filters, human, ik, markersets
 
 KINEMATICS_VERSION = "10"
 # markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
@@ -108,7 +108,7 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     ``untracked``: labels reported but not fitted, e.g. acromion markers, which ride on a
     scapula the model does not have; ``rename``: the capture's labels in the subject's marker
     set, walk_labels); returns a dict of arrays and the tables' inputs."""
-    arrays, frames = fit.marker_arrays(markers, rename)
+    arrays, frames = markersets.marker_arrays(markers, rename)
     # virtual centroid markers (``A+B``, calibration.CENTROID_ROLES) are tracked in place of A, B
     virtual = [f.name[7:] for f in model.frames if f.name.startswith("marker_") and "+" in f.name]
     replaced = set()
@@ -228,7 +228,7 @@ def walk_labels(markers: pd.DataFrame, ms, aliases: dict | None = None) -> dict:
     a trial with another marker set), so that it is left out with its reason."""
     rename = ms.match(markers["marker"].unique(), aliases)
     # a walk's gaps are the frames' business (kinematics_quality): here, labels seen at all
-    seen = {rename.get(lab, lab) for lab in fit.present_labels(markers, 0.0)}
+    seen = {rename.get(lab, lab) for lab in markersets.present_labels(markers, 0.0)}
     lacks = ms.missing(seen, dynamic=True)
     if lacks:
         raise KinematicsError(f"the markers fit the subject's marker set ({ms.name}) only in part: it lacks "
@@ -313,7 +313,10 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
     return pd.DataFrame(rows)
 
 
-def _tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | None, opts: KinematicsOptions):
+def capture_tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | None, opts: KinematicsOptions):
+    """The kinematics stage's tables of one capture (pure): its joint angles, pelvis pose and
+    residuals from the inverse kinematics' solution ``sol`` (solve_capture) at ``rate`` Hz,
+    compared with the vendor's model ``outputs`` where the capture has them."""
     frames, Q, res = sol["frames"], sol["Q"], sol["residuals"]
     t = (frames - 1) / rate
     angles = angle_rows(model, cid, frames, rate, Q, sol["known"])
@@ -347,7 +350,7 @@ TABLES = ("joint_angles", "pelvis_pose", "marker_residuals", "kinematics_quality
 
 
 def run(derived: Path, opts: KinematicsOptions = KinematicsOptions(), force: bool = False) -> dict:
-    from . import markersets, stage
+    from . import stage
 
     def work(row, sub, t):
         model = human.load_urdf(Path(derived).resolve() / sub["model_path"])
@@ -355,7 +358,7 @@ def run(derived: Path, opts: KinematicsOptions = KinematicsOptions(), force: boo
         rename = walk_labels(t["markers"], ms, aliases_of(sub))
         sol = solve_capture(model, t["markers"], row["point_rate_hz"], opts, untracked=untracked_labels(ms),
                             rename=rename)
-        tables = _tables(model, row["capture_id"], row["point_rate_hz"], sol, t["model_outputs"], opts)
+        tables = capture_tables(model, row["capture_id"], row["point_rate_hz"], sol, t["model_outputs"], opts)
         return [(name, row["capture_id"], tables[name]) for name in TABLES]
 
     return stage.run(derived, "kinematics", KINEMATICS_VERSION, asdict(opts), ("markers",),

@@ -15,6 +15,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+
 FOLDER = Path(__file__).resolve().parents[1] / "schema" / "markersets"
 SIDES = ("left", "right")
 LANDMARKS_FILE = "landmarks.toml"
@@ -228,3 +231,23 @@ def rename_arrays(arrays: dict, rename: dict) -> dict:
         if k in rename and rename[k] not in out:
             out[rename[k]] = v
     return out
+
+
+def marker_arrays(markers: pd.DataFrame, rename: dict | None = None) -> tuple[dict, np.ndarray]:
+    """label -> (frames, 3) metres from the long ``markers`` table; and the frame numbers.
+    ``rename``: capture label -> a marker set's (markersets.MarkerSet.match)."""
+    frames = np.sort(markers["frame"].unique())
+    code, labels = pd.factorize(markers["marker"])
+    X = np.full((len(labels), len(frames), 3), np.nan)
+    X[code, np.searchsorted(frames, markers["frame"].to_numpy())] = markers[["x_m", "y_m", "z_m"]].to_numpy()
+    arrays = {str(lab): X[k] for k, lab in enumerate(labels) if np.isfinite(X[k]).any()}
+    return (rename_arrays(arrays, rename) if rename else arrays), frames
+
+
+def present_labels(markers: pd.DataFrame, share: float = 0.5) -> set[str]:
+    """Labels seen in more than ``share`` of a capture's frames (a marker that is mostly gaps
+    cannot calibrate or identify a set)."""
+    if markers is None or markers.empty:
+        return set()
+    seen = markers[["x_m", "y_m", "z_m"]].notna().all(axis=1).groupby(markers["marker"]).mean()
+    return {str(k) for k, v in seen.items() if v > share}

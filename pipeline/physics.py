@@ -108,7 +108,7 @@ def feedforward(b: bp.Biped, t: np.ndarray, Q: np.ndarray, down: dict, pts: dict
     return tau[:, [m.joints[j].idx_v for j in range(2, m.njoints)]]
 
 
-def _mj_state(Q: np.ndarray) -> np.ndarray:
+def mujoco_qpos(Q: np.ndarray) -> np.ndarray:
     """Pinocchio (x y z qx qy qz qw, joints) -> MuJoCo (x y z qw qx qy qz, joints)."""
     out = Q.copy()
     out[..., 3:7] = Q[..., [6, 3, 4, 5]]
@@ -153,7 +153,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     ctrl = np.empty((steps, model.nu))
     ctrl[:, act] = ref
 
-    data.qpos[:7] = _mj_state(Q[0])[:7]
+    data.qpos[:7] = mujoco_qpos(Q[0])[:7]
     data.qpos[adr] = Q[0, iq]
     v0 = pin.difference(pm, Q[0], Q[1]) / (t[1] - t[0])
     R0 = bp.base_rotations(Q[:1])[0]

@@ -40,7 +40,9 @@ def _esc(x) -> str:
     return html.escape(str(x))
 
 
-def _fmt(v) -> str:
+def cell(v) -> str:
+    """A value as a table cell shows it: yes/no, 2 decimals (3 significant digits under 0.01),
+    blank for NaN or None, HTML-escaped text."""
     if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
     if isinstance(v, (float, np.floating)):
@@ -59,7 +61,7 @@ def table(df: pd.DataFrame, key: list | None = None, links: dict | None = None, 
         attr = f' data-row="{_esc(name + ":" + "|".join(str(getattr(r, k)) for k in key))}"' if key else ""
         cells = []
         for c, v in zip(df.columns, r):
-            text = _fmt(v)
+            text = cell(v)
             if links and c in links and links[c][i]:
                 text = f'<a href="{_esc(links[c][i])}">{text}</a>'
             cls = ' class="num"' if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else ""

@@ -50,7 +50,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, filters, gait, planting, quality, retime, robots, stabilize, store, synthesize
+from . import dynamics, filters, gait, planting, quality, retime, robots, stabilize, store, synthesize, walk_tables
 
 RETARGET_VERSION = "10"
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
@@ -122,7 +122,7 @@ def support(rb: bp.Biped, feet: planting.Feet) -> list:
     """Per frame, the support polygon: the convex hull of the flat soles down and, for a foot
     on its toe, the toe link's part of the sole."""
     toe_x = {s: planting.toe_pivot(rb, k, s)[0] for k, s in enumerate(bp.SIDES)}
-    return synthesize.support(rb, feet.planted, feet.down, feet.heel_off, toe_x)
+    return walk_tables.support(rb, feet.planted, feet.down, feet.heel_off, toe_x)
 
 
 def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
@@ -513,7 +513,7 @@ def human_walk(derived: Path, row: dict) -> tuple:
     ``walks`` row."""
     wid = row["walk_id"]
     if row["body_kind"] == "capture":
-        model = synthesize._capture_source(derived, wid)[0]
+        model = synthesize.capture_source(derived, wid)[0]
     else:
         state = store.read_json(derived / "state" / "synthesize" / f"{wid}.json")
         if not state:
@@ -528,12 +528,12 @@ def human_walk(derived: Path, row: dict) -> tuple:
     return model, frames, t, Q, down, target
 
 
-def walk_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r: Retargeted, opts: RetargetOptions) -> dict:
+def robot_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r: Retargeted, opts: RetargetOptions) -> dict:
     """The robot walk's tables: h7_trajectories, retarget_quality and, as for every stabilized
     walk, pelvis_pose (the base), zmp, stability, stabilization and walks (variant: robot_variant)."""
     rm, wid = rb.model, row["walk_id"]
     rv = robot_variant(rm.name, row["variant"])
-    tables = synthesize.walk_tables(rm, wid, frames, r.t, r.res, r.target, r.polys, r.feet.down, f"{rv}_initial", rv, {
+    tables = walk_tables.tables(rm, wid, frames, r.t, r.res, r.target, r.polys, r.feet.down, f"{rv}_initial", rv, {
         "body": rm.name, "body_kind": "robot", "body_mass_kg": float(sum(i.mass for i in rm.inertias)),
         "steps": len(r.feet.footprints), "dt_s": float(np.median(np.diff(r.t))), "method": opts.method,
         "gain_k": opts.gain_k if opts.method == "paper" else None, "tolerance_mm": opts.tolerance_mm,
@@ -588,8 +588,8 @@ def _walk_outputs(derived: Path, opts: RetargetOptions, row: dict, rv: str, uid:
     r = retarget(bp.of_human(hm), rb, mapping, t, Qh, down, target, opts.method, opts.gain_k, opts.tolerance_mm,
                  opts.max_iterations)
     frames = int(frames[0]) + np.arange(len(r.t))     # the robot's own samples (more where it slowed)
-    tables = walk_tables(rb, mapping, row, frames, r, opts)
-    mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid)
+    tables = robot_tables(rb, mapping, row, frames, r, opts)
+    mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid, RETARGET_VERSION)
     name = row["walk_id"] if row["variant"] == "stabilized" else uid
     return [(tname, uid, df) for tname, df in tables.items()] + [(None, f"{model.name}/{name}.mcap", mcap)]
 
@@ -620,7 +620,7 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
                    "version": RETARGET_VERSION}
             produce = partial(_walk_outputs, derived, opts, row, rv, uid)
         except ValueError as exc:
-            key, produce = {"walk": ident, "options": asdict(opts), "version": RETARGET_VERSION}, synthesize._failing(exc)
+            key, produce = {"walk": ident, "options": asdict(opts), "version": RETARGET_VERSION}, stage.failing(exc)
         units.append((stage.refresh, (derived, "retarget", uid, row["dataset"], key, produce,
                                       f"walk {row['walk_id']} ({row['variant']})", force)))
     results = parallel.run_units("retarget", units, failed=lambda res: res[1] is not None, noun="walks")

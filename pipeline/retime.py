@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, filters, gait, human, planting, stabilize, synthesize
+from . import dynamics, filters, gait, human, planting, stabilize, walk_tables
 
 STABILIZE_VERSION = "12"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
@@ -134,7 +134,7 @@ def resample(Q: np.ndarray, t_old: np.ndarray, t_new: np.ndarray) -> np.ndarray:
     return out
 
 
-def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: np.ndarray, t: np.ndarray,
+def stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: np.ndarray, t: np.ndarray,
                 Q: np.ndarray, down: dict, opts: StabilizeOptions, subject: str, feet: dict | None = None,
                 step_length_m: float | None = None, body_kind: str = "capture", body_kg: float | None = None) -> dict:
     """One variant's tables: the walk Q (its initial state named ``before``) stabilized; with
@@ -146,7 +146,7 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
     sole = bp.sole_points(b, Q)           # the walk the stabilizer starts from: its feet must stay
     if opts.plant:
         target, floor, cops = target_zmp(planting.footprint_soles(b, p.feet), down, p.feet.roll)
-        polys = synthesize.support(b, p.feet.planted, down, p.feet.heel_off, heel_on=p.feet.heel_on)
+        polys = walk_tables.support(b, p.feet.planted, down, p.feet.heel_off, heel_on=p.feet.heel_on)
         planted = {"feet_planted": True, "plant_drop_mm": 1e3 * p.base_drop_m, "plant_error_mm": 1e3 * p.ik_error_m}
     else:
         target, floor, cops = target_zmp(sole, down)
@@ -168,7 +168,7 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
         idx = [b.trunk[0], b.trunk_lateral[0]]
         moved["trunk_turn_deg"] = float(np.degrees(np.abs(res.Q[:, idx] - Q[:, idx]).max()))
     cycles = _cycles(t, down)
-    tables = synthesize.walk_tables(model, cid, frames, t, res, target, polys, down, before,
+    tables = walk_tables.tables(model, cid, frames, t, res, target, polys, down, before,
                                     variant, {
                                         "body": subject, "body_kind": body_kind,
                                         "body_mass_kg": human.total_mass(model) if body_kg is None else body_kg,
@@ -179,7 +179,7 @@ def _stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames:
                                         "cycle_s": float(np.mean(cycles)) if cycles else None,
                                         "compensation": how, **planted, **moved})
     if body_kg is not None:
-        tables["joint_loads"] = synthesize.walk_loads(model, cid, t, res.Q, dt, down, floor, cops, body_kg, frames)
+        tables["joint_loads"] = walk_tables.walk_loads(model, cid, t, res.Q, dt, down, floor, cops, body_kg, frames)
     return tables
 
 
@@ -317,7 +317,7 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
     """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
     frames, t, Q, down = captured_walk(model, rate, angles, pose, events, opts.cutoff_hz)
     b = bp.of_human(model)
-    parts = [_stabilized(model, b, cid, "stabilized", "captured", frames, t, Q, down, opts, subject)]
+    parts = [stabilized(model, b, cid, "stabilized", "captured", frames, t, Q, down, opts, subject)]
     for period in opts.periods:
         warped = cycle_warp(t, _strikes(t, down), period)
         # end to end (a strike on the walk's last frame stays a strike), at the rate to within 1/2 sample
@@ -326,17 +326,17 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
         Qn = resample(Q, t, old)
         dn = {s: np.interp(old, t, d.astype(float)) > 0.5 for s, d in down.items()}
         name = f"period_{period:g}s"
-        parts.append(_stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(t_new) + 1), t_new,
+        parts.append(stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(t_new) + 1), t_new,
                                  Qn, dn, opts, subject))
     for n_steps in opts.steps:
         tn, Qn, dn = repeated_cycles(t, Q, down, n_steps)
         name = f"steps_{n_steps}"
-        parts.append(_stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(tn) + 1), tn, Qn, dn,
+        parts.append(stabilized(model, b, cid, name, f"{name}_initial", np.arange(1, len(tn) + 1), tn, Qn, dn,
                                  opts, subject))
     for length in opts.step_lengths:
         Qn, feet = scaled_steps(b, Q, down, length, 1.0 / rate)
         name = f"step_{length:g}m"
-        parts.append(_stabilized(model, b, cid, name, f"{name}_initial", frames, t, Qn, down, opts, subject,
+        parts.append(stabilized(model, b, cid, name, f"{name}_initial", frames, t, Qn, down, opts, subject,
                                  feet=feet, step_length_m=length))
     return {k: pd.concat([p[k] for p in parts], ignore_index=True) for k in TABLES}
 

@@ -33,6 +33,14 @@ def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | No
     return pd.read_parquet(p) if p.exists() else None
 
 
+def failing(exc: Exception):
+    """A unit's producer that raises ``exc`` (found before the unit ran: the runner records it
+    as the unit's failure, as it would one raised while producing)."""
+    def make():
+        raise exc
+    return make
+
+
 def reason(where: str, exc: Exception) -> str:
     """One line for a failure of ``where`` (a file, a walk)."""
     if isinstance(exc, ValueError):          # the stages' own errors say what is wrong

@@ -89,11 +89,12 @@ def link_transforms(model, urdf: str, Q: np.ndarray) -> tuple[list, np.ndarray, 
     return links, np.stack(trans, 1), np.stack(quats, 1)
 
 
-def mcap_bytes(rb, row: dict, variant: str, frames: np.ndarray, r, urdf: str, uid: str) -> bytes:
-    """The MCAP file of a retargeted walk r (pipeline/retarget.Retargeted) of the walks row ``row``."""
+def mcap_bytes(rb, row: dict, variant: str, frames: np.ndarray, r, urdf: str, uid: str, retarget_version: str) -> bytes:
+    """The MCAP file of a retargeted walk r (pipeline/retarget.Retargeted) of the walks row ``row``
+    (its metadata name the unit ``uid`` and the retarget's version)."""
     from mcap_ros2.writer import Writer
 
-    from . import __version__, biped as bp, retarget
+    from . import __version__, biped as bp
     model = rb.model
     buf = io.BytesIO()
     w = Writer(buf)
@@ -134,7 +135,7 @@ def mcap_bytes(rb, row: dict, variant: str, frames: np.ndarray, r, urdf: str, ui
         "walk_id": str(row["walk_id"]), "source_variant": str(row["variant"]), "variant": variant,
         "source_capture": str(row["walk_id"]) if row["body_kind"] == "capture" else "",
         "body": str(row.get("body", "")), "robot": model.name, "gaitware_version": __version__,
-        "retarget_version": retarget.RETARGET_VERSION, "unit": uid,
+        "retarget_version": retarget_version, "unit": uid,
         "joint_states": "ROS 2 sensor_msgs/msg/JointState, CDR (mcap-ros2-support)"})
     w.finish()
     return buf.getvalue()

@@ -114,6 +114,6 @@ def pig_results():
             mass_kg=row.get("body_mass_kg") or 70.0, flat_foot=flat), walks=[markers])
         model = human.build_model(cal.body)
         sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))
-        tabs = kinematics._tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+        tabs = kinematics.capture_tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
         out[motion_name] = (model, ms, g, markers, outputs, tabs)
     return out

@@ -48,20 +48,20 @@ def test_the_numbers_shown_are_the_databases(reports):
     index = (out / "index.html").read_text()
     for w in con.execute("SELECT walk_id, variant, final_mean_mm, iterations FROM walks").df().itertuples():
         cells = _row(index, f"walks:{w.walk_id}|{w.variant}")
-        assert report._fmt(round(w.final_mean_mm, 3)) in cells and str(w.iterations) in cells, (w, cells)
+        assert report.cell(round(w.final_mean_mm, 3)) in cells and str(w.iterations) in cells, (w, cells)
     cid = con.execute("SELECT capture_id FROM kinematics_quality LIMIT 1").fetchone()[0]
     rms = con.execute("SELECT round(1000 * rms_m, 2) FROM kinematics_quality WHERE capture_id = ? AND marker = 'all'",
                       [cid]).fetchone()[0]
     page = (out / report.capture_name(cid)).read_text()
-    assert _row(page, ":all")[1] == report._fmt(rms)
-    assert _row(index, f"quality:{cid}")[1] == report._fmt(rms)
+    assert _row(page, ":all")[1] == report.cell(rms)
+    assert _row(index, f"quality:{cid}")[1] == report.cell(rms)
     # the convergence table of a walk page is its stabilization log
     w = con.execute("SELECT walk_id, variant FROM walks WHERE body_kind = 'capture' LIMIT 1").fetchone()
     log = con.execute("SELECT iteration, round(mean_mm, 3) FROM stabilization WHERE walk_id = ? AND variant = ?",
                       list(w)).fetchall()
     page = (out / report.walk_name(*w)).read_text()
     for it, mean in log:
-        assert _row(page, f":{it}")[1] == report._fmt(mean)
+        assert _row(page, f":{it}")[1] == report.cell(mean)
 
 
 def test_compare_with_and_without_a_bag(reports):
@@ -80,7 +80,7 @@ def test_compare_with_and_without_a_bag(reports):
         peak = report.cycle_moments(con, ids, "knee", "flexion", variant)["mean"].abs().max()
         head = re.findall(r"<th>(.*?)</th>", text)
         col = head.index("peak knee flexion moment, N m/kg")
-        assert _row(text, f":{key}")[col] == report._fmt(peak)
+        assert _row(text, f":{key}")[col] == report.cell(peak)
     assert np.isfinite(peak)
     with pytest.raises(ValueError, match="give subject"):
         report.compare(derived, out, "session=x", "variant=as_measured")
@@ -124,7 +124,7 @@ def test_compare_a_human_walk_with_its_h7_retarget(reports):
                         "AND joint = 'knee_l' AND dof = 'flexion'", [wid]).fetchone()[0]
     robot = con.execute("SELECT max(degrees(angle_rad)) FROM h7_trajectories WHERE walk_id = ? AND variant = 'h7' AND "
                         "joint = 'knee_l_pitch'", [wid]).fetchone()[0]
-    assert _row(text, f":{a}")[col] == report._fmt(human) and _row(text, f":{b}")[col] == report._fmt(robot)
+    assert _row(text, f":{a}")[col] == report.cell(human) and _row(text, f":{b}")[col] == report.cell(robot)
     with pytest.raises(ValueError, match="a walk compares with a walk"):
         report.compare(derived, out, a, "variant=as_measured")
 
@@ -141,6 +141,6 @@ def test_walk_pages_show_the_simulation_and_the_index_lists_the_walks_that_fell(
     for r in sims.itertuples():
         text = (out / report.walk_name(r.walk_id, r.variant)).read_text()
         cells = _row(text, f":{r.trajectory}")
-        assert report._fmt(round(r.cop_rms_mm, 3)) in cells and report._fmt(r.fell) in cells, (r, cells)
+        assert report.cell(round(r.cop_rms_mm, 3)) in cells and report.cell(r.fell) in cells, (r, cells)
         assert "simulated CoP x vs the planned ZMP" in text
         assert ("data:image/png;base64," in text) == bool(r.strip_png)

@@ -50,7 +50,7 @@ def test_the_mujoco_model_is_the_pinocchio_model(h7, sample_db):
         assert mm.body_mass.sum() == pytest.approx(mass, abs=5e-3)
         q = pin.randomConfiguration(pm, np.maximum(pm.lowerPositionLimit, -3), np.minimum(pm.upperPositionLimit, 3))
         d = mujoco.MjData(mm)
-        d.qpos[:] = physics._mj_state(q)
+        d.qpos[:] = physics.mujoco_qpos(q)
         mujoco.mj_kinematics(mm, d)
         mujoco.mj_comPos(mm, d)
         assert d.subtree_com[0] == pytest.approx(pin.centerOfMass(pm, pm.createData(), q), abs=1e-5)

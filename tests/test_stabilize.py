@@ -3,7 +3,7 @@ the H7 model, and the synthesize stage on the sample."""
 import numpy as np
 import pytest
 
-from pipeline import biped, footsteps, human, phantom, robots, stabilize, synthesize, zmp
+from pipeline import biped, footsteps, human, phantom, robots, stabilize, synthesize, walk_tables, zmp
 
 
 def test_banded_solve_equals_a_dense_solve():
@@ -97,7 +97,7 @@ def _check_walk(b, fs, method="paper", K=0.6, tol_m=1e-3, max_iter=20):
     feet = footsteps.foot_frames(walk.feet)
     res = stabilize.stabilize(b, walk.Q, feet, walk.target, walk.floor_z, fs.dt_s, K=K, tol_m=tol_m,
                               max_iter=max_iter, method=method)
-    polys = synthesize.support(b, walk.planted, walk.down, walk.heel_off)
+    polys = walk_tables.support(b, walk.planted, walk.down, walk.heel_off)
     from pipeline import dynamics
     margin = np.array([dynamics.margin(P, z) for P, z in zip(polys, res.zmp)])[1:-1]
     target_margin = np.array([dynamics.margin(P, z) for P, z in zip(polys, walk.target)])
