@@ -89,3 +89,17 @@ def test_no_private_name_crosses_a_module():
 def test_the_private_name_finder_finds_one():
     tree = ast.parse("from pipeline import report\nfrom .kinematics import _tables\nx = report._fmt(1)\n")
     assert _private_uses(tree, {"report", "kinematics"}, None) == {("report", "_fmt"), ("kinematics", "_tables")}
+
+
+def test_every_table_a_stage_declares_names_that_stage_in_its_contract():
+    """A stage's declared tables (its module's TABLES) each name the stage among their writers
+    in schema/tables.toml (retarget's pelvis_pose and stability once did not)."""
+    import tomllib
+
+    from pipeline import dynamics, kinematics, retarget, retime
+    contracts = tomllib.loads((ROOT / "schema" / "tables.toml").read_text())
+    declared = {"kinematics": kinematics.TABLES, "dynamics": dynamics.TABLES, "stabilize": retime.TABLES,
+                "retarget": retarget.TABLES}
+    missing = {(stage, t) for stage, tables in declared.items() for t in tables
+               if stage not in {w.strip() for w in contracts[t]["stage"].split(",")}}
+    assert missing == set()
