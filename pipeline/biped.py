@@ -12,11 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import dynamics, human, zmp
+from . import dynamics, human, sides, zmp
 
 HUMAN_LEGS = ("hip_{s}_flexion", "hip_{s}_adduction", "hip_{s}_internal_rotation", "knee_{s}_flexion",
               "ankle_{s}_dorsiflexion", "ankle_{s}_inversion")
-SIDES = ("l", "r")
 HUMAN_KNEE_DEG = 40.0          # a careful walk's knee bend with the ankle under the hip
 HUMAN_SWING_PITCH_DEG = 25.0   # the swinging foot's toes point down (the ankle's range is small)
 HUMAN_HEEL_OFF_DEG = 30.0      # on stairs the trailing heel rises before the foot leaves the tread
@@ -89,7 +88,7 @@ def _subtree(model, j: int) -> list[int]:
 
 def _legs(model, templates: tuple) -> Legs:
     ids = []
-    for side in SIDES:
+    for side in sides.LETTERS:
         names = [t.format(s=side) for t in templates]
         chain = [model.getJointId(n) for n in names]
         missing = [n for n, j in zip(names, chain) if j >= model.njoints]
@@ -144,12 +143,12 @@ def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing:
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)
     pts = {s: [data.oMf[model.getFrameId(f"foot_{s}_{w}")].translation.copy() for w in ("heel", "toe")]
-           for s in SIDES}
-    q[2] = -min(p[2] for s in SIDES for p in pts[s])
+           for s in sides.LETTERS}
+    q[2] = -min(p[2] for s in sides.LETTERS for p in pts[s])
     pin.framesForwardKinematics(model, data, q)
     built = _legs(model, legs)
     ankle_in_step, at_stand, sole = {}, {}, {}
-    for k, s in enumerate(SIDES):
+    for k, s in enumerate(sides.LETTERS):
         heel, toe = (data.oMf[model.getFrameId(f"foot_{s}_{w}")].translation.copy() for w in ("heel", "toe"))
         A = data.oMi[int(built.joints[k, CHAIN - 1])].homogeneous
         F = np.eye(4)
@@ -163,8 +162,8 @@ def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing:
     legs_len = np.array([np.linalg.norm(data.oMi[int(built.joints[k, CHAIN - 1])].translation
                                          - data.oMi[int(built.joints[k, 0])].translation) for k in range(2)])
     return Biped(model, built, base_R, q, ankle_in_step, at_stand, sole,
-                 {s: (_qi(model, arm_swing[0].format(s=s)), float(arm_swing[1])) for s in SIDES},
-                 {s: (_qi(model, elbow[0].format(s=s)), float(elbow[1])) for s in SIDES}, thigh, shank, knee_deg, legs_len,
+                 {s: (_qi(model, arm_swing[0].format(s=s)), float(arm_swing[1])) for s in sides.LETTERS},
+                 {s: (_qi(model, elbow[0].format(s=s)), float(elbow[1])) for s in sides.LETTERS}, thigh, shank, knee_deg, legs_len,
                  swing_pitch_deg)
 
 
@@ -302,8 +301,8 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
 
 
 def other_side(s: str) -> str:
-    """The other of SIDES ("l" <-> "r")."""
-    return SIDES[1 - SIDES.index(s)]
+    """The other of sides.LETTERS ("l" <-> "r")."""
+    return sides.LETTERS[1 - sides.LETTERS.index(s)]
 
 
 def stances(down: np.ndarray) -> list[tuple[int, int]]:
@@ -359,7 +358,7 @@ def footstep_frames(biped: Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
     base_R = base_rotations(Q)
     R, p, _ = legs_fk(biped.legs, base_R, Q[:, :3], leg_angles(biped, Q))
     feet = {}
-    for k, s in enumerate(SIDES):
+    for k, s in enumerate(sides.LETTERS):
         A = np.zeros((len(Q), 4, 4))
         A[:, :3, :3], A[:, :3, 3], A[:, 3, 3] = R[k, :, CHAIN - 1], p[k, :, CHAIN - 1], 1.0
         feet[s] = A @ np.linalg.inv(biped.ankle_in_step[s])
@@ -369,7 +368,7 @@ def footstep_frames(biped: Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
 def leg_targets(biped: Biped, feet: dict, rest: np.ndarray):
     """The ankles' target rotations (2, n, 3, 3) and positions (2, n, 3) for footstep frames
     feet: side -> (n, 4, 4), and the legs' angles in rest (n, nq) as (2, n, k)."""
-    T = np.stack([feet[s] @ biped.ankle_in_step[s] for s in SIDES])
+    T = np.stack([feet[s] @ biped.ankle_in_step[s] for s in sides.LETTERS])
     below = leg_angles(biped, rest)
     return T[..., :3, :3], T[..., :3, 3], below
 
@@ -474,7 +473,7 @@ def sole_points(b: Biped, Q: np.ndarray) -> dict:
     (frames on the legs' links) in configurations Q (n, nq), by legs_fk (all frames at once)."""
     R, p, _ = legs_at(b, Q)
     out = {}
-    for k, s in enumerate(SIDES):
+    for k, s in enumerate(sides.LETTERS):
         out[s] = {}
         for w in ("heel", "toe"):
             f = b.model.frames[b.model.getFrameId(f"foot_{s}_{w}")]

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import filters, gait, human, store, zmp
+from . import filters, gait, human, sides, store, zmp
 
 DYNAMICS_VERSION = "9"
 CONTACT_HEIGHT_M = 0.03
@@ -72,7 +72,7 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
 
 
 def foot_frames(model) -> dict:
-    return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in gait.SIDES}
+    return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in sides.LETTER}
 
 
 def share_ground_reaction(F: np.ndarray, M: np.ndarray, floor_z, pts: dict, down: dict) -> tuple:
@@ -380,17 +380,17 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         M_extra = dM - np.cross(np.nan_to_num(C), dF)
         variant = load.name
     loaded = np.isfinite(F[:, :, 2]) & (F[:, :, 2] > opts.fz_threshold_n)
-    on_plate = {s: (carrier == s).any(axis=1) for s in gait.SIDES}
+    on_plate = {s: (carrier == s).any(axis=1) for s in sides.LETTER}
     # feet down: low and still, or in stance by the gait stage's events (strike to off); either
     # is enough, so that a foot on the ground off the plates is never taken for one in the air
     ground = ground_level(feet, rate)
     kin_down = contact_state(feet, rate, ground)
     for side, st in gait.stance(events, frames).items():
         kin_down[side] = kin_down[side] | st
-    down = {s: kin_down[s] | on_plate[s] for s in gait.SIDES}     # a foot a loaded plate carries is down
+    down = {s: kin_down[s] | on_plate[s] for s in sides.LETTER}     # a foot a loaded plate carries is down
     orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
     partial = partly_off(feet, ground, carrier, ids, geometry)
-    unknown = {s: (kin_down[s] & ~on_plate[s]) | partial[s] | orphan for s in gait.SIDES}
+    unknown = {s: (kin_down[s] & ~on_plate[s]) | partial[s] | orphan for s in sides.LETTER}
     firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
     tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
     t = (frames - 1) / rate

@@ -29,7 +29,6 @@ SATURATED_S = 0.02
 TRACK_RAD = 0.2
 ZMP_OUT_MM = 10.0
 WINDOW_S = 0.5
-SIDE_NAMES = {"l": "left", "r": "right"}
 
 
 def since_start(x: np.ndarray, stance: np.ndarray) -> np.ndarray:

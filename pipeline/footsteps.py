@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import biped as bp
+from . import sides
 
 OTHER = {"l": "r", "r": "l"}
 REACH_TOL_M = 1e-5   # an ankle the leg IK leaves farther than this from its footstep is out of reach
@@ -58,7 +59,7 @@ def stairs(b: bp.Biped, treads: int = 6, rise_m: float = 0.16, run_m: float = 0.
     ``pattern``: "over" (step over step, one foot per tread, the other closing on the top one) or
     "to" (step-to: the lead foot up a tread, the other beside it, as young children climb);
     default "over" unless a stride over two treads exceeds STEP_TO_STRIDE leg lengths."""
-    start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in bp.SIDES}
+    start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in sides.LETTERS}
     centre = 0.5 * (b.sole["l"][0, 0] + b.sole["l"][1, 0])        # the sole's centre, ahead of the ankle
     first_riser = b.sole["l"][1, 0] + 0.02
     if pattern is None:
@@ -81,7 +82,7 @@ def stairs(b: bp.Biped, treads: int = 6, rise_m: float = 0.16, run_m: float = 0.
 def forward(b: bp.Biped, steps: int = 4, step_m: float = 0.28, first: str = "r", **timing) -> Footsteps:
     """A straight walk of ``steps`` steps of ``step_m`` from standing, the last step closing the
     feet together (the paper's H7 scenario: 4 steps of 280 mm)."""
-    start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in bp.SIDES}
+    start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in sides.LETTERS}
     out, side = [], first
     for k in range(steps):
         x = step_m * (k + 1) if k < steps - 1 else step_m * (steps - 1)
@@ -129,7 +130,7 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     """The initial trajectory and target ZMP of footsteps on biped b."""
     if not fs.steps:
         raise ValueError("a walk needs at least one footstep")
-    pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
+    pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in sides.LETTERS}
     # phases: (kind, duration, swinging side, ZMP from, ZMP to, (from, to) of the swing, the
     # trailing foot rolling onto its toe in a double support)
     mid = lambda: 0.5 * (sole_point(b, "l", pose["l"], fs.zmp_along_sole) + sole_point(b, "r", pose["r"], fs.zmp_along_sole))  # noqa: E731
@@ -157,18 +158,18 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     seg = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(segs) - 1)
     tau = np.clip((t - bounds[seg]) / np.array([s[1] for s in segs])[seg], 0.0, 1.0)
     target = np.zeros((n, 2))
-    feet = {s: np.zeros((n, 5)) for s in bp.SIDES}
-    down = {s: np.ones(n, bool) for s in bp.SIDES}
-    pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in bp.SIDES}
-    heel = {s: np.zeros(n, bool) for s in bp.SIDES}
-    planted = {s: np.zeros((n, 4)) for s in bp.SIDES}
+    feet = {s: np.zeros((n, 5)) for s in sides.LETTERS}
+    down = {s: np.ones(n, bool) for s in sides.LETTERS}
+    pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in sides.LETTERS}
+    heel = {s: np.zeros(n, bool) for s in sides.LETTERS}
+    planted = {s: np.zeros((n, 4)) for s in sides.LETTERS}
     theta = np.radians(heel_deg)
     rolled = {}          # side -> its pose on its toe at the end of the double support
     for i, (_kind, _dur, side, z0, z1, move, trail) in enumerate(segs):
         m = seg == i
         u = tau[m][:, None]
         target[m] = z0 + (z1 - z0) * u
-        for s in bp.SIDES:
+        for s in sides.LETTERS:
             feet[s][m, :4] = pose[s]
             planted[s][m] = pose[s]
         if trail is not None:
@@ -224,7 +225,7 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
         # climbing, people lean forward: the centre of mass goes ahead of the hips, so the hips can
         # stay behind the foot on the higher tread and its ankle need not dorsiflex past its range
         rest[:, b.trunk[0]] = b.trunk[1] * np.radians(fs.stair_lean_deg)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         ahead = feet[OTHER[s]][:, 0] - feet[s][:, 0]
         span = max(np.abs(ahead).max(), 1e-9)
         qi, sign = b.arm_swing[s]
@@ -241,13 +242,13 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:
     R = bp.base_rotation(b, yaw)
     frames = foot_frames(feet)
     hip = np.einsum("nij,sj->sni", R, b.legs.M[:, 0, :3, 3])           # hips from the base (2, n, 3)
-    ankle = np.stack([(frames[s] @ b.ankle_in_step[s])[:, :3, 3] for s in bp.SIDES])
+    ankle = np.stack([(frames[s] @ b.ankle_in_step[s])[:, :3, 3] for s in sides.LETTERS])
     dxy2 = ((xy[None] + hip[..., :2] - ankle[..., :2]) ** 2).sum(-1)
     reach = ankle[..., 2] - hip[..., 2] + np.sqrt(np.clip((PLANNED_REACH * b.leg_m[:, None]) ** 2 - dxy2, 0.0, None))
     # the feet down hold the base down, and a foot just lifted (its leg still long); later in
     # its swing the leg folds
     lift = max(1, int(round(LIFT_S / fs.dt_s)))
-    held = np.stack([down[s] | np.r_[np.zeros(lift, bool), down[s][:-lift]] for s in bp.SIDES])
+    held = np.stack([down[s] | np.r_[np.zeros(lift, bool), down[s][:-lift]] for s in sides.LETTERS])
     reach = np.where(held, reach, np.inf)
     upper = np.maximum(feet["l"][:, 2], feet["r"][:, 2])
     height = minimum_filter1d(np.minimum(z + upper, reach.min(axis=0)), size=width // 2 + 1, mode="nearest")
@@ -266,7 +267,7 @@ def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray, rest: np.ndarray) 
     the base at base_z and the centre of mass over the point ``over`` (a fixed point: the legs'
     share moves with the base)."""
     import pinocchio as pin
-    feet = {s: bp.step_frames(np.array([[*b.step_at_stand[s], 0.0, 0.0]])) for s in bp.SIDES}
+    feet = {s: bp.step_frames(np.array([[*b.step_at_stand[s], 0.0, 0.0]])) for s in sides.LETTERS}
     data = b.model.createData()
     offset = np.zeros(3)
     for _ in range(4):

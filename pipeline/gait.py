@@ -19,12 +19,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import human
+from . import human, sides
 
 GAIT_VERSION = "5"
 MERGE_S = 0.15
 HEEL_MARGIN_M = 0.05   # the heel marker at a strike lies up to this far behind the heel's first contact
-SIDES = {"left": "l", "right": "r"}
 FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
 
 
@@ -55,8 +54,8 @@ def foot_points(model, Q: np.ndarray) -> dict:
     """side -> {"heel": (n, 3), "toe": (n, 3)} lab positions of the model's sole points."""
     import pinocchio as pin
     data = model.createData()
-    ids = {(s, p): model.getFrameId(f"foot_{SIDES[s]}_{p}") for s in SIDES for p in ("heel", "toe")}
-    out = {s: {p: np.zeros((len(Q), 3)) for p in ("heel", "toe")} for s in SIDES}
+    ids = {(s, p): model.getFrameId(f"foot_{sides.LETTER[s]}_{p}") for s in sides.LETTER for p in ("heel", "toe")}
+    out = {s: {p: np.zeros((len(Q), 3)) for p in ("heel", "toe")} for s in sides.LETTER}
     for i, q in enumerate(Q):
         pin.framesForwardKinematics(model, data, q)
         for (s, p), f in ids.items():
@@ -118,14 +117,14 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     out = []
     if plates is None or plates.empty:
         return out
-    over = {s: over_plates(0.5 * (feet[s]["heel"] + feet[s]["toe"])[:, :2], geometry) for s in SIDES}
+    over = {s: over_plates(0.5 * (feet[s]["heel"] + feet[s]["toe"])[:, :2], geometry) for s in sides.LETTER}
     # a floor plate times a foot's landing and leaving only where the foot lands and leaves on
     # it: the heel marker (behind and above the heel's first contact) within HEEL_MARGIN_M of it
     # at the onset, the toe marker (behind the toes' last contact) over it at the offset. A foot
     # that lands beside the plate and rolls on, or rolls off its edge, is on the floor meanwhile
     # (those events come from the kinematics); off a raised plate (a step) there is no floor.
-    heel_over = {s: over_plates(feet[s]["heel"][:, :2], geometry, margin_m=HEEL_MARGIN_M) for s in SIDES}
-    toe_over = {s: over_plates(feet[s]["toe"][:, :2], geometry, margin_m=0.0) for s in SIDES}
+    heel_over = {s: over_plates(feet[s]["heel"][:, :2], geometry, margin_m=HEEL_MARGIN_M) for s in sides.LETTER}
+    toe_over = {s: over_plates(feet[s]["toe"][:, :2], geometry, margin_m=0.0) for s in sides.LETTER}
     level = floor_plates(geometry)
     index = {f: i for i, f in enumerate(frames)}
     for plate, g in plates.groupby("plate"):
@@ -145,12 +144,12 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
             if not ok:
                 continue
             at = [rows[i] for i in ok]
-            on = [s for s in SIDES if int(plate) in over[s] and over[s][int(plate)][at].mean() > 0.8]
+            on = [s for s in sides.LETTER if int(plate) in over[s] and over[s][int(plate)][at].mean() > 0.8]
             if len(on) == 1:
                 side = on[0]
             else:
                 dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]
-                                                             - cop[k[ok]], axis=1))) for s in SIDES}
+                                                             - cop[k[ok]], axis=1))) for s in sides.LETTER}
                 side = min(dist, key=dist.get)
             heel, toe = (m[side].get(int(plate)) if int(plate) in level else None for m in (heel_over, toe_over))
             seen_on = t_on is not None and (heel is None or bool(heel[at[0]]))
@@ -182,7 +181,7 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
     from scipy.signal import find_peaks
     d = progression(pelvis[:, :2])
     out = []
-    for s in SIDES:
+    for s in sides.LETTER:
         heel = (feet[s]["heel"] - pelvis) @ d
         toe = (feet[s]["toe"] - pelvis) @ d
         for sig, kind in ((heel, "foot_strike"), (-toe, "foot_off")):
@@ -206,7 +205,7 @@ def calibrated(kin: list, plate: list, rate: float) -> list:
                 if p[1] == kind and p[0] == k[0] and abs(p[2] - k[2]) / rate < MERGE_S]
     out = []
     for kind in ("foot_strike", "foot_off"):
-        for side in SIDES:
+        for side in sides.LETTER:
             lag = lags(kind, side) or lags(kind)
             shift = int(np.round(np.median(lag))) if lag else 0
             out += [(k[0], k[1], k[2] + shift, k[3], None) for k in kin if k[1] == kind and k[0] == side and not k[4]]
@@ -219,7 +218,7 @@ def stance(events: pd.DataFrame | None, frames: np.ndarray) -> dict:
     out = {}
     if events is None or events.empty:
         return out
-    for side in SIDES:
+    for side in sides.LETTER:
         ev = events[events.side == side].sort_values("frame")
         if ev.empty:
             continue
@@ -252,7 +251,7 @@ def cycles(events: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, pe
     lateral = np.array([-d[1], d[0], 0.0])
     index = {f: i for i, f in enumerate(frames)}
     rows = []
-    for side in SIDES:
+    for side in sides.LETTER:
         other = "right" if side == "left" else "left"
         fs = events[(events.side == side) & (events.event == "foot_strike")]["frame"].to_numpy()
         fo = events[(events.side == side) & (events.event == "foot_off")]["frame"].to_numpy()
@@ -306,7 +305,7 @@ def file_events(events: pd.DataFrame | None) -> list:
     out = []
     for r in events.itertuples():
         kind = FILE_LABELS.get(str(r.label).strip().lower())
-        if kind and r.side in SIDES:
+        if kind and r.side in sides.LETTER:
             out.append((r.side, kind, int(r.frame), "c3d_event", None))
     return out
 
@@ -323,7 +322,7 @@ def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: floa
     arrays, mframes = marker_arrays(markers, ms.match(markers["marker"].unique(), aliases))
     idx = np.searchsorted(mframes, frames)
     out = {}
-    for side in SIDES:
+    for side in sides.LETTER:
         out[side] = {}
         for part, role in (("heel", "heel"), ("toe", "toe")):
             labs = ms.labels(role, side)

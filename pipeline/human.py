@@ -17,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from . import sides
+
 DEFINITION = Path(__file__).resolve().parents[1] / "schema" / "digital_human.toml"
 STANDARD_GRAVITY = 9.80665    # m/s^2 (CGPM 1901); Pinocchio's default is 9.81
-SIDES = {"l": "left", "r": "right"}
 # the pelvis of a subject standing in the anatomical position, facing lab +x in a z-up lab:
 # ISB x (anterior) -> +x, y (superior) -> +z, z (right) -> -y
 R_STAND = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -59,7 +60,7 @@ def load_definition(path: Path = DEFINITION) -> Definition:
     segs, joints = {}, {}
     for base, s in d["segments"].items():
         for suffix in (("_l", "_r") if s.get("sided") else ("",)):
-            segs[base + suffix] = dict(s, base=base, side=SIDES.get(suffix[1:]))
+            segs[base + suffix] = dict(s, base=base, side=sides.NAME.get(suffix[1:]))
     for base, j in d["joints"].items():
         for suffix in (("_l", "_r") if j.get("sided") else ("",)):
             name = base + suffix

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import sides
+
 FOLDER = Path(__file__).resolve().parents[1] / "schema" / "markersets"
-SIDES = ("left", "right")
 LANDMARKS_FILE = "landmarks.toml"
 
 
@@ -92,7 +93,7 @@ class MarkerSet:
         return "{S}" in " ".join(self._patterns(role))
 
     def role_keys(self, role: str) -> list[tuple[str, str | None]]:
-        return [(role, s) for s in SIDES] if self.is_sided(role) else [(role, None)]
+        return [(role, s) for s in sides.NAMES] if self.is_sided(role) else [(role, None)]
 
     def _slots(self) -> list[tuple[str, list[tuple[str, tuple]]]]:
         """(the set's label, [(alternative label, its (side, landmark))]) for every label a
@@ -101,7 +102,7 @@ class MarkerSet:
         pats += [p for seg in self.clusters.values() for p in seg]
         out, seen = [], set()
         for p in pats:
-            for side in (SIDES if "{S}" in p else (None,)):
+            for side in (sides.NAMES if "{S}" in p else (None,)):
                 tok = self.side[side] if side else ""
                 alts = [(a.replace("{S}", tok), _key(side, a.replace("{S}", ""))) for a in p.split("|")]
                 if alts[0][0] not in seen:
@@ -170,7 +171,7 @@ class MarkerSet:
         for seg, roles in self.segments.items():
             pats = [p for role in roles for p in self._patterns(role)] + list(self.clusters.get(seg, []))
             for p in pats:
-                for side in (SIDES if "{S}" in p else (None,)):
+                for side in (sides.NAMES if "{S}" in p else (None,)):
                     lab = p.split("|")[0].replace("{S}", self.side[side] if side else "")
                     if lab in labels:
                         out.append((seg, side, lab))

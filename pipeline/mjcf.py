@@ -13,7 +13,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from . import biped as bp
-from . import human
+from . import human, sides
 
 TIMESTEP_S = 0.001            # 1 kHz physics
 FRICTION = 1.0                # sliding friction of soles on the floor (rubber on a lab floor: 0.8-1.2)
@@ -72,7 +72,7 @@ def sole_grid(b: bp.Biped, Q: np.ndarray) -> dict:
     R, p, _ = bp.legs_at(b, Q)
     u, v = np.meshgrid(np.linspace(-1, 1, 5), (-1.0, 0.0, 1.0), indexing="ij")
     out = {}
-    for k, s in enumerate(bp.SIDES):
+    for k, s in enumerate(sides.LETTERS):
         pts = []
         for j, boxes in _soles(b).items():
             hits = np.flatnonzero(b.legs.joints[k] == j)
@@ -96,7 +96,7 @@ def _soles(b: bp.Biped) -> dict:
     pin.forwardKinematics(m, data, b.stand)
     half_w = float(np.abs(b.sole["l"][0, 1]))
     out: dict = {}
-    for k, s in enumerate(bp.SIDES):
+    for k, s in enumerate(sides.LETTERS):
         ankle = int(b.legs.joints[k, bp.CHAIN - 1])
         F = data.oMi[ankle].homogeneous @ np.linalg.inv(b.ankle_in_step[s])     # the footstep frame standing
         hx, tx = float(b.sole[s][0, 0]), float(b.sole[s][1, 0])

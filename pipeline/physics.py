@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import biped as bp, falls, mjcf
+from . import sides
 
 TILT_FALL_DEG = 30.0      # the base tilted further than this from its planned attitude: fallen
 DROP_FALL = 0.5           # the base sank by half its starting height below the plan: fallen
@@ -46,7 +47,7 @@ def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
     grid = mjcf.sole_grid(b, Q)
     half_w = float(np.abs(b.sole["l"][0, 1]))
     prints = []
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         for a, e in bp.stances(down[s]):
             z = grid[s][a:e, :, 2]
             k = int(np.argmin(z.max(axis=1) - z.min(axis=1)))     # the stance's flattest sample
@@ -65,7 +66,7 @@ def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
         hl, hw = float(np.linalg.norm(d)) / 2, half_w
         own = np.zeros(len(Q), bool)
         own[a:e] = True
-        others = np.concatenate([grid[o][~own if o == s else slice(None)].reshape(-1, 3) for o in bp.SIDES])
+        others = np.concatenate([grid[o][~own if o == s else slice(None)].reshape(-1, 3) for o in sides.LETTERS])
         low = others[others[:, 2] < z - 0.002]
         R = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
         uv = (low[:, :2] - c) @ R.T
@@ -98,11 +99,11 @@ def feedforward(b: bp.Biped, t: np.ndarray, Q: np.ndarray, down: dict, pts: dict
     dt = float(np.median(np.diff(t)))
     V, A = zmpk.velocities(m, Q, dt)
     F, M, _ = zmpk.required_wrench(m, Q, V, A)
-    mid = {s: (pts[s]["heel"] + pts[s]["toe"]) / 2 for s in bp.SIDES}
-    low = np.stack([np.where(down[s], np.minimum(pts[s]["heel"][:, 2], pts[s]["toe"][:, 2]), np.inf) for s in bp.SIDES])
+    mid = {s: (pts[s]["heel"] + pts[s]["toe"]) / 2 for s in sides.LETTERS}
+    low = np.stack([np.where(down[s], np.minimum(pts[s]["heel"][:, 2], pts[s]["toe"][:, 2]), np.inf) for s in sides.LETTERS])
     floor_z = np.min(low, axis=0)
     floor_z = np.where(np.isfinite(floor_z), floor_z, np.nanmin(np.where(np.isfinite(low), low, np.nan)))
-    Fs, Cs, Ts, carrier = dynamics.share_ground_reaction(F, M, floor_z, {s: mid[s][:, :2] for s in bp.SIDES}, down)
+    Fs, Cs, Ts, carrier = dynamics.share_ground_reaction(F, M, floor_z, {s: mid[s][:, :2] for s in sides.LETTERS}, down)
     feet = {"left": int(b.legs.joints[0, bp.CHAIN - 1]), "right": int(b.legs.joints[1, bp.CHAIN - 1])}
     tau, _, _ = dynamics.inverse_dynamics(m, Q, V, A, Fs, Cs, Ts, carrier, joints=[], feet=feet)
     return tau[:, [m.joints[j].idx_v for j in range(2, m.njoints)]]
@@ -198,7 +199,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     base[frame_of[ends]] = base_p[ends]
     tilt[frame_of[ends]] = np.degrees(np.arccos(np.clip(up[ends], -1, 1)))
     feet = {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         for w in ("heel", "toe"):
             feet[(s, w)] = np.full((n, 3), np.nan)
             feet[(s, w)][frame_of[ends]] = sens[ends, col[f"{s}_{w}"]]
@@ -253,8 +254,8 @@ def _triggers(b: bp.Biped, plan: dict, t, ts, down, sens, col, planned_zmp, feet
     frame = np.clip(np.searchsorted((t[:-1] + t[1:]) / 2, ts), 0, len(t) - 1)
     at_steps = lambda x: np.column_stack([np.interp(ts, t, x[:, k]) for k in range(x.shape[1])])  # noqa: E731
     out = []
-    for s in bp.SIDES:
-        side, stance = falls.SIDE_NAMES[s], down[s][frame]
+    for s in sides.LETTERS:
+        side, stance = sides.NAME[s], down[s][frame]
         heel, toe = sens[:, col[f"{s}_heel"]], sens[:, col[f"{s}_toe"]]
         p_heel, p_toe = at_steps(plan[s]["heel"]), at_steps(plan[s]["toe"])
         out.append(("foot_slip", side, ts, falls.slipped((heel + toe)[:, :2] / 2, (p_heel + p_toe)[:, :2] / 2, stance)))
@@ -272,7 +273,7 @@ def _triggers(b: bp.Biped, plan: dict, t, ts, down, sens, col, planned_zmp, feet
         if lagging[:, j].any():
             out.append(("tracking_error", name, ts, lagging[:, j]))
     half_width = float(np.abs(b.sole["l"][0, 1]))
-    gap = falls.outside(planned_zmp, {s: feet[(s, "heel")] for s in bp.SIDES}, {s: feet[(s, "toe")] for s in bp.SIDES},
+    gap = falls.outside(planned_zmp, {s: feet[(s, "heel")] for s in sides.LETTERS}, {s: feet[(s, "toe")] for s in sides.LETTERS},
                         half_width, down)
     out.append(("zmp_outside_sole", None, t, np.nan_to_num(1e3 * gap) > falls.ZMP_OUT_MM))
     return out
@@ -289,7 +290,7 @@ def _slip(plan: dict, down: dict, feet: dict) -> float | None:
     it (a toe-pivoting heel moves as planned), over each planned stance without its first and
     last sample (falls.since_start); ``plan``: the plan's sole points (biped.sole_points)."""
     worst = []
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         inner = down[s] & np.r_[False, down[s][:-1]] & np.r_[down[s][1:], False]
         sim = (feet[(s, "heel")] + feet[(s, "toe")])[:, :2] / 2
         ref = (plan[s]["heel"] + plan[s]["toe"])[:, :2] / 2

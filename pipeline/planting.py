@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import biped as bp
-from . import filters, stabilize
+from . import filters, sides, stabilize
 
 LEVEL_M = 0.01            # consecutive grounds within this (robot scale) are one floor
 HUMAN_LEVEL_M = 0.03      # a person's: a stair's rise is 0.1 m or more, a lab floor's unevenness a few mm
@@ -220,11 +220,11 @@ def over_treads(rows: np.ndarray, points: np.ndarray, treads: list, half_width: 
 
 def _grounds(low: dict, down: dict, level_m: float, one_floor_m: float | None) -> dict:
     """side -> [floor height of each stance]: its lowest sole point, grounds made levels."""
-    stance_of = {s: bp.stances(down[s]) for s in bp.SIDES}
-    order = sorted((a, s, j) for s in bp.SIDES for j, (a, _) in enumerate(stance_of[s]))
+    stance_of = {s: bp.stances(down[s]) for s in sides.LETTERS}
+    order = sorted((a, s, j) for s in sides.LETTERS for j, (a, _) in enumerate(stance_of[s]))
     levels = floor_levels([float(low[s][stance_of[s][j][0]:stance_of[s][j][1]].min()) for _, s, j in order],
                           level_m, one_floor_m)
-    out = {s: [0.0] * len(stance_of[s]) for s in bp.SIDES}
+    out = {s: [0.0] * len(stance_of[s]) for s in sides.LETTERS}
     for (_, s, j), level in zip(order, levels):
         out[s][j] = level
     return out
@@ -265,7 +265,7 @@ def lifted(low: dict, down: dict, grounds: dict) -> dict:
     Strikes are kept: a foot landing on a stair's edge or its forefoot is down before its sole
     is level."""
     out = {s: d.copy() for s, d in down.items()}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         other = down[bp.other_side(s)]
         for (a, e), gz in zip(bp.stances(down[s]), grounds[s]):
             # only within the stance's last double support (no flight, no split)
@@ -282,7 +282,7 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
     the returned ``down`` may end a stance sooner)."""
     n = len(down["l"])
     mapped, low, top = {}, {}, {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         x = F[s][:, :3, 0]
         heel = F[s][:, :3, 3] + b.sole[s][0, 0] * x
         toe = F[s][:, :3, 3] + b.sole[s][1, 0] * x
@@ -292,9 +292,9 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
     down = lifted(low, down, _grounds(low, down, HUMAN_LEVEL_M, ONE_FLOOR_M))
     grounds = _grounds(low, down, HUMAN_LEVEL_M, ONE_FLOOR_M)
     out = Feet({}, down, {}, {}, {}, {}, {}, [], heel_on={})
-    level = len({g for s in bp.SIDES for g in grounds[s]}) <= 1      # one floor: no stair
+    level = len({g for s in sides.LETTERS for g in grounds[s]}) <= 1      # one floor: no stair
     toe_off = TOE_OFF_RAD if level else HEEL_OFF_RAD
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         hx, tx = b.sole[s][0, 0], b.sole[s][1, 0]
         H, P = np.array([hx, 0.0, 0.0]), np.array([tx, 0.0, 0.0])
         rows = mapped[s].copy()
@@ -383,8 +383,8 @@ def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> dict:
     to a robot whose feet are larger than the scaled person's: one tread would lie over
     another) moved across its own sole (the step's length kept), away from the other, until
     the two are STAIR_GAP_M apart. ``sole``: side -> (4, 2) corners in the footstep frame."""
-    out = {s: [fp.copy() for fp in prints[s]] for s in bp.SIDES}
-    order = sorted((starts[s][j], s, j) for s in bp.SIDES for j in range(len(out[s])))
+    out = {s: [fp.copy() for fp in prints[s]] for s in sides.LETTERS}
+    order = sorted((starts[s][j], s, j) for s in sides.LETTERS for j in range(len(out[s])))
     last = {}
     for _, s, j in order:
         o = bp.other_side(s)
@@ -418,9 +418,9 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
     (``heel_off_rad``, ``toe_max_rad``, ``toe_sign``)."""
     n = len(down["l"])
     out = Feet({}, down, {}, {}, {}, {}, {}, [])
-    grounds = _grounds({s: centre[s][:, 2] for s in bp.SIDES}, down, LEVEL_M, None)
+    grounds = _grounds({s: centre[s][:, 2] for s in sides.LETTERS}, down, LEVEL_M, None)
     maps, prints, stance_of, flat_of = {}, {}, {}, {}
-    for k, s in enumerate(bp.SIDES):
+    for k, s in enumerate(sides.LETTERS):
         cx = 0.5 * (rb.sole[s][0, 0] + rb.sole[s][1, 0])
         mapped = np.column_stack([centre[s], yaw[s], pitch[s]])
         cp, sp = np.cos(mapped[:, 4]), np.sin(mapped[:, 4])
@@ -435,8 +435,8 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
         for fp, gz in zip(prints[s], grounds[s]):
             fp[2], fp[4] = gz, 0.0
         maps[s] = mapped
-    prints = apart(rb.sole, prints, {s: [a for a, _ in stance_of[s]] for s in bp.SIDES}, grounds)
-    for k, s in enumerate(bp.SIDES):
+    prints = apart(rb.sole, prints, {s: [a for a, _ in stance_of[s]] for s in sides.LETTERS}, grounds)
+    for k, s in enumerate(sides.LETTERS):
         hx, tx = rb.sole[s][0, 0], rb.sole[s][1, 0]
         P = toe_pivot(rb, k, s)
         f = (P[0] - hx) / (tx - hx)                      # where the toe link starts along the sole
@@ -499,7 +499,7 @@ def footprint_soles(b: bp.Biped, feet: Feet) -> dict:
     """side -> {"heel", "toe"}: (n, 3) the heel and toe edge midpoints of each sample's footprint
     (on its ground), for the target ZMP (pipeline/retime.target_zmp)."""
     out = {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         p = feet.planted[s]
         along = np.column_stack([np.cos(p[:, 3]), np.sin(p[:, 3])])
         out[s] = {w: np.column_stack([p[:, :2] + b.sole[s][i, 0] * along, feet.ground[s]])
@@ -538,7 +538,7 @@ def planted_walk(b: bp.Biped, Q: np.ndarray, down: dict, dt: float) -> Planted:
             raise ValueError(f"the {side} foot is never down in the walk's known contacts: no footprint to plant")
     base_R, measured = bp.footstep_frames(b, Q)
     feet = human_feet(b, measured, down)
-    frames = {s: bp.step_frames(feet.rows[s]) for s in bp.SIDES}
+    frames = {s: bp.step_frames(feet.rows[s]) for s in sides.LETTERS}
     TR, Tp, rest = bp.leg_targets(b, frames, Q)
     base = Q[:, :3].copy()
     drop = stabilize.reach_drop(b, base, base_R, Tp, dt)

@@ -51,6 +51,7 @@ import pandas as pd
 
 from . import biped as bp
 from . import dynamics, filters, gait, planting, quality, retime, robots, stabilize, store, synthesize, walk_tables
+from . import sides
 
 RETARGET_VERSION = "10"
 ALONG = (0.05, 0.95)   # the target's place along a sole (0 heel ... 1 toe) stays within these
@@ -97,7 +98,7 @@ def check_mapping(mapping: Mapping, human_model, robot_model) -> None:
     bad = [f"{r} (robot)" for r in mapping.joints if not robot_model.existJointName(r)]
     bad += [f"{h} (human)" for h, _, _ in mapping.joints.values() if not human_model.existJointName(h)]
     if mapping.toe:
-        bad += [f"{mapping.toe.format(s=s)} (robot)" for s in bp.SIDES if not robot_model.existJointName(mapping.toe.format(s=s))]
+        bad += [f"{mapping.toe.format(s=s)} (robot)" for s in sides.LETTERS if not robot_model.existJointName(mapping.toe.format(s=s))]
     if bad:
         raise ValueError(f"mapping names joints the models do not have: {', '.join(bad)}")
 
@@ -121,7 +122,7 @@ def _hips(b: bp.Biped, Q: np.ndarray) -> np.ndarray:
 def support(rb: bp.Biped, feet: planting.Feet) -> list:
     """Per frame, the support polygon: the convex hull of the flat soles down and, for a foot
     on its toe, the toe link's part of the sole."""
-    toe_x = {s: planting.toe_pivot(rb, k, s)[0] for k, s in enumerate(bp.SIDES)}
+    toe_x = {s: planting.toe_pivot(rb, k, s)[0] for k, s in enumerate(sides.LETTERS)}
     return walk_tables.support(rb, feet.planted, feet.down, feet.heel_off, toe_x)
 
 
@@ -131,7 +132,7 @@ def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
     double supports (where the target is between the feet); without a target, planting.ROLL's
     roll over each stance."""
     out = {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         n = len(down[s])
         u = np.full(n, np.nan)
         other = down[bp.other_side(s)]
@@ -193,7 +194,7 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
     across = np.array([-d[1], d[0]])
     p0 = hips[0, :2].copy()
     sole = bp.sole_points(hb, Qh)
-    z0 = min(float(np.minimum(sole[s]["heel"][:, 2], sole[s]["toe"][:, 2])[down[s]].min()) for s in bp.SIDES)
+    z0 = min(float(np.minimum(sole[s]["heel"][:, 2], sole[s]["toe"][:, 2])[down[s]].min()) for s in sides.LETTERS)
 
     def scale(p: np.ndarray) -> np.ndarray:
         rel = p[:, :2] - p0
@@ -201,7 +202,7 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
         return np.column_stack([xy, k * (p[:, 2] - z0)])
 
     centre, top, yaw, pitch = {}, {}, {}, {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         heel, toe = sole[s]["heel"], sole[s]["toe"]
         v = toe - heel
         centre[s] = scale(0.5 * (heel + toe))
@@ -210,7 +211,7 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
         pitch[s] = np.arctan2(-v[:, 2], np.linalg.norm(v[:, :2], axis=1))
     # the human target's distance ahead of the ankle, scaled by k, is the robot's (dynamic similarity)
     along = along_soles(sole, down, target_h)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         (hx, tx), (rx, rtx) = hb.sole[s][:2, 0], rb.sole[s][:2, 0]
         along[s] = np.clip((k * (hx + along[s] * (tx - hx)) - rx) / (rtx - rx), *ALONG)
     feet = planting.robot_feet(rb, mapping, centre, top, yaw, pitch, down, along)
@@ -237,21 +238,21 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
             worst = max(worst, float(np.abs(c - v).max()))
         Q[:, i] = c
     if mapping.toe:
-        for s in bp.SIDES:
+        for s in sides.LETTERS:
             i = _qi(rm, mapping.toe.format(s=s))
             Q[:, i] = np.clip(feet.toe[s], lo[i], hi[i])
 
     # leg joints over their speed limits slow the walk where they are, the path kept: first
     # for the speeds the legs' inverse kinematics asks, then for the stabilized walk's
     slow, best = np.ones(n), None
-    pivots = {s: planting.toe_pivot(rb, i, s) for i, s in enumerate(bp.SIDES)}
+    pivots = {s: planting.toe_pivot(rb, i, s) for i, s in enumerate(sides.LETTERS)}
     too_fast = lambda Qx, dt: (np.abs(np.gradient(Qx[:, 7:], dt, axis=0)) / vlim)[:, carrying].max(axis=1)  # noqa: E731
     for attempt in range(SLOWING_PASSES):
         w = _warp(slow, t)
         dt = np.sqrt(k) * w.step
         Qw, feet_w = _at(w, Q), _feet_at(w, feet, pivots)
         down_w = feet_w.down
-        frames_ = {s: bp.step_frames(feet_w.rows[s]) for s in bp.SIDES}
+        frames_ = {s: bp.step_frames(feet_w.rows[s]) for s in sides.LETTERS}
         base_w, base_R = _at(w, base), bp.base_rotation(rb, _at(w, heading))
         TR, Tp, below = bp.leg_targets(rb, frames_, Qw)
         base_w[:, 2] -= stabilize.reach_drop(rb, base_w, base_R, Tp, dt)
@@ -306,7 +307,7 @@ def out_of_reach(rb: bp.Biped, Q: np.ndarray, frames: dict) -> np.ndarray:
     """(n,) m the larger of the two ankles' distances from their footstep frames at Q (a leg
     held at a joint limit leaves its foot behind)."""
     _, at = bp.footstep_frames(rb, Q)
-    return np.max([np.linalg.norm(at[s][:, :3, 3] - frames[s][:, :3, 3], axis=1) for s in bp.SIDES], axis=0)
+    return np.max([np.linalg.norm(at[s][:, :3, 3] - frames[s][:, :3, 3], axis=1) for s in sides.LETTERS], axis=0)
 
 
 @dataclass
@@ -407,8 +408,8 @@ def _corners(rb: bp.Biped, Q: np.ndarray) -> dict:
     """side -> (heel (n, 3), toe (n, 3), lowest sole corner height (n,)) by Pinocchio."""
     import pinocchio as pin
     m, data = rb.model, rb.model.createData()
-    ids = {s: (m.getFrameId(f"foot_{s}_heel"), m.getFrameId(f"foot_{s}_toe")) for s in bp.SIDES}
-    out = {s: (np.zeros((len(Q), 3)), np.zeros((len(Q), 3)), np.zeros(len(Q))) for s in bp.SIDES}
+    ids = {s: (m.getFrameId(f"foot_{s}_heel"), m.getFrameId(f"foot_{s}_toe")) for s in sides.LETTERS}
+    out = {s: (np.zeros((len(Q), 3)), np.zeros((len(Q), 3)), np.zeros(len(Q))) for s in sides.LETTERS}
     hw = float(np.abs(rb.sole["l"][0, 1]))
     for i, q in enumerate(Q):
         pin.framesForwardKinematics(m, data, q)
@@ -427,7 +428,7 @@ def quality(rb: bp.Biped, mapping: Mapping, hb: bp.Biped, Qh: np.ndarray, r: Ret
     rm, Q, feet = rb.model, r.Q, r.feet
     pts = _corners(rb, Q)
     slide, pen = 0.0, 0.0
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         heel, toe, low = pts[s]
         for a, b in bp.stances(feet.down[s]):
             flat = ~feet.heel_off[s][a:b]
@@ -447,7 +448,7 @@ def quality(rb: bp.Biped, mapping: Mapping, hb: bp.Biped, Qh: np.ndarray, r: Ret
     corr = {}
     for name, (rt, ht, gain) in mapping.sagittal.items():
         cs = [np.corrcoef(Q[:, _qi(rm, rt.format(s=s))], gain * Qh[:, _qi(hb.model, ht.format(s=s))])[0, 1]
-              for s in bp.SIDES]
+              for s in sides.LETTERS]
         corr[f"corr_{name}"] = float(np.min(cs))
     last = r.res.log[-1]
     return {"frames": len(Q), "scale": r.scale, "time_scale": r.time_scale,

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, filters, gait, human, planting, stabilize, walk_tables
+from . import dynamics, filters, gait, human, planting, sides, stabilize, walk_tables
 
 STABILIZE_VERSION = "12"
 TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
@@ -57,9 +57,9 @@ def contacts(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray
     feet's states are known: after each side's first event (before it, if that is a foot off)
     and up to the capture's last event."""
     stance = gait.stance(events, frames)
-    down = {s: stance.get(side, np.zeros(len(frames), bool)) for side, s in gait.SIDES.items()}
+    down = {s: stance.get(side, np.zeros(len(frames), bool)) for side, s in sides.LETTER.items()}
     known = frames <= events["frame"].max()
-    for side in gait.SIDES:
+    for side in sides.LETTER:
         ev = events[events.side == side].sort_values("frame")
         known &= (frames >= ev.frame.iloc[0]) | (ev.iloc[0].event == "foot_off") if len(ev) else False
     return down, known
@@ -84,7 +84,7 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
     where the centre of pressure is, 0 heel ... 1 toe (default: planting.ROLL over each stance)."""
     n = len(next(iter(down.values())))
     cop, ground = {}, {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         c = np.full((n, 2), np.nan)
         gz = np.full(n, np.nan)
         for a, b in bp.stances(down[s]):
@@ -158,7 +158,7 @@ def stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: 
                                     tol_m=opts.tolerance_mm * 1e-3, max_iter=opts.max_iterations, method=opts.method)
     slide = 0.0
     after = bp.sole_points(b, res.Q)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         for w in ("heel", "toe"):
             d = np.linalg.norm(after[s][w] - sole[s][w], axis=1)[down[s]]
             slide = max(slide, float(d.max()) if d.size else 0.0)
@@ -186,7 +186,7 @@ def stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: 
 def _cycles(t: np.ndarray, down: dict) -> list:
     """Durations (s) of the whole cycles in the samples: strike to next strike of one foot."""
     out = []
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         strikes = [t[a] for a, _ in bp.stances(down[s]) if a > 0]
         out += list(np.diff(strikes))
     return out
@@ -194,7 +194,7 @@ def _cycles(t: np.ndarray, down: dict) -> list:
 
 def _strikes(t: np.ndarray, down: dict) -> np.ndarray:
     """Strike times of the foot with more whole cycles."""
-    best = max(bp.SIDES, key=lambda s: len([a for a, _ in bp.stances(down[s]) if a > 0]))
+    best = max(sides.LETTERS, key=lambda s: len([a for a, _ in bp.stances(down[s]) if a > 0]))
     return np.array([t[a] for a, _ in bp.stances(down[best]) if a > 0])
 
 
@@ -204,7 +204,7 @@ def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarr
     _, feet = bp.footstep_frames(b, Q)
     d = Q[-1, :2] - Q[0, :2]
     d = d / (np.linalg.norm(d) or 1.0)
-    strikes = sorted((a, s) for s in bp.SIDES for a, _ in bp.stances(down[s]) if a > 0)
+    strikes = sorted((a, s) for s in sides.LETTERS for a, _ in bp.stances(down[s]) if a > 0)
     steps = [abs(float((feet[s2][a2, :2, 3] - feet[s1][a1, :2, 3]) @ d))
              for (a1, s1), (a2, s2) in zip(strikes, strikes[1:]) if s1 != s2]
     if not steps:
@@ -221,7 +221,7 @@ def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: fl
     stretch = lambda xy: xy + (k - 1.0) * ((xy - p0) @ d)[:, None] * d     # noqa: E731
     out = Q.copy()
     out[:, :2] = stretch(Q[:, :2])
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         feet[s] = feet[s].copy()
         feet[s][:, :2, 3] = stretch(feet[s][:, :2, 3])
     TR, Tp, below = bp.leg_targets(b, feet, Q)

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import footsteps, human, loads, phantom, robots, stabilize, store, walk_tables
+from . import footsteps, human, loads, phantom, robots, sides, stabilize, store, walk_tables
 
 SYNTHESIZE_VERSION = "8"
 DATASET = "synthetic"
@@ -135,7 +135,7 @@ def foot_slide_m(b: bp.Biped, Q: np.ndarray, walk: footsteps.Walk) -> float:
     worst = 0.0
     for i in range(len(Q)):
         pin.forwardKinematics(model, data, Q[i])
-        for k, s in enumerate(bp.SIDES):
+        for k, s in enumerate(sides.LETTERS):
             if walk.down[s][i]:
                 target = (frames[s][i] @ b.ankle_in_step[s])[:3, 3]
                 worst = max(worst, float(np.linalg.norm(data.oMi[int(b.legs.joints[k, bp.CHAIN - 1])].translation - target)))
@@ -172,7 +172,7 @@ def synthesize(model, b: bp.Biped, spec: WalkSpec, kind: str) -> dict:
                          Q_before=walk.Q)
     if kind != "robot":
         pts = {s: np.array([footsteps.sole_point(b, s, f, 0.95 if h else fs.zmp_along_sole)
-                            for f, h in zip(walk.planted[s], walk.heel_off[s])]) for s in bp.SIDES}
+                            for f, h in zip(walk.planted[s], walk.heel_off[s])]) for s in sides.LETTERS}
         tables["joint_loads"] = walk_tables.walk_loads(model, wid, walk.t, res.Q, spec.dt_s, walk.down, walk.floor_z, pts, body_kg)
     return tables
 

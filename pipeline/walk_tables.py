@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from . import biped as bp
-from . import dynamics, human, stabilize
+from . import dynamics, human, sides, stabilize
 
 
 def joint_dof(name: str) -> tuple[str, str]:
@@ -39,7 +39,7 @@ def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict 
     polys = []
     for i in range(len(down["l"])):
         pts = []
-        for s in bp.SIDES:
+        for s in sides.LETTERS:
             if down[s][i]:
                 x, y, _, yaw = planted[s][i]
                 c, si = np.cos(yaw), np.sin(yaw)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pipeline import biped as bp
-from pipeline import footsteps, human, mjcf, phantom, planting
+from pipeline import footsteps, human, mjcf, phantom, planting, sides
 
 SLIDE_M, FLOAT_M, TILT_RAD = 0.02, 0.008, np.radians(5.0)
 STRIKE_RAD, OFF_RAD = np.radians(15.0), np.radians(35.0)
@@ -23,7 +23,7 @@ def _spoiled(b, w):
     toes up (about the heel) and leaving OFF_RAD toes down (about the toe), linearly over
     its first and last quarter; each swing carrying that from one stance to the next."""
     out = {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         rows = w.feet[s].copy()
         roll = np.zeros(len(rows))
         H, P = np.array([b.sole[s][0, 0], 0, 0]), np.array([b.sole[s][1, 0], 0, 0])
@@ -63,7 +63,7 @@ def test_spoiled_stance_feet_come_back_planted_on_one_floor(walk):
     # a level walk: one floor, the lowest the spoiled soles reach (floating by FLOAT_M does not lift it)
     assert len({fp[3] for fp in feet.footprints}) == 1
     assert feet.footprints[0][3] == pytest.approx(0.0, abs=1e-9)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         for a, e in bp.stances(w.down[s]):
             fp = feet.planted[s][a]
             assert np.allclose(feet.planted[s][a:e], fp)       # one footprint for the whole stance
@@ -77,7 +77,7 @@ def test_spoiled_stance_feet_come_back_planted_on_one_floor(walk):
 def test_a_rolling_foot_keeps_its_edge_and_its_centre_of_pressure_on_it(walk):
     b, w = walk
     feet = planting.human_feet(b, _spoiled(b, w), w.down)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         F = bp.step_frames(feet.rows[s])
         plant = bp.step_frames(np.column_stack([feet.planted[s], np.zeros(len(F))]))
         for edge, mask, u in ((b.sole[s][1, 0], feet.heel_off[s], 1.0), (b.sole[s][0, 0], feet.heel_on[s], 0.0)):
@@ -102,7 +102,7 @@ def test_a_foot_on_a_level_floor_stays_flat_longer_than_on_a_stair(walk):
     for plan, off, level in ((w, planting.TOE_OFF_RAD, True), (stairs, planting.HEEL_OFF_RAD, False)):
         feet = planting.human_feet(b, _spoiled(b, plan), plan.down)
         assert (len({fp[3] for fp in feet.footprints}) == 1) == level
-        for s in bp.SIDES:
+        for s in sides.LETTERS:
             for a, e in bp.stances(plan.down[s]):
                 if 0 < a and e < len(plan.down[s]):
                     k = e - a
@@ -118,7 +118,7 @@ def test_a_foot_on_a_level_floor_stays_flat_longer_than_on_a_stair(walk):
 def test_swings_leave_and_land_as_planted_without_a_jump(walk):
     b, w = walk
     feet = planting.human_feet(b, _spoiled(b, w), w.down)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         rows = feet.rows[s]
         step = np.abs(np.diff(rows[:, :3], axis=0)).max()
         assert step < 0.05                                   # no sample jumps (a swing moves < 5 cm a sample)
@@ -150,7 +150,7 @@ def test_the_captured_walk_is_planted_exactly_and_its_soles_are_the_replays(samp
     p = planting.planted_walk(b, Q, down, float(np.median(np.diff(tt))))
     assert p.ik_error_m < 1e-6 and 0.0 < p.base_drop_m < 0.1        # measured 58 mm on the stair descent
     grid = mjcf.sole_grid(b, p.Q)
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         flat = down[s] & ~p.feet.heel_off[s] & ~p.feet.heel_on[s]
         assert flat.sum() > 30
         z = grid[s][flat, :, 2]
@@ -167,7 +167,7 @@ def test_a_foot_lifted_before_its_toe_off_event_is_off_from_its_lift(walk):
     b, w = walk
     n = len(w.down["l"])
     F = {}
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         rows = w.feet[s].copy()
         for a, e in bp.stances(w.down[s]):
             if e < n:
@@ -250,9 +250,9 @@ def test_a_robot_swing_skimming_toward_its_footprint_is_planned_from_above():
     z = np.where((np.arange(n) >= a) & (np.arange(n) < e), 0.002, 0.0)
     centre = {"l": np.column_stack([x, np.full(n, 0.1), z]), "r": np.tile([0.2, -0.1, 0.0], (n, 1))}
     down = {"l": (np.arange(n) < a) | (np.arange(n) >= e), "r": np.ones(n, bool)}
-    flat = {s: np.zeros(n) for s in bp.SIDES}
-    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in bp.SIDES},
-                               flat, flat, down, {s: np.full(n, 0.5) for s in bp.SIDES})
+    flat = {s: np.zeros(n) for s in sides.LETTERS}
+    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in sides.LETTERS},
+                               flat, flat, down, {s: np.full(n, 0.5) for s in sides.LETTERS})
     rows, fp = feet.rows["l"], feet.planted["l"]
     u = planting.swing_phase(a, e, n)
     far = np.minimum(np.linalg.norm(rows[a:e, :2] - fp[a - 1, :2], axis=1), np.linalg.norm(rows[a:e, :2] - fp[e, :2], axis=1))
@@ -305,9 +305,9 @@ def test_a_robot_heel_leaving_a_tread_clears_it_until_it_is_past_its_edge():
     u = np.clip((np.arange(n) - (a - 1)) / (e - a + 1), 0.0, 1.0)
     centre = {"l": np.column_stack([0.35 * u, np.full(n, 0.1), 0.15 * (1 - u)]), "r": np.tile([0.2, -0.1, 0.0], (n, 1))}
     down = {"l": (np.arange(n) < a) | (np.arange(n) >= e), "r": np.ones(n, bool)}
-    flat = {s: np.zeros(n) for s in bp.SIDES}
-    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in bp.SIDES},
-                               flat, flat, down, {s: np.full(n, 0.5) for s in bp.SIDES})
+    flat = {s: np.zeros(n) for s in sides.LETTERS}
+    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in sides.LETTERS},
+                               flat, flat, down, {s: np.full(n, 0.5) for s in sides.LETTERS})
     rows, fp = feet.rows["l"], feet.planted["l"]
     assert fp[a - 1, 2] == pytest.approx(0.15) and fp[e, 2] == pytest.approx(0.0)
     hx, tx = rb.sole["l"][0, 0], rb.sole["l"][1, 0]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pipeline import biped as bp
-from pipeline import human, retarget, robots
+from pipeline import human, retarget, robots, sides
 
 CAPTURE = "pycgm.subject01.Movement_trial"
 PLANNED = "pycgm.subject01-4steps-default-dt50ms-paper"
@@ -217,7 +217,7 @@ def test_a_robot_whose_hips_cannot_extend_comes_down_to_keep_its_feet(sample_db,
     feet are left 91 mm behind and slide 69 mm (measured)."""
     derived, _ = sample_db
     model, params = robots.load("h7")
-    for s in bp.SIDES:
+    for s in sides.LETTERS:
         model.upperPositionLimit[model.joints[model.getJointId(f"hip_{s}_pitch")].idx_q] = np.radians(-15.0)
     stiff = bp.of_robot(model, params)
     hm, _, t, Qh, down, target = _walk(derived, PLANNED)
@@ -225,7 +225,7 @@ def test_a_robot_whose_hips_cannot_extend_comes_down_to_keep_its_feet(sample_db,
 
     def run():
         r = retarget.retarget(hb, stiff, mapping, t, Qh, down, target)
-        frames = {s: bp.step_frames(r.feet.rows[s]) for s in bp.SIDES}
+        frames = {s: bp.step_frames(r.feet.rows[s]) for s in sides.LETTERS}
         return r, retarget.out_of_reach(stiff, r.Q, frames)
     r, gap = run()
     assert gap.max() <= retarget.REACH_TOL_M and r.quality["foot_slide_mm"] < 1.0 and r.quality["converged"], r.quality

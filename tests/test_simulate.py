@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from pipeline import biped as bp
-from pipeline import catalog, mjcf, physics, simulate, stage
+from pipeline import catalog, mjcf, physics, sides, simulate, stage
 
 PAPER = "h7-4steps-default-dt50ms-paper"
 
@@ -24,13 +24,13 @@ def _standing(b, lean_m=0.0, n=40, dt=0.05):
     knee = np.radians(b.knee_deg)
     base[:, 2] = b.stand[2] - (b.thigh_m + b.shank_m) * (1 - np.cos(knee / 2))
     base[:, 0] = lean_m
-    feet = {s: np.tile(np.eye(4), (n, 1, 1)) for s in bp.SIDES}
-    for s in bp.SIDES:
+    feet = {s: np.tile(np.eye(4), (n, 1, 1)) for s in sides.LETTERS}
+    for s in sides.LETTERS:
         feet[s][:, :2, 3] = b.step_at_stand[s]
     R = np.tile(b.base_R, (n, 1, 1))
     Q, sol = bp.configurations(b, base, R, feet, q0)
     assert np.abs(sol.error).max() < 1e-4
-    return dt * np.arange(n), Q, {s: np.ones(n, bool) for s in bp.SIDES}
+    return dt * np.arange(n), Q, {s: np.ones(n, bool) for s in sides.LETTERS}
 
 
 def test_the_mujoco_model_is_the_pinocchio_model(h7, sample_db):
@@ -60,7 +60,7 @@ def test_the_mujoco_model_is_the_pinocchio_model(h7, sample_db):
             assert mm.jnt_range[jid] == pytest.approx([pm.lowerPositionLimit[pm.joints[j].idx_q],
                                                        pm.upperPositionLimit[pm.joints[j].idx_q]])
         grid = mjcf.sole_grid(b, b.stand[None])
-        for s in bp.SIDES:
+        for s in sides.LETTERS:
             assert np.abs(grid[s][..., 2]).max() < 1e-9
 
 
@@ -166,7 +166,7 @@ def test_a_stair_plans_treads_hold_its_feet_and_nothing_else(h7):
     tops = sorted({round(b[5], 3) for b in boxes})
     assert tops == pytest.approx([0.1, 0.2, 0.3], abs=1e-3)
     grid = mjcf.sole_grid(h7, walk.Q)
-    pts = np.concatenate([grid[s].reshape(-1, 3) for s in bp.SIDES])
+    pts = np.concatenate([grid[s].reshape(-1, 3) for s in sides.LETTERS])
     for cx, cy, yaw, hl, hw, top in boxes:
         R = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
         uv = (pts[:, :2] - [cx, cy]) @ R.T
