@@ -174,11 +174,17 @@ def approach(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, far: np.ndar
     over ``ground``: it comes down onto its footprint from above instead of skimming the floor
     toward it (an open-loop replay's swing lags by centimetres and catches the floor short).
     The lift is the need's smoothed envelope, eased to zero at both ends (u: 0 ... 1)."""
-    need = np.clip(ground + APPROACH_SLOPE * far - low, 0.0, None)
+    return lift_by(rows, np.clip(ground + APPROACH_SLOPE * far - low, 0.0, None), len(rows) // 10, u)
+
+
+def lift_by(rows: np.ndarray, need: np.ndarray, w: int, u: np.ndarray) -> np.ndarray:
+    """Rows of a swing raised by ``need`` (k,) m: its smoothed envelope (filters.envelope over w
+    samples, with 10 % in hand for the smoothing), eased to zero at both ends (``eased_ends``,
+    u: 0 ... 1). A need that is zero everywhere leaves the rows as they are."""
     if not need.any():
         return rows
     out = rows.copy()
-    out[:, 2] += 1.1 * filters.envelope(need, len(rows) // 10) * eased_ends(u)
+    out[:, 2] += 1.1 * filters.envelope(need, w) * eased_ends(u)
     return out
 
 
@@ -211,11 +217,7 @@ def over_treads(rows: np.ndarray, points: np.ndarray, treads: list, half_width: 
         across = -d[..., 0] * np.sin(yaw) + d[..., 1] * np.cos(yaw)
         over = (along > hx) & (along < tx) & (np.abs(across) < 2 * half_width)
         need = np.maximum(need, np.where(over, top + SWING_CLEARANCE_M - points[..., 2], 0.0).max(axis=1))
-    if not need.any():
-        return rows
-    out = rows.copy()
-    out[:, 2] += 1.1 * filters.envelope(need, int(TREAD_LIFT_SPREAD * len(rows))) * eased_ends(u)
-    return out
+    return lift_by(rows, need, int(TREAD_LIFT_SPREAD * len(rows)), u)
 
 
 def _grounds(low: dict, down: dict, level_m: float, one_floor_m: float | None) -> dict:

@@ -265,21 +265,10 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
                 slow = slower
                 continue
         target, floor, _ = retime.target_zmp(planting.footprint_soles(rb, feet_w), down_w, feet_w.roll)
-        # a leg held at a joint limit leaves its foot behind: the base comes down there and the
-        # walk is stabilized again, while that closes the gap and keeps the stabilization's
-        # convergence (Qw, the walk before re-stabilization, is kept as the IK solved it)
-        res, gap, lowered = None, None, Qw
-        for _ in range(REACH_PASSES + 1):
-            tried = stabilize.stabilize(rb, lowered, frames_, target, floor, dt, K=gain_k, tol_m=tolerance_mm * 1e-3,
-                                        max_iter=max_iterations, method=method, slack=0.0, window=ROBOT_WINDOW)
-            left = out_of_reach(rb, tried.Q, frames_)
-            if res is not None and (left.max() > REACH_GAIN * gap.max() or (res.converged and not tried.converged)):
-                break
-            res, gap = tried, left
-            if gap.max() <= REACH_TOL_M:
-                break
-            lowered = lowered.copy()
-            lowered[:, 2] -= filters.envelope(gap, round(REACH_SPREAD_S / dt))
+        # Qw, the walk before re-stabilization, is kept as the IK solved it
+        res = within_reach(rb, Qw, frames_, dt, partial(
+            stabilize.stabilize, rb, feet=frames_, target=target, floor_z=floor, dt=dt, K=gain_k,
+            tol_m=tolerance_mm * 1e-3, max_iter=max_iterations, method=method, slack=0.0, window=ROBOT_WINDOW))
         fast = too_fast(res.Q, dt)
         score = (not res.converged, fast.max() > 1.0, res.log[-1]["mean_mm"])
         if best is None or score < best[0]:
@@ -301,6 +290,26 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
     out.quality["retarget_ms"] = 1e3 * (time.perf_counter() - t0)
     out.frames = w.x
     return out
+
+
+def within_reach(rb: bp.Biped, Q0: np.ndarray, frames: dict, dt: float, stabilized) -> stabilize.Result:
+    """The walk Q0 (n, nq), sampled every dt s, stabilized by ``stabilized`` (Q -> stabilize.Result),
+    its base lowered where a leg held at a joint limit leaves its ankle more than REACH_TOL_M from
+    its footstep frame (``out_of_reach``; frames: side -> (n, 4, 4)) and stabilized again: by
+    that gap, spread REACH_SPREAD_S either side, up to REACH_PASSES times, a pass kept while it
+    closes at least 1 - REACH_GAIN of the largest gap and keeps the stabilization converged."""
+    res, gap, lowered = None, None, Q0
+    for _ in range(REACH_PASSES + 1):
+        tried = stabilized(lowered)
+        left = out_of_reach(rb, tried.Q, frames)
+        if res is not None and (left.max() > REACH_GAIN * gap.max() or (res.converged and not tried.converged)):
+            break
+        res, gap = tried, left
+        if gap.max() <= REACH_TOL_M:
+            break
+        lowered = lowered.copy()
+        lowered[:, 2] -= filters.envelope(gap, round(REACH_SPREAD_S / dt))
+    return res
 
 
 def out_of_reach(rb: bp.Biped, Q: np.ndarray, frames: dict) -> np.ndarray:
