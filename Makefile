@@ -22,21 +22,12 @@ all: $(STAMP)
 	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS)
 
 test: $(STAMP)
+	$(BIN)/ruff check pipeline tests bench
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python bench/bench_ingest.py
-	$(BIN)/python bench/bench_fit.py
-	$(BIN)/python -m pip install --quiet "opensim>=4.5,<5" && $(BIN)/python bench/bench_kinematics.py
-	$(BIN)/python bench/bench_dynamics.py
-	$(BIN)/python bench/bench_stabilize.py
-	$(BIN)/python bench/bench_walks.py
-	$(BIN)/python bench/bench_retarget.py
-	$(BIN)/python bench/bench_simulate.py
-	$(BIN)/python bench/bench_captured_walks.py
-	$(BIN)/python bench/bench_sql.py
-	$(BIN)/python bench/bench_database.py
-	$(BIN)/python bench/bench_scale.py
+	$(BIN)/python -m pip install --quiet "opensim>=4.5,<5"
+	$(BIN)/python bench/run.py
 
 fuzz: $(STAMP)
 	GAITWARE_FUZZ_EXAMPLES=$${FUZZ_EXAMPLES:-500} $(BIN)/python -m pytest -q tests/test_production.py -k mutated

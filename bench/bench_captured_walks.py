@@ -2,7 +2,7 @@
 that reaches the stabilize stage, stabilized, retargeted to H7 and replayed. Prints the share of
 walks that walk to their end after stabilization (digital human and H7) and before, the H7
 retargets' largest slowing and foot slide, and the census of why each fall happened
-(``simulation.fall_cause``, pipeline/falls.py), as `bench: name = value unit` lines and tables.
+(``simulation.fall_cause``, pipeline/sim/falls.py), as `bench: name = value unit` lines and tables.
 """
 import shutil
 import sys
@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from common import ROOT, SHARED, derived_of
 
 sys.path.insert(0, str(ROOT))
@@ -21,7 +20,8 @@ STEADY_SLIP_MM = 50.0
 
 
 def main():
-    from pipeline import catalog, dynamics, gait, kinematics, retarget, retime, simulate
+    from pipeline.stages import dynamics, gait, kinematics, retarget, simulate, stabilize
+    from pipeline.store import catalog
     with tempfile.TemporaryDirectory() as tmp:
         raw, derived = Path(tmp) / "raw", Path(tmp) / "derived"
         shutil.copytree(ROOT / "raw", raw / "sample")
@@ -30,7 +30,7 @@ def main():
         else:
             print(f"  {SHARED} is absent: the sample alone")
         t0 = time.perf_counter()
-        derived_of(raw, derived, (kinematics.run, gait.run, dynamics.run, retime.run, retarget.run,
+        derived_of(raw, derived, (kinematics.run, gait.run, dynamics.run, stabilize.run, retarget.run,
                                   lambda d: simulate.run(d, simulate.SimulateOptions(strip=False))))
         wall = time.perf_counter() - t0
         con = catalog.connect(derived)

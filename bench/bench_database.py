@@ -12,14 +12,15 @@ import time
 from pathlib import Path
 
 import pandas as pd
-
 from common import ROOT, SHARED, derived_of
 
 sys.path.insert(0, str(ROOT))
 
 
 def main():
-    from pipeline import catalog, dynamics, gait, kinematics, markersets, quality
+    from pipeline.body import markersets
+    from pipeline.stages import dynamics, gait, kinematics
+    from pipeline.store import catalog, quality
     if not SHARED.exists():
         print(f"bench: database_coverage skipped: {SHARED} is absent")
         return

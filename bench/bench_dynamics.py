@@ -14,10 +14,15 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-
 from common import G2354, best_of, gait2354_folder  # noqa: E402
-from pipeline import dynamics, fit, gait, human, ingest, kinematics, zmp  # noqa: E402
 
+from pipeline.body import human
+from pipeline.core import (
+    gait_events,
+    inverse_dynamics,  # noqa: E402
+    zmp,
+)
+from pipeline.stages import fit, ingest, kinematics
 
 
 def ours(tmp: Path):
@@ -35,20 +40,20 @@ def ours(tmp: Path):
     model = human.load_urdf(next((derived / "models").glob("*.urdf")))
     angles, pose, plates = rd("joint_angles"), rd("pelvis_pose"), rd("force_plates_point")
     rate = 60.0
-    frames, Q = gait.configurations(model, angles, pose)
+    frames, Q = gait_events.configurations(model, angles, pose)
     t = (frames - 1) / rate
     keep = (t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)          # OpenSim's setup: 0.4-1.6 s
     frames, Q = frames[keep], Q[keep]
     V, A = zmp.velocities(model, Q, 1.0 / rate)
-    ids, F, C, T = dynamics.plate_arrays(plates, frames, rate, 6.0)
-    feet = gait.foot_points(model, Q)
+    ids, F, C, T = inverse_dynamics.plate_arrays(plates, frames, rate, 6.0)
+    feet = gait_events.foot_points(model, Q)
     carrier = np.full((len(frames), len(ids)), "", dtype=object)
-    for plate, side, f_on, f_off, *_ in gait.plate_contacts(plates, feet, frames, rate, gait.GaitOptions()):
+    for plate, side, f_on, f_off, *_ in gait_events.plate_contacts(plates, feet, frames, rate, gait_events.GaitOptions()):
         carrier[(frames >= f_on) & (frames < f_off), ids.index(plate)] = side
     def id_and_zmp():
-        tau, fj, base = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, [])
+        tau, fj, base = inverse_dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, [])
         Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
-        return zmp.zmp_of_wrench(*dynamics.required_from_residual(tau, base, Ft, Mt))
+        return zmp.zmp_of_wrench(*inverse_dynamics.required_from_residual(tau, base, Ft, Mt))
 
     best, _ = best_of(id_and_zmp, 200)
     return len(frames) / best, len(frames)

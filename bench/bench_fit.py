@@ -3,11 +3,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
 from common import best_of
-from pipeline import calibration, fit, human, markersets, phantom
-from pipeline.c3dfile import read_c3d
-from pipeline.c3dtables import point_tables, subject_parameters
+
+from pipeline.body import human, markersets
+from pipeline.core import calibration, phantom
+from pipeline.io.c3dfile import read_c3d
+from pipeline.io.c3dtables import point_tables, subject_parameters
+from pipeline.stages import fit
 
 ROOT = Path(__file__).resolve().parents[1]
 

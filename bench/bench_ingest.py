@@ -16,8 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 sys.path.insert(0, str(ROOT))
 
-from pipeline import ingest  # noqa: E402
-from pipeline.c3dfile import read_c3d, read_data_section  # noqa: E402
+from pipeline.io.c3dfile import read_c3d, read_data_section  # noqa: E402
+from pipeline.stages import ingest  # noqa: E402
 
 
 def best_of(fn, repeat=3):

@@ -11,13 +11,17 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-
 from common import G2354, SHARED, best_of, gait2354_folder  # noqa: E402
-from pipeline import calibration, human, kinematics, markersets, opensim_files  # noqa: E402
-from pipeline.c3dfile import read_c3d  # noqa: E402
-from pipeline.c3dtables import point_tables, subject_parameters  # noqa: E402
-from pipeline import fit  # noqa: E402
 
+from pipeline.body import human, markersets
+from pipeline.core import (
+    calibration,  # noqa: E402
+    joint_angles,
+)
+from pipeline.io import opensim_files
+from pipeline.io.c3dfile import read_c3d  # noqa: E402
+from pipeline.io.c3dtables import point_tables, subject_parameters  # noqa: E402
+from pipeline.stages import fit  # noqa: E402
 
 
 def trc_long(path):
@@ -40,7 +44,7 @@ def ours_on_gait2354():
     t = (walk["frame"] - 1) / rate
     walk = walk[(t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)]          # OpenSim's setup: 0.4-1.6 s
     # a 73-frame run takes ~30 ms: the best of many is the stable figure
-    best, sol = best_of(lambda: kinematics.solve_capture(model, walk, rate), 40)
+    best, sol = best_of(lambda: joint_angles.solve_capture(model, walk, rate), 40)
     r = sol["residuals"][:, sol["tracked"]]
     return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r))
 
@@ -80,8 +84,8 @@ def ours_on_plugingait():
     motions.sort(key=lambda m: m != "PiG_Motion-FlatFoot-Full")      # the speed is timed on the first
     for motion_name in motions:
         model, ms, g, markers = plugingait_walk(motion_name.replace("Motion", "Calibration"), motion_name)
-        untracked = kinematics.untracked_labels(ms)
-        run = lambda: kinematics.solve_capture(model, markers, g.point_rate, untracked=untracked)  # noqa: E731
+        untracked = joint_angles.untracked_labels(ms)
+        run = lambda: joint_angles.solve_capture(model, markers, g.point_rate, untracked=untracked)  # noqa: E731
         if speed is None:
             dt, sol = best_of(run, 10)
             speed = (len(sol["frames"]) / dt, int(sol["tracked"].sum()))

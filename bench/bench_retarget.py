@@ -10,22 +10,30 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import tempfile  # noqa: E402
 
 from common import best_of, sample_derived  # noqa: E402
-from pipeline import biped, dynamics, gait, kinematics, retarget, retime, robots, stage, synthesize, trajectory  # noqa: E402
+
+from pipeline import store
+from pipeline.body import robots
+from pipeline.core import (
+    biped,  # noqa: E402
+    retargeting,
+)
+from pipeline.stages import dynamics, gait, kinematics, retarget, stabilize, synthesize
+from pipeline.store import trajectory
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
-        derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, retime.run,
+        derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, stabilize.run,
                                        lambda d: synthesize.run(d, synthesize.default_specs(d))))
-        rows = [r for r in stage.walks(derived) if r["body_kind"] != "robot" and r["variant"] == "stabilized"]
+        rows = [r for r in store.walks(derived) if r["body_kind"] != "robot" and r["variant"] == "stabilized"]
         walks = [(r, retarget.human_walk(derived, r)) for r in rows]
     model, params = robots.load("h7")
     rb = biped.of_robot(model, params)
-    mapping = retarget.load_mapping()
+    mapping = retargeting.load_mapping()
     humans = {id(w): biped.of_human(w[0]) for _, w in walks}
 
     def run_all():
-        return [retarget.retarget(humans[id(w)], rb, mapping, w[2], w[3], w[4], w[5]) for _, w in walks]
+        return [retargeting.retarget(humans[id(w)], rb, mapping, w[2], w[3], w[4], w[5]) for _, w in walks]
 
     secs, results = best_of(run_all, 3)
     frames = sum(len(r.t) for r in results)

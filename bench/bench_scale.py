@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from common import ROOT
 
 N = int(os.environ.get("BENCH_SCALE_CAPTURES", "200"))

@@ -10,16 +10,27 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import tempfile  # noqa: E402
 
 from common import best_of, sample_derived  # noqa: E402
-from pipeline import dynamics, gait, kinematics, physics, retarget, retime, simulate, stage, synthesize  # noqa: E402
+
+from pipeline import store
+from pipeline.sim import physics
+from pipeline.stages import (
+    dynamics,  # noqa: E402
+    gait,
+    kinematics,
+    retarget,
+    simulate,
+    stabilize,
+    synthesize,
+)
 
 PAPER = "h7-4steps-default-dt50ms-paper"
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
-        derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, retime.run,
+        derived = sample_derived(tmp, (kinematics.run, gait.run, dynamics.run, stabilize.run,
                                        lambda d: synthesize.run(d, synthesize.default_specs(d)), retarget.run))
-        walks = [(r, simulate.walk(derived, r)) for r in stage.walks(derived)]
+        walks = [(r, simulate.walk(derived, r)) for r in store.walks(derived)]
     for row, (b, mass, _, t, trajs, down, target) in walks:
         for which, Q in trajs.items():
             if Q is None:

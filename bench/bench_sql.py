@@ -1,6 +1,6 @@
 """The database as it grows (issue 9): the sample's joint angles replicated to 1,000 captures
 (one file each, as the stages write them), a query over every frame through the database's
-view (which reads the compacted copy, pipeline/compact.py) against the same query over one
+view (which reads the compacted copy, pipeline/store/compact.py) against the same query over one
 compacted file, and over the 1,000 files themselves. Prints `bench: name = value unit` lines.
 """
 import tempfile
@@ -9,9 +9,11 @@ import time
 import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
-
 from common import sample_derived
-from pipeline import catalog, compact, kinematics, readonly, store
+
+from pipeline import store
+from pipeline.stages import kinematics
+from pipeline.store import catalog, compact, readonly
 
 CAPTURES = 1000
 QUERY = "SELECT joint, dof, count(*) AS frames, avg(angle_rad), min(angle_rad), max(angle_rad) FROM {} GROUP BY ALL"

@@ -13,10 +13,16 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-
 import preview  # noqa: E402
 from common import best_of, times_of  # noqa: E402
-from pipeline import biped, footsteps, robots, stabilize, zmp  # noqa: E402
+
+from pipeline.body import robots
+from pipeline.core import (
+    biped,  # noqa: E402
+    footsteps,
+    stabilize,
+    zmp,
+)
 
 PAPER = {"initial": (28.0, 83.3), 1: (11.8, 31.6), 5: (0.46, 2.1), "ms": 594}
 

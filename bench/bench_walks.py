@@ -12,13 +12,21 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 from common import best_of, sample_derived  # noqa: E402
-from pipeline import biped, gait, human, kinematics, phantom, retime, stage, synthesize  # noqa: E402
+
+from pipeline import store
+from pipeline.body import human
+from pipeline.core import (
+    biped,  # noqa: E402
+    phantom,
+    retime,
+)
+from pipeline.stages import gait, kinematics, synthesize
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         derived = sample_derived(tmp, (kinematics.run, gait.run))
-        subjects = stage.fitted_subjects(derived)
+        subjects = store.fitted_subjects(derived)
         import pandas as pd
         caps = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet")
         jobs = []
@@ -26,7 +34,7 @@ def main():
             key = r["subject_id"]
             if r["kind"] != "dynamic" or key not in subjects:
                 continue
-            t = {n: stage.read(derived, n, r["dataset"], r["capture_id"]) for n in ("joint_angles", "pelvis_pose", "gait_events")}
+            t = {n: store.read(derived, n, r["dataset"], r["capture_id"]) for n in ("joint_angles", "pelvis_pose", "gait_events")}
             if any(v is None for v in t.values()):
                 continue
             model = human.load_urdf(derived / subjects[key]["model_path"])

@@ -47,7 +47,8 @@ def gait2354_folder():
 def derived_of(raw: Path, derived: Path, stages=()) -> Path:
     """RAW ingested and fitted into DERIVED, then run through ``stages`` (functions of DERIVED,
     e.g. kinematics.run), then capture_quality."""
-    from pipeline import fit, ingest, quality
+    from pipeline.stages import fit, ingest
+    from pipeline.store import quality
     ingest.run(raw, derived)
     fit.run(derived, raw=raw)
     for run in stages:

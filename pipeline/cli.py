@@ -6,11 +6,11 @@ import os
 import sys
 from pathlib import Path
 
-from . import __version__
+from pipeline import __version__
 
 
 def _derived(args) -> Path:
-    from . import rawfs
+    from pipeline.io import rawfs
     if rawfs.is_url(args.derived):
         raise ValueError(f"DERIVED {args.derived}: a URL; DERIVED must be a folder (local or a shared "
                          "filesystem): its writes are renames into place, under a lock, and gait.duckdb "
@@ -21,7 +21,8 @@ def _derived(args) -> Path:
 def _paths(args) -> tuple:
     """(RAW, DERIVED); RAW: --raw, else $RAW, else (for a command that does not ingest) the RAW
     the last ingest into DERIVED read, else ./raw."""
-    from . import ingest, rawfs
+    from pipeline.io import rawfs
+    from pipeline.stages import ingest
     derived = _derived(args)
     raw = getattr(args, "raw", None) or os.environ.get("RAW") or \
         (ingest.recorded_raw(derived) if args.command not in INGESTS else None) or "raw"
@@ -31,7 +32,8 @@ def _paths(args) -> tuple:
 def _outside_data(path: str, derived: Path, what: str) -> Path:
     """``path`` as a Path, if it lies outside DERIVED and every RAW in sight (the one the last
     ingest read, $RAW, ./raw)."""
-    from . import ingest, rawfs
+    from pipeline.io import rawfs
+    from pipeline.stages import ingest
     out = Path(path).resolve()
     raws = [ingest.recorded_raw(derived), os.environ.get("RAW"), "raw" if Path("raw").is_dir() else None]
     for name, folder in [("DERIVED", derived)] + [("RAW", r) for r in raws]:
@@ -55,7 +57,7 @@ FAILURES_SQL = "gaitware sql \"SELECT * FROM stage_failures\""
 
 
 def _ingest(args, raw, derived) -> list[str]:
-    from . import ingest
+    from pipeline.stages import ingest
     s = ingest.run(raw, derived, ingest.IngestOptions(fz_min_n=args.fz_min, zeroing=args.zeroing), force=args.force)
     return [f"ingest: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             f"failures: gaitware sql \"SELECT relpath, error FROM captures WHERE status = 'failed'\""]
@@ -64,7 +66,7 @@ def _ingest(args, raw, derived) -> list[str]:
 def _fit_options(args):
     """FitOptions from the command line: each body option once globally (KG) and/or per subject
     (SUBJECT=KG)."""
-    from .fit import FitOptions
+    from pipeline.stages.fit import FitOptions
     glob, per = {}, []
     for field, flag in (("mass_kg", "--mass"), ("sex", "--sex"), ("height_m", "--height")):
         for who, value in getattr(args, field) or ():
@@ -81,7 +83,7 @@ def _fit_options(args):
 
 
 def _fit(args, raw, derived) -> list[str]:
-    from .fit import run
+    from pipeline.stages.fit import run
     s = run(derived, _fit_options(args), force=args.force, raw=raw)
     return [f"fit: {s['subjects']} subjects, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             f"models in {derived / 'models'}; failures: gaitware sql \"SELECT subject_id, error FROM subjects "
@@ -94,19 +96,22 @@ def _stage_line(name: str, s: dict) -> str:
 
 
 def _kinematics(args, raw, derived) -> list[str]:
-    from . import kinematics
-    return [_stage_line("kinematics", kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=args.cutoff),
+    from pipeline.core import joint_angles
+    from pipeline.stages import kinematics
+    return [_stage_line("kinematics", kinematics.run(derived, joint_angles.KinematicsOptions(cutoff_hz=args.cutoff),
                                                       force=args.force))]
 
 
 def _gait(args, raw, derived) -> list[str]:
-    from . import gait
-    return [_stage_line("gait", gait.run(derived, gait.GaitOptions(fz_threshold_n=args.fz_events), force=args.force))]
+    from pipeline.core import gait_events
+    from pipeline.stages import gait
+    return [_stage_line("gait", gait.run(derived, gait_events.GaitOptions(fz_threshold_n=args.fz_events), force=args.force))]
 
 
 def _dynamics(args, raw, derived) -> list[str]:
-    from . import dynamics
-    opts = dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events,
+    from pipeline.core import inverse_dynamics
+    from pipeline.stages import dynamics
+    opts = inverse_dynamics.DynamicsOptions(cutoff_hz=args.cutoff, fz_threshold_n=args.fz_events,
                                     loads=tuple(getattr(args, "load", None) or ()),
                                     refit_masses=bool(getattr(args, "refit_masses", False)))
     s = dynamics.run(derived, opts, force=args.force)
@@ -124,11 +129,12 @@ def _synthesize_line(s: dict) -> str:
 
 
 def _synthesize(args, raw, derived) -> list[str]:
-    from . import synthesize as sy
+    from pipeline.stages import synthesize as sy
     if args.command == "all":                       # the default walks
         return [_synthesize_line(sy.run(derived, sy.default_specs(derived), force=args.force))]
-    from . import robots, stage
-    if args.subject and args.subject not in stage.fitted_subjects(derived):
+    from pipeline import store
+    from pipeline.body import robots
+    if args.subject and args.subject not in store.fitted_subjects(derived):
         raise ValueError(f"--subject {args.subject}: no fitted subject of that id (gaitware sql \"SELECT subject_id "
                          "FROM subjects WHERE status = 'ok'\")")
     if not args.subject and not (robots.ROBOTS / f"{args.robot}.toml").exists():
@@ -143,7 +149,8 @@ def _synthesize(args, raw, derived) -> list[str]:
 
 
 def _stabilize(args, raw, derived) -> list[str]:
-    from . import retime
+    from pipeline.core import retime
+    from pipeline.stages import stabilize
     opts = retime.StabilizeOptions(method=args.method, gain_k=args.gain, tolerance_mm=args.tolerance_mm,
                                    max_iterations=args.max_iterations,
                                    periods=tuple(getattr(args, "period", None) or ()),
@@ -151,12 +158,12 @@ def _stabilize(args, raw, derived) -> list[str]:
                                    steps=tuple(getattr(args, "repeat_steps", None) or ()),
                                    compensate=getattr(args, "compensate", None) or retime.StabilizeOptions.compensate,
                                    plant=not getattr(args, "no_plant", False))
-    s = retime.run(derived, opts, force=args.force)
+    s = stabilize.run(derived, opts, force=args.force)
     return [_stage_line("stabilize", s) + "; results: gaitware sql \"SELECT * FROM walks WHERE body_kind = 'capture'\""]
 
 
 def _retarget(args, raw, derived) -> list[str]:
-    from . import retarget
+    from pipeline.stages import retarget
     opts = retarget.RetargetOptions(robot=getattr(args, "robot", "h7"), mapping=getattr(args, "mapping", None),
                                     variants=tuple(getattr(args, "variant", None) or ("stabilized",)),
                                     method=args.method, gain_k=args.gain, tolerance_mm=args.tolerance_mm,
@@ -168,7 +175,7 @@ def _retarget(args, raw, derived) -> list[str]:
 
 
 def _simulate(args, raw, derived) -> list[str]:
-    from . import simulate
+    from pipeline.stages import simulate
     opts = simulate.SimulateOptions(walks=tuple(getattr(args, "walk", None) or ()),
                                     strip=not getattr(args, "no_strip", False))
     s = simulate.run(derived, opts, force=args.force)
@@ -190,10 +197,11 @@ def cmd_stages(args) -> int:
     """The command's stages in order (STEPS) under one lock, then the catalog. Every value was
     checked by the parser; here, before anything is written: the options no body can have, and
     a RAW or DERIVED that is not there (or holds nothing to work on)."""
-    from . import ingest, rawfs
+    from pipeline.io import rawfs
+    from pipeline.stages import ingest
     raw, derived = _paths(args)
     if _fit in STEPS[args.command]:
-        from .fit import check_options
+        from pipeline.stages.fit import check_options
         check_options(_fit_options(args), "the command line")
     if args.command in INGESTS:
         ingest.captures_in(raw)
@@ -213,7 +221,9 @@ def _must_hold_a_run(derived: Path) -> None:
 
 def _run(args, steps) -> int:
     """The steps in order under one lock on DERIVED, with the run's workers, then the catalog once."""
-    from . import parallel, quality, store
+    from pipeline import store
+    from pipeline.stages import parallel
+    from pipeline.store import quality
     raw, derived = _paths(args)
     jobs, scheduler, executor = (getattr(args, k, d) for k, d in (("jobs", None), ("scheduler", None),
                                                                     ("executor", "local")))
@@ -228,7 +238,7 @@ def _run(args, steps) -> int:
 
 def quality_line(derived: Path) -> str:
     """How many captures are ok, implausible and failed, and where to read why."""
-    from . import catalog, quality
+    from pipeline.store import catalog, quality
     con = catalog.connect(derived)
     try:
         n = quality.summary(con)["status"].value_counts()
@@ -244,7 +254,8 @@ def quality_line(derived: Path) -> str:
 
 
 def cmd_catalog(args) -> int:
-    from . import catalog, store
+    from pipeline import store
+    from pipeline.store import catalog
     derived = _derived(args)
     _must_hold_a_run(derived)
     with store.run_lock(derived):
@@ -257,7 +268,8 @@ def cmd_sql(args) -> int:
     """Run statements that only read (queries.check_reads) on a connection that reads DERIVED
     alone (catalog.connect); print or write the last one's result."""
     import pyarrow as pa
-    from . import catalog, queries, readonly
+
+    from pipeline.store import catalog, queries, readonly
     derived = _derived(args)
     if args.queries:
         for name in queries.names():
@@ -279,11 +291,11 @@ def cmd_sql(args) -> int:
             queries.plausible_only(con)
         rel = con.sql(sql)
         result = _arrow(rel, args.format) if rel is not None else pa.table({})
-    from . import tableprint
+    from pipeline.report import tableprint
     if args.format == "table":
         text = tableprint.table(result, args.limit)
     elif args.format == "parquet":
-        from . import store
+        from pipeline import store
         store.write_parquet(out, result)
         return 0
     else:
@@ -291,7 +303,7 @@ def cmd_sql(args) -> int:
     if out is None:
         sys.stdout.write(text)
     else:
-        from . import store
+        from pipeline import store
         store.write_text(out, text)
     return 0
 
@@ -308,7 +320,7 @@ def _arrow(rel, fmt: str):
     types = [str(t).upper() for t in rel.types]
     cast = [any(k in t for k in (AS_TEXT_IN_PARQUET if fmt == "parquet" else AS_TEXT)) for t in types]
     if any(cast) and len(set(rel.columns)) == len(rel.columns):
-        from .catalog import quote_ident as q
+        from pipeline.store.catalog import quote_ident as q
         rel = rel.project(", ".join(f"CAST({q(c)} AS VARCHAR) AS {q(c)}" if k else q(c)
                                     for c, k in zip(rel.columns, cast)))
     return rel.to_arrow_table()
@@ -317,7 +329,8 @@ def _arrow(rel, fmt: str):
 def _relocatable(derived: Path) -> None:
     """Remake a gait.duckdb made by an older gaitware, whose views read the folder they were
     made in, with one line saying so."""
-    from . import catalog, store
+    from pipeline import store
+    from pipeline.store import catalog
     if (derived / catalog.DB_NAME).exists() and not catalog.relocatable(derived):
         try:
             with store.run_lock(derived):
@@ -331,7 +344,7 @@ def _relocatable(derived: Path) -> None:
 
 
 def cmd_report(args) -> int:
-    from . import report
+    from pipeline import report
     derived = _derived(args)
     out = _outside_data(args.out, derived, "--out")
     _relocatable(derived)
@@ -345,14 +358,66 @@ def cmd_report(args) -> int:
 
 
 def cmd_schema(args) -> int:
-    from . import schema
+    from pipeline.store import schema
     print(schema.markdown())
+    return 0
+
+
+HELP_WIDTH = 100    # columns of the help texts in docs/cli.md, whatever the terminal
+
+
+def cli_markdown() -> str:
+    """docs/cli.md: every command's help, as the parser prints it."""
+    old = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(HELP_WIDTH)
+    try:
+        parser = build_parser()
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001 - argparse has no public accessor
+        parts = ["# Command line", "",
+                 "Rendered from gaitware's argument parser (`pipeline/cli.py`) by `gaitware docs`; a test checks",
+                 "that this page is what the code renders.", "",
+                 "## `gaitware`", "", "```text", parser.format_help().rstrip(), "```", ""]
+        for name, command in sub.choices.items():
+            parts += [f"## `gaitware {name}`", "", "```text", command.format_help().rstrip(), "```", ""]
+    finally:
+        if old is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = old
+    return "\n".join(parts)
+
+
+def generated_docs() -> dict:
+    """docs/ page name -> its text, for every page rendered from the code."""
+    from pipeline.body import human
+    from pipeline.store import schema
+    tables = "\n".join(["# Tables", "",
+                        "The contracts of every derived table, rendered from `schema/tables.toml` (the only place they are",
+                        "defined) by `gaitware docs` (`gaitware schema` prints the same); a test checks that this page is",
+                        "what the code renders.", "", schema.markdown()])
+    return {"tables.md": tables.rstrip("\n") + "\n", "cli.md": cli_markdown(), "body.md": human.body_markdown()}
+
+
+def cmd_docs(args) -> int:
+    out = Path(args.out)
+    stale = [name for name, text in generated_docs().items()
+             if not (out / name).is_file() or (out / name).read_text() != text]
+    if args.check:
+        for name in stale:
+            print(f"gaitware docs: {out / name} differs from what the code renders; run `gaitware docs --out {out}`",
+                  file=sys.stderr)
+        return 1 if stale else 0
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in generated_docs().items():
+        if name in stale:
+            (out / name).write_text(text)
+    print(f"docs: {len(stale)} of {len(generated_docs())} pages under {out} rewritten")
     return 0
 
 
 def checked(name: str, integer: bool = False):
     """An argparse type: a number in ranges.RANGES[name], else a usage error naming the range."""
-    from . import ranges
+    from pipeline.body import ranges
 
     def parse(text: str):
         try:
@@ -384,7 +449,7 @@ def per_subject(name: str, choices: tuple = ()):
 
 
 def load_text(text: str) -> str:
-    from . import loads
+    from pipeline.body import loads
     try:
         loads.parse(text)
     except loads.LoadError as exc:
@@ -400,7 +465,7 @@ def stairs_text(text: str) -> tuple:
     except (KeyError, ValueError):
         raise argparse.ArgumentTypeError(f"{text!r}: give rise=M,run=M,steps=N, e.g. rise=0.16,run=0.28,steps=6") \
             from None
-    from . import ranges
+    from pipeline.body import ranges
     for name, value in zip(("stair_rise_m", "stair_run_m", "stair_steps"), stairs):
         if why := ranges.problem(name, value):
             raise argparse.ArgumentTypeError(why)
@@ -408,14 +473,14 @@ def stairs_text(text: str) -> tuple:
 
 
 def marker_set_name(text: str) -> str:
-    from . import markersets
+    from pipeline.body import markersets
     known = markersets.names()
     if text not in known:
         raise argparse.ArgumentTypeError(f"no marker set {text!r}; known: {', '.join(known)}")
     return text
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: one add_argument after another
     """Each command lists the options it uses, and every value is checked here, before any
     stage runs: a value out of its range is a usage error (exit 2) that changes nothing."""
     p = argparse.ArgumentParser(prog="gaitware", description="A digital-human gait database: C3D captures in, "
@@ -607,6 +672,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("schema", help="print the table contracts (schema/tables.toml) as Markdown")
     sc.set_defaults(func=cmd_schema)
+
+    dc = sub.add_parser("docs", help="write the docs/ pages rendered from the code (tables.md, cli.md, body.md)")
+    dc.add_argument("--out", default="docs", help="folder (default docs)")
+    dc.add_argument("--check", action="store_true", help="write nothing; fail if a page differs from what the code renders")
+    dc.set_defaults(func=cmd_docs)
     return p
 
 
@@ -619,7 +689,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    from .store import LockedError
+    from pipeline.store import LockedError
     try:
         return args.func(args)
     except BrokenPipeError:

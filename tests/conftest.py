@@ -37,7 +37,8 @@ def two_walks_raw(root: Path) -> Path:
 @pytest.fixture(scope="session")
 def h7():
     """H7's biped (schema/robots/h7.toml)."""
-    from pipeline import biped, robots
+    from pipeline.body import robots
+    from pipeline.core import biped
     model, params = robots.load("h7")
     return biped.of_robot(model, params)
 
@@ -48,14 +49,16 @@ SAMPLE_LOADS = ("back=10kg",)    # the sample also carries a 10 kg bag: schema/q
 @pytest.fixture(scope="session")
 def sample_db(tmp_path_factory):
     """The shipped raw/ sample run once through every stage into a temporary DERIVED."""
-    from pipeline import dynamics, fit, gait, ingest, kinematics, quality, retarget, retime, simulate, synthesize
+    from pipeline.core import inverse_dynamics
+    from pipeline.stages import dynamics, fit, gait, ingest, kinematics, retarget, simulate, stabilize, synthesize
+    from pipeline.store import quality
     derived = tmp_path_factory.mktemp("derived")
     summary = ingest.run(ROOT / "raw", derived)
     fit.run(derived, raw=ROOT / "raw")
     kinematics.run(derived)
     gait.run(derived)
-    dynamics.run(derived, dynamics.DynamicsOptions(loads=SAMPLE_LOADS))
-    retime.run(derived)
+    dynamics.run(derived, inverse_dynamics.DynamicsOptions(loads=SAMPLE_LOADS))
+    stabilize.run(derived)
     synthesize.run(derived, synthesize.default_specs(derived))
     retarget.run(derived)
     simulate.run(derived)
@@ -66,7 +69,9 @@ def sample_db(tmp_path_factory):
 def phantom_walk_lab(root: Path, rate: float = 100.0):
     """A fitted phantom (Plug-in Gait full body, 1.70 m, 68 kg) with a 330-frame walk, run
     through every stage with no filtering. Returns (model, true Q, write_c3d truth, DERIVED)."""
-    from pipeline import dynamics, fit, gait, human, ingest, kinematics, phantom
+    from pipeline.body import human
+    from pipeline.core import inverse_dynamics, joint_angles, phantom
+    from pipeline.stages import dynamics, fit, gait, ingest, kinematics
     body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
     model = human.build_model(body)
     subj = root / "raw" / "phantom" / "p1"
@@ -78,9 +83,9 @@ def phantom_walk_lab(root: Path, rate: float = 100.0):
     derived = root / "derived"
     ingest.run(root / "raw", derived)
     fit.run(derived, raw=root / "raw")
-    kinematics.run(derived, kinematics.KinematicsOptions(cutoff_hz=0.0))
+    kinematics.run(derived, joint_angles.KinematicsOptions(cutoff_hz=0.0))
     gait.run(derived)
-    dynamics.run(derived, dynamics.DynamicsOptions(cutoff_hz=0.0))
+    dynamics.run(derived, inverse_dynamics.DynamicsOptions(cutoff_hz=0.0))
     return model, Q, truth, derived
 
 
@@ -97,9 +102,11 @@ def pig_results():
     stage's tables) for every Plug-in Gait motion trial, each fitted on its calibration as the fit
     stage does it (the foot-flat option where the calibration's name says so, the shoulders
     placed on the walk) and solved once for every test that needs it."""
-    from pipeline import fit, human, kinematics
-    from pipeline.c3dfile import read_c3d
-    from pipeline.c3dtables import plate_tables, point_tables, subject_parameters
+    from pipeline.body import human
+    from pipeline.core import joint_angles
+    from pipeline.io.c3dfile import read_c3d
+    from pipeline.io.c3dtables import plate_tables, point_tables, subject_parameters
+    from pipeline.stages import fit
     folder = shared_path("plugingait")
     out = {}
     for cal_name, motion_name in plugingait_pairs():
@@ -113,7 +120,7 @@ def pig_results():
         cal, _src, _fr, ms = fit.fit_subject("s", row, mk, standing, fit.FitOptions(
             mass_kg=row.get("body_mass_kg") or 70.0, flat_foot=flat), walks=[markers])
         model = human.build_model(cal.body)
-        sol = kinematics.solve_capture(model, markers, g.point_rate, untracked=kinematics.untracked_labels(ms))
-        tabs = kinematics.capture_tables(model, "c", g.point_rate, sol, outputs, kinematics.KinematicsOptions())
+        sol = joint_angles.solve_capture(model, markers, g.point_rate, untracked=joint_angles.untracked_labels(ms))
+        tabs = joint_angles.capture_tables(model, "c", g.point_rate, sol, outputs, joint_angles.KinematicsOptions())
         out[motion_name] = (model, ms, g, markers, outputs, tabs)
     return out

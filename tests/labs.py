@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.c3dfile import read_c3d
+from pipeline.io.c3dfile import read_c3d
 
 PIG = "plugingait"
 

@@ -3,7 +3,7 @@ one, so one is written with the c3d package and read back by ours and by ezc3d."
 import numpy as np
 import pytest
 
-from pipeline.c3dfile import read_c3d
+from pipeline.io.c3dfile import read_c3d
 
 c3d = pytest.importorskip("c3d")
 

@@ -1,9 +1,9 @@
 """The same gait trial stored by every processor type and storage (C3D.ORG samples 01, 02)."""
 import numpy as np
 import pytest
-
 from conftest import shared_path
-from pipeline.c3dfile import read_c3d
+
+from pipeline.io.c3dfile import read_c3d
 
 GROUPS = {
     "sample_01": ["Eb015pi.c3d", "Eb015pr.c3d", "Eb015si.c3d", "Eb015sr.c3d", "Eb015vi.c3d", "Eb015vr.c3d"],
@@ -32,7 +32,7 @@ def test_every_variant_reads_the_same_data(sample):
 def test_nonzero_first_frame_keeps_its_clock():
     f = read_c3d(shared_path("formats", "c3d-org", "sample_03", "gait-pig-nz.c3d"))
     assert f.first_frame > 1
-    from pipeline import c3dtables
+    from pipeline.io import c3dtables
     markers, _ = c3dtables.point_tables(f, "nz", [])
     assert markers["frame"].min() == f.first_frame
     assert markers["time_s"].min() == pytest.approx((f.first_frame - 1) / f.point_rate)

@@ -1,9 +1,8 @@
-"""Compaction of many per-capture files into one per table and dataset (pipeline/compact.py):
+"""Compaction of many per-capture files into one per table and dataset (pipeline/store/compact.py):
 the same answers, never a stale copy."""
 import shutil
 
 import duckdb
-
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -20,7 +19,7 @@ def _replicate(derived, table, n):
 
 
 def test_compacted_answers_equal_the_files_and_never_go_stale(sample_db, tmp_path, monkeypatch):
-    from pipeline import catalog, compact
+    from pipeline.store import catalog, compact
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)

@@ -3,10 +3,13 @@ plates carry exactly what its motion needs) and Vicon's own moments."""
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import phantom_walk_lab, shared_path
-from pipeline import catalog, dynamics, human, phantom, zmp
-from pipeline.c3dtables import plate_tables
+
+from pipeline.body import human
+from pipeline.core import inverse_dynamics, phantom, zmp
+from pipeline.io.c3dtables import plate_tables
+from pipeline.stages import dynamics
+from pipeline.store import catalog
 
 RATE = 100.0
 
@@ -68,7 +71,7 @@ def _truth_torques(model, Q, truth):
     C = np.stack([truth["plates"][k]["cop"] for k in range(2)], axis=1)
     T = np.stack([truth["plates"][k]["free_moment"] for k in range(2)], axis=1)
     carrier = np.where(truth["share"] > 0, np.array(["left", "right"])[None, :], "").astype(object)
-    tau, _, _ = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier)
+    tau, _, _ = inverse_dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier)
     return tau
 
 
@@ -85,8 +88,8 @@ def test_torques_by_jacobians_equal_rnea_with_external_forces(phantom_dynamics):
     carrier = np.where(truth["share"] > 0, np.array(["left", "right"])[None, :], "").astype(object)
     extra = np.random.default_rng(1).normal(0.0, 5.0, F.shape)
     for M_extra in (None, extra):
-        tau, fj, base = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, None, M_extra)
-        tau_j, fj_j, base_j = dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, [], M_extra)
+        tau, fj, base = inverse_dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, None, M_extra)
+        tau_j, fj_j, base_j = inverse_dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier, [], M_extra)
         assert fj_j.shape == (len(Q), 0, 6) and (carrier != "").any(axis=1).mean() > 0.9
         assert np.abs(tau_j - tau).max() < 1e-8 * max(1.0, np.abs(tau).max())
         assert np.abs(base_j - base).max() < 1e-12
@@ -135,8 +138,8 @@ def test_a_foot_down_off_the_plates_is_unknown_not_wrong(phantom_dynamics):
     point, analog, geometry = rd("force_plates_point"), rd("force_plates"), rd("plates")
     # the right foot's plate is gone: its steps still happen, but nothing measures them
     point, analog, geometry = (d[d.plate == 1] for d in (point, analog, geometry))
-    out = dynamics.analyse(model, "c", RATE, rd("joint_angles"), rd("pelvis_pose"), point, analog, geometry,
-                           dynamics.DynamicsOptions(cutoff_hz=0.0))
+    out = inverse_dynamics.analyse(model, "c", RATE, rd("joint_angles"), rd("pelvis_pose"), point, analog, geometry,
+                           inverse_dynamics.DynamicsOptions(cutoff_hz=0.0))
     loads, stab = out["joint_loads"], out["stability"]
     right_down = stab["right_down"].to_numpy()
     assert right_down.sum() > 10
@@ -157,9 +160,9 @@ def test_moments_against_vicon_plugin_gait(pig_results):
         model, ms, g, markers, outputs, tabs = pig_results[mot]
         geometry, analog, plates = plate_tables(g, "c", [])
         mass = g.params[("PROCESSING", "BODYMASS")].float_value
-        out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
-                               geometry, dynamics.DynamicsOptions(), mass)
-        rows.append(dynamics.moment_validation("c", out["joint_loads"], outputs, mass, out["stability"])
+        out = inverse_dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+                               geometry, inverse_dynamics.DynamicsOptions(), mass)
+        rows.append(inverse_dynamics.moment_validation("c", out["joint_loads"], outputs, mass, out["stability"])
                     .assign(trial=mot))
     v = pd.concat(rows, ignore_index=True)
     # during each leg's stance as Vicon's own ground reaction on that side has it
@@ -183,18 +186,19 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     pelvis's sway (kinematics.held_torso): 60-127 mm off, against 135-257 mm with the torso
     riding rigidly on the pelvis (the same walks, lumbar angles zeroed), and flagged as no
     measurement."""
-    from pipeline import fit, gait
-    from pipeline.c3dfile import read_c3d
-    from pipeline.c3dtables import point_tables, subject_parameters
+    from pipeline.core import gait_events
+    from pipeline.io.c3dfile import read_c3d
+    from pipeline.io.c3dtables import point_tables, subject_parameters
+    from pipeline.stages import fit
     got, table, rigid = {}, {}, {}
     for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         geometry, analog, plates = plate_tables(g, "c", [])
-        ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
+        ev = gait_events.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
                           markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
         tracked = dynamics.trunk_tracked(tabs["kinematics_quality"])
 
         def single(m, angles=tabs["joint_angles"]):
-            out = dynamics.analyse(m, "c", g.point_rate, angles, tabs["pelvis_pose"], plates, analog,
+            out = inverse_dynamics.analyse(m, "c", g.point_rate, angles, tabs["pelvis_pose"], plates, analog,
                                    geometry, events=ev, trunk_tracked=tracked)
             a = out["zmp_agreement"].set_index("phase").loc["single"]
             return bool(a.trunk_tracked), float(a.rms_m), int(a.frames)
@@ -230,7 +234,7 @@ def test_a_foot_partly_off_its_plate_is_unknown(pig_results):
     flagged, kept = [], []
     for mot, (model, ms, g, markers, outputs, tabs) in pig_results.items():
         geometry, analog, plates = plate_tables(g, "c", [])
-        out = dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
+        out = inverse_dynamics.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, analog,
                                geometry)
         a = out["_arrays"]
         part = a["partial"]
@@ -249,16 +253,16 @@ def test_a_foot_partly_off_its_plate_is_unknown(pig_results):
 def test_a_carried_load_is_the_weight_it_should_be(phantom_dynamics):
     """10 kg in the right hand: the model is 10 kg heavier; the feet take exactly the load's
     wrench, so the residuals stay ~0; the shoulder holds about m g times its lever arm more."""
-    from pipeline import loads
+    from pipeline.body import loads
     model, Q, truth, derived, con = phantom_dynamics
     rd = lambda t: pd.read_parquet(derived / "tables" / t / "dataset=phantom" / "phantom.p1.walk.parquet")  # noqa: E731
     seg = pd.read_parquet(next((derived / "tables" / "segments").rglob("*.parquet")))
     lengths = dict(zip(seg["segment"], seg["length_m"]))
     args = (model, "c", RATE, rd("joint_angles"), rd("pelvis_pose"), rd("force_plates_point"), rd("force_plates"),
-            rd("plates"), dynamics.DynamicsOptions(cutoff_hz=0.0))
-    base = dynamics.analyse(*args)
+            rd("plates"), inverse_dynamics.DynamicsOptions(cutoff_hz=0.0))
+    base = inverse_dynamics.analyse(*args)
     load = loads.parse("hand_right=10kg")
-    carried = dynamics.analyse(*args, load=load, lengths=lengths)
+    carried = inverse_dynamics.analyse(*args, load=load, lengths=lengths)
     assert (carried["joint_loads"]["variant"] == "load_hand_right_10kg").all()
     parts = loads.points(model, lengths, load)
     assert human.total_mass(loads.with_load(model, parts)) == pytest.approx(human.total_mass(model) + 10.0)
@@ -278,7 +282,8 @@ def test_refit_recovers_deliberately_wrong_masses():
     """The phantom's plates carry its true masses; a model with each segment's mass off by up to
     20 % (total kept) is refitted to within 2 % of the truth and its residuals fall."""
     import pinocchio as pin
-    from pipeline import massfit
+
+    from pipeline.body import massfit
     body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
     true = human.build_model(body)
     Q = phantom.walking(true, body, 330, RATE)
@@ -298,7 +303,7 @@ def test_refit_recovers_deliberately_wrong_masses():
     for s, j in joints.items():
         inert = true.inertias[j]
         wrong.inertias[j] = pin.Inertia(inert.mass * factors[s] * k, inert.lever, inert.inertia * factors[s] * k)
-    tau, _, _ = dynamics.inverse_dynamics(wrong, Q, V, A, F, C, T, carrier, [])
+    tau, _, _ = inverse_dynamics.inverse_dynamics(wrong, Q, V, A, F, C, T, carrier, [])
     keep = slice(3, -3)
     lengths = {s: body.segments[s].length_m for s in segs}
     fit = massfit.refit(wrong, [(Q[keep], V[keep], A[keep], tau[keep, :6])], joints, lengths, 68.0)
@@ -306,7 +311,7 @@ def test_refit_recovers_deliberately_wrong_masses():
     assert max(abs(e) for e in errors.values()) < 0.02, errors
     assert sum(fit.masses.values()) == pytest.approx(68.0, rel=1e-6)
     refitted = massfit.apply(wrong, fit, joints)
-    tau2, _, _ = dynamics.inverse_dynamics(refitted, Q, V, A, F, C, T, carrier, [])
+    tau2, _, _ = inverse_dynamics.inverse_dynamics(refitted, Q, V, A, F, C, T, carrier, [])
     before = np.abs(tau[keep, 3:6]).max()
     after = np.abs(tau2[keep, 3:6]).max()
     assert after < 0.1 * before, (before, after)
@@ -317,7 +322,7 @@ def test_refit_on_the_sample_stays_in_bounds(sample_db, tmp_path):
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
-    s = dynamics.run(work, dynamics.DynamicsOptions(refit_masses=True))
+    s = dynamics.run(work, inverse_dynamics.DynamicsOptions(refit_masses=True))
     assert s["refits"] and s["refits"][0]["rms_after_n"] <= s["refits"][0]["rms_before_n"]
     catalog.build(work)
     con = catalog.connect(work)
@@ -341,13 +346,15 @@ def test_refit_brings_the_model_zmp_closer_to_the_plates_on_plugin_gait_walks(pi
     in the two walks (thigh_l +30 % in -Full, -30 % in -One): the refit absorbs kinematic error,
     so the better agreement is no proof of better masses."""
     import pinocchio as pin
-    from pipeline import gait, massfit
+
+    from pipeline.body import massfit
+    from pipeline.core import gait_events
     for mot, before_mm, after_mm in (("PiG_Motion-FlatFoot-Full", 43.8, 36.4), ("PiG_Motion-FlatFoot-One", 46.1, 39.5)):
         model, ms, g, markers, outputs, tabs = pig_results[mot]
         geometry, analog, plates = plate_tables(g, "c", [])
-        ev = gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
+        ev = gait_events.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,
                           markers=markers, marker_set=ms, geometry=geometry, analog=analog)["gait_events"]
-        run = lambda m: dynamics.analyse(m, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates,  # noqa: E731
+        run = lambda m: inverse_dynamics.analyse(m, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates,  # noqa: E731
                                          analog, geometry, events=ev, trunk_tracked=True)
         out = run(model)
         a = out["_arrays"]

@@ -1,9 +1,9 @@
-"""Why a simulated walk fell (pipeline/falls.py): each cause on hand-made arrays with a known
+"""Why a simulated walk fell (pipeline/sim/falls.py): each cause on hand-made arrays with a known
 answer, and on bodies that must fall in MuJoCo for a known reason."""
 import numpy as np
 import pytest
 
-from pipeline import falls, physics
+from pipeline.sim import falls, physics
 
 
 def test_a_sole_that_drifts_during_its_stance_slipped_when_it_passed_the_limit():

@@ -1,7 +1,7 @@
-"""Signal kernels (pipeline/filters.py) on cases with a known answer."""
+"""Signal kernels (pipeline/core/filters.py) on cases with a known answer."""
 import numpy as np
 
-from pipeline import filters
+from pipeline.core import filters
 
 
 def test_a_rate_limited_step_is_a_ramp_at_the_limit_and_a_slow_signal_is_untouched():
@@ -24,7 +24,7 @@ def test_the_envelope_covers_what_it_wraps_and_has_no_corner():
     """A 10-sample plateau of height 1 wrapped with w = 6: at least 0.95 (a Gaussian of w / 2
     over a plateau widened by w keeps 95.4 %) wherever the plateau was, 0 far from it, and its
     steps no larger than the Gaussian's steepest (about 1 / (w / 2 * sqrt(2 pi e)) = 0.16)."""
-    from pipeline.filters import envelope
+    from pipeline.core.filters import envelope
     x = np.zeros(100)
     x[40:50] = 1.0
     e = envelope(x, 6)

@@ -1,11 +1,13 @@
 """The digital human and its fit, against Vicon's own Plug-in Gait outputs and analytic cases."""
 import numpy as np
 import pytest
-
 from conftest import ROOT, shared_path
-from pipeline import anthropometry, calibration, fit, human, landmarks, markersets
-from pipeline.c3dfile import read_c3d
-from pipeline.c3dtables import point_tables, subject_parameters
+
+from pipeline.body import anthropometry, human, landmarks, markersets
+from pipeline.core import calibration
+from pipeline.io.c3dfile import read_c3d
+from pipeline.io.c3dtables import point_tables, subject_parameters
+from pipeline.stages import fit
 
 
 def _fit_file(path, **opts):
@@ -167,7 +169,8 @@ def test_lyon_isb_labels_fit_with_harrington():
 
 def test_fit_stage_on_the_sample(sample_db, tmp_path):
     import shutil
-    from pipeline import catalog
+
+    from pipeline.store import catalog
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
@@ -195,7 +198,7 @@ def test_fit_stage_on_the_sample(sample_db, tmp_path):
 
 
 def test_gait2354_static_trc_fits():
-    from pipeline import opensim_files
+    from pipeline.io import opensim_files
     trc = opensim_files.read_trc(shared_path("opensim-gait2354", "subject01_static.trc"))
     X = opensim_files.trc_markers_m(trc)
     markers = {lab: X[:, i] for i, lab in enumerate(trc.labels)}
@@ -239,7 +242,9 @@ def test_shoulders_are_placed_where_the_acromion_sits_while_walking():
     and 9 mm forward in the trunk frame (an arm held out in the static lifts them); the shoulder
     centres and the acromion markers move by exactly that, nothing else does."""
     import pinocchio as pin
-    from pipeline import calibration, ik, markersets, phantom
+
+    from pipeline.body import markersets
+    from pipeline.core import calibration, ik, phantom
     body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
     model = human.build_model(body)
     Q = phantom.walking(model, body, 80, 100.0)
@@ -271,8 +276,9 @@ def test_trunk_centre_of_mass_stands_over_the_static_plates():
     front of it. calibration.standing_trunk_com moves the trunk's centre so that it does (to
     0.1 mm), and nothing else; --table-trunk-com keeps de Leva's."""
     import pinocchio as pin
-    from pipeline import kinematics
-    from pipeline.c3dtables import plate_tables
+
+    from pipeline.core import joint_angles
+    from pipeline.io.c3dtables import plate_tables
     folder = shared_path("plugingait")
     for name, expect_mm in (("PiG_Calibration-FlatFoot-Full", 25.5), ("PiG_Calibration-FlatFoot-One", 14.8),
                             ("PiG_Calibration-FlatFoot-Hole", 14.2)):
@@ -289,7 +295,7 @@ def test_trunk_centre_of_mass_stands_over_the_static_plates():
         cop = fit.standing_cop(plates, frames, cal.body.mass_kg)
         for c, off_mm in ((kept, (10, 30)), (cal, (0, 0.1))):
             model = human.build_model(c.body)
-            sol = kinematics.solve_capture(model, markers, f.point_rate, untracked=kinematics.untracked_labels(ms))
+            sol = joint_angles.solve_capture(model, markers, f.point_rate, untracked=joint_angles.untracked_labels(ms))
             data = model.createData()
             com = np.mean([pin.centerOfMass(model, data, q)[:2] for q in sol["Q"]], axis=0)
             assert off_mm[0] <= 1e3 * np.linalg.norm(com - np.nanmean(cop, axis=0)) <= off_mm[1], (name, com)

@@ -1,10 +1,10 @@
 """Force-plate types 1-4: analytic loads, C3D.ORG's sample_10 worked example, real files."""
 import numpy as np
 import pytest
-
 from conftest import shared_path
-from pipeline import c3dtables, forceplate
-from pipeline.c3dfile import read_c3d
+
+from pipeline.io import c3dtables, forceplate
+from pipeline.io.c3dfile import read_c3d
 
 
 def _point_load(p_xy, f):

@@ -7,20 +7,36 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "pipeline"
 
 
+def _key(path: Path) -> str:
+    """A module's dotted name under pipeline (``core.biped``; a package's ``__init__`` is the package)."""
+    parts = path.relative_to(PACKAGE).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts) or "__init__"
+
+
 def _modules() -> dict:
-    return {p.stem: ast.parse(p.read_text(), str(p)) for p in PACKAGE.glob("*.py")}
+    return {_key(p): ast.parse(p.read_text(), str(p)) for p in PACKAGE.rglob("*.py")}
 
 
-def _imports(tree: ast.Module, modules: dict) -> set:
-    """The package's modules a module imports (at its top or inside a function)."""
-    out = set()
+def _bound(tree: ast.Module, modules) -> dict:
+    """Local name -> the package module it is bound to, for every import of one (at a module's
+    top or inside a function): ``from pipeline.core import biped as bp`` binds bp to core.biped."""
+    out = {}
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and (node.level == 1 or (node.module or "").startswith("pipeline")):
-            base = (node.module or "").removeprefix("pipeline").lstrip(".").split(".")[0]
-            out |= {base} if base else {a.name for a in node.names}
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "pipeline":
+            base = node.module.removeprefix("pipeline").lstrip(".")
+            for a in node.names:
+                name = f"{base}.{a.name}".lstrip(".")
+                out[a.asname or a.name] = name if name in modules else base
         elif isinstance(node, ast.Import):
-            out |= {a.name.split(".")[1] for a in node.names if a.name.startswith("pipeline.")}
-    return out & set(modules)
+            for a in node.names:
+                if a.name.startswith("pipeline.") and a.asname:
+                    out[a.asname] = a.name.removeprefix("pipeline.")
+    return out
+
+
+def _imports(tree: ast.Module, modules) -> set:
+    """The package's modules a module imports."""
+    return {m for m in _bound(tree, modules).values() if m in modules}
 
 
 def _cycles(graph: dict) -> list:
@@ -53,16 +69,17 @@ def _cycles(graph: dict) -> list:
     return out
 
 
-def _private_uses(tree: ast.Module, modules: set, own: str | None) -> set:
-    """(module, name) of every ``module._name`` or ``from .module import _name`` in a tree."""
+def _private_uses(tree: ast.Module, modules, own: str | None) -> set:
+    """(module, name) of every ``module._name`` or ``from pipeline.module import _name`` of another module."""
+    bound = _bound(tree, modules)
     out = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in modules \
-                and node.value.id != own and node.attr.startswith("_") and not node.attr.startswith("__"):
-            out.add((node.value.id, node.attr))
-        if isinstance(node, ast.ImportFrom) and node.module:
-            base = node.module.removeprefix("pipeline").lstrip(".").split(".")[0]
-            if base in modules and base != own:
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound \
+                and bound[node.value.id] != own and node.attr.startswith("_") and not node.attr.startswith("__"):
+            out.add((bound[node.value.id], node.attr))
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "pipeline":
+            base = node.module.removeprefix("pipeline").lstrip(".")
+            if base != own:
                 out |= {(base, a.name) for a in node.names if a.name.startswith("_") and not a.name.startswith("__")}
     return out
 
@@ -82,24 +99,54 @@ def test_no_private_name_crosses_a_module():
     names = set(modules)
     used = {(name, *u) for name, tree in modules.items() for u in _private_uses(tree, names, name)}
     for p in sorted((ROOT / "tests").glob("*.py")) + sorted((ROOT / "bench").glob("*.py")):
+        if p.name == "test_house.py":
+            continue
         used |= {(p.name, *u) for u in _private_uses(ast.parse(p.read_text(), str(p)), names, None)}
     assert used == set()
 
 
 def test_the_private_name_finder_finds_one():
-    tree = ast.parse("from pipeline import report\nfrom .kinematics import _tables\nx = report._fmt(1)\n")
-    assert _private_uses(tree, {"report", "kinematics"}, None) == {("report", "_fmt"), ("kinematics", "_tables")}
+    tree = ast.parse("from pipeline import report\nfrom pipeline.stages.kinematics import _tables\nx = report._fmt(1)\n")
+    assert _private_uses(tree, {"report", "stages.kinematics"}, None) == {("report", "_fmt"),
+                                                                        ("stages.kinematics", "_tables")}
 
 
-def test_every_table_a_stage_declares_names_that_stage_in_its_contract():
-    """A stage's declared tables (its module's TABLES) each name the stage among their writers
-    in schema/tables.toml (retarget's pelvis_pose and stability once did not)."""
+STAGE_MODULES = ("ingest", "fit", "kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate")
+
+
+def test_every_stage_declares_what_tables_toml_says_it_writes():
+    """Each stage module's STAGE names exactly the tables whose contract (schema/tables.toml)
+    names that stage among their writers, and reads only tables that have a contract: the
+    contracts cannot drift from the code again (retarget's pelvis_pose and stability once did)."""
+    import importlib
     import tomllib
-
-    from pipeline import dynamics, kinematics, retarget, retime
     contracts = tomllib.loads((ROOT / "schema" / "tables.toml").read_text())
-    declared = {"kinematics": kinematics.TABLES, "dynamics": dynamics.TABLES, "stabilize": retime.TABLES,
-                "retarget": retarget.TABLES}
-    missing = {(stage, t) for stage, tables in declared.items() for t in tables
-               if stage not in {w.strip() for w in contracts[t]["stage"].split(",")}}
-    assert missing == set()
+    writers = {}
+    for table, c in contracts.items():
+        if isinstance(c, dict) and "stage" in c:
+            for stage in c["stage"].split(","):
+                writers.setdefault(stage.strip(), set()).add(table)
+    found = [p.stem for p in (PACKAGE / "stages").glob("*.py") if "STAGE = Stage(" in p.read_text()]
+    assert sorted(found) == sorted(STAGE_MODULES)
+    for name in STAGE_MODULES:
+        stage = importlib.import_module(f"pipeline.stages.{name}").STAGE
+        assert stage.name == name
+        assert set(stage.writes) == writers[name], name
+        assert len(set(stage.writes)) == len(stage.writes) and set(stage.reads) <= set(contracts), name
+
+
+def test_imports_run_only_downward():
+    """The layers contract of pyproject.toml ([tool.importlinter]): cli > report > stages > store >
+    sim > core > body > io, each importing only the layers below it."""
+    import subprocess
+    import sys
+    lint = Path(sys.executable).with_name("lint-imports")
+    done = subprocess.run([str(lint), "--no-cache"], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-3000:]
+    assert "1 kept, 0 broken" in done.stdout
+
+
+def test_every_module_is_in_a_layer():
+    """Only the command line sits at the package's top; every other module is in a layer."""
+    top = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert top == ["__init__.py", "__main__.py", "cli.py"]

@@ -8,9 +8,10 @@ import duckdb
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import ROOT, shared_path
-from pipeline import catalog, ingest
+
+from pipeline.stages import ingest
+from pipeline.store import catalog
 
 
 def q(derived, sql):
@@ -137,7 +138,8 @@ def test_plugingait_fixtures_all_ingest_with_events(tmp_path):
     s = ingest.run(shared_path("plugingait"), tmp_path / "d")
     assert s["failed"] == 0 and s["ok"] == 21
     import pyarrow.parquet as pq
-    from pipeline import schema
+
+    from pipeline.store import schema
     for f in (tmp_path / "d" / "tables" / "events").rglob("*.parquet"):
         assert pq.read_schema(f).remove_metadata().equals(schema.arrow_schema("events"))
     ev = pd.read_parquet(tmp_path / "d" / "tables" / "events")
@@ -164,7 +166,7 @@ def test_opensim_trc_with_grf_is_a_capture(tmp_path):
 
 
 def test_duckdb_answers_from_inside_derived_and_with_its_search_path(tmp_path, sample_db):
-    """The views name their files relative to DERIVED (pipeline/catalog.py): a stock client
+    """The views name their files relative to DERIVED (pipeline/store/catalog.py): a stock client
     reads them from inside DERIVED, or from anywhere with DuckDB's file_search_path set to it."""
     derived, _ = sample_db
     moved = tmp_path / "elsewhere" / "derived"
@@ -190,7 +192,8 @@ def test_raw_at_a_url_ingests_as_the_folder_does(tmp_path, sample_db):
     like: each file is fetched, read and dropped) gives the same captures, byte for byte, as
     the folder; an OpenSim TRC brings its _grf.mot and ExternalLoads xml along."""
     import fsspec
-    from pipeline import labconfig
+
+    from pipeline.io import labconfig
     fs = fsspec.filesystem("memory")
     for src, dst in ((ROOT / "raw", "/lab/raw"), (shared_path("opensim-gait2354"), "/lab/g2354/opensim/s1")):
         for p in src.rglob("*"):

@@ -3,10 +3,13 @@ Vicon's own Plug-in Gait angles and events in the same files."""
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import phantom_walk_lab
-from pipeline import catalog, gait, human, kinematics
-from pipeline.c3dtables import event_table, plate_tables
+
+from pipeline.body import human
+from pipeline.core import gait_events, joint_angles
+from pipeline.io.c3dtables import event_table, plate_tables
+from pipeline.stages import kinematics
+from pipeline.store import catalog
 
 RATE = 100.0
 
@@ -83,10 +86,10 @@ def pig_events(pig_results):
     """Per motion trial with events: (the file's events, ours from the gait stage)."""
     out = {}
     for name, (model, ms, g, markers, outputs, tabs) in pig_results.items():
-        file_ev = gait.file_events(event_table(g, "c"))
+        file_ev = gait_events.file_events(event_table(g, "c"))
         if file_ev:
             geometry, analog, plates = plate_tables(g, "c", [])
-            out[name] = (file_ev, gait.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"],
+            out[name] = (file_ev, gait_events.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"],
                                                plates, None, markers=markers, marker_set=ms, geometry=geometry,
                                                analog=analog)["gait_events"])
     return out
@@ -128,7 +131,9 @@ def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_pa
     """The pycgm walk's markers replaced by four unknown labels: kinematics fails on it with the
     reason in stage_failures, the run finishes, and the capture's old outputs are gone."""
     import shutil
-    from pipeline import schema, store
+
+    from pipeline import store
+    from pipeline.store import schema
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
@@ -145,8 +150,8 @@ def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_pa
     assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}' AND variant = 'as_measured'").fetchone()[0] == 0
     con.close()
     # the stages after it drop their outputs of the capture when they run
-    from pipeline import retime
-    retime.run(work)
+    from pipeline.stages import stabilize
+    stabilize.run(work)
     catalog.build(work)
     con = catalog.connect(work)
     assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}'").fetchone()[0] == 0
@@ -157,7 +162,7 @@ def test_frames_tracked_in_a_wrong_basin_are_solved_again_backwards():
     """ik.backfill: the phantom's walk with its first 12 frames' right arm turned round (as a
     forward sweep that starts in a wrong basin leaves it) comes back to the truth, solved
     backwards from the first typical frame; the other frames are left as they were."""
-    from pipeline import ik, phantom
+    from pipeline.core import ik, phantom
     body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
     model = human.build_model(body)
     Q = phantom.walking(model, body, 60, 100.0)
@@ -191,7 +196,7 @@ def test_a_torso_without_markers_is_held_upright_against_the_pelvis_sway(turn_de
     import pinocchio as pin
     from scipy.spatial.transform import Rotation
 
-    from pipeline import phantom
+    from pipeline.core import phantom
     model = human.build_model(phantom.phantom_body())
     t = np.arange(0.0, duration_s, 1 / RATE)
     yaw = np.radians(turn_deg) * t / t[-1]
@@ -204,7 +209,7 @@ def test_a_torso_without_markers_is_held_upright_against_the_pelvis_sway(turn_de
     # the digital human's pelvis frame: x forward, y up, z right, in the z-up lab
     lab = Rotation.from_matrix(np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]))
     Q[:, 3:7] = (pelvis * lab * tilt).as_quat()
-    held = kinematics.held_torso(model, Q, RATE)
+    held = joint_angles.held_torso(model, Q, RATE)
     data = model.createData()
     torso = model.getJointId("lumbar_axial_rotation")
     lean, lean_before, heading = [], [], []

@@ -4,14 +4,16 @@ no implausible result passed as ok."""
 import json
 import shutil
 
+import labs
 import numpy as np
 import pandas as pd
 import pytest
-
-import labs
 from conftest import SHARED, shared_path
-from pipeline import c3dtables, catalog, dynamics, fit, gait, ingest, kinematics, quality
-from pipeline.c3dfile import read_c3d
+
+from pipeline.io import c3dtables
+from pipeline.io.c3dfile import read_c3d
+from pipeline.stages import dynamics, fit, gait, ingest, kinematics
+from pipeline.store import catalog, quality
 
 
 @pytest.fixture(scope="module")
@@ -253,6 +255,7 @@ def test_implausible_results_are_flagged_kept_and_left_out(lab, tmp_path):
     banner, and named queries and comparisons leave it out unless asked."""
     import subprocess
     import sys
+
     from pipeline import report
     raw, derived, _ = lab
     work_raw, work = tmp_path / "raw", tmp_path / "derived"
@@ -295,7 +298,7 @@ def test_identity_rules_by_hand():
     """The folder rule on layouts labs use, without files: condition folders (a known word, or a
     name repeated under sibling folders) move the subject up; names the files give split a
     shared folder; a subject never spans two folders; gaitware.toml's layout decides when given."""
-    from pipeline import identity
+    from pipeline.io import identity
     rows = [{"relpath": p, "subject_name": n, "body_mass_kg": m} for p, n, m in [
         ("s/P01/Static/a.c3d", "P01", 30), ("s/P01/Session 2/Walk/b.c3d", "P01", 30), ("s/Anna/Pre/c.c3d", None, None),
         ("s/Ben/Pre/d.c3d", None, None), ("v/x/e.c3d", "Ann", 50), ("v/x/f.c3d", "Bob", 80), ("v/x/g.c3d", None, None),
@@ -351,7 +354,7 @@ def test_two_subjects_prefixes_keep_each_to_its_own():
 
 
 def test_spellings_of_one_landmark_are_recognised():
-    from pipeline import markersets
+    from pipeline.body import markersets
     ms = markersets.load()["plugingait_lowerbody"]
     labels = ["L_ASIS", "R.ASIS", "LeftPSIS", "RightPSIS", "l thigh", "R_THI", "LKnee", "RKNE", "L.Tib", "RTIB",
               "L_ANK", "RightAnkle", "LHeel", "R.HEE", "LTOE", "R_TOE"]

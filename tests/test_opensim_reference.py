@@ -8,10 +8,10 @@ centre of pressure (mm) and the free moment as its z component (N mm).
 """
 import numpy as np
 import pytest
-
 from conftest import read_sto, shared_path
-from pipeline import c3dtables
-from pipeline.c3dfile import read_c3d
+
+from pipeline.io import c3dtables
+from pipeline.io.c3dfile import read_c3d
 
 WALKS = ["walking2", "walking5"]
 

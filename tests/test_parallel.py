@@ -1,14 +1,14 @@
 """Stages over worker processes (-j N) and a dask.distributed cluster give the same tables as one
-process (pipeline/parallel.py)."""
+process (pipeline/stages/parallel.py)."""
 import shutil
 
 import pandas as pd
 import pytest
-
 from conftest import two_walks_raw
-from pipeline import dynamics, fit, gait, ingest, kinematics, parallel, retime
 
-STAGES = (kinematics.run, gait.run, dynamics.run, retime.run)
+from pipeline.stages import dynamics, fit, gait, ingest, kinematics, parallel, stabilize
+
+STAGES = (kinematics.run, gait.run, dynamics.run, stabilize.run)
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,10 @@ and fitted back to its own numbers."""
 import numpy as np
 import pytest
 
-from pipeline import catalog, fit, human, ingest, phantom
+from pipeline.body import human
+from pipeline.core import phantom
+from pipeline.stages import fit, ingest
+from pipeline.store import catalog
 
 TRUTH = dict(height_m=1.62, mass_kg=58.0, sex="F")
 
@@ -91,8 +94,8 @@ def test_fit_error_with_2mm_marker_noise(lab):
 @pytest.mark.parametrize("marker_set", ["plugingait_fullbody", "plugingait_lowerbody", "opensim_walk", "gait2354",
                                         "lyon_isb"])
 def test_every_marker_set_phantom_fits_back(tmp_path, marker_set):
-    from pipeline.c3dfile import read_c3d
-    from pipeline.c3dtables import point_tables, subject_parameters
+    from pipeline.io.c3dfile import read_c3d
+    from pipeline.io.c3dtables import point_tables, subject_parameters
     body = phantom.phantom_body(1.80, 82.0, "M", marker_set=marker_set)
     model = human.build_model(body)
     path = tmp_path / "static.c3d"

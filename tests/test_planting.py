@@ -1,11 +1,13 @@
-"""Planted feet (pipeline/planting.py): a phantom's planned walk with its stance feet spoiled the
+"""Planted feet (pipeline/core/planting.py): a phantom's planned walk with its stance feet spoiled the
 way measured feet are (sliding, floating, tilted, landing toes up, rolling off the toes) must
 come back planted, with known answers; and the shipped capture's planted walk is exact."""
 import numpy as np
 import pytest
 
-from pipeline import biped as bp
-from pipeline import footsteps, human, mjcf, phantom, planting, sides
+from pipeline.body import human, sides
+from pipeline.core import biped as bp
+from pipeline.core import footsteps, phantom, planting
+from pipeline.sim import mjcf
 
 SLIDE_M, FLOAT_M, TILT_RAD = 0.02, 0.008, np.radians(5.0)
 STRIKE_RAD, OFF_RAD = np.radians(15.0), np.radians(35.0)
@@ -139,11 +141,12 @@ def test_floor_levels_make_a_level_walk_one_floor_and_keep_a_stairs_treads():
 
 def test_the_captured_walk_is_planted_exactly_and_its_soles_are_the_replays(sample_db):
     """The shipped capture: the legs re-solved to every planted foot, and the physics replay's
-    sole boxes (pipeline/mjcf.py) flat on each stance's floor wherever the foot is flat."""
-    from pipeline import retime, stage
+    sole boxes (pipeline/sim/mjcf.py) flat on each stance's floor wherever the foot is flat."""
+    from pipeline import store
+    from pipeline.core import retime
     derived, _ = sample_db
     model = human.load_urdf(derived / "models" / "pycgm.subject01.urdf")
-    t = {n: stage.read(derived, n, "pycgm", "pycgm.subject01.Movement_trial")
+    t = {n: store.read(derived, n, "pycgm", "pycgm.subject01.Movement_trial")
          for n in ("joint_angles", "pelvis_pose", "gait_events")}
     _, tt, Q, down = retime.captured_walk(model, 120.0, t["joint_angles"], t["pelvis_pose"], t["gait_events"], 6.0)
     b = bp.of_human(model)
@@ -243,7 +246,8 @@ def test_a_robot_swing_skimming_toward_its_footprint_is_planned_from_above():
     70 % of the swing the robot's sole is at least APPROACH_SLOPE x its horizontal distance from
     the nearer footprint over the floor (the mid-swing clearance alone gave 10 mm, the cone asks
     30 mm there), and it leaves and lands on its footprints."""
-    from pipeline import retarget, robots
+    from pipeline.body import robots
+    from pipeline.core import retargeting
     rb = bp.of_robot(*robots.load("h7"))
     n, a, e = 100, 30, 70
     x = np.clip((np.arange(n) - (a - 1)) / (e - a + 1), 0.0, 1.0) * 0.4
@@ -251,7 +255,7 @@ def test_a_robot_swing_skimming_toward_its_footprint_is_planned_from_above():
     centre = {"l": np.column_stack([x, np.full(n, 0.1), z]), "r": np.tile([0.2, -0.1, 0.0], (n, 1))}
     down = {"l": (np.arange(n) < a) | (np.arange(n) >= e), "r": np.ones(n, bool)}
     flat = {s: np.zeros(n) for s in sides.LETTERS}
-    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in sides.LETTERS},
+    feet = planting.robot_feet(rb, retargeting.load_mapping(), centre, {s: centre[s][:, 2] for s in sides.LETTERS},
                                flat, flat, down, {s: np.full(n, 0.5) for s in sides.LETTERS})
     rows, fp = feet.rows["l"], feet.planted["l"]
     u = planting.swing_phase(a, e, n)
@@ -269,7 +273,7 @@ def test_robot_footprints_on_different_treads_are_moved_apart_across_their_soles
     sole only (its position along its sole and its yaw kept), away from the other (either way),
     until the soles are STAIR_GAP_M apart; the footprints given are not changed. On one floor,
     or 5 mm apart in line on different treads, footprints stay where they are."""
-    from pipeline import robots
+    from pipeline.body import robots
     rb = bp.of_robot(*robots.load("h7"))
     hw = abs(rb.sole["l"][0, 1])
     length = rb.sole["l"][1, 0] - rb.sole["l"][0, 0]
@@ -299,14 +303,15 @@ def test_a_robot_heel_leaving_a_tread_clears_it_until_it_is_past_its_edge():
     stands on). In the middle 70 % of the swing, no point of its sole over that tread is less
     than SWING_CLEARANCE_M above it; past the tread it only comes down; it leaves and lands on
     its footprints."""
-    from pipeline import retarget, robots
+    from pipeline.body import robots
+    from pipeline.core import retargeting
     rb = bp.of_robot(*robots.load("h7"))
     n, a, e = 100, 30, 70
     u = np.clip((np.arange(n) - (a - 1)) / (e - a + 1), 0.0, 1.0)
     centre = {"l": np.column_stack([0.35 * u, np.full(n, 0.1), 0.15 * (1 - u)]), "r": np.tile([0.2, -0.1, 0.0], (n, 1))}
     down = {"l": (np.arange(n) < a) | (np.arange(n) >= e), "r": np.ones(n, bool)}
     flat = {s: np.zeros(n) for s in sides.LETTERS}
-    feet = planting.robot_feet(rb, retarget.load_mapping(), centre, {s: centre[s][:, 2] for s in sides.LETTERS},
+    feet = planting.robot_feet(rb, retargeting.load_mapping(), centre, {s: centre[s][:, 2] for s in sides.LETTERS},
                                flat, flat, down, {s: np.full(n, 0.5) for s in sides.LETTERS})
     rows, fp = feet.rows["l"], feet.planted["l"]
     assert fp[a - 1, 2] == pytest.approx(0.15) and fp[e, 2] == pytest.approx(0.0)

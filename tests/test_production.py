@@ -11,11 +11,13 @@ import tracemalloc
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from conftest import ROOT, two_walks_raw
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import ROOT, two_walks_raw
-from pipeline import catalog, fit, gait, ingest, kinematics, store
+from pipeline import store
+from pipeline.stages import fit, gait, ingest, kinematics
+from pipeline.store import catalog
 
 CLI = [sys.executable, "-m", "pipeline"]
 FUZZ_EXAMPLES = int(os.environ.get("GAITWARE_FUZZ_EXAMPLES", "25"))
@@ -81,9 +83,10 @@ def test_touching_one_capture_reruns_only_its_stages(two_captures, monkeypatch):
 
 
 def test_odd_names_from_files_stay_inside_derived_and_query_cleanly(tmp_path):
-    from pipeline import phantom
+    from pipeline.body import human
+    from pipeline.core import phantom
     body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
-    model = __import__("pipeline.human", fromlist=["build_model"]).build_model(body)
+    model = human.build_model(body)
     name = "O'Brien; DROP TABLE captures; --" + "x" * 150
     subj = tmp_path / "raw" / "lab 'one'" / name[:120]
     subj.mkdir(parents=True)
@@ -102,7 +105,8 @@ def test_odd_names_from_files_stay_inside_derived_and_query_cleanly(tmp_path):
 
 
 def test_a_capture_of_two_frames_is_a_clear_error(tmp_path):
-    from pipeline import human, phantom
+    from pipeline.body import human
+    from pipeline.core import phantom
     body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
     model = human.build_model(body)
     subj = tmp_path / "raw" / "lab" / "s1"

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import ROOT
-from pipeline import queries
+
+from pipeline.store import queries
 
 
 def _table(derived, name):
@@ -17,7 +17,7 @@ def _table(derived, name):
 
 
 def _run(derived, name):
-    from pipeline import catalog
+    from pipeline.store import catalog
     con = catalog.connect(derived)
     try:
         return con.execute(queries.text(name)).df()
@@ -97,7 +97,7 @@ def test_the_command_line_runs_a_named_query(sample_db, tmp_path):
 
 def _with_verdicts(derived, sql: str, stage: str):
     """(the rows of sql, capture_quality's rows of stage) of DERIVED's database."""
-    from pipeline import catalog
+    from pipeline.store import catalog
     con = catalog.connect(derived)
     try:
         return con.execute(sql).df(), con.execute("SELECT capture_id, status, reasons FROM capture_quality "
@@ -117,7 +117,9 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     import shutil
 
     import pyarrow.parquet as pq
-    from pipeline import catalog, queries, quality, report
+
+    from pipeline import report
+    from pipeline.store import catalog, quality, queries
     derived, _ = sample_db
 
     def judged(d):
@@ -195,7 +197,9 @@ def test_a_stabilized_walk_balanced_by_a_far_moved_pelvis_is_implausible_there(s
     import shutil
 
     import pyarrow.parquet as pq
-    from pipeline import catalog, quality, report
+
+    from pipeline import report
+    from pipeline.store import catalog, quality
     derived, _ = sample_db
     cid = "pycgm.subject01.Movement_trial"
 

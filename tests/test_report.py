@@ -1,11 +1,12 @@
-"""The HTML reports of the sample (pipeline/report.py): every page builds, every link resolves,
+"""The HTML reports of the sample (pipeline/report/): every page builds, every link resolves,
 every figure has content, and the numbers shown equal SQL on the same tables."""
 import re
 
 import numpy as np
 import pytest
 
-from pipeline import catalog, report
+from pipeline import report
+from pipeline.store import catalog
 
 
 @pytest.fixture(scope="module")
@@ -96,6 +97,7 @@ def _chromium():
 
 def test_pages_render_in_headless_chromium(reports, tmp_path):
     import subprocess
+
     from PIL import Image
     exe = _chromium()
     derived, out, _ = reports

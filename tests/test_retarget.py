@@ -5,16 +5,18 @@ import tomllib
 import numpy as np
 import pytest
 
-from pipeline import biped as bp
-from pipeline import human, retarget, robots, sides
+from pipeline.body import human, robots, sides
+from pipeline.core import biped as bp
+from pipeline.core import retargeting
+from pipeline.stages import retarget
 
 CAPTURE = "pycgm.subject01.Movement_trial"
 PLANNED = "pycgm.subject01-4steps-default-dt50ms-paper"
 
 
 def _walk(derived, walk_id=CAPTURE, variant="stabilized"):
-    from pipeline import stage
-    row = next(r for r in stage.walks(derived) if r["walk_id"] == walk_id and r["variant"] == variant)
+    from pipeline import store
+    row = next(r for r in store.walks(derived) if r["walk_id"] == walk_id and r["variant"] == variant)
     return retarget.human_walk(derived, row)
 
 
@@ -28,12 +30,12 @@ def _child_rotation(model, q, joint):
 def test_every_mapped_pair_turns_its_segment_the_same_way(sample_db, h7):
     """Each mapping row moved alone from standing (both bodies facing +x, z up): the human's
     segment and the robot's turn about the same world axis, by the angle x gain."""
-    from pipeline.biped import rotvec
+    from pipeline.core.biped import rotvec
     derived, _ = sample_db
     hm = human.load_urdf(derived / "models" / "pycgm.subject01.urdf")
     hb = bp.of_human(hm)
     rm = h7.model
-    mapping = retarget.load_mapping()
+    mapping = retargeting.load_mapping()
     for rj, (hj, gain, _) in mapping.joints.items():
         qh, qr = hb.stand.copy(), h7.stand.copy()
         Rh0, Rr0 = _child_rotation(hm, qh, hj), _child_rotation(rm, qr, rj)
@@ -46,7 +48,7 @@ def test_every_mapped_pair_turns_its_segment_the_same_way(sample_db, h7):
 
 
 def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
-    from pipeline import catalog
+    from pipeline.store import catalog
     derived, _ = sample_db
     con = catalog.connect(derived)
     walks = con.execute("SELECT walk_id FROM walks WHERE body_kind <> 'robot' AND variant = 'stabilized'").df()
@@ -75,7 +77,7 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
     # curves keep their shape less (measured 0.83 hip, 0.89 knee, 0.92 ankle; 0.85, 0.99, 0.99
     # before the lift, when its H7 walk fell 0.84 s in)
     cap = q.loc[CAPTURE]
-    assert cap.time_scale <= retarget.SLOWING_MAX * np.sqrt(cap.scale) * (1 + 1e-9)
+    assert cap.time_scale <= retargeting.SLOWING_MAX * np.sqrt(cap.scale) * (1 + 1e-9)
     assert 1.0 < cap.max_velocity_ratio < 1.1, cap
     status, reasons = con.execute("SELECT status, reasons FROM capture_quality WHERE capture_id = ? AND stage = "
                                   "'retarget'", [CAPTURE]).fetchone()
@@ -84,10 +86,12 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
 
 
 def test_the_mcap_file_round_trips(sample_db):
+    import xml.etree.ElementTree as ET
+
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
-    from pipeline import catalog
-    import xml.etree.ElementTree as ET
+
+    from pipeline.store import catalog
     derived, _ = sample_db
     path = derived / "h7" / f"{CAPTURE}.mcap"
     urdf = (robots.ROBOTS / "h7.urdf").read_text()
@@ -131,8 +135,8 @@ def test_a_robot_given_as_urdf_and_mapping_retargets_the_same(sample_db, h7, tmp
     other = bp.of_robot(model, p)
     hm, _, t, Qh, down, target = _walk(derived)
     hb = bp.of_human(hm)
-    a = retarget.retarget(hb, h7, retarget.load_mapping(), t, Qh, down, target)
-    b = retarget.retarget(hb, other, retarget.load_mapping(mapping), t, Qh, down, target)
+    a = retargeting.retarget(hb, h7, retargeting.load_mapping(), t, Qh, down, target)
+    b = retargeting.retarget(hb, other, retargeting.load_mapping(mapping), t, Qh, down, target)
     assert np.abs(a.Q - b.Q).max() < 1e-9 and a.quality["final_mean_mm"] == pytest.approx(b.quality["final_mean_mm"])
     with pytest.raises(ValueError, match="needs --mapping"):
         retarget.robot(retarget.RetargetOptions(robot=str(robots.ROBOTS / "h7.urdf")))
@@ -145,15 +149,15 @@ def test_a_walk_too_fast_for_the_motors_is_slowed_at_most_slowing_max(sample_db,
     too fast is reported (the stage's quality then calls it implausible)."""
     derived, _ = sample_db
     hm, _, t, Qh, down, target = _walk(derived, PLANNED)
-    hb, mapping = bp.of_human(hm), retarget.load_mapping()
-    q = retarget.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 3.0, Qh, down, target).quality
+    hb, mapping = bp.of_human(hm), retargeting.load_mapping()
+    q = retargeting.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 3.0, Qh, down, target).quality
     # slowed 1.72 x at its swings, 1.32 x overall (measured); its still double supports are not
     assert q["slowed_max"] > 1.5 and q["time_scale"] > np.sqrt(q["scale"]) * 1.2, q
     assert q["max_velocity_ratio"] <= 1.0 and q["velocity_violations"] == 0, q
     assert q["foot_slide_mm"] < 1.0 and q["converged"], q
-    q = retarget.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 6.0, Qh, down, target).quality
-    assert q["time_scale"] <= retarget.SLOWING_MAX * np.sqrt(q["scale"]) * (1 + 1e-9)
-    assert q["time_scale"] > 0.99 * retarget.SLOWING_MAX * np.sqrt(q["scale"])
+    q = retargeting.retarget(hb, h7, mapping, t[0] + (t - t[0]) / 6.0, Qh, down, target).quality
+    assert q["time_scale"] <= retargeting.SLOWING_MAX * np.sqrt(q["scale"]) * (1 + 1e-9)
+    assert q["time_scale"] > 0.99 * retargeting.SLOWING_MAX * np.sqrt(q["scale"])
     assert q["max_velocity_ratio"] > 1.2 and q["velocity_violations"] > 0
 
 
@@ -164,7 +168,7 @@ def test_a_walk_too_fast_in_its_second_half_is_slowed_there_only(sample_db, h7):
     hm, _, t, Qh, down, target = _walk(derived, PLANNED)
     mid = t[len(t) // 2]
     warped = np.where(t < mid, t, mid + (t - mid) / 3.3)
-    r = retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(), warped, Qh, down, target)
+    r = retargeting.retarget(bp.of_human(hm), h7, retargeting.load_mapping(), warped, Qh, down, target)
     q = r.quality
     assert q["max_velocity_ratio"] <= 1.0 and q["final_mean_mm"] < 1.0 and q["foot_slide_mm"] < 1.0, q
     # how much each part is slowed beyond sqrt(k): robot seconds per human second, over sqrt(k)
@@ -182,12 +186,12 @@ def test_an_arm_too_fast_for_its_motor_is_clamped_not_a_reason_to_slow(sample_db
     their motors go (counted in clamps), and the walk's pace is the legs' alone."""
     derived, _ = sample_db
     hm, _, t, Qh, down, target = _walk(derived)
-    hb, mapping = bp.of_human(hm), retarget.load_mapping()
-    calm = retarget.retarget(hb, h7, mapping, t, Qh, down, target).quality
+    hb, mapping = bp.of_human(hm), retargeting.load_mapping()
+    calm = retargeting.retarget(hb, h7, mapping, t, Qh, down, target).quality
     Qf = Qh.copy()
     for s in ("l", "r"):
         Qf[:, hm.joints[hm.getJointId(f"shoulder_{s}_flexion")].idx_q] += 0.4 * np.sin(2 * np.pi * 6.0 * t)
-    r = retarget.retarget(hb, h7, mapping, t, Qf, down, target)
+    r = retargeting.retarget(hb, h7, mapping, t, Qf, down, target)
     q = r.quality
     # not slower (the arms' masses move the stabilized legs a little: 1.145 against 1.172 measured)
     assert q["time_scale"] < 1.02 * calm["time_scale"] and q["clamps"] > calm["clamps"] + 50
@@ -203,9 +207,9 @@ def test_a_mapping_with_a_joint_the_models_lack_is_a_clear_error(sample_db, h7, 
     bad.write_text((robots.ROBOTS / "h7_mapping.toml").read_text().replace('"neck_yaw"', '"neck_twist"'))
     hm, _, t, Qh, down, target = _walk(derived)
     with pytest.raises(ValueError, match="neck_twist"):
-        retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(bad), t, Qh, down, target)
+        retargeting.retarget(bp.of_human(hm), h7, retargeting.load_mapping(bad), t, Qh, down, target)
     with pytest.raises(ValueError, match="never down"):
-        retarget.retarget(bp.of_human(hm), h7, retarget.load_mapping(), t, Qh,
+        retargeting.retarget(bp.of_human(hm), h7, retargeting.load_mapping(), t, Qh,
                           {"l": down["l"], "r": np.zeros_like(down["r"])}, target)
 
 
@@ -221,15 +225,15 @@ def test_a_robot_whose_hips_cannot_extend_comes_down_to_keep_its_feet(sample_db,
         model.upperPositionLimit[model.joints[model.getJointId(f"hip_{s}_pitch")].idx_q] = np.radians(-15.0)
     stiff = bp.of_robot(model, params)
     hm, _, t, Qh, down, target = _walk(derived, PLANNED)
-    hb, mapping = bp.of_human(hm), retarget.load_mapping()
+    hb, mapping = bp.of_human(hm), retargeting.load_mapping()
 
     def run():
-        r = retarget.retarget(hb, stiff, mapping, t, Qh, down, target)
+        r = retargeting.retarget(hb, stiff, mapping, t, Qh, down, target)
         frames = {s: bp.step_frames(r.feet.rows[s]) for s in sides.LETTERS}
-        return r, retarget.out_of_reach(stiff, r.Q, frames)
+        return r, retargeting.out_of_reach(stiff, r.Q, frames)
     r, gap = run()
-    assert gap.max() <= retarget.REACH_TOL_M and r.quality["foot_slide_mm"] < 1.0 and r.quality["converged"], r.quality
-    monkeypatch.setattr(retarget, "REACH_PASSES", 0)
+    assert gap.max() <= retargeting.REACH_TOL_M and r.quality["foot_slide_mm"] < 1.0 and r.quality["converged"], r.quality
+    monkeypatch.setattr(retargeting, "REACH_PASSES", 0)
     r0, gap0 = run()
     assert gap0.max() > 0.05 and r0.quality["foot_slide_mm"] > 20.0, r0.quality
     assert r.Q[:, 2].min() < r0.Q[:, 2].min() - 0.05

@@ -3,9 +3,9 @@ import subprocess
 import sys
 
 import pyarrow.parquet as pq
-
 from conftest import ROOT
-from pipeline import schema
+
+from pipeline.store import schema
 
 
 def test_every_written_table_matches_its_contract(sample_db):
@@ -30,13 +30,26 @@ def test_every_column_is_documented_once():
             assert c["type"] in {"string", "int32", "int64", "float64", "bool"}
 
 
-def test_docs_table_list_is_the_rendered_contract():
-    page = (ROOT / "docs" / "tables.md").read_text()
-    assert schema.markdown().strip() in page, "docs/tables.md is stale: run `gaitware schema`"
+def test_generated_docs_are_what_the_code_renders():
+    """docs/tables.md, cli.md and body.md equal what `gaitware docs` renders, byte for byte."""
+    from pipeline import cli
+    pages = cli.generated_docs()
+    assert set(pages) == {"tables.md", "cli.md", "body.md"}
+    stale = [name for name, text in pages.items() if (ROOT / "docs" / name).read_text() != text]
+    assert stale == [], f"stale: {stale}: run `gaitware docs`"
+    assert schema.markdown().strip() in pages["tables.md"] and "| `knee_r` | `flexion` |" in pages["body.md"]
+
+
+def test_docs_check_fails_on_a_stale_page(tmp_path):
+    from pipeline import cli
+    assert cli.main(["docs", "--out", str(tmp_path)]) == 0
+    assert cli.main(["docs", "--out", str(tmp_path), "--check"]) == 0
+    (tmp_path / "cli.md").write_text((tmp_path / "cli.md").read_text() + "\nhand edit\n")
+    assert cli.main(["docs", "--out", str(tmp_path), "--check"]) == 1
 
 
 def test_docs_quality_checks_are_the_rendered_schema():
-    from pipeline import quality
+    from pipeline.store import quality
     assert quality.markdown() in (ROOT / "docs" / "quality.md").read_text(), "docs/quality.md is stale"
 
 
@@ -63,7 +76,8 @@ def test_sql_prints_a_table_and_exports(sample_db, tmp_path):
 def test_catalog_answers_over_files_older_than_a_column(tmp_path):
     """A table file written before its contract gained a column still reads, NULL there."""
     import pandas as pd
-    from pipeline import catalog
+
+    from pipeline.store import catalog
     path = tmp_path / "tables" / "kinematics_quality" / "dataset=x" / "c.parquet"
     path.parent.mkdir(parents=True)
     pd.DataFrame({"capture_id": ["c"], "marker": ["all"], "rms_m": [0.01]}).to_parquet(path)
@@ -75,6 +89,6 @@ def test_catalog_answers_over_files_older_than_a_column(tmp_path):
 
 
 def test_docs_dof_table_is_the_definition():
-    from pipeline import human
+    from pipeline.body import human
     assert human.dof_markdown() in (ROOT / "docs" / "digital-human.md").read_text(), \
-        "docs/digital-human.md's DOF table is stale: paste pipeline.human.dof_markdown()"
+        "docs/digital-human.md's DOF table is stale: paste pipeline.body.human.dof_markdown()"

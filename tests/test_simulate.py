@@ -5,14 +5,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import biped as bp
-from pipeline import catalog, mjcf, physics, sides, simulate, stage
+from pipeline import store
+from pipeline.body import sides
+from pipeline.core import biped as bp
+from pipeline.sim import mjcf, physics
+from pipeline.stages import simulate
+from pipeline.store import catalog
 
 PAPER = "h7-4steps-default-dt50ms-paper"
 
 
 def _walk(derived, walk_id=PAPER, variant="stabilized"):
-    row = next(r for r in stage.walks(derived) if r["walk_id"] == walk_id and r["variant"] == variant)
+    row = next(r for r in store.walks(derived) if r["walk_id"] == walk_id and r["variant"] == variant)
     return simulate.walk(derived, row)
 
 
@@ -38,7 +42,8 @@ def test_the_mujoco_model_is_the_pinocchio_model(h7, sample_db):
     fitted digital human; the sole boxes lie flat on the floor standing."""
     import mujoco
     import pinocchio as pin
-    from pipeline import human
+
+    from pipeline.body import human
     derived, _ = sample_db
     hb = bp.of_human(human.load_urdf(derived / "models" / "pycgm.subject01.urdf"))
     pin.seed(0)
@@ -106,7 +111,7 @@ def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(s
 
 
 def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
-    """Issue 28: the shipped stair descent, its feet planted (pipeline/planting.py) and its
+    """Issue 28: the shipped stair descent, its feet planted (pipeline/core/planting.py) and its
     trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.64 s of 1.64, slip
     20 mm); as measured it falls (a sole off the floor, down at 1.58 s). A walk that ends in
     mid stride is replayed to its end, not held there."""
@@ -158,7 +163,7 @@ def test_the_same_walk_simulates_to_the_same_numbers(sample_db, h7):
 def test_a_stair_plans_treads_hold_its_feet_and_nothing_else(h7):
     """Up 3 treads of 0.10 m: one box per raised stance at its height, no planned sole below a
     box's top inside it."""
-    from pipeline import footsteps
+    from pipeline.core import footsteps
     fs = footsteps.stairs(h7, treads=3, rise_m=0.10, run_m=0.30, swing_s=0.8, double_s=0.2, dt_s=0.05)
     walk = footsteps.plan(h7, fs)
     floor, boxes = physics.terrain(h7, walk.Q, walk.down)

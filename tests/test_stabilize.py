@@ -3,7 +3,9 @@ the H7 model, and the synthesize stage on the sample."""
 import numpy as np
 import pytest
 
-from pipeline import biped, footsteps, human, phantom, robots, stabilize, synthesize, walk_tables, zmp
+from pipeline.body import human, robots
+from pipeline.core import biped, footsteps, phantom, stabilize, walk_tables, zmp
+from pipeline.stages import synthesize
 
 
 def test_banded_solve_equals_a_dense_solve():
@@ -98,9 +100,9 @@ def _check_walk(b, fs, method="paper", K=0.6, tol_m=1e-3, max_iter=20):
     res = stabilize.stabilize(b, walk.Q, feet, walk.target, walk.floor_z, fs.dt_s, K=K, tol_m=tol_m,
                               max_iter=max_iter, method=method)
     polys = walk_tables.support(b, walk.planted, walk.down, walk.heel_off)
-    from pipeline import dynamics
-    margin = np.array([dynamics.margin(P, z) for P, z in zip(polys, res.zmp)])[1:-1]
-    target_margin = np.array([dynamics.margin(P, z) for P, z in zip(polys, walk.target)])
+    from pipeline.core import inverse_dynamics
+    margin = np.array([inverse_dynamics.margin(P, z) for P, z in zip(polys, res.zmp)])[1:-1]
+    target_margin = np.array([inverse_dynamics.margin(P, z) for P, z in zip(polys, walk.target)])
     return walk, res, margin, target_margin
 
 
@@ -152,7 +154,7 @@ def test_a_step_out_of_reach_is_a_clear_error(h7):
 
 
 def test_synthesize_on_the_sample(sample_db):
-    from pipeline import catalog
+    from pipeline.store import catalog
     derived, _ = sample_db
     con = catalog.connect(derived)
     walks = con.execute("SELECT * FROM walks WHERE body_kind <> 'capture' ORDER BY walk_id").df()

@@ -2,11 +2,13 @@
 import numpy as np
 import pytest
 
-from pipeline import human, phantom, synthesize
+from pipeline.body import human
+from pipeline.core import phantom
+from pipeline.stages import synthesize
 
 
 def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
-    from pipeline import catalog
+    from pipeline.store import catalog
     derived, _ = sample_db
     con = catalog.connect(derived)
     caps = con.execute("SELECT capture_id FROM captures WHERE kind = 'dynamic' AND status = 'ok' AND capture_id IN "
@@ -16,7 +18,7 @@ def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
     for cid, w in walks.iterrows():
         # measured on the stair descent, its feet planted: 111 mm mean before, 0.58 after 3 iterations
         assert w.converged and w.final_mean_mm < 1.0 and w.initial_mean_mm > 20 * w.final_mean_mm, w
-        # the feet planted (pipeline/planting.py): a rolling foot's centre of pressure is on the
+        # the feet planted (pipeline/core/planting.py): a rolling foot's centre of pressure is on the
         # edge it rolls about, so the margin there is the stabilizer's error (the ZMP a little
         # either side of the edge), not a margin inside
         assert w.feet_planted and w.plant_error_mm < 1e-3 and w.foot_slide_mm < 0.1, w
@@ -34,7 +36,7 @@ def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
 def _walk(height, mass, sex, stairs=None):
     spec = synthesize.WalkSpec("generic", height_m=height, mass_kg=mass, sex=sex, stairs=stairs)
     model = human.build_model(phantom.phantom_body(height, mass, sex, subject_id=spec.label()))
-    from pipeline import biped
+    from pipeline.core import biped
     b = biped.of_human(model)
     return b, synthesize.synthesize(model, b, spec, "generic")
 
@@ -90,12 +92,13 @@ def test_a_stair_too_high_for_a_child_is_a_clear_error():
 
 
 def test_a_captured_walk_retimed_and_restepped(sample_db):
-    from pipeline import biped, gait, retime, stage
+    from pipeline import store
+    from pipeline.core import biped, gait_events, retime
     derived, _ = sample_db
     cid, ds = "pycgm.subject01.Movement_trial", "pycgm"
     model = human.load_urdf(derived / "models" / "pycgm.subject01.urdf")
     opts = retime.StabilizeOptions(periods=(0.9, 1.3), step_lengths=(0.26,), steps=(8,))
-    t = {name: stage.read(derived, name, ds, cid) for name in ("joint_angles", "pelvis_pose", "gait_events")}
+    t = {name: store.read(derived, name, ds, cid) for name in ("joint_angles", "pelvis_pose", "gait_events")}
     out = retime.analyse(model, cid, 120.0, t["joint_angles"], t["pelvis_pose"], t["gait_events"], opts, "s")
     walks = out["walks"].set_index("variant")
     assert set(walks.index) == {"stabilized", "period_0.9s", "period_1.3s", "step_0.26m", "steps_8"}
@@ -107,7 +110,7 @@ def test_a_captured_walk_retimed_and_restepped(sample_db):
     b = biped.of_human(model)
     q = out["joint_angles"][out["joint_angles"].variant == "step_0.26m"]
     pose = out["pelvis_pose"][out["pelvis_pose"].variant == "step_0.26m"]
-    _, Q = gait.configurations(model, q, pose)
+    _, Q = gait_events.configurations(model, q, pose)
     frames = pose.frame.to_numpy()
     down, _ = retime.contacts(t["gait_events"], frames)
     # measured at each strike, where a planted foot is on its heel edge (the footprint is where
@@ -117,20 +120,22 @@ def test_a_captured_walk_retimed_and_restepped(sample_db):
 
 def test_rerunning_every_stage_rewrites_nothing(sample_db, tmp_path):
     import shutil
-    from pipeline import dynamics, gait, kinematics, retarget, retime
+
+    from pipeline.core import inverse_dynamics
+    from pipeline.stages import dynamics, gait, kinematics, retarget, stabilize
     derived, _ = sample_db
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
     from conftest import SAMPLE_LOADS
-    for run in (kinematics.run, gait.run, lambda d: dynamics.run(d, dynamics.DynamicsOptions(loads=SAMPLE_LOADS)),
-                retime.run):
+    for run in (kinematics.run, gait.run, lambda d: dynamics.run(d, inverse_dynamics.DynamicsOptions(loads=SAMPLE_LOADS)),
+                stabilize.run):
         assert run(work)["written"] == 0, run
     assert synthesize.run(work, synthesize.default_specs(work))["written"] == 0
     assert retarget.run(work)["written"] == 0
 
 
 def test_a_child_with_a_school_bag():
-    from pipeline import loads
+    from pipeline.body import loads
     spec = synthesize.WalkSpec("generic", height_m=1.20, mass_kg=25.0, sex="F", load="back=3kg")
     model, b, kind, _ = synthesize.body(None, spec)
     assert human.total_mass(model) == pytest.approx(28.0)
@@ -177,7 +182,7 @@ def test_a_captured_walk_for_a_child_and_a_tall_adult(sample_db, tmp_path):
 
 
 def test_each_iterations_zmp_is_kept_and_matches_the_log(sample_db):
-    from pipeline import catalog
+    from pipeline.store import catalog
     derived, _ = sample_db
     con = catalog.connect(derived)
     for wid, variant in con.execute("SELECT walk_id, variant FROM walks").fetchall():

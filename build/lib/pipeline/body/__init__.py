@@ -1,0 +1,1 @@
+"""The digital human and the robots: its definition, anthropometry, marker sets, sides, loads."""

@@ -1,0 +1,67 @@
+"""Carried loads: a rigid mass added to the digital human at a named site.
+
+Sites (segment, point in its ISB frame as a fraction of the segment length):
+``hand_left``/``hand_right`` - at the grip, halfway down the hand; ``back`` - a backpack, 15 cm
+behind the torso at half its height. ``hands`` splits the mass between both hands.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.body import ranges
+
+SITES = {"hand_left": [("hand_l", (0.0, -0.5, 0.0))], "hand_right": [("hand_r", (0.0, -0.5, 0.0))],
+         "hands": [("hand_l", (0.0, -0.5, 0.0)), ("hand_r", (0.0, -0.5, 0.0))],
+         "back": [("torso", (-0.15, 0.5, 0.0))]}
+
+
+class LoadError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Load:
+    site: str
+    mass_kg: float
+
+    @property
+    def name(self) -> str:
+        return f"load_{self.site}_{self.mass_kg:g}kg"
+
+
+def parse(text: str) -> Load:
+    """``hand_right=10kg`` (or ``back=8``) -> Load."""
+    m = re.fullmatch(r"\s*([a-z_]+)\s*=\s*([0-9]*\.?[0-9]+)\s*(kg)?\s*", text or "")
+    if not m or m.group(1) not in SITES:
+        raise LoadError(f"--load {text!r}: give SITE=MASSkg with SITE one of {', '.join(SITES)} (e.g. hand_right=10kg)")
+    mass = float(m.group(2))
+    if why := ranges.problem("load_kg", mass):
+        raise LoadError(f"--load {text!r}: {why}")
+    return Load(m.group(1), mass)
+
+
+def points(model, body_lengths: dict, load: Load) -> list[tuple[int, np.ndarray, float]]:
+    """(joint id, point in that joint's frame, mass) for each part of the load. The point is
+    placed in the segment's ISB frame; ``body_lengths``: segment -> length (m)."""
+    parts = SITES[load.site]
+    out = []
+    for seg, frac in parts:
+        fid = model.getFrameId(seg)
+        fr = model.frames[fid]
+        local = np.array(frac) * body_lengths[seg] if seg != "torso" else np.array([frac[0], frac[1] * body_lengths[seg], 0.0])
+        out.append((fr.parentJoint, fr.placement.act(local), load.mass_kg / len(parts)))
+    return out
+
+
+def with_load(model, parts):
+    """A copy of ``model`` with each part's point mass added to its joint's body, and a frame
+    ``load_<k>`` at each point."""
+    import pinocchio as pin
+    m = model.copy()
+    for k, (j, p, mass) in enumerate(parts):
+        m.inertias[j] = m.inertias[j] + pin.Inertia(mass, p, np.zeros((3, 3)))
+        m.addFrame(pin.Frame(f"load_{k}", j, pin.SE3(np.eye(3), p), pin.FrameType.OP_FRAME))
+    return m

@@ -1,0 +1,60 @@
+"""Zero-lag low-pass filtering of trajectories with gaps."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+DEFAULT_CUTOFF_HZ = 6.0
+
+
+def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ, order: int = 2) -> np.ndarray:
+    """Butterworth low-pass run forward and backward (zero lag; the two passes make it order
+    2 x ``order``, Winter 2009 sec. 3.4), along axis 0, separately over each run of finite
+    samples; runs too short to filter are left as they are. NaN stays NaN.
+
+    ``cutoff_hz`` <= 0 or >= Nyquist returns ``x`` unchanged.
+    """
+    x = np.asarray(x, dtype=float)
+    if cutoff_hz <= 0 or cutoff_hz >= rate_hz / 2 or len(x) < 2:
+        return x.copy()
+    sos = butter(order, cutoff_hz / (rate_hz / 2), output="sos")
+    pad = 3 * (2 * len(sos) + 1)
+    flat = x.reshape(len(x), -1)
+    out = flat.copy()
+    ok = np.isfinite(flat)
+    whole = ok.all(axis=0)
+    if len(flat) > pad and whole.any():       # the gap-free columns in one call
+        out[:, whole] = sosfiltfilt(sos, flat[:, whole], axis=0)
+    for col in np.flatnonzero(~whole):
+        f = ok[:, col]
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a > pad:
+                out[a:b, col] = sosfiltfilt(sos, flat[a:b, col])
+    return out.reshape(x.shape)
+
+
+def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
+    """x (n, k) with no step faster than vmax (k,) per second: the mean of x limited running
+    forward (each sample within vmax dt of its predecessor, which lags) and running backward
+    (which leads), so the limited curve is centred on the original. Sequential by nature: a
+    loop over samples, vectorised over columns."""
+    x = np.asarray(x, dtype=float)
+    step = np.asarray(vmax, float) * dt
+    out = []
+    for order in (range(1, len(x)), range(len(x) - 2, -1, -1)):
+        y = x.copy()
+        for i in order:
+            prev = y[i - 1] if order.step == 1 else y[i + 1]
+            y[i] = prev + np.clip(y[i] - prev, -step, step)
+        out.append(y)
+    return 0.5 * (out[0] + out[1])
+
+
+def envelope(x: np.ndarray, w: int) -> np.ndarray:
+    """(n,) a smooth upper envelope of x (n,): its running maximum over w samples either side
+    (an integer, at least 1), smoothed by a Gaussian of w / 2 samples (no corners, so no jerk
+    where it is added to a path); at least 0.95 x wherever x was."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+    w = max(1, w)
+    return gaussian_filter1d(maximum_filter1d(x, size=2 * w + 1, mode="nearest"), w / 2, mode="nearest")

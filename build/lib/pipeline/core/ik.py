@@ -1,0 +1,328 @@
+"""Marker-driven inverse kinematics of the digital human: per frame, the configuration q that
+minimises sum_m w_m |x_m(q) - y_m|^2 over the markers seen in that frame (the global
+optimisation of OpenSim's InverseKinematicsTool; Lu & O'Connor 1999), solved by damped
+Gauss-Newton (Levenberg-Marquardt) on Pinocchio's kinematics and joint Jacobians, warm-started
+from the previous frame, joint limits enforced by projection after each step.
+
+Pure: a Pinocchio model with ``marker_<label>`` frames (``human.build_model``) and arrays in,
+arrays out.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_DIAG = [0, 1, 2]
+
+
+@dataclass(frozen=True)
+class MarkerModel:
+    labels: list
+    joint: np.ndarray        # (M,) parent joint index of each marker frame
+    offset: np.ndarray       # (M, 3) marker in its joint's frame
+    support: np.ndarray      # (M, nv) bool: DOFs that move the marker
+    segment: list            # segment (body frame) each marker rides on
+    joints: tuple = ()       # the distinct joints markers ride on
+    slot: np.ndarray = None  # (M,) index of each marker's joint in ``joints``
+    plan: tuple = ()         # per anatomical joint, what initial_pose needs (see _plan)
+    mask: np.ndarray = None  # (3M, nv) float: ``support`` per coordinate row
+
+
+def marker_model(model, labels: list[str]) -> MarkerModel:
+    """The model's markers among ``labels`` (labels without a ``marker_`` frame are left out)."""
+    import pinocchio as pin
+    # a joint's segment is the first body frame it carries (its child link, before markers)
+    body_of = {}
+    for f in model.frames:
+        if f.type == pin.FrameType.BODY and f.parentJoint not in body_of:
+            body_of[f.parentJoint] = f.name
+    keep, joints, offsets, segs = [], [], [], []
+    for lab in labels:
+        name = f"marker_{lab}"
+        if not model.existFrame(name):
+            continue
+        fr = model.frames[model.getFrameId(name)]
+        keep.append(lab)
+        joints.append(fr.parentJoint)
+        offsets.append(np.asarray(fr.placement.translation))
+        segs.append(body_of.get(fr.parentJoint, ""))
+    support = np.zeros((len(keep), model.nv), dtype=bool)
+    for k, j in enumerate(joints):
+        for a in model.supports[j]:
+            if a > 0:
+                jm = model.joints[a]
+                support[k, jm.idx_v:jm.idx_v + jm.nv] = True
+    uj = tuple(sorted(set(joints)))
+    slot = np.array([uj.index(j) for j in joints], dtype=int)
+    return MarkerModel(keep, np.array(joints, dtype=int), np.array(offsets).reshape(-1, 3), support, segs, uj, slot,
+                       _plan(model), np.repeat(support, 3, axis=0).astype(float))
+
+
+def _plan(model) -> tuple:
+    """(first joint id, last joint id, parent id, placement, Euler sequence, [(idx_q, sign, lo, hi)])
+    for each joint of the definition present in the model, parents first."""
+    from pipeline.body.human import load_definition
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    out = []
+    for j in load_definition().joints.values():
+        names = [d.name for d in j.dofs]
+        if not all(model.existJointName(n) for n in names):
+            continue
+        ids = [model.getJointId(n) for n in names]
+        axes = ["XYZ"[int(np.argmax(np.abs(d.axis)))] for d in j.dofs]
+        seq = "".join(axes + [a for a in "XYZ" if a not in axes])
+        dofs = [(model.idx_qs[i], float(np.sign(d.axis[int(np.argmax(np.abs(d.axis)))])), lo[model.idx_qs[i]],
+                 hi[model.idx_qs[i]]) for d, i in zip(j.dofs, ids)]
+        out.append((ids[0], ids[-1], model.parents[ids[0]], model.jointPlacements[ids[0]], seq, dofs))
+    return tuple(out)
+
+
+def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: bool = True,
+                           p: np.ndarray | None = None):
+    """World marker positions (M, 3) and their Jacobians (M, 3, nv) at q (``p``: the positions
+    at q, already known)."""
+    import pinocchio as pin
+    if jac:
+        pin.computeJointJacobians(model, data, q)      # also places every joint
+    else:
+        pin.forwardKinematics(model, data, q)
+    if p is None:
+        oMi = data.oMi
+        T = np.array([oMi[j].homogeneous for j in mm.joints])     # the markers' joints only
+        p = np.einsum("mij,mj->mi", T[mm.slot, :3, :3], mm.offset) + T[mm.slot, :3, 3]
+    if not jac:
+        return p, None
+    # velocity of a point p fixed to the body: v0 + w x p = [I, -[p]x] (v0, w), from the
+    # world-frame spatial Jacobian; one product for every marker
+    S = np.zeros((len(p), 3, 6))
+    S[:, _DIAG, _DIAG] = 1.0
+    S[:, 0, 4], S[:, 0, 5] = p[:, 2], -p[:, 1]
+    S[:, 1, 3], S[:, 1, 5] = -p[:, 2], p[:, 0]
+    S[:, 2, 3], S[:, 2, 4] = p[:, 1], -p[:, 0]
+    J = S.reshape(-1, 6) @ data.J
+    J *= mm.mask
+    return p, J.reshape(len(p), 3, -1)
+
+
+def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R and translation t with world ~ R local + t (least squares; Kabsch 1976) for
+    points local (k, 3) seen at world (k, 3), or at world (n, k, 3) in n frames: R (n, 3, 3)."""
+    cl, cw = local.mean(axis=0), world.mean(axis=-2)
+    H = np.einsum("ki,...kj->...ij", local - cl, world - cw[..., None, :])
+    U, _, Vt = np.linalg.svd(H)
+    D = np.ones(H.shape[:-1])
+    D[..., 2] = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    R = np.swapaxes(Vt, -1, -2) @ (D[..., :, None] * np.swapaxes(U, -1, -2))
+    return R, cw - R @ cl
+
+
+def euler_intrinsic(R: np.ndarray, seq: str) -> np.ndarray:
+    """Angles (a, b, c) with R = R_i(a) R_j(b) R_k(c) for a sequence of three distinct axes
+    (Tait-Bryan, intrinsic), e.g. "ZXY"."""
+    i, j, k = ("XYZ".index(c) for c in seq)
+    e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    b = np.arcsin(np.clip(e * R[i, k], -1.0, 1.0))
+    a = np.arctan2(-e * R[j, k], R[k, k])
+    c = np.arctan2(-e * R[i, j], R[i, i])
+    return np.array([a, b, c])
+
+
+def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
+    """A starting configuration for a frame with no warm start, segment by segment from the
+    pelvis down: the pelvis placed on its markers (Kabsch), then each joint turned so its child's
+    markers line up (orthogonal Procrustes about the joint centre, Euler angles in the joint's
+    DOF order, clipped to its limits). Segments with fewer than two seen markers stay neutral."""
+    import pinocchio as pin
+    q = pin.neutral(model)
+    seen = np.isfinite(targets).all(axis=1)
+    on_pelvis = np.array([s == "pelvis" for s in mm.segment]) & seen
+    if on_pelvis.sum() < 3:
+        return q
+    R, t = kabsch(mm.offset[on_pelvis], targets[on_pelvis])
+    q[:3], q[3:7] = t, pin.Quaternion(R).coeffs()
+    data = model.createData()
+    for first, last, parent, placement, seq, dofs in mm.plan:
+        ks = np.flatnonzero((mm.joint == last) & seen)
+        if len(ks) < 2:
+            continue
+        pin.forwardKinematics(model, data, q)
+        oMj = data.oMi[parent] * placement
+        Rc, _ = kabsch(np.vstack([mm.offset[ks], np.zeros(3)]), np.vstack([targets[ks], oMj.translation]))
+        angles = euler_intrinsic(oMj.rotation.T @ Rc, seq)
+        for (iq, sign, lo, hi), a in zip(dofs, angles):
+            q[iq] = min(max(a * sign, lo), hi)
+    return q
+
+
+def _factor(A: np.ndarray, lam: float) -> np.ndarray:
+    """Cholesky factor of A + lam (diag(A) + I): Marquardt's scaling, with an identity floor
+    for DOFs no marker moves (LAPACK directly: these 35 x 35 solves run per frame)."""
+    from scipy.linalg.lapack import dpotrf
+    D = A.copy()
+    d = np.einsum("ii->i", D)
+    d += lam * (d + 1.0)
+    c, info = dpotrf(D, lower=1, clean=0, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("IK normal equations are not positive definite")
+    return c
+
+
+def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
+    from scipy.linalg.lapack import dpotrs
+    return dpotrs(c, g, lower=1)[0]
+
+
+def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
+                max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3,
+                prior: np.ndarray | None = None):
+    """One frame: (q, residual per marker (M,) m, iterations, (p, J) at q). NaN targets are
+    dropped. ``at_q``: positions and Jacobian already evaluated at q (the previous frame's).
+    ``prior`` (nv,), m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF
+    the markers hardly see (a foot's inversion about its heel-toe line) stays put instead of
+    soaking up what the others cannot fit.
+
+    Gauss-Newton steps with the Jacobian held from the start of the frame (the chord method:
+    one factorisation, forward kinematics only per step; a warm start is close enough for it
+    to converge), falling back to Levenberg-Marquardt with fresh Jacobians when a step fails.
+    """
+    import pinocchio as pin
+    seen = np.isfinite(target).all(axis=1)
+    w = np.repeat(weights * seen, 3)
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    y = np.where(seen[:, None], target, 0.0)
+    mu = np.zeros(model.nv) if prior is None else np.asarray(prior, float)
+    mu_q = mu[6:]
+    p, J = at_q if at_q is not None else positions_and_jacobian(model, data, mm, q)
+    J_q = None if at_q is not None else J      # the Jacobian at q itself, once known
+    cost = float(np.sum(w * (y - p).ravel() ** 2) + np.sum(mu_q * q[7:] ** 2))
+    Jf = J.reshape(-1, model.nv)
+    A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
+    lam = damping
+    it, fresh = 0, False
+    factor = _factor(A, lam)
+    for it in range(1, max_iter + 1):
+        g = Jf.T @ (w * (y - p).ravel())
+        g[6:] -= mu_q * q[7:]
+        dq = _solve(factor, g)
+        if it > 1 and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
+            break        # the step's predicted gain is below the tolerance: not worth evaluating
+        qn = pin.integrate(model, q, dq)
+        qn[7:] = np.clip(qn[7:], lo, hi)
+        # with its Jacobian: the frame usually ends here, and the next frame holds that Jacobian
+        pn, Jn = positions_and_jacobian(model, data, mm, qn)
+        cn = float(np.sum(w * (y - pn).ravel() ** 2) + np.sum(mu_q * qn[7:] ** 2))
+        if cn <= cost:
+            done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
+            q, p, cost, J_q = qn, pn, cn, Jn
+            if fresh:
+                J, lam = Jn, max(lam / 10, 1e-9)
+            if done:
+                break
+            if not fresh and it >= 2:
+                # two held-Jacobian steps were not enough: Gauss-Newton proper from here
+                fresh = True
+                J = J_q
+        else:
+            if cn - cost <= rel_tol * cost:
+                break        # at the minimum to within rounding: the step neither helps nor hurts
+            lam = lam * 10 if fresh else lam
+            if lam > 1e6:
+                break
+            fresh = True     # the held Jacobian is too far off: fresh ones from here on
+            if J_q is None:
+                _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
+            J = J_q
+        if fresh:
+            Jf = J.reshape(-1, model.nv)
+            A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
+            factor = _factor(A, lam)
+    if J_q is None:
+        _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
+    J = J_q                                                     # for the next frame to hold
+    res = np.where(seen, np.linalg.norm(target - p, axis=1), np.nan)
+    return q, res, it, (p, J)
+
+
+def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | None = None,
+          q0: np.ndarray | None = None, max_iter: int = 10, first_iter: int = 100,
+          prior: np.ndarray | None = None, recover_m: float = 0.08):
+    """IK over frames. ``targets`` (n, M, 3) lab metres, NaN where unseen.
+
+    Returns Q (n, nq), residuals (n, M) m, iterations (n,). A frame with no marker seen
+    keeps the previous frame's q (its residuals are NaN; the caller marks it). When a frame's
+    worst fitted marker is over ``recover_m`` from the model (a limb tracked into the wrong basin:
+    an arm turned round at its limits), it is solved again from a fresh segment-by-segment start
+    (at most every tenth frame) and the better of the two kept.
+    """
+    data = model.createData()
+    n, M = targets.shape[:2]
+    weights = np.ones(M) if weights is None else np.asarray(weights, float)
+    Q = np.zeros((n, model.nq))
+    res = np.full((n, M), np.nan)
+    iters = np.zeros(n, dtype=int)
+    import pinocchio as pin
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    q = None if q0 is None else np.asarray(q0, float)
+    at_q, q_before = None, None
+    any_seen = np.isfinite(targets).all(axis=2).any(axis=1)
+    last_try = -10
+    for i in range(n):
+        if not any_seen[i]:
+            Q[i] = q if q is not None else initial_pose(model, mm, targets[i])
+            q_before = None
+            continue
+        first = q is None
+        start = initial_pose(model, mm, targets[i]) if first else q
+        if not first and q_before is not None and at_q is not None:
+            # constant-velocity prediction; the Jacobian held from q serves it as well
+            start = pin.integrate(model, q, pin.difference(model, q_before, q))
+            start[7:] = np.clip(start[7:], lo, hi)
+            at_q = (positions_and_jacobian(model, data, mm, start, jac=False)[0], at_q[1])
+        q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
+                                                    weights=weights, max_iter=first_iter if first else max_iter,
+                                                    at_q=None if first else at_q, prior=prior)
+        fitted = weights > 0
+        # at most every tenth frame: some marker may always sit that far off (a wand, a toe)
+        if not first and i - last_try >= 10 and np.nanmax(res[i][fitted], initial=0.0) > recover_m:
+            last_try = i
+            alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=initial_pose(model, mm, targets[i]),
+                              weights=weights, max_iter=20, prior=prior)
+            if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
+                q_new, res[i], it_alt, at_q = alt
+                iters[i] += it_alt
+                q = None          # no velocity across a restart
+        q_before, q = (None if first or q is None else q), q_new
+        Q[i] = q
+    backfill(model, data, mm, targets, weights, Q, res, iters, max_iter, prior)
+    return Q, res, iters
+
+
+ATYPICAL = 2.0   # a frame whose fitted cost is over this many times the capture's median
+
+
+def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_iter: int,
+             prior: np.ndarray | None) -> None:
+    """Each run of atypical frames (cost over ATYPICAL x the median) followed by a typical one
+    solved again backwards from it, each frame warm-started from the one after; a frame keeps
+    the better solution (Q, res, iters updated in place). A forward sweep that starts in a
+    wrong basin (a hand turned round at the first frame) tracks every frame until it finds
+    its way out; only those frames are solved twice."""
+    cost = np.nansum(weights * res ** 2, axis=1)
+    seen = np.isfinite(res).any(axis=1)
+    if not seen.any():
+        return
+    bad = seen & (cost > ATYPICAL * np.median(cost[seen]))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b >= len(Q):
+            continue           # no typical frame after the run to start from
+        q, at_q = Q[b].copy(), None
+        for i in range(b - 1, a - 1, -1):
+            if not seen[i]:
+                continue
+            q, r, it, at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=q, weights=weights,
+                                         max_iter=max_iter, at_q=at_q, prior=prior)
+            iters[i] += it
+            if np.nansum(weights * r ** 2) < cost[i]:
+                Q[i], res[i] = q, r

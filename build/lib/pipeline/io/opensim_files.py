@@ -1,0 +1,171 @@
+"""OpenSim's text formats as captures: ``.trc`` markers, ``.mot``/``.sto`` ground reactions and
+the ExternalLoads ``.xml`` that names their columns.
+
+OpenSim's lab frame is y-up (x forward, z to the right); gaitware's is z-up. Coordinates are
+rotated by +90 deg about x: (x, y, z)_OpenSim -> (x, -z, y), a proper rotation, so handedness
+and the walking direction are kept.
+"""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.io.units import length_factor
+
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+class OpenSimFileError(ValueError):
+    pass
+
+
+@dataclass
+class Trc:
+    rate: float
+    units: str
+    labels: list[str]
+    frames: np.ndarray     # (n,) frame numbers as written
+    times: np.ndarray      # (n,) s
+    xyz: np.ndarray        # (n, markers, 3) in file units and frame
+
+
+def read_trc(path: Path) -> Trc:
+    """Read a TRC marker file (PathFileType 4). Empty cells are NaN."""
+    name = Path(path).name
+    lines = Path(path).read_text(errors="replace").splitlines()
+    if len(lines) < 6 or not lines[0].startswith("PathFileType"):
+        raise OpenSimFileError(f"{name}: not a TRC file (no PathFileType header)")
+    keys = lines[1].split("\t")
+    vals = lines[2].split("\t")
+    meta = {k.strip(): v.strip() for k, v in zip(keys, vals)}
+    try:
+        rate = float(meta.get("DataRate") or meta["CameraRate"])
+        n_markers = int(meta["NumMarkers"])
+    except (KeyError, ValueError):
+        raise OpenSimFileError(f"{name}: TRC header lacks DataRate/NumMarkers") from None
+    labels = [s.strip() for s in lines[3].split("\t")[2:] if s.strip()]
+    if len(labels) < n_markers:
+        raise OpenSimFileError(f"{name}: header names {len(labels)} markers, NumMarkers says {n_markers}")
+    labels = labels[:n_markers]
+    rows = [ln for ln in lines[5:] if ln.strip()]
+    width = 2 + 3 * n_markers
+    data = np.full((len(rows), width), np.nan)
+    for i, ln in enumerate(rows):
+        cells = ln.split("\t")[:width]
+        for j, c in enumerate(cells):
+            c = c.strip()
+            if c:
+                try:
+                    data[i, j] = float(c)
+                except ValueError:
+                    raise OpenSimFileError(f"{name}: line {i + 6}: '{c[:20]}' is not a number") from None
+    if not len(rows):
+        raise OpenSimFileError(f"{name}: no data rows")
+    return Trc(rate=rate, units=meta.get("Units", "mm"), labels=labels, frames=data[:, 0],
+               times=data[:, 1], xyz=data[:, 2:].reshape(len(rows), n_markers, 3))
+
+
+def read_mot(path: Path) -> pd.DataFrame:
+    """Read an OpenSim storage (.mot/.sto): header up to ``endheader``, then a table."""
+    name = Path(path).name
+    lines = Path(path).read_text(errors="replace").splitlines()
+    try:
+        end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
+    except StopIteration:
+        raise OpenSimFileError(f"{name}: no 'endheader' line") from None
+    cols = lines[end + 1].split()
+    body = [ln.split() for ln in lines[end + 2:] if ln.strip()]
+    try:
+        arr = np.array([[float(x) for x in r[:len(cols)]] for r in body])
+    except ValueError:
+        raise OpenSimFileError(f"{name}: non-numeric data after the header") from None
+    if arr.ndim != 2 or arr.shape[1] != len(cols):
+        raise OpenSimFileError(f"{name}: rows do not have {len(cols)} columns")
+    return pd.DataFrame(arr, columns=cols)
+
+
+def read_external_loads(path: Path) -> list[dict]:
+    """ExternalForce entries: name, body, force/point/torque column prefixes."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise OpenSimFileError(f"{Path(path).name}: not valid XML ({exc})") from None
+    out = []
+    for ef in root.iter("ExternalForce"):
+        get = lambda tag: (ef.findtext(tag) or "").strip()  # noqa: E731
+        out.append({"name": ef.get("name", ""), "body": get("applied_to_body"),
+                    "force": get("force_identifier"), "point": get("point_identifier"),
+                    "torque": get("torque_identifier")})
+    return out
+
+
+def default_external_loads(columns: list[str]) -> list[dict]:
+    """Guess ExternalForce entries from column names (``*ground_force_vx`` ...) without an xml."""
+    out = []
+    for c in columns:
+        if c.endswith("ground_force_vx"):
+            pre = c[: -len("ground_force_vx")]
+            out.append({"name": pre or "plate", "body": "", "force": pre + "ground_force_v",
+                        "point": pre + "ground_force_p", "torque": pre + "ground_torque_"})
+    return out
+
+
+def external_wrenches(mot: pd.DataFrame, loads: list[dict], name: str) -> list[dict]:
+    """Per external force: time (s), force (N), cop (m), moment about the lab origin (N m),
+    free moment (N m, vertical), all in gaitware's z-up frame."""
+    R = Y_UP_TO_Z_UP
+    if "time" not in mot.columns:
+        raise OpenSimFileError(f"{name}: no 'time' column")
+    out = []
+    for ld in loads:
+        cols = lambda pre: [pre + a for a in "xyz"]  # noqa: E731
+        missing = [c for c in cols(ld["force"]) + cols(ld["point"]) if c not in mot.columns]
+        if missing:
+            raise OpenSimFileError(f"{name}: columns {missing[:3]} named by the ExternalLoads file are missing")
+        f = mot[cols(ld["force"])].to_numpy() @ R.T
+        p = mot[cols(ld["point"])].to_numpy() @ R.T
+        tcols = cols(ld["torque"])
+        t = mot[tcols].to_numpy() @ R.T if all(c in mot.columns for c in tcols) else np.zeros_like(f)
+        out.append({"name": ld["name"], "body": ld["body"], "time": mot["time"].to_numpy(),
+                    "force": f, "cop": p, "moment": np.cross(p, f) + t, "free_moment": t[:, 2]})
+    return out
+
+
+def trc_markers_m(trc: Trc) -> np.ndarray:
+    """Marker positions in metres, z-up."""
+    return (trc.xyz * length_factor(trc.units)) @ Y_UP_TO_Z_UP.T
+
+
+SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool")
+
+
+def read_setup(text: str, name: str) -> dict | None:
+    """What an OpenSim Scale or IK setup says of its subject: ``subject`` (the tool's
+    name), ``marker_files`` (the TRC names it reads) and, for a ScaleTool, ``mass_kg`` and
+    ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset). None for other XML."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise OpenSimFileError(f"{name}: not valid XML ({exc})") from None
+    tool = next((el for el in root.iter() if el.tag in SETUP_TOOLS), None)
+    if tool is None:
+        return None
+    files = sorted({Path((el.text or "").strip()).name for el in tool.iter("marker_file")
+                    if (el.text or "").strip() and (el.text or "").strip().lower() != "unassigned"})
+    num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
+    height_mm = num("height")
+    return {"subject": (tool.get("name") or "").strip() or None, "marker_files": files,
+            "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
+            "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None}
+
+
+def _positive_number(text: str | None) -> float | None:
+    try:
+        v = float((text or "").strip())
+    except ValueError:
+        return None
+    return v if np.isfinite(v) and v > 0 else None

@@ -1,0 +1,36 @@
+"""Where gaitware's own data files are: the ``schema/`` folder (table contracts, the digital
+human, marker sets, anthropometry, robots, quality checks, named queries).
+
+One accessor for every way gaitware runs: from a checkout or an editable install, ``schema/``
+is the repository's folder beside ``pipeline/``; from a built wheel it is the copy the wheel
+ships inside the package (``pipeline/schema/``, package data of ``pyproject.toml``).
+"""
+from __future__ import annotations
+
+import tomllib
+from functools import cache
+from importlib import resources
+from pathlib import Path
+
+
+@cache
+def schema_dir() -> Path:
+    """The ``schema/`` folder gaitware reads."""
+    checkout = Path(__file__).resolve().parents[2] / "schema"
+    if (checkout / "tables.toml").is_file():
+        return checkout
+    installed = Path(str(resources.files("pipeline") / "schema"))
+    if not (installed / "tables.toml").is_file():
+        raise FileNotFoundError(f"gaitware's schema/ folder is missing (looked in {checkout} and {installed}); "
+                                "reinstall gaitware")
+    return installed
+
+
+def schema_path(*parts: str) -> Path:
+    """A file or folder under ``schema/``."""
+    return schema_dir().joinpath(*parts)
+
+
+def schema_toml(*parts: str) -> dict:
+    """A TOML file under ``schema/``, parsed."""
+    return tomllib.loads(schema_path(*parts).read_text())

@@ -1,0 +1,182 @@
+"""Stage ``simulate``: every walk of the ``walks`` table replayed in MuJoCo (pipeline/sim/physics.py),
+as planned and, where its tables keep it, as it was before stabilization, so that the report can
+show what the method buys: ``simulation`` (one row per walk and trajectory), ``simulation_frames``
+(the simulated CoP and base per sample) and a PNG strip per walk where the machine can render.
+"""
+from __future__ import annotations
+
+import ctypes.util
+import os
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline import store
+from pipeline.body import human, robots
+from pipeline.core import biped as bp
+from pipeline.core import gait_events
+from pipeline.sim import physics
+from pipeline.stages import retarget
+from pipeline.stages.runner import Stage
+
+SIMULATE_VERSION = "7"
+STAGE = Stage("simulate", SIMULATE_VERSION, reads=("walks", "pelvis_pose", "joint_angles", "h7_trajectories", "stability", "zmp"),
+              writes=("simulation", "simulation_frames", "stage_failures"))
+STRIP_FRAMES = 6               # pictures in a walk's PNG strip
+STRIP_SIZE = (240, 200)        # width, height of each, px
+
+# offscreen rendering without a display: OSMesa, else EGL (Mesa's renders in software without a
+# GPU), on one thread (llvmpipe takes every core otherwise; the run's workers share them out
+# already). With neither MuJoCo's default (GLFW) aborts the process, so the strip is skipped.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    _backend = next((b for b, lib in (("osmesa", "OSMesa"), ("egl", "EGL")) if ctypes.util.find_library(lib)), None)
+    if _backend:
+        os.environ["MUJOCO_GL"] = _backend
+        os.environ.setdefault("LP_NUM_THREADS", "1")
+GL_BACKEND = os.environ.get("MUJOCO_GL") or ("glfw" if os.environ.get("DISPLAY") else None)
+
+
+@dataclass(frozen=True)
+class SimulateOptions:
+    walks: tuple = ()          # walk ids (default: every walk)
+    strip: bool = True         # a PNG strip of each walk, where the machine can render
+
+
+def _trajectory(derived: Path, row: dict, model, variant: str, frames: np.ndarray | None = None):
+    """(frames, t, Q) of a walk's trajectory ``variant`` (None where its tables do not keep it)."""
+    try:
+        pose = retarget.walk_rows(derived, "pelvis_pose", row, variant)
+        retargeted = row["body_kind"] == "robot" and row["variant"] != "stabilized"
+        angles = retarget.walk_rows(derived, "h7_trajectories" if retargeted else "joint_angles", row, variant)
+        f, Q = gait_events.configurations(model, angles, pose)
+    except ValueError:
+        return None
+    keep = np.isin(f, frames) if frames is not None else np.ones(len(f), bool)
+    if frames is not None and keep.sum() != len(frames):
+        return None
+    t = pose.sort_values("frame")["time_s"].to_numpy()
+    return f[keep], t[keep], Q[keep]
+
+
+def before_variant(row: dict) -> str:
+    """The walk's trajectory before stabilization: a capture's is the measured motion."""
+    if row["body_kind"] == "capture":
+        return "as_measured"
+    return "initial" if row["variant"] == "stabilized" else f"{row['variant']}_initial"
+
+
+def walk(derived: Path, row: dict) -> tuple:
+    """(biped, mass kg, frames, t, {"after": Q, "before": Q or None}, feet down, planned ZMP)
+    of a ``walks`` row: the planned (stabilized) trajectory, the one before it, the soles'
+    planned contact and the target ZMP."""
+    if row["body_kind"] == "robot":
+        name = row["body"]
+        if not (robots.ROBOTS / f"{name}.toml").exists():
+            raise ValueError(f"walk {row['walk_id']}: robot {name!r} is not in schema/robots/ (simulate loads robots by name)")
+        model, params = robots.load(name)
+        b = bp.of_robot(model, params)
+    else:
+        model = retarget.human_walk(derived, row)[0]
+        b = bp.of_human(model)
+    frames, t, Q = _trajectory(derived, row, model, row["variant"])
+    before = _trajectory(derived, row, model, before_variant(row), frames)
+    stab = retarget.walk_rows(derived, "stability", row).set_index("frame").reindex(frames)
+    down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
+    zmp = retarget.walk_rows(derived, "zmp", row)
+    target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
+    mass = human.total_mass(model)
+    return b, mass, frames, t, {"after": Q, "before": None if before is None else before[2]}, down, target
+
+
+def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
+    """A PNG strip of STRIP_FRAMES pictures of the simulated walk (MuJoCo's offscreen renderer;
+    no multisampling, shadows or reflections: in software rendering they cost 5x the picture)."""
+    import io
+
+    if GL_BACKEND is None:
+        raise RuntimeError("no OpenGL for offscreen rendering: no display, no OSMesa, no EGL")
+    import mujoco
+    from matplotlib import image
+    model = mujoco.MjModel.from_xml_string(sim.xml)
+    model.vis.quality.offsamples = 0
+    data = mujoco.MjData(model)
+    renderer = mujoco.Renderer(model, STRIP_SIZE[1], STRIP_SIZE[0])
+    cam = mujoco.MjvCamera()
+    cam.azimuth, cam.elevation, cam.distance = 90.0, -5.0, 4.0 * max(float(Q[0, 2]), 0.4)
+    pics = []
+    for q in sim.strip_qpos:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        cam.lookat[:] = [q[0], q[1], 1.1 * float(Q[0, 2])]
+        renderer.update_scene(data, cam)
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+            renderer.scene.flags[flag] = False
+        pics.append(renderer.render())
+    renderer.close()
+    buf = io.BytesIO()
+    image.imsave(buf, np.concatenate(pics, axis=1), format="png")
+    return buf.getvalue()
+
+
+def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
+    """One walk's tables (and its strip): a worker's unit."""
+    b, mass, frames, t, trajs, down, target = walk(derived, row)
+    summaries, per_frame, strip, note = [], [], None, None
+    for which, Q in trajs.items():
+        if Q is None:
+            continue
+        sim = physics.simulate(b, mass, t, Q, down, target)
+        variant = row["variant"] if which == "after" else before_variant(row)
+        summaries.append({"walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
+                          "trajectory_variant": variant, "body": row["body"], "body_kind": row["body_kind"],
+                          "body_mass_kg": mass, **sim.summary})
+        per_frame.append(pd.DataFrame({
+            "walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
+            "frame": frames.astype(np.int32), "time_s": t, "cop_x_m": sim.cop[:, 0], "cop_y_m": sim.cop[:, 1],
+            "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
+            "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load}))
+        if which == "after" and opts.strip:
+            try:
+                strip = _strip(sim, Q)
+            except Exception as exc:  # noqa: BLE001 - no OpenGL here: the strip is optional
+                note = f"no PNG strip: MuJoCo cannot render offscreen on this machine ({type(exc).__name__}: {exc}); " \
+                       "install OSMesa (Debian: libosmesa6) or EGL (libegl1), or set MUJOCO_GL"
+    png = f"simulation/{store.safe_name(uid)}.png" if strip else None
+    for s in summaries:
+        s["strip_png"], s["strip_note"] = png, note if opts.strip else "not asked (--no-strip)"
+    out = [("simulation", uid, pd.DataFrame(summaries)), ("simulation_frames", uid, pd.concat(per_frame, ignore_index=True))]
+    return out + ([(None, png, strip)] if strip else [])
+
+
+def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = False) -> dict:
+    """Simulate every walk (or ``opts.walks``), each once as planned and once before its
+    stabilization where kept; a walk whose simulation fails is recorded in ``stage_failures``
+    (a fall is a result, not a failure)."""
+    from pipeline import store
+    from pipeline.stages import parallel, runner
+    derived = Path(derived).resolve()
+    every = store.walks(derived)
+    if missing := sorted(set(opts.walks) - {r["walk_id"] for r in every}):
+        raise ValueError(f"--walk {missing[0]}: no such walk (gaitware sql \"SELECT DISTINCT walk_id FROM walks\")")
+    rows = [r for r in every if not opts.walks or r["walk_id"] in opts.walks]
+    units = []
+    for row in rows:
+        uid = f"{row['walk_id']}.{row['variant']}"
+        tables = ("pelvis_pose", "joint_angles", "h7_trajectories", "stability", "zmp")
+        files = sorted({f for t in tables for f in retarget.walk_files(derived, t, row)})
+        robot = robots.ROBOTS / f"{row['body']}.toml"
+        key = {"inputs": [store.sha256_file(f) for f in files], "options": asdict(opts), "version": SIMULATE_VERSION,
+               "robot": store.sha256_file(robot) if row["body_kind"] == "robot" and robot.exists() else None}
+        produce = partial(_outputs, derived, row, opts, uid)
+        units.append((runner.refresh, (derived, "simulate", uid, row["dataset"], key, produce,
+                                      f"walk {row['walk_id']} ({row['variant']})", force)))
+    results = parallel.run_units("simulate", units, failed=lambda res: res[1] is not None, noun="walks")
+    written = sum(rewritten for rewritten, _ in results)
+    failed = sum(error is not None for _, error in results)
+    if not opts.walks:
+        written += store.forget(derived, "simulate", {f"{r['walk_id']}.{r['variant']}" for r in rows})
+    runner.write_failures(derived, "simulate")
+    return {"walks": len(rows), "written": written, "failed": failed, "ok": len(rows) - failed}

@@ -1,0 +1,179 @@
+"""The derived store: atomic Parquet/JSON writes, per-capture state, the run lock.
+
+Layout under DERIVED::
+
+    tables/<table>/dataset=<dataset>/<capture_id>.parquet   per-capture tables (hive-partitioned)
+    tables/captures/captures.parquet                        the catalog of files found
+    state/<stage>/<capture_id>.json                         what produced those files (hash, version)
+    gait.duckdb                                             views over tables/ (see catalog.py)
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.io.identity import safe_name  # noqa: F401 - the store's file names
+from pipeline.store import schema
+
+ROW_GROUP_ROWS = 256_000
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def umask() -> int:
+    """The process's umask, read without changing it where Linux tells it (os.umask can only
+    be read by setting it, which races with threads creating files)."""
+    with contextlib.suppress(OSError, StopIteration, ValueError):
+        with open("/proc/self/status") as fh:
+            return int(next(ln for ln in fh if ln.startswith("Umask:")).split()[1], 8)
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    """The mode a file created now gets (0666 less the umask), so that a lab sharing DERIVED
+    through its group or its umask sees our files as it sees its own."""
+    return 0o666 & ~umask()
+
+
+def _replace_atomically(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        # mkstemp makes its files 0600 whatever the umask
+        os.chmod(tmp, file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_parquet(path: Path, table: pa.Table) -> None:
+    """Write beside, then rename: readers see the old file or the new one, never half."""
+    _replace_atomically(path, lambda tmp: pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS,
+                                                         compression="zstd"))
+
+
+def write_json(path: Path, obj) -> None:
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=1, sort_keys=True, default=str)
+    _replace_atomically(path, w)
+
+
+def write_text(path: Path, text: str) -> None:
+    _replace_atomically(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    _replace_atomically(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def as_json(obj):
+    """obj as it reads back from JSON (tuples become lists), so that a stored key compares equal."""
+    return json.loads(json.dumps(obj))
+
+
+def read_json(path: Path):
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def table_path(derived: Path, table: str, dataset: str, capture_id: str) -> Path:
+    return derived / "tables" / table / f"dataset={safe_name(dataset)}" / f"{capture_id}.parquet"
+
+
+def write_table(derived: Path, table: str, dataset: str, capture_id: str, df) -> Path:
+    path = table_path(derived, table, dataset, capture_id)
+    write_parquet(path, schema.to_arrow(table, df))
+    return path
+
+
+def remove_outputs(derived: Path, paths) -> None:
+    for p in paths or []:
+        with contextlib.suppress(FileNotFoundError):
+            (derived / p).unlink()
+
+
+def forget(derived: Path, stage: str, keep: set, mine=lambda state: True) -> int:
+    """Drop the units of ``stage`` (DERIVED/state/<stage>/<uid>.json) not in ``keep`` and their
+    outputs (a capture or walk that is gone); ``mine(state)``: only those this run owns. Returns
+    the number dropped."""
+    folder = derived / "state" / stage
+    dropped = 0
+    for sp in sorted(folder.glob("*.json")) if folder.exists() else []:
+        st = read_json(sp) or {}
+        if sp.stem not in keep and mine(st):
+            remove_outputs(derived, st.get("outputs", []))
+            sp.unlink()
+            dropped += 1
+    return dropped
+
+
+class LockedError(RuntimeError):
+    pass
+
+
+@contextlib.contextmanager
+def run_lock(derived: Path):
+    """One run at a time per DERIVED folder."""
+    derived.mkdir(parents=True, exist_ok=True)
+    fh = open(derived / ".lock", "w")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise LockedError(f"another gaitware run holds {derived / '.lock'}; wait for it to finish "
+                          f"(or point DERIVED elsewhere)") from None
+    try:
+        fh.write(str(os.getpid()))
+        fh.flush()
+        # a run killed mid-write leaves its temporaries (never read: they are not *.parquet); the
+        # lock says no writer is alive, so they go
+        for tmp in derived.rglob(".*.tmp"):
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
+def fitted_subjects(derived: Path) -> dict:
+    files = list((derived / "tables" / "subjects").rglob("*.parquet"))
+    return {r["subject_id"]: r for p in files for r in pd.read_parquet(p).to_dict("records") if r["status"] == "ok"}
+
+
+def walks(derived: Path) -> list[dict]:
+    """Every ``walks`` row, with the dataset its file is under."""
+    rows = []
+    for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
+        rows += pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1]).to_dict("records")
+    return rows
+
+
+def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
+    p = table_path(derived, table, dataset, cid)
+    return pd.read_parquet(p) if p.exists() else None

@@ -1,0 +1,537 @@
+"""Stage ``dynamics``: ZMP, joint loads by inverse dynamics, residuals and the stability margin.
+
+Reads ``joint_angles``, ``pelvis_pose``, ``force_plates_point``, ``force_plates``, ``plates``,
+``model_outputs`` and the subject's URDF; writes ``zmp``, ``zmp_agreement``, ``joint_loads``,
+``residuals``, ``residual_summary``, ``stability`` and extends ``validation`` with moments.
+
+Inverse dynamics is Pinocchio's RNEA along the measured kinematics (generalised velocities
+and accelerations by central differences on the configuration manifold) with each plate's
+wrench applied to the foot on it (the foot over the plate, as the gait stage assigns it). The
+plates are low-pass filtered with the markers' cutoff so kinetics and kinematics stay
+consistent. Where a foot is down (nearly still, its sole within ``CONTACT_HEIGHT_M`` of the
+ground under it) but on no loaded plate, its ground reaction is unknown: that leg's loads and the
+frame's residuals are NaN with ``known = false``, never silently wrong. So are a foot's partly on
+its floor plate (its heel or toe point bearing on the floor beyond the plate's edge: a heel landing
+behind it), where the plate measures only part of that foot's reaction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.body import human, sides
+from pipeline.core import filters, gait_events, zmp
+
+CONTACT_HEIGHT_M = 0.03
+
+
+CONTACT_SPEED_M_S = 0.3
+
+
+FOOT_HALF_WIDTH_M = 0.045
+
+
+BEARING_HEIGHT_M = 0.01     # a sole point within this of the ground under it bears load
+
+
+# the sole points (markers' projections) against the plates' corners are good to about this: the
+# sample's toe marker lands 2-2.5 cm past plate 1's edge while the plates carry 95-97 % of what
+# the motion needs
+EDGE_MARGIN_M = 0.03
+
+
+RESIDUAL_FORCE_N, RESIDUAL_MOMENT_NM = 25.0, 75.0     # OpenSim's guideline peaks (Hicks et al. 2015)
+
+
+LEG = ("hip", "knee", "ankle")
+
+
+@dataclass(frozen=True)
+class DynamicsOptions:
+    cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
+    fz_threshold_n: float = 20.0
+    loads: tuple = ()          # "hand_right=10kg", ...: one more variant each (pipeline.body.loads)
+    refit_masses: bool = False  # refit segment masses per subject against its plates (pipeline.body.massfit)
+
+
+def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_hz: float):
+    """Per plate (sorted): force (n, P, 3), CoP (n, P, 3), free moment (n, P) at the given frames,
+    force and moment low-pass filtered at ``cutoff_hz`` and the CoP recomputed from them."""
+    ids = sorted(plates["plate"].unique()) if plates is not None and len(plates) else []
+    n, P = len(frames), len(ids)
+    F, C, T = np.full((n, P, 3), np.nan), np.full((n, P, 3), np.nan), np.full((n, P), np.nan)
+    for k, pid in enumerate(ids):
+        g = plates[plates["plate"] == pid].set_index("frame").reindex(frames)
+        f = filters.lowpass(g[["fx_n", "fy_n", "fz_n"]].to_numpy(), rate, cutoff_hz)
+        cop = g[["cop_x_m", "cop_y_m", "cop_z_m"]].to_numpy()
+        tz = g["free_moment_nm"].to_numpy()
+        # filter the moment about the lab origin, then place the force back where it acts
+        m = np.cross(np.nan_to_num(cop), np.nan_to_num(g[["fx_n", "fy_n", "fz_n"]].to_numpy()))
+        m[:, 2] += np.nan_to_num(tz)
+        m = filters.lowpass(m, rate, cutoff_hz)
+        z = np.nanmedian(cop[:, 2]) if np.isfinite(cop[:, 2]).any() else 0.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cx = (z * f[:, 0] - m[:, 1]) / f[:, 2]
+            cy = (m[:, 0] + z * f[:, 1]) / f[:, 2]
+        loaded = np.isfinite(cop[:, 0]) & np.isfinite(f[:, 2])
+        F[loaded, k] = f[loaded]
+        C[loaded, k] = np.column_stack([cx, cy, np.full(n, z)])[loaded]
+        T[loaded, k] = (m[:, 2] - (cx * f[:, 1] - cy * f[:, 0]))[loaded]
+    return ids, F, C, T
+
+
+def foot_frames(model) -> dict:
+    return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in sides.LETTER}
+
+
+def share_ground_reaction(F: np.ndarray, M: np.ndarray, floor_z, pts: dict, down: dict) -> tuple:
+    """The ground reaction a motion needs (force F (n, 3) N, moment M (n, 3) N m about the lab
+    origin) shared between the feet down: in double support by where its ZMP lies between the
+    two feet's points ``pts`` (side -> (n, 2), their own centres of pressure), both points
+    shifted alike so that the shares' centre of pressure is the ZMP (the total wrench is kept
+    exactly). Returns inverse_dynamics' (F, C, T, carrier) with 'left' / 'right' carriers."""
+    from pipeline.core import zmp as zmpk
+    p = zmpk.zmp_of_wrench(F, M, floor_z)
+    pts = {s: np.nan_to_num(pts[s]) for s in ("l", "r")}
+    both = down["l"] & down["r"]
+    seg = pts["r"] - pts["l"]
+    u = np.clip(((p - pts["l"]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0.0, 1.0)
+    wl = np.where(both, 1.0 - u, np.where(down["l"], 1.0, 0.0))
+    w = {"l": wl, "r": 1.0 - wl}
+    shift = p - (w["l"][:, None] * pts["l"] + w["r"][:, None] * pts["r"])
+    n = len(F)
+    Fs, Cs, Ts = np.zeros((n, 2, 3)), np.zeros((n, 2, 3)), np.zeros((n, 2))
+    free = M[:, 2] - (p[:, 0] * F[:, 1] - p[:, 1] * F[:, 0])
+    carrier = np.full((n, 2), "", dtype=object)
+    for k, (s, side) in enumerate((("l", "left"), ("r", "right"))):
+        Fs[:, k] = w[s][:, None] * F
+        Cs[:, k, :2], Cs[:, k, 2] = pts[s] + shift, floor_z
+        Ts[:, k] = w[s] * free
+        carrier[w[s] > 0, k] = side
+    return Fs, Cs, Ts, carrier
+
+
+def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list | None = None,
+                     M_extra: np.ndarray | None = None, feet: dict | None = None):
+    """RNEA per frame with plate k's wrench on the foot ``carrier[i, k]`` ('' for none).
+
+    Returns tau (n, nv) (tau[:, :6] is the base residual in the pelvis frame), the spatial
+    forces (n, len(joints), 6) transmitted by ``joints`` (default all) in their frames, and the
+    base placement (n, 4, 4). ``M_extra`` (n, P, 3): more moment about the lab origin on plate
+    k's foot (a carried load's share). ``feet``: carrier -> joint id (default the digital
+    human's ankles).
+
+    Without joint forces asked (and a free-flying base) the plates' wrenches enter through each
+    foot's world Jacobian, tau -= J^T w, after RNEA without external forces: the same torques (a
+    test checks) with two Pinocchio calls per frame instead of a forward kinematics pass and a
+    Force per plate; each call from Python costs more than RNEA's own arithmetic."""
+    import pinocchio as pin
+    data = model.createData()
+    feet = feet or foot_frames(model)
+    joints = list(range(model.njoints)) if joints is None else list(joints)
+    n = len(Q)
+    applied = np.isfinite(F).all(axis=2) & (carrier != "")
+    # each plate's moment about the lab origin, every frame at once (np.cross per vector is slow)
+    M = zmp.cross(C, F)
+    M[..., 2] += T
+    if M_extra is not None:
+        M += M_extra
+    free = model.joints[1].shortname() == "JointModelFreeFlyer"
+    base = free_flyer_placements(model, Q) if free else np.zeros((n, 4, 4))
+    if not joints and free:
+        return _minus_jacobian_wrenches(model, data, Q, V, A, F, M, applied, carrier, feet), np.zeros((n, 0, 6)), base
+    tau = np.zeros((n, model.nv))
+    fj = np.zeros((n, len(joints), 6))
+    fext = pin.StdVec_Force()
+    for _ in range(model.njoints):
+        fext.append(pin.Force.Zero())
+    on = [[] for _ in range(n)]        # the plates applied in each frame
+    for i, k in zip(*np.nonzero(applied)):
+        on[i].append(k)
+    for i in range(n):
+        used = []
+        if on[i]:
+            pin.forwardKinematics(model, data, Q[i])
+            for k in on[i]:
+                j = feet[carrier[i, k]]
+                fext[j] = fext[j] + data.oMi[j].actInv(pin.Force(F[i, k], M[i, k]))
+                used.append(j)
+        tau[i] = pin.rnea(model, data, Q[i], V[i], A[i], fext)
+        for c, j in enumerate(joints):
+            fj[i, c] = data.f[j].vector
+        if not free:
+            base[i] = data.oMi[1].homogeneous
+        for j in used:
+            fext[j] = pin.Force.Zero()
+    return tau, fj, base
+
+
+def _minus_jacobian_wrenches(model, data, Q, V, A, F, M, applied, carrier, feet) -> np.ndarray:
+    """tau (n, nv): RNEA without external forces, less J^T w for each foot's plate wrench w (lab
+    axes, force F and moment M about the origin, summed over the plates ``applied`` to it)."""
+    import pinocchio as pin
+    n = len(Q)
+    tau = np.zeros((n, model.nv))
+    Js = np.zeros((n, 6, model.nv))
+    loaded = applied.any(axis=1)
+    for i in range(n):
+        tau[i] = pin.rnea(model, data, Q[i], V[i], A[i])
+        if loaded[i]:
+            Js[i] = pin.computeJointJacobians(model, data, Q[i])
+    F0, M0 = np.nan_to_num(F), np.nan_to_num(M)
+    idx_v, nvs = list(model.idx_vs), list(model.nvs)       # model.joints[s] copies a joint per call
+    for name, j in feet.items():
+        on = (applied & (carrier == name))[..., None]
+        if not on.any():
+            continue
+        w = np.concatenate([np.where(on, F0, 0.0).sum(axis=1), np.where(on, M0, 0.0).sum(axis=1)], axis=1)
+        # joint j's world Jacobian: the columns of the joints supporting it
+        cols = np.concatenate([np.arange(idx_v[s], idx_v[s] + nvs[s]) for s in model.supports[j] if s > 0])
+        tau[:, cols] -= np.einsum("nkc,nk->nc", Js[:, :, cols], w)
+    return tau
+
+
+def free_flyer_placements(model, Q: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) placement of joint 1, a free flyer, from the configurations' position and unit
+    quaternion (x, y, z, w, Pinocchio's and scipy's order), after the joint's fixed placement:
+    what RNEA's data.oMi[1] holds."""
+    from scipy.spatial.transform import Rotation
+    J = model.jointPlacements[1]
+    out = np.zeros((len(Q), 4, 4))
+    out[:, :3, :3] = J.rotation @ Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    out[:, :3, 3] = Q[:, :3] @ J.rotation.T + J.translation
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.ndarray,
+                           plate_moment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ground reaction the motion needs (lab force, moment about the origin): what the plates
+    gave plus what the base still lacked (RNEA's base rows, a spatial force in the pelvis frame)."""
+    R, p = base[:, :3, :3], base[:, :3, 3]
+    f = np.einsum("nij,nj->ni", R, tau[:, :3])
+    m = np.einsum("nij,nj->ni", R, tau[:, 3:6]) + np.cross(p, f)
+    return plate_force + f, plate_moment + m
+
+
+def contact_state(feet: dict, rate: float, ground: dict) -> dict:
+    """side -> (n,) bool: the foot is down: nearly still, and its sole within CONTACT_HEIGHT_M of
+    the ground under it (``ground_level``: whatever its height, a level floor, a stair tread, a
+    landing without a plate)."""
+    out = {}
+    for s, pts in feet.items():
+        sole = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2])
+        low = sole - ground[s] < CONTACT_HEIGHT_M
+        mid = 0.5 * (pts["heel"] + pts["toe"])
+        speed = np.linalg.norm(np.gradient(mid[:, :2], 1.0 / rate, axis=0), axis=1)
+        out[s] = low & (speed < CONTACT_SPEED_M_S)
+    return out
+
+
+def ground_level(feet: dict, rate: float, window_s: float = 0.3) -> dict:
+    """side -> (n,) height of the ground under the foot: the lowest its sole gets within
+    +-window_s/2 (a level floor, a stair tread, a landing without a plate)."""
+    from scipy.ndimage import minimum_filter1d
+    size = max(3, int(round(window_s * rate)) | 1)
+    return {s: minimum_filter1d(np.nan_to_num(np.minimum(p["heel"][:, 2], p["toe"][:, 2]), nan=np.inf),
+                                size=size, mode="nearest") for s, p in feet.items()}
+
+
+def partly_off(feet: dict, ground: dict, carrier: np.ndarray, ids: list, geometry: pd.DataFrame | None) -> dict:
+    """side -> (n,) bool: the foot a floor plate carries also bears on the floor beyond the plate:
+    its heel or toe point is within BEARING_HEIGHT_M of the ground and more than EDGE_MARGIN_M
+    outside every plate that carries the foot. Raised plates (steps) are not judged: beyond a
+    step's edge there is no floor to bear on. The toes beyond the toe marker are not judged either
+    (where the marker sits differs between marker sets by more than the toes' length)."""
+    n = len(carrier)
+    out = {s: np.zeros(n, bool) for s in feet}
+    level = gait_events.floor_plates(geometry)
+    floor_cols = [k for k, pid in enumerate(ids) if int(pid) in level]
+    if not floor_cols:
+        return out
+    for s, p in feet.items():
+        carried = carrier == s
+        on_floor_plate = carried[:, floor_cols].any(axis=1)
+        if not on_floor_plate.any():
+            continue
+        for xyz in (p["heel"], p["toe"]):
+            over = gait_events.over_plates(xyz[:, :2], geometry, margin_m=EDGE_MARGIN_M)
+            inside = np.zeros(n, bool)
+            for k, pid in enumerate(ids):
+                inside |= carried[:, k] & over.get(int(pid), np.zeros(n, bool))
+            out[s] |= on_floor_plate & (xyz[:, 2] - ground[s] < BEARING_HEIGHT_M) & ~inside
+    return out
+
+
+def support_polygon(feet: dict, down: dict, i: int):
+    """Corners (k, 2) of the support polygon at frame i: each down foot's sole rectangle (heel
+    to toe, +-FOOT_HALF_WIDTH_M across), convex hull."""
+    pts = []
+    for s, d in down.items():
+        if not d[i]:
+            continue
+        h, t = feet[s]["heel"][i, :2], feet[s]["toe"][i, :2]
+        ax = t - h
+        n = np.array([-ax[1], ax[0]]) / (np.linalg.norm(ax) or 1.0) * FOOT_HALF_WIDTH_M
+        pts += [h + n, h - n, t + n, t - n]
+    if len(pts) < 3:
+        return None
+    from scipy.spatial import ConvexHull
+    P = np.array(pts)
+    try:
+        return P[ConvexHull(P).vertices]
+    except Exception:   # noqa: BLE001 - a degenerate (collinear) set has no area
+        return None
+
+
+def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
+    """Signed distance (m) from p to the polygon's boundary: positive inside."""
+    if poly is None or not np.isfinite(p).all():
+        return float("nan")
+    a = poly
+    e = np.roll(poly, -1, axis=0) - a
+    ap = p - a
+    t = np.clip((ap * e).sum(1) / (e * e).sum(1), 0.0, 1.0)
+    d = float(np.sqrt(((ap - t[:, None] * e) ** 2).sum(1)).min())
+    inside = bool(np.all(e[:, 0] * ap[:, 1] - e[:, 1] * ap[:, 0] >= 0))    # hull vertices run counter-clockwise
+    return d if inside else -d
+
+
+def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.ndarray, fj: np.ndarray,
+                    firsts: list, V: np.ndarray, mass: float, unknown: dict) -> pd.DataFrame:
+    """``joint_loads`` rows from RNEA's torques tau (n, nv) and the spatial forces fj (n, J, 6)
+    of the joints ``firsts`` (each joint's first DOF); a leg's loads are NaN where
+    ``unknown[side]``."""
+    slot = {j: c for c, j in enumerate(firsts)}
+    rows = []
+    for j in human.load_definition().joints.values():
+        side = {"_l": "left", "_r": "right"}.get(j.name[-2:])
+        bad = unknown[side] if (side and j.name.split("_")[0] in LEG) else np.zeros(len(frames), bool)
+        first = model.getJointId(j.dofs[0].name)
+        # reaction force transmitted at the joint, in the proximal segment's frame
+        lin = fj[:, slot[first], :3]
+        Rp = np.array(model.jointPlacements[first].rotation)
+        react = lin @ Rp.T
+        for d in j.dofs:
+            if not model.existJointName(d.name):
+                continue
+            iv = model.idx_vs[model.getJointId(d.name)]
+            torque = np.where(bad, np.nan, tau[:, iv])
+            rows.append(pd.DataFrame({
+                "capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
+                "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
+                "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
+                "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def load_share(model, Q, V, A, parts, F, carrier):
+    """A carried load's gravito-inertial wrench, m (a - g) at each of its points (``model`` has
+    its ``load_<k>`` frames; accelerations from the same V, A as the inverse dynamics), shared
+    among the feet on loaded plates in proportion to their vertical force: (extra force (n, P, 3),
+    extra moment about the lab origin (n, P, 3)). The shares sum to the load's wrench exactly."""
+    import pinocchio as pin
+    data = model.createData()
+    n = len(Q)
+    dF, dM = np.zeros((n, 3)), np.zeros((n, 3))
+    frames = [(model.getFrameId(f"load_{k}"), mass) for k, (_, _, mass) in enumerate(parts)]
+    for i in range(n):
+        pin.forwardKinematics(model, data, Q[i], V[i], A[i])
+        for fid, mass in frames:
+            p = pin.updateFramePlacement(model, data, fid).translation
+            acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
+            f = mass * (acc - zmp.gravity(model))
+            dF[i] += f
+            dM[i] += np.cross(p, f)
+    fz = np.where((carrier != "") & np.isfinite(F[:, :, 2]), np.nan_to_num(F[:, :, 2]), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = fz / fz.sum(axis=1, keepdims=True)
+    share = np.nan_to_num(share)
+    return share[:, :, None] * dF[:, None, :], share[:, :, None] * dM[:, None, :]
+
+
+def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, geometry,  # noqa: PLR0915 - one capture's dynamics in the order of the method note
+            opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None,
+            load=None, lengths: dict | None = None, events: pd.DataFrame | None = None,
+            trunk_tracked: bool | None = None) -> dict:
+    """Every dynamics table for one capture; with ``load`` (pipeline.body.loads.Load) the model carries
+    it and each foot on a plate takes its share of the load's wrench (``lengths``: segment ->
+    length, to place it); the tables' ``variant`` says which. ``trunk_tracked``: the torso had
+    markers (``zmp_agreement`` says so: without them the model's ZMP is no measurement)."""
+    frames, Q = gait_events.configurations(model, angles, pose)
+    dt = 1.0 / rate
+    V, A = zmp.velocities(model, Q, dt)
+    if opts.cutoff_hz > 0:
+        # velocities low-passed at the markers' cutoff, accelerations from them: the IK's frame-to-
+        # frame jitter would otherwise be amplified twice
+        V = filters.lowpass(V, rate, opts.cutoff_hz)
+        A = np.gradient(V, dt, axis=0)
+    feet = gait_events.foot_points(model, Q)
+    ids, F, C, T = plate_arrays(plates_point, frames, rate, opts.cutoff_hz)
+    floor_z = float(np.nanmedian(C[:, :, 2])) if np.isfinite(C[:, :, 2]).any() else 0.0
+    # which foot each loaded plate carries, frame by frame
+    carrier = np.full((len(frames), len(ids)), "", dtype=object)
+    contacts = gait_events.plate_contacts(plates_point, feet, frames, rate, gait_events.GaitOptions(opts.fz_threshold_n),
+                                   geometry, analog)
+    col = {pid: k for k, pid in enumerate(ids)}
+    for plate, side, f_on, f_off, *_ in contacts:
+        m = (frames >= f_on) & (frames < f_off)
+        carrier[m, col[plate]] = side
+    M_extra = None
+    variant = "as_measured"
+    if load is not None:
+        from pipeline.body import loads
+        parts = loads.points(model, lengths, load)
+        model = loads.with_load(model, parts)
+        dF, dM = load_share(model, Q, V, A, parts, F, carrier)
+        F = np.where(np.isfinite(F), F + dF, F)
+        # the plates' wrench is C x F + T: the share's force now acts at C, so keep only the rest
+        M_extra = dM - np.cross(np.nan_to_num(C), dF)
+        variant = load.name
+    loaded = np.isfinite(F[:, :, 2]) & (F[:, :, 2] > opts.fz_threshold_n)
+    on_plate = {s: (carrier == s).any(axis=1) for s in sides.LETTER}
+    # feet down: low and still, or in stance by the gait stage's events (strike to off); either
+    # is enough, so that a foot on the ground off the plates is never taken for one in the air
+    ground = ground_level(feet, rate)
+    kin_down = contact_state(feet, rate, ground)
+    for side, st in gait_events.stance(events, frames).items():
+        kin_down[side] = kin_down[side] | st
+    down = {s: kin_down[s] | on_plate[s] for s in sides.LETTER}     # a foot a loaded plate carries is down
+    orphan = (loaded & (carrier == "")).any(axis=1)           # load no foot accounts for
+    partial = partly_off(feet, ground, carrier, ids, geometry)
+    unknown = {s: (kin_down[s] & ~on_plate[s]) | partial[s] | orphan for s in sides.LETTER}
+    firsts = [model.getJointId(j.dofs[0].name) for j in human.load_definition().joints.values()]
+    tau, fj, base = inverse_dynamics(model, Q, V, A, F, C, T, carrier, firsts, M_extra)
+    t = (frames - 1) / rate
+    mass = subject_mass_kg or human.total_mass(model)
+    loads_df = joint_load_rows(model, cid, frames, t, tau, fj, firsts, V, mass, unknown)
+    # residuals: the base wrench, in the lab frame at the pelvis origin
+    R = base[:, :3, :3]
+    f_res = np.einsum("nij,nj->ni", R, tau[:, :3])
+    m_res = np.einsum("nij,nj->ni", R, tau[:, 3:6])
+    any_bad = unknown["left"] | unknown["right"]
+    f_res[any_bad], m_res[any_bad] = np.nan, np.nan
+    res = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t,
+                        "fx_n": f_res[:, 0], "fy_n": f_res[:, 1], "fz_n": f_res[:, 2],
+                        "mx_nm": m_res[:, 0], "my_nm": m_res[:, 1], "mz_nm": m_res[:, 2], "known": ~any_bad})
+    fmag, mmag = np.linalg.norm(f_res, axis=1), np.linalg.norm(m_res, axis=1)
+    ok = np.isfinite(fmag)
+    summary = pd.DataFrame([{
+        "capture_id": cid, "frames": int(len(frames)), "frames_known": int(ok.sum()),
+        "peak_force_n": float(np.nanmax(fmag)) if ok.any() else None,
+        "rms_force_n": float(np.sqrt(np.nanmean(fmag ** 2))) if ok.any() else None,
+        "peak_moment_nm": float(np.nanmax(mmag)) if ok.any() else None,
+        "rms_moment_nm": float(np.sqrt(np.nanmean(mmag ** 2))) if ok.any() else None,
+        "force_pass": bool(ok.any() and np.nanmax(fmag) < RESIDUAL_FORCE_N),
+        "moment_pass": bool(ok.any() and np.nanmax(mmag) < RESIDUAL_MOMENT_NM)}])
+    # ZMP: model (the wrench the motion needs, Kagami-Kuffner eq. 1) and plates
+    # the ZMP's plane: where the feet stand on plates (their treads on stairs), else the floor
+    w_fz = np.where((carrier != "") & np.isfinite(F[:, :, 2]), np.nan_to_num(F[:, :, 2]), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        plane = (w_fz * np.nan_to_num(C[:, :, 2])).sum(axis=1) / w_fz.sum(axis=1)
+    plane = np.where(np.isfinite(plane), plane, floor_z)
+    extra = np.nan_to_num(M_extra).sum(axis=1) if M_extra is not None else 0.0
+    Ft, Mt = zmp.plates_wrench(np.where(carrier[..., None] != "", F, np.nan), C, T)
+    fz, mz = required_from_residual(tau, base, Ft, Mt + extra)
+    z_model = zmp.zmp_of_wrench(fz, mz, plane)
+    Ft, Mt = zmp.plates_wrench(F, C, T)
+    Mt = Mt + extra
+    z_plates = zmp.zmp_of_wrench(Ft, Mt, plane, fz_min=opts.fz_threshold_n)
+    z_plates[~loaded.any(axis=1)] = np.nan
+    z = pd.concat([pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "source": src,
+                                 "x_m": xy[:, 0], "y_m": xy[:, 1]}) for src, xy in (("model", z_model),
+                                                                                    ("plates", z_plates))],
+                  ignore_index=True)
+    n_down = down["left"].astype(int) + down["right"].astype(int)
+    phase = np.where(n_down == 2, "double", np.where(n_down == 1, "single", "flight"))
+    all_on = ~(unknown["left"] | unknown["right"])
+    agree = []
+    for ph in ("single", "double"):
+        m = (phase == ph) & all_on & np.isfinite(z_plates).all(axis=1)
+        d = np.linalg.norm(z_model[m] - z_plates[m], axis=1)
+        agree.append({"capture_id": cid, "phase": ph, "frames": int(m.sum()), "trunk_tracked": trunk_tracked,
+                      "rms_m": float(np.sqrt(np.mean(d ** 2))) if m.any() else None,
+                      "max_m": float(d.max()) if m.any() else None})
+    # stability margin
+    marg_model, marg_plates = np.full(len(frames), np.nan), np.full(len(frames), np.nan)
+    for i in range(len(frames)):
+        poly = support_polygon(feet, down, i)
+        marg_model[i] = margin(poly, z_model[i])
+        marg_plates[i] = margin(poly, z_plates[i])
+    stab = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
+                         "left_down": down["left"], "right_down": down["right"],
+                         "margin_model_m": marg_model, "margin_plates_m": marg_plates})
+    tables = {"zmp": z, "zmp_agreement": pd.DataFrame(agree), "joint_loads": loads_df, "residuals": res,
+              "residual_summary": summary, "stability": stab}
+    for df in tables.values():
+        df.insert(1, "variant", variant)
+    return {**tables,
+            "_arrays": {"frames": frames, "Q": Q, "V": V, "A": A, "tau": tau, "F": F, "C": C, "T": T,
+                        "carrier": carrier, "partial": partial, "z_model": z_model, "z_plates": z_plates}}
+
+
+PIG_MOMENTS = {   # ours (joint, dof) -> Plug-in Gait output, component, plane
+    "hip": [("flexion", "HipMoment", 0, "sagittal"), ("adduction", "HipMoment", 1, "frontal"),
+            ("internal_rotation", "HipMoment", 2, "transverse")],
+    "knee": [("flexion", "KneeMoment", 0, "sagittal")],
+    "ankle": [("dorsiflexion", "AnkleMoment", 0, "sagittal"), ("inversion", "AnkleMoment", 1, "frontal")],
+}
+
+
+def vendor_stance(outputs: pd.DataFrame | None, side: str, fraction: float = 0.02) -> np.ndarray | None:
+    """Frames where the vendor's own kinetics had that foot on a plate: its ground reaction on the
+    side (Plug-in Gait's LGroundReactionForce / R..., per kg whatever its unit says) over
+    ``fraction`` of its peak; None where the file has none."""
+    if outputs is None or outputs.empty:
+        return None
+    g = outputs[outputs["output"] == f"{side}GroundReactionForce"]
+    fz = g["z"].abs()
+    if g.empty or not (fz > 0).any():
+        return None
+    return g.loc[fz > fraction * fz.max(), "frame"].to_numpy()
+
+
+def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | None, body_mass_kg: float,
+                      stability: pd.DataFrame | None = None, signs: dict | None = None) -> pd.DataFrame:
+    """Our joint torques (N m/kg) against Plug-in Gait's joint moments stored in the file (N mm/kg,
+    converted; the sign per ``MOMENT_SIGNS``), per joint and plane, during that leg's stance:
+    the frames where the vendor's kinetics had the foot on a plate (``vendor_stance``; a plate
+    it left unassigned gives it swing-phase moments), else those where ours had the foot down
+    (``stability``)."""
+    from pipeline.core.joint_angles import comparison
+    rows = []
+    if outputs is None or outputs.empty:
+        return pd.DataFrame(rows)
+    signs = signs or MOMENT_SIGNS
+    for joint, maps in PIG_MOMENTS.items():
+        for side, S, down in (("l", "L", "left_down"), ("r", "R", "right_down")):
+            stance = vendor_stance(outputs, S)
+            if stance is None and stability is not None and not stability.empty:
+                stance = stability.loc[stability[down].astype(bool), "frame"].to_numpy()
+            for dof, label, comp, plane in maps:
+                ref = outputs[outputs["output"] == S + label]
+                ours = loads[(loads.joint == f"{joint}_{side}") & (loads.dof == dof) & loads.known]
+                if stance is not None:
+                    ours = ours[ours.frame.isin(stance)]
+                if ref.empty or ours.empty:
+                    continue
+                # Plug-in Gait writes its moments normalised to body mass whatever POINT:MOMENT_UNITS
+                # says ('Nmm' in these files): peaks of ~1300 N mm for a 47.5 kg ankle are N mm/kg
+                unit = str(ref["unit"].iloc[0]).lower()
+                scale = 1e-3 if "mm" in unit else 1.0
+                r = ref.set_index("frame")["xyz"[comp]] * scale
+                o = ours.set_index("frame")["torque_nm_per_kg"] * signs.get((joint, dof), 1.0)
+                row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, S + label, o, r, "N m/kg", 5,
+                                 "all" if stance is None else "stance")
+                if row:
+                    rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# Plug-in Gait's joint moments are the negative of our joint torques about the same axes (the
+# moment the distal segment exerts on the proximal one): measured on every Plug-in Gait fixture,
+# correlation -0.75 to -1.0 for all twelve DOFs with the sign left as it is.
+MOMENT_SIGNS = {("hip", "flexion"): -1.0, ("hip", "adduction"): -1.0, ("hip", "internal_rotation"): -1.0,
+                ("knee", "flexion"): -1.0, ("ankle", "dorsiflexion"): -1.0, ("ankle", "inversion"): -1.0}
