@@ -40,7 +40,7 @@ def ours(tmp: Path):
     model = human.load_urdf(next((derived / "models").glob("*.urdf")))
     angles, pose, plates = rd("joint_angles"), rd("pelvis_pose"), rd("force_plates_point")
     rate = 60.0
-    frames, Q = gait_events.configurations(model, angles, pose)
+    frames, Q = gait_events.configurations_from_tables(model, angles, pose)
     t = (frames - 1) / rate
     keep = (t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)          # OpenSim's setup: 0.4-1.6 s
     frames, Q = frames[keep], Q[keep]

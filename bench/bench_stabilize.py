@@ -41,14 +41,14 @@ def preview_walk(b, tree, walk, feet, dt, g):
     multi-link centre of mass follows the cart's (two fixed-point passes for the legs' share)."""
     from scipy.spatial.transform import Rotation
     base_R = Rotation.from_quat(walk.Q[:, 3:7]).as_matrix()
-    Q, legs = biped.configurations(b, walk.Q[:, :3], base_R, feet, walk.Q)
-    _, com = stabilize.model_zmp(tree, Q, dt, walk.floor_z, g)
+    Q, legs = biped.configurations_on_feet(b, walk.Q[:, :3], base_R, feet, walk.Q)
+    _, com = stabilize.link_zmp(tree, Q, dt, walk.floor_z, g)
     cart = preview.com_path(walk.target, dt, float(np.mean(com[:, 2] - walk.floor_z)), x0=com[0, :2])
     base = walk.Q[:, :3].copy()
     for _ in range(3):
         base[:, :2] += cart - com[:, :2]
-        Q, legs = biped.configurations(b, base, base_R, feet, walk.Q, start=legs)
-        z, com = stabilize.model_zmp(tree, Q, dt, walk.floor_z, g)
+        Q, legs = biped.configurations_on_feet(b, base, base_R, feet, walk.Q, start=legs)
+        z, com = stabilize.link_zmp(tree, Q, dt, walk.floor_z, g)
     return z
 
 

@@ -623,7 +623,7 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
     sy.set_defaults(func=cmd_stages)
 
     rt = sub.add_parser("retarget", parents=[*stage, stab_opts], help="stage 8: every stabilized human walk as a "
-                        "re-stabilized robot walk (h7_trajectories, retarget_quality, DERIVED/<robot>/<walk>.mcap)")
+                        "re-stabilized robot walk (robot_trajectories, retarget_quality, DERIVED/<robot>/<walk>.mcap)")
     rt.add_argument("--robot", default="h7", help="a robot of schema/robots/ (default h7), or a URDF file "
                     "(then --mapping must describe its legs: see schema/robots/README.md)")
     rt.add_argument("--mapping", help="the human-to-robot mapping, TOML (default schema/robots/<robot>_mapping.toml)")

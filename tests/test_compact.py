@@ -12,7 +12,7 @@ def _replicate(derived, table, n):
     src = next((derived / "tables" / table).rglob("*.parquet"))
     t = pq.read_table(src)
     for i in range(n):
-        copy = t.set_column(t.schema.get_field_index("capture_id"), "capture_id",
+        copy = t.set_column(t.schema.get_field_index("walk_id"), "walk_id",
                             pa.array([f"rep{i:03d}"] * t.num_rows))
         pq.write_table(copy, src.parent / f"rep{i:03d}.parquet")
     return src.parent
@@ -25,7 +25,7 @@ def test_compacted_answers_equal_the_files_and_never_go_stale(sample_db, tmp_pat
     shutil.copytree(derived, work)
     monkeypatch.setattr(compact, "COMPACT_MIN_FILES", 4)
     part = _replicate(work, "joint_angles", 5)
-    q = "SELECT capture_id, variant, count(*) n, sum(angle_rad) s FROM {} GROUP BY ALL ORDER BY ALL"
+    q = "SELECT walk_id, variant, count(*) n, sum(angle_rad) s FROM {} GROUP BY ALL ORDER BY ALL"
     files = (work / "tables" / "joint_angles" / "**" / "*.parquet").as_posix()
     before = duckdb.connect().execute(q.format(f"read_parquet('{files}', hive_partitioning = true)")).df()
     catalog.build(work)
@@ -39,11 +39,11 @@ def test_compacted_answers_equal_the_files_and_never_go_stale(sample_db, tmp_pat
     assert data not in compact.files(work, "joint_angles")
     catalog.build(work)
     assert data in compact.files(work, "joint_angles")
-    n = catalog.connect(work).execute("SELECT count(*) FROM joint_angles WHERE capture_id = 'rep000'").fetchone()[0]
+    n = catalog.connect(work).execute("SELECT count(*) FROM joint_angles WHERE walk_id = 'rep000'").fetchone()[0]
     assert n == 10
     # fewer files than the threshold again: the compacted copy goes
     for f in part.glob("rep*.parquet"):
         f.unlink()
     catalog.build(work)
     assert not data.exists()
-    assert catalog.connect(work).execute("SELECT count(*) FROM joint_angles WHERE capture_id LIKE 'rep%'").fetchone()[0] == 0
+    assert catalog.connect(work).execute("SELECT count(*) FROM joint_angles WHERE walk_id LIKE 'rep%'").fetchone()[0] == 0

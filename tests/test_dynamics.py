@@ -101,7 +101,7 @@ def test_model_zmp_from_residuals_equals_the_centroidal_one(phantom_dynamics):
     model, Q, truth, derived, con = phantom_dynamics
     V, A = zmp.velocities(model, Q, 1.0 / RATE)
     direct = zmp.model_zmp(model, Q, V, A)
-    got = con.execute("SELECT x_m, y_m FROM zmp WHERE capture_id = 'phantom.p1.walk' AND source = 'model' "
+    got = con.execute("SELECT x_m, y_m FROM zmp WHERE walk_id = 'phantom.p1.walk' AND source = 'model' "
                       "ORDER BY frame").fetchnumpy()
     xy = np.column_stack([got["x_m"], got["y_m"]])
     assert np.nanmax(np.abs(xy[3:-3] - direct[3:-3])) < 5e-4     # the IK's 1e-8 deg, differentiated twice
@@ -111,7 +111,7 @@ def test_phantom_joint_torques_residuals_and_zmp(phantom_dynamics):
     model, Q, truth, derived, con = phantom_dynamics
     tau_true = _truth_torques(model, Q, truth)
     loads = con.execute("SELECT frame, joint || '_' || dof AS name, torque_nm FROM joint_loads "
-                        "WHERE capture_id = 'phantom.p1.walk'").df()
+                        "WHERE walk_id = 'phantom.p1.walk'").df()
     wide = loads.pivot(index="frame", columns="name", values="torque_nm").sort_index()
     worst = 0.0
     for name in wide.columns:
@@ -126,8 +126,8 @@ def test_phantom_joint_torques_residuals_and_zmp(phantom_dynamics):
     peak_f, peak_m = con.execute("SELECT peak_force_n, peak_moment_nm FROM residual_summary "
                                  "WHERE capture_id = 'phantom.p1.walk'").fetchone()
     assert peak_f < 1.0 and peak_m < 0.1, (peak_f, peak_m)        # ~0 against a body weight of 667 N
-    z = con.execute("SELECT m.x_m - p.x_m AS dx, m.y_m - p.y_m AS dy FROM zmp m JOIN zmp p USING (capture_id, frame) "
-                    "WHERE m.source = 'model' AND p.source = 'plates' AND capture_id = 'phantom.p1.walk' "
+    z = con.execute("SELECT m.x_m - p.x_m AS dx, m.y_m - p.y_m AS dy FROM zmp m JOIN zmp p USING (walk_id, frame) "
+                    "WHERE m.source = 'model' AND p.source = 'plates' AND walk_id = 'phantom.p1.walk' "
                     "AND m.frame > 3 AND m.frame < 327").df().dropna()
     assert len(z) > 300 and np.hypot(z.dx, z.dy).max() < 0.001
 
@@ -288,7 +288,7 @@ def test_refit_recovers_deliberately_wrong_masses():
     true = human.build_model(body)
     Q = phantom.walking(true, body, 330, RATE)
     V, A = zmp.velocities(true, Q, 1.0 / RATE)
-    w = phantom.required_wrench(true, Q, RATE)
+    w = phantom.ground_wrench(true, Q, RATE)
     share, centre = phantom.foot_split(true, Q)
     F = share[:, :, None] * w["force"][:, None, :]
     C = np.repeat(w["cop"][:, None, :], 2, axis=1)           # both shares at the ZMP: the same wrench

@@ -150,3 +150,22 @@ def test_every_module_is_in_a_layer():
     """Only the command line sits at the package's top; every other module is in a layer."""
     top = sorted(p.name for p in PACKAGE.glob("*.py"))
     assert top == ["__init__.py", "__main__.py", "cli.py"]
+
+
+# a name that several modules define with one meaning: a stage's run, one capture's analysis, a
+# file's builder, loader or Markdown, a table of rows, a unit's refresh, joint_angles rows, a
+# support polygon
+SHARED_MEANINGS = {"run", "analyse", "build", "load", "markdown", "names", "table", "refresh", "angle_rows",
+                   "support"}
+
+
+def test_one_meaning_per_public_name():
+    """A public function or class name is defined in one module only (or is one of the names
+    above, with one meaning wherever it is defined)."""
+    where = {}
+    for p in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.parse(p.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
+                where.setdefault(node.name, []).append(_key(p))
+    twice = {name: mods for name, mods in where.items() if len(mods) > 1 and name not in SHARED_MEANINGS}
+    assert twice == {}

@@ -143,7 +143,7 @@ def test_plugingait_fixtures_all_ingest_with_events(tmp_path):
     for f in (tmp_path / "d" / "tables" / "events").rglob("*.parquet"):
         assert pq.read_schema(f).remove_metadata().equals(schema.arrow_schema("events"))
     ev = pd.read_parquet(tmp_path / "d" / "tables" / "events")
-    assert {"left", "right"} <= set(ev.side) and {"Foot Strike", "Foot Off"} <= set(ev.label)
+    assert {"left", "right"} <= set(ev.side) and {"Foot Strike", "Foot Off"} <= set(ev.event)
     assert (ev.time_s > 0).all()
 
 

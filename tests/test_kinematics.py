@@ -24,7 +24,7 @@ def phantom_lab(tmp_path_factory):
 def test_ik_recovers_the_phantom_walk(phantom_lab):
     model, Q, truth, con = phantom_lab
     a = con.execute("SELECT frame, joint || '_' || dof AS name, angle_rad FROM joint_angles "
-                    "WHERE capture_id = 'phantom.p1.walk' AND joint != 'pelvis'").df()
+                    "WHERE walk_id = 'phantom.p1.walk' AND joint != 'pelvis'").df()
     wide = a.pivot(index="frame", columns="name", values="angle_rad").sort_index()
     err = [wide[n].to_numpy() - Q[:, model.joints[model.getJointId(n)].idx_q] for n in wide.columns]
     rms_deg = np.degrees(np.sqrt(np.mean(np.square(err))))
@@ -147,14 +147,14 @@ def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_pa
     con = catalog.connect(work)
     (stage, got, error), = con.execute("SELECT * FROM stage_failures").fetchall()
     assert stage == "kinematics" and got == cid and "Movement_trial.c3d" in error and "markers" in error
-    assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}' AND variant = 'as_measured'").fetchone()[0] == 0
+    assert con.execute(f"SELECT count(*) FROM joint_angles WHERE walk_id = '{cid}' AND variant = 'as_measured'").fetchone()[0] == 0
     con.close()
     # the stages after it drop their outputs of the capture when they run
     from pipeline.stages import stabilize
     stabilize.run(work)
     catalog.build(work)
     con = catalog.connect(work)
-    assert con.execute(f"SELECT count(*) FROM joint_angles WHERE capture_id = '{cid}'").fetchone()[0] == 0
+    assert con.execute(f"SELECT count(*) FROM joint_angles WHERE walk_id = '{cid}'").fetchone()[0] == 0
     con.close()
 
 

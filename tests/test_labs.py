@@ -137,7 +137,7 @@ def test_a_walk_without_heel_markers_keeps_its_foot(lab):
     assert len(v) == 2 and (v.n_frames > 100).all()
     # measured 2.9 / 3.8 deg left / right (with the heels, the same walk as study.P03: 2.8 / 2.3)
     assert v.rms.max() < 5.0, v
-    inv = q(con, "SELECT max(abs(angle_rad)) AS m FROM joint_angles WHERE capture_id = 'noheel.F01.F01_walk' AND "
+    inv = q(con, "SELECT max(abs(angle_rad)) AS m FROM joint_angles WHERE walk_id = 'noheel.F01.F01_walk' AND "
                  "dof = 'inversion' AND valid").m.iloc[0]
     assert np.degrees(inv) < 0.5                     # measured 0.01 deg (with the heels: 0.97)
 
@@ -268,7 +268,7 @@ def test_implausible_results_are_flagged_kept_and_left_out(lab, tmp_path):
         cq = q(con, "SELECT stage, status, reasons FROM capture_quality WHERE capture_id = 'mass.M01.M01_walk'")
         dyn = cq.set_index("stage").loc["dynamics"]
         assert dyn.status == "implausible" and "residual force peaks at" in dyn.reasons and "N m/kg" in dyn.reasons
-        assert q(con, "SELECT count(*) AS n FROM joint_loads WHERE capture_id = 'mass.M01.M01_walk'").n.iloc[0] > 1000
+        assert q(con, "SELECT count(*) AS n FROM joint_loads WHERE walk_id = 'mass.M01.M01_walk'").n.iloc[0] > 1000
         page = report.capture_page(con, "mass.M01.M01_walk")
         assert page.index("class='banner' data-quality='implausible'") < page.index("<h2>")
     finally:

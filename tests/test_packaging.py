@@ -1,5 +1,6 @@
 """gaitware from a built wheel (issue 22): schema/ ships inside it, and ``gaitware schema`` run from
 the installed wheel, away from the checkout, prints what the checkout prints."""
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -11,7 +12,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_a_built_wheel_finds_its_schema(tmp_path):
-    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", str(ROOT), "-w", str(tmp_path)],
+    # built from a copy of what the wheel is made of: setuptools leaves build/ beside its source
+    src = tmp_path / "src"
+    for part in ("pipeline", "schema"):
+        shutil.copytree(ROOT / part, src / part, ignore=shutil.ignore_patterns("__pycache__"))
+    for part in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / part, src / part)
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", str(src), "-w", str(tmp_path)],
                            capture_output=True, text=True, cwd=tmp_path)
     if build.returncode and "Could not find a version" in build.stderr + build.stdout:
         pytest.skip("pip could not fetch setuptools from the package index to build the wheel")

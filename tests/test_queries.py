@@ -164,7 +164,7 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     _, cq, bad = judged(work)
     assert bad == {"pycgm.subject01.Movement_trial"} and "its plan needs 1.70 x" in cq.reasons.iloc[0]
     # a plan retargeted again since its replay: its torque is not known, and the verdict says so
-    plan_path = next((work / "tables" / "h7_trajectories").rglob("pycgm.subject01.Movement_trial.h7.parquet"))
+    plan_path = next((work / "tables" / "robot_trajectories").rglob("pycgm.subject01.Movement_trial.h7.parquet"))
     t = pq.read_table(plan_path).to_pandas()
     t.loc[0, "angle_rad"] += 1e-3
     pq.write_table(pq.read_table(plan_path).from_pandas(t, preserve_index=False), plan_path)
@@ -177,8 +177,8 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     pq.write_table(pq.read_table(path).from_pandas(t, preserve_index=False), path)
     con = catalog.connect(work)
     queries.plausible_only(con)
-    human = con.execute("SELECT count(*) FROM joint_angles WHERE capture_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
-    robot = con.execute("SELECT count(*) FROM h7_trajectories WHERE walk_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
+    human = con.execute("SELECT count(*) FROM joint_angles WHERE walk_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
+    robot = con.execute("SELECT count(*) FROM robot_trajectories WHERE walk_id = 'pycgm.subject01.Movement_trial'").fetchone()[0]
     ok = quality.summary(con).set_index("capture_id").status.to_dict()
     banner = report.quality_banner(con, "pycgm.subject01.Movement_trial")
     con.close()

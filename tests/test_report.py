@@ -122,9 +122,9 @@ def test_compare_a_human_walk_with_its_h7_retarget(reports):
     assert text.count("<svg") == 3
     head = re.findall(r"<th>(.*?)</th>", text)
     col = head.index("peak knee, deg")
-    human = con.execute("SELECT max(degrees(angle_rad)) FROM joint_angles WHERE capture_id = ? AND variant = 'stabilized' "
+    human = con.execute("SELECT max(degrees(angle_rad)) FROM joint_angles WHERE walk_id = ? AND variant = 'stabilized' "
                         "AND joint = 'knee_l' AND dof = 'flexion'", [wid]).fetchone()[0]
-    robot = con.execute("SELECT max(degrees(angle_rad)) FROM h7_trajectories WHERE walk_id = ? AND variant = 'h7' AND "
+    robot = con.execute("SELECT max(degrees(angle_rad)) FROM robot_trajectories WHERE walk_id = ? AND variant = 'h7' AND "
                         "joint = 'knee_l_pitch'", [wid]).fetchone()[0]
     assert _row(text, f":{a}")[col] == report.cell(human) and _row(text, f":{b}")[col] == report.cell(robot)
     with pytest.raises(ValueError, match="a walk compares with a walk"):

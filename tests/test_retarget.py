@@ -63,7 +63,7 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
         # the robot's own walk sits beside the human's in the shared tables
         w = con.execute("SELECT * FROM walks WHERE walk_id = ? AND variant = 'h7'", [wid]).df().iloc[0]
         assert w.body_kind == "robot" and w.final_mean_mm == pytest.approx(r.final_mean_mm)
-        n = con.execute("SELECT count(DISTINCT frame), count(DISTINCT joint) FROM h7_trajectories WHERE walk_id = ? "
+        n = con.execute("SELECT count(DISTINCT frame), count(DISTINCT joint) FROM robot_trajectories WHERE walk_id = ? "
                         "AND variant = 'h7'", [wid]).fetchone()
         assert n == (r.frames, 30)
     # the walk planned from footsteps is within every speed limit and keeps the human's sagittal
@@ -105,7 +105,7 @@ def test_the_mcap_file_round_trips(sample_db):
                 states.append(msg)
             tf += channel.topic == "/tf"
     con = catalog.connect(derived)
-    traj = con.execute("SELECT frame, joint, angle_rad FROM h7_trajectories WHERE walk_id = ? AND variant = 'h7' "
+    traj = con.execute("SELECT frame, joint, angle_rad FROM robot_trajectories WHERE walk_id = ? AND variant = 'h7' "
                        "ORDER BY frame",
                        [CAPTURE]).df()
     frames = traj.frame.nunique()

@@ -32,7 +32,7 @@ def _standing(b, lean_m=0.0, n=40, dt=0.05):
     for s in sides.LETTERS:
         feet[s][:, :2, 3] = b.step_at_stand[s]
     R = np.tile(b.base_R, (n, 1, 1))
-    Q, sol = bp.configurations(b, base, R, feet, q0)
+    Q, sol = bp.configurations_on_feet(b, base, R, feet, q0)
     assert np.abs(sol.error).max() < 1e-4
     return dt * np.arange(n), Q, {s: np.ones(n, bool) for s in sides.LETTERS}
 

@@ -130,7 +130,7 @@ def test_eq1_link_by_link_matches_pinocchio_at_a_fine_step(h7):
     model, _, b = h7
     fs = footsteps.forward(b, dt_s=0.005)
     walk = footsteps.plan(b, fs)
-    z, _ = stabilize.model_zmp(biped.tree(model), walk.Q, fs.dt_s, walk.floor_z, zmp.gravity(model))
+    z, _ = stabilize.link_zmp(biped.tree(model), walk.Q, fs.dt_s, walk.floor_z, zmp.gravity(model))
     V, A = zmp.velocities(model, walk.Q, fs.dt_s)
     # measured 0.034 mm at 5 ms (0.47 mm at 50 ms): both differences of the same motion, O(dt^2)
     assert np.abs(zmp.model_zmp(model, walk.Q, V, A) - z)[1:-1].max() < 1e-4
@@ -169,13 +169,13 @@ def test_synthesize_on_the_sample(sample_db):
                       [h7_walk.walk_id]).df()
     assert log.iteration.tolist() == list(range(int(h7_walk.iterations) + 1))
     assert np.isclose(log.mean_mm.iloc[-1], h7_walk.final_mean_mm)
-    n = con.execute("SELECT count(DISTINCT joint || dof) FROM joint_angles WHERE capture_id = ? AND variant = 'stabilized'",
+    n = con.execute("SELECT count(DISTINCT joint || dof) FROM joint_angles WHERE walk_id = ? AND variant = 'stabilized'",
                     [h7_walk.walk_id]).fetchone()[0]
     assert n == 30
     # the model ZMP of the stabilized variant follows the target; the initial one does not
     err = con.execute("""SELECT m.variant, avg(sqrt((m.x_m - t.x_m)^2 + (m.y_m - t.y_m)^2)) AS e
-                         FROM zmp m JOIN zmp t USING (capture_id, variant, frame)
-                         WHERE m.source = 'model' AND t.source = 'target' AND capture_id = ?
+                         FROM zmp m JOIN zmp t USING (walk_id, variant, frame)
+                         WHERE m.source = 'model' AND t.source = 'target' AND walk_id = ?
                          GROUP BY m.variant""", [h7_walk.walk_id]).df().set_index("variant").e
     assert err["stabilized"] < 0.002 < err["initial"]
 
@@ -202,7 +202,7 @@ def test_an_unreachable_target_stops_at_the_best_iterate(h7):
     short = stabilize.stabilize(b, walk.Q, footsteps.foot_frames(walk.feet), target, walk.floor_z, 0.05,
                                 max_iter=res.log[-1]["iteration"] - 1)
     assert [row["mean_mm"] for row in short.log[:-1]] == pytest.approx(means[:-2])
-    z, _ = stabilize.model_zmp(biped.tree(b.model), res.Q, 0.05, walk.floor_z, zmp.gravity(b.model))
+    z, _ = stabilize.link_zmp(biped.tree(b.model), res.Q, 0.05, walk.floor_z, zmp.gravity(b.model))
     assert np.abs(z - res.zmp)[1:-1].max() < 1e-6
 
 

@@ -12,7 +12,7 @@ def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
     derived, _ = sample_db
     con = catalog.connect(derived)
     caps = con.execute("SELECT capture_id FROM captures WHERE kind = 'dynamic' AND status = 'ok' AND capture_id IN "
-                       "(SELECT DISTINCT capture_id FROM joint_angles WHERE variant = 'as_measured')").df()
+                       "(SELECT DISTINCT walk_id FROM joint_angles WHERE variant = 'as_measured')").df()
     walks = con.execute("SELECT * FROM walks WHERE body_kind = 'capture'").df().set_index("walk_id")
     assert len(caps) >= 1 and set(caps.capture_id) <= set(walks.index)
     for cid, w in walks.iterrows():
@@ -27,9 +27,9 @@ def test_every_captured_walk_of_the_sample_ends_stabilized(sample_db):
                           [cid]).df()
         assert log.mean_mm.iloc[0] == pytest.approx(w.initial_mean_mm) and log.mean_mm.iloc[-1] == pytest.approx(w.final_mean_mm)
         # the stabilized variant beside the measured one, frame for frame
-        n = con.execute("SELECT count(*) FROM joint_angles a JOIN joint_angles s USING (capture_id, frame, joint, dof) "
-                        "WHERE a.variant = 'as_measured' AND s.variant = 'stabilized' AND capture_id = ?", [cid]).fetchone()[0]
-        assert n == w.samples * con.execute("SELECT count(DISTINCT joint || dof) FROM joint_angles WHERE capture_id = ? "
+        n = con.execute("SELECT count(*) FROM joint_angles a JOIN joint_angles s USING (walk_id, frame, joint, dof) "
+                        "WHERE a.variant = 'as_measured' AND s.variant = 'stabilized' AND walk_id = ?", [cid]).fetchone()[0]
+        assert n == w.samples * con.execute("SELECT count(DISTINCT joint || dof) FROM joint_angles WHERE walk_id = ? "
                                             "AND variant = 'stabilized'", [cid]).fetchone()[0]
 
 
@@ -110,9 +110,9 @@ def test_a_captured_walk_retimed_and_restepped(sample_db):
     b = biped.of_human(model)
     q = out["joint_angles"][out["joint_angles"].variant == "step_0.26m"]
     pose = out["pelvis_pose"][out["pelvis_pose"].variant == "step_0.26m"]
-    _, Q = gait_events.configurations(model, q, pose)
+    _, Q = gait_events.configurations_from_tables(model, q, pose)
     frames = pose.frame.to_numpy()
-    down, _ = retime.contacts(t["gait_events"], frames)
+    down, _ = retime.feet_down(t["gait_events"], frames)
     # measured at each strike, where a planted foot is on its heel edge (the footprint is where
     # the foot lies flat): 0.266 m
     assert retime.step_length(b, Q, down)[0] == pytest.approx(0.26, abs=0.01)
@@ -186,7 +186,7 @@ def test_each_iterations_zmp_is_kept_and_matches_the_log(sample_db):
     derived, _ = sample_db
     con = catalog.connect(derived)
     for wid, variant in con.execute("SELECT walk_id, variant FROM walks").fetchall():
-        z = con.execute("SELECT frame, source, x_m, y_m FROM zmp WHERE capture_id = ? AND variant = ? ORDER BY frame",
+        z = con.execute("SELECT frame, source, x_m, y_m FROM zmp WHERE walk_id = ? AND variant = ? ORDER BY frame",
                         [wid, variant]).df()
         log = con.execute("SELECT iteration, mean_mm FROM stabilization WHERE walk_id = ? AND variant = ? ORDER BY "
                           "iteration", [wid, variant]).df()

@@ -387,7 +387,7 @@ def assemble(biped: Biped, base_p: np.ndarray, base_R: np.ndarray | None, rest: 
     return Q
 
 
-def configurations(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, feet: dict, rest: np.ndarray,
+def configurations_on_feet(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, feet: dict, rest: np.ndarray,
                    start: LegSolution | None = None) -> tuple[np.ndarray, LegSolution]:
     """(n, nq) configurations with the base at base_p (n, 3) turned base_R (n, 3, 3), each ankle
     on its footstep frame feet[side] (n, 4, 4), the other joints from rest (n, nq), whose leg

@@ -255,7 +255,7 @@ def plan(b: bp.Biped, fs: Footsteps) -> Walk:  # noqa: PLR0915 - the footstep pl
     height = minimum_filter1d(np.minimum(z + upper, reach.min(axis=0)), size=width // 2 + 1, mode="nearest")
     base_p = np.column_stack([xy, _smooth(height[:, None], width)[:, 0]])
 
-    Q, legs = bp.configurations(b, base_p, R, frames, rest)
+    Q, legs = bp.configurations_on_feet(b, base_p, R, frames, rest)
     bad = np.flatnonzero(legs.error.max(axis=0) > REACH_TOL_M)
     if bad.size:
         raise ValueError(f"{b.model.name}: a foot is out of the leg's reach from t = {t[bad[0]]:.2f} s "
@@ -273,7 +273,7 @@ def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray, rest: np.ndarray) 
     offset = np.zeros(3)
     for _ in range(4):
         base = np.array([[*(over - offset[:2]), base_z]])
-        Q, _ = bp.configurations(b, base, b.base_R[None], feet, rest[None])
+        Q, _ = bp.configurations_on_feet(b, base, b.base_R[None], feet, rest[None])
         offset = pin.centerOfMass(b.model, data, Q[0]) - Q[0, :3]
     return offset
 

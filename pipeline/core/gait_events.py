@@ -35,9 +35,9 @@ class GaitOptions:
     min_contact_s: float = 0.1
 
 
-def configurations(model, angles: pd.DataFrame, pose: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+def configurations_from_tables(model, angles: pd.DataFrame, pose: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """(frames, Q) rebuilt from ``pelvis_pose`` and ``joint_angles`` rows of one capture (or
-    ``h7_trajectories`` rows: their ``joint`` is the model's joint name, without a ``dof``)."""
+    ``robot_trajectories`` rows: their ``joint`` is the model's joint name, without a ``dof``)."""
     import pinocchio as pin
     pose = pose.sort_values("frame")
     frames = pose["frame"].to_numpy()
@@ -306,7 +306,7 @@ def file_events(events: pd.DataFrame | None) -> list:
         return []
     out = []
     for r in events.itertuples():
-        kind = FILE_LABELS.get(str(r.label).strip().lower())
+        kind = FILE_LABELS.get(str(r.event).strip().lower())
         if kind and r.side in sides.LETTER:
             out.append((r.side, kind, int(r.frame), "c3d_event", None))
     return out
@@ -340,7 +340,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: Ga
             analog: pd.DataFrame | None = None, aliases: dict | None = None):
     """All three tables for one capture (``plates``: its ``force_plates_point`` rows,
     ``geometry``: its ``plates`` rows, ``analog``: its ``force_plates`` rows)."""
-    frames, Q = configurations(model, angles, pose)
+    frames, Q = configurations_from_tables(model, angles, pose)
     feet = foot_points(model, Q)
     pelvis = Q[:, :3]
     on_plates = plate_events(plates, feet, frames, rate, opts, geometry, analog)

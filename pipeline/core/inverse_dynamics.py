@@ -82,7 +82,7 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
     return ids, F, C, T
 
 
-def foot_frames(model) -> dict:
+def ankle_joint_ids(model) -> dict:
     return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in sides.LETTER}
 
 
@@ -129,7 +129,7 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
     Force per plate; each call from Python costs more than RNEA's own arithmetic."""
     import pinocchio as pin
     data = model.createData()
-    feet = feet or foot_frames(model)
+    feet = feet or ankle_joint_ids(model)
     joints = list(range(model.njoints)) if joints is None else list(joints)
     n = len(Q)
     applied = np.isfinite(F).all(axis=2) & (carrier != "")
@@ -320,7 +320,7 @@ def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.
             iv = model.idx_vs[model.getJointId(d.name)]
             torque = np.where(bad, np.nan, tau[:, iv])
             rows.append(pd.DataFrame({
-                "capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
+                "walk_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
                 "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
                 "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
                 "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
@@ -360,7 +360,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     it and each foot on a plate takes its share of the load's wrench (``lengths``: segment ->
     length, to place it); the tables' ``variant`` says which. ``trunk_tracked``: the torso had
     markers (``zmp_agreement`` says so: without them the model's ZMP is no measurement)."""
-    frames, Q = gait_events.configurations(model, angles, pose)
+    frames, Q = gait_events.configurations_from_tables(model, angles, pose)
     dt = 1.0 / rate
     V, A = zmp.velocities(model, Q, dt)
     if opts.cutoff_hz > 0:
@@ -440,7 +440,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     Mt = Mt + extra
     z_plates = zmp.zmp_of_wrench(Ft, Mt, plane, fz_min=opts.fz_threshold_n)
     z_plates[~loaded.any(axis=1)] = np.nan
-    z = pd.concat([pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "source": src,
+    z = pd.concat([pd.DataFrame({"walk_id": cid, "frame": frames.astype(np.int32), "time_s": t, "source": src,
                                  "x_m": xy[:, 0], "y_m": xy[:, 1]}) for src, xy in (("model", z_model),
                                                                                     ("plates", z_plates))],
                   ignore_index=True)
@@ -460,7 +460,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
         poly = support_polygon(feet, down, i)
         marg_model[i] = margin(poly, z_model[i])
         marg_plates[i] = margin(poly, z_plates[i])
-    stab = pd.DataFrame({"capture_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
+    stab = pd.DataFrame({"walk_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
                          "left_down": down["left"], "right_down": down["right"],
                          "margin_model_m": marg_model, "margin_plates_m": marg_plates})
     tables = {"zmp": z, "zmp_agreement": pd.DataFrame(agree), "joint_loads": loads_df, "residuals": res,

@@ -273,12 +273,12 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
                 continue
             idx = model.joints[model.getJointId(d.name)].idx_q
             valid = pelvis_ok & (seg_known if seg_known is not None else np.zeros(len(frames), bool))
-            parts.append(pd.DataFrame({"capture_id": capture_id, "variant": "as_measured",
+            parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
                                        "frame": frames.astype(np.int32), "time_s": t,
                                        "joint": j.name, "dof": d.dof, "angle_rad": Q[:, idx], "valid": valid}))
     pel, _ = pelvis_angles(Q)
     for k, dof in enumerate(("tilt", "obliquity", "rotation")):
-        parts.append(pd.DataFrame({"capture_id": capture_id, "variant": "as_measured",
+        parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
                                    "frame": frames.astype(np.int32), "time_s": t,
                                    "joint": "pelvis", "dof": dof, "angle_rad": pel[:, k], "valid": pelvis_ok}))
     return pd.concat(parts, ignore_index=True)
@@ -332,7 +332,7 @@ def capture_tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFram
     frames, Q, res = sol["frames"], sol["Q"], sol["residuals"]
     t = (frames - 1) / rate
     angles = angle_rows(model, cid, frames, rate, Q, sol["known"])
-    pose = pd.DataFrame({"capture_id": cid, "variant": "as_measured", "frame": frames.astype(np.int32), "time_s": t,
+    pose = pd.DataFrame({"walk_id": cid, "variant": "as_measured", "frame": frames.astype(np.int32), "time_s": t,
                          "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2],
                          "qx": Q[:, 3], "qy": Q[:, 4], "qz": Q[:, 5], "qw": Q[:, 6]})
     M = len(sol["labels"])

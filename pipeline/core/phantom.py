@@ -200,7 +200,7 @@ def walking(model, body: human.Body, n_frames: int, rate_hz: float, speed_m_s: f
     return Q
 
 
-def required_wrench(model, Q: np.ndarray, rate_hz: float) -> dict:
+def ground_wrench(model, Q: np.ndarray, rate_hz: float) -> dict:
     """The ground wrench the motion needs (:func:`pipeline.core.zmp.required_wrench` on central
     differences): force (n, 3) N, CoP on z = 0 (n, 3) m, free moment (n,) N m."""
     from pipeline.core import zmp
@@ -257,7 +257,7 @@ def write_c3d(path: str | Path, body: human.Body, Q: np.ndarray, rate_hz: float 
     rng = np.random.default_rng(seed)
     measured = pts + rng.normal(0.0, noise_m, pts.shape) if noise_m else pts.copy()
     valid = rng.random(pts.shape[:2]) >= gap_fraction
-    wrench = required_wrench(model, Q, rate_hz)
+    wrench = ground_wrench(model, Q, rate_hz)
     share, centre = foot_split(model, Q)
     shift = wrench["cop"] - np.einsum("nk,nki->ni", share, centre)
     shift[:, 2] = 0.0

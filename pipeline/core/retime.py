@@ -53,7 +53,7 @@ class StabilizeOptions:
     steps: tuple = ()             # variants of this many steps: the first whole cycle repeated
 
 
-def contacts(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
+def feet_down(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
     """side -> (n,) bool foot down from the gait events (gait_events.stance), and (n,) bool where both
     feet's states are known: after each side's first event (before it, if that is a foot off)
     and up to the capture's last event."""
@@ -241,9 +241,9 @@ def captured_walk(model, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, 
     otherwise read as accelerations of several g)."""
     if events is None or events.empty:
         raise ValueError("no gait events: the target ZMP needs the foot contacts (run gaitware gait)")
-    frames, Q = gait_events.configurations(model, angles[angles.variant.fillna("as_measured") == "as_measured"]
+    frames, Q = gait_events.configurations_from_tables(model, angles[angles.variant.fillna("as_measured") == "as_measured"]
                                     if "variant" in angles else angles, pose)
-    down, known = contacts(events, frames)
+    down, known = feet_down(events, frames)
     finite = np.isfinite(Q).all(axis=1)
     keep = _block(known & finite & (down["l"] | down["r"]))
     if keep.stop - keep.start < 10:
@@ -318,7 +318,7 @@ def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFra
     """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
     frames, t, Q, down = captured_walk(model, rate, angles, pose, events, opts.cutoff_hz)
     b = bp.of_human(model)
-    parts = [stabilized(model, b, cid, "stabilized", "captured", frames, t, Q, down, opts, subject)]
+    parts = [stabilized(model, b, cid, "stabilized", "initial", frames, t, Q, down, opts, subject)]
     for period in opts.periods:
         warped = cycle_warp(t, _strikes(t, down), period)
         # end to end (a strike on the walk's last frame stays a strike), at the rate to within 1/2 sample

@@ -62,7 +62,7 @@ class Result:
     history: list = field(default_factory=list)   # the model ZMP (n, 2) after each iteration, the last = zmp
 
 
-def model_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def link_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(ZMP (n, 2) m on the floor z = floor_z, centre of mass (n, 3) m) of configurations Q
     sampled at dt: eq. (1) over every link (pipeline/zmp.link_wrench)."""
     R, com = bp.tree_coms(tree, Q)
@@ -315,7 +315,7 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
     # centimetres throughout (an unmeasured trunk, a mass distribution) would otherwise be
     # balanced by a trunk bent 45-60 deg back or 80-90 deg forward; the base takes the rest
     lo, hi = within(b.model.lowerPositionLimit[idx], b.model.upperPositionLimit[idx], Q0[:, idx], TRUNK_RANGE)
-    z, com = model_zmp(tree, Q, dt, floor_z, g)
+    z, com = link_zmp(tree, Q, dt, floor_z, g)
     initial = z
     log = [dict(iteration=0, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0))]
     history = []
@@ -327,7 +327,7 @@ def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np
         x = solve_eq5(lever(com, floor_z, dt, g), target - z, dt)
         step = np.linalg.solve(G, x[..., None])[..., 0]
         Q[:, idx] = np.clip(Q[:, idx] + (step if method == "newton" else K * step), lo, hi)
-        z, com = model_zmp(tree, Q, dt, floor_z, g)
+        z, com = link_zmp(tree, Q, dt, floor_z, g)
         if method == "newton":
             G = trunk_gain(b, tree, Q)
         log.append(dict(iteration=it, **_stats(target - z), elapsed_ms=1e3 * (time.perf_counter() - t0)))

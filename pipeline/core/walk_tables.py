@@ -25,7 +25,7 @@ def angle_rows(model, wid: str, variant: str, t: np.ndarray, Q: np.ndarray) -> p
     names = [joint_dof(model.names[j]) for j in range(2, model.njoints)]
     idx = [model.joints[j].idx_q for j in range(2, model.njoints)]
     n, k = len(t), len(idx)
-    return pd.DataFrame({"capture_id": wid, "variant": variant, "frame": np.tile(np.arange(1, n + 1, dtype=np.int32), k),
+    return pd.DataFrame({"walk_id": wid, "variant": variant, "frame": np.tile(np.arange(1, n + 1, dtype=np.int32), k),
                          "time_s": np.tile(t, k), "joint": np.repeat([a for a, _ in names], n),
                          "dof": np.repeat([b for _, b in names], n), "angle_rad": Q[:, idx].T.ravel(), "valid": True})
 
@@ -63,7 +63,7 @@ def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict 
 
 def pose_rows(wid: str, variant: str, frames: np.ndarray, t: np.ndarray, Q: np.ndarray) -> pd.DataFrame:
     """``pelvis_pose`` rows (m, unit quaternion) of the bases of configurations Q (n, nq)."""
-    return pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+    return pd.DataFrame({"walk_id": wid, "variant": variant, "frame": frames, "time_s": t,
                          "x_m": Q[:, 0], "y_m": Q[:, 1], "z_m": Q[:, 2], "qx": Q[:, 3], "qy": Q[:, 4],
                          "qz": Q[:, 5], "qw": Q[:, 6]})
 
@@ -89,10 +89,10 @@ def tables(model, wid: str, frames: np.ndarray, t: np.ndarray, res: stabilize.Re
         # after: the model ZMP of every iteration before the last too (the paper's Fig. 2/3)
         steps = [(f"iteration_{k}", h) for k, h in enumerate(res.history[:-1], start=1)] if variant == after else []
         for source, p in (("target", target), ("model", z), *steps):
-            out["zmp"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+            out["zmp"].append(pd.DataFrame({"walk_id": wid, "variant": variant, "frame": frames, "time_s": t,
                                             "source": source, "x_m": p[:, 0], "y_m": p[:, 1]}))
         margins[variant] = np.array([inverse_dynamics.margin(poly, p) for poly, p in zip(polys, z)])
-        out["stability"].append(pd.DataFrame({"capture_id": wid, "variant": variant, "frame": frames, "time_s": t,
+        out["stability"].append(pd.DataFrame({"walk_id": wid, "variant": variant, "frame": frames, "time_s": t,
                                               "phase": phase, "left_down": down["l"], "right_down": down["r"],
                                               "margin_model_m": margins[variant], "margin_plates_m": np.nan}))
     tables = {k: pd.concat(v, ignore_index=True) for k, v in out.items() if v}

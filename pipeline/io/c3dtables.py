@@ -265,7 +265,7 @@ def wrench_frame(capture_id, plate, w, index: dict) -> pd.DataFrame:
 
 
 def event_table(f: C3DFile, capture_id: str) -> pd.DataFrame:
-    """The C3D EVENT group: side, label, time_s (EVENT:TIMES minutes*60 + seconds), frame."""
+    """The C3D EVENT group: side, event (its label), time_s (EVENT:TIMES minutes*60 + seconds), frame."""
     used = int(f.number("EVENT", "USED", default=0) or 0)
     times = f.numbers("EVENT", "TIMES")
     if used <= 0 or times is None or times.size < 2 * used:
@@ -275,7 +275,7 @@ def event_table(f: C3DFile, capture_id: str) -> pd.DataFrame:
     pad = lambda xs: (xs + [""] * used)[:used]  # noqa: E731
     ctx = pad(f.strings("EVENT", "CONTEXTS"))
     side = [{"left": "left", "right": "right"}.get(c.lower(), "general") for c in ctx]
-    return pd.DataFrame({"capture_id": capture_id, "side": side, "label": pad(f.strings("EVENT", "LABELS")),
+    return pd.DataFrame({"capture_id": capture_id, "side": side, "event": pad(f.strings("EVENT", "LABELS")),
                          "time_s": t, "frame": (np.round(t * f.point_rate) + 1).astype(np.int32),
                          "subject_name": pad(f.strings("EVENT", "SUBJECTS")), "source": "c3d_event"})
 

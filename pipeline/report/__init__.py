@@ -107,9 +107,9 @@ def cycle_moments(con, ids, joint: str, dof: str, variant: str = "as_measured") 
     return _q(con, f"""SELECT g.side, CAST(round(100.0 * (l.frame - g.start_frame) / (g.end_frame - g.start_frame))
                       AS INTEGER) AS pct, avg(l.torque_nm_per_kg) AS mean, stddev_samp(l.torque_nm_per_kg) AS sd,
                       count(*) AS n
-                      FROM joint_loads l JOIN gait_cycles g ON l.capture_id = g.capture_id
+                      FROM joint_loads l JOIN gait_cycles g ON l.walk_id = g.capture_id
                         AND l.frame BETWEEN g.start_frame AND g.end_frame
-                      WHERE l.capture_id IN {_in(ids)} AND l.variant = ? AND l.known AND l.dof = ?
+                      WHERE l.walk_id IN {_in(ids)} AND l.variant = ? AND l.known AND l.dof = ?
                         AND l.joint = CASE g.side WHEN 'left' THEN ? ELSE ? END
                       GROUP BY ALL ORDER BY g.side, pct""", (variant, dof, f"{joint}_l", f"{joint}_r"))
 
@@ -173,7 +173,7 @@ def capture_page(con, cid: str) -> str:
               "<h2>Joint moments over the gait cycle (internal, mean ± SD)</h2>",
               f"<div class='figs'>{''.join(moment_figs)}</div>"]
     grf = _q(con, "SELECT plate, time_s, fz_n FROM force_plates_point WHERE capture_id = ? ORDER BY plate, time_s", (cid,))
-    z = _q(con, "SELECT source, time_s, x_m, y_m FROM zmp WHERE capture_id = ? AND variant = 'as_measured' "
+    z = _q(con, "SELECT source, time_s, x_m, y_m FROM zmp WHERE walk_id = ? AND variant = 'as_measured' "
                 "ORDER BY source, time_s", (cid,))
     figs = []
     if len(grf):
@@ -183,7 +183,7 @@ def capture_page(con, cid: str) -> str:
         if len(z):
             figs.append(figures.lines([(s, d.time_s.to_numpy(), d[axis].to_numpy()) for s, d in z.groupby("source")],
                                       f"ZMP {axis[0]}: plates vs model", "s", "m"))
-    st = _q(con, "SELECT time_s, margin_model_m, margin_plates_m FROM stability WHERE capture_id = ? AND "
+    st = _q(con, "SELECT time_s, margin_model_m, margin_plates_m FROM stability WHERE walk_id = ? AND "
                  "variant = 'as_measured' ORDER BY time_s", (cid,))
     if len(st):
         figs.append(figures.lines([("model ZMP", st.time_s.to_numpy(), st.margin_model_m.to_numpy()),
@@ -215,7 +215,7 @@ def _vendor_figs(con, cid: str) -> list:
                 continue
             ref = _q(con, f"SELECT time_s, {'xyz'[comp]} AS v, unit FROM model_outputs WHERE capture_id = ? AND output = ? "
                           "ORDER BY frame", (cid, "L" + label))
-            ours = _q(con, "SELECT time_s, degrees(angle_rad) AS v FROM joint_angles WHERE capture_id = ? AND variant = "
+            ours = _q(con, "SELECT time_s, degrees(angle_rad) AS v FROM joint_angles WHERE walk_id = ? AND variant = "
                            "'as_measured' AND joint = ? AND dof = ? AND valid ORDER BY frame", (cid, f"{joint}_l", dof))
             if len(ref) and len(ours):
                 scale = 1.0 if str(ref.unit.iloc[0]).lower().startswith("deg") else np.degrees(1.0)
@@ -227,10 +227,10 @@ def _vendor_figs(con, cid: str) -> list:
 
 
 def _before(con, wid: str, variant: str) -> str | None:
-    """The variant a walk was stabilized from: <variant>_initial, or initial (synthesized from
-    footsteps), or captured (a captured walk's stabilized variant)."""
-    have = set(_q(con, "SELECT DISTINCT variant FROM zmp WHERE capture_id = ?", (wid,)).variant)
-    for name in (f"{variant}_initial", "initial", "captured"):
+    """The variant a walk was stabilized from: <variant>_initial, or initial (of the stabilized
+    variant, captured or synthesized from footsteps)."""
+    have = set(_q(con, "SELECT DISTINCT variant FROM zmp WHERE walk_id = ?", (wid,)).variant)
+    for name in (f"{variant}_initial", "initial"):
         if name in have and (name == f"{variant}_initial" or variant == "stabilized"):
             return name
     return None
@@ -261,7 +261,7 @@ def walk_page(con, wid: str, variant: str, derived: Path) -> str:
              f"<p>{_esc(w.body)} ({_esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
              f"{1e3 * w.dt_s:.3g} ms; method {_esc(w.method)}.</p>"]
     before = _before(con, wid, variant)
-    z = _q(con, f"SELECT variant, source, time_s, x_m, y_m FROM zmp WHERE capture_id = ? AND variant IN {_in([variant, before])} "
+    z = _q(con, f"SELECT variant, source, time_s, x_m, y_m FROM zmp WHERE walk_id = ? AND variant IN {_in([variant, before])} "
                 "ORDER BY time_s", (wid,))
     figs = []
     for axis in ("x_m", "y_m"):
@@ -334,17 +334,17 @@ def _simulation(con, wid: str, variant: str, derived: Path) -> list:
 
 def sagittal_curves(con, wid: str, variant: str, robot: bool) -> dict:
     """name -> (% of the walk, deg) a walk's left sagittal curve of the mapping's pairs: the
-    human's joint angle frame by frame, or the robot's (``h7_trajectories``) times the
+    human's joint angle frame by frame, or the robot's (``robot_trajectories``) times the
     mapping's gain at the human frame each robot sample plays (a slowed robot walk has more)."""
     from pipeline.core import retargeting
     out = {}
     for name, (rt, ht, gain) in retargeting.load_mapping().sagittal.items():
         if robot:
-            d = _q(con, "SELECT human_frame AS at, degrees(angle_rad) AS deg FROM h7_trajectories WHERE walk_id = ? "
+            d = _q(con, "SELECT human_frame AS at, degrees(angle_rad) AS deg FROM robot_trajectories WHERE walk_id = ? "
                         "AND variant = ? AND joint = ? ORDER BY frame", (wid, variant, rt.format(s="l")))
             d["deg"] *= gain
         else:
-            d = _q(con, "SELECT frame AS at, degrees(angle_rad) AS deg FROM joint_angles WHERE capture_id = ? AND "
+            d = _q(con, "SELECT frame AS at, degrees(angle_rad) AS deg FROM joint_angles WHERE walk_id = ? AND "
                         "variant = ? AND joint || '_' || dof = ? ORDER BY frame", (wid, variant, ht.format(s="l")))
         span = d["at"].max() - d["at"].min() if len(d) else 0
         out[name] = (100.0 * (d["at"].to_numpy() - d["at"].min()) / (span or 1.0), d.deg.to_numpy())
@@ -510,7 +510,7 @@ def _compare_captures(con, a: str, b: str, include_implausible: bool = False) ->
             ang, mom = curves[lab, j]
             row[f"peak {name}, deg"] = ang["mean"].max() if len(ang) else np.nan
             row[f"peak {name} moment, N m/kg"] = mom["mean"].abs().max() if len(mom) else np.nan
-        m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE capture_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
+        m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE walk_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
         row["min ZMP margin, mm"] = 1e3 * m.m if m.m is not None else np.nan
         rows.append(row)
     diff = pd.DataFrame(rows)

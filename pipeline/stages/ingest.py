@@ -28,7 +28,7 @@ from pipeline.stages import parallel
 from pipeline.stages.runner import Stage
 from pipeline.store import schema
 
-INGEST_VERSION = "3"
+INGEST_VERSION = "4"
 MIN_FRAMES = 3       # a walk's velocities and accelerations need a frame either side
 EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
@@ -51,7 +51,7 @@ class IngestOptions:
     zeroing: str = "file"        # file | start | none (see c3dtables.plate_tables)
 
 
-def identify(relpath: str) -> dict:
+def path_identity(relpath: str) -> dict:
     """dataset, trial and the stable capture_id of a relative path (who the capture is of is
     pipeline.io.identity's, over all captures)."""
     parts = relpath.split("/")
@@ -159,7 +159,7 @@ def ingest_capture(raw, relpath: str, derived: Path, opts: IngestOptions, force:
 
 
 def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool) -> tuple[dict, bool]:
-    ident = identify(relpath)
+    ident = path_identity(relpath)
     cid = ident["capture_id"]
     state_path = derived / "state" / "ingest" / f"{cid}.json"
     sha = store.sha256_file(path)
@@ -265,7 +265,7 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
     results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in todo],
                                  failed=lambda res: res[0]["status"] != "ok")
     rows = [row for row, _ in results]
-    rows += [{**identify(rel), "relpath": rel, "format": rel.rsplit(".", 1)[-1].lower(), "status": "failed",
+    rows += [{**path_identity(rel), "relpath": rel, "format": rel.rsplit(".", 1)[-1].lower(), "status": "failed",
               "error": err, "kind": None, "ingest_version": INGEST_VERSION} for rel, err in blocked.items()]
     setups, bad_setups = opensim_setups(raw)
     for row in rows:

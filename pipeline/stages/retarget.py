@@ -17,10 +17,10 @@ from pipeline.core.retargeting import Mapping, Retargeted, load_mapping, retarge
 from pipeline.stages import synthesize
 from pipeline.stages.runner import Stage
 
-RETARGET_VERSION = "10"
+RETARGET_VERSION = "11"
 
 
-TABLES = ("h7_trajectories", "retarget_quality", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
+TABLES = ("robot_trajectories", "retarget_quality", "pelvis_pose", "zmp", "stability", "stabilization", "walks")
 STAGE = Stage("retarget", RETARGET_VERSION, reads=("walks", "joint_angles", "pelvis_pose", "stability", "zmp"),
               writes=(*TABLES, "stage_failures"))
 
@@ -66,7 +66,7 @@ def walk_rows(derived: Path, table: str, row: dict, variant: str | None = None) 
     variant = variant or row["variant"]
     for p in walk_files(derived, table, row):
         d = pd.read_parquet(p)
-        d = d[(d["capture_id" if "capture_id" in d else "walk_id"] == row["walk_id"]) & (d.variant == variant)]
+        d = d[(d["walk_id"] == row["walk_id"]) & (d.variant == variant)]
         if len(d):
             return d
     raise ValueError(f"walk {row['walk_id']}: no {table} rows of variant {variant!r} (run gaitware all)")
@@ -84,7 +84,7 @@ def human_walk(derived: Path, row: dict) -> tuple:
             raise ValueError(f"walk {wid}: no record of how it was synthesized (run gaitware synthesize)")
         model = synthesize.body(derived, synthesize.WalkSpec(**state["key"]["spec"]))[0]
     angles, pose, stab, zmp = (walk_rows(derived, t, row) for t in WALK_TABLES)
-    frames, Q = gait_events.configurations(model, angles, pose)
+    frames, Q = gait_events.configurations_from_tables(model, angles, pose)
     stab = stab.set_index("frame").reindex(frames)
     down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
     t = pose.sort_values("frame")["time_s"].to_numpy()
@@ -93,7 +93,7 @@ def human_walk(derived: Path, row: dict) -> tuple:
 
 
 def robot_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r: Retargeted, opts: RetargetOptions) -> dict:
-    """The robot walk's tables: h7_trajectories, retarget_quality and, as for every stabilized
+    """The robot walk's tables: robot_trajectories, retarget_quality and, as for every stabilized
     walk, pelvis_pose (the base), zmp, stability, stabilization and walks (variant: robot_variant)."""
     rm, wid = rb.model, row["walk_id"]
     rv = robot_variant(rm.name, row["variant"])
@@ -106,7 +106,7 @@ def robot_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, 
     iq = np.array([rm.joints[j].idx_q for j in range(2, rm.njoints)])
     n = len(r.t)
     # the walk before re-stabilization too: the physics replay (pipeline/stages/simulate.py) runs both
-    tables["h7_trajectories"] = pd.concat([pd.DataFrame({
+    tables["robot_trajectories"] = pd.concat([pd.DataFrame({
         "walk_id": wid, "variant": variant, "robot": rm.name, "frame": np.tile(frames.astype(np.int32), len(names)),
         "time_s": np.tile(r.t, len(names)), "joint": np.repeat(names, n), "angle_rad": Q[:, iq].T.ravel(),
         "velocity_rad_s": np.gradient(Q[:, iq], r.t, axis=0).T.ravel(),

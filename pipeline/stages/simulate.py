@@ -23,7 +23,7 @@ from pipeline.stages import retarget
 from pipeline.stages.runner import Stage
 
 SIMULATE_VERSION = "7"
-STAGE = Stage("simulate", SIMULATE_VERSION, reads=("walks", "pelvis_pose", "joint_angles", "h7_trajectories", "stability", "zmp"),
+STAGE = Stage("simulate", SIMULATE_VERSION, reads=("walks", "pelvis_pose", "joint_angles", "robot_trajectories", "stability", "zmp"),
               writes=("simulation", "simulation_frames", "stage_failures"))
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
 STRIP_SIZE = (240, 200)        # width, height of each, px
@@ -50,8 +50,8 @@ def _trajectory(derived: Path, row: dict, model, variant: str, frames: np.ndarra
     try:
         pose = retarget.walk_rows(derived, "pelvis_pose", row, variant)
         retargeted = row["body_kind"] == "robot" and row["variant"] != "stabilized"
-        angles = retarget.walk_rows(derived, "h7_trajectories" if retargeted else "joint_angles", row, variant)
-        f, Q = gait_events.configurations(model, angles, pose)
+        angles = retarget.walk_rows(derived, "robot_trajectories" if retargeted else "joint_angles", row, variant)
+        f, Q = gait_events.configurations_from_tables(model, angles, pose)
     except ValueError:
         return None
     keep = np.isin(f, frames) if frames is not None else np.ones(len(f), bool)
@@ -165,7 +165,7 @@ def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = 
     units = []
     for row in rows:
         uid = f"{row['walk_id']}.{row['variant']}"
-        tables = ("pelvis_pose", "joint_angles", "h7_trajectories", "stability", "zmp")
+        tables = ("pelvis_pose", "joint_angles", "robot_trajectories", "stability", "zmp")
         files = sorted({f for t in tables for f in retarget.walk_files(derived, t, row)})
         robot = robots.ROBOTS / f"{row['body']}.toml"
         key = {"inputs": [store.sha256_file(f) for f in files], "options": asdict(opts), "version": SIMULATE_VERSION,

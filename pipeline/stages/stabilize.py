@@ -8,7 +8,7 @@ from pipeline.body import human
 from pipeline.core.retime import TABLES, StabilizeOptions, analyse
 from pipeline.stages.runner import Stage
 
-STABILIZE_VERSION = "12"
+STABILIZE_VERSION = "13"
 STAGE = Stage("stabilize", STABILIZE_VERSION, reads=("joint_angles", "pelvis_pose", "gait_events"),
               writes=(*TABLES, "stage_failures"))
 

@@ -24,7 +24,7 @@ from pipeline.core import biped as bp
 from pipeline.core import footsteps, phantom, stabilize, walk_tables
 from pipeline.stages.runner import Stage
 
-SYNTHESIZE_VERSION = "8"
+SYNTHESIZE_VERSION = "9"
 STAGE = Stage("synthesize", SYNTHESIZE_VERSION, reads=("subjects", "segments", "captures", "joint_angles", "pelvis_pose", "gait_events"),
               writes=("joint_angles", "pelvis_pose", "zmp", "joint_loads", "stability", "walks", "stabilization",
                       "stage_failures"))

@@ -52,11 +52,27 @@ def view_sql(derived: Path, table: str, files: list[Path]) -> str:
             f"hive_partitioning = true, union_by_name = true)")
 
 
+# views beside the tables': a renamed table under its old name (kept for one release), and the
+# clinical angles in degrees, as people query them
+EXTRA_VIEWS = {
+    "h7_trajectories": "SELECT * FROM robot_trajectories",   # the name before issue 22: any robot is in it
+    "joint_angles_deg": "SELECT *, degrees(angle_rad) AS angle_deg FROM joint_angles",
+    "robot_trajectories_deg": "SELECT *, degrees(angle_rad) AS angle_deg, degrees(velocity_rad_s) AS velocity_deg_s "
+                              "FROM robot_trajectories",
+}
+
+
+def extra_view_sql(temporary: bool = False) -> list[str]:
+    """The CREATE statements of EXTRA_VIEWS (temporary: over a connection's own views of the tables)."""
+    kind = "OR REPLACE TEMP VIEW" if temporary else "VIEW"
+    return [f"CREATE {kind} {quote_ident(name)} AS {select}" for name, select in EXTRA_VIEWS.items()]
+
+
 def build(derived: Path, force: bool = False) -> bool:
     """(Re)write gait.duckdb when its view definitions changed (or ``force``). Returns True if
     written."""
     derived = Path(derived).resolve()
-    statements = [view_sql(derived, t, compact.compact(derived, t)) for t in schema.contracts()]
+    statements = [view_sql(derived, t, compact.compact(derived, t)) for t in schema.contracts()] + extra_view_sql()
     cols = [(t, c["name"], c["type"], c["unit"], c["description"])
             for t, spec in schema.contracts().items() for c in spec["columns"]]
     digest = hashlib.sha256("\n".join(statements + [repr(cols)]).encode()).hexdigest()

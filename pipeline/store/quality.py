@@ -79,7 +79,7 @@ def _reasons(con, derived: Path | None = None) -> pd.DataFrame:
     con.register("gaitware_limits", _limits())
     try:
         j = _df(con, "SELECT capture_id, arg_max(a.joint || ' ' || a.dof, share) AS dof, max(share) AS share FROM ("
-                     "SELECT capture_id, joint, dof, avg(CASE WHEN angle_rad <= lo + ? OR angle_rad >= hi - ? "
+                     "SELECT walk_id AS capture_id, joint, dof, avg(CASE WHEN angle_rad <= lo + ? OR angle_rad >= hi - ? "
                      "THEN 1.0 ELSE 0.0 END) AS share FROM joint_angles JOIN gaitware_limits USING (joint, dof) "
                      "WHERE variant = 'as_measured' AND valid GROUP BY ALL) a GROUP BY capture_id HAVING max(share) > ?",
                 [LIMIT_MARGIN_RAD, LIMIT_MARGIN_RAD, c["joint_on_limit"]["limit"]])
@@ -89,7 +89,7 @@ def _reasons(con, derived: Path | None = None) -> pd.DataFrame:
                f"(limit {100 * c['joint_on_limit']['limit']:.0f} %)") for r in j.itertuples()]
     w = c["walking_speed"]
     v = _df(con, "WITH cyc AS (SELECT capture_id, avg(speed_m_s) AS v FROM gait_cycles GROUP BY ALL), "
-                 "pel AS (SELECT capture_id, sqrt(power(arg_max(x_m, frame) - arg_min(x_m, frame), 2) + "
+                 "pel AS (SELECT walk_id AS capture_id, sqrt(power(arg_max(x_m, frame) - arg_min(x_m, frame), 2) + "
                  "power(arg_max(y_m, frame) - arg_min(y_m, frame), 2)) / nullif(max(time_s) - min(time_s), 0) AS v "
                  "FROM pelvis_pose WHERE variant = 'as_measured' GROUP BY ALL) "
                  "SELECT capture_id, coalesce(cyc.v, pel.v) AS v, cyc.v IS NOT NULL AS cycles "
@@ -103,9 +103,9 @@ def _reasons(con, derived: Path | None = None) -> pd.DataFrame:
                   f"WHERE variant = 'as_measured' AND peak_force_n / (s.mass_kg * {G}) > ?", [c["residual_force"]["limit"]])
     parts += [(r.capture_id, "dynamics", f"residual force peaks at {r.bw:.2f} body weights (limit "
                f"{c['residual_force']['limit']:g})") for r in rf.itertuples()]
-    t = _df(con, "SELECT capture_id, arg_max(joint || ' ' || dof, abs(torque_nm_per_kg)) AS dof, "
+    t = _df(con, "SELECT walk_id AS capture_id, arg_max(joint || ' ' || dof, abs(torque_nm_per_kg)) AS dof, "
                  "max(abs(torque_nm_per_kg)) AS t FROM joint_loads WHERE variant = 'as_measured' AND known "
-                 "GROUP BY capture_id HAVING max(abs(torque_nm_per_kg)) > ?", [c["joint_torque"]["limit"]])
+                 "GROUP BY walk_id HAVING max(abs(torque_nm_per_kg)) > ?", [c["joint_torque"]["limit"]])
     parts += [(r.capture_id, "dynamics", f"{r.dof} torque {r.t:.1f} N m/kg (limit {c['joint_torque']['limit']:g})")
               for r in t.itertuples()]
     parts += _walk_reasons(con, c, "retarget", "retarget_quality", "true", RETARGET_CHECKS)
@@ -151,7 +151,7 @@ def _unreplayed(con, derived: Path) -> list:
         if row["body_kind"] != "robot" or row["walk_id"] not in caps:
             continue
         uid = f"{row['walk_id']}.{row['variant']}"
-        plan = store.table_path(derived, "h7_trajectories", row["dataset"], uid)
+        plan = store.table_path(derived, "robot_trajectories", row["dataset"], uid)
         state = store.read_json(derived / "state" / "simulate" / f"{uid}.json") or {}
         if plan.exists() and store.sha256_file(plan) not in state.get("key", {}).get("inputs", []):
             out.append((row["walk_id"], "retarget", f"{row['variant']}: its plan is not replayed as it is now (run "

@@ -49,4 +49,6 @@ def plausible_only(con) -> None:
         if key and name != "capture_quality":
             con.execute(f'CREATE OR REPLACE TEMP VIEW "{name}" AS SELECT * FROM {q}.main."{name}" '
                         f"WHERE {key} NOT IN (SELECT id FROM {left_out})")
+    for statement in catalog.extra_view_sql(temporary=True):   # over the views above, not the database's
+        con.execute(statement)
 

@@ -2,7 +2,7 @@
 -- any --load variant shows): per capture, joint and DOF, the peak |moment| as measured and with
 -- the load, in N m and per kg of body (the body without the load), and the ratio.
 WITH peak AS (
-  SELECT capture_id, variant, joint, dof, max(abs(torque_nm)) AS nm, max(abs(torque_nm_per_kg)) AS nm_kg
+  SELECT walk_id AS capture_id, variant, joint, dof, max(abs(torque_nm)) AS nm, max(abs(torque_nm_per_kg)) AS nm_kg
   FROM joint_loads
   WHERE known AND (variant = 'as_measured' OR variant LIKE 'load_%')
   GROUP BY ALL

@@ -6,8 +6,8 @@ SELECT c.dataset, c.subject_id,
        CASE WHEN l.joint = 'knee_l' THEN 'left' ELSE 'right' END AS side,
        round(max(l.torque_nm_per_kg), 3) AS peak_flexion_nm_per_kg,
        round(-min(l.torque_nm_per_kg), 3) AS peak_extension_nm_per_kg,
-       count(DISTINCT l.capture_id) AS captures
-FROM joint_loads l JOIN captures c USING (capture_id)
+       count(DISTINCT l.walk_id) AS captures
+FROM joint_loads l JOIN captures c ON c.capture_id = l.walk_id
 WHERE l.variant = 'as_measured' AND l.joint IN ('knee_l', 'knee_r') AND l.dof = 'flexion' AND l.known
 GROUP BY ALL
 ORDER BY ALL

@@ -1,1 +1,0 @@
-"""The digital human and the robots: its definition, anthropometry, marker sets, sides, loads."""

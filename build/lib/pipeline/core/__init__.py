@@ -1,1 +1,0 @@
-"""The mathematics: filters, IK, the biped, ZMP, stabilization, footsteps, inverse dynamics, re-timing, retargeting."""

@@ -1,1 +1,0 @@
-"""Physics replay: the MJCF model and MuJoCo runs, and why a walk fell."""
