@@ -412,6 +412,19 @@ def cmd_docs(args) -> int:
         if name in stale:
             (out / name).write_text(text)
     print(f"docs: {len(stale)} of {len(generated_docs())} pages under {out} rewritten")
+    if args.validation:
+        from pipeline.report import validation
+        from pipeline.store import catalog
+        derived = Path(args.validation).resolve()
+        con = catalog.connect(derived)
+        try:
+            sets = con.execute("SELECT dataset, count(*) FROM captures GROUP BY ALL ORDER BY ALL").fetchall()
+            files = sum(n for _, n in sets)
+            page = validation.markdown(con, f"{files} files under RAW (datasets: {', '.join(f'{d} {n}' for d, n in sets)})")
+        finally:
+            con.close()
+        (out / "validation.md").write_text(page)
+        print(f"docs: {out / 'validation.md'} written from {derived}")
     return 0
 
 
@@ -591,7 +604,7 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                          "base: one alone")
     st.add_argument("--no-plant", action="store_true",
                     help="stabilize the feet as captured instead of planting each stance foot on the floor "
-                         "(docs/stabilization.md)")
+                         "(docs/methods/stabilize.md)")
     st.set_defaults(func=cmd_stages)
 
     sy = sub.add_parser("synthesize", parents=[derived_opt, force, stab_opts],
@@ -676,6 +689,8 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
     dc = sub.add_parser("docs", help="write the docs/ pages rendered from the code (tables.md, cli.md, body.md)")
     dc.add_argument("--out", default="docs", help="folder (default docs)")
     dc.add_argument("--check", action="store_true", help="write nothing; fail if a page differs from what the code renders")
+    dc.add_argument("--validation", metavar="DERIVED",
+                    help="also write validation.md from that database's validation table (what make all made)")
     dc.set_defaults(func=cmd_docs)
     return p
 

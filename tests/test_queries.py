@@ -111,7 +111,7 @@ def test_a_bad_robot_retarget_leaves_the_robot_tables_not_the_human_ones(sample_
     sliding over 5 mm, a joint over its speed limit, slowed over 1.5 x sqrt(k), a ZMP outside
     the feet, a plan needing more than a joint's effort limit): the sample's H7 retarget, the
     stair descent, fails two (a knee 1.05 x its speed limit at the slowing's bound, its plan
-    over an effort limit; docs/retarget.md) and does not slide. On a copy within those limits
+    over an effort limit; docs/methods/retarget.md) and does not slide. On a copy within those limits
     it is ok; sliding its feet 12 mm, the capture is implausible at retarget only, and named
     queries keep its human tables and leave its robot tables out."""
     import shutil

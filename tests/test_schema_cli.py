@@ -88,7 +88,13 @@ def test_catalog_answers_over_files_older_than_a_column(tmp_path):
     assert row == ("all", 0.01, None)
 
 
-def test_docs_dof_table_is_the_definition():
-    from pipeline.body import human
-    assert human.dof_markdown() in (ROOT / "docs" / "digital-human.md").read_text(), \
-        "docs/digital-human.md's DOF table is stale: paste pipeline.body.human.dof_markdown()"
+def test_every_relative_link_in_the_docs_resolves():
+    """README.md and docs/ link only to files that exist (pages moved into docs/methods/ once)."""
+    import re
+    pages = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if not re.match(r"[a-z]+://", target) and not (page.parent / target).exists():
+                broken.append(f"{page.relative_to(ROOT)} -> {target}")
+    assert broken == []

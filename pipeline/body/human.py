@@ -282,7 +282,7 @@ def total_mass(model) -> float:
 
 
 def dof_markdown(definition: Definition | None = None) -> str:
-    """The table of DOFs in docs/digital-human.md: axis, range and what a positive angle means."""
+    """The table of DOFs in docs/methods/fit.md: axis, range and what a positive angle means."""
     definition = definition or load_definition()
     lines = ["| joint | DOF (URDF joint `<joint>_<dof>`) | axis (parent frame) | range, deg | positive means |",
              "|---|---|---|---|---|"]
@@ -311,7 +311,7 @@ def body_markdown(definition: Definition | None = None) -> str:
         "",
         "Rendered from `schema/digital_human.toml` (the only place the body is defined) by `gaitware docs`;",
         "a test checks that this page is what the code renders. The method, frames and fitting are in",
-        "[digital-human.md](digital-human.md).",
+        "[methods/fit.md](methods/fit.md).",
         "",
         f"{len(definition.segments)} segments; the `paper` variant locks {locked} (Kagami & Kuffner's model).",
         "",

@@ -50,6 +50,8 @@ class Legs:
 
 @dataclass
 class Biped:
+    """A model's two legs as the stabilizer and the footstep planner see them: the leg chains, the
+    standing pose and the soles (SI units, lab frame z up)."""
     model: object
     legs: Legs
     base_R: np.ndarray    # base orientation standing, facing +x
@@ -258,6 +260,8 @@ def rotvec(R: np.ndarray) -> np.ndarray:
 
 @dataclass
 class LegSolution:
+    """Both legs solved to their footstep frames over n samples (rad, m): the angles, the error left
+    and the kinematics at the solution."""
     q: np.ndarray         # (2, n, CHAIN) chain angles
     error: np.ndarray     # (2, n) ankle error left, the larger of m and rad
     R: np.ndarray         # (2, n, k, 3, 3) the legs' joint frames at q (legs_fk)
@@ -330,6 +334,7 @@ def step_frames(steps: np.ndarray) -> np.ndarray:
 
 
 def base_rotation(biped: Biped, yaw: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) base orientations: the standing one turned by ``yaw`` (n,) rad about the vertical."""
     c, s = np.cos(yaw), np.sin(yaw)
     Rz = np.zeros((len(yaw), 3, 3))
     Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
@@ -419,6 +424,8 @@ class Tree:
 
 
 def tree(model) -> Tree:
+    """The model's joint tree below the floating base as arrays (axes, placements, masses, inertias)
+    for batched kinematics over frames."""
     ids = np.arange(2, model.njoints)
     pos = {int(j): i for i, j in enumerate(ids)}
     axes = np.array([joint_axis(model.joints[int(j)]) for j in ids])

@@ -53,6 +53,8 @@ class SubjectInfo:
 
 @dataclass
 class Calibration:
+    """A subject's body fitted to a static trial: its segments, joint centres over the static frames
+    (m), marker residuals and what the fit warns of."""
     body: Body
     centres: dict            # name -> (n, 3) lab positions over the static frames
     residuals: list          # dicts: marker, segment, offset, rms, max

@@ -33,6 +33,8 @@ LIFT_S = 0.1        # after lift-off a swinging leg still limits how high the ba
 
 @dataclass(frozen=True)
 class Footsteps:
+    """A walk planned as footsteps: landing frames (side, x, y, z m, yaw rad) in order, and the
+    paper's timing (s)."""
     steps: tuple                 # ((side, x, y, z, yaw), ...): landing footstep frames in order
     start: dict = field(default_factory=dict)   # side -> (x, y, z, yaw) standing at the start
     swing_s: float = 0.8
@@ -93,6 +95,8 @@ def forward(b: bp.Biped, steps: int = 4, step_m: float = 0.28, first: str = "r",
 
 @dataclass
 class Walk:
+    """A walk made from Footsteps, before stabilization: feet, support, target ZMP (m) and the
+    initial whole-body trajectory at times t (s)."""
     t: np.ndarray            # (n,) s
     feet: dict               # side -> (n, 5) the foot's frame x, y, z, yaw, pitch (in the air: swinging)
     down: dict               # side -> (n,) bool

@@ -31,6 +31,8 @@ FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
 
 @dataclass(frozen=True)
 class GaitOptions:
+    """Gait stage options: the vertical force (N) a foot on a plate must exceed, and the shortest
+    contact (s)."""
     fz_threshold_n: float = 20.0
     min_contact_s: float = 0.1
 
@@ -302,6 +304,8 @@ def curves(angles: pd.DataFrame, cyc: pd.DataFrame, rate: float) -> pd.DataFrame
 
 
 def file_events(events: pd.DataFrame | None) -> list:
+    """The foot strikes and foot offs an ``events`` table (the file's C3D events) holds, as (side,
+    event, frame, source, plate)."""
     if events is None or events.empty:
         return []
     out = []

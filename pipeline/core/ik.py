@@ -18,6 +18,8 @@ _DIAG = [0, 1, 2]
 
 @dataclass(frozen=True)
 class MarkerModel:
+    """Where each marker sits on the model: its joint, its offset in that joint's frame (m) and the
+    DOFs that move it."""
     labels: list
     joint: np.ndarray        # (M,) parent joint index of each marker frame
     offset: np.ndarray       # (M, 3) marker in its joint's frame

@@ -50,6 +50,8 @@ LEG = ("hip", "knee", "ankle")
 
 @dataclass(frozen=True)
 class DynamicsOptions:
+    """Dynamics stage options: the low-pass cutoff (Hz), the plates' force threshold (N), carried
+    loads and mass refits."""
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     fz_threshold_n: float = 20.0
     loads: tuple = ()          # "hand_right=10kg", ...: one more variant each (pipeline.body.loads)
@@ -83,6 +85,8 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
 
 
 def ankle_joint_ids(model) -> dict:
+    """side -> the model's joint id of that ankle's last DOF (inversion), where a foot's ground
+    reaction is applied."""
     return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in sides.LETTER}
 
 

@@ -72,6 +72,8 @@ PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component,
 
 @dataclass(frozen=True)
 class KinematicsOptions:
+    """Kinematics stage options: the markers' low-pass cutoff (Hz), the IK's iterations and its
+    priors."""
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     max_iter: int = 5
     # m^2/rad^2 pull toward zero (ik.solve_frame) by DOF name: a foot carrying only heel and toe
@@ -84,6 +86,8 @@ class KinematicsOptions:
 
 
 class KinematicsError(ValueError):
+    """A capture the inverse kinematics cannot solve (too few markers on a segment); the message
+    says which."""
     pass
 
 
@@ -255,6 +259,8 @@ def aliases_of(sub: dict) -> dict:
 
 
 def untracked_labels(ms) -> set:
+    """The marker set's labels that do not follow the rigid segment they sit on (UNTRACKED_ROLES),
+    left out of the fit."""
     return {lab for role in UNTRACKED_ROLES if role in ms.roles for _, side in ms.role_keys(role)
             for lab in ms.labels(role, side)}
 

@@ -61,6 +61,8 @@ OVERLAP = 2               # frames: the least double support a stance ended by L
 
 @dataclass
 class Feet:
+    """Each foot over a walk: its frame, whether it is down, on its toe or planted, the floor under
+    it and where its centre of pressure is (m, rad)."""
     rows: dict            # side -> (n, 5) the foot frames x, y, z, yaw, pitch (toes down +)
     down: dict            # side -> (n,) bool
     heel_off: dict        # side -> (n,) bool: on its toe edge (or toe link)
@@ -516,6 +518,7 @@ KNEE_START = np.radians(10.0)     # the leg IK starts bent at least this much (a
 
 @dataclass
 class Planted:
+    """A walk with its stance feet planted on their footprints and its legs re-solved to them."""
     Q: np.ndarray           # (n, nq) the walk with its legs re-solved to the planted feet
     feet: Feet
     frames: dict            # side -> (n, 4, 4) the planted footstep frames

@@ -86,6 +86,8 @@ ROBOT_WINDOW = np.radians(90.0)   # how far the stabilizer may turn a robot leg 
 
 @dataclass(frozen=True)
 class Mapping:
+    """How a human walk maps onto a robot: joint by joint (gain, offset rad), its toe joint and the
+    sagittal curves compared (schema/robots/<robot>_mapping.toml)."""
     robot: str
     joints: dict          # robot joint -> (human joint, gain, offset rad)
     toe: str | None       # toe joint template ({s})
@@ -111,6 +113,8 @@ def load_mapping(path: str | Path | None = None, robot: str = "h7") -> Mapping:
 
 
 def check_mapping(mapping: Mapping, human_model, robot_model) -> None:
+    """Raise ValueError naming every joint of ``mapping`` that the human or robot model does not
+    have."""
     bad = [f"{r} (robot)" for r in mapping.joints if not robot_model.existJointName(r)]
     bad += [f"{h} (human)" for h, _, _ in mapping.joints.values() if not human_model.existJointName(h)]
     if mapping.toe:
@@ -170,6 +174,8 @@ def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
 
 @dataclass
 class Retargeted:
+    """A human walk retargeted to a robot and re-stabilized: times (s), configurations before and
+    after, the stabilizer's result and the feet."""
     t: np.ndarray
     Q: np.ndarray              # (n, nq) the robot's stabilized walk
     Q_initial: np.ndarray      # before stabilization
@@ -337,6 +343,8 @@ def out_of_reach(rb: bp.Biped, Q: np.ndarray, frames: dict) -> np.ndarray:
 
 @dataclass
 class Warp:
+    """A robot walk's clock against the human walk it follows, where it was slowed for the robot's
+    speed limits."""
     x: np.ndarray          # (m,) where each robot sample falls on the human walk (fractional frame index)
     slow: np.ndarray       # (n,) each human frame's slowing beyond sqrt(k) (>= 1)
     step: float            # human seconds per robot sample, before sqrt(k)

@@ -40,6 +40,8 @@ TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "w
 
 @dataclass(frozen=True)
 class StabilizeOptions:
+    """Stabilize stage options: the method, gain K and tolerance (mm) of Kagami & Kuffner's
+    iteration (docs/methods/synthesize.md), what compensates, and re-timings."""
     method: str = "paper"
     gain_k: float = 0.6
     tolerance_mm: float = 1.0

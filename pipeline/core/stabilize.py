@@ -54,6 +54,8 @@ def solve_eq5(a: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclass
 class Result:
+    """What stabilization made of a walk: the final configurations, its model ZMP before and after
+    (m), one log row per iteration."""
     Q: np.ndarray           # (n, nq) final configurations
     zmp: np.ndarray         # (n, 2) final model ZMP
     initial_zmp: np.ndarray
@@ -84,6 +86,8 @@ class Upper:
 
 
 def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarray) -> Upper:
+    """The upper body's (everything but the legs) share of the ZMP equation's wrench over the walk Q
+    sampled at dt (s) (eq. 1, link by link)."""
     R, p = bp.tree_fk(tree, bp.base_rotations(Q), Q[:, :3], Q, skip=b.legs.joints)
     keep = np.flatnonzero(~np.isin(np.append(tree.joints, 1), b.legs.joints))
     R, com = R[:, keep], p[:, keep]

@@ -163,7 +163,7 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
     robot, walks shared out over the run's workers (pipeline/stages/parallel.py); a walk that fails is
     recorded in ``stage_failures`` and the others go on."""
     from pipeline import store
-    from pipeline.stages import parallel, runner
+    from pipeline.stages import runner
     derived = Path(derived).resolve()
     model, params, urdf, robot_file = robot(opts)
     mapping = load_mapping(opts.mapping, params["robot"]["name"])
@@ -186,12 +186,8 @@ def run(derived: Path, opts: RetargetOptions = RetargetOptions(), force: bool = 
             produce = partial(_walk_outputs, derived, opts, row, rv, uid)
         except ValueError as exc:
             key, produce = {"walk": ident, "options": asdict(opts), "version": RETARGET_VERSION}, runner.failing(exc)
-        units.append((runner.refresh, (derived, "retarget", uid, row["dataset"], key, produce,
-                                      f"walk {row['walk_id']} ({row['variant']})", force)))
-    results = parallel.run_units("retarget", units, failed=lambda res: res[1] is not None, noun="walks")
-    written = sum(rewritten for rewritten, _ in results)
-    failed = sum(error is not None for _, error in results)
-    ids = {f"{r['walk_id']}.{robot_variant(model.name, r['variant'])}" for r in rows}
-    store.forget(derived, "retarget", ids, mine=lambda st: st.get("key", {}).get("options", {}).get("robot") == opts.robot)
-    runner.write_failures(derived, "retarget")
+        units.append(runner.Unit(uid, row["dataset"], key, produce, f"walk {row['walk_id']} ({row['variant']})"))
+    # only this robot's units are forgotten: another robot's retargets are its own run's
+    written, failed = runner.refresh_all(derived, "retarget", units, force, noun="walks", keep={u.uid for u in units},
+                                       mine=lambda st: st.get("key", {}).get("options", {}).get("robot") == opts.robot)
     return {"walks": len(rows), "written": written, "failed": failed, "ok": len(rows) - failed, "robot": model.name}

@@ -1,7 +1,18 @@
-"""The runner stage."""
+"""The one runner of the stages' units (a capture, a walk): each unit is skipped when its key
+(inputs, version, options, model) and outputs are unchanged, else produced and its tables written
+atomically; what it no longer writes is dropped, units that are gone are forgotten, every
+failure is recorded with its reason in ``stage_failures`` without stopping the others, and
+progress is printed as units finish (in parallel: pipeline.stages.parallel).
+
+``run`` is the per-capture loop of kinematics, gait, dynamics and stabilize; synthesize, retarget
+and simulate build their walk units and hand them to ``refresh_all``. Ingest and fit keep their
+own units (files, subjects): each produces a row of ``captures`` or ``subjects`` and fails into
+that row, not into ``stage_failures``.
+"""
 from __future__ import annotations
 
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -11,6 +22,18 @@ import pandas as pd
 from pipeline import store
 from pipeline.stages import parallel
 from pipeline.store import fitted_subjects, read, schema
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of a stage's work: its id (the file name of its outputs and state), its dataset,
+    the key that decides whether it is redone, ``produce()`` -> [(table, file name, DataFrame)],
+    and what names its input in an error (a file, a walk)."""
+    uid: str
+    dataset: str
+    key: dict
+    produce: Callable
+    where: str
 
 
 @dataclass(frozen=True)
@@ -92,16 +115,26 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
         key = {"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
                "options": options, "model": store.sha256_file(derived / sub["model_path"]),
                "markers": [sub.get("marker_set"), sub.get("marker_aliases")]}
-        produce = partial(_produce, work, r, sub, derived, reads)
-        units.append((refresh, (derived, name, cid, ds, key, produce, r["relpath"], force)))
-    results = parallel.run_units(name, units, failed=lambda res: res[1] is not None)
-    written = sum(rewritten for rewritten, _ in results)
-    failed = sum(error is not None for _, error in results)
-    written += store.forget(derived, name, {r["capture_id"] for r in todo})
-    write_failures(derived, name)
+        units.append(Unit(cid, ds, key, partial(_produce, work, r, sub, derived, reads), r["relpath"]))
+    written, failed = refresh_all(derived, name, units, force, keep={r["capture_id"] for r in todo})
     return {"captures": len(todo), "written": written, "failed": failed, "ok": len(todo) - failed,
             "skipped_no_subject": len(no_subject)}
 
+
+def refresh_all(derived: Path, name: str, units: list, force: bool = False, noun: str = "captures",
+              keep: set | None = None, mine=lambda state: True) -> tuple[int, int]:
+    """Every Unit of stage ``name`` refreshed (in parallel, with progress); then the stage's units
+    not in ``keep`` (and ``mine(state)``) forgotten with their outputs (``keep`` None: none,
+    for a run over some of the units), and ``stage_failures`` written. Returns (units written
+    or dropped, units failed)."""
+    calls = [(refresh, (derived, name, u.uid, u.dataset, u.key, u.produce, u.where, force)) for u in units]
+    results = parallel.run_units(name, calls, failed=lambda res: res[1] is not None, noun=noun)
+    written = sum(rewritten for rewritten, _ in results)
+    failed = sum(error is not None for _, error in results)
+    if keep is not None:
+        written += store.forget(derived, name, keep, mine)
+    write_failures(derived, name)
+    return written, failed
 
 def write_failures(derived: Path, name: str) -> None:
     """``stage_failures`` of stage ``name``: the last error of each of its units (their state files)."""

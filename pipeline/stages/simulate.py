@@ -156,7 +156,7 @@ def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = 
     stabilization where kept; a walk whose simulation fails is recorded in ``stage_failures``
     (a fall is a result, not a failure)."""
     from pipeline import store
-    from pipeline.stages import parallel, runner
+    from pipeline.stages import runner
     derived = Path(derived).resolve()
     every = store.walks(derived)
     if missing := sorted(set(opts.walks) - {r["walk_id"] for r in every}):
@@ -170,13 +170,9 @@ def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = 
         robot = robots.ROBOTS / f"{row['body']}.toml"
         key = {"inputs": [store.sha256_file(f) for f in files], "options": asdict(opts), "version": SIMULATE_VERSION,
                "robot": store.sha256_file(robot) if row["body_kind"] == "robot" and robot.exists() else None}
-        produce = partial(_outputs, derived, row, opts, uid)
-        units.append((runner.refresh, (derived, "simulate", uid, row["dataset"], key, produce,
-                                      f"walk {row['walk_id']} ({row['variant']})", force)))
-    results = parallel.run_units("simulate", units, failed=lambda res: res[1] is not None, noun="walks")
-    written = sum(rewritten for rewritten, _ in results)
-    failed = sum(error is not None for _, error in results)
-    if not opts.walks:
-        written += store.forget(derived, "simulate", {f"{r['walk_id']}.{r['variant']}" for r in rows})
-    runner.write_failures(derived, "simulate")
+        units.append(runner.Unit(uid, row["dataset"], key, partial(_outputs, derived, row, opts, uid),
+                                 f"walk {row['walk_id']} ({row['variant']})"))
+    # a run over some walks (--walk) forgets none of the others
+    keep = None if opts.walks else {u.uid for u in units}
+    written, failed = runner.refresh_all(derived, "simulate", units, force, noun="walks", keep=keep)
     return {"walks": len(rows), "written": written, "failed": failed, "ok": len(rows) - failed}

@@ -10,9 +10,8 @@ and, for a digital human, ``joint_loads`` (RNEA with the ground reaction shared 
 """
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -243,25 +242,23 @@ def _prepare(derived: Path, spec: WalkSpec):
     return key, lambda: from_capture(model, b, spec, kind, *src[:-1]) if src else synthesize(model, b, spec, kind)
 
 
+def _tables(wid: str, make) -> list:
+    return [(name, wid, t) for name, t in make().items()]
+
+
 def run(derived: Path, specs: list[WalkSpec], force: bool = False) -> dict:
     """Synthesize each walk, skipping those whose spec, model (and source capture) and stage
     version are unchanged; a walk that fails is recorded in ``stage_failures`` and the others go on."""
     from pipeline.stages import runner
     derived = Path(derived).resolve()
-    written, failed, t0 = 0, 0, time.monotonic()
-    for n, spec in enumerate(specs, start=1):
+    units = []
+    for spec in specs:
         wid = spec.id()
         try:
             key, make = _prepare(derived, spec)
         except ValueError as exc:      # no such body or capture: recorded as the walk's failure
             key, make = {"spec": asdict(spec), "version": SYNTHESIZE_VERSION}, runner.failing(exc)
-        rewritten, error = runner.refresh(derived, "synthesize", wid, DATASET, key,
-                                         lambda: [(name, wid, t) for name, t in make().items()],  # noqa: B023
-                                         f"walk {wid}", force)
-        failed += error is not None
-        if rewritten:
-            written += 1
-            print(f"[synthesize] {n}/{len(specs)} walks, {failed} failed, {time.monotonic() - t0:.1f}s",
-                  file=sys.stderr, flush=True)
-    runner.write_failures(derived, "synthesize")       # every walk's, not only this run's
+        units.append(runner.Unit(wid, DATASET, key, partial(_tables, wid, make), f"walk {wid}"))
+    # specs are what this run asks for: a walk asked for before and not now is kept
+    written, failed = runner.refresh_all(derived, "synthesize", units, force, noun="walks")
     return {"walks": len(specs), "written": written, "failed": failed, "ok": len(specs) - failed}
