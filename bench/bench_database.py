@@ -33,7 +33,7 @@ def main():
         caps = con.execute("SELECT capture_id, dataset, relpath, subject_id, status, kind FROM captures").df()
         cq = con.execute("SELECT capture_id, stage, status, reasons FROM capture_quality").df()
         subs = con.execute("SELECT subject_id, status FROM subjects").df()
-        loads = set(con.execute("SELECT DISTINCT capture_id FROM joint_loads WHERE variant = 'as_measured' AND known")
+        loads = set(con.execute("SELECT DISTINCT walk_id AS capture_id FROM joint_loads WHERE variant = 'as_measured' AND known")
                     .df().capture_id)
         # the labels each dynamic capture shows at all (markersets.present_labels with share 0), in one query
         seen = con.execute("SELECT capture_id, list(DISTINCT marker) AS labels FROM markers JOIN captures USING "

@@ -34,9 +34,9 @@ def main():
         derived = sample_derived(tmp, (kinematics.run,))
         src = next((derived / "tables" / "joint_angles").rglob("*.parquet"))
         t = pq.read_table(src)
-        col = t.schema.get_field_index("capture_id")
+        col = t.schema.get_field_index("walk_id")
         for i in range(CAPTURES - 1):
-            pq.write_table(t.set_column(col, "capture_id", pa.array([f"copy{i:04d}"] * t.num_rows)),
+            pq.write_table(t.set_column(col, "walk_id", pa.array([f"copy{i:04d}"] * t.num_rows)),
                            src.parent / f"copy{i:04d}.parquet", row_group_size=store.ROW_GROUP_ROWS, compression="zstd")
         raw = duckdb.connect()
         pattern = (derived / "tables" / "joint_angles" / "**" / "*.parquet").as_posix()

@@ -214,7 +214,8 @@ def cmd_stages(args) -> int:
 
 
 def _must_hold_a_run(derived: Path) -> None:
-    if not (derived / "tables" / "captures" / "captures.parquet").exists():
+    from pipeline import store
+    if not store.captures_path(derived).exists():
         raise FileNotFoundError(f"DERIVED folder {derived} holds no gaitware run (no tables/captures); give it with "
                                 "--derived DIR (or DERIVED=DIR with make), or run gaitware ingest (or make all) first")
 

@@ -169,3 +169,23 @@ def test_one_meaning_per_public_name():
                 where.setdefault(node.name, []).append(_key(p))
     twice = {name: mods for name, mods in where.items() if len(mods) > 1 and name not in SHARED_MEANINGS}
     assert twice == {}
+
+
+def test_core_docstrings_document_every_parameter_and_return():
+    """numpydoc's checks of pyproject's [tool.numpydoc_validation] (GL08, PR01, PR02, RT01) on
+    every module of core/: each public function and class documents each parameter (type, shape,
+    unit) and what it returns."""
+    import subprocess
+    import sys
+    files = sorted(str(p.relative_to(ROOT)) for p in (PACKAGE / "core").glob("*.py"))
+    done = subprocess.run([sys.executable, "-m", "numpydoc", "lint", "--config", str(ROOT), *files], cwd=ROOT,
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and not done.stdout.strip(), done.stdout[-3000:]
+
+
+def test_table_paths_are_spelled_only_in_the_store():
+    """Where a table's files lie (DERIVED/tables/<table>/...) is store's to say: no other module
+    builds the path itself."""
+    spelled = [str(p.relative_to(ROOT)) for p in PACKAGE.rglob("*.py")
+               if p != PACKAGE / "store" / "__init__.py" and '"tables" /' in p.read_text()]
+    assert spelled == []

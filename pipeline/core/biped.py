@@ -27,9 +27,47 @@ DAMPING = 1e-6   # Levenberg-Marquardt term of the leg IK (m^2): a straight knee
 
 
 @dataclass
-class Legs:
-    """Both legs, stacked (left 0, right 1) joint for joint: the chain from the base to the
-    ankle (CHAIN joints), then the joints below the ankle (a toe), which the IK leaves alone."""
+class Legs:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Both legs, stacked (left 0, right 1) joint for joint.
+
+    Each leg is the chain from the base to the ankle (CHAIN joints), then the joints below the
+    ankle (a toe), which the IK leaves alone; k is the number of joints of a leg, both legs alike.
+
+    Parameters
+    ----------
+    joints : (2, k) ndarray of int
+        Pinocchio joint ids.
+    parent : (k,) ndarray of int
+        Position of each joint's parent in a leg's row (-1: the base).
+    idx_q : (2, k) ndarray of int
+        Index of each joint's angle in the configuration vector (Pinocchio's ``idx_q``).
+    M : (2, k, 4, 4) ndarray
+        Placement in the parent joint's frame (homogeneous transform, translation in m).
+    axis : (2, k, 3) ndarray
+        Unit rotation axis in the joint frame.
+    K : (2, k, 3, 3) ndarray
+        Its skew matrix.
+    K2 : (2, k, 3, 3) ndarray
+        The square of the skew matrix, ``K @ K`` (Rodrigues' formula).
+    lower : (2, CHAIN) ndarray
+        Lower limits of the chain, rad.
+    upper : (2, CHAIN) ndarray
+        Upper limits of the chain, rad.
+    mass : (2, k) ndarray
+        Body masses, kg.
+    com : (2, k, 3) ndarray
+        Centre of mass in the joint frame, m.
+    inertia : (2, k, 3, 3) ndarray
+        Inertia tensor about the centre of mass, kg m^2.
+    plain : (k,) ndarray of bool
+        The placement does not rotate, on both sides (a shortcut).
+    coord : (k,) ndarray of int
+        0, 1, 2: the axis is +-x, y, z on both sides; -1: another axis.
+    sign : (2, k) ndarray
+        Its sign per side (+1 or -1; 1 where ``coord`` is -1).
+    offset_axes : tuple of tuple of int
+        Per joint, the components (0, 1, 2: x, y, z) its placement translates along.
+    """
     joints: np.ndarray    # (2, k) Pinocchio joint ids
     parent: np.ndarray    # (k,) position of each joint's parent (-1: the base)
     idx_q: np.ndarray     # (2, k)
@@ -49,9 +87,51 @@ class Legs:
 
 
 @dataclass
-class Biped:
-    """A model's two legs as the stabilizer and the footstep planner see them: the leg chains, the
-    standing pose and the soles (SI units, lab frame z up)."""
+class Biped:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A model's two legs as the stabilizer and the footstep planner see them.
+
+    The leg chains, the standing pose and the soles (SI units but for the angles in degrees that
+    say so in their name; lab frame, z up). Per-side dicts are keyed by ``sides.LETTERS`` ("l", "r").
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model, with a floating base.
+    legs : Legs
+        The leg chains.
+    base_R : (3, 3) ndarray
+        Base orientation standing, facing +x (rotation matrix).
+    stand : (nq,) ndarray
+        Configuration standing straight, zero angles, soles on z = 0 (m, unit quaternion, rad).
+    ankle_in_step : dict of str to (4, 4) ndarray
+        Side -> the ankle's pose in its footstep frame (homogeneous transform, translation in m).
+    step_at_stand : dict of str to (2,) ndarray
+        Side -> (x, y) of each footstep standing, m: under the hip.
+    sole : dict of str to (4, 2) ndarray
+        Side -> sole corners (x, y) in the footstep frame, m.
+    arm_swing : dict of str to tuple of (int, float)
+        Side -> (idx_q, sign of forward swing) of the arm swing joint.
+    elbow : dict of str to tuple of (int, float)
+        Side -> (idx_q, sign of bending) of the elbow joint.
+    thigh_m : float
+        Thigh length (hip to knee), m.
+    shank_m : float
+        Shank length (knee to ankle), m.
+    knee_deg : float
+        Knee bend with the ankle under the hip, for planned walks, degrees.
+    leg_m : (2,) ndarray
+        Hip to ankle with the knee straight, per side, m.
+    swing_pitch_deg : float
+        Toes-down pitch of a swinging foot at mid-swing, for planned walks, degrees.
+    step_m : float or None, optional
+        The default step of planned walks, m (robots; None: from the legs).
+    trunk : tuple of (int, float) or None, optional
+        (idx_q, sign) of the joint that leans the trunk forward, if any.
+    trunk_lateral : tuple of (int, float) or None, optional
+        (idx_q, sign) of the one that bends it to the right.
+    heel_off_deg : float, optional
+        On stairs, how far the trailing heel rises before the foot swings, degrees (default 0).
+    """
     model: object
     legs: Legs
     base_R: np.ndarray    # base orientation standing, facing +x
@@ -73,7 +153,23 @@ class Biped:
 
 
 def joint_axis(joint) -> np.ndarray:
-    """A revolute joint's unit axis in its own frame."""
+    """A revolute joint's unit axis in its own frame.
+
+    Parameters
+    ----------
+    joint : pinocchio.JointModel
+        The joint (an entry of ``model.joints``): RX, RY, RZ or revolute unaligned.
+
+    Returns
+    -------
+    (3,) ndarray
+        The joint's unit rotation axis in its own frame.
+
+    Raises
+    ------
+    ValueError
+        If the joint is not revolute.
+    """
     name = joint.shortname()
     if name in ("JointModelRX", "JointModelRY", "JointModelRZ"):
         return np.eye(3)["XYZ".index(name[-1])]
@@ -138,9 +234,42 @@ def _qi(model, name: str) -> int:
 
 def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing: tuple, elbow: tuple,
          knee_deg: float, swing_pitch_deg: float) -> Biped:
-    """The biped of a model: leg joint name templates ({s} = l, r), the base orientation standing,
-    the sole's half width, (arm swing joint, sign), (elbow joint, sign) and the knee bend of
-    planned walks (knee bend, swinging foot's pitch)."""
+    """The biped of a model.
+
+    The model stands with zero joint angles, its base turned ``base_R`` and raised so that the
+    lowest of its sole points (frames ``foot_<s>_heel``, ``foot_<s>_toe``) is on z = 0; each
+    footstep frame lies under its ankle, facing +x.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model, with a floating base and the sole point frames.
+    legs : tuple of str
+        Leg joint name templates ({s} = l, r), the CHAIN joints from the base to the ankle.
+    base_R : (3, 3) ndarray
+        The base orientation standing (rotation matrix).
+    half_width_m : float
+        The sole's half width, m.
+    arm_swing : tuple of (str, float)
+        (Arm swing joint name template, sign of forward swing).
+    elbow : tuple of (str, float)
+        (Elbow joint name template, sign of bending).
+    knee_deg : float
+        The knee bend of planned walks, degrees.
+    swing_pitch_deg : float
+        The swinging foot's toes-down pitch of planned walks, degrees.
+
+    Returns
+    -------
+    Biped
+        The model's biped.
+
+    Raises
+    ------
+    ValueError
+        If the model lacks a leg, arm swing or elbow joint, a leg is not a chain of CHAIN
+        revolute joints from the floating base, or the legs differ below the ankle.
+    """
     import pinocchio as pin
     q = pin.neutral(model)
     q[3:7] = _quat(base_R[None])[0]
@@ -172,7 +301,22 @@ def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing:
 
 
 def of_human(model) -> Biped:
-    """The digital human's biped (schema/digital_human.toml)."""
+    """The digital human's biped (schema/digital_human.toml).
+
+    Its legs are HUMAN_LEGS, its knee bend, swing pitch and heel rise on stairs HUMAN_KNEE_DEG,
+    HUMAN_SWING_PITCH_DEG and HUMAN_HEEL_OFF_DEG; where the model has a lumbar joint, its flexion
+    and lateral bending lean and bend the trunk.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human's model.
+
+    Returns
+    -------
+    Biped
+        The digital human's biped.
+    """
     out = make(model, HUMAN_LEGS, human.R_STAND, inverse_dynamics.FOOT_HALF_WIDTH_M,
                ("shoulder_{s}_flexion", 1.0), ("elbow_{s}_flexion", 1.0), HUMAN_KNEE_DEG,
                HUMAN_SWING_PITCH_DEG)
@@ -184,7 +328,22 @@ def of_human(model) -> Biped:
 
 
 def of_robot(model, params: dict) -> Biped:
-    """A robot's biped from its parameters' [biped] section (schema/robots/<name>.toml)."""
+    """A robot's biped from its parameters' [biped] section (schema/robots/<name>.toml).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The robot's model.
+    params : dict
+        The robot's parameters: ``[robot]`` ``foot_half_width_m`` (m) and ``[biped]`` ``legs``,
+        ``arm_swing``, ``elbow``, ``knee_deg`` (degrees) and optionally ``swing_pitch_deg``
+        (degrees, default 0) and ``step_m`` (m), as in :func:`make` and :class:`Biped`.
+
+    Returns
+    -------
+    Biped
+        The robot's biped.
+    """
     b = params["biped"]
     out = make(model, tuple(b["legs"]), np.eye(3), params["robot"]["foot_half_width_m"],
                 tuple(b["arm_swing"]), tuple(b["elbow"]), float(b["knee_deg"]),
@@ -199,7 +358,18 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 
 def base_rotations(Q: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) the floating base's rotation in configurations Q (n, nq)."""
+    """The floating base's rotation in configurations Q.
+
+    Parameters
+    ----------
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+
+    Returns
+    -------
+    (n, 3, 3) ndarray
+        The floating base's rotation matrices.
+    """
     from scipy.spatial.transform import Rotation
     return Rotation.from_quat(Q[:, 3:7]).as_matrix()
 
@@ -208,8 +378,33 @@ _PLANE = ((1, 2), (2, 0), (0, 1))   # the columns a rotation about x, y, z mixes
 
 
 def legs_fk(legs: Legs, base_R: np.ndarray, base_p: np.ndarray, q: np.ndarray, upto: int | None = None):
-    """Rotation (2, n, k, 3, 3), origin (2, n, k, 3) and world axis (2, n, k, 3) of the legs'
-    joint frames (the first ``upto``) for base poses (n, 3, 3), (n, 3) and angles q (2, n, k)."""
+    """Forward kinematics of the legs' joint frames for many base poses and angles at once.
+
+    Rotation, origin and world axis of the legs' joint frames (the first ``upto``) for base poses
+    (n, 3, 3), (n, 3) and angles q (2, n, k).
+
+    Parameters
+    ----------
+    legs : Legs
+        The legs.
+    base_R : (n, 3, 3) ndarray
+        Base rotations (n may be 1 for one pose).
+    base_p : (n, 3) ndarray
+        Base positions, m.
+    q : (2, n, k) ndarray
+        The legs' joint angles, rad (at least the first ``upto``).
+    upto : int or None, optional
+        How many of each leg's first joint frames to compute (None: all k).
+
+    Returns
+    -------
+    R : (2, n, k, 3, 3) ndarray
+        World rotation of each joint frame (k: ``upto`` if given).
+    p : (2, n, k, 3) ndarray
+        World origin of each joint frame, m.
+    w : (2, n, k, 3) ndarray
+        World unit axis of each joint.
+    """
     k = legs.parent.size if upto is None else upto
     two, n = q.shape[:2]
     R = np.empty((two, n, k, 3, 3))
@@ -249,7 +444,18 @@ def legs_fk(legs: Legs, base_R: np.ndarray, base_p: np.ndarray, q: np.ndarray, u
 
 
 def rotvec(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) of rotation matrices (..., 3, 3) (angles below pi)."""
+    """Rotation vectors of rotation matrices (angles below pi).
+
+    Parameters
+    ----------
+    R : (..., 3, 3) ndarray
+        Rotation matrices, of angles below pi.
+
+    Returns
+    -------
+    (..., 3) ndarray
+        Rotation vectors (axis times angle), rad.
+    """
     c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
     th = np.arccos(c)
     v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
@@ -259,9 +465,29 @@ def rotvec(R: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class LegSolution:
-    """Both legs solved to their footstep frames over n samples (rad, m): the angles, the error left
-    and the kinematics at the solution."""
+class LegSolution:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Both legs solved to their footstep frames over n samples (rad, m).
+
+    The angles, the error left and the kinematics at the solution; k is the number of joints of a
+    leg (:class:`Legs`).
+
+    Parameters
+    ----------
+    q : (2, n, CHAIN) ndarray
+        Chain angles, rad.
+    error : (2, n) ndarray
+        Ankle error left, the larger of m and rad.
+    R : (2, n, k, 3, 3) ndarray
+        The legs' joint frames' rotations at q (:func:`legs_fk`).
+    p : (2, n, k, 3) ndarray
+        The legs' joint frames' origins at q (:func:`legs_fk`), m.
+    J : (2, n, CHAIN, 6) ndarray
+        The ankle's Jacobian at q, a row per joint (linear part m/rad, angular part rad/rad).
+    base_p : (n, 3) ndarray
+        The base positions solved for, m.
+    e : (2, n, 6) ndarray
+        The ankle's pose error at q (position m, rotation vector rad).
+    """
     q: np.ndarray         # (2, n, CHAIN) chain angles
     error: np.ndarray     # (2, n) ankle error left, the larger of m and rad
     R: np.ndarray         # (2, n, k, 3, 3) the legs' joint frames at q (legs_fk)
@@ -274,19 +500,68 @@ class LegSolution:
 def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, rest: np.ndarray,
                tol: float = 1e-6, max_iter: int = 30, start: LegSolution | None = None,
                limits: tuple | None = None, one_pass: bool = False) -> LegSolution:
-    """Chain angles placing each ankle at its target pose (2, n, 3, 3), (2, n, 3): Newton on the
-    geometric Jacobian (damped near a straight knee) projected on the joint limits, so that the
-    knee never flips to bend backwards; every frame of both legs at once. ``rest`` (2, n, k):
-    the angles below the ankle. ``start``: the solution for the same targets and base rotations
-    with the base elsewhere; a translated base leaves the Jacobian as it was, so its first Newton
-    step (for the base's move and the error left there) needs no new kinematics. ``limits``:
-    (lower, upper) (2, n, CHAIN) instead of the model's. ``one_pass``: that first step and one
-    kinematics pass, no more (the stabilizer's inner iterations, whose last is redone in full)."""
+    """Chain angles placing each ankle at its target pose, every frame of both legs at once.
+
+    Newton on the geometric Jacobian (damped near a straight knee, DAMPING) projected on the joint
+    limits, so that the knee never flips to bend backwards; each step is clipped to 0.5 rad per
+    joint, and the iteration stops once the largest ankle error is below ``tol`` or after
+    ``max_iter`` steps. The kinematics, error and Jacobian returned are those of the angles
+    returned, converged or not.
+
+    Parameters
+    ----------
+    legs : Legs
+        The legs.
+    base_R : (n, 3, 3) ndarray
+        Base rotations.
+    base_p : (n, 3) ndarray
+        Base positions, m.
+    target_R : (2, n, 3, 3) ndarray
+        The ankles' target rotations.
+    target_p : (2, n, 3) ndarray
+        The ankles' target positions, m.
+    q0 : (2, n, CHAIN) ndarray
+        Chain angles to start from, rad (unused with ``start``).
+    rest : (2, n, k) ndarray
+        The legs' angles, rad, of which those below the ankle are kept (the chain's are solved for).
+    tol : float, optional
+        Convergence threshold on the largest ankle error, the larger of m and rad.
+    max_iter : int, optional
+        The most Newton steps taken.
+    start : LegSolution or None, optional
+        The solution for the same targets and base rotations with the base elsewhere; a translated
+        base leaves the Jacobian as it was, so its first Newton step (for the base's move and the
+        error left there) needs no new kinematics.
+    limits : tuple of two (2, n, CHAIN) ndarray or None, optional
+        (lower, upper) joint limits of the chain, rad, instead of the model's.
+    one_pass : bool, optional
+        That first step and one kinematics pass, no more (the stabilizer's inner iterations,
+        whose last is redone in full).
+
+    Returns
+    -------
+    LegSolution
+        The chain angles, the ankle error left and the kinematics at those angles.
+    """
     q = q0.astype(float).copy()
     lo, hi = limits if limits is not None else (legs.lower[:, None], legs.upper[:, None])
     full = rest.copy()
 
     def step(J, e):
+        """Damped least-squares (Levenberg-Marquardt) step of the chain angles.
+
+        Parameters
+        ----------
+        J : (2, n, CHAIN, 6) ndarray
+            The ankle's Jacobian, a row per joint (linear part m/rad, angular part rad/rad).
+        e : (2, n, 6) ndarray
+            The ankle's pose error (position m, rotation vector rad).
+
+        Returns
+        -------
+        (2, n, CHAIN) ndarray
+            The change of the chain angles, rad, each clipped to [-0.5, 0.5].
+        """
         A = J @ np.swapaxes(J, -1, -2) + DAMPING * np.eye(CHAIN)
         return np.clip(np.linalg.solve(A, J @ e[..., None])[..., 0], -0.5, 0.5)
 
@@ -307,19 +582,52 @@ def solve_legs(legs: Legs, base_R, base_p, target_R, target_p, q0: np.ndarray, r
 
 
 def other_side(s: str) -> str:
-    """The other of sides.LETTERS ("l" <-> "r")."""
+    """The other of sides.LETTERS ("l" <-> "r").
+
+    Parameters
+    ----------
+    s : str
+        A side, "l" or "r".
+
+    Returns
+    -------
+    str
+        The other side.
+    """
     return sides.LETTERS[1 - sides.LETTERS.index(s)]
 
 
 def stances(down: np.ndarray) -> list[tuple[int, int]]:
-    """[(first, end)) frame ranges of each run of True in ``down`` (n,): a foot's stances."""
+    """Frame ranges of each run of True in ``down``: a foot's stances.
+
+    Parameters
+    ----------
+    down : (n,) ndarray of bool
+        Whether the foot is down, per frame.
+
+    Returns
+    -------
+    list of tuple of (int, int)
+        [(first, end)) frame ranges (end excluded) of each run of True.
+    """
     edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(int), [0]])))
     return list(zip(edges[::2], edges[1::2]))
 
 
 def step_frames(steps: np.ndarray) -> np.ndarray:
-    """(n, 4, 4) footstep frames of (n, 4) rows x, y, z, yaw, or (n, 5) with a pitch (toes
-    down +) about the frame's own lateral axis (a swinging foot)."""
+    """Footstep frames of rows x, y, z, yaw (and pitch).
+
+    Parameters
+    ----------
+    steps : (n, 4) or (n, 5) ndarray
+        Rows x, y, z (m), yaw (rad) about the vertical, or (n, 5) with a pitch (rad, toes down +)
+        about the frame's own lateral axis (a swinging foot).
+
+    Returns
+    -------
+    (n, 4, 4) ndarray
+        The footstep frames (homogeneous transforms, translation in m).
+    """
     c, s = np.cos(steps[:, 3]), np.sin(steps[:, 3])
     F = np.zeros((len(steps), 4, 4))
     F[:, 0, 0], F[:, 0, 1], F[:, 1, 0], F[:, 1, 1] = c, -s, s, c
@@ -334,7 +642,20 @@ def step_frames(steps: np.ndarray) -> np.ndarray:
 
 
 def base_rotation(biped: Biped, yaw: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) base orientations: the standing one turned by ``yaw`` (n,) rad about the vertical."""
+    """Base orientations: the standing one turned by ``yaw`` about the vertical.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped, whose ``base_R`` is the standing orientation.
+    yaw : (n,) ndarray
+        The turn about the vertical, rad.
+
+    Returns
+    -------
+    (n, 3, 3) ndarray
+        The base orientations (rotation matrices).
+    """
     c, s = np.cos(yaw), np.sin(yaw)
     Rz = np.zeros((len(yaw), 3, 3))
     Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
@@ -342,26 +663,88 @@ def base_rotation(biped: Biped, yaw: np.ndarray) -> np.ndarray:
 
 
 def bent_guess(biped: Biped, n: int) -> np.ndarray:
-    """Chain angles (2, n, CHAIN) to start Newton from: the knee at mid-range (away from the
-    straight-knee singularity), the rest zero."""
+    """Chain angles to start Newton from: the knee at mid-range, the rest zero.
+
+    The knee at mid-range of its limits keeps Newton away from the straight-knee singularity.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped, whose knee limits are used.
+    n : int
+        The number of samples.
+
+    Returns
+    -------
+    (2, n, CHAIN) ndarray
+        The chain angles, rad.
+    """
     q = np.zeros((2, n, CHAIN))
     q[..., 3] = 0.5 * (biped.legs.lower[:, 3] + biped.legs.upper[:, 3])[:, None]
     return q
 
 
 def leg_angles(biped: Biped, Q: np.ndarray) -> np.ndarray:
-    """(2, n, k) each leg's joint angles in configurations Q (n, nq)."""
+    """Each leg's joint angles in configurations Q.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+
+    Returns
+    -------
+    (2, n, k) ndarray
+        Each leg's joint angles (k joints per leg, :class:`Legs`), rad.
+    """
     return np.moveaxis(Q[:, biped.legs.idx_q], 1, 0)
 
 
 def legs_at(biped: Biped, Q: np.ndarray, upto: int | None = None):
-    """The legs' forward kinematics (legs_fk) in configurations Q (n, nq)."""
+    """The legs' forward kinematics (legs_fk) in configurations Q.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+    upto : int or None, optional
+        How many of each leg's first joint frames to compute (None: all).
+
+    Returns
+    -------
+    R : (2, n, k, 3, 3) ndarray
+        World rotation of each joint frame.
+    p : (2, n, k, 3) ndarray
+        World origin of each joint frame, m.
+    w : (2, n, k, 3) ndarray
+        World unit axis of each joint.
+    """
     return legs_fk(biped.legs, base_rotations(Q), Q[:, :3], leg_angles(biped, Q), upto=upto)
 
 
 def footstep_frames(biped: Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
-    """(base rotations (n, 3, 3), side -> (n, 4, 4) each foot's footstep frame) of configurations
-    Q (n, nq): the frame ``ankle_in_step`` puts under the ankle where Q has it."""
+    """Base rotations and each foot's footstep frame in configurations Q.
+
+    A foot's footstep frame is the frame ``ankle_in_step`` puts under the ankle where Q has it.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+
+    Returns
+    -------
+    base_R : (n, 3, 3) ndarray
+        The base rotations.
+    feet : dict of str to (n, 4, 4) ndarray
+        Side -> each foot's footstep frame (homogeneous transforms, translation in m).
+    """
     base_R = base_rotations(Q)
     R, p, _ = legs_fk(biped.legs, base_R, Q[:, :3], leg_angles(biped, Q))
     feet = {}
@@ -373,16 +756,53 @@ def footstep_frames(biped: Biped, Q: np.ndarray) -> tuple[np.ndarray, dict]:
 
 
 def leg_targets(biped: Biped, feet: dict, rest: np.ndarray):
-    """The ankles' target rotations (2, n, 3, 3) and positions (2, n, 3) for footstep frames
-    feet: side -> (n, 4, 4), and the legs' angles in rest (n, nq) as (2, n, k)."""
+    """The ankles' target poses for footstep frames, and the legs' angles in ``rest``.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped.
+    feet : dict of str to (n, 4, 4) ndarray
+        Side -> footstep frames (homogeneous transforms, translation in m).
+    rest : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+
+    Returns
+    -------
+    target_R : (2, n, 3, 3) ndarray
+        The ankles' target rotations.
+    target_p : (2, n, 3) ndarray
+        The ankles' target positions, m.
+    below : (2, n, k) ndarray
+        The legs' angles in ``rest``, rad.
+    """
     T = np.stack([feet[s] @ biped.ankle_in_step[s] for s in sides.LETTERS])
     below = leg_angles(biped, rest)
     return T[..., :3, :3], T[..., :3, 3], below
 
 
 def assemble(biped: Biped, base_p: np.ndarray, base_R: np.ndarray | None, rest: np.ndarray, sol: LegSolution) -> np.ndarray:
-    """(n, nq) configurations: rest with the base pose (base_R None: rest's orientation) and the
-    legs' solution."""
+    """Configurations: ``rest`` with the base pose and the legs' solution.
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped.
+    base_p : (n, 3) ndarray
+        Base positions, m.
+    base_R : (n, 3, 3) ndarray or None
+        Base rotations (None: rest's orientation).
+    rest : (n, nq) ndarray
+        Configurations the other joints are taken from (base position m, base quaternion
+        x, y, z, w, joint angles rad).
+    sol : LegSolution
+        The legs' solution, whose chain angles are set.
+
+    Returns
+    -------
+    (n, nq) ndarray
+        The configurations.
+    """
     Q = rest.copy()
     Q[:, :3] = base_p
     if base_R is not None:
@@ -394,11 +814,35 @@ def assemble(biped: Biped, base_p: np.ndarray, base_R: np.ndarray | None, rest: 
 
 def configurations_on_feet(biped: Biped, base_p: np.ndarray, base_R: np.ndarray, feet: dict, rest: np.ndarray,
                    start: LegSolution | None = None) -> tuple[np.ndarray, LegSolution]:
-    """(n, nq) configurations with the base at base_p (n, 3) turned base_R (n, 3, 3), each ankle
-    on its footstep frame feet[side] (n, 4, 4), the other joints from rest (n, nq), whose leg
-    angles are the first guess (zero: a bent knee instead); and the legs' solution (its
-    ``error`` the ankle error left, its frames the legs' kinematics). ``start``: a previous
-    solution with the same rotations, feet and rest (see solve_legs)."""
+    """Configurations with the base at a pose and each ankle on its footstep frame.
+
+    The other joints are taken from ``rest``, whose leg angles are the first guess (all zero: a
+    bent knee instead, :func:`bent_guess`).
+
+    Parameters
+    ----------
+    biped : Biped
+        The biped.
+    base_p : (n, 3) ndarray
+        Base positions, m.
+    base_R : (n, 3, 3) ndarray
+        Base rotations.
+    feet : dict of str to (n, 4, 4) ndarray
+        Side -> the footstep frame each ankle is put on, ``feet[side]`` (homogeneous transforms,
+        translation in m).
+    rest : (n, nq) ndarray
+        Configurations the other joints and the first guess of the legs come from (base
+        position m, base quaternion x, y, z, w, joint angles rad).
+    start : LegSolution or None, optional
+        A previous solution with the same rotations, feet and rest (see solve_legs).
+
+    Returns
+    -------
+    Q : (n, nq) ndarray
+        The configurations.
+    sol : LegSolution
+        The legs' solution (its ``error`` the ankle error left, its frames the legs' kinematics).
+    """
     TR, Tp, below = leg_targets(biped, feet, rest)
     guess = below[..., :CHAIN]
     if not np.any(guess):
@@ -408,8 +852,37 @@ def configurations_on_feet(biped: Biped, base_p: np.ndarray, base_R: np.ndarray,
 
 
 @dataclass
-class Tree:
-    """The model's revolute joints as arrays, for forward kinematics of many frames at once."""
+class Tree:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """The model's revolute joints as arrays, for forward kinematics of many frames at once.
+
+    k is the number of joints below the floating base; the body arrays have one more row, the
+    base's, last.
+
+    Parameters
+    ----------
+    joints : (k,) ndarray of int
+        Pinocchio joint ids (2 ... njoints-1), parents before children.
+    parent : (k,) ndarray of int
+        Position of each joint's parent in ``joints`` (-1: the base).
+    idx_q : (k,) ndarray of int
+        Index of each joint's angle in the configuration vector (Pinocchio's ``idx_q``).
+    M : (k, 4, 4) ndarray
+        Placements in the parent joint's frame (homogeneous transforms, translation in m).
+    K : (k, 3, 3) ndarray
+        Skew matrix of the axis.
+    K2 : (k, 3, 3) ndarray
+        The square of the skew matrix, ``K @ K`` (Rodrigues' formula).
+    mass : (k + 1,) ndarray
+        Body masses, the base's last, kg.
+    com : (k + 1, 3) ndarray
+        Centre of mass in the joint frame, m.
+    inertia : (k + 1, 3, 3) ndarray
+        Inertia tensor about the centre of mass, joint frame, kg m^2.
+    coord : (k,) ndarray of int
+        0, 1, 2: an identity placement rotation and an axis +-x, y, z; -1: other.
+    sign : (k,) ndarray
+        That axis's sign (+1 or -1).
+    """
     joints: np.ndarray    # Pinocchio joint ids (2 ... njoints-1), parents before children
     parent: np.ndarray    # position of each joint's parent in ``joints`` (-1: the base)
     idx_q: np.ndarray
@@ -424,8 +897,26 @@ class Tree:
 
 
 def tree(model) -> Tree:
-    """The model's joint tree below the floating base as arrays (axes, placements, masses, inertias)
-    for batched kinematics over frames."""
+    """The model's joint tree below the floating base as arrays, for batched kinematics over frames.
+
+    The arrays hold the axes, placements, masses and inertias; every joint below the floating
+    base must be revolute.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model, with a floating base (joint 1).
+
+    Returns
+    -------
+    Tree
+        The joint tree as arrays.
+
+    Raises
+    ------
+    ValueError
+        If a joint below the floating base is not revolute.
+    """
     ids = np.arange(2, model.njoints)
     pos = {int(j): i for i, j in enumerate(ids)}
     axes = np.array([joint_axis(model.joints[int(j)]) for j in ids])
@@ -444,9 +935,32 @@ def tree(model) -> Tree:
 
 def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
             skip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """World rotation (n, k + 1, 3, 3) and origin (n, k + 1, 3) of every joint frame (the base
-    last) for base poses and configurations Q (n, nq); joints in ``skip`` (whole subtrees, by
-    Pinocchio id) are left uncomputed."""
+    """World rotation and origin of every joint frame, for base poses and configurations Q.
+
+    Joints in ``skip`` (whole subtrees, by Pinocchio id) are left uncomputed: their rows hold
+    arbitrary values.
+
+    Parameters
+    ----------
+    t : Tree
+        The model's joint tree.
+    base_R : (n, 3, 3) ndarray
+        Base rotations.
+    base_p : (n, 3) ndarray
+        Base positions, m.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad), of which
+        the joint angles are used.
+    skip : ndarray of int or None, optional
+        Pinocchio ids of the joints to leave uncomputed, whole subtrees (None: none).
+
+    Returns
+    -------
+    R : (n, k + 1, 3, 3) ndarray
+        World rotation of every joint frame, the base last.
+    p : (n, k + 1, 3) ndarray
+        World origin of every joint frame, the base last, m.
+    """
     n, k = len(Q), len(t.joints)
     R = np.empty((n, k + 1, 3, 3))
     p = np.empty((n, k + 1, 3))
@@ -472,14 +986,45 @@ def tree_fk(t: Tree, base_R: np.ndarray, base_p: np.ndarray, Q: np.ndarray,
 
 
 def tree_coms(t: Tree, Q: np.ndarray, skip: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(rotation (n, k + 1, 3, 3), centre of mass (n, k + 1, 3)) of every body (tree_fk)."""
+    """World rotation and centre of mass of every body (tree_fk) in configurations Q.
+
+    Parameters
+    ----------
+    t : Tree
+        The model's joint tree.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+    skip : ndarray of int or None, optional
+        Pinocchio ids of joints (whole subtrees) left uncomputed, as in :func:`tree_fk`.
+
+    Returns
+    -------
+    R : (n, k + 1, 3, 3) ndarray
+        World rotation of every body, the base last.
+    com : (n, k + 1, 3) ndarray
+        World centre of mass of every body, the base last, m.
+    """
     R, p = tree_fk(t, base_rotations(Q), Q[:, :3], Q, skip)
     return R, p + np.einsum("nkij,kj->nki", R, t.com)
 
 
 def sole_points(b: Biped, Q: np.ndarray) -> dict:
-    """side -> {"heel": (n, 3), "toe": (n, 3)}: the model's sole points foot_<side>_heel/_toe
-    (frames on the legs' links) in configurations Q (n, nq), by legs_fk (all frames at once)."""
+    """The model's sole points in configurations Q, by legs_fk (all frames at once).
+
+    The sole points are the frames ``foot_<side>_heel`` and ``foot_<side>_toe`` on the legs' links.
+
+    Parameters
+    ----------
+    b : Biped
+        The biped.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+
+    Returns
+    -------
+    dict of str to dict of str to (n, 3) ndarray
+        Side -> {"heel": (n, 3), "toe": (n, 3)}: world positions of the sole points, m.
+    """
     R, p, _ = legs_at(b, Q)
     out = {}
     for k, s in enumerate(sides.LETTERS):

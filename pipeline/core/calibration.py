@@ -33,12 +33,43 @@ SIDE = {"left": ("l", -1.0), "right": ("r", 1.0)}
 
 
 class CalibrationError(ValueError):
-    """The static trial cannot give a body (a landmark or a measurement is missing)."""
+    """The static trial cannot give a body.
+
+    A landmark or a measurement is missing, or the body mass is missing or out of range.
+    """
 
 
 @dataclass
-class SubjectInfo:
-    """What the file or the user says about the subject (SI units; None when unknown)."""
+class SubjectInfo:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """What the file or the user says about the subject.
+
+    SI units; None when unknown. Sides are ``"left"`` and ``"right"``.
+
+    Parameters
+    ----------
+    body_mass_kg : float
+        Body mass, kg (10-400 kg for ``calibrate``).
+    sex : str, optional
+        ``"M"`` or ``"F"``, for de Leva's tables (default ``"M"``).
+    height_m : float or None, optional
+        Stature, m; None: estimated from the markers.
+    leg_length_m : dict, optional
+        Side -> leg length, m (Plug-in Gait LLegLength, RLegLength), for the Davis hip.
+    widths_m : dict, optional
+        (joint, side) -> width, m: knee, ankle, elbow (and wrist, for the wrist centre).
+    asis_trochanter_m : dict, optional
+        Side -> ASIS-trochanter distance, m, for the Davis hip (estimated from the leg length
+        when absent).
+    inter_asis_m : float or None, optional
+        Distance between the ASIS, m; None: from the markers.
+    thigh_rotation_rad : dict, optional
+        Side -> Plug-in Gait's KAD thigh offset (PROCESSING:LThighRotation), rad.
+    flat_foot : bool, optional
+        The foot's long axis is level in the static (Plug-in Gait's option); default False.
+    marker_radius_m : float, optional
+        Marker radius, m (default ``landmarks.MARKER_RADIUS_M``, 0.007 m: Plug-in Gait's, for
+        14 mm markers).
+    """
     body_mass_kg: float
     sex: str = "M"
     height_m: float | None = None
@@ -52,9 +83,34 @@ class SubjectInfo:
 
 
 @dataclass
-class Calibration:
-    """A subject's body fitted to a static trial: its segments, joint centres over the static frames
-    (m), marker residuals and what the fit warns of."""
+class Calibration:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A subject's body fitted to a static trial.
+
+    Its segments, joint centres over the static frames (m), marker residuals and what the fit
+    warns of. Sides are ``"left"`` and ``"right"``.
+
+    Parameters
+    ----------
+    body : human.Body
+        The fitted digital human.
+    centres : dict
+        Name -> (n, 3) ndarray: joint centres and landmarks (``hip_l``, ``knee_r``, ``midh``,
+        ``lumbar``, ``neck``, ``vertex``, ...), lab positions over the static frames, m.
+    residuals : list of dict
+        One per marker: ``marker``, ``segment``, ``offset`` ((3,) in the segment frame, m),
+        ``rms_m`` and ``max_m`` (residual over the static, m).
+    leg_length_m : dict
+        Side -> ASIS marker to medial malleolus skin, the tape taut over the knee (Plug-in Gait's
+        leg length), m.
+    warnings : list of str
+        What the fit warns of.
+    shoulder_shift_m : dict, optional
+        Side -> (3,) ndarray, how far the walk moved the shoulder centre, m
+        (``walking_shoulders``); empty by default.
+    standing_com_shift_m : (2,) ndarray or None, optional
+        How far the trunk moved the body's centre of mass horizontally, m
+        (``standing_trunk_com``); None by default.
+    """
     body: Body
     centres: dict            # name -> (n, 3) lab positions over the static frames
     residuals: list          # dicts: marker, segment, offset, rms, max
@@ -87,7 +143,47 @@ class _Roles:
 
 def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str,  # noqa: PLR0915 - the fit's steps in the order the method note gives them
               definition: Definition | None = None, de_leva: dict | None = None) -> Calibration:
-    """A subject's body from a static trial: ``markers`` maps label -> (frames, 3) lab metres."""
+    """Fit a subject's body to a static trial.
+
+    Joint centres, segment frames, lengths and marker offsets come from the markers by the
+    methods the module's docstring lists; segments the markers cannot give take their length
+    from stature, and the segments' inertia is de Leva's (1996).
+
+    Parameters
+    ----------
+    markers : dict
+        Label -> (frames, 3) ndarray: the static's marker positions in the lab, m, labelled as
+        the marker set spells them.
+    ms : MarkerSet
+        The subject's marker set (roles, hip method, assumed widths).
+    info : SubjectInfo
+        What the file or the user says about the subject.
+    subject_id : str
+        The subject.
+    definition : Definition or None, optional
+        The digital human's segments and joints; ``load_definition()`` when None.
+    de_leva : dict or None, optional
+        De Leva's table, (segment, sex) -> row; ``anthropometry.read_de_leva()`` when None.
+
+    Returns
+    -------
+    Calibration
+        The body, its joint centres over the static, marker residuals, leg lengths and warnings.
+
+    Raises
+    ------
+    CalibrationError
+        When the body mass is missing or out of range (10-400 kg), or a landmark or
+        measurement the fit needs is missing.
+
+    References
+    ----------
+    .. [1] Davis et al. (1991), the hip centre as in Plug-in Gait.
+    .. [2] Harrington et al. (2007), the hip centre from the pelvis markers.
+    .. [3] Rab, Petuskey & Bagley 2002, Gait Posture 15:113-119, the shoulder centre.
+    .. [4] de Leva 1996, the lumbar joint's place and the segments' inertia.
+    .. [5] Winter 2009, Fig. 4.1, segment lengths from stature.
+    """
     from pipeline.body.anthropometry import read_de_leva
     definition = definition or load_definition()
     de_leva = de_leva or read_de_leva()
@@ -266,15 +362,35 @@ MIN_WALKING_FRAMES = 20
 
 
 def walking_shoulders(body: Body, ms: MarkerSet, trials: list[dict]) -> tuple[Body, dict]:
-    """The body with its shoulder centres where they sit while walking, and side -> the shift
-    (3,) m in the trunk frame (sides without enough frames: none).
+    """Move the body's shoulder centres to where they sit while walking.
 
     Plug-in Gait puts the shoulder centre below the acromion marker, which rides on the scapula;
-    a static with the arms held out lifts it (1.4-3.1 cm on the Plug-in Gait fixtures), and a fixed
-    shoulder then leaves the elbow that far from its marker all walk long. So each shoulder
+    a static with the arms held out lifts it (1.4-3.1 cm on the Plug-in Gait fixtures), and a
+    fixed shoulder then leaves the elbow that far from its marker all walk long. So each shoulder
     centre, and its acromion marker, move by the acromion's median place in the trunk frame
-    over the dynamic ``trials`` (label -> (n, 3) lab m; the fit stage gives the subject's first
-    walk): the trunk posed in each frame by a rigid fit (Kabsch) of its own markers."""
+    over the dynamic ``trials``: the trunk posed in each frame by a rigid fit (Kabsch) of its
+    own markers (``TRUNK_ROLES``; at least three on the torso, else the body is returned as it
+    is). A side moves only with a single acromion marker seen in at least
+    ``MIN_WALKING_FRAMES`` frames.
+
+    Parameters
+    ----------
+    body : human.Body
+        The calibrated body.
+    ms : MarkerSet
+        The subject's marker set.
+    trials : list of dict
+        The dynamic trials, each label -> (n, 3) ndarray of lab positions, m, labelled as the
+        marker set spells them (the fit stage gives the subject's first walk).
+
+    Returns
+    -------
+    body : human.Body
+        The body with its shoulder placements and acromion marker offsets moved.
+    shifts : dict
+        Side -> (3,) ndarray, the shift in the trunk frame, m (sides without enough frames:
+        none).
+    """
     from dataclasses import replace
 
     from pipeline.core.ik import kabsch
@@ -420,16 +536,43 @@ TRUNK_COM_BOUND = 0.3              # the trunk's centre of mass moves by at most
 
 
 def standing_trunk_com(body: Body, model, Q: np.ndarray, cop: np.ndarray) -> tuple[Body, np.ndarray, bool]:
-    """The body with its trunk's centre of mass moved so that, standing still in the configurations
-    ``Q`` (n, nq), the whole body's centre of mass lies over the plates' mean centre of pressure
-    ``cop`` (n, 2) lab m (NaN rows skipped); the whole body's horizontal shift (2,) m; whether the
-    move was clamped to TRUNK_COM_BOUND of the trunk's length.
+    """Move the trunk's centre of mass so that the body's stands over the mean centre of pressure.
 
-    Standing still the mean of the inertial terms vanishes, so the mean CoP is the centre of mass's
-    ground projection (Winter 2009, sec. 7.3). de Leva (1996) places each segment's centre of mass
-    along its long axis only; the trunk's, the largest mass, sits in front of or behind that line by
-    centimetres, which the static's plates measure. Only the trunk moves: the limbs' centres lie
-    close to their long bones."""
+    Standing still in the configurations ``Q``, the whole body's centre of mass is to lie over
+    the plates' mean centre of pressure ``cop``. Standing still the mean of the inertial terms
+    vanishes, so the mean CoP is the centre of mass's ground projection (Winter 2009,
+    sec. 7.3). De Leva (1996) places each segment's centre of mass along its long axis only; the
+    trunk's, the largest mass, sits in front of or behind that line by centimetres, which the
+    static's plates measure. Only the trunk moves: the limbs' centres lie close to their long
+    bones. The move is clamped to ``TRUNK_COM_BOUND`` of the trunk's length.
+
+    Parameters
+    ----------
+    body : human.Body
+        The calibrated body.
+    model : pinocchio.Model
+        The body's model (``human.build_model(body)``), with a ``torso`` frame.
+    Q : (n, nq) ndarray
+        Configurations over the standing frames: base position (m) and unit quaternion
+        (x, y, z, w), joints (rad).
+    cop : (n, 2) ndarray
+        The plates' combined centre of pressure in the lab, m, per frame of ``Q`` (NaN rows
+        skipped).
+
+    Returns
+    -------
+    body : human.Body
+        The body with its trunk's centre of mass moved.
+    shift : (2,) ndarray
+        The whole body's horizontal centre-of-mass shift, lab frame, m.
+    clamped : bool
+        Whether the move was clamped to ``TRUNK_COM_BOUND`` of the trunk's length.
+
+    References
+    ----------
+    .. [1] Winter 2009, sec. 7.3.
+    .. [2] de Leva 1996.
+    """
     from dataclasses import replace
 
     import pinocchio as pin

@@ -8,11 +8,35 @@ DEFAULT_CUTOFF_HZ = 6.0
 
 
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ, order: int = 2) -> np.ndarray:
-    """Butterworth low-pass run forward and backward (zero lag; the two passes make it order
-    2 x ``order``, Winter 2009 sec. 3.4), along axis 0, separately over each run of finite
-    samples; runs too short to filter are left as they are. NaN stays NaN.
+    """Zero-lag Butterworth low-pass along axis 0, separately over each run of finite samples.
 
-    ``cutoff_hz`` <= 0 or >= Nyquist returns ``x`` unchanged.
+    The filter runs forward and backward (zero lag; the two passes make it order 2 x ``order``,
+    Winter 2009 sec. 3.4 [1]_), along axis 0, separately over each run of finite samples; runs too
+    short to filter (at most 3 (2 ceil(``order`` / 2) + 1) samples, the filter's padding: 9 for
+    ``order`` 2) are left as they are. NaN stays NaN.
+
+    ``cutoff_hz`` <= 0 or >= Nyquist returns ``x`` unchanged (as does ``x`` of fewer than two
+    samples).
+
+    Parameters
+    ----------
+    x : (n, ...) array_like
+        Samples along axis 0, any unit; NaN marks gaps.
+    rate_hz : float
+        Sampling rate, Hz.
+    cutoff_hz : float, optional
+        Cut-off frequency, Hz (default DEFAULT_CUTOFF_HZ, 6 Hz).
+    order : int, optional
+        Order of the Butterworth filter of each pass.
+
+    Returns
+    -------
+    (n, ...) ndarray
+        The filtered samples, float, in the unit and shape of ``x`` (a copy when unchanged).
+
+    References
+    ----------
+    .. [1] D. A. Winter, *Biomechanics and Motor Control of Human Movement*, 2009, sec. 3.4.
     """
     x = np.asarray(x, dtype=float)
     if cutoff_hz <= 0 or cutoff_hz >= rate_hz / 2 or len(x) < 2:
@@ -35,10 +59,26 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
 
 
 def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
-    """x (n, k) with no step faster than vmax (k,) per second: the mean of x limited running
-    forward (each sample within vmax dt of its predecessor, which lags) and running backward
-    (which leads), so the limited curve is centred on the original. Sequential by nature: a
-    loop over samples, vectorised over columns."""
+    """x with no step faster than vmax per second, centred on the original.
+
+    The mean of x limited running forward (each sample within vmax dt of its predecessor, which
+    lags) and running backward (which leads), so the limited curve is centred on the original.
+    Sequential by nature: a loop over samples, vectorised over columns.
+
+    Parameters
+    ----------
+    x : (n, k) array_like
+        Samples along axis 0, any unit.
+    dt : float
+        Sampling interval, s.
+    vmax : (k,) array_like
+        The largest rate of change of each column, units of x per s.
+
+    Returns
+    -------
+    (n, k) ndarray
+        The rate-limited samples, float, in the unit of ``x``.
+    """
     x = np.asarray(x, dtype=float)
     step = np.asarray(vmax, float) * dt
     out = []
@@ -52,9 +92,24 @@ def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
 
 
 def envelope(x: np.ndarray, w: int) -> np.ndarray:
-    """(n,) a smooth upper envelope of x (n,): its running maximum over w samples either side
-    (an integer, at least 1), smoothed by a Gaussian of w / 2 samples (no corners, so no jerk
-    where it is added to a path); at least 0.95 x wherever x was."""
+    """A smooth upper envelope of x.
+
+    Its running maximum over w samples either side, smoothed by a Gaussian of w / 2 samples
+    (standard deviation; no corners, so no jerk where it is added to a path); at least 0.95 x
+    wherever x was.
+
+    Parameters
+    ----------
+    x : (n,) ndarray
+        Samples, any unit.
+    w : int
+        Half-width of the running maximum, samples (an integer, at least 1; less counts as 1).
+
+    Returns
+    -------
+    (n,) ndarray
+        The envelope, in the unit of ``x``.
+    """
     from scipy.ndimage import gaussian_filter1d, maximum_filter1d
     w = max(1, w)
     return gaussian_filter1d(maximum_filter1d(x, size=2 * w + 1, mode="nearest"), w / 2, mode="nearest")

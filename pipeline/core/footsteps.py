@@ -32,9 +32,51 @@ LIFT_S = 0.1        # after lift-off a swinging leg still limits how high the ba
 
 
 @dataclass(frozen=True)
-class Footsteps:
-    """A walk planned as footsteps: landing frames (side, x, y, z m, yaw rad) in order, and the
-    paper's timing (s)."""
+class Footsteps:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A walk planned as footsteps: landing frames in order, and the paper's timing.
+
+    Parameters
+    ----------
+    steps : tuple
+        ((side, x, y, z, yaw), ...): the landing footstep frames in order; side "l" or "r", x, y,
+        z in m, yaw in rad.
+    start : dict, optional
+        Side -> (x, y, z, yaw), the footstep standing at the start (m, rad); a side not given
+        stands at the biped's ``step_at_stand``, z = 0, yaw 0.
+    swing_s : float, default 0.8
+        Each step's single support (the other foot's swing), s.
+    double_s : float, default 0.2
+        Each double support between steps, s.
+    dt_s : float, default 0.05
+        The sampling interval, s.
+    hold_s : float, default 0.5
+        Standing still at the start and at the end, s.
+    shift_s : float, default 0.5
+        Moving the ZMP onto the first stance foot, and after the last step back to between the
+        feet, s.
+    clearance_m : float, default 0.05
+        The swinging foot's rise (a raised cosine, highest at mid-swing), m.
+    knee_deg : float or None, default None
+        The knee bend with the ankle under the hip, degrees (None: the biped's own, H7 60, the
+        digital human 40).
+    arm_swing_rad : float, default 0.2
+        The arm swing's amplitude, rad.
+    elbow_rad : float, default 0.3
+        The elbows' bend, rad.
+    zmp_along_sole : float, default 0.3
+        In single support the target ZMP is on the stance sole's midline this far from heel (0)
+        to toe (1) (dimensionless; 0.3: under the ankle of H7, 3 cm ahead of the digital
+        human's).
+    stair_lean_deg : float, default 20.0
+        On stairs, the trunk's forward lean, degrees (a biped with a trunk joint).
+    heel_off_deg : float or None, default None
+        The trailing heel's rise in double support, degrees (None: on stairs, the biped's
+        ``heel_off_deg``; on level ground none).
+
+    References
+    ----------
+    Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", §3.4.1.
+    """
     steps: tuple                 # ((side, x, y, z, yaw), ...): landing footstep frames in order
     start: dict = field(default_factory=dict)   # side -> (x, y, z, yaw) standing at the start
     swing_s: float = 0.8
@@ -56,11 +98,39 @@ STEP_TO_STRIDE = 0.75   # a stride over two treads longer than this x leg length
 
 def stairs(b: bp.Biped, treads: int = 6, rise_m: float = 0.16, run_m: float = 0.28, first: str = "r",
            pattern: str | None = None, **timing) -> Footsteps:
-    """Up a straight stair of ``treads`` treads (``rise_m`` high, ``run_m`` deep; down when
-    rise_m < 0), the sole centred on each tread, the first riser 2 cm ahead of the toes.
-    ``pattern``: "over" (step over step, one foot per tread, the other closing on the top one) or
-    "to" (step-to: the lead foot up a tread, the other beside it, as young children climb);
-    default "over" unless a stride over two treads exceeds STEP_TO_STRIDE leg lengths."""
+    """Footsteps up a straight stair (or down it).
+
+    The sole is centred on each tread, and the first riser is 2 cm ahead of the toes standing.
+
+    Parameters
+    ----------
+    b : Biped
+        The biped.
+    treads : int, default 6
+        The stair's number of treads.
+    rise_m : float, default 0.16
+        Each tread's rise, m (down the stair when negative).
+    run_m : float, default 0.28
+        Each tread's depth, m.
+    first : str, default "r"
+        The side that steps first, "l" or "r" (step-to: the lead foot).
+    pattern : str or None, default None
+        "over" (step over step, one foot per tread, the other closing on the top one) or "to"
+        (step-to: the lead foot up a tread, the other beside it, as young children climb); None:
+        "over" unless a stride over two treads exceeds STEP_TO_STRIDE leg lengths.
+    **timing
+        Further fields of ``Footsteps`` (``swing_s``, ``double_s``, ...).
+
+    Returns
+    -------
+    Footsteps
+        The stair's footsteps, from the biped's standing footsteps.
+
+    Raises
+    ------
+    ValueError
+        If ``pattern`` is neither "over" nor "to".
+    """
     start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in sides.LETTERS}
     centre = 0.5 * (b.sole["l"][0, 0] + b.sole["l"][1, 0])        # the sole's centre, ahead of the ankle
     first_riser = b.sole["l"][1, 0] + 0.02
@@ -82,8 +152,33 @@ def stairs(b: bp.Biped, treads: int = 6, rise_m: float = 0.16, run_m: float = 0.
 
 
 def forward(b: bp.Biped, steps: int = 4, step_m: float = 0.28, first: str = "r", **timing) -> Footsteps:
-    """A straight walk of ``steps`` steps of ``step_m`` from standing, the last step closing the
-    feet together (the paper's H7 scenario: 4 steps of 280 mm)."""
+    """A straight walk of ``steps`` steps of ``step_m`` from standing, the last closing the feet together.
+
+    The defaults are the paper's H7 scenario: 4 steps of 280 mm.
+
+    Parameters
+    ----------
+    b : Biped
+        The biped.
+    steps : int, default 4
+        The number of steps, the last one closing the feet together.
+    step_m : float, default 0.28
+        The step length, m: how far each landing foot goes ahead of the other (the last lands
+        beside it).
+    first : str, default "r"
+        The side that steps first, "l" or "r".
+    **timing
+        Further fields of ``Footsteps`` (``swing_s``, ``double_s``, ...).
+
+    Returns
+    -------
+    Footsteps
+        The walk's footsteps, from the biped's standing footsteps.
+
+    References
+    ----------
+    Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function" (the H7 scenario).
+    """
     start = {s: (*b.step_at_stand[s], 0.0, 0.0) for s in sides.LETTERS}
     out, side = [], first
     for k in range(steps):
@@ -94,9 +189,33 @@ def forward(b: bp.Biped, steps: int = 4, step_m: float = 0.28, first: str = "r",
 
 
 @dataclass
-class Walk:
-    """A walk made from Footsteps, before stabilization: feet, support, target ZMP (m) and the
-    initial whole-body trajectory at times t (s)."""
+class Walk:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A walk made from Footsteps, before stabilization.
+
+    Its feet, support, target ZMP and initial whole-body trajectory at times ``t``.
+
+    Parameters
+    ----------
+    t : (n,) ndarray
+        The sample times, s.
+    feet : dict
+        Side -> (n, 5) ndarray, the foot's frame x, y, z (m), yaw, pitch (rad, toes down +) (in
+        the air: swinging).
+    down : dict
+        Side -> (n,) bool ndarray, the foot down.
+    target : (n, 2) ndarray
+        The target ZMP, m.
+    floor_z : (n,) ndarray
+        The height of the support plane, m.
+    Q : (n, nq) ndarray
+        The initial whole-body trajectory: configurations (base position m, base orientation as
+        a unit quaternion, joint angles rad).
+    heel_off : dict
+        Side -> (n,) bool ndarray, the foot down on its toe only.
+    planted : dict
+        Side -> (n, 4) ndarray, x, y, z (m), yaw (rad) of the foot's footprint (in the air: the
+        last one).
+    """
     t: np.ndarray            # (n,) s
     feet: dict               # side -> (n, 5) the foot's frame x, y, z, yaw, pitch (in the air: swinging)
     down: dict               # side -> (n,) bool
@@ -108,7 +227,24 @@ class Walk:
 
 
 def sole_point(b: bp.Biped, side: str, pose, along: float) -> np.ndarray:
-    """The point ``along`` (0 heel ... 1 toe) of the sole's midline, lab x, y."""
+    """The point ``along`` the sole's midline of a foot at a footstep, lab x, y.
+
+    Parameters
+    ----------
+    b : Biped
+        The biped.
+    side : str
+        The foot, "l" or "r".
+    pose : array_like
+        The footstep, (x, y, z, yaw, ...): m, rad.
+    along : float
+        Where on the midline, 0 heel ... 1 toe (dimensionless).
+
+    Returns
+    -------
+    (2,) ndarray
+        The point, lab x, y, m.
+    """
     heel, toe = b.sole[side][0, 0], b.sole[side][1, 0]
     c = np.array([heel + along * (toe - heel), 0.5 * (b.sole[side][0, 1] + b.sole[side][2, 1])])
     cy, sy = np.cos(pose[3]), np.sin(pose[3])
@@ -131,7 +267,32 @@ def _smooth(x: np.ndarray, width: int) -> np.ndarray:
 
 
 def plan(b: bp.Biped, fs: Footsteps) -> Walk:  # noqa: PLR0915 - the footstep plan, step by step
-    """The initial trajectory and target ZMP of footsteps on biped b."""
+    """The initial trajectory and target ZMP of footsteps on biped ``b``.
+
+    The timeline, the target ZMP, the swing feet and the initial pelvis are as the module
+    docstring describes them (Kagami & Kuffner §3.4.1).
+
+    Parameters
+    ----------
+    b : Biped
+        The biped.
+    fs : Footsteps
+        The footsteps and their timing.
+
+    Returns
+    -------
+    Walk
+        The walk, sampled every ``fs.dt_s``, before stabilization.
+
+    Raises
+    ------
+    ValueError
+        If there are no footsteps, or a foot is out of its leg's reach.
+
+    References
+    ----------
+    Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", §3.4.1.
+    """
     if not fs.steps:
         raise ValueError("a walk needs at least one footstep")
     pose = {s: np.asarray(fs.start.get(s, (*b.step_at_stand[s], 0.0, 0.0)), float) for s in sides.LETTERS}
@@ -283,5 +444,16 @@ def _com_offset(b: bp.Biped, base_z: float, over: np.ndarray, rest: np.ndarray) 
 
 
 def foot_frames(feet: dict) -> dict:
-    """side -> (n, 4, 4) footstep frames of side -> (n, 4 or 5) x, y, z, yaw[, pitch]."""
+    """Footstep frames of foot rows.
+
+    Parameters
+    ----------
+    feet : dict
+        Side -> (n, 4) or (n, 5) ndarray, x, y, z (m), yaw[, pitch] (rad, toes down +).
+
+    Returns
+    -------
+    dict
+        Side -> (n, 4, 4) ndarray, the footstep frames (homogeneous transforms, m).
+    """
     return {s: bp.step_frames(f) for s, f in feet.items()}

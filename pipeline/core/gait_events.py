@@ -30,16 +30,48 @@ FILE_LABELS = {"foot strike": "foot_strike", "foot off": "foot_off"}
 
 
 @dataclass(frozen=True)
-class GaitOptions:
-    """Gait stage options: the vertical force (N) a foot on a plate must exceed, and the shortest
-    contact (s)."""
+class GaitOptions:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Gait stage options.
+
+    Parameters
+    ----------
+    fz_threshold_n : float, default 20.0
+        Vertical force a foot on a plate must exceed for a contact, N.
+    min_contact_s : float, default 0.1
+        Shortest contact, s: a run above the threshold that lasts less is no contact.
+    """
     fz_threshold_n: float = 20.0
     min_contact_s: float = 0.1
 
 
 def configurations_from_tables(model, angles: pd.DataFrame, pose: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, Q) rebuilt from ``pelvis_pose`` and ``joint_angles`` rows of one capture (or
-    ``robot_trajectories`` rows: their ``joint`` is the model's joint name, without a ``dof``)."""
+    """Rebuild one capture's model configurations from its pelvis pose and joint angles.
+
+    The rows are the ``pelvis_pose`` and ``joint_angles`` rows of one capture, or ``robot_trajectories``
+    rows: their ``joint`` is the model's joint name, without a ``dof``. The base (free flyer) takes the
+    pose's position and quaternion; each angle goes to the model's joint ``<joint>_<dof>`` (or ``<joint>``)
+    where the model has one. ``pelvis`` rows of the angles are skipped; coordinates without rows keep the
+    model's neutral value, and a joint's frames without an angle are NaN.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model (from its URDF), a free flyer first.
+    angles : pandas.DataFrame
+        ``joint_angles`` rows (``frame``, ``joint``, ``dof``, ``angle_rad``) or ``robot_trajectories`` rows
+        (``frame``, ``joint``, ``angle_rad``); angles in rad.
+    pose : pandas.DataFrame
+        ``pelvis_pose`` rows: ``frame``, lab position ``x_m``, ``y_m``, ``z_m`` (m) and unit quaternion
+        ``qx``, ``qy``, ``qz``, ``qw``.
+
+    Returns
+    -------
+    frames : (n,) ndarray
+        The pose's frame numbers, sorted.
+    Q : (n, nq) ndarray
+        The configuration at each frame: base position (m) and quaternion (x, y, z, w), then the joint
+        angles (rad).
+    """
     import pinocchio as pin
     pose = pose.sort_values("frame")
     frames = pose["frame"].to_numpy()
@@ -55,7 +87,23 @@ def configurations_from_tables(model, angles: pd.DataFrame, pose: pd.DataFrame) 
 
 
 def foot_points(model, Q: np.ndarray) -> dict:
-    """side -> {"heel": (n, 3), "toe": (n, 3)} lab positions of the model's sole points."""
+    """Lab positions of the model's sole points at each configuration.
+
+    The points are the model's frames ``foot_<l|r>_heel`` and ``foot_<l|r>_toe``, by forward kinematics.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model, with frames ``foot_l_heel``, ``foot_l_toe``, ``foot_r_heel`` and ``foot_r_toe``.
+    Q : (n, nq) ndarray
+        Configurations, as ``configurations_from_tables`` returns them.
+
+    Returns
+    -------
+    dict
+        side (``"left"``, ``"right"``) -> {``"heel"``: (n, 3) ndarray, ``"toe"``: (n, 3) ndarray}: lab
+        positions of the model's sole points, m.
+    """
     import pinocchio as pin
     data = model.createData()
     ids = {(s, p): model.getFrameId(f"foot_{sides.LETTER[s]}_{p}") for s in sides.LETTER for p in ("heel", "toe")}
@@ -68,15 +116,47 @@ def foot_points(model, Q: np.ndarray) -> dict:
 
 
 def progression(pelvis_xy: np.ndarray) -> np.ndarray:
-    """Unit horizontal direction of walking (lab), from the pelvis' net displacement."""
+    """Unit horizontal direction of walking (lab), from the pelvis' net displacement.
+
+    The direction from the first position to the last (NaN taken as 0); the lab's +x where the net
+    displacement is under 1e-6 m.
+
+    Parameters
+    ----------
+    pelvis_xy : (n, 2) ndarray
+        Horizontal lab position (x, y) of the pelvis at each frame, m.
+
+    Returns
+    -------
+    (3,) ndarray
+        Unit vector (dimensionless) along the walk, its z component zero.
+    """
     d = np.nan_to_num(pelvis_xy[-1] - pelvis_xy[0])
     n = np.linalg.norm(d)
     return np.array([1.0, 0.0, 0.0]) if n < 1e-6 else np.array([d[0] / n, d[1] / n, 0.0])
 
 
 def over_plates(xy: np.ndarray, geometry: pd.DataFrame | None, margin_m: float = 0.05) -> dict:
-    """plate -> (n,) bool: the point (n, 2) lies over the plate's surface (its corners' bounding
-    box in the lab, grown by ``margin_m``)."""
+    """Where a point lies over each plate's surface.
+
+    The surface is the plate's corners' bounding box in the lab, grown by ``margin_m``. Plates with a
+    non-finite corner are left out; without ``geometry`` there are none.
+
+    Parameters
+    ----------
+    xy : (n, 2) ndarray
+        The point's horizontal lab position (x, y) at each frame, m.
+    geometry : pandas.DataFrame or None
+        The capture's ``plates`` rows: ``plate`` and the corners' lab coordinates ``corner1_x_m``,
+        ``corner1_y_m``, ..., ``corner4_y_m`` (m).
+    margin_m : float, default 0.05
+        How far beyond the corners' bounding box the point still counts as over the plate, m.
+
+    Returns
+    -------
+    dict
+        plate number (int) -> (n,) bool ndarray: the point lies over the plate's surface.
+    """
     out = {}
     if geometry is None:
         return out
@@ -91,8 +171,28 @@ def over_plates(xy: np.ndarray, geometry: pd.DataFrame | None, margin_m: float =
 
 
 def contacts(fz: np.ndarray, t: np.ndarray, threshold_n: float, min_s: float) -> list[tuple[float | None, float | None]]:
-    """(onset time, offset time) of each run above the threshold lasting ``min_s``; None where
-    the run touches the start or the end of the record (no event seen there)."""
+    """Onset and offset times of each run of the vertical force above the threshold lasting ``min_s``.
+
+    The onset is the run's first sample, the offset the first sample after it; the run's length is from
+    its first to its last sample. None where the run touches the start or the end of the record (no event
+    seen there). NaN force counts as unloaded.
+
+    Parameters
+    ----------
+    fz : (n,) ndarray
+        Vertical force, N.
+    t : (n,) ndarray
+        Sample times, s.
+    threshold_n : float
+        Force the run must exceed, N.
+    min_s : float
+        Shortest run kept, s.
+
+    Returns
+    -------
+    list of tuple
+        (onset time, offset time) of each run, each a float (s) or None.
+    """
     loaded = (np.nan_to_num(fz) > threshold_n).astype(np.int8)
     edges = np.diff(np.concatenate([[0], loaded, [0]]))
     out = []
@@ -104,8 +204,23 @@ def contacts(fz: np.ndarray, t: np.ndarray, threshold_n: float, min_s: float) ->
 
 
 def floor_plates(geometry: pd.DataFrame | None, tol_m: float = 0.02) -> set:
-    """The plates whose surface is level with the lowest one's (within tol_m): those in the
-    floor, not a step's."""
+    """The plates in the floor, not a step's.
+
+    Those whose surface is level with the lowest one's (their centres' heights within ``tol_m``). Empty
+    without ``geometry`` or its ``centre_z_m``.
+
+    Parameters
+    ----------
+    geometry : pandas.DataFrame or None
+        The capture's ``plates`` rows: ``plate`` and ``centre_z_m``, the height of the surface's centre (m).
+    tol_m : float, default 0.02
+        Height above the lowest plate's within which a plate is level with it, m.
+
+    Returns
+    -------
+    set of int
+        The floor plates' numbers.
+    """
     if geometry is None or geometry.empty or "centre_z_m" not in geometry:
         return set()
     z = geometry.set_index("plate")["centre_z_m"]
@@ -114,10 +229,43 @@ def floor_plates(geometry: pd.DataFrame | None, tol_m: float = 0.02) -> set:
 
 def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
                    geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
-    """Each plate contact: (plate, side, first frame, end frame (exclusive), onset seen, offset
-    seen). Timed on the analog samples when given (else the frames), at the nearest frame. The
-    foot is the one over the plate during the contact if only one is; else the one whose
-    heel-toe midpoint is nearest the centre of pressure."""
+    """Each plate contact, with the foot that makes it.
+
+    A contact is a run of the plate's vertical force above ``opts.fz_threshold_n`` lasting
+    ``opts.min_contact_s`` (``contacts``). It is timed on the analog samples when given (else the frames),
+    at the nearest frame (frame 1 at 0 s). The foot is the one over the plate during the contact (its
+    heel-toe midpoint over the plate at more than 80 % of the contact's frames) if only one is; else the
+    one whose heel-toe midpoint is nearest the centre of pressure (median distance). On a floor plate
+    (``floor_plates``) the onset is seen only with the heel point within ``HEEL_MARGIN_M`` of the plate at
+    the contact's first frame, the offset only with the toe point over it at its last; off a raised plate
+    (a step) there is no floor. Contacts without a frame of finite centre of pressure are dropped.
+
+    Parameters
+    ----------
+    plates : pandas.DataFrame
+        The capture's ``force_plates_point`` rows: ``plate``, ``frame``, ``time_s`` (s), ``fz_n`` (N),
+        ``cop_x_m``, ``cop_y_m`` (m).
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points at ``frames``, m.
+    frames : (n,) ndarray
+        Frame numbers of the rows of ``feet``.
+    rate : float
+        Frame rate, Hz.
+    opts : GaitOptions
+        The force threshold and the shortest contact.
+    geometry : pandas.DataFrame or None, optional
+        The capture's ``plates`` rows (corners and ``centre_z_m``, m); without them the foot is the one
+        nearest the centre of pressure and no plate is a floor plate.
+    analog : pandas.DataFrame or None, optional
+        The capture's ``force_plates`` rows (``plate``, ``sample``, ``time_s`` (s), ``fz_n`` (N)), at the
+        analog rate.
+
+    Returns
+    -------
+    list of tuple
+        (plate, side, first frame, end frame (exclusive), onset seen, offset seen) of each contact: int,
+        str (``"left"`` or ``"right"``), int, int, bool, bool.
+    """
     out = []
     if plates is None or plates.empty:
         return out
@@ -164,7 +312,34 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
 
 def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, opts: GaitOptions,
                  geometry: pd.DataFrame | None = None, analog: pd.DataFrame | None = None) -> list:
-    """Foot strike at each plate contact's onset, foot off at its end (where seen)."""
+    """Foot strike at each plate contact's onset, foot off at its end (where seen).
+
+    The contacts and whether their onsets and offsets are seen are ``plate_contacts``'.
+
+    Parameters
+    ----------
+    plates : pandas.DataFrame
+        The capture's ``force_plates_point`` rows: ``plate``, ``frame``, ``time_s`` (s), ``fz_n`` (N),
+        ``cop_x_m``, ``cop_y_m`` (m).
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points at ``frames``, m.
+    frames : (n,) ndarray
+        Frame numbers of the rows of ``feet``.
+    rate : float
+        Frame rate, Hz.
+    opts : GaitOptions
+        The force threshold and the shortest contact.
+    geometry : pandas.DataFrame or None, optional
+        The capture's ``plates`` rows (corners and ``centre_z_m``, m).
+    analog : pandas.DataFrame or None, optional
+        The capture's ``force_plates`` rows (``plate``, ``sample``, ``time_s`` (s), ``fz_n`` (N)).
+
+    Returns
+    -------
+    list of tuple
+        (side, ``"foot_strike"`` or ``"foot_off"``, frame, ``"force_plate"``, plate) of each event; a foot
+        off's frame is the contact's end frame (the first after it).
+    """
     out = []
     for plate, side, f_on, f_off, seen_on, seen_off in plate_contacts(plates, feet, frames, rate, opts, geometry,
                                                                       analog):
@@ -177,11 +352,38 @@ def plate_events(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: flo
 
 def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: float,
                      geometry: pd.DataFrame | None = None) -> list:
-    """Zeni et al. (2008): heel-minus-pelvis maxima (strike) and toe-minus-pelvis minima (off)
-    along the direction of progression; each flagged where a plate times it instead (a strike
-    with the heel near a plate, a foot off with the toe over one: plate_contacts' rule). Shifted
-    to the plates' timing by ``calibrated`` (Zeni's foot strike runs early of the force onset,
-    here by 2-8 frames at 100 Hz)."""
+    """Foot strikes and foot offs from the kinematics (Zeni et al. 2008 [1]_).
+
+    Foot strike at the maxima of heel minus pelvis, foot off at the minima of toe minus pelvis, along the
+    direction of progression (``progression``): peaks at least 0.4 s apart with a prominence of 0.05 m,
+    not at the record's first or last frame. Each is flagged where a plate times it instead (a strike with
+    the heel near a plate, within ``HEEL_MARGIN_M``; a foot off with the toe over one: ``plate_contacts``'
+    rule). Shifted to the plates' timing by ``calibrated`` (Zeni's foot strike runs early of the force
+    onset, here by 2-8 frames at 100 Hz).
+
+    Parameters
+    ----------
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the heel and toe points, m.
+    pelvis : (n, 3) ndarray
+        Lab position of the pelvis, m.
+    frames : (n,) ndarray
+        Frame numbers of the rows of ``feet`` and ``pelvis``.
+    rate : float
+        Frame rate, Hz.
+    geometry : pandas.DataFrame or None, optional
+        The capture's ``plates`` rows (corners, m); without them no event is flagged.
+
+    Returns
+    -------
+    list of tuple
+        (side, ``"foot_strike"`` or ``"foot_off"``, frame, ``"kinematics"``, flagged) of each event;
+        flagged (bool): a plate times the event instead.
+
+    References
+    ----------
+    .. [1] Zeni, J. A., Richards, J. G. and Higginson, J. S. (2008), Gait & Posture 27:710-714.
+    """
     from scipy.signal import find_peaks
     d = progression(pelvis[:, :2])
     out = []
@@ -202,9 +404,42 @@ def kinematic_events(feet: dict, pelvis: np.ndarray, frames: np.ndarray, rate: f
 
 
 def calibrated(kin: list, plate: list, rate: float) -> list:
-    """Kinematic events shifted by their median lag to the plate events of the same steps (per
-    side and kind where that side has any, else per kind); those a plate times are then dropped."""
+    """Kinematic events shifted to the plates' timing; those a plate times dropped.
+
+    Each kinematic event is shifted by the median lag (rounded to whole frames) to the plate events of the
+    same steps (same side and kind, within ``MERGE_S``), taken per side and kind where that side has any,
+    else per kind; without any, no shift. The events ``kinematic_events`` flags (a plate times them) are
+    then dropped.
+
+    Parameters
+    ----------
+    kin : list of tuple
+        ``kinematic_events``' events: (side, kind, frame, source, flagged).
+    plate : list of tuple
+        ``plate_events``' events: (side, kind, frame, source, plate).
+    rate : float
+        Frame rate, Hz.
+
+    Returns
+    -------
+    list of tuple
+        The kept kinematic events, shifted: (side, kind, frame, ``"kinematics"``, None).
+    """
     def lags(kind, side=None):
+        """Lags (frames) from the kinematic events of a kind (and side) to the plate events of the same steps.
+
+        Parameters
+        ----------
+        kind : str
+            ``"foot_strike"`` or ``"foot_off"``.
+        side : str or None, optional
+            ``"left"`` or ``"right"``; None for both.
+
+        Returns
+        -------
+        list of int
+            Plate frame minus kinematic frame for each pair of the same side and kind within ``MERGE_S``.
+        """
         return [p[2] - k[2] for k in kin if k[1] == kind and (side is None or k[0] == side) for p in plate
                 if p[1] == kind and p[0] == k[0] and abs(p[2] - k[2]) / rate < MERGE_S]
     out = []
@@ -217,8 +452,24 @@ def calibrated(kin: list, plate: list, rate: float) -> list:
 
 
 def stance(events: pd.DataFrame | None, frames: np.ndarray) -> dict:
-    """side -> (n,) bool: the foot is on the ground, from foot strike to the next foot off (before
-    a side's first event, the opposite of what that event starts); sides without events absent."""
+    """Where each foot is on the ground, from the gait events.
+
+    The foot is on the ground from foot strike to the next foot off; before a side's first event, the
+    opposite of what that event starts (a foot that comes off was down before). Sides without events are
+    absent.
+
+    Parameters
+    ----------
+    events : pandas.DataFrame or None
+        ``gait_events`` rows: ``side``, ``event`` (``"foot_strike"`` or ``"foot_off"``), ``frame``.
+    frames : (n,) ndarray
+        The frame numbers to judge.
+
+    Returns
+    -------
+    dict
+        side -> (n,) bool ndarray: the foot is on the ground.
+    """
     out = {}
     if events is None or events.empty:
         return out
@@ -238,8 +489,24 @@ def stance(events: pd.DataFrame | None, frames: np.ndarray) -> dict:
 
 
 def merge_events(sources: list[list], rate: float) -> pd.DataFrame:
-    """Most trusted first; a later source's event near an earlier one's (same side and kind) is
-    the same event."""
+    """Merge event lists, most trusted first.
+
+    A later source's event within ``MERGE_S`` of an earlier one's (same side and kind) is the same event
+    and is dropped.
+
+    Parameters
+    ----------
+    sources : list of list of tuple
+        The event lists, most trusted first; each event (side, event, frame, source, plate).
+    rate : float
+        Frame rate, Hz.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The kept events, columns ``side``, ``event``, ``frame``, ``source``, ``plate``, sorted by frame and
+        side.
+    """
     kept: list = []
     for events in sources:
         for ev in events:
@@ -250,7 +517,35 @@ def merge_events(sources: list[list], rate: float) -> pd.DataFrame:
 
 
 def cycles(events: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, pelvis: np.ndarray) -> pd.DataFrame:
-    """One row per ipsilateral foot strike to foot strike."""
+    """Gait cycles and their spatiotemporal parameters: one row per ipsilateral foot strike to foot strike.
+
+    Strikes at frames outside ``frames`` give no cycle. Lengths are between heel points along the direction
+    of progression (``progression``), the step width across it; the double support is the initial one (to
+    the other foot's foot off) plus the terminal one (from the other foot's strike to this foot's foot off).
+
+    Parameters
+    ----------
+    events : pandas.DataFrame
+        Merged events (``side``, ``event``, ``frame``), as ``merge_events`` returns them.
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points, m.
+    frames : (n,) ndarray
+        Frame numbers of the rows of ``feet`` and ``pelvis``.
+    rate : float
+        Frame rate, Hz.
+    pelvis : (n, 3) ndarray
+        Lab position of the pelvis, m (for the direction of progression).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per cycle: ``side``; ``cycle`` (numbered from 1 over the side's successive strikes);
+        ``start_frame``, ``end_frame``; ``start_s``, ``end_s`` (s, frame 1 at 0 s); ``stride_time_s`` (s);
+        ``stride_length_m`` (m, heel to heel); ``step_length_m`` (m, from the other foot's heel to this one's
+        at the closing strike); ``step_width_m`` (m, the same across the progression);
+        ``cadence_steps_min`` (steps/min); ``speed_m_s`` (m/s); ``stance_pct``, ``swing_pct`` and
+        ``double_support_pct`` (% of the cycle; NaN without the events they need).
+    """
     d = progression(pelvis[:, :2])
     lateral = np.array([-d[1], d[0], 0.0])
     index = {f: i for i, f in enumerate(frames)}
@@ -286,8 +581,25 @@ def cycles(events: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, pe
 
 
 def curves(angles: pd.DataFrame, cyc: pd.DataFrame, rate: float) -> pd.DataFrame:
-    """Every joint angle over each cycle at 0, 1, ..., 100 % (linear interpolation in time);
-    a cycle with any invalid frame for a DOF leaves that DOF out."""
+    """Every joint angle over each cycle at 0, 1, ..., 100 % (linear interpolation in time).
+
+    A cycle with any invalid frame for a DOF (or fewer than 3 frames of it) leaves that DOF out.
+
+    Parameters
+    ----------
+    angles : pandas.DataFrame
+        ``joint_angles`` rows: ``joint``, ``dof``, ``frame``, ``angle_rad`` (rad), ``valid``.
+    cyc : pandas.DataFrame
+        ``cycles``' rows: ``side``, ``cycle``, ``start_frame``, ``end_frame``.
+    rate : float
+        Frame rate, Hz (not used: the interpolation runs on frame numbers).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``side``, ``cycle``, ``joint``, ``dof``, ``pct`` (% of the cycle), ``angle_rad`` (rad); empty
+        where no cycle has a DOF.
+    """
     pct = np.arange(101)
     parts = []
     for (joint, dof), g in angles.groupby(["joint", "dof"], sort=False):
@@ -304,8 +616,21 @@ def curves(angles: pd.DataFrame, cyc: pd.DataFrame, rate: float) -> pd.DataFrame
 
 
 def file_events(events: pd.DataFrame | None) -> list:
-    """The foot strikes and foot offs an ``events`` table (the file's C3D events) holds, as (side,
-    event, frame, source, plate)."""
+    """The foot strikes and foot offs an ``events`` table (the file's C3D events) holds.
+
+    Event labels are matched case-insensitively (``FILE_LABELS``); other events, and sides other than left
+    and right, are skipped.
+
+    Parameters
+    ----------
+    events : pandas.DataFrame or None
+        The capture's ``events`` rows: ``side``, ``event``, ``frame``.
+
+    Returns
+    -------
+    list of tuple
+        (side, event, frame, ``"c3d_event"``, None) of each foot strike and foot off.
+    """
     if events is None or events.empty:
         return []
     out = []
@@ -318,9 +643,37 @@ def file_events(events: pd.DataFrame | None) -> list:
 
 def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: float, feet: dict,
                 aliases: dict | None = None) -> dict:
-    """side -> {"heel", "toe"}: the marker set's heel and toe markers (low-pass 6 Hz) where the
-    capture has them, else the model's sole points (Zeni et al. used the markers); ``aliases``:
-    the lab's marker names."""
+    """The heel and toe points for the kinematic events: the marker set's markers where the capture has them.
+
+    Each point is the mean of the marker set's heel (or toe) markers on that side, low-pass filtered at
+    6 Hz (``filters.lowpass``' default cutoff) and taken at ``frames``, where the capture has all of them;
+    else the model's sole points (Zeni et al. [1]_ used the markers). Without markers or a marker set,
+    ``feet`` as it is.
+
+    Parameters
+    ----------
+    markers : pandas.DataFrame or None
+        The capture's long ``markers`` table: ``frame``, ``marker``, ``x_m``, ``y_m``, ``z_m`` (m).
+    ms : pipeline.body.markersets.MarkerSet or None
+        The subject's marker set.
+    frames : (n,) ndarray
+        Frame numbers of the rows of ``feet``.
+    rate : float
+        Frame rate, Hz.
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the model's sole points, m.
+    aliases : dict or None, optional
+        The lab's marker names: capture label -> a label the marker set knows.
+
+    Returns
+    -------
+    dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions, m.
+
+    References
+    ----------
+    .. [1] Zeni, J. A., Richards, J. G. and Higginson, J. S. (2008), Gait & Posture 27:710-714.
+    """
     from pipeline.body.markersets import marker_arrays
     from pipeline.core.filters import lowpass
     if markers is None or ms is None:
@@ -342,8 +695,52 @@ def marker_feet(markers: pd.DataFrame | None, ms, frames: np.ndarray, rate: floa
 def analyse(model, cid: str, rate: float, angles, pose, plates, events, opts: GaitOptions = GaitOptions(),
             markers: pd.DataFrame | None = None, marker_set=None, geometry: pd.DataFrame | None = None,
             analog: pd.DataFrame | None = None, aliases: dict | None = None):
-    """All three tables for one capture (``plates``: its ``force_plates_point`` rows,
-    ``geometry``: its ``plates`` rows, ``analog``: its ``force_plates`` rows)."""
+    """All three tables for one capture: ``gait_events``, ``gait_cycles`` and ``cycle_curves``.
+
+    Events come, in this order of trust, from the file's C3D events, from the force plates and from the
+    kinematics (Zeni et al. [1]_, shifted to the plates' timing), merged by ``merge_events``; the cycles
+    and their curves follow from them. Times are (frame - 1) / rate.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model (from its URDF).
+    cid : str
+        The capture's id, the tables' ``capture_id``.
+    rate : float
+        Frame rate, Hz.
+    angles : pandas.DataFrame
+        The capture's ``joint_angles`` rows.
+    pose : pandas.DataFrame
+        The capture's ``pelvis_pose`` rows.
+    plates : pandas.DataFrame
+        The capture's ``force_plates_point`` rows.
+    events : pandas.DataFrame or None
+        The capture's ``events`` rows (the file's C3D events).
+    opts : GaitOptions, optional
+        The force threshold and the shortest contact.
+    markers : pandas.DataFrame or None, optional
+        The capture's ``markers`` rows (the heel and toe markers for the kinematic events).
+    marker_set : pipeline.body.markersets.MarkerSet or None, optional
+        The subject's marker set.
+    geometry : pandas.DataFrame or None, optional
+        The capture's ``plates`` rows.
+    analog : pandas.DataFrame or None, optional
+        The capture's ``force_plates`` rows.
+    aliases : dict or None, optional
+        The lab's marker names: capture label -> a label the marker set knows.
+
+    Returns
+    -------
+    dict
+        ``"gait_events"`` (``merge_events``' columns, with ``capture_id`` first and ``time_s`` (s)),
+        ``"gait_cycles"`` (``cycles``' columns) and ``"cycle_curves"`` (``curves``' columns) -> pandas.DataFrame;
+        the last two have ``capture_id`` first where not empty.
+
+    References
+    ----------
+    .. [1] Zeni, J. A., Richards, J. G. and Higginson, J. S. (2008), Gait & Posture 27:710-714.
+    """
     frames, Q = configurations_from_tables(model, angles, pose)
     feet = foot_points(model, Q)
     pelvis = Q[:, :3]

@@ -17,9 +17,33 @@ _DIAG = [0, 1, 2]
 
 
 @dataclass(frozen=True)
-class MarkerModel:
-    """Where each marker sits on the model: its joint, its offset in that joint's frame (m) and the
-    DOFs that move it."""
+class MarkerModel:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Where each marker sits on the model.
+
+    Its joint, its offset in that joint's frame and the DOFs that move it, for M markers.
+
+    Parameters
+    ----------
+    labels : list of str
+        The markers' labels.
+    joint : (M,) ndarray of int
+        Parent joint index of each marker frame.
+    offset : (M, 3) ndarray
+        Each marker in its joint's frame, m.
+    support : (M, nv) bool ndarray
+        The DOFs that move each marker.
+    segment : list of str
+        The segment (body frame) each marker rides on.
+    joints : tuple of int, default ()
+        The distinct joints markers ride on.
+    slot : (M,) ndarray of int, optional
+        Index of each marker's joint in ``joints``.
+    plan : tuple, default ()
+        Per anatomical joint, what ``initial_pose`` needs (see ``_plan``): first joint id, last
+        joint id, parent id, placement, Euler sequence and its DOFs (idx_q, sign, lower, upper).
+    mask : (3M, nv) ndarray, optional
+        ``support`` per coordinate row, as floats.
+    """
     labels: list
     joint: np.ndarray        # (M,) parent joint index of each marker frame
     offset: np.ndarray       # (M, 3) marker in its joint's frame
@@ -32,7 +56,20 @@ class MarkerModel:
 
 
 def marker_model(model, labels: list[str]) -> MarkerModel:
-    """The model's markers among ``labels`` (labels without a ``marker_`` frame are left out)."""
+    """The model's markers among ``labels`` (labels without a ``marker_`` frame are left out).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human's model, with ``marker_<label>`` frames (human.build_model).
+    labels : list of str
+        Marker labels, in the order kept.
+
+    Returns
+    -------
+    MarkerModel
+        Where each of the model's markers among ``labels`` sits.
+    """
     import pinocchio as pin
     # a joint's segment is the first body frame it carries (its child link, before markers)
     body_of = {}
@@ -82,8 +119,31 @@ def _plan(model) -> tuple:
 
 def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: bool = True,
                            p: np.ndarray | None = None):
-    """World marker positions (M, 3) and their Jacobians (M, 3, nv) at q (``p``: the positions
-    at q, already known)."""
+    """World marker positions and their Jacobians at a configuration.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    data : pinocchio.Data
+        Its data, updated in place (kinematics, and joint Jacobians with ``jac``, at q).
+    mm : MarkerModel
+        The markers.
+    q : (nq,) ndarray
+        The configuration: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    jac : bool, default True
+        Whether to compute the Jacobians.
+    p : (M, 3) ndarray, optional
+        The positions at q, already known (then not recomputed), m.
+
+    Returns
+    -------
+    p : (M, 3) ndarray
+        The markers' positions in the world (lab) frame, m.
+    J : (M, 3, nv) ndarray or None
+        Their Jacobians: world velocity of each marker per unit of each velocity DOF (m/m for the
+        base's translation, m/rad for rotations); None without ``jac``.
+    """
     import pinocchio as pin
     if jac:
         pin.computeJointJacobians(model, data, q)      # also places every joint
@@ -108,8 +168,28 @@ def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: boo
 
 
 def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation R and translation t with world ~ R local + t (least squares; Kabsch 1976) for
-    points local (k, 3) seen at world (k, 3), or at world (n, k, 3) in n frames: R (n, 3, 3)."""
+    """Rotation and translation that best carry points from a local frame to where they are seen.
+
+    world ~ R local + t, least squares (Kabsch 1976), for one frame or for n frames at once.
+
+    Parameters
+    ----------
+    local : (k, 3) ndarray
+        The points in their local frame, m.
+    world : (k, 3) or (n, k, 3) ndarray
+        Where they are seen, in one frame or in n frames, m.
+
+    Returns
+    -------
+    R : (3, 3) or (n, 3, 3) ndarray
+        The rotation(s), local to world.
+    t : (3,) or (n, 3) ndarray
+        The translation(s), m.
+
+    References
+    ----------
+    .. [1] Kabsch (1976).
+    """
     cl, cw = local.mean(axis=0), world.mean(axis=-2)
     H = np.einsum("ki,...kj->...ij", local - cl, world - cw[..., None, :])
     U, _, Vt = np.linalg.svd(H)
@@ -120,8 +200,22 @@ def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def euler_intrinsic(R: np.ndarray, seq: str) -> np.ndarray:
-    """Angles (a, b, c) with R = R_i(a) R_j(b) R_k(c) for a sequence of three distinct axes
-    (Tait-Bryan, intrinsic), e.g. "ZXY"."""
+    """Angles (a, b, c) with R = R_i(a) R_j(b) R_k(c) for a sequence of three distinct axes.
+
+    Tait-Bryan angles, intrinsic.
+
+    Parameters
+    ----------
+    R : (3, 3) ndarray
+        The rotation.
+    seq : str
+        The axes i, j, k, three distinct of "X", "Y", "Z", e.g. ``"ZXY"``.
+
+    Returns
+    -------
+    (3,) ndarray
+        The angles (a, b, c), rad; b in [-pi/2, pi/2].
+    """
     i, j, k = ("XYZ".index(c) for c in seq)
     e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
     b = np.arcsin(np.clip(e * R[i, k], -1.0, 1.0))
@@ -131,10 +225,31 @@ def euler_intrinsic(R: np.ndarray, seq: str) -> np.ndarray:
 
 
 def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
-    """A starting configuration for a frame with no warm start, segment by segment from the
-    pelvis down: the pelvis placed on its markers (Kabsch), then each joint turned so its child's
-    markers line up (orthogonal Procrustes about the joint centre, Euler angles in the joint's
-    DOF order, clipped to its limits). Segments with fewer than two seen markers stay neutral."""
+    """A starting configuration for a frame with no warm start, segment by segment from the pelvis down.
+
+    The pelvis is placed on its markers (Kabsch), then each joint turned so its child's markers
+    line up (orthogonal Procrustes about the joint centre, Euler angles in the joint's DOF
+    order, clipped to its limits). Segments with fewer than two seen markers stay neutral; with
+    fewer than three pelvis markers seen, the whole configuration is neutral.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    mm : MarkerModel
+        The markers.
+    targets : (M, 3) ndarray
+        The markers' lab positions in the frame, m; NaN where unseen.
+
+    Returns
+    -------
+    (nq,) ndarray
+        The configuration: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+
+    References
+    ----------
+    .. [1] Kabsch (1976).
+    """
     import pinocchio as pin
     q = pin.neutral(model)
     seen = np.isfinite(targets).all(axis=1)
@@ -178,15 +293,59 @@ def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
                 max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3,
                 prior: np.ndarray | None = None):
-    """One frame: (q, residual per marker (M,) m, iterations, (p, J) at q). NaN targets are
-    dropped. ``at_q``: positions and Jacobian already evaluated at q (the previous frame's).
-    ``prior`` (nv,), m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF
-    the markers hardly see (a foot's inversion about its heel-toe line) stays put instead of
-    soaking up what the others cannot fit.
+    """Solve one frame's inverse kinematics: the q minimising sum_m w_m |x_m(q) - y_m|^2.
 
-    Gauss-Newton steps with the Jacobian held from the start of the frame (the chord method:
-    one factorisation, forward kinematics only per step; a warm start is close enough for it
-    to converge), falling back to Levenberg-Marquardt with fresh Jacobians when a step fails.
+    NaN targets are dropped. Gauss-Newton steps with the Jacobian held from the start of the
+    frame (the chord method: one factorisation, forward kinematics only per step; a warm start
+    is close enough for it to converge), falling back to Levenberg-Marquardt with fresh
+    Jacobians when a step fails. Joint angles are clipped to the model's limits after each step.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    data : pinocchio.Data
+        Its data (work space).
+    mm : MarkerModel
+        The markers.
+    target : (M, 3) ndarray
+        The markers' lab positions in the frame, m; NaN where unseen.
+    q : (nq,) ndarray
+        The starting configuration: base position (m), base quaternion (x, y, z, w), joint
+        angles (rad).
+    weights : (M,) ndarray
+        Each marker's weight in the cost (dimensionless; 0: not fitted).
+    max_iter : int, default 10
+        Most iterations.
+    tol : float, default 1e-5
+        Norm of a step (m and rad) under which the frame is done.
+    damping : float, default 1e-6
+        Starting Levenberg-Marquardt term lambda (dimensionless; Marquardt's scaling,
+        A + lambda (diag(A) + I)).
+    at_q : tuple of ndarray, optional
+        Positions (M, 3) m and Jacobian (M, 3, nv) already evaluated at q (the previous frame's).
+    rel_tol : float, default 1e-3
+        A step whose gain in cost (predicted, or actual) is under this fraction of the cost ends
+        the frame (dimensionless).
+    prior : (nv,) ndarray, optional
+        m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF the markers
+        hardly see (a foot's inversion about its heel-toe line) stays put instead of soaking up
+        what the others cannot fit. Default: none.
+
+    Returns
+    -------
+    q : (nq,) ndarray
+        The solved configuration.
+    residual : (M,) ndarray
+        Each marker's distance from its target at q, m; NaN where unseen.
+    iterations : int
+        Iterations taken.
+    at_q : tuple of ndarray
+        (p (M, 3) m, J (M, 3, nv)): positions and Jacobian at q, for the next frame to hold.
+
+    References
+    ----------
+    .. [1] Lu & O'Connor (1999): the global optimisation of the markers' fit.
     """
     import pinocchio as pin
     seen = np.isfinite(target).all(axis=1)
@@ -249,13 +408,48 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
 def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | None = None,
           q0: np.ndarray | None = None, max_iter: int = 10, first_iter: int = 100,
           prior: np.ndarray | None = None, recover_m: float = 0.08):
-    """IK over frames. ``targets`` (n, M, 3) lab metres, NaN where unseen.
+    """Solve the inverse kinematics over frames, each warm-started from the previous one.
 
-    Returns Q (n, nq), residuals (n, M) m, iterations (n,). A frame with no marker seen
-    keeps the previous frame's q (its residuals are NaN; the caller marks it). When a frame's
-    worst fitted marker is over ``recover_m`` from the model (a limb tracked into the wrong basin:
-    an arm turned round at its limits), it is solved again from a fresh segment-by-segment start
-    (at most every tenth frame) and the better of the two kept.
+    A frame with no marker seen keeps the previous frame's q (its residuals are NaN; the caller
+    marks it). When a frame's worst fitted marker is over ``recover_m`` from the model (a limb
+    tracked into the wrong basin: an arm turned round at its limits), it is solved again from a
+    fresh segment-by-segment start (at most every tenth frame) and the better of the two kept.
+    Runs of atypical frames are then solved again backwards (``backfill``).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    mm : MarkerModel
+        The markers.
+    targets : (n, M, 3) ndarray
+        The markers' lab positions, m; NaN where unseen.
+    weights : (M,) ndarray, optional
+        Each marker's weight in the cost (dimensionless; 0: not fitted). Default: all 1.
+    q0 : (nq,) ndarray, optional
+        Warm start of the first frame. Default: a segment-by-segment start (``initial_pose``).
+    max_iter : int, default 10
+        Most iterations per warm-started frame.
+    first_iter : int, default 100
+        Most iterations of the first frame when it has no warm start.
+    prior : (nv,) ndarray, optional
+        m^2/rad^2: each joint angle's pull toward zero (``solve_frame``).
+    recover_m : float, default 0.08
+        Distance of a frame's worst fitted marker from the model over which the frame is solved
+        again from a fresh start, m.
+
+    Returns
+    -------
+    Q : (n, nq) ndarray
+        Configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    residuals : (n, M) ndarray
+        Each marker's distance from its target, m; NaN where unseen.
+    iterations : (n,) ndarray of int
+        Iterations per frame.
+
+    References
+    ----------
+    .. [1] Lu & O'Connor (1999): the global optimisation of the markers' fit.
     """
     data = model.createData()
     n, M = targets.shape[:2]
@@ -305,11 +499,37 @@ ATYPICAL = 2.0   # a frame whose fitted cost is over this many times the capture
 
 def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_iter: int,
              prior: np.ndarray | None) -> None:
-    """Each run of atypical frames (cost over ATYPICAL x the median) followed by a typical one
-    solved again backwards from it, each frame warm-started from the one after; a frame keeps
-    the better solution (Q, res, iters updated in place). A forward sweep that starts in a
-    wrong basin (a hand turned round at the first frame) tracks every frame until it finds
-    its way out; only those frames are solved twice."""
+    """Solve each run of atypical frames again, backwards from the typical frame after it.
+
+    Atypical: a fitted cost over ATYPICAL x the median. Each frame of a run followed by a typical
+    one is warm-started from the one after; a frame keeps the better solution (Q, res, iters
+    updated in place). A forward sweep that starts in a wrong basin (a hand turned round at the
+    first frame) tracks every frame until it finds its way out; only those frames are solved
+    twice.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    data : pinocchio.Data
+        Its data (work space).
+    mm : MarkerModel
+        The markers.
+    targets : (n, M, 3) ndarray
+        The markers' lab positions, m; NaN where unseen.
+    weights : (M,) ndarray
+        Each marker's weight in the cost (dimensionless).
+    Q : (n, nq) ndarray
+        The forward sweep's configurations, updated in place.
+    res : (n, M) ndarray
+        Its residuals, m (NaN where unseen), updated in place.
+    iters : (n,) ndarray of int
+        Its iterations per frame, the backward sweep's added in place.
+    max_iter : int
+        Most iterations per frame.
+    prior : (nv,) ndarray or None
+        m^2/rad^2: each joint angle's pull toward zero (``solve_frame``), or None.
+    """
     cost = np.nansum(weights * res ** 2, axis=1)
     seen = np.isfinite(res).any(axis=1)
     if not seen.any():

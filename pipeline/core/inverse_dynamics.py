@@ -49,9 +49,21 @@ LEG = ("hip", "knee", "ankle")
 
 
 @dataclass(frozen=True)
-class DynamicsOptions:
-    """Dynamics stage options: the low-pass cutoff (Hz), the plates' force threshold (N), carried
-    loads and mass refits."""
+class DynamicsOptions:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Dynamics stage options: the low-pass cutoff, the plates' force threshold, carried loads and mass refits.
+
+    Parameters
+    ----------
+    cutoff_hz : float, default filters.DEFAULT_CUTOFF_HZ
+        Low-pass cutoff of the plates' wrenches and of the generalised velocities (the markers' cutoff),
+        Hz; 0 or less filters nothing.
+    fz_threshold_n : float, default 20.0
+        Vertical force a plate must exceed to count as loaded, N.
+    loads : tuple of str, default ()
+        Carried loads, ``"hand_right=10kg"``, ...: one more variant each (pipeline.body.loads).
+    refit_masses : bool, default False
+        Refit segment masses per subject against its plates (pipeline.body.massfit).
+    """
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     fz_threshold_n: float = 20.0
     loads: tuple = ()          # "hand_right=10kg", ...: one more variant each (pipeline.body.loads)
@@ -59,8 +71,35 @@ class DynamicsOptions:
 
 
 def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_hz: float):
-    """Per plate (sorted): force (n, P, 3), CoP (n, P, 3), free moment (n, P) at the given frames,
-    force and moment low-pass filtered at ``cutoff_hz`` and the CoP recomputed from them."""
+    """Per plate (sorted): force, centre of pressure and free moment at the given frames, low-pass filtered.
+
+    The force and its moment about the lab origin are low-pass filtered at ``cutoff_hz`` and the CoP
+    recomputed from them, on the plane of the plate's median CoP height; the free moment is the rest of
+    the moment about the vertical. Frames where the plate has no CoP (unloaded) or no finite force are NaN.
+
+    Parameters
+    ----------
+    plates : pandas.DataFrame or None
+        ``force_plates_point`` rows: ``plate``, ``frame``, lab force ``fx_n``, ``fy_n``, ``fz_n`` (N), CoP
+        ``cop_x_m``, ``cop_y_m``, ``cop_z_m`` (m) and ``free_moment_nm`` (N m).
+    frames : (n,) ndarray
+        The frame numbers to take.
+    rate : float
+        Frame rate, Hz.
+    cutoff_hz : float
+        Low-pass cutoff, Hz.
+
+    Returns
+    -------
+    ids : list
+        The P plates' numbers, sorted: the order of the arrays' second axis.
+    F : (n, P, 3) ndarray
+        Force, lab axes, N.
+    C : (n, P, 3) ndarray
+        Centre of pressure, lab, m.
+    T : (n, P) ndarray
+        Free moment about the vertical, N m.
+    """
     ids = sorted(plates["plate"].unique()) if plates is not None and len(plates) else []
     n, P = len(frames), len(ids)
     F, C, T = np.full((n, P, 3), np.nan), np.full((n, P, 3), np.nan), np.full((n, P), np.nan)
@@ -85,17 +124,54 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
 
 
 def ankle_joint_ids(model) -> dict:
-    """side -> the model's joint id of that ankle's last DOF (inversion), where a foot's ground
-    reaction is applied."""
+    """The model's joint id of each ankle's last DOF (inversion), where a foot's ground reaction is applied.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human, with joints ``ankle_l_inversion`` and ``ankle_r_inversion``.
+
+    Returns
+    -------
+    dict
+        side (``"left"``, ``"right"``) -> joint id (int).
+    """
     return {s: model.getJointId(f"ankle_{s[0]}_inversion") for s in sides.LETTER}
 
 
 def share_ground_reaction(F: np.ndarray, M: np.ndarray, floor_z, pts: dict, down: dict) -> tuple:
-    """The ground reaction a motion needs (force F (n, 3) N, moment M (n, 3) N m about the lab
-    origin) shared between the feet down: in double support by where its ZMP lies between the
-    two feet's points ``pts`` (side -> (n, 2), their own centres of pressure), both points
-    shifted alike so that the shares' centre of pressure is the ZMP (the total wrench is kept
-    exactly). Returns inverse_dynamics' (F, C, T, carrier) with 'left' / 'right' carriers."""
+    """Share the ground reaction a motion needs between the feet down.
+
+    In double support the share is by where the reaction's ZMP lies between the two feet's points ``pts``
+    (their own centres of pressure), both points shifted alike so that the shares' centre of pressure is
+    the ZMP (the total wrench is kept exactly). In single support the foot down takes it all (with neither
+    down, the right foot does). The result is ``inverse_dynamics``' (F, C, T, carrier) with 'left' /
+    'right' carriers.
+
+    Parameters
+    ----------
+    F : (n, 3) ndarray
+        Force of the ground reaction the motion needs, lab axes, N.
+    M : (n, 3) ndarray
+        Its moment about the lab origin, N m.
+    floor_z : float or (n,) ndarray
+        Height of the ground: the plane of the ZMP and of the shares' centres of pressure, m.
+    pts : dict
+        ``"l"``, ``"r"`` -> (n, 2) ndarray: each foot's own centre of pressure (lab x, y), m.
+    down : dict
+        ``"l"``, ``"r"`` -> (n,) bool ndarray: the foot is down.
+
+    Returns
+    -------
+    F : (n, 2, 3) ndarray
+        Each foot's share of the force (left, right), lab axes, N.
+    C : (n, 2, 3) ndarray
+        Each share's centre of pressure, lab, m (at ``floor_z``).
+    T : (n, 2) ndarray
+        Each share's free moment about the vertical, N m.
+    carrier : (n, 2) ndarray
+        ``"left"``, ``"right"``, or ``""`` where that foot takes no share (object array of str).
+    """
     from pipeline.core import zmp as zmpk
     p = zmpk.zmp_of_wrench(F, M, floor_z)
     pts = {s: np.nan_to_num(pts[s]) for s in ("l", "r")}
@@ -121,16 +197,51 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
                      M_extra: np.ndarray | None = None, feet: dict | None = None):
     """RNEA per frame with plate k's wrench on the foot ``carrier[i, k]`` ('' for none).
 
-    Returns tau (n, nv) (tau[:, :6] is the base residual in the pelvis frame), the spatial
-    forces (n, len(joints), 6) transmitted by ``joints`` (default all) in their frames, and the
-    base placement (n, 4, 4). ``M_extra`` (n, P, 3): more moment about the lab origin on plate
-    k's foot (a carried load's share). ``feet``: carrier -> joint id (default the digital
-    human's ankles).
+    Only plates with a finite force and a carrier are applied. ``M_extra`` is more moment about the lab
+    origin on plate k's foot (a carried load's share).
 
-    Without joint forces asked (and a free-flying base) the plates' wrenches enter through each
-    foot's world Jacobian, tau -= J^T w, after RNEA without external forces: the same torques (a
-    test checks) with two Pinocchio calls per frame instead of a forward kinematics pass and a
-    Force per plate; each call from Python costs more than RNEA's own arithmetic."""
+    Without joint forces asked (``joints`` empty) and with a free-flying base, the plates' wrenches enter
+    through each foot's world Jacobian, tau -= J^T w, after RNEA without external forces: the same torques
+    (a test checks) with two Pinocchio calls per frame instead of a forward kinematics pass and a Force per
+    plate; each call from Python costs more than RNEA's own arithmetic.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The body's model (a free flyer first for the base residual).
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and quaternion (x, y, z, w), then joint angles (rad).
+    V : (n, nv) ndarray
+        Generalised velocities, m/s and rad/s.
+    A : (n, nv) ndarray
+        Generalised accelerations, m/s^2 and rad/s^2.
+    F : (n, P, 3) ndarray
+        Each plate's force, lab axes, N (NaN where unloaded).
+    C : (n, P, 3) ndarray
+        Each plate's centre of pressure, lab, m.
+    T : (n, P) ndarray
+        Each plate's free moment about the vertical, N m.
+    carrier : (n, P) ndarray
+        The foot (a key of ``feet``, e.g. ``"left"``) plate k's wrench acts on at frame i, ``""`` for none.
+    joints : list of int or None, optional
+        The joints (ids) whose transmitted spatial forces are returned; default all.
+    M_extra : (n, P, 3) ndarray or None, optional
+        More moment about the lab origin on plate k's foot (a carried load's share), N m.
+    feet : dict or None, optional
+        carrier -> joint id the wrench is applied to; default the digital human's ankles
+        (``ankle_joint_ids``).
+
+    Returns
+    -------
+    tau : (n, nv) ndarray
+        Generalised forces: tau[:, :6] is the base residual in the pelvis frame (force N, moment N m), the
+        rest the joint torques, N m.
+    fj : (n, len(joints), 6) ndarray
+        Spatial forces (force N, moment N m) transmitted by ``joints``, in their frames; (n, 0, 6) on the
+        Jacobian path.
+    base : (n, 4, 4) ndarray
+        The base placement (homogeneous; translation in m).
+    """
     import pinocchio as pin
     data = model.createData()
     feet = feet or ankle_joint_ids(model)
@@ -198,9 +309,23 @@ def _minus_jacobian_wrenches(model, data, Q, V, A, F, M, applied, carrier, feet)
 
 
 def free_flyer_placements(model, Q: np.ndarray) -> np.ndarray:
-    """(n, 4, 4) placement of joint 1, a free flyer, from the configurations' position and unit
-    quaternion (x, y, z, w, Pinocchio's and scipy's order), after the joint's fixed placement:
-    what RNEA's data.oMi[1] holds."""
+    """Placement of joint 1, a free flyer, at each configuration: what RNEA's data.oMi[1] holds.
+
+    From the configurations' position and unit quaternion (x, y, z, w, Pinocchio's and scipy's order),
+    after the joint's fixed placement.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        A model whose joint 1 is a free flyer.
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and quaternion (x, y, z, w) first.
+
+    Returns
+    -------
+    (n, 4, 4) ndarray
+        Homogeneous placements in the lab (translation in m).
+    """
     from scipy.spatial.transform import Rotation
     J = model.jointPlacements[1]
     out = np.zeros((len(Q), 4, 4))
@@ -212,8 +337,29 @@ def free_flyer_placements(model, Q: np.ndarray) -> np.ndarray:
 
 def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.ndarray,
                            plate_moment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The ground reaction the motion needs (lab force, moment about the origin): what the plates
-    gave plus what the base still lacked (RNEA's base rows, a spatial force in the pelvis frame)."""
+    """The ground reaction the motion needs (lab force, moment about the origin).
+
+    What the plates gave plus what the base still lacked (RNEA's base rows, a spatial force in the pelvis
+    frame).
+
+    Parameters
+    ----------
+    tau : (n, nv) ndarray
+        RNEA's generalised forces; tau[:, :6] the base residual in the pelvis frame (force N, moment N m).
+    base : (n, 4, 4) ndarray
+        The base placement (homogeneous; translation in m).
+    plate_force : (n, 3) ndarray
+        The plates' total force, lab axes, N.
+    plate_moment : (n, 3) ndarray
+        The plates' total moment about the lab origin, N m.
+
+    Returns
+    -------
+    force : (n, 3) ndarray
+        The force the motion needs, lab axes, N.
+    moment : (n, 3) ndarray
+        Its moment about the lab origin, N m.
+    """
     R, p = base[:, :3, :3], base[:, :3, 3]
     f = np.einsum("nij,nj->ni", R, tau[:, :3])
     m = np.einsum("nij,nj->ni", R, tau[:, 3:6]) + np.cross(p, f)
@@ -221,9 +367,25 @@ def required_from_residual(tau: np.ndarray, base: np.ndarray, plate_force: np.nd
 
 
 def contact_state(feet: dict, rate: float, ground: dict) -> dict:
-    """side -> (n,) bool: the foot is down: nearly still, and its sole within CONTACT_HEIGHT_M of
-    the ground under it (``ground_level``: whatever its height, a level floor, a stair tread, a
-    landing without a plate)."""
+    """Where each foot is down: nearly still, and its sole within CONTACT_HEIGHT_M of the ground under it.
+
+    The ground under it is ``ground_level``'s: whatever its height, a level floor, a stair tread, a landing
+    without a plate. Nearly still: the horizontal speed of the heel-toe midpoint under CONTACT_SPEED_M_S.
+
+    Parameters
+    ----------
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points, m.
+    rate : float
+        Frame rate, Hz.
+    ground : dict
+        side -> (n,) ndarray: height of the ground under the foot, m (``ground_level``).
+
+    Returns
+    -------
+    dict
+        side -> (n,) bool ndarray: the foot is down.
+    """
     out = {}
     for s, pts in feet.items():
         sole = np.minimum(pts["heel"][:, 2], pts["toe"][:, 2])
@@ -235,8 +397,25 @@ def contact_state(feet: dict, rate: float, ground: dict) -> dict:
 
 
 def ground_level(feet: dict, rate: float, window_s: float = 0.3) -> dict:
-    """side -> (n,) height of the ground under the foot: the lowest its sole gets within
-    +-window_s/2 (a level floor, a stair tread, a landing without a plate)."""
+    """Height of the ground under each foot: the lowest its sole gets within +-window_s/2.
+
+    Whatever the ground is: a level floor, a stair tread, a landing without a plate. The window is an odd
+    number of frames, at least 3.
+
+    Parameters
+    ----------
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points, m.
+    rate : float
+        Frame rate, Hz.
+    window_s : float, default 0.3
+        Length of the window, s.
+
+    Returns
+    -------
+    dict
+        side -> (n,) ndarray: height of the ground under the foot, m.
+    """
     from scipy.ndimage import minimum_filter1d
     size = max(3, int(round(window_s * rate)) | 1)
     return {s: minimum_filter1d(np.nan_to_num(np.minimum(p["heel"][:, 2], p["toe"][:, 2]), nan=np.inf),
@@ -244,11 +423,31 @@ def ground_level(feet: dict, rate: float, window_s: float = 0.3) -> dict:
 
 
 def partly_off(feet: dict, ground: dict, carrier: np.ndarray, ids: list, geometry: pd.DataFrame | None) -> dict:
-    """side -> (n,) bool: the foot a floor plate carries also bears on the floor beyond the plate:
-    its heel or toe point is within BEARING_HEIGHT_M of the ground and more than EDGE_MARGIN_M
-    outside every plate that carries the foot. Raised plates (steps) are not judged: beyond a
-    step's edge there is no floor to bear on. The toes beyond the toe marker are not judged either
-    (where the marker sits differs between marker sets by more than the toes' length)."""
+    """Where the foot a floor plate carries also bears on the floor beyond the plate.
+
+    Its heel or toe point is within BEARING_HEIGHT_M of the ground and more than EDGE_MARGIN_M outside every
+    plate that carries the foot. Raised plates (steps) are not judged: beyond a step's edge there is no
+    floor to bear on. The toes beyond the toe marker are not judged either (where the marker sits differs
+    between marker sets by more than the toes' length).
+
+    Parameters
+    ----------
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points, m.
+    ground : dict
+        side -> (n,) ndarray: height of the ground under the foot, m (``ground_level``).
+    carrier : (n, P) ndarray
+        The side (a key of ``feet``) each plate carries at each frame, ``""`` for none.
+    ids : list
+        The P plates' numbers, in ``carrier``'s column order.
+    geometry : pandas.DataFrame or None
+        The capture's ``plates`` rows (corners and ``centre_z_m``, m).
+
+    Returns
+    -------
+    dict
+        side -> (n,) bool ndarray: the foot bears partly on the floor beyond its floor plate.
+    """
     n = len(carrier)
     out = {s: np.zeros(n, bool) for s in feet}
     level = gait_events.floor_plates(geometry)
@@ -270,8 +469,25 @@ def partly_off(feet: dict, ground: dict, carrier: np.ndarray, ids: list, geometr
 
 
 def support_polygon(feet: dict, down: dict, i: int):
-    """Corners (k, 2) of the support polygon at frame i: each down foot's sole rectangle (heel
-    to toe, +-FOOT_HALF_WIDTH_M across), convex hull."""
+    """Corners of the support polygon at frame i.
+
+    The convex hull of each down foot's sole rectangle (heel to toe, +-FOOT_HALF_WIDTH_M across).
+
+    Parameters
+    ----------
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points, m.
+    down : dict
+        side -> (n,) bool ndarray: the foot is down.
+    i : int
+        The frame's row index (0-based) in ``feet`` and ``down``.
+
+    Returns
+    -------
+    (k, 2) ndarray or None
+        The hull's corners (lab x, y), m, counter-clockwise; None with no foot down or a degenerate
+        (collinear) set.
+    """
     pts = []
     for s, d in down.items():
         if not d[i]:
@@ -291,7 +507,20 @@ def support_polygon(feet: dict, down: dict, i: int):
 
 
 def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
-    """Signed distance (m) from p to the polygon's boundary: positive inside."""
+    """Signed distance from p to the polygon's boundary: positive inside.
+
+    Parameters
+    ----------
+    poly : (k, 2) ndarray or None
+        The polygon's corners (lab x, y), counter-clockwise as ``support_polygon``'s hull runs, m.
+    p : (2,) ndarray
+        The point (lab x, y), m.
+
+    Returns
+    -------
+    float
+        The signed distance, m; NaN without a polygon or a finite point.
+    """
     if poly is None or not np.isfinite(p).all():
         return float("nan")
     a = poly
@@ -305,9 +534,41 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
 
 def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.ndarray, fj: np.ndarray,
                     firsts: list, V: np.ndarray, mass: float, unknown: dict) -> pd.DataFrame:
-    """``joint_loads`` rows from RNEA's torques tau (n, nv) and the spatial forces fj (n, J, 6)
-    of the joints ``firsts`` (each joint's first DOF); a leg's loads are NaN where
-    ``unknown[side]``."""
+    """``joint_loads`` rows from RNEA's torques tau and the spatial forces fj of the joints ``firsts``.
+
+    ``firsts`` are each joint's first DOF; a leg's (hip, knee, ankle) loads are NaN where
+    ``unknown[side]``. The reaction force transmitted at the joint is given in the proximal segment's frame.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The body's model.
+    cid : str
+        The walk's id, the rows' ``walk_id``.
+    frames : (n,) ndarray
+        Frame numbers.
+    t : (n,) ndarray
+        Times of the frames, s.
+    tau : (n, nv) ndarray
+        RNEA's generalised forces; the joints' torques in N m.
+    fj : (n, J, 6) ndarray
+        Spatial forces (force N, moment N m) transmitted by the joints ``firsts``, in their frames.
+    firsts : list of int
+        The J joint ids of ``fj``'s second axis: each joint of the load definition's first DOF.
+    V : (n, nv) ndarray
+        Generalised velocities, rad/s at the joints (for the power).
+    mass : float
+        Body mass the per-kg torques are per, kg.
+    unknown : dict
+        side (``"left"``, ``"right"``) -> (n,) bool ndarray: that leg's ground reaction is unknown.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per frame and DOF: ``walk_id``, ``frame``, ``time_s`` (s), ``joint``, ``dof``, ``torque_nm``
+        (N m), ``torque_nm_per_kg`` (N m/kg), ``power_w`` (W), ``reaction_x_n``, ``reaction_y_n``,
+        ``reaction_z_n`` (N, proximal segment's frame) and ``known``.
+    """
     slot = {j: c for c, j in enumerate(firsts)}
     rows = []
     for j in human.load_definition().joints.values():
@@ -332,10 +593,37 @@ def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.
 
 
 def load_share(model, Q, V, A, parts, F, carrier):
-    """A carried load's gravito-inertial wrench, m (a - g) at each of its points (``model`` has
-    its ``load_<k>`` frames; accelerations from the same V, A as the inverse dynamics), shared
-    among the feet on loaded plates in proportion to their vertical force: (extra force (n, P, 3),
-    extra moment about the lab origin (n, P, 3)). The shares sum to the load's wrench exactly."""
+    """A carried load's gravito-inertial wrench, shared among the feet on loaded plates.
+
+    The wrench is m (a - g) at each of the load's points (``model`` has its ``load_<k>`` frames;
+    accelerations from the same V, A as the inverse dynamics), shared among the feet on loaded plates in
+    proportion to their vertical force. The shares sum to the load's wrench exactly (in frames where a
+    carried plate has vertical force; elsewhere they are zero).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model with the load (``loads.with_load``): its ``load_<k>`` frames.
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and quaternion (x, y, z, w), then joint angles (rad).
+    V : (n, nv) ndarray
+        Generalised velocities, m/s and rad/s.
+    A : (n, nv) ndarray
+        Generalised accelerations, m/s^2 and rad/s^2.
+    parts : list of tuple
+        The load's parts (``loads.points``): (joint id, point in that joint's frame (3,) m, mass kg).
+    F : (n, P, 3) ndarray
+        Each plate's force, lab axes, N.
+    carrier : (n, P) ndarray
+        The side each plate carries at each frame, ``""`` for none.
+
+    Returns
+    -------
+    dF : (n, P, 3) ndarray
+        Extra force on each plate's foot, lab axes, N.
+    dM : (n, P, 3) ndarray
+        Extra moment about the lab origin on each plate's foot, N m.
+    """
     import pinocchio as pin
     data = model.createData()
     n = len(Q)
@@ -360,10 +648,64 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
             opts: DynamicsOptions = DynamicsOptions(), subject_mass_kg: float | None = None,
             load=None, lengths: dict | None = None, events: pd.DataFrame | None = None,
             trunk_tracked: bool | None = None) -> dict:
-    """Every dynamics table for one capture; with ``load`` (pipeline.body.loads.Load) the model carries
-    it and each foot on a plate takes its share of the load's wrench (``lengths``: segment ->
-    length, to place it); the tables' ``variant`` says which. ``trunk_tracked``: the torso had
-    markers (``zmp_agreement`` says so: without them the model's ZMP is no measurement)."""
+    """Every dynamics table for one capture.
+
+    With ``load`` (pipeline.body.loads.Load) the model carries it and each foot on a plate takes its share
+    of the load's wrench (``lengths``: segment -> length, to place it); the tables' ``variant`` says which.
+    ``trunk_tracked``: the torso had markers (``zmp_agreement`` says so: without them the model's ZMP is no
+    measurement).
+
+    The model's ZMP is that of the wrench the motion needs (Kagami-Kuffner eq. 1: the carried plates' plus
+    what the base still lacked), the plates' that of their measured wrench; both on the plane where the
+    feet stand on plates (their treads on stairs), else the floor. A foot is down when low and still, in
+    stance by the gait stage's events, or carried by a loaded plate. The residual limits are
+    RESIDUAL_FORCE_N and RESIDUAL_MOMENT_NM (OpenSim's guideline peaks, Hicks et al. 2015).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model (from its URDF).
+    cid : str
+        The capture's id: ``capture_id`` of ``residuals``, ``residual_summary`` and ``zmp_agreement``,
+        ``walk_id`` of the other tables.
+    rate : float
+        Frame rate, Hz.
+    angles : pandas.DataFrame
+        The capture's ``joint_angles`` rows.
+    pose : pandas.DataFrame
+        The capture's ``pelvis_pose`` rows.
+    plates_point : pandas.DataFrame
+        The capture's ``force_plates_point`` rows.
+    analog : pandas.DataFrame or None
+        The capture's ``force_plates`` rows (the plates' analog samples, to time the contacts).
+    geometry : pandas.DataFrame or None
+        The capture's ``plates`` rows.
+    opts : DynamicsOptions, optional
+        The low-pass cutoff and the plates' force threshold.
+    subject_mass_kg : float or None, optional
+        Body mass for the per-kg torques, kg; default the model's total mass.
+    load : pipeline.body.loads.Load or None, optional
+        A carried load.
+    lengths : dict or None, optional
+        segment -> length, m: to place the load.
+    events : pandas.DataFrame or None, optional
+        The capture's ``gait_events`` rows: a foot in stance by them is down.
+    trunk_tracked : bool or None, optional
+        The torso had markers.
+
+    Returns
+    -------
+    dict
+        ``"zmp"``, ``"zmp_agreement"``, ``"joint_loads"``, ``"residuals"``, ``"residual_summary"`` and
+        ``"stability"`` -> pandas.DataFrame, each with ``variant`` (``"as_measured"`` or the load's name) as
+        its second column: the ZMP (``x_m``, ``y_m``, m) of the model and of the plates; their distance
+        (``rms_m``, ``max_m``, m) in single and double support; ``joint_load_rows``' rows; the base
+        residual in lab axes at the pelvis origin (``fx_n`` ... ``fz_n``, N; ``mx_nm`` ... ``mz_nm``, N m);
+        its peaks and RMS with ``force_pass`` and ``moment_pass``; and each frame's phase, feet down and
+        stability margins (``margin_model_m``, ``margin_plates_m``, m). ``"_arrays"`` -> dict of the arrays
+        behind them (``frames``, ``Q``, ``V``, ``A``, ``tau``, ``F``, ``C``, ``T``, ``carrier``, ``partial``,
+        ``z_model``, ``z_plates``).
+    """
     frames, Q = gait_events.configurations_from_tables(model, angles, pose)
     dt = 1.0 / rate
     V, A = zmp.velocities(model, Q, dt)
@@ -485,9 +827,25 @@ PIG_MOMENTS = {   # ours (joint, dof) -> Plug-in Gait output, component, plane
 
 
 def vendor_stance(outputs: pd.DataFrame | None, side: str, fraction: float = 0.02) -> np.ndarray | None:
-    """Frames where the vendor's own kinetics had that foot on a plate: its ground reaction on the
-    side (Plug-in Gait's LGroundReactionForce / R..., per kg whatever its unit says) over
-    ``fraction`` of its peak; None where the file has none."""
+    """Frames where the vendor's own kinetics had that foot on a plate.
+
+    Its ground reaction on the side (Plug-in Gait's LGroundReactionForce / R..., per kg whatever its unit
+    says), vertical and absolute, over ``fraction`` of its peak; None where the file has none.
+
+    Parameters
+    ----------
+    outputs : pandas.DataFrame or None
+        The capture's ``model_outputs`` rows: ``output``, ``frame``, ``z``.
+    side : str
+        Plug-in Gait's side prefix, ``"L"`` or ``"R"``.
+    fraction : float, default 0.02
+        Fraction of the peak (dimensionless) the ground reaction must exceed.
+
+    Returns
+    -------
+    (m,) ndarray or None
+        The frame numbers; None where the file has no (nonzero) ground reaction for the side.
+    """
     if outputs is None or outputs.empty:
         return None
     g = outputs[outputs["output"] == f"{side}GroundReactionForce"]
@@ -499,11 +857,35 @@ def vendor_stance(outputs: pd.DataFrame | None, side: str, fraction: float = 0.0
 
 def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | None, body_mass_kg: float,
                       stability: pd.DataFrame | None = None, signs: dict | None = None) -> pd.DataFrame:
-    """Our joint torques (N m/kg) against Plug-in Gait's joint moments stored in the file (N mm/kg,
-    converted; the sign per ``MOMENT_SIGNS``), per joint and plane, during that leg's stance:
-    the frames where the vendor's kinetics had the foot on a plate (``vendor_stance``; a plate
-    it left unassigned gives it swing-phase moments), else those where ours had the foot down
-    (``stability``)."""
+    """Our joint torques against Plug-in Gait's joint moments stored in the file, per joint and plane.
+
+    Ours in N m/kg, Plug-in Gait's in N mm/kg (converted; the sign per ``MOMENT_SIGNS``), during that leg's
+    stance: the frames where the vendor's kinetics had the foot on a plate (``vendor_stance``; a plate it
+    left unassigned gives it swing-phase moments), else those where ours had the foot down
+    (``stability``); all frames with neither. Only frames our loads know are compared.
+
+    Parameters
+    ----------
+    cid : str
+        The capture's id.
+    loads : pandas.DataFrame
+        ``joint_loads`` rows: ``joint``, ``dof``, ``frame``, ``torque_nm_per_kg`` (N m/kg), ``known``.
+    outputs : pandas.DataFrame or None
+        The capture's ``model_outputs`` rows: ``output``, ``frame``, ``x``, ``y``, ``z``, ``unit``.
+    body_mass_kg : float
+        The subject's body mass, kg (not used: both sides are per kg).
+    stability : pandas.DataFrame or None, optional
+        ``analyse``'s ``stability`` rows: ``frame``, ``left_down``, ``right_down``.
+    signs : dict or None, optional
+        (joint, dof) -> sign (1.0 or -1.0) applied to our torques; default ``MOMENT_SIGNS``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``validation`` rows (``joint_angles.comparison``'s, quantity ``"moment"``, units ``"N m/kg"``,
+        phase ``"stance"`` or ``"all"``), one per joint, side and plane with at least 5 frames; empty
+        without outputs.
+    """
     from pipeline.core.joint_angles import comparison
     rows = []
     if outputs is None or outputs.empty:

@@ -48,8 +48,26 @@ TORSO_HOLD_HZ = 0.3
 
 
 def min_markers(segment: str, locked: set | frozenset = frozenset()) -> int:
-    """Markers ``segment`` needs in a frame; ``locked``: the segments whose second DOF the
-    capture holds (single_marker_dofs)."""
+    """Count the markers a segment needs in a frame for its pose to be known.
+
+    The pelvis carries the chain and needs three (``MIN_MARKERS``); any other segment needs
+    ``DEFAULT_MIN`` (two), but one where its joint turns in a single DOF (knee, elbow) or where
+    the capture holds the DOF a single marker cannot tell apart (``locked``). A segment that is
+    no joint's child takes ``MIN_MARKERS``, else ``DEFAULT_MIN``.
+
+    Parameters
+    ----------
+    segment : str
+        Segment name (schema/digital_human.toml's, e.g. ``"pelvis"``, ``"shank_l"``).
+    locked : set or frozenset of str, optional
+        The segments whose second DOF the capture holds (``single_marker_dofs``); empty by
+        default.
+
+    Returns
+    -------
+    int
+        Number of markers ``segment`` needs in a frame: 3, 2 or 1.
+    """
     j = next((j for j in human.load_definition().joints.values() if j.child == segment), None)
     if segment in MIN_MARKERS or j is None:
         return MIN_MARKERS.get(segment, DEFAULT_MIN)
@@ -71,9 +89,25 @@ PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component,
 
 
 @dataclass(frozen=True)
-class KinematicsOptions:
-    """Kinematics stage options: the markers' low-pass cutoff (Hz), the IK's iterations and its
-    priors."""
+class KinematicsOptions:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Kinematics stage options.
+
+    The markers' low-pass cutoff, the inverse kinematics' iterations and its priors.
+
+    Parameters
+    ----------
+    cutoff_hz : float, optional
+        Cutoff of the markers' zero-lag Butterworth low-pass filter, Hz (default
+        ``filters.DEFAULT_CUTOFF_HZ``, 6 Hz: the cutoff the dynamics stage applies to the force
+        plates too).
+    max_iter : int, optional
+        Iterations of the inverse kinematics per frame (``ik.solve``'s ``max_iter``), default 5.
+    prior : tuple of (str, float), optional
+        Pull toward zero (``ik.solve_frame``), m^2/rad^2, by DOF name: pairs (DOF name, weight).
+        The default ``(("inversion", 1e-2),)``: a foot carrying only heel and toe markers hardly
+        sees its inversion, which otherwise swings to its limits absorbing what the 2-DOF ankle
+        cannot follow (see the comment beside the field for what it was measured to gain).
+    """
     cutoff_hz: float = filters.DEFAULT_CUTOFF_HZ
     max_iter: int = 5
     # m^2/rad^2 pull toward zero (ik.solve_frame) by DOF name: a foot carrying only heel and toe
@@ -86,13 +120,29 @@ class KinematicsOptions:
 
 
 class KinematicsError(ValueError):
-    """A capture the inverse kinematics cannot solve (too few markers on a segment); the message
-    says which."""
+    """A capture the inverse kinematics cannot solve.
+
+    Raised for too few markers on a segment (``solve_capture``: fewer than four of the model's
+    markers in the capture), or for a walk that lacks labels its marker set requires
+    (``walk_labels``); the message says which.
+    """
     pass
 
 
 def cardan_zxy(R: np.ndarray) -> np.ndarray:
-    """Angles (a, b, c) with R = Rz(a) Rx(b) Ry(c), for (n, 3, 3) rotations."""
+    """Cardan angles (a, b, c) with R = Rz(a) Rx(b) Ry(c).
+
+    Parameters
+    ----------
+    R : (n, 3, 3) ndarray
+        Rotation matrices.
+
+    Returns
+    -------
+    (n, 3) ndarray
+        The angles (a, b, c) per rotation, rad; b in [-pi/2, pi/2] (arcsin), a and c in
+        [-pi, pi] (arctan2).
+    """
     b = np.arcsin(np.clip(R[:, 2, 1], -1, 1))
     a = np.arctan2(-R[:, 0, 1], R[:, 1, 1])
     c = np.arctan2(-R[:, 2, 0], R[:, 2, 2])
@@ -100,9 +150,26 @@ def cardan_zxy(R: np.ndarray) -> np.ndarray:
 
 
 def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pelvis tilt (anterior +), obliquity (left side up +) and rotation (turned to the left +)
-    in rad, relative to the direction of progression (the sign of the mean horizontal pelvis
-    velocity along the lab axis it mostly moves on); and that direction (3,)."""
+    """Compute the pelvis tilt, obliquity and rotation relative to the direction of progression.
+
+    The direction of progression is the sign of the mean horizontal pelvis velocity along the
+    lab axis it mostly moves on (+x for a single frame). The angles are those of the pelvis
+    against its standing orientation (``human.R_STAND``) facing that direction, as a Cardan
+    z-x-y sequence (``cardan_zxy``).
+
+    Parameters
+    ----------
+    Q : (n, nq) ndarray
+        Configurations of the model: base position (m) in columns 0-2 and its unit quaternion
+        (x, y, z, w) in columns 3-6; only these are read.
+
+    Returns
+    -------
+    angles : (n, 3) ndarray
+        Tilt (anterior +), obliquity (left side up +) and rotation (turned to the left +), rad.
+    heading : (3,) ndarray
+        The direction of progression: a unit vector along the lab's x or y axis.
+    """
     from scipy.spatial.transform import Rotation
 
     from pipeline.body.human import R_STAND
@@ -120,10 +187,50 @@ def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
                   weights: dict | None = None, untracked: set | frozenset = frozenset(), rename: dict | None = None):
-    """IK of one capture's ``markers`` rows (``weights``: label -> weight, default by segment;
-    ``untracked``: labels reported but not fitted, e.g. acromion markers, which ride on a
-    scapula the model does not have; ``rename``: the capture's labels in the subject's marker
-    set, walk_labels); returns a dict of arrays and the tables' inputs."""
+    """Solve the inverse kinematics of one capture's ``markers`` rows.
+
+    The markers are low-pass filtered at ``opts.cutoff_hz`` and solved frame by frame
+    (``ik.solve``). Virtual centroid markers ``A+B`` of the model (``calibration.CENTROID_ROLES``)
+    are tracked in place of A and B. DOFs a single tracked marker cannot place are held at the
+    static's angle (``single_marker_dofs``, ``LOCK_PRIOR``), and a torso without markers is held
+    upright (``held_torso``).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's digital human, with a ``marker_<label>`` frame per fitted marker.
+    markers : pandas.DataFrame
+        The capture's rows of the long ``markers`` table (``frame``, ``marker`` and lab
+        positions ``x_m``, ``y_m``, ``z_m`` in m).
+    rate_hz : float
+        The capture's marker sample rate, Hz.
+    opts : KinematicsOptions, optional
+        Filter cutoff, IK iterations and priors.
+    weights : dict or None, optional
+        Label -> IK weight (dimensionless); default by segment (``SEGMENT_WEIGHTS``).
+    untracked : set or frozenset of str, optional
+        Labels reported but not fitted (weight 0), e.g. acromion markers, which ride on a
+        scapula the model does not have.
+    rename : dict or None, optional
+        The capture's labels in the subject's marker set: capture label -> the set's label
+        (``walk_labels``).
+
+    Returns
+    -------
+    dict
+        The arrays and the tables' inputs (n frames, M markers the model has):
+        ``"frames"`` (n,) frame numbers; ``"Q"`` (n, nq) configurations (base m and unit
+        quaternion x, y, z, w, joints rad); ``"residuals"`` (n, M) marker residuals, m;
+        ``"iterations"`` (n,) IK iterations; ``"labels"`` the M marker labels; ``"seen"``
+        (n, M) bool, marker seen in the frame; ``"known"`` segment -> (n,) bool, whether the
+        segment has the markers it needs in the frame (``min_markers``); ``"markered"`` the
+        set of segments with markers; ``"tracked"`` (M,) bool, the marker is fitted.
+
+    Raises
+    ------
+    KinematicsError
+        When fewer than four of the model's markers are in the capture.
+    """
     arrays, frames = markersets.marker_arrays(markers, rename)
     # virtual centroid markers (``A+B``, calibration.CENTROID_ROLES) are tracked in place of A, B
     virtual = [f.name[7:] for f in model.frames if f.name.startswith("marker_") and "+" in f.name]
@@ -167,13 +274,33 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
 
 
 def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HOLD_HZ) -> np.ndarray:
-    """The posture of a torso the capture has no markers on: a copy of the configurations Q
-    (n, nq; base m and unit quaternion x, y, z, w, joints rad) sampled at ``rate_hz`` with the
-    lumbar angles set so that the torso keeps the pelvis's attitude low-passed at ``cutoff_hz``
-    (filters.lowpass; the heading, unwrapped through turns, apart from the tilt and obliquity,
-    which are rotation vectors about their mean), turned so that its long axis is vertical on
-    average, within the lumbar joint's limits. Frames whose pelvis is not finite keep their
-    angles."""
+    """Give a torso the capture has no markers on its posture.
+
+    The lumbar angles are set so that the torso keeps the pelvis's attitude low-passed at
+    ``cutoff_hz`` (``filters.lowpass``; the heading, unwrapped through turns, apart from the tilt
+    and obliquity, which are rotation vectors about their mean), turned so that its long axis is
+    vertical on average, within the lumbar joint's limits. Frames whose pelvis is not finite
+    keep their angles.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human, with the joints ``lumbar_flexion``, ``lumbar_lateral_bending`` and
+        ``lumbar_axial_rotation``.
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+    rate_hz : float
+        Sample rate of ``Q``, Hz.
+    cutoff_hz : float, optional
+        Low-pass cutoff of the pelvis's attitude the torso keeps, Hz (default
+        ``TORSO_HOLD_HZ``, 0.3 Hz: below the stride frequency the trunk follows the pelvis).
+
+    Returns
+    -------
+    (n, nq) ndarray
+        A copy of ``Q`` with the lumbar angles (rad) set; unchanged when fewer than two frames
+        have a finite pelvis.
+    """
     from scipy.spatial.transform import Rotation
 
     first = model.getJointId("lumbar_flexion")
@@ -211,8 +338,21 @@ def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HO
 
 
 def carried_by_lumbar(segments) -> bool:
-    """Whether any of ``segments`` (markered segment names) rides on the lumbar joint: the
-    torso, the head or an arm (schema/digital_human.toml's tree)."""
+    """Tell whether any of ``segments`` rides on the lumbar joint.
+
+    The segments above the lumbar joint are the torso, the head and the arms
+    (schema/digital_human.toml's tree).
+
+    Parameters
+    ----------
+    segments : iterable of str
+        Markered segment names.
+
+    Returns
+    -------
+    bool
+        True if any of ``segments`` is the torso or a segment below it in the tree.
+    """
     joints = human.load_definition().joints.values()
     above, grown = {"torso"}, True
     while grown:
@@ -225,11 +365,27 @@ UNTRACKED_ROLES = ("shoulder",)   # the acromion moves with the scapula, which t
 
 
 def single_marker_dofs(mm, weights: np.ndarray) -> list[str]:
-    """The inversion of each foot that carries a single tracked marker in this capture (its toe
-    marker, no heel marker in the walk): one point places it exactly with two turns, so the
-    second (inversion) would take up every error the 2-DOF ankle cannot follow (the foot's
-    toe-out) and swing to its limits. It stays as in the static instead, as Plug-in Gait keeps
-    such a foot from its static calibration."""
+    """Name the DOFs a single tracked marker cannot place: the inversion of such a foot.
+
+    A foot that carries a single tracked marker in this capture (its toe marker, no heel marker
+    in the walk) is placed exactly by one point with two turns, so the second (inversion) would
+    take up every error the 2-DOF ankle cannot follow (the foot's toe-out) and swing to its
+    limits. It stays as in the static instead, as Plug-in Gait keeps such a foot from its static
+    calibration. The DOFs held are those named in ``SINGLE_MARKER_LOCKED`` of the joint into
+    each segment with a single tracked marker.
+
+    Parameters
+    ----------
+    mm : ik.MarkerModel
+        The capture's markers on the model (their labels and the segments they ride on).
+    weights : (M,) ndarray
+        IK weight of each of ``mm``'s markers; a marker is tracked where its weight is > 0.
+
+    Returns
+    -------
+    list of str
+        The held DOFs' names (e.g. ``"ankle_l_inversion"``).
+    """
     tracked = {}
     for lab, seg, wt in zip(mm.labels, mm.segment, weights):
         if wt > 0:
@@ -239,9 +395,32 @@ def single_marker_dofs(mm, weights: np.ndarray) -> list[str]:
 
 
 def walk_labels(markers: pd.DataFrame, ms, aliases: dict | None = None) -> dict:
-    """capture label -> the subject's marker set's (MarkerSet.match) for a walk; a KinematicsError
-    naming what the walk lacks of the set's required labels (a stray export beside the captures,
-    a trial with another marker set), so that it is left out with its reason."""
+    """Map a walk's labels to the subject's marker set's.
+
+    A walk that lacks some of the set's required labels (a stray export beside the captures, a
+    trial with another marker set) raises a KinematicsError naming them, so that it is left out
+    with its reason. Gaps are the frames' business (``kinematics_quality``): here a label counts
+    if it is seen at all.
+
+    Parameters
+    ----------
+    markers : pandas.DataFrame
+        The walk's rows of the long ``markers`` table (column ``marker``: the capture's labels).
+    ms : markersets.MarkerSet
+        The subject's marker set.
+    aliases : dict or None, optional
+        The lab's own marker names: capture label -> a label the set knows (``aliases_of``).
+
+    Returns
+    -------
+    dict
+        Capture label -> the marker set's label (``MarkerSet.match``).
+
+    Raises
+    ------
+    KinematicsError
+        When the walk lacks labels the marker set requires of a dynamic trial.
+    """
     rename = ms.match(markers["marker"].unique(), aliases)
     # a walk's gaps are the frames' business (kinematics_quality): here, labels seen at all
     seen = {rename.get(lab, lab) for lab in markersets.present_labels(markers, 0.0)}
@@ -253,21 +432,71 @@ def walk_labels(markers: pd.DataFrame, ms, aliases: dict | None = None) -> dict:
 
 
 def aliases_of(sub: dict) -> dict:
-    """The lab's marker names a subject was fitted with (subjects.marker_aliases)."""
+    """Read the lab's marker names a subject was fitted with (``subjects.marker_aliases``).
+
+    Parameters
+    ----------
+    sub : dict
+        The subject's row of the ``subjects`` table; its ``marker_aliases`` a JSON object, if
+        any.
+
+    Returns
+    -------
+    dict
+        Capture label -> marker set label; empty when the subject has no aliases.
+    """
     import json
     return json.loads(sub["marker_aliases"]) if isinstance(sub.get("marker_aliases"), str) else {}
 
 
 def untracked_labels(ms) -> set:
-    """The marker set's labels that do not follow the rigid segment they sit on (UNTRACKED_ROLES),
-    left out of the fit."""
+    """List the marker set's labels that do not follow the rigid segment they sit on.
+
+    These are the labels of ``UNTRACKED_ROLES`` (the acromion, which moves with the scapula the
+    model lacks), left out of the fit.
+
+    Parameters
+    ----------
+    ms : markersets.MarkerSet
+        The marker set.
+
+    Returns
+    -------
+    set of str
+        The untracked labels.
+    """
     return {lab for role in UNTRACKED_ROLES if role in ms.roles for _, side in ms.role_keys(role)
             for lab in ms.labels(role, side)}
 
 
 def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np.ndarray, known: dict) -> pd.DataFrame:
-    """``joint_angles`` rows: every DOF, plus the pelvis angles; ``valid`` false where the
-    child segment lacks markers in that frame (or the pelvis does)."""
+    """Build the ``joint_angles`` rows: every DOF, plus the pelvis angles.
+
+    ``valid`` is false where the child segment lacks markers in that frame (or the pelvis
+    does). The pelvis angles are tilt, obliquity and rotation (``pelvis_angles``).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human the angles are of.
+    capture_id : str
+        The capture, written as ``walk_id``.
+    frames : (n,) ndarray of int
+        Frame numbers, the first frame 1 (time ``(frames - 1) / rate_hz``).
+    rate_hz : float
+        Sample rate, Hz.
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+    known : dict
+        Segment -> (n,) bool ndarray: the segment has the markers it needs in the frame
+        (``solve_capture``'s ``"known"``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per frame and DOF: ``walk_id``, ``variant`` (``"as_measured"``), ``frame``,
+        ``time_s`` (s), ``joint``, ``dof``, ``angle_rad`` (rad) and ``valid``.
+    """
     defs = human.load_definition()
     t = (frames - 1) / rate_hz
     pelvis_ok = known.get("pelvis", np.zeros(len(frames), bool))
@@ -292,9 +521,44 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
 
 def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, reference_output: str,
                ours: pd.Series, ref: pd.Series, units: str, min_frames: int = 3, phase: str = "all") -> dict | None:
-    """One ``validation`` row: ours against the vendor's series (both indexed by frame) over the
-    frames both have, the vendor's zeros (its "not computed") left out; ``phase`` names the
-    frames the caller kept."""
+    """Build one ``validation`` row: ours against the vendor's series.
+
+    The two series are compared over the frames both have, the vendor's zeros (its "not
+    computed") left out.
+
+    Parameters
+    ----------
+    cid : str
+        The capture.
+    quantity : str
+        What is compared (e.g. ``"angle"``, ``"moment"``).
+    joint : str
+        Joint name (e.g. ``"hip_l"``).
+    dof : str
+        The joint's DOF (e.g. ``"flexion"``).
+    plane : str
+        Its anatomical plane (``"sagittal"``, ``"frontal"``, ``"transverse"``).
+    reference_output : str
+        The vendor's output name (e.g. ``"LHipAngles"``).
+    ours : pandas.Series
+        Our values indexed by frame, in ``units``.
+    ref : pandas.Series
+        The vendor's values indexed by frame, in ``units``.
+    units : str
+        Unit of both series, written to the row (e.g. ``"deg"``, ``"N m/kg"``).
+    min_frames : int, optional
+        Fewest frames in common for a row (default 3).
+    phase : str, optional
+        Names the frames the caller kept (default ``"all"``).
+
+    Returns
+    -------
+    dict or None
+        The row: ``capture_id``, ``quantity``, ``joint``, ``dof``, ``plane``, ``reference``
+        (``"vicon_pig"``), ``reference_output``, ``rms``, ``max_abs`` and ``mean_diff`` of ours
+        minus the vendor's (in ``units``), ``corr`` (Pearson correlation), ``n_frames``,
+        ``units`` and ``phase``; None where fewer than ``min_frames`` frames are in common.
+    """
     both = pd.concat([ours, ref], axis=1, keys=["ours", "ref"]).dropna()
     both = both[both["ref"] != 0]
     if len(both) < min_frames:
@@ -308,9 +572,30 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
 
 
 def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame | None) -> pd.DataFrame:
-    """Ours against Vicon Plug-in Gait's angles stored in the same file (degrees; Plug-in Gait
-    signs: flexion, adduction, internal rotation, dorsiflexion, inversion positive, as ours;
-    both are Cardan flexion-adduction-rotation sequences, so no re-ordering is needed)."""
+    """Compare our joint angles with Vicon Plug-in Gait's stored in the same file.
+
+    The comparison is in degrees. Plug-in Gait's signs are flexion, adduction, internal
+    rotation, dorsiflexion, inversion positive, as ours; both are Cardan
+    flexion-adduction-rotation sequences, so no re-ordering is needed. The vendor's outputs
+    whose unit is not degrees are taken as rad and converted. The DOFs compared are those of
+    ``PIG_REFERENCE``, on both sides, over our valid frames.
+
+    Parameters
+    ----------
+    capture_id : str
+        The capture.
+    angles : pandas.DataFrame
+        Its ``joint_angles`` rows (``angle_rows``; ``angle_rad`` in rad).
+    outputs : pandas.DataFrame or None
+        The vendor's model outputs of the capture (``model_outputs`` rows: ``output``,
+        ``frame``, components ``x``, ``y``, ``z`` and ``unit``); None or empty where it has none.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One ``validation`` row (``comparison``) per joint, side and DOF both have, in deg;
+        empty without outputs.
+    """
     rows = []
     if outputs is None or outputs.empty:
         return pd.DataFrame(rows)
@@ -332,9 +617,36 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
 
 
 def capture_tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFrame | None, opts: KinematicsOptions):
-    """The kinematics stage's tables of one capture (pure): its joint angles, pelvis pose and
-    residuals from the inverse kinematics' solution ``sol`` (solve_capture) at ``rate`` Hz,
-    compared with the vendor's model ``outputs`` where the capture has them."""
+    """Build the kinematics stage's tables of one capture (pure).
+
+    Its joint angles, pelvis pose and residuals come from the inverse kinematics' solution
+    ``sol``, compared with the vendor's model ``outputs`` where the capture has them.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human the capture was solved with.
+    cid : str
+        The capture.
+    rate : float
+        Sample rate of the capture, Hz.
+    sol : dict
+        The inverse kinematics' solution (``solve_capture``).
+    outputs : pandas.DataFrame or None
+        The vendor's model outputs of the capture (``model_outputs`` rows), None where it has
+        none.
+    opts : KinematicsOptions
+        The options the capture was solved with (its ``cutoff_hz`` is reported).
+
+    Returns
+    -------
+    dict
+        Table name -> pandas.DataFrame: ``"joint_angles"`` (``angle_rows``), ``"pelvis_pose"``
+        (base position m, quaternion), ``"marker_residuals"`` (m, seen markers only),
+        ``"kinematics_quality"`` (per marker and ``"all"`` tracked markers: RMS and maximum
+        residual m, frames seen, total and dropped, neutral segments, cutoff Hz, mean
+        iterations) and ``"validation"`` (``validation_rows``).
+    """
     frames, Q, res = sol["frames"], sol["Q"], sol["residuals"]
     t = (frames - 1) / rate
     angles = angle_rows(model, cid, frames, rate, Q, sol["known"])

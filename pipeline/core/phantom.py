@@ -32,13 +32,40 @@ PLATE_WIDTH_M, PLATE_LENGTH_M = 0.30, 6.0
 
 
 def leg_length_m(height_m: float) -> float:
-    """The leg length the phantom writes for Plug-in Gait (PROCESSING:LLegLength)."""
+    """The leg length the phantom writes for Plug-in Gait (PROCESSING:LLegLength).
+
+    Parameters
+    ----------
+    height_m : float
+        The stature, m.
+
+    Returns
+    -------
+    float
+        The leg length, m: 0.53 of the stature.
+    """
     return 0.53 * height_m
 
 
 def file_params(body: human.Body, marker_set: str = "lyon_isb") -> dict:
-    """PROCESSING parameters (Vicon units: mm) a capture of this phantom carries: the stature,
-    and for a Plug-in Gait set the leg lengths and joint widths its rules need."""
+    """PROCESSING parameters a capture of this phantom carries (Vicon units: mm).
+
+    The stature, and for a Plug-in Gait set (Davis's hip rule) the leg lengths and the knee,
+    ankle, elbow and wrist widths its rules need.
+
+    Parameters
+    ----------
+    body : human.Body
+        The phantom's body.
+    marker_set : str, default "lyon_isb"
+        The marker set the capture wears (schema/markersets/).
+
+    Returns
+    -------
+    dict of str to float
+        Parameter name (``Height``; with a Plug-in Gait set also ``LLegLength``, ``RLegLength``,
+        ``LKneeWidth``, ``RKneeWidth``, ...) -> value, mm.
+    """
     out = {"Height": body.height_m * 1000.0}
     if markersets.load(marker_set)[marker_set].hip == "davis":
         for S in "LR":
@@ -50,8 +77,39 @@ def file_params(body: human.Body, marker_set: str = "lyon_isb") -> dict:
 
 def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", subject_id: str = "phantom",
                  marker_set: str = "lyon_isb") -> human.Body:
-    """A body of Winter's stature fractions wearing the markers of ``marker_set``, each placed
-    so that the fit's rules for that set recover the body exactly (module docstring)."""
+    """A body of Winter's stature fractions wearing the markers of a marker set.
+
+    Each marker is placed so that the fit's rules for that set recover the body exactly (module
+    docstring): the pelvis markers obey the set's hip regression (Davis 1991 or Harrington 2007)
+    read backwards around the true hip centres; knee, ankle and elbow markers straddle the true
+    centres or sit on the joint axis at half the written width plus a marker radius; the
+    acromion sits 17 % of the bi-acromial width above the shoulder centre (Rab 2002); the vertex
+    is at the stature. Technical clusters sit at fixed, arbitrary spots on their segments.
+
+    Parameters
+    ----------
+    height_m : float, default 1.75
+        Stature, m.
+    mass_kg : float, default 75.0
+        Body mass, kg.
+    sex : str, default "M"
+        ``"M"`` or ``"F"`` (the segment inertias' table).
+    subject_id : str, default "phantom"
+        The body's subject id.
+    marker_set : str, default "lyon_isb"
+        The marker set worn (schema/markersets/).
+
+    Returns
+    -------
+    human.Body
+        The body: segments, joint placements, markers and soles, in SI units.
+
+    References
+    ----------
+    .. [1] Davis (1991): the hip regression of Plug-in Gait sets.
+    .. [2] Harrington et al. (2007): the hip regression of marker-only sets.
+    .. [3] Rab (2002): the shoulder centre 17 % of the bi-acromial width below the acromion.
+    """
     ms = markersets.load(marker_set)[marker_set]
     d = human.load_definition()
     H = height_m
@@ -154,7 +212,22 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
 
 
 def standing(model, body: human.Body, n_frames: int) -> np.ndarray:
-    """(n, nq) configurations of quiet standing in the anatomical position, soles on z = 0."""
+    """Configurations of quiet standing in the anatomical position, soles on z = 0.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The body's model (human.build_model).
+    body : human.Body
+        The body (its leg lengths and soles place the pelvis).
+    n_frames : int
+        Number of frames n.
+
+    Returns
+    -------
+    (n, nq) ndarray
+        The same configuration every frame: the base at (0.5, 0, hip height) m, all joint angles zero.
+    """
     import pinocchio as pin
     q = pin.neutral(model)
     q[3:7] = pin.Quaternion(human.R_STAND).coeffs()
@@ -165,9 +238,32 @@ def standing(model, body: human.Body, n_frames: int) -> np.ndarray:
 
 def walking(model, body: human.Body, n_frames: int, rate_hz: float, speed_m_s: float = 1.2,
             period_s: float = 1.1) -> np.ndarray:
-    """(n, nq) a smooth synthetic walk: sinusoidal hips, knees, ankles and arm swing in
-    antiphase, the pelvis moving at ``speed_m_s`` and lowered so that the lower foot touches the
-    floor. Not a physiological gait; a known, smooth one."""
+    """A smooth synthetic walk: sinusoidal hips, knees, ankles and arm swing in antiphase.
+
+    The pelvis moves at ``speed_m_s`` and is lowered so that the lower foot touches the floor
+    (its height smoothed over 50 ms, so the lower sole touches within a few millimetres); the
+    trunk and head sway too. Not a physiological gait; a known, smooth one.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The body's model (human.build_model).
+    body : human.Body
+        The body.
+    n_frames : int
+        Number of frames n.
+    rate_hz : float
+        Frame rate, Hz.
+    speed_m_s : float, default 1.2
+        Forward speed of the pelvis, m/s.
+    period_s : float, default 1.1
+        Gait cycle period, s.
+
+    Returns
+    -------
+    (n, nq) ndarray
+        Configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    """
     import pinocchio as pin
     t = np.arange(n_frames) / rate_hz
     w = 2 * np.pi / period_s
@@ -201,8 +297,26 @@ def walking(model, body: human.Body, n_frames: int, rate_hz: float, speed_m_s: f
 
 
 def ground_wrench(model, Q: np.ndarray, rate_hz: float) -> dict:
-    """The ground wrench the motion needs (:func:`pipeline.core.zmp.required_wrench` on central
-    differences): force (n, 3) N, CoP on z = 0 (n, 3) m, free moment (n,) N m."""
+    """The ground wrench the motion needs.
+
+    :func:`pipeline.core.zmp.required_wrench` on velocities and accelerations by central
+    differences at the frame rate.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The body's model.
+    Q : (n, nq) ndarray
+        Configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    rate_hz : float
+        Frame rate, Hz.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``force`` (n, 3) N; ``cop``, the centre of pressure on z = 0, (n, 3) m; ``free_moment``
+        about the vertical at the centre of pressure, (n,) N m.
+    """
     from pipeline.core import zmp
     V, A = zmp.velocities(model, Q, 1.0 / rate_hz)
     force, torque, _ = zmp.required_wrench(model, Q, V, A)
@@ -213,8 +327,27 @@ def ground_wrench(model, Q: np.ndarray, rate_hz: float) -> dict:
 
 
 def foot_split(model, Q: np.ndarray, contact_m: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
-    """Share of the load per foot (n, 2) from how close each sole is to the floor, and each
-    foot's sole centre (n, 2, 3)."""
+    """Share of the load per foot from how close each sole is to the floor, and each foot's sole centre.
+
+    A foot's share is in proportion to how far its lowest sole point is below ``contact_m``; where
+    neither is, the feet share equally.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The body's model (with ``foot_<side>_heel`` and ``foot_<side>_toe`` frames).
+    Q : (n, nq) ndarray
+        Configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    contact_m : float, default 0.02
+        Height over the floor above which a sole carries no load, m.
+
+    Returns
+    -------
+    share : (n, 2) ndarray
+        Share of the load of the left and right foot, summing to 1 (dimensionless).
+    centre : (n, 2, 3) ndarray
+        Midpoint of each foot's heel and toe points (left, right), lab frame, m.
+    """
     import pinocchio as pin
     data = model.createData()
     n = len(Q)
@@ -240,7 +373,43 @@ def _plate_corners(side: int) -> np.ndarray:
 def write_c3d(path: str | Path, body: human.Body, Q: np.ndarray, rate_hz: float = 100.0,  # noqa: PLR0915 - the phantom's capture, file section by section
               analog_per_frame: int = 10, noise_m: float = 0.0, gap_fraction: float = 0.0,
               seed: int = 0, params: dict | None = None) -> dict:
-    """Write the phantom capture; returns the truth (markers m, wrench per plate, body)."""
+    """Write the phantom capture; returns the truth (markers m, wrench per plate, the feet's shares).
+
+    A float C3D file: the markers (mm) and two force plates' analog channels (N, N mm), plate 1
+    under the left foot's path and plate 2 under the right's, each carrying its foot's share of
+    the ground wrench the motion needs.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The C3D file written.
+    body : human.Body
+        The phantom's body.
+    Q : (n, nq) ndarray
+        Configurations of the body's model (human.build_model): base position (m), base
+        quaternion (x, y, z, w), joint angles (rad).
+    rate_hz : float, default 100.0
+        Point (frame) rate, Hz.
+    analog_per_frame : int, default 10
+        Analog samples per frame.
+    noise_m : float, default 0.0
+        Standard deviation of the Gaussian noise added to the written marker positions, m.
+    gap_fraction : float, default 0.0
+        Fraction of marker samples written as missing, at random.
+    seed : int, default 0
+        Seed of the noise and the gaps.
+    params : dict of str to float, optional
+        PROCESSING parameters written (e.g. ``file_params``), name -> value.
+
+    Returns
+    -------
+    dict
+        The truth: ``labels`` (list of str), ``markers_m`` (n, M, 3) noise-free marker positions
+        m, ``valid`` (n, M) bool (False: a gap), ``plates`` (per plate, a dict of ``force``
+        (n, 3) N, ``cop`` (n, 3) m, ``free_moment`` (n,) N m and ``moment_centre`` (n, 3) N m
+        about the plate's centre, lab frame), ``wrench`` (``ground_wrench``) and ``share``
+        (n, 2) (``foot_split``).
+    """
     import c3d
     import pinocchio as pin
 

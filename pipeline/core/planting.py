@@ -60,9 +60,38 @@ OVERLAP = 2               # frames: the least double support a stance ended by L
 
 
 @dataclass
-class Feet:
-    """Each foot over a walk: its frame, whether it is down, on its toe or planted, the floor under
-    it and where its centre of pressure is (m, rad)."""
+class Feet:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Each foot over a walk, planted on its footprints or swinging.
+
+    For each foot: its frame, whether it is down, on its toe or planted, the floor under it and
+    where its centre of pressure is (lengths in m, angles in rad).
+
+    Parameters
+    ----------
+    rows : dict
+        Side -> (n, 5) ndarray, the foot frames x, y, z (m), yaw and pitch (rad, toes down +).
+    down : dict
+        Side -> (n,) bool ndarray, the foot down.
+    heel_off : dict
+        Side -> (n,) bool ndarray, the foot on its toe edge (or toe link).
+    toe : dict
+        Side -> (n,) ndarray, the toe joint angle, rad (zero without a toe joint).
+    planted : dict
+        Side -> (n, 4) ndarray, x, y, z (m) and yaw (rad) of the current (or last) footprint.
+    ground : dict
+        Side -> (n,) ndarray, the floor height under the foot, m: its footprint's; in swing, the
+        lower of the footprint it left and the one it lands on.
+    roll : dict
+        Side -> (n,) ndarray, the centre of pressure along the sole, 0 heel ... 1 toe
+        (dimensionless).
+    footprints : list
+        (side, x, y, z, yaw) of each footprint (m, rad), in order of landing.
+    toe_clamps : int, default 0
+        How many samples of a robot foot's pivot about its toe joint were clipped to the mapping's
+        ``toe_max_rad`` (``robot_feet``; 0 for the digital human).
+    heel_on : dict, optional
+        Side -> (n,) bool ndarray, the foot on its heel edge (a human's strike); empty from ``robot_feet``.
+    """
     rows: dict            # side -> (n, 5) the foot frames x, y, z, yaw, pitch (toes down +)
     down: dict            # side -> (n,) bool
     heel_off: dict        # side -> (n,) bool: on its toe edge (or toe link)
@@ -76,10 +105,27 @@ class Feet:
 
 
 def floor_levels(z: list[float], level_m: float = LEVEL_M, one_floor_m: float | None = None) -> list[float]:
-    """Floor heights of stances whose lowest sole points are z (m, in the order they begin):
-    within ``one_floor_m`` of each other all are one floor (their median: a level walk, or a lab
-    whose floor is a little tilted), else a ground within ``level_m`` of the current level is
-    that level (one floor, not steps of mm)."""
+    """Floor heights of stances from their lowest sole points.
+
+    Grounds all within ``one_floor_m`` of each other are one floor, at their median (a level
+    walk, or a lab whose floor is a little tilted); else a ground within ``level_m`` of the
+    current level is that level (one floor, not steps of mm), and one farther from it is a new
+    level.
+
+    Parameters
+    ----------
+    z : list of float
+        The lowest sole point of each stance, m, in the order the stances begin.
+    level_m : float, default LEVEL_M
+        How near the current level a ground is on it, m.
+    one_floor_m : float or None, default None
+        How near each other all the grounds of a walk are one floor, m (None: no such test).
+
+    Returns
+    -------
+    list of float
+        The floor height of each stance, m, in the order of ``z``.
+    """
     if one_floor_m is not None and z and max(z) - min(z) <= one_floor_m:
         return [float(np.median(z))] * len(z)
     out, level = [], None
@@ -90,9 +136,26 @@ def floor_levels(z: list[float], level_m: float = LEVEL_M, one_floor_m: float | 
 
 
 def pivot_rows(row: np.ndarray, P: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Foot frame rows (x, y, z, yaw, pitch) of flat rows pitched by theta (toes down +) about
-    the point P (3,) of the footstep frame (a heel edge, a toe edge or joint) instead of the
-    frame's origin."""
+    """Foot frame rows of flat rows pitched about a point of the footstep frame.
+
+    The rows are pitched by ``theta`` (toes down +) about the point ``P`` of the footstep frame
+    (a heel edge, a toe edge or a toe joint) instead of about the frame's origin, so that ``P``
+    stays where it was.
+
+    Parameters
+    ----------
+    row : (k, 5) ndarray
+        Flat foot frame rows x, y, z (m), yaw, pitch (rad); their pitch is replaced by ``theta``.
+    P : (3,) ndarray
+        The point to pitch about, in the footstep frame, m.
+    theta : (k,) ndarray
+        Each row's pitch, rad, toes down +.
+
+    Returns
+    -------
+    (k, 5) ndarray
+        The pitched foot frame rows x, y, z (m), yaw, pitch (rad).
+    """
     c, s = np.cos(theta), np.sin(theta)
     dx, dz = P[0] - (c * P[0] + s * P[2]), P[2] - (-s * P[0] + c * P[2])
     out = row.copy()
@@ -104,37 +167,117 @@ def pivot_rows(row: np.ndarray, P: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 
 def toe_pivot(rb: bp.Biped, k: int, s: str) -> np.ndarray:
-    """(3,) the toe joint of leg k (side s) in its footstep frame; a foot without one: its tip."""
+    """The toe joint of a leg in its footstep frame.
+
+    A foot without a toe joint gives its tip instead: the sole's toe x, on the sole (y = z = 0).
+
+    Parameters
+    ----------
+    rb : Biped
+        The biped (a robot, or the digital human).
+    k : int
+        The leg: its index in sides.LETTERS (0 left, 1 right).
+    s : str
+        The leg's side, "l" or "r".
+
+    Returns
+    -------
+    (3,) ndarray
+        The toe joint (or the tip) in the footstep frame, m.
+    """
     if rb.legs.parent.size > bp.CHAIN:
         return (rb.ankle_in_step[s] @ np.r_[rb.legs.M[k, bp.CHAIN, :3, 3], 1.0])[:3]
     return np.array([rb.sole[s][1, 0], 0.0, 0.0])
 
 
 def swings(stances: list, n: int) -> list:
-    """[(first, end)) of the swings around and between the stances of one foot."""
+    """The swings around and between the stances of one foot.
+
+    Parameters
+    ----------
+    stances : list of tuple of int
+        The foot's stances, [(first, end)) sample ranges in order (``biped.stances``); at least
+        one.
+    n : int
+        The walk's number of samples.
+
+    Returns
+    -------
+    list of tuple of int
+        [(first, end)) sample ranges of the swings (before the first stance, between stances and
+        after the last), empty ones left out.
+    """
     bounds = [(0, stances[0][0])] + [(stances[j][1], stances[j + 1][0]) for j in range(len(stances) - 1)] \
         + [(stances[-1][1], n)]
     return [(a, e) for a, e in bounds if e > a]
 
 
 def swing_phase(a: int, e: int, n: int) -> np.ndarray:
-    """(e - a,) 0 ... 1: where each sample of the swing [a, e) of an n-sample walk is between
-    the last frame down before it and the first after it."""
+    """Where each sample of a swing is between the frames down around it, 0 ... 1.
+
+    Parameters
+    ----------
+    a : int
+        The swing's first sample.
+    e : int
+        Its end: the first sample after it.
+    n : int
+        The walk's number of samples.
+
+    Returns
+    -------
+    (e - a,) ndarray
+        Where each sample of the swing [a, e) is between the last frame down before it and the
+        first after it, 0 ... 1 (dimensionless; a swing at an end of the walk: over its own
+        samples).
+    """
     last, nxt = a - 1, e
     span = (nxt - last) if last >= 0 and nxt < n else max(e - a, 1)
     return (np.arange(a, e) - (last if last >= 0 else a - 1)) / span
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
-    """3 x^2 - 2 x^3 of x in [0, 1]: 0 to 1 with zero slope at both ends."""
+    """The smoothstep 3 x^2 - 2 x^3: 0 to 1 over x in [0, 1], with zero slope at both ends.
+
+    Parameters
+    ----------
+    x : ndarray
+        Values in [0, 1], any shape (dimensionless).
+
+    Returns
+    -------
+    ndarray
+        3 x^2 - 2 x^3, in the shape of ``x``.
+    """
     return 3 * x ** 2 - 2 * x ** 3
 
 
 def swing(rows: np.ndarray, mapped: np.ndarray, a: int, e: int) -> np.ndarray:
-    """The foot rows (e - a, k) of the swing [a, e): the mapped path plus a correction that
-    takes the planted rows' offset at the frame before a to the one at e (smoothstep; at an end
-    of the walk, the other end's), and matches their velocities within BLEND of the swing at
-    each end (cubic Hermite), so that the foot leaves and lands moving as planted."""
+    """The foot rows of a swing: the mapped path, blended from where the foot left to where it lands.
+
+    The mapped path plus a correction that takes the planted rows' offset from it at the frame
+    before ``a`` to the one at ``e`` (smoothstep; at an end of the walk, the other end's offset),
+    and matches their velocities within BLEND of the swing at each end (cubic Hermite), so that
+    the foot leaves and lands moving as planted.
+
+    Parameters
+    ----------
+    rows : (n, k) ndarray
+        The foot's rows over the whole walk, planted at its stances (k = 5: x, y, z in m, yaw and
+        pitch in rad).
+    mapped : (n, k) ndarray
+        The foot's mapped path over the whole walk (the measured or scaled foot), in the columns
+        of ``rows``.
+    a : int
+        The swing's first sample.
+    e : int
+        Its end: the first sample after it.
+
+    Returns
+    -------
+    (e - a, k) ndarray
+        The foot rows of the swing [a, e), in the columns of ``rows``.
+    """
     n = len(rows)
     last, nxt = a - 1, e
     # a swing the walk begins or ends in keeps the offset of its planted end: taken back to the
@@ -155,9 +298,29 @@ def swing(rows: np.ndarray, mapped: np.ndarray, a: int, e: int) -> np.ndarray:
 
 
 def clear(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Rows of a swing lifted so that its lowest sole point ``low`` (m) clears ``ground`` by
-    SWING_CLEARANCE_M mid-swing (u: 0 ... 1 over the swing; between its first and last sixth),
-    by a smooth bump (zero slope at both ends)."""
+    """Rows of a swing lifted so that its lowest sole point clears the floor mid-swing.
+
+    The lowest sole point ``low`` clears ``ground`` by SWING_CLEARANCE_M mid-swing (between the
+    swing's first and last sixth; the clearance asked for falls as sin(pi u) toward its ends), by
+    a smooth bump sin(pi u)^2 (zero slope at both ends).
+
+    Parameters
+    ----------
+    rows : (k, 5) ndarray
+        The swing's foot rows x, y, z (m), yaw, pitch (rad).
+    low : (k,) ndarray
+        The swinging sole's lowest point, m.
+    ground : (k,) ndarray
+        The floor height under the swing, m.
+    u : (k,) ndarray
+        Where each sample is in the swing, 0 ... 1 (``swing_phase``).
+
+    Returns
+    -------
+    (k, 5) ndarray
+        The rows raised in z by the bump, scaled to the largest need mid-swing (a copy); ``rows``
+        itself where they need no lift.
+    """
     need = np.clip(ground + SWING_CLEARANCE_M * np.sin(np.pi * u) - low, 0.0, None)
     bump = np.sin(np.pi * u) ** 2
     mid = bump >= 0.25        # near its ends a swing is near the floor by nature: lifted less
@@ -172,18 +335,59 @@ APPROACH_SLOPE = 0.15    # a robot's swinging sole: at least this x its horizont
 
 
 def approach(rows: np.ndarray, low: np.ndarray, ground: np.ndarray, far: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Rows of a robot's swing lifted so that its lowest sole point ``low`` (m) is at least
-    APPROACH_SLOPE x ``far`` (m, its horizontal distance from the footprint it left or lands on)
-    over ``ground``: it comes down onto its footprint from above instead of skimming the floor
-    toward it (an open-loop replay's swing lags by centimetres and catches the floor short).
-    The lift is the need's smoothed envelope, eased to zero at both ends (u: 0 ... 1)."""
+    """Rows of a robot's swing lifted so that it comes down onto its footprint from above.
+
+    Its lowest sole point ``low`` is at least APPROACH_SLOPE x ``far`` over ``ground``: it comes
+    down onto its footprint from above instead of skimming the floor toward it (an open-loop
+    replay's swing lags by centimetres and catches the floor short). The lift is the need's
+    smoothed envelope (over a tenth of the swing's samples), eased to zero at both ends
+    (``lift_by``).
+
+    Parameters
+    ----------
+    rows : (k, 5) ndarray
+        The swing's foot rows x, y, z (m), yaw, pitch (rad).
+    low : (k,) ndarray
+        The swinging sole's lowest point, m.
+    ground : (k,) ndarray
+        The floor height under the swing, m.
+    far : (k,) ndarray
+        The swinging foot's horizontal distance from the footprint it left or lands on (the
+        nearer), m.
+    u : (k,) ndarray
+        Where each sample is in the swing, 0 ... 1 (``swing_phase``).
+
+    Returns
+    -------
+    (k, 5) ndarray
+        The lifted rows (``rows`` itself where they need no lift).
+    """
     return lift_by(rows, np.clip(ground + APPROACH_SLOPE * far - low, 0.0, None), len(rows) // 10, u)
 
 
 def lift_by(rows: np.ndarray, need: np.ndarray, w: int, u: np.ndarray) -> np.ndarray:
-    """Rows of a swing raised by ``need`` (k,) m: its smoothed envelope (filters.envelope over w
-    samples, with 10 % in hand for the smoothing), eased to zero at both ends (``eased_ends``,
-    u: 0 ... 1). A need that is zero everywhere leaves the rows as they are."""
+    """Rows of a swing raised by a need: its smoothed envelope, eased to zero at both ends.
+
+    The rows rise by the need's smoothed envelope (``filters.envelope`` over ``w`` samples, with
+    10 % in hand for the smoothing), eased to zero at both ends (``eased_ends``). A need that is
+    zero everywhere leaves the rows as they are.
+
+    Parameters
+    ----------
+    rows : (k, 5) ndarray
+        The swing's foot rows x, y, z (m), yaw, pitch (rad).
+    need : (k,) ndarray
+        How far each sample must rise, m.
+    w : int
+        The envelope's width, samples (``filters.envelope``).
+    u : (k,) ndarray
+        Where each sample is in the swing, 0 ... 1 (``swing_phase``).
+
+    Returns
+    -------
+    (k, 5) ndarray
+        The raised rows (a copy); ``rows`` itself where the need is zero everywhere.
+    """
     if not need.any():
         return rows
     out = rows.copy()
@@ -192,8 +396,21 @@ def lift_by(rows: np.ndarray, need: np.ndarray, w: int, u: np.ndarray) -> np.nda
 
 
 def eased_ends(u: np.ndarray) -> np.ndarray:
-    """(k,) a lift's weight over a swing (u: 0 ... 1): 0 at both ends, 1 from 15 % in to 15 %
-    before the end, smoothstep between (the foot leaves and lands as planted)."""
+    """A lift's weight over a swing: 0 at both ends, 1 in its middle.
+
+    The weight is 1 from 15 % into the swing to 15 % before its end, smoothstep between (the
+    foot leaves and lands as planted).
+
+    Parameters
+    ----------
+    u : (k,) ndarray
+        Where each sample is in the swing, 0 ... 1 (``swing_phase``).
+
+    Returns
+    -------
+    (k,) ndarray
+        The weight of each sample, 0 ... 1 (dimensionless).
+    """
     return smoothstep(np.clip(np.minimum(u, 1 - u) / 0.15, 0.0, 1.0))
 
 
@@ -205,14 +422,38 @@ TREAD_LIFT_SPREAD = 0.2
 
 
 def over_treads(rows: np.ndarray, points: np.ndarray, treads: list, half_width: float, u: np.ndarray) -> np.ndarray:
-    """Rows of a robot's swing lifted so that, mid-swing, its sole points ``points`` (k, m, 3) m
-    clear by SWING_CLEARANCE_M each raised tread they are over (the footprint it leaves or lands
-    on, where higher than the swing's floor): treads [(x, y, yaw, heel x, toe x, top z)], a
-    footprint's sole (its heel and toe x in its frame, ``half_width`` m either side; the points
-    lie on the swinging sole's centre line, as wide). A robot's foot longer than a scaled
-    stair's tread leaves it toe first, and its heel, coming down flat, would sweep through the
-    tread behind it. The lift is the need's smoothed envelope (TREAD_LIFT_SPREAD), eased to
-    zero at both ends (u: 0 ... 1, ``eased_ends``: at its very ends a swing is on its treads)."""
+    """Rows of a robot's swing lifted so that, mid-swing, its sole clears the raised treads it is over.
+
+    Its sole points ``points`` clear by SWING_CLEARANCE_M each raised tread they are over (the
+    footprint it leaves or lands on, where higher than the swing's floor). A tread is a
+    footprint's sole: from its heel to its toe x in its frame, ``half_width`` either side; the
+    points lie on the swinging sole's centre line, and that sole is as wide (so a point within
+    twice ``half_width`` across the tread's centre line is over it). A robot's foot longer than a
+    scaled stair's tread leaves it toe first, and its heel, coming down flat, would sweep through
+    the tread behind it. The lift is the need's smoothed envelope (over TREAD_LIFT_SPREAD of the
+    swing's samples), eased to zero at both ends (``eased_ends``: at its very ends a swing is on
+    its treads).
+
+    Parameters
+    ----------
+    rows : (k, 5) ndarray
+        The swing's foot rows x, y, z (m), yaw, pitch (rad).
+    points : (k, m, 3) ndarray
+        m points on the swinging sole's centre line at each sample (``sole_line``: heel, toe joint,
+        toe tip), lab x, y, z, m.
+    treads : list of tuple of float
+        The raised treads, each (x, y, yaw, heel x, toe x, top z): its footprint's position (m) and
+        yaw (rad), its sole's heel and toe x in the footprint's frame (m) and its height (m).
+    half_width : float
+        The soles' half width, m.
+    u : (k,) ndarray
+        Where each sample is in the swing, 0 ... 1 (``swing_phase``).
+
+    Returns
+    -------
+    (k, 5) ndarray
+        The lifted rows (``rows`` itself where they need no lift).
+    """
     need = np.zeros(len(rows))
     for x, y, yaw, hx, tx, top in treads:
         d = points[..., :2] - (x, y)
@@ -262,13 +503,29 @@ def _to_edge(n: int, start: int, m: int, lin: np.ndarray, edge: float) -> np.nda
 
 
 def lifted(low: dict, down: dict, grounds: dict) -> dict:
-    """side -> (n,) the feet down, each stance ended no later than its sole's lowest point
-    ``low`` (n,) m is last within LIFT_M of its floor ``grounds`` (a late toe-off event, or
-    markers that lift before the toes do, would keep a lifted foot planted and pull the leg past
-    its reach); only the stance's last double support is shortened (no flight, no stance split
-    in two), keeping its first OVERLAP frames (a resampled walk keeps a double support).
-    Strikes are kept: a foot landing on a stair's edge or its forefoot is down before its sole
-    is level."""
+    """The feet down, each stance ended once its sole has lifted off its floor.
+
+    Each stance ends no later than when its sole's lowest point ``low`` is last within LIFT_M of
+    its floor (a late toe-off event, or markers that lift before the toes do, would keep a lifted
+    foot planted and pull the leg past its reach); only the stance's last double support is
+    shortened (no flight, no stance split in two), keeping its first OVERLAP frames (a resampled
+    walk keeps a double support). Strikes are kept: a foot landing on a stair's edge or its
+    forefoot is down before its sole is level.
+
+    Parameters
+    ----------
+    low : dict
+        Side -> (n,) ndarray, the sole's lowest point, m.
+    down : dict
+        Side -> (n,) bool ndarray, the feet down.
+    grounds : dict
+        Side -> list of float, the floor height of each of the foot's stances, m.
+
+    Returns
+    -------
+    dict
+        Side -> (n,) bool ndarray, the feet down (a copy), stances ended sooner where lifted.
+    """
     out = {s: d.copy() for s, d in down.items()}
     for s in sides.LETTERS:
         other = down[bp.other_side(s)]
@@ -282,9 +539,27 @@ def lifted(low: dict, down: dict, grounds: dict) -> dict:
 
 
 def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
-    """The digital human's planted feet (the module's rules) from its measured footstep frames
-    F: side -> (n, 4, 4) (biped.footstep_frames) and feet down side -> (n,) bool (``lifted``:
-    the returned ``down`` may end a stance sooner)."""
+    """The digital human's planted feet, by the module's rules, from its measured footstep frames.
+
+    Each stance becomes a footprint on its floor, about whose heel and toe edges the foot rolls;
+    each swing keeps the measured path, blended between the footprints and lifted to clear the
+    floor (the module docstring has the rules). The returned ``down`` may end a stance sooner
+    (``lifted``).
+
+    Parameters
+    ----------
+    b : Biped
+        The digital human.
+    F : dict
+        Side -> (n, 4, 4) ndarray, the measured footstep frames (``biped.footstep_frames``; m).
+    down : dict
+        Side -> (n,) bool ndarray, the feet down.
+
+    Returns
+    -------
+    Feet
+        The planted feet, with ``heel_on``; their ``down`` as ``lifted`` ends the stances.
+    """
     n = len(down["l"])
     mapped, low, top = {}, {}, {}
     for s in sides.LETTERS:
@@ -354,10 +629,29 @@ def human_feet(b: bp.Biped, F: dict, down: dict) -> Feet:
 
 
 def sole_line(rows: np.ndarray, toe: np.ndarray, P: np.ndarray, hx: float, tx: float) -> np.ndarray:
-    """(k, 3, 3) m a robot foot's heel, toe joint and toe tip for its foot frame rows (k, 5) (x,
-    y, z, yaw, pitch toes down +), its toe link bent by ``toe`` (k,) rad: P (3,) the toe joint
-    in the footstep frame, hx and tx the heel's and the toe tip's x there (on the sole's centre
-    line; the tip P[2] under the joint, on the toe link's sole)."""
+    """A robot foot's heel, toe joint and toe tip, its toe link bent.
+
+    The three points are on the sole's centre line; the tip is ``P[2]`` under the joint, on the
+    toe link's sole.
+
+    Parameters
+    ----------
+    rows : (k, 5) ndarray
+        The foot frame rows x, y, z (m), yaw, pitch (rad, toes down +).
+    toe : (k,) ndarray
+        The toe link's bend, rad.
+    P : (3,) ndarray
+        The toe joint in the footstep frame, m.
+    hx : float
+        The heel's x in the footstep frame, m.
+    tx : float
+        The toe tip's x in the footstep frame, m.
+
+    Returns
+    -------
+    (k, 3, 3) ndarray
+        The heel, the toe joint and the toe tip at each sample, lab x, y, z, m.
+    """
     c, s = np.cos(rows[:, 4]), np.sin(rows[:, 4])
     ct, st = np.cos(rows[:, 4] + toe), np.sin(rows[:, 4] + toe)
     joint_along, joint_z = P[0] * c + P[2] * s, -P[0] * s + P[2] * c
@@ -371,10 +665,27 @@ STAIR_GAP_M = 0.01    # robot footprints at different levels at least this apart
 
 
 def sole_overlap(sole_a: np.ndarray, fa: np.ndarray, sole_b: np.ndarray, fb: np.ndarray) -> np.ndarray:
-    """(4,) m how far two footprints' soles overlap along each of their axes (fa's along and
-    across, then fb's; negative: that far apart): sole (4, 2) corners in the footstep frame, a
-    footprint (x, y, z, yaw, ...). The soles overlap where all four are positive (separating
-    axes)."""
+    """How far two footprints' soles overlap along each of their axes.
+
+    The soles overlap where all four are positive (separating axes).
+
+    Parameters
+    ----------
+    sole_a : (4, 2) ndarray
+        The first sole's corners in the footstep frame, m.
+    fa : ndarray
+        The first footprint, (x, y, z, yaw, ...): m, rad.
+    sole_b : (4, 2) ndarray
+        The second sole's corners in the footstep frame, m.
+    fb : ndarray
+        The second footprint, (x, y, z, yaw, ...): m, rad.
+
+    Returns
+    -------
+    (4,) ndarray
+        The overlap along ``fa``'s axes (along, across), then ``fb``'s, m (negative: that far
+        apart).
+    """
     Ra, Rb = (np.array([[np.cos(f[3]), np.sin(f[3])], [-np.sin(f[3]), np.cos(f[3])]]) for f in (fa, fb))
     A, B = fa[:2] + sole_a @ Ra, fb[:2] + sole_b @ Rb       # corners (4, 2); Ra's rows: along, across
     pa, pb = A @ np.vstack([Ra, Rb]).T, B @ np.vstack([Ra, Rb]).T
@@ -382,12 +693,30 @@ def sole_overlap(sole_a: np.ndarray, fa: np.ndarray, sole_b: np.ndarray, fb: np.
 
 
 def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> dict:
-    """Robot footprints side -> [(x, y, z, yaw, pitch)] (in the order of the stances, which
-    begin at ``starts``: side -> [frame]; ``grounds``: their floor heights, m) with each one
-    whose sole overlaps the other foot's footprint before it at another level (a stair scaled
-    to a robot whose feet are larger than the scaled person's: one tread would lie over
-    another) moved across its own sole (the step's length kept), away from the other, until
-    the two are STAIR_GAP_M apart. ``sole``: side -> (4, 2) corners in the footstep frame."""
+    """Robot footprints at different levels moved apart across their soles.
+
+    Each footprint whose sole overlaps the other foot's footprint before it at another level
+    (more than LEVEL_M higher or lower: a stair scaled to a robot whose feet are larger than the
+    scaled person's, where one tread would lie over another) is moved across its own sole (the
+    step's length kept), away from the other, until the two are STAIR_GAP_M apart.
+
+    Parameters
+    ----------
+    sole : dict
+        Side -> (4, 2) ndarray, the sole's corners in the footstep frame, m.
+    prints : dict
+        Side -> list of (5,) ndarray, the footprints x, y, z (m), yaw, pitch (rad), in the order of
+        the foot's stances.
+    starts : dict
+        Side -> list of int, the first frame of each of the foot's stances.
+    grounds : dict
+        Side -> list of float, the floor height of each of the foot's stances, m.
+
+    Returns
+    -------
+    dict
+        Side -> list of (5,) ndarray, the footprints (copies), moved apart where they overlapped.
+    """
     out = {s: [fp.copy() for fp in prints[s]] for s in sides.LETTERS}
     order = sorted((starts[s][j], s, j) for s in sides.LETTERS for j in range(len(out[s])))
     last = {}
@@ -408,19 +737,62 @@ def apart(sole: dict, prints: dict, starts: dict, grounds: dict) -> dict:
 
 
 def sole_centre(sole: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    """(2,) m the middle of a footprint's sole: sole (4, 2) corners in the footstep frame, the
-    footprint (x, y, z, yaw, ...)."""
+    """The middle of a footprint's sole.
+
+    Parameters
+    ----------
+    sole : (4, 2) ndarray
+        The sole's corners in the footstep frame, m.
+    fp : ndarray
+        The footprint, (x, y, z, yaw, ...): m, rad.
+
+    Returns
+    -------
+    (2,) ndarray
+        The sole's middle, lab x, y, m.
+    """
     c, s = np.cos(fp[3]), np.sin(fp[3])
     return fp[:2] + sole.mean(axis=0) @ np.array([[c, s], [-s, c]])
 
 
 def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: dict, down: dict,
                along: dict) -> Feet:
-    """The robot's foot frames from the scaled human sole centres side -> (n, 3), the higher of
-    the heel and toe (n,), the human feet's yaw and pitch (toes down +), contacts and where the
-    human's target ZMP was along each sole (n,): the robot's sole goes where the scaled human
-    sole was (pipeline/core/retargeting.py, steps 2 and 4). ``rule``: the mapping's toe rule
-    (``heel_off_rad``, ``toe_max_rad``, ``toe_sign``)."""
+    """The robot's feet, its soles where the scaled human soles were.
+
+    The robot's sole goes where the scaled human sole was (pipeline/core/retargeting.py, steps 2
+    and 4): each stance a footprint, flat from landing, from heel-off pivoting about its toe joint
+    by the human foot's rise; footprints at different levels kept apart (``apart``); each swing
+    the scaled human path, blended between the footprints and lifted over the floor, toward its
+    footprint from above and over the treads it leaves or lands on (the module docstring).
+
+    Parameters
+    ----------
+    rb : Biped
+        The robot.
+    rule : Mapping
+        The mapping's toe rule (``retargeting.Mapping``): ``heel_off_rad`` (rad), ``toe_max_rad``
+        (rad, the pivot's largest; larger is clipped and counted in ``Feet.toe_clamps``) and
+        ``toe_sign`` (the toe joint's sign for the pivot).
+    centre : dict
+        Side -> (n, 3) ndarray, the scaled human sole centre, m.
+    top : dict
+        Side -> (n,) ndarray, the height of the higher of the human foot's heel and toe, m (where
+        it is lowest, a stance is at its flattest).
+    yaw : dict
+        Side -> (n,) ndarray, the human foot's yaw, rad.
+    pitch : dict
+        Side -> (n,) ndarray, the human foot's pitch, rad, toes down +.
+    down : dict
+        Side -> (n,) bool ndarray, the contacts.
+    along : dict
+        Side -> (n,) ndarray, where the human's target ZMP was along each sole, 0 heel ... 1 toe
+        (dimensionless).
+
+    Returns
+    -------
+    Feet
+        The robot's feet (without ``heel_on``).
+    """
     n = len(down["l"])
     out = Feet({}, down, {}, {}, {}, {}, {}, [])
     grounds = _grounds({s: centre[s][:, 2] for s in sides.LETTERS}, down, LEVEL_M, None)
@@ -501,8 +873,23 @@ def robot_feet(rb: bp.Biped, rule, centre: dict, top: dict, yaw: dict, pitch: di
 
 
 def footprint_soles(b: bp.Biped, feet: Feet) -> dict:
-    """side -> {"heel", "toe"}: (n, 3) the heel and toe edge midpoints of each sample's footprint
-    (on its ground), for the target ZMP (pipeline/retime.target_zmp)."""
+    """The heel and toe edge midpoints of each sample's footprint, for the target ZMP.
+
+    The points are what ``target_zmp`` (pipeline/core/retime.py) takes.
+
+    Parameters
+    ----------
+    b : Biped
+        The biped whose soles the feet are.
+    feet : Feet
+        The planted feet.
+
+    Returns
+    -------
+    dict
+        Side -> {"heel": (n, 3) ndarray, "toe": (n, 3) ndarray}, the heel and toe edge midpoints of
+        each sample's footprint, on its ground, lab x, y, z, m.
+    """
     out = {}
     for s in sides.LETTERS:
         p = feet.planted[s]
@@ -517,8 +904,23 @@ KNEE_START = np.radians(10.0)     # the leg IK starts bent at least this much (a
 
 
 @dataclass
-class Planted:
-    """A walk with its stance feet planted on their footprints and its legs re-solved to them."""
+class Planted:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A walk with its stance feet planted on their footprints and its legs re-solved to them.
+
+    Parameters
+    ----------
+    Q : (n, nq) ndarray
+        The walk with its legs re-solved to the planted feet: configurations (base position m,
+        base orientation as a unit quaternion, joint angles rad).
+    feet : Feet
+        The planted feet.
+    frames : dict
+        Side -> (n, 4, 4) ndarray, the planted footstep frames (m).
+    base_drop_m : float
+        How far the base came down where a leg could not reach, m (the most over the walk).
+    ik_error_m : float
+        The worst ankle error left by the legs' inverse kinematics (the larger of m and rad).
+    """
     Q: np.ndarray           # (n, nq) the walk with its legs re-solved to the planted feet
     feet: Feet
     frames: dict            # side -> (n, 4, 4) the planted footstep frames
@@ -527,8 +929,23 @@ class Planted:
 
 
 def bent_start(b: bp.Biped, q: np.ndarray) -> np.ndarray:
-    """Leg angles (2, n, CHAIN) with each knee bent at least KNEE_START its own way: the leg IK's
-    starting point (from a straight knee its Newton step cannot bend it)."""
+    """Leg angles with each knee bent at least KNEE_START its own way: the leg IK's starting point.
+
+    From a straight knee the IK's Newton step cannot bend it. A knee's own way is the sign of its
+    upper limit.
+
+    Parameters
+    ----------
+    b : Biped
+        The biped.
+    q : (2, n, CHAIN) ndarray
+        The legs' chain angles (left, right), rad.
+
+    Returns
+    -------
+    (2, n, CHAIN) ndarray
+        The angles ``q`` with each knee bent at least KNEE_START, rad.
+    """
     out = q.copy()
     bend = np.sign(b.legs.upper[:, 3])[:, None]
     out[..., 3] = np.where(bend > 0, np.maximum(out[..., 3], KNEE_START), np.minimum(out[..., 3], -KNEE_START))
@@ -536,9 +953,35 @@ def bent_start(b: bp.Biped, q: np.ndarray) -> np.ndarray:
 
 
 def planted_walk(b: bp.Biped, Q: np.ndarray, down: dict, dt: float) -> Planted:
-    """A captured walk Q (n, nq) sampled every dt s with its feet planted (``human_feet``) and
-    its legs re-solved to them from the measured pelvis, which comes down where a leg would
-    overstretch (pipeline/stabilize.reach_drop); the rest of the body as measured."""
+    """A captured walk with its feet planted and its legs re-solved to them.
+
+    The feet are planted by ``human_feet``, and the legs re-solved to them (each joint within
+    PLANT_WINDOW of its measured angle) from the measured pelvis, which comes down where a leg
+    would overstretch (``reach_drop``, pipeline/core/stabilize.py); the rest of the body is as
+    measured.
+
+    Parameters
+    ----------
+    b : Biped
+        The digital human.
+    Q : (n, nq) ndarray
+        The captured walk's configurations (base position m, base orientation as a unit
+        quaternion, joint angles rad).
+    down : dict
+        Side -> (n,) bool ndarray, the walk's known contacts.
+    dt : float
+        The sampling interval, s.
+
+    Returns
+    -------
+    Planted
+        The walk with its feet planted.
+
+    Raises
+    ------
+    ValueError
+        If a foot is never down in the known contacts (no footprint to plant).
+    """
     for s, side in (("l", "left"), ("r", "right")):
         if not down[s].any():
             raise ValueError(f"the {side} foot is never down in the walk's known contacts: no footprint to plant")

@@ -85,9 +85,33 @@ ROBOT_WINDOW = np.radians(90.0)   # how far the stabilizer may turn a robot leg 
 
 
 @dataclass(frozen=True)
-class Mapping:
-    """How a human walk maps onto a robot: joint by joint (gain, offset rad), its toe joint and the
-    sagittal curves compared (schema/robots/<robot>_mapping.toml)."""
+class Mapping:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """How a human walk maps onto a robot.
+
+    Joint by joint (a gain and an offset), its toe joint and the sagittal curves compared
+    (schema/robots/<robot>_mapping.toml).
+
+    Parameters
+    ----------
+    robot : str
+        The robot's name.
+    joints : dict of str to tuple
+        Robot joint -> (human joint, gain, offset rad): the robot joint's angle is gain x the
+        human joint's angle + offset.
+    toe : str or None
+        Template of the robot's toe joint names (``{s}``: the side letter), or None without one.
+    toe_sign : float
+        Sign of the toe joint's angle for the human foot's rise.
+    toe_max_rad : float
+        Largest toe joint angle, rad.
+    heel_off_rad : float
+        How far the human foot pitches past its flat stance before its heel has left the floor, rad.
+    sagittal : dict of str to tuple
+        Curve -> (robot joint template, human joint template, gain) of the sagittal curves whose
+        shape the robot must keep (their correlation is reported by ``quality``).
+    unmapped : dict of str to str, optional
+        Human or robot joint -> why it is not mapped (documentation only).
+    """
     robot: str
     joints: dict          # robot joint -> (human joint, gain, offset rad)
     toe: str | None       # toe joint template ({s})
@@ -99,7 +123,28 @@ class Mapping:
 
 
 def load_mapping(path: str | Path | None = None, robot: str = "h7") -> Mapping:
-    """A mapping file (default schema/robots/<robot>_mapping.toml)."""
+    """Read a mapping file (default schema/robots/<robot>_mapping.toml).
+
+    The file's angles are in degrees; the mapping's in radians.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path, optional
+        The mapping file. Default: schema/robots/<robot>_mapping.toml.
+    robot : str, default "h7"
+        The robot whose default mapping file is read, and the mapping's robot name when the file
+        does not give one.
+
+    Returns
+    -------
+    Mapping
+        The mapping.
+
+    Raises
+    ------
+    ValueError
+        When the file does not exist.
+    """
     p = Path(path) if path else robots.ROBOTS / f"{robot}_mapping.toml"
     if not p.exists():
         raise ValueError(f"no mapping file {p}: write one like schema/robots/h7_mapping.toml")
@@ -113,8 +158,22 @@ def load_mapping(path: str | Path | None = None, robot: str = "h7") -> Mapping:
 
 
 def check_mapping(mapping: Mapping, human_model, robot_model) -> None:
-    """Raise ValueError naming every joint of ``mapping`` that the human or robot model does not
-    have."""
+    """Raise ValueError naming every joint of ``mapping`` that the human or robot model does not have.
+
+    Parameters
+    ----------
+    mapping : Mapping
+        The mapping checked (its joints and its toe joint).
+    human_model : pinocchio.Model
+        The digital human's model.
+    robot_model : pinocchio.Model
+        The robot's model.
+
+    Raises
+    ------
+    ValueError
+        When a joint the mapping names is missing from its model.
+    """
     bad = [f"{r} (robot)" for r in mapping.joints if not robot_model.existJointName(r)]
     bad += [f"{h} (human)" for h, _, _ in mapping.joints.values() if not human_model.existJointName(h)]
     if mapping.toe:
@@ -128,7 +187,18 @@ def _qi(model, name: str) -> int:
 
 
 def standing_hip_height(b: bp.Biped) -> float:
-    """Hip joint centres' mean height over the soles, standing straight (m)."""
+    """Hip joint centres' mean height over the soles, standing straight (m).
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs, in its standing pose (soles on z = 0).
+
+    Returns
+    -------
+    float
+        The mean height of the two hip joint centres, m.
+    """
     R, p, _ = bp.legs_fk(b.legs, b.base_R[None], b.stand[None, :3], np.zeros((2, 1, b.legs.parent.size)), upto=1)
     return float(p[:, 0, 0, 2].mean())
 
@@ -140,17 +210,49 @@ def _hips(b: bp.Biped, Q: np.ndarray) -> np.ndarray:
 
 
 def support(rb: bp.Biped, feet: planting.Feet) -> list:
-    """Per frame, the support polygon: the convex hull of the flat soles down and, for a foot
-    on its toe, the toe link's part of the sole."""
+    """Per frame, the support polygon of the robot's feet.
+
+    The convex hull of the flat soles down and, for a foot on its toe, the toe link's part of
+    the sole (walk_tables.support).
+
+    Parameters
+    ----------
+    rb : biped.Biped
+        The robot's legs and soles.
+    feet : planting.Feet
+        The robot's feet over the walk (footprints, contacts, heel off).
+
+    Returns
+    -------
+    list of (k, 2) ndarray
+        One entry per frame: the support polygon's corners (x, y), lab frame, m (two points where
+        it is a segment).
+    """
     toe_x = {s: planting.toe_pivot(rb, k, s)[0] for k, s in enumerate(sides.LETTERS)}
     return walk_tables.support(rb, feet.planted, feet.down, feet.heel_off, toe_x)
 
 
 def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
-    """side -> (n,) where the human's target ZMP lies along each sole down (0 heel ... 1 toe):
-    its projection on the heel-to-toe line while that foot alone is down, held over the stance's
-    double supports (where the target is between the feet); without a target, planting.ROLL's
-    roll over each stance."""
+    """Where the human's target ZMP lies along each sole down, 0 heel ... 1 toe.
+
+    Its projection on the heel-to-toe line while that foot alone is down, held over the
+    stance's double supports (where the target is between the feet); without a target,
+    planting.ROLL's roll over each stance. Clipped to ALONG (0.5 outside the stances).
+
+    Parameters
+    ----------
+    sole : dict of {"l", "r"} to dict
+        Sole points, side letter -> {"heel": (n, 3) ndarray, "toe": (n, 3) ndarray}, lab frame, m.
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+    target : (n, 2) ndarray or None
+        The human's target ZMP (x, y), m, or None.
+
+    Returns
+    -------
+    dict of {"l", "r"} to (n,) ndarray
+        Side letter -> the target's place along the sole, 0 heel ... 1 toe (dimensionless).
+    """
     out = {}
     for s in sides.LETTERS:
         n = len(down[s])
@@ -173,9 +275,39 @@ def along_soles(sole: dict, down: dict, target: np.ndarray | None) -> dict:
 
 
 @dataclass
-class Retargeted:
-    """A human walk retargeted to a robot and re-stabilized: times (s), configurations before and
-    after, the stabilizer's result and the feet."""
+class Retargeted:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A human walk retargeted to a robot and re-stabilized.
+
+    Times, configurations before and after stabilization, the stabilizer's result and the feet,
+    all at the robot's own samples (m of them; more than the human's where the walk was slowed).
+
+    Parameters
+    ----------
+    t : (m,) ndarray
+        Times of the robot's samples, s.
+    Q : (m, nq) ndarray
+        The robot's stabilized walk: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    Q_initial : (m, nq) ndarray
+        The robot's walk before stabilization (as the legs' inverse kinematics solved it).
+    res : stabilize.Result
+        The stabilizer's result (final configurations, model ZMP before and after, log).
+    target : (m, 2) ndarray
+        Target ZMP (x, y) on the robot's footprints, m.
+    floor : (m,) ndarray
+        Height of the support plane of the target, m.
+    feet : planting.Feet
+        The robot's feet at its samples.
+    polys : list of (k, 2) ndarray
+        Per sample, the support polygon's corners (x, y), m.
+    quality : dict
+        The retarget_quality figures (``quality``).
+    scale : float
+        The legs' ratio k, robot over human (dimensionless).
+    time_scale : float
+        Robot time over human time, overall (dimensionless).
+    frames : (m,) ndarray, optional
+        Where each robot sample falls on the human walk (fractional frame index).
+    """
     t: np.ndarray
     Q: np.ndarray              # (n, nq) the robot's stabilized walk
     Q_initial: np.ndarray      # before stabilization
@@ -193,9 +325,59 @@ class Retargeted:
 def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np.ndarray, down: dict,  # noqa: PLR0915 - the retarget's steps 1-4 in order
              target_h: np.ndarray | None = None, method: str = "paper", gain_k: float = 0.6,
              tolerance_mm: float = 1.0, max_iterations: int = 20) -> Retargeted:
-    """The human walk Qh (n, nq_human) at times t (s) with feet down side -> (n,) bool and the
-    target ZMP it was stabilized to (n, 2), as a stabilized walk of the robot ``rb`` (the
-    module's steps 1-4)."""
+    """A stabilized human walk as a stabilized walk of the robot ``rb`` (the module's steps 1-4).
+
+    1. Scale: lengths along the walk's direction and heights by the legs' ratio k, lengths across
+       it by the hips' ratio, time by sqrt(k) (equal Froude number, Alexander 1984).
+    2. Footsteps: each human stance a footprint of the robot's sole (planting.robot_feet).
+    3. Pose: the waist on the scaled hips and the pelvis's heading, upright; the mapped joints
+       clamped to the robot's limits (and, for those that do not carry the walk, rate-limited to
+       their speed limits); the legs solved to the foot frames. Leg speeds over the robot's
+       limits slow the walk where they are (a time warp).
+    4. Re-stabilize on the robot's own masses (the paper's torso compensation) to a target ZMP
+       on the robot's footprints, the base lowered where a leg cannot reach (``within_reach``).
+
+    Parameters
+    ----------
+    hb : biped.Biped
+        The digital human's legs and soles.
+    rb : biped.Biped
+        The robot's legs and soles.
+    mapping : Mapping
+        How the human's joints map onto the robot's.
+    t : (n,) ndarray
+        Times of the human walk's samples, s, evenly spaced.
+    Qh : (n, nq_human) ndarray
+        The human walk: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that human foot is down.
+    target_h : (n, 2) ndarray, optional
+        The target ZMP (x, y) the human walk was stabilized to, m. Default: planting.ROLL's roll
+        along each stance.
+    method : str, default "paper"
+        Stabilization method: ``"paper"`` (gain K) or ``"newton"``.
+    gain_k : float, default 0.6
+        Gain K of the paper's iteration, in (0, 1] (dimensionless).
+    tolerance_mm : float, default 1.0
+        Tolerance on the mean ZMP error, mm.
+    max_iterations : int, default 20
+        Most iterations of the stabilizer.
+
+    Returns
+    -------
+    Retargeted
+        The robot's walk, its stabilization, feet, support polygons and quality figures.
+
+    Raises
+    ------
+    ValueError
+        When the mapping names joints the models lack, or a foot is never down.
+
+    References
+    ----------
+    .. [1] Alexander (1984): dynamic similarity, equal Froude number.
+    .. [2] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function".
+    """
     t0 = time.perf_counter()
     rm = rb.model
     check_mapping(mapping, hb.model, rm)
@@ -219,6 +401,21 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
     z0 = min(float(np.minimum(sole[s]["heel"][:, 2], sole[s]["toe"][:, 2])[down[s]].min()) for s in sides.LETTERS)
 
     def scale(p: np.ndarray) -> np.ndarray:
+        """Human lab points scaled to the robot (step 1).
+
+        About the first hip midpoint: along the walk's direction by k, across it by the hips'
+        ratio, heights over the lowest sole point down by k.
+
+        Parameters
+        ----------
+        p : (n, 3) ndarray
+            Points of the human walk, lab frame, m.
+
+        Returns
+        -------
+        (n, 3) ndarray
+            The points at the robot's scale, m.
+        """
         rel = p[:, :2] - p0
         xy = p0 + k * (rel @ d)[:, None] * d + kw * (rel @ across)[:, None] * across
         return np.column_stack([xy, k * (p[:, 2] - z0)])
@@ -315,11 +512,31 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
 
 
 def within_reach(rb: bp.Biped, Q0: np.ndarray, frames: dict, dt: float, stabilized) -> stabilize.Result:
-    """The walk Q0 (n, nq), sampled every dt s, stabilized by ``stabilized`` (Q -> stabilize.Result),
-    its base lowered where a leg held at a joint limit leaves its ankle more than REACH_TOL_M from
-    its footstep frame (``out_of_reach``; frames: side -> (n, 4, 4)) and stabilized again: by
-    that gap, spread REACH_SPREAD_S either side, up to REACH_PASSES times, a pass kept while it
-    closes at least 1 - REACH_GAIN of the largest gap and keeps the stabilization converged."""
+    """A walk stabilized, its base lowered where a leg cannot reach its foot and stabilized again.
+
+    Where a leg held at a joint limit leaves its ankle more than REACH_TOL_M from its footstep
+    frame (``out_of_reach``), the base is lowered by that gap, spread REACH_SPREAD_S either
+    side, and the walk stabilized again, up to REACH_PASSES times; a pass is kept while it
+    closes at least 1 - REACH_GAIN of the largest gap and keeps the stabilization converged.
+
+    Parameters
+    ----------
+    rb : biped.Biped
+        The robot's legs.
+    Q0 : (n, nq) ndarray
+        The walk: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    frames : dict of {"l", "r"} to (n, 4, 4) ndarray
+        Side letter -> the footstep frames the ankles must keep (lab frame, m).
+    dt : float
+        Sampling interval of the walk, s.
+    stabilized : callable
+        Q (n, nq) -> stabilize.Result: the stabilizer.
+
+    Returns
+    -------
+    stabilize.Result
+        The last kept pass's stabilization.
+    """
     res, gap, lowered = None, None, Q0
     for _ in range(REACH_PASSES + 1):
         tried = stabilized(lowered)
@@ -335,16 +552,43 @@ def within_reach(rb: bp.Biped, Q0: np.ndarray, frames: dict, dt: float, stabiliz
 
 
 def out_of_reach(rb: bp.Biped, Q: np.ndarray, frames: dict) -> np.ndarray:
-    """(n,) m the larger of the two ankles' distances from their footstep frames at Q (a leg
-    held at a joint limit leaves its foot behind)."""
+    """The larger of the two ankles' distances from their footstep frames, per frame.
+
+    A leg held at a joint limit leaves its foot behind.
+
+    Parameters
+    ----------
+    rb : biped.Biped
+        The robot's legs.
+    Q : (n, nq) ndarray
+        Configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    frames : dict of {"l", "r"} to (n, 4, 4) ndarray
+        Side letter -> the footstep frames the ankles should be on (lab frame, m).
+
+    Returns
+    -------
+    (n,) ndarray
+        The larger distance of the two, m.
+    """
     _, at = bp.footstep_frames(rb, Q)
     return np.max([np.linalg.norm(at[s][:, :3, 3] - frames[s][:, :3, 3], axis=1) for s in sides.LETTERS], axis=0)
 
 
 @dataclass
-class Warp:
-    """A robot walk's clock against the human walk it follows, where it was slowed for the robot's
-    speed limits."""
+class Warp:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """A robot walk's clock against the human walk it follows.
+
+    Where the walk was slowed for the robot's speed limits.
+
+    Parameters
+    ----------
+    x : (m,) ndarray
+        Where each robot sample falls on the human walk (fractional frame index).
+    slow : (n,) ndarray
+        Each human frame's slowing beyond sqrt(k) (>= 1, dimensionless).
+    step : float
+        Human seconds per robot sample, before sqrt(k), s.
+    """
     x: np.ndarray          # (m,) where each robot sample falls on the human walk (fractional frame index)
     slow: np.ndarray       # (n,) each human frame's slowing beyond sqrt(k) (>= 1)
     step: float            # human seconds per robot sample, before sqrt(k)
@@ -457,7 +701,37 @@ def _corners(rb: bp.Biped, Q: np.ndarray) -> dict:
 
 
 def quality(rb: bp.Biped, mapping: Mapping, hb: bp.Biped, Qh: np.ndarray, r: Retargeted, clamps: int, worst: float) -> dict:
-    """The retarget_quality figures of a result (by Pinocchio's kinematics of r.Q)."""
+    """The retarget_quality figures of a result (by Pinocchio's kinematics of r.Q).
+
+    Parameters
+    ----------
+    rb : biped.Biped
+        The robot's legs and model.
+    mapping : Mapping
+        The mapping (its sagittal curves are compared).
+    hb : biped.Biped
+        The digital human's legs and model.
+    Qh : (m, nq_human) ndarray
+        The human walk at the robot's samples: base position (m), base quaternion (x, y, z, w),
+        joint angles (rad).
+    r : Retargeted
+        The retargeted walk.
+    clamps : int
+        Samples of the mapped joints that do not carry the walk (not the legs) changed by clamping
+        to the robot's position and speed limits.
+    worst : float
+        The largest of those changes, rad.
+
+    Returns
+    -------
+    dict
+        The figures: ``frames``, ``scale``, ``time_scale``, ``clamps`` (toe clamps included),
+        ``clamp_worst_deg``, ``leg_limit_frames``, ``limit_violations``, ``limit_worst_deg``,
+        ``max_velocity_ratio``, ``velocity_violations``, ``foot_slide_mm``, ``penetration_mm``,
+        ``min_margin_mm``, ``iterations``, ``converged``, ``initial_mean_mm``,
+        ``final_mean_mm``, ``final_max_mm`` and ``corr_<curve>`` per sagittal curve (the lower
+        of the two sides' correlations).
+    """
     rm, Q, feet = rb.model, r.Q, r.feet
     pts = _corners(rb, Q)
     slide, pen = 0.0, 0.0

@@ -39,9 +39,44 @@ TABLES = ("joint_angles", "pelvis_pose", "zmp", "stability", "stabilization", "w
 
 
 @dataclass(frozen=True)
-class StabilizeOptions:
-    """Stabilize stage options: the method, gain K and tolerance (mm) of Kagami & Kuffner's
-    iteration (docs/methods/synthesize.md), what compensates, and re-timings."""
+class StabilizeOptions:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """Options of the stabilize stage.
+
+    The method, gain K and tolerance of Kagami & Kuffner's iteration (docs/methods/synthesize.md),
+    what compensates, and the re-timed variants.
+
+    Parameters
+    ----------
+    method : str, default "paper"
+        Stabilization method: ``"paper"`` (Kagami & Kuffner's iteration with gain K) or
+        ``"newton"`` (the faster option of pipeline/core/stabilize.py; ``gain_k`` unused).
+    gain_k : float, default 0.6
+        Gain K of the paper's iteration, in (0, 1] (dimensionless).
+    tolerance_mm : float, default 1.0
+        Tolerance on the mean ZMP error at which the iteration stops, mm.
+    max_iterations : int, default 20
+        Most iterations of the stabilizer.
+    cutoff_hz : float, default filters.DEFAULT_CUTOFF_HZ
+        Low-pass cutoff of the walk, Hz: the walk is low-passed like the markers (the inverse
+        kinematics' jitter is no motion).
+    compensate : str, default "trunk+base"
+        What compensates: ``"trunk"``, the lumbar angles; ``"base"``, the paper's upper-body shift;
+        ``"trunk+base"``, the base where the trunk falls short.
+    plant : bool, default True
+        Stance feet planted on the floor and the legs re-solved to them
+        (pipeline/core/planting.py).
+    periods : tuple of float, default ()
+        Re-timed variants: each gait cycle warped to this many seconds, s.
+        One variant per value.
+    step_lengths : tuple of float, default ()
+        Variants with the foot placements stretched to this step length, m.
+    steps : tuple of int, default ()
+        Variants of this many steps: the first whole gait cycle repeated.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function".
+    """
     method: str = "paper"
     gain_k: float = 0.6
     tolerance_mm: float = 1.0
@@ -56,9 +91,27 @@ class StabilizeOptions:
 
 
 def feet_down(events: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
-    """side -> (n,) bool foot down from the gait events (gait_events.stance), and (n,) bool where both
-    feet's states are known: after each side's first event (before it, if that is a foot off)
-    and up to the capture's last event."""
+    """Feet down from the gait events, and the frames where both feet's states are known.
+
+    A foot is down from its foot strike to its next foot off (gait_events.stance). Both feet's
+    states are known after each side's first event (before it too, if that event is a foot off)
+    and up to the capture's last event; a side without events is never known.
+
+    Parameters
+    ----------
+    events : pandas.DataFrame
+        The capture's gait events: ``side`` ("left", "right"), ``frame`` and ``event``
+        ("foot_strike", "foot_off").
+    frames : (n,) ndarray of int
+        Frame numbers of the samples.
+
+    Returns
+    -------
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down in each frame (all False for a side without events).
+    known : (n,) bool ndarray
+        Whether both feet's states are known in each frame.
+    """
     stance = gait_events.stance(events, frames)
     down = {s: stance.get(side, np.zeros(len(frames), bool)) for side, s in sides.LETTER.items()}
     known = frames <= events["frame"].max()
@@ -82,9 +135,35 @@ def _block(mask: np.ndarray) -> slice:
 
 
 def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Target ZMP (n, 2), support height (n,) and each foot's own centre of pressure (n, 2),
-    from sole points side -> {"heel", "toe"} (n, 3) and the feet down. ``roll``: side -> (n,)
-    where the centre of pressure is, 0 heel ... 1 toe (default: planting.ROLL over each stance)."""
+    """Target ZMP, support height and each foot's own centre of pressure, from the soles and feet down.
+
+    Over each stance a foot's own centre of pressure lies on the line from its heel to its toe
+    at ``roll`` (by default rolling linearly over planting.ROLL, heel strike to toe off); its
+    ground is its lowest sole height in that stance. In single support the target is the stance
+    foot's centre of pressure on that foot's ground; in double support it moves linearly from the
+    trailing foot's (the one whose stance ends with this double support) to the leading foot's,
+    on the level plane half-way between the two feet's grounds (an approximation on stairs: the
+    plane through both soles is not level). NaN where no foot is down.
+
+    Parameters
+    ----------
+    sole : dict of {"l", "r"} to dict
+        Sole points, side letter -> {"heel": (n, 3) ndarray, "toe": (n, 3) ndarray}, lab frame, m.
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down in each sample.
+    roll : dict of {"l", "r"} to (n,) ndarray, optional
+        Side letter -> where the foot's centre of pressure is along its sole, 0 heel ... 1 toe
+        (dimensionless). Default: planting.ROLL, linearly over each stance.
+
+    Returns
+    -------
+    target : (n, 2) ndarray
+        Target ZMP (x, y) in the lab frame, m.
+    floor : (n,) ndarray
+        Height of the support plane the target lies on, m.
+    cop : dict of {"l", "r"} to (n, 2) ndarray
+        Side letter -> that foot's own centre of pressure (x, y), m; NaN outside its stances.
+    """
     n = len(next(iter(down.values())))
     cop, ground = {}, {}
     for s in sides.LETTERS:
@@ -113,14 +192,53 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
 
 
 def sole_polygons(sole: dict, down: dict) -> list:
-    """Per frame, the convex hull (k, 2) of the down soles' heel-to-toe rectangles."""
+    """Per frame, the convex hull of the down soles' heel-to-toe rectangles.
+
+    Each rectangle runs from heel to toe, inverse_dynamics.FOOT_HALF_WIDTH_M either side
+    (inverse_dynamics.support_polygon).
+
+    Parameters
+    ----------
+    sole : dict of {"l", "r"} to dict
+        Sole points, side letter -> {"heel": (n, 3) ndarray, "toe": (n, 3) ndarray}, lab frame, m.
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down in each frame.
+
+    Returns
+    -------
+    list of (k, 2) ndarray or None
+        One entry per frame: the support polygon's corners (x, y), m; None where the down soles
+        span no area.
+    """
     return [inverse_dynamics.support_polygon(sole, down, i) for i in range(len(down["l"]))]
 
 
 def cycle_warp(t: np.ndarray, strikes: np.ndarray, period_s: float) -> np.ndarray:
-    """New times of the samples t (s): the phase-based time warp that gives every cycle (one
-    foot's strike to its next, ``strikes`` s) the duration period_s, linear in between; before
-    the first and after the last strike the nearest cycle's scale."""
+    """New times of the samples under the phase-based time warp that gives every cycle one period.
+
+    Every gait cycle (one foot's strike to its next) gets the duration ``period_s``, the warp
+    linear in between the strikes; before the first and after the last strike it keeps the
+    nearest cycle's scale.
+
+    Parameters
+    ----------
+    t : (n,) ndarray
+        Times of the samples, s.
+    strikes : (k,) array_like
+        Strike times of one foot, s, k >= 2, increasing.
+    period_s : float
+        Duration of every cycle after the warp, s.
+
+    Returns
+    -------
+    (n,) ndarray
+        The samples' new times, s.
+
+    Raises
+    ------
+    ValueError
+        With fewer than two strikes (no whole gait cycle).
+    """
     knots = np.asarray(strikes, float)
     if len(knots) < 2:
         raise ValueError("re-timing needs a whole gait cycle (two strikes of one foot)")
@@ -131,7 +249,23 @@ def cycle_warp(t: np.ndarray, strikes: np.ndarray, period_s: float) -> np.ndarra
 
 
 def resample(Q: np.ndarray, t_old: np.ndarray, t_new: np.ndarray) -> np.ndarray:
-    """Configurations at times t_new, linear between samples (quaternions renormalised)."""
+    """Configurations at new times, linear between samples (quaternions renormalised).
+
+    Parameters
+    ----------
+    Q : (n, nq) ndarray
+        Configurations: base position (m), base quaternion (x, y, z, w) in columns 3:7, joint
+        angles (rad).
+    t_old : (n,) ndarray
+        Times of the rows of ``Q``, s, increasing.
+    t_new : (m,) ndarray
+        Times to sample at, s (outside ``t_old`` the end configurations are held).
+
+    Returns
+    -------
+    (m, nq) ndarray
+        The configurations at ``t_new``, base quaternions of unit norm.
+    """
     out = np.stack([np.interp(t_new, t_old, Q[:, j]) for j in range(Q.shape[1])], axis=1)
     out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
     return out
@@ -140,8 +274,61 @@ def resample(Q: np.ndarray, t_old: np.ndarray, t_new: np.ndarray) -> np.ndarray:
 def stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: np.ndarray, t: np.ndarray,
                 Q: np.ndarray, down: dict, opts: StabilizeOptions, subject: str, feet: dict | None = None,
                 step_length_m: float | None = None, body_kind: str = "capture", body_kg: float | None = None) -> dict:
-    """One variant's tables: the walk Q (its initial state named ``before``) stabilized; with
-    ``body_kg`` (the body without what it carries) also its ``joint_loads``."""
+    """One variant's tables: the walk stabilized, its initial state named ``before``.
+
+    With ``opts.plant`` the stance feet are first planted on their footprints and the legs
+    re-solved (planting.planted_walk), and the target ZMP is built on the footprints; otherwise
+    on the walk's own soles. The walk is then stabilized by torso compensation
+    (stabilize.compensate, ``opts.compensate``). With ``body_kg`` (the body without what it
+    carries) the tables also hold its ``joint_loads``.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human's model.
+    b : biped.Biped
+        The model's legs and soles as the stabilizer sees them.
+    cid : str
+        The walk's id (``walk_id`` of the tables' rows).
+    variant : str
+        Name of the stabilized variant (e.g. ``"stabilized"``, ``"period_1.1s"``).
+    before : str
+        Name of the variant of its initial state (e.g. ``"initial"``).
+    frames : (n,) ndarray of int
+        Frame numbers of the samples.
+    t : (n,) ndarray
+        Times of the samples, s, evenly spaced.
+    Q : (n, nq) ndarray
+        The walk's configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+    opts : StabilizeOptions
+        Method, gain, tolerance, what compensates, whether the feet are planted.
+    subject : str
+        The body's name (the ``walks`` row's ``body``).
+    feet : dict of {"l", "r"} to (n, 4, 4) ndarray, optional
+        Side letter -> footstep frames the ankles keep while the base compensates (lab frame, m).
+        Default: the walk's own (bp.footstep_frames); with ``opts.plant``, the planted frames
+        replace it.
+    step_length_m : float, optional
+        Step length the walk was stretched to, m, for its ``walks`` row.
+    body_kind : str, default "capture"
+        What the body is, for the ``walks`` row's ``body_kind``.
+    body_kg : float, optional
+        Mass of the body without what it carries, kg: the ``walks`` row's ``body_mass_kg`` and
+        the per-kg figures of ``joint_loads``, which are computed only when it is given.
+        Default: the model's total mass, no ``joint_loads``.
+
+    Returns
+    -------
+    dict of str to pandas.DataFrame
+        Table name -> rows: ``joint_angles``, ``pelvis_pose``, ``zmp``, ``stability``,
+        ``stabilization``, ``walks`` (walk_tables.tables) and, with ``body_kg``, ``joint_loads``.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function".
+    """
     dt = float(np.median(np.diff(t)))
     if opts.plant:
         p = planting.planted_walk(b, Q, down, dt)
@@ -202,8 +389,34 @@ def _strikes(t: np.ndarray, down: dict) -> np.ndarray:
 
 
 def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarray, np.ndarray]:
-    """(mean step length m along the walk's direction, that unit direction (2,), the first base
-    position): the distance between the ankles of consecutive opposite-foot strikes."""
+    """Mean step length along the walk's direction, that direction and the first base position.
+
+    A step is the distance, along the walk's direction (from its first base position to its
+    last), between the ankles' footstep frames of consecutive strikes of opposite feet.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs.
+    Q : (n, nq) ndarray
+        The walk's configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+
+    Returns
+    -------
+    length : float
+        Mean step length along the walk's direction, m.
+    direction : (2,) ndarray
+        Unit horizontal direction of the walk.
+    origin : (2,) ndarray
+        The first base position (x, y), m.
+
+    Raises
+    ------
+    ValueError
+        Without two strikes of opposite feet.
+    """
     _, feet = bp.footstep_frames(b, Q)
     d = Q[-1, :2] - Q[0, :2]
     d = d / (np.linalg.norm(d) or 1.0)
@@ -216,8 +429,37 @@ def step_length(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, np.ndarr
 
 
 def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: float) -> tuple[np.ndarray, dict]:
-    """The walk with every foot placement and the base's path stretched along the walk's
-    direction so that the mean step is ``length_m``; the legs re-solved to the new footprints."""
+    """The walk with every foot placement and the base's path stretched to a mean step length.
+
+    Both are stretched along the walk's direction (about its first base position) so that the
+    mean step is ``length_m``; the base comes down where a leg would overstretch (longer steps:
+    a lower pelvis) and the legs are re-solved to the new footprints.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs.
+    Q : (n, nq) ndarray
+        The walk's configurations: base position (m), base quaternion (x, y, z, w), joint angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+    length_m : float
+        The mean step length wanted, m.
+    dt : float
+        Sampling interval of the walk, s.
+
+    Returns
+    -------
+    Q : (n, nq) ndarray
+        The stretched walk's configurations.
+    feet : dict of {"l", "r"} to (n, 4, 4) ndarray
+        Side letter -> the stretched footstep frames (lab frame, m).
+
+    Raises
+    ------
+    ValueError
+        Without two strikes of opposite feet, or when the steps are out of the legs' reach.
+    """
     L, d, p0 = step_length(b, Q, down)
     k = length_m / L
     base_R, feet = bp.footstep_frames(b, Q)
@@ -238,9 +480,45 @@ def scaled_steps(b: bp.Biped, Q: np.ndarray, down: dict, length_m: float, dt: fl
 
 def captured_walk(model, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame | None,
                   cutoff_hz: float) -> tuple:
-    """(frames, t s, Q, feet down) of a capture over the frames where both feet's contacts are
-    known, low-passed at cutoff_hz (the inverse kinematics' frame-to-frame jitter would
-    otherwise read as accelerations of several g)."""
+    """A capture's walk over the frames where both feet's contacts are known, low-passed.
+
+    The walk is the longest run of frames with both feet's contacts known, finite kinematics and
+    at least one foot down, low-passed at ``cutoff_hz`` (the inverse kinematics' frame-to-frame
+    jitter would otherwise read as accelerations of several g).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human's model.
+    rate : float
+        The capture's point rate, Hz.
+    angles : pandas.DataFrame
+        The capture's ``joint_angles`` rows (only variant ``as_measured`` is used where the table
+        has variants).
+    pose : pandas.DataFrame
+        The capture's ``pelvis_pose`` rows.
+    events : pandas.DataFrame or None
+        The capture's gait events (``side``, ``frame``, ``event``).
+    cutoff_hz : float
+        Low-pass cutoff, Hz.
+
+    Returns
+    -------
+    frames : (n,) ndarray of int
+        Frame numbers kept.
+    t : (n,) ndarray
+        Their times, s (frame 1 at 0 s).
+    Q : (n, nq) ndarray
+        Configurations, low-passed: base position (m), base quaternion (x, y, z, w, renormalised),
+        joint angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+
+    Raises
+    ------
+    ValueError
+        Without gait events, or with fewer than 10 frames of known contacts and kinematics.
+    """
     if events is None or events.empty:
         raise ValueError("no gait events: the target ZMP needs the foot contacts (run gaitware gait)")
     frames, Q = gait_events.configurations_from_tables(model, angles[angles.variant.fillna("as_measured") == "as_measured"]
@@ -258,11 +536,43 @@ def captured_walk(model, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, 
 
 
 def to_body(src, dst, t: np.ndarray, Q: np.ndarray, down: dict, rate: float) -> tuple:
-    """A walk of the model ``src`` carried over to ``dst``, the same body scaled
-    (human.scaled), by dynamic similarity (Alexander 1984): the same joint angles, the base's
-    path and every height scaled by the legs' ratio k = L_dst / L_src, time by sqrt(k) (equal
-    Froude number), resampled at ``rate``. The feet then keep their footprints exactly as the
-    capture did. Returns (t, Q, down)."""
+    """A walk of one model carried over to the same body scaled, by dynamic similarity.
+
+    ``dst`` is ``src`` scaled (human.scaled). The walk keeps the same joint angles; the base's
+    path and every height are scaled by the legs' ratio k = L_dst / L_src, time by sqrt(k)
+    (equal Froude number; Alexander 1984), and the walk is resampled at ``rate``. The feet then
+    keep their footprints exactly as the capture did. Joints of ``dst`` that ``src`` lacks stay
+    at zero.
+
+    Parameters
+    ----------
+    src : pinocchio.Model
+        The model the walk was captured on.
+    dst : pinocchio.Model
+        The scaled model it is carried to.
+    t : (n,) ndarray
+        Times of the walk's samples, s.
+    Q : (n, nq_src) ndarray
+        The walk's configurations on ``src``: base position (m), base quaternion (x, y, z, w),
+        joint angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+    rate : float
+        Sampling rate of the carried walk, Hz.
+
+    Returns
+    -------
+    t : (m,) ndarray
+        Times of the carried walk, s, from ``t[0]`` every 1 / ``rate``.
+    Q : (m, nq_dst) ndarray
+        Its configurations on ``dst``.
+    down : dict of {"l", "r"} to (m,) bool ndarray
+        Side letter -> whether that foot is down.
+
+    References
+    ----------
+    .. [1] Alexander (1984): dynamic similarity of walking, equal Froude number.
+    """
     import pinocchio as pin
     k = float(bp.of_human(dst).leg_m.mean() / bp.of_human(src).leg_m.mean())
     Qd = np.tile(pin.neutral(dst), (len(Q), 1))
@@ -283,11 +593,39 @@ BLEND = 0.3   # of a cycle: how long a repeated cycle blends into the next copy
 
 
 def repeated_cycles(t: np.ndarray, Q: np.ndarray, down: dict, steps: int) -> tuple:
-    """A walk of ``steps`` steps made of copies of the capture's first whole gait cycle (two
-    steps), each copy moved on by the cycle's displacement (a stair's drop included). Measured
-    cycles are not quite periodic: over the last BLEND of each copy a cubic blend takes on the
-    difference, in position and velocity, between where the capture went next and where the next
-    copy starts. Returns (t, Q, down)."""
+    """A walk of a number of steps made of copies of the capture's first whole gait cycle.
+
+    The cycle (two steps) is copied, each copy moved on by the cycle's displacement (a stair's
+    drop included). Measured cycles are not quite periodic: over the last BLEND of each copy a
+    cubic blend takes on the difference, in position and velocity, between where the capture
+    went next and where the next copy starts.
+
+    Parameters
+    ----------
+    t : (n,) ndarray
+        Times of the capture's samples, s, evenly spaced.
+    Q : (n, nq) ndarray
+        The capture's configurations: base position (m), base quaternion (x, y, z, w), joint
+        angles (rad).
+    down : dict of {"l", "r"} to (n,) bool ndarray
+        Side letter -> whether that foot is down.
+    steps : int
+        Number of steps of the walk made.
+
+    Returns
+    -------
+    t : (m,) ndarray
+        Times of the walk made, s, from the first cycle's start, at the capture's sampling interval.
+    Q : (m, nq) ndarray
+        Its configurations (base quaternions renormalised).
+    down : dict of {"l", "r"} to (m,) bool ndarray
+        Side letter -> whether that foot is down.
+
+    Raises
+    ------
+    ValueError
+        Without a whole gait cycle (two strikes of one foot), or without a frame after it.
+    """
     strikes = _strikes(t, down)
     if len(strikes) < 2:
         raise ValueError("repeating cycles needs a whole gait cycle (two strikes of one foot)")
@@ -317,7 +655,35 @@ def repeated_cycles(t: np.ndarray, Q: np.ndarray, down: dict, steps: int) -> tup
 
 def analyse(model, cid: str, rate: float, angles: pd.DataFrame, pose: pd.DataFrame, events: pd.DataFrame,
             opts: StabilizeOptions, subject: str) -> dict:
-    """Every table of one captured walk's stabilization, as captured and re-timed (pure)."""
+    """Every table of one captured walk's stabilization, as captured and re-timed (pure).
+
+    Variants: ``stabilized`` (initial state ``initial``) and, per ``opts``, ``period_<p>s``,
+    ``steps_<n>`` and ``step_<L>m``, each with its ``<variant>_initial``.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human's model.
+    cid : str
+        The capture's id (the walk's ``walk_id``).
+    rate : float
+        The capture's point rate, Hz.
+    angles : pandas.DataFrame
+        The capture's ``joint_angles`` rows.
+    pose : pandas.DataFrame
+        The capture's ``pelvis_pose`` rows.
+    events : pandas.DataFrame
+        The capture's gait events.
+    opts : StabilizeOptions
+        The stage's options (method, compensation, re-timed variants).
+    subject : str
+        The subject's id (the ``walks`` rows' ``body``).
+
+    Returns
+    -------
+    dict of str to pandas.DataFrame
+        Table name (TABLES) -> the rows of every variant.
+    """
     frames, t, Q, down = captured_walk(model, rate, angles, pose, events, opts.cutoff_hz)
     b = bp.of_human(model)
     parts = [stabilized(model, b, cid, "stabilized", "initial", frames, t, Q, down, opts, subject)]

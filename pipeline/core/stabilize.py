@@ -34,8 +34,30 @@ from pipeline.core import zmp as zmpk
 
 
 def eq5_banded(a: np.ndarray, dt: float) -> np.ndarray:
-    """Banded form (3, n - 2) of eq. (5)-(6) for the interior samples: row i reads
-    -a_i/dt^2 x_{i-1} + (1 + 2 a_i/dt^2) x_i - a_i/dt^2 x_{i+1} = e_i (a_i = z/(z''+g), s^2)."""
+    """Build the banded form of eq. (5)-(6) for the interior samples.
+
+    Row i reads -a_i/dt^2 x_{i-1} + (1 + 2 a_i/dt^2) x_i - a_i/dt^2 x_{i+1} = e_i, with
+    a_i = z/(z''+g) (s^2); the shift is zero at both ends, so only the n - 2 interior samples
+    are unknowns.
+
+    Parameters
+    ----------
+    a : (n,) array_like
+        Eq. (5)'s coefficient a_i = z/(z''+g) per sample, s^2 (``lever``).
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    (3, n - 2) ndarray
+        The tridiagonal matrix in ``scipy.linalg.solve_banded``'s (1, 1) layout (dimensionless):
+        row 0 the super-diagonal, row 1 the diagonal, row 2 the sub-diagonal.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (5) and its
+       central-difference discretisation (6).
+    """
     c = np.asarray(a, float)[1:-1] / (dt * dt)
     ab = np.zeros((3, len(c)))
     ab[0, 1:] = -c[:-1]      # super-diagonal: row i's coefficient of x_{i+1}
@@ -45,7 +67,28 @@ def eq5_banded(a: np.ndarray, dt: float) -> np.ndarray:
 
 
 def solve_eq5(a: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
-    """x^e (n,) or (n, k) solving eq. (5)-(6) for the error e, zero at both ends."""
+    """Solve eq. (5)-(6) for the upper-body shift x^e that corrects the ZMP error e.
+
+    The shift is zero at both ends; the tridiagonal system is solved by a banded solver in O(n).
+
+    Parameters
+    ----------
+    a : (n,) array_like
+        Eq. (5)'s coefficient z/(z''+g) per sample, s^2 (``lever``).
+    e : (n,) or (n, k) array_like
+        ZMP error (target - model ZMP), m; k axes solved at once (x, y).
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    (n,) or (n, k) ndarray
+        The shift x^e, like ``e``, m; zero in the first and last rows.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (5)-(6).
+    """
     e = np.asarray(e, float)
     x = np.zeros_like(e)
     x[1:-1] = solve_banded((1, 1), eq5_banded(a, dt), e[1:-1])
@@ -53,9 +96,28 @@ def solve_eq5(a: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
 
 
 @dataclass
-class Result:
-    """What stabilization made of a walk: the final configurations, its model ZMP before and after
-    (m), one log row per iteration."""
+class Result:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """What stabilization made of a walk.
+
+    The final configurations, its model ZMP before and after (m), one log row per iteration.
+
+    Parameters
+    ----------
+    Q : (n, nq) ndarray
+        Final configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+    zmp : (n, 2) ndarray
+        Final model ZMP (x, y), m.
+    initial_zmp : (n, 2) ndarray
+        The model ZMP of the initial trajectory, m.
+    log : list of dict
+        One dict per iteration (0: the initial trajectory): ``iteration``, the ZMP error at the
+        control points in mm (``mean_mm``, ``max_mm``, and per axis ``mean_x_mm``, ``max_x_mm``,
+        ``mean_y_mm``, ``max_y_mm``) and ``elapsed_ms``, ms since the start.
+    converged : bool
+        Whether the mean ZMP error at the control points ended under the tolerance.
+    history : list of ndarray, optional
+        The model ZMP (n, 2), m, after each iteration, the last = ``zmp``; empty by default.
+    """
     Q: np.ndarray           # (n, nq) final configurations
     zmp: np.ndarray         # (n, 2) final model ZMP
     initial_zmp: np.ndarray
@@ -65,8 +127,34 @@ class Result:
 
 
 def link_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(ZMP (n, 2) m on the floor z = floor_z, centre of mass (n, 3) m) of configurations Q
-    sampled at dt: eq. (1) over every link (pipeline/zmp.link_wrench)."""
+    """Compute the ZMP and the centre of mass of configurations Q: eq. (1) over every link.
+
+    The wrench is summed link by link (``pipeline.core.zmp.link_wrench``).
+
+    Parameters
+    ----------
+    tree : biped.Tree
+        The model's joint tree as arrays (``biped.tree``).
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+    dt : float
+        Sample period of ``Q``, s.
+    floor_z : float or (n,) ndarray
+        Height of the floor the ZMP lies on, m (one, or one per frame).
+    g : (3,) ndarray
+        Gravity, m/s^2 (``zmp.gravity``).
+
+    Returns
+    -------
+    zmp : (n, 2) ndarray
+        ZMP (x, y) on the floor z = floor_z, m.
+    com : (n, 3) ndarray
+        Whole-body centre of mass, m.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (1).
+    """
     R, com = bp.tree_coms(tree, Q)
     force, moment = zmpk.link_wrench(tree.mass, com, R, tree.inertia, dt, g)
     c = (tree.mass[None, :, None] * com).sum(axis=1) / tree.mass.sum()
@@ -74,10 +162,29 @@ def link_zmp(tree: bp.Tree, Q: np.ndarray, dt: float, floor_z, g: np.ndarray) ->
 
 
 @dataclass
-class Upper:
-    """What the links off the legs contribute to eq. (1), for the base path base0: they only
-    translate with the base while the stabilizer works, so a shift d(t) of it changes their
-    force by m d'' and their moment by S x d'' + d x F + m d x d'' (S: first mass moment)."""
+class Upper:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """What the links off the legs contribute to eq. (1), for the base path base0.
+
+    They only translate with the base while the stabilizer works, so a shift d(t) of it changes
+    their force by m d'' and their moment by S x d'' + d x F + m d x d'' (S: first mass moment).
+
+    Parameters
+    ----------
+    base0 : (n, 3) ndarray
+        The base path the wrench was computed for, m.
+    mass : float
+        Total mass of the links off the legs, kg.
+    force : (n, 3) ndarray
+        Their share of the ground reaction force, N.
+    moment : (n, 3) ndarray
+        Their share of its moment about the lab origin, N m.
+    first : (n, 3) ndarray
+        Their first mass moment S = sum of m_i c_i, kg m.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (1).
+    """
     base0: np.ndarray
     mass: float
     force: np.ndarray     # (n, 3) N
@@ -86,8 +193,32 @@ class Upper:
 
 
 def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarray) -> Upper:
-    """The upper body's (everything but the legs) share of the ZMP equation's wrench over the walk Q
-    sampled at dt (s) (eq. 1, link by link)."""
+    """Compute the upper body's share of the ZMP equation's wrench over the walk Q.
+
+    The upper body is everything but the legs; the wrench is eq. (1), link by link.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs (``b.legs.joints``: the joints left out).
+    tree : biped.Tree
+        The model's joint tree as arrays (``biped.tree``).
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+    dt : float
+        Sample period of ``Q``, s.
+    g : (3,) ndarray
+        Gravity, m/s^2.
+
+    Returns
+    -------
+    Upper
+        The links' mass, force, moment and first mass moment for the base path ``Q[:, :3]``.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (1).
+    """
     R, p = bp.tree_fk(tree, bp.base_rotations(Q), Q[:, :3], Q, skip=b.legs.joints)
     keep = np.flatnonzero(~np.isin(np.append(tree.joints, 1), b.legs.joints))
     R, com = R[:, keep], p[:, keep]
@@ -101,8 +232,39 @@ def upper_part(b: bp.Biped, tree: bp.Tree, Q: np.ndarray, dt: float, g: np.ndarr
 
 def walk_zmp(b: bp.Biped, up: Upper, base_p: np.ndarray, sol: bp.LegSolution, dt: float, floor_z,
              g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(ZMP (n, 2), centre of mass (n, 3)) of the walk with the base at base_p and the legs as
-    solved (biped.configurations): eq. (1) as model_zmp, the upper body's part reused."""
+    """Compute the ZMP and the centre of mass of the walk with the base at base_p.
+
+    The legs are as solved (``biped.solve_legs``). This is eq. (1) as ``zmp.model_zmp``, the
+    upper body's part (``up``) reused, shifted with the base.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs.
+    up : Upper
+        The upper body's share of the wrench (``upper_part``).
+    base_p : (n, 3) ndarray
+        Base positions, m.
+    sol : biped.LegSolution
+        The legs solved for ``base_p`` (their joint frames at the solution).
+    dt : float
+        Sample period, s.
+    floor_z : float or (n,) ndarray
+        Height of the floor the ZMP lies on, m.
+    g : (3,) ndarray
+        Gravity, m/s^2.
+
+    Returns
+    -------
+    zmp : (n, 2) ndarray
+        ZMP (x, y) on the floor z = floor_z, m.
+    com : (n, 3) ndarray
+        Whole-body centre of mass, m.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (1).
+    """
     legs = b.legs
     R, p = sol.R, sol.p
     n = len(base_p)
@@ -123,8 +285,27 @@ def walk_zmp(b: bp.Biped, up: Upper, base_p: np.ndarray, sol: bp.LegSolution, dt
 
 
 def com_gain(b: bp.Biped, up: Upper, sol: bp.LegSolution) -> np.ndarray:
-    """(n, 2) d CoM / d base along x and y with the ankles fixed: the upper body moves with the
-    base, the legs' links by their IK's response dq = -J^-1 (d, 0) (the ankle's Jacobian)."""
+    """Compute the gain d CoM / d base along x and y with the ankles fixed.
+
+    The upper body moves with the base, the legs' links by their IK's response
+    dq = -J^-1 (d, 0) (the ankle's Jacobian); the feet do not move. ``method="newton"`` divides
+    eq. (5)'s centre-of-mass shift by this gain.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs.
+    up : Upper
+        The upper body's share (its mass).
+    sol : biped.LegSolution
+        The legs' solution: joint frames and ankle Jacobians per frame.
+
+    Returns
+    -------
+    (n, 2) ndarray
+        The gains d CoM_x / d base_x and d CoM_y / d base_y per frame (dimensionless, m/m),
+        clipped to [0.2, 1].
+    """
     legs, C = b.legs, bp.CHAIN
     R, p = sol.R[:, :, :C], sol.p[:, :, :C]
     w = np.einsum("snkij,skj->snki", R, legs.axis[:, :C])
@@ -152,9 +333,31 @@ REACH_SMOOTH_S = 0.2   # the base's drop is smoothed over this, so that it adds 
 
 
 def reach_drop(b: bp.Biped, base: np.ndarray, base_R: np.ndarray, ankle_p: np.ndarray, dt: float) -> np.ndarray:
-    """(n,) how far to lower the base so that no hip is farther than REACH of the leg's straight
-    length from its ankle target (2, n, 3): captured walks keep the stance knee nearly straight,
-    so a horizontal shift of the upper body alone could pull a foot off its footprint."""
+    """Compute how far to lower the base so that no hip is out of reach of its ankle target.
+
+    No hip may be farther than ``REACH`` of the leg's straight length from its ankle target:
+    captured walks keep the stance knee nearly straight, so a horizontal shift of the upper body
+    alone could pull a foot off its footprint. The drop is widened and smoothed over
+    ``REACH_SMOOTH_S`` so that it adds no jerk, never less than what is needed.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs (hip placements, straight leg lengths ``b.leg_m``).
+    base : (n, 3) ndarray
+        Base positions, m.
+    base_R : (n, 3, 3) ndarray
+        Base rotations.
+    ankle_p : (2, n, 3) ndarray
+        The ankles' target positions (left, right), m.
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    (n,) ndarray
+        How far to lower the base, m (>= 0).
+    """
     from scipy.ndimage import maximum_filter1d
     hip = base[None] + np.einsum("nij,sj->sni", base_R, b.legs.M[:, 0, :3, 3])
     allowed = REACH * b.leg_m[:, None]
@@ -170,18 +373,62 @@ def reach_drop(b: bp.Biped, base: np.ndarray, base_R: np.ndarray, ankle_p: np.nd
 
 
 def within(lower, upper, q0: np.ndarray, window: float) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) like q0 (rad): within ``window`` of q0 and within the limits lower, upper, but
-    never excluding q0 itself (an angle already past a limit keeps it: the bounds never invert)."""
+    """Compute bounds within ``window`` of q0 and within the limits lower, upper.
+
+    The bounds never exclude q0 itself: an angle already past a limit keeps it, and the bounds
+    never invert.
+
+    Parameters
+    ----------
+    lower : float or ndarray
+        Lower limits, broadcastable to ``q0``, rad.
+    upper : float or ndarray
+        Upper limits, broadcastable to ``q0``, rad.
+    q0 : ndarray
+        The angles the bounds are around, rad.
+    window : float
+        How far from ``q0`` the bounds may reach, rad.
+
+    Returns
+    -------
+    lo : ndarray
+        Lower bounds, like ``q0``, rad.
+    hi : ndarray
+        Upper bounds, like ``q0``, rad.
+    """
     return np.minimum(np.maximum(lower, q0 - window), q0), np.maximum(np.minimum(upper, q0 + window), q0)
 
 
 def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True,
                slack: float = LIMIT_SLACK, window: float = LIMIT_WINDOW) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) (2, n, CHAIN) for re-solving the legs of a walk whose leg angles are q0:
-    each joint within ``window`` of q0 (so the knee keeps its side of straight) and within the
-    model's limits widened by ``slack`` (a measured walk may sit at a limit, where a foot would
-    otherwise have no way to stay; a robot's limits are hard: 0); with ``one_sided_knee`` the knee may not pass straight (a
-    hyperextended one would flip sides as the base drops for reach)."""
+    """Compute the joint bounds for re-solving the legs of a walk whose leg angles are q0.
+
+    Each joint stays within ``window`` of q0 (so the knee keeps its side of straight) and within
+    the model's limits widened by ``slack`` (a measured walk may sit at a limit, where a foot
+    would otherwise have no way to stay; a robot's limits are hard: 0). With ``one_sided_knee``
+    the knee may not pass straight (a hyperextended one would flip sides as the base drops for
+    reach).
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs (their limits, rad).
+    q0 : (2, n, CHAIN) ndarray
+        The walk's leg chain angles (left, right), rad.
+    one_sided_knee : bool, optional
+        Keep the knee on its bending side of straight (default True).
+    slack : float, optional
+        How far past the model's limits a joint may go, rad (default ``LIMIT_SLACK``, 15 deg).
+    window : float, optional
+        How far from ``q0`` a joint may turn, rad (default ``LIMIT_WINDOW``, 30 deg).
+
+    Returns
+    -------
+    lower : (2, n, CHAIN) ndarray
+        Lower bounds, rad.
+    upper : (2, n, CHAIN) ndarray
+        Upper bounds, rad.
+    """
     lo, hi = within(b.legs.lower[:, None] - slack, b.legs.upper[:, None] + slack, q0, window)
     if one_sided_knee:
         knee = 3
@@ -192,8 +439,31 @@ def leg_limits(b: bp.Biped, q0: np.ndarray, one_sided_knee: bool = True,
 
 
 def lever(com: np.ndarray, floor_z, dt: float, g: np.ndarray) -> np.ndarray:
-    """(n,) s^2, eq. (5)'s sum m_i z_i / sum m_i (z''_i + g) = z_c / (z_c'' + g) for the centre of
-    mass's height z_c over the floor."""
+    """Compute eq. (5)'s coefficient sum m_i z_i / sum m_i (z''_i + g) = z_c / (z_c'' + g).
+
+    z_c is the centre of mass's height over the floor; the denominator is kept at least
+    1e-3 m/s^2.
+
+    Parameters
+    ----------
+    com : (n, 3) ndarray
+        Centre of mass, m.
+    floor_z : float or (n,) ndarray
+        Height of the floor, m.
+    dt : float
+        Sample period, s.
+    g : (3,) ndarray
+        Gravity, m/s^2 (its z component negative).
+
+    Returns
+    -------
+    (n,) ndarray
+        The coefficient per sample, s^2.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (5).
+    """
     return (com[:, 2] - floor_z) / np.maximum(zmpk.second_difference(com[:, 2], dt) - g[2], 1e-3)
 
 
@@ -211,13 +481,62 @@ def _stats(e: np.ndarray) -> dict:
 def stabilize(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor_z: np.ndarray, dt: float,
               K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20, method: str = "paper",
               tree: bp.Tree | None = None, slack: float = LIMIT_SLACK, window: float = LIMIT_WINDOW) -> Result:
-    """Shift the upper body of the walk Q0 (n, nq), sampled every dt s, until the model's ZMP
-    follows ``target`` (n, 2) m on the support planes z = floor_z (n,) m; the ankles keep their
-    footstep frames feet: side -> (n, 4, 4). ``slack``: how far past the model's limits a leg
-    joint may go, ``window``: how far from Q0's angle (both rad, leg_limits). Where the
-    iterations diverge (the best iterate's error under 0.9 of the last's), the result is that
-    iterate, its legs solved in full, if it is then still the better (the log and history end
-    there).
+    """Shift the upper body of the walk Q0 until the model's ZMP follows ``target``.
+
+    The ankles keep their footstep frames ``feet``; where a leg would overstretch the base also
+    drops (``reach_drop``). Each iteration solves eq. (5)-(6) for the ZMP error and applies
+    ``K`` of the shift (``method="paper"``) or all of it divided by the centre of mass's gain
+    (``method="newton"``, ``com_gain``), until the mean error at the control points is under
+    ``tol_m``. Where the iterations diverge (the best iterate's error under 0.9 of the last's),
+    the result is that iterate, its legs solved in full, if it is then still the better (the log
+    and history end there).
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs, feet and standing pose.
+    Q0 : (n, nq) ndarray
+        The walk's configurations: base position (m) and unit quaternion (x, y, z, w), joints
+        (rad).
+    feet : dict
+        Side (``"l"``, ``"r"``) -> (n, 4, 4) ndarray: the footstep frames the ankles keep
+        (homogeneous transforms, translation in m).
+    target : (n, 2) ndarray
+        Target ZMP (x, y), m.
+    floor_z : (n,) ndarray
+        Height of the support planes z = floor_z, m.
+    dt : float
+        Sample period, s.
+    K : float, optional
+        Gain of each step with ``method="paper"``, in (0, 1] (default 0.6).
+    tol_m : float, optional
+        Tolerance on the mean ZMP error at the control points, m (default 1e-3).
+    max_iter : int, optional
+        Most iterations (default 20).
+    method : {"paper", "newton"}, optional
+        ``"paper"``: K x^e; ``"newton"``: the full step divided by ``com_gain``.
+    tree : biped.Tree or None, optional
+        The model's joint tree as arrays; built from ``b.model`` when None.
+    slack : float, optional
+        How far past the model's limits a leg joint may go, rad (``leg_limits``; default
+        ``LIMIT_SLACK``).
+    window : float, optional
+        How far from Q0's angle a leg joint may go, rad (``leg_limits``; default
+        ``LIMIT_WINDOW``).
+
+    Returns
+    -------
+    Result
+        The stabilized configurations, the model ZMP before and after, the log and history.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``method`` or a ``K`` outside (0, 1].
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", §3.3, eq. (5)-(6).
     """
     if method not in ("paper", "newton"):
         raise ValueError(f"unknown stabilization method {method!r}; use paper or newton")
@@ -283,7 +602,24 @@ TRUNK_RANGE = np.radians(15.0)   # how far the trunk's compensation may turn a t
 
 
 def trunk_gain(b: bp.Biped, tree: bp.Tree, Q: np.ndarray) -> np.ndarray:
-    """(n, 2, 2) d CoM (x, y) / d (trunk flexion, lateral bending), by central differences."""
+    """Compute the trunk's gain d CoM (x, y) / d (trunk flexion, lateral bending).
+
+    By central differences, a step of ``TRUNK_EPS`` rad either way.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model, with its trunk joints (``b.trunk``, ``b.trunk_lateral``).
+    tree : biped.Tree
+        The model's joint tree as arrays.
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+
+    Returns
+    -------
+    (n, 2, 2) ndarray
+        Per frame, rows CoM x, y and columns trunk flexion, lateral bending, m/rad.
+    """
     cols = []
     for qi in (b.trunk[0], b.trunk_lateral[0]):
         c = []
@@ -299,13 +635,54 @@ def trunk_gain(b: bp.Biped, tree: bp.Tree, Q: np.ndarray) -> np.ndarray:
 def stabilize_trunk(b: bp.Biped, Q0: np.ndarray, target: np.ndarray, floor_z: np.ndarray, dt: float,
                     K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20, method: str = "paper",
                     tree: bp.Tree | None = None) -> Result:
-    """The same compensation made by the trunk alone: eq. (5) gives the centre-of-mass shift per
-    axis, the trunk's gain (d CoM / d lumbar flexion and lateral bending) turns it into trunk
-    angles, and the pelvis and legs stay exactly as they were (so the feet cannot slide). For
-    walks whose stance knee is nearly straight, as measured walking is, where moving the pelvis
-    would pull a foot off its footprint or fold a knee backwards. ``method="paper"`` applies K of
-    the step, ``"newton"`` all of it with the gain re-evaluated each iteration. Each trunk joint
-    stays within TRUNK_RANGE of its angle in Q0."""
+    """Make the same compensation by the trunk alone.
+
+    Eq. (5) gives the centre-of-mass shift per axis, the trunk's gain (d CoM / d lumbar flexion
+    and lateral bending, ``trunk_gain``) turns it into trunk angles, and the pelvis and legs stay
+    exactly as they were (so the feet cannot slide). For walks whose stance knee is nearly
+    straight, as measured walking is, where moving the pelvis would pull a foot off its
+    footprint or fold a knee backwards. ``method="paper"`` applies K of the step, ``"newton"``
+    all of it with the gain re-evaluated each iteration. Each trunk joint stays within
+    ``TRUNK_RANGE`` of its angle in Q0.
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model, with its trunk joints (``b.trunk``, ``b.trunk_lateral``).
+    Q0 : (n, nq) ndarray
+        The walk's configurations: base position (m) and unit quaternion (x, y, z, w), joints
+        (rad).
+    target : (n, 2) ndarray
+        Target ZMP (x, y), m.
+    floor_z : (n,) ndarray
+        Height of the support planes, m.
+    dt : float
+        Sample period, s.
+    K : float, optional
+        Gain of each step with ``method="paper"`` (default 0.6).
+    tol_m : float, optional
+        Tolerance on the mean ZMP error at the control points, m (default 1e-3).
+    max_iter : int, optional
+        Most iterations (default 20).
+    method : {"paper", "newton"}, optional
+        ``"paper"``: K of the step; ``"newton"``: all of it, the gain re-evaluated.
+    tree : biped.Tree or None, optional
+        The model's joint tree as arrays; built from ``b.model`` when None.
+
+    Returns
+    -------
+    Result
+        The compensated configurations, the model ZMP before and after, the log and history.
+
+    Raises
+    ------
+    ValueError
+        When the model has no trunk joint, or for an unknown ``method``.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", eq. (5).
+    """
     if b.trunk is None or b.trunk_lateral is None:
         raise ValueError(f"{b.model.name} has no trunk joint to compensate with; stabilize its base instead")
     if method not in ("paper", "newton"):
@@ -346,11 +723,58 @@ COMPENSATIONS = ("trunk", "base", "trunk+base")
 def compensate(b: bp.Biped, Q0: np.ndarray, feet: dict, target: np.ndarray, floor_z: np.ndarray, dt: float,
                how: str = "trunk+base", K: float = 0.6, tol_m: float = 1e-3, max_iter: int = 20,
                method: str = "paper", tree: bp.Tree | None = None) -> tuple[Result, str]:
-    """(result, what compensated) of stabilizing the walk Q0 by ``how``: ``trunk``
-    (stabilize_trunk), ``base`` (the paper's shift of the upper body, the ankles kept on their
-    footstep frames ``feet``: side -> (n, 4, 4)), or ``trunk+base``: the trunk first, and where
-    its limits leave the error over the tolerance, the base from there (the log goes on, the
-    result is the closer of the two)."""
+    """Stabilize the walk Q0 by ``how``, and say what compensated.
+
+    ``how`` is ``"trunk"`` (``stabilize_trunk``), ``"base"`` (the paper's shift of the upper
+    body, ``stabilize``, the ankles kept on their footstep frames ``feet``), or
+    ``"trunk+base"``: the trunk first, and where its limits leave the error over the tolerance,
+    the base from there (the log goes on, the result is the closer of the two).
+
+    Parameters
+    ----------
+    b : biped.Biped
+        The model's legs, feet and trunk.
+    Q0 : (n, nq) ndarray
+        The walk's configurations: base position (m) and unit quaternion (x, y, z, w), joints
+        (rad).
+    feet : dict
+        Side (``"l"``, ``"r"``) -> (n, 4, 4) ndarray: the footstep frames the ankles keep when
+        the base moves (homogeneous transforms, translation in m); unused by ``"trunk"``.
+    target : (n, 2) ndarray
+        Target ZMP (x, y), m.
+    floor_z : (n,) ndarray
+        Height of the support planes, m.
+    dt : float
+        Sample period, s.
+    how : {"trunk", "base", "trunk+base"}, optional
+        What compensates (``COMPENSATIONS``; default ``"trunk+base"``).
+    K : float, optional
+        Gain of each step with ``method="paper"`` (default 0.6).
+    tol_m : float, optional
+        Tolerance on the mean ZMP error at the control points, m (default 1e-3).
+    max_iter : int, optional
+        Most iterations of each compensation (default 20).
+    method : {"paper", "newton"}, optional
+        The step (see ``stabilize`` and ``stabilize_trunk``).
+    tree : biped.Tree or None, optional
+        The model's joint tree as arrays; built from ``b.model`` when None.
+
+    Returns
+    -------
+    result : Result
+        The stabilized walk; for ``"trunk+base"`` the log and history of both, numbered on.
+    compensated : str
+        What compensated: ``"trunk"``, ``"base"`` or ``"trunk+base"``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``how``.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, "Digital Human Modeling on Bipedal Locomotion Function", §3.3.
+    """
     if how not in COMPENSATIONS:
         raise ValueError(f"unknown compensation {how!r}; use one of {', '.join(COMPENSATIONS)}")
     tree = tree or bp.tree(b.model)

@@ -18,15 +18,48 @@ import numpy as np
 
 
 def gravity(model) -> np.ndarray:
-    """The model's gravity (Pinocchio's default: 9.81 m/s^2 down): the same one RNEA uses."""
+    """The model's gravity (Pinocchio's default: 9.81 m/s^2 down): the same one RNEA uses.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+
+    Returns
+    -------
+    (3,) ndarray
+        The gravitational acceleration vector, m/s^2.
+    """
     return np.asarray(model.gravity.linear, float)
 
 
 def zmp_of_wrench(force: np.ndarray, moment_origin: np.ndarray, floor_z: float | np.ndarray = 0.0,
                   fz_min: float = 1e-6) -> np.ndarray:
-    """(n, 2) ZMP on the plane z = floor_z (a height, or one per frame) of ground reactions
-    ``force`` (n, 3) N whose moment about the lab origin is ``moment_origin`` (n, 3) N m; NaN
-    where |F_z| <= fz_min."""
+    """ZMP on the plane z = floor_z of ground reactions with a given moment about the lab origin.
+
+    The two lines of eq. (1) [1]_ in the module docstring, x_zmp = (h F_x - M_O,y) / F_z and
+    y_zmp = (M_O,x + h F_y) / F_z with h = floor_z; NaN where |F_z| <= fz_min.
+
+    Parameters
+    ----------
+    force : (n, 3) ndarray
+        Ground reaction forces, N.
+    moment_origin : (n, 3) ndarray
+        Their moment about the lab origin, N m.
+    floor_z : float or (n,) ndarray, optional
+        Height of the floor, m (a height, or one per frame).
+    fz_min : float, optional
+        The smallest |F_z| with a ZMP, N.
+
+    Returns
+    -------
+    (n, 2) ndarray
+        The ZMP's x, y, m (NaN where |F_z| <= fz_min).
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, *Digital Human Modeling on Bipedal Locomotion Function*, eq. (1).
+    """
     F, M = np.asarray(force, float), np.asarray(moment_origin, float)
     with np.errstate(invalid="ignore", divide="ignore"):
         x = (floor_z * F[:, 0] - M[:, 1]) / F[:, 2]
@@ -38,8 +71,34 @@ def zmp_of_wrench(force: np.ndarray, moment_origin: np.ndarray, floor_z: float |
 
 
 def required_wrench(model, Q: np.ndarray, V: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The ground reaction the motion needs, from the rate of change of the centroidal momentum:
-    (force (n, 3) N, moment about the lab origin (n, 3) N m, centre of mass (n, 3) m)."""
+    """The ground reaction the motion needs, from the rate of change of the centroidal momentum.
+
+    F = m (c̈ - g) and M_O = ḣ_k + c x F, eq. (1) [1]_ as the module docstring writes it.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+    V : (n, nv) ndarray
+        Generalised velocities (m/s, rad/s).
+    A : (n, nv) ndarray
+        Generalised accelerations (m/s^2, rad/s^2).
+
+    Returns
+    -------
+    force : (n, 3) ndarray
+        The ground reaction force, N.
+    moment : (n, 3) ndarray
+        Its moment about the lab origin, N m.
+    com : (n, 3) ndarray
+        The centre of mass, m.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, *Digital Human Modeling on Bipedal Locomotion Function*, eq. (1).
+    """
     import pinocchio as pin
     data = model.createData()
     n = len(Q)
@@ -54,15 +113,55 @@ def required_wrench(model, Q: np.ndarray, V: np.ndarray, A: np.ndarray) -> tuple
 
 
 def model_zmp(model, Q, V, A, floor_z: float = 0.0) -> np.ndarray:
-    """(n, 2) ZMP of the model's motion (Kagami & Kuffner eq. 1) on the floor z = floor_z."""
+    """ZMP of the model's motion (Kagami & Kuffner eq. 1) on the floor z = floor_z.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad).
+    V : (n, nv) ndarray
+        Generalised velocities (m/s, rad/s).
+    A : (n, nv) ndarray
+        Generalised accelerations (m/s^2, rad/s^2).
+    floor_z : float, optional
+        Height of the floor, m.
+
+    Returns
+    -------
+    (n, 2) ndarray
+        The ZMP's x, y, m (NaN where the vertical ground reaction vanishes).
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, *Digital Human Modeling on Bipedal Locomotion Function*, eq. (1).
+    """
     force, moment, _ = required_wrench(model, Q, V, A)
     return zmp_of_wrench(force, moment, floor_z)
 
 
 def plates_wrench(forces: np.ndarray, cops: np.ndarray, free_moments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total ground reaction and its moment about the lab origin from P plates: forces (n, P, 3)
-    N at centres of pressure cops (n, P, 3) m with free moments (n, P) N m about the vertical;
-    unloaded plates (NaN) count as zero."""
+    """Total ground reaction and its moment about the lab origin from P plates.
+
+    Unloaded plates (NaN) count as zero.
+
+    Parameters
+    ----------
+    forces : (n, P, 3) ndarray
+        Each plate's ground reaction force, N.
+    cops : (n, P, 3) ndarray
+        The centres of pressure they act at, m.
+    free_moments : (n, P) ndarray
+        Free moments about the vertical, N m.
+
+    Returns
+    -------
+    force : (n, 3) ndarray
+        Total ground reaction force, N.
+    moment : (n, 3) ndarray
+        Its moment about the lab origin, N m.
+    """
     F = np.nan_to_num(forces)
     r = np.nan_to_num(cops)
     tz = np.nan_to_num(free_moments)
@@ -71,8 +170,27 @@ def plates_wrench(forces: np.ndarray, cops: np.ndarray, free_moments: np.ndarray
 
 
 def velocities(model, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Generalised velocities and accelerations (n, nv) by central differences on the
-    configuration manifold (pin.difference handles the free flyer's quaternion)."""
+    """Generalised velocities and accelerations by central differences on the configuration manifold.
+
+    pin.difference handles the free flyer's quaternion. The end samples take one-sided
+    differences (velocities) or their neighbours' values (accelerations).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model.
+    Q : (n, nq) ndarray
+        Configurations (base position m, base quaternion x, y, z, w, joint angles rad), sampled every ``dt``.
+    dt : float
+        Sampling interval, s.
+
+    Returns
+    -------
+    V : (n, nv) ndarray
+        Generalised velocities (m/s, rad/s).
+    A : (n, nv) ndarray
+        Generalised accelerations (m/s^2, rad/s^2).
+    """
     import pinocchio as pin
     n = len(Q)
     D = np.array([pin.difference(model, Q[i], Q[i + 1]) for i in range(n - 1)]) / dt   # forward, (n-1, nv)
@@ -86,7 +204,20 @@ def velocities(model, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (numpy's cross spends its time moving axes)."""
+    """a x b over the last axis (numpy's cross spends its time moving axes).
+
+    Parameters
+    ----------
+    a : (..., 3) ndarray
+        First vectors.
+    b : (..., 3) ndarray
+        Second vectors, broadcast against ``a``.
+
+    Returns
+    -------
+    (..., 3) ndarray
+        The cross products, of the broadcast shape.
+    """
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
     out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
@@ -95,8 +226,22 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def second_difference(x: np.ndarray, dt: float) -> np.ndarray:
-    """Central second difference along axis 0, the end rows copied from their neighbours (as
-    ``velocities`` does)."""
+    """Central second difference along axis 0, the end rows copied from their neighbours.
+
+    The end rows are copied as ``velocities`` does.
+
+    Parameters
+    ----------
+    x : (n, ...) ndarray
+        Samples along axis 0, any unit.
+    dt : float
+        Sampling interval, s.
+
+    Returns
+    -------
+    (n, ...) ndarray
+        Second derivative of ``x``, units of x per s^2.
+    """
     a = np.empty_like(x)
     a[1:-1] = (x[2:] - 2.0 * x[1:-1] + x[:-2]) / (dt * dt)
     a[0], a[-1] = a[1], a[-2]
@@ -105,10 +250,37 @@ def second_difference(x: np.ndarray, dt: float) -> np.ndarray:
 
 def link_wrench(mass: np.ndarray, com: np.ndarray, R: np.ndarray, inertia: np.ndarray, dt: float,
                 g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kagami & Kuffner eq. (1) link by link: the ground reaction (force (n, 3) N, moment about
-    the lab origin (n, 3) N m) that links of masses (k,) kg with centres of mass com (n, k, 3) m,
-    orientations R (n, k, 3, 3) and inertias (k, 3, 3) kg m^2 (about the centre of mass, link
-    frame) need, by central differences at step dt s."""
+    """Kagami & Kuffner eq. (1) link by link: the ground reaction that the links need.
+
+    The ground reaction of links of given masses, centres of mass, orientations and inertias, by
+    central differences at step dt.
+
+    Parameters
+    ----------
+    mass : (k,) ndarray
+        Link masses, kg.
+    com : (n, k, 3) ndarray
+        Centres of mass, m.
+    R : (n, k, 3, 3) ndarray
+        Link orientations (rotation matrices).
+    inertia : (k, 3, 3) ndarray
+        Inertia tensors about the centre of mass, link frame, kg m^2.
+    dt : float
+        Sampling interval, s.
+    g : (3,) ndarray
+        Gravitational acceleration, m/s^2 (:func:`gravity`).
+
+    Returns
+    -------
+    force : (n, 3) ndarray
+        The ground reaction force, N.
+    moment : (n, 3) ndarray
+        Its moment about the lab origin, N m.
+
+    References
+    ----------
+    .. [1] Kagami & Kuffner, *Digital Human Modeling on Bipedal Locomotion Function*, eq. (1).
+    """
     acc = second_difference(com, dt) - g
     f = mass[None, :, None] * acc
     # angular momentum about each centre of mass, R I W, W the body angular velocity from the

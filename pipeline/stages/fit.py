@@ -492,7 +492,7 @@ def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw
     are refused before anything is written."""
     check_options(opts, "the command line")
     derived = Path(derived).resolve()
-    cap_path = derived / "tables" / "captures" / "captures.parquet"
+    cap_path = store.captures_path(derived)
     if not cap_path.exists():
         raise FileNotFoundError(f"{cap_path} is missing; run gaitware ingest first")
     caps = pd.read_parquet(cap_path)
@@ -517,7 +517,7 @@ def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw
                 written += 1
     cols = [c["name"] for c in schema.contracts()["subjects"]["columns"]]
     df = pd.DataFrame(rows, columns=cols)
-    folder = derived / "tables" / "subjects"
+    folder = store.table_dir(derived, "subjects")
     for dataset, part in df.groupby("dataset"):
         path = folder / f"dataset={store.safe_name(dataset)}" / "subjects.parquet"
         if written or not path.exists():

@@ -279,7 +279,7 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
     written = sum(wrote for _, wrote in results)
     written += store.forget(derived, "ingest", {r["capture_id"] for r in rows if r["relpath"] not in blocked})
     cap = pd.DataFrame(rows, columns=[c["name"] for c in schema.contracts()["captures"]["columns"]])
-    cap_path = derived / "tables" / "captures" / "captures.parquet"
+    cap_path = store.captures_path(derived)
     digest = json.dumps(rows, sort_keys=True, default=str)
     cap_state = derived / "state" / "captures.json"
     if written or not cap_path.exists() or (store.read_json(cap_state) or {}).get("digest") != digest:

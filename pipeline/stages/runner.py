@@ -101,7 +101,7 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
     name is the capture id, or more than one file of a table per capture); ``requires`` are tables
     the capture must have, ``reads`` every table whose content keys the skip."""
     derived = Path(derived).resolve()
-    caps = [r for r in pd.read_parquet(derived / "tables" / "captures" / "captures.parquet").to_dict("records")
+    caps = [r for r in pd.read_parquet(store.captures_path(derived)).to_dict("records")
             if r["status"] == "ok" and r["kind"] == "dynamic"]
     subjects = fitted_subjects(derived)
     no_subject = [r for r in caps if r["subject_id"] not in subjects]
@@ -142,5 +142,5 @@ def write_failures(derived: Path, name: str) -> None:
     rows = [{"stage": name, "capture_id": p.stem, "error": st["error"]}
             for p in sorted(folder.glob("*.json") if folder.exists() else [])
             if (st := store.read_json(p)) and st.get("error")]
-    store.write_parquet(derived / "tables" / "stage_failures" / f"{name}.parquet",
+    store.write_parquet(store.table_dir(derived, "stage_failures") / f"{name}.parquet",
                         schema.to_arrow("stage_failures", pd.DataFrame(rows, columns=["stage", "capture_id", "error"])))

@@ -101,8 +101,18 @@ def read_json(path: Path):
         return None
 
 
+def table_dir(derived: Path, table: str) -> Path:
+    """The folder of a table's files."""
+    return derived / "tables" / table
+
+
+def captures_path(derived: Path) -> Path:
+    """The ``captures`` table's one file."""
+    return table_dir(derived, "captures") / "captures.parquet"
+
+
 def table_path(derived: Path, table: str, dataset: str, capture_id: str) -> Path:
-    return derived / "tables" / table / f"dataset={safe_name(dataset)}" / f"{capture_id}.parquet"
+    return table_dir(derived, table) / f"dataset={safe_name(dataset)}" / f"{capture_id}.parquet"
 
 
 def write_table(derived: Path, table: str, dataset: str, capture_id: str, df) -> Path:
@@ -162,14 +172,14 @@ def run_lock(derived: Path):
 
 
 def fitted_subjects(derived: Path) -> dict:
-    files = list((derived / "tables" / "subjects").rglob("*.parquet"))
+    files = list(table_dir(derived, "subjects").rglob("*.parquet"))
     return {r["subject_id"]: r for p in files for r in pd.read_parquet(p).to_dict("records") if r["status"] == "ok"}
 
 
 def walks(derived: Path) -> list[dict]:
     """Every ``walks`` row, with the dataset its file is under."""
     rows = []
-    for p in sorted((derived / "tables" / "walks").rglob("*.parquet")):
+    for p in sorted(table_dir(derived, "walks").rglob("*.parquet")):
         rows += pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1]).to_dict("records")
     return rows
 

@@ -36,7 +36,7 @@ def _quote_str(text: str) -> str:
 def view_sql(derived: Path, table: str, files: list[Path]) -> str:
     """The view of a table over ``files`` (compact.compact's: per-capture files or compacted)."""
     cols = schema.duck_columns(table)
-    root = derived / "tables" / table
+    root = store.table_dir(derived, table)
     rel = lambda f: _quote_str(f.relative_to(derived).as_posix())  # noqa: E731
     if not files:
         sel = ", ".join(f"CAST(NULL AS {t}) AS {quote_ident(c)}" for c, t in cols)

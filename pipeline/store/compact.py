@@ -23,7 +23,7 @@ FOLDER = "compacted"
 
 
 def _partitions(derived: Path, table: str) -> dict[str, list[Path]]:
-    root = derived / "tables" / table
+    root = store.table_dir(derived, table)
     out: dict[str, list[Path]] = {}
     for f in sorted(root.rglob("*.parquet")) if root.exists() else []:
         out.setdefault(f.parent.relative_to(root).as_posix(), []).append(f)

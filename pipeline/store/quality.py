@@ -232,7 +232,7 @@ def build(derived: Path) -> bool:
         df = table(con, derived)
     finally:
         con.close()
-    path = derived / "tables" / TABLE_PATH[0] / TABLE_PATH[1]
+    path = store.table_dir(derived, TABLE_PATH[0]) / TABLE_PATH[1]
     digest = hashlib.sha256(json.dumps(df.to_dict("records"), sort_keys=True, default=str).encode()).hexdigest()
     state = derived / "state" / "capture_quality.json"
     if path.exists() and (store.read_json(state) or {}).get("digest") == digest:
