@@ -1,3 +1,5 @@
+import os
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -7,10 +9,14 @@ SHARED = ROOT.parent / "shared" / "data"
 
 
 def shared_path(*parts) -> Path:
-    """A file or folder under ../shared/data; the test skips with the reason when absent."""
+    """A file or folder under ../shared/data; the test skips with the reason when absent, and
+    fails where ``CI`` is set (CI always has the data beside its clone: its tests are evidence)."""
     p = SHARED.joinpath(*parts)
     if not p.exists():
-        pytest.skip(f"real data not available: {p} is absent (see ../shared/data/README.md)")
+        reason = f"real data not available: {p} is absent (see ../shared/data/README.md)"
+        if os.environ.get("CI"):
+            pytest.fail(f"{reason}; CI must have it beside the clone")
+        pytest.skip(reason)
     return p
 
 
@@ -124,3 +130,19 @@ def pig_results():
         tabs = joint_angles.capture_tables(model, "c", g.point_rate, sol, outputs, joint_angles.KinematicsOptions())
         out[motion_name] = (model, ms, g, markers, outputs, tabs)
     return out
+
+
+# what was not checked: every skip, counted by its reason, at the end of the run
+_SKIPPED = Counter()
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped:
+        _SKIPPED[report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)] += 1
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _SKIPPED:
+        terminalreporter.write_sep("-", f"{sum(_SKIPPED.values())} tests skipped: not checked on this machine")
+        for reason, n in _SKIPPED.most_common():
+            terminalreporter.write_line(f"{n:4d} x {reason}")

@@ -66,12 +66,29 @@ def phantom_dynamics(tmp_path_factory):
 
 
 def _truth_torques(model, Q, truth):
-    V, A = zmp.velocities(model, Q, 1.0 / RATE)
-    F = np.stack([truth["plates"][k]["force"] for k in range(2)], axis=1)
-    C = np.stack([truth["plates"][k]["cop"] for k in range(2)], axis=1)
-    T = np.stack([truth["plates"][k]["free_moment"] for k in range(2)], axis=1)
-    carrier = np.where(truth["share"] > 0, np.array(["left", "right"])[None, :], "").astype(object)
-    tau, _, _ = inverse_dynamics.inverse_dynamics(model, Q, V, A, F, C, T, carrier)
+    """The phantom's joint torques by Pinocchio's own RNEA, frame by frame, with each loaded
+    plate's wrench (its force at its centre of pressure plus its free moment, as written into the
+    phantom's C3D; the free moment is about the vertical) applied to its foot as an external force, and velocities and accelerations by
+    central differences on the configuration manifold: none of inverse_dynamics' code."""
+    import pinocchio as pin
+    data = model.createData()
+    dt = 1.0 / RATE
+    feet = [model.getJointId("ankle_l_inversion"), model.getJointId("ankle_r_inversion")]
+    tau = np.full((len(Q), model.nv), np.nan)
+    for i in range(1, len(Q) - 1):
+        v = pin.difference(model, Q[i - 1], Q[i + 1]) / (2 * dt)
+        a = (pin.difference(model, Q[i], Q[i + 1]) - pin.difference(model, Q[i - 1], Q[i])) / dt ** 2
+        pin.forwardKinematics(model, data, Q[i])
+        fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            fext.append(pin.Force.Zero())
+        for k, joint in enumerate(feet):
+            if truth["share"][i, k] > 0:
+                plate = truth["plates"][k]
+                f, cop, free = plate["force"][i], plate["cop"][i], plate["free_moment"][i]
+                moment = np.cross(cop, f) + np.array([0.0, 0.0, free])      # about the lab origin, N m
+                fext[joint] = fext[joint] + data.oMi[joint].actInv(pin.Force(f, moment))
+        tau[i] = pin.rnea(model, data, Q[i], v, a, fext)
     return tau
 
 

@@ -8,6 +8,7 @@ import sys
 import time
 import tracemalloc
 
+import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
@@ -32,25 +33,49 @@ def test_a_second_run_on_the_same_derived_is_told_to_wait(tmp_path):
     assert not (derived / "tables").exists()          # it wrote nothing
 
 
+TIMING = ("wall_s", "realtime_x", "_ms", "elapsed")     # columns that time the run, not its results
+
+
+def _tables(derived) -> dict:
+    """Every Parquet file under DERIVED/tables, its timing columns aside."""
+    out = {}
+    for f in sorted((derived / "tables").rglob("*.parquet")):
+        df = pd.read_parquet(f)
+        out[f.relative_to(derived).as_posix()] = df.drop(columns=[c for c in df if any(t in c for t in TIMING)])
+    return out
+
+
 def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path):
+    """SIGKILL while simulate is writing (after its first walk's progress line, with walks still to
+    do), then a re-run: every table equals an uninterrupted run's, row for row."""
     derived = tmp_path / "derived"
     cmd = CLI + ["all", "--raw", str(ROOT / "raw"), "--derived", str(derived), "-j", "1"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    # kill it while it works: once the kinematics stage has started writing
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 60 and not list((derived / "tables").glob("joint_angles/**/*.parquet")):
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if line.startswith("[simulate] 1/"):
+            os.killpg(proc.pid, signal.SIGKILL)
+            break
     proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "".join(seen[-5:])    # the kill landed: the run did not finish
+    total = int(seen[-1].split("/")[1].split()[0])
+    done_units = len(list((derived / "state" / "simulate").glob("*.json")))
+    assert 1 <= done_units < total                     # mid-stage: some walks simulated, not all
     for f in (derived / "tables").rglob("*.parquet"):
         pq.read_table(f)                               # every file whole: writes are atomic
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    rerun = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
     assert not list(derived.rglob("*.tmp"))            # the killed run's temporaries are gone
-    con = catalog.connect(derived)
-    assert con.execute("SELECT count(*) FROM retarget_quality").fetchone()[0] >= 1
-    assert con.execute("SELECT count(*) FROM stage_failures").fetchone()[0] == 0
+    clean = tmp_path / "clean"
+    whole = subprocess.run(CLI + ["all", "--raw", str(ROOT / "raw"), "--derived", str(clean), "-j", "1"], cwd=ROOT,
+                           capture_output=True, text=True)
+    assert whole.returncode == 0, whole.stderr
+    after, expected = _tables(derived), _tables(clean)
+    assert sorted(after) == sorted(expected) and len(after) > 50
+    for name, df in expected.items():
+        pd.testing.assert_frame_equal(after[name], df, check_exact=True, obj=name)
 
 
 @pytest.fixture()
@@ -80,6 +105,42 @@ def test_touching_one_capture_reruns_only_its_stages(two_captures, monkeypatch):
     monkeypatch.setattr(kinematics, "KINEMATICS_VERSION", kinematics.KINEMATICS_VERSION + "-next")
     assert kinematics.run(derived)["written"] == 2
     assert ingest.run(raw, derived)["written"] == 0
+
+
+def test_an_option_change_reruns_what_it_changes_and_force_reruns_all(two_captures):
+    """A new option value re-runs that stage's captures with their numbers changed; the same value
+    again re-runs none; --force re-runs every capture and writes the same numbers."""
+    from pipeline.core.joint_angles import KinematicsOptions
+    raw, derived, _ = two_captures
+    angles = lambda: pd.concat([pd.read_parquet(f) for f in sorted((derived / "tables" / "joint_angles").rglob("*.parquet"))])  # noqa: E731
+    at_6hz = angles()
+    assert kinematics.run(derived, KinematicsOptions(cutoff_hz=4.0))["written"] == 2
+    at_4hz = angles()
+    assert len(at_4hz) == len(at_6hz) and not np.allclose(at_4hz.angle_rad, at_6hz.angle_rad)
+    assert kinematics.run(derived, KinematicsOptions(cutoff_hz=4.0))["written"] == 0
+    assert gait.run(derived)["written"] == 2                     # its input changed under it
+    assert kinematics.run(derived, KinematicsOptions(cutoff_hz=4.0), force=True)["written"] == 2
+    pd.testing.assert_frame_equal(angles(), at_4hz)
+    assert gait.run(derived)["written"] == 0                     # the same numbers: nothing downstream to redo
+
+
+def test_a_refit_cascades_to_every_stage_that_used_the_body(two_captures):
+    """A lab's new mass for the subject (its subject.toml) refits it, and every stage downstream
+    of the body re-runs for both its captures: the joint loads follow the new segment masses."""
+    from pipeline.stages import dynamics
+    raw, derived, sub = two_captures
+    assert dynamics.run(derived)["written"] == 2
+    loads = lambda: pd.concat([pd.read_parquet(f) for f in sorted((derived / "tables" / "joint_loads").rglob("*.parquet"))])  # noqa: E731
+    before = loads()
+    (sub / "subject.toml").write_text("mass_kg = 95.0\n")
+    assert fit.run(derived, raw=raw)["written"] == 1
+    segs = pd.concat([pd.read_parquet(f) for f in (derived / "tables" / "segments").rglob("*.parquet")])
+    assert segs[segs.masses == "de_leva"].mass_kg.sum() == pytest.approx(95.0)
+    assert kinematics.run(derived)["written"] == 2 and gait.run(derived)["written"] == 2
+    assert dynamics.run(derived)["written"] == 2
+    after = loads()
+    assert len(after) == len(before) and not np.allclose(after.torque_nm.fillna(0), before.torque_nm.fillna(0))
+    assert dynamics.run(derived)["written"] == 0
 
 
 def test_odd_names_from_files_stay_inside_derived_and_query_cleanly(tmp_path):

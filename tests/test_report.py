@@ -3,6 +3,7 @@ every figure has content, and the numbers shown equal SQL on the same tables."""
 import re
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline import report
@@ -65,6 +66,21 @@ def test_the_numbers_shown_are_the_databases(reports):
         assert _row(page, f":{it}")[1] == report.cell(mean)
 
 
+def _peak_cycle_mean(con, cycles, ids, variant: str) -> float:
+    """The largest |mean over cycles| of the knee flexion moment (N m/kg) at each % of the cycle,
+    either side, from the stored joint_loads and gait_cycles by pandas (not the page's SQL)."""
+    loads = con.execute("SELECT walk_id, joint, frame, torque_nm_per_kg FROM joint_loads WHERE variant = ? AND known "
+                        "AND dof = 'flexion' AND joint IN ('knee_l', 'knee_r')", [variant]).df()
+    parts = []
+    for c in cycles[cycles.capture_id.isin(ids)].itertuples():
+        joint = "knee_l" if c.side == "left" else "knee_r"
+        m = loads[(loads.walk_id == c.capture_id) & (loads.joint == joint) & loads.frame.between(c.start_frame, c.end_frame)]
+        pct = np.floor(100.0 * (m.frame - c.start_frame) / (c.end_frame - c.start_frame) + 0.5).astype(int)  # half up, as SQL
+        parts.append(pd.DataFrame({"side": c.side, "pct": pct, "v": m.torque_nm_per_kg}))
+    means = pd.concat(parts).groupby(["side", "pct"]).v.mean()
+    return float(means.abs().max())
+
+
 def test_compare_with_and_without_a_bag(reports):
     derived, out, _ = reports
     # the sample's walk is implausible (its ankle sits on the model's 35 deg dorsiflexion for 30 %
@@ -77,8 +93,9 @@ def test_compare_with_and_without_a_bag(reports):
     assert text.count("<svg") == 6
     con = catalog.connect(derived)
     ids = con.execute("SELECT DISTINCT capture_id FROM kinematics_quality").df().capture_id.tolist()
+    cycles = con.execute("SELECT capture_id, side, start_frame, end_frame FROM gait_cycles").df()
     for variant, key in (("as_measured", "variant=as_measured"), ("load_back_10kg", "variant=load_back_10kg")):
-        peak = report.cycle_moments(con, ids, "knee", "flexion", variant)["mean"].abs().max()
+        peak = _peak_cycle_mean(con, cycles, ids, variant)
         head = re.findall(r"<th>(.*?)</th>", text)
         col = head.index("peak knee flexion moment, N m/kg")
         assert _row(text, f":{key}")[col] == report.cell(peak)

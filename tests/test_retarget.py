@@ -85,6 +85,38 @@ def test_every_stabilized_walk_of_the_sample_retargets(sample_db):
     assert cap.corr_hip > 0.8 and cap.corr_knee > 0.85 and cap.corr_ankle > 0.9, cap
 
 
+def test_retarget_quality_is_what_the_stored_trajectories_and_the_urdf_say(sample_db):
+    """retarget_quality's position and speed figures recomputed from the stored
+    robot_trajectories and the URDF's own <limit> elements, by central differences of the
+    stored angles over the stored times: not from the retarget's code."""
+    import xml.etree.ElementTree as ET
+
+    from pipeline.store import catalog
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    urdf = ET.parse(robots.ROBOTS / "h7.urdf")
+    limits = {j.get("name"): [float(j.find("limit").get(k)) for k in ("lower", "upper", "velocity")]
+              for j in urdf.iter("joint") if j.get("type") in ("revolute", "prismatic")}
+    quality = con.execute("SELECT * FROM retarget_quality").df()
+    traj = con.execute("SELECT walk_id, variant, frame, time_s, joint, angle_rad, velocity_rad_s FROM robot_trajectories").df()
+    assert len(quality) >= 2
+    for r in quality.itertuples():
+        t = traj[(traj.walk_id == r.walk_id) & (traj.variant == r.variant)]
+        angles = t.pivot(index="frame", columns="joint", values="angle_rad").sort_index()
+        time = t.groupby("frame").time_s.first().sort_index().to_numpy()
+        assert set(angles.columns) == set(limits) and len(angles) == r.frames
+        lo, hi, vmax = (np.array([limits[j][k] for j in angles.columns]) for k in range(3))
+        q = angles.to_numpy()
+        over = np.maximum(q - hi, lo - q)
+        assert int((over > 1e-9).sum()) == r.limit_violations
+        speed = np.abs(np.gradient(q, time, axis=0))
+        stored = t.pivot(index="frame", columns="joint", values="velocity_rad_s").sort_index()[angles.columns].to_numpy()
+        assert np.abs(speed - np.abs(stored)).max() < 1e-6
+        ratio = speed / vmax
+        assert ratio.max() == pytest.approx(r.max_velocity_ratio, rel=1e-6)
+        assert int((ratio > 1.0 + 1e-9).sum()) == r.velocity_violations
+
+
 def test_the_mcap_file_round_trips(sample_db):
     import xml.etree.ElementTree as ET
 
@@ -119,6 +151,45 @@ def test_the_mcap_file_round_trips(sample_db):
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert att["h7.urdf"] == urdf
     assert meta["gaitware"]["source_capture"] == CAPTURE and meta["gaitware"]["robot"] == "h7"
+
+
+def test_the_mcap_tf_is_the_base_pose_and_the_urdf_at_the_robots_times(sample_db):
+    """/tf of the MCAP, message by message: stamped at the robot walk's times (robot_trajectories'
+    time_s), world -> the root link at pelvis_pose (variant h7), and each moving joint's parent ->
+    child link at its URDF origin."""
+    import xml.etree.ElementTree as ET
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from pipeline.store import catalog
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    times = con.execute("SELECT DISTINCT frame, time_s FROM robot_trajectories WHERE walk_id = ? AND variant = 'h7' "
+                        "ORDER BY frame", [CAPTURE]).df()
+    base = con.execute("SELECT frame, x_m, y_m, z_m, qx, qy, qz, qw FROM pelvis_pose WHERE walk_id = ? AND variant = 'h7' "
+                       "ORDER BY frame", [CAPTURE]).df()
+    joints = [j for j in ET.parse(robots.ROBOTS / "h7.urdf").iter("joint") if j.find("origin") is not None]
+    origin = {j.find("child").get("link"): [float(x) for x in j.find("origin").get("xyz").split()] for j in joints}
+    moving = {j.find("child").get("link") for j in joints if j.get("type") != "fixed"}
+    stamps, roots, links = [], [], set()
+    with open(derived / "h7" / f"{CAPTURE}.mcap", "rb") as f:
+        for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/tf"]):
+            stamp = {t.header.stamp.sec + 1e-9 * t.header.stamp.nanosec for t in msg.transforms}
+            assert len(stamp) == 1                     # one instant per message
+            stamps.append(stamp.pop())
+            for t in msg.transforms:
+                xyz = [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z]
+                if t.header.frame_id == "world":
+                    roots.append(xyz + [t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z,
+                                        t.transform.rotation.w])
+                else:
+                    links.add(t.child_frame_id)
+                    assert xyz == pytest.approx(origin[t.child_frame_id], abs=1e-9), t.child_frame_id
+    assert len(stamps) == len(times) == len(base) == len(roots)
+    assert np.allclose(np.array(stamps) - stamps[0], times.time_s - times.time_s.iloc[0], atol=1e-6)
+    assert np.allclose(np.array(roots), base[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy(), atol=1e-9)
+    assert links == moving                             # every joint that moves; fixed frames are the URDF's
 
 
 def test_a_robot_given_as_urdf_and_mapping_retargets_the_same(sample_db, h7, tmp_path):

@@ -143,10 +143,41 @@ def test_every_walk_of_the_sample_is_simulated_and_recorded(sample_db):
     assert sims.fell.notna().all()
     assert (sims.fell == sims.time_to_fall_s.notna()).all()
     assert (sims.simulated_s <= sims.duration_s + physics.HOLD_S + mjcf.TIMESTEP_S).all()
-    for _, r in sims.iterrows():
-        assert r.strip_png or r.strip_note
-        if r.strip_png:
-            assert (derived / r.strip_png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cop_figures_are_what_simulation_frames_say(sample_db):
+    """simulation's CoP figures recomputed by SQL from the frames it stored beside them (the
+    simulated CoP and the planned ZMP at every sample)."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    got = con.execute("""
+        SELECT s.walk_id, s.variant, s.trajectory, s.cop_rms_mm, s.cop_max_mm, s.cop_frames, f.rms, f.worst, f.n
+        FROM simulation s JOIN (
+            SELECT walk_id, variant, trajectory,
+                   1e3 * sqrt(avg(power(cop_x_m - planned_x_m, 2) + power(cop_y_m - planned_y_m, 2))) AS rms,
+                   1e3 * max(sqrt(power(cop_x_m - planned_x_m, 2) + power(cop_y_m - planned_y_m, 2))) AS worst,
+                   count(cop_x_m) AS n
+            FROM simulation_frames GROUP BY ALL) f USING (walk_id, variant, trajectory)""").df()
+    assert len(got) == con.execute("SELECT count(*) FROM simulation").fetchone()[0] >= 5
+    assert (got.cop_frames == got.n).all()
+    assert np.allclose(got.cop_rms_mm, got.rms, rtol=1e-9) and np.allclose(got.cop_max_mm, got.worst, rtol=1e-9)
+
+
+def test_every_planned_walk_has_its_strip_of_the_expected_size(sample_db):
+    """Where MuJoCo can render offscreen, every walk's strip is a PNG of STRIP_FRAMES pictures of
+    STRIP_SIZE; a renderer that fails fails the walk's unit (stage_failures), never a note."""
+    from matplotlib import image
+
+    if simulate.GL_BACKEND is None:
+        pytest.skip("no OpenGL for offscreen rendering here (no display, OSMesa or EGL; Debian: libosmesa6)")
+    derived, _ = sample_db
+    sims = catalog.connect(derived).execute("SELECT * FROM simulation WHERE trajectory = 'after'").df()
+    assert len(sims) and sims.strip_png.notna().all() and sims.strip_note.isna().all(), sims.strip_note.tolist()
+    width, height = simulate.STRIP_SIZE
+    for png in sims.strip_png:
+        pixels = image.imread(derived / png)
+        assert pixels.shape[:2] == (height, width * simulate.STRIP_FRAMES)
+        assert pixels[..., :3].std() > 0.05          # a picture, not a blank
 
 
 def test_the_same_walk_simulates_to_the_same_numbers(sample_db, h7):

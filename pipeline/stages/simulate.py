@@ -96,8 +96,6 @@ def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
     no multisampling, shadows or reflections: in software rendering they cost 5x the picture)."""
     import io
 
-    if GL_BACKEND is None:
-        raise RuntimeError("no OpenGL for offscreen rendering: no display, no OSMesa, no EGL")
     import mujoco
     from matplotlib import image
     model = mujoco.MjModel.from_xml_string(sim.xml)
@@ -139,11 +137,11 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
             "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
             "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load}))
         if which == "after" and opts.strip:
-            try:
-                strip = _strip(sim, Q)
-            except Exception as exc:  # noqa: BLE001 - no OpenGL here: the strip is optional
-                note = f"no PNG strip: MuJoCo cannot render offscreen on this machine ({type(exc).__name__}: {exc}); " \
+            if GL_BACKEND is None:      # the strip is optional where nothing can render; a failing renderer is a failure
+                note = "no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); " \
                        "install OSMesa (Debian: libosmesa6) or EGL (libegl1), or set MUJOCO_GL"
+            else:
+                strip = _strip(sim, Q)
     png = f"simulation/{store.safe_name(uid)}.png" if strip else None
     for s in summaries:
         s["strip_png"], s["strip_note"] = png, note if opts.strip else "not asked (--no-strip)"
