@@ -138,7 +138,9 @@ _SKIPPED = Counter()
 
 def pytest_runtest_logreport(report):
     if report.skipped:
-        _SKIPPED[report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)] += 1
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        # grouped by what is missing, not by which file of it: "Skipped: real data not available"
+        _SKIPPED[": ".join(reason.split(": ")[:2])] += 1
 
 
 def pytest_terminal_summary(terminalreporter):
