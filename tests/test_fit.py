@@ -1,5 +1,8 @@
 """The digital human and its fit, against Vicon's own Plug-in Gait outputs and analytic cases."""
+import shutil
+
 import numpy as np
+import pandas as pd
 import pytest
 from conftest import ROOT, shared_path
 
@@ -308,3 +311,31 @@ def test_trunk_centre_of_mass_stands_over_the_static_plates():
     assert len(plates) > 100
     cal, *_ = fit.fit_subject("s", row, markers, plates, fit.FitOptions())
     assert cal.standing_com_shift_m is None
+
+
+@pytest.mark.parametrize("text, says", [
+    ("mass_kg = [", "not valid TOML"),
+    ("weight_kg = 80.0\n", "unknown key 'weight_kg'"),
+    ("mass_kg = 4000.0\n", "4000"),
+    ('sex = "X"\n', "sex"),
+])
+def test_a_bad_subject_toml_fails_its_subject_with_the_file_and_the_problem(tmp_path, text, says):
+    """A subject.toml that cannot be read, names an unknown key or gives a value out of range fails
+    that subject only, with an error naming the file and what is wrong; the other subject fits, and
+    the fixed file fits on the next run."""
+    from pipeline.stages import fit as fit_stage
+    from pipeline.stages import ingest
+    raw = tmp_path / "raw"
+    shutil.copytree(ROOT / "raw", raw)
+    (raw / "opensim" / "subject01" / "subject.toml").write_text("mass_kg = 72.0\n")
+    bad = raw / "pycgm" / "subject01" / "subject.toml"
+    bad.write_text(text)
+    derived = tmp_path / "derived"
+    ingest.run(raw, derived)
+    assert fit_stage.run(derived, raw=raw)["failed"] == 1
+    subjects = pd.concat([pd.read_parquet(f) for f in (derived / "tables" / "subjects").rglob("*.parquet")]).set_index("subject_id")
+    error = subjects.loc["pycgm.subject01", "error"]
+    assert subjects.loc["pycgm.subject01", "status"] == "failed" and "subject.toml" in error and says in error, error
+    assert subjects.loc["opensim.subject01", "status"] == "ok"
+    bad.write_text("mass_kg = 80.0\n")
+    assert fit_stage.run(derived, raw=raw)["failed"] == 0
