@@ -282,9 +282,19 @@ def lay_out(root: Path, shared: Path) -> Path:
     return raw
 
 
-def add_to_channel(path: Path, channel: int, value: float) -> None:
-    """Add ``value`` (stored units) to every sample of analog channel ``channel`` (1-based) of a
-    float-stored C3D, in place: an offset the file does not zero."""
+def set_ints(path: Path, group: str, name: str, values) -> None:
+    """Overwrite an int16 array parameter (e.g. FORCE_PLATFORM:ZERO) in place, element by element."""
+    blob = bytearray(Path(path).read_bytes())
+    for at, _ in _params(bytes(blob), every=True)[(group, name.upper())]:
+        for k, v in enumerate(values):
+            blob[at + 2 * k:at + 2 * k + 2] = struct.pack("<h", int(v))
+    Path(path).write_bytes(bytes(blob))
+
+
+def add_to_channel(path: Path, channel: int, value: float, factor: float = 1.0) -> None:
+    """Multiply every sample of analog channel ``channel`` (1-based) of a float-stored C3D by
+    ``factor`` and add ``value`` (stored units), in place: an offset the file does not zero, or
+    (``factor=-1``) a plate wired with the opposite polarity."""
     f = read_c3d(path)
     lay = f.layout
     words = 4 * lay["n_points"] + lay["n_analog_words"]
@@ -292,7 +302,7 @@ def add_to_channel(path: Path, channel: int, value: float) -> None:
     data = np.frombuffer(blob, dtype="<f4", count=lay["n_frames"] * words, offset=lay["offset"]).reshape(lay["n_frames"], words).copy()
     n_ch = f.analog.shape[1]
     block = data[:, 4 * lay["n_points"]:].reshape(lay["n_frames"], -1, n_ch)
-    block[:, :, channel - 1] += value
+    block[:, :, channel - 1] = block[:, :, channel - 1] * factor + value
     data[:, 4 * lay["n_points"]:] = block.reshape(lay["n_frames"], -1)
     blob[lay["offset"]:lay["offset"] + data.nbytes] = data.tobytes()
     Path(path).write_bytes(bytes(blob))

@@ -339,3 +339,46 @@ def test_a_bad_subject_toml_fails_its_subject_with_the_file_and_the_problem(tmp_
     assert subjects.loc["opensim.subject01", "status"] == "ok"
     bad.write_text("mass_kg = 80.0\n")
     assert fit_stage.run(derived, raw=raw)["failed"] == 0
+
+
+def test_a_forced_marker_set_fits_by_its_rules_or_fails_its_subject(sample_db, tmp_path):
+    """The sample's full-body Plug-in Gait static fitted with the lower-body set forced
+    (``--marker-set``): the subject records that set, its legs' joint centres are Vicon's own
+    Plug-in Gait centres in the file (the tolerances of the automatic fit), and its upper body
+    comes from the stature, not from markers the forced set does not read. A set the markers do
+    not fit (ISB labels, forced in the lab's subject.toml) fails that subject alone, naming the
+    set and the labels it lacks."""
+    from pipeline.store import catalog
+    f, (cal, _, _, ms) = _fit_file(ROOT / "raw" / "pycgm" / "subject01" / "Static_trial.c3d",
+                                   marker_set="plugingait_lowerbody")
+    assert ms.name == "plugingait_lowerbody"
+    ref = {"hip": ("FEP", 2.0), "knee": ("FEO", 1.0), "ankle": ("TIO", 1.0)}
+    for joint, (bone, tol_mm) in ref.items():
+        for s in "LR":
+            err = np.nanmedian(np.linalg.norm(cal.centres[f"{joint}_{s.lower()}"] - _point(f, s + bone), axis=1))
+            assert err * 1000 < tol_mm, (joint, s, err)
+    assert "shoulder_l" not in cal.centres and "elbow_r" not in cal.centres
+    derived, _ = sample_db
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    fit.run(work, fit.FitOptions(marker_set="plugingait_lowerbody"), raw=ROOT / "raw")
+    catalog.build(work)
+    con = catalog.connect(work)
+    row = con.execute("SELECT status, marker_set FROM subjects WHERE subject_id = 'pycgm.subject01'").fetchone()
+    assert row == ("ok", "plugingait_lowerbody")
+    src = dict(con.execute("SELECT segment, length_source FROM segments WHERE subject_id = 'pycgm.subject01'").fetchall())
+    assert {src[s] for s in ("torso", "upper_arm_l", "forearm_r", "hand_l")} == {"stature"}
+    assert {src[s] for s in ("thigh_l", "shank_r", "foot_l")} == {"markers"}
+    con.close()
+    raw = tmp_path / "raw"
+    shutil.copytree(ROOT / "raw", raw)
+    (raw / "pycgm" / "subject01" / "subject.toml").write_text('marker_set = "lyon_isb"\n')
+    (raw / "opensim" / "subject01" / "subject.toml").write_text("mass_kg = 72.0\n")
+    s = fit.run(work, raw=raw)
+    assert s["ok"] == 1 and s["failed"] == 1
+    catalog.build(work)
+    con = catalog.connect(work)
+    rows = dict(con.execute("SELECT subject_id, error FROM subjects WHERE status = 'failed'").fetchall())
+    con.close()
+    assert list(rows) == ["pycgm.subject01"]
+    assert "do not fit lyon_isb" in rows["pycgm.subject01"] and "L_FME" in rows["pycgm.subject01"]

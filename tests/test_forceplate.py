@@ -178,3 +178,116 @@ def test_channel_past_the_last_is_a_per_plate_error():
     bad = plates[plates.error.notna()]
     assert len(bad) >= 1 and bad.error.str.contains("past the").all()
     assert set(fp["plate"]) == set(plates[plates.error.isna()]["plate"])
+
+
+WALK = "raw/pycgm/subject01/Movement_trial.c3d"   # the sample's walk: four type 2 plates, float storage
+
+
+def _plate1(tmp_path, offset_n=0.0, factor=1.0, zero=None):
+    """A copy of the sample's walk with plate 1's channels edited: ``offset_n`` added to its
+    vertical force channel, every one of its six channels multiplied by ``factor``, and
+    FORCE_PLATFORM:ZERO set to the frames ``zero``. Returns (copy, the original's plate 1 rows
+    at the analog rate)."""
+    import labs
+    from conftest import ROOT
+    src = ROOT / WALK
+    f = read_c3d(src)
+    chans = np.asarray(f.numbers("FORCE_PLATFORM", "CHANNEL")).reshape(-1, 6)[0].astype(int)
+    scale = np.asarray(f.numbers("ANALOG", "SCALE")).ravel() * float(f.number("ANALOG", "GEN_SCALE", 1.0))
+    path = labs.copy(src, tmp_path / "raw" / "lab" / "s1" / "walk.c3d")
+    for c in chans:
+        labs.add_to_channel(path, c, offset_n / scale[c - 1] if c == chans[2] else 0.0, factor)
+    if zero is not None:
+        labs.set_ints(path, "FORCE_PLATFORM", "ZERO", zero)
+    orig = c3dtables.plate_tables(f, "x", [], zeroing="none", moving=True)[1]
+    return path, orig[orig.plate == 1].reset_index(drop=True)
+
+
+def _plate1_read(path, zeroing):
+    notes = []
+    plates, fp, _ = c3dtables.plate_tables(read_c3d(path), "x", notes, zeroing=zeroing, moving=True)
+    return plates.set_index("plate").loc[1], fp[fp.plate == 1].reset_index(drop=True), notes
+
+
+FRAME_SAMPLES = 9   # the walk's analog samples per frame (1080 Hz over 120 Hz)
+
+
+@pytest.mark.parametrize("zeroing, zero, window", [
+    ("file", (1, 10), slice(0, 10 * FRAME_SAMPLES)),      # FORCE_PLATFORM:ZERO's frames 1-10
+    ("start", None, slice(0, 108)),                       # the first 0.1 s at 1080 Hz
+])
+def test_a_plate_is_zeroed_on_the_window_its_mode_names(tmp_path, zeroing, zero, window):
+    """150 N added to plate 1's vertical channel: ``file`` (FORCE_PLATFORM:ZERO) and ``start``
+    (the first 0.1 s) subtract every channel's mean over their window, so each force reads as the
+    unedited file's less its own mean over that window, to the float32 storage's precision."""
+    path, orig = _plate1(tmp_path, offset_n=150.0, zero=zero)
+    plate, new, _ = _plate1_read(path, zeroing)
+    assert plate.zeroing == zeroing
+    for col in ("fx_n", "fy_n", "fz_n"):
+        want = orig[col] - orig[col].iloc[window].mean()
+        assert np.abs(new[col] - want).max() < 0.05, col
+    assert new.fz_n.iloc[window].mean() == pytest.approx(0.0, abs=1e-3)
+
+
+def test_zeroing_none_keeps_the_offset_and_file_without_a_zero_window_finds_its_quietest(tmp_path):
+    """The same 150 N: ``none`` keeps it (the lab frame's fz reads 150 N less, sample for sample);
+    ``file`` on a file whose FORCE_PLATFORM:ZERO asks nothing (1, 0) zeroes on the quietest
+    unloaded window instead, and the heel strikes keep their size."""
+    path, orig = _plate1(tmp_path, offset_n=150.0)
+    plate, new, notes = _plate1_read(path, "none")
+    assert plate.zeroing == "none" and plate.offset_removed_n == 0.0 and not notes
+    assert np.abs(new.fz_n - (orig.fz_n - 150.0)).max() < 0.05
+    plate, new, notes = _plate1_read(path, "file")
+    assert plate.zeroing == "quietest" and any("zeroed on its quietest unloaded window" in n for n in notes)
+    assert new.fz_n.max() == pytest.approx(orig.fz_n.max(), abs=10.0)
+
+
+def test_a_zero_window_under_load_is_not_used(tmp_path):
+    """FORCE_PLATFORM:ZERO naming the frames where a foot lands on plate 1: zeroing there would
+    take part of the foot's weight off the whole trial. The window is refused with a note, the
+    quietest unloaded window is used instead, and the stance keeps its load. (A window under a
+    load that holds still is not seen from the window alone; see docs/methods/ingest.md.)"""
+    _, orig = _plate1(tmp_path)
+    stored = orig["sample"].to_numpy() // FRAME_SAMPLES + 1   # ZERO counts the stored frames from 1
+    a = int(stored[np.flatnonzero(orig.fz_n.to_numpy() > 50.0)[0]]) - 2
+    path, _ = _plate1(tmp_path, offset_n=150.0, zero=(a, a + 8))
+    plate, new, notes = _plate1_read(path, "file")
+    assert "plate 1: the baseline window is loaded; not zeroed" in notes
+    assert plate.zeroing == "quietest"
+    loaded = orig.fz_n > 500.0
+    assert np.abs(new.fz_n[loaded] - orig.fz_n[loaded]).max() < 10.0   # the file's own 5.6 N level aside
+
+
+def test_a_plate_wired_the_other_way_is_inverted_back(tmp_path):
+    """Plate 1's six channels negated (the force on the plate, not the reaction on the foot):
+    ingest inverts it with a note, and its force, CoP and free moment equal the unedited file's."""
+    path, orig = _plate1(tmp_path, factor=-1.0)
+    plate, new, notes = _plate1_read(path, "file")
+    assert any(n.startswith("plate 1: the normal force points into the plate") for n in notes)
+    assert (new.fz_n > 500).any() and np.abs(new.fz_n - orig.fz_n).max() < 0.05
+    for col in ("fx_n", "fy_n", "free_moment_nm"):
+        assert np.abs(new[col] - orig[col]).max() < 0.05, col
+    both = orig.cop_x_m.notna()
+    assert (new.cop_x_m.notna() == both).all()
+    assert np.abs(new.cop_x_m[both] - orig.cop_x_m[both]).max() < 1e-3
+
+
+def test_the_zeroing_option_reaches_the_tables_from_the_command_line(tmp_path):
+    """``gaitware ingest --zeroing none`` on the walk with 150 N added: plates.zeroing says none
+    and force_plates keeps the offset; the default run names the quietest window."""
+    import subprocess
+    import sys
+
+    import pandas as pd
+    path, orig = _plate1(tmp_path, offset_n=150.0)
+    for mode, shift in (("none", 150.0), ("file", None)):
+        derived = tmp_path / f"derived_{mode}"
+        subprocess.run([sys.executable, "-m", "pipeline", "ingest", "--raw", str(tmp_path / "raw"),
+                        "--derived", str(derived), "--zeroing", mode], check=True, capture_output=True)
+        plates = pd.read_parquet(next((derived / "tables" / "plates").rglob("*.parquet"))).set_index("plate")
+        fp = pd.read_parquet(next((derived / "tables" / "force_plates").rglob("*.parquet")))
+        fz = fp[fp.plate == 1].fz_n.to_numpy()
+        if shift is None:
+            assert plates.loc[1, "zeroing"] == "quietest" and abs(np.median(fz - orig.fz_n)) < 10.0
+        else:
+            assert plates.loc[1, "zeroing"] == "none" and np.abs(fz - (orig.fz_n - shift)).max() < 0.05

@@ -69,6 +69,9 @@ def test_ingest_reads_the_wrench_the_motion_needs(lab):
 
 
 def test_fit_recovers_the_phantom(lab):
+    """The plumbing, not the fit's accuracy: the phantom's markers sit where the fit's own rules
+    look for them (pipeline/core/phantom.py), so this shows the stages lose nothing between the
+    file and the model; tests/test_fit.py checks the fit against Vicon's own joint centres."""
     root, body, truths, con = lab
     row = con.execute("SELECT status, mass_kg, mass_source, marker_set, static_source, sex, sex_source FROM subjects "
                       "WHERE subject_id = 'phantom.p1'").fetchone()
@@ -94,6 +97,8 @@ def test_fit_error_with_2mm_marker_noise(lab):
 @pytest.mark.parametrize("marker_set", ["plugingait_fullbody", "plugingait_lowerbody", "opensim_walk", "gait2354",
                                         "lyon_isb"])
 def test_every_marker_set_phantom_fits_back(tmp_path, marker_set):
+    """Each marker set's rules read back the phantom placed by them: a round trip of the rules
+    (circular by design), not a check of their accuracy on people."""
     from pipeline.io.c3dfile import read_c3d
     from pipeline.io.c3dtables import point_tables, subject_parameters
     body = phantom.phantom_body(1.80, 82.0, "M", marker_set=marker_set)

@@ -45,7 +45,25 @@ def _tables(derived) -> dict:
     return out
 
 
-def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path):
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The tables of one uninterrupted ``gaitware all -j 1`` over the sample: what the other runs
+    of this module must write."""
+    clean = tmp_path_factory.mktemp("clean") / "derived"
+    whole = subprocess.run(CLI + ["all", "--raw", str(ROOT / "raw"), "--derived", str(clean), "-j", "1"], cwd=ROOT,
+                           capture_output=True, text=True)
+    assert whole.returncode == 0, whole.stderr
+    return _tables(clean)
+
+
+def _same_tables(derived, expected):
+    after = _tables(derived)
+    assert sorted(after) == sorted(expected) and len(after) > 50
+    for name, df in expected.items():
+        pd.testing.assert_frame_equal(after[name], df, check_exact=True, obj=name)
+
+
+def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path, uninterrupted):
     """SIGKILL while simulate is writing (after its first walk's progress line, with walks still to
     do), then a re-run: every table equals an uninterrupted run's, row for row."""
     derived = tmp_path / "derived"
@@ -68,14 +86,26 @@ def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path)
     rerun = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr
     assert not list(derived.rglob("*.tmp"))            # the killed run's temporaries are gone
-    clean = tmp_path / "clean"
-    whole = subprocess.run(CLI + ["all", "--raw", str(ROOT / "raw"), "--derived", str(clean), "-j", "1"], cwd=ROOT,
-                           capture_output=True, text=True)
-    assert whole.returncode == 0, whole.stderr
-    after, expected = _tables(derived), _tables(clean)
-    assert sorted(after) == sorted(expected) and len(after) > 50
-    for name, df in expected.items():
-        pd.testing.assert_frame_equal(after[name], df, check_exact=True, obj=name)
+    _same_tables(derived, uninterrupted)
+
+
+def test_every_stage_on_a_dask_scheduler_writes_what_one_process_writes(tmp_path, uninterrupted):
+    """``gaitware all --executor dask --scheduler ADDRESS`` against a running two-worker cluster:
+    every per-capture and per-walk unit of every stage ran on the cluster's workers (the scheduler
+    counts them; fit, per subject, stays in the run's own process), and every table equals the one-process run's, row for row."""
+    import re
+    distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed")
+    derived = tmp_path / "derived"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run = subprocess.run(CLI + ["all", "--raw", str(ROOT / "raw"), "--derived", str(derived),
+                                    "--executor", "dask", "--scheduler", cluster.scheduler_address],
+                             cwd=ROOT, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        ran = sum(p.state_counts["memory"] for p in cluster.scheduler.task_prefixes.values())
+    units = {m[0]: int(m[1]) for m in re.findall(r"^\[(\w+)\] \d+/(\d+) ", run.stderr, flags=re.M)}
+    assert {"ingest", "kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate"} <= set(units)
+    assert ran == sum(n for stage, n in units.items() if stage != "fit")    # fit runs in the run's process
+    _same_tables(derived, uninterrupted)
 
 
 @pytest.fixture()

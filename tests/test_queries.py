@@ -228,3 +228,36 @@ def test_a_stabilized_walk_balanced_by_a_far_moved_pelvis_is_implausible_there(s
     assert loaded == ""
     assert "stabilize" not in str(own[cid]) and "pelvis" not in str(own[cid])
     assert "the pelvis moved 80 mm" in banner and "stabilize: implausible" in banner
+
+
+def test_the_stair_descent_is_flagged_where_its_rigid_model_gives_way(sample_db):
+    """The shipped stair descent: its markers are not rigid against its static (Vicon's own
+    shank, LFEO-LTIO in the files, is 401 mm standing and changes by several centimetres on the
+    stairs), so the rigid model's ankle spends the walk against its range. capture_quality says so
+    at kinematics, and its share is recomputed here by hand: joint_angles read with pandas, the
+    range read from the subject's URDF through Pinocchio, 1 deg of margin."""
+    from pipeline.body import human
+    from pipeline.io.c3dfile import read_c3d
+    derived, _ = sample_db
+    cid = "pycgm.subject01.Movement_trial"
+
+    def shank_mm(name):
+        f = read_c3d(ROOT / "raw" / "pycgm" / "subject01" / name)
+        a, b = (f.points[:, f.point_labels.index(lab)] for lab in ("LFEO", "LTIO"))
+        return np.linalg.norm(a - b, axis=1)
+    standing, walking = np.nanmedian(shank_mm("Static_trial.c3d")), shank_mm("Movement_trial.c3d")
+    assert np.nanmax(np.abs(walking - standing)) > 50.0          # not rigid against its static
+
+    sub = _table(derived, "subjects").set_index("subject_id").loc["pycgm.subject01"]
+    model = human.load_urdf(derived / sub.model_path)
+    ja = _table(derived, "joint_angles")
+    ja = ja[(ja.walk_id == cid) & (ja.variant == "as_measured") & ja.valid & (ja.joint != "pelvis")]
+    margin, share = np.radians(1.0), {}
+    for (joint, dof), g in ja.groupby(["joint", "dof"]):
+        j = model.getJointId(f"{joint}_{dof}")
+        lo, hi = model.lowerPositionLimit[model.idx_qs[j]], model.upperPositionLimit[model.idx_qs[j]]
+        share[f"{joint} {dof}"] = float(np.mean((g.angle_rad <= lo + margin) | (g.angle_rad >= hi - margin)))
+    worst = max(share, key=share.get)
+    cq = _table(derived, "capture_quality").set_index(["capture_id", "stage"]).loc[(cid, "kinematics")]
+    assert cq.status == "implausible" and share[worst] > 0.20
+    assert cq.reasons == f"{worst} on the end of its range in {100 * share[worst]:.0f} % of the walk (limit 20 %)"

@@ -163,6 +163,36 @@ def test_cop_figures_are_what_simulation_frames_say(sample_db):
     assert np.allclose(got.cop_rms_mm, got.rms, rtol=1e-9) and np.allclose(got.cop_max_mm, got.worst, rtol=1e-9)
 
 
+def test_foot_slip_is_what_simulation_frames_say(sample_db):
+    """simulation.foot_slip_mm recomputed with pandas from the soles stored in simulation_frames:
+    over each planned stance without its first and last sample, the simulated sole midpoint's
+    horizontal travel since the stance began, less the plan's own travel of it; the worst, mm."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    sims = con.execute("SELECT walk_id, variant, trajectory, foot_slip_mm FROM simulation").df()
+    frames = con.execute("SELECT * FROM simulation_frames ORDER BY walk_id, variant, trajectory, frame").df()
+    con.close()
+    got = {}
+    for key, f in frames.groupby(["walk_id", "variant", "trajectory"]):
+        worst = []
+        for side in ("left", "right"):
+            down = f[f"{side}_down"].to_numpy(bool)
+            inner = down & np.r_[False, down[:-1]] & np.r_[down[1:], False]
+            run = np.cumsum(inner & ~np.r_[False, inner[:-1]])
+            g = pd.DataFrame({"run": run, "sx": f[f"{side}_sole_x_m"].to_numpy(), "sy": f[f"{side}_sole_y_m"].to_numpy(),
+                              "px": f[f"{side}_planned_sole_x_m"].to_numpy(),
+                              "py": f[f"{side}_planned_sole_y_m"].to_numpy()})[inner]
+            moved = g.groupby("run")[["sx", "sy", "px", "py"]].transform(lambda c: c - c.iloc[0])
+            d = np.hypot(moved.sx - moved.px, moved.sy - moved.py).dropna()
+            worst += list(d)
+        got[key] = 1e3 * max(worst) if worst else np.nan
+    assert len(got) == len(sims) >= 5
+    for r in sims.itertuples():
+        want = got[(r.walk_id, r.variant, r.trajectory)]
+        assert (pd.isna(r.foot_slip_mm) and np.isnan(want)) or r.foot_slip_mm == pytest.approx(want, rel=1e-9), r
+    assert sims.foot_slip_mm.max() > 5.0          # a replay that slips is among them (the stair descent before)
+
+
 def test_every_planned_walk_has_its_strip_of_the_expected_size(sample_db):
     """Where MuJoCo can render offscreen, every walk's strip is a PNG of STRIP_FRAMES pictures of
     STRIP_SIZE; a renderer that fails fails the walk's unit (stage_failures), never a note."""

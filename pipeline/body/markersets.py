@@ -220,9 +220,12 @@ def identify(labels: set[str], sets: dict[str, MarkerSet] | None = None, aliases
         return ms, rename
     best = max(sets.values(), key=lambda ms: coverage[ms.name][0])
     share, lacks = coverage[best.name]
+    missing = f"{', '.join(lacks[:12])}{' ...' if len(lacks) > 12 else ''}"
+    if len(sets) == 1:
+        raise MarkerSetError(f"the markers do not fit {best.name} ({best.title}), the one marker set tried: "
+                             f"they have {share:.0%} of its required labels and lack {missing}")
     raise MarkerSetError(f"the markers fit no known marker set; closest is {best.name} ({best.title}, "
-                         f"{share:.0%} of its required labels), which lacks "
-                         f"{', '.join(lacks[:12])}{' ...' if len(lacks) > 12 else ''}")
+                         f"{share:.0%} of its required labels), which lacks {missing}")
 
 
 def rename_arrays(arrays: dict, rename: dict) -> dict:

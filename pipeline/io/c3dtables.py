@@ -248,6 +248,11 @@ def _zeroed(data, ptype, zeroing, zero, f, apf, fz_min, p, notes):
         return data, None
     fz_cols = {1: [2], 2: [2], 4: [2], 3: [4, 5, 6, 7]}[ptype]
     fz = data[window][:, fz_cols].sum(axis=1)
+    # a foot's load is judged frame by frame: single analog samples of an empty plate stray by
+    # the fz_min (the sample's plates by 21 N at 1080 Hz) where their frame means do not
+    per = max(apf, 1)
+    if len(fz) >= per:
+        fz = fz[:len(fz) // per * per].reshape(-1, per).mean(axis=1)
     if len(fz) and np.nanmax(np.abs(fz - np.nanmedian(fz))) > fz_min:
         notes.append(f"plate {p + 1}: the baseline window is loaded; not zeroed")
         return data, None

@@ -28,7 +28,7 @@ from pipeline.stages import parallel
 from pipeline.stages.runner import Stage
 from pipeline.store import schema
 
-INGEST_VERSION = "4"
+INGEST_VERSION = "5"
 MIN_FRAMES = 3       # a walk's velocities and accelerations need a frame either side
 EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")

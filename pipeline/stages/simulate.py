@@ -15,14 +15,14 @@ import numpy as np
 import pandas as pd
 
 from pipeline import store
-from pipeline.body import human, robots
+from pipeline.body import human, robots, sides
 from pipeline.core import biped as bp
 from pipeline.core import gait_events
 from pipeline.sim import physics
 from pipeline.stages import retarget
 from pipeline.stages.runner import Stage
 
-SIMULATE_VERSION = "7"
+SIMULATE_VERSION = "8"
 STAGE = Stage("simulate", SIMULATE_VERSION, reads=("walks", "pelvis_pose", "joint_angles", "robot_trajectories", "stability", "zmp"),
               writes=("simulation", "simulation_frames", "stage_failures"))
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
@@ -119,6 +119,20 @@ def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def sole_columns(feet: dict, planned: dict, down: dict) -> dict:
+    """simulation_frames' sole columns: each side's planned contact, and the midpoint of its
+    heel and toe points as simulated (MuJoCo's sites; NaN after a fall) and as planned
+    (Pinocchio's frames), m."""
+    out = {}
+    for s, side in zip(sides.LETTERS, sides.NAMES):
+        sim = (feet[(s, "heel")] + feet[(s, "toe")]) / 2
+        plan = (planned[s]["heel"] + planned[s]["toe"]) / 2
+        out[f"{side}_down"] = down[s]
+        out.update({f"{side}_sole_{a}_m": sim[:, k] for k, a in enumerate("xyz")})
+        out.update({f"{side}_planned_sole_{a}_m": plan[:, k] for k, a in enumerate("xyz")})
+    return out
+
+
 def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
     """One walk's tables (and its strip): a worker's unit."""
     b, mass, frames, t, trajs, down, target = walk(derived, row)
@@ -127,6 +141,7 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
         if Q is None:
             continue
         sim = physics.simulate(b, mass, t, Q, down, target)
+        planned = bp.sole_points(b, Q)
         variant = row["variant"] if which == "after" else before_variant(row)
         summaries.append({"walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
                           "trajectory_variant": variant, "body": row["body"], "body_kind": row["body_kind"],
@@ -135,7 +150,8 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
             "walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
             "frame": frames.astype(np.int32), "time_s": t, "cop_x_m": sim.cop[:, 0], "cop_y_m": sim.cop[:, 1],
             "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
-            "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load}))
+            "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load,
+            **sole_columns(sim.feet, planned, down)}))
         if which == "after" and opts.strip:
             if GL_BACKEND is None:      # the strip is optional where nothing can render; a failing renderer is a failure
                 note = "no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); " \
