@@ -96,8 +96,10 @@ def test_torques_by_jacobians_equal_rnea_with_external_forces(phantom_dynamics):
     """Without joint forces asked, inverse_dynamics applies the plates through each foot's world
     Jacobian (tau -= J^T w) instead of as RNEA's external forces: the same torques and base
     placement, to rounding, on the phantom's walk with its plates on both feet and a carried
-    load's extra moment."""
+    load's extra moment; and both equal Pinocchio's own RNEA with the plates as hand-built
+    external forces (_truth_torques), where a carried load adds nothing."""
     model, Q, truth, derived, con = phantom_dynamics
+    tau_true = _truth_torques(model, Q, truth)
     V, A = zmp.velocities(model, Q, 1.0 / RATE)
     F = np.stack([truth["plates"][k]["force"] for k in range(2)], axis=1)
     C = np.stack([truth["plates"][k]["cop"] for k in range(2)], axis=1)
@@ -110,6 +112,10 @@ def test_torques_by_jacobians_equal_rnea_with_external_forces(phantom_dynamics):
         assert fj_j.shape == (len(Q), 0, 6) and (carrier != "").any(axis=1).mean() > 0.9
         assert np.abs(tau_j - tau).max() < 1e-8 * max(1.0, np.abs(tau).max())
         assert np.abs(base_j - base).max() < 1e-12
+        if M_extra is None:
+            inner = slice(1, len(Q) - 1)
+            scale = np.nanmax(np.abs(tau_true[inner, 6:]))
+            assert np.nanmax(np.abs(tau_j[inner, 6:] - tau_true[inner, 6:])) < 1e-6 * scale
 
 
 def test_model_zmp_from_residuals_equals_the_centroidal_one(phantom_dynamics):

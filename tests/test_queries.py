@@ -69,17 +69,50 @@ def test_a_10kg_bag_loads_the_hips_and_knees_more(sample_db):
     assert (sagittal.ratio > 1.0).mean() >= 0.5, sagittal       # most sagittal peaks rise with 10 kg on the back
 
 
-def test_zmp_and_retarget_queries_match_their_tables(sample_db):
+def test_zmp_and_retarget_queries_are_what_the_per_frame_tables_say(sample_db):
+    """zmp_stabilization's figures recomputed from the zmp table, not from the walks row it
+    reads: the distance (mm) between the model's ZMP and the target over the control points
+    (every sample but the first and last), in the walk's variant (after) and in its initial
+    variant (before). h7_retarget_quality's correlations recomputed from robot_trajectories and
+    the human's joint_angles read at each robot sample's human_frame (linear), with the signs of
+    schema/robots/h7_mapping.toml's [sagittal] table, the lower of the two sides."""
+    import tomllib
+
+    from pipeline.body import robots
     derived, _ = sample_db
-    walks = _table(derived, "walks").set_index(["walk_id", "variant"])
-    for r in _run(derived, "zmp_stabilization").itertuples():
-        w = walks.loc[(r.walk_id, r.variant)]
-        assert r.after_mean_mm == pytest.approx(w.final_mean_mm, abs=5e-4)
-        assert r.before_mean_mm == pytest.approx(w.initial_mean_mm, abs=5e-3)
-    q = _table(derived, "retarget_quality").set_index("walk_id")
+    zmp = _table(derived, "zmp")
+
+    def error_mm(walk_id, variant):
+        z = zmp[(zmp.walk_id == walk_id) & (zmp.variant == variant)]
+        m, t = (z[z.source == s].set_index("frame").sort_index() for s in ("model", "target"))
+        d = 1e3 * np.hypot(m.x_m - t.x_m, m.y_m - t.y_m).to_numpy()[1:-1]
+        return d.mean(), d.max()
+
+    out = _run(derived, "zmp_stabilization")
+    assert len(out) >= 5
+    for r in out.itertuples():
+        before = "initial" if r.variant == "stabilized" else f"{r.variant}_initial"
+        (after_mean, after_max), (before_mean, before_max) = error_mm(r.walk_id, r.variant), error_mm(r.walk_id, before)
+        assert r.after_mean_mm == pytest.approx(after_mean, abs=5e-4) and r.after_max_mm == pytest.approx(after_max, abs=5e-3)
+        assert r.before_mean_mm == pytest.approx(before_mean, abs=5e-3) and r.before_max_mm == pytest.approx(before_max, abs=0.05)
+        assert r.after_mean_mm < r.before_mean_mm
+
+    sagittal = tomllib.loads((robots.ROBOTS / "h7_mapping.toml").read_text())["sagittal"]
+    dof = {"hip": "flexion", "knee": "flexion", "ankle": "dorsiflexion"}
+    robot, human = _table(derived, "robot_trajectories"), _table(derived, "joint_angles")
     out = _run(derived, "h7_retarget_quality").set_index("walk_id")
-    assert set(out.index) == set(q.index)
-    assert np.allclose(out.corr_knee, q.loc[out.index, "corr_knee"], atol=5e-4)
+    assert len(out) >= 2
+    for walk_id, r in out.iterrows():
+        for curve, (robot_joint, human_dof, sign) in sagittal.items():
+            corrs = []
+            for s in "lr":
+                rj = robot[(robot.walk_id == walk_id) & (robot.variant == "h7")
+                           & (robot.joint == robot_joint.format(s=s))].sort_values("frame")
+                h = human[(human.walk_id == walk_id) & (human.variant == "stabilized")
+                          & (human.joint + "_" + human.dof == human_dof.format(s=s))].sort_values("frame")
+                assert (h.dof == dof[curve]).all() and len(h) and len(rj)
+                corrs.append(np.corrcoef(rj.angle_rad, sign * np.interp(rj.human_frame, h.frame, h.angle_rad))[0, 1])
+            assert r[f"corr_{curve}"] == pytest.approx(min(corrs), abs=5e-4), (walk_id, curve)
 
 
 def test_the_command_line_runs_a_named_query(sample_db, tmp_path):

@@ -117,6 +117,48 @@ def test_retarget_quality_is_what_the_stored_trajectories_and_the_urdf_say(sampl
         assert int((ratio > 1.0 + 1e-9).sum()) == r.velocity_violations
 
 
+def test_the_robots_soles_keep_their_footprints_by_the_urdf(sample_db):
+    """retarget_quality.foot_slide_mm against the stored walk moved by Pinocchio over the URDF
+    alone (pin.buildModelFromUrdf with a free flyer): the base from pelvis_pose (variant h7), the
+    joints from robot_trajectories, the URDF's toe frames. During each stance of stability (h7)
+    the toe point stays where the stance put it, within the reported slide (which also counts the
+    heel while the foot is flat), and that slide is under the 5 mm of schema/quality.toml."""
+    import pinocchio as pin
+
+    from pipeline.store import catalog
+    derived, _ = sample_db
+    model = pin.buildModelFromUrdf(str(robots.ROBOTS / "h7.urdf"), pin.JointModelFreeFlyer())
+    data = model.createData()
+    con = catalog.connect(derived)
+    quality = con.execute("SELECT walk_id, variant, foot_slide_mm FROM retarget_quality").df()
+    assert len(quality) >= 2
+    for r in quality.itertuples():
+        args = [r.walk_id, r.variant]
+        traj = con.execute("SELECT frame, joint, angle_rad FROM robot_trajectories WHERE walk_id = ? AND variant = ?",
+                           args).df().pivot(index="frame", columns="joint", values="angle_rad").sort_index()
+        base = con.execute("SELECT frame, x_m, y_m, z_m, qx, qy, qz, qw FROM pelvis_pose WHERE walk_id = ? AND "
+                           "variant = ? ORDER BY frame", args).df().set_index("frame")
+        down = con.execute("SELECT frame, left_down, right_down FROM stability WHERE walk_id = ? AND variant = ? "
+                           "ORDER BY frame", args).df().set_index("frame")
+        assert list(traj.index) == list(base.index) == list(down.index)
+        Q = np.zeros((len(traj), model.nq))
+        Q[:, :7] = base.to_numpy()
+        for name in traj.columns:
+            Q[:, model.joints[model.getJointId(name)].idx_q] = traj[name].to_numpy()
+        toes = {s: model.getFrameId(f"foot_{s}_toe") for s in sides.LETTERS}
+        toe = {s: np.empty((len(Q), 3)) for s in sides.LETTERS}
+        for k, q in enumerate(Q):
+            pin.framesForwardKinematics(model, data, q)
+            for s, fid in toes.items():
+                toe[s][k] = data.oMf[fid].translation
+        slide = 0.0
+        for s, side in zip(sides.LETTERS, sides.NAMES):
+            for a, b in bp.stances(down[f"{side}_down"].to_numpy(bool)):
+                slide = max(slide, float(np.linalg.norm(toe[s][a:b] - toe[s][a], axis=1).max()))
+        assert 1e3 * slide <= r.foot_slide_mm + 1e-6 and r.foot_slide_mm < 5.0, (r.walk_id, 1e3 * slide, r.foot_slide_mm)
+    con.close()
+
+
 def test_the_mcap_file_round_trips(sample_db):
     import xml.etree.ElementTree as ET
 

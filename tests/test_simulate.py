@@ -163,6 +163,27 @@ def test_cop_figures_are_what_simulation_frames_say(sample_db):
     assert np.allclose(got.cop_rms_mm, got.rms, rtol=1e-9) and np.allclose(got.cop_max_mm, got.worst, rtol=1e-9)
 
 
+def test_torque_figures_are_what_simulation_frames_say(sample_db):
+    """simulation's saturated_pct and peak_torque_ratio recomputed by SQL from the steps and
+    torque ratios it stored per sample; a digital human (no effort limits) has neither."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    got = con.execute("""
+        SELECT s.walk_id, s.variant, s.trajectory, s.body_kind, s.saturated_pct, s.peak_torque_ratio, s.simulated_s,
+               s.physics_hz, f.steps, 100.0 * f.sat / f.steps AS pct, f.ratio
+        FROM simulation s JOIN (
+            SELECT walk_id, variant, trajectory, sum(physics_steps) AS steps, sum(saturated_steps) AS sat,
+                   max(torque_ratio_max) AS ratio
+            FROM simulation_frames GROUP BY ALL) f USING (walk_id, variant, trajectory)""").df()
+    con.close()
+    robot, person = got[got.body_kind == "robot"], got[got.body_kind != "robot"]     # a capture's or a subject's body
+    assert len(got) >= 5 and len(robot) and len(person)
+    assert np.allclose(got.steps, got.simulated_s * got.physics_hz, atol=0.5)
+    assert np.allclose(got.saturated_pct, got.pct, rtol=1e-12)
+    assert np.allclose(robot.peak_torque_ratio, robot.ratio, rtol=1e-12) and (robot.ratio > 0.1).all()
+    assert person.peak_torque_ratio.isna().all() and person.ratio.isna().all()
+
+
 def test_foot_slip_is_what_simulation_frames_say(sample_db):
     """simulation.foot_slip_mm recomputed with pandas from the soles stored in simulation_frames:
     over each planned stance without its first and last sample, the simulated sole midpoint's

@@ -37,6 +37,9 @@ class Simulation:
     strip_qpos: np.ndarray   # (STRIP, nq) MuJoCo qpos at evenly spaced times, for pictures
     feet: dict               # (side, "heel" | "toe") -> (n, 3) simulated sole points
     xml: str                 # the MJCF simulated (the pictures render it again)
+    steps: np.ndarray        # (n,) physics steps simulated in each sample (0 after a fall)
+    saturated_steps: np.ndarray   # (n,) of those, steps with a joint at its effort limit
+    torque_ratio: np.ndarray      # (n,) largest |torque| / effort limit over the joints and the sample's steps (NaN: none)
 
 
 def terrain(b: bp.Biped, Q: np.ndarray, down: dict) -> tuple[float, list]:
@@ -207,7 +210,13 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
             feet[(s, w)][frame_of[ends]] = sens[ends, col[f"{s}_{w}"]]
     limit = np.array([_effort_limit(model, nm) for nm in names])
     peak = torque[:done].max(axis=0)
-    saturated = int(np.any(torque[:done] >= 0.999 * limit, axis=1).sum())
+    at_limit = np.any(torque[:done] >= 0.999 * limit, axis=1)
+    saturated = int(at_limit.sum())
+    # per sample, for simulation_frames (the summary's saturated_pct and peak_torque_ratio by SQL)
+    ratio = np.full(n, -np.inf)
+    np.maximum.at(ratio, frame_of, (torque[:done] / limit).max(axis=1))
+    ratio[(counts == 0) | ~np.isfinite(limit).any()] = np.nan      # a digital human's joints have no limits
+    saturated_steps = np.bincount(frame_of, at_limit, minlength=n).astype(int)
     wall = time.perf_counter() - wall0
 
     load = np.where(counts > 0, fz_sum / np.maximum(counts, 1) / weight, np.nan)
@@ -243,7 +252,7 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
         "fall_cause_where": where,
         "saturated_pct": 100.0 * saturated / done, "physics_hz": 1.0 / dt, "friction": mjcf.FRICTION,
         "wall_s": wall, "realtime_x": float(done * dt / wall)}
-    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, xml)
+    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, xml, counts, saturated_steps, ratio)
 
 
 def _triggers(b: bp.Biped, plan: dict, t, ts, down, sens, col, planned_zmp, feet, names, floor_z, saturated,

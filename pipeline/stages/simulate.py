@@ -22,7 +22,7 @@ from pipeline.sim import physics
 from pipeline.stages import retarget
 from pipeline.stages.runner import Stage
 
-SIMULATE_VERSION = "8"
+SIMULATE_VERSION = "9"
 STAGE = Stage("simulate", SIMULATE_VERSION, reads=("walks", "pelvis_pose", "joint_angles", "robot_trajectories", "stability", "zmp"),
               writes=("simulation", "simulation_frames", "stage_failures"))
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
@@ -151,7 +151,8 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
             "frame": frames.astype(np.int32), "time_s": t, "cop_x_m": sim.cop[:, 0], "cop_y_m": sim.cop[:, 1],
             "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
             "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load,
-            **sole_columns(sim.feet, planned, down)}))
+            "physics_steps": sim.steps.astype(np.int32), "saturated_steps": sim.saturated_steps.astype(np.int32),
+            "torque_ratio_max": sim.torque_ratio, **sole_columns(sim.feet, planned, down)}))
         if which == "after" and opts.strip:
             if GL_BACKEND is None:      # the strip is optional where nothing can render; a failing renderer is a failure
                 note = "no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); " \
