@@ -18,11 +18,13 @@ import numpy as np
 from common import ROOT
 
 N = int(os.environ.get("BENCH_SCALE_CAPTURES", "200"))
+PROFILE = []
 
 
 def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float]:
     """(wall s, the largest worker's peak RSS MB as the progress lines report it, the largest
-    peak RSS MB among every process the run started) of one `gaitware all`."""
+    peak RSS MB among every process the run started) of one `gaitware all`; with --profile among
+    ``extra``, its run_profile is kept as PROFILE."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-m", "pipeline", "all", "--raw", str(raw), "--derived", str(derived),
@@ -31,6 +33,9 @@ def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float]:
     if out.returncode:
         raise RuntimeError(out.stderr[-2000:])
     worker = max(float(m) for m in re.findall(r"worker peak (\d+) MB", out.stderr))
+    if "--profile" in extra:
+        import pandas as pd
+        PROFILE.append(pd.read_parquet(derived / "tables" / "run_profile" / "run_profile.parquet"))
     peak = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024.0
     return wall, worker, peak
 
@@ -49,7 +54,7 @@ def main():
         # the 2-worker runs in the order local, dask, dask, local: the machine's speed drifts by
         # minutes (10-15 % between the two local runs), and the ratio of the sums cancels a
         # linear drift
-        runs = (("1w", ["-j", "1"]), ("2w", ["-j", "2"]), ("dask", ["-j", "2", "--executor", "dask"]),
+        runs = (("1w", ["-j", "1", "--profile"]), ("2w", ["-j", "2"]), ("dask", ["-j", "2", "--executor", "dask"]),
                 ("dask", ["-j", "2", "--executor", "dask"]), ("2w", ["-j", "2"]))
         for k, (name, extra) in enumerate(runs):
             wall, worker, peak = run(raw, Path(tmp) / f"derived_{k}", *extra)
@@ -64,6 +69,11 @@ def main():
     print(f"bench: make_all_captures_per_min = {N / w2 * 60:.1f} captures/min")
     print(f"bench: make_all_frames_per_s = {frames / w2:.0f} frames/s")
     print(f"bench: make_all_captures_per_min_1w = {N / w1 * 60:.1f} captures/min")
+    print(f"bench: make_all_frames_per_s_1w = {frames / w1:.0f} frames/s")
+    prof = PROFILE[0]
+    for stage, g in prof[prof.stage != "run"].groupby("stage", sort=False):
+        print(f"bench: stage_{stage}_ms_per_capture = {g.per_capture_ms.sum():.0f} ms "
+              f"({', '.join(f'{r.part} {r.per_capture_ms:.0f}' for r in g.itertuples() if r.per_capture_ms >= 0.5)})")
     print(f"bench: parallel_speedup_2w = {w1 / w2:.2f} x")
     print(f"bench: dask_vs_local_ratio = {wd / w2:.2f} x")
     print(f"bench: peak_rss_mb_per_worker = {max(workers):.0f} MB")

@@ -177,7 +177,7 @@ def _retarget(args, raw, derived) -> list[str]:
 def _simulate(args, raw, derived) -> list[str]:
     from pipeline.stages import simulate
     opts = simulate.SimulateOptions(walks=tuple(getattr(args, "walk", None) or ()),
-                                    strip=not getattr(args, "no_strip", False))
+                                    strip=getattr(args, "strips", False))
     s = simulate.run(derived, opts, force=args.force)
     return [f"simulate: {s['walks']} walks, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             "results: gaitware sql \"SELECT walk_id, variant, trajectory, fell, cop_rms_mm, foot_slip_mm FROM "
@@ -222,18 +222,29 @@ def _must_hold_a_run(derived: Path) -> None:
 
 def _run(args, steps) -> int:
     """The steps in order under one lock on DERIVED, with the run's workers, then the catalog once."""
+    import time
+
     from pipeline import store
-    from pipeline.stages import parallel
+    from pipeline.io import timing
+    from pipeline.stages import parallel, profile
     from pipeline.store import quality
     raw, derived = _paths(args)
     jobs, scheduler, executor = (getattr(args, k, d) for k, d in (("jobs", None), ("scheduler", None),
                                                                     ("executor", "local")))
+    timing.take()
+    t0 = time.perf_counter()
     with store.run_lock(derived), parallel.settings(jobs, scheduler, executor):
         for step in steps:
-            for line in step(args, raw, derived):
+            with timing.stage(step.__name__.lstrip("_")), timing.part("shell"):
+                lines = list(step(args, raw, derived))
+            for line in lines:
                 print(line)
-        quality.refresh(derived)
-        print(quality_line(derived))
+        with timing.stage("quality"), timing.part("shell"):
+            quality.refresh(derived)
+            print(quality_line(derived))
+        if getattr(args, "profile", False):
+            for line in profile.write(derived, timing.take(), time.perf_counter() - t0):
+                print(line)
     return 0
 
 
@@ -648,11 +659,15 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
     sm = sub.add_parser("simulate", parents=stage, help="stage 9: every walk replayed in MuJoCo, as planned and "
                         "before stabilization (simulation, simulation_frames, DERIVED/simulation/<walk>.png)")
     sm.add_argument("--walk", action="append", help="only this walk_id (repeatable; default every walk)")
-    sm.add_argument("--no-strip", action="store_true", help="no PNG strips (they need OSMesa or EGL)")
+    sm.add_argument("--strips", action="store_true", help="render each walk's PNG strip in the run (OSMesa or EGL, "
+                    "about 0.1 s a walk); without it the report renders the strips it shows")
     sm.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[raw_opt, *stage, ingest_opts, fit_opts, kin_opts, gait_opts, stab_opts],
                         help="run every stage in order (what `make all` calls)")
+    al.add_argument("--strips", action="store_true", help="as gaitware simulate --strips")
+    al.add_argument("--profile", action="store_true",
+                    help="print where the run's time went, per stage and part, and write the run_profile table")
     al.set_defaults(func=cmd_stages)
 
     cat = sub.add_parser("catalog", parents=[derived_opt], help="rewrite DERIVED/gait.duckdb's views")

@@ -237,7 +237,7 @@ def test_files_follow_the_umask(tmp_path, umask):
     """Tables, state, models, MCAP, PNG strips, the database and the reports of a whole run,
     and a query's --out file."""
     d, r = tmp_path / "derived", tmp_path / "reports"
-    script = (f"umask {umask:03o} && {sys.executable} -m pipeline all --raw {ROOT / 'raw'} --derived {d} && "
+    script = (f"umask {umask:03o} && {sys.executable} -m pipeline all --raw {ROOT / 'raw'} --derived {d} --strips --profile && "
               f"{sys.executable} -m pipeline report --derived {d} --out {r} && "
               f"{sys.executable} -m pipeline sql --derived {d} 'SELECT 1 AS x' --format csv --out {tmp_path / 'x.csv'}")
     done = subprocess.run(["sh", "-c", script], cwd=ROOT, capture_output=True, text=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import report
+from pipeline import report, store
 from pipeline.store import catalog
 
 
@@ -146,6 +146,32 @@ def test_compare_a_human_walk_with_its_h7_retarget(reports):
     assert _row(text, f":{a}")[col] == report.cell(human) and _row(text, f":{b}")[col] == report.cell(robot)
     with pytest.raises(ValueError, match="a walk compares with a walk"):
         report.compare(derived, out, a, "variant=as_measured")
+
+
+def test_a_run_without_strips_leaves_them_to_the_report(sample_db, tmp_path):
+    """`simulate` without --strips renders none and says so in strip_note; the report renders
+    the strip of each walk page it writes, and it is the one the run renders with --strips, byte
+    for byte (the replay is deterministic)."""
+    import base64
+    import shutil
+
+    from pipeline.stages import simulate
+    derived, _ = sample_db
+    if simulate.GL_BACKEND is None:
+        pytest.skip("no OpenGL for offscreen rendering here (no display, OSMesa or EGL; Debian: libosmesa6)")
+    work = tmp_path / "derived"
+    shutil.copytree(derived, work)
+    assert simulate.run(work, simulate.SimulateOptions())["failed"] == 0
+    con = catalog.connect(work)
+    sims = con.execute("SELECT walk_id, variant, strip_png, strip_note FROM simulation WHERE trajectory = 'after'").df()
+    con.close()
+    assert len(sims) >= 3 and sims.strip_png.isna().all() and (sims.strip_note == simulate.NOT_RENDERED).all()
+    out = tmp_path / "reports"
+    report.build(work, out)
+    for r in sims.itertuples():
+        page = (out / report.walk_name(r.walk_id, r.variant)).read_text()
+        rendered = (derived / "simulation" / f"{store.safe_name(r.walk_id + '.' + r.variant)}.png").read_bytes()
+        assert f"data:image/png;base64,{base64.b64encode(rendered).decode()}'" in page, r.walk_id
 
 
 def test_walk_pages_show_the_simulation_and_the_index_lists_the_walks_that_fell(reports):

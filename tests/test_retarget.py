@@ -159,6 +159,34 @@ def test_the_robots_soles_keep_their_footprints_by_the_urdf(sample_db):
     con.close()
 
 
+def test_the_mcap_messages_are_mcap_ros2_supports_own_encoding(sample_db):
+    """Our CDR (pipeline/store/cdr.py, every frame laid out at once) against the reference
+    encoder: each message of every MCAP of the sample, decoded by mcap-ros2-support and encoded
+    again by its own Writer, gives our bytes back, message for message."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.writer import Writer
+    derived, _ = sample_db
+    files = sorted((derived / "h7").glob("*.mcap"))
+    assert len(files) >= 2
+    for path in files:
+        buf = io.BytesIO()
+        w, schemas, ours, topics = Writer(buf), {}, [], set()
+        with open(path, "rb") as f:
+            for schema, channel, m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_msgdef(schema.name, schema.data.decode())
+                w.write_message(channel.topic, schemas[schema.id], msg, m.log_time, m.publish_time, m.sequence)
+                ours.append(m.data)
+                topics.add(channel.topic)
+        w.finish()
+        theirs = [m.data for _, _, m in make_reader(io.BytesIO(buf.getvalue())).iter_messages()]
+        assert topics == {"/robot_description", "/footsteps", "/joint_states", "/tf", "/zmp/target", "/zmp/model", "/com"}
+        assert len(ours) == len(theirs) > 100 and ours == theirs, path.name
+
+
 def test_the_mcap_file_round_trips(sample_db):
     import xml.etree.ElementTree as ET
 

@@ -17,8 +17,9 @@ def test_every_written_table_matches_its_contract(sample_db):
             assert pq.read_schema(f).remove_metadata().equals(schema.arrow_schema(name)), f
         if files:
             seen.add(name)
-    # the sample carries no EVENT group; events are checked on the Plug-in Gait fixtures
-    assert seen == set(schema.contracts()) - {"events"}
+    # the sample carries no EVENT group; events are checked on the Plug-in Gait fixtures; only a
+    # profiled run writes run_profile (tests/test_profile.py checks it)
+    assert seen == set(schema.contracts()) - {"events", "run_profile"}
 
 
 def test_every_column_is_documented_once():

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.body import sides
-from pipeline.io import resources
+from pipeline.io import resources, timing
 
 DEFINITION = resources.schema_path("digital_human.toml")
 STANDARD_GRAVITY = 9.80665    # m/s^2 (CGPM 1901); Pinocchio's default is 9.81
@@ -56,6 +56,7 @@ class Definition:
 
 
 @functools.lru_cache(maxsize=4)
+@timing.timed("schema")
 def load_definition(path: Path = DEFINITION) -> Definition:
     d = tomllib.loads(path.read_text())
     segs, joints = {}, {}
@@ -149,6 +150,7 @@ def _joint_model(pin, axis: np.ndarray):
     return pin.JointModelRevoluteUnaligned(*axis)
 
 
+@timing.timed("model")
 def build_model(body: Body, variant: str = "full", definition: Definition | None = None):
     """The Pinocchio model of a body: a free flyer on the pelvis (``root_joint``), one revolute
     joint per DOF; each segment's inertia on its last DOF; markers and sole points as
@@ -252,6 +254,7 @@ def to_urdf(body: Body, definition: Definition | None = None) -> str:
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 
 
+@timing.timed("model")
 def load_urdf(path_or_xml: str | Path):
     """A URDF (a path, or the XML text) as a Pinocchio model with a free-flyer root."""
     import pinocchio as pin

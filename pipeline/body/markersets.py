@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.body import sides
-from pipeline.io import resources
+from pipeline.io import resources, timing
 
 FOLDER = resources.schema_path("markersets")
 LANDMARKS_FILE = "landmarks.toml"
@@ -184,6 +184,7 @@ def names(folder: Path = FOLDER) -> list[str]:
     return list(load(folder=folder))
 
 
+@timing.timed("schema")
 def load(name: str | None = None, folder: Path = FOLDER) -> dict[str, MarkerSet]:
     sets = {}
     for path in sorted(folder.glob("*.toml")):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.body.human import load_urdf
-from pipeline.io import resources
+from pipeline.io import resources, timing
 
 ROBOTS = resources.schema_path("robots")
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
@@ -72,6 +72,7 @@ def urdf(params: dict) -> str:
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 
 
+@timing.timed("model")
 def load(name_or_path: str | Path = "h7"):
     """(Pinocchio model with a free-flyer root, parameters) of a robot by name or .toml path."""
     params = load_params(name_or_path)

@@ -14,6 +14,7 @@ import numpy as np
 
 from pipeline.body import human, sides
 from pipeline.core import inverse_dynamics, zmp
+from pipeline.io import timing
 
 HUMAN_LEGS = ("hip_{s}_flexion", "hip_{s}_adduction", "hip_{s}_internal_rotation", "knee_{s}_flexion",
               "ankle_{s}_dorsiflexion", "ankle_{s}_inversion")
@@ -300,6 +301,7 @@ def make(model, legs: tuple, base_R: np.ndarray, half_width_m: float, arm_swing:
                  swing_pitch_deg)
 
 
+@timing.timed("model")
 def of_human(model) -> Biped:
     """The digital human's biped (schema/digital_human.toml).
 
@@ -327,6 +329,7 @@ def of_human(model) -> Biped:
     return out
 
 
+@timing.timed("model")
 def of_robot(model, params: dict) -> Biped:
     """A robot's biped from its parameters' [biped] section (schema/robots/<name>.toml).
 

@@ -26,6 +26,8 @@ import c3d
 import c3d.c3d as _c3d_impl
 import numpy as np
 
+from pipeline.io import timing
+
 PROCESSOR_INTEL, PROCESSOR_DEC, PROCESSOR_MIPS = 84, 85, 86
 MAX_POINTS = 65535
 
@@ -201,6 +203,7 @@ def _params_of(reader) -> dict:
     return params
 
 
+@timing.timed("read")
 def read_c3d(path: str | os.PathLike, max_bytes: int = 2 << 30) -> C3DFile:  # noqa: PLR0915 - the C3D header and parameter section, field by field
     """Read a C3D file completely.
 

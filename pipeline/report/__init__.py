@@ -27,6 +27,7 @@ import pandas as pd
 
 from pipeline import store
 from pipeline.report import figures
+from pipeline.stages import simulate
 from pipeline.store import catalog, quality
 
 SAGITTAL = (("hip", "flexion", "hip flexion"), ("knee", "flexion", "knee flexion"),
@@ -324,8 +325,13 @@ def _simulation(con, wid: str, variant: str, derived: Path) -> list:
     parts = ["<h2>Simulated in MuJoCo (1 kHz, position servos, the base free)</h2>", verdict,
              table(sim[list(SIM_COLUMNS)].round(3), key=["trajectory"]), f"<div class='figs'>{''.join(figs)}</div>"]
     png, note = sim.strip_png.iloc[0], sim.strip_note.iloc[0]
-    if png and (Path(derived) / png).exists():
-        data = base64.b64encode((Path(derived) / png).read_bytes()).decode()
+    blob = (Path(derived) / png).read_bytes() if png and (Path(derived) / png).exists() else None
+    if blob is None and note == simulate.NOT_RENDERED:
+        blob = simulate.strip_png(derived, next(r for r in store.walks(derived)
+                                                if r["walk_id"] == wid and r["variant"] == variant))
+        note = None if blob else "no PNG strip: MuJoCo cannot render offscreen on this machine"
+    if blob:
+        data = base64.b64encode(blob).decode()
         parts.append(f"<p><img alt='the simulated walk' src='data:image/png;base64,{data}' style='max-width:100%'></p>")
     elif note:
         parts.append(f"<p>{_esc(note)}</p>")

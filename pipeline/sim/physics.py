@@ -15,6 +15,7 @@ import numpy as np
 
 from pipeline.body import sides
 from pipeline.core import biped as bp
+from pipeline.io import timing
 from pipeline.sim import falls, mjcf
 
 TILT_FALL_DEG = 30.0      # the base tilted further than this from its planned attitude: fallen
@@ -135,8 +136,9 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
 
     wall0 = time.perf_counter()
     ground_z, treads = terrain(b, Q, down)
-    xml = mjcf.mjcf(b, body_mass_kg, (ground_z, treads))     # on the ground its stances stand on
-    model = mujoco.MjModel.from_xml_string(xml)
+    with timing.part("model"):
+        xml = mjcf.mjcf(b, body_mass_kg, (ground_z, treads))     # on the ground its stances stand on
+        model = mujoco.MjModel.from_xml_string(xml)
     data = mujoco.MjData(model)
     pm = b.model
     names = [pm.names[j] for j in range(2, pm.njoints)]
@@ -170,7 +172,8 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
     # the whole run in MuJoCo's C rollout: sensors (pipeline/sim/mjcf.py) record every step
     state0 = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
     mujoco.mj_getState(model, data, state0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    states, sens = rollout.rollout(model, data, state0, ctrl[None])
+    with timing.part("physics"):
+        states, sens = rollout.rollout(model, data, state0, ctrl[None])
     sens = sens[0]
     strip_qpos = []
     for k in np.linspace(0, steps - 1, STRIP).astype(int):

@@ -17,6 +17,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
+from pipeline.io import timing
+
 
 @dataclass
 class Settings:
@@ -78,9 +80,13 @@ def _peak_mb() -> float:
 
 
 def _invoke(payload: bytes):
+    """(result, peak MB, the parts it took) of one (label, (function, args)) unit in a worker."""
     import cloudpickle
-    fn, args = cloudpickle.loads(payload)
-    return fn(*args), _peak_mb()
+    label, (fn, args) = cloudpickle.loads(payload)
+    timing.take()                   # a forked worker starts with a copy of its parent's totals
+    with timing.stage(label), timing.part("kernel"):
+        out = fn(*args)
+    return out, _peak_mb(), timing.take()
 
 
 def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures") -> list:
@@ -92,7 +98,8 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
 
     def progress(i, out):
         nonlocal done, failures, peak
-        results[i], unit_peak = out
+        results[i], unit_peak, parts = out
+        timing.add(parts)
         done += 1
         failures += bool(failed(results[i]))
         peak = max(peak, unit_peak)
@@ -102,17 +109,19 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
 
     s = SETTINGS
     if s.client is not None and n:
-        futures = s.client.map(_invoke, [cloudpickle.dumps(u) for u in units], pure=False)
+        futures = s.client.map(_invoke, [cloudpickle.dumps((label, u)) for u in units], pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         from distributed import as_completed as dask_completed
         for f in dask_completed(futures):
             progress(index[f.key], f.result())
     elif s.jobs <= 1 or n <= 1:
         for i, (fn, args) in enumerate(units):
-            progress(i, (fn(*args), _peak_mb()))
+            with timing.stage(label), timing.part("kernel"):
+                out = fn(*args)
+            progress(i, (out, _peak_mb(), {}))
     else:
         with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("fork")) as pool:
-            futures = {pool.submit(_invoke, cloudpickle.dumps(u)): i for i, u in enumerate(units)}
+            futures = {pool.submit(_invoke, cloudpickle.dumps((label, u))): i for i, u in enumerate(units)}
             for f in as_completed(futures):
                 progress(futures[f], f.result())
     return results

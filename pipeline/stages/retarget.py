@@ -14,6 +14,7 @@ from pipeline.body import robots
 from pipeline.core import biped as bp
 from pipeline.core import gait_events, walk_tables
 from pipeline.core.retargeting import Mapping, Retargeted, load_mapping, retarget
+from pipeline.io import timing
 from pipeline.stages import synthesize
 from pipeline.stages.runner import Stage
 
@@ -153,7 +154,8 @@ def _walk_outputs(derived: Path, opts: RetargetOptions, row: dict, rv: str, uid:
                  opts.max_iterations)
     frames = int(frames[0]) + np.arange(len(r.t))     # the robot's own samples (more where it slowed)
     tables = robot_tables(rb, mapping, row, frames, r, opts)
-    mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid, RETARGET_VERSION)
+    with timing.part("mcap"):
+        mcap = trajectory.mcap_bytes(rb, row, rv, frames, r, urdf, uid, RETARGET_VERSION)
     name = row["walk_id"] if row["variant"] == "stabilized" else uid
     return [(tname, uid, df) for tname, df in tables.items()] + [(None, f"{model.name}/{name}.mcap", mcap)]
 

@@ -18,6 +18,7 @@ from pipeline import store
 from pipeline.body import human, robots, sides
 from pipeline.core import biped as bp
 from pipeline.core import gait_events
+from pipeline.io import timing
 from pipeline.sim import physics
 from pipeline.stages import retarget
 from pipeline.stages.runner import Stage
@@ -42,7 +43,7 @@ GL_BACKEND = os.environ.get("MUJOCO_GL") or ("glfw" if os.environ.get("DISPLAY")
 @dataclass(frozen=True)
 class SimulateOptions:
     walks: tuple = ()          # walk ids (default: every walk)
-    strip: bool = True         # a PNG strip of each walk, where the machine can render
+    strip: bool = False        # a PNG strip of each walk in the run (--strips); else the report renders the ones it shows
 
 
 def _trajectory(derived: Path, row: dict, model, variant: str, frames: np.ndarray | None = None):
@@ -133,6 +134,21 @@ def sole_columns(feet: dict, planned: dict, down: dict) -> dict:
     return out
 
 
+NOT_RENDERED = "not rendered in the run (gaitware simulate --strips renders it; the report renders the strips it shows)"
+
+
+def strip_png(derived: Path, row: dict) -> bytes | None:
+    """The PNG strip of a ``walks`` row's planned walk, rendered now: the walk replayed again
+    (the replay is deterministic: the same states as the run's) and drawn. None where MuJoCo
+    cannot render offscreen; a renderer that fails raises."""
+    if GL_BACKEND is None:
+        return None
+    b, mass, _, t, trajs, down, target = walk(derived, row)
+    sim = physics.simulate(b, mass, t, trajs["after"], down, target)
+    with timing.part("render"):
+        return _strip(sim, trajs["after"])
+
+
 def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
     """One walk's tables (and its strip): a worker's unit."""
     b, mass, frames, t, trajs, down, target = walk(derived, row)
@@ -158,10 +174,11 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
                 note = "no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); " \
                        "install OSMesa (Debian: libosmesa6) or EGL (libegl1), or set MUJOCO_GL"
             else:
-                strip = _strip(sim, Q)
+                with timing.part("render"):
+                    strip = _strip(sim, Q)
     png = f"simulation/{store.safe_name(uid)}.png" if strip else None
     for s in summaries:
-        s["strip_png"], s["strip_note"] = png, note if opts.strip else "not asked (--no-strip)"
+        s["strip_png"], s["strip_note"] = png, note if opts.strip else NOT_RENDERED
     out = [("simulation", uid, pd.DataFrame(summaries)), ("simulation_frames", uid, pd.concat(per_frame, ignore_index=True))]
     return out + ([(None, png, strip)] if strip else [])
 

@@ -21,12 +21,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.io import timing
 from pipeline.io.identity import safe_name  # noqa: F401 - the store's file names
 from pipeline.store import schema
 
 ROW_GROUP_ROWS = 256_000
 
 
+@timing.timed("state")
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -52,6 +54,7 @@ def file_mode() -> int:
     return 0o666 & ~umask()
 
 
+@timing.timed("write")
 def _replace_atomically(path: Path, write) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -93,6 +96,7 @@ def as_json(obj):
     return json.loads(json.dumps(obj))
 
 
+@timing.timed("state")
 def read_json(path: Path):
     try:
         with open(path) as fh:
@@ -115,6 +119,7 @@ def table_path(derived: Path, table: str, dataset: str, capture_id: str) -> Path
     return table_dir(derived, table) / f"dataset={safe_name(dataset)}" / f"{capture_id}.parquet"
 
 
+@timing.timed("write")
 def write_table(derived: Path, table: str, dataset: str, capture_id: str, df) -> Path:
     path = table_path(derived, table, dataset, capture_id)
     write_parquet(path, schema.to_arrow(table, df))
@@ -184,6 +189,7 @@ def walks(derived: Path) -> list[dict]:
     return rows
 
 
+@timing.timed("read")
 def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
     p = table_path(derived, table, dataset, cid)
     return pd.read_parquet(p) if p.exists() else None

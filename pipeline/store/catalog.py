@@ -19,6 +19,7 @@ import duckdb
 import pyarrow.parquet as pq
 
 from pipeline import store
+from pipeline.io import timing
 from pipeline.store import compact, schema
 
 DB_NAME = "gait.duckdb"
@@ -68,6 +69,7 @@ def extra_view_sql(temporary: bool = False) -> list[str]:
     return [f"CREATE {kind} {quote_ident(name)} AS {select}" for name, select in EXTRA_VIEWS.items()]
 
 
+@timing.timed("catalog")
 def build(derived: Path, force: bool = False) -> bool:
     """(Re)write gait.duckdb when its view definitions changed (or ``force``). Returns True if
     written."""

@@ -22,7 +22,7 @@ import pandas as pd
 
 from pipeline import store
 from pipeline.body import human
-from pipeline.io import resources
+from pipeline.io import resources, timing
 from pipeline.store import schema
 
 CHECKS_FILE = resources.schema_path("quality.toml")
@@ -213,6 +213,7 @@ def table(con, derived: Path) -> pd.DataFrame:
     return keyed.reset_index()[["capture_id", "subject_id", "stage", "status", "reasons"]]
 
 
+@timing.timed("catalog")
 def refresh(derived: Path) -> None:
     """The catalog, then capture_quality over it, then the catalog again if that table changed:
     what every command ends with."""

@@ -47,8 +47,12 @@ def to_arrow(table: str, df: pd.DataFrame) -> pa.Table:
         if field.name in df.columns:
             col = df[field.name]
             if pa.types.is_string(field.type):
-                vals = [None if (v is None or (isinstance(v, float) and np.isnan(v))) else str(v) for v in col]
-                arrays.append(pa.array(vals, type=field.type))
+                if pd.api.types.infer_dtype(col, skipna=True) in ("string", "empty"):
+                    # strings and nulls only: Arrow converts them in C (a Python loop costs 2.6 us a row)
+                    arrays.append(pa.array(col, type=field.type, from_pandas=True))
+                else:
+                    vals = [None if (v is None or (isinstance(v, float) and np.isnan(v))) else str(v) for v in col]
+                    arrays.append(pa.array(vals, type=field.type))
             elif pa.types.is_integer(field.type):
                 arrays.append(pa.array(col.astype("Int64" if col.isna().any() else np.int64), type=field.type,
                                        from_pandas=True))

@@ -17,6 +17,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from pipeline.store.cdr import Layout
+
 HEADER = """================================================================================
 MSG: std_msgs/Header
 builtin_interfaces/Time stamp
@@ -57,18 +59,6 @@ SCHEMAS = {
 WORLD = "world"
 
 
-def _stamp(ns: int) -> dict:
-    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
-
-
-def _xyz(v) -> dict:
-    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
-
-
-def _quat(q) -> dict:
-    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
-
-
 def link_transforms(model, urdf: str, Q: np.ndarray) -> tuple[list, np.ndarray, np.ndarray]:
     """([(parent link, child link)], translations (n, k, 3), quaternions x y z w (n, k, 4)) of
     every revolute joint of the URDF at configurations Q (n, nq)."""
@@ -89,18 +79,34 @@ def link_transforms(model, urdf: str, Q: np.ndarray) -> tuple[list, np.ndarray, 
     return links, np.stack(trans, 1), np.stack(quats, 1)
 
 
+def _header(lay: Layout, ns: np.ndarray, frame_id: str) -> Layout:
+    return lay.stamp(ns).string(frame_id)
+
+
 def mcap_bytes(rb, row: dict, variant: str, frames: np.ndarray, r, urdf: str, uid: str, retarget_version: str) -> bytes:
     """The MCAP file of a retargeted walk r (pipeline/retarget.Retargeted) of the walks row ``row``
-    (its metadata name the unit ``uid`` and the retarget's version)."""
-    from mcap_ros2.writer import Writer
+    (its metadata name the unit ``uid`` and the retarget's version). Messages are CDR, laid out
+    once per topic and filled for every frame (pipeline/store/cdr.py); the tests decode them with
+    mcap-ros2-support and require its own encoding of each, byte for byte."""
+    from mcap.well_known import MessageEncoding, SchemaEncoding
+    from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
     from pipeline import __version__
     from pipeline.core import biped as bp
     model = rb.model
     buf = io.BytesIO()
-    w = Writer(buf)
-    schema = {name: w.register_msgdef(name, text) for name, text in SCHEMAS.items()}
+    w = Writer(buf, chunk_size=1024 * 1024, compression=CompressionType.ZSTD, enable_crcs=True)
+    w.start(profile="ros2", library=f"{LIBRARY_IDENTIFIER} gaitware/{__version__}")
+    schema = {name: w.register_schema(name, SchemaEncoding.ROS2, text.encode()) for name, text in SCHEMAS.items()}
+    channel = {}
+
+    def write(topic: str, datatype: str, msg: bytes, t: int, sequence: int = 0) -> None:
+        if topic not in channel:
+            channel[topic] = w.register_channel(topic, MessageEncoding.CDR, schema[datatype])
+        w.add_message(channel[topic], log_time=int(t), data=msg, publish_time=int(t), sequence=sequence)
+
     ns = np.round(r.t * 1e9).astype(np.int64)
+    n = len(ns)
     root = model.frames[model.getFrameId(next(el.find("parent").get("link") for el in ET.fromstring(urdf).iter("joint")))].name
     names = [model.names[j] for j in range(2, model.njoints)]
     iq = [model.joints[j].idx_q for j in range(2, model.njoints)]
@@ -109,34 +115,38 @@ def mcap_bytes(rb, row: dict, variant: str, frames: np.ndarray, r, urdf: str, ui
     tree = bp.tree(model)
     _, com = bp.tree_coms(tree, r.Q)
     com = (tree.mass[None, :, None] * com).sum(1) / tree.mass.sum()
-    first = _stamp(int(ns[0]))
-    w.write_message("/robot_description", schema["std_msgs/msg/String"], {"data": urdf}, int(ns[0]))
-    poses = [{"position": _xyz((x, y, z)), "orientation": _quat((0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)))}
-             for _, x, y, z, yaw in r.feet.footprints]
-    w.write_message("/footsteps", schema["geometry_msgs/msg/PoseArray"],
-                    {"header": {"stamp": first, "frame_id": WORLD}, "poses": poses}, int(ns[0]))
-    for i, t in enumerate(ns):
-        t = int(t)
-        stamp = _stamp(t)
-        w.write_message("/joint_states", schema["sensor_msgs/msg/JointState"], {
-            "header": {"stamp": stamp, "frame_id": ""}, "name": names, "position": r.Q[i, iq].tolist(),
-            "velocity": V[i].tolist(), "effort": []}, t, sequence=i)
-        tf = [{"header": {"stamp": stamp, "frame_id": WORLD}, "child_frame_id": root,
-               "transform": {"translation": _xyz(r.Q[i, :3]), "rotation": _quat(r.Q[i, 3:7])}}]
-        tf += [{"header": {"stamp": stamp, "frame_id": p}, "child_frame_id": c,
-                "transform": {"translation": _xyz(trans[i, k]), "rotation": _quat(quats[i, k])}}
-               for k, (p, c) in enumerate(links)]
-        w.write_message("/tf", schema["tf2_msgs/msg/TFMessage"], {"transforms": tf}, t, sequence=i)
-        for topic, (x, y), z in (("/zmp/target", r.target[i], r.floor[i]), ("/zmp/model", r.res.zmp[i], r.floor[i]),
-                                 ("/com", com[i, :2], com[i, 2])):
-            w.write_message(topic, schema["geometry_msgs/msg/PointStamped"],
-                            {"header": {"stamp": stamp, "frame_id": WORLD}, "point": _xyz((x, y, z))}, t, sequence=i)
+    write("/robot_description", "std_msgs/msg/String", Layout(1).string(urdf).messages()[0], ns[0])
+    feet = np.asarray([(x, y, z, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)) for _, x, y, z, yaw in r.feet.footprints],
+                      dtype=float).reshape(-1, 7)
+    lay = _header(Layout(1), ns[:1], WORLD).uint32(len(feet))
+    for pose in feet:
+        lay.column(pose[None], "<f8")
+    write("/footsteps", "geometry_msgs/msg/PoseArray", lay.messages()[0], ns[0])
+    lay = _header(Layout(n), ns, "").uint32(len(names))
+    for name in names:
+        lay.string(name)
+    lay.uint32(len(iq)).column(r.Q[:, iq], "<f8").uint32(len(iq)).column(V, "<f8").uint32(0)
+    joint_states = lay.messages()
+    lay = Layout(n).uint32(1 + len(links))
+    _header(lay, ns, WORLD).string(root).column(np.hstack([r.Q[:, :3], r.Q[:, 3:7]]), "<f8")
+    for k, (parent, child) in enumerate(links):
+        _header(lay, ns, parent).string(child).column(np.hstack([trans[:, k], quats[:, k]]), "<f8")
+    tf = lay.messages()
+    points = {topic: _header(Layout(n), ns, WORLD).column(xyz, "<f8").messages() for topic, xyz in (
+        ("/zmp/target", np.column_stack([r.target, r.floor])), ("/zmp/model", np.column_stack([r.res.zmp, r.floor])),
+        ("/com", com))}
+    # frame by frame, topic by topic: the order a player reads them in
+    for i in range(n):
+        write("/joint_states", "sensor_msgs/msg/JointState", joint_states[i], ns[i], i)
+        write("/tf", "tf2_msgs/msg/TFMessage", tf[i], ns[i], i)
+        for topic, msgs in points.items():
+            write(topic, "geometry_msgs/msg/PointStamped", msgs[i], ns[i], i)
     w.add_attachment(0, int(ns[0]), f"{model.name}.urdf", "application/xml", urdf.encode())
     w.add_metadata("gaitware", {
         "walk_id": str(row["walk_id"]), "source_variant": str(row["variant"]), "variant": variant,
         "source_capture": str(row["walk_id"]) if row["body_kind"] == "capture" else "",
         "body": str(row.get("body", "")), "robot": model.name, "gaitware_version": __version__,
         "retarget_version": retarget_version, "unit": uid,
-        "joint_states": "ROS 2 sensor_msgs/msg/JointState, CDR (mcap-ros2-support)"})
+        "joint_states": "ROS 2 sensor_msgs/msg/JointState, CDR"})
     w.finish()
     return buf.getvalue()
