@@ -601,18 +601,25 @@ def curves(angles: pd.DataFrame, cyc: pd.DataFrame, rate: float) -> pd.DataFrame
         where no cycle has a DOF.
     """
     pct = np.arange(101)
-    parts = []
+    keys, values = [], []
+    cycles_ = list(cyc.itertuples())
     for (joint, dof), g in angles.groupby(["joint", "dof"], sort=False):
         g = g.sort_values("frame")
         f, a, v = g["frame"].to_numpy(), g["angle_rad"].to_numpy(), g["valid"].to_numpy()
-        for c in cyc.itertuples():
+        for c in cycles_:
             m = (f >= c.start_frame) & (f <= c.end_frame)
             if m.sum() < 3 or not v[m].all():
                 continue
             x = c.start_frame + pct / 100 * (c.end_frame - c.start_frame)
-            parts.append(pd.DataFrame({"side": c.side, "cycle": c.cycle, "joint": joint, "dof": dof,
-                                       "pct": pct.astype(np.int32), "angle_rad": np.interp(x, f[m], a[m])}))
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+            keys.append((c.side, c.cycle, joint, dof))
+            values.append(np.interp(x, f[m], a[m]))
+    if not keys:
+        return pd.DataFrame()
+    # one frame for every curve: a frame per curve costs more than the interpolation
+    column = lambda k: np.repeat(np.array([key[k] for key in keys], dtype=object), len(pct))  # noqa: E731
+    return pd.DataFrame({"side": column(0), "cycle": np.repeat([key[1] for key in keys], len(pct)),
+                         "joint": column(2), "dof": column(3), "pct": np.tile(pct.astype(np.int32), len(keys)),
+                         "angle_rad": np.concatenate(values)})
 
 
 def file_events(events: pd.DataFrame | None) -> list:

@@ -507,7 +507,7 @@ def support_polygon(feet: dict, down: dict, i: int):
 
 
 def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
-    """Signed distance from p to the polygon's boundary: positive inside.
+    """Signed distance from p to the polygon's boundary: positive inside (``margins`` of one).
 
     Parameters
     ----------
@@ -521,15 +521,41 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
     float
         The signed distance, m; NaN without a polygon or a finite point.
     """
-    if poly is None or not np.isfinite(p).all():
-        return float("nan")
-    a = poly
-    e = np.roll(poly, -1, axis=0) - a
-    ap = p - a
-    t = np.clip((ap * e).sum(1) / (e * e).sum(1), 0.0, 1.0)
-    d = float(np.sqrt(((ap - t[:, None] * e) ** 2).sum(1)).min())
-    inside = bool(np.all(e[:, 0] * ap[:, 1] - e[:, 1] * ap[:, 0] >= 0))    # hull vertices run counter-clockwise
-    return d if inside else -d
+    return float(margins([poly], np.asarray(p, dtype=float)[None])[0])
+
+
+def margins(polys: list, points: np.ndarray) -> np.ndarray:
+    """Signed distance from each point to its polygon's boundary: positive inside.
+
+    Frames whose polygons have the same number of corners are computed together.
+
+    Parameters
+    ----------
+    polys : list of (k, 2) ndarray or None
+        Per frame, the polygon's corners (lab x, y), counter-clockwise as ``support_polygon``'s
+        hull runs, m; None where there is none.
+    points : (n, 2) ndarray
+        Per frame, the point (lab x, y), m.
+
+    Returns
+    -------
+    (n,) ndarray
+        The signed distances, m; NaN without a polygon or a finite point.
+    """
+    points = np.asarray(points, dtype=float)
+    out = np.full(len(points), np.nan)
+    sizes = np.array([-1 if q is None else len(q) for q in polys])
+    ok = np.isfinite(points).all(axis=1) & (sizes > 0)
+    for k in np.unique(sizes[ok]):
+        rows = np.flatnonzero(ok & (sizes == k))
+        a = np.stack([polys[i] for i in rows])                      # (m, k, 2)
+        e = np.roll(a, -1, axis=1) - a
+        ap = points[rows, None, :] - a
+        t = np.clip((ap * e).sum(2) / (e * e).sum(2), 0.0, 1.0)
+        d = np.sqrt(((ap - t[:, :, None] * e) ** 2).sum(2)).min(axis=1)
+        inside = np.all(e[:, :, 0] * ap[:, :, 1] - e[:, :, 1] * ap[:, :, 0] >= 0, axis=1)   # hull vertices run counter-clockwise
+        out[rows] = np.where(inside, d, -d)
+    return out
 
 
 def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.ndarray, fj: np.ndarray,
@@ -801,11 +827,8 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
                       "rms_m": float(np.sqrt(np.mean(d ** 2))) if m.any() else None,
                       "max_m": float(d.max()) if m.any() else None})
     # stability margin
-    marg_model, marg_plates = np.full(len(frames), np.nan), np.full(len(frames), np.nan)
-    for i in range(len(frames)):
-        poly = support_polygon(feet, down, i)
-        marg_model[i] = margin(poly, z_model[i])
-        marg_plates[i] = margin(poly, z_plates[i])
+    polys = [support_polygon(feet, down, i) for i in range(len(frames))]
+    marg_model, marg_plates = margins(polys, z_model), margins(polys, z_plates)
     stab = pd.DataFrame({"walk_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
                          "left_down": down["left"], "right_down": down["right"],
                          "margin_model_m": marg_model, "margin_plates_m": marg_plates})

@@ -599,12 +599,16 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
     rows = []
     if outputs is None or outputs.empty:
         return pd.DataFrame(rows)
+    # grouped once: filtering the tables' string columns for each of the 60 comparisons costs more
+    # than the comparisons
+    by_output = dict(tuple(outputs.groupby("output", sort=False)))
+    by_dof = dict(tuple(angles[angles["valid"]].groupby(["joint", "dof"], sort=False)))
     for joint, maps in PIG_REFERENCE.items():
         for side, S in (("l", "L"), ("r", "R")):
             for dof, label, comp, plane in maps:
-                ref = outputs[outputs["output"] == S + label]
-                ours = angles[(angles["joint"] == f"{joint}_{side}") & (angles["dof"] == dof) & angles["valid"]]
-                if ref.empty or ours.empty:
+                ref = by_output.get(S + label)
+                ours = by_dof.get((f"{joint}_{side}", dof))
+                if ref is None or ours is None or ref.empty or ours.empty:
                     continue
                 unit = str(ref["unit"].iloc[0]).lower()
                 scale = 1.0 if unit.startswith("deg") or unit == "" else np.degrees(1.0)

@@ -748,7 +748,7 @@ def quality(rb: bp.Biped, mapping: Mapping, hb: bp.Biped, Qh: np.ndarray, r: Ret
     over = np.maximum(Q[:, 7:] - hi, lo - Q[:, 7:])
     V = np.gradient(Q[:, 7:], r.t, axis=0)
     vratio = np.abs(V) / rm.velocityLimit[6:]
-    margins = np.array([inverse_dynamics.margin(p, z) for p, z in zip(r.polys, r.res.zmp)])[1:-1]
+    margins = inverse_dynamics.margins(r.polys, r.res.zmp)[1:-1]
     legs_q = rb.legs.idx_q[:, :bp.CHAIN].ravel()
     at_limit = int((np.isclose(Q[:, legs_q], rm.lowerPositionLimit[legs_q]) |
                     np.isclose(Q[:, legs_q], rm.upperPositionLimit[legs_q])).sum())

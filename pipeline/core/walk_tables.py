@@ -212,7 +212,7 @@ def tables(model, wid: str, frames: np.ndarray, t: np.ndarray, res: stabilize.Re
         for source, p in (("target", target), ("model", z), *steps):
             out["zmp"].append(pd.DataFrame({"walk_id": wid, "variant": variant, "frame": frames, "time_s": t,
                                             "source": source, "x_m": p[:, 0], "y_m": p[:, 1]}))
-        margins[variant] = np.array([inverse_dynamics.margin(poly, p) for poly, p in zip(polys, z)])
+        margins[variant] = inverse_dynamics.margins(polys, z)
         out["stability"].append(pd.DataFrame({"walk_id": wid, "variant": variant, "frame": frames, "time_s": t,
                                               "phase": phase, "left_down": down["l"], "right_down": down["r"],
                                               "margin_model_m": margins[variant], "margin_plates_m": np.nan}))

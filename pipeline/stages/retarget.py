@@ -66,8 +66,9 @@ def walk_rows(derived: Path, table: str, row: dict, variant: str | None = None) 
     """A walk's rows of a table, of its own variant or ``variant`` (one of its files' others)."""
     variant = variant or row["variant"]
     for p in walk_files(derived, table, row):
-        d = pd.read_parquet(p)
-        d = d[(d["walk_id"] == row["walk_id"]) & (d.variant == variant)]
+        # filtered in Arrow: a capture's file holds every variant, and making pandas strings of
+        # the rows then dropped costs more than reading them
+        d = store.read_rows(p, walk_id=row["walk_id"], variant=variant)
         if len(d):
             return d
     raise ValueError(f"walk {row['walk_id']}: no {table} rows of variant {variant!r} (run gaitware all)")

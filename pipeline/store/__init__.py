@@ -190,6 +190,19 @@ def walks(derived: Path) -> list[dict]:
 
 
 @timing.timed("read")
+def read_rows(path: Path, **equal) -> pd.DataFrame:
+    """The rows of one table file whose columns equal the values given (``walk_id=..., variant=...``),
+    filtered in Arrow before pandas sees them."""
+    import pyarrow.compute as pc
+    t = pq.read_table(path)
+    mask = None
+    for column, value in equal.items():
+        m = pc.equal(t[column], value)
+        mask = m if mask is None else pc.and_(mask, m)
+    return (t if mask is None else t.filter(mask)).to_pandas()
+
+
+@timing.timed("read")
 def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
     p = table_path(derived, table, dataset, cid)
     return pd.read_parquet(p) if p.exists() else None
