@@ -660,7 +660,7 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                         "before stabilization (simulation, simulation_frames, DERIVED/simulation/<walk>.png)")
     sm.add_argument("--walk", action="append", help="only this walk_id (repeatable; default every walk)")
     sm.add_argument("--strips", action="store_true", help="render each walk's PNG strip in the run (OSMesa or EGL, "
-                    "about 0.1 s a walk); without it the report renders the strips it shows")
+                    "about 0.2 s a walk); without it the report renders the strips it shows")
     sm.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[raw_opt, *stage, ingest_opts, fit_opts, kin_opts, gait_opts, stab_opts],

@@ -414,3 +414,17 @@ def test_the_sample_stair_descents_moments_against_nexus(sample_db):
     # measured: ankle 0.11 / 0.10 N m/kg, r 0.95 / 0.94; knee 0.57 / 0.38 (r 0.85 / 0.96); hip 0.62 / 0.70
     assert v.loc[["ankle_l", "ankle_r"], "rms"].max() < 0.2 and v.loc[["ankle_l", "ankle_r"], "corr"].min() > 0.9
     assert v.loc[["knee_l", "knee_r"], "corr"].min() > 0.8
+
+
+def test_margins_of_an_analytic_square_and_triangle():
+    """Signed distances to hand-placed polygons, several frames at once with polygons of
+    different corner counts: the unit square (counter-clockwise) and a right triangle; inside is
+    positive, outside negative, none (no polygon, a NaN point) is NaN."""
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    triangle = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]])
+    polys = [square, triangle, square, None, square, triangle]
+    points = np.array([[0.5, 0.25], [0.5, 0.5], [2.0, 0.5], [0.5, 0.5], [np.nan, 0.0], [2.0, 2.0]])
+    got = inverse_dynamics.margins(polys, points)
+    want = [0.25, 0.5, -1.0, np.nan, np.nan, -np.sqrt(2.0)]
+    assert np.allclose(got, want, equal_nan=True, atol=1e-12)
+    assert inverse_dynamics.margin(triangle, np.array([0.5, 0.5])) == pytest.approx(0.5)

@@ -256,7 +256,9 @@ def walk_banner(con, wid: str, variant: str, body_kind: str) -> str:
     return f"<div class='banner' data-quality='{worst}'><b>This walk is {worst}.</b><ul>{items}</ul></div>" if items else ""
 
 
-def walk_page(con, wid: str, variant: str, derived: Path) -> str:
+def walk_page(con, row: dict, derived: Path) -> str:
+    """A walk's page from its ``walks`` row (store.walks)."""
+    wid, variant = row["walk_id"], row["variant"]
     w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant)).iloc[0]
     parts = [walk_banner(con, wid, variant, w.body_kind),
              f"<p>{_esc(w.body)} ({_esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
@@ -290,7 +292,7 @@ def walk_page(con, wid: str, variant: str, derived: Path) -> str:
                   f"<p><a href='{_esc(Path(walk_name(wid, r.variant)).name)}'>the robot's walk</a></p>",
                   table(rq.drop(columns=["walk_id", "robot"]).round(4), key=["variant"]), _retarget_figs(con, wid, variant,
                                                                                                       r.variant)]
-    parts += _simulation(con, wid, variant, derived)
+    parts += _simulation(con, row, derived)
     return page(f"Walk {wid} ({variant})", "".join(parts), 1)
 
 
@@ -299,10 +301,11 @@ SIM_COLUMNS = ("trajectory", "trajectory_variant", "fell", "time_to_fall_s", "di
                "realtime_x")
 
 
-def _simulation(con, wid: str, variant: str, derived: Path) -> list:
+def _simulation(con, row: dict, derived: Path) -> list:
     """The walk replayed in MuJoCo, as planned and before stabilization: the numbers, the
     simulated CoP against the planned ZMP, and the PNG strip (inline)."""
     import base64
+    wid, variant = row["walk_id"], row["variant"]
     sim = _q(con, f"SELECT {', '.join(SIM_COLUMNS)}, strip_png, strip_note FROM simulation WHERE walk_id = ? AND variant = ? "
                   "ORDER BY trajectory", (wid, variant))
     if not len(sim):
@@ -327,9 +330,8 @@ def _simulation(con, wid: str, variant: str, derived: Path) -> list:
     png, note = sim.strip_png.iloc[0], sim.strip_note.iloc[0]
     blob = (Path(derived) / png).read_bytes() if png and (Path(derived) / png).exists() else None
     if blob is None and note == simulate.NOT_RENDERED:
-        blob = simulate.strip_png(derived, next(r for r in store.walks(derived)
-                                                if r["walk_id"] == wid and r["variant"] == variant))
-        note = None if blob else "no PNG strip: MuJoCo cannot render offscreen on this machine"
+        blob = simulate.strip_png(derived, row)
+        note = None if blob else simulate.NO_GL
     if blob:
         data = base64.b64encode(blob).decode()
         parts.append(f"<p><img alt='the simulated walk' src='data:image/png;base64,{data}' style='max-width:100%'></p>")
@@ -423,8 +425,10 @@ def build(derived: Path, out: Path) -> dict:
         for cid in ids:
             store.write_text(out / pages[cid], capture_page(con, cid))
         walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
+        rows = {(r["walk_id"], r["variant"]): r for r in store.walks(derived)}     # read once: a page may replay its walk
         for w in walks.itertuples():
-            store.write_text(out / walk_name(w.walk_id, w.variant), walk_page(con, w.walk_id, w.variant, derived))
+            store.write_text(out / walk_name(w.walk_id, w.variant),
+                             walk_page(con, rows[(w.walk_id, w.variant)], derived))
         write_index(con, out)
     finally:
         con.close()

@@ -37,6 +37,7 @@ class Simulation:
     load: np.ndarray         # (n,) normal force on the soles / body weight
     strip_qpos: np.ndarray   # (STRIP, nq) MuJoCo qpos at evenly spaced times, for pictures
     feet: dict               # (side, "heel" | "toe") -> (n, 3) simulated sole points
+    planned_feet: dict       # side -> {"heel", "toe"}: (n, 3) the plan's sole points (biped.sole_points)
     xml: str                 # the MJCF simulated (the pictures render it again)
     steps: np.ndarray        # (n,) physics steps simulated in each sample (0 after a fall)
     saturated_steps: np.ndarray   # (n,) of those, steps with a joint at its effort limit
@@ -255,7 +256,8 @@ def simulate(b: bp.Biped, body_mass_kg: float, t: np.ndarray, Q: np.ndarray, dow
         "fall_cause_where": where,
         "saturated_pct": 100.0 * saturated / done, "physics_hz": 1.0 / dt, "friction": mjcf.FRICTION,
         "wall_s": wall, "realtime_x": float(done * dt / wall)}
-    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, xml, counts, saturated_steps, ratio)
+    return Simulation(summary, cop, base, tilt, load, np.array(strip_qpos), feet, plan_soles, xml, counts, saturated_steps,
+                      ratio)
 
 
 def _triggers(b: bp.Biped, plan: dict, t, ts, down, sens, col, planned_zmp, feet, names, floor_z, saturated,

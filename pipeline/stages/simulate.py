@@ -134,6 +134,8 @@ def sole_columns(feet: dict, planned: dict, down: dict) -> dict:
     return out
 
 
+NO_GL = ("no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); install "
+         "OSMesa (Debian: libosmesa6) or EGL (libegl1), or set MUJOCO_GL")
 NOT_RENDERED = "not rendered in the run (gaitware simulate --strips renders it; the report renders the strips it shows)"
 
 
@@ -157,7 +159,6 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
         if Q is None:
             continue
         sim = physics.simulate(b, mass, t, Q, down, target)
-        planned = bp.sole_points(b, Q)
         variant = row["variant"] if which == "after" else before_variant(row)
         summaries.append({"walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
                           "trajectory_variant": variant, "body": row["body"], "body_kind": row["body_kind"],
@@ -168,11 +169,10 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
             "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
             "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load,
             "physics_steps": sim.steps.astype(np.int32), "saturated_steps": sim.saturated_steps.astype(np.int32),
-            "torque_ratio_max": sim.torque_ratio, **sole_columns(sim.feet, planned, down)}))
+            "torque_ratio_max": sim.torque_ratio, **sole_columns(sim.feet, sim.planned_feet, down)}))
         if which == "after" and opts.strip:
             if GL_BACKEND is None:      # the strip is optional where nothing can render; a failing renderer is a failure
-                note = "no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); " \
-                       "install OSMesa (Debian: libosmesa6) or EGL (libegl1), or set MUJOCO_GL"
+                note = NO_GL
             else:
                 with timing.part("render"):
                     strip = _strip(sim, Q)
