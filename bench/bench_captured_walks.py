@@ -31,7 +31,7 @@ def main():
             print(f"  {SHARED} is absent: the sample alone")
         t0 = time.perf_counter()
         derived_of(raw, derived, (kinematics.run, gait.run, dynamics.run, stabilize.run, retarget.run,
-                                  lambda d: simulate.run(d, simulate.SimulateOptions(strip=False))))
+                                  lambda d: simulate.run(d, simulate.SimulateOptions(before=True))))
         wall = time.perf_counter() - t0
         con = catalog.connect(derived)
         sims = con.execute("SELECT s.walk_id, s.variant, s.trajectory, s.fell, s.time_to_fall_s, s.fall_cause, "

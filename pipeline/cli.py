@@ -177,7 +177,7 @@ def _retarget(args, raw, derived) -> list[str]:
 def _simulate(args, raw, derived) -> list[str]:
     from pipeline.stages import simulate
     opts = simulate.SimulateOptions(walks=tuple(getattr(args, "walk", None) or ()),
-                                    strip=getattr(args, "strips", False))
+                                    strip=getattr(args, "strips", False), before=getattr(args, "before", False))
     s = simulate.run(derived, opts, force=args.force)
     return [f"simulate: {s['walks']} walks, {s['ok']} ok, {s['failed']} failed ({s['written']} (re)written); "
             "results: gaitware sql \"SELECT walk_id, variant, trajectory, fell, cop_rms_mm, foot_slip_mm FROM "
@@ -656,16 +656,21 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                     "repeatable, e.g. --variant period_1.2s)")
     rt.set_defaults(func=cmd_stages)
 
-    sm = sub.add_parser("simulate", parents=stage, help="stage 9: every walk replayed in MuJoCo, as planned and "
-                        "before stabilization (simulation, simulation_frames, DERIVED/simulation/<walk>.png)")
+    sm = sub.add_parser("simulate", parents=stage, help="stage 9: every walk replayed in MuJoCo as planned, and with "
+                        "--before as it was before stabilization (simulation, simulation_frames, "
+                        "DERIVED/simulation/<walk>.png)")
     sm.add_argument("--walk", action="append", help="only this walk_id (repeatable; default every walk)")
     sm.add_argument("--strips", action="store_true", help="render each walk's PNG strip in the run (OSMesa or EGL, "
                     "about 0.2 s a walk); without it the report renders the strips it shows")
+    sm.add_argument("--before", action="store_true", help="also replay each walk as it was before stabilization and "
+                    "store it (trajectory = 'before'; about a third of the stage's time); without it the report "
+                    "replays the walks it shows")
     sm.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[raw_opt, *stage, ingest_opts, fit_opts, kin_opts, gait_opts, stab_opts],
                         help="run every stage in order (what `make all` calls)")
     al.add_argument("--strips", action="store_true", help="as gaitware simulate --strips")
+    al.add_argument("--before", action="store_true", help="as gaitware simulate --before")
     al.add_argument("--profile", action="store_true",
                     help="print where the run's time went, per stage and part, and write the run_profile table")
     al.set_defaults(func=cmd_stages)

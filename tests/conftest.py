@@ -67,7 +67,7 @@ def sample_db(tmp_path_factory):
     stabilize.run(derived)
     synthesize.run(derived, synthesize.default_specs(derived))
     retarget.run(derived)
-    simulate.run(derived, simulate.SimulateOptions(strip=True))
+    simulate.run(derived, simulate.SimulateOptions(strip=True, before=True))
     quality.refresh(derived)
     return derived, summary
 

@@ -34,7 +34,7 @@ def test_parts_are_exclusive_and_add_up_to_what_they_timed():
 def test_a_profiled_run_accounts_for_its_wall_time(tmp_path):
     """`gaitware all -j 1 --profile --strips` on the sample: its run_profile file has the table's
     contract, every stage of the run has parts in
-    run_profile, their sum is the run's wall time less what was not measured (the imports
+    run_profile (no "before" replays without --before), their sum is the run's wall time less what was not measured (the imports
     before the run began, a few percent), never more, and the printed breakdown says the same."""
     derived = tmp_path / "derived"
     t0 = time.perf_counter()
@@ -46,7 +46,9 @@ def test_a_profiled_run_accounts_for_its_wall_time(tmp_path):
     assert pq.read_schema(path).remove_metadata().equals(schema.arrow_schema("run_profile"))
     con = catalog.connect(derived)
     df = con.execute("SELECT * FROM run_profile").df()
+    replayed = con.execute("SELECT DISTINCT trajectory FROM simulation").fetchall()
     con.close()
+    assert replayed == [("after",)]       # the "before" replays only with --before (issue 27)
     wall = df.loc[df.stage == "run", "seconds"].item()
     parts = df[df.stage != "run"]
     assert set(parts.stage) == set(profile.ORDER)

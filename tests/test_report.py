@@ -148,26 +148,35 @@ def test_compare_a_human_walk_with_its_h7_retarget(reports):
         report.compare(derived, out, a, "variant=as_measured")
 
 
-def test_a_run_without_strips_leaves_them_to_the_report(sample_db, tmp_path):
+def test_a_run_without_strips_or_before_leaves_them_to_the_report(sample_db, tmp_path):
     """`simulate` without --strips renders none and says so in strip_note; the report renders
     the strip of each walk page it writes, and it is the one the run renders with --strips, byte
-    for byte (the replay is deterministic)."""
+    for byte (the replay is deterministic). Without --before (issue 27) the run stores no
+    "before" replay; each walk page replays it and shows the row the --before run stored."""
     import base64
     import shutil
 
     from pipeline.stages import simulate
     derived, _ = sample_db
-    if simulate.GL_BACKEND is None:
-        pytest.skip("no OpenGL for offscreen rendering here (no display, OSMesa or EGL; Debian: libosmesa6)")
     work = tmp_path / "derived"
     shutil.copytree(derived, work)
     assert simulate.run(work, simulate.SimulateOptions())["failed"] == 0
     con = catalog.connect(work)
-    sims = con.execute("SELECT walk_id, variant, strip_png, strip_note FROM simulation WHERE trajectory = 'after'").df()
+    sims = con.execute("SELECT walk_id, variant, trajectory, strip_png, strip_note FROM simulation").df()
     con.close()
-    assert len(sims) >= 3 and sims.strip_png.isna().all() and (sims.strip_note == simulate.NOT_RENDERED).all()
+    assert len(sims) >= 3 and (sims.trajectory == "after").all()
+    assert sims.strip_png.isna().all() and (sims.strip_note == simulate.NOT_RENDERED).all()
+    con = catalog.connect(derived)
+    stored = con.execute("SELECT walk_id, variant, cop_rms_mm, fell FROM simulation WHERE trajectory = 'before'").df()
+    con.close()
+    assert len(stored) >= 3
     out = tmp_path / "reports"
     report.build(work, out)
+    for r in stored.itertuples():
+        cells = _row((out / report.walk_name(r.walk_id, r.variant)).read_text(), ":before")
+        assert report.cell(round(r.cop_rms_mm, 3)) in cells and report.cell(r.fell) in cells, (r, cells)
+    if simulate.GL_BACKEND is None:
+        pytest.skip("no OpenGL for offscreen rendering here (no display, OSMesa or EGL; Debian: libosmesa6)")
     for r in sims.itertuples():
         page = (out / report.walk_name(r.walk_id, r.variant)).read_text()
         rendered = (derived / "simulation" / f"{store.safe_name(r.walk_id + '.' + r.variant)}.png").read_bytes()

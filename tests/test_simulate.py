@@ -128,6 +128,25 @@ def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     assert before.fell and pd.notna(before.fall_cause) and before.fall_cause != 'unknown', before
 
 
+def test_a_walk_replayed_before_stabilization_on_demand_is_the_one_simulate_before_stores(sample_db):
+    """Issue 27: the run replays the "before" trajectory only with --before; the report replays
+    it for the page it draws (simulate.before_replay). Both are the same deterministic replay:
+    every column equal but the wall-clock ones."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    for wid, variant in ((PAPER, "stabilized"), ("pycgm.subject01.Movement_trial", "h7")):
+        row = next(r for r in store.walks(derived) if r["walk_id"] == wid and r["variant"] == variant)
+        summary, frames = simulate.before_replay(derived, row)
+        stored = con.execute("SELECT * FROM simulation WHERE walk_id = ? AND variant = ? AND trajectory = 'before'",
+                             [wid, variant]).df().iloc[0]
+        for k, v in summary.items():
+            if k not in ("wall_s", "realtime_x"):
+                assert v == stored[k] or (pd.isna(v) and pd.isna(stored[k])), (wid, k, v, stored[k])
+        kept = con.execute("SELECT * FROM simulation_frames WHERE walk_id = ? AND variant = ? AND trajectory = 'before' "
+                           "ORDER BY frame", [wid, variant]).df()
+        pd.testing.assert_frame_equal(frames[kept.columns].reset_index(drop=True), kept, check_dtype=False)
+
+
 def test_every_walk_of_the_sample_is_simulated_and_recorded(sample_db):
     derived, _ = sample_db
     con = catalog.connect(derived)

@@ -914,14 +914,23 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
     if outputs is None or outputs.empty:
         return pd.DataFrame(rows)
     signs = signs or MOMENT_SIGNS
+    # grouped once: filtering the tables' string columns for each comparison costs more than it
+    wanted = {S + name for S in "LR" for name in ["GroundReactionForce"] + [m[1] for ms in PIG_MOMENTS.values() for m in ms]}
+    by_output = dict(tuple(outputs[outputs["output"].isin(wanted)].groupby("output", sort=False)))
+    by_dof = dict(tuple(loads[loads.known].groupby(["joint", "dof"], sort=False)))
+    stances = {}
+    for S, down in (("L", "left_down"), ("R", "right_down")):
+        stances[S] = vendor_stance(by_output.get(f"{S}GroundReactionForce"), S)
+        if stances[S] is None and stability is not None and not stability.empty:
+            stances[S] = stability.loc[stability[down].astype(bool), "frame"].to_numpy()
     for joint, maps in PIG_MOMENTS.items():
-        for side, S, down in (("l", "L", "left_down"), ("r", "R", "right_down")):
-            stance = vendor_stance(outputs, S)
-            if stance is None and stability is not None and not stability.empty:
-                stance = stability.loc[stability[down].astype(bool), "frame"].to_numpy()
+        for side, S in (("l", "L"), ("r", "R")):
+            stance = stances[S]
             for dof, label, comp, plane in maps:
-                ref = outputs[outputs["output"] == S + label]
-                ours = loads[(loads.joint == f"{joint}_{side}") & (loads.dof == dof) & loads.known]
+                ref = by_output.get(S + label)
+                ours = by_dof.get((f"{joint}_{side}", dof))
+                if ref is None or ours is None:
+                    continue
                 if stance is not None:
                     ours = ours[ours.frame.isin(stance)]
                 if ref.empty or ours.empty:
@@ -930,8 +939,9 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
                 # says ('Nmm' in these files): peaks of ~1300 N mm for a 47.5 kg ankle are N mm/kg
                 unit = str(ref["unit"].iloc[0]).lower()
                 scale = 1e-3 if "mm" in unit else 1.0
-                r = ref.set_index("frame")["xyz"[comp]] * scale
-                o = ours.set_index("frame")["torque_nm_per_kg"] * signs.get((joint, dof), 1.0)
+                r = pd.Series(ref["xyz"[comp]].to_numpy() * scale, index=ref["frame"].to_numpy())
+                o = pd.Series(ours["torque_nm_per_kg"].to_numpy() * signs.get((joint, dof), 1.0),
+                              index=ours["frame"].to_numpy())
                 row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, S + label, o, r, "N m/kg", 5,
                                  "all" if stance is None else "stance")
                 if row:

@@ -559,16 +559,19 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
         minus the vendor's (in ``units``), ``corr`` (Pearson correlation), ``n_frames``,
         ``units`` and ``phase``; None where fewer than ``min_frames`` frames are in common.
     """
-    both = pd.concat([ours, ref], axis=1, keys=["ours", "ref"]).dropna()
-    both = both[both["ref"] != 0]
-    if len(both) < min_frames:
+    ours, ref = ours.dropna(), ref.dropna()
+    ref = ref[ref != 0]
+    # the frames both have, in frame order (each series has a frame once)
+    _, io, ir = np.intersect1d(ours.index.to_numpy(), ref.index.to_numpy(), assume_unique=True, return_indices=True)
+    if len(io) < min_frames:
         return None
-    diff = both["ours"] - both["ref"]
+    a, b = ours.to_numpy(float)[io], ref.to_numpy(float)[ir]
+    diff = pd.Series(a - b)
     return {"capture_id": cid, "quantity": quantity, "joint": joint, "dof": dof, "plane": plane,
             "reference": "vicon_pig", "reference_output": reference_output,
             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
-            "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(both["ours"], both["ref"])[0, 1]),
-            "n_frames": int(len(both)), "units": units, "phase": phase}
+            "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(a, b)[0, 1]),
+            "n_frames": int(len(io)), "units": units, "phase": phase}
 
 
 def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame | None) -> pd.DataFrame:
@@ -601,7 +604,8 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
         return pd.DataFrame(rows)
     # grouped once: filtering the tables' string columns for each of the 60 comparisons costs more
     # than the comparisons
-    by_output = dict(tuple(outputs.groupby("output", sort=False)))
+    wanted = {S + label for maps in PIG_REFERENCE.values() for _, label, _, _ in maps for S in "LR"}
+    by_output = dict(tuple(outputs[outputs["output"].isin(wanted)].groupby("output", sort=False)))
     by_dof = dict(tuple(angles[angles["valid"]].groupby(["joint", "dof"], sort=False)))
     for joint, maps in PIG_REFERENCE.items():
         for side, S in (("l", "L"), ("r", "R")):
@@ -612,8 +616,8 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
                     continue
                 unit = str(ref["unit"].iloc[0]).lower()
                 scale = 1.0 if unit.startswith("deg") or unit == "" else np.degrees(1.0)
-                r = ref.set_index("frame")["xyz"[comp]] * scale
-                o = np.degrees(ours.set_index("frame")["angle_rad"])
+                r = pd.Series(ref["xyz"[comp]].to_numpy() * scale, index=ref["frame"].to_numpy())
+                o = pd.Series(np.degrees(ours["angle_rad"].to_numpy()), index=ours["frame"].to_numpy())
                 row = comparison(capture_id, "angle", f"{joint}_{side}", dof, plane, S + label, o, r, "deg")
                 if row:
                     rows.append(row)

@@ -312,6 +312,11 @@ def _simulation(con, row: dict, derived: Path) -> list:
         return []
     f = _q(con, "SELECT trajectory, time_s, cop_x_m, cop_y_m, planned_x_m, planned_y_m FROM simulation_frames "
                 "WHERE walk_id = ? AND variant = ? ORDER BY time_s", (wid, variant))
+    replayed = None if (sim.trajectory == "before").any() else simulate.before_replay(derived, row)
+    if replayed:        # the run stores it only with --before: replayed for this page
+        sim = pd.concat([sim, pd.DataFrame([replayed[0]])[sim.columns.intersection(list(replayed[0]))]],
+                        ignore_index=True)
+        f = pd.concat([f, replayed[1][f.columns]], ignore_index=True)
     figs = []
     for axis in ("x", "y"):
         planned = f[f.trajectory == "after"]

@@ -23,7 +23,7 @@ from pipeline.sim import physics
 from pipeline.stages import retarget
 from pipeline.stages.runner import Stage
 
-SIMULATE_VERSION = "9"
+SIMULATE_VERSION = "10"
 STAGE = Stage("simulate", SIMULATE_VERSION, reads=("walks", "pelvis_pose", "joint_angles", "robot_trajectories", "stability", "zmp"),
               writes=("simulation", "simulation_frames", "stage_failures"))
 STRIP_FRAMES = 6               # pictures in a walk's PNG strip
@@ -44,6 +44,7 @@ GL_BACKEND = os.environ.get("MUJOCO_GL") or ("glfw" if os.environ.get("DISPLAY")
 class SimulateOptions:
     walks: tuple = ()          # walk ids (default: every walk)
     strip: bool = False        # a PNG strip of each walk in the run (--strips); else the report renders the ones it shows
+    before: bool = False       # each walk also replayed as before stabilization (--before); else the report replays the ones it shows
 
 
 def _trajectory(derived: Path, row: dict, model, variant: str, frames: np.ndarray | None = None):
@@ -69,10 +70,10 @@ def before_variant(row: dict) -> str:
     return "initial" if row["variant"] == "stabilized" else f"{row['variant']}_initial"
 
 
-def walk(derived: Path, row: dict) -> tuple:
+def walk(derived: Path, row: dict, before: bool = True) -> tuple:
     """(biped, mass kg, frames, t, {"after": Q, "before": Q or None}, feet down, planned ZMP)
-    of a ``walks`` row: the planned (stabilized) trajectory, the one before it, the soles'
-    planned contact and the target ZMP."""
+    of a ``walks`` row: the planned (stabilized) trajectory, the one before it (None where its
+    tables do not keep it, or ``before`` is False), the soles' planned contact and the target ZMP."""
     if row["body_kind"] == "robot":
         name = row["body"]
         if not (robots.ROBOTS / f"{name}.toml").exists():
@@ -83,7 +84,7 @@ def walk(derived: Path, row: dict) -> tuple:
         model = retarget.human_walk(derived, row)[0]
         b = bp.of_human(model)
     frames, t, Q = _trajectory(derived, row, model, row["variant"])
-    before = _trajectory(derived, row, model, before_variant(row), frames)
+    before = _trajectory(derived, row, model, before_variant(row), frames) if before else None
     stab = retarget.walk_rows(derived, "stability", row).set_index("frame").reindex(frames)
     down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
     zmp = retarget.walk_rows(derived, "zmp", row)
@@ -145,31 +146,48 @@ def strip_png(derived: Path, row: dict) -> bytes | None:
     cannot render offscreen; a renderer that fails raises."""
     if GL_BACKEND is None:
         return None
-    b, mass, _, t, trajs, down, target = walk(derived, row)
+    b, mass, _, t, trajs, down, target = walk(derived, row, before=False)
     sim = physics.simulate(b, mass, t, trajs["after"], down, target)
     with timing.part("render"):
         return _strip(sim, trajs["after"])
 
 
+def _replay(row: dict, which: str, walked: tuple) -> tuple:
+    """(``simulation`` row, ``simulation_frames`` rows, the Simulation) of one of a walk's
+    trajectories, ``which`` "after" or "before", replayed in MuJoCo."""
+    b, mass, frames, t, trajs, down, target = walked
+    sim = physics.simulate(b, mass, t, trajs[which], down, target)
+    summary = {"walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
+               "trajectory_variant": row["variant"] if which == "after" else before_variant(row),
+               "body": row["body"], "body_kind": row["body_kind"], "body_mass_kg": mass, **sim.summary}
+    per_frame = pd.DataFrame({
+        "walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
+        "frame": frames.astype(np.int32), "time_s": t, "cop_x_m": sim.cop[:, 0], "cop_y_m": sim.cop[:, 1],
+        "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
+        "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load,
+        "physics_steps": sim.steps.astype(np.int32), "saturated_steps": sim.saturated_steps.astype(np.int32),
+        "torque_ratio_max": sim.torque_ratio, **sole_columns(sim.feet, sim.planned_feet, down)})
+    return summary, per_frame, sim
+
+
+def before_replay(derived: Path, row: dict) -> tuple | None:
+    """A ``walks`` row replayed now as it was before stabilization: (its ``simulation`` row, its
+    ``simulation_frames`` rows), the same as ``gaitware simulate --before`` stores (the replay
+    is deterministic); None where its tables do not keep that trajectory."""
+    walked = walk(derived, row)
+    return None if walked[4]["before"] is None else _replay(row, "before", walked)[:2]
+
+
 def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
     """One walk's tables (and its strip): a worker's unit."""
-    b, mass, frames, t, trajs, down, target = walk(derived, row)
+    walked = walk(derived, row, before=opts.before)
     summaries, per_frame, strip, note = [], [], None, None
-    for which, Q in trajs.items():
+    for which, Q in walked[4].items():
         if Q is None:
             continue
-        sim = physics.simulate(b, mass, t, Q, down, target)
-        variant = row["variant"] if which == "after" else before_variant(row)
-        summaries.append({"walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
-                          "trajectory_variant": variant, "body": row["body"], "body_kind": row["body_kind"],
-                          "body_mass_kg": mass, **sim.summary})
-        per_frame.append(pd.DataFrame({
-            "walk_id": row["walk_id"], "variant": row["variant"], "trajectory": which,
-            "frame": frames.astype(np.int32), "time_s": t, "cop_x_m": sim.cop[:, 0], "cop_y_m": sim.cop[:, 1],
-            "planned_x_m": target[:, 0], "planned_y_m": target[:, 1], "base_x_m": sim.base[:, 0],
-            "base_y_m": sim.base[:, 1], "base_z_m": sim.base[:, 2], "tilt_deg": sim.tilt_deg, "load_bw": sim.load,
-            "physics_steps": sim.steps.astype(np.int32), "saturated_steps": sim.saturated_steps.astype(np.int32),
-            "torque_ratio_max": sim.torque_ratio, **sole_columns(sim.feet, sim.planned_feet, down)}))
+        summary, frames, sim = _replay(row, which, walked)
+        summaries.append(summary)
+        per_frame.append(frames)
         if which == "after" and opts.strip:
             if GL_BACKEND is None:      # the strip is optional where nothing can render; a failing renderer is a failure
                 note = NO_GL
@@ -184,7 +202,7 @@ def _outputs(derived: Path, row: dict, opts: SimulateOptions, uid: str) -> list:
 
 
 def run(derived: Path, opts: SimulateOptions = SimulateOptions(), force: bool = False) -> dict:
-    """Simulate every walk (or ``opts.walks``), each once as planned and once before its
+    """Simulate every walk (or ``opts.walks``) as planned and, with ``opts.before``, before its
     stabilization where kept; a walk whose simulation fails is recorded in ``stage_failures``
     (a fall is a result, not a failure)."""
     from pipeline import store

@@ -46,11 +46,22 @@ def view_sql(derived: Path, table: str, files: list[Path]) -> str:
     # every file under the table's folder by one pattern; compacted partitions file by file
     source = rel(root / "**" / "*.parquet") if not compacted else "[" + ", ".join(map(rel, files)) + "]"
     # files written before a column was added to the contract still answer, with NULL there
-    present = set().union(*(pq.read_schema(f).names for f in files))
+    present = _present(files, {c for c, _ in cols})
     sel = ", ".join(f"CAST({quote_ident(c) if c in present else 'NULL'} AS {t}) AS {quote_ident(c)}"
                     for c, t in cols)
     return (f"CREATE VIEW {quote_ident(table)} AS SELECT {sel} FROM read_parquet({source}, "
             f"hive_partitioning = true, union_by_name = true)")
+
+
+def _present(files: list[Path], wanted: set) -> set:
+    """The columns of ``wanted`` that at least one of ``files`` has: their schemas read until all
+    are found (one file, as a rule: a build reads one footer a table, not one a file)."""
+    present = set()
+    for f in files:
+        present |= wanted & set(pq.read_schema(f).names)
+        if present == wanted:
+            break
+    return present
 
 
 # views beside the tables': a renamed table under its old name (kept for one release), and the
