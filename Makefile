@@ -6,6 +6,7 @@ STAMP  := $(VENV)/.installed
 RAW     ?= raw
 DERIVED ?= derived
 REPORTS ?= reports
+REFERENCE ?= everyone
 
 .PHONY: all test bench report fuzz install clean
 
@@ -19,7 +20,7 @@ $(STAMP): pyproject.toml
 
 all: $(STAMP)
 	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED)
-	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS)
+	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS) --reference "$(REFERENCE)"
 
 test: $(STAMP)
 	$(BIN)/ruff check pipeline tests bench
@@ -33,7 +34,7 @@ fuzz: $(STAMP)
 	GAITWARE_FUZZ_EXAMPLES=$${FUZZ_EXAMPLES:-500} $(BIN)/python -m pytest -q tests/test_production.py -k mutated
 
 report: $(STAMP)
-	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS)
+	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS) --reference "$(REFERENCE)"
 
 clean:
 	rm -rf $(VENV) $(DERIVED)/tables $(DERIVED)/state $(DERIVED)/gait.duckdb

@@ -356,16 +356,31 @@ def _relocatable(derived: Path) -> None:
 
 
 def cmd_report(args) -> int:
-    from pipeline import report
+    from pipeline import report, store
     derived = _derived(args)
     out = _outside_data(args.out, derived, "--out")
     _relocatable(derived)
     if args.compare:
         path = report.compare(derived, out, *args.compare, include_implausible=args.include_implausible)
         print(f"report: {path}")
+        if args.pdf:
+            print(f"report: {report.print_pdf(path)}")
         return 0
-    s = report.build(derived, out)
+    if args.reference is not None:
+        with store.run_lock(derived):        # it writes reference_curves and gait_scores
+            s = report.build(derived, out, args.reference)
+    else:
+        s = report.build(derived, out)
     print(f"report: {out / 'index.html'}: {s['captures']} capture pages, {s['walks']} walk pages")
+    if s["reference_note"]:
+        print(f"report: {s['reference_note']}")
+    elif args.reference is not None:
+        print(f"report: scores against {args.reference}: gaitware sql \"SELECT * FROM gait_scores WHERE variable = 'GPS'\"")
+    if args.pdf:
+        for i, page in enumerate(s["capture_pages"], 1):
+            pdf = report.print_pdf(page)
+            print(f"[pdf] {i}/{len(s['capture_pages'])} {pdf.name}", flush=True)
+        print(f"report: {len(s['capture_pages'])} capture pages printed to PDF beside their HTML (A4)")
     return 0
 
 
@@ -698,8 +713,15 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
     rp.add_argument("--out", default=os.environ.get("REPORTS", "reports"), help="folder (default reports, or "
                     "$REPORTS; never inside DERIVED or RAW)")
     rp.add_argument("--compare", nargs=2, metavar=("A", "B"),
-                    help="a page setting two selections side by side, each subject=ID, capture=ID and/or "
-                         "variant=NAME, comma-separated (e.g. --compare variant=as_measured variant=load_back_10kg)")
+                    help="a page setting two selections side by side, each subject=ID, capture=ID, condition=NAME, "
+                         "group=NAME (of schema/references/) and/or variant=NAME, comma-separated (e.g. --compare "
+                         "variant=as_measured variant=load_back_10kg), with B - A, its 95%% CI and an SPM{t} test")
+    rp.add_argument("--reference", metavar="NAME", help="a reference group drawn as a grey band behind every curve, "
+                    "and each capture's Gait Profile Score against it (gait_scores): a name of schema/references/ "
+                    "(everyone, adults) or an SQL condition over captures c and subjects s, e.g. \"s.height_m > 1.6\"; "
+                    "at least 3 subjects")
+    rp.add_argument("--pdf", action="store_true", help="also print each capture page (or the comparison) to PDF "
+                    "beside its HTML, A4, with headless Chromium")
     rp.add_argument("--include-implausible", action="store_true",
                     help="with --compare: keep the captures capture_quality calls implausible or failed (left out by default)")
     rp.set_defaults(func=cmd_report)

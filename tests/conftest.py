@@ -72,6 +72,36 @@ def sample_db(tmp_path_factory):
     return derived, summary
 
 
+def measure(raw: Path, derived: Path) -> None:
+    """RAW through every stage that measures (ingest to dynamics), then capture_quality."""
+    from pipeline.stages import dynamics, fit, gait, ingest, kinematics
+    from pipeline.store import quality
+    ingest.run(raw, derived)
+    fit.run(derived, raw=raw)
+    kinematics.run(derived)
+    gait.run(derived)
+    dynamics.run(derived)
+    quality.refresh(derived)
+
+
+@pytest.fixture(scope="session")
+def lab(tmp_path_factory):
+    """../shared/data laid out as labs keep their databases (tests/labs.py), measured once:
+    (RAW, DERIVED, a connection to it)."""
+    import labs
+
+    from pipeline.store import catalog
+    shared_path("plugingait")
+    shared_path("opensim-gait2354")
+    root = tmp_path_factory.mktemp("labs")
+    raw = labs.lay_out(root, SHARED)
+    derived = root / "derived"
+    measure(raw, derived)
+    con = catalog.connect(derived)
+    yield raw, derived, con
+    con.close()
+
+
 def phantom_walk_lab(root: Path, rate: float = 100.0):
     """A fitted phantom (Plug-in Gait full body, 1.70 m, 68 kg) with a 330-frame walk, run
     through every stage with no filtering. Returns (model, true Q, write_c3d truth, DERIVED)."""

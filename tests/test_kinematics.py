@@ -24,7 +24,7 @@ def phantom_lab(tmp_path_factory):
 def test_ik_recovers_the_phantom_walk(phantom_lab):
     model, Q, truth, con = phantom_lab
     a = con.execute("SELECT frame, joint || '_' || dof AS name, angle_rad FROM joint_angles "
-                    "WHERE walk_id = 'phantom.p1.walk' AND joint != 'pelvis'").df()
+                    "WHERE walk_id = 'phantom.p1.walk' AND joint != 'pelvis' AND dof != 'progression'").df()
     wide = a.pivot(index="frame", columns="name", values="angle_rad").sort_index()
     err = [wide[n].to_numpy() - Q[:, model.joints[model.getJointId(n)].idx_q] for n in wide.columns]
     rms_deg = np.degrees(np.sqrt(np.mean(np.square(err))))
@@ -79,6 +79,21 @@ def test_plugingait_sagittal_angles_against_vicon(pig_results):
     assert mean["hip"] < 3.0 and mean["knee"] < 4.0 and mean["ankle"] < 3.0, mean
     assert worst.max() < 5.0, worst
     assert (sag["corr"] > 0.9).mean() > 0.9
+
+
+def test_foot_progression_against_plugingait(pig_results):
+    """Issue 24: each foot's progression angle (the heel-toe line on the floor against the
+    walking direction, internal +) against Plug-in Gait's FootProgressAngles on every fixture.
+    Measured: mean RMS 9.1 deg left, 10.1 right, mostly an offset (ours 5-6 deg more external:
+    the sole's axis of the static, not the ankle centre to the toe marker); correlation 0.77 and
+    0.72. The sign is Plug-in Gait's: flipped, every correlation turns negative."""
+    rows = pd.concat([v[5]["validation"].assign(trial=k) for k, v in pig_results.items()])
+    fp = rows[rows.dof == "progression"]
+    having = [k for k, v in pig_results.items() if v[4] is not None and (v[4].output == "LFootProgressAngles").any()]
+    assert set(fp.joint) == {"foot_l", "foot_r"} and len(having) >= 5 and len(fp) == 2 * len(having)
+    assert fp.groupby("joint")["rms"].mean().max() < 12.0 and fp["rms"].max() < 16.0
+    assert fp.groupby("joint")["corr"].mean().min() > 0.6 and (fp["corr"] > 0).all()
+    assert fp["mean_diff"].mean() < 0          # ours more external, as measured
 
 
 @pytest.fixture(scope="module")

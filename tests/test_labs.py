@@ -8,35 +8,12 @@ import labs
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import SHARED, shared_path
+from conftest import measure, shared_path
 
 from pipeline.io import c3dtables
 from pipeline.io.c3dfile import read_c3d
-from pipeline.stages import dynamics, fit, gait, ingest, kinematics
+from pipeline.stages import ingest
 from pipeline.store import catalog, quality
-
-
-@pytest.fixture(scope="module")
-def lab(tmp_path_factory):
-    shared_path("plugingait")
-    shared_path("opensim-gait2354")
-    root = tmp_path_factory.mktemp("labs")
-    raw = labs.lay_out(root, SHARED)
-    derived = root / "derived"
-    _measure(raw, derived)
-    con = catalog.connect(derived)
-    yield raw, derived, con
-    con.close()
-
-
-def _measure(raw, derived):
-    """RAW through every stage that measures (ingest to dynamics), then capture_quality."""
-    ingest.run(raw, derived)
-    fit.run(derived, raw=raw)
-    kinematics.run(derived)
-    gait.run(derived)
-    dynamics.run(derived)
-    quality.refresh(derived)
 
 
 def q(con, sql, params=()):
@@ -262,7 +239,7 @@ def test_implausible_results_are_flagged_kept_and_left_out(lab, tmp_path):
     shutil.copytree(raw / "mass", work_raw / "mass")
     shutil.copytree(raw / "study" / "P02", work_raw / "study" / "P02")
     (work_raw / "mass" / "M01" / "subject.toml").write_text("mass_kg = 24.0\n")
-    _measure(work_raw, work)
+    measure(work_raw, work)
     con = catalog.connect(work)
     try:
         cq = q(con, "SELECT stage, status, reasons FROM capture_quality WHERE capture_id = 'mass.M01.M01_walk'")
@@ -288,7 +265,7 @@ def test_implausible_results_are_flagged_kept_and_left_out(lab, tmp_path):
     (work_raw / "mass" / "M02").mkdir()
     for p in (work_raw / "mass" / "M01").glob("*.c3d"):
         shutil.copy(p, work_raw / "mass" / "M02" / p.name.replace("M01", "M02"))
-    _measure(work_raw, work)
+    measure(work_raw, work)
     out = run("report", "--out", str(tmp_path / "r"), "--compare", "subject=noFlatFoot", "subject=study.P02",
               "--include-implausible")
     assert out.returncode == 2 and "'noFlatFoot' names 2 subjects (mass.M01, mass.M02)" in out.stderr

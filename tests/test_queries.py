@@ -284,7 +284,7 @@ def test_the_stair_descent_is_flagged_where_its_rigid_model_gives_way(sample_db)
     sub = _table(derived, "subjects").set_index("subject_id").loc["pycgm.subject01"]
     model = human.load_urdf(derived / sub.model_path)
     ja = _table(derived, "joint_angles")
-    ja = ja[(ja.walk_id == cid) & (ja.variant == "as_measured") & ja.valid & (ja.joint != "pelvis")]
+    ja = ja[(ja.walk_id == cid) & (ja.variant == "as_measured") & ja.valid & (ja.joint != "pelvis") & (ja.dof != "progression")]
     margin, share = np.radians(1.0), {}
     for (joint, dof), g in ja.groupby(["joint", "dof"]):
         j = model.getJointId(f"{joint}_{dof}")

@@ -3,7 +3,6 @@ every figure has content, and the numbers shown equal SQL on the same tables."""
 import re
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from pipeline import report, store
@@ -33,7 +32,10 @@ def test_every_page_builds_and_every_link_resolves(reports):
         text = p.read_text()
         # nothing to fetch: no scripts, styles or images from elsewhere (xmlns URIs are names, not
         # loads; a simulation's PNG strip is inline, a data: URI)
-        assert not re.search(r"<script|<link|<iframe|src=(?!'data:image/png;base64,)|@import|url\((?!#)", text), p
+        assert not re.search(r"<link|<iframe|src=(?!'data:image/png;base64,)|@import|url\((?!#)|fetch\(|XMLHttpRequest",
+                             text), p
+        # one inline script: the tables' sorting (report.SORT_JS)
+        assert re.findall(r"<script>(.*?)</script>", text, re.S) == [report.SORT_JS], p
         for href in re.findall(r"href=['\"]([^'\"]+)['\"]", text):
             if href.startswith("#"):            # an SVG's own marker or clip path
                 assert f'id="{href[1:]}"' in text, (p, href)
@@ -66,19 +68,19 @@ def test_the_numbers_shown_are_the_databases(reports):
         assert _row(page, f":{it}")[1] == report.cell(mean)
 
 
-def _peak_cycle_mean(con, cycles, ids, variant: str) -> float:
-    """The largest |mean over cycles| of the knee flexion moment (N m/kg) at each % of the cycle,
-    either side, from the stored joint_loads and gait_cycles by pandas (not the page's SQL)."""
+def _frame_peaks(con, cycles, ids, variant: str) -> np.ndarray:
+    """Each cycle's largest internal knee extensor moment (N m/kg, the clinical sign: minus our
+    knee flexion torque) over its frames, from joint_loads and gait_cycles by pandas (not the
+    page's interpolated curves): cycles with 90 % of their frames known."""
     loads = con.execute("SELECT walk_id, joint, frame, torque_nm_per_kg FROM joint_loads WHERE variant = ? AND known "
                         "AND dof = 'flexion' AND joint IN ('knee_l', 'knee_r')", [variant]).df()
-    parts = []
+    peaks = []
     for c in cycles[cycles.capture_id.isin(ids)].itertuples():
         joint = "knee_l" if c.side == "left" else "knee_r"
         m = loads[(loads.walk_id == c.capture_id) & (loads.joint == joint) & loads.frame.between(c.start_frame, c.end_frame)]
-        pct = np.floor(100.0 * (m.frame - c.start_frame) / (c.end_frame - c.start_frame) + 0.5).astype(int)  # half up, as SQL
-        parts.append(pd.DataFrame({"side": c.side, "pct": pct, "v": m.torque_nm_per_kg}))
-    means = pd.concat(parts).groupby(["side", "pct"]).v.mean()
-    return float(means.abs().max())
+        if len(m) >= 0.9 * (c.end_frame - c.start_frame + 1):
+            peaks.append(float((-m.torque_nm_per_kg).max()))
+    return np.array(peaks)
 
 
 def test_compare_with_and_without_a_bag(reports):
@@ -90,16 +92,28 @@ def test_compare_with_and_without_a_bag(reports):
     path = report.compare(derived, out, "variant=as_measured", "variant=load_back_10kg", include_implausible=True)
     text = path.read_text()
     assert f"href='compare/{path.name}'" in (out / "index.html").read_text()     # the index links it
-    assert text.count("<svg") == 6
+    assert text.count("<svg") >= 7      # the legend, six curves and, with spm1d, the tests
     con = catalog.connect(derived)
     ids = con.execute("SELECT DISTINCT capture_id FROM kinematics_quality").df().capture_id.tolist()
     cycles = con.execute("SELECT capture_id, side, start_frame, end_frame FROM gait_cycles").df()
-    for variant, key in (("as_measured", "variant=as_measured"), ("load_back_10kg", "variant=load_back_10kg")):
-        peak = _peak_cycle_mean(con, cycles, ids, variant)
-        head = re.findall(r"<th>(.*?)</th>", text)
-        col = head.index("peak knee flexion moment, N m/kg")
-        assert _row(text, f":{key}")[col] == report.cell(peak)
-    assert np.isfinite(peak)
+    head = re.findall(r"<th>(.*?)</th>", text)
+    col = {name: head.index(name) for name in ("n_a", "mean_a", "mean_b", "B - A", "95% CI low", "95% CI high")}
+    speed = con.execute("SELECT avg(speed_m_s), count(*) FROM gait_cycles").fetchone()
+    row = _row(text, "diff:speed")
+    assert row[col["mean_a"]] == report.cell(speed[0]) == row[col["mean_b"]] and row[col["n_a"]] == str(speed[1])
+    # the angles do not change with a bag: B - A is 0
+    knee = con.execute("SELECT avg(m) FROM (SELECT max(degrees(angle_rad)) AS m FROM cycle_curves WHERE joint = "
+                       "'knee_' || left(side, 1) AND dof = 'flexion' GROUP BY capture_id, side, cycle)").fetchone()[0]
+    row = _row(text, "diff:peak knee flexion")
+    assert row[col["mean_a"]] == report.cell(knee) and row[col["B - A"]] == report.cell(0.0)
+    for variant, key in (("as_measured", "mean_a"), ("load_back_10kg", "mean_b")):
+        peaks = _frame_peaks(con, cycles, ids, variant)
+        shown = float(_row(text, "diff:peak knee extensor moment")[col[key]])
+        # the page's curve is interpolated at 101 points: its peak is the frames' to within 3 %
+        assert len(peaks) and shown == pytest.approx(peaks.mean(), rel=0.03), (variant, shown, peaks)
+    row = _row(text, "diff:peak knee extensor moment")
+    lo, hi, d = float(row[col["95% CI low"]]), float(row[col["95% CI high"]]), float(row[col["B - A"]])
+    assert lo <= d <= hi
     with pytest.raises(ValueError, match="give subject"):
         report.compare(derived, out, "session=x", "variant=as_measured")
 

@@ -18,8 +18,9 @@ def test_every_written_table_matches_its_contract(sample_db):
         if files:
             seen.add(name)
     # the sample carries no EVENT group; events are checked on the Plug-in Gait fixtures; only a
-    # profiled run writes run_profile (tests/test_profile.py checks it)
-    assert seen == set(schema.contracts()) - {"events", "run_profile"}
+    # profiled run writes run_profile (tests/test_profile.py checks it), only a report against a
+    # reference reference_curves and gait_scores (tests/test_report_clinical.py)
+    assert seen == set(schema.contracts()) - {"events", "run_profile", "reference_curves", "gait_scores"}
 
 
 def test_every_column_is_documented_once():

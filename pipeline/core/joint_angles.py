@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pipeline.body import human, markersets
+from pipeline.body import human, markersets, sides
 from pipeline.core import filters, ik
 
 # markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
@@ -85,6 +85,7 @@ PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component,
             ("internal_rotation", "HipAngles", 2, "transverse")],
     "knee": [("flexion", "KneeAngles", 0, "sagittal")],
     "ankle": [("dorsiflexion", "AnkleAngles", 0, "sagittal"), ("inversion", "AnkleAngles", 1, "frontal")],
+    "foot": [("progression", "FootProgressAngles", 2, "transverse")],
 }
 
 
@@ -183,6 +184,49 @@ def pelvis_angles(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rel = np.einsum("ij,njk->nik", (P @ R_STAND).T, R)
     a = cardan_zxy(rel)
     return np.column_stack([-a[:, 0], a[:, 1], a[:, 2]]), heading
+
+
+def foot_progression(model, Q: np.ndarray, heading: np.ndarray) -> dict:
+    """Each foot's progression angle: its long axis on the floor against the direction of walking.
+
+    The long axis is the model's heel-to-toe sole line (frames ``foot_<l|r>_heel`` and
+    ``_toe``) projected on the floor; the angle is Plug-in Gait's FootProgressAngles' sign:
+    internal rotation (toe in) positive, on each side.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human, with the sole frames.
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joints (rad).
+    heading : (3,) ndarray
+        The direction of progression, a horizontal unit vector (``pelvis_angles``).
+
+    Returns
+    -------
+    dict
+        ``"l"``, ``"r"`` -> (n,) ndarray: the angle, rad; NaN where the model has no sole frames.
+
+    References
+    ----------
+    .. [1] Baker et al. (2009), the Gait Profile Score: foot progression is its ninth variable.
+    """
+    import pinocchio as pin
+    names = [f"foot_{s}_{p}" for s in sides.LETTERS for p in ("heel", "toe")]
+    if not all(model.existFrame(n) for n in names):
+        return {s: np.full(len(Q), np.nan) for s in sides.LETTERS}
+    ids = [model.getFrameId(n) for n in names]
+    data = model.createData()
+    pts = np.empty((len(Q), len(ids), 3))
+    for i, q in enumerate(Q):
+        pin.framesForwardKinematics(model, data, q)
+        pts[i] = [data.oMf[f].translation for f in ids]
+    out = {}
+    for k, s in enumerate(sides.LETTERS):
+        axis = pts[:, 2 * k + 1, :2] - pts[:, 2 * k, :2]
+        turned_left = np.arctan2(heading[0] * axis[:, 1] - heading[1] * axis[:, 0], axis @ heading[:2])
+        out[s] = -turned_left if s == "l" else turned_left       # a left toe turned right is in
+    return out
 
 
 def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
@@ -511,11 +555,17 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
             parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
                                        "frame": frames.astype(np.int32), "time_s": t,
                                        "joint": j.name, "dof": d.dof, "angle_rad": Q[:, idx], "valid": valid}))
-    pel, _ = pelvis_angles(Q)
+    pel, heading = pelvis_angles(Q)
     for k, dof in enumerate(("tilt", "obliquity", "rotation")):
         parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
                                    "frame": frames.astype(np.int32), "time_s": t,
                                    "joint": "pelvis", "dof": dof, "angle_rad": pel[:, k], "valid": pelvis_ok}))
+    for s, angle in foot_progression(model, Q, heading).items():
+        foot = known.get(f"foot_{s}", np.zeros(len(frames), bool))
+        parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
+                                   "frame": frames.astype(np.int32), "time_s": t, "joint": f"foot_{s}",
+                                   "dof": "progression", "angle_rad": angle,
+                                   "valid": pelvis_ok & foot & np.isfinite(angle)}))
     return pd.concat(parts, ignore_index=True)
 
 

@@ -19,14 +19,14 @@ listing why; comparisons leave such captures out unless asked (``--include-impla
 """
 from __future__ import annotations
 
-import html
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from pipeline import store
-from pipeline.report import figures
+from pipeline.report import clinical, figures, groups, scores
+from pipeline.report.markup import cell, esc, table  # noqa: F401 - cell is the pages' own formatting, public
 from pipeline.stages import simulate
 from pipeline.store import catalog, quality
 
@@ -36,47 +36,36 @@ CSS = """body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:72em;
 table{border-collapse:collapse;margin:.5em 0 1.2em;font-size:.85em}td,th{border:1px solid #ccc;padding:.2em .5em}
 th{background:#f3f3f3}td.num{text-align:right;font-variant-numeric:tabular-nums}.fail{color:#b00}.ok{color:#070}
 .figs{display:flex;flex-wrap:wrap;gap:1em}.figs svg{max-width:100%;height:auto}nav a{margin-right:1em}
-.banner{background:#b00;color:#fff;padding:.6em 1em;border-radius:.3em;margin:.5em 0 1em}.banner li{margin:.2em 0}"""
+.banner{background:#b00;color:#fff;padding:.6em 1em;border-radius:.3em;margin:.5em 0 1em}.banner li{margin:.2em 0}
+.summary{display:grid;grid-template-columns:repeat(4,1fr);gap:.3em 1em;border:1px solid #ccc;padding:.6em 1em;
+margin:.5em 0 1em;font-size:.9em}.summary div{overflow-wrap:anywhere}
+.grid3,.grid2{display:grid;gap:.2em .6em;align-items:start}.grid3{grid-template-columns:repeat(3,1fr)}
+.grid2{grid-template-columns:repeat(2,1fr);max-width:48em}.cell svg,.legend svg{width:100%;height:auto}
+.colhead{font-weight:600;text-align:center;font-size:.9em}table{max-width:100%;overflow-x:auto;display:block}
+@page{size:A4;margin:12mm}
+@media print{body{max-width:none;margin:0;font-size:9pt}nav{display:none}h2{break-after:avoid}
+.grid3,.grid2,.summary,.figs svg,table{break-inside:avoid}}"""
 
 
-def _esc(x) -> str:
-    return html.escape(str(x))
-
-
-def cell(v) -> str:
-    """A value as a table cell shows it: yes/no, 2 decimals (3 significant digits under 0.01),
-    blank for NaN or None, HTML-escaped text."""
-    if isinstance(v, (bool, np.bool_)):
-        return "yes" if v else "no"
-    if isinstance(v, (float, np.floating)):
-        return "" if np.isnan(v) else f"{v:.3g}" if abs(v) < 0.01 and v != 0 else f"{v:.2f}"
-    return _esc("" if v is None else v)
-
-
-def table(df: pd.DataFrame, key: list | None = None, links: dict | None = None, name: str = "") -> str:
-    """An HTML table; ``key`` columns name each row (data-row="name:a|b", a test finds a row by it),
-    ``links`` column -> href per row."""
-    if df.empty:
-        return "<p><em>none</em></p>"
-    head = "".join(f"<th>{_esc(c)}</th>" for c in df.columns)
-    rows = []
-    for i, r in enumerate(df.itertuples(index=False)):
-        attr = f' data-row="{_esc(name + ":" + "|".join(str(getattr(r, k)) for k in key))}"' if key else ""
-        cells = []
-        for c, v in zip(df.columns, r):
-            text = cell(v)
-            if links and c in links and links[c][i]:
-                text = f'<a href="{_esc(links[c][i])}">{text}</a>'
-            cls = ' class="num"' if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else ""
-            cells.append(f"<td{cls}>{text}</td>")
-        rows.append(f"<tr{attr}>{''.join(cells)}</tr>")
-    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+# the one script of the pages, inline: a click on a column's header sorts its table (again: the
+# other way); a page opened as page.html#sort=COLUMN opens sorted by it. Numbers sort as numbers.
+SORT_JS = """function gwSort(t,i,up){const rows=[...t.rows].slice(1);const key=r=>{const v=r.cells[i]?r.cells[i]
+.textContent.trim():'';const n=Number(v);return v!==''&&!isNaN(n)?n:v};rows.sort((a,b)=>{const x=key(a),y=key(b);
+const c=typeof x===typeof y?(x<y?-1:x>y?1:0):(typeof x==='number'?-1:1);return up?c:-c});const body=t.tBodies[0];
+rows.forEach(r=>body.appendChild(r))}
+document.querySelectorAll('table').forEach(t=>{if(!t.rows.length)return;[...t.rows[0].cells].forEach((th,i)=>{
+th.style.cursor='pointer';th.title='sort by '+th.textContent;th.onclick=()=>{const up=th.dataset.up!=='1';
+th.dataset.up=up?'1':'0';gwSort(t,i,up)}})});
+const gwHash=decodeURIComponent(location.hash).match(/^#sort=(.+)$/);
+if(gwHash)document.querySelectorAll('table').forEach(t=>{if(!t.rows.length)return;const i=[...t.rows[0].cells]
+.findIndex(c=>c.textContent===gwHash[1]);if(i>=0)gwSort(t,i,true)});"""
 
 
 def page(title: str, body: str, depth: int) -> str:
     home = "../" * depth + "index.html"
-    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{_esc(title)}</title><style>{CSS}</style>"
-            f"</head><body><nav><a href='{home}'>gaitware: index</a></nav><h1>{_esc(title)}</h1>{body}</body></html>")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{esc(title)}</title><style>{CSS}</style>"
+            f"</head><body><nav><a href='{home}'>gaitware: index</a></nav><h1>{esc(title)}</h1>{body}"
+            f"<script>{SORT_JS}</script></body></html>")
 
 
 def _q(con, sql: str, params=()) -> pd.DataFrame:
@@ -95,46 +84,8 @@ def _in(ids) -> str:
     return "(" + ", ".join("'" + str(i).replace("'", "''") + "'" for i in ids) + ")"
 
 
-def cycle_angles(con, ids, joint: str, dof: str) -> pd.DataFrame:
-    """side, pct, mean and SD (deg) over the captures' cycles of a sided joint's DOF."""
-    return _q(con, f"""SELECT side, pct, degrees(avg(angle_rad)) AS mean, degrees(stddev_samp(angle_rad)) AS sd,
-                      count(*) AS n FROM cycle_curves WHERE capture_id IN {_in(ids)} AND dof = ?
-                      AND joint = CASE side WHEN 'left' THEN ? ELSE ? END GROUP BY ALL ORDER BY side, pct""",
-              (dof, f"{joint}_l", f"{joint}_r"))
-
-
-def cycle_moments(con, ids, joint: str, dof: str, variant: str = "as_measured") -> pd.DataFrame:
-    """side, pct, mean and SD (N m/kg) over the captures' cycles (joint_loads on gait_cycles)."""
-    return _q(con, f"""SELECT g.side, CAST(round(100.0 * (l.frame - g.start_frame) / (g.end_frame - g.start_frame))
-                      AS INTEGER) AS pct, avg(l.torque_nm_per_kg) AS mean, stddev_samp(l.torque_nm_per_kg) AS sd,
-                      count(*) AS n
-                      FROM joint_loads l JOIN gait_cycles g ON l.walk_id = g.capture_id
-                        AND l.frame BETWEEN g.start_frame AND g.end_frame
-                      WHERE l.walk_id IN {_in(ids)} AND l.variant = ? AND l.known AND l.dof = ?
-                        AND l.joint = CASE g.side WHEN 'left' THEN ? ELSE ? END
-                      GROUP BY ALL ORDER BY g.side, pct""", (variant, dof, f"{joint}_l", f"{joint}_r"))
-
-
-def _sides(df: pd.DataFrame, label: str = "") -> list:
-    out = []
-    for side in ("left", "right"):
-        d = df[df.side == side]
-        if len(d):
-            out.append((f"{label}{side}".strip(), d.pct.to_numpy(), d["mean"].to_numpy(),
-                        np.nan_to_num(d["sd"].to_numpy())))
-    return out
-
-
-def _band_fig(series: list, title: str, ylabel: str) -> str:
-    if not series:
-        return ""
-    x = series[0][1]
-    return figures.bands(x, [(lab, np.interp(x, px, m), np.interp(x, px, s)) for lab, px, m, s in series],
-                         title, "% of the gait cycle", ylabel)
-
-
 def _verdict(stage: str, status: str, reasons) -> str:
-    return f"<li><b>{_esc(stage)}: {_esc(status)}</b>: {_esc(reasons)}</li>"
+    return f"<li><b>{esc(stage)}: {esc(status)}</b>: {esc(reasons)}</li>"
 
 
 def quality_banner(con, cid: str) -> str:
@@ -152,12 +103,15 @@ def quality_banner(con, cid: str) -> str:
             f"left out of named queries and comparisons unless asked (--include-implausible).<ul>{items}</ul></div>")
 
 
-def capture_page(con, cid: str) -> str:
+def capture_page(con, cid: str, ref: dict | None = None) -> str:
+    """A capture's page; ``ref``: a reference's scores.compute result (its band, foot off and
+    scores), or None."""
     cap = _q(con, "SELECT * FROM captures WHERE capture_id = ?", (cid,)).iloc[0]
-    parts = [quality_banner(con, cid),
-             f"<p>{_esc(cap.relpath)}: {_esc(cap.kind)}, {cap.frame_count} frames at {cap.point_rate_hz:g} Hz, "
-             f"{cap.marker_count} markers, {cap.plate_count} plates; subject {_esc(cap.subject_id)}"
-             f"{', condition ' + _esc(cap.condition) if isinstance(cap.condition, str) else ''}.</p>"]
+    verdict = quality.summary(con).set_index("capture_id").status.get(cid, "ok")
+    parts = [quality_banner(con, cid), clinical.summary_block(con, cid, ref, verdict),
+             f"<p>{esc(cap.relpath)}: {esc(cap.kind)}, {cap.frame_count} frames at {cap.point_rate_hz:g} Hz, "
+             f"{cap.marker_count} markers, {cap.plate_count} plates; subject {esc(cap.subject_id)}"
+             f"{', condition ' + esc(cap.condition) if isinstance(cap.condition, str) else ''}.</p>"]
     kq = _q(con, """SELECT marker, round(1000 * rms_m, 2) AS rms_mm, round(1000 * max_m, 2) AS max_mm, frames_seen,
                     frames_total, frames_dropped FROM kinematics_quality WHERE capture_id = ?
                     ORDER BY marker = 'all' DESC, rms_m DESC LIMIT 13""", (cid,))
@@ -166,20 +120,21 @@ def capture_page(con, cid: str) -> str:
                   "AS stride_m, round(avg(cadence_steps_min), 1) AS cadence, round(avg(stance_pct), 1) AS stance_pct "
                   "FROM gait_cycles WHERE capture_id = ? GROUP BY side ORDER BY side", (cid,))
     parts += ["<h2>Gait cycles</h2>", table(cyc, key=["side"])]
-    angle_figs = [_band_fig(_sides(cycle_angles(con, [cid], j, d)), name, "deg") for j, d, name in SAGITTAL]
-    moment_figs = [_band_fig(_sides(cycle_moments(con, [cid], j, d)), f"{name} moment", "N m/kg")
-                   for j, d, name in SAGITTAL]
-    parts += ["<h2>Joint angles over the gait cycle (mean ± SD over cycles)</h2>",
-              f"<div class='figs'>{''.join(angle_figs)}</div>",
-              "<h2>Joint moments over the gait cycle (internal, mean ± SD)</h2>",
-              f"<div class='figs'>{''.join(moment_figs)}</div>"]
-    grf = _q(con, "SELECT plate, time_s, fz_n FROM force_plates_point WHERE capture_id = ? ORDER BY plate, time_s", (cid,))
+    parts += ["<h2>Kinematics over the gait cycle (mean ± SD over cycles)</h2>", clinical.legend(ref),
+              clinical.kinematics_grid(con, [cid], ref), clinical.profile(con, cid, ref),
+              "<h2>Kinetics over the gait cycle (internal moments, clinical signs; mean ± SD)</h2>",
+              clinical.kinetics_grid(con, [cid])]
+    # the vertical ground reaction in % body weight (the subject's mass; N where it has none)
+    grf = _q(con, "SELECT f.plate, f.time_s, f.fz_n, 100.0 * f.fz_n / (s.mass_kg * 9.80665) AS fz_bw FROM "
+                  "force_plates_point f JOIN captures c USING (capture_id) LEFT JOIN subjects s USING (subject_id) "
+                  "WHERE f.capture_id = ? ORDER BY f.plate, f.time_s", (cid,))
     z = _q(con, "SELECT source, time_s, x_m, y_m FROM zmp WHERE walk_id = ? AND variant = 'as_measured' "
                 "ORDER BY source, time_s", (cid,))
     figs = []
     if len(grf):
-        figs.append(figures.lines([(f"plate {p}", d.time_s.to_numpy(), d.fz_n.to_numpy()) for p, d in grf.groupby("plate")],
-                                  "vertical ground reaction", "s", "N"))
+        col, unit = ("fz_bw", "% body weight") if grf.fz_bw.notna().any() else ("fz_n", "N")
+        figs.append(figures.lines([(f"plate {p}", d.time_s.to_numpy(), d[col].to_numpy()) for p, d in grf.groupby("plate")],
+                                  "vertical ground reaction", "s", unit))
     for axis in ("x_m", "y_m"):
         if len(z):
             figs.append(figures.lines([(s, d.time_s.to_numpy(), d[axis].to_numpy()) for s, d in z.groupby("source")],
@@ -261,8 +216,8 @@ def walk_page(con, row: dict, derived: Path) -> str:
     wid, variant = row["walk_id"], row["variant"]
     w = _q(con, "SELECT * FROM walks WHERE walk_id = ? AND variant = ?", (wid, variant)).iloc[0]
     parts = [walk_banner(con, wid, variant, w.body_kind),
-             f"<p>{_esc(w.body)} ({_esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
-             f"{1e3 * w.dt_s:.3g} ms; method {_esc(w.method)}.</p>"]
+             f"<p>{esc(w.body)} ({esc(w.body_kind)}), {w.steps} steps, {w.samples} control points at "
+             f"{1e3 * w.dt_s:.3g} ms; method {esc(w.method)}.</p>"]
     before = _before(con, wid, variant)
     z = _q(con, f"SELECT variant, source, time_s, x_m, y_m FROM zmp WHERE walk_id = ? AND variant IN {_in([variant, before])} "
                 "ORDER BY time_s", (wid,))
@@ -288,8 +243,8 @@ def walk_page(con, row: dict, derived: Path) -> str:
     rq = _q(con, "SELECT * FROM retarget_quality WHERE walk_id = ? AND source_variant = ?", (wid, variant))
     if len(rq):
         r = rq.iloc[0]
-        parts += [f"<h2>Retargeted to {_esc(r.robot)}</h2>",
-                  f"<p><a href='{_esc(Path(walk_name(wid, r.variant)).name)}'>the robot's walk</a></p>",
+        parts += [f"<h2>Retargeted to {esc(r.robot)}</h2>",
+                  f"<p><a href='{esc(Path(walk_name(wid, r.variant)).name)}'>the robot's walk</a></p>",
                   table(rq.drop(columns=["walk_id", "robot"]).round(4), key=["variant"]), _retarget_figs(con, wid, variant,
                                                                                                       r.variant)]
     parts += _simulation(con, row, derived)
@@ -328,7 +283,7 @@ def _simulation(con, row: dict, derived: Path) -> list:
                                d.time_s.to_numpy(), d[f"cop_{axis}_m"].to_numpy()))
         figs.append(figures.lines(series, f"simulated CoP {axis} vs the planned ZMP", "s", "m", ["--", "-", ":"]))
     fell = sim[sim.fell]
-    verdict = ("<p><b>Fell</b>: " + ", ".join(f"{_esc(r.trajectory)} at {r.time_to_fall_s:.2f} s" for r in fell.itertuples())
+    verdict = ("<p><b>Fell</b>: " + ", ".join(f"{esc(r.trajectory)} at {r.time_to_fall_s:.2f} s" for r in fell.itertuples())
                + ".</p>") if len(fell) else "<p>Walked the whole plan without falling.</p>"
     parts = ["<h2>Simulated in MuJoCo (1 kHz, position servos, the base free)</h2>", verdict,
              table(sim[list(SIM_COLUMNS)].round(3), key=["trajectory"]), f"<div class='figs'>{''.join(figs)}</div>"]
@@ -341,7 +296,7 @@ def _simulation(con, row: dict, derived: Path) -> list:
         data = base64.b64encode(blob).decode()
         parts.append(f"<p><img alt='the simulated walk' src='data:image/png;base64,{data}' style='max-width:100%'></p>")
     elif note:
-        parts.append(f"<p>{_esc(note)}</p>")
+        parts.append(f"<p>{esc(note)}</p>")
     return parts
 
 
@@ -372,14 +327,32 @@ def _retarget_figs(con, wid: str, variant: str, rv: str) -> str:
     return f"<div class='figs'>{''.join(figs)}</div>"
 
 
-def index_page(con, pages: dict, compares: list = ()) -> str:
+def index_page(con, pages: dict, compares: list = (), reference: str | None = None) -> str:
+    """The index: captures, subjects and conditions with their quality and, against ``reference``
+    (a name gait_scores has), their GPS; the walks, retargets and comparisons; every table
+    sortable by a click on a header."""
+    scores_sql = ("SELECT capture_id, score_deg AS gps_deg FROM gait_scores WHERE side = 'overall' AND variable = 'GPS' "
+                  "AND reference = ?" if reference else "SELECT NULL AS capture_id, NULL::DOUBLE AS gps_deg WHERE false")
+    params = [reference] if reference else []
     caps = _q(con, "SELECT c.capture_id, c.subject_id, c.condition, c.trial, c.kind, c.status, c.error, c.frame_count, "
-                   "q.status AS quality, q.reasons AS quality_reasons FROM captures c LEFT JOIN (" + quality.SUMMARY_SQL + ") q "
-                   "USING (capture_id) ORDER BY c.capture_id")
-    parts = ["<h2>Captures</h2>",
+                   "q.status AS quality, round(g.gps_deg, 2) AS gps_deg, q.reasons AS quality_reasons FROM captures c "
+                   f"LEFT JOIN ({quality.SUMMARY_SQL}) q USING (capture_id) LEFT JOIN ({scores_sql}) g USING (capture_id) "
+                   "ORDER BY c.capture_id", params)
+    gps = f" (GPS against {esc(reference)})" if reference else " (gaitware report --reference NAME adds each GPS)"
+    parts = [f"<h2>Captures{gps}</h2>",
              table(caps, key=["capture_id"], links={"capture_id": [pages.get(c) for c in caps.capture_id]})]
-    subs = _q(con, "SELECT subject_id, status, error, sex, mass_kg, height_m, static_capture FROM subjects ORDER BY subject_id")
-    parts += ["<h2>Subjects</h2>", table(subs, key=["subject_id"])]
+    subs = _q(con, "SELECT s.subject_id, s.status, s.error, s.sex, s.mass_kg, s.height_m, s.static_capture, "
+                   "count(c.capture_id) AS walks, count(c.capture_id) FILTER (WHERE q.status <> 'ok') AS implausible, "
+                   "round(avg(g.gps_deg), 2) AS mean_gps_deg FROM subjects s LEFT JOIN captures c ON c.subject_id = "
+                   f"s.subject_id AND c.kind = 'dynamic' LEFT JOIN ({quality.SUMMARY_SQL}) q ON q.capture_id = c.capture_id "
+                   f"LEFT JOIN ({scores_sql}) g ON g.capture_id = c.capture_id GROUP BY ALL ORDER BY s.subject_id", params)
+    conds = _q(con, "SELECT coalesce(c.condition, '(none)') AS condition, count(DISTINCT c.subject_id) AS subjects, "
+                    "count(*) AS walks, count(*) FILTER (WHERE q.status <> 'ok') AS implausible, "
+                    "round(avg(g.gps_deg), 2) AS mean_gps_deg FROM captures c LEFT JOIN "
+                    f"({quality.SUMMARY_SQL}) q USING (capture_id) LEFT JOIN ({scores_sql}) g USING (capture_id) "
+                    "WHERE c.kind = 'dynamic' GROUP BY ALL ORDER BY 1", params)
+    parts += ["<h2>Subjects</h2>", table(subs, key=["subject_id"]), "<h2>Conditions</h2>",
+              table(conds, key=["condition"], name="condition")]
     kq = _q(con, "SELECT capture_id, round(1000 * rms_m, 2) AS marker_rms_mm, round(1000 * max_m, 1) AS marker_max_mm, "
                  "frames_dropped FROM kinematics_quality WHERE marker = 'all' ORDER BY capture_id")
     parts += ["<h2>Kinematic quality</h2>", table(kq, key=["capture_id"], name="quality")]
@@ -409,46 +382,89 @@ def index_page(con, pages: dict, compares: list = ()) -> str:
               table(sim, key=["walk_id", "variant", "trajectory"], name="simulation",
                     links={"walk_id": [walk_name(w, v) for w, v in zip(sim.walk_id, sim.variant)]})]
     if compares:
-        parts += ["<h2>Comparisons</h2><ul>"] + [f"<li><a href='compare/{_esc(c)}'>{_esc(c[:-5])}</a></li>"
+        parts += ["<h2>Comparisons</h2><ul>"] + [f"<li><a href='compare/{esc(c)}'>{esc(c[:-5])}</a></li>"
                                                   for c in compares] + ["</ul>"]
     return page("gaitware: the database at a glance", "".join(parts), 0)
 
 
-def write_index(con, out: Path) -> None:
+def write_index(con, out: Path, reference: str | None = None) -> None:
     """``index.html``, linking every capture page, walk page and comparison there is."""
     ids = _q(con, "SELECT DISTINCT capture_id FROM kinematics_quality ORDER BY capture_id").capture_id.tolist()
     compares = sorted(p.name for p in (out / "compare").glob("*.html")) if (out / "compare").exists() else []
-    store.write_text(out / "index.html", index_page(con, {cid: capture_name(cid) for cid in ids}, compares))
+    store.write_text(out / "index.html", index_page(con, {cid: capture_name(cid) for cid in ids}, compares, reference))
 
 
-def build(derived: Path, out: Path) -> dict:
-    """Every page of the database under ``out``; returns the counts written."""
+def build(derived: Path, out: Path, reference: str | None = None) -> dict:
+    """Every page of the database under ``out``, against ``reference`` (a named reference or an
+    SQL condition: scores.resolve) where given, whose tables it writes first; returns the
+    counts written and the reference's note (why it has no band, else None)."""
+    ref = None
+    if reference is not None:
+        con = catalog.connect(Path(derived))
+        try:
+            ref = scores.compute(con, reference)
+        finally:
+            con.close()
+        scores.write_tables(Path(derived), ref)
     con = catalog.connect(Path(derived))
     try:
         ids = _q(con, "SELECT DISTINCT capture_id FROM kinematics_quality ORDER BY capture_id").capture_id.tolist()
         pages = {cid: capture_name(cid) for cid in ids}
         for cid in ids:
-            store.write_text(out / pages[cid], capture_page(con, cid))
+            store.write_text(out / pages[cid], capture_page(con, cid, ref))
         walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
         rows = {(r["walk_id"], r["variant"]): r for r in store.walks(derived)}     # read once: a page may replay its walk
         for w in walks.itertuples():
             store.write_text(out / walk_name(w.walk_id, w.variant),
                              walk_page(con, rows[(w.walk_id, w.variant)], derived))
-        write_index(con, out)
+        write_index(con, out, ref["name"] if ref and not ref["note"] else None)
     finally:
         con.close()
-    return {"captures": len(ids), "walks": len(walks)}
+    return {"captures": len(ids), "walks": len(walks), "reference_note": ref and ref["note"],
+            "capture_pages": [out / pages[cid] for cid in ids]}
+
+
+def print_pdf(page_path: Path) -> Path:
+    """A page printed to PDF beside it (``<page>.pdf``, A4: the pages' print stylesheet) by headless
+    Chromium, written beside and renamed into place."""
+    import os
+    import shutil
+    import subprocess
+    exe = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
+    if exe is None:
+        raise RuntimeError("--pdf prints with headless Chromium, which is not installed (Debian: apt-get install "
+                           "chromium); the HTML pages are written")
+    pdf = page_path.with_suffix(".pdf")
+    tmp = pdf.with_name(f".{pdf.name}.{os.getpid()}.tmp")
+    done = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--no-pdf-header-footer",
+                           f"--print-to-pdf={tmp}", page_path.resolve().as_uri()], capture_output=True, text=True,
+                          timeout=120)
+    if not tmp.exists() or tmp.stat().st_size == 0:
+        tmp.unlink(missing_ok=True)
+        raise RuntimeError(f"Chromium did not print {page_path} to PDF: {done.stderr.strip()[-300:]}")
+    os.replace(tmp, pdf)
+    return pdf
 
 
 def _selection(con, text: str, include_implausible: bool = False) -> tuple[str, list, str, list]:
     """(label, capture ids, variant, ids left out as implausible) of a filter 'subject=A',
-    'capture=C', with ',variant=V'."""
+    'capture=C', 'condition=NAME', 'group=REFERENCE' (a named group of schema/references/), with
+    ',variant=V'."""
     terms = dict(part.split("=", 1) for part in text.split(",") if "=" in part)
-    unknown = set(terms) - {"subject", "capture", "variant"}
+    unknown = set(terms) - {"subject", "capture", "condition", "group", "variant"}
     if unknown or not terms:
-        raise ValueError(f"--compare {text!r}: give subject=ID, capture=ID and/or variant=NAME (comma-separated), "
-                         "or walk=ID[,variant=V] for walks")
-    sql, params = "SELECT DISTINCT k.capture_id FROM kinematics_quality k JOIN captures c USING (capture_id) WHERE true", []
+        raise ValueError(f"--compare {text!r}: give subject=ID, capture=ID, condition=NAME, group=NAME and/or "
+                         "variant=NAME (comma-separated), or walk=ID[,variant=V] for walks")
+    sql, params = ("SELECT DISTINCT k.capture_id FROM kinematics_quality k JOIN captures c USING (capture_id) LEFT JOIN "
+                   "subjects s USING (subject_id) WHERE true"), []
+    if "condition" in terms:
+        sql += " AND c.condition = ?"
+        params.append(terms["condition"])
+    if "group" in terms:
+        named = scores.references()
+        if terms["group"] not in named:
+            raise ValueError(f"--compare {text!r}: no group {terms['group']!r} in schema/references/ ({', '.join(named)})")
+        sql += f" AND ({named[terms['group']]['where']})"
     if "subject" in terms:
         # a subject_id, else a name that only one subject goes by
         sid = terms["subject"]
@@ -499,43 +515,16 @@ def _compare_walks(con, a: str, b: str) -> str:
     rows = pd.DataFrame([{"selection": s["label"], **{c: s["row"][c] for c in cols},
                           **{f"peak {n}, deg": float(np.max(v)) if len(v) else np.nan for n, (_, v) in s["curves"].items()}}
                          for s in sel])
-    return (f"<p>A: {_esc(a)}; B: {_esc(b)}. The robot's curves are its joints times the mapping's gains "
+    return (f"<p>A: {esc(a)}; B: {esc(b)}. The robot's curves are its joints times the mapping's gains "
             f"(schema/robots/h7_mapping.toml).</p><h2>The two walks</h2>{table(rows, key=['selection'])}"
             f"<h2>Sagittal curves over the walk</h2><div class='figs'>{''.join(figs)}</div>")
 
 
 def _compare_captures(con, a: str, b: str, include_implausible: bool = False) -> str:
     picked = [_selection(con, a, include_implausible), _selection(con, b, include_implausible)]
-    sel = [s[:3] for s in picked]
     left_out = sorted({c for s in picked for c in s[3]})
-    # each selection's cycle curves, once: (label, joint) -> (angles, moments)
-    curves = {(lab, j): (cycle_angles(con, ids, j, d), cycle_moments(con, ids, j, d, v))
-              for lab, ids, v in sel for j, d, _ in SAGITTAL}
-    figs = []
-    for j, d, name in SAGITTAL:
-        figs.append(_band_fig([s for lab, _, _ in sel for s in _sides(curves[lab, j][0], f"{lab} ")], name, "deg"))
-        figs.append(_band_fig([s for lab, _, _ in sel for s in _sides(curves[lab, j][1], f"{lab} ")],
-                              f"{name} moment", "N m/kg"))
-    rows = []
-    for lab, ids, v in sel:
-        g = _q(con, f"SELECT avg(speed_m_s) s, avg(stride_length_m) l, avg(cadence_steps_min) c FROM gait_cycles "
-                    f"WHERE capture_id IN {_in(ids)}").iloc[0]
-        row = {"selection": lab, "captures": len(ids), "speed_m_s": g.s, "stride_m": g.l, "cadence": g.c}
-        for j, d, name in SAGITTAL:
-            ang, mom = curves[lab, j]
-            row[f"peak {name}, deg"] = ang["mean"].max() if len(ang) else np.nan
-            row[f"peak {name} moment, N m/kg"] = mom["mean"].abs().max() if len(mom) else np.nan
-        m = _q(con, f"SELECT min(margin_model_m) m FROM stability WHERE walk_id IN {_in(ids)} AND variant = ?", (v,)).iloc[0]
-        row["min ZMP margin, mm"] = 1e3 * m.m if m.m is not None else np.nan
-        rows.append(row)
-    diff = pd.DataFrame(rows)
-    numeric = diff.columns[1:]
-    delta = {"selection": "B - A", **{c: diff[c].iloc[1] - diff[c].iloc[0] for c in numeric}}
-    note = (f"<p>Left out as implausible or failed (capture_quality; --include-implausible keeps them): "
-            f"{_esc(', '.join(left_out))}.</p>" if left_out else "")
-    return (f"<p>A: {_esc(a)}; B: {_esc(b)}.</p>{note}<h2>Differences</h2>"
-            f"{table(pd.concat([diff, pd.DataFrame([delta])], ignore_index=True), key=['selection'])}"
-            f"<h2>Over the gait cycle</h2><div class='figs'>{''.join(figs)}</div>")
+    sel = [{"label": lab, "ids": ids, **groups.selection_data(con, ids, v)} for lab, ids, v, _ in picked]
+    return groups.page_body(sel, left_out)
 
 
 def compare(derived: Path, out: Path, a: str, b: str, include_implausible: bool = False) -> Path:
@@ -550,7 +539,7 @@ def compare(derived: Path, out: Path, a: str, b: str, include_implausible: bool 
     try:
         body = _compare_walks(con, a, b) if walks else _compare_captures(con, a, b, include_implausible)
         store.write_text(path, page(f"{a} vs {b}", body, 1))
-        write_index(con, out)
+        write_index(con, out, scores.last(derived))
     finally:
         con.close()
     return path

@@ -37,18 +37,6 @@ def _axes(title: str, xlabel: str, ylabel: str, size=(5.2, 2.8)):
     return fig, ax
 
 
-def bands(x: np.ndarray, series: list, title: str, xlabel: str, ylabel: str) -> str:
-    """Curves with shaded bands: series = [(label, mean (n,), sd (n,) or None), ...]."""
-    fig, ax = _axes(title, xlabel, ylabel)
-    for (label, mean, sd), c in zip(series, COLOURS):
-        ax.plot(x, mean, color=c, lw=1.5, label=label)
-        if sd is not None:
-            ax.fill_between(x, mean - sd, mean + sd, color=c, alpha=0.2, lw=0)
-    if series:
-        ax.legend(fontsize=8, frameon=False)
-    return _svg(fig)
-
-
 def lines(series: list, title: str, xlabel: str, ylabel: str, styles: list | None = None) -> str:
     """Lines series = [(label, x (n,), y (n,)), ...], each with an optional matplotlib style."""
     fig, ax = _axes(title, xlabel, ylabel)
@@ -57,4 +45,74 @@ def lines(series: list, title: str, xlabel: str, ylabel: str, styles: list | Non
         ax.plot(x, y, style, color=COLOURS[i % len(COLOURS)], lw=1.3, ms=3, label=label)
     if series:
         ax.legend(fontsize=8, frameon=False)
+    return _svg(fig)
+
+
+# clinical gait reports draw the left side red and the right green, a reference grey
+LEFT, RIGHT, REFERENCE = "#d62728", "#2ca02c", "#bdbdbd"
+SIDE_COLOUR = {"left": LEFT, "right": RIGHT}
+
+
+def cycle_panel(curves: list, title: str, ylabel: str, reference: tuple | None = None, foot_off: list = (),
+                size=(3.1, 2.1)) -> str:
+    """One panel of a clinical grid over the gait cycle (x 0-100 %).
+
+    curves = [(label, x (n,), mean (n,), sd (n,) or None, colour, line style)]; reference = (x,
+    mean, sd) drawn first as a grey band; foot_off = [(pct, colour, line style)] vertical lines.
+    The legend sits outside the axes, below, so it never covers a curve.
+    """
+    fig, ax = _axes(title, "% of the gait cycle", ylabel, size)
+    if reference is not None:
+        x, m, s = reference
+        ax.fill_between(x, m - s, m + s, color=REFERENCE, alpha=0.6, lw=0, label="reference ± 1 SD")
+    for label, x, mean, sd, colour, style in curves:
+        ax.plot(x, mean, style, color=colour, lw=1.4, label=label)
+        if sd is not None:
+            ax.fill_between(x, mean - sd, mean + sd, color=colour, alpha=0.15, lw=0)
+    for pct, colour, style in foot_off:
+        ax.axvline(pct, color=colour, ls=style, lw=1.0)
+    ax.set_xlim(0, 100)
+    ax.axhline(0.0, color="#000", lw=0.5)
+    return _svg(fig)
+
+
+def legend_strip(entries: list) -> str:
+    """A grid's shared legend as one small figure: entries = [(label, colour, line style or
+    "band")]."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig = plt.figure(figsize=(7.5, 0.35))
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) if s == "band" else plt.Line2D([], [], color=c, ls=s, lw=2)
+               for _, c, s in entries]
+    fig.legend(handles, [e[0] for e in entries], loc="center", ncol=len(entries), fontsize=8, frameon=False)
+    return _svg(fig)
+
+
+def profile_bars(names: list, left: list, right: list, title: str) -> str:
+    """The Movement Analysis Profile: each variable's left (red) and right (green) score, deg;
+    NaN bars are left out."""
+    fig, ax = _axes(title, "", "deg", (7.5, 2.6))
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, np.nan_to_num(left), 0.4, color=LEFT, label="left")
+    ax.bar(x + 0.2, np.nan_to_num(right), 0.4, color=RIGHT, label="right")
+    ax.set_xticks(x, names, rotation=35, ha="right", fontsize=7)
+    ax.legend(fontsize=8, frameon=False)
+    return _svg(fig)
+
+
+def spm_panel(t: np.ndarray, threshold: float, clusters: list, title: str, size=(3.1, 2.1)) -> str:
+    """An SPM{t} over the cycle: the t curve, the critical t (dashed, both tails) and each
+    suprathreshold cluster shaded; clusters = [(start node, end node, p)] on a 0-100 % grid of
+    len(t) nodes."""
+    fig, ax = _axes(title, "% of the gait cycle", "SPM{t}", size)
+    x = np.linspace(0, 100, len(t))
+    ax.plot(x, t, color="#212121", lw=1.3)
+    for sign in (1, -1):
+        ax.axhline(sign * threshold, color="#b71c1c", ls="--", lw=1.0)
+    scale = 100.0 / (len(t) - 1)
+    for start, end, _ in clusters:
+        m = (x >= start * scale) & (x <= end * scale)
+        ax.fill_between(x[m], 0, t[m], color="#e57373", alpha=0.6, lw=0)
+    ax.set_xlim(0, 100)
     return _svg(fig)

@@ -15,7 +15,7 @@ from pipeline.core.joint_angles import (
 )
 from pipeline.stages.runner import Stage
 
-KINEMATICS_VERSION = "11"
+KINEMATICS_VERSION = "12"
 
 
 TABLES = ("joint_angles", "pelvis_pose", "marker_residuals", "kinematics_quality", "validation")
