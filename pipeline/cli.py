@@ -360,6 +360,9 @@ def cmd_report(args) -> int:
     derived = _derived(args)
     out = _outside_data(args.out, derived, "--out")
     _relocatable(derived)
+    if args.compare and args.reference is not None:
+        raise ValueError("--reference draws the capture pages (gaitware report --reference NAME); a comparison "
+                         "(--compare) has no reference band: give one or the other")
     if args.compare:
         path = report.compare(derived, out, *args.compare, include_implausible=args.include_implausible)
         print(f"report: {path}")

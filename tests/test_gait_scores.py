@@ -30,7 +30,7 @@ def _walk(offsets_left, offsets_right, cycles=2):
             for c in range(1, cycles + 1):
                 sign = 1.0 if c % 2 else -1.0
                 parts.append(_rows("p", "walk", side, c, joint.format(s=s), dof, _shape(k) + sign * offsets[name]))
-    return gs.variables(pd.concat(parts, ignore_index=True))
+    return gs.baker_variables(pd.concat(parts, ignore_index=True))
 
 
 def _reference():
@@ -67,7 +67,7 @@ def test_a_curve_off_the_reference_by_a_sine_scores_its_rms_over_the_51_points()
     sum to 25; k = 50 adds 0), so the GVS is sqrt(25 x 25/51) = 5 sqrt(25/51)."""
     k = [n for n, _, _ in gs.VARIABLES].index("knee flexion")
     rows = _rows("p", "walk", "left", 1, "knee_l", "flexion", _shape(k) + 5.0 * np.sin(2 * np.pi * PCT / 100))
-    out = gs.scores(gs.variables(rows), _reference()).set_index(["side", "variable"])
+    out = gs.scores(gs.baker_variables(rows), _reference()).set_index(["side", "variable"])
     assert out.loc[("left", "knee flexion"), "score_deg"] == pytest.approx(5.0 * np.sqrt(25 / 51), abs=1e-9)
     # one variable: the GPS is that GVS; a variable the walk lacks is not in it
     assert out.loc[("left", "GPS"), "score_deg"] == pytest.approx(5.0 * np.sqrt(25 / 51), abs=1e-9)
@@ -84,7 +84,7 @@ def test_the_reference_weights_each_subject_once_and_takes_the_pelvis_from_left_
     parts += [_rows(s, f"{s}1", "left", 1, "pelvis", "tilt", np.full(101, v)) for s, v in (("a", 1.0), ("b", 2.0),
                                                                                         ("c", 6.0))]
     parts += [_rows(s, f"{s}1", "right", 1, "pelvis", "tilt", np.full(101, 100.0)) for s in "abc"]
-    ref = gs.reference(gs.variables(pd.concat(parts, ignore_index=True))).set_index(["variable", "pct"])
+    ref = gs.reference(gs.baker_variables(pd.concat(parts, ignore_index=True))).set_index(["variable", "pct"])
     assert len(ref.loc["knee flexion"]) == 51
     assert ref.loc[("knee flexion", 50), "mean_deg"] == pytest.approx(4.0, abs=1e-12)
     assert ref.loc[("knee flexion", 50), "sd_deg"] == pytest.approx(np.std([10.0, 0.0, 2.0], ddof=1), abs=1e-12)
@@ -95,4 +95,4 @@ def test_the_reference_weights_each_subject_once_and_takes_the_pelvis_from_left_
 def test_a_sided_curve_on_the_other_sides_cycle_is_not_scored():
     """A left hip on a right cycle (the other leg's stride) is not that side's variable."""
     rows = _rows("p", "w", "right", 1, "hip_l", "flexion", np.zeros(101))
-    assert gs.variables(rows).empty
+    assert gs.baker_variables(rows).empty

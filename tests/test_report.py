@@ -101,7 +101,11 @@ def test_compare_with_and_without_a_bag(reports):
     speed = con.execute("SELECT avg(speed_m_s), count(*) FROM gait_cycles").fetchone()
     row = _row(text, "diff:speed")
     assert row[col["mean_a"]] == report.cell(speed[0]) == row[col["mean_b"]] and row[col["n_a"]] == str(speed[1])
-    # the angles do not change with a bag: B - A is 0
+    # the same cycles with and without a bag: paired by cycle, the page says so
+    assert "paired by gait cycle" in text and _row(text, "diff:speed")[col["n_a"]] == _row(text, "diff:speed")[
+        head.index("n_b")]
+    # the angles are the measured walk's whatever the loads' variant: B - A is 0 (and the page says why)
+    assert "the variant (as_measured, load_back_10kg) changes the loads" in text
     knee = con.execute("SELECT avg(m) FROM (SELECT max(degrees(angle_rad)) AS m FROM cycle_curves WHERE joint = "
                        "'knee_' || left(side, 1) AND dof = 'flexion' GROUP BY capture_id, side, cycle)").fetchone()[0]
     row = _row(text, "diff:peak knee flexion")
@@ -111,9 +115,15 @@ def test_compare_with_and_without_a_bag(reports):
         shown = float(_row(text, "diff:peak knee extensor moment")[col[key]])
         # the page's curve is interpolated at 101 points: its peak is the frames' to within 3 %
         assert len(peaks) and shown == pytest.approx(peaks.mean(), rel=0.03), (variant, shown, peaks)
+    # paired, the interval is narrower than Welch's on the same n and SDs (the cycles with and
+    # without the bag move together)
+    from scipy import stats
     row = _row(text, "diff:peak knee extensor moment")
-    lo, hi, d = float(row[col["95% CI low"]]), float(row[col["95% CI high"]]), float(row[col["B - A"]])
-    assert lo <= d <= hi
+    n, sd_a, sd_b = int(row[col["n_a"]]), float(row[head.index("sd_a")]), float(row[head.index("sd_b")])
+    lo, hi = float(row[col["95% CI low"]]), float(row[col["95% CI high"]])
+    va, vb = sd_a ** 2 / n, sd_b ** 2 / n
+    welch = stats.t.ppf(0.975, (va + vb) ** 2 / (va ** 2 / (n - 1) + vb ** 2 / (n - 1))) * np.sqrt(va + vb)
+    assert n >= 2 and (hi - lo) / 2 < 0.5 * welch, (lo, hi, welch)
     with pytest.raises(ValueError, match="give subject"):
         report.compare(derived, out, "session=x", "variant=as_measured")
 

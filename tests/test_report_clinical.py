@@ -85,9 +85,9 @@ def test_implausible_captures_stay_out_of_a_reference_and_few_subjects_make_none
 
 def test_a_capture_page_has_the_summary_the_grids_the_band_and_the_foot_off_lines(scored):
     """The summary block (GPS as in gait_scores), the kinematic grid of 3 planes x 5 rows
-    (ten panels, the DOFs the digital human has; five cells empty), the kinetic grid (moments and powers),
-    left red and right green, the reference's grey band, each side's foot off as a dashed line
-    in its colour at the mean stance of its cycles, the MAP."""
+    (ten panels, the DOFs the digital human has; five cells empty), the kinetic grid (moments
+    and powers, in the clinical signs), left red and right green, the reference's grey band,
+    each side's foot off as a dashed line in its colour, the MAP."""
     work, out, con, _ = scored
     cid = con.execute("SELECT capture_id FROM gait_scores WHERE variable = 'GPS' ORDER BY capture_id LIMIT 1").fetchone()[0]
     text = (out / report.capture_name(cid)).read_text()
@@ -102,9 +102,10 @@ def test_a_capture_page_has_the_summary_the_grids_the_band_and_the_foot_off_line
     assert text.count("class='grid2'") == 1
     assert f"stroke: {figures.LEFT}" in grid and f"stroke: {figures.RIGHT}" in grid and f"fill: {figures.REFERENCE}" in grid
     assert "Movement Analysis Profile against everyone" in text
-    stance = dict(con.execute("SELECT side, avg(stance_pct) FROM gait_cycles WHERE capture_id = ? GROUP BY 1",
-                              [cid]).fetchall())
-    assert clinical.foot_offs(con, [cid]) == pytest.approx(stance)
+    # each kinematic panel carries two dashed foot-off lines, one in each side's colour
+    for colour in (figures.LEFT, figures.RIGHT):
+        dashed = re.findall(r"stroke-dasharray: [^;]+; stroke-dashoffset: [^;]+; stroke: " + colour, grid)
+        assert len(dashed) >= 10, (colour, len(dashed))
     # the moments in the clinical sign: the internal plantarflexor moment of late stance is up.
     # Measured on the lab's captures: peaks of 0.5-1.7 N m/kg at 42-53 % of the cycle, troughs
     # above -0.2
@@ -115,6 +116,14 @@ def test_a_capture_page_has_the_summary_the_grids_the_band_and_the_foot_off_line
     top, low, at = np.array(peaks).T
     assert len(peaks) >= 10 and np.median(top) > 1.0 and (top > 5 * np.abs(low)).mean() > 0.8
     assert ((at >= 35) & (at <= 60)).mean() > 0.75, at
+    # and the ankle's power generated at push-off is up: measured peaks of 2.6-4.5 W/kg at 50-57 %
+    # of the cycle on most sides (0.6-1.1 where a foot was partly off its plate)
+    bursts = []
+    for c in con.execute("SELECT DISTINCT capture_id FROM gait_scores").df().capture_id:
+        power = clinical.side_means(clinical.curves_by_cycle(con, [c], "ankle_{s}", "dorsiflexion", "power"))
+        bursts += [(np.nanmax(m), np.nanmin(m), int(np.nanargmax(m))) for m, _ in power.values()]
+    top, low, at = np.array(bursts).T
+    assert np.median(top) > 2.0 and (top > 2 * np.abs(low)).mean() > 0.8 and ((at >= 45) & (at <= 62)).mean() > 0.8
 
 
 def test_the_page_renders_with_its_grid_in_headless_chromium(scored, tmp_path):
@@ -127,6 +136,15 @@ def test_the_page_renders_with_its_grid_in_headless_chromium(scored, tmp_path):
     flags = ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run"]
     dom = subprocess.run([exe, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=60).stdout
     assert "data-summary=\"capture\"" in dom and dom.count("<svg") == page.read_text().count("<svg")
+    # drawn: the grid's part of the page, as Chromium paints it, is not blank
+    from PIL import Image
+    shot = tmp_path / "page.png"
+    subprocess.run([exe, *flags, "--window-size=1200,2400", f"--screenshot={shot}", page.as_uri()], capture_output=True,
+                   timeout=60)
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    red = (np.abs(img - (0xd6, 0x27, 0x28)).sum(axis=2) < 60).mean()
+    green = (np.abs(img - (0x2c, 0xa0, 0x2c)).sum(axis=2) < 60).mean()
+    assert img.shape[0] == 2400 and (img.sum(axis=2) < 600).mean() > 0.02 and red > 1e-4 and green > 1e-4
     # the index opened as index.html#sort=gps_deg: its captures sorted by their GPS, lowest first
     index = (out / "index.html").resolve().as_uri() + "#sort=gps_deg"
     dom = subprocess.run([exe, *flags, "--virtual-time-budget=2000", "--dump-dom", index], capture_output=True, text=True,

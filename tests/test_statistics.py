@@ -30,7 +30,8 @@ def test_too_few_observations_give_no_interval_and_nans_are_left_out():
 
 def test_the_pages_spm_is_spm1ds_on_the_same_curves():
     """Two groups of smooth curves, B shifted in mid-cycle: report.spm's SPM{t}, threshold and
-    clusters are spm1d's own (ttest2 and ttest_paired, two-tailed at 0.05)."""
+    clusters are spm1d's own (ttest2 with unequal variances, as the page's Welch interval, and
+    ttest_paired; two-tailed at 0.05; B - A, not A - B)."""
     spm1d = pytest.importorskip("spm1d", reason="spm1d is an optional extra (pip install 'gaitware[spm]')")
     from pipeline.report import spm
     rng = np.random.default_rng(3)
@@ -40,7 +41,7 @@ def test_the_pages_spm_is_spm1ds_on_the_same_curves():
     a = 10 * np.sin(2 * np.pi * x) + smooth(10)
     b = 10 * np.sin(2 * np.pi * x) + 12 * np.exp(-((x - 0.5) / 0.1) ** 2) + smooth(12)
     ours = spm.ttest(a, b)
-    ref = spm1d.stats.ttest2(b, a).inference(0.05, two_tailed=True)
+    ref = spm1d.stats.ttest2(b, a, equal_var=False).inference(0.05, two_tailed=True)
     assert np.allclose(ours["t"], ref.z) and ours["threshold"] == pytest.approx(ref.zstar)
     assert len(ours["clusters"]) == len(ref.clusters) >= 1
     for (s, e, p), c in zip(ours["clusters"], ref.clusters):

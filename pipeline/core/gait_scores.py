@@ -30,7 +30,7 @@ MIN_SUBJECTS = 3
 NAME = {(joint.format(s=s), dof): name for name, joint, dof in VARIABLES for s in "lr"}   # (joint, dof) -> name
 
 
-def variables(curves: pd.DataFrame) -> pd.DataFrame:
+def baker_variables(curves: pd.DataFrame) -> pd.DataFrame:
     """``cycle_curves`` rows reduced to Baker's variables at his 51 points, in degrees.
 
     Parameters
@@ -61,7 +61,7 @@ def reference(curves: pd.DataFrame, subject: str = "subject_id") -> pd.DataFrame
     Parameters
     ----------
     curves : pandas.DataFrame
-        ``variables`` rows of the group, with a ``subject`` column.
+        ``baker_variables`` rows of the group, with a ``subject`` column.
     subject : str, default "subject_id"
         The column naming each row's subject.
 
@@ -125,7 +125,7 @@ def scores(curves: pd.DataFrame, ref: pd.DataFrame) -> pd.DataFrame:
     Parameters
     ----------
     curves : pandas.DataFrame
-        ``variables`` rows of the walk: ``side``, ``variable``, ``pct``, ``deg``, one curve per
+        ``baker_variables`` rows of the walk: ``side``, ``variable``, ``pct``, ``deg``, one curve per
         cycle (``cycle`` and, across captures, ``capture_id`` tell them apart).
     ref : pandas.DataFrame
         ``reference`` rows: ``variable``, ``pct``, ``mean_deg``.

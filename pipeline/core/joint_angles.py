@@ -609,6 +609,8 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
         minus the vendor's (in ``units``), ``corr`` (Pearson correlation), ``n_frames``,
         ``units`` and ``phase``; None where fewer than ``min_frames`` frames are in common.
     """
+    if not (ours.index.is_unique and ref.index.is_unique):
+        raise ValueError(f"{cid}: {joint} {dof}: a frame appears twice in ours or the vendor's {reference_output}")
     ours, ref = ours.dropna(), ref.dropna()
     ref = ref[ref != 0]
     # the frames both have, in frame order (each series has a frame once)

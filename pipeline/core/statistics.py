@@ -31,7 +31,8 @@ def difference(a, b, paired: bool = False, level: float = 0.95) -> dict:
     dict
         ``n_a``, ``n_b``, ``mean_a``, ``sd_a``, ``mean_b``, ``sd_b`` (sample SDs), ``diff``
         (mean B - mean A; paired, the mean of the differences), ``ci_low``, ``ci_high``, ``df``;
-        NaN where a side has fewer than 2 observations (the interval needs a variance).
+        NaN where a side has fewer than 2 observations (the interval needs a variance); an
+        interval of width 0 where the observations have no spread.
     """
     from scipy.stats import t as student
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -51,6 +52,9 @@ def difference(a, b, paired: bool = False, level: float = 0.95) -> dict:
         va, vb = (out["sd_a"] ** 2 / len(a), out["sd_b"] ** 2 / len(b)) if len(a) > 1 and len(b) > 1 else (np.nan, np.nan)
         se = np.sqrt(va + vb)
         df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1)) if se > 0 else np.nan
-    half = float(student.ppf(0.5 + level / 2, df) * se) if np.isfinite(se) and np.isfinite(df) else np.nan
+    if se == 0:            # no spread at all (the same values in A and B): the difference is exact
+        half = 0.0
+    else:
+        half = float(student.ppf(0.5 + level / 2, df) * se) if np.isfinite(se) and np.isfinite(df) else np.nan
     out.update(ci_low=out["diff"] - half, ci_high=out["diff"] + half, df=float(df))
     return out

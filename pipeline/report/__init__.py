@@ -103,11 +103,13 @@ def quality_banner(con, cid: str) -> str:
             f"left out of named queries and comparisons unless asked (--include-implausible).<ul>{items}</ul></div>")
 
 
-def capture_page(con, cid: str, ref: dict | None = None) -> str:
+def capture_page(con, cid: str, ref: dict | None = None, verdicts: dict | None = None) -> str:
     """A capture's page; ``ref``: a reference's scores.compute result (its band, foot off and
-    scores), or None."""
+    scores), or None; ``verdicts``: capture_id -> quality status (quality.summary), read here
+    when not given."""
     cap = _q(con, "SELECT * FROM captures WHERE capture_id = ?", (cid,)).iloc[0]
-    verdict = quality.summary(con).set_index("capture_id").status.get(cid, "ok")
+    verdicts = verdicts if verdicts is not None else quality.summary(con).set_index("capture_id").status.to_dict()
+    verdict = verdicts.get(cid, "ok")
     parts = [quality_banner(con, cid), clinical.summary_block(con, cid, ref, verdict),
              f"<p>{esc(cap.relpath)}: {esc(cap.kind)}, {cap.frame_count} frames at {cap.point_rate_hz:g} Hz, "
              f"{cap.marker_count} markers, {cap.plate_count} plates; subject {esc(cap.subject_id)}"
@@ -120,10 +122,11 @@ def capture_page(con, cid: str, ref: dict | None = None) -> str:
                   "AS stride_m, round(avg(cadence_steps_min), 1) AS cadence, round(avg(stance_pct), 1) AS stance_pct "
                   "FROM gait_cycles WHERE capture_id = ? GROUP BY side ORDER BY side", (cid,))
     parts += ["<h2>Gait cycles</h2>", table(cyc, key=["side"])]
+    offs = clinical.foot_offs(con, [cid])
     parts += ["<h2>Kinematics over the gait cycle (mean ± SD over cycles)</h2>", clinical.legend(ref),
-              clinical.kinematics_grid(con, [cid], ref), clinical.profile(con, cid, ref),
+              clinical.kinematics_grid(con, [cid], offs, ref), clinical.profile(cid, ref),
               "<h2>Kinetics over the gait cycle (internal moments, clinical signs; mean ± SD)</h2>",
-              clinical.kinetics_grid(con, [cid])]
+              clinical.kinetics_grid(con, [cid], offs)]
     # the vertical ground reaction in % body weight (the subject's mass; N where it has none)
     grf = _q(con, "SELECT f.plate, f.time_s, f.fz_n, 100.0 * f.fz_n / (s.mass_kg * 9.80665) AS fz_bw FROM "
                   "force_plates_point f JOIN captures c USING (capture_id) LEFT JOIN subjects s USING (subject_id) "
@@ -267,7 +270,13 @@ def _simulation(con, row: dict, derived: Path) -> list:
         return []
     f = _q(con, "SELECT trajectory, time_s, cop_x_m, cop_y_m, planned_x_m, planned_y_m FROM simulation_frames "
                 "WHERE walk_id = ? AND variant = ? ORDER BY time_s", (wid, variant))
-    replayed = None if (sim.trajectory == "before").any() else simulate.before_replay(derived, row)
+    png, note = sim.strip_png.iloc[0], sim.strip_note.iloc[0]
+    blob = (Path(derived) / png).read_bytes() if png and (Path(derived) / png).exists() else None
+    render = blob is None and note == simulate.NOT_RENDERED and simulate.GL_BACKEND is not None
+    stored_before = (sim.trajectory == "before").any()
+    # what the run did not store is replayed here, from one read of the walk
+    walked = simulate.walk(derived, row) if render or not stored_before else None
+    replayed = None if stored_before else simulate.before_replay(derived, row, walked)
     if replayed:        # the run stores it only with --before: replayed for this page
         sim = pd.concat([sim, pd.DataFrame([replayed[0]])[sim.columns.intersection(list(replayed[0]))]],
                         ignore_index=True)
@@ -287,11 +296,10 @@ def _simulation(con, row: dict, derived: Path) -> list:
                + ".</p>") if len(fell) else "<p>Walked the whole plan without falling.</p>"
     parts = ["<h2>Simulated in MuJoCo (1 kHz, position servos, the base free)</h2>", verdict,
              table(sim[list(SIM_COLUMNS)].round(3), key=["trajectory"]), f"<div class='figs'>{''.join(figs)}</div>"]
-    png, note = sim.strip_png.iloc[0], sim.strip_note.iloc[0]
-    blob = (Path(derived) / png).read_bytes() if png and (Path(derived) / png).exists() else None
-    if blob is None and note == simulate.NOT_RENDERED:
-        blob = simulate.strip_png(derived, row)
-        note = None if blob else simulate.NO_GL
+    if render:
+        blob, note = simulate.strip_png(derived, row, walked), None
+    elif blob is None and note == simulate.NOT_RENDERED:
+        note = simulate.NO_GL
     if blob:
         data = base64.b64encode(blob).decode()
         parts.append(f"<p><img alt='the simulated walk' src='data:image/png;base64,{data}' style='max-width:100%'></p>")
@@ -378,7 +386,8 @@ def index_page(con, pages: dict, compares: list = (), reference: str | None = No
               table(fell, key=["walk_id", "variant"], name="fell",
                     links={"walk_id": [walk_name(w, v) for w, v in zip(fell.walk_id, fell.variant)]})
               if len(fell) else "<p>None.</p>",
-              "<h2>Every walk in simulation, as planned and before stabilization</h2>",
+              "<h2>Every walk in simulation, as planned (and before stabilization where gaitware simulate --before "
+              "stored it; each walk's page replays it)</h2>",
               table(sim, key=["walk_id", "variant", "trajectory"], name="simulation",
                     links={"walk_id": [walk_name(w, v) for w, v in zip(sim.walk_id, sim.variant)]})]
     if compares:
@@ -410,14 +419,16 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     try:
         ids = _q(con, "SELECT DISTINCT capture_id FROM kinematics_quality ORDER BY capture_id").capture_id.tolist()
         pages = {cid: capture_name(cid) for cid in ids}
+        verdicts = quality.summary(con).set_index("capture_id").status.to_dict()      # read once for every page
         for cid in ids:
-            store.write_text(out / pages[cid], capture_page(con, cid, ref))
+            store.write_text(out / pages[cid], capture_page(con, cid, ref, verdicts))
         walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
         rows = {(r["walk_id"], r["variant"]): r for r in store.walks(derived)}     # read once: a page may replay its walk
         for w in walks.itertuples():
             store.write_text(out / walk_name(w.walk_id, w.variant),
                              walk_page(con, rows[(w.walk_id, w.variant)], derived))
-        write_index(con, out, ref["name"] if ref and not ref["note"] else None)
+        scores.remember(out, ref)
+        write_index(con, out, scores.remembered(out))
     finally:
         con.close()
     return {"captures": len(ids), "walks": len(walks), "reference_note": ref and ref["note"],
@@ -523,7 +534,7 @@ def _compare_walks(con, a: str, b: str) -> str:
 def _compare_captures(con, a: str, b: str, include_implausible: bool = False) -> str:
     picked = [_selection(con, a, include_implausible), _selection(con, b, include_implausible)]
     left_out = sorted({c for s in picked for c in s[3]})
-    sel = [{"label": lab, "ids": ids, **groups.selection_data(con, ids, v)} for lab, ids, v, _ in picked]
+    sel = [{"label": lab, "ids": ids, "variant": v, **groups.selection_data(con, ids, v)} for lab, ids, v, _ in picked]
     return groups.page_body(sel, left_out)
 
 
@@ -539,7 +550,7 @@ def compare(derived: Path, out: Path, a: str, b: str, include_implausible: bool 
     try:
         body = _compare_walks(con, a, b) if walks else _compare_captures(con, a, b, include_implausible)
         store.write_text(path, page(f"{a} vs {b}", body, 1))
-        write_index(con, out, scores.last(derived))
+        write_index(con, out, scores.remembered(out))
     finally:
         con.close()
     return path

@@ -94,8 +94,8 @@ def foot_offs(con, ids) -> dict:
     return dict(zip(d.side, d.pct))
 
 
-def _side_curves(df: pd.DataFrame, label: str = "", style: str = "-") -> list:
-    return [(f"{label}{side}", PCT, m, sd, figures.SIDE_COLOUR[side], style) for side, (m, sd) in side_means(df).items()]
+def _side_curves(df: pd.DataFrame) -> list:
+    return [(side, PCT, m, sd, figures.SIDE_COLOUR[side], "-") for side, (m, sd) in side_means(df).items()]
 
 
 def _reference_of(ref: dict | None, joint: str, dof: str):
@@ -120,10 +120,10 @@ def legend(ref: dict | None) -> str:
     return f"<div class='legend'>{figures.legend_strip(entries)}</div>"
 
 
-def kinematics_grid(con, ids, ref: dict | None = None) -> str:
+def kinematics_grid(con, ids, offs: dict, ref: dict | None = None) -> str:
     """The kinematic grid: rows pelvis ... foot progression, columns sagittal, frontal,
-    transverse; an empty cell where the digital human has no such DOF."""
-    offs = _foot_off_lines(foot_offs(con, ids), ref)
+    transverse; an empty cell where the digital human has no such DOF; ``offs``: ``foot_offs``."""
+    offs = _foot_off_lines(offs, ref)
     cells = []
     for _, row in KINEMATICS:
         for spec in row:
@@ -139,9 +139,10 @@ def kinematics_grid(con, ids, ref: dict | None = None) -> str:
     return f"<div class='grid3'>{head}{''.join(cells)}</div>"
 
 
-def kinetics_grid(con, ids, variant: str = "as_measured") -> str:
-    """The kinetic grid: hip, knee, ankle rows; internal moment (clinical sign) and power columns."""
-    offs = _foot_off_lines(foot_offs(con, ids), None)
+def kinetics_grid(con, ids, offs: dict, variant: str = "as_measured") -> str:
+    """The kinetic grid: hip, knee, ankle rows; internal moment (clinical sign) and power columns;
+    ``offs``: ``foot_offs``."""
+    offs = _foot_off_lines(offs, None)
     cells = []
     for joint, dof, title, sign in KINETICS:
         for quantity, unit, what in (("moment", "N m/kg", sign), ("power", "W/kg", "Gen (+) / Abs (−)")):
@@ -154,17 +155,16 @@ def kinetics_grid(con, ids, variant: str = "as_measured") -> str:
     return f"<div class='grid2'>{head}{''.join(cells)}</div>"
 
 
-def capture_scores(con, cid: str, reference: str) -> pd.DataFrame:
-    """The capture's ``gait_scores`` rows against ``reference`` (empty where none)."""
-    return con.execute("SELECT side, variable, score_deg, cycles, variables FROM gait_scores WHERE reference = ? AND "
-                       "capture_id = ?", [reference, cid]).df()
-
-
-def profile(con, cid: str, ref: dict | None) -> str:
-    """The Movement Analysis Profile: every GVS and the GPS, left and right, as bars."""
+def capture_scores(cid: str, ref: dict | None) -> pd.DataFrame:
+    """The capture's ``gait_scores`` rows in a reference's scores.compute result (empty where none)."""
     if not ref or ref["scores"].empty:
-        return ""
-    s = capture_scores(con, cid, ref["name"])
+        return pd.DataFrame(columns=["side", "variable", "score_deg", "cycles", "variables"])
+    return ref["scores"][ref["scores"].capture_id == cid]
+
+
+def profile(cid: str, ref: dict | None) -> str:
+    """The Movement Analysis Profile: every GVS and the GPS, left and right, as bars."""
+    s = capture_scores(cid, ref)
     if s.empty:
         return ""
     names = [n for n, _, _ in gait_scores.VARIABLES] + ["GPS"]
@@ -185,7 +185,7 @@ def summary_block(con, cid: str, ref: dict | None, status: str) -> str:
     if ref and ref.get("note"):
         gps = ref["note"]
     elif ref:
-        s = capture_scores(con, cid, ref["name"]).set_index(["side", "variable"])
+        s = capture_scores(cid, ref).set_index(["side", "variable"])
         if ("overall", "GPS") in s.index:
             gps = (f"{s.loc[('overall', 'GPS'), 'score_deg']:.1f}° overall (left "
                    f"{fmt(s.score_deg.get(('left', 'GPS')), '.1f')}°, right {fmt(s.score_deg.get(('right', 'GPS')), '.1f')}°)"

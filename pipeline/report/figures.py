@@ -59,7 +59,7 @@ def cycle_panel(curves: list, title: str, ylabel: str, reference: tuple | None =
 
     curves = [(label, x (n,), mean (n,), sd (n,) or None, colour, line style)]; reference = (x,
     mean, sd) drawn first as a grey band; foot_off = [(pct, colour, line style)] vertical lines.
-    The legend sits outside the axes, below, so it never covers a curve.
+    No legend inside the axes (it would cover a curve): a grid shares one ``legend_strip``.
     """
     fig, ax = _axes(title, "% of the gait cycle", ylabel, size)
     if reference is not None:

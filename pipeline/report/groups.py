@@ -32,19 +32,29 @@ SPATIOTEMPORAL = (("speed_m_s", "speed", "m/s"), ("stride_length_m", "stride len
 STYLE = ("-", "--")       # A, B
 
 
-def _paired(sel: list) -> bool:
+CYCLE = ["capture_id", "side", "cycle"]
+
+
+def pairing(sel: list) -> str | None:
+    """How A's observations pair with B's: "cycle" where both hold the very same gait cycles (one
+    walk's loads with and without a bag), "subject" where both hold the same 3 subjects or more
+    (pre and post), else None (two samples)."""
+    a, b = (set(map(tuple, s["cycles"][CYCLE].to_numpy())) for s in sel)
+    if a and a == b:
+        return "cycle"
     a, b = (set(s["cycles"].subject_id) for s in sel)
-    return a == b and len(a) >= 3
+    return "subject" if a == b and len(a) >= 3 else None
 
 
-def _observations(frames: list, columns, paired: bool) -> list:
-    """A's and B's rows as observation arrays: each cycle, or paired each subject's mean over his
-    cycles, A's and B's of the subjects both have, in one order."""
-    if not paired:
+def _observations(frames: list, columns, paired: str | None) -> list:
+    """A's and B's rows as observation arrays: each cycle; paired by cycle, the cycles both have in
+    one order; paired by subject, each subject's mean over his cycles, of the subjects both have."""
+    if paired is None:
         return [f[columns].to_numpy() for f in frames]
-    means = [f.groupby("subject_id")[columns].mean() for f in frames]
-    both = means[0].index.intersection(means[1].index).sort_values()
-    return [m.loc[both].to_numpy() for m in means]
+    keys = CYCLE if paired == "cycle" else ["subject_id"]
+    rows = [f.groupby(keys)[columns].mean() for f in frames]
+    both = rows[0].index.intersection(rows[1].index).sort_values()
+    return [r.loc[both].to_numpy() for r in rows]
 
 
 def selection_data(con, ids, variant: str) -> dict:
@@ -56,16 +66,16 @@ def selection_data(con, ids, variant: str) -> dict:
                                          for k, j, d, q, *_ in CURVES}}
 
 
-def differences(sel: list, paired: bool) -> pd.DataFrame:
+def differences(sel: list, paired: str | None) -> pd.DataFrame:
     """The table: per parameter, each selection's n, mean and SD, B - A and its 95 % CI."""
     rows = []
     for col, name, unit in SPATIOTEMPORAL:
         a, b = _observations([s["cycles"] for s in sel], [col], paired)
-        rows.append({"parameter": name, "unit": unit, **statistics.difference(a[:, 0], b[:, 0], paired)})
+        rows.append({"parameter": name, "unit": unit, **statistics.difference(a[:, 0], b[:, 0], paired is not None)})
     for key, _, _, _, _, unit, _ in CURVES:
         kept = [clinical.complete(s["curves"][key]) for s in sel]
         a, b = _observations([c.assign(peak=c[PCT].max(axis=1)) for c in kept], ["peak"], paired)
-        rows.append({"parameter": PEAKS[key], "unit": unit, **statistics.difference(a[:, 0], b[:, 0], paired)})
+        rows.append({"parameter": PEAKS[key], "unit": unit, **statistics.difference(a[:, 0], b[:, 0], paired is not None)})
     return pd.DataFrame(rows)
 
 
@@ -78,13 +88,13 @@ def overlay(sel: list, key: str, title: str, ylabel: str) -> str:
     return figures.cycle_panel(curves, title, ylabel)
 
 
-def spm_test(sel: list, key: str, paired: bool) -> dict | None:
+def spm_test(sel: list, key: str, paired: str | None) -> dict | None:
     """The SPM{t} of B - A over the cycle of one curve, over the cycles ``clinical.complete``
     keeps; None where a selection has fewer than 2 observations (or, paired, pairs)."""
     a, b = _observations([clinical.complete(s["curves"][key]) for s in sel], list(PCT), paired)
     if len(a) < 2 or len(b) < 2:
         return None
-    return spm.ttest(a, b, paired)
+    return spm.ttest(a, b, paired is not None)
 
 
 def _grid(panels: list) -> str:
@@ -94,9 +104,14 @@ def _grid(panels: list) -> str:
 def page_body(sel: list, left_out: list) -> str:
     """The comparison page's body: who is compared, the table of differences, the curves, the
     SPM tests."""
-    paired = _paired(sel)
-    how = ("paired: each subject's mean over his cycles (the same subjects in A and B)" if paired
-           else "each gait cycle an observation, both sides pooled (Welch's interval, two-sample SPM{t})")
+    paired = pairing(sel)
+    how = {"cycle": "paired by gait cycle (A and B hold the same cycles): paired t interval and SPM{t}",
+           "subject": "paired by subject: each subject's mean over his cycles (the same subjects in A and B)",
+           None: "each gait cycle an observation, both sides pooled (Welch's interval, two-sample SPM{t})"}[paired]
+    variants = {s["variant"] for s in sel}
+    if variants != {"as_measured"}:
+        how += (". The joint angles, their peaks and the spatiotemporal parameters are the measured walk's "
+                f"(cycle_curves, gait_cycles); the variant ({', '.join(sorted(variants))}) changes the loads")
     who = "".join(f"<li><b>{'AB'[i]}</b> ({'solid' if i == 0 else 'dashed'}): {esc(s['label'])}: "
                   f"{len(s['ids'])} captures, {s['cycles'].subject_id.nunique()} subjects, {len(s['cycles'])} cycles"
                   "</li>" for i, s in enumerate(sel))

@@ -8,6 +8,7 @@ implausible ones (pipeline/store/quality.py); it needs ``gait_scores.MIN_SUBJECT
 """
 from __future__ import annotations
 
+import hashlib
 import tomllib
 from pathlib import Path
 
@@ -27,14 +28,14 @@ def references() -> dict:
 
 def resolve(text: str) -> tuple[str, str]:
     """(name, SQL condition) of ``--reference`` TEXT: a named reference, else the condition
-    itself (named ``custom``)."""
+    itself, named ``custom_<8 hex digits of its hash>`` (two conditions keep two names)."""
     named = references()
     if text in named:
         return text, named[text]["where"]
     if text.isidentifier():
         raise ValueError(f"--reference {text!r}: no schema/references/{text}.toml (named: {', '.join(named)}); "
                          "or give an SQL condition over captures c and subjects s, e.g. \"s.height_m > 1.5\"")
-    return "custom", text
+    return f"custom_{hashlib.sha256(text.encode()).hexdigest()[:8]}", text
 
 
 def members(con, where: str) -> pd.DataFrame:
@@ -50,35 +51,40 @@ def members(con, where: str) -> pd.DataFrame:
 
 
 def variable_curves(con, ids) -> pd.DataFrame:
-    """``gait_scores.variables`` of the captures' cycle curves, with their subject_id."""
-    if not len(ids):
-        return gait_scores.variables(pd.DataFrame(columns=["side", "joint", "dof", "pct", "angle_rad"]))
-    rows = con.execute("SELECT k.*, c.subject_id FROM cycle_curves k JOIN captures c USING (capture_id) "
-                       "WHERE k.capture_id IN (SELECT unnest(?))", [list(ids)]).df()
-    return gait_scores.variables(rows)
+    """``gait_scores.baker_variables`` of the captures' cycle curves, with their subject_id (only
+    the nine variables' rows at Baker's 51 points are read)."""
+    keys = sorted({(j.format(s=s), d) for _, j, d in gait_scores.VARIABLES for s in "lr"})
+    rows = con.execute("SELECT k.*, c.subject_id FROM cycle_curves k JOIN captures c USING (capture_id) WHERE "
+                       "k.capture_id IN (SELECT unnest(?)) AND k.pct % 2 = 0 AND k.joint || '/' || k.dof IN "
+                       "(SELECT unnest(?))", [list(ids), [f"{j}/{d}" for j, d in keys]]).df()
+    return gait_scores.baker_variables(rows)
 
 
 def compute(con, text: str) -> dict:
     """The reference's curves and every dynamic capture's scores against it:
-    {"name", "where", "subjects", "curves" (reference_curves rows), "scores" (gait_scores rows),
+    {"name", "where", "subjects" (those whose cycles make the curves), "curves" (reference_curves
+    rows: the points MIN_SUBJECTS subjects have at least), "scores" (gait_scores rows),
     "foot_off_pct" (its mean foot off, % of the cycle), "note" (why there are none, else None)}."""
     name, where = resolve(text)
     group = members(con, where)
-    subjects = sorted(group.subject_id.dropna().unique())
-    out = {"name": name, "where": where, "subjects": subjects, "curves": pd.DataFrame(), "scores": pd.DataFrame(),
+    out = {"name": name, "where": where, "subjects": [], "curves": pd.DataFrame(), "scores": pd.DataFrame(),
            "note": None, "foot_off_pct": None}
-    if len(subjects) < gait_scores.MIN_SUBJECTS:
-        out["note"] = (f"reference {name!r} ({where}) has {len(subjects)} subject(s) with plausible walks; a reference "
-                       f"needs at least {gait_scores.MIN_SUBJECTS}: no band and no scores")
+    # every walk is scored, an implausible one too (its page says so beside its GPS); the
+    # reference's own cycles are among them
+    walked = variable_curves(con, con.execute("SELECT capture_id FROM captures WHERE kind = 'dynamic' AND status = 'ok'")
+                             .df().capture_id)
+    theirs = walked[walked.capture_id.isin(group.capture_id)]
+    out["subjects"] = sorted(theirs.subject_id.dropna().unique())
+    ref = gait_scores.reference(theirs) if len(theirs) else pd.DataFrame(columns=["variable", "pct", "subjects"])
+    ref = ref[ref.subjects >= gait_scores.MIN_SUBJECTS]
+    if ref.empty:
+        out["note"] = (f"reference {name!r} ({where}) has {len(out['subjects'])} subject(s) with plausible walks "
+                       f"and gait cycles; a reference needs at least {gait_scores.MIN_SUBJECTS}: no band and no scores")
         return out
-    ref = gait_scores.reference(variable_curves(con, group.capture_id))
     # the reference's foot off, each subject weighted once as its curves are
     out["foot_off_pct"] = con.execute("SELECT avg(p) FROM (SELECT c.subject_id, avg(g.stance_pct) AS p FROM gait_cycles g "
                                       "JOIN captures c USING (capture_id) WHERE g.capture_id IN (SELECT unnest(?)) "
-                                      "GROUP BY 1)", [list(group.capture_id)]).fetchone()[0]
-    # every walk is scored, an implausible one too (its page says so beside its GPS)
-    walked = variable_curves(con, con.execute("SELECT capture_id FROM captures WHERE kind = 'dynamic' AND status = 'ok'")
-                    .df().capture_id)
+                                      "GROUP BY 1)", [list(theirs.capture_id.unique())]).fetchone()[0]
     scored = [gait_scores.scores(c, ref).assign(capture_id=cid) for cid, c in walked.groupby("capture_id")]
     out["curves"] = ref.assign(reference=name)
     out["scores"] = pd.concat(scored, ignore_index=True).assign(reference=name) if scored else pd.DataFrame()
@@ -94,12 +100,16 @@ def write_tables(derived: Path, result: dict) -> None:
             path.unlink(missing_ok=True)
         else:
             store.write_parquet(path, schema.to_arrow(table, df))
-    store.write_json(derived / "state" / "reference.json", {"last": result["name"], "note": result["note"]})
     catalog.build(derived)
 
 
-def last(derived: Path) -> str | None:
-    """The reference the last ``--reference`` report scored against (None: none, or it had too
-    few subjects), for pages built later without one (a comparison's index)."""
-    state = store.read_json(Path(derived) / "state" / "reference.json") or {}
-    return None if state.get("note") else state.get("last")
+def remember(out: Path, result: dict | None) -> None:
+    """The reference a report folder's pages were drawn against (``OUT/reference.json``), for
+    the pages written into it later (a comparison rewrites the index)."""
+    store.write_json(Path(out) / "reference.json", {"reference": result and not result["note"] and result["name"],
+                                                    "where": result and result["where"]})
+
+
+def remembered(out: Path) -> str | None:
+    """The reference ``remember`` recorded for the report folder (None: none)."""
+    return (store.read_json(Path(out) / "reference.json") or {}).get("reference") or None

@@ -32,7 +32,8 @@ def ttest(a: np.ndarray, b: np.ndarray, paired: bool = False, alpha: float = ALP
         The curves of A and B, one row per observation (a cycle, or paired, a subject's mean
         with ``b``'s row of the same subject), Q points over the cycle.
     paired : bool, default False
-        A paired t test (spm1d's ttest_paired), else two-sample (ttest2, equal variances).
+        A paired t test (spm1d's ttest_paired), else two-sample (ttest2 with unequal variances,
+        as Welch's interval of the page's table).
     alpha : float, default 0.05
         The test's type I error rate over the whole curve (random field theory).
 
@@ -45,7 +46,7 @@ def ttest(a: np.ndarray, b: np.ndarray, paired: bool = False, alpha: float = ALP
     """
     import spm1d
     a, b = np.asarray(a, float), np.asarray(b, float)
-    t = spm1d.stats.ttest_paired(b, a) if paired else spm1d.stats.ttest2(b, a)
+    t = spm1d.stats.ttest_paired(b, a) if paired else spm1d.stats.ttest2(b, a, equal_var=False)
     ti = t.inference(alpha, two_tailed=True)
     clusters = [(float(c.endpoints[0]), float(c.endpoints[1]), float(c.P)) for c in ti.clusters]
     df = ti.df[1] if np.ndim(ti.df) else ti.df

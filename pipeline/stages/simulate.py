@@ -140,13 +140,13 @@ NO_GL = ("no PNG strip: MuJoCo cannot render offscreen on this machine (no displ
 NOT_RENDERED = "not rendered in the run (gaitware simulate --strips renders it; the report renders the strips it shows)"
 
 
-def strip_png(derived: Path, row: dict) -> bytes | None:
+def strip_png(derived: Path, row: dict, walked: tuple | None = None) -> bytes | None:
     """The PNG strip of a ``walks`` row's planned walk, rendered now: the walk replayed again
     (the replay is deterministic: the same states as the run's) and drawn. None where MuJoCo
-    cannot render offscreen; a renderer that fails raises."""
+    cannot render offscreen; a renderer that fails raises. ``walked``: its ``walk``, if read."""
     if GL_BACKEND is None:
         return None
-    b, mass, _, t, trajs, down, target = walk(derived, row, before=False)
+    b, mass, _, t, trajs, down, target = walked or walk(derived, row, before=False)
     sim = physics.simulate(b, mass, t, trajs["after"], down, target)
     with timing.part("render"):
         return _strip(sim, trajs["after"])
@@ -170,11 +170,12 @@ def _replay(row: dict, which: str, walked: tuple) -> tuple:
     return summary, per_frame, sim
 
 
-def before_replay(derived: Path, row: dict) -> tuple | None:
+def before_replay(derived: Path, row: dict, walked: tuple | None = None) -> tuple | None:
     """A ``walks`` row replayed now as it was before stabilization: (its ``simulation`` row, its
     ``simulation_frames`` rows), the same as ``gaitware simulate --before`` stores (the replay
-    is deterministic); None where its tables do not keep that trajectory."""
-    walked = walk(derived, row)
+    is deterministic); None where its tables do not keep that trajectory. ``walked``: its
+    ``walk``, if read."""
+    walked = walked or walk(derived, row)
     return None if walked[4]["before"] is None else _replay(row, "before", walked)[:2]
 
 
