@@ -169,3 +169,34 @@ def _positive_number(text: str | None) -> float | None:
     except ValueError:
         return None
     return v if np.isfinite(v) and v > 0 else None
+
+
+def _cell(v: float) -> str:
+    # repr-exact: a value written and read back is the same float (empty for NaN, as OpenSim's TRC)
+    return "" if not np.isfinite(v) else repr(float(v))
+
+
+def trc_text(labels: list[str], times: np.ndarray, xyz_m: np.ndarray, rate_hz: float) -> str:
+    """A TRC marker file (PathFileType 4, in m, OpenSim's y-up lab) of z-up positions in metres.
+
+    ``xyz_m`` is (n, markers, 3), NaN where a marker is unseen (an empty cell). The inverse of
+    ``trc_markers_m``: written and read back, the positions are the same floats."""
+    n, m = xyz_m.shape[:2]
+    # z-up -> y-up, v_y = R^T v_z: a permutation with one sign, so exact (metres, not mm: no rounding)
+    y_up = np.asarray(xyz_m, float) @ Y_UP_TO_Z_UP
+    head = ["PathFileType\t4\t(X/Y/Z)\tgaitware.trc",
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+            f"{rate_hz:g}\t{rate_hz:g}\t{n}\t{m}\tm\t{rate_hz:g}\t1\t{n}",
+            "Frame#\tTime\t" + "\t\t\t".join(labels) + "\t\t",
+            "\t\t" + "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(m))]
+    rows = [f"{i + 1}\t{_cell(times[i])}\t" + "\t".join(_cell(v) for v in y_up[i].ravel()) for i in range(n)]
+    return "\n".join(head + [""] + rows) + "\n"
+
+
+def mot_text(name: str, times: np.ndarray, columns: dict, in_degrees: bool) -> str:
+    """An OpenSim storage file (.mot / .sto, version 1): ``columns`` name -> (n,) values."""
+    names = ["time", *columns]
+    head = [name, "version=1", f"nRows={len(times)}", f"nColumns={len(names)}",
+            f"inDegrees={'yes' if in_degrees else 'no'}", "endheader", "\t".join(names)]
+    data = np.column_stack([np.asarray(times, float)] + [np.asarray(v, float) for v in columns.values()])
+    return "\n".join(head + ["\t".join(_cell(v) for v in row) for row in data]) + "\n"

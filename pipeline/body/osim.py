@@ -1,0 +1,202 @@
+"""The digital human as an OpenSim 4 model (``.osim``), and its configurations as that model's
+coordinates (issue 23: gaitware's results opened in OpenSim).
+
+The model is built from the subject's Pinocchio model (its URDF, pipeline/body/human.py): one
+OpenSim body per segment with the fitted mass, centre of mass and inertia; one ``CustomJoint``
+per joint of the definition whose rotations are its DOFs, in order, about the same axes
+(OpenSim composes a CustomJoint's rotations body-fixed, as the DOFs' chain of revolute joints
+does), each coordinate named as the DOF and clamped to its range; the pelvis on a six-coordinate
+``CustomJoint`` to ground; every marker at its fitted place (less the virtual centroids ``A+B``
+the inverse kinematics tracks, which no capture holds); the sole points as fixed markers. No
+muscles.
+
+OpenSim's ground is y-up. The pelvis joint's frame on ground is gaitware's z-up lab
+(``opensim_files.Y_UP_TO_Z_UP``, the rotation ingest applies to OpenSim files), and its frame on
+the pelvis is the pelvis standing in the anatomical position facing +x (``human.R_STAND``), so
+the six pelvis coordinates are the pelvis' position in gaitware's lab (``pelvis_tx``,
+``pelvis_ty``, ``pelvis_tz``, m) and its turn from standing as body-fixed rotations about the
+lab's z, x and y axes (``pelvis_rz``, ``pelvis_rx``, ``pelvis_ry``, rad), zero standing upright
+facing +x.
+"""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from pipeline.body import human
+from pipeline.io.opensim_files import Y_UP_TO_Z_UP
+
+PELVIS = ("pelvis_tx", "pelvis_ty", "pelvis_tz", "pelvis_rz", "pelvis_rx", "pelvis_ry")
+VERSION = "40000"       # OpenSim 4.0's document format, which every 4.x reads
+
+
+def _vec(v) -> str:
+    return " ".join(f"{x:.12g}" for x in v)
+
+
+def _xyz_body_fixed(R: np.ndarray) -> np.ndarray:
+    """A PhysicalOffsetFrame's ``orientation``: body-fixed X-Y-Z angles of R, rad."""
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_matrix(R).as_euler("XYZ")
+
+
+def _completed(axes: list) -> list:
+    """The DOFs' axes, completed to three independent ones (unused rotations need an axis)."""
+    out = [np.asarray(a, float) / np.linalg.norm(a) for a in axes]
+    for e in np.eye(3):
+        if len(out) == 3:
+            break
+        if np.linalg.matrix_rank(np.array(out + [e]), tol=1e-6) == len(out) + 1:
+            out.append(e)
+    return out
+
+
+def _axis_of(model, jid: int) -> np.ndarray:
+    shortname = model.joints[jid].shortname()
+    if shortname.startswith("JointModelR") and shortname[-1] in "XYZ" and len(shortname) == len("JointModelRX"):
+        return np.eye(3)["XYZ".index(shortname[-1])]
+    return np.asarray(model.joints[jid].extract().axis, float)
+
+
+def _offset(parent: ET.Element, name: str, socket: str, translation, orientation) -> None:
+    f = ET.SubElement(parent, "PhysicalOffsetFrame", name=name)
+    ET.SubElement(f, "socket_parent").text = socket
+    ET.SubElement(f, "translation").text = _vec(translation)
+    ET.SubElement(f, "orientation").text = _vec(orientation)
+
+
+def _custom_joint(objects, name, parent_body, child_body, dofs, translation, rotation, child_rotation=None,
+                  translations=()) -> None:
+    """A CustomJoint: ``dofs`` [(coordinate, axis, lower, upper)] its rotations in order,
+    ``translations`` [(coordinate, axis)] along its parent frame's axes."""
+    j = ET.SubElement(objects, "CustomJoint", name=name)
+    ET.SubElement(j, "socket_parent_frame").text = f"{parent_body}_offset"
+    ET.SubElement(j, "socket_child_frame").text = f"{child_body}_offset"
+    coords = ET.SubElement(j, "coordinates")
+    for cname, lo, hi, clamped in [(c, lo, hi, True) for c, _, lo, hi in dofs] + [(c, -10.0, 10.0, False)
+                                                                                 for c, _ in translations]:
+        c = ET.SubElement(coords, "Coordinate", name=cname)
+        ET.SubElement(c, "default_value").text = "0"
+        ET.SubElement(c, "range").text = f"{lo:.12g} {hi:.12g}"
+        ET.SubElement(c, "clamped").text = "true" if clamped else "false"
+        ET.SubElement(c, "locked").text = "false"
+    frames = ET.SubElement(j, "frames")
+    _offset(frames, f"{parent_body}_offset", "/ground" if parent_body == "ground" else f"/bodyset/{parent_body}",
+            translation, _xyz_body_fixed(rotation))
+    _offset(frames, f"{child_body}_offset", f"/bodyset/{child_body}", np.zeros(3),
+            _xyz_body_fixed(np.eye(3) if child_rotation is None else child_rotation))
+    st = ET.SubElement(j, "SpatialTransform")
+    axes = _completed([a for _, a, _, _ in dofs])
+    for k in range(3):
+        ta = ET.SubElement(st, "TransformAxis", name=f"rotation{k + 1}")
+        _transform(ta, dofs[k][0] if k < len(dofs) else None, axes[k])
+    moving = dict((tuple(np.round(a, 12)), c) for c, a in translations)
+    for k, e in enumerate(np.eye(3)):
+        ta = ET.SubElement(st, "TransformAxis", name=f"translation{k + 1}")
+        _transform(ta, moving.get(tuple(e)), e)
+
+
+def _transform(ta: ET.Element, coordinate: str | None, axis) -> None:
+    if coordinate is not None:
+        ET.SubElement(ta, "coordinates").text = coordinate
+    ET.SubElement(ta, "axis").text = _vec(axis)
+    if coordinate is None:
+        ET.SubElement(ET.SubElement(ta, "Constant"), "value").text = "0"
+    else:
+        ET.SubElement(ET.SubElement(ta, "LinearFunction"), "coefficients").text = "1 0"
+
+
+def model_xml(model, name: str, definition: human.Definition | None = None) -> str:
+    """The ``.osim`` text of a digital human.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model (``human.load_urdf`` of its URDF): a free flyer on the pelvis, one
+        revolute joint per DOF, frames ``marker_<label>`` and ``<foot>_heel``/``_toe``.
+    name : str
+        The model's name (the subject's id).
+    definition : human.Definition, optional
+        The joints and their DOFs (default ``human.load_definition()``).
+
+    Returns
+    -------
+    str
+        An OpenSim 4 model document: bodies, CustomJoints, markers; no muscles, no geometry.
+    """
+    definition = definition or human.load_definition()
+    joint_of = {"pelvis": 1}                       # segment -> the Pinocchio joint its body is on
+    doc = ET.Element("OpenSimDocument", Version=VERSION)
+    m = ET.SubElement(doc, "Model", name=name)
+    ET.SubElement(m, "credits").text = "gaitware: the subject's digital human (segments, masses and markers as fitted)"
+    ET.SubElement(m, "length_units").text = "meters"
+    ET.SubElement(m, "force_units").text = "N"
+    ET.SubElement(m, "gravity").text = _vec(Y_UP_TO_Z_UP.T @ np.asarray(model.gravity.linear))
+    bodies = ET.SubElement(ET.SubElement(m, "BodySet", name="bodyset"), "objects")
+    joints = ET.SubElement(ET.SubElement(m, "JointSet", name="jointset"), "objects")
+    pelvis_dofs = [(c, a, -2 * np.pi, 2 * np.pi) for c, a in zip(PELVIS[3:], np.eye(3)[[2, 0, 1]])]
+    _custom_joint(joints, "ground_pelvis", "ground", "pelvis", pelvis_dofs, np.zeros(3), Y_UP_TO_Z_UP.T,
+                  human.R_STAND.T, translations=list(zip(PELVIS[:3], np.eye(3))))
+    for j in definition.joints.values():
+        ids = [model.getJointId(d.name) for d in j.dofs if model.existJointName(d.name)]
+        if len(ids) != len(j.dofs) or j.parent not in joint_of:
+            continue
+        first = model.jointPlacements[ids[0]]
+        dofs = [(d.name, _axis_of(model, i), model.lowerPositionLimit[model.idx_qs[i]],
+                 model.upperPositionLimit[model.idx_qs[i]]) for d, i in zip(j.dofs, ids)]
+        _custom_joint(joints, j.name, j.parent, j.child, dofs, first.translation, first.rotation)
+        joint_of[j.child] = ids[-1]
+    for seg, jid in joint_of.items():
+        inertia = model.inertias[jid]
+        b = ET.SubElement(bodies, "Body", name=seg)
+        ET.SubElement(b, "mass").text = f"{inertia.mass:.12g}"
+        ET.SubElement(b, "mass_center").text = _vec(inertia.lever)
+        I = inertia.inertia
+        ET.SubElement(b, "inertia").text = _vec([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
+    segment_of = {jid: seg for seg, jid in joint_of.items()}
+    markers = ET.SubElement(ET.SubElement(m, "MarkerSet", name="markerset"), "objects")
+    for f in model.frames:
+        parent = f.parentJoint if hasattr(f, "parentJoint") else f.parent
+        fixed = f.name.endswith(("_heel", "_toe")) and f.name.startswith("foot_")
+        if not (f.name.startswith("marker_") and not f.name.endswith("_fixed")) and not fixed:
+            continue
+        if parent not in segment_of or any(ch in f.name for ch in "\\*+ \t\n/"):
+            continue        # a virtual centroid marker (A+B): not in any capture, and OpenSim forbids its name
+        mk = ET.SubElement(markers, "Marker", name=f.name.removeprefix("marker_"))
+        ET.SubElement(mk, "socket_parent_frame").text = f"/bodyset/{segment_of[parent]}"
+        ET.SubElement(mk, "location").text = _vec(f.placement.translation)
+        ET.SubElement(mk, "fixed").text = "true" if fixed else "false"
+    ET.indent(doc)
+    return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
+
+
+def coordinates(model, Q: np.ndarray, definition: human.Definition | None = None) -> dict:
+    """Configurations as the ``.osim``'s coordinates.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model (as for ``model_xml``).
+    Q : (n, nq) ndarray
+        Configurations: base position (m) and unit quaternion (x, y, z, w), joint angles (rad).
+    definition : human.Definition, optional
+        The joints and their DOFs (default ``human.load_definition()``).
+
+    Returns
+    -------
+    dict
+        Coordinate name -> (n,) ndarray: the six pelvis coordinates (m, rad) and every DOF's
+        angle (rad), as ``model_xml`` names them.
+    """
+    from scipy.spatial.transform import Rotation
+    definition = definition or human.load_definition()
+    R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    turn = Rotation.from_matrix(R @ human.R_STAND.T).as_euler("ZXY")      # body-fixed z, x, y
+    out = dict(zip(PELVIS[:3], Q[:, :3].T.copy()))
+    out.update(zip(PELVIS[3:], turn.T.copy()))
+    for j in definition.joints.values():
+        for d in j.dofs:
+            if model.existJointName(d.name):
+                out[d.name] = Q[:, model.idx_qs[model.getJointId(d.name)]].copy()
+    return out

@@ -1,0 +1,122 @@
+"""Issue 23: the digital human as an OpenSim model (pipeline/body/osim.py), checked by OpenSim
+itself (``pip install opensim``; the tests skip where it is not installed)."""
+import os
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pipeline.body import human, osim
+from pipeline.io.opensim_files import Y_UP_TO_Z_UP
+from pipeline.store import catalog
+
+opensim = pytest.importorskip("opensim", reason="OpenSim is not installed (pip install opensim: a test dependency)")
+
+
+def _load(path):
+    """OpenSim's model of ``path`` and its initial state; OpenSim's log, which it writes to the
+    working directory, goes to the file's folder."""
+    cwd = os.getcwd()
+    os.chdir(path.parent)
+    try:
+        m = opensim.Model(str(path))
+        return m, m.initSystem()
+    finally:
+        os.chdir(cwd)
+
+
+def _random_configurations(model, n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    Q = np.tile(pin.neutral(model), (n, 1))
+    Q[:, 7:] = lo + (hi - lo) * rng.uniform(0.05, 0.95, (n, len(lo)))
+    Q[:, :3] = rng.uniform([-2, -1, 0.7], [2, 1, 1.1], (n, 3))
+    turn = Rotation.from_euler("zxy", rng.uniform([-np.pi, -0.4, -0.4], [np.pi, 0.4, 0.4], (n, 3)))
+    Q[:, 3:7] = (turn * Rotation.from_matrix(human.R_STAND)).as_quat()
+    return Q
+
+
+def test_opensim_loads_the_exported_human_and_puts_every_marker_where_pinocchio_does(sample_db, tmp_path):
+    """The sample's fitted subject as .osim: OpenSim loads it without a warning; at 20 random
+    configurations (every DOF within its range, the pelvis anywhere) set as the model's
+    coordinates, OpenSim's markers and sole points are Pinocchio's to 1e-9 m (measured 5e-12), its
+    mass and whole-body centre of mass too, with our z-up lab rotated to OpenSim's y-up."""
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    sub = con.execute("SELECT subject_id, model_path FROM subjects WHERE status = 'ok' ORDER BY 1 LIMIT 1").df().iloc[0]
+    con.close()
+    model = human.load_urdf(derived / sub["model_path"])
+    path = tmp_path / "subject.osim"
+    path.write_text(osim.model_xml(model, sub["subject_id"]))
+    om, state = _load(path)
+    log = (tmp_path / "opensim.log").read_text() if (tmp_path / "opensim.log").exists() else ""
+    assert "[warning]" not in log.lower() and "[error]" not in log.lower(), log
+    assert om.getNumBodies() == len(human.load_definition().segments)
+    assert om.getTotalMass(state) == pytest.approx(human.total_mass(model), abs=1e-9)
+    coords = om.getCoordinateSet()
+    names = {coords.get(i).getName() for i in range(coords.getSize())}
+    assert set(osim.PELVIS) <= names and len(names) == 6 + model.nq - 7
+    markers = om.getMarkerSet()
+    frame_of = {markers.get(i).getName(): markers.get(i).getName() if markers.get(i).getName().startswith("foot_")
+                else f"marker_{markers.get(i).getName()}" for i in range(markers.getSize())}
+    assert sum(k.startswith("foot_") for k in frame_of) == 4 and len(frame_of) > 30
+    data = model.createData()
+    Q = _random_configurations(model, 20)
+    values = osim.coordinates(model, Q)
+    worst = com_worst = 0.0
+    for i, q in enumerate(Q):
+        for name, v in values.items():
+            coords.get(name).setValue(state, float(v[i]), False)
+        om.realizePosition(state)
+        pin.framesForwardKinematics(model, data, q)
+        for k in range(markers.getSize()):
+            p = markers.get(k).getLocationInGround(state)
+            ours = data.oMf[model.getFrameId(frame_of[markers.get(k).getName()])].translation
+            worst = max(worst, np.linalg.norm(Y_UP_TO_Z_UP @ np.array([p.get(0), p.get(1), p.get(2)]) - ours))
+        c = om.calcMassCenterPosition(state)
+        com = Y_UP_TO_Z_UP @ np.array([c.get(0), c.get(1), c.get(2)])
+        com_worst = max(com_worst, np.linalg.norm(com - pin.centerOfMass(model, model.createData(), q)))
+    assert worst < 1e-9 and com_worst < 1e-9, (worst, com_worst)
+
+
+def test_the_pelvis_coordinates_are_zero_standing_facing_x_and_turn_with_it():
+    """Standing upright facing +x the six pelvis coordinates are 0; turned 90 deg to the left
+    (facing +y) pelvis_rz is +pi/2 and the others stay 0; a position is the base's, in m."""
+    Q = np.zeros((2, 7))
+    Q[:, :3] = [[0.1, 0.2, 0.9], [0.0, 0.0, 1.0]]
+    Q[0, 3:7] = Rotation.from_matrix(human.R_STAND).as_quat()
+    Q[1, 3:7] = (Rotation.from_euler("z", 90, degrees=True) * Rotation.from_matrix(human.R_STAND)).as_quat()
+
+    class NoJoints:                       # a model without DOFs: only the pelvis' coordinates
+        def existJointName(self, name):
+            return False
+    c = osim.coordinates(NoJoints(), Q)
+    assert set(c) == set(osim.PELVIS)
+    assert [c[k][0] for k in osim.PELVIS] == pytest.approx([0.1, 0.2, 0.9, 0, 0, 0], abs=1e-12)
+    assert [c[k][1] for k in ("pelvis_rz", "pelvis_rx", "pelvis_ry")] == pytest.approx([np.pi / 2, 0, 0], abs=1e-12)
+
+
+def test_a_trc_round_trips_through_y_up_exactly_and_opensim_reads_our_files(tmp_path):
+    """z-up positions written as OpenSim's y-up TRC (in m) and read back by ingest's reader are
+    the same floats, NaN where unseen; OpenSim reads the TRC's markers and a .mot of
+    coordinates (in degrees) as written."""
+    from pipeline.io import opensim_files
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(0, 1, (7, 4, 3))
+    xyz[3, 2] = np.nan
+    t = np.arange(7) / 100.0
+    trc = tmp_path / "walk.trc"
+    trc.write_text(opensim_files.trc_text(["LASI", "RASI", "LHEE", "RHEE"], t, xyz, 100.0))
+    back = opensim_files.trc_markers_m(opensim_files.read_trc(trc))
+    assert np.array_equal(np.isnan(back), np.isnan(xyz)) and np.array_equal(back[~np.isnan(back)], xyz[~np.isnan(xyz)])
+    table = opensim.TimeSeriesTableVec3(str(trc))
+    assert list(table.getColumnLabels()) == ["LASI", "RASI", "LHEE", "RHEE"] and table.getNumRows() == 7
+    v = table.getRowAtIndex(0)[1]
+    assert Y_UP_TO_Z_UP @ np.array([v.get(0), v.get(1), v.get(2)]) == pytest.approx(xyz[0, 1], abs=1e-12)
+    mot = tmp_path / "walk_ik.mot"
+    mot.write_text(opensim_files.mot_text("walk_ik", t, {"hip_l_flexion": np.degrees(xyz[:, 0, 0])}, in_degrees=True))
+    s = opensim.Storage(str(mot))
+    labels = s.getColumnLabels()
+    assert s.getSize() == 7 and s.isInDegrees() and [labels.get(i) for i in range(labels.getSize())] == [
+        "time", "hip_l_flexion"]
