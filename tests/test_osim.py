@@ -1,7 +1,5 @@
 """Issue 23: the digital human as an OpenSim model (pipeline/body/osim.py), checked by OpenSim
 itself (``pip install opensim``; the tests skip where it is not installed)."""
-import os
-
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -14,16 +12,16 @@ from pipeline.store import catalog
 opensim = pytest.importorskip("opensim", reason="OpenSim is not installed (pip install opensim: a test dependency)")
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """OpenSim writes its log (opensim.log) to the working directory: the test's own folder."""
+    monkeypatch.chdir(tmp_path)
+
+
 def _load(path):
-    """OpenSim's model of ``path`` and its initial state; OpenSim's log, which it writes to the
-    working directory, goes to the file's folder."""
-    cwd = os.getcwd()
-    os.chdir(path.parent)
-    try:
-        m = opensim.Model(str(path))
-        return m, m.initSystem()
-    finally:
-        os.chdir(cwd)
+    """OpenSim's model of ``path`` and its initial state."""
+    m = opensim.Model(str(path))
+    return m, m.initSystem()
 
 
 def _random_configurations(model, n: int, seed: int = 0) -> np.ndarray:
