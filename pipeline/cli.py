@@ -184,9 +184,18 @@ def _simulate(args, raw, derived) -> list[str]:
             f"simulation\"; failures: {FAILURES_SQL}"]
 
 
+def _export(args, raw, derived) -> list[str]:
+    from pipeline.stages import export
+    s = export.run(derived, args.format, force=args.force)
+    return [f"export {args.format}: {s['subjects']} subjects, {s['subjects_failed']} failed; {s['captures']} captures, "
+            f"{s['ok']} ok, {s['failed']} failed ({s['subjects_written']} + {s['written']} (re)written); in "
+            f"{derived / 'opensim'}/<subject_id>/ (open the .osim in OpenSim's GUI, then its .trc and _ik.mot); "
+            f"failures: {FAILURES_SQL}"]
+
+
 STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait": [_gait],
          "dynamics": [_dynamics], "stabilize": [_stabilize], "synthesize": [_synthesize], "retarget": [_retarget],
-         "simulate": [_simulate],
+         "simulate": [_simulate], "export": [_export],
          "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget, _simulate]}
 
 
@@ -684,6 +693,11 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                     "store it (trajectory = 'before'; about a third of the stage's time); without it the report "
                     "replays the walks it shows")
     sm.set_defaults(func=cmd_stages)
+
+    ex = sub.add_parser("export", parents=stage, help="gaitware's results as another tool opens them: opensim, "
+                        "each subject's .osim model with each capture's .trc and _ik.mot (DERIVED/opensim/<subject>/)")
+    ex.add_argument("format", choices=["opensim"], help="the tool (opensim: OpenSim 4)")
+    ex.set_defaults(func=cmd_stages)
 
     al = sub.add_parser("all", parents=[raw_opt, *stage, ingest_opts, fit_opts, kin_opts, gait_opts, stab_opts],
                         help="run every stage in order (what `make all` calls)")

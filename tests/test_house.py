@@ -111,7 +111,8 @@ def test_the_private_name_finder_finds_one():
                                                                         ("stages.kinematics", "_tables")}
 
 
-STAGE_MODULES = ("ingest", "fit", "kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate")
+STAGE_MODULES = ("ingest", "fit", "kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate",
+                 "export")
 
 
 def test_every_stage_declares_what_tables_toml_says_it_writes():

@@ -118,3 +118,58 @@ def test_a_trc_round_trips_through_y_up_exactly_and_opensim_reads_our_files(tmp_
     labels = s.getColumnLabels()
     assert s.getSize() == 7 and s.isInDegrees() and [labels.get(i) for i in range(labels.getSize())] == [
         "time", "hip_l_flexion"]
+
+
+def test_gaitware_export_opensim_writes_what_opensim_replays_as_ours(sample_db, tmp_path):
+    """`export opensim` on a copy of the sample's run: per subject its .osim, per capture its .trc
+    (the markers table's positions, bit for bit once read back and turned z-up) and _ik.mot;
+    OpenSim's model set to the .mot's coordinates (degrees) at 5 frames puts every marker where
+    Pinocchio's does at our configuration of that frame (1e-9 m); a re-run rewrites nothing."""
+    import shutil
+
+    from pipeline.core import gait_events
+    from pipeline.io import opensim_files
+    from pipeline.stages import export
+    derived = tmp_path / "derived"
+    shutil.copytree(sample_db[0], derived)
+    s = export.run(derived)
+    assert s["failed"] == 0 and s["subjects_failed"] == 0 and s["ok"] >= 1
+    con = catalog.connect(derived)
+    cid, sid, mp = con.execute("SELECT c.capture_id, c.subject_id, s.model_path FROM captures c JOIN subjects s USING "
+                               "(subject_id) WHERE c.capture_id IN (SELECT walk_id FROM pelvis_pose) ORDER BY 1 LIMIT 1"
+                               ).fetchone()
+    mk = con.execute("SELECT frame, marker, x_m, y_m, z_m FROM markers WHERE capture_id = ? ORDER BY frame, marker",
+                     [cid]).df()
+    angles = con.execute("SELECT * FROM joint_angles WHERE walk_id = ? AND variant = 'as_measured'", [cid]).df()
+    pose = con.execute("SELECT * FROM pelvis_pose WHERE walk_id = ? AND variant = 'as_measured'", [cid]).df()
+    con.close()
+    where = derived / export.folder(sid)
+    trc = opensim_files.read_trc(where / f"{cid}.trc")
+    back = opensim_files.trc_markers_m(trc)
+    col = {m: k for k, m in enumerate(trc.labels)}
+    rows = np.searchsorted(np.unique(mk.frame), mk.frame.to_numpy())      # the TRC's rows: the frames in order
+    got = back[rows, [col[m] for m in mk.marker]]
+    want = mk[["x_m", "y_m", "z_m"]].to_numpy()
+    assert np.array_equal(np.isnan(got), np.isnan(want)) and np.array_equal(got[~np.isnan(got)], want[~np.isnan(want)])
+    model = human.load_urdf(derived / mp)
+    om, state = _load(where / f"{sid}.osim")
+    table = opensim.TimeSeriesTable(str(where / f"{cid}_ik.mot"))
+    labels = list(table.getColumnLabels())
+    frames, Q = gait_events.configurations_from_tables(model, angles, pose)
+    coords, markers, data = om.getCoordinateSet(), om.getMarkerSet(), model.createData()
+    worst = 0.0
+    for i in np.linspace(0, len(frames) - 1, 5).astype(int):
+        row = table.getRowAtIndex(int(i))
+        for k, name in enumerate(labels):
+            v = row[k]
+            coords.get(name).setValue(state, v if name in osim.PELVIS[:3] else np.radians(v), False)
+        om.realizePosition(state)
+        pin.framesForwardKinematics(model, data, Q[i])
+        for k in range(markers.getSize()):
+            name = markers.get(k).getName()
+            p = markers.get(k).getLocationInGround(state)
+            ours = data.oMf[model.getFrameId(name if name.startswith("foot_") else f"marker_{name}")].translation
+            worst = max(worst, np.linalg.norm(Y_UP_TO_Z_UP @ np.array([p.get(0), p.get(1), p.get(2)]) - ours))
+    assert worst < 1e-9, worst
+    again = export.run(derived)
+    assert again["written"] == 0 and again["subjects_written"] == 0
