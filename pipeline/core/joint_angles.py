@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.body import human, markersets, sides
-from pipeline.core import filters, ik
+from pipeline.core import filters, gait_events, ik
 
 # markers a segment needs in a frame for its pose to be known: the pelvis carries the chain
 # (6 DOF: three markers); others two, but one where its joint turns in one DOF (knee, elbow)
@@ -211,19 +211,13 @@ def foot_progression(model, Q: np.ndarray, heading: np.ndarray) -> dict:
     ----------
     .. [1] Baker et al. (2009), the Gait Profile Score: foot progression is its ninth variable.
     """
-    import pinocchio as pin
-    names = [f"foot_{s}_{p}" for s in sides.LETTERS for p in ("heel", "toe")]
-    if not all(model.existFrame(n) for n in names):
+    if not all(model.existFrame(f"foot_{s}_{p}") for s in sides.LETTERS for p in ("heel", "toe")):
         return {s: np.full(len(Q), np.nan) for s in sides.LETTERS}
-    ids = [model.getFrameId(n) for n in names]
-    data = model.createData()
-    pts = np.empty((len(Q), len(ids), 3))
-    for i, q in enumerate(Q):
-        pin.framesForwardKinematics(model, data, q)
-        pts[i] = [data.oMf[f].translation for f in ids]
+    pts = gait_events.foot_points(model, Q)
     out = {}
-    for k, s in enumerate(sides.LETTERS):
-        axis = pts[:, 2 * k + 1, :2] - pts[:, 2 * k, :2]
+    for s in sides.LETTERS:
+        sole = pts[sides.NAME[s]]
+        axis = sole["toe"][:, :2] - sole["heel"][:, :2]
         turned_left = np.arctan2(heading[0] * axis[:, 1] - heading[1] * axis[:, 0], axis @ heading[:2])
         out[s] = -turned_left if s == "l" else turned_left       # a left toe turned right is in
     return out
