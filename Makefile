@@ -7,6 +7,7 @@ RAW     ?= raw
 DERIVED ?= derived
 REPORTS ?= reports
 REFERENCE ?= everyone
+EXPORT  ?= opensim
 
 .PHONY: all test bench report fuzz install clean
 
@@ -19,7 +20,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 all: $(STAMP)
-	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED)
+	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED) $(if $(filter opensim,$(EXPORT)),,--no-export)
 	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS) --reference "$(REFERENCE)"
 
 test: $(STAMP)
@@ -37,4 +38,4 @@ report: $(STAMP)
 	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS) --reference "$(REFERENCE)"
 
 clean:
-	rm -rf $(VENV) $(DERIVED)/tables $(DERIVED)/state $(DERIVED)/gait.duckdb
+	rm -rf $(VENV) $(DERIVED)/tables $(DERIVED)/state $(DERIVED)/gait.duckdb $(DERIVED)/opensim

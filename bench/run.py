@@ -9,7 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHES = ("bench_ingest", "bench_fit", "bench_kinematics", "bench_dynamics", "bench_stabilize", "bench_walks",
-           "bench_retarget", "bench_simulate", "bench_captured_walks", "bench_sql", "bench_database", "bench_report",
+           "bench_retarget", "bench_simulate", "bench_captured_walks", "bench_sql", "bench_database", "bench_report", "bench_opensim",
            "bench_scale")
 
 

@@ -186,8 +186,11 @@ def _simulate(args, raw, derived) -> list[str]:
 
 def _export(args, raw, derived) -> list[str]:
     from pipeline.stages import export
-    s = export.run(derived, args.format, force=args.force)
-    return [f"export {args.format}: {s['subjects']} subjects, {s['subjects_failed']} failed; {s['captures']} captures, "
+    if args.command == "all" and args.no_export:
+        return []
+    args_format = getattr(args, "format", "opensim")
+    s = export.run(derived, args_format, force=args.force)
+    return [f"export {args_format}: {s['subjects']} subjects, {s['subjects_failed']} failed; {s['captures']} captures, "
             f"{s['ok']} ok, {s['failed']} failed ({s['subjects_written']} + {s['written']} (re)written); in "
             f"{derived / 'opensim'}/<subject_id>/ (open the .osim in OpenSim's GUI, then its .trc and _ik.mot); "
             f"failures: {FAILURES_SQL}"]
@@ -196,7 +199,7 @@ def _export(args, raw, derived) -> list[str]:
 STEPS = {"ingest": [_ingest], "fit": [_fit], "kinematics": [_kinematics], "gait": [_gait],
          "dynamics": [_dynamics], "stabilize": [_stabilize], "synthesize": [_synthesize], "retarget": [_retarget],
          "simulate": [_simulate], "export": [_export],
-         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget, _simulate]}
+         "all": [_ingest, _fit, _kinematics, _gait, _dynamics, _stabilize, _synthesize, _retarget, _simulate, _export]}
 
 
 INGESTS = ("ingest", "all")       # the commands that read RAW's captures
@@ -703,6 +706,8 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                         help="run every stage in order (what `make all` calls)")
     al.add_argument("--strips", action="store_true", help="as gaitware simulate --strips")
     al.add_argument("--before", action="store_true", help="as gaitware simulate --before")
+    al.add_argument("--no-export", action="store_true",
+                    help="skip the last stage, gaitware export opensim (DERIVED/opensim/)")
     al.add_argument("--profile", action="store_true",
                     help="print where the run's time went, per stage and part, and write the run_profile table")
     al.set_defaults(func=cmd_stages)

@@ -56,8 +56,8 @@ def test_opensim_loads_the_exported_human_and_puts_every_marker_where_pinocchio_
     names = {coords.get(i).getName() for i in range(coords.getSize())}
     assert set(osim.PELVIS) <= names and len(names) == 6 + model.nq - 7
     markers = om.getMarkerSet()
-    frame_of = {markers.get(i).getName(): markers.get(i).getName() if markers.get(i).getName().startswith("foot_")
-                else f"marker_{markers.get(i).getName()}" for i in range(markers.getSize())}
+    frame_of = osim.marker_frames(model)
+    assert {markers.get(i).getName() for i in range(markers.getSize())} == set(frame_of)
     assert sum(k.startswith("foot_") for k in frame_of) == 4 and len(frame_of) > 30
     data = model.createData()
     Q = _random_configurations(model, 20)
@@ -168,8 +168,109 @@ def test_gaitware_export_opensim_writes_what_opensim_replays_as_ours(sample_db, 
         for k in range(markers.getSize()):
             name = markers.get(k).getName()
             p = markers.get(k).getLocationInGround(state)
-            ours = data.oMf[model.getFrameId(name if name.startswith("foot_") else f"marker_{name}")].translation
+            ours = data.oMf[model.getFrameId(osim.marker_frames(model)[name])].translation
             worst = max(worst, np.linalg.norm(Y_UP_TO_Z_UP @ np.array([p.get(0), p.get(1), p.get(2)]) - ours))
     assert worst < 1e-9, worst
     again = export.run(derived)
     assert again["written"] == 0 and again["subjects_written"] == 0
+
+
+@pytest.fixture(scope="module")
+def exported(lab, tmp_path_factory):
+    """The labs' layout of the shared data (Plug-in Gait, OpenSim's gait2354 walk), measured, then
+    `export opensim` on a copy: (DERIVED, a connection, [(folder, capture file name, capture id)])."""
+    import shutil
+
+    from pipeline import store
+    from pipeline.stages import export
+    derived = tmp_path_factory.mktemp("osim") / "derived"
+    shutil.copytree(lab[1], derived)
+    s = export.run(derived)
+    assert s["failed"] == 0 and s["subjects_failed"] == 0 and s["ok"] >= 10
+    con = catalog.connect(derived)
+    rows = con.execute("SELECT capture_id, subject_id FROM captures WHERE capture_id IN (SELECT walk_id FROM "
+                       "joint_loads) ORDER BY 1").fetchall()
+    caps = [(derived / export.folder(sid), store.safe_name(cid), cid) for cid, sid in rows]
+    yield derived, con, caps
+    con.close()
+
+
+def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported):
+    """OpenSim's InverseDynamicsTool with the exported model, our _ik.mot, the _grf.mot with its
+    ExternalLoads (each plate's wrench on the foot our dynamics gave it) and the exported setup (our
+    6 Hz cutoff on the coordinates) reproduces our hip, knee and ankle torques during each side's
+    stance to under 0.02 N m/kg RMS per coordinate on every Plug-in Gait capture (measured worst
+    0.016), and to 0.045 on OpenSim's gait2354 walk (measured 0.040). A walk whose pelvis heading crosses +-180 deg unwrapped in the .mot is
+    part of it: wrapped, OpenSim's splines made that jump an acceleration (800 N m/kg)."""
+    import opensim_tools
+    _, con, caps = exported
+    worst = {}
+    for folder, name, cid in caps:
+        ours, theirs = opensim_tools.run_id(folder, name)
+        stab = con.execute("SELECT * FROM stability WHERE walk_id = ?", [cid]).df()
+        mass = con.execute("SELECT s.mass_kg FROM captures c JOIN subjects s USING (subject_id) WHERE c.capture_id = ?",
+                           [cid]).fetchone()[0]
+        rms = opensim_tools.stance_rms_nm_per_kg(ours, theirs, stab, mass)
+        assert len(rms) >= 8, (cid, rms)
+        worst[cid] = max(rms.items(), key=lambda kv: kv[1])
+    assert len(worst) >= 10
+    # OpenSim's gait2354 walk (60 Hz markers) differs more: measured 0.040 at the right hip, not
+    # yet explained (issue 23 open), held where it is
+    over = {cid: w for cid, w in worst.items() if w[1] >= (0.045 if "gait2354" in cid else 0.02)}
+    assert not over, over
+
+
+def test_opensim_inverse_kinematics_agrees_where_the_markers_decide_and_fits_no_better_elsewhere(exported):
+    """OpenSim's InverseKinematicsTool with the exported model, the markers as our IK fitted them
+    (_ik_markers.trc) and the exported setup (our weights; our priors as coordinate tasks)
+    reproduces our hip and knee flexion and the pelvis' turns to under 0.5 deg RMS on every
+    Plug-in Gait capture (to 1.2 deg on OpenSim's gait2354 walk: measured 1.0). Ankle inversion (a prior's flat valley) and the arms differ more (measured up to 2 deg
+    and 23 deg, docs/opensim.md): on every capture with only pelvis and leg markers, our solution's
+    cost under the setup, evaluated by OpenSim's model, is within 0.1 % of OpenSim's or lower
+    (measured 0.4 % lower to 0.04 % higher): the two minima are equally good, and the angles differ
+    along directions the cost hardly sees."""
+    import xml.etree.ElementTree as ET
+
+    import opensim_tools
+    _, _, caps = exported
+    checked = legs_only = 0
+    for folder, name, cid in caps:
+        ours, theirs = opensim_tools.run_ik(folder, name)
+        rms = opensim_tools.angle_rms_deg(ours, theirs)
+        decided = {c: v for c, v in rms.items() if c.startswith(("pelvis_r", "hip_l_flexion", "hip_r_flexion",
+                                                                  "knee_"))}
+        # OpenSim's gait2354 walk differs more (measured 1.0 deg at the hips): not yet explained,
+        # issue 23 open; held where it is
+        assert len(decided) == 7 and max(decided.values()) < (1.2 if "gait2354" in cid else 0.5), (cid, decided)
+        checked += 1
+        osim_file = ET.parse(folder / f"{name}_ik_setup.xml").getroot().findtext(".//model_file")
+        parents = {m.get("name"): m.findtext("socket_parent_frame") for m in ET.parse(folder / osim_file).iter("Marker")}
+        tasks = [e.get("name") for e in ET.parse(folder / f"{name}_ik_setup.xml").iter("IKMarkerTask")
+                 if e.findtext("apply") == "true"]
+        if all(parents[t].split("/")[-1].startswith(("pelvis", "thigh", "shank", "foot")) for t in tasks):
+            cost = opensim_tools.ik_costs(folder, name, ours, theirs, range(0, len(ours), 5))
+            assert cost[:, 0].sum() <= 1.001 * cost[:, 1].sum(), (cid, cost.sum(axis=0))
+            legs_only += 1
+    assert checked >= 10 and legs_only >= 5
+
+
+def test_opensim_body_kinematics_puts_the_centre_of_mass_where_ours_is(exported, tmp_path):
+    """OpenSim's AnalyzeTool (BodyKinematics) on our _ik.mot: the whole-body centre of mass at
+    every frame within 1e-6 m of Pinocchio's at our configuration (measured 5e-9; the issue asks
+    1 mm), on two captures."""
+    import opensim_tools
+
+    from pipeline.core import gait_events
+    derived, con, caps = exported
+    for folder, name, cid in caps[:2]:
+        mp = con.execute("SELECT s.model_path FROM captures c JOIN subjects s USING (subject_id) WHERE c.capture_id = ?",
+                         [cid]).fetchone()[0]
+        model = human.load_urdf(derived / mp)
+        angles = con.execute("SELECT * FROM joint_angles WHERE walk_id = ? AND variant = 'as_measured'", [cid]).df()
+        pose = con.execute("SELECT * FROM pelvis_pose WHERE walk_id = ? AND variant = 'as_measured'", [cid]).df()
+        _, Q = gait_events.configurations_from_tables(model, angles, pose)
+        data = model.createData()
+        ours = np.array([pin.centerOfMass(model, data, q) for q in Q])
+        osim_file = next(folder.glob("*.osim")).name
+        _, com = opensim_tools.body_kinematics_com(folder, name, osim_file, tmp_path / name)
+        assert len(com) == len(ours) and np.abs(com - ours).max() < 1e-6, (cid, np.abs(com - ours).max())

@@ -6,9 +6,8 @@ OpenSim body per segment with the fitted mass, centre of mass and inertia; one `
 per joint of the definition whose rotations are its DOFs, in order, about the same axes
 (OpenSim composes a CustomJoint's rotations body-fixed, as the DOFs' chain of revolute joints
 does), each coordinate named as the DOF and clamped to its range; the pelvis on a six-coordinate
-``CustomJoint`` to ground; every marker at its fitted place (less the virtual centroids ``A+B``
-the inverse kinematics tracks, which no capture holds); the sole points as fixed markers. No
-muscles.
+``CustomJoint`` to ground; every marker at its fitted place (a virtual centroid ``A+B`` the inverse kinematics tracks as
+``A_B``, ``marker_name``); the sole points as fixed markers. No muscles.
 
 OpenSim's ground is y-up. The pelvis joint's frame on ground is gaitware's z-up lab
 (``opensim_files.Y_UP_TO_Z_UP``, the rotation ingest applies to OpenSim files), and its frame on
@@ -156,19 +155,51 @@ def model_xml(model, name: str, definition: human.Definition | None = None) -> s
         ET.SubElement(b, "inertia").text = _vec([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
     segment_of = {jid: seg for seg, jid in joint_of.items()}
     markers = ET.SubElement(ET.SubElement(m, "MarkerSet", name="markerset"), "objects")
-    for f in model.frames:
+    for name, frame in marker_frames(model).items():
+        f = model.frames[model.getFrameId(frame)]
         parent = f.parentJoint if hasattr(f, "parentJoint") else f.parent
-        fixed = f.name.endswith(("_heel", "_toe")) and f.name.startswith("foot_")
-        if not (f.name.startswith("marker_") and not f.name.endswith("_fixed")) and not fixed:
+        if parent not in segment_of:
             continue
-        if parent not in segment_of or any(ch in f.name for ch in "\\*+ \t\n/"):
-            continue        # a virtual centroid marker (A+B): not in any capture, and OpenSim forbids its name
-        mk = ET.SubElement(markers, "Marker", name=f.name.removeprefix("marker_"))
+        mk = ET.SubElement(markers, "Marker", name=name)
         ET.SubElement(mk, "socket_parent_frame").text = f"/bodyset/{segment_of[parent]}"
         ET.SubElement(mk, "location").text = _vec(f.placement.translation)
-        ET.SubElement(mk, "fixed").text = "true" if fixed else "false"
+        ET.SubElement(mk, "fixed").text = "true" if name.startswith("foot_") else "false"
     ET.indent(doc)
     return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
+
+
+def marker_name(label: str) -> str:
+    """A marker label as an OpenSim name: a virtual centroid ``A+B`` is ``A_B`` (OpenSim forbids
+    ``+`` in a name)."""
+    return label.replace("+", "_")
+
+
+def marker_frames(model) -> dict:
+    """The ``.osim``'s markers: OpenSim name -> the Pinocchio frame it is.
+
+    Every ``marker_<label>`` frame (its name ``marker_name(label)``) and the sole points
+    ``foot_<side>_heel`` / ``_toe`` (fixed markers under their own names); labels OpenSim cannot
+    name (a space, ``/``, ``*``, ``\\``) are left out.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's model.
+
+    Returns
+    -------
+    dict
+        OpenSim marker name -> frame name, in the model's frame order.
+    """
+    out = {}
+    for f in model.frames:
+        if f.name.startswith("foot_") and f.name.endswith(("_heel", "_toe")):
+            out[f.name] = f.name
+        elif f.name.startswith("marker_") and not f.name.endswith("_fixed"):
+            name = marker_name(f.name.removeprefix("marker_"))
+            if not any(ch in name for ch in "\\* \t\n/"):
+                out[name] = f.name
+    return out
 
 
 def coordinates(model, Q: np.ndarray, definition: human.Definition | None = None) -> dict:
@@ -186,13 +217,16 @@ def coordinates(model, Q: np.ndarray, definition: human.Definition | None = None
     Returns
     -------
     dict
-        Coordinate name -> (n,) ndarray: the six pelvis coordinates (m, rad) and every DOF's
-        angle (rad), as ``model_xml`` names them.
+        Coordinate name -> (n,) ndarray: the six pelvis coordinates (m, rad; the rotations
+        continuous over the frames, not wrapped to +-pi) and every DOF's angle (rad), as
+        ``model_xml`` names them.
     """
     from scipy.spatial.transform import Rotation
     definition = definition or human.load_definition()
     R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
-    turn = Rotation.from_matrix(R @ human.R_STAND.T).as_euler("ZXY")      # body-fixed z, x, y
+    # body-fixed z, x, y; unwrapped, so that a walk facing -x does not jump by 2 pi (OpenSim's
+    # splines would make it an acceleration)
+    turn = np.unwrap(Rotation.from_matrix(R @ human.R_STAND.T).as_euler("ZXY"), axis=0)
     out = dict(zip(PELVIS[:3], Q[:, :3].T.copy()))
     out.update(zip(PELVIS[3:], turn.T.copy()))
     for j in definition.joints.values():

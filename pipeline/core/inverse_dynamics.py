@@ -123,6 +123,45 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
     return ids, F, C, T
 
 
+def plate_carriers(plates_point: pd.DataFrame, feet: dict, frames: np.ndarray, rate: float, ids: list,
+                   fz_threshold_n: float, geometry: pd.DataFrame | None = None,
+                   analog: pd.DataFrame | None = None) -> np.ndarray:
+    """The foot each plate carries, frame by frame: its contacts (``gait_events.plate_contacts``),
+    each with the foot that makes it, from the contact's first frame to the frame before its last.
+
+    Parameters
+    ----------
+    plates_point : pandas.DataFrame
+        The capture's ``force_plates_point`` rows.
+    feet : dict
+        side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray, the sole points at ``frames``, m.
+    frames : (n,) ndarray
+        Frame numbers.
+    rate : float
+        Frame rate, Hz.
+    ids : list
+        The P plates' numbers, in the order of the result's columns (``plate_arrays``' ids).
+    fz_threshold_n : float
+        Vertical force over which a plate is loaded, N.
+    geometry : pandas.DataFrame or None, optional
+        The capture's ``plates`` rows.
+    analog : pandas.DataFrame or None, optional
+        The capture's ``force_plates`` rows (to time the contacts on the analog samples).
+
+    Returns
+    -------
+    (n, P) ndarray
+        ``"left"``, ``"right"``, or ``""`` where the plate carries no foot (object array of str).
+    """
+    carrier = np.full((len(frames), len(ids)), "", dtype=object)
+    contacts = gait_events.plate_contacts(plates_point, feet, frames, rate, gait_events.GaitOptions(fz_threshold_n),
+                                          geometry, analog)
+    col = {pid: k for k, pid in enumerate(ids)}
+    for plate, side, f_on, f_off, *_ in contacts:
+        carrier[(frames >= f_on) & (frames < f_off), col[plate]] = side
+    return carrier
+
+
 def ankle_joint_ids(model) -> dict:
     """The model's joint id of each ankle's last DOF (inversion), where a foot's ground reaction is applied.
 
@@ -743,14 +782,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
     feet = gait_events.foot_points(model, Q)
     ids, F, C, T = plate_arrays(plates_point, frames, rate, opts.cutoff_hz)
     floor_z = float(np.nanmedian(C[:, :, 2])) if np.isfinite(C[:, :, 2]).any() else 0.0
-    # which foot each loaded plate carries, frame by frame
-    carrier = np.full((len(frames), len(ids)), "", dtype=object)
-    contacts = gait_events.plate_contacts(plates_point, feet, frames, rate, gait_events.GaitOptions(opts.fz_threshold_n),
-                                   geometry, analog)
-    col = {pid: k for k, pid in enumerate(ids)}
-    for plate, side, f_on, f_off, *_ in contacts:
-        m = (frames >= f_on) & (frames < f_off)
-        carrier[m, col[plate]] = side
+    carrier = plate_carriers(plates_point, feet, frames, rate, ids, opts.fz_threshold_n, geometry, analog)
     M_extra = None
     variant = "as_measured"
     if load is not None:

@@ -223,15 +223,42 @@ def foot_progression(model, Q: np.ndarray, heading: np.ndarray) -> dict:
     return out
 
 
-def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
-                  weights: dict | None = None, untracked: set | frozenset = frozenset(), rename: dict | None = None):
-    """Solve the inverse kinematics of one capture's ``markers`` rows.
+@dataclass(frozen=True)
+class IkProblem:  # dataclass fields as Parameters: numpydoc ignore=PR02
+    """What one capture's inverse kinematics fits (``ik_problem``), for M of the model's markers.
 
-    The markers are low-pass filtered at ``opts.cutoff_hz`` and solved frame by frame
-    (``ik.solve``). Virtual centroid markers ``A+B`` of the model (``calibration.CENTROID_ROLES``)
-    are tracked in place of A and B. DOFs a single tracked marker cannot place are held at the
-    static's angle (``single_marker_dofs``, ``LOCK_PRIOR``), and a torso without markers is held
-    upright (``held_torso``).
+    Parameters
+    ----------
+    frames : (n,) ndarray
+        Frame numbers.
+    markers : ik.MarkerModel
+        The model's markers among the capture's (and the virtual centroids it can form).
+    targets : (n, M, 3) ndarray
+        The markers' lab positions as fitted (low-pass filtered), m; NaN where unseen.
+    weights : (M,) ndarray
+        Each marker's weight in the cost (dimensionless; 0: reported, not fitted).
+    prior : (nv,) ndarray
+        Each velocity DOF's pull toward zero, m^2/rad^2 (``ik.solve_frame``).
+    held : list of str
+        The DOFs held at the static's angle (``single_marker_dofs``).
+    """
+    frames: np.ndarray
+    markers: ik.MarkerModel
+    targets: np.ndarray
+    weights: np.ndarray
+    prior: np.ndarray
+    held: list
+
+
+def ik_problem(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
+               weights: dict | None = None, untracked: set | frozenset = frozenset(),
+               rename: dict | None = None) -> IkProblem:
+    """The markers, targets, weights and priors of one capture's inverse kinematics.
+
+    The markers are low-pass filtered at ``opts.cutoff_hz``. Virtual centroid markers ``A+B``
+    of the model (``calibration.CENTROID_ROLES``) are tracked in place of A and B. DOFs a single
+    tracked marker cannot place are held at the static's angle (``single_marker_dofs``,
+    ``LOCK_PRIOR``).
 
     Parameters
     ----------
@@ -243,7 +270,7 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     rate_hz : float
         The capture's marker sample rate, Hz.
     opts : KinematicsOptions, optional
-        Filter cutoff, IK iterations and priors.
+        Filter cutoff and priors.
     weights : dict or None, optional
         Label -> IK weight (dimensionless); default by segment (``SEGMENT_WEIGHTS``).
     untracked : set or frozenset of str, optional
@@ -255,14 +282,7 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
 
     Returns
     -------
-    dict
-        The arrays and the tables' inputs (n frames, M markers the model has):
-        ``"frames"`` (n,) frame numbers; ``"Q"`` (n, nq) configurations (base m and unit
-        quaternion x, y, z, w, joints rad); ``"residuals"`` (n, M) marker residuals, m;
-        ``"iterations"`` (n,) IK iterations; ``"labels"`` the M marker labels; ``"seen"``
-        (n, M) bool, marker seen in the frame; ``"known"`` segment -> (n,) bool, whether the
-        segment has the markers it needs in the frame (``min_markers``); ``"markered"`` the
-        set of segments with markers; ``"tracked"`` (M,) bool, the marker is fitted.
+    IkProblem
 
     Raises
     ------
@@ -270,7 +290,6 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
         When fewer than four of the model's markers are in the capture.
     """
     arrays, frames = markersets.marker_arrays(markers, rename)
-    # virtual centroid markers (``A+B``, calibration.CENTROID_ROLES) are tracked in place of A, B
     virtual = [f.name[7:] for f in model.frames if f.name.startswith("marker_") and "+" in f.name]
     replaced = set()
     for v in virtual:
@@ -297,8 +316,53 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     for name in held:
         if model.existJointName(name):
             prior[model.idx_vs[model.getJointId(name)]] = LOCK_PRIOR
-    locked = {j.child for j in human.load_definition().joints.values() for d in j.dofs if d.name in held}
-    Q, res, iters = ik.solve(model, mm, Y, weights=w, max_iter=opts.max_iter, prior=prior)
+    return IkProblem(frames, mm, Y, w, prior, held)
+
+
+def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
+                  weights: dict | None = None, untracked: set | frozenset = frozenset(), rename: dict | None = None):
+    """Solve the inverse kinematics of one capture's ``markers`` rows.
+
+    The problem is ``ik_problem``'s, solved frame by frame (``ik.solve``); a torso without
+    markers is then held upright (``held_torso``).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The subject's digital human, with a ``marker_<label>`` frame per fitted marker.
+    markers : pandas.DataFrame
+        The capture's rows of the long ``markers`` table.
+    rate_hz : float
+        The capture's marker sample rate, Hz.
+    opts : KinematicsOptions, optional
+        Filter cutoff, IK iterations and priors.
+    weights : dict or None, optional
+        Label -> IK weight (dimensionless), as for ``ik_problem``.
+    untracked : set or frozenset of str, optional
+        Labels reported but not fitted, as for ``ik_problem``.
+    rename : dict or None, optional
+        The capture's labels in the subject's marker set, as for ``ik_problem``.
+
+    Returns
+    -------
+    dict
+        The arrays and the tables' inputs (n frames, M markers the model has):
+        ``"frames"`` (n,) frame numbers; ``"Q"`` (n, nq) configurations (base m and unit
+        quaternion x, y, z, w, joints rad); ``"residuals"`` (n, M) marker residuals, m;
+        ``"iterations"`` (n,) IK iterations; ``"labels"`` the M marker labels; ``"seen"``
+        (n, M) bool, marker seen in the frame; ``"known"`` segment -> (n,) bool, whether the
+        segment has the markers it needs in the frame (``min_markers``); ``"markered"`` the
+        set of segments with markers; ``"tracked"`` (M,) bool, the marker is fitted.
+
+    Raises
+    ------
+    KinematicsError
+        When fewer than four of the model's markers are in the capture.
+    """
+    p = ik_problem(model, markers, rate_hz, opts, weights, untracked, rename)
+    mm, Y = p.markers, p.targets
+    locked = {j.child for j in human.load_definition().joints.values() for d in j.dofs if d.name in p.held}
+    Q, res, iters = ik.solve(model, mm, Y, weights=p.weights, max_iter=opts.max_iter, prior=p.prior)
     seen = np.isfinite(Y).all(axis=2)
     # markers per segment per frame, and which segments have none at all
     segs = sorted(set(mm.segment))
@@ -306,9 +370,9 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
     known = {s: counts[s] >= min_markers(s, locked) for s in segs}
     if not carried_by_lumbar(segs) and model.existJointName("lumbar_flexion"):
         Q = held_torso(model, Q, rate_hz)
-    return {"frames": frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
+    return {"frames": p.frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
-            "tracked": w > 0}
+            "tracked": p.weights > 0}
 
 
 def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HOLD_HZ) -> np.ndarray:

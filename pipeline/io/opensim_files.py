@@ -194,9 +194,11 @@ def trc_text(labels: list[str], times: np.ndarray, xyz_m: np.ndarray, rate_hz: f
 
 
 def mot_text(name: str, times: np.ndarray, columns: dict, in_degrees: bool) -> str:
-    """An OpenSim storage file (.mot / .sto, version 1): ``columns`` name -> (n,) values."""
+    """An OpenSim storage file (.mot / .sto, version 1): ``columns`` name -> (n,) values (NaN
+    written ``NaN``)."""
     names = ["time", *columns]
     head = [name, "version=1", f"nRows={len(times)}", f"nColumns={len(names)}",
             f"inDegrees={'yes' if in_degrees else 'no'}", "endheader", "\t".join(names)]
     data = np.column_stack([np.asarray(times, float)] + [np.asarray(v, float) for v in columns.values()])
-    return "\n".join(head + ["\t".join(_cell(v) for v in row) for row in data]) + "\n"
+    # NaN written as OpenSim writes it: a storage has no empty cells
+    return "\n".join(head + ["\t".join(_cell(v) or "NaN" for v in row) for row in data]) + "\n"

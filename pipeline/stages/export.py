@@ -1,10 +1,18 @@
-"""Stage ``export`` (``gaitware export opensim``): gaitware's results as OpenSim opens them, under
-DERIVED/opensim/<subject_id>/:
+"""Stage ``export`` (``gaitware export opensim``, and the last stage of ``gaitware all``):
+gaitware's results as OpenSim opens them, under DERIVED/opensim/<subject_id>/:
 
 - ``<subject_id>.osim``: the subject's digital human as an OpenSim 4 model (pipeline/body/osim.py);
 - ``<capture>.trc``: the capture's markers as measured, in OpenSim's y-up lab, in m;
 - ``<capture>_ik.mot``: our inverse kinematics as the model's coordinates (the six pelvis
-  coordinates and every DOF; rotations in degrees, translations in m).
+  coordinates and every DOF; rotations in degrees, translations in m);
+- ``<capture>_ik_markers.trc`` and ``<capture>_ik_setup.xml``: the markers as our inverse
+  kinematics fitted them (low-pass filtered, the wrist centroids formed) and the setup of
+  OpenSim's InverseKinematicsTool with our cost (marker weights, priors as coordinate tasks);
+- ``<capture>_grf.mot`` and ``<capture>_grf.xml``: the plates' ground reactions as our inverse
+  dynamics applied them (filtered, each plate's wrench on the foot it carried, zero elsewhere) and
+  the ExternalLoads naming them, one ExternalForce per plate and foot;
+- ``<capture>_id.sto`` and ``<capture>_id_setup.xml``: our joint torques (N m, NaN where a leg's
+  ground reaction is unknown) and the setup of OpenSim's InverseDynamicsTool over the ``_ik.mot``.
 
 Each file is written atomically; a subject or capture whose inputs are unchanged is skipped.
 """
@@ -15,14 +23,20 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import store
-from pipeline.body import human, osim
-from pipeline.core import gait_events
-from pipeline.io import opensim_files
+from pipeline.body import human, markersets, osim
+from pipeline.core import gait_events, inverse_dynamics, joint_angles
+from pipeline.io import opensim_files, opensim_setup
 from pipeline.stages.runner import Stage, Unit
 
-EXPORT_VERSION = "1"
-STAGE = Stage("export", EXPORT_VERSION, reads=("markers", "joint_angles", "pelvis_pose"), writes=("stage_failures",))
+EXPORT_VERSION = "3"
+STAGE = Stage("export", EXPORT_VERSION,
+              reads=("markers", "joint_angles", "pelvis_pose", "joint_loads", "force_plates_point", "force_plates",
+                     "plates"),
+              writes=("stage_failures",))
 FORMATS = ("opensim",)
+# m^2/rad^2: a coordinate task that holds a DOF at the .mot's value (a torso held upright); heavier
+# ones (1e3) stall OpenSim's optimiser: the legs then end 2 deg from the optimum
+HOLD_WEIGHT = 1e-2
 
 
 def folder(subject_id: str) -> str:
@@ -35,8 +49,66 @@ def _model(derived: Path, sid: str, sub: dict) -> list:
     return [(None, f"{folder(sid)}/{store.safe_name(sid)}.osim", osim.model_xml(model, sid).encode())]
 
 
+def _options(derived: Path, stage: str, cid: str, default):
+    """The options the stage ran with on this capture (its state), else the defaults."""
+    from pipeline.stages import runner
+    got = runner.options_of(derived, stage, cid) or {}
+    fields = {k: tuple(map(tuple, v)) if isinstance(v, list) and v and isinstance(v[0], list) else
+              tuple(v) if isinstance(v, list) else v for k, v in got.items() if k in default.__dataclass_fields__}
+    return type(default)(**{**default.__dict__, **fields})
+
+
+def _ik_files(derived: Path, row: dict, sub: dict, model, markers, names: dict) -> tuple[dict, dict, list]:
+    """The ``_ik_markers.trc`` and the IK setup's tasks: (files, markers' weights, coordinates' tasks)."""
+    cid, rate = row["capture_id"], float(row["point_rate_hz"])
+    opts = _options(derived, "kinematics", cid, joint_angles.KinematicsOptions())
+    ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
+    p = joint_angles.ik_problem(model, markers, rate, opts, untracked=joint_angles.untracked_labels(ms),
+                                rename=joint_angles.walk_labels(markers, ms, joint_angles.aliases_of(sub)))
+    name_of = {frame: name for name, frame in names.items()}
+    keep = [k for k, lab in enumerate(p.markers.labels) if f"marker_{lab}" in name_of]
+    labels = [name_of[f"marker_{p.markers.labels[k]}"] for k in keep]
+    times = markers.drop_duplicates("frame").set_index("frame")["time_s"].reindex(p.frames).to_numpy()
+    trc = opensim_files.trc_text(labels, times, p.targets[:, keep], rate)
+    weights = dict(zip(labels, p.weights[keep].tolist()))
+    tasks = {model.names[j]: (float(p.prior[model.idx_vs[j]]), 0.0) for j in range(2, model.njoints)
+             if p.prior[model.idx_vs[j]] > 0}
+    if not joint_angles.carried_by_lumbar(set(p.markers.segment)):
+        # our torso without markers is held upright after the fit (joint_angles.held_torso): OpenSim
+        # holds it at our angles
+        tasks.update({n: (HOLD_WEIGHT, None) for n in model.names if n.startswith("lumbar_")})
+    return {"trc": trc, "t0": float(times[0]), "t1": float(times[-1])}, weights, tasks
+
+
+def _grf_columns(derived: Path, row: dict, t: dict, model, frames, Q) -> tuple[dict, list]:
+    """The ground reactions our dynamics applied, per plate and foot, in OpenSim's y-up ground:
+    ``_grf.mot``'s columns and the ExternalForces naming them."""
+    cid, rate = row["capture_id"], float(row["point_rate_hz"])
+    opts = _options(derived, "dynamics", cid, inverse_dynamics.DynamicsOptions())
+    ids, F, C, T = inverse_dynamics.plate_arrays(t["force_plates_point"], frames, rate, opts.cutoff_hz)
+    carrier = inverse_dynamics.plate_carriers(t["force_plates_point"], gait_events.foot_points(model, Q), frames, rate,
+                                              ids, opts.fz_threshold_n, t["plates"], t["force_plates"])
+    foot = {j.name: j.child for j in human.load_definition().joints.values()}
+    R = opensim_files.Y_UP_TO_Z_UP            # z-up -> y-up: v @ R (R^T v)
+    columns, forces = {}, []
+    for k, pid in enumerate(ids):
+        for side in ("left", "right"):
+            on = (carrier[:, k] == side) & np.isfinite(F[:, k]).all(axis=1)
+            if not on.any():
+                continue
+            prefix = f"plate{pid}_{side}_"
+            torque = np.zeros_like(F[:, k])
+            torque[:, 2] = T[:, k]
+            for what, v in (("ground_force_v", F[:, k]), ("ground_force_p", C[:, k]), ("ground_torque_", torque)):
+                y_up = np.where(on[:, None], np.nan_to_num(v) @ R, 0.0)
+                columns.update({f"{prefix}{what}{a}": y_up[:, i] for i, a in enumerate("xyz")})
+            forces.append({"name": f"plate{pid}_{side}", "body": foot[f"ankle_{side[0]}"], "prefix": prefix})
+    return columns, forces
+
+
 def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
-    cid, where = row["capture_id"], folder(row["subject_id"])
+    cid, where, rate = row["capture_id"], folder(row["subject_id"]), float(row["point_rate_hz"])
+    name, osim_file = store.safe_name(cid), f"{store.safe_name(row['subject_id'])}.osim"
     model = human.load_urdf(derived / sub["model_path"])
     mk = t["markers"]
     labels = sorted(mk["marker"].unique())
@@ -44,7 +116,7 @@ def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
     wide = mk.pivot(index="frame", columns="marker", values=["x_m", "y_m", "z_m"]).reindex(frames)
     xyz = np.stack([wide[c].reindex(columns=labels).to_numpy() for c in ("x_m", "y_m", "z_m")], axis=2)
     times = mk.drop_duplicates("frame").set_index("frame")["time_s"].reindex(frames).to_numpy()
-    trc = opensim_files.trc_text(labels, times, xyz, float(row["point_rate_hz"]))
+    trc = opensim_files.trc_text(labels, times, xyz, rate)
     angles = t["joint_angles"][t["joint_angles"]["variant"] == "as_measured"]
     pose = t["pelvis_pose"][t["pelvis_pose"]["variant"] == "as_measured"]
     f, Q = gait_events.configurations_from_tables(model, angles, pose)
@@ -52,8 +124,30 @@ def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
     columns = {k: v if k in osim.PELVIS[:3] else np.degrees(v) for k, v in coords.items()}
     pose_t = pose.sort_values("frame")["time_s"].to_numpy()
     mot = opensim_files.mot_text(f"{cid}_ik", pose_t, columns, in_degrees=True)
-    return [(None, f"{where}/{store.safe_name(cid)}.trc", trc.encode()),
-            (None, f"{where}/{store.safe_name(cid)}_ik.mot", mot.encode())]
+    ik, weights, tasks = _ik_files(derived, row, sub, model, mk, osim.marker_frames(model))
+    setup = opensim_setup.ik_setup_xml(f"{cid}_ik", osim_file, f"{name}_ik_markers.trc", f"{name}_opensim_ik.mot",
+                                       (ik["t0"], ik["t1"]), weights, tasks,
+                                       f"{name}_ik.mot" if any(v is None for _, v in tasks.values()) else None)
+    files = [(None, f"{where}/{name}.trc", trc.encode()), (None, f"{where}/{name}_ik.mot", mot.encode()),
+             (None, f"{where}/{name}_ik_markers.trc", ik["trc"].encode()),
+             (None, f"{where}/{name}_ik_setup.xml", setup.encode())]
+    loads = t["joint_loads"]
+    if loads is None or t["force_plates_point"] is None:
+        return files
+    grf, forces = _grf_columns(derived, row, t, model, f, Q)
+    loads = loads[loads["variant"] == "as_measured"]
+    torques = loads.assign(c=loads["joint"].str.cat(loads["dof"], sep="_") + "_moment").pivot(
+        index="frame", columns="c", values="torque_nm").reindex(f)
+    order = [f"{n}_moment" for n in coords if n not in osim.PELVIS and f"{n}_moment" in torques.columns]
+    sto = opensim_files.mot_text(f"{cid}_id", pose_t, {c: torques[c].to_numpy() for c in order}, in_degrees=False)
+    cutoff = _options(derived, "dynamics", cid, inverse_dynamics.DynamicsOptions()).cutoff_hz
+    id_setup = opensim_setup.id_setup_xml(f"{cid}_id", osim_file, f"{name}_ik.mot", f"{name}_grf.xml",
+                                          f"{name}_opensim_id.sto", (float(pose_t[0]), float(pose_t[-1])),
+                                          cutoff if cutoff > 0 else -1.0)
+    return files + [
+        (None, f"{where}/{name}_grf.mot", opensim_files.mot_text(f"{cid}_grf", pose_t, grf, in_degrees=False).encode()),
+        (None, f"{where}/{name}_grf.xml", opensim_setup.external_loads_xml(forces, f"{name}_grf.mot").encode()),
+        (None, f"{where}/{name}_id.sto", sto.encode()), (None, f"{where}/{name}_id_setup.xml", id_setup.encode())]
 
 
 def run(derived: Path, fmt: str = "opensim", force: bool = False) -> dict:
@@ -71,6 +165,6 @@ def run(derived: Path, fmt: str = "opensim", force: bool = False) -> dict:
                   f"subject {sid}") for sid, s in sorted(subjects.items())]
     m_written, m_failed = runner.refresh_all(derived, "export_model", units, force, noun="subjects",
                                              keep={u.uid for u in units})
-    s = runner.run(derived, STAGE.name, EXPORT_VERSION, {"format": fmt}, ("pelvis_pose",), STAGE.reads,
+    s = runner.run(derived, STAGE.name, EXPORT_VERSION, {"format": fmt}, ("markers", "pelvis_pose"), STAGE.reads,
                    partial(_capture, derived), force)
     return {**s, "subjects": len(units), "subjects_written": m_written, "subjects_failed": m_failed}

@@ -91,6 +91,12 @@ def refresh(derived: Path, name: str, uid: str, dataset: str, key: dict, produce
     return True, error
 
 
+def options_of(derived: Path, name: str, uid: str) -> dict | None:
+    """The options stage ``name`` last produced unit ``uid`` with (its state's key), or None."""
+    old = store.read_json(Path(derived) / "state" / name / f"{uid}.json")
+    return (old or {}).get("key", {}).get("options")
+
+
 def _produce(work, row: dict, sub: dict, derived: Path, reads: tuple):
     return work(row, sub, {t: read(derived, t, row["dataset"], row["capture_id"]) for t in reads})
 

@@ -1,0 +1,135 @@
+"""OpenSim's own tools run on what `gaitware export opensim` wrote, and their results set beside
+ours (issue 23); used by tests/test_osim.py and bench/bench_opensim.py. Needs ``opensim``."""
+import contextlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.body import osim
+from pipeline.io import opensim_files
+
+LEGS = ("hip", "knee", "ankle")
+
+
+def run_ik(folder: Path, capture: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """OpenSim's InverseKinematicsTool on ``<capture>_ik_setup.xml``: (our ``_ik.mot``, OpenSim's)."""
+    import opensim
+    with contextlib.chdir(folder):
+        opensim.InverseKinematicsTool(f"{capture}_ik_setup.xml").run()
+    return (opensim_files.read_mot(folder / f"{capture}_ik.mot"),
+            opensim_files.read_mot(folder / f"{capture}_opensim_ik.mot"))
+
+
+def run_id(folder: Path, capture: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """OpenSim's InverseDynamicsTool on ``<capture>_id_setup.xml``: (our ``_id.sto``, OpenSim's)."""
+    import opensim
+    with contextlib.chdir(folder):
+        opensim.InverseDynamicsTool(f"{capture}_id_setup.xml").run()
+    return (opensim_files.read_mot(folder / f"{capture}_id.sto"),
+            opensim_files.read_mot(folder / f"{capture}_opensim_id.sto"))
+
+
+def angle_rms_deg(ours: pd.DataFrame, theirs: pd.DataFrame) -> dict:
+    """Per rotational coordinate, the RMS of ours - OpenSim's, deg (the pelvis' turns modulo 360)."""
+    out = {}
+    for c in ours.columns[1:]:
+        if c in osim.PELVIS[:3]:
+            continue
+        d = ours[c].to_numpy() - theirs[c].to_numpy()[:len(ours)]
+        if c in osim.PELVIS:
+            d = (d + 180.0) % 360.0 - 180.0
+        out[c] = float(np.sqrt(np.mean(d ** 2)))
+    return out
+
+
+def stance_rms_nm_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, stability: pd.DataFrame, mass_kg: float) -> dict:
+    """Per leg coordinate, the RMS of our torque - OpenSim's over its side's stance (``stability``'s
+    ``left_down``/``right_down``), where ours is known, N m/kg."""
+    st = stability[stability["variant"] == "as_measured"].sort_values("frame")
+    down = {"l": st["left_down"].to_numpy(bool), "r": st["right_down"].to_numpy(bool)}
+    out = {}
+    for c in ours.columns[1:]:
+        joint, side = c.split("_")[:2]
+        if joint not in LEGS:
+            continue
+        a, b = ours[c].to_numpy(), theirs[c].to_numpy()[:len(ours)]
+        m = np.isfinite(a) & down[side][:len(a)]
+        if m.sum() >= 5:
+            out[c] = float(np.sqrt(np.mean((a[m] - b[m]) ** 2)) / mass_kg)
+    return out
+
+
+def ik_costs(folder: Path, capture: str, ours: pd.DataFrame, theirs: pd.DataFrame, frames) -> np.ndarray:
+    """(k, 2) the cost of the IK setup (weighted squared marker errors and coordinate tasks toward
+    a manual value, m^2) of our solution and of OpenSim's at ``frames``, both evaluated by OpenSim's
+    model: which side found the lower minimum."""
+    import xml.etree.ElementTree as ET
+
+    import opensim
+    root = ET.parse(folder / f"{capture}_ik_setup.xml").getroot()
+    weights = {e.get("name"): float(e.findtext("weight")) for e in root.iter("IKMarkerTask")
+               if e.findtext("apply") == "true"}
+    tasks = {e.get("name"): (float(e.findtext("weight")), float(e.findtext("value"))) for e in root.iter("IKCoordinateTask")
+             if e.findtext("value_type") == "manual_value"}
+    trc = opensim_files.read_trc(folder / root.findtext(".//marker_file"))
+    col = {lab: k for k, lab in enumerate(trc.labels)}
+    with contextlib.chdir(folder):
+        model = opensim.Model(root.findtext(".//model_file"))
+    state = model.initSystem()
+    coords, markers = model.getCoordinateSet(), model.getMarkerSet()
+    out = np.zeros((len(frames), 2))
+    for k, i in enumerate(frames):
+        for j, sol in enumerate((ours, theirs)):
+            for c in sol.columns[1:]:
+                v = float(sol[c].iloc[i])
+                coords.get(c).setValue(state, v if c in osim.PELVIS[:3] else np.radians(v), False)
+            model.realizePosition(state)
+            cost = 0.0
+            for name, w in weights.items():
+                y = trc.xyz[i, col[name]]
+                if np.isfinite(y).all():
+                    p = markers.get(name).getLocationInGround(state)
+                    cost += w * float(np.sum((np.array([p.get(0), p.get(1), p.get(2)]) - y) ** 2))
+            cost += sum(w * (coords.get(c).getValue(state) - v) ** 2 for c, (w, v) in tasks.items())
+            out[k, j] = cost
+    return out
+
+
+ANALYZE = """<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000">
+  <AnalyzeTool name="{name}">
+    <model_file>{model}</model_file>
+    <replace_force_set>false</replace_force_set>
+    <results_directory>{out}</results_directory>
+    <initial_time>{t0!r}</initial_time>
+    <final_time>{t1!r}</final_time>
+    <solve_for_equilibrium_for_auxiliary_states>false</solve_for_equilibrium_for_auxiliary_states>
+    <AnalysisSet name="Analyses"><objects>
+      <BodyKinematics name="BodyKinematics">
+        <on>true</on><start_time>{t0!r}</start_time><end_time>{t1!r}</end_time><step_interval>1</step_interval>
+        <in_degrees>true</in_degrees><bodies>all</bodies>
+        <express_results_in_body_local_frame>false</express_results_in_body_local_frame>
+      </BodyKinematics>
+    </objects></AnalysisSet>
+    <coordinates_file>{mot}</coordinates_file>
+    <lowpass_cutoff_frequency_for_coordinates>-1</lowpass_cutoff_frequency_for_coordinates>
+  </AnalyzeTool>
+</OpenSimDocument>
+"""
+
+
+def body_kinematics_com(folder: Path, capture: str, model_file: str, out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """OpenSim's AnalyzeTool with BodyKinematics on our ``_ik.mot`` (results in ``out``): the
+    times and the whole-body centre of mass per frame, (n, 3) in gaitware's z-up lab, m."""
+    import opensim
+    mot = opensim_files.read_mot(folder / f"{capture}_ik.mot")
+    setup = out / f"{capture}_bk_setup.xml"
+    out.mkdir(parents=True, exist_ok=True)
+    setup.write_text(ANALYZE.format(name="bk", model=folder / model_file, out=out,
+                                    t0=float(mot["time"].iloc[0]), t1=float(mot["time"].iloc[-1]),
+                                    mot=folder / f"{capture}_ik.mot"))
+    opensim.AnalyzeTool(str(setup)).run()
+    pos = opensim_files.read_mot(out / "bk_BodyKinematics_pos_global.sto")   # a dot in the name would cut it
+    xyz = pos[["center_of_mass_X", "center_of_mass_Y", "center_of_mass_Z"]].to_numpy()
+    return pos["time"].to_numpy(), xyz @ opensim_files.Y_UP_TO_Z_UP.T
