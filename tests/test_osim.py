@@ -224,8 +224,9 @@ def test_opensim_inverse_kinematics_agrees_where_the_markers_decide_and_fits_no_
     """OpenSim's InverseKinematicsTool with the exported model, the markers as our IK fitted them
     (_ik_markers.trc) and the exported setup (our weights; our priors as coordinate tasks)
     reproduces our hip and knee flexion and the pelvis' turns to under 0.5 deg RMS on every
-    Plug-in Gait capture (to 1.2 deg on OpenSim's gait2354 walk: measured 1.0). Ankle inversion (a prior's flat valley) and the arms differ more (measured up to 2 deg
-    and 23 deg, docs/opensim.md): on every capture with only pelvis and leg markers, our solution's
+    Plug-in Gait capture (to 1.2 deg on OpenSim's gait2354 walk: measured 1.0). Ankle inversion
+    (a prior's flat valley) and the arms differ more (measured up to 2 deg and 23 deg,
+    docs/opensim.md): on every capture with only pelvis and leg markers, our solution's
     cost under the setup, evaluated by OpenSim's model, is within 0.1 % of OpenSim's or lower
     (measured 0.4 % lower to 0.04 % higher): the two minima are equally good, and the angles differ
     along directions the cost hardly sees."""
