@@ -7,6 +7,7 @@ RAW     ?= raw
 DERIVED ?= derived
 REPORTS ?= reports
 REFERENCE ?= everyone
+# EXPORT=no: make all without the OpenSim export
 EXPORT  ?= opensim
 
 .PHONY: all test bench report fuzz install clean
@@ -20,7 +21,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 all: $(STAMP)
-	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED) $(if $(filter opensim,$(EXPORT)),,--no-export)
+	$(BIN)/gaitware all --raw $(RAW) --derived $(DERIVED) $(if $(filter no,$(EXPORT)),--no-export)
 	$(BIN)/gaitware report --derived $(DERIVED) --out $(REPORTS) --reference "$(REFERENCE)"
 
 test: $(STAMP)

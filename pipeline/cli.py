@@ -192,7 +192,8 @@ def _export(args, raw, derived) -> list[str]:
     s = export.run(derived, args_format, force=args.force)
     return [f"export {args_format}: {s['subjects']} subjects, {s['subjects_failed']} failed; {s['captures']} captures, "
             f"{s['ok']} ok, {s['failed']} failed ({s['subjects_written']} + {s['written']} (re)written); in "
-            f"{derived / 'opensim'}/<subject_id>/ (open the .osim in OpenSim's GUI, then its .trc and _ik.mot); "
+            f"{derived / 'opensim'}/<subject_id>/ (open the .osim in OpenSim's GUI, then its .trc and _ik.mot; "
+            f"the _ik_setup.xml and _id_setup.xml run OpenSim's IK and ID tools); "
             f"failures: {FAILURES_SQL}"]
 
 
@@ -698,7 +699,8 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
     sm.set_defaults(func=cmd_stages)
 
     ex = sub.add_parser("export", parents=stage, help="gaitware's results as another tool opens them: opensim, "
-                        "each subject's .osim model with each capture's .trc and _ik.mot (DERIVED/opensim/<subject>/)")
+                        "each subject's .osim model with each capture's .trc, _ik.mot, _grf.mot + ExternalLoads, _id.sto and "
+                        "setups for OpenSim's IK and ID tools (DERIVED/opensim/<subject>/)")
     ex.add_argument("format", choices=["opensim"], help="the tool (opensim: OpenSim 4)")
     ex.set_defaults(func=cmd_stages)
 

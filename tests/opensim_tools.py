@@ -30,22 +30,34 @@ def run_id(folder: Path, capture: str) -> tuple[pd.DataFrame, pd.DataFrame]:
             opensim_files.read_mot(folder / f"{capture}_opensim_id.sto"))
 
 
+def _rms(d: np.ndarray) -> float:
+    """RMS; infinite where OpenSim left a value unknown (so that no comparison passes on NaN)."""
+    return float(np.sqrt(np.mean(d ** 2))) if np.isfinite(d).all() else float("inf")
+
+
+def _same_times(ours: pd.DataFrame, theirs: pd.DataFrame) -> None:
+    assert len(theirs) == len(ours) and np.allclose(theirs["time"], ours["time"], atol=1e-9), (
+        "OpenSim's rows are not at our frames' times")
+
+
 def angle_rms_deg(ours: pd.DataFrame, theirs: pd.DataFrame) -> dict:
     """Per rotational coordinate, the RMS of ours - OpenSim's, deg (the pelvis' turns modulo 360)."""
+    _same_times(ours, theirs)
     out = {}
     for c in ours.columns[1:]:
         if c in osim.PELVIS[:3]:
             continue
-        d = ours[c].to_numpy() - theirs[c].to_numpy()[:len(ours)]
+        d = ours[c].to_numpy() - theirs[c].to_numpy()
         if c in osim.PELVIS:
             d = (d + 180.0) % 360.0 - 180.0
-        out[c] = float(np.sqrt(np.mean(d ** 2)))
+        out[c] = _rms(d)
     return out
 
 
 def stance_rms_nm_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, stability: pd.DataFrame, mass_kg: float) -> dict:
     """Per leg coordinate, the RMS of our torque - OpenSim's over its side's stance (``stability``'s
     ``left_down``/``right_down``), where ours is known, N m/kg."""
+    _same_times(ours, theirs)
     st = stability[stability["variant"] == "as_measured"].sort_values("frame")
     down = {"l": st["left_down"].to_numpy(bool), "r": st["right_down"].to_numpy(bool)}
     out = {}
@@ -53,10 +65,10 @@ def stance_rms_nm_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, stability: pd
         joint, side = c.split("_")[:2]
         if joint not in LEGS:
             continue
-        a, b = ours[c].to_numpy(), theirs[c].to_numpy()[:len(ours)]
-        m = np.isfinite(a) & down[side][:len(a)]
+        a, b = ours[c].to_numpy(), theirs[c].to_numpy()
+        m = np.isfinite(a) & down[side]
         if m.sum() >= 5:
-            out[c] = float(np.sqrt(np.mean((a[m] - b[m]) ** 2)) / mass_kg)
+            out[c] = _rms(a[m] - b[m]) / mass_kg
     return out
 
 

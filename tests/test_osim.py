@@ -57,7 +57,11 @@ def test_opensim_loads_the_exported_human_and_puts_every_marker_where_pinocchio_
     assert set(osim.PELVIS) <= names and len(names) == 6 + model.nq - 7
     markers = om.getMarkerSet()
     frame_of = osim.marker_frames(model)
-    assert {markers.get(i).getName() for i in range(markers.getSize())} == set(frame_of)
+    # every marker frame under its label, a wrist centroid A+B as A_B, and the four sole points
+    labels = {f.name[7:].replace("+", "_") for f in model.frames if f.name.startswith("marker_")
+              and not f.name.endswith("_fixed")} | {f"foot_{s}_{p}" for s in "lr" for p in ("heel", "toe")}
+    assert {markers.get(i).getName() for i in range(markers.getSize())} == set(frame_of) == labels
+    assert any("+" in f for f in frame_of.values())
     assert sum(k.startswith("foot_") for k in frame_of) == 4 and len(frame_of) > 30
     data = model.createData()
     Q = _random_configurations(model, 20)
@@ -91,6 +95,12 @@ def test_the_pelvis_coordinates_are_zero_standing_facing_x_and_turn_with_it():
             return False
     c = osim.coordinates(NoJoints(), Q)
     assert set(c) == set(osim.PELVIS)
+    # a walk turning through 180 deg: the heading stays continuous (170 -> 190 deg, not -170)
+    turning = np.zeros((21, 7))
+    turning[:, 3:7] = (Rotation.from_euler("z", np.linspace(170, 190, 21)[:, None], degrees=True)
+                       * Rotation.from_matrix(human.R_STAND)).as_quat()
+    rz = osim.coordinates(NoJoints(), turning)["pelvis_rz"]
+    assert np.degrees(rz) == pytest.approx(np.linspace(170, 190, 21), abs=1e-9)
     assert [c[k][0] for k in osim.PELVIS] == pytest.approx([0.1, 0.2, 0.9, 0, 0, 0], abs=1e-12)
     assert [c[k][1] for k in ("pelvis_rz", "pelvis_rx", "pelvis_ry")] == pytest.approx([np.pi / 2, 0, 0], abs=1e-12)
 
@@ -200,20 +210,25 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
     ExternalLoads (each plate's wrench on the foot our dynamics gave it) and the exported setup (our
     6 Hz cutoff on the coordinates) reproduces our hip, knee and ankle torques during each side's
     stance to under 0.02 N m/kg RMS per coordinate on every Plug-in Gait capture (measured worst
-    0.016), and to 0.045 on OpenSim's gait2354 walk (measured 0.040). A walk whose pelvis heading crosses +-180 deg unwrapped in the .mot is
-    part of it: wrapped, OpenSim's splines made that jump an acceleration (800 N m/kg)."""
+    0.015-0.016 over the labs' layouts), and to 0.045 on OpenSim's gait2354 walk (measured 0.040).
+    At least one walk faces -x, its heading past 180 deg in the .mot (unwrapped: wrapped,
+    OpenSim's splines made the jump an acceleration of 800 N m/kg)."""
     import opensim_tools
+
+    from pipeline.io import opensim_files
     _, con, caps = exported
-    worst = {}
+    worst, turned = {}, 0
     for folder, name, cid in caps:
         ours, theirs = opensim_tools.run_id(folder, name)
+        heading = opensim_files.read_mot(folder / f"{name}_ik.mot")["pelvis_rz"]
+        turned += bool(heading.abs().max() > 180.0)
         stab = con.execute("SELECT * FROM stability WHERE walk_id = ?", [cid]).df()
         mass = con.execute("SELECT s.mass_kg FROM captures c JOIN subjects s USING (subject_id) WHERE c.capture_id = ?",
                            [cid]).fetchone()[0]
         rms = opensim_tools.stance_rms_nm_per_kg(ours, theirs, stab, mass)
         assert len(rms) >= 8, (cid, rms)
         worst[cid] = max(rms.items(), key=lambda kv: kv[1])
-    assert len(worst) >= 10
+    assert len(worst) >= 10 and turned >= 1          # a walk facing -x: its heading passes 180 deg
     # OpenSim's gait2354 walk (60 Hz markers) differs more: measured 0.040 at the right hip, not
     # yet explained (issue 23 open), held where it is
     over = {cid: w for cid, w in worst.items() if w[1] >= (0.045 if "gait2354" in cid else 0.02)}

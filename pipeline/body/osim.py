@@ -25,9 +25,9 @@ import numpy as np
 
 from pipeline.body import human
 from pipeline.io.opensim_files import Y_UP_TO_Z_UP
+from pipeline.io.opensim_setup import VERSION, document_text
 
 PELVIS = ("pelvis_tx", "pelvis_ty", "pelvis_tz", "pelvis_rz", "pelvis_rx", "pelvis_ry")
-VERSION = "40000"       # OpenSim 4.0's document format, which every 4.x reads
 
 
 def _vec(v) -> str:
@@ -66,19 +66,19 @@ def _offset(parent: ET.Element, name: str, socket: str, translation, orientation
 
 
 def _custom_joint(objects, name, parent_body, child_body, dofs, translation, rotation, child_rotation=None,
-                  translations=()) -> None:
-    """A CustomJoint: ``dofs`` [(coordinate, axis, lower, upper)] its rotations in order,
-    ``translations`` [(coordinate, axis)] along its parent frame's axes."""
+                  translations=(), clamped=True) -> None:
+    """A CustomJoint: ``dofs`` [(coordinate, axis, lower, upper)] its rotations in order (clamped
+    to their ranges or not), ``translations`` [(coordinate, axis)] along its parent frame's axes."""
     j = ET.SubElement(objects, "CustomJoint", name=name)
     ET.SubElement(j, "socket_parent_frame").text = f"{parent_body}_offset"
     ET.SubElement(j, "socket_child_frame").text = f"{child_body}_offset"
     coords = ET.SubElement(j, "coordinates")
-    for cname, lo, hi, clamped in [(c, lo, hi, True) for c, _, lo, hi in dofs] + [(c, -10.0, 10.0, False)
-                                                                                 for c, _ in translations]:
+    for cname, lo, hi, held in [(c, lo, hi, clamped) for c, _, lo, hi in dofs] + [(c, -10.0, 10.0, False)
+                                                                                  for c, _ in translations]:
         c = ET.SubElement(coords, "Coordinate", name=cname)
         ET.SubElement(c, "default_value").text = "0"
         ET.SubElement(c, "range").text = f"{lo:.12g} {hi:.12g}"
-        ET.SubElement(c, "clamped").text = "true" if clamped else "false"
+        ET.SubElement(c, "clamped").text = "true" if held else "false"
         ET.SubElement(c, "locked").text = "false"
     frames = ET.SubElement(j, "frames")
     _offset(frames, f"{parent_body}_offset", "/ground" if parent_body == "ground" else f"/bodyset/{parent_body}",
@@ -125,7 +125,7 @@ def model_xml(model, name: str, definition: human.Definition | None = None) -> s
         An OpenSim 4 model document: bodies, CustomJoints, markers; no muscles, no geometry.
     """
     definition = definition or human.load_definition()
-    joint_of = {"pelvis": 1}                       # segment -> the Pinocchio joint its body is on
+    joint_of = _segment_joints(model, definition)
     doc = ET.Element("OpenSimDocument", Version=VERSION)
     m = ET.SubElement(doc, "Model", name=name)
     ET.SubElement(m, "credits").text = "gaitware: the subject's digital human (segments, masses and markers as fitted)"
@@ -134,18 +134,18 @@ def model_xml(model, name: str, definition: human.Definition | None = None) -> s
     ET.SubElement(m, "gravity").text = _vec(Y_UP_TO_Z_UP.T @ np.asarray(model.gravity.linear))
     bodies = ET.SubElement(ET.SubElement(m, "BodySet", name="bodyset"), "objects")
     joints = ET.SubElement(ET.SubElement(m, "JointSet", name="jointset"), "objects")
+    # the pelvis' turns are not clamped: unwrapped over a walk (``coordinates``) they may pass +-2 pi
     pelvis_dofs = [(c, a, -2 * np.pi, 2 * np.pi) for c, a in zip(PELVIS[3:], np.eye(3)[[2, 0, 1]])]
     _custom_joint(joints, "ground_pelvis", "ground", "pelvis", pelvis_dofs, np.zeros(3), Y_UP_TO_Z_UP.T,
-                  human.R_STAND.T, translations=list(zip(PELVIS[:3], np.eye(3))))
+                  human.R_STAND.T, translations=list(zip(PELVIS[:3], np.eye(3))), clamped=False)
     for j in definition.joints.values():
-        ids = [model.getJointId(d.name) for d in j.dofs if model.existJointName(d.name)]
-        if len(ids) != len(j.dofs) or j.parent not in joint_of:
+        if j.child not in joint_of or j.child == "pelvis":
             continue
+        ids = [model.getJointId(d.name) for d in j.dofs]
         first = model.jointPlacements[ids[0]]
         dofs = [(d.name, _axis_of(model, i), model.lowerPositionLimit[model.idx_qs[i]],
                  model.upperPositionLimit[model.idx_qs[i]]) for d, i in zip(j.dofs, ids)]
         _custom_joint(joints, j.name, j.parent, j.child, dofs, first.translation, first.rotation)
-        joint_of[j.child] = ids[-1]
     for seg, jid in joint_of.items():
         inertia = model.inertias[jid]
         b = ET.SubElement(bodies, "Body", name=seg)
@@ -155,17 +155,27 @@ def model_xml(model, name: str, definition: human.Definition | None = None) -> s
         ET.SubElement(b, "inertia").text = _vec([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
     segment_of = {jid: seg for seg, jid in joint_of.items()}
     markers = ET.SubElement(ET.SubElement(m, "MarkerSet", name="markerset"), "objects")
-    for name, frame in marker_frames(model).items():
+    for name, frame in marker_frames(model, definition).items():
         f = model.frames[model.getFrameId(frame)]
-        parent = f.parentJoint if hasattr(f, "parentJoint") else f.parent
-        if parent not in segment_of:
-            continue
         mk = ET.SubElement(markers, "Marker", name=name)
-        ET.SubElement(mk, "socket_parent_frame").text = f"/bodyset/{segment_of[parent]}"
+        ET.SubElement(mk, "socket_parent_frame").text = f"/bodyset/{segment_of[_parent(f)]}"
         ET.SubElement(mk, "location").text = _vec(f.placement.translation)
         ET.SubElement(mk, "fixed").text = "true" if name.startswith("foot_") else "false"
-    ET.indent(doc)
-    return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
+    return document_text(doc)
+
+
+def _parent(frame) -> int:
+    return frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
+
+
+def _segment_joints(model, definition: human.Definition) -> dict:
+    """segment -> the Pinocchio joint its body rides on (a joint's last DOF), for the pelvis and
+    every segment reached from it through joints whose DOFs the model has all."""
+    joint_of = {"pelvis": 1}
+    for j in definition.joints.values():
+        if j.parent in joint_of and all(model.existJointName(d.name) for d in j.dofs):
+            joint_of[j.child] = model.getJointId(j.dofs[-1].name)
+    return joint_of
 
 
 def marker_name(label: str) -> str:
@@ -174,25 +184,30 @@ def marker_name(label: str) -> str:
     return label.replace("+", "_")
 
 
-def marker_frames(model) -> dict:
+def marker_frames(model, definition: human.Definition | None = None) -> dict:
     """The ``.osim``'s markers: OpenSim name -> the Pinocchio frame it is.
 
     Every ``marker_<label>`` frame (its name ``marker_name(label)``) and the sole points
-    ``foot_<side>_heel`` / ``_toe`` (fixed markers under their own names); labels OpenSim cannot
-    name (a space, ``/``, ``*``, ``\\``) are left out.
+    ``foot_<side>_heel`` / ``_toe`` (fixed markers under their own names) on a segment the model
+    has; labels OpenSim cannot name (a space, ``/``, ``*``, ``\\``) are left out.
 
     Parameters
     ----------
     model : pinocchio.Model
         The subject's model.
+    definition : human.Definition, optional
+        The joints and their DOFs (default ``human.load_definition()``).
 
     Returns
     -------
     dict
         OpenSim marker name -> frame name, in the model's frame order.
     """
+    on_segment = set(_segment_joints(model, definition or human.load_definition()).values())
     out = {}
     for f in model.frames:
+        if _parent(f) not in on_segment:
+            continue
         if f.name.startswith("foot_") and f.name.endswith(("_heel", "_toe")):
             out[f.name] = f.name
         elif f.name.startswith("marker_") and not f.name.endswith("_fixed"):
@@ -223,10 +238,13 @@ def coordinates(model, Q: np.ndarray, definition: human.Definition | None = None
     """
     from scipy.spatial.transform import Rotation
     definition = definition or human.load_definition()
-    R = Rotation.from_quat(Q[:, 3:7]).as_matrix()
+    known = np.isfinite(Q[:, 3:7]).all(axis=1)
+    turn = np.full((len(Q), 3), np.nan)
     # body-fixed z, x, y; unwrapped, so that a walk facing -x does not jump by 2 pi (OpenSim's
-    # splines would make it an acceleration)
-    turn = np.unwrap(Rotation.from_matrix(R @ human.R_STAND.T).as_euler("ZXY"), axis=0)
+    # splines would make it an acceleration); NaN where the pelvis is unknown
+    if known.any():
+        R = Rotation.from_quat(Q[known, 3:7]).as_matrix()
+        turn[known] = np.unwrap(Rotation.from_matrix(R @ human.R_STAND.T).as_euler("ZXY"), axis=0)
     out = dict(zip(PELVIS[:3], Q[:, :3].T.copy()))
     out.update(zip(PELVIS[3:], turn.T.copy()))
     for j in definition.joints.values():

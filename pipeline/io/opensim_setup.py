@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-VERSION = "40000"
+VERSION = "40000"       # OpenSim 4.0's document format, which every 4.x reads
 
 
 def _document(tool: str, name: str) -> tuple[ET.Element, ET.Element]:
@@ -17,7 +17,8 @@ def _document(tool: str, name: str) -> tuple[ET.Element, ET.Element]:
     return doc, ET.SubElement(doc, tool, name=name)
 
 
-def _text(doc: ET.Element) -> str:
+def document_text(doc: ET.Element) -> str:
+    """An OpenSim document's text: indented, with its XML declaration."""
     ET.indent(doc)
     return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
 
@@ -58,7 +59,7 @@ def external_loads_xml(forces: list[dict], datafile: str) -> str:
                      "torque_identifier": f"{f['prefix']}ground_torque_", "data_source_name": "Unassigned"})
     ET.SubElement(loads, "groups")
     _fields(loads, {"datafile": datafile})
-    return _text(doc)
+    return document_text(doc)
 
 
 def ik_setup_xml(name: str, model_file: str, marker_file: str, output_file: str, time_range: tuple,
@@ -104,7 +105,7 @@ def ik_setup_xml(name: str, model_file: str, marker_file: str, output_file: str,
     _fields(tool, {"marker_file": marker_file, "coordinate_file": coordinate_file or "Unassigned",
                    "time_range": _range(*time_range), "report_errors": "true", "output_motion_file": output_file,
                    "report_marker_locations": "false"})
-    return _text(doc)
+    return document_text(doc)
 
 
 def id_setup_xml(name: str, model_file: str, coordinates_file: str, external_loads_file: str, output_file: str,
@@ -136,4 +137,4 @@ def id_setup_xml(name: str, model_file: str, coordinates_file: str, external_loa
                    "lowpass_cutoff_frequency_for_coordinates": f"{cutoff_hz:g}",
                    "output_gen_force_file": output_file, "joints_to_report_body_forces": "",
                    "output_body_forces_file": "Unassigned"})
-    return _text(doc)
+    return document_text(doc)

@@ -18,17 +18,19 @@ Each file is written atomically; a subject or capture whose inputs are unchanged
 """
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from pipeline import store
-from pipeline.body import human, markersets, osim
+from pipeline.body import human, osim, sides
 from pipeline.core import gait_events, inverse_dynamics, joint_angles
 from pipeline.io import opensim_files, opensim_setup
+from pipeline.stages import kinematics, runner
 from pipeline.stages.runner import Stage, Unit
 
-EXPORT_VERSION = "3"
+EXPORT_VERSION = "4"
 STAGE = Stage("export", EXPORT_VERSION,
               reads=("markers", "joint_angles", "pelvis_pose", "joint_loads", "force_plates_point", "force_plates",
                      "plates"),
@@ -51,24 +53,21 @@ def _model(derived: Path, sid: str, sub: dict) -> list:
 
 def _options(derived: Path, stage: str, cid: str, default):
     """The options the stage ran with on this capture (its state), else the defaults."""
-    from pipeline.stages import runner
     got = runner.options_of(derived, stage, cid) or {}
     fields = {k: tuple(map(tuple, v)) if isinstance(v, list) and v and isinstance(v[0], list) else
               tuple(v) if isinstance(v, list) else v for k, v in got.items() if k in default.__dataclass_fields__}
     return type(default)(**{**default.__dict__, **fields})
 
 
-def _ik_files(derived: Path, row: dict, sub: dict, model, markers, names: dict) -> tuple[dict, dict, list]:
-    """The ``_ik_markers.trc`` and the IK setup's tasks: (files, markers' weights, coordinates' tasks)."""
+def _ik_files(derived: Path, row: dict, sub: dict, model, markers, times) -> tuple[str, dict, dict]:
+    """The ``_ik_markers.trc`` (``times`` s: the markers' frames in order) and the IK setup's
+    tasks: (its text, the markers' weights, the coordinates' tasks)."""
     cid, rate = row["capture_id"], float(row["point_rate_hz"])
     opts = _options(derived, "kinematics", cid, joint_angles.KinematicsOptions())
-    ms = markersets.load(sub["marker_set"])[sub["marker_set"]]
-    p = joint_angles.ik_problem(model, markers, rate, opts, untracked=joint_angles.untracked_labels(ms),
-                                rename=joint_angles.walk_labels(markers, ms, joint_angles.aliases_of(sub)))
-    name_of = {frame: name for name, frame in names.items()}
+    p = joint_angles.ik_problem(model, markers, rate, opts, **kinematics.marker_inputs(sub, markers))
+    name_of = {frame: name for name, frame in osim.marker_frames(model).items()}
     keep = [k for k, lab in enumerate(p.markers.labels) if f"marker_{lab}" in name_of]
     labels = [name_of[f"marker_{p.markers.labels[k]}"] for k in keep]
-    times = markers.drop_duplicates("frame").set_index("frame")["time_s"].reindex(p.frames).to_numpy()
     trc = opensim_files.trc_text(labels, times, p.targets[:, keep], rate)
     weights = dict(zip(labels, p.weights[keep].tolist()))
     tasks = {model.names[j]: (float(p.prior[model.idx_vs[j]]), 0.0) for j in range(2, model.njoints)
@@ -77,14 +76,13 @@ def _ik_files(derived: Path, row: dict, sub: dict, model, markers, names: dict) 
         # our torso without markers is held upright after the fit (joint_angles.held_torso): OpenSim
         # holds it at our angles
         tasks.update({n: (HOLD_WEIGHT, None) for n in model.names if n.startswith("lumbar_")})
-    return {"trc": trc, "t0": float(times[0]), "t1": float(times[-1])}, weights, tasks
+    return trc, weights, tasks
 
 
-def _grf_columns(derived: Path, row: dict, t: dict, model, frames, Q) -> tuple[dict, list]:
-    """The ground reactions our dynamics applied, per plate and foot, in OpenSim's y-up ground:
-    ``_grf.mot``'s columns and the ExternalForces naming them."""
-    cid, rate = row["capture_id"], float(row["point_rate_hz"])
-    opts = _options(derived, "dynamics", cid, inverse_dynamics.DynamicsOptions())
+def _grf_columns(row: dict, t: dict, model, frames, Q, opts) -> tuple[dict, list]:
+    """The ground reactions our dynamics (its options ``opts``) applied, per plate and foot, in
+    OpenSim's y-up ground: ``_grf.mot``'s columns and the ExternalForces naming them."""
+    rate = float(row["point_rate_hz"])
     ids, F, C, T = inverse_dynamics.plate_arrays(t["force_plates_point"], frames, rate, opts.cutoff_hz)
     carrier = inverse_dynamics.plate_carriers(t["force_plates_point"], gait_events.foot_points(model, Q), frames, rate,
                                               ids, opts.fz_threshold_n, t["plates"], t["force_plates"])
@@ -92,7 +90,7 @@ def _grf_columns(derived: Path, row: dict, t: dict, model, frames, Q) -> tuple[d
     R = opensim_files.Y_UP_TO_Z_UP            # z-up -> y-up: v @ R (R^T v)
     columns, forces = {}, []
     for k, pid in enumerate(ids):
-        for side in ("left", "right"):
+        for side in sides.NAMES:
             on = (carrier[:, k] == side) & np.isfinite(F[:, k]).all(axis=1)
             if not on.any():
                 continue
@@ -102,7 +100,8 @@ def _grf_columns(derived: Path, row: dict, t: dict, model, frames, Q) -> tuple[d
             for what, v in (("ground_force_v", F[:, k]), ("ground_force_p", C[:, k]), ("ground_torque_", torque)):
                 y_up = np.where(on[:, None], np.nan_to_num(v) @ R, 0.0)
                 columns.update({f"{prefix}{what}{a}": y_up[:, i] for i, a in enumerate("xyz")})
-            forces.append({"name": f"plate{pid}_{side}", "body": foot[f"ankle_{side[0]}"], "prefix": prefix})
+            forces.append({"name": f"plate{pid}_{side}", "body": foot[f"ankle_{sides.LETTER[side]}"],
+                           "prefix": prefix})
     return columns, forces
 
 
@@ -124,23 +123,24 @@ def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
     columns = {k: v if k in osim.PELVIS[:3] else np.degrees(v) for k, v in coords.items()}
     pose_t = pose.sort_values("frame")["time_s"].to_numpy()
     mot = opensim_files.mot_text(f"{cid}_ik", pose_t, columns, in_degrees=True)
-    ik, weights, tasks = _ik_files(derived, row, sub, model, mk, osim.marker_frames(model))
+    ik_trc, weights, tasks = _ik_files(derived, row, sub, model, mk, times)
     setup = opensim_setup.ik_setup_xml(f"{cid}_ik", osim_file, f"{name}_ik_markers.trc", f"{name}_opensim_ik.mot",
-                                       (ik["t0"], ik["t1"]), weights, tasks,
+                                       (float(times[0]), float(times[-1])), weights, tasks,
                                        f"{name}_ik.mot" if any(v is None for _, v in tasks.values()) else None)
     files = [(None, f"{where}/{name}.trc", trc.encode()), (None, f"{where}/{name}_ik.mot", mot.encode()),
-             (None, f"{where}/{name}_ik_markers.trc", ik["trc"].encode()),
+             (None, f"{where}/{name}_ik_markers.trc", ik_trc.encode()),
              (None, f"{where}/{name}_ik_setup.xml", setup.encode())]
     loads = t["joint_loads"]
     if loads is None or t["force_plates_point"] is None:
         return files
-    grf, forces = _grf_columns(derived, row, t, model, f, Q)
+    dyn = _options(derived, "dynamics", cid, inverse_dynamics.DynamicsOptions())
+    grf, forces = _grf_columns(row, t, model, f, Q, dyn)
     loads = loads[loads["variant"] == "as_measured"]
     torques = loads.assign(c=loads["joint"].str.cat(loads["dof"], sep="_") + "_moment").pivot(
         index="frame", columns="c", values="torque_nm").reindex(f)
     order = [f"{n}_moment" for n in coords if n not in osim.PELVIS and f"{n}_moment" in torques.columns]
     sto = opensim_files.mot_text(f"{cid}_id", pose_t, {c: torques[c].to_numpy() for c in order}, in_degrees=False)
-    cutoff = _options(derived, "dynamics", cid, inverse_dynamics.DynamicsOptions()).cutoff_hz
+    cutoff = dyn.cutoff_hz
     id_setup = opensim_setup.id_setup_xml(f"{cid}_id", osim_file, f"{name}_ik.mot", f"{name}_grf.xml",
                                           f"{name}_opensim_id.sto", (float(pose_t[0]), float(pose_t[-1])),
                                           cutoff if cutoff > 0 else -1.0)
@@ -151,11 +151,8 @@ def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
 
 
 def run(derived: Path, fmt: str = "opensim", force: bool = False) -> dict:
-    """Every fitted subject's model and every dynamic capture's markers and coordinates, in
+    """Every fitted subject's model and every dynamic capture's files (the module's list), in
     ``fmt`` (opensim); a subject or capture that fails is recorded in ``stage_failures``."""
-    from functools import partial
-
-    from pipeline.stages import runner
     if fmt not in FORMATS:
         raise ValueError(f"gaitware export {fmt}: no such format (one of {', '.join(FORMATS)})")
     derived = Path(derived).resolve()

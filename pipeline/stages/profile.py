@@ -11,7 +11,7 @@ from pipeline import store
 from pipeline.store import catalog, schema
 
 ORDER = ("ingest", "fit", "kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate",
-         "quality")
+         "export_model", "export", "quality")
 
 
 def table(parts: dict, wall_s: float, captures: int) -> pd.DataFrame:
