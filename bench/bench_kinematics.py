@@ -3,6 +3,7 @@ example (the `opensim` package is installed for the benchmark only: `make bench`
 
 Prints `bench: name = value unit` lines. One core: BLAS threads are pinned to 1.
 """
+import json
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -21,7 +22,7 @@ from pipeline.core import (
 from pipeline.io import opensim_files
 from pipeline.io.c3dfile import read_c3d  # noqa: E402
 from pipeline.io.c3dtables import point_tables, subject_parameters  # noqa: E402
-from pipeline.stages import fit  # noqa: E402
+from pipeline.stages import fit, kinematics  # noqa: E402
 
 
 def trc_long(path):
@@ -43,8 +44,12 @@ def ours_on_gait2354():
     rate = trc.rate if hasattr(trc, "rate") else 60.0
     t = (walk["frame"] - 1) / rate
     walk = walk[(t >= 0.4 - 1e-9) & (t <= 1.6 + 1e-9)]          # OpenSim's setup: 0.4-1.6 s
+    # OpenSim's IK setup beside the walk: its tasks and weights, as ingest gives them to the walk
+    setup = opensim_files.read_setup((G2354 / "subject01_Setup_IK.xml").read_text(), "subject01_Setup_IK.xml")
+    inputs = kinematics.marker_inputs({"ik_marker_weights": json.dumps(setup["marker_weights"])},
+                                      {"marker_set": "gait2354"}, walk)
     # a 73-frame run takes ~30 ms: the best of many is the stable figure
-    best, sol = best_of(lambda: joint_angles.solve_capture(model, walk, rate), 40)
+    best, sol = best_of(lambda: joint_angles.solve_capture(model, walk, rate, **inputs), 40)
     r = sol["residuals"][:, sol["tracked"]]
     return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r))
 

@@ -272,7 +272,8 @@ def ik_problem(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOpt
     opts : KinematicsOptions, optional
         Filter cutoff and priors.
     weights : dict or None, optional
-        Label -> IK weight (dimensionless); default by segment (``SEGMENT_WEIGHTS``).
+        Label -> IK weight (dimensionless); a virtual centroid ``A+B`` whose pair has weights
+        weighs their mean; default by segment (``SEGMENT_WEIGHTS``).
     untracked : set or frozenset of str, optional
         Labels reported but not fitted (weight 0), e.g. acromion markers, which ride on a
         scapula the model does not have.
@@ -303,8 +304,16 @@ def ik_problem(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOpt
         raise KinematicsError(f"only {len(mm.labels)} of the model's markers are in the capture")
     Y = np.stack([arrays[lab] for lab in mm.labels], axis=1)
     Y = filters.lowpass(Y, rate_hz, opts.cutoff_hz)
-    base = lambda seg: SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)  # noqa: E731
-    w = np.array([0.0 if lab in replaced or lab in untracked else (weights or {}).get(lab, base(seg))
+    given = weights or {}
+
+    def weight(lab: str, seg: str) -> float:
+        if lab in given:
+            return given[lab]
+        parts = lab.split("+")
+        if len(parts) > 1 and all(p in given for p in parts):
+            return float(np.mean([given[p] for p in parts]))     # a centroid weighs as its pair
+        return SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)
+    w = np.array([0.0 if lab in replaced or lab in untracked else weight(lab, seg)
                   for lab, seg in zip(mm.labels, mm.segment)])
     prior = np.zeros(model.nv)
     by_dof = dict(opts.prior)

@@ -145,8 +145,10 @@ SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool")
 
 def read_setup(text: str, name: str) -> dict | None:
     """What an OpenSim Scale or IK setup says of its subject: ``subject`` (the tool's
-    name), ``marker_files`` (the TRC names it reads) and, for a ScaleTool, ``mass_kg`` and
-    ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset). None for other XML."""
+    name), ``marker_files`` (the TRC names it reads), for a ScaleTool ``mass_kg`` and
+    ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset), and for an
+    InverseKinematicsTool ``marker_weights``: marker name -> its task's weight (0 where the task
+    is not applied; a marker without a task is not fitted). None for other XML."""
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
@@ -158,9 +160,17 @@ def read_setup(text: str, name: str) -> dict | None:
                     if (el.text or "").strip() and (el.text or "").strip().lower() != "unassigned"})
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
+    weights = None
+    if tool.tag == "InverseKinematicsTool":
+        weights = {}
+        for task in tool.iter("IKMarkerTask"):
+            w = _positive_number(task.findtext("weight"))
+            applied = (task.findtext("apply") or "true").strip().lower() != "false"
+            weights[(task.get("name") or "").strip()] = w if applied and w else 0.0
     return {"subject": (tool.get("name") or "").strip() or None, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
-            "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None}
+            "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None,
+            "marker_weights": weights}
 
 
 def _positive_number(text: str | None) -> float | None:

@@ -64,7 +64,7 @@ def _ik_files(derived: Path, row: dict, sub: dict, model, markers, times) -> tup
     tasks: (its text, the markers' weights, the coordinates' tasks)."""
     cid, rate = row["capture_id"], float(row["point_rate_hz"])
     opts = _options(derived, "kinematics", cid, joint_angles.KinematicsOptions())
-    p = joint_angles.ik_problem(model, markers, rate, opts, **kinematics.marker_inputs(sub, markers))
+    p = joint_angles.ik_problem(model, markers, rate, opts, **kinematics.marker_inputs(row, sub, markers))
     name_of = {frame: name for name, frame in osim.marker_frames(model).items()}
     keep = [k for k, lab in enumerate(p.markers.labels) if f"marker_{lab}" in name_of]
     labels = [name_of[f"marker_{p.markers.labels[k]}"] for k in keep]

@@ -206,7 +206,8 @@ SETUP_NAME = re.compile(r"(setup|scale)", re.IGNORECASE)
 
 def opensim_setups(raw) -> tuple[dict, list[str]]:
     """TRC relpath -> what an OpenSim Scale or IK setup beside it says of its subject
-    (``subject_name``, and from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``);
+    (``subject_name``; from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``; from an
+    InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``);
     and the setups that could not be read, with why."""
     out, bad = {}, []
     for rel in rawfs.discover(raw, (".xml",)):
@@ -226,6 +227,9 @@ def opensim_setups(raw) -> tuple[dict, list[str]]:
                 info["subject_name"] = st["subject"]
             if st["mass_kg"] or st["height_m"]:
                 info.update({"body_mass_kg": st["mass_kg"], "height_m": st["height_m"], "body_source": rel})
+            if st["marker_weights"] is not None:
+                info["ik_marker_weights"] = json.dumps(st["marker_weights"], sort_keys=True)
+                info["ik_weights_source"] = rel
     return out, bad
 
 

@@ -121,6 +121,8 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
         key = {"inputs": [store.sha256_file(p) for p in paths if p.exists()], "version": version,
                "options": options, "model": store.sha256_file(derived / sub["model_path"]),
                "markers": [sub.get("marker_set"), sub.get("marker_aliases")]}
+        if isinstance(r.get("ik_marker_weights"), str):          # an OpenSim IK setup's weights
+            key["markers"].append(r["ik_marker_weights"])
         units.append(Unit(cid, ds, key, partial(_produce, work, r, sub, derived, reads), r["relpath"]))
     written, failed = refresh_all(derived, name, units, force, keep={r["capture_id"] for r in todo})
     return {"captures": len(todo), "written": written, "failed": failed, "ok": len(todo) - failed,
