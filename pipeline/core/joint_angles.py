@@ -304,16 +304,7 @@ def ik_problem(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOpt
         raise KinematicsError(f"only {len(mm.labels)} of the model's markers are in the capture")
     Y = np.stack([arrays[lab] for lab in mm.labels], axis=1)
     Y = filters.lowpass(Y, rate_hz, opts.cutoff_hz)
-    given = weights or {}
-
-    def weight(lab: str, seg: str) -> float:
-        if lab in given:
-            return given[lab]
-        parts = lab.split("+")
-        if len(parts) > 1 and all(p in given for p in parts):
-            return float(np.mean([given[p] for p in parts]))     # a centroid weighs as its pair
-        return SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)
-    w = np.array([0.0 if lab in replaced or lab in untracked else weight(lab, seg)
+    w = np.array([0.0 if lab in replaced or lab in untracked else _weight(lab, seg, weights or {})
                   for lab, seg in zip(mm.labels, mm.segment)])
     prior = np.zeros(model.nv)
     by_dof = dict(opts.prior)
@@ -326,6 +317,15 @@ def ik_problem(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOpt
         if model.existJointName(name):
             prior[model.idx_vs[model.getJointId(name)]] = LOCK_PRIOR
     return IkProblem(frames, mm, Y, w, prior, held)
+
+
+def _weight(lab: str, seg: str, given: dict) -> float:
+    if lab in given:
+        return given[lab]
+    parts = lab.split("+")
+    if len(parts) > 1 and all(p in given for p in parts):
+        return float(np.mean([given[p] for p in parts]))     # a centroid weighs as its pair
+    return SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)
 
 
 def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOptions = KinematicsOptions(),
