@@ -310,3 +310,40 @@ def test_an_opensim_ik_setup_weighs_the_walk_as_opensim_does(exported):
              for e in ET.parse(folder / f"{name}_ik_setup.xml").iter("IKMarkerTask")}
     assert {k: w for k, (apply, w) in tasks.items() if apply == "true"} == {k: w for k, w in given.items() if w > 0}
     assert tasks["R.Elbow"] == ("false", 0.0)
+
+
+def test_opensim_s_own_inverse_kinematics_beside_a_walk_is_its_validation_reference(tmp_path):
+    """OpenSim's gait2354 folder, ingested as it ships, then again once OpenSim's own Scale and
+    IK tools have written subject01_walk1_ik.mot beside the walk: the second ingest reads the walk
+    again (the file beside it changed) and keeps OpenSim's coordinates as model outputs; the
+    kinematics stage sets ours beside them in `validation` (reference 'opensim', OpenSim's
+    knee_angle turned to our knee flexion). Every curve correlates (measured 0.70-1.00), and the
+    sagittal hip and knee, which the markers decide, agree within 5 deg RMS (measured 1.1-4.0:
+    two different models on the same markers)."""
+    import contextlib
+    import shutil
+
+    from conftest import shared_path
+
+    from pipeline.stages import fit, ingest, kinematics
+    raw, derived = tmp_path / "raw", tmp_path / "derived"
+    folder = raw / "g2354"
+    shutil.copytree(shared_path("opensim-gait2354"), folder)
+    assert ingest.run(raw, derived)["written"] == 2
+    with contextlib.chdir(folder):
+        opensim.ScaleTool("subject01_Setup_Scale.xml").run()
+        opensim.InverseKinematicsTool("subject01_Setup_IK.xml").run()
+    assert (folder / "subject01_walk1_ik.mot").exists()
+    assert ingest.run(raw, derived)["written"] == 1
+    fit.run(derived, raw=raw)
+    kinematics.run(derived)
+    catalog.build(derived)
+    con = catalog.connect(derived)
+    v = con.execute("SELECT joint, dof, reference_output, rms, corr, n_frames FROM validation "
+                    "WHERE reference = 'opensim'").df().set_index(["joint", "dof"])
+    con.close()
+    assert len(v) == 12 and (v.n_frames == 73).all()             # 0.4-1.6 s at 60 Hz, both sides
+    assert v.loc[("knee_r", "flexion"), "reference_output"] == "knee_angle_r"
+    assert (v["corr"] > 0.6).all(), v
+    sagittal = v.loc[[(f"{j}_{s}", "flexion") for j in ("hip", "knee") for s in "lr"]]
+    assert (sagittal["corr"] > 0.99).all() and (sagittal["rms"] < 5.0).all(), sagittal

@@ -89,6 +89,16 @@ PIG_REFERENCE = {   # ours (joint, dof) -> Vicon Plug-in Gait output, component,
 }
 
 
+# ours (joint, dof) -> OpenSim's coordinate (gait2354, gait2392: ``<name>_l``/``_r``), the sign
+# that turns it into ours, plane: OpenSim's knee_angle is negative in flexion
+OPENSIM_REFERENCE = {("hip", "flexion"): ("hip_flexion", 1.0, "sagittal"),
+                     ("hip", "adduction"): ("hip_adduction", 1.0, "frontal"),
+                     ("hip", "internal_rotation"): ("hip_rotation", 1.0, "transverse"),
+                     ("knee", "flexion"): ("knee_angle", -1.0, "sagittal"),
+                     ("ankle", "dorsiflexion"): ("ankle_angle", 1.0, "sagittal"),
+                     ("ankle", "inversion"): ("subtalar_angle", 1.0, "frontal")}
+
+
 @dataclass(frozen=True)
 class KinematicsOptions:  # dataclass fields as Parameters: numpydoc ignore=PR02
     """Kinematics stage options.
@@ -637,7 +647,8 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
 
 
 def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, reference_output: str,
-               ours: pd.Series, ref: pd.Series, units: str, min_frames: int = 3, phase: str = "all") -> dict | None:
+               ours: pd.Series, ref: pd.Series, units: str, min_frames: int = 3, phase: str = "all",
+               reference: str = "vicon_pig") -> dict | None:
     """Build one ``validation`` row: ours against the vendor's series.
 
     The two series are compared over the frames both have, the vendor's zeros (its "not
@@ -667,12 +678,14 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
         Fewest frames in common for a row (default 3).
     phase : str, optional
         Names the frames the caller kept (default ``"all"``).
+    reference : str, optional
+        Whose outputs ``ref`` are (default ``"vicon_pig"``; ``"opensim"``).
 
     Returns
     -------
     dict or None
-        The row: ``capture_id``, ``quantity``, ``joint``, ``dof``, ``plane``, ``reference``
-        (``"vicon_pig"``), ``reference_output``, ``rms``, ``max_abs`` and ``mean_diff`` of ours
+        The row: ``capture_id``, ``quantity``, ``joint``, ``dof``, ``plane``, ``reference``,
+        ``reference_output``, ``rms``, ``max_abs`` and ``mean_diff`` of ours
         minus the vendor's (in ``units``), ``corr`` (Pearson correlation), ``n_frames``,
         ``units`` and ``phase``; None where fewer than ``min_frames`` frames are in common.
     """
@@ -687,14 +700,15 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
     a, b = ours.to_numpy(float)[io], ref.to_numpy(float)[ir]
     diff = pd.Series(a - b)
     return {"capture_id": cid, "quantity": quantity, "joint": joint, "dof": dof, "plane": plane,
-            "reference": "vicon_pig", "reference_output": reference_output,
+            "reference": reference, "reference_output": reference_output,
             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
             "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(a, b)[0, 1]),
             "n_frames": int(len(io)), "units": units, "phase": phase}
 
 
 def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame | None) -> pd.DataFrame:
-    """Compare our joint angles with Vicon Plug-in Gait's stored in the same file.
+    """Compare our joint angles with Vicon Plug-in Gait's stored in the same file, and with
+    OpenSim's inverse kinematics read beside it (``OPENSIM_REFERENCE``, reference ``"opensim"``).
 
     The comparison is in degrees. Plug-in Gait's signs are flexion, adduction, internal
     rotation, dorsiflexion, inversion positive, as ours; both are Cardan
@@ -740,6 +754,19 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
                 row = comparison(capture_id, "angle", f"{joint}_{side}", dof, plane, S + label, o, r, "deg")
                 if row:
                     rows.append(row)
+    # OpenSim's own inverse kinematics beside the capture (ingest: "opensim:<coordinate>", deg)
+    opensim = dict(tuple(outputs[outputs["output"].str.startswith("opensim:")].groupby("output", sort=False)))
+    for (joint, dof), (coordinate, sign, plane) in OPENSIM_REFERENCE.items():
+        for side in ("l", "r"):
+            ref, ours = opensim.get(f"opensim:{coordinate}_{side}"), by_dof.get((f"{joint}_{side}", dof))
+            if ref is None or ours is None:
+                continue
+            r = pd.Series(sign * ref["x"].to_numpy(), index=ref["frame"].to_numpy())
+            o = pd.Series(np.degrees(ours["angle_rad"].to_numpy()), index=ours["frame"].to_numpy())
+            row = comparison(capture_id, "angle", f"{joint}_{side}", dof, plane, f"{coordinate}_{side}", o, r, "deg",
+                             reference="opensim")
+            if row:
+                rows.append(row)
     return pd.DataFrame(rows)
 
 

@@ -70,7 +70,8 @@ def read_trc(path: Path) -> Trc:
 
 
 def read_mot(path: Path) -> pd.DataFrame:
-    """Read an OpenSim storage (.mot/.sto): header up to ``endheader``, then a table."""
+    """Read an OpenSim storage (.mot/.sto): header up to ``endheader``, then a table; the
+    header's ``inDegrees`` in ``attrs["in_degrees"]`` (True, False, None where unsaid)."""
     name = Path(path).name
     lines = Path(path).read_text(errors="replace").splitlines()
     try:
@@ -85,7 +86,30 @@ def read_mot(path: Path) -> pd.DataFrame:
         raise OpenSimFileError(f"{name}: non-numeric data after the header") from None
     if arr.ndim != 2 or arr.shape[1] != len(cols):
         raise OpenSimFileError(f"{name}: rows do not have {len(cols)} columns")
-    return pd.DataFrame(arr, columns=cols)
+    df = pd.DataFrame(arr, columns=cols)
+    flag = next((ln.split("=", 1)[1].strip().lower() for ln in lines[:end] if ln.strip().lower().startswith("indegrees=")),
+                None)
+    df.attrs["in_degrees"] = None if flag is None else flag == "yes"
+    return df
+
+
+def coordinate_outputs(mot: pd.DataFrame, cid: str, rate: float, t0: float = 0.0) -> pd.DataFrame:
+    """OpenSim's coordinates (an inverse kinematics ``.mot``) as ``model_outputs`` rows: one
+    output ``opensim:<coordinate>`` per column, its value in ``x``, at the marker frame of its time
+    (frame 1 at ``t0``, s); rotations in deg (converted where the file says ``inDegrees=no``; a
+    translation's column, ``pelvis_tx`` ..., in m)."""
+    t = mot["time"].to_numpy() - t0
+    frames = (np.round(t * rate) + 1).astype(np.int32)
+    radians = mot.attrs.get("in_degrees") is False
+    rows = []
+    for c in mot.columns[1:]:
+        moves = c.endswith(("_tx", "_ty", "_tz"))
+        v = mot[c].to_numpy(float)
+        rows.append(pd.DataFrame({"capture_id": cid, "frame": frames, "time_s": (frames - 1) / rate,
+                                  "output": f"opensim:{c}", "kind": "scalar" if moves else "angle",
+                                  "x": v if moves or not radians else np.degrees(v), "y": np.nan, "z": np.nan,
+                                  "unit": "m" if moves else "deg"}))
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
 
 def read_external_loads(path: Path) -> list[dict]:

@@ -63,11 +63,12 @@ def read_text(raw, relpath: str) -> str | None:
 
 
 def companions(relpath: str) -> list[str]:
-    """The files a capture's reader may look for beside it."""
+    """The files a capture's reader may look for beside it: a TRC's ground reactions with their
+    ExternalLoads and OpenSim's inverse kinematics of it (``_ik.mot``)."""
     p = PurePosixPath(relpath)
     if p.suffix.lower() != ".trc":
         return []
-    return [str(p.with_name(p.stem + s)) for s in ("_grf.mot", "_grf.xml", ".mot", ".xml")]
+    return [str(p.with_name(p.stem + s)) for s in ("_grf.mot", "_grf.xml", ".mot", ".xml", "_ik.mot")]
 
 
 @contextlib.contextmanager

@@ -155,10 +155,11 @@ def capture_page(con, cid: str, ref: dict | None = None, verdicts: dict | None =
     res = _q(con, "SELECT variant, round(peak_force_n, 1) AS peak_force_n, force_pass, round(peak_moment_nm, 1) AS "
                   "peak_moment_nm, moment_pass FROM residual_summary WHERE capture_id = ?", (cid,))
     parts += ["<h2>Residuals (OpenSim's guidelines: force &lt; 25 N, moment &lt; 75 N m)</h2>", table(res, key=["variant"])]
-    val = _q(con, "SELECT quantity, joint, dof, plane, reference_output, round(rms, 2) AS rms, round(max_abs, 2) AS "
-                  "max_abs, round(corr, 3) AS corr, units, phase, n_frames FROM validation WHERE capture_id = ? "
-                  "ORDER BY quantity, plane, joint", (cid,))
-    parts += ["<h2>Ours against the vendor's outputs (Plug-in Gait)</h2>", table(val, key=["quantity", "joint", "dof"]),
+    val = _q(con, "SELECT reference, quantity, joint, dof, plane, reference_output, round(rms, 2) AS rms, "
+                  "round(max_abs, 2) AS max_abs, round(corr, 3) AS corr, units, phase, n_frames FROM validation "
+                  "WHERE capture_id = ? ORDER BY reference, quantity, plane, joint", (cid,))
+    parts += ["<h2>Ours against the references' outputs (Plug-in Gait in the file, OpenSim's beside it)</h2>",
+              table(val, key=["reference", "quantity", "joint", "dof"]),
               f"<div class='figs'>{''.join(_vendor_figs(con, cid))}</div>"]
     return page(f"Capture {cid}", "".join(parts), 1)
 

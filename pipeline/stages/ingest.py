@@ -16,7 +16,7 @@ import json
 import re
 import traceback
 from dataclasses import asdict, dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 import pandas as pd
@@ -28,7 +28,7 @@ from pipeline.stages import parallel
 from pipeline.stages.runner import Stage
 from pipeline.store import schema
 
-INGEST_VERSION = "5"
+INGEST_VERSION = "6"
 MIN_FRAMES = 3       # a walk's velocities and accelerations need a frame either side
 EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
@@ -97,6 +97,11 @@ def _c3d_tables(path: Path, cid: str, opts: IngestOptions, relpath: str) -> tupl
     return meta, tables, notes
 
 
+def _companions(path: Path) -> list[Path]:
+    """The files beside a capture its reader may read (rawfs.companions), as local paths."""
+    return [path.with_name(PurePosixPath(c).name) for c in rawfs.companions(path.name)]
+
+
 def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, list[str]]:
     trc = opensim_files.read_trc(path)
     notes = ["OpenSim y-up lab frame rotated to z-up: (x, y, z) -> (x, -z, y)"]
@@ -112,6 +117,12 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
     tables = {"markers": markers}
     analog_rate = 0.0
     plate_count = 0
+    t0 = float(trc.times[0]) if np.isfinite(trc.times[0]) else 0.0
+    ik = path.with_name(path.stem + "_ik.mot")
+    if ik.exists():          # OpenSim's own inverse kinematics of this walk: its reference
+        tables["model_outputs"] = opensim_files.coordinate_outputs(opensim_files.read_mot(ik), cid, trc.rate, t0)
+        notes.append(f"{ik.name}: OpenSim's inverse kinematics beside it, kept as model outputs "
+                     "'opensim:<coordinate>' (validation reference 'opensim')")
     mot = next((p for p in (path.with_name(path.stem + "_grf.mot"), path.with_suffix(".mot")) if p.exists()), None)
     if mot is not None:
         df = opensim_files.read_mot(mot)
@@ -121,8 +132,7 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
             notes.append(f"{mot.name}: no ExternalLoads xml beside it; force columns found by name")
         wrenches = opensim_files.external_wrenches(df, loads, mot.name)
         t = wrenches[0]["time"] if wrenches else np.zeros(0)
-        # the trc clock starts at its first Time value; align the mot to it
-        t0 = float(trc.times[0]) if np.isfinite(trc.times[0]) else 0.0
+        # the trc clock starts at its first Time value: the mot is aligned to it (t0)
         analog_rate = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 0.0
         plates, fa, fp = [], [], []
         for i, w in enumerate(wrenches, start=1):
@@ -146,7 +156,8 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
         plate_count = len(wrenches)
     meta = {"format": "trc", "manufacturer": None, "software": "OpenSim TRC", "processor": "", "storage": "text",
             "point_rate_hz": trc.rate, "analog_rate_hz": analog_rate, "frame_count": n, "first_frame": 1,
-            "marker_count": k, "model_output_count": 0, "analog_count": 0, "plate_count": plate_count,
+            "marker_count": k, "analog_count": 0, "plate_count": plate_count,
+            "model_output_count": int(tables["model_outputs"]["output"].nunique()) if "model_outputs" in tables else 0,
             "event_count": 0, "vertical_axis": "+Z", "movement_m": c3dtables.movement_extent_m(markers)}
     return meta, tables, notes
 
@@ -163,7 +174,8 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
     cid = ident["capture_id"]
     state_path = derived / "state" / "ingest" / f"{cid}.json"
     sha = store.sha256_file(path)
-    key = {"sha256": sha, "version": INGEST_VERSION, "options": asdict(opts), "relpath": relpath}
+    key = {"sha256": sha, "version": INGEST_VERSION, "options": asdict(opts), "relpath": relpath,
+           "beside": {p.name: store.sha256_file(p) for p in _companions(path) if p.exists()}}
     old = store.read_json(state_path)
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False

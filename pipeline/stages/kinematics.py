@@ -16,7 +16,7 @@ from pipeline.core.joint_angles import (
 )
 from pipeline.stages.runner import Stage
 
-KINEMATICS_VERSION = "13"
+KINEMATICS_VERSION = "14"
 
 
 TABLES = ("joint_angles", "pelvis_pose", "marker_residuals", "kinematics_quality", "validation")
