@@ -231,3 +231,48 @@ def test_derived_at_a_url_is_refused(tmp_path):
                           "s3://bucket/derived"], capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode != 0 and "DERIVED s3://bucket/derived: a URL" in out.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_an_opensim_ik_setup_s_weights_and_its_inverse_kinematics_as_read(tmp_path):
+    """read_setup: an IK setup's marker tasks as weights (a task not applied weighs 0), None for
+    a setup whose tasks are not in the file; coordinate_outputs: OpenSim's coordinates at the
+    marker frames of their times (from the TRC's first time), radians turned to degrees where the
+    file says inDegrees=no, translations in m, rows between frames or past the capture left out."""
+    from pipeline.io import opensim_files
+    tasks = ("<IKTaskSet><objects><IKMarkerTask name='A'><apply>true</apply><weight>10</weight></IKMarkerTask>"
+             "<IKMarkerTask name='B'><apply>false</apply><weight>1</weight></IKMarkerTask></objects></IKTaskSet>")
+    doc = "<OpenSimDocument><InverseKinematicsTool name='s1'>{}<marker_file>walk.trc</marker_file>" \
+          "</InverseKinematicsTool></OpenSimDocument>"
+    st = opensim_files.read_setup(doc.format(tasks), "setup.xml")
+    assert st["marker_weights"] == {"A": 10.0, "B": 0.0} and st["marker_files"] == ["walk.trc"]
+    assert opensim_files.read_setup(doc.format("<IKTaskSet file='tasks.xml'/>"), "s.xml")["marker_weights"] is None
+    mot = tmp_path / "walk_ik.mot"
+    mot.write_text("walk\nversion=1\nnRows=4\nnColumns=3\ninDegrees=no\nendheader\ntime\tknee_angle_r\tpelvis_tx\n"
+                   "0.5\t0.1\t1.0\n0.5125\t0.2\t1.1\n0.525\t0.3\t1.2\n0.6\t0.4\t1.3\n")
+    out = opensim_files.coordinate_outputs(opensim_files.read_mot(mot), "c", 40.0, 4, t0=0.5)
+    knee = out[out.output == "opensim:knee_angle_r"]
+    assert knee.frame.tolist() == [1, 2] and knee.x.tolist() == pytest.approx(np.degrees([0.1, 0.3]))
+    assert (knee.unit == "deg").all() and (out[out.output == "opensim:pelvis_tx"].x.tolist() == [1.0, 1.2])
+
+
+def test_a_bad_reference_beside_a_walk_is_a_note_and_a_setup_naming_other_markers_an_error(tmp_path):
+    """OpenSim's gait2354 folder with a broken subject01_walk1_ik.mot beside the walk: the walk is
+    ingested, with a note, and no reference; with an IK setup whose tasks name none of the walk's
+    labels, the kinematics stage fails the walk naming the setup (never angles fitted to nothing)."""
+    import shutil
+
+    from pipeline.stages import fit, kinematics
+    raw = tmp_path / "raw"
+    shutil.copytree(shared_path("opensim-gait2354"), raw / "g")
+    (raw / "g" / "subject01_walk1_ik.mot").write_text("no header here\n")
+    s = ingest.run(raw, tmp_path / "d")
+    assert s["ok"] == 2
+    cap = pd.read_parquet(tmp_path / "d" / "tables" / "captures" / "captures.parquet").set_index("trial")
+    assert "subject01_walk1_ik.mot: not read" in cap.loc["subject01_walk1", "warnings"]
+    setup = raw / "g" / "subject01_Setup_IK.xml"
+    setup.write_text(setup.read_text().replace('IKMarkerTask name="', 'IKMarkerTask name="X_'))
+    ingest.run(raw, tmp_path / "d")
+    fit.run(tmp_path / "d", raw=raw)
+    assert kinematics.run(tmp_path / "d")["failed"] == 1
+    failures = pd.read_parquet(next((tmp_path / "d" / "tables" / "stage_failures").rglob("*.parquet")))
+    assert failures.error.str.contains("subject01_Setup_IK.xml weighs 0 of the capture's markers").any(), failures

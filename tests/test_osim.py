@@ -295,8 +295,8 @@ def test_opensim_body_kinematics_puts_the_centre_of_mass_where_ours_is(exported,
 def test_an_opensim_ik_setup_weighs_the_walk_as_opensim_does(exported):
     """OpenSim's gait2354 folder holds its IK setup (ASIS, sacrum, heels and toe tips at 10,
     acromia 0.5, the head 0.1, no task for the arms): ingest gives the walk those weights, and our
-    inverse kinematics fits exactly those markers with them, as the exported IK setup (written
-    from our problem, not from OpenSim's file) shows."""
+    inverse kinematics fits exactly those markers with them: the exported IK setup (written from
+    our problem, not from OpenSim's file) and the kinematics stage's tracked markers show it."""
     import json
     import xml.etree.ElementTree as ET
     _, con, caps = exported
@@ -310,6 +310,10 @@ def test_an_opensim_ik_setup_weighs_the_walk_as_opensim_does(exported):
              for e in ET.parse(folder / f"{name}_ik_setup.xml").iter("IKMarkerTask")}
     assert {k: w for k, (apply, w) in tasks.items() if apply == "true"} == {k: w for k, w in given.items() if w > 0}
     assert tasks["R.Elbow"] == ("false", 0.0)
+    # and the kinematics stage fitted exactly those markers
+    tracked = con.execute("SELECT marker FROM kinematics_quality WHERE tracked AND marker <> 'all' AND capture_id "
+                          "LIKE '%gait2354%' AND capture_id NOT LIKE '%static%'").df().marker
+    assert set(tracked) == {k for k, w in given.items() if w > 0}
 
 
 def test_opensim_s_own_inverse_kinematics_beside_a_walk_is_its_validation_reference(tmp_path):

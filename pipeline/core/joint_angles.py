@@ -283,7 +283,8 @@ def ik_problem(model, markers: pd.DataFrame, rate_hz: float, opts: KinematicsOpt
         Filter cutoff and priors.
     weights : dict or None, optional
         Label -> IK weight (dimensionless); a virtual centroid ``A+B`` whose pair has weights
-        weighs their mean; default by segment (``SEGMENT_WEIGHTS``).
+        weighs their sum (the pull of the pair's two tasks on its midpoint); default by segment
+        (``SEGMENT_WEIGHTS``).
     untracked : set or frozenset of str, optional
         Labels reported but not fitted (weight 0), e.g. acromion markers, which ride on a
         scapula the model does not have.
@@ -334,7 +335,8 @@ def _weight(lab: str, seg: str, given: dict) -> float:
         return given[lab]
     parts = lab.split("+")
     if len(parts) > 1 and all(p in given for p in parts):
-        return float(np.mean([given[p] for p in parts]))     # a centroid weighs as its pair
+        # the pair's two tasks pull on their midpoint with the sum of their weights
+        return float(np.sum([given[p] for p in parts]))
     return SEGMENT_WEIGHTS.get(seg[:-2] if seg[-2:] in ("_l", "_r") else seg, 1.0)
 
 
@@ -651,7 +653,7 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
                reference: str = "vicon_pig") -> dict | None:
     """Build one ``validation`` row: ours against the vendor's series.
 
-    The two series are compared over the frames both have, the vendor's zeros (its "not
+    The two series are compared over the frames both have, Plug-in Gait's zeros (its "not
     computed") left out.
 
     Parameters
@@ -692,7 +694,8 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
     if not (ours.index.is_unique and ref.index.is_unique):
         raise ValueError(f"{cid}: {joint} {dof}: a frame appears twice in ours or the vendor's {reference_output}")
     ours, ref = ours.dropna(), ref.dropna()
-    ref = ref[ref != 0]
+    if reference == "vicon_pig":
+        ref = ref[ref != 0]           # Plug-in Gait's "not computed"; OpenSim's zeros are values
     # the frames both have, in frame order (each series has a frame once)
     _, io, ir = np.intersect1d(ours.index.to_numpy(), ref.index.to_numpy(), assume_unique=True, return_indices=True)
     if len(io) < min_frames:
@@ -714,7 +717,7 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
     rotation, dorsiflexion, inversion positive, as ours; both are Cardan
     flexion-adduction-rotation sequences, so no re-ordering is needed. The vendor's outputs
     whose unit is not degrees are taken as rad and converted. The DOFs compared are those of
-    ``PIG_REFERENCE``, on both sides, over our valid frames.
+    ``PIG_REFERENCE`` and ``OPENSIM_REFERENCE``, on both sides, over our valid frames.
 
     Parameters
     ----------

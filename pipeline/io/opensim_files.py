@@ -93,18 +93,25 @@ def read_mot(path: Path) -> pd.DataFrame:
     return df
 
 
-def coordinate_outputs(mot: pd.DataFrame, cid: str, rate: float, t0: float = 0.0) -> pd.DataFrame:
+def coordinate_outputs(mot: pd.DataFrame, cid: str, rate: float, n_frames: int, t0: float = 0.0) -> pd.DataFrame:
     """OpenSim's coordinates (an inverse kinematics ``.mot``) as ``model_outputs`` rows: one
     output ``opensim:<coordinate>`` per column, its value in ``x``, at the marker frame of its time
     (frame 1 at ``t0``, s); rotations in deg (converted where the file says ``inDegrees=no``; a
-    translation's column, ``pelvis_tx`` ..., in m)."""
-    t = mot["time"].to_numpy() - t0
-    frames = (np.round(t * rate) + 1).astype(np.int32)
+    translation's column, ``pelvis_tx`` ..., in m). Rows at no frame of the capture's
+    ``n_frames`` (more than a quarter of a frame from one, or outside) are left out, and a frame
+    is taken once."""
+    if "time" not in mot.columns:
+        raise OpenSimFileError("no 'time' column")
+    at = (mot["time"].to_numpy() - t0) * rate
+    frames = np.round(at).astype(np.int64) + 1
+    keep = (np.abs(at - (frames - 1)) < 0.25) & (frames >= 1) & (frames <= n_frames)   # files round their times
+    keep &= ~pd.Series(np.where(keep, frames, -1)).duplicated().to_numpy()
+    frames = frames[keep].astype(np.int32)
     radians = mot.attrs.get("in_degrees") is False
     rows = []
     for c in mot.columns[1:]:
         moves = c.endswith(("_tx", "_ty", "_tz"))
-        v = mot[c].to_numpy(float)
+        v = mot[c].to_numpy(float)[keep]
         rows.append(pd.DataFrame({"capture_id": cid, "frame": frames, "time_s": (frames - 1) / rate,
                                   "output": f"opensim:{c}", "kind": "scalar" if moves else "angle",
                                   "x": v if moves or not radians else np.degrees(v), "y": np.nan, "z": np.nan,
@@ -172,7 +179,8 @@ def read_setup(text: str, name: str) -> dict | None:
     name), ``marker_files`` (the TRC names it reads), for a ScaleTool ``mass_kg`` and
     ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset), and for an
     InverseKinematicsTool ``marker_weights``: marker name -> its task's weight (0 where the task
-    is not applied; a marker without a task is not fitted). None for other XML."""
+    is not applied; a marker without a task is not fitted), None where it has no marker task in
+    the file (a task set in a file of its own is not read). None for other XML."""
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
@@ -185,7 +193,7 @@ def read_setup(text: str, name: str) -> dict | None:
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
     weights = None
-    if tool.tag == "InverseKinematicsTool":
+    if tool.tag == "InverseKinematicsTool" and any(True for _ in tool.iter("IKMarkerTask")):
         weights = {}
         for task in tool.iter("IKMarkerTask"):
             w = _positive_number(task.findtext("weight"))

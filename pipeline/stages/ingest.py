@@ -1,6 +1,7 @@
 """Ingest stage: every capture file under RAW into the per-capture tables and ``captures``.
 
-Inputs: ``*.c3d`` and OpenSim ``*.trc`` (+ ``<name>_grf.mot`` and its ``.xml``) anywhere under
+Inputs: ``*.c3d`` and OpenSim ``*.trc`` (+ ``<name>_grf.mot`` and its ``.xml``, and OpenSim's inverse
+kinematics ``<name>_ik.mot``: rawfs.companions, part of the capture's key) anywhere under
 RAW (the first folder is the dataset); the optional ``gaitware.toml`` of RAW and of each dataset
 (pipeline.io.identity) and OpenSim Scale/IK setups beside TRC files (their subject, mass, height).
 Outputs (schema/tables.toml): captures, markers, model_outputs, plates, force_plates,
@@ -120,9 +121,15 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
     t0 = float(trc.times[0]) if np.isfinite(trc.times[0]) else 0.0
     ik = path.with_name(path.stem + "_ik.mot")
     if ik.exists():          # OpenSim's own inverse kinematics of this walk: its reference
-        tables["model_outputs"] = opensim_files.coordinate_outputs(opensim_files.read_mot(ik), cid, trc.rate, t0)
-        notes.append(f"{ik.name}: OpenSim's inverse kinematics beside it, kept as model outputs "
-                     "'opensim:<coordinate>' (validation reference 'opensim')")
+        try:
+            outputs = opensim_files.coordinate_outputs(opensim_files.read_mot(ik), cid, trc.rate, n, t0)
+        except opensim_files.OpenSimFileError as exc:       # a reference beside the walk: never its end
+            notes.append(f"{ik.name}: not read ({exc}); the walk has no OpenSim reference")
+        else:
+            if len(outputs):
+                tables["model_outputs"] = outputs
+            notes.append(f"{ik.name}: OpenSim's inverse kinematics beside it, {outputs['frame'].nunique() if len(outputs) else 0} "
+                         "frames kept as model outputs 'opensim:<coordinate>' (validation reference 'opensim')")
     mot = next((p for p in (path.with_name(path.stem + "_grf.mot"), path.with_suffix(".mot")) if p.exists()), None)
     if mot is not None:
         df = opensim_files.read_mot(mot)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from pipeline.body import human, markersets
 from pipeline.core.joint_angles import (
+    KinematicsError,
     KinematicsOptions,
     aliases_of,
     capture_tables,
@@ -39,6 +40,10 @@ def marker_inputs(row: dict, sub: dict, markers) -> dict:
         # acromia on the torso)
         weights = {rename.get(lab, lab): float(given.get(lab, 0.0)) for lab in markers["marker"].unique()}
         untracked = {lab for lab, w in weights.items() if w <= 0}
+        if len(weights) - len(untracked) < 4:
+            raise KinematicsError(f"the IK setup {row.get('ik_weights_source')} weighs {len(weights) - len(untracked)} of "
+                                  "the capture's markers (its tasks name other labels); at least 4 are needed: "
+                                  "give the tasks the capture's labels, or remove the setup")
     return {"untracked": untracked, "rename": rename, "weights": weights}
 
 
