@@ -213,9 +213,12 @@ def _positive_number(text: str | None) -> float | None:
     return v if np.isfinite(v) and v > 0 else None
 
 
-def _cell(v: float) -> str:
-    # repr-exact: a value written and read back is the same float (empty for NaN, as OpenSim's TRC)
-    return "" if not np.isfinite(v) else repr(float(v))
+def _rows(data: np.ndarray, na: str) -> list[str]:
+    """Each row of ``data`` as tab-separated cells; numpy's shortest repr, so that a value written
+    and read back is the same float; ``na`` where it is not finite."""
+    cells = np.asarray(data, float).astype(str)
+    cells[~np.isfinite(data)] = na
+    return ["\t".join(r) for r in cells]
 
 
 def trc_text(labels: list[str], times: np.ndarray, xyz_m: np.ndarray, rate_hz: float) -> str:
@@ -231,7 +234,8 @@ def trc_text(labels: list[str], times: np.ndarray, xyz_m: np.ndarray, rate_hz: f
             f"{rate_hz:g}\t{rate_hz:g}\t{n}\t{m}\tm\t{rate_hz:g}\t1\t{n}",
             "Frame#\tTime\t" + "\t\t\t".join(labels) + "\t\t",
             "\t\t" + "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(m))]
-    rows = [f"{i + 1}\t{_cell(times[i])}\t" + "\t".join(_cell(v) for v in y_up[i].ravel()) for i in range(n)]
+    # empty cells where a marker is unseen, as OpenSim's TRC
+    rows = [f"{i + 1}\t{r}" for i, r in enumerate(_rows(np.column_stack([times, y_up.reshape(n, -1)]), ""))]
     return "\n".join(head + [""] + rows) + "\n"
 
 
@@ -243,4 +247,4 @@ def mot_text(name: str, times: np.ndarray, columns: dict, in_degrees: bool) -> s
             f"inDegrees={'yes' if in_degrees else 'no'}", "endheader", "\t".join(names)]
     data = np.column_stack([np.asarray(times, float)] + [np.asarray(v, float) for v in columns.values()])
     # NaN written as OpenSim writes it: a storage has no empty cells
-    return "\n".join(head + ["\t".join(_cell(v) or "NaN" for v in row) for row in data]) + "\n"
+    return "\n".join(head + _rows(data, "NaN")) + "\n"
