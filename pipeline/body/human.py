@@ -280,6 +280,32 @@ def scaled(model, length: float, mass: float):
     return m
 
 
+def joint_axis(joint) -> np.ndarray:
+    """A revolute joint's unit axis in its own frame.
+
+    Parameters
+    ----------
+    joint : pinocchio.JointModel
+        The joint (an entry of ``model.joints``): RX, RY, RZ or revolute unaligned.
+
+    Returns
+    -------
+    (3,) ndarray
+        The joint's unit rotation axis in its own frame.
+
+    Raises
+    ------
+    ValueError
+        If the joint is not revolute.
+    """
+    name = joint.shortname()
+    if name in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+        return np.eye(3)["XYZ".index(name[-1])]
+    if name == "JointModelRevoluteUnaligned":
+        return np.asarray(joint.extract().axis, float)
+    raise ValueError(f"joint of type {name}: only revolute joints are supported")
+
+
 def total_mass(model) -> float:
     return float(sum(i.mass for i in model.inertias))
 

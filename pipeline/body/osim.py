@@ -51,13 +51,6 @@ def _completed(axes: list) -> list:
     return out
 
 
-def _axis_of(model, jid: int) -> np.ndarray:
-    shortname = model.joints[jid].shortname()
-    if shortname.startswith("JointModelR") and shortname[-1] in "XYZ" and len(shortname) == len("JointModelRX"):
-        return np.eye(3)["XYZ".index(shortname[-1])]
-    return np.asarray(model.joints[jid].extract().axis, float)
-
-
 def _offset(parent: ET.Element, name: str, socket: str, translation, orientation) -> None:
     f = ET.SubElement(parent, "PhysicalOffsetFrame", name=name)
     ET.SubElement(f, "socket_parent").text = socket
@@ -143,7 +136,7 @@ def model_xml(model, name: str, definition: human.Definition | None = None) -> s
             continue
         ids = [model.getJointId(d.name) for d in j.dofs]
         first = model.jointPlacements[ids[0]]
-        dofs = [(d.name, _axis_of(model, i), model.lowerPositionLimit[model.idx_qs[i]],
+        dofs = [(d.name, human.joint_axis(model.joints[i]), model.lowerPositionLimit[model.idx_qs[i]],
                  model.upperPositionLimit[model.idx_qs[i]]) for d, i in zip(j.dofs, ids)]
         _custom_joint(joints, j.name, j.parent, j.child, dofs, first.translation, first.rotation)
     for seg, jid in joint_of.items():
@@ -155,17 +148,13 @@ def model_xml(model, name: str, definition: human.Definition | None = None) -> s
         ET.SubElement(b, "inertia").text = _vec([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
     segment_of = {jid: seg for seg, jid in joint_of.items()}
     markers = ET.SubElement(ET.SubElement(m, "MarkerSet", name="markerset"), "objects")
-    for name, frame in marker_frames(model, definition).items():
+    for name, frame in marker_frames(model, definition, joint_of).items():
         f = model.frames[model.getFrameId(frame)]
         mk = ET.SubElement(markers, "Marker", name=name)
-        ET.SubElement(mk, "socket_parent_frame").text = f"/bodyset/{segment_of[_parent(f)]}"
+        ET.SubElement(mk, "socket_parent_frame").text = f"/bodyset/{segment_of[f.parentJoint]}"
         ET.SubElement(mk, "location").text = _vec(f.placement.translation)
         ET.SubElement(mk, "fixed").text = "true" if name.startswith("foot_") else "false"
     return document_text(doc)
-
-
-def _parent(frame) -> int:
-    return frame.parentJoint if hasattr(frame, "parentJoint") else frame.parent
 
 
 def _segment_joints(model, definition: human.Definition) -> dict:
@@ -184,7 +173,7 @@ def marker_name(label: str) -> str:
     return label.replace("+", "_")
 
 
-def marker_frames(model, definition: human.Definition | None = None) -> dict:
+def marker_frames(model, definition: human.Definition | None = None, segments: dict | None = None) -> dict:
     """The ``.osim``'s markers: OpenSim name -> the Pinocchio frame it is.
 
     Every ``marker_<label>`` frame (its name ``marker_name(label)``) and the sole points
@@ -197,16 +186,18 @@ def marker_frames(model, definition: human.Definition | None = None) -> dict:
         The subject's model.
     definition : human.Definition, optional
         The joints and their DOFs (default ``human.load_definition()``).
+    segments : dict, optional
+        segment -> the joint its body rides on, when already known (``model_xml``).
 
     Returns
     -------
     dict
         OpenSim marker name -> frame name, in the model's frame order.
     """
-    on_segment = set(_segment_joints(model, definition or human.load_definition()).values())
+    on_segment = set((segments or _segment_joints(model, definition or human.load_definition())).values())
     out = {}
     for f in model.frames:
-        if _parent(f) not in on_segment:
+        if f.parentJoint not in on_segment:
             continue
         if f.name.startswith("foot_") and f.name.endswith(("_heel", "_toe")):
             out[f.name] = f.name

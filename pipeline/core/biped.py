@@ -153,32 +153,6 @@ class Biped:  # dataclass fields as Parameters: numpydoc ignore=PR02
     heel_off_deg: float = 0.0     # on stairs, how far the trailing heel rises before the foot swings
 
 
-def joint_axis(joint) -> np.ndarray:
-    """A revolute joint's unit axis in its own frame.
-
-    Parameters
-    ----------
-    joint : pinocchio.JointModel
-        The joint (an entry of ``model.joints``): RX, RY, RZ or revolute unaligned.
-
-    Returns
-    -------
-    (3,) ndarray
-        The joint's unit rotation axis in its own frame.
-
-    Raises
-    ------
-    ValueError
-        If the joint is not revolute.
-    """
-    name = joint.shortname()
-    if name in ("JointModelRX", "JointModelRY", "JointModelRZ"):
-        return np.eye(3)["XYZ".index(name[-1])]
-    if name == "JointModelRevoluteUnaligned":
-        return np.asarray(joint.extract().axis, float)
-    raise ValueError(f"leg joint of type {name}: only revolute joints are supported")
-
-
 def _subtree(model, j: int) -> list[int]:
     out = []
     for c in range(j + 1, model.njoints):
@@ -203,7 +177,7 @@ def _legs(model, templates: tuple) -> Legs:
     ids = np.array(ids)
     pos = {int(j): i for i, j in enumerate(ids[0])}
     parent = np.array([pos.get(int(model.parents[int(j)]), -1) for j in ids[0]])
-    axis = np.array([[joint_axis(model.joints[int(j)]) for j in row] for row in ids])
+    axis = np.array([[human.joint_axis(model.joints[int(j)]) for j in row] for row in ids])
     K = np.zeros(axis.shape + (3,))
     K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
     K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = axis[..., 2], -axis[..., 1], axis[..., 0]
@@ -922,7 +896,7 @@ def tree(model) -> Tree:
     """
     ids = np.arange(2, model.njoints)
     pos = {int(j): i for i, j in enumerate(ids)}
-    axes = np.array([joint_axis(model.joints[int(j)]) for j in ids])
+    axes = np.array([human.joint_axis(model.joints[int(j)]) for j in ids])
     K = np.array([[[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]] for u in axes])
     bodies = list(ids) + [1]
     M = np.array([model.jointPlacements[int(j)].homogeneous for j in ids])

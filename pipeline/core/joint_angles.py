@@ -741,6 +741,7 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
     # grouped once: filtering the tables' string columns for each of the 60 comparisons costs more
     # than the comparisons
     wanted = {S + label for maps in PIG_REFERENCE.values() for _, label, _, _ in maps for S in "LR"}
+    wanted |= {f"opensim:{c}_{s}" for c, _, _ in OPENSIM_REFERENCE.values() for s in sides.LETTERS}
     by_output = dict(tuple(outputs[outputs["output"].isin(wanted)].groupby("output", sort=False)))
     by_dof = dict(tuple(angles[angles["valid"]].groupby(["joint", "dof"], sort=False)))
     for joint, maps in PIG_REFERENCE.items():
@@ -758,10 +759,9 @@ def validation_rows(capture_id: str, angles: pd.DataFrame, outputs: pd.DataFrame
                 if row:
                     rows.append(row)
     # OpenSim's own inverse kinematics beside the capture (ingest: "opensim:<coordinate>", deg)
-    opensim = dict(tuple(outputs[outputs["output"].str.startswith("opensim:")].groupby("output", sort=False)))
     for (joint, dof), (coordinate, sign, plane) in OPENSIM_REFERENCE.items():
-        for side in ("l", "r"):
-            ref, ours = opensim.get(f"opensim:{coordinate}_{side}"), by_dof.get((f"{joint}_{side}", dof))
+        for side in sides.LETTERS:
+            ref, ours = by_output.get(f"opensim:{coordinate}_{side}"), by_dof.get((f"{joint}_{side}", dof))
             if ref is None or ours is None:
                 continue
             r = pd.Series(sign * ref["x"].to_numpy(), index=ref["frame"].to_numpy())

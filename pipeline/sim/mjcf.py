@@ -154,7 +154,7 @@ def mjcf(b: bp.Biped, body_mass_kg: float, terrain: tuple = (0.0, [])) -> str:
             bodies[j] = ET.SubElement(bodies[m.parents[j]], "body", name=m.names[j], pos=_v(M.translation),
                                            quat=_wxyz(M.rotation))
             iq = m.joints[j].idx_q
-            ET.SubElement(bodies[j], "joint", name=m.names[j], type="hinge", axis=_v(bp.joint_axis(m.joints[j])), limited="true",
+            ET.SubElement(bodies[j], "joint", name=m.names[j], type="hinge", axis=_v(human.joint_axis(m.joints[j])), limited="true",
                           range=_v([m.lowerPositionLimit[iq], m.upperPositionLimit[iq]]))
             a = dict(name=m.names[j], joint=m.names[j], kp=f"{kp[j - 2]:.6g}", kv=f"{kv[j - 2]:.6g}")
             if np.isfinite(effort[j - 2]):

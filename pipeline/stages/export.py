@@ -90,16 +90,18 @@ def _grf_columns(row: dict, t: dict, model, frames, Q, opts) -> tuple[dict, list
     R = opensim_files.Y_UP_TO_Z_UP            # z-up -> y-up: v @ R (R^T v)
     columns, forces = {}, []
     for k, pid in enumerate(ids):
+        torque = np.zeros_like(F[:, k])
+        torque[:, 2] = T[:, k]
+        y_up = {what: np.nan_to_num(v) @ R for what, v in (("ground_force_v", F[:, k]), ("ground_force_p", C[:, k]),
+                                                             ("ground_torque_", torque))}
         for side in sides.NAMES:
             on = (carrier[:, k] == side) & np.isfinite(F[:, k]).all(axis=1)
             if not on.any():
                 continue
             prefix = f"plate{pid}_{side}_"
-            torque = np.zeros_like(F[:, k])
-            torque[:, 2] = T[:, k]
-            for what, v in (("ground_force_v", F[:, k]), ("ground_force_p", C[:, k]), ("ground_torque_", torque)):
-                y_up = np.where(on[:, None], np.nan_to_num(v) @ R, 0.0)
-                columns.update({f"{prefix}{what}{a}": y_up[:, i] for i, a in enumerate("xyz")})
+            for what, v in y_up.items():
+                v = np.where(on[:, None], v, 0.0)
+                columns.update({f"{prefix}{what}{a}": v[:, i] for i, a in enumerate("xyz")})
             forces.append({"name": f"plate{pid}_{side}", "body": foot[f"ankle_{sides.LETTER[side]}"],
                            "prefix": prefix})
     return columns, forces
