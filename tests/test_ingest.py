@@ -235,9 +235,11 @@ def test_derived_at_a_url_is_refused(tmp_path):
 
 def test_an_opensim_ik_setup_s_weights_and_its_inverse_kinematics_as_read(tmp_path):
     """read_setup: an IK setup's marker tasks as weights (a task not applied weighs 0), None for
-    a setup whose tasks are not in the file; coordinate_outputs: OpenSim's coordinates at the
+    a setup whose tasks are not in the file; storage_outputs: OpenSim's coordinates at the
     marker frames of their times (from the TRC's first time), radians turned to degrees where the
-    file says inDegrees=no, translations in m, rows between frames or past the capture left out."""
+    file says inDegrees=no, translations in m, rows between frames or past the capture left out;
+    an ID setup's walk and results; an ID storage at its own time step interpolated at the
+    frames inside its span, its moments in N m whatever inDegrees says."""
     from pipeline.io import opensim_files
     tasks = ("<IKTaskSet><objects><IKMarkerTask name='A'><apply>true</apply><weight>10</weight></IKMarkerTask>"
              "<IKMarkerTask name='B'><apply>false</apply><weight>1</weight></IKMarkerTask></objects></IKTaskSet>")
@@ -248,11 +250,23 @@ def test_an_opensim_ik_setup_s_weights_and_its_inverse_kinematics_as_read(tmp_pa
     assert opensim_files.read_setup(doc.format("<IKTaskSet file='tasks.xml'/>"), "s.xml")["marker_weights"] is None
     mot = tmp_path / "walk_ik.mot"
     mot.write_text("walk\nversion=1\nnRows=4\nnColumns=3\ninDegrees=no\nendheader\ntime\tknee_angle_r\tpelvis_tx\n"
-                   "0.5\t0.1\t1.0\n0.5125\t0.2\t1.1\n0.525\t0.3\t1.2\n0.6\t0.4\t1.3\n")
-    out = opensim_files.coordinate_outputs(opensim_files.read_mot(mot), "c", 40.0, 4, t0=0.5)
+                   "0.5\t0.1\t1.0\n0.525\t0.2\t1.1\n0.5375\t0.25\t1.15\n0.55\t0.3\t1.2\n0.575\t0.4\t1.3\n"
+                   "0.6\t0.5\t1.4\n")
+    out = opensim_files.storage_outputs(opensim_files.read_mot(mot), "c", 40.0, 4, t0=0.5)
     knee = out[out.output == "opensim:knee_angle_r"]
-    assert knee.frame.tolist() == [1, 2] and knee.x.tolist() == pytest.approx(np.degrees([0.1, 0.3]))
-    assert (knee.unit == "deg").all() and (out[out.output == "opensim:pelvis_tx"].x.tolist() == [1.0, 1.2])
+    assert knee.frame.tolist() == [1, 2, 3, 4] and knee.x.tolist() == pytest.approx(np.degrees([0.1, 0.2, 0.3, 0.4]))
+    assert (knee.unit == "deg").all() and (out[out.output == "opensim:pelvis_tx"].x.tolist() == [1.0, 1.1, 1.2, 1.3])
+    id_doc = ("<OpenSimDocument><InverseDynamicsTool name='s1_walk'><results_directory> Results\\ID </results_directory>"
+              "<coordinates_file>s1_walk_ik.mot</coordinates_file><output_gen_force_file>id.sto</output_gen_force_file>"
+              "</InverseDynamicsTool></OpenSimDocument>")
+    st = opensim_files.read_setup(id_doc, "id.xml")
+    assert st["marker_files"] == ["s1_walk.trc"] and st["id_results"] == "Results/ID/id.sto"
+    sto = opensim_files.parse_storage("ID\ninDegrees=no\nendheader\ntime\tknee_angle_r_moment\tpelvis_tx_force\n"
+                                      "0.49\t10\t1\n0.51\t20\t2\n0.53\t30\t3\n0.55\t40\t4\n", "id.sto")
+    out = opensim_files.storage_outputs(sto, "c", 40.0, 4, t0=0.5)
+    knee = out[out.output == "opensim:knee_angle_r_moment"]
+    assert knee.frame.tolist() == [1, 2, 3] and knee.x.tolist() == pytest.approx([15.0, 27.5, 40.0])
+    assert (knee.unit == "N m").all() and (out[out.output == "opensim:pelvis_tx_force"].unit == "N").all()
 
 
 def test_a_bad_reference_beside_a_walk_is_a_note_and_a_setup_naming_other_markers_an_error(tmp_path):

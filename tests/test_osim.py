@@ -316,20 +316,23 @@ def test_an_opensim_ik_setup_weighs_the_walk_as_opensim_does(exported):
     assert set(tracked) == {k for k, w in given.items() if w > 0}
 
 
-def test_opensim_s_own_inverse_kinematics_beside_a_walk_is_its_validation_reference(tmp_path):
-    """OpenSim's gait2354 folder, ingested as it ships, then again once OpenSim's own Scale and
-    IK tools have written subject01_walk1_ik.mot beside the walk: the second ingest reads the walk
-    again (the file beside it changed) and keeps OpenSim's coordinates as model outputs; the
-    kinematics stage sets ours beside them in `validation` (reference 'opensim', OpenSim's
-    knee_angle turned to our knee flexion). Every curve correlates (measured 0.70-1.00), and the
-    sagittal hip and knee, which the markers decide, agree within 5 deg RMS (measured 1.1-4.0:
-    two different models on the same markers)."""
+def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_validation_reference(tmp_path):
+    """OpenSim's gait2354 folder, ingested as it ships, then again once OpenSim's own Scale, IK and
+    ID tools have written subject01_walk1_ik.mot beside the walk and, where its ID setup says,
+    ResultsInverseDynamics/inverse_dynamics.sto: the second ingest reads the walk again (the
+    files changed) and keeps OpenSim's results as model outputs; the kinematics and dynamics
+    stages set ours beside them in `validation` (reference 'opensim', OpenSim's knee_angle turned
+    to our knee flexion). Angles: every curve correlates (measured 0.70-1.00), and the sagittal
+    hip and knee, which the markers decide, agree within 5 deg RMS (measured 1.1-4.0: two
+    different models on the same markers). Moments, in our stance: each ExternalForce is the foot
+    its ExternalLoads names (a stance without it had 5 and 11 known frames), the sagittal ones
+    correlate over 0.95 (measured 0.955-0.999) within 0.3 N m/kg RMS (measured 0.04-0.23)."""
     import contextlib
     import shutil
 
     from conftest import shared_path
 
-    from pipeline.stages import fit, ingest, kinematics
+    from pipeline.stages import dynamics, fit, gait, ingest, kinematics
     raw, derived = tmp_path / "raw", tmp_path / "derived"
     folder = raw / "g2354"
     shutil.copytree(shared_path("opensim-gait2354"), folder)
@@ -337,17 +340,30 @@ def test_opensim_s_own_inverse_kinematics_beside_a_walk_is_its_validation_refere
     with contextlib.chdir(folder):
         opensim.ScaleTool("subject01_Setup_Scale.xml").run()
         opensim.InverseKinematicsTool("subject01_Setup_IK.xml").run()
+        opensim.InverseDynamicsTool("subject01_Setup_InverseDynamics.xml").run()
     assert (folder / "subject01_walk1_ik.mot").exists()
+    assert (folder / "ResultsInverseDynamics" / "inverse_dynamics.sto").exists()
     assert ingest.run(raw, derived)["written"] == 1
     fit.run(derived, raw=raw)
     kinematics.run(derived)
+    gait.run(derived)
+    dynamics.run(derived)
     catalog.build(derived)
     con = catalog.connect(derived)
-    v = con.execute("SELECT joint, dof, reference_output, rms, corr, n_frames FROM validation "
-                    "WHERE reference = 'opensim'").df().set_index(["joint", "dof"])
+    v = con.execute("SELECT quantity, joint, dof, reference_output, rms, corr, n_frames FROM validation "
+                    "WHERE reference = 'opensim'").df().set_index(["quantity", "joint", "dof"])
+    applied = con.execute("SELECT applied_to FROM plates WHERE capture_id LIKE '%walk1' ORDER BY plate").df()
     con.close()
-    assert len(v) == 12 and (v.n_frames == 73).all()             # 0.4-1.6 s at 60 Hz, both sides
-    assert v.loc[("knee_r", "flexion"), "reference_output"] == "knee_angle_r"
-    assert (v["corr"] > 0.6).all(), v
-    sagittal = v.loc[[(f"{j}_{s}", "flexion") for j in ("hip", "knee") for s in "lr"]]
+    assert applied.applied_to.tolist() == ["right", "left"]            # calcn_r, calcn_l
+    a = v.loc["angle"]
+    assert len(a) == 12 and (a.n_frames == 73).all()             # 0.4-1.6 s at 60 Hz, both sides
+    assert a.loc[("knee_r", "flexion"), "reference_output"] == "knee_angle_r"
+    assert (a["corr"] > 0.6).all(), a
+    sagittal = a.loc[[(f"{j}_{s}", "flexion") for j in ("hip", "knee") for s in "lr"]]
     assert (sagittal["corr"] > 0.99).all() and (sagittal["rms"] < 5.0).all(), sagittal
+    m = v.loc["moment"]
+    assert len(m) == 12 and (m.n_frames >= 40).all(), m
+    assert m.loc[("knee_l", "flexion"), "reference_output"] == "knee_angle_l_moment"
+    sagittal = m.loc[[(f"{j}_{s}", d) for j, d in (("hip", "flexion"), ("knee", "flexion"), ("ankle", "dorsiflexion"))
+                      for s in "lr"]]
+    assert (sagittal["corr"] > 0.95).all() and (sagittal["rms"] < 0.3).all(), sagittal

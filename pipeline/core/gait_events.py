@@ -238,7 +238,9 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     one whose heel-toe midpoint is nearest the centre of pressure (median distance). On a floor plate
     (``floor_plates``) the onset is seen only with the heel point within ``HEEL_MARGIN_M`` of the plate at
     the contact's first frame, the offset only with the toe point over it at its last; off a raised plate
-    (a step) there is no floor. Contacts without a frame of finite centre of pressure are dropped.
+    (a step) there is no floor. Contacts without a frame of finite centre of pressure are dropped. A plate
+    whose ``plates`` row names the foot its file applies it to (``applied_to``: OpenSim's ExternalLoads) is
+    that foot's in every contact.
 
     Parameters
     ----------
@@ -278,6 +280,9 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     heel_over = {s: over_plates(feet[s]["heel"][:, :2], geometry, margin_m=HEEL_MARGIN_M) for s in sides.LETTER}
     toe_over = {s: over_plates(feet[s]["toe"][:, :2], geometry, margin_m=0.0) for s in sides.LETTER}
     level = floor_plates(geometry)
+    # a force its own file applies to a foot (OpenSim's ExternalLoads) is that foot's throughout
+    assigned = ({} if geometry is None or "applied_to" not in geometry.columns else
+                {int(p): s for p, s in zip(geometry["plate"], geometry["applied_to"]) if s in sides.LETTER})
     index = {f: i for i, f in enumerate(frames)}
     for plate, g in plates.groupby("plate"):
         g = g.sort_values("frame")
@@ -297,7 +302,9 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
                 continue
             at = [rows[i] for i in ok]
             on = [s for s in sides.LETTER if int(plate) in over[s] and over[s][int(plate)][at].mean() > 0.8]
-            if len(on) == 1:
+            if int(plate) in assigned:
+                side = assigned[int(plate)]
+            elif len(on) == 1:
                 side = on[0]
             else:
                 dist = {s: float(np.nanmedian(np.linalg.norm(0.5 * (feet[s]["heel"] + feet[s]["toe"])[at, :2]

@@ -912,12 +912,16 @@ def vendor_stance(outputs: pd.DataFrame | None, side: str, fraction: float = 0.0
 
 def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | None, body_mass_kg: float,
                       stability: pd.DataFrame | None = None, signs: dict | None = None) -> pd.DataFrame:
-    """Our joint torques against Plug-in Gait's joint moments stored in the file, per joint and plane.
+    """Our joint torques against Plug-in Gait's joint moments stored in the file, and against
+    OpenSim's inverse dynamics read beside it, per joint and plane.
 
     Ours in N m/kg, Plug-in Gait's in N mm/kg (converted; the sign per ``MOMENT_SIGNS``), during that leg's
     stance: the frames where the vendor's kinetics had the foot on a plate (``vendor_stance``; a plate it
     left unassigned gives it swing-phase moments), else those where ours had the foot down
-    (``stability``); all frames with neither. Only frames our loads know are compared.
+    (``stability``); all frames with neither. Only frames our loads know are compared. OpenSim's
+    generalised forces (``opensim:<coordinate>_moment``, N m, divided by ``body_mass_kg``) are
+    compared with ours times the coordinate's sign (``joint_angles.OPENSIM_REFERENCE``), during our
+    stance (reference ``"opensim"``).
 
     Parameters
     ----------
@@ -928,7 +932,7 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
     outputs : pandas.DataFrame or None
         The capture's ``model_outputs`` rows: ``output``, ``frame``, ``x``, ``y``, ``z``, ``unit``.
     body_mass_kg : float
-        The subject's body mass, kg (not used: both sides are per kg).
+        The subject's body mass, kg (OpenSim's moments are per subject, ours and Plug-in Gait's per kg).
     stability : pandas.DataFrame or None, optional
         ``analyse``'s ``stability`` rows: ``frame``, ``left_down``, ``right_down``.
     signs : dict or None, optional
@@ -941,13 +945,14 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
         phase ``"stance"`` or ``"all"``), one per joint, side and plane with at least 5 frames; empty
         without outputs.
     """
-    from pipeline.core.joint_angles import comparison
+    from pipeline.core.joint_angles import OPENSIM_REFERENCE, comparison
     rows = []
     if outputs is None or outputs.empty:
         return pd.DataFrame(rows)
     signs = signs or MOMENT_SIGNS
     # grouped once: filtering the tables' string columns for each comparison costs more than it
     wanted = {S + name for S in "LR" for name in ["GroundReactionForce"] + [m[1] for ms in PIG_MOMENTS.values() for m in ms]}
+    wanted |= {f"opensim:{c}_{s}_moment" for c, _, _ in OPENSIM_REFERENCE.values() for s in "lr"}
     by_output = dict(tuple(outputs[outputs["output"].isin(wanted)].groupby("output", sort=False)))
     by_dof = dict(tuple(loads[loads.known].groupby(["joint", "dof"], sort=False)))
     stances = {}
@@ -978,6 +983,25 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
                                  "all" if stance is None else "stance")
                 if row:
                     rows.append(row)
+    # OpenSim's inverse dynamics beside the capture (ingest: "opensim:<coordinate>_moment", N m):
+    # the generalised force on its coordinate, ours on our DOF times the coordinate's sign
+    stances = {S: (None if stability is None or stability.empty else
+                   stability.loc[stability[down].astype(bool), "frame"].to_numpy())
+               for S, down in (("l", "left_down"), ("r", "right_down"))}
+    for (joint, dof), (coordinate, sign, plane) in OPENSIM_REFERENCE.items():
+        for side in "lr":
+            name = f"{coordinate}_{side}_moment"
+            ref, ours = by_output.get(f"opensim:{name}"), by_dof.get((f"{joint}_{side}", dof))
+            if ref is None or ours is None:
+                continue
+            if stances[side] is not None:
+                ours = ours[ours.frame.isin(stances[side])]
+            r = pd.Series(ref["x"].to_numpy() / body_mass_kg, index=ref["frame"].to_numpy())
+            o = pd.Series(ours["torque_nm_per_kg"].to_numpy() * sign, index=ours["frame"].to_numpy())
+            row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, name, o, r, "N m/kg", 5,
+                             "all" if stances[side] is None else "stance", reference="opensim")
+            if row:
+                rows.append(row)
     return pd.DataFrame(rows)
 
 

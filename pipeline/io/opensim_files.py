@@ -7,9 +7,10 @@ and the walking direction are kept.
 """
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 import pandas as pd
@@ -70,10 +71,14 @@ def read_trc(path: Path) -> Trc:
 
 
 def read_mot(path: Path) -> pd.DataFrame:
-    """Read an OpenSim storage (.mot/.sto): header up to ``endheader``, then a table; the
-    header's ``inDegrees`` in ``attrs["in_degrees"]`` (True, False, None where unsaid)."""
-    name = Path(path).name
-    lines = Path(path).read_text(errors="replace").splitlines()
+    """Read an OpenSim storage (.mot/.sto) file (``parse_storage``)."""
+    return parse_storage(Path(path).read_text(errors="replace"), Path(path).name)
+
+
+def parse_storage(text: str, name: str) -> pd.DataFrame:
+    """An OpenSim storage's text (.mot/.sto, file ``name``): header up to ``endheader``, then a
+    table; the header's ``inDegrees`` in ``attrs["in_degrees"]`` (True, False, None where unsaid)."""
+    lines = text.splitlines()
     try:
         end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     except StopIteration:
@@ -93,29 +98,41 @@ def read_mot(path: Path) -> pd.DataFrame:
     return df
 
 
-def coordinate_outputs(mot: pd.DataFrame, cid: str, rate: float, n_frames: int, t0: float = 0.0) -> pd.DataFrame:
-    """OpenSim's coordinates (an inverse kinematics ``.mot``) as ``model_outputs`` rows: one
-    output ``opensim:<coordinate>`` per column, its value in ``x``, at the marker frame of its time
-    (frame 1 at ``t0``, s); rotations in deg (converted where the file says ``inDegrees=no``; a
-    translation's column, ``pelvis_tx`` ..., in m). Rows at no frame of the capture's
-    ``n_frames`` (more than a quarter of a frame from one, or outside) are left out, and a frame
-    is taken once."""
+def storage_outputs(mot: pd.DataFrame, cid: str, rate: float, n_frames: int, t0: float = 0.0) -> pd.DataFrame:
+    """OpenSim's results (an inverse kinematics ``.mot``, an inverse dynamics ``.sto``) as
+    ``model_outputs`` rows: one output ``opensim:<column>`` per column, its value in ``x``, at the
+    capture's marker frames (frame 1 at ``t0``, s).
+
+    A storage sampled at the capture's rate (OpenSim's IK) gives its rows at the frames of their
+    times: a row more than a quarter of a frame from one, or past the capture's ``n_frames``, is
+    left out, and a frame is taken once (files round their times). One resampled (OpenSim's ID
+    writes its own time step) is interpolated linearly at the frames inside its time span.
+    Units by the column's name: ``*_moment`` N m, ``*_force`` N, a translation (``*_tx`` ...) m,
+    else a rotation in deg (converted where the file says ``inDegrees=no``)."""
     if "time" not in mot.columns:
         raise OpenSimFileError("no 'time' column")
-    at = (mot["time"].to_numpy() - t0) * rate
-    frames = np.round(at).astype(np.int64) + 1
-    keep = (np.abs(at - (frames - 1)) < 0.25) & (frames >= 1) & (frames <= n_frames)   # files round their times
-    keep &= ~pd.Series(np.where(keep, frames, -1)).duplicated().to_numpy()
-    frames = frames[keep].astype(np.int32)
+    t = mot["time"].to_numpy(float)
+    at = (t - t0) * rate
+    if len(t) > 1 and abs(np.median(np.diff(t)) * rate - 1.0) > 0.01:
+        frames = np.arange(max(1, int(np.ceil(at.min() - 1e-9)) + 1), min(n_frames, int(np.floor(at.max() + 1e-9)) + 1) + 1)
+        value = lambda c: np.interp(frames - 1, at, mot[c].to_numpy(float))  # noqa: E731
+    else:
+        nearest = np.round(at).astype(np.int64) + 1
+        keep = (np.abs(at - (nearest - 1)) < 0.25) & (nearest >= 1) & (nearest <= n_frames)
+        keep &= ~pd.Series(np.where(keep, nearest, -1)).duplicated().to_numpy()
+        frames = nearest[keep]
+        value = lambda c: mot[c].to_numpy(float)[keep]  # noqa: E731
+    frames = frames.astype(np.int32)
     radians = mot.attrs.get("in_degrees") is False
     rows = []
     for c in mot.columns[1:]:
-        moves = c.endswith(("_tx", "_ty", "_tz"))
-        v = mot[c].to_numpy(float)[keep]
+        unit = ("N m" if c.endswith("_moment") else "N" if c.endswith("_force")
+                else "m" if c.endswith(("_tx", "_ty", "_tz")) else "deg")
+        v = value(c)
         rows.append(pd.DataFrame({"capture_id": cid, "frame": frames, "time_s": (frames - 1) / rate,
-                                  "output": f"opensim:{c}", "kind": "scalar" if moves else "angle",
-                                  "x": v if moves or not radians else np.degrees(v), "y": np.nan, "z": np.nan,
-                                  "unit": "m" if moves else "deg"}))
+                                  "output": f"opensim:{c}", "kind": "angle" if unit == "deg" else "scalar",
+                                  "x": np.degrees(v) if unit == "deg" and radians else v, "y": np.nan, "z": np.nan,
+                                  "unit": unit}))
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
 
@@ -166,21 +183,31 @@ def external_wrenches(mot: pd.DataFrame, loads: list[dict], name: str) -> list[d
     return out
 
 
+def body_side(body: str) -> str | None:
+    """The foot an OpenSim body belongs to, by its name's side suffix or prefix (``calcn_r``,
+    ``toes_l``, ``r_foot``): ``"left"``, ``"right"``, or None where the name does not say."""
+    m = re.search(r"(?:^|[_.])([lr])(?:$|[_.])", (body or "").strip().lower())
+    return None if m is None else {"l": "left", "r": "right"}[m.group(1)]
+
+
 def trc_markers_m(trc: Trc) -> np.ndarray:
     """Marker positions in metres, z-up."""
     return (trc.xyz * length_factor(trc.units)) @ Y_UP_TO_Z_UP.T
 
 
-SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool")
+SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool", "InverseDynamicsTool")
 
 
 def read_setup(text: str, name: str) -> dict | None:
-    """What an OpenSim Scale or IK setup says of its subject: ``subject`` (the tool's
-    name), ``marker_files`` (the TRC names it reads), for a ScaleTool ``mass_kg`` and
-    ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset), and for an
+    """What an OpenSim Scale, IK or ID setup says of its subject: ``subject`` (the tool's
+    name), ``marker_files`` (the TRC names it reads; for an ID setup, the walk it is of: its
+    coordinates file's without ``_ik``, and the tool's name, as ``.trc``), for a ScaleTool
+    ``mass_kg`` and ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset), for an
     InverseKinematicsTool ``marker_weights``: marker name -> its task's weight (0 where the task
     is not applied; a marker without a task is not fitted), None where it has no marker task in
-    the file (a task set in a file of its own is not read). None for other XML."""
+    the file (a task set in a file of its own is not read), and for an InverseDynamicsTool
+    ``id_results``: where it writes its generalised forces, relative to the setup's folder.
+    None for other XML."""
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
@@ -190,6 +217,14 @@ def read_setup(text: str, name: str) -> dict | None:
         return None
     files = sorted({Path((el.text or "").strip()).name for el in tool.iter("marker_file")
                     if (el.text or "").strip() and (el.text or "").strip().lower() != "unassigned"})
+    results = None
+    if tool.tag == "InverseDynamicsTool":
+        text = lambda tag, default: (tool.findtext(tag) or "").strip() or default  # noqa: E731
+        coords = Path(text("coordinates_file", "unassigned")).name
+        walks = {coords[:-len("_ik.mot")] if coords.endswith("_ik.mot") else Path(coords).stem, tool.get("name") or ""}
+        files = sorted(w + ".trc" for w in walks if w and w != "unassigned")
+        folder = text("results_directory", ".").replace("\\", "/")
+        results = (PurePosixPath(folder) / text("output_gen_force_file", "inverse_dynamics.sto")).as_posix()
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
     weights = None
@@ -202,7 +237,7 @@ def read_setup(text: str, name: str) -> dict | None:
     return {"subject": (tool.get("name") or "").strip() or None, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
             "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None,
-            "marker_weights": weights}
+            "marker_weights": weights, "id_results": results}
 
 
 def _positive_number(text: str | None) -> float | None:

@@ -30,7 +30,7 @@ from pipeline.io import opensim_files, opensim_setup
 from pipeline.stages import kinematics, runner
 from pipeline.stages.runner import Stage, Unit
 
-EXPORT_VERSION = "4"
+EXPORT_VERSION = "5"
 STAGE = Stage("export", EXPORT_VERSION,
               reads=("markers", "joint_angles", "pelvis_pose", "joint_loads", "force_plates_point", "force_plates",
                      "plates"),

@@ -8,7 +8,7 @@ from pipeline.body import human
 from pipeline.core.gait_events import GaitOptions, analyse
 from pipeline.stages.runner import Stage
 
-GAIT_VERSION = "5"
+GAIT_VERSION = "6"
 STAGE = Stage("gait", GAIT_VERSION, reads=("joint_angles", "pelvis_pose", "force_plates_point", "events", "markers", "plates",
                                          "force_plates"),
               writes=("gait_events", "gait_cycles", "cycle_curves", "stage_failures"))

@@ -3,7 +3,8 @@
 Inputs: ``*.c3d`` and OpenSim ``*.trc`` (+ ``<name>_grf.mot`` and its ``.xml``, and OpenSim's inverse
 kinematics ``<name>_ik.mot``: rawfs.companions, part of the capture's key) anywhere under
 RAW (the first folder is the dataset); the optional ``gaitware.toml`` of RAW and of each dataset
-(pipeline.io.identity) and OpenSim Scale/IK setups beside TRC files (their subject, mass, height).
+(pipeline.io.identity) and OpenSim Scale/IK/ID setups beside TRC files (their subject, mass,
+height, marker weights, and where OpenSim's inverse dynamics of the walk lie, also in its key).
 Outputs (schema/tables.toml): captures, markers, model_outputs, plates, force_plates,
 force_plates_point, events. Each capture's subject and condition come from pipeline.io.identity.
 
@@ -13,7 +14,9 @@ skipped, and nothing is rewritten.
 """
 from __future__ import annotations
 
+import hashlib
 import json
+import posixpath
 import re
 import traceback
 from dataclasses import asdict, dataclass
@@ -29,7 +32,7 @@ from pipeline.stages import parallel
 from pipeline.stages.runner import Stage
 from pipeline.store import schema
 
-INGEST_VERSION = "6"
+INGEST_VERSION = "7"
 MIN_FRAMES = 3       # a walk's velocities and accelerations need a frame either side
 EXTENSIONS = (".c3d", ".trc")
 PER_CAPTURE_TABLES = ("markers", "model_outputs", "plates", "force_plates", "force_plates_point", "events")
@@ -103,7 +106,7 @@ def _companions(path: Path) -> list[Path]:
     return [path.with_name(PurePosixPath(c).name) for c in rawfs.companions(path.name)]
 
 
-def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, list[str]]:
+def _trc_tables(path: Path, cid: str, opts: IngestOptions, id_results: tuple | None = None) -> tuple[dict, dict, list[str]]:
     trc = opensim_files.read_trc(path)
     notes = ["OpenSim y-up lab frame rotated to z-up: (x, y, z) -> (x, -z, y)"]
     xyz = opensim_files.trc_markers_m(trc)
@@ -120,16 +123,22 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
     plate_count = 0
     t0 = float(trc.times[0]) if np.isfinite(trc.times[0]) else 0.0
     ik = path.with_name(path.stem + "_ik.mot")
-    if ik.exists():          # OpenSim's own inverse kinematics of this walk: its reference
+    # OpenSim's own inverse kinematics and dynamics of this walk: its references
+    results = [(ik.name, ik.read_text(errors="replace"), "inverse kinematics")] if ik.exists() else []
+    if id_results:
+        results.append((*id_results, "inverse dynamics"))
+    outputs = []
+    for name, text, what in results:
         try:
-            outputs = opensim_files.coordinate_outputs(opensim_files.read_mot(ik), cid, trc.rate, n, t0)
+            out = opensim_files.storage_outputs(opensim_files.parse_storage(text, name), cid, trc.rate, n, t0)
         except opensim_files.OpenSimFileError as exc:       # a reference beside the walk: never its end
-            notes.append(f"{ik.name}: not read ({exc}); the walk has no OpenSim reference")
-        else:
-            if len(outputs):
-                tables["model_outputs"] = outputs
-            notes.append(f"{ik.name}: OpenSim's inverse kinematics beside it, {outputs['frame'].nunique() if len(outputs) else 0} "
-                         "frames kept as model outputs 'opensim:<coordinate>' (validation reference 'opensim')")
+            notes.append(f"{name}: not read ({exc}); the walk has no OpenSim {what} reference")
+            continue
+        outputs.append(out)
+        notes.append(f"{name}: OpenSim's {what} of the walk, {out['frame'].nunique() if len(out) else 0} "
+                     "frames kept as model outputs 'opensim:<column>' (validation reference 'opensim')")
+    if any(len(o) for o in outputs):
+        tables["model_outputs"] = pd.concat([o for o in outputs if len(o)], ignore_index=True)
     mot = next((p for p in (path.with_name(path.stem + "_grf.mot"), path.with_suffix(".mot")) if p.exists()), None)
     if mot is not None:
         df = opensim_files.read_mot(mot)
@@ -143,9 +152,11 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
         analog_rate = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 0.0
         plates, fa, fp = [], [], []
         for i, w in enumerate(wrenches, start=1):
-            plates.append({"capture_id": cid, "plate": i, "type": 0, "error": None, "centre_x_m": 0.0,
-                           "centre_y_m": 0.0, "centre_z_m": 0.0, "channels": f"{w['name']} -> {w['body']}",
-                           "zeroing": "none", "offset_removed_n": 0.0})
+            # an ExternalForce is a foot's whole reaction, on no plate surface: no centre, no corners
+            # (a surface at the origin would be a floor plate that every foot steps off)
+            plates.append({"capture_id": cid, "plate": i, "type": 0, "error": None, "centre_x_m": np.nan,
+                           "centre_y_m": np.nan, "centre_z_m": np.nan, "channels": f"{w['name']} -> {w['body']}",
+                           "zeroing": "none", "offset_removed_n": 0.0, "applied_to": opensim_files.body_side(w["body"])})
             loaded = np.abs(w["force"][:, 2]) >= opts.fz_min_n
             cop = np.where(loaded[:, None], w["cop"], np.nan)
             ts = w["time"] - t0
@@ -169,20 +180,26 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions) -> tuple[dict, dict, 
     return meta, tables, notes
 
 
-def ingest_capture(raw, relpath: str, derived: Path, opts: IngestOptions, force: bool = False) -> tuple[dict, bool]:
-    """Ingest one capture of RAW (a path or an fsspec URL, pipeline.io.rawfs). Returns (its
-    captures row, whether anything was written)."""
+def ingest_capture(raw, relpath: str, derived: Path, opts: IngestOptions, force: bool = False,
+                   id_results: str | None = None) -> tuple[dict, bool]:
+    """Ingest one capture of RAW (a path or an fsspec URL, pipeline.io.rawfs), with OpenSim's
+    inverse dynamics of it where an ID setup says it wrote them (``id_results``, a RAW path).
+    Returns (its captures row, whether anything was written)."""
+    text = rawfs.read_text(raw, id_results) if id_results else None
     with rawfs.local(raw, relpath) as path:
-        return _ingest_file(path, relpath, derived, opts, force)
+        return _ingest_file(path, relpath, derived, opts, force, None if text is None else (id_results, text))
 
 
-def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool) -> tuple[dict, bool]:
+def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool,
+                 id_results: tuple | None) -> tuple[dict, bool]:
     ident = path_identity(relpath)
     cid = ident["capture_id"]
     state_path = derived / "state" / "ingest" / f"{cid}.json"
     sha = store.sha256_file(path)
     key = {"sha256": sha, "version": INGEST_VERSION, "options": asdict(opts), "relpath": relpath,
            "beside": {p.name: store.sha256_file(p) for p in _companions(path) if p.exists()}}
+    if id_results:
+        key["id_results"] = {id_results[0]: hashlib.sha256(id_results[1].encode()).hexdigest()}
     old = store.read_json(state_path)
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False
@@ -193,7 +210,7 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
         if path.suffix.lower() == ".c3d":
             meta, tables, notes = _c3d_tables(path, cid, opts, relpath)
         else:
-            meta, tables, notes = _trc_tables(path, cid, opts)
+            meta, tables, notes = _trc_tables(path, cid, opts, id_results)
         if meta["frame_count"] < MIN_FRAMES and not named_static(relpath):
             raise C3DError(f"{path.name}: {meta['frame_count']} frame(s), too few for a walk (at least {MIN_FRAMES}: "
                            "a velocity and an acceleration need a frame either side); name a standing trial "
@@ -226,7 +243,8 @@ SETUP_NAME = re.compile(r"(setup|scale)", re.IGNORECASE)
 def opensim_setups(raw) -> tuple[dict, list[str]]:
     """TRC relpath -> what an OpenSim Scale or IK setup beside it says of its subject
     (``subject_name``; from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``; from an
-    InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``);
+    InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``; from an
+    InverseDynamicsTool ``id_results``, the RAW path of its results, not a captures column);
     and the setups that could not be read, with why."""
     out, bad = {}, []
     for rel in rawfs.discover(raw, (".xml",)):
@@ -249,6 +267,8 @@ def opensim_setups(raw) -> tuple[dict, list[str]]:
             if st["marker_weights"] is not None:
                 info["ik_marker_weights"] = json.dumps(st["marker_weights"], sort_keys=True)
                 info["ik_weights_source"] = rel
+            if st["id_results"]:
+                info["id_results"] = posixpath.normpath(folder + st["id_results"])
     return out, bad
 
 
@@ -285,15 +305,17 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
     scope = lambda rel: rel.split("/")[0] if "/" in rel and rel.split("/")[0] in (cfgs.keys() | cfg_errors.keys()) else ""  # noqa: E731
     blocked = {rel: cfg_errors[scope(rel)] for rel in rels if scope(rel) in cfg_errors}
     todo = [rel for rel in rels if rel not in blocked]
-    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force)) for rel in todo],
+    setups, bad_setups = opensim_setups(raw)
+    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force,
+                                                              setups.get(rel, {}).get("id_results")))
+                                            for rel in todo],
                                  failed=lambda res: res[0]["status"] != "ok")
     rows = [row for row, _ in results]
     rows += [{**path_identity(rel), "relpath": rel, "format": rel.rsplit(".", 1)[-1].lower(), "status": "failed",
               "error": err, "kind": None, "ingest_version": INGEST_VERSION} for rel, err in blocked.items()]
-    setups, bad_setups = opensim_setups(raw)
     for row in rows:
         for k, v in setups.get(row["relpath"], {}).items():
-            if v is not None and (k != "subject_name" or not row.get("subject_name")):
+            if v is not None and k != "id_results" and (k != "subject_name" or not row.get("subject_name")):
                 row[k] = v
     who = identity.assign(rows, cfgs)
     for row in rows:
