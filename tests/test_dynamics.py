@@ -428,3 +428,44 @@ def test_margins_of_an_analytic_square_and_triangle():
     want = [0.25, 0.5, -1.0, np.nan, np.nan, -np.sqrt(2.0)]
     assert np.allclose(got, want, equal_nan=True, atol=1e-12)
     assert inverse_dynamics.margin(triangle, np.array([0.5, 0.5])) == pytest.approx(0.5)
+
+
+def test_support_polygons_are_qhull_s_hulls_of_the_down_soles():
+    """support_polygons wraps every frame's down soles at once: on 2000 random pairs of sole
+    rectangles (either foot down or both), each hull has Qhull's corners in Qhull's
+    counter-clockwise cycle; no foot down, an unseen toe or a foot of no length gives none."""
+    from scipy.spatial import ConvexHull
+    rng = np.random.default_rng(7)
+    n = 2000
+    feet = {}
+    for s in ("left", "right"):
+        heel = np.column_stack([rng.normal(0, 0.3, n), rng.normal(0, 0.2, n), np.zeros(n)])
+        a = rng.uniform(0, 2 * np.pi, n)
+        feet[s] = {"heel": heel, "toe": heel + np.column_stack([0.25 * np.cos(a), 0.25 * np.sin(a), np.zeros(n)])}
+    down = {"left": rng.random(n) > 0.3, "right": rng.random(n) > 0.3}
+    down["left"][:3], down["right"][:3] = [False, False, True], [False, True, True]
+    feet["left"]["toe"][2] = np.nan                       # both down, the left toe unseen
+    feet["right"]["toe"][1] = feet["right"]["heel"][1]    # the right foot alone, of no length
+    polys = inverse_dynamics.support_polygons(feet, down)
+    assert polys[0] is None and polys[1] is None and polys[2] is None
+    w = inverse_dynamics.FOOT_HALF_WIDTH_M
+    compared = 0
+    for i in range(3, n):
+        pts = []
+        for s in ("left", "right"):
+            if down[s][i]:
+                h, t = feet[s]["heel"][i, :2], feet[s]["toe"][i, :2]
+                u = (t - h) / np.linalg.norm(t - h)
+                nrm = np.array([-u[1], u[0]]) * w
+                pts += [h + nrm, h - nrm, t + nrm, t - nrm]
+        if not pts:
+            assert polys[i] is None
+            continue
+        P = np.array(pts)
+        ref = P[ConvexHull(P).vertices]
+        got = polys[i]
+        assert got.shape == ref.shape, i
+        start = int(np.flatnonzero(np.all(np.isclose(ref, got[0], atol=0, rtol=0), axis=1))[0])
+        np.testing.assert_allclose(np.roll(ref, -start, axis=0), got, rtol=0, atol=1e-15)
+        compared += 1
+    assert compared > 1500

@@ -261,6 +261,7 @@ def test_an_opensim_ik_setup_s_weights_and_its_inverse_kinematics_as_read(tmp_pa
               "</InverseDynamicsTool></OpenSimDocument>")
     st = opensim_files.read_setup(id_doc, "id.xml")
     assert st["marker_files"] == ["s1_walk.trc"] and st["id_results"] == "Results/ID/id.sto"
+    assert st["subject"] is None                      # the tool is named for its walk
     sto = opensim_files.parse_storage("ID\ninDegrees=no\nendheader\ntime\tknee_angle_r_moment\tpelvis_tx_force\n"
                                       "0.49\t10\t1\n0.51\t20\t2\n0.53\t30\t3\n0.55\t40\t4\n", "id.sto")
     out = opensim_files.storage_outputs(sto, "c", 40.0, 4, t0=0.5)

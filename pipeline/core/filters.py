@@ -63,7 +63,7 @@ def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
 
     The mean of x limited running forward (each sample within vmax dt of its predecessor, which
     lags) and running backward (which leads), so the limited curve is centred on the original.
-    Sequential by nature: a loop over samples, vectorised over columns.
+    Sequential by nature: a loop over samples, column by column.
 
     Parameters
     ----------
@@ -80,14 +80,17 @@ def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
         The rate-limited samples, float, in the unit of ``x``.
     """
     x = np.asarray(x, dtype=float)
-    step = np.asarray(vmax, float) * dt
-    out = []
-    for order in (range(1, len(x)), range(len(x) - 2, -1, -1)):
-        y = x.copy()
-        for i in order:
-            prev = y[i - 1] if order.step == 1 else y[i + 1]
-            y[i] = prev + np.clip(y[i] - prev, -step, step)
-        out.append(y)
+    step = np.broadcast_to(np.asarray(vmax, float) * dt, x.shape[1:])
+    out = np.empty((2, *x.shape))
+    for j in np.ndindex(x.shape[1:]):
+        col, s = x[(slice(None), *j)].tolist(), float(step[j])
+        # on Python floats: numpy's per-sample call costs ten times the arithmetic
+        for k, samples in enumerate((col, col[::-1])):
+            y = samples[:]
+            for i in range(1, len(y)):
+                d = y[i] - y[i - 1]
+                y[i] = y[i - 1] + (s if d > s else -s if d < -s else d)
+            out[(k, slice(None), *j)] = y if k == 0 else y[::-1]
     return 0.5 * (out[0] + out[1])
 
 

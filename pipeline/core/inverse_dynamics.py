@@ -507,10 +507,12 @@ def partly_off(feet: dict, ground: dict, carrier: np.ndarray, ids: list, geometr
     return out
 
 
-def support_polygon(feet: dict, down: dict, i: int):
-    """Corners of the support polygon at frame i.
+def support_polygons(feet: dict, down: dict) -> list:
+    """Corners of the support polygon at every frame.
 
-    The convex hull of each down foot's sole rectangle (heel to toe, +-FOOT_HALF_WIDTH_M across).
+    The convex hull of each down foot's sole rectangle (heel to toe, +-FOOT_HALF_WIDTH_M across),
+    wrapped (Jarvis's march) over all frames at once: at most eight corners, so eight steps of
+    eight candidates, where a hull per frame (Qhull) cost more in its call than in its arithmetic.
 
     Parameters
     ----------
@@ -518,31 +520,60 @@ def support_polygon(feet: dict, down: dict, i: int):
         side -> {``"heel"``, ``"toe"``}: (n, 3) ndarray lab positions of the sole points, m.
     down : dict
         side -> (n,) bool ndarray: the foot is down.
-    i : int
-        The frame's row index (0-based) in ``feet`` and ``down``.
 
     Returns
     -------
-    (k, 2) ndarray or None
-        The hull's corners (lab x, y), m, counter-clockwise; None with no foot down or a degenerate
-        (collinear) set.
+    list of (k, 2) ndarray or None
+        Per frame, the hull's corners (lab x, y), m, counter-clockwise from the one of least x
+        (then y); None with no foot down or a degenerate (collinear) set.
+
+    References
+    ----------
+    .. [1] Jarvis (1973), On the identification of the convex hull of a finite set of points in
+       the plane.
     """
-    pts = []
+    corners, valid = [], []
     for s, d in down.items():
-        if not d[i]:
-            continue
-        h, t = feet[s]["heel"][i, :2], feet[s]["toe"][i, :2]
+        h, t = feet[s]["heel"][:, :2], feet[s]["toe"][:, :2]
         ax = t - h
-        n = np.array([-ax[1], ax[0]]) / (np.linalg.norm(ax) or 1.0) * FOOT_HALF_WIDTH_M
-        pts += [h + n, h - n, t + n, t - n]
-    if len(pts) < 3:
-        return None
-    from scipy.spatial import ConvexHull
-    P = np.array(pts)
-    try:
-        return P[ConvexHull(P).vertices]
-    except Exception:   # noqa: BLE001 - a degenerate (collinear) set has no area
-        return None
+        length = np.linalg.norm(ax, axis=1, keepdims=True)
+        nrm = np.column_stack([-ax[:, 1], ax[:, 0]]) / np.where(length > 0, length, 1.0) * FOOT_HALF_WIDTH_M
+        corners += [h + nrm, h - nrm, t + nrm, t - nrm]
+        valid += [np.asarray(d, bool)] * 4
+    P, ok = np.stack(corners, axis=1), np.stack(valid, axis=1)          # (n, K, 2), (n, K)
+    n, K = ok.shape
+    rows = np.arange(n)
+    x = np.where(ok, P[..., 0], np.inf)
+    first = np.where(ok & (x == x.min(axis=1, keepdims=True)), P[..., 1], np.inf).argmin(axis=1)
+    hull = np.full((n, K + 1), -1)
+    hull[:, 0] = first
+    cur, open_ = first.copy(), ok.sum(axis=1) >= 3
+    for step in range(1, K + 1):
+        c = P[rows, cur]
+        cand = np.full(n, -1)
+        for k in range(K):
+            better = ok[:, k] & (k != cur)
+            have = cand >= 0
+            e = P[rows, np.maximum(cand, 0)] - c
+            f = P[:, k] - c
+            cross = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+            # k right of c -> cand, or on that line and farther: the next corner is k
+            farther = (cross == 0) & ((f * f).sum(axis=1) > (e * e).sum(axis=1))
+            cand = np.where(better & (~have | (cross < 0) | farther), k, cand)
+        done = ~open_ | (cand == first) | (cand < 0)
+        hull[:, step] = np.where(done, -1, cand)
+        open_ &= ~done
+        cur = np.where(done, cur, cand)
+        if not open_.any():
+            break
+    # twice the hull's area (shoelace), each corner to the next, the last to the first
+    size = (hull >= 0).sum(axis=1)
+    nxt = np.where(np.arange(K + 1) + 1 < size[:, None], np.roll(hull, -1, axis=1), hull[:, :1])
+    a, b = P[rows[:, None], np.maximum(hull, 0)], P[rows[:, None], np.maximum(nxt, 0)]
+    area2 = np.where(hull >= 0, a[..., 0] * b[..., 1] - b[..., 0] * a[..., 1], 0.0).sum(axis=1)
+    # a frame with an unseen down corner, or fewer than 3 corners, or no area (collinear) has none
+    has = (size >= 3) & (area2 > 2e-12) & (np.isfinite(P).all(axis=2) | ~ok).all(axis=1)
+    return [P[i, hull[i, :size[i]]] if has[i] else None for i in range(n)]
 
 
 def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
@@ -551,7 +582,7 @@ def margin(poly: np.ndarray | None, p: np.ndarray) -> float:
     Parameters
     ----------
     poly : (k, 2) ndarray or None
-        The polygon's corners (lab x, y), counter-clockwise as ``support_polygon``'s hull runs, m.
+        The polygon's corners (lab x, y), counter-clockwise as ``support_polygons``' hulls run, m.
     p : (2,) ndarray
         The point (lab x, y), m.
 
@@ -571,7 +602,7 @@ def margins(polys: list, points: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     polys : list of (k, 2) ndarray or None
-        Per frame, the polygon's corners (lab x, y), counter-clockwise as ``support_polygon``'s
+        Per frame, the polygon's corners (lab x, y), counter-clockwise as ``support_polygons``'
         hull runs, m; None where there is none.
     points : (n, 2) ndarray
         Per frame, the point (lab x, y), m.
@@ -859,7 +890,7 @@ def analyse(model, cid: str, rate: float, angles, pose, plates_point, analog, ge
                       "rms_m": float(np.sqrt(np.mean(d ** 2))) if m.any() else None,
                       "max_m": float(d.max()) if m.any() else None})
     # stability margin
-    polys = [support_polygon(feet, down, i) for i in range(len(frames))]
+    polys = support_polygons(feet, down)
     marg_model, marg_plates = margins(polys, z_model), margins(polys, z_plates)
     stab = pd.DataFrame({"walk_id": cid, "frame": frames.astype(np.int32), "time_s": t, "phase": phase,
                          "left_down": down["left"], "right_down": down["right"],

@@ -191,28 +191,6 @@ def target_zmp(sole: dict, down: dict, roll: dict | None = None) -> tuple[np.nda
     return target, floor, cop
 
 
-def sole_polygons(sole: dict, down: dict) -> list:
-    """Per frame, the convex hull of the down soles' heel-to-toe rectangles.
-
-    Each rectangle runs from heel to toe, inverse_dynamics.FOOT_HALF_WIDTH_M either side
-    (inverse_dynamics.support_polygon).
-
-    Parameters
-    ----------
-    sole : dict of {"l", "r"} to dict
-        Sole points, side letter -> {"heel": (n, 3) ndarray, "toe": (n, 3) ndarray}, lab frame, m.
-    down : dict of {"l", "r"} to (n,) bool ndarray
-        Side letter -> whether that foot is down in each frame.
-
-    Returns
-    -------
-    list of (k, 2) ndarray or None
-        One entry per frame: the support polygon's corners (x, y), m; None where the down soles
-        span no area.
-    """
-    return [inverse_dynamics.support_polygon(sole, down, i) for i in range(len(down["l"]))]
-
-
 def cycle_warp(t: np.ndarray, strikes: np.ndarray, period_s: float) -> np.ndarray:
     """New times of the samples under the phase-based time warp that gives every cycle one period.
 
@@ -340,7 +318,7 @@ def stabilized(model, b: bp.Biped, cid: str, variant: str, before: str, frames: 
         planted = {"feet_planted": True, "plant_drop_mm": 1e3 * p.base_drop_m, "plant_error_mm": 1e3 * p.ik_error_m}
     else:
         target, floor, cops = target_zmp(sole, down)
-        polys = sole_polygons(sole, down)
+        polys = inverse_dynamics.support_polygons(sole, down)
         planted = {"feet_planted": False}
     if feet is None and opts.compensate != "trunk":
         feet = bp.footstep_frames(b, Q)[1]

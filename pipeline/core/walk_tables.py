@@ -97,7 +97,7 @@ def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict 
         vertices; one foot on one edge: a segment, its two ends).
     """
     from scipy.spatial import ConvexHull, QhullError
-    polys = []
+    polys, hulls = [], {}
     for i in range(len(down["l"])):
         pts = []
         for s in sides.LETTERS:
@@ -112,12 +112,15 @@ def support(b: bp.Biped, planted: dict, down: dict, heel_off: dict, toe_x: dict 
                     corners = corners[[0, 3]]
                 pts.append(corners @ np.array([[c, si], [-si, c]]) + [x, y])
         P = np.concatenate(pts)
-        try:
-            polys.append(P[ConvexHull(P).vertices])
-        except QhullError:          # one foot on one edge: a segment, its two ends
-            d = P - P.mean(axis=0)
-            u = np.linalg.svd(d, full_matrices=False)[2][0]
-            polys.append(P[[np.argmin(d @ u), np.argmax(d @ u)]])
+        key = P.tobytes()
+        if key not in hulls:        # a stance's samples share their soles: one hull for them all
+            try:
+                hulls[key] = P[ConvexHull(P).vertices]
+            except QhullError:          # one foot on one edge: a segment, its two ends
+                d = P - P.mean(axis=0)
+                u = np.linalg.svd(d, full_matrices=False)[2][0]
+                hulls[key] = P[[np.argmin(d @ u), np.argmax(d @ u)]]
+        polys.append(hulls[key])
     return polys
 
 

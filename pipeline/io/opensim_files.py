@@ -199,8 +199,8 @@ SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool", "InverseDynamicsTool")
 
 
 def read_setup(text: str, name: str) -> dict | None:
-    """What an OpenSim Scale, IK or ID setup says of its subject: ``subject`` (the tool's
-    name), ``marker_files`` (the TRC names it reads; for an ID setup, the walk it is of: its
+    """What an OpenSim Scale, IK or ID setup says of its subject: ``subject`` (a Scale or IK
+    tool's name), ``marker_files`` (the TRC names it reads; for an ID setup, the walk it is of: its
     coordinates file's without ``_ik``, and the tool's name, as ``.trc``), for a ScaleTool
     ``mass_kg`` and ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset), for an
     InverseKinematicsTool ``marker_weights``: marker name -> its task's weight (0 where the task
@@ -234,7 +234,9 @@ def read_setup(text: str, name: str) -> dict | None:
             w = _positive_number(task.findtext("weight"))
             applied = (task.findtext("apply") or "true").strip().lower() != "false"
             weights[(task.get("name") or "").strip()] = w if applied and w else 0.0
-    return {"subject": (tool.get("name") or "").strip() or None, "marker_files": files,
+    # an ID tool is named for its walk (gait2354's "subject01_walk1"), not its subject
+    subject = None if tool.tag == "InverseDynamicsTool" else (tool.get("name") or "").strip() or None
+    return {"subject": subject, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
             "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None,
             "marker_weights": weights, "id_results": results}
@@ -249,11 +251,18 @@ def _positive_number(text: str | None) -> float | None:
 
 
 def _rows(data: np.ndarray, na: str) -> list[str]:
-    """Each row of ``data`` as tab-separated cells; numpy's shortest repr, so that a value written
+    """Each row of ``data`` as tab-separated cells; Python's shortest repr, so that a value written
     and read back is the same float; ``na`` where it is not finite."""
-    cells = np.asarray(data, float).astype(str)
-    cells[~np.isfinite(data)] = na
-    return ["\t".join(r) for r in cells]
+    data = np.asarray(data, float)
+    # Python's float repr is about twice as fast as numpy's float-to-str (Dragon4)
+    rows = ["\t".join(map(repr, r)) for r in data.tolist()]
+    bad = ~np.isfinite(data)
+    for i in np.flatnonzero(bad.any(axis=1)):
+        cells = rows[i].split("\t")
+        for j in np.flatnonzero(bad[i]):
+            cells[j] = na
+        rows[i] = "\t".join(cells)
+    return rows
 
 
 def trc_text(labels: list[str], times: np.ndarray, xyz_m: np.ndarray, rate_hz: float) -> str:
