@@ -622,30 +622,32 @@ def angle_rows(model, capture_id: str, frames: np.ndarray, rate_hz: float, Q: np
     """
     defs = human.load_definition()
     t = (frames - 1) / rate_hz
-    pelvis_ok = known.get("pelvis", np.zeros(len(frames), bool))
-    parts = []
+    n = len(frames)
+    pelvis_ok = known.get("pelvis", np.zeros(n, bool))
+    blocks = []                      # (joint, dof, angle (n,), valid (n,)), in the table's order
     for j in defs.joints.values():
         seg_known = known.get(j.child)
         for d in j.dofs:
             if not model.existJointName(d.name):
                 continue
             idx = model.joints[model.getJointId(d.name)].idx_q
-            valid = pelvis_ok & (seg_known if seg_known is not None else np.zeros(len(frames), bool))
-            parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
-                                       "frame": frames.astype(np.int32), "time_s": t,
-                                       "joint": j.name, "dof": d.dof, "angle_rad": Q[:, idx], "valid": valid}))
+            valid = pelvis_ok & (seg_known if seg_known is not None else np.zeros(n, bool))
+            blocks.append((j.name, d.dof, Q[:, idx], valid))
     pel, heading = pelvis_angles(Q)
     for k, dof in enumerate(("tilt", "obliquity", "rotation")):
-        parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
-                                   "frame": frames.astype(np.int32), "time_s": t,
-                                   "joint": "pelvis", "dof": dof, "angle_rad": pel[:, k], "valid": pelvis_ok}))
+        blocks.append(("pelvis", dof, pel[:, k], pelvis_ok))
     for s, angle in foot_progression(model, Q, heading).items():
-        foot = known.get(f"foot_{s}", np.zeros(len(frames), bool))
-        parts.append(pd.DataFrame({"walk_id": capture_id, "variant": "as_measured",
-                                   "frame": frames.astype(np.int32), "time_s": t, "joint": f"foot_{s}",
-                                   "dof": "progression", "angle_rad": angle,
-                                   "valid": pelvis_ok & foot & np.isfinite(angle)}))
-    return pd.concat(parts, ignore_index=True)
+        foot = known.get(f"foot_{s}", np.zeros(n, bool))
+        blocks.append((f"foot_{s}", "progression", angle, pelvis_ok & foot & np.isfinite(angle)))
+    # one frame of columns: a frame per DOF, then concatenated, cost ten times this
+    k = len(blocks)
+    return pd.DataFrame({"walk_id": np.full(n * k, capture_id, dtype=object),
+                         "variant": np.full(n * k, "as_measured", dtype=object),
+                         "frame": np.tile(frames.astype(np.int32), k), "time_s": np.tile(t, k),
+                         "joint": np.repeat(np.array([b[0] for b in blocks], dtype=object), n),
+                         "dof": np.repeat(np.array([b[1] for b in blocks], dtype=object), n),
+                         "angle_rad": np.concatenate([np.asarray(b[2], float) for b in blocks]),
+                         "valid": np.concatenate([np.asarray(b[3], bool) for b in blocks])})
 
 
 def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, reference_output: str,

@@ -80,15 +80,16 @@ def walk(derived: Path, row: dict, before: bool = True) -> tuple:
             raise ValueError(f"walk {row['walk_id']}: robot {name!r} is not in schema/robots/ (simulate loads robots by name)")
         model, params = robots.load(name)
         b = bp.of_robot(model, params)
+        frames, t, Q = _trajectory(derived, row, model, row["variant"])
+        stab = retarget.walk_rows(derived, "stability", row).set_index("frame").reindex(frames)
+        down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
+        zmp = retarget.walk_rows(derived, "zmp", row)
+        target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
     else:
-        model = retarget.human_walk(derived, row)[0]
+        # the human's walk as the retarget reads it: its tables once, not again here
+        model, frames, t, Q, down, target = retarget.human_walk(derived, row)
         b = bp.of_human(model)
-    frames, t, Q = _trajectory(derived, row, model, row["variant"])
     before = _trajectory(derived, row, model, before_variant(row), frames) if before else None
-    stab = retarget.walk_rows(derived, "stability", row).set_index("frame").reindex(frames)
-    down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
-    zmp = retarget.walk_rows(derived, "zmp", row)
-    target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
     mass = human.total_mass(model)
     return b, mass, frames, t, {"after": Q, "before": None if before is None else before[2]}, down, target
 
