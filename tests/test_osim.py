@@ -210,7 +210,8 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
     ExternalLoads (each plate's wrench on the foot our dynamics gave it) and the exported setup (our
     6 Hz cutoff on the coordinates) reproduces our hip, knee and ankle torques during each side's
     stance to under 0.02 N m/kg RMS per coordinate on every Plug-in Gait capture (measured worst
-    0.015-0.016 over the labs' layouts), and to 0.06 on OpenSim's gait2354 walk (measured 0.051).
+    0.015-0.016 over the labs' layouts), and to 0.03 on OpenSim's gait2354 walk (measured 0.027;
+    0.051 while its ExternalForces sat on a plate at the lab's origin).
     At least one walk faces -x, its heading past 180 deg in the .mot (unwrapped: wrapped,
     OpenSim's splines made the jump an acceleration of 800 N m/kg)."""
     import opensim_tools
@@ -229,9 +230,9 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
         assert len(rms) >= 8, (cid, rms)
         worst[cid] = max(rms.items(), key=lambda kv: kv[1])
     assert len(worst) >= 10 and turned >= 1          # a walk facing -x: its heading passes 180 deg
-    # OpenSim's gait2354 walk (60 Hz markers) differs more: measured 0.051 at the right hip (0.040
-    # with our weights by segment), not yet explained (issue 23 open), held where it is
-    over = {cid: w for cid, w in worst.items() if w[1] >= (0.06 if "gait2354" in cid else 0.02)}
+    # OpenSim's gait2354 walk (60 Hz markers) differs more: measured 0.027 at the right hip, not
+    # yet explained (issue 23 open), held where it is
+    over = {cid: w for cid, w in worst.items() if w[1] >= (0.03 if "gait2354" in cid else 0.02)}
     assert not over, over
 
 
@@ -239,7 +240,7 @@ def test_opensim_inverse_kinematics_agrees_where_the_markers_decide_and_fits_no_
     """OpenSim's InverseKinematicsTool with the exported model, the markers as our IK fitted them
     (_ik_markers.trc) and the exported setup (our weights; our priors as coordinate tasks)
     reproduces our hip and knee flexion and the pelvis' turns to under 0.5 deg RMS on every
-    Plug-in Gait capture (to 1.2 deg on OpenSim's gait2354 walk: measured 1.0). Ankle inversion
+    Plug-in Gait capture and on OpenSim's gait2354 walk (measured 0.25 there). Ankle inversion
     (a prior's flat valley) and the arms differ more (measured up to 2 deg and 23 deg,
     docs/opensim.md): on every capture with only pelvis and leg markers, our solution's
     cost under the setup, evaluated by OpenSim's model, is within 0.1 % of OpenSim's or lower
@@ -255,9 +256,7 @@ def test_opensim_inverse_kinematics_agrees_where_the_markers_decide_and_fits_no_
         rms = opensim_tools.angle_rms_deg(ours, theirs)
         decided = {c: v for c, v in rms.items() if c.startswith(("pelvis_r", "hip_l_flexion", "hip_r_flexion",
                                                                   "knee_"))}
-        # OpenSim's gait2354 walk differs more (measured 1.0 deg at the hips): not yet explained,
-        # issue 23 open; held where it is
-        assert len(decided) == 7 and max(decided.values()) < (1.2 if "gait2354" in cid else 0.5), (cid, decided)
+        assert len(decided) == 7 and max(decided.values()) < 0.5, (cid, decided)
         checked += 1
         osim_file = ET.parse(folder / f"{name}_ik_setup.xml").getroot().findtext(".//model_file")
         parents = {m.get("name"): m.findtext("socket_parent_frame") for m in ET.parse(folder / osim_file).iter("Marker")}
