@@ -432,8 +432,10 @@ def test_margins_of_an_analytic_square_and_triangle():
 
 def test_support_polygons_are_qhull_s_hulls_of_the_down_soles():
     """support_polygons wraps every frame's down soles at once: on 2000 random pairs of sole
-    rectangles (either foot down or both), each hull has Qhull's corners in Qhull's
-    counter-clockwise cycle; no foot down, an unseen toe or a foot of no length gives none."""
+    rectangles (either foot down or both), and on feet side by side or one ahead of the other
+    (corners collinear along the hull's edges, which Qhull leaves out), each hull has Qhull's
+    corners in Qhull's counter-clockwise cycle; no foot down, an unseen toe or a foot of no
+    length gives none."""
     from scipy.spatial import ConvexHull
     rng = np.random.default_rng(7)
     n = 2000
@@ -446,6 +448,12 @@ def test_support_polygons_are_qhull_s_hulls_of_the_down_soles():
     down["left"][:3], down["right"][:3] = [False, False, True], [False, True, True]
     feet["left"]["toe"][2] = np.nan                       # both down, the left toe unseen
     feet["right"]["toe"][1] = feet["right"]["heel"][1]    # the right foot alone, of no length
+    # side by side and one ahead of the other on a line: corners collinear along the hull's edges
+    for i, (left, right) in ((3, ([0, 0.1], [0, -0.1])), (4, ([0, 0.1], [0.3, 0.1]))):
+        down["left"][i] = down["right"][i] = True
+        for s, h in (("left", left), ("right", right)):
+            feet[s]["heel"][i] = [*h, 0.0]
+            feet[s]["toe"][i] = [h[0] + 0.25, h[1], 0.0]
     polys = inverse_dynamics.support_polygons(feet, down)
     assert polys[0] is None and polys[1] is None and polys[2] is None
     w = inverse_dynamics.FOOT_HALF_WIDTH_M
@@ -465,6 +473,8 @@ def test_support_polygons_are_qhull_s_hulls_of_the_down_soles():
         ref = P[ConvexHull(P).vertices]
         got = polys[i]
         assert got.shape == ref.shape, i
+        if i in (3, 4):
+            assert len(got) == 4, got
         start = int(np.flatnonzero(np.all(np.isclose(ref, got[0], atol=0, rtol=0), axis=1))[0])
         np.testing.assert_allclose(np.roll(ref, -start, axis=0), got, rtol=0, atol=1e-15)
         compared += 1

@@ -237,7 +237,7 @@ def test_an_opensim_ik_setup_s_weights_and_its_inverse_kinematics_as_read(tmp_pa
     """read_setup: an IK setup's marker tasks as weights (a task not applied weighs 0), None for
     a setup whose tasks are not in the file; storage_outputs: OpenSim's coordinates at the
     marker frames of their times (from the TRC's first time), radians turned to degrees where the
-    file says inDegrees=no, translations in m, rows between frames or past the capture left out;
+    file says inDegrees=no, translations in m, rows past the capture left out;
     an ID setup's walk and results; an ID storage at its own time step interpolated at the
     frames inside its span, its moments in N m whatever inDegrees says."""
     from pipeline.io import opensim_files
@@ -250,8 +250,7 @@ def test_an_opensim_ik_setup_s_weights_and_its_inverse_kinematics_as_read(tmp_pa
     assert opensim_files.read_setup(doc.format("<IKTaskSet file='tasks.xml'/>"), "s.xml")["marker_weights"] is None
     mot = tmp_path / "walk_ik.mot"
     mot.write_text("walk\nversion=1\nnRows=4\nnColumns=3\ninDegrees=no\nendheader\ntime\tknee_angle_r\tpelvis_tx\n"
-                   "0.5\t0.1\t1.0\n0.525\t0.2\t1.1\n0.5375\t0.25\t1.15\n0.55\t0.3\t1.2\n0.575\t0.4\t1.3\n"
-                   "0.6\t0.5\t1.4\n")
+                   "0.5\t0.1\t1.0\n0.5251\t0.2\t1.1\n0.5499\t0.3\t1.2\n0.575\t0.4\t1.3\n0.6\t0.5\t1.4\n")
     out = opensim_files.storage_outputs(opensim_files.read_mot(mot), "c", 40.0, 4, t0=0.5)
     knee = out[out.output == "opensim:knee_angle_r"]
     assert knee.frame.tolist() == [1, 2, 3, 4] and knee.x.tolist() == pytest.approx(np.degrees([0.1, 0.2, 0.3, 0.4]))
@@ -291,3 +290,63 @@ def test_a_bad_reference_beside_a_walk_is_a_note_and_a_setup_naming_other_marker
     assert kinematics.run(tmp_path / "d")["failed"] == 1
     failures = pd.read_parquet(next((tmp_path / "d" / "tables" / "stage_failures").rglob("*.parquet")))
     assert failures.error.str.contains("subject01_Setup_IK.xml weighs 0 of the capture's markers").any(), failures
+
+
+def test_an_opensim_id_setup_names_its_walk_and_results_and_a_foot_body_its_side():
+    """read_setup of an InverseDynamicsTool: its coordinates file names the walk (the tool's name
+    only without one), a results folder saved absolute by the GUI is the folder of that name
+    beside the setup, one that leaves the setup's folder gives none; body_side knows a foot body's
+    side and nothing of other bodies; a storage at the capture's rate with times rounded to the
+    millisecond (60 Hz: steps of 16 and 17 ms) is taken at its frames, not interpolated; times
+    that do not increase are an error."""
+    from pipeline.io import opensim_files
+
+    def setup(name, coords, folder):
+        return opensim_files.read_setup(
+            f"<OpenSimDocument><InverseDynamicsTool name='{name}'><results_directory>{folder}</results_directory>"
+            f"<coordinates_file>{coords}</coordinates_file></InverseDynamicsTool></OpenSimDocument>", "id.xml")
+    st = setup("s1_walk1", "C:\\data\\s1_walk2_ik.mot", "C:\\Users\\me\\Results")
+    assert st["marker_files"] == ["s1_walk2.trc"] and st["id_results"] == "Results/inverse_dynamics.sto"
+    assert setup("s1_walk1", "Unassigned", "./out")["marker_files"] == ["s1_walk1.trc"]
+    assert setup("s1_walk1", "Unassigned", "./out")["id_results"] == "out/inverse_dynamics.sto"
+    assert setup("s1_walk1", "w_ik.mot", "../elsewhere")["id_results"] is None
+    sides_of = {b: opensim_files.body_side(b) for b in ("calcn_r", "toes_l", "r_foot", "hand_r", "femur_l", "ground")}
+    assert sides_of == {"calcn_r": "right", "toes_l": "left", "r_foot": "right", "hand_r": None, "femur_l": None,
+                        "ground": None}
+    rows = "".join(f"{t:.3f}\t{k}\n" for k, t in enumerate(np.round(np.arange(6) / 60.0, 3)))
+    mot = opensim_files.parse_storage("ik\ninDegrees=yes\nendheader\ntime\thip_flexion_r\n" + rows, "ik.mot")
+    out = opensim_files.storage_outputs(mot, "c", 60.0, 6)
+    assert out.frame.tolist() == [1, 2, 3, 4, 5, 6] and out.x.tolist() == [0, 1, 2, 3, 4, 5]
+    bad = opensim_files.parse_storage("ik\nendheader\ntime\tq\n0.1\t1\n0.1\t2\n", "ik.mot")
+    with pytest.raises(opensim_files.OpenSimFileError, match="not finite and increasing"):
+        opensim_files.storage_outputs(bad, "c", 60.0, 6)
+
+
+def test_opensim_inverse_dynamics_beside_a_walk_is_read_once_it_is_there_and_never_from_two_setups(tmp_path):
+    """OpenSim's gait2354 folder as it ships (an ID setup, no results): the walk notes that its
+    ID results are not found. Once they are written where the setup says, ingest reads the walk
+    again (they are in its key) and keeps them as model outputs, moments in N m at the walk's
+    frames; a second ID setup naming the same walk makes neither's results its reference, with a
+    note naming both."""
+    raw, derived = tmp_path / "raw", tmp_path / "d"
+    shutil.copytree(shared_path("opensim-gait2354"), raw / "g")
+    s = ingest.run(raw, derived)
+    cap = pd.read_parquet(derived / "tables" / "captures" / "captures.parquet").set_index("trial")
+    assert "ResultsInverseDynamics/inverse_dynamics.sto: its InverseDynamicsTool setup's results, not found" in \
+        cap.loc["subject01_walk1", "warnings"]
+    res = raw / "g" / "ResultsInverseDynamics"
+    res.mkdir()
+    t = np.arange(0.392, 1.61, 0.016)
+    (res / "inverse_dynamics.sto").write_text(
+        "Inverse Dynamics Generalized Forces\nversion=1\ninDegrees=no\nendheader\ntime\tknee_angle_r_moment\n"
+        + "".join(f"{v:.6f}\t{10 * v:.6f}\n" for v in t))
+    assert ingest.run(raw, derived)["written"] == 1
+    mo = pd.concat(pd.read_parquet(p) for p in (derived / "tables" / "model_outputs").rglob("*.parquet"))
+    knee = mo[mo.output == "opensim:knee_angle_r_moment"].sort_values("frame")
+    assert len(knee) == 73 and (knee.unit == "N m").all() and (knee.kind == "moment").all()   # 0.4-1.6 s at 60 Hz
+    np.testing.assert_allclose(knee.x, 10 * (knee.frame - 1) / 60.0, atol=1e-5)              # linear: exact
+    setup = raw / "g" / "subject01_Setup_InverseDynamics.xml"
+    shutil.copy(setup, raw / "g" / "subject01_walk1_Setup_InverseDynamics.xml")
+    s = ingest.run(raw, derived)
+    assert any("all name this walk" in n and "subject01_walk1_Setup_InverseDynamics.xml" in n for n in s["notes"]), s
+    assert not list((derived / "tables" / "model_outputs").rglob("*.parquet"))     # its only outputs were those

@@ -241,3 +241,22 @@ def test_a_torso_without_markers_is_held_upright_against_the_pelvis_sway(turn_de
     assert np.degrees(np.max(np.abs(np.unwrap(heading) - yaw[inner]))) < 2.0
     axial = held[:, model.joints[torso].idx_q]
     assert np.degrees(np.abs(axial[inner]).max()) < 12.0
+
+
+def test_a_force_its_file_gives_a_foot_is_that_foot_s_and_the_others_the_nearest():
+    """plate_contacts: two forces on no plate surface (OpenSim ExternalForces), both with their
+    centre of pressure under the left foot; the first's file applies it to the right foot
+    (plates.applied_to), so its contact is the right foot's; the second, unassigned, is the
+    left's, the foot nearest its centre of pressure."""
+    frames = np.arange(1, 51)
+    n = len(frames)
+    feet = {"left": {"heel": np.tile([0.0, 0.1, 0.0], (n, 1)), "toe": np.tile([0.2, 0.1, 0.0], (n, 1))},
+            "right": {"heel": np.tile([0.6, -0.1, 0.0], (n, 1)), "toe": np.tile([0.8, -0.1, 0.0], (n, 1))}}
+    loaded = (frames >= 10) & (frames < 30)
+    rows = [pd.DataFrame({"plate": plate, "frame": frames, "time_s": (frames - 1) / RATE,
+                          "fz_n": np.where(loaded, 600.0, 0.0), "cop_x_m": np.where(loaded, 0.1, np.nan),
+                          "cop_y_m": np.where(loaded, 0.1, np.nan)}) for plate in (1, 2)]
+    geometry = pd.DataFrame({"plate": [1, 2], "centre_z_m": np.nan, "applied_to": ["right", None],
+                             **{f"corner{k}_{a}_m": np.nan for k in range(1, 5) for a in "xy"}})
+    contacts = gait_events.plate_contacts(pd.concat(rows), feet, frames, RATE, gait_events.GaitOptions(20.0), geometry)
+    assert [(c[0], c[1], c[2], c[3]) for c in contacts] == [(1, "right", 10, 30), (2, "left", 10, 30)]

@@ -72,7 +72,8 @@ def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
     dt : float
         Sampling interval, s.
     vmax : (k,) array_like
-        The largest rate of change of each column, units of x per s.
+        The largest rate of change of each column (positive), units of x per s; one value per
+        column of x, or one for all.
 
     Returns
     -------

@@ -256,8 +256,9 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     opts : GaitOptions
         The force threshold and the shortest contact.
     geometry : pandas.DataFrame or None, optional
-        The capture's ``plates`` rows (corners and ``centre_z_m``, m); without them the foot is the one
-        nearest the centre of pressure and no plate is a floor plate.
+        The capture's ``plates`` rows (corners and ``centre_z_m``, m; ``applied_to``, the foot a
+        plate's own file gives it); without them the foot is the one nearest the centre of pressure
+        and no plate is a floor plate.
     analog : pandas.DataFrame or None, optional
         The capture's ``force_plates`` rows (``plate``, ``sample``, ``time_s`` (s), ``fz_n`` (N)), at the
         analog rate.

@@ -525,7 +525,8 @@ def support_polygons(feet: dict, down: dict) -> list:
     -------
     list of (k, 2) ndarray or None
         Per frame, the hull's corners (lab x, y), m, counter-clockwise from the one of least x
-        (then y); None with no foot down or a degenerate (collinear) set.
+        (then y); None with no foot down, a down corner unseen (not finite), or a degenerate
+        (collinear) set.
 
     References
     ----------
@@ -572,7 +573,7 @@ def support_polygons(feet: dict, down: dict) -> list:
     a, b = P[rows[:, None], np.maximum(hull, 0)], P[rows[:, None], np.maximum(nxt, 0)]
     area2 = np.where(hull >= 0, a[..., 0] * b[..., 1] - b[..., 0] * a[..., 1], 0.0).sum(axis=1)
     # a frame with an unseen down corner, or fewer than 3 corners, or no area (collinear) has none
-    has = (size >= 3) & (area2 > 2e-12) & (np.isfinite(P).all(axis=2) | ~ok).all(axis=1)
+    has = (size >= 3) & (area2 > 2e-12) & (np.isfinite(P).all(axis=2) | ~ok).all(axis=1) & ~open_
     return [P[i, hull[i, :size[i]]] if has[i] else None for i in range(n)]
 
 
@@ -987,10 +988,11 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
     by_output = dict(tuple(outputs[outputs["output"].isin(wanted)].groupby("output", sort=False)))
     by_dof = dict(tuple(loads[loads.known].groupby(["joint", "dof"], sort=False)))
     stances = {}
-    for S, down in (("L", "left_down"), ("R", "right_down")):
+    ours_down = {S: _down_frames(stability, side) for S, side in (("L", "left"), ("R", "right"))}
+    for S in "LR":
         stances[S] = vendor_stance(by_output.get(f"{S}GroundReactionForce"), S)
-        if stances[S] is None and stability is not None and not stability.empty:
-            stances[S] = stability.loc[stability[down].astype(bool), "frame"].to_numpy()
+        if stances[S] is None:
+            stances[S] = ours_down[S]
     for joint, maps in PIG_MOMENTS.items():
         for side, S in (("l", "L"), ("r", "R")):
             stance = stances[S]
@@ -1016,24 +1018,29 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
                     rows.append(row)
     # OpenSim's inverse dynamics beside the capture (ingest: "opensim:<coordinate>_moment", N m):
     # the generalised force on its coordinate, ours on our DOF times the coordinate's sign
-    stances = {S: (None if stability is None or stability.empty else
-                   stability.loc[stability[down].astype(bool), "frame"].to_numpy())
-               for S, down in (("l", "left_down"), ("r", "right_down"))}
     for (joint, dof), (coordinate, sign, plane) in OPENSIM_REFERENCE.items():
-        for side in "lr":
+        for side, S in (("l", "L"), ("r", "R")):
             name = f"{coordinate}_{side}_moment"
-            ref, ours = by_output.get(f"opensim:{name}"), by_dof.get((f"{joint}_{side}", dof))
-            if ref is None or ours is None:
+            ref, mine = by_output.get(f"opensim:{name}"), by_dof.get((f"{joint}_{side}", dof))
+            if ref is None or mine is None:
                 continue
-            if stances[side] is not None:
-                ours = ours[ours.frame.isin(stances[side])]
+            stance = ours_down[S]
+            if stance is not None:
+                mine = mine[mine.frame.isin(stance)]
             r = pd.Series(ref["x"].to_numpy() / body_mass_kg, index=ref["frame"].to_numpy())
-            o = pd.Series(ours["torque_nm_per_kg"].to_numpy() * sign, index=ours["frame"].to_numpy())
+            o = pd.Series(mine["torque_nm_per_kg"].to_numpy() * sign, index=mine["frame"].to_numpy())
             row = comparison(cid, "moment", f"{joint}_{side}", dof, plane, name, o, r, "N m/kg", 5,
-                             "all" if stances[side] is None else "stance", reference="opensim")
+                             "all" if stance is None else "stance", reference="opensim")
             if row:
                 rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _down_frames(stability: pd.DataFrame | None, side: str) -> np.ndarray | None:
+    """The frames ``analyse``'s ``stability`` rows have the ``side`` foot down; None without rows."""
+    if stability is None or stability.empty:
+        return None
+    return stability.loc[stability[f"{side}_down"].astype(bool), "frame"].to_numpy()
 
 
 # Plug-in Gait's joint moments are the negative of our joint torques about the same axes (the

@@ -7,10 +7,11 @@ and the walking direction are kept.
 """
 from __future__ import annotations
 
+import posixpath
 import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 import pandas as pd
@@ -105,15 +106,20 @@ def storage_outputs(mot: pd.DataFrame, cid: str, rate: float, n_frames: int, t0:
 
     A storage sampled at the capture's rate (OpenSim's IK) gives its rows at the frames of their
     times: a row more than a quarter of a frame from one, or past the capture's ``n_frames``, is
-    left out, and a frame is taken once (files round their times). One resampled (OpenSim's ID
-    writes its own time step) is interpolated linearly at the frames inside its time span.
-    Units by the column's name: ``*_moment`` N m, ``*_force`` N, a translation (``*_tx`` ...) m,
-    else a rotation in deg (converted where the file says ``inDegrees=no``)."""
+    left out, and a frame is taken once (files round their times). One resampled (its mean time
+    step 1 % or more off the capture's: OpenSim's ID writes its own) is interpolated linearly at
+    the frames inside its time span. Units by the column's name: ``*_moment`` N m (kind
+    ``moment``), ``*_force`` N (``force``), a translation (``*_tx`` ...) m, else a rotation in deg
+    (converted where the file says ``inDegrees=no``). OpenSimFileError without a ``time``
+    column or with times not finite and increasing."""
     if "time" not in mot.columns:
         raise OpenSimFileError("no 'time' column")
     t = mot["time"].to_numpy(float)
+    if not np.isfinite(t).all() or (np.diff(t) <= 0).any():
+        raise OpenSimFileError("its times are not finite and increasing")
     at = (t - t0) * rate
-    if len(t) > 1 and abs(np.median(np.diff(t)) * rate - 1.0) > 0.01:
+    # the mean step: files round their times (gait2354's 60 Hz rows step 0.016 and 0.017 s)
+    if len(t) > 1 and abs((t[-1] - t[0]) / (len(t) - 1) * rate - 1.0) > 0.01:
         frames = np.arange(max(1, int(np.ceil(at.min() - 1e-9)) + 1), min(n_frames, int(np.floor(at.max() + 1e-9)) + 1) + 1)
         value = lambda c: np.interp(frames - 1, at, mot[c].to_numpy(float))  # noqa: E731
     else:
@@ -130,7 +136,8 @@ def storage_outputs(mot: pd.DataFrame, cid: str, rate: float, n_frames: int, t0:
                 else "m" if c.endswith(("_tx", "_ty", "_tz")) else "deg")
         v = value(c)
         rows.append(pd.DataFrame({"capture_id": cid, "frame": frames, "time_s": (frames - 1) / rate,
-                                  "output": f"opensim:{c}", "kind": "angle" if unit == "deg" else "scalar",
+                                  "output": f"opensim:{c}",
+                                  "kind": {"deg": "angle", "N m": "moment", "N": "force"}.get(unit, "scalar"),
                                   "x": np.degrees(v) if unit == "deg" and radians else v, "y": np.nan, "z": np.nan,
                                   "unit": unit}))
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
@@ -183,11 +190,18 @@ def external_wrenches(mot: pd.DataFrame, loads: list[dict], name: str) -> list[d
     return out
 
 
+FOOT_BODIES = ("calcn", "talus", "toes", "foot", "hallux")    # OpenSim's gait models' foot bodies
+
+
 def body_side(body: str) -> str | None:
-    """The foot an OpenSim body belongs to, by its name's side suffix or prefix (``calcn_r``,
-    ``toes_l``, ``r_foot``): ``"left"``, ``"right"``, or None where the name does not say."""
-    m = re.search(r"(?:^|[_.])([lr])(?:$|[_.])", (body or "").strip().lower())
-    return None if m is None else {"l": "left", "r": "right"}[m.group(1)]
+    """The foot an OpenSim foot body is, by its name's side suffix or prefix (``calcn_r``,
+    ``toes_l``, ``r_foot``): ``"left"``, ``"right"``, or None where the name does not say or
+    the body is not a foot's (``hand_r``, ``femur_l``)."""
+    name = (body or "").strip().lower()
+    m = re.search(r"(?:^|[_.])([lr])(?:$|[_.])", name)
+    if m is None or not any(f in name for f in FOOT_BODIES):
+        return None
+    return {"l": "left", "r": "right"}[m.group(1)]
 
 
 def trc_markers_m(trc: Trc) -> np.ndarray:
@@ -199,15 +213,15 @@ SETUP_TOOLS = ("ScaleTool", "InverseKinematicsTool", "InverseDynamicsTool")
 
 
 def read_setup(text: str, name: str) -> dict | None:
-    """What an OpenSim Scale, IK or ID setup says of its subject: ``subject`` (a Scale or IK
-    tool's name), ``marker_files`` (the TRC names it reads; for an ID setup, the walk it is of: its
-    coordinates file's without ``_ik``, and the tool's name, as ``.trc``), for a ScaleTool
+    """What an OpenSim Scale, IK or ID setup says of its subject: ``tool`` (its element's tag),
+    ``subject`` (a Scale or IK tool's name), ``marker_files`` (the TRC names it reads; for an ID setup, the walk it is of: its
+    coordinates file's without ``_ik``, else the tool's name, as ``.trc``), for a ScaleTool
     ``mass_kg`` and ``height_m`` (OpenSim writes the height in mm; -1 or 0 is unset), for an
     InverseKinematicsTool ``marker_weights``: marker name -> its task's weight (0 where the task
     is not applied; a marker without a task is not fitted), None where it has no marker task in
     the file (a task set in a file of its own is not read), and for an InverseDynamicsTool
-    ``id_results``: where it writes its generalised forces, relative to the setup's folder.
-    None for other XML."""
+    ``id_results``: where it writes its generalised forces, relative to the setup's folder
+    (``results_path``; None where that leaves the folder). None for other XML."""
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
@@ -219,12 +233,14 @@ def read_setup(text: str, name: str) -> dict | None:
                     if (el.text or "").strip() and (el.text or "").strip().lower() != "unassigned"})
     results = None
     if tool.tag == "InverseDynamicsTool":
-        text = lambda tag, default: (tool.findtext(tag) or "").strip() or default  # noqa: E731
-        coords = Path(text("coordinates_file", "unassigned")).name
-        walks = {coords[:-len("_ik.mot")] if coords.endswith("_ik.mot") else Path(coords).stem, tool.get("name") or ""}
-        files = sorted(w + ".trc" for w in walks if w and w != "unassigned")
-        folder = text("results_directory", ".").replace("\\", "/")
-        results = (PurePosixPath(folder) / text("output_gen_force_file", "inverse_dynamics.sto")).as_posix()
+        setting = lambda tag, default: (tool.findtext(tag) or "").strip() or default  # noqa: E731
+        coords = PureWindowsPath(setting("coordinates_file", "unassigned")).name     # either separator
+        walk = coords[:-len("_ik.mot")] if coords.endswith("_ik.mot") else PurePosixPath(coords).stem
+        # the coordinates file says whose walk it is; the tool's name only where it does not
+        if not walk or walk.lower() == "unassigned":
+            walk = (tool.get("name") or "").strip()
+        files = [walk + ".trc"] if walk else []
+        results = results_path(setting("results_directory", "."), setting("output_gen_force_file", "inverse_dynamics.sto"))
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
     weights = None
@@ -236,10 +252,21 @@ def read_setup(text: str, name: str) -> dict | None:
             weights[(task.get("name") or "").strip()] = w if applied and w else 0.0
     # an ID tool is named for its walk (gait2354's "subject01_walk1"), not its subject
     subject = None if tool.tag == "InverseDynamicsTool" else (tool.get("name") or "").strip() or None
-    return {"subject": subject, "marker_files": files,
+    return {"tool": tool.tag, "subject": subject, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
             "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None,
             "marker_weights": weights, "id_results": results}
+
+
+def results_path(folder: str, name: str) -> str | None:
+    """Where an OpenSim tool's results file lies relative to its setup's folder (POSIX). An
+    absolute ``folder`` (a setup saved by the GUI: ``C:\\...\\Results``) is taken as the folder
+    of that name beside the setup; None where the path leaves the setup's folder (``..``)."""
+    parts = PureWindowsPath(folder.strip().replace("/", "\\"))
+    if parts.anchor:
+        parts = PureWindowsPath(parts.name)
+    out = posixpath.normpath(posixpath.join(parts.as_posix(), PureWindowsPath(name.strip()).name))
+    return None if out == ".." or out.startswith("../") else out
 
 
 def _positive_number(text: str | None) -> float | None:
@@ -256,12 +283,9 @@ def _rows(data: np.ndarray, na: str) -> list[str]:
     data = np.asarray(data, float)
     # Python's float repr is about twice as fast as numpy's float-to-str (Dragon4)
     rows = ["\t".join(map(repr, r)) for r in data.tolist()]
-    bad = ~np.isfinite(data)
-    for i in np.flatnonzero(bad.any(axis=1)):
-        cells = rows[i].split("\t")
-        for j in np.flatnonzero(bad[i]):
-            cells[j] = na
-        rows[i] = "\t".join(cells)
+    # a finite number's repr holds no "nan" or "inf": the non-finite cells replaced as text
+    for i in np.flatnonzero(~np.isfinite(data).all(axis=1)):
+        rows[i] = rows[i].replace("nan", na).replace("-inf", na).replace("inf", na)
     return rows
 
 

@@ -125,8 +125,10 @@ def _trc_tables(path: Path, cid: str, opts: IngestOptions, id_results: tuple | N
     ik = path.with_name(path.stem + "_ik.mot")
     # OpenSim's own inverse kinematics and dynamics of this walk: its references
     results = [(ik.name, ik.read_text(errors="replace"), "inverse kinematics")] if ik.exists() else []
-    if id_results:
-        results.append((*id_results, "inverse dynamics"))
+    if id_results and id_results[1] is not None:
+        results.append((id_results[0], id_results[1], "inverse dynamics"))
+    elif id_results:
+        notes.append(id_results[2])
     outputs = []
     for name, text, what in results:
         try:
@@ -185,13 +187,24 @@ def ingest_capture(raw, relpath: str, derived: Path, opts: IngestOptions, force:
     """Ingest one capture of RAW (a path or an fsspec URL, pipeline.io.rawfs), with OpenSim's
     inverse dynamics of it where an ID setup says it wrote them (``id_results``, a RAW path).
     Returns (its captures row, whether anything was written)."""
-    text = rawfs.read_text(raw, id_results) if id_results else None
+    reference = None
+    if id_results:
+        # a reference beside the walk: never its end, nor the run's
+        try:
+            text = rawfs.read_text(raw, id_results)
+            why = None if text is not None else "not found"
+        except (OSError, UnicodeDecodeError) as exc:
+            text, why = None, f"not read ({type(exc).__name__}: {exc})"
+        reference = (id_results, text, why and f"{id_results}: its InverseDynamicsTool setup's results, {why}; "
+                                               "the walk has no OpenSim inverse dynamics reference")
     with rawfs.local(raw, relpath) as path:
-        return _ingest_file(path, relpath, derived, opts, force, None if text is None else (id_results, text))
+        return _ingest_file(path, relpath, derived, opts, force, reference)
 
 
 def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, force: bool,
                  id_results: tuple | None) -> tuple[dict, bool]:
+    """Ingest the local file ``path`` (RAW/``relpath``); ``id_results``: (RAW path, its text or
+    None, why not read or None) of OpenSim's inverse dynamics of it, or None."""
     ident = path_identity(relpath)
     cid = ident["capture_id"]
     state_path = derived / "state" / "ingest" / f"{cid}.json"
@@ -199,7 +212,8 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
     key = {"sha256": sha, "version": INGEST_VERSION, "options": asdict(opts), "relpath": relpath,
            "beside": {p.name: store.sha256_file(p) for p in _companions(path) if p.exists()}}
     if id_results:
-        key["id_results"] = {id_results[0]: hashlib.sha256(id_results[1].encode()).hexdigest()}
+        rel, text, _ = id_results
+        key["id_results"] = {rel: None if text is None else hashlib.sha256(text.encode()).hexdigest()}
     old = store.read_json(state_path)
     if not force and old and old.get("key") == key and all((derived / p).exists() for p in old.get("outputs", [])):
         return old["row"], False
@@ -241,12 +255,12 @@ SETUP_NAME = re.compile(r"(setup|scale)", re.IGNORECASE)
 
 
 def opensim_setups(raw) -> tuple[dict, list[str]]:
-    """TRC relpath -> what an OpenSim Scale or IK setup beside it says of its subject
+    """TRC relpath -> what an OpenSim Scale, IK or ID setup beside it says of its subject
     (``subject_name``; from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``; from an
     InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``; from an
-    InverseDynamicsTool ``id_results``, the RAW path of its results, not a captures column);
-    and the setups that could not be read, with why."""
-    out, bad = {}, []
+    InverseDynamicsTool ``id_results``, the RAW path of its results, not a captures column; a
+    walk two ID setups name has none); and the setups that could not be read, with why."""
+    out, bad, claims = {}, [], {}
     for rel in rawfs.discover(raw, (".xml",)):
         if not SETUP_NAME.search(rel.rsplit("/", 1)[-1]):
             continue
@@ -268,7 +282,16 @@ def opensim_setups(raw) -> tuple[dict, list[str]]:
                 info["ik_marker_weights"] = json.dumps(st["marker_weights"], sort_keys=True)
                 info["ik_weights_source"] = rel
             if st["id_results"]:
+                claims.setdefault(folder + trc, []).append(rel)
                 info["id_results"] = posixpath.normpath(folder + st["id_results"])
+        if st["tool"] == "InverseDynamicsTool" and not st["id_results"]:
+            bad.append(f"{rel}: its results lie outside its folder; not read as a walk's reference")
+    # two ID setups of one walk: which results are its reference is not ours to guess
+    for trc, rels in claims.items():
+        if len(rels) > 1:
+            bad.append(f"{trc}: InverseDynamicsTool setups {', '.join(rels)} all name this walk; none of their "
+                       "results is read as its reference (keep one setup per walk)")
+            del out[trc]["id_results"]
     return out, bad
 
 
