@@ -5,12 +5,12 @@ from pipeline.core import filters
 
 
 def test_a_rate_limited_step_is_a_ramp_at_the_limit_and_a_slow_signal_is_untouched():
-    dt, vmax = 0.01, np.array([5.0, 5.0])
+    dt, vmax = 0.01, 5.0
     x = np.zeros((101, 2))
     x[50:, 0] = 1.0                                  # a step of 1 in one sample
     x[:, 1] = 0.2 * np.sin(np.linspace(0, np.pi, 101))   # at most 0.63 /s: under the limit
-    y = filters.rate_limit(x, dt, vmax)
-    assert np.abs(np.diff(y, axis=0)).max() <= vmax[0] * dt + 1e-12
+    y = np.column_stack([filters.rate_limit(x[:, k], dt, vmax) for k in range(2)])
+    assert np.abs(np.diff(y, axis=0)).max() <= vmax * dt + 1e-12
     assert np.allclose(y[:, 1], x[:, 1])
     # the mean of a ramp lagging the step and one leading it (0.05 a sample each): from sample
     # 30 to 70, symmetric about the step

@@ -58,41 +58,36 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     return out.reshape(x.shape)
 
 
-def rate_limit(x: np.ndarray, dt: float, vmax: np.ndarray) -> np.ndarray:
+def rate_limit(x: np.ndarray, dt: float, vmax: float) -> np.ndarray:
     """x with no step faster than vmax per second, centred on the original.
 
     The mean of x limited running forward (each sample within vmax dt of its predecessor, which
     lags) and running backward (which leads), so the limited curve is centred on the original.
-    Sequential by nature: a loop over samples, column by column.
+    Sequential by nature: a loop over samples, on Python floats (numpy's per-sample call costs
+    ten times the arithmetic).
 
     Parameters
     ----------
-    x : (n, k) array_like
-        Samples along axis 0, any unit.
+    x : (n,) array_like
+        Samples, any unit.
     dt : float
         Sampling interval, s.
-    vmax : (k,) array_like
-        The largest rate of change of each column (positive), units of x per s; one value per
-        column of x, or one for all.
+    vmax : float
+        The largest rate of change (positive), units of x per s.
 
     Returns
     -------
-    (n, k) ndarray
+    (n,) ndarray
         The rate-limited samples, float, in the unit of ``x``.
     """
-    x = np.asarray(x, dtype=float)
-    step = np.broadcast_to(np.asarray(vmax, float) * dt, x.shape[1:])
-    out = np.empty((2, *x.shape))
-    for j in np.ndindex(x.shape[1:]):
-        col, s = x[(slice(None), *j)].tolist(), float(step[j])
-        # on Python floats: numpy's per-sample call costs ten times the arithmetic
-        for k, samples in enumerate((col, col[::-1])):
-            y = samples[:]
-            for i in range(1, len(y)):
-                d = y[i] - y[i - 1]
-                y[i] = y[i - 1] + (s if d > s else -s if d < -s else d)
-            out[(k, slice(None), *j)] = y if k == 0 else y[::-1]
-    return 0.5 * (out[0] + out[1])
+    s = float(vmax) * dt
+    out = []
+    for samples in (np.asarray(x, float).tolist(), np.asarray(x, float)[::-1].tolist()):
+        for i in range(1, len(samples)):
+            d = samples[i] - samples[i - 1]
+            samples[i] = samples[i - 1] + (s if d > s else -s if d < -s else d)
+        out.append(samples)
+    return 0.5 * (np.array(out[0]) + np.array(out[1][::-1]))
 
 
 def envelope(x: np.ndarray, w: int) -> np.ndarray:

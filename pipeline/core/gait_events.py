@@ -302,7 +302,8 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
             if not ok:
                 continue
             at = [rows[i] for i in ok]
-            on = [s for s in sides.LETTER if int(plate) in over[s] and over[s][int(plate)][at].mean() > 0.8]
+            on = [] if int(plate) in assigned else [s for s in sides.LETTER if int(plate) in over[s]
+                                                    and over[s][int(plate)][at].mean() > 0.8]
             if int(plate) in assigned:
                 side = assigned[int(plate)]
             elif len(on) == 1:

@@ -984,15 +984,16 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
     signs = signs or MOMENT_SIGNS
     # grouped once: filtering the tables' string columns for each comparison costs more than it
     wanted = {S + name for S in "LR" for name in ["GroundReactionForce"] + [m[1] for ms in PIG_MOMENTS.values() for m in ms]}
-    wanted |= {f"opensim:{c}_{s}_moment" for c, _, _ in OPENSIM_REFERENCE.values() for s in "lr"}
+    wanted |= {f"opensim:{c}_{s}_moment" for c, _, _ in OPENSIM_REFERENCE.values() for s in sides.LETTERS}
     by_output = dict(tuple(outputs[outputs["output"].isin(wanted)].groupby("output", sort=False)))
     by_dof = dict(tuple(loads[loads.known].groupby(["joint", "dof"], sort=False)))
     stances = {}
-    ours_down = {S: _down_frames(stability, side) for S, side in (("L", "left"), ("R", "right"))}
-    for S in "LR":
+    ours_down = {s: _down_frames(stability, sides.NAME[s]) for s in sides.LETTERS}
+    for s in sides.LETTERS:
+        S = s.upper()
         stances[S] = vendor_stance(by_output.get(f"{S}GroundReactionForce"), S)
         if stances[S] is None:
-            stances[S] = ours_down[S]
+            stances[S] = ours_down[s]
     for joint, maps in PIG_MOMENTS.items():
         for side, S in (("l", "L"), ("r", "R")):
             stance = stances[S]
@@ -1019,12 +1020,12 @@ def moment_validation(cid: str, loads: pd.DataFrame, outputs: pd.DataFrame | Non
     # OpenSim's inverse dynamics beside the capture (ingest: "opensim:<coordinate>_moment", N m):
     # the generalised force on its coordinate, ours on our DOF times the coordinate's sign
     for (joint, dof), (coordinate, sign, plane) in OPENSIM_REFERENCE.items():
-        for side, S in (("l", "L"), ("r", "R")):
+        for side in sides.LETTERS:
             name = f"{coordinate}_{side}_moment"
             ref, mine = by_output.get(f"opensim:{name}"), by_dof.get((f"{joint}_{side}", dof))
             if ref is None or mine is None:
                 continue
-            stance = ours_down[S]
+            stance = ours_down[side]
             if stance is not None:
                 mine = mine[mine.frame.isin(stance)]
             r = pd.Series(ref["x"].to_numpy() / body_mass_kg, index=ref["frame"].to_numpy())

@@ -451,7 +451,7 @@ def retarget(hb: bp.Biped, rb: bp.Biped, mapping: Mapping, t: np.ndarray, Qh: np
         if not carrying[i - 7]:   # a leg's is only the IK's first guess
             # a joint that does not carry the walk is clamped to its speed limit at the walk's
             # own pace, not a reason to slow the walk
-            c = filters.rate_limit(c[:, None], np.sqrt(k) * dt_h, vlim[i - 7:i - 6] / SPEED_MARGIN)[:, 0]
+            c = filters.rate_limit(c, np.sqrt(k) * dt_h, vlim[i - 7] / SPEED_MARGIN)
             changed = ~np.isclose(c, v, rtol=0.0, atol=1e-9)
             clamps += int(changed.sum())
             worst = max(worst, float(np.abs(c - v).max()))

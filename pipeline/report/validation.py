@@ -42,8 +42,8 @@ def markdown(con, source: str) -> str:
     lines = ["# Validation", "",
              "Rendered by `gaitware docs --validation DERIVED` from that database's `validation` table; not",
              "edited by hand. Each row of `validation` compares one capture's joint angle or moment with a",
-             "reference's own output for it (Vicon Plug-in Gait: `vicon_pig`; OpenSim's inverse kinematics beside",
-             "a walk: `opensim`), over the frames both have",
+             "reference's own output for it (Vicon Plug-in Gait: `vicon_pig`; OpenSim's inverse kinematics and",
+             "dynamics beside a walk: `opensim`), over the frames both have",
              "(moments: over stance). How the comparison is made: [methods/kinematics.md](methods/kinematics.md),",
              "[methods/dynamics.md](methods/dynamics.md).", "",
              f"Made from: {source}; {summary['captures'].max() if len(summary) else 0} captures at most per DOF.", ""]

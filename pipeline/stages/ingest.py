@@ -254,13 +254,13 @@ def _ingest_file(path: Path, relpath: str, derived: Path, opts: IngestOptions, f
 SETUP_NAME = re.compile(r"(setup|scale)", re.IGNORECASE)
 
 
-def opensim_setups(raw) -> tuple[dict, list[str]]:
+def opensim_setups(raw) -> tuple[dict, dict, list[str]]:
     """TRC relpath -> what an OpenSim Scale, IK or ID setup beside it says of its subject
     (``subject_name``; from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``; from an
-    InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``; from an
-    InverseDynamicsTool ``id_results``, the RAW path of its results, not a captures column; a
-    walk two ID setups name has none); and the setups that could not be read, with why."""
-    out, bad, claims = {}, [], {}
+    InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``: captures
+    columns); TRC relpath -> the RAW path of an InverseDynamicsTool's results of it (none for a
+    walk two ID setups name); and the setups that could not be read, with why."""
+    out, results, bad, claims = {}, {}, [], {}
     for rel in rawfs.discover(raw, (".xml",)):
         if not SETUP_NAME.search(rel.rsplit("/", 1)[-1]):
             continue
@@ -283,7 +283,7 @@ def opensim_setups(raw) -> tuple[dict, list[str]]:
                 info["ik_weights_source"] = rel
             if st["id_results"]:
                 claims.setdefault(folder + trc, []).append(rel)
-                info["id_results"] = posixpath.normpath(folder + st["id_results"])
+                results[folder + trc] = posixpath.normpath(folder + st["id_results"])
         if st["tool"] == "InverseDynamicsTool" and not st["id_results"]:
             bad.append(f"{rel}: its results lie outside its folder; not read as a walk's reference")
     # two ID setups of one walk: which results are its reference is not ours to guess
@@ -291,8 +291,8 @@ def opensim_setups(raw) -> tuple[dict, list[str]]:
         if len(rels) > 1:
             bad.append(f"{trc}: InverseDynamicsTool setups {', '.join(rels)} all name this walk; none of their "
                        "results is read as its reference (keep one setup per walk)")
-            del out[trc]["id_results"]
-    return out, bad
+            del results[trc]
+    return out, results, bad
 
 
 RAW_RECORD = "state/raw.json"     # the RAW the last ingest read: what sql --out never writes into
@@ -328,9 +328,8 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
     scope = lambda rel: rel.split("/")[0] if "/" in rel and rel.split("/")[0] in (cfgs.keys() | cfg_errors.keys()) else ""  # noqa: E731
     blocked = {rel: cfg_errors[scope(rel)] for rel in rels if scope(rel) in cfg_errors}
     todo = [rel for rel in rels if rel not in blocked]
-    setups, bad_setups = opensim_setups(raw)
-    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force,
-                                                              setups.get(rel, {}).get("id_results")))
+    setups, id_results, bad_setups = opensim_setups(raw)
+    results = parallel.run_units("ingest", [(ingest_capture, (raw, rel, derived, opts, force, id_results.get(rel)))
                                             for rel in todo],
                                  failed=lambda res: res[0]["status"] != "ok")
     rows = [row for row, _ in results]
@@ -338,7 +337,7 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
               "error": err, "kind": None, "ingest_version": INGEST_VERSION} for rel, err in blocked.items()]
     for row in rows:
         for k, v in setups.get(row["relpath"], {}).items():
-            if v is not None and k != "id_results" and (k != "subject_name" or not row.get("subject_name")):
+            if v is not None and (k != "subject_name" or not row.get("subject_name")):
                 row[k] = v
     who = identity.assign(rows, cfgs)
     for row in rows:

@@ -87,11 +87,17 @@ def human_walk(derived: Path, row: dict) -> tuple:
         model = synthesize.body(derived, synthesize.WalkSpec(**state["key"]["spec"]))[0]
     angles, pose, stab, zmp = (walk_rows(derived, t, row) for t in WALK_TABLES)
     frames, Q = gait_events.configurations_from_tables(model, angles, pose)
+    t = pose.sort_values("frame")["time_s"].to_numpy()
+    return (model, frames, t, Q, *walk_support(stab, zmp, frames))
+
+
+def walk_support(stab: pd.DataFrame, zmp: pd.DataFrame, frames: np.ndarray) -> tuple[dict, np.ndarray]:
+    """(feet down: side letter -> (n,) bool, target ZMP (n, 2) m) at ``frames`` of a walk's
+    ``stability`` and ``zmp`` rows."""
     stab = stab.set_index("frame").reindex(frames)
     down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
-    t = pose.sort_values("frame")["time_s"].to_numpy()
     target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
-    return model, frames, t, Q, down, target
+    return down, target
 
 
 def robot_tables(rb: bp.Biped, mapping: Mapping, row: dict, frames: np.ndarray, r: Retargeted, opts: RetargetOptions) -> dict:

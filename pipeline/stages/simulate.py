@@ -81,10 +81,8 @@ def walk(derived: Path, row: dict, before: bool = True) -> tuple:
         model, params = robots.load(name)
         b = bp.of_robot(model, params)
         frames, t, Q = _trajectory(derived, row, model, row["variant"])
-        stab = retarget.walk_rows(derived, "stability", row).set_index("frame").reindex(frames)
-        down = {"l": stab["left_down"].fillna(False).to_numpy(bool), "r": stab["right_down"].fillna(False).to_numpy(bool)}
-        zmp = retarget.walk_rows(derived, "zmp", row)
-        target = zmp[zmp.source == "target"].set_index("frame").reindex(frames)[["x_m", "y_m"]].to_numpy()
+        down, target = retarget.walk_support(retarget.walk_rows(derived, "stability", row),
+                                             retarget.walk_rows(derived, "zmp", row), frames)
     else:
         # the human's walk as the retarget reads it: its tables once, not again here
         model, frames, t, Q, down, target = retarget.human_walk(derived, row)
