@@ -5,6 +5,7 @@ Prints `bench: name = value unit` lines. One core: BLAS threads are pinned to 1.
 """
 import json
 import os
+import sys
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -12,7 +13,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from common import G2354, SHARED, best_of, gait2354_folder  # noqa: E402
+from common import G2354, ROOT, SHARED, best_of, gait2354_folder  # noqa: E402
 
 from pipeline.body import human, markersets
 from pipeline.core import (
@@ -23,6 +24,9 @@ from pipeline.io import opensim_files
 from pipeline.io.c3dfile import read_c3d  # noqa: E402
 from pipeline.io.c3dtables import point_tables, subject_parameters  # noqa: E402
 from pipeline.stages import fit, kinematics  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tests"))
+import opensim_tools  # noqa: E402 - the tests' OpenSim helpers (imports opensim only when called)
 
 
 def trc_long(path):
@@ -51,7 +55,9 @@ def ours_on_gait2354():
     # a 73-frame run takes ~30 ms: the best of many is the stable figure
     best, sol = best_of(lambda: joint_angles.solve_capture(model, walk, rate, **inputs), 40)
     r = sol["residuals"][:, sol["tracked"]]
-    return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r))
+    each = {lab: float(np.sqrt(np.nanmean(sol["residuals"][:, k] ** 2))) for k, lab in enumerate(sol["labels"])
+            if sol["tracked"][k]}
+    return len(sol["frames"]) / best, float(np.sqrt(np.nanmean(r ** 2))), float(np.nanmax(r)), each
 
 
 def opensim_on_gait2354():
@@ -63,7 +69,9 @@ def opensim_on_gait2354():
         dt, _ = best_of(tool.run, 5)
         mot = opensim_files.read_mot(work / "subject01_walk1_ik.mot")
         e = opensim_files.read_mot(next(work.glob("*marker_errors*.sto")))
-    return len(mot) / dt, float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2))), float(e["marker_error_max"].max())
+        each = opensim_tools.marker_rms_m(work / "subject01_simbody.osim", work / "subject01_walk1_ik.mot",
+                                          work / "subject01_walk1.trc")
+    return len(mot) / dt, float(np.sqrt(np.mean(e["marker_error_RMS"] ** 2))), float(e["marker_error_max"].max()), each
 
 
 def plugingait_walk(cal_name, motion_name):
@@ -109,17 +117,28 @@ def main():
         print(f"  {name}: marker RMS {r * 1000:.2f} mm")
     print(f"bench: ik_plugingait_marker_rms_mm = {np.mean(list(rms_pig.values())) * 1000:.2f} mm  "
           f"(mean over {len(rms_pig)} Plug-in Gait motion trials)")
-    fps, rms, mx = ours_on_gait2354()
+    fps, rms, mx, ours = ours_on_gait2354()
     print(f"bench: ik_gait2354_frames_per_s = {fps:.0f} frames/s")
     print(f"bench: ik_gait2354_marker_rms_mm = {rms * 1000:.1f} mm (max {mx * 1000:.0f} mm)")
     try:
-        ofps, orms, omx = opensim_on_gait2354()
+        ofps, orms, omx, theirs = opensim_on_gait2354()
     except ImportError:
         print("bench: opensim not installed (pip install opensim); the comparison is skipped")
         return
     print(f"bench: opensim_ik_frames_per_s = {ofps:.0f} frames/s")
     print(f"bench: opensim_ik_marker_rms_mm = {orms * 1000:.1f} mm (max {omx * 1000:.0f} mm)")
     print(f"bench: ik_vs_opensim_x = {fps / ofps:.1f} x")
+    # marker by marker, each model's own fit: the torso's four (the acromia are not rigid against
+    # the static) apart from the pelvis and legs
+    both = sorted(set(ours) & set(theirs))
+    torso = [m for m in both if m in ("Top.Head", "Sternum", "L.Acromium", "R.Acromium")]
+    legs = [m for m in both if m not in torso]
+    group = lambda d, names: 1000 * float(np.sqrt(np.mean([d[n] ** 2 for n in names])))  # noqa: E731
+    print(f"bench: ik_gait2354_legs_marker_rms_mm = {group(ours, legs):.1f} mm  ({len(legs)} pelvis and leg markers)")
+    print(f"bench: opensim_ik_legs_marker_rms_mm = {group(theirs, legs):.1f} mm")
+    print(f"bench: ik_gait2354_torso_marker_rms_mm = {group(ours, torso):.1f} mm  ({', '.join(torso)})")
+    print(f"bench: opensim_ik_torso_marker_rms_mm = {group(theirs, torso):.1f} mm")
+    print(f"bench: ik_gait2354_markers_closer_than_opensim = {sum(ours[m] < theirs[m] for m in both)} of {len(both)}")
 
 
 if __name__ == "__main__":

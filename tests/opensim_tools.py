@@ -8,6 +8,7 @@ import pandas as pd
 
 from pipeline.body import osim
 from pipeline.io import opensim_files
+from pipeline.io.units import length_factor
 
 LEGS = ("hip", "knee", "ankle")
 
@@ -54,12 +55,22 @@ def angle_rms_deg(ours: pd.DataFrame, theirs: pd.DataFrame) -> dict:
     return out
 
 
-def stance_rms_nm_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, stability: pd.DataFrame, mass_kg: float) -> dict:
+START_UP_S = 0.05     # OpenSim's coordinate filter starts up over the first and last 50 ms
+
+
+def stance_rms_nm_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, stability: pd.DataFrame, mass_kg: float,
+                         start_up_s: float = START_UP_S) -> dict:
     """Per leg coordinate, the RMS of our torque - OpenSim's over its side's stance (``stability``'s
-    ``left_down``/``right_down``), where ours is known, N m/kg."""
+    ``left_down``/``right_down``), where ours is known, N m/kg; the frames within ``start_up_s``
+    of either end of the capture are left out: there OpenSim's low-pass filter of the
+    coordinates is starting up (on gait2354's walk, which starts in the right foot's stance, its
+    hip flexion moment rises from 27 to 43 N m over the first three frames at 60 Hz where its own
+    unfiltered run and ours stay at 33-46 and 37-41)."""
     _same_times(ours, theirs)
     st = stability[stability["variant"] == "as_measured"].sort_values("frame")
-    down = {"l": st["left_down"].to_numpy(bool), "r": st["right_down"].to_numpy(bool)}
+    t = ours["time"].to_numpy()
+    inside = (t > t[0] + start_up_s - 1e-9) & (t < t[-1] - start_up_s + 1e-9)
+    down = {"l": st["left_down"].to_numpy(bool) & inside, "r": st["right_down"].to_numpy(bool) & inside}
     out = {}
     for c in ours.columns[1:]:
         joint, side = c.split("_")[:2]
@@ -145,3 +156,30 @@ def body_kinematics_com(folder: Path, capture: str, model_file: str, out: Path) 
     pos = opensim_files.read_mot(out / "bk_BodyKinematics_pos_global.sto")   # a dot in the name would cut it
     xyz = pos[["center_of_mass_X", "center_of_mass_Y", "center_of_mass_Z"]].to_numpy()
     return pos["time"].to_numpy(), xyz @ opensim_files.Y_UP_TO_Z_UP.T
+
+
+def marker_rms_m(model_file: Path, motion_file: Path, trc_file: Path) -> dict:
+    """Each marker's RMS distance, m, between where OpenSim's model puts it in the motion (its
+    coordinates, degrees where rotational) and where the TRC saw it, over the motion's times
+    (the nearest TRC row); markers the TRC lacks are left out."""
+    import opensim
+    model = opensim.Model(str(model_file))
+    state = model.initSystem()
+    motion = opensim.TimeSeriesTable(str(motion_file))
+    labels, coords, markers = list(motion.getColumnLabels()), model.getCoordinateSet(), model.getMarkerSet()
+    trc = opensim_files.read_trc(Path(trc_file))
+    seen = trc.xyz * length_factor(trc.units)
+    names = [markers.get(i).getName() for i in range(markers.getSize()) if markers.get(i).getName() in trc.labels]
+    err = {n: [] for n in names}
+    for i, t in enumerate(motion.getIndependentColumn()):
+        row = motion.getRowAtIndex(i)
+        for j, lab in enumerate(labels):
+            if coords.contains(lab):
+                c = coords.get(lab)
+                c.setValue(state, np.radians(row[j]) if c.getMotionType() == 1 else row[j], False)
+        model.realizePosition(state)
+        k = int(np.argmin(np.abs(trc.times - t)))
+        for n in names:
+            p = markers.get(n).getLocationInGround(state)
+            err[n].append(np.linalg.norm([p.get(0), p.get(1), p.get(2)] - seen[k, trc.labels.index(n)]))
+    return {n: float(np.sqrt(np.nanmean(np.square(e)))) for n, e in err.items()}

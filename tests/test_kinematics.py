@@ -260,3 +260,28 @@ def test_a_force_its_file_gives_a_foot_is_that_foot_s_and_the_others_the_nearest
                              **{f"corner{k}_{a}_m": np.nan for k in range(1, 5) for a in "xy"}})
     contacts = gait_events.plate_contacts(pd.concat(rows), feet, frames, RATE, gait_events.GaitOptions(20.0), geometry)
     assert [(c[0], c[1], c[2], c[3]) for c in contacts] == [(1, "right", 10, 30), (2, "left", 10, 30)]
+
+
+def test_a_marker_put_back_elsewhere_on_its_segment_drifts_by_what_it_moved():
+    """marker_rigidity: three markers on one joint and two on another, seen rigidly moved about
+    (the walk) except one, 50 mm further from its partners along their line in every frame: that
+    marker and its partner on the line drift by 50 mm, the third by what its own distances moved;
+    the other segment's markers by nothing; a marker alone on its joint is NaN."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.core import ik
+    from pipeline.core.joint_angles import marker_rigidity
+    offset = np.array([[0.0, 0, 0], [0.1, 0, 0], [0, 0.2, 0], [0, 0, 0], [0, 0.3, 0], [0.05, 0.05, 0.05]])
+    mm = ik.MarkerModel(labels=list("ABCDEF"), joint=np.array([1, 1, 1, 2, 2, 3]), offset=offset,
+                        support=np.zeros((6, 1), bool), segment=["s1"] * 3 + ["s2"] * 2 + ["s3"])
+    n = 40
+    turns = Rotation.random(n, random_state=1).as_matrix()
+    seen = np.einsum("nij,mj->nmi", turns, offset) + np.random.default_rng(2).normal(size=(n, 1, 3))
+    moved = offset.copy()
+    moved[1, 0] += 0.05                                 # B: 50 mm further from A along A-B
+    seen[:, 1] = np.einsum("nij,j->ni", turns, moved[1]) + (seen[:, 0] - np.einsum("nij,j->ni", turns, offset[0]))
+    seen[:5, 3] = np.nan                                # D unseen a while: its median over the rest
+    got = marker_rigidity(mm, seen)
+    bc = np.linalg.norm(moved[1] - offset[2]) - np.linalg.norm(offset[1] - offset[2])
+    np.testing.assert_allclose(got[:5], [0.05, 0.05, bc, 0.0, 0.0], atol=1e-12)
+    assert np.isnan(got[5])

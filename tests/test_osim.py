@@ -1,5 +1,7 @@
 """Issue 23: the digital human as an OpenSim model (pipeline/body/osim.py), checked by OpenSim
 itself (``pip install opensim``; the tests skip where it is not installed)."""
+import json
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -209,9 +211,11 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
     """OpenSim's InverseDynamicsTool with the exported model, our _ik.mot, the _grf.mot with its
     ExternalLoads (each plate's wrench on the foot our dynamics gave it) and the exported setup (our
     6 Hz cutoff on the coordinates) reproduces our hip, knee and ankle torques during each side's
-    stance to under 0.02 N m/kg RMS per coordinate on every Plug-in Gait capture (measured worst
-    0.015-0.016 over the labs' layouts), and to 0.03 on OpenSim's gait2354 walk (measured 0.027;
-    0.051 while its ExternalForces sat on a plate at the lab's origin).
+    stance to under 0.02 N m/kg RMS per coordinate on every Plug-in Gait capture and on OpenSim's
+    gait2354 walk, away from the first and last 50 ms where OpenSim's coordinate filter starts up
+    (opensim_tools.START_UP_S). Measured worst per capture 0.006-0.016 over the labs' layouts, and
+    0.018 at gait2354's right hip (0.027 with its first frames, 0.051 while its ExternalForces
+    sat on a plate at the lab's origin).
     At least one walk faces -x, its heading past 180 deg in the .mot (unwrapped: wrapped,
     OpenSim's splines made the jump an acceleration of 800 N m/kg)."""
     import opensim_tools
@@ -230,9 +234,7 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
         assert len(rms) >= 8, (cid, rms)
         worst[cid] = max(rms.items(), key=lambda kv: kv[1])
     assert len(worst) >= 10 and turned >= 1          # a walk facing -x: its heading passes 180 deg
-    # OpenSim's gait2354 walk (60 Hz markers) differs more: measured 0.027 at the right hip, not
-    # yet explained (issue 23 open), held where it is
-    over = {cid: w for cid, w in worst.items() if w[1] >= (0.03 if "gait2354" in cid else 0.02)}
+    over = {cid: w for cid, w in worst.items() if w[1] >= 0.02}
     assert not over, over
 
 
@@ -325,34 +327,17 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     hip and knee, which the markers decide, agree within 5 deg RMS (measured 1.1-4.0: two
     different models on the same markers). Moments, in our stance: each ExternalForce is the foot
     its ExternalLoads names (a stance without it had 5 and 11 known frames), the sagittal ones
-    correlate over 0.95 (measured 0.955-0.999) within 0.3 N m/kg RMS (measured 0.04-0.23)."""
-    import contextlib
-    import shutil
-
-    from conftest import shared_path
-
-    from pipeline.stages import dynamics, fit, gait, ingest, kinematics
-    raw, derived = tmp_path / "raw", tmp_path / "derived"
-    folder = raw / "g2354"
-    shutil.copytree(shared_path("opensim-gait2354"), folder)
-    assert ingest.run(raw, derived)["written"] == 2
-    with contextlib.chdir(folder):
-        opensim.ScaleTool("subject01_Setup_Scale.xml").run()
-        opensim.InverseKinematicsTool("subject01_Setup_IK.xml").run()
-        opensim.InverseDynamicsTool("subject01_Setup_InverseDynamics.xml").run()
-    assert (folder / "subject01_walk1_ik.mot").exists()
-    assert (folder / "ResultsInverseDynamics" / "inverse_dynamics.sto").exists()
-    assert ingest.run(raw, derived)["written"] == 1
-    fit.run(derived, raw=raw)
-    kinematics.run(derived)
-    gait.run(derived)
-    dynamics.run(derived)
-    catalog.build(derived)
-    con = catalog.connect(derived)
-    v = con.execute("SELECT quantity, joint, dof, reference_output, rms, corr, n_frames FROM validation "
-                    "WHERE reference = 'opensim'").df().set_index(["quantity", "joint", "dof"])
-    applied = con.execute("SELECT applied_to FROM plates WHERE capture_id LIKE '%walk1' ORDER BY plate").df()
-    con.close()
+    correlate over 0.95 (measured 0.955-0.999) within 0.3 N m/kg RMS (measured 0.04-0.23).
+    The fit set beside OpenSim's scaled model (subject01_simbody.osim, which its Scale wrote):
+    the thighs within 5 mm (measured 1.4, 2.9), the hip centres 30-45 mm anterior of OpenSim's
+    (measured 35.7, 38.9). The markers, each where its model puts it over OpenSim's IK frames
+    (0.4-1.6 s): the 27 on the pelvis and legs fit ours closer (measured 9.0 mm RMS against
+    OpenSim's 11.4); the acromia fit neither model (72, 90 mm ours; 62, 78 OpenSim's): they are
+    78 mm further apart in the walk than in the static, which capture_quality says."""
+    raw, derived = _opensim_run_on_gait2354(tmp_path)
+    v = _measured(raw, derived)
+    with catalog.connect(derived) as con:
+        applied = con.execute("SELECT applied_to FROM plates WHERE capture_id LIKE '%walk1' ORDER BY plate").df()
     assert applied.applied_to.tolist() == ["right", "left"]            # calcn_r, calcn_l
     a = v.loc["angle"]
     assert len(a) == 12 and (a.n_frames == 73).all()             # 0.4-1.6 s at 60 Hz, both sides
@@ -366,3 +351,174 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     sagittal = m.loc[[(f"{j}_{s}", d) for j, d in (("hip", "flexion"), ("knee", "flexion"), ("ankle", "dorsiflexion"))
                       for s in "lr"]]
     assert (sagittal["corr"] > 0.95).all() and (sagittal["rms"] < 0.3).all(), sagittal
+    assert len(v.loc["segment_mass"]) == 9 and len(v.loc["joint_centre"]) == 6
+    assert all(v.loc[("segment_length", f"thigh_{k}", "length"), "rms"] < 0.005 for k in "lr")
+    hip_x = [v.loc[("joint_centre", f"hip_{k}", "x"), "mean_diff"] for k in "lr"]
+    assert all(0.03 < x < 0.045 for x in hip_x), hip_x
+    assert v.loc[("joint_centre", "hip_r", "x"), "reference_output"].startswith(
+        "g2354/subject01_simbody.osim: hip_r, its pelvis laid onto ours by L.ASIS, R.ASIS, V.Sacral")
+    # the markers: ours closer on the pelvis and legs; the acromia fit neither (not rigid against the static)
+    import opensim_tools
+    folder = raw / "g2354"
+    theirs = opensim_tools.marker_rms_m(folder / "subject01_simbody.osim", folder / "subject01_walk1_ik.mot",
+                                        folder / "subject01_walk1.trc")
+    with catalog.connect(derived) as con:
+        ours = con.execute("SELECT marker, sqrt(avg(residual_m * residual_m)) AS rms FROM marker_residuals "
+                           "WHERE capture_id LIKE '%walk1' AND frame BETWEEN 25 AND 97 GROUP BY marker").df().set_index("marker").rms
+        why = con.execute("SELECT reasons FROM capture_quality WHERE capture_id LIKE '%walk1' AND stage = 'kinematics'").fetchone()[0]
+    torso = ["Top.Head", "Sternum", "L.Acromium", "R.Acromium"]
+    both = sorted(set(theirs) & set(ours.index))
+    assert len(both) == 31, both
+    group = lambda d, names: float(np.sqrt(np.mean([d[n] ** 2 for n in names])))  # noqa: E731
+    legs = [n for n in both if n not in torso]
+    assert group(ours, legs) < group(theirs, legs) - 0.001, (group(ours, legs), group(theirs, legs))
+    assert min(ours[n] for n in ("L.Acromium", "R.Acromium")) > 0.05 and min(theirs[n] for n in ("L.Acromium", "R.Acromium")) > 0.05
+    assert why.startswith("markers not rigid against the static: L.Acromium, R.Acromium (their distance on the segment "
+                          "changed by up to 78 mm"), why
+
+
+def test_opensim_s_hips_moved_onto_ours_take_away_the_hip_flexion_moment_s_offset(tmp_path):
+    """Why ours has 0.2 N m/kg more hip flexion moment in stance than OpenSim's ID of its own model:
+    the hip centres (ours Harrington's regression, 36-39 mm anterior of the scaled generic
+    pelvis's). With OpenSim's hips put where ours are (laid onto its pelvis by the pelvis markers)
+    and its IK and ID run again, the hip flexion moment's RMS falls from over 0.15 N m/kg
+    (measured 0.23, 0.23) to under 0.1 (measured 0.074, 0.092) and its mean difference from +0.21
+    to under 0.05 (measured -0.006, +0.022); the fit's hip rows read the moved model as ours."""
+    raw, derived = _opensim_run_on_gait2354(tmp_path)
+    before = _measured(raw, derived).loc["moment"].loc[[(f"hip_{k}", "flexion") for k in "lr"]]
+    assert (before["rms"] > 0.15).all() and (before["mean_diff"] > 0.15).all(), before
+    model = raw / "g2354" / "subject01_simbody.osim"
+    text = model.read_text()
+    for k in "lr":
+        start = text.index('<PhysicalOffsetFrame name="pelvis_offset">', text.index(f'<CustomJoint name="hip_{k}">'))
+        a, b = text.index("<translation>", start) + len("<translation>"), text.index("</translation>", start)
+        text = text[:a] + " ".join(repr(float(x)) for x in ours_hips_in_opensim(derived, k)) + text[b:]
+    model.write_text(text)
+    _opensim_run_on_gait2354(tmp_path, tools=("InverseKinematicsTool", "InverseDynamicsTool"))
+    after = _measured(raw, derived)
+    assert all(after.loc[("joint_centre", f"hip_{k}", d), "rms"] < 1e-6 for k in "lr" for d in "xyz")
+    moved = after.loc["moment"].loc[[(f"hip_{k}", "flexion") for k in "lr"]]
+    assert (moved["rms"] < 0.1).all() and (moved["mean_diff"].abs() < 0.05).all(), moved
+
+
+SETUPS = {"ScaleTool": "Scale", "InverseKinematicsTool": "IK", "InverseDynamicsTool": "InverseDynamics"}
+
+
+def _opensim_run_on_gait2354(tmp_path, tools=tuple(SETUPS)):
+    """OpenSim's gait2354 folder in RAW (ingested once as it ships), then OpenSim's own ``tools``
+    run on its setups there. Returns (RAW, DERIVED)."""
+    import contextlib
+    import shutil
+
+    from conftest import shared_path
+
+    from pipeline.stages import ingest
+    raw, derived = tmp_path / "raw", tmp_path / "derived"
+    folder = raw / "g2354"
+    if not folder.exists():
+        shutil.copytree(shared_path("opensim-gait2354"), folder)
+        assert ingest.run(raw, derived)["written"] == 2
+    with contextlib.chdir(folder):
+        for tool in tools:
+            getattr(opensim, tool)(f"subject01_Setup_{SETUPS[tool]}.xml").run()
+    assert (folder / "subject01_walk1_ik.mot").exists()
+    assert (folder / "ResultsInverseDynamics" / "inverse_dynamics.sto").exists()
+    assert ingest.run(raw, derived)["written"] == 1           # the walk: OpenSim's results beside it are new
+    return raw, derived
+
+
+def _measured(raw, derived):
+    """Fit to dynamics on what ingest read, and capture_quality; the ``validation`` rows against
+    OpenSim, indexed by quantity, joint and DOF."""
+    from pipeline.stages import dynamics, fit, gait, kinematics
+    from pipeline.store import quality
+    fit.run(derived, raw=raw)
+    kinematics.run(derived)
+    gait.run(derived)
+    dynamics.run(derived)
+    quality.refresh(derived)
+    with catalog.connect(derived) as con:
+        return con.execute("SELECT quantity, joint, dof, reference_output, rms, mean_diff, corr, n_frames FROM validation "
+                           "WHERE reference = 'opensim'").df().set_index(["quantity", "joint", "dof"])
+
+
+def ours_hips_in_opensim(derived, side: str) -> np.ndarray:
+    """Our hip centre on ``side`` in OpenSim's scaled pelvis: the inverse of the laying-on that
+    validation's joint_centre rows report (pelvis markers of both models), m."""
+    from pipeline.core.ik import kabsch
+    with catalog.connect(derived) as con:
+        seg = con.execute("SELECT * FROM segments").df().set_index("segment")
+        res = con.execute("SELECT * FROM fit_residuals WHERE segment = 'pelvis'").df().set_index("marker")
+        model = json.loads(con.execute("SELECT opensim_model FROM captures WHERE opensim_model IS NOT NULL").fetchone()[0])
+    common = sorted(m for m, x in model["markers"].items() if x["body"] == "pelvis" and m in res.index)
+    r, t = kabsch(np.array([model["markers"][m]["location_m"] for m in common]),
+                                    res.loc[common, ["offset_x_m", "offset_y_m", "offset_z_m"]].to_numpy(float))
+    return r.T @ (seg.loc[f"thigh_{side}", ["joint_x_m", "joint_y_m", "joint_z_m"]].to_numpy(float) - t)
+
+
+def _centres_at_zero(path) -> dict:
+    """OpenSim's own joint centres with every coordinate at zero: joint -> (its child frame's
+    origin in the parent body, in the child body), m."""
+    om, state = _load(path)
+    coords = om.getCoordinateSet()
+    for i in range(coords.getSize()):
+        coords.get(i).setValue(state, 0.0, False)
+    om.realizePosition(state)
+    out = {}
+    for j in (om.getJointSet().get(i) for i in range(om.getJointSet().getSize())):
+        child = j.getChildFrame()
+        at = lambda f: np.array([child.findStationLocationInAnotherFrame(state, opensim.Vec3(0), f).get(k)  # noqa: E731
+                                 for k in range(3)])
+        out[j.getName()] = (at(j.getParentFrame().findBaseFrame()), at(child.findBaseFrame()))
+    return out
+
+
+def test_an_osim_read_as_numbers_has_opensim_s_own_joint_centres_and_splines(sample_db, tmp_path):
+    """pipeline.io.osim_model against OpenSim evaluating the same files: every joint's centre in
+    its parent and child bodies with the coordinates at zero, on gait2354's generic model (its
+    knee a SimmSpline of the knee angle) and on our exported human (offset frames turned), to
+    1e-12 m, and on gait2354 with its knee's femur frame turned and moved (so the spline's
+    translation is turned into the femur); SimmSplines through random knots, inside and beyond
+    them, to 1e-9, and piecewise-linear functions at zero."""
+    from conftest import shared_path
+
+    from pipeline.io import osim_model
+    derived, _ = sample_db
+    con = catalog.connect(derived)
+    sub = con.execute("SELECT subject_id, model_path FROM subjects WHERE status = 'ok' ORDER BY 1 LIMIT 1").df().iloc[0]
+    con.close()
+    ours = tmp_path / "subject.osim"
+    ours.write_text(osim.model_xml(human.load_urdf(derived / sub["model_path"]), sub["subject_id"]))
+    generic = shared_path("opensim-gait2354", "gait2354_simbody.osim")
+    text = generic.read_text()
+    knee = text.index('<PhysicalOffsetFrame name="femur_r_offset">', text.index('<CustomJoint name="knee_r">'))
+    end = text.index("</PhysicalOffsetFrame>", knee)
+    frame = text[knee:end].replace("<translation>0 0 0</translation>", "<translation>0.01 -0.02 0.03</translation>")
+    turned = tmp_path / "turned.osim"
+    turned.write_text(text[:knee] + frame.replace("<orientation>0 0 0</orientation>", "<orientation>0.3 -0.2 0.5</orientation>")
+                      + text[end:])
+    assert turned.read_text() != text
+    for path in (generic, ours, turned):
+        read = osim_model.read_model(path.read_text(), path.name)["joints"]
+        theirs = _centres_at_zero(path)
+        assert set(read) == set(theirs)
+        for name, (in_parent, in_child) in theirs.items():
+            np.testing.assert_allclose(read[name]["in_parent_m"], in_parent, atol=1e-12, err_msg=f"{path.name} {name}")
+            np.testing.assert_allclose(read[name]["in_child_m"], in_child, atol=1e-12, err_msg=f"{path.name} {name}")
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 4, 6, 12):
+        x, y = np.sort(rng.uniform(-3, 3, n)), rng.normal(size=n)
+        spline = opensim.SimmSpline()
+        for a, b in zip(x, y):
+            spline.addPoint(float(a), float(b))
+        for at in np.r_[rng.uniform(-4, 4, 40), x]:
+            assert osim_model.fmm_spline(x, y, at) == pytest.approx(spline.calcValue(opensim.Vector(1, float(at))), abs=1e-9)
+        # a piecewise-linear translation at zero, inside or beyond its knots
+        line = opensim.PiecewiseLinearFunction()
+        for a, b in zip(x, y):
+            line.addPoint(float(a), float(b))
+        text = (f"<PiecewiseLinearFunction><x>{' '.join(map(repr, x.tolist()))}</x>"
+                f"<y>{' '.join(map(repr, y.tolist()))}</y></PiecewiseLinearFunction>")
+        from test_scaled_model import _knee
+        read = osim_model.read_model(_knee(text), "k.osim")["joints"]["knee_r"]["in_parent_m"][1]
+        assert read == pytest.approx(line.calcValue(opensim.Vector(1, 0.0)), abs=1e-12)

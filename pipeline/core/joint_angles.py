@@ -12,6 +12,7 @@ instead of riding on its forward tilt and its stride-frequency obliquity and rot
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -373,7 +374,8 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
         ``"iterations"`` (n,) IK iterations; ``"labels"`` the M marker labels; ``"seen"``
         (n, M) bool, marker seen in the frame; ``"known"`` segment -> (n,) bool, whether the
         segment has the markers it needs in the frame (``min_markers``); ``"markered"`` the
-        set of segments with markers; ``"tracked"`` (M,) bool, the marker is fitted.
+        set of segments with markers; ``"tracked"`` (M,) bool, the marker is fitted;
+        ``"rigidity"`` (M,) ``marker_rigidity``, m.
 
     Raises
     ------
@@ -393,7 +395,44 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
         Q = held_torso(model, Q, rate_hz)
     return {"frames": p.frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
-            "tracked": p.weights > 0}
+            "tracked": p.weights > 0, "rigidity": marker_rigidity(mm, Y)}
+
+
+def marker_rigidity(mm: ik.MarkerModel, targets: np.ndarray) -> np.ndarray:
+    """How far each marker's distances to the others on its segment drifted from the static.
+
+    A rigid segment keeps its markers' distances; the fitted model keeps those of the static it
+    was fitted on. A marker that moved on the skin, or was put back elsewhere, between the
+    static and the walk changes them, and no pose of the rigid model fits it.
+
+    Parameters
+    ----------
+    mm : pipeline.core.ik.MarkerModel
+        The model's markers (their offsets on their joints, as fitted on the static).
+    targets : (n, M, 3) ndarray
+        The capture's markers in those M slots, m (NaN where unseen).
+
+    Returns
+    -------
+    (M,) ndarray
+        Per marker, the largest change over the other markers on its segment (its joint) of
+        their distance: its median over the frames that see both against the model's, m; NaN
+        for a marker alone on its segment or never seen with another. A pair's change is each
+        of the two markers', so one moved marker raises its partners too.
+    """
+    a, b = np.nonzero((mm.joint[:, None] == mm.joint[None, :]) & np.triu(np.ones((len(mm.joint),) * 2, bool), 1))
+    out = np.full(len(mm.joint), np.nan)
+    if len(a) == 0:
+        return out
+    model_d = np.linalg.norm(mm.offset[a] - mm.offset[b], axis=1)
+    seen = np.linalg.norm(targets[:, a] - targets[:, b], axis=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)       # a pair never seen together: NaN
+        change = np.abs(np.nanmedian(seen, axis=0) - model_d)
+    for idx in (a, b):
+        ok = np.isfinite(change)
+        np.fmax.at(out, idx[ok], change[ok])
+    return out
 
 
 def held_torso(model, Q: np.ndarray, rate_hz: float, cutoff_hz: float = TORSO_HOLD_HZ) -> np.ndarray:
@@ -690,7 +729,7 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
     dict or None
         The row: ``capture_id``, ``quantity``, ``joint``, ``dof``, ``plane``, ``reference``,
         ``reference_output``, ``rms``, ``max_abs`` and ``mean_diff`` of ours
-        minus the vendor's (in ``units``), ``corr`` (Pearson correlation), ``n_frames``,
+        minus the vendor's (in ``units``), ``ours_mean`` and ``reference_mean``, ``corr`` (Pearson correlation), ``n_frames``,
         ``units`` and ``phase``; None where fewer than ``min_frames`` frames are in common.
     """
     if not (ours.index.is_unique and ref.index.is_unique):
@@ -707,7 +746,8 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
     return {"capture_id": cid, "quantity": quantity, "joint": joint, "dof": dof, "plane": plane,
             "reference": reference, "reference_output": reference_output,
             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
-            "mean_diff": float(diff.mean()), "corr": float(np.corrcoef(a, b)[0, 1]),
+            "mean_diff": float(diff.mean()), "ours_mean": float(a.mean()), "reference_mean": float(b.mean()),
+            "corr": float(np.corrcoef(a, b)[0, 1]),
             "n_frames": int(len(io)), "units": units, "phase": phase}
 
 
@@ -804,7 +844,8 @@ def capture_tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFram
         (base position m, quaternion), ``"marker_residuals"`` (m, seen markers only),
         ``"kinematics_quality"`` (per marker and ``"all"`` tracked markers: RMS and maximum
         residual m, frames seen, total and dropped, neutral segments, cutoff Hz, mean
-        iterations) and ``"validation"`` (``validation_rows``).
+        iterations, ``rigidity_m`` (``marker_rigidity``, m: the largest of any tracked marker
+        for ``"all"``)) and ``"validation"`` (``validation_rows``).
     """
     frames, Q, res = sol["frames"], sol["Q"], sol["residuals"]
     t = (frames - 1) / rate
@@ -821,15 +862,18 @@ def capture_tables(model, cid: str, rate: float, sol: dict, outputs: pd.DataFram
     dropped = int((~sol["known"].get("pelvis", np.zeros(len(frames), bool))).sum())
     q_rows = []
     tracked = sol.get("tracked", np.ones(len(sol["labels"]), bool))
+    rigid = sol.get("rigidity", np.full(len(sol["labels"]), np.nan))
     for k, lab in enumerate(sol["labels"] + ["all"]):
         r = res[:, k] if lab != "all" else res[:, tracked].ravel()
         r = r[np.isfinite(r)]
+        drift = rigid[k] if lab != "all" else (np.nanmax(rigid[tracked]) if np.isfinite(rigid[tracked]).any() else np.nan)
         q_rows.append({"capture_id": cid, "marker": lab, "rms_m": float(np.sqrt(np.mean(r ** 2))) if len(r) else None,
                        "max_m": float(r.max()) if len(r) else None, "frames_seen": int(len(r)) if lab != "all"
                        else int(sol["seen"].any(axis=1).sum()),
                        "frames_total": len(frames), "frames_dropped": dropped,
                        "tracked": bool(tracked[k]) if lab != "all" else True,
                        "neutral_segments": neutral, "cutoff_hz": opts.cutoff_hz,
-                       "mean_iterations": float(sol["iterations"].mean())})
+                       "mean_iterations": float(sol["iterations"].mean()),
+                       "rigidity_m": None if not np.isfinite(drift) else float(drift)})
     return {"joint_angles": angles, "pelvis_pose": pose, "marker_residuals": resid,
             "kinematics_quality": pd.DataFrame(q_rows), "validation": validation_rows(cid, angles, outputs)}

@@ -220,8 +220,10 @@ def read_setup(text: str, name: str) -> dict | None:
     InverseKinematicsTool ``marker_weights``: marker name -> its task's weight (0 where the task
     is not applied; a marker without a task is not fitted), None where it has no marker task in
     the file (a task set in a file of its own is not read), and for an InverseDynamicsTool
-    ``id_results``: where it writes its generalised forces, relative to the setup's folder
-    (``results_path``; None where that leaves the folder). None for other XML."""
+    ``id_results``: where it writes its generalised forces, and for a ScaleTool ``scaled_model``:
+    the model it writes (its MarkerPlacer's, else its ModelScaler's ``output_model_file``, of
+    the one that is applied), both relative to the setup's folder (``results_path``; None where
+    that leaves the folder or nothing is written). None for other XML."""
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
@@ -241,6 +243,16 @@ def read_setup(text: str, name: str) -> dict | None:
             walk = (tool.get("name") or "").strip()
         files = [walk + ".trc"] if walk else []
         results = results_path(setting("results_directory", "."), setting("output_gen_force_file", "inverse_dynamics.sto"))
+    model = None
+    if tool.tag == "ScaleTool":
+        for step in ("MarkerPlacer", "ModelScaler"):
+            el = tool.find(step)
+            out = (el.findtext("output_model_file") or "").strip() if el is not None else ""
+            if el is not None and (el.findtext("apply") or "true").strip().lower() != "false" \
+                    and out and out.lower() != "unassigned":
+                where = PureWindowsPath(out.replace("/", "\\"))     # either separator; its folder kept
+                model = results_path(str(where.parent), where.name)
+                break
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
     weights = None
@@ -255,7 +267,7 @@ def read_setup(text: str, name: str) -> dict | None:
     return {"tool": tool.tag, "subject": subject, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
             "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None,
-            "marker_weights": weights, "id_results": results}
+            "marker_weights": weights, "id_results": results, "scaled_model": model}
 
 
 def results_path(folder: str, name: str) -> str | None:

@@ -155,8 +155,9 @@ def capture_page(con, cid: str, ref: dict | None = None, verdicts: dict | None =
     res = _q(con, "SELECT variant, round(peak_force_n, 1) AS peak_force_n, force_pass, round(peak_moment_nm, 1) AS "
                   "peak_moment_nm, moment_pass FROM residual_summary WHERE capture_id = ?", (cid,))
     parts += ["<h2>Residuals (OpenSim's guidelines: force &lt; 25 N, moment &lt; 75 N m)</h2>", table(res, key=["variant"])]
-    val = _q(con, "SELECT reference, quantity, joint, dof, plane, reference_output, round(rms, 2) AS rms, "
-                  "round(max_abs, 2) AS max_abs, round(corr, 3) AS corr, units, phase, n_frames FROM validation "
+    val = _q(con, "SELECT reference, quantity, joint, dof, plane, reference_output, round(ours_mean, 3) AS ours_mean, "
+                  "round(reference_mean, 3) AS reference_mean, round(rms, 3) AS rms, round(max_abs, 3) AS max_abs, "
+                  "round(corr, 3) AS corr, units, phase, n_frames FROM validation "
                   "WHERE capture_id = ? ORDER BY reference, quantity, plane, joint", (cid,))
     parts += ["<h2>Ours against the references' outputs (Plug-in Gait in the file, OpenSim's beside it)</h2>",
               table(val, key=["reference", "quantity", "joint", "dof"]),

@@ -10,8 +10,15 @@ SELECT v.reference, v.quantity, v.joint, v.dof, v.plane, any_value(v.units) AS u
        count(DISTINCT v.capture_id) AS captures,
        round(median(v.rms), 3) AS rms_median, round(max(v.rms), 3) AS rms_worst,
        round(median(v.corr), 3) AS corr_median
-FROM validation v
+FROM validation v WHERE v.phase IS DISTINCT FROM 'model'
 GROUP BY ALL ORDER BY v.reference, v.quantity, v.joint, v.dof
+"""
+
+MODEL_SQL = """
+SELECT v.capture_id AS fitted_on, v.quantity, v.joint, v.dof, v.units, round(v.ours_mean, 4) AS ours,
+       round(v.reference_mean, 4) AS opensim, round(v.mean_diff, 4) AS difference
+FROM validation v
+WHERE v.phase = 'model' ORDER BY v.capture_id, v.quantity, v.joint, v.dof
 """
 
 CAPTURES_SQL = """
@@ -22,6 +29,7 @@ FROM validation v
 LEFT JOIN (SELECT capture_id, CASE WHEN bool_or(status = 'failed') THEN 'failed'
                                   WHEN bool_or(status = 'implausible') THEN 'implausible' ELSE 'ok' END AS status
            FROM capture_quality GROUP BY capture_id) q USING (capture_id)
+WHERE v.phase IS DISTINCT FROM 'model'
 GROUP BY ALL ORDER BY v.reference, v.quantity, v.capture_id
 """
 
@@ -39,6 +47,7 @@ def markdown(con, source: str) -> str:
     """The page for the database on ``con`` (``source``: what it was made from, for the header)."""
     summary = con.execute(SUMMARY_SQL).df()
     captures = con.execute(CAPTURES_SQL).df()
+    models = con.execute(MODEL_SQL).df()
     lines = ["# Validation", "",
              "Rendered by `gaitware docs --validation DERIVED` from that database's `validation` table; not",
              "edited by hand. Each row of `validation` compares one capture's joint angle or moment with a",
@@ -47,12 +56,21 @@ def markdown(con, source: str) -> str:
              "(moments: over stance). How the comparison is made: [methods/kinematics.md](methods/kinematics.md),",
              "[methods/dynamics.md](methods/dynamics.md).", "",
              f"Made from: {source}; {summary['captures'].max() if len(summary) else 0} captures at most per DOF.", ""]
-    if summary.empty:
+    if summary.empty and models.empty:
         return "\n".join(lines + ["This database has no validation rows.", ""])
-    lines += ["## Per DOF", "", "RMS and correlation over the captures (median, and the worst RMS).", "",
-              markdown_table(summary), "",
-              "## Per capture", "",
-              "A capture that `capture_quality` calls implausible or failed is listed as such: its numbers are",
-              "there and wrong-looking ([quality.md](quality.md)).", "",
-              markdown_table(captures), ""]
+    if len(summary):
+        lines += ["## Per DOF", "", "RMS and correlation over the captures (median, and the worst RMS).", "",
+                  markdown_table(summary), "",
+                  "## Per capture", "",
+                  "A capture that `capture_quality` calls implausible or failed is listed as such: its numbers are",
+                  "there and wrong-looking ([quality.md](quality.md)).", "",
+                  markdown_table(captures), ""]
+    if len(models):
+        lines += ["## Fitted segments against OpenSim's scaled model", "",
+                  "Where OpenSim's ScaleTool has written its model of a subject beside the setup, the fit stage",
+                  "sets our segments beside it (`phase = 'model'`, on the capture the body was fitted on): masses",
+                  "(kg), lengths between joint centres",
+                  "with the legs straight (m), and each hip centre in our pelvis frame (m; x anterior, y superior,",
+                  "z right) once OpenSim's pelvis is laid onto ours by the pelvis markers both carry.", "",
+                  markdown_table(models), ""]
     return "\n".join(lines)

@@ -12,7 +12,7 @@ from pipeline.body import human
 from pipeline.core.inverse_dynamics import DynamicsOptions, analyse, moment_validation
 from pipeline.stages.runner import Stage
 
-DYNAMICS_VERSION = "11"
+DYNAMICS_VERSION = "12"
 
 
 TABLES = ("zmp", "zmp_agreement", "joint_loads", "residuals", "residual_summary", "stability")

@@ -3,7 +3,8 @@
 Reads ``captures``, ``markers``, ``force_plates_point`` and the lab's records in RAW
 (pipeline.io.labconfig: the subject folder's ``subject.toml``, gaitware.toml's ``[subjects.NAME]``,
 ``markers.toml`` aliases); writes ``subjects``, ``segments``, ``fit_residuals``,
-``static_choice`` and ``DERIVED/models/<subject_id>.urdf``. The static is the standing trial
+``static_choice``, ``DERIVED/models/<subject_id>.urdf`` and, where OpenSim's ScaleTool wrote a
+model of the subject (``captures.opensim_model``), ``validation`` rows of the segments against it. The static is the standing trial
 with most frames among those that fit a marker set; a stray file (an export, another program's
 output) is passed over with its reason in ``static_choice``. A subject without such a static is
 fitted on the stillest second of its first dynamic trial that fits one (``static_source =
@@ -29,15 +30,15 @@ from pipeline import store
 from pipeline.body import human, markersets, ranges
 from pipeline.body.human import STANDARD_GRAVITY as G
 from pipeline.body.markersets import MarkerSetError
-from pipeline.core import calibration
+from pipeline.core import calibration, scaled_model
 from pipeline.core.calibration import CalibrationError, SubjectInfo
 from pipeline.io import labconfig, resources
 from pipeline.stages.runner import Stage
 from pipeline.store import schema
 
-FIT_VERSION = "10"
+FIT_VERSION = "11"
 STAGE = Stage("fit", FIT_VERSION, reads=("captures", "markers", "force_plates_point"),
-              writes=("subjects", "static_choice", "segments", "fit_residuals"))
+              writes=("subjects", "static_choice", "segments", "fit_residuals", "validation"))
 
 DEFAULT_SEX = "M"
 QUIET_WINDOW_S = 1.0
@@ -447,6 +448,12 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
         for tname, df in (("segments", seg), ("fit_residuals", res)):
             outputs.append(store.write_table(derived, tname, dataset, store.safe_name(subject_id), df)
                            .relative_to(derived).as_posix())
+        opensim, notes = opensim_comparison(cid, row, caps, seg, res)
+        if len(opensim):
+            # beside the kinematics and dynamics stages' rows: one `validation` table
+            outputs.append(store.write_table(derived, "validation", dataset, f"{store.safe_name(cid)}.model",
+                                             opensim).relative_to(derived).as_posix())
+        cal.warnings.extend(notes)
         b = cal.body
         shift_mm = {side: 1e3 * float(np.linalg.norm(d)) for side, d in cal.shoulder_shift_m.items()}
         out.update({"status": "ok", "error": None, "sex": b.sex, "sex_source": src["sex"], "mass_kg": b.mass_kg,
@@ -470,13 +477,28 @@ def fit_one(derived: Path, subject_id: str, caps: pd.DataFrame, opts: FitOptions
     return out, True
 
 
+def opensim_comparison(cid: str, row: dict, caps: pd.DataFrame, seg: pd.DataFrame, res: pd.DataFrame):
+    """``validation`` rows of the fitted segments against the model OpenSim's ScaleTool wrote of
+    the subject (captures' ``opensim_model``: the static's, else another capture's), and what
+    could not be compared; none without one."""
+    found = [v for v in [row.get("opensim_model"), *caps.get("opensim_model", pd.Series(dtype=object))]
+             if isinstance(v, str)]
+    if not found:
+        return pd.DataFrame(), []
+    model = json.loads(found[0])
+    try:
+        return scaled_model.segment_validation(cid, seg, res, model, model["source"])
+    except (ValueError, KeyError, TypeError) as exc:      # numpy's LinAlgError is a ValueError
+        return pd.DataFrame(), [f"{model.get('source')}: not compared with the fitted segments ({type(exc).__name__}: {exc})"]
+
+
 def _fit_key(caps: pd.DataFrame, opts: tuple, config, record, aliases, identity: list, walks: bool) -> dict:
     """What a subject's fit is made from: the options and the lab's records, the body's
     definition, each standing trial's content, what every capture's file says of the body (the
     mass may come from a walk), the first walk (the shoulders'), and every walk's content when
     the body came (or may come) from a walk."""
     cols = [c for c in ("capture_id", "sha256", "ingest_version", "kind", "frame_count") if c in caps]
-    body = [c for c in ("capture_id", "body_mass_kg", "height_m", "body_source") if c in caps]
+    body = [c for c in ("capture_id", "body_mass_kg", "height_m", "body_source", "opensim_model") if c in caps]
     static = caps["kind"] == "static"
     return store.as_json({"version": FIT_VERSION, "options": [asdict(o) for o in opts], "config": config, "record": record,
                           "aliases": aliases, "schema": schema_digest(), "identity": identity,

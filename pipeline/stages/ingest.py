@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__, store
-from pipeline.io import c3dtables, identity, labconfig, opensim_files, rawfs
+from pipeline.io import c3dtables, identity, labconfig, opensim_files, osim_model, rawfs
 from pipeline.io.c3dfile import C3DError, read_c3d
 from pipeline.stages import parallel
 from pipeline.stages.runner import Stage
@@ -256,10 +256,12 @@ SETUP_NAME = re.compile(r"(setup|scale)", re.IGNORECASE)
 
 def opensim_setups(raw) -> tuple[dict, dict, list[str]]:
     """TRC relpath -> what an OpenSim Scale, IK or ID setup beside it says of its subject
-    (``subject_name``; from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source``; from an
-    InverseKinematicsTool ``ik_marker_weights`` (JSON) and ``ik_weights_source``: captures
-    columns); TRC relpath -> the RAW path of an InverseDynamicsTool's results of it (none for a
-    walk two ID setups name); and the setups that could not be read, with why."""
+    (``subject_name``; from a ScaleTool ``body_mass_kg``, ``height_m``, ``body_source`` and,
+    where the model it wrote lies beside it, ``opensim_model`` (JSON: its RAW path as ``source``
+    and ``osim_model.read_model``'s numbers); from an InverseKinematicsTool
+    ``ik_marker_weights`` (JSON) and ``ik_weights_source``: captures columns); TRC relpath ->
+    the RAW path of an InverseDynamicsTool's results of it (none for a walk two ID setups
+    name); and the setups that could not be read, with why."""
     out, results, bad, claims = {}, {}, [], {}
     for rel in rawfs.discover(raw, (".xml",)):
         if not SETUP_NAME.search(rel.rsplit("/", 1)[-1]):
@@ -284,6 +286,10 @@ def opensim_setups(raw) -> tuple[dict, dict, list[str]]:
             if st["id_results"]:
                 claims.setdefault(folder + trc, []).append(rel)
                 results[folder + trc] = posixpath.normpath(folder + st["id_results"])
+        if st["tool"] == "ScaleTool" and st["scaled_model"]:
+            model = _scaled_model(raw, rel, posixpath.normpath(folder + st["scaled_model"]), bad)
+            for trc in st["marker_files"] if model else []:
+                out[folder + trc]["opensim_model"] = model
         if st["tool"] == "InverseDynamicsTool" and not st["id_results"]:
             bad.append(f"{rel}: its results lie outside its folder; not read as a walk's reference")
     # two ID setups of one walk: which results are its reference is not ours to guess
@@ -293,6 +299,17 @@ def opensim_setups(raw) -> tuple[dict, dict, list[str]]:
                        "results is read as its reference (keep one setup per walk)")
             del results[trc]
     return out, results, bad
+
+
+def _scaled_model(raw, setup: str, rel: str, bad: list[str]) -> str | None:
+    """The model the ScaleTool ``setup`` wrote (``rel``), as captures' ``opensim_model`` JSON;
+    None where OpenSim has not written it yet, or it cannot be read (a note in ``bad``)."""
+    try:
+        text = rawfs.read_text(raw, rel)
+        return None if text is None else json.dumps({"source": rel, **osim_model.read_model(text, rel)}, sort_keys=True)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:        # OpenSimFileError is a ValueError
+        bad.append(f"{setup}: the model it writes cannot be read ({exc}); the fitted segments are not compared with it")
+        return None
 
 
 RAW_RECORD = "state/raw.json"     # the RAW the last ingest read: what sql --out never writes into
@@ -345,9 +362,11 @@ def run(raw: Path, derived: Path, opts: IngestOptions = IngestOptions(), force: 
         row.update({k: v for k, v in ident.items() if k != "subject_label"}, subject_name=ident["subject_label"])
     written = sum(wrote for _, wrote in results)
     written += store.forget(derived, "ingest", {r["capture_id"] for r in rows if r["relpath"] not in blocked})
-    cap = pd.DataFrame(rows, columns=[c["name"] for c in schema.contracts()["captures"]["columns"]])
+    columns = [c["name"] for c in schema.contracts()["captures"]["columns"]]
+    cap = pd.DataFrame(rows, columns=columns)
     cap_path = store.captures_path(derived)
-    digest = json.dumps(rows, sort_keys=True, default=str)
+    # the columns too: a column added to the contract is written without reading a file again
+    digest = json.dumps([columns, rows], sort_keys=True, default=str)
     cap_state = derived / "state" / "captures.json"
     if written or not cap_path.exists() or (store.read_json(cap_state) or {}).get("digest") != digest:
         store.write_parquet(cap_path, schema.to_arrow("captures", cap))

@@ -76,6 +76,12 @@ def _reasons(con, derived: Path | None = None) -> pd.DataFrame:
             [c["marker_rms"]["limit"]])
     parts += [(r.capture_id, "kinematics", f"marker RMS {1e3 * r.rms_m:.1f} mm (limit {1e3 * c['marker_rms']['limit']:.0f} mm)")
               for r in k.itertuples()]
+    d = _df(con, "SELECT capture_id, string_agg(marker, ', ' ORDER BY marker) AS markers, max(rigidity_m) AS m "
+                 "FROM kinematics_quality WHERE marker <> 'all' AND tracked AND rigidity_m > ? GROUP BY capture_id",
+            [c["marker_rigidity"]["limit"]])
+    parts += [(r.capture_id, "kinematics", f"markers not rigid against the static: {r.markers} (their distance on the "
+               f"segment changed by up to {1e3 * r.m:.0f} mm; limit {1e3 * c['marker_rigidity']['limit']:.0f} mm)")
+              for r in d.itertuples()]
     con.register("gaitware_limits", _limits())
     try:
         j = _df(con, "SELECT capture_id, arg_max(a.joint || ' ' || a.dof, share) AS dof, max(share) AS share FROM ("
