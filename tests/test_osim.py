@@ -351,12 +351,12 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     sagittal = m.loc[[(f"{j}_{s}", d) for j, d in (("hip", "flexion"), ("knee", "flexion"), ("ankle", "dorsiflexion"))
                       for s in "lr"]]
     assert (sagittal["corr"] > 0.95).all() and (sagittal["rms"] < 0.3).all(), sagittal
-    assert len(v.loc["segment_mass"]) == 9 and len(v.loc["joint_centre"]) == 6
+    assert len(v.loc["segment_mass"]) == 9 and len(v.loc["joint_centre"]) == 18       # hips, knees, ankles
     assert all(v.loc[("segment_length", f"thigh_{k}", "length"), "rms"] < 0.005 for k in "lr")
     hip_x = [v.loc[("joint_centre", f"hip_{k}", "x"), "mean_diff"] for k in "lr"]
     assert all(0.03 < x < 0.045 for x in hip_x), hip_x
     assert v.loc[("joint_centre", "hip_r", "x"), "reference_output"].startswith(
-        "g2354/subject01_simbody.osim: hip_r, its pelvis laid onto ours by L.ASIS, R.ASIS, V.Sacral")
+        "g2354/subject01_simbody.osim: hip_r, its pelvis laid onto our pelvis by L.ASIS, R.ASIS, V.Sacral")
     # the markers: ours closer on the pelvis and legs; the acromia fit neither (not rigid against the static)
     import opensim_tools
     folder = raw / "g2354"

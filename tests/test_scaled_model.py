@@ -83,10 +83,18 @@ def _phantom():
     markers = {"LASI": [0.05, 0.09, -0.13], "RASI": [0.05, 0.09, 0.13], "SACR": [-0.14, 0.09, 0.0], "LPSI": [-0.13, 0.1, -0.05]}
     res = pd.DataFrame([{"marker": k, "segment": "pelvis", "offset_x_m": v[0], "offset_y_m": v[1], "offset_z_m": v[2]}
                         for k, v in markers.items()])
+    thigh_markers = {"LKNE": [0.0, -0.44, -0.05], "LTHI": [0.05, -0.2, -0.06], "LTHB": [-0.04, -0.25, -0.05],
+                     "RKNE": [0.0, -0.44, 0.05], "RTHI": [0.05, -0.2, 0.06], "RTHB": [-0.04, -0.25, 0.05]}
+    res = pd.concat([res, pd.DataFrame([{"marker": k, "segment": f"thigh_{k[0].lower()}", "offset_x_m": v[0],
+                                         "offset_y_m": v[1], "offset_z_m": v[2]} for k, v in thigh_markers.items()])])
     turn = Rotation.from_euler("xyz", [0.3, -0.2, 0.5]).as_matrix()
     move = np.array([0.02, -0.04, 0.01])
     theirs = lambda p: turn.T @ (np.asarray(p) - move)      # noqa: E731 - our pelvis frame -> theirs
     hips = {"l": np.array([-0.03, -0.01, -0.095]), "r": np.array([-0.03, -0.01, 0.095])}
+    # the thighs: markers on both models, OpenSim's femur frame turned its own way, its knee
+    # 10 mm behind and 20 mm below ours (our thigh's origin is the hip, its knee at -0.45 m)
+    femur = Rotation.from_euler("xyz", [-0.2, 0.4, 0.1]).as_matrix()
+    in_femur = lambda p: femur.T @ (np.asarray(p) - np.array([0.0, 0.01, 0.0]))  # noqa: E731 - our thigh -> their femur
     model = {"model": "phantom",
              "bodies": {"pelvis": {"mass_kg": 11.0}, "torso": {"mass_kg": 30.0},
                         **{f"{b}_{k}": {"mass_kg": mass} for k in "lr"
@@ -94,43 +102,56 @@ def _phantom():
              "joints": {"back": {"parent": "pelvis", "child": "torso", "in_parent_m": [0, 0.1, 0], "in_child_m": [0, 0, 0]},
                         **{f"{j}_{k}": {"parent": p, "child": c, "in_parent_m": list(v), "in_child_m": [0, 0, 0]}
                            for k in "lr" for j, p, c, v in (("hip", "pelvis", f"femur_{k}", theirs(hips[k])),
-                                                            ("knee", f"femur_{k}", f"tibia_{k}", [0, -0.47, 0]),
+                                                            ("knee", f"femur_{k}", f"tibia_{k}", in_femur([-0.01, -0.47, 0])),
                                                             ("ankle", f"tibia_{k}", f"talus_{k}", [0, -0.42, 0]),
                                                             ("subtalar", f"talus_{k}", f"calcn_{k}", [-0.05, -0.04, 0]))}},
-             "markers": {k: {"body": "pelvis", "location_m": list(theirs(v))} for k, v in markers.items()}}
+             "markers": {**{k: {"body": "pelvis", "location_m": list(theirs(v))} for k, v in markers.items()},
+                         **{k: {"body": f"femur_{k[0].lower()}", "location_m": list(in_femur(v))}
+                            for k, v in thigh_markers.items()}}}
+    for k in "lr":
+        model["joints"][f"hip_{k}"]["in_child_m"] = list(in_femur([0.0, 0.0, 0.0]))
     return seg, res, model
 
 
 def test_the_phantom_s_hips_lengths_and_masses_come_out_as_they_were_made():
     seg, res, model = _phantom()
     rows, notes = scaled_model.segment_validation("s.static", seg, res, model, "s/phantom.osim")
-    assert notes == []
+    assert notes == [f"s/phantom.osim: no ankle_{k} centre (0 markers on its tibia_{k} and our shank_{k} in both models, "
+                     "3 needed)" for k in "lr"]
     v = rows.set_index(["quantity", "joint", "dof"])
     assert (v.phase == "model").all() and (v.reference == "opensim").all() and (v.n_frames == 1).all()
     for k, out in (("l", -1), ("r", 1)):
         np.testing.assert_allclose([v.loc[("joint_centre", f"hip_{k}", a), "mean_diff"] for a in "xyz"],
                                    [0.03, 0.01, -0.005 * out], atol=1e-12)
-        assert v.loc[("segment_length", f"thigh_{k}", "length"), "mean_diff"] == pytest.approx(-0.02)
+        np.testing.assert_allclose([v.loc[("joint_centre", f"knee_{k}", a), "mean_diff"] for a in "xyz"],
+                                   [0.01, 0.02, 0.0], atol=1e-12)
+        assert v.loc[("segment_length", f"thigh_{k}", "length"), "mean_diff"] == pytest.approx(0.45 - np.hypot(0.01, 0.47))
         assert v.loc[("segment_length", f"shank_{k}", "length"), "mean_diff"] == pytest.approx(0.0, abs=1e-12)
         assert v.loc[("segment_mass", f"foot_{k}", "mass"), ["ours_mean", "reference_mean"]].tolist() == pytest.approx([1.0, 1.5])
     assert v.loc[("segment_mass", "upper_body", "mass"), "mean_diff"] == pytest.approx(0.0)       # torso + head
     assert v.loc[("segment_length", "pelvis", "hip_width"), "mean_diff"] == pytest.approx(-0.01)
     assert v.loc[("segment_mass", "body", "mass"), "reference_mean"] == pytest.approx(11 + 30 + 2 * 14)
     assert v.loc[("joint_centre", "hip_r", "x"), "reference_output"].endswith("by LASI, LPSI, RASI, SACR (0.0 mm RMS)")
-    assert len(v) == 9 + 5 + 6
+    assert v.loc[("joint_centre", "knee_l", "y"), "reference_output"] == (
+        "s/phantom.osim: knee_l, its femur_l laid onto our thigh_l by LKNE, LTHB, LTHI (0.0 mm RMS)")
+    assert len(v) == 9 + 5 + 6 + 6
 
 
 def test_hips_are_not_compared_without_three_pelvis_markers_in_both_or_on_markers_in_a_line():
+    """Two pelvis markers in common: no hip rows (the knees, laid by the thighs', are compared);
+    the pelvis markers in a line: none either; each said in a note."""
     seg, res, model = _phantom()
     two = res[res.marker.isin(["LASI", "RASI"])]
     rows, notes = scaled_model.segment_validation("s.static", seg, two, model, "s/phantom.osim")
-    assert "joint_centre" not in set(rows.quantity) and "segment_length" in set(rows.quantity)
-    assert notes == ["s/phantom.osim: hip centres not compared (2 pelvis markers in both models, 3 needed)"]
-    line = res.assign(offset_y_m=0.09, offset_x_m=0.0)
-    for k in model["markers"]:
-        model["markers"][k]["location_m"] = [0.0, 0.09, res.set_index("marker").loc[k, "offset_z_m"]]
+    assert set(rows.loc[rows.quantity == "joint_centre", "joint"]) == set() and "segment_length" in set(rows.quantity)
+    assert notes[:2] == [f"s/phantom.osim: no hip_{k} centre (2 markers on its pelvis and our pelvis in both models, "
+                         "3 needed)" for k in "lr"]
+    pelvis = res[res.segment == "pelvis"]
+    line = pelvis.assign(offset_y_m=0.09, offset_x_m=0.0)
+    for k in pelvis.marker:
+        model["markers"][k]["location_m"] = [0.0, 0.09, pelvis.set_index("marker").loc[k, "offset_z_m"]]
     rows, notes = scaled_model.segment_validation("s.static", seg, line, model, "s/phantom.osim")
-    assert "joint_centre" not in set(rows.quantity) and "in a line" in notes[0]
+    assert "hip_r" not in set(rows.joint) and "in a line" in notes[0]
 
 
 def test_a_scale_setup_s_model_beside_it_is_compared_with_the_fit_and_a_broken_one_is_a_note(tmp_path):
@@ -155,7 +176,7 @@ def test_a_scale_setup_s_model_beside_it_is_compared_with_the_fit_and_a_broken_o
         warnings = con.execute("SELECT warnings FROM subjects").fetchone()[0]
     assert source == "lab/subject01/subject01_simbody.osim"
     assert set(v.capture_id) == {"lab.subject01.subject01_static"} and len(v) == 9 + 5
-    assert "lab/subject01/subject01_simbody.osim: hip centres not compared (0 pelvis markers in both models" in warnings
+    assert "lab/subject01/subject01_simbody.osim: no hip_r centre (0 markers on its pelvis and our pelvis in both models" in warnings
     assert v.loc[("segment_mass", "body", "mass"), ["ours_mean", "reference_mean"]].tolist() == pytest.approx([72.6, 75.1646], abs=1e-3)
     # the generic femur: 0.396 m; ours fitted on the markers
     assert v.loc[("segment_length", "thigh_r", "length"), "reference_mean"] == pytest.approx(0.396, abs=5e-4)
@@ -246,6 +267,8 @@ def test_a_subject_s_lengths_are_compared_where_the_joints_are_and_each_missing_
     rows, notes = scaled_model.segment_validation("s.static", seg[seg.segment != "shank_r"], res, model, "p.osim")
     lengths = set(rows.loc[rows.quantity == "segment_length", "joint"])
     assert lengths == {"thigh_r", "shank_l", "pelvis"}
-    assert notes == ["p.osim: no thigh_l length (knee_l's translation is a function not read)",
-                     "p.osim: no shank_r length (our body has no shank_r)"]
-    assert len(rows[rows.quantity == "joint_centre"]) == 6
+    assert notes[:2] == ["p.osim: no thigh_l length (knee_l's translation is a function not read)",
+                         "p.osim: no shank_r length (our body has no shank_r)"]
+    assert "p.osim: no knee_l centre (the joint into its shank is not found, or its translation is a function not read, " \
+           "or our body has no such segment)" in notes
+    assert set(rows.loc[rows.quantity == "joint_centre", "joint"]) == {"hip_l", "hip_r"}     # knee_l unknown, no shank_r

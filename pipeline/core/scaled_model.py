@@ -1,13 +1,14 @@
 """The fitted digital human against OpenSim's scaled model of the same subject: segment masses,
-segment lengths and the hip joint centres, as ``validation`` rows (``reference = 'opensim'``).
+segment lengths and the hip, knee and ankle centres, as ``validation`` rows (``reference =
+'opensim'``).
 
 OpenSim's bodies are grouped into gaitware's segments by name: ``pelvis``; ``femur`` the thigh;
 ``tibia`` (with a ``patella`` or ``fibula``) the shank; ``talus``, ``calcn`` and ``toes`` the
 foot; every other body (gait2354's ``torso`` is head, arms and trunk) the upper body. Lengths are
-between joint centres with every coordinate at zero (the straight leg). The hip centres are
-compared in our pelvis frame after the OpenSim pelvis is laid onto ours by the pelvis markers
-both models carry (least squares, Kabsch 1976), so the two pelvis frames' conventions do not
-enter.
+between joint centres with every coordinate at zero (the straight leg). A joint centre is
+compared in our parent segment's frame (the hip in the pelvis's, the knee in the thigh's, the
+ankle in the shank's) after OpenSim's parent body is laid onto it by the markers both models
+carry on it (least squares, Kabsch 1976), so the two models' frame conventions do not enter.
 """
 from __future__ import annotations
 
@@ -94,9 +95,9 @@ def segment_validation(cid: str, segments: pd.DataFrame, residuals: pd.DataFrame
     rows : pandas.DataFrame
         ``validation`` rows, ``phase = 'model'``: quantity ``segment_mass`` (kg) per segment and
         the whole body, ``segment_length`` (m; the thigh and shank between joint centres, the
-        pelvis's ``hip_width``), ``joint_centre`` (m; each hip centre's x anterior, y superior,
-        z right in our pelvis frame). ``rms`` = ``max_abs`` = the difference's size,
-        ``mean_diff`` = ours - OpenSim's, ``n_frames`` = 1.
+        pelvis's ``hip_width``), ``joint_centre`` (m; each hip, knee and ankle centre's x
+        anterior, y superior, z right in our parent segment's frame). ``rms`` = ``max_abs`` =
+        the difference's size, ``mean_diff`` = ours - OpenSim's, ``n_frames`` = 1.
     notes : list of str
         What could not be compared, and why.
     """
@@ -128,40 +129,62 @@ def segment_validation(cid: str, segments: pd.DataFrame, residuals: pd.DataFrame
             theirs = np.linalg.norm(np.subtract(lower[1]["in_parent_m"], upper[1]["in_child_m"]))
             rows.append(_row(cid, "segment_length", f"{name}_{s}", "length", seg.loc[f"{name}_{s}", "length_m"], theirs, "m",
                              f"{source}: {upper[0]} to {lower[0]}"))
-    ours_hip = {s: seg.loc[f"thigh_{s}", ["joint_x_m", "joint_y_m", "joint_z_m"]].to_numpy(float)
-                for s in LETTERS if f"thigh_{s}" in seg.index}
+    ours_hip = {s: _placement(seg, f"thigh_{s}") for s in LETTERS if f"thigh_{s}" in seg.index}
     hips = {k: v for k, v in hips.items() if k in ours_hip}
     if len(hips) == 2:
         rows.append(_row(cid, "segment_length", "pelvis", "hip_width", np.linalg.norm(ours_hip["r"] - ours_hip["l"]),
                          np.linalg.norm(hips["r"][1] - hips["l"][1]), "m", f"{source}: {hips['l'][0]} to {hips['r'][0]}"))
-    rows += _hip_centres(cid, residuals, model, hips, ours_hip, source, notes)
+    rows += _joint_centres(cid, seg, residuals, model, source, notes)
     return pd.DataFrame(rows), notes
 
 
-def _hip_centres(cid, residuals, model, hips, ours_hip, source, notes) -> list[dict]:
-    pelvis_body = next((b for b in model["bodies"] if segment_of(b) == "pelvis"), None)
-    ours = residuals[residuals["segment"] == "pelvis"].set_index("marker")
-    common = sorted(m for m, v in model["markers"].items() if v["body"] == pelvis_body and m in ours.index)
-    if not hips:
-        notes.append(f"{source}: hip centres not compared (no hip joint from the pelvis whose centre is read, "
-                     "or our body has no thigh)")
-        return []
+CENTRES = (("hip", "pelvis", "thigh"), ("knee", "thigh", "shank"), ("ankle", "shank", "foot"))
+
+
+def _placement(seg: pd.DataFrame, segment: str) -> np.ndarray:
+    return seg.loc[segment, ["joint_x_m", "joint_y_m", "joint_z_m"]].to_numpy(float)
+
+
+def _joint_centres(cid, seg, residuals, model, source, notes) -> list[dict]:
+    """Hip, knee and ankle centres in our parent segment's frame, OpenSim's parent body laid onto
+    it by the markers both carry on it."""
+    rows, laid = [], {}
+    for joint, parent, child in CENTRES:
+        for s in LETTERS:
+            ours_parent = parent if parent == "pelvis" else f"{parent}_{s}"
+            found = _joint(model, child, s)
+            if f"{child}_{s}" not in seg.index or found is None or found[1]["in_parent_m"] is None \
+                    or segment_of(found[1]["parent"]) != ours_parent:
+                notes.append(f"{source}: no {joint}_{s} centre (the joint into its {child} is not found, "
+                             "or its translation is a function not read, or our body has no such segment)")
+                continue
+            name, j = found
+            if j["parent"] not in laid:
+                laid[j["parent"]] = _laid_onto(residuals, model, j["parent"], ours_parent)
+            fit = laid[j["parent"]]
+            if isinstance(fit, str):
+                notes.append(f"{source}: no {joint}_{s} centre ({fit})")
+                continue
+            r, t, common, left = fit
+            theirs = r @ np.asarray(j["in_parent_m"]) + t
+            ours = _placement(seg, f"{child}_{s}")
+            for k, axis in enumerate("xyz"):
+                rows.append(_row(cid, "joint_centre", f"{joint}_{s}", axis, ours[k], theirs[k], "m",
+                                 f"{source}: {name}, its {j['parent']} laid onto our {ours_parent} by "
+                                 f"{', '.join(common)} ({1e3 * left:.1f} mm RMS)"))
+    return rows
+
+
+def _laid_onto(residuals, model, body: str, segment: str):
+    """(R, t, markers, RMS m) laying OpenSim's ``body`` onto our ``segment`` by the markers both
+    carry on them; why not, as text, where they are too few or in a line."""
+    ours = residuals[residuals["segment"] == segment].set_index("marker")
+    common = sorted(m for m, v in model["markers"].items() if v["body"] == body and m in ours.index)
     if len(common) < MIN_MARKERS:
-        notes.append(f"{source}: hip centres not compared ({len(common)} pelvis markers in both models, "
-                     f"{MIN_MARKERS} needed)")
-        return []
+        return f"{len(common)} markers on its {body} and our {segment} in both models, {MIN_MARKERS} needed"
     src = np.array([model["markers"][m]["location_m"] for m in common])
     dst = ours.loc[common, ["offset_x_m", "offset_y_m", "offset_z_m"]].to_numpy(float)
     if np.linalg.matrix_rank(src - src.mean(0), tol=1e-3) < 2:
-        notes.append(f"{source}: hip centres not compared (the pelvis markers {', '.join(common)} are in a line)")
-        return []
+        return f"the markers {', '.join(common)} on its {body} are in a line"
     r, t = kabsch(src, dst)
-    left = float(np.sqrt(np.mean(np.sum((src @ r.T + t - dst) ** 2, axis=1))))
-    rows = []
-    for s, (name, centre) in sorted(hips.items()):
-        theirs = r @ centre + t
-        for k, axis in enumerate("xyz"):
-            rows.append(_row(cid, "joint_centre", f"hip_{s}", axis, ours_hip[s][k], theirs[k], "m",
-                             f"{source}: {name}, its pelvis laid onto ours by {', '.join(common)} "
-                             f"({1e3 * left:.1f} mm RMS)"))
-    return rows
+    return r, t, common, float(np.sqrt(np.mean(np.sum((src @ r.T + t - dst) ** 2, axis=1))))
