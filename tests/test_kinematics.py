@@ -266,7 +266,8 @@ def test_a_marker_put_back_elsewhere_on_its_segment_drifts_by_what_it_moved():
     """marker_rigidity: three markers on one joint and two on another, seen rigidly moved about
     (the walk) except one, 50 mm further from its partners along their line in every frame: that
     marker and its partner on the line drift by 50 mm, the third by what its own distances moved;
-    the other segment's markers by nothing; a marker alone on its joint is NaN."""
+    the other segment's markers by nothing; a marker alone on its joint is NaN. With the moved
+    marker not fitted, it pairs with none and its partners are rigid."""
     from scipy.spatial.transform import Rotation
 
     from pipeline.core import ik
@@ -285,3 +286,7 @@ def test_a_marker_put_back_elsewhere_on_its_segment_drifts_by_what_it_moved():
     bc = np.linalg.norm(moved[1] - offset[2]) - np.linalg.norm(offset[1] - offset[2])
     np.testing.assert_allclose(got[:5], [0.05, 0.05, bc, 0.0, 0.0], atol=1e-12)
     assert np.isnan(got[5])
+    # B not fitted (untracked): no pair with it, A and C rigid, B itself NaN
+    untracked_b = marker_rigidity(mm, seen, np.array([True, False, True, True, True, True]))
+    np.testing.assert_allclose(untracked_b[[0, 2, 3, 4]], 0.0, atol=1e-12)
+    assert np.isnan(untracked_b[1]) and np.isnan(untracked_b[5])

@@ -330,10 +330,11 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     correlate over 0.95 (measured 0.955-0.999) within 0.3 N m/kg RMS (measured 0.04-0.23).
     The fit set beside OpenSim's scaled model (subject01_simbody.osim, which its Scale wrote):
     the thighs within 5 mm (measured 1.4, 2.9), the hip centres 30-45 mm anterior of OpenSim's
-    (measured 35.7, 38.9). The markers, each where its model puts it over OpenSim's IK frames
-    (0.4-1.6 s): the 27 on the pelvis and legs fit ours closer (measured 9.0 mm RMS against
-    OpenSim's 11.4); the acromia fit neither model (72, 90 mm ours; 62, 78 OpenSim's): they are
-    78 mm further apart in the walk than in the static, which capture_quality says."""
+    (measured 35.7, 38.9), the knees and ankles within 25 mm on each axis (measured 0.0-19.9).
+    The markers, each where its model puts it over OpenSim's IK frames (0.4-1.6 s): the 27 on
+    the pelvis and legs fit ours closer (measured 9.0 mm RMS against OpenSim's 11.4); the
+    acromia fit neither model (72, 90 mm ours; 62, 78 OpenSim's): they are 78 mm further apart
+    in the walk than in the static, which capture_quality says."""
     raw, derived = _opensim_run_on_gait2354(tmp_path)
     v = _measured(raw, derived)
     with catalog.connect(derived) as con:
@@ -352,6 +353,9 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
                       for s in "lr"]]
     assert (sagittal["corr"] > 0.95).all() and (sagittal["rms"] < 0.3).all(), sagittal
     assert len(v.loc["segment_mass"]) == 9 and len(v.loc["joint_centre"]) == 18       # hips, knees, ankles
+    # knees and ankles within 25 mm each way (measured 0.0-19.9 mm), laid on by five markers each
+    lower = v.loc["joint_centre"].loc[[(f"{j}_{k}", d) for j in ("knee", "ankle") for k in "lr" for d in "xyz"]]
+    assert (lower["rms"] < 0.025).all() and lower["reference_output"].str.contains(r"Lat, .*Med, .*Front, .*Rear, .*Upper").all()
     assert all(v.loc[("segment_length", f"thigh_{k}", "length"), "rms"] < 0.005 for k in "lr")
     hip_x = [v.loc[("joint_centre", f"hip_{k}", "x"), "mean_diff"] for k in "lr"]
     assert all(0.03 < x < 0.045 for x in hip_x), hip_x

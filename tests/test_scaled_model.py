@@ -91,10 +91,14 @@ def _phantom():
     move = np.array([0.02, -0.04, 0.01])
     theirs = lambda p: turn.T @ (np.asarray(p) - move)      # noqa: E731 - our pelvis frame -> theirs
     hips = {"l": np.array([-0.03, -0.01, -0.095]), "r": np.array([-0.03, -0.01, 0.095])}
-    # the thighs: markers on both models, OpenSim's femur frame turned its own way, its knee
-    # 10 mm behind and 20 mm below ours (our thigh's origin is the hip, its knee at -0.45 m)
-    femur = Rotation.from_euler("xyz", [-0.2, 0.4, 0.1]).as_matrix()
-    in_femur = lambda p: femur.T @ (np.asarray(p) - np.array([0.0, 0.01, 0.0]))  # noqa: E731 - our thigh -> their femur
+    # the thighs: markers on both models, each OpenSim femur frame turned and moved its own way,
+    # the left knee 10 mm behind and 20 mm below ours, the right 5 mm in front, 10 mm below and
+    # 3 mm medial (our thigh's origin is the hip, its knee at -0.45 m)
+    femur = {"l": Rotation.from_euler("xyz", [-0.2, 0.4, 0.1]).as_matrix(),
+             "r": Rotation.from_euler("xyz", [0.3, -0.1, 0.25]).as_matrix()}
+    shift = {"l": np.array([0.0, 0.01, 0.0]), "r": np.array([0.02, -0.01, 0.005])}
+    knees = {"l": [-0.01, -0.47, 0.0], "r": [0.005, -0.46, -0.003]}
+    in_femur = lambda k, p: femur[k].T @ (np.asarray(p) - shift[k])  # noqa: E731 - our thigh -> their femur
     model = {"model": "phantom",
              "bodies": {"pelvis": {"mass_kg": 11.0}, "torso": {"mass_kg": 30.0},
                         **{f"{b}_{k}": {"mass_kg": mass} for k in "lr"
@@ -102,14 +106,14 @@ def _phantom():
              "joints": {"back": {"parent": "pelvis", "child": "torso", "in_parent_m": [0, 0.1, 0], "in_child_m": [0, 0, 0]},
                         **{f"{j}_{k}": {"parent": p, "child": c, "in_parent_m": list(v), "in_child_m": [0, 0, 0]}
                            for k in "lr" for j, p, c, v in (("hip", "pelvis", f"femur_{k}", theirs(hips[k])),
-                                                            ("knee", f"femur_{k}", f"tibia_{k}", in_femur([-0.01, -0.47, 0])),
+                                                            ("knee", f"femur_{k}", f"tibia_{k}", in_femur(k, knees[k])),
                                                             ("ankle", f"tibia_{k}", f"talus_{k}", [0, -0.42, 0]),
                                                             ("subtalar", f"talus_{k}", f"calcn_{k}", [-0.05, -0.04, 0]))}},
              "markers": {**{k: {"body": "pelvis", "location_m": list(theirs(v))} for k, v in markers.items()},
-                         **{k: {"body": f"femur_{k[0].lower()}", "location_m": list(in_femur(v))}
+                         **{k: {"body": f"femur_{k[0].lower()}", "location_m": list(in_femur(k[0].lower(), v))}
                             for k, v in thigh_markers.items()}}}
     for k in "lr":
-        model["joints"][f"hip_{k}"]["in_child_m"] = list(in_femur([0.0, 0.0, 0.0]))
+        model["joints"][f"hip_{k}"]["in_child_m"] = list(in_femur(k, [0.0, 0.0, 0.0]))
     return seg, res, model
 
 
@@ -123,9 +127,10 @@ def test_the_phantom_s_hips_lengths_and_masses_come_out_as_they_were_made():
     for k, out in (("l", -1), ("r", 1)):
         np.testing.assert_allclose([v.loc[("joint_centre", f"hip_{k}", a), "mean_diff"] for a in "xyz"],
                                    [0.03, 0.01, -0.005 * out], atol=1e-12)
+        knee = {"l": [-0.01, -0.47, 0.0], "r": [0.005, -0.46, -0.003]}[k]
         np.testing.assert_allclose([v.loc[("joint_centre", f"knee_{k}", a), "mean_diff"] for a in "xyz"],
-                                   [0.01, 0.02, 0.0], atol=1e-12)
-        assert v.loc[("segment_length", f"thigh_{k}", "length"), "mean_diff"] == pytest.approx(0.45 - np.hypot(0.01, 0.47))
+                                   np.subtract([0.0, -0.45, 0.0], knee), atol=1e-12)
+        assert v.loc[("segment_length", f"thigh_{k}", "length"), "mean_diff"] == pytest.approx(0.45 - np.linalg.norm(knee))
         assert v.loc[("segment_length", f"shank_{k}", "length"), "mean_diff"] == pytest.approx(0.0, abs=1e-12)
         assert v.loc[("segment_mass", f"foot_{k}", "mass"), ["ours_mean", "reference_mean"]].tolist() == pytest.approx([1.0, 1.5])
     assert v.loc[("segment_mass", "upper_body", "mass"), "mean_diff"] == pytest.approx(0.0)       # torso + head
@@ -139,19 +144,20 @@ def test_the_phantom_s_hips_lengths_and_masses_come_out_as_they_were_made():
 
 def test_hips_are_not_compared_without_three_pelvis_markers_in_both_or_on_markers_in_a_line():
     """Two pelvis markers in common: no hip rows (the knees, laid by the thighs', are compared);
-    the pelvis markers in a line: none either; each said in a note."""
+    the pelvis markers in a line: none either; each said in one note for both hips."""
     seg, res, model = _phantom()
-    two = res[res.marker.isin(["LASI", "RASI"])]
+    two = res[~res.marker.isin(["SACR", "LPSI"])]
     rows, notes = scaled_model.segment_validation("s.static", seg, two, model, "s/phantom.osim")
-    assert set(rows.loc[rows.quantity == "joint_centre", "joint"]) == set() and "segment_length" in set(rows.quantity)
-    assert notes[:2] == [f"s/phantom.osim: no hip_{k} centre (2 markers on its pelvis and our pelvis in both models, "
-                         "3 needed)" for k in "lr"]
+    assert set(rows.loc[rows.quantity == "joint_centre", "joint"]) == {"knee_l", "knee_r"}
+    assert "s/phantom.osim: no hip_l, hip_r centres (2 markers on its pelvis and our pelvis in both models, 3 needed)" in notes
     pelvis = res[res.segment == "pelvis"]
     line = pelvis.assign(offset_y_m=0.09, offset_x_m=0.0)
     for k in pelvis.marker:
         model["markers"][k]["location_m"] = [0.0, 0.09, pelvis.set_index("marker").loc[k, "offset_z_m"]]
-    rows, notes = scaled_model.segment_validation("s.static", seg, line, model, "s/phantom.osim")
-    assert "hip_r" not in set(rows.joint) and "in a line" in notes[0]
+    rows, notes = scaled_model.segment_validation("s.static", seg, pd.concat([line, res[res.segment != "pelvis"]]),
+                                                  model, "s/phantom.osim")
+    assert "hip_r" not in set(rows.joint) and "knee_r" in set(rows.joint)
+    assert any(n.startswith("s/phantom.osim: no hip_l, hip_r centres (the markers ") and "are in a line" in n for n in notes)
 
 
 def test_a_scale_setup_s_model_beside_it_is_compared_with_the_fit_and_a_broken_one_is_a_note(tmp_path):
@@ -176,7 +182,8 @@ def test_a_scale_setup_s_model_beside_it_is_compared_with_the_fit_and_a_broken_o
         warnings = con.execute("SELECT warnings FROM subjects").fetchone()[0]
     assert source == "lab/subject01/subject01_simbody.osim"
     assert set(v.capture_id) == {"lab.subject01.subject01_static"} and len(v) == 9 + 5
-    assert "lab/subject01/subject01_simbody.osim: no hip_r centre (0 markers on its pelvis and our pelvis in both models" in warnings
+    assert "lab/subject01/subject01_simbody.osim: no hip_l, hip_r centres (0 markers on its pelvis and our pelvis in both models" \
+        in warnings
     assert v.loc[("segment_mass", "body", "mass"), ["ours_mean", "reference_mean"]].tolist() == pytest.approx([72.6, 75.1646], abs=1e-3)
     # the generic femur: 0.396 m; ours fitted on the markers
     assert v.loc[("segment_length", "thigh_r", "length"), "reference_mean"] == pytest.approx(0.396, abs=5e-4)
@@ -269,6 +276,6 @@ def test_a_subject_s_lengths_are_compared_where_the_joints_are_and_each_missing_
     assert lengths == {"thigh_r", "shank_l", "pelvis"}
     assert notes[:2] == ["p.osim: no thigh_l length (knee_l's translation is a function not read)",
                          "p.osim: no shank_r length (our body has no shank_r)"]
-    assert "p.osim: no knee_l centre (the joint into its shank is not found, or its translation is a function not read, " \
-           "or our body has no such segment)" in notes
+    assert "p.osim: no knee_l centre (knee_l's translation is a function not read)" in notes
+    assert "p.osim: no knee_r centre (our body has no shank_r)" in notes
     assert set(rows.loc[rows.quantity == "joint_centre", "joint"]) == {"hip_l", "hip_r"}     # knee_l unknown, no shank_r

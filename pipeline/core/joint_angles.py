@@ -395,10 +395,10 @@ def solve_capture(model, markers: pd.DataFrame, rate_hz: float, opts: Kinematics
         Q = held_torso(model, Q, rate_hz)
     return {"frames": p.frames, "Q": Q, "residuals": res, "iterations": iters, "labels": mm.labels,
             "seen": seen, "known": known, "markered": set(segs),
-            "tracked": p.weights > 0, "rigidity": marker_rigidity(mm, Y)}
+            "tracked": p.weights > 0, "rigidity": marker_rigidity(mm, Y, p.weights > 0)}
 
 
-def marker_rigidity(mm: ik.MarkerModel, targets: np.ndarray) -> np.ndarray:
+def marker_rigidity(mm: ik.MarkerModel, targets: np.ndarray, tracked: np.ndarray | None = None) -> np.ndarray:
     """How far each marker's distances to the others on its segment drifted from the static.
 
     A rigid segment keeps its markers' distances; the fitted model keeps those of the static it
@@ -411,16 +411,21 @@ def marker_rigidity(mm: ik.MarkerModel, targets: np.ndarray) -> np.ndarray:
         The model's markers (their offsets on their joints, as fitted on the static).
     targets : (n, M, 3) ndarray
         The capture's markers in those M slots, m (NaN where unseen).
+    tracked : (M,) bool ndarray, optional
+        The markers the inverse kinematics fits; pairs are formed among these only (an untracked
+        marker that drifts is no rigid segment's concern). Default: all.
 
     Returns
     -------
     (M,) ndarray
         Per marker, the largest change over the other markers on its segment (its joint) of
         their distance: its median over the frames that see both against the model's, m; NaN
-        for a marker alone on its segment or never seen with another. A pair's change is each
-        of the two markers', so one moved marker raises its partners too.
+        for a marker alone on its segment (among the tracked) or never seen with another. A
+        pair's change is each of the two markers', so one moved marker raises its partners too.
     """
-    a, b = np.nonzero((mm.joint[:, None] == mm.joint[None, :]) & np.triu(np.ones((len(mm.joint),) * 2, bool), 1))
+    fit = np.ones(len(mm.joint), bool) if tracked is None else np.asarray(tracked, bool)
+    a, b = np.nonzero((mm.joint[:, None] == mm.joint[None, :]) & np.triu(np.ones((len(mm.joint),) * 2, bool), 1)
+                      & fit[:, None] & fit[None, :])
     out = np.full(len(mm.joint), np.nan)
     if len(a) == 0:
         return out

@@ -148,22 +148,25 @@ def _placement(seg: pd.DataFrame, segment: str) -> np.ndarray:
 def _joint_centres(cid, seg, residuals, model, source, notes) -> list[dict]:
     """Hip, knee and ankle centres in our parent segment's frame, OpenSim's parent body laid onto
     it by the markers both carry on it."""
-    rows, laid = [], {}
+    rows, laid, unlaid = [], {}, {}
     for joint, parent, child in CENTRES:
         for s in LETTERS:
             ours_parent = parent if parent == "pelvis" else f"{parent}_{s}"
             found = _joint(model, child, s)
-            if f"{child}_{s}" not in seg.index or found is None or found[1]["in_parent_m"] is None \
-                    or segment_of(found[1]["parent"]) != ours_parent:
-                notes.append(f"{source}: no {joint}_{s} centre (the joint into its {child} is not found, "
-                             "or its translation is a function not read, or our body has no such segment)")
+            why = (f"our body has no {child}_{s}" if f"{child}_{s}" not in seg.index
+                   else f"no single joint into its {child}_{s}" if found is None
+                   else f"{found[0]}'s translation is a function not read" if found[1]["in_parent_m"] is None
+                   else f"{found[0]}'s parent {found[1]['parent']} is not our {ours_parent}"
+                   if segment_of(found[1]["parent"]) != ours_parent else None)
+            if why:
+                notes.append(f"{source}: no {joint}_{s} centre ({why})")
                 continue
             name, j = found
             if j["parent"] not in laid:
                 laid[j["parent"]] = _laid_onto(residuals, model, j["parent"], ours_parent)
             fit = laid[j["parent"]]
             if isinstance(fit, str):
-                notes.append(f"{source}: no {joint}_{s} centre ({fit})")
+                unlaid.setdefault(fit, []).append(f"{joint}_{s}")
                 continue
             r, t, common, left = fit
             theirs = r @ np.asarray(j["in_parent_m"]) + t
@@ -172,6 +175,7 @@ def _joint_centres(cid, seg, residuals, model, source, notes) -> list[dict]:
                 rows.append(_row(cid, "joint_centre", f"{joint}_{s}", axis, ours[k], theirs[k], "m",
                                  f"{source}: {name}, its {j['parent']} laid onto our {ours_parent} by "
                                  f"{', '.join(common)} ({1e3 * left:.1f} mm RMS)"))
+    notes += [f"{source}: no {', '.join(joints)} centre{'s' if len(joints) > 1 else ''} ({why})" for why, joints in unlaid.items()]
     return rows
 
 

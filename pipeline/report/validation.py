@@ -69,8 +69,8 @@ def markdown(con, source: str) -> str:
         lines += ["## Fitted segments against OpenSim's scaled model", "",
                   "Where OpenSim's ScaleTool has written its model of a subject beside the setup, the fit stage",
                   "sets our segments beside it (`phase = 'model'`, on the capture the body was fitted on): masses",
-                  "(kg), lengths between joint centres",
-                  "with the legs straight (m), and each hip centre in our pelvis frame (m; x anterior, y superior,",
-                  "z right) once OpenSim's pelvis is laid onto ours by the pelvis markers both carry.", "",
+                  "(kg), lengths between joint centres with the legs straight (m), and each hip, knee and ankle",
+                  "centre in our parent segment's frame (m; x anterior, y superior, z right) once OpenSim's parent",
+                  "body is laid onto our segment by the markers both models carry on it.", "",
                   markdown_table(models), ""]
     return "\n".join(lines)
