@@ -752,7 +752,7 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
             "reference": reference, "reference_output": reference_output,
             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),
             "mean_diff": float(diff.mean()), "ours_mean": float(a.mean()), "reference_mean": float(b.mean()),
-            "corr": float(np.corrcoef(a, b)[0, 1]),
+            "corr": float(np.corrcoef(a, b)[0, 1]) if len(io) > 1 else float("nan"),     # a model's one number
             "n_frames": int(len(io)), "units": units, "phase": phase}
 
 

@@ -19,6 +19,7 @@ import pandas as pd
 
 from pipeline.body.sides import LETTERS
 from pipeline.core.ik import kabsch
+from pipeline.core.joint_angles import comparison
 
 UPPER_BODY = ("torso", "head", "upper_arm", "forearm", "hand")
 LEG_BODIES = {"thigh": ("femur",), "shank": ("tibia", "patella", "fibula"), "foot": ("talus", "calcn", "toes", "foot")}
@@ -53,11 +54,9 @@ def _ours_segment(segment: str) -> str:
 
 
 def _row(cid, quantity, joint, dof, ours, theirs, units, reference_output) -> dict:
-    d = float(ours) - float(theirs)
-    return {"capture_id": cid, "quantity": quantity, "joint": joint, "dof": dof, "plane": None,
-            "reference": "opensim", "reference_output": reference_output, "rms": abs(d), "max_abs": abs(d),
-            "mean_diff": d, "corr": np.nan, "n_frames": 1, "units": units, "phase": "model",
-            "ours_mean": float(ours), "reference_mean": float(theirs)}
+    """One ``validation`` row of a model's number: ``joint_angles.comparison`` of one frame."""
+    return comparison(cid, quantity, joint, dof, None, reference_output, pd.Series([float(ours)]),
+                      pd.Series([float(theirs)]), units, min_frames=1, phase="model", reference="opensim")
 
 
 def _joint(model: dict, group: str, side: str) -> tuple[str, dict] | None:
