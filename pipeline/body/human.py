@@ -256,9 +256,16 @@ def to_urdf(body: Body, definition: Definition | None = None) -> str:
 
 @timing.timed("model")
 def load_urdf(path_or_xml: str | Path):
-    """A URDF (a path, or the XML text) as a Pinocchio model with a free-flyer root."""
-    import pinocchio as pin
+    """A URDF (a path, or the XML text) as a Pinocchio model with a free-flyer root (a copy of
+    its own: the caller may change it)."""
     text = Path(path_or_xml).read_text() if not str(path_or_xml).lstrip().startswith("<") else str(path_or_xml)
+    return _parsed(text).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _parsed(text: str):
+    # a worker's stages parse the same few URDFs for every capture: 2.6 ms a parse, 0.04 ms a copy
+    import pinocchio as pin
     model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
     model.gravity = pin.Motion(np.array([0.0, 0.0, -STANDARD_GRAVITY, 0.0, 0.0, 0.0]))
     return model

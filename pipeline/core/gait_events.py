@@ -73,16 +73,27 @@ def configurations_from_tables(model, angles: pd.DataFrame, pose: pd.DataFrame) 
         angles (rad).
     """
     import pinocchio as pin
-    pose = pose.sort_values("frame")
-    frames = pose["frame"].to_numpy()
+    order = np.argsort(pose["frame"].to_numpy(), kind="stable")
+    frames = pose["frame"].to_numpy()[order]
     Q = np.tile(pin.neutral(model), (len(frames), 1))
-    Q[:, :7] = pose[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy()
-    angles = angles[angles["joint"] != "pelvis"]
-    names = angles["joint"] + "_" + angles["dof"] if "dof" in angles else angles["joint"]
-    wide = angles.assign(name=names).pivot(index="frame", columns="name", values="angle_rad").reindex(frames)
-    for name in wide.columns:
-        if model.existJointName(name):
-            Q[:, model.joints[model.getJointId(name)].idx_q] = wide[name].to_numpy()
+    Q[:, :7] = np.column_stack([pose[c].to_numpy(float) for c in ("x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")])[order]
+    # the rows scattered into a (frame, coordinate) array by their codes: a pandas pivot costs 3x more
+    joint_code, joints = pd.factorize(angles["joint"])
+    dof_code, dofs = pd.factorize(angles["dof"]) if "dof" in angles else (np.zeros(len(angles), np.intp), [None])
+    named = (joint_code >= 0) & (dof_code >= 0)          # a row without a name is no coordinate's
+    codes, column = np.unique((joint_code * len(dofs) + dof_code)[named], return_inverse=True)
+    f = angles["frame"].to_numpy()[named]
+    if len(np.unique(f.astype(np.int64) * len(codes) + column)) < len(f):
+        raise ValueError("joint angles: a frame has two rows of one coordinate")
+    pos = np.minimum(np.searchsorted(frames, f), max(len(frames) - 1, 0))
+    found = frames[pos] == f if len(frames) else np.zeros(len(f), bool)
+    wide = np.full((len(frames), len(codes)), np.nan)
+    wide[pos[found], column[found]] = angles["angle_rad"].to_numpy(float)[named][found]
+    for k, c in enumerate(codes):
+        joint, dof = joints[c // len(dofs)], dofs[c % len(dofs)]
+        name = joint if dof is None else f"{joint}_{dof}"
+        if joint != "pelvis" and model.existJointName(name):
+            Q[:, model.joints[model.getJointId(name)].idx_q] = wide[:, k]
     return frames, Q
 
 
@@ -157,17 +168,15 @@ def over_plates(xy: np.ndarray, geometry: pd.DataFrame | None, margin_m: float =
     dict
         plate number (int) -> (n,) bool ndarray: the point lies over the plate's surface.
     """
-    out = {}
     if geometry is None:
-        return out
-    for g in geometry.itertuples():
-        xs = [getattr(g, f"corner{k}_x_m") for k in range(1, 5)]
-        ys = [getattr(g, f"corner{k}_y_m") for k in range(1, 5)]
-        if not np.all(np.isfinite(xs + ys)):
-            continue
-        out[int(g.plate)] = ((xy[:, 0] >= min(xs) - margin_m) & (xy[:, 0] <= max(xs) + margin_m) &
-                             (xy[:, 1] >= min(ys) - margin_m) & (xy[:, 1] <= max(ys) + margin_m))
-    return out
+        return {}
+    # (plates, x/y, corners): a row-by-row walk over the frame costs more than the test itself
+    corners = np.stack([geometry[f"corner{k}_{a}_m"].to_numpy(float) for a in "xy" for k in range(1, 5)],
+                       axis=1).reshape(-1, 2, 4)
+    low, high = corners.min(axis=2) - margin_m, corners.max(axis=2) + margin_m
+    return {int(p): ((xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1]))
+            for p, lo, hi, ok in zip(geometry["plate"].to_numpy(), low, high, np.isfinite(corners).all(axis=(1, 2)))
+            if ok}
 
 
 def contacts(fz: np.ndarray, t: np.ndarray, threshold_n: float, min_s: float) -> list[tuple[float | None, float | None]]:
@@ -285,15 +294,23 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     assigned = ({} if geometry is None or "applied_to" not in geometry.columns else
                 {int(p): s for p, s in zip(geometry["plate"], geometry["applied_to"]) if s in sides.LETTER})
     index = {f: i for i, f in enumerate(frames)}
-    for plate, g in plates.groupby("plate"):
-        g = g.sort_values("frame")
-        src = g
-        if analog is not None and not analog.empty and (analog["plate"] == plate).any():
-            src = analog[analog["plate"] == plate].sort_values("sample")
-        fr = g["frame"].to_numpy()
-        cop = g[["cop_x_m", "cop_y_m"]].to_numpy()
-        for t_on, t_off in contacts(src["fz_n"].to_numpy(), src["time_s"].to_numpy(), opts.fz_threshold_n,
-                                    opts.min_contact_s):
+    # the columns as arrays once: a pandas selection a plate costs more than the contacts
+    at_plate, at_frame = plates["plate"].to_numpy(), plates["frame"].to_numpy()
+    point = {c: plates[c].to_numpy(float) for c in ("fz_n", "time_s", "cop_x_m", "cop_y_m")}
+    sampled = analog is not None and not analog.empty
+    if sampled:
+        an_plate, an_sample = analog["plate"].to_numpy(), analog["sample"].to_numpy()
+        an = {c: analog[c].to_numpy(float) for c in ("fz_n", "time_s")}
+    for plate in np.unique(at_plate):
+        mine = np.flatnonzero(at_plate == plate)
+        mine = mine[np.argsort(at_frame[mine], kind="stable")]
+        src = {c: point[c][mine] for c in ("fz_n", "time_s")}
+        if sampled and (an_rows := np.flatnonzero(an_plate == plate)).size:
+            an_rows = an_rows[np.argsort(an_sample[an_rows], kind="stable")]
+            src = {c: an[c][an_rows] for c in ("fz_n", "time_s")}
+        fr = at_frame[mine]
+        cop = np.column_stack([point["cop_x_m"][mine], point["cop_y_m"][mine]])
+        for t_on, t_off in contacts(src["fz_n"], src["time_s"], opts.fz_threshold_n, opts.min_contact_s):
             f_on = int(np.round(t_on * rate)) + 1 if t_on is not None else int(fr[0])
             f_off = int(np.round(t_off * rate)) + 1 if t_off is not None else int(fr[-1]) + 1
             k = np.flatnonzero((fr >= f_on) & (fr < f_off))

@@ -103,13 +103,21 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
     ids = sorted(plates["plate"].unique()) if plates is not None and len(plates) else []
     n, P = len(frames), len(ids)
     F, C, T = np.full((n, P, 3), np.nan), np.full((n, P, 3), np.nan), np.full((n, P), np.nan)
+    if P:
+        # the columns as arrays once, each plate's rows put at their frames (NaN where it has none)
+        plate, at = plates["plate"].to_numpy(), plates["frame"].to_numpy()
+        values = np.column_stack([plates[c].to_numpy(float) for c in
+                                  ("fx_n", "fy_n", "fz_n", "cop_x_m", "cop_y_m", "cop_z_m", "free_moment_nm")])
     for k, pid in enumerate(ids):
-        g = plates[plates["plate"] == pid].set_index("frame").reindex(frames)
-        f = filters.lowpass(g[["fx_n", "fy_n", "fz_n"]].to_numpy(), rate, cutoff_hz)
-        cop = g[["cop_x_m", "cop_y_m", "cop_z_m"]].to_numpy()
-        tz = g["free_moment_nm"].to_numpy()
+        rows = np.flatnonzero(plate == pid)
+        if len(np.unique(at[rows])) < len(rows):
+            raise ValueError(f"force_plates_point: plate {pid} has two rows of one frame")
+        hit = pd.Index(at[rows]).get_indexer(frames)
+        g = np.where((hit >= 0)[:, None], values[rows[hit]], np.nan)     # -1: no row (masked)
+        force, cop, tz = g[:, :3], g[:, 3:6], g[:, 6]
+        f = filters.lowpass(force, rate, cutoff_hz)
         # filter the moment about the lab origin, then place the force back where it acts
-        m = np.cross(np.nan_to_num(cop), np.nan_to_num(g[["fx_n", "fy_n", "fz_n"]].to_numpy()))
+        m = np.cross(np.nan_to_num(cop), np.nan_to_num(force))
         m[:, 2] += np.nan_to_num(tz)
         m = filters.lowpass(m, rate, cutoff_hz)
         z = np.nanmedian(cop[:, 2]) if np.isfinite(cop[:, 2]).any() else 0.0
@@ -667,7 +675,7 @@ def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.
         ``reaction_z_n`` (N, proximal segment's frame) and ``known``.
     """
     slot = {j: c for c, j in enumerate(firsts)}
-    rows = []
+    names, cols = [], []
     for j in human.load_definition().joints.values():
         side = {"_l": "left", "_r": "right"}.get(j.name[-2:])
         bad = unknown[side] if (side and j.name.split("_")[0] in LEG) else np.zeros(len(frames), bool)
@@ -675,18 +683,22 @@ def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.
         # reaction force transmitted at the joint, in the proximal segment's frame
         lin = fj[:, slot[first], :3]
         Rp = np.array(model.jointPlacements[first].rotation)
-        react = lin @ Rp.T
+        react = np.where(bad[:, None], np.nan, lin @ Rp.T)
         for d in j.dofs:
             if not model.existJointName(d.name):
                 continue
             iv = model.idx_vs[model.getJointId(d.name)]
             torque = np.where(bad, np.nan, tau[:, iv])
-            rows.append(pd.DataFrame({
-                "walk_id": cid, "frame": frames.astype(np.int32), "time_s": t, "joint": j.name, "dof": d.dof,
-                "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": torque * V[:, iv],
-                "reaction_x_n": np.where(bad, np.nan, react[:, 0]), "reaction_y_n": np.where(bad, np.nan, react[:, 1]),
-                "reaction_z_n": np.where(bad, np.nan, react[:, 2]), "known": ~bad}))
-    return pd.concat(rows, ignore_index=True)
+            names.append((j.name, d.dof))
+            cols.append((torque, torque * V[:, iv], react, ~bad))
+    # the DOFs' blocks stacked once: a frame a DOF and one concat cost 1 ms a DOF
+    n = len(frames)
+    torque, power, react, known = (np.concatenate(c) for c in zip(*cols))
+    return pd.DataFrame({
+        "walk_id": cid, "frame": np.tile(frames.astype(np.int32), len(names)), "time_s": np.tile(t, len(names)),
+        "joint": np.repeat([a for a, _ in names], n), "dof": np.repeat([b for _, b in names], n),
+        "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": power,
+        "reaction_x_n": react[:, 0], "reaction_y_n": react[:, 1], "reaction_z_n": react[:, 2], "known": known})
 
 
 def load_share(model, Q, V, A, parts, F, carrier):

@@ -17,6 +17,7 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -183,10 +184,14 @@ def fitted_subjects(derived: Path) -> dict:
 
 def walks(derived: Path) -> list[dict]:
     """Every ``walks`` row, with the dataset its file is under."""
-    rows = []
-    for p in sorted(table_dir(derived, "walks").rglob("*.parquet")):
-        rows += pd.read_parquet(p).assign(dataset=p.parent.name.split("=", 1)[-1]).to_dict("records")
-    return rows
+    files = sorted(table_dir(derived, "walks").rglob("*.parquet"))
+    frames = [pd.read_parquet(p) for p in files]
+    if not frames:
+        return []
+    # one frame made into records, not one a file: to_dict's cost is per call, not per row
+    walks_ = pd.concat(frames, ignore_index=True)
+    walks_["dataset"] = np.repeat([p.parent.name.split("=", 1)[-1] for p in files], [len(f) for f in frames])
+    return walks_.to_dict("records")
 
 
 @timing.timed("read")

@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 
 import duckdb
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import store
@@ -101,9 +102,11 @@ def build(derived: Path, force: bool = False) -> bool:
         con.execute(f"SET file_search_path = {_quote_str(derived.as_posix())}")
         for s in statements:
             con.execute(s)
-        con.execute("CREATE TABLE gaitware_columns (table_name VARCHAR, column_name VARCHAR, type VARCHAR, "
-                    "unit VARCHAR, description VARCHAR)")
-        con.executemany("INSERT INTO gaitware_columns VALUES (?, ?, ?, ?, ?)", cols)
+        # one Arrow table, not one INSERT a column: executemany costs a quarter of a second
+        names = ("table_name", "column_name", "type", "unit", "description")
+        con.register("columns_in", pa.table({n: pa.array([c[k] for c in cols], pa.string()) for k, n in enumerate(names)}))
+        con.execute("CREATE TABLE gaitware_columns AS SELECT * FROM columns_in")
+        con.unregister("columns_in")
         con.execute("CREATE TABLE gaitware_catalog AS SELECT 'paths' AS key, ? AS value", [LAYOUT])
     finally:
         con.close()

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
+import pyarrow.dataset as ds
 
 from pipeline import store
+from pipeline.store import schema
 
 COMPACT_MIN_FILES = 64
 FOLDER = "compacted"
@@ -61,7 +61,10 @@ def compact(derived: Path, table: str) -> list[Path]:
             continue
         current, manifest = _current(derived, table, part, fs)
         if not current:
-            store.write_parquet(data, pa.concat_tables([pq.read_table(f) for f in fs], promote_options="default"))
+            # one dataset read (Arrow's threads over the files: half the time of a read a file), in
+            # the contract's columns: a file written before a column was added has it null
+            files_ = ds.dataset([str(f) for f in fs], format="parquet", schema=schema.arrow_schema(table))
+            store.write_parquet(data, files_.to_table())
             store.write_json(state, {"sources": manifest})
         out.append(data)
     gone = derived / FOLDER / table
