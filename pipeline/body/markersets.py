@@ -9,7 +9,6 @@ reads one vocabulary per set.
 """
 from __future__ import annotations
 
-import copy
 import functools
 import re
 import tomllib
@@ -185,20 +184,13 @@ def names(folder: Path = FOLDER) -> list[str]:
     return list(load(folder=folder))
 
 
-@functools.lru_cache(maxsize=64)
-def _toml(path: Path, mtime_ns: int, size: int) -> dict:
-    # parsed once a worker while the file is unchanged (the stages load the sets every capture)
-    return tomllib.loads(path.read_text())
-
-
 @timing.timed("schema")
 def load(name: str | None = None, folder: Path = FOLDER) -> dict[str, MarkerSet]:
     sets = {}
     for path in sorted(folder.glob("*.toml")):
         if path.name == LANDMARKS_FILE:
             continue
-        st = path.stat()
-        d = copy.deepcopy(_toml(path, st.st_mtime_ns, st.st_size))
+        d = resources.read_toml(path)
         sets[d["name"]] = MarkerSet(d["name"], d["title"], d["hip"], d["side"], d["required"], d["roles"],
                                     d.get("segments", {}), d.get("clusters", {}), d.get("assumed_widths_m", {}),
                                     d.get("walks_may_lack", []), d.get("priority", 0))

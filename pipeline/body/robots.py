@@ -3,7 +3,6 @@ rendered as a URDF, loaded with Pinocchio. H7 is the default robot (see schema/r
 """
 from __future__ import annotations
 
-import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -19,7 +18,7 @@ AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 def load_params(name_or_path: str | Path = "h7") -> dict:
     p = Path(name_or_path)
     p = p if p.suffix == ".toml" else ROBOTS / f"{name_or_path}.toml"
-    return tomllib.loads(p.read_text())
+    return resources.read_toml(p)
 
 
 def _sides(text: str) -> list[tuple[str, float]]:

@@ -739,15 +739,18 @@ def comparison(cid: str, quantity: str, joint: str, dof: str, plane: str, refere
     """
     if not (ours.index.is_unique and ref.index.is_unique):
         raise ValueError(f"{cid}: {joint} {dof}: a frame appears twice in ours or the vendor's {reference_output}")
-    ours, ref = ours.dropna(), ref.dropna()
+    # as arrays: pandas' per-call cost is most of a comparison's
+    a, b = ours.to_numpy(float), ref.to_numpy(float)
+    keep_a, keep_b = ~np.isnan(a), ~np.isnan(b)
     if reference == "vicon_pig":
-        ref = ref[ref != 0]           # Plug-in Gait's "not computed"; OpenSim's zeros are values
+        keep_b &= b != 0              # Plug-in Gait's "not computed"; OpenSim's zeros are values
     # the frames both have, in frame order (each series has a frame once)
-    _, io, ir = np.intersect1d(ours.index.to_numpy(), ref.index.to_numpy(), assume_unique=True, return_indices=True)
+    _, io, ir = np.intersect1d(ours.index.to_numpy()[keep_a], ref.index.to_numpy()[keep_b], assume_unique=True,
+                               return_indices=True)
     if len(io) < min_frames:
         return None
-    a, b = ours.to_numpy(float)[io], ref.to_numpy(float)[ir]
-    diff = pd.Series(a - b)
+    a, b = a[keep_a][io], b[keep_b][ir]
+    diff = a - b
     return {"capture_id": cid, "quantity": quantity, "joint": joint, "dof": dof, "plane": plane,
             "reference": reference, "reference_output": reference_output,
             "rms": float(np.sqrt(np.mean(diff ** 2))), "max_abs": float(np.abs(diff).max()),

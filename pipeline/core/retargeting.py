@@ -41,7 +41,6 @@ curves' correlation with the human's. Pure functions; the stage is ``run``.
 from __future__ import annotations
 
 import time
-import tomllib
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -148,7 +147,7 @@ def load_mapping(path: str | Path | None = None, robot: str = "h7") -> Mapping:
     p = Path(path) if path else robots.ROBOTS / f"{robot}_mapping.toml"
     if not p.exists():
         raise ValueError(f"no mapping file {p}: write one like schema/robots/h7_mapping.toml")
-    d = tomllib.loads(p.read_text())
+    d = resources.read_toml(p)
     toe = d.get("toe", {})
     return Mapping(d.get("robot", robot),
                    {k: (v[0], float(v[1]), np.radians(float(v[2]))) for k, v in d.get("joints", {}).items()},

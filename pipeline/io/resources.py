@@ -7,8 +7,9 @@ ships inside the package (``pipeline/schema/``, package data of ``pyproject.toml
 """
 from __future__ import annotations
 
+import pickle
 import tomllib
-from functools import cache
+from functools import cache, lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -34,3 +35,17 @@ def schema_path(*parts: str) -> Path:
 def schema_toml(*parts: str) -> dict:
     """A TOML file under ``schema/``, parsed."""
     return tomllib.loads(schema_path(*parts).read_text())
+
+
+def read_toml(path: Path) -> dict:
+    """A TOML file, parsed once a process while it is unchanged (its modification time and
+    size): the stages read the same marker sets and robots for every capture. A copy of its
+    own for the caller."""
+    st = Path(path).stat()
+    return pickle.loads(_parsed_toml(Path(path), st.st_mtime_ns, st.st_size))
+
+
+@lru_cache(maxsize=64)
+def _parsed_toml(path: Path, mtime_ns: int, size: int) -> bytes:
+    # kept pickled: unpickling is the cheapest deep copy (a tenth of copy.deepcopy's)
+    return pickle.dumps(tomllib.loads(path.read_text()))

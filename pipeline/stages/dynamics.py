@@ -72,7 +72,7 @@ def refit_masses(derived: Path, opts: DynamicsOptions) -> list:
     dynamics again as the ``refit_masses`` variant. Returns one report per subject."""
     from pipeline.body import massfit
     reports = []
-    caps = pd.read_parquet(store.captures_path(derived))
+    caps = store.read_file(store.captures_path(derived))
     for sid, sub in store.fitted_subjects(derived).items():
         rows = [r for r in caps.to_dict("records") if r["subject_id"] == sid
                 and store.table_path(derived, "pelvis_pose", r["dataset"], r["capture_id"]).exists()

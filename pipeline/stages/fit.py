@@ -517,7 +517,7 @@ def run(derived: Path, opts: FitOptions = FitOptions(), force: bool = False, raw
     cap_path = store.captures_path(derived)
     if not cap_path.exists():
         raise FileNotFoundError(f"{cap_path} is missing; run gaitware ingest first")
-    caps = pd.read_parquet(cap_path)
+    caps = store.read_file(cap_path)
     caps = caps[caps["status"] == "ok"]
     check_subjects(opts, caps)
     configs = labconfig.gaitware_configs(raw, caps["dataset"].unique())[0] if raw else {}

@@ -43,7 +43,7 @@ def breakdown(df: pd.DataFrame) -> list[str]:
 def write(derived: Path, parts: dict, wall_s: float) -> list[str]:
     """Write ``run_profile`` for this run (atomically; the catalog then has its view) and return
     the lines to print."""
-    caps = pd.read_parquet(store.captures_path(derived), columns=["status", "kind"])
+    caps = store.read_file(store.captures_path(derived), columns=["status", "kind"])
     n = int(((caps["status"] == "ok") & (caps["kind"] == "dynamic")).sum())
     df = table(parts, wall_s, n)
     store.write_parquet(store.table_dir(derived, "run_profile") / "run_profile.parquet", schema.to_arrow("run_profile", df))

@@ -127,7 +127,7 @@ def _body(derived: Path, spec: WalkSpec):
 def _lengths(derived: Path, subject_id: str) -> dict:
     """segment -> length (m) of a fitted subject (its ``segments`` rows)."""
     files = list(store.table_dir(derived, "segments").glob(f"*/{store.safe_name(subject_id)}.parquet"))
-    seg = pd.read_parquet(files[0]) if files else None
+    seg = store.read_file(files[0]) if files else None
     return dict(zip(seg["segment"], seg["length_m"])) if seg is not None else {}
 
 
@@ -200,7 +200,7 @@ def from_capture(model, b: bp.Biped, spec: WalkSpec, kind: str, src_model, rate:
 def capture_source(derived: Path, cid: str) -> tuple:
     """(the capture's subject's model, its captures row, its subjects row)."""
     from pipeline import store
-    caps = pd.read_parquet(store.captures_path(derived))
+    caps = store.read_file(store.captures_path(derived))
     row = caps[caps.capture_id == cid]
     if row.empty:
         raise ValueError(f"--from {cid}: no such capture (see SELECT capture_id FROM captures)")

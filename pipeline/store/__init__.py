@@ -177,15 +177,21 @@ def run_lock(derived: Path):
         fh.close()
 
 
+def read_file(path: Path, columns: list[str] | None = None) -> pd.DataFrame:
+    """One Parquet file as a frame (Arrow's reader, then pandas: the same frame as
+    pandas.read_parquet's, in half its time on the stages' small files)."""
+    return pq.read_table(path, columns=columns).to_pandas()
+
+
 def fitted_subjects(derived: Path) -> dict:
     files = list(table_dir(derived, "subjects").rglob("*.parquet"))
-    return {r["subject_id"]: r for p in files for r in pd.read_parquet(p).to_dict("records") if r["status"] == "ok"}
+    return {r["subject_id"]: r for p in files for r in read_file(p).to_dict("records") if r["status"] == "ok"}
 
 
 def walks(derived: Path) -> list[dict]:
     """Every ``walks`` row, with the dataset its file is under."""
     files = sorted(table_dir(derived, "walks").rglob("*.parquet"))
-    frames = [pd.read_parquet(p) for p in files]
+    frames = [read_file(p) for p in files]
     if not frames:
         return []
     # one frame made into records, not one a file: to_dict's cost is per call, not per row
@@ -210,4 +216,4 @@ def read_rows(path: Path, **equal) -> pd.DataFrame:
 @timing.timed("read")
 def read(derived: Path, table: str, dataset: str, cid: str) -> pd.DataFrame | None:
     p = table_path(derived, table, dataset, cid)
-    return pd.read_parquet(p) if p.exists() else None
+    return read_file(p) if p.exists() else None
