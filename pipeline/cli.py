@@ -763,11 +763,19 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
 
 
 OUTPUT_COMMANDS = ("sql", "schema")    # what a reader pipes into head
+# BLAS's own threads, one a process when a run has workers of its own, unless the user sets
+# them: the workers fill the cores, and BLAS's threads then only contend for them (measured: 60
+# captures on 2 workers, 56-60 -> 55 s on local processes, 67 -> 61 s on dask; one worker is 2 %
+# faster with them). Set before numpy loads, so that the workers forked or spawned inherit it.
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "jobs", 1) != 1:          # None: every core
+        for var in BLAS_THREADS:
+            os.environ.setdefault(var, "1")
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

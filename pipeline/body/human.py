@@ -10,7 +10,6 @@ A multi-DOF joint is a chain of revolute joints at one point (``hip_r_flexion``,
 from __future__ import annotations
 
 import functools
-import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,7 +57,7 @@ class Definition:
 @functools.lru_cache(maxsize=4)
 @timing.timed("schema")
 def load_definition(path: Path = DEFINITION) -> Definition:
-    d = tomllib.loads(path.read_text())
+    d = resources.read_toml(path)
     segs, joints = {}, {}
     for base, s in d["segments"].items():
         for suffix in (("_l", "_r") if s.get("sided") else ("",)):

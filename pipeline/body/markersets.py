@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,7 +35,7 @@ def _norm(text: str) -> str:
 @functools.cache
 def landmarks(folder: Path = FOLDER) -> dict[str, str]:
     """normalised stem -> landmark, from ``landmarks.toml``."""
-    table = tomllib.loads((folder / LANDMARKS_FILE).read_text())
+    table = resources.read_toml(folder / LANDMARKS_FILE)
     return {_norm(s): name for name, spellings in table.items() for s in spellings}
 
 

@@ -80,19 +80,23 @@ def configurations_from_tables(model, angles: pd.DataFrame, pose: pd.DataFrame) 
     # the rows scattered into a (frame, coordinate) array by their codes: a pandas pivot costs 3x more
     joint_code, joints = pd.factorize(angles["joint"])
     dof_code, dofs = pd.factorize(angles["dof"]) if "dof" in angles else (np.zeros(len(angles), np.intp), [None])
-    named = (joint_code >= 0) & (dof_code >= 0)          # a row without a name is no coordinate's
+    # a row without a name is no coordinate's; the pelvis is the pose's
+    named = (joint_code >= 0) & (dof_code >= 0) & (angles["joint"].to_numpy() != "pelvis")
     codes, column = np.unique((joint_code * len(dofs) + dof_code)[named], return_inverse=True)
     f = angles["frame"].to_numpy()[named]
-    if len(np.unique(f.astype(np.int64) * len(codes) + column)) < len(f):
+    if len(np.unique(np.column_stack([f, column]), axis=0)) < len(f):
         raise ValueError("joint angles: a frame has two rows of one coordinate")
-    pos = np.minimum(np.searchsorted(frames, f), max(len(frames) - 1, 0))
-    found = frames[pos] == f if len(frames) else np.zeros(len(f), bool)
-    wide = np.full((len(frames), len(codes)), np.nan)
+    # on the pose's distinct frames, then spread to each of its rows (a frame twice: both rows)
+    distinct = np.unique(frames)
+    pos = np.minimum(np.searchsorted(distinct, f), max(len(distinct) - 1, 0))
+    found = distinct[pos] == f if len(distinct) else np.zeros(len(f), bool)
+    wide = np.full((len(distinct), len(codes)), np.nan)
     wide[pos[found], column[found]] = angles["angle_rad"].to_numpy(float)[named][found]
+    wide = wide[np.searchsorted(distinct, frames)]
     for k, c in enumerate(codes):
         joint, dof = joints[c // len(dofs)], dofs[c % len(dofs)]
         name = joint if dof is None else f"{joint}_{dof}"
-        if joint != "pelvis" and model.existJointName(name):
+        if model.existJointName(name):
             Q[:, model.joints[model.getJointId(name)].idx_q] = wide[:, k]
     return frames, Q
 
@@ -294,7 +298,7 @@ def plate_contacts(plates: pd.DataFrame, feet: dict, frames: np.ndarray, rate: f
     assigned = ({} if geometry is None or "applied_to" not in geometry.columns else
                 {int(p): s for p, s in zip(geometry["plate"], geometry["applied_to"]) if s in sides.LETTER})
     index = {f: i for i, f in enumerate(frames)}
-    # the columns as arrays once: a pandas selection a plate costs more than the contacts
+    # as arrays once: selecting each plate's rows in pandas costs more than finding its contacts
     at_plate, at_frame = plates["plate"].to_numpy(), plates["frame"].to_numpy()
     point = {c: plates[c].to_numpy(float) for c in ("fz_n", "time_s", "cop_x_m", "cop_y_m")}
     sampled = analog is not None and not analog.empty

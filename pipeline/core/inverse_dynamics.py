@@ -104,16 +104,18 @@ def plate_arrays(plates: pd.DataFrame, frames: np.ndarray, rate: float, cutoff_h
     n, P = len(frames), len(ids)
     F, C, T = np.full((n, P, 3), np.nan), np.full((n, P, 3), np.nan), np.full((n, P), np.nan)
     if P:
-        # the columns as arrays once, each plate's rows put at their frames (NaN where it has none)
+        # as arrays once: selecting each plate's rows in pandas costs more than filtering them
         plate, at = plates["plate"].to_numpy(), plates["frame"].to_numpy()
         values = np.column_stack([plates[c].to_numpy(float) for c in
                                   ("fx_n", "fy_n", "fz_n", "cop_x_m", "cop_y_m", "cop_z_m", "free_moment_nm")])
     for k, pid in enumerate(ids):
         rows = np.flatnonzero(plate == pid)
+        if not len(rows):            # a null plate number matches no row: the plate stays NaN
+            continue
         if len(np.unique(at[rows])) < len(rows):
             raise ValueError(f"force_plates_point: plate {pid} has two rows of one frame")
         hit = pd.Index(at[rows]).get_indexer(frames)
-        g = np.where((hit >= 0)[:, None], values[rows[hit]], np.nan)     # -1: no row (masked)
+        g = np.where((hit >= 0)[:, None], values[rows[hit]], np.nan)     # hit -1: the frame has no row
         force, cop, tz = g[:, :3], g[:, 3:6], g[:, 6]
         f = filters.lowpass(force, rate, cutoff_hz)
         # filter the moment about the lab origin, then place the force back where it acts
@@ -693,12 +695,13 @@ def joint_load_rows(model, cid: str, frames: np.ndarray, t: np.ndarray, tau: np.
             cols.append((torque, torque * V[:, iv], react, ~bad))
     # the DOFs' blocks stacked once: a frame a DOF and one concat cost 1 ms a DOF
     n = len(frames)
-    torque, power, react, known = (np.concatenate(c) for c in zip(*cols))
+    torques, powers, reactions, known = (np.concatenate(c) for c in zip(*cols))
     return pd.DataFrame({
         "walk_id": cid, "frame": np.tile(frames.astype(np.int32), len(names)), "time_s": np.tile(t, len(names)),
         "joint": np.repeat([a for a, _ in names], n), "dof": np.repeat([b for _, b in names], n),
-        "torque_nm": torque, "torque_nm_per_kg": torque / mass, "power_w": power,
-        "reaction_x_n": react[:, 0], "reaction_y_n": react[:, 1], "reaction_z_n": react[:, 2], "known": known})
+        "torque_nm": torques, "torque_nm_per_kg": torques / mass, "power_w": powers,
+        "reaction_x_n": reactions[:, 0], "reaction_y_n": reactions[:, 1], "reaction_z_n": reactions[:, 2],
+        "known": known})
 
 
 def load_share(model, Q, V, A, parts, F, carrier):

@@ -292,8 +292,9 @@ def _positive_number(text: str | None) -> float | None:
 
 
 def _rows(data: np.ndarray, na: str) -> list[str]:
-    """Each row of ``data`` as tab-separated cells: each number's shortest text that reads back
-    as the same float (Arrow's, in C: five times Python's repr), ``na`` where it is not finite."""
+    """Each row of ``data`` as tab-separated cells: each number in its shortest digits that read
+    back as the same float (Arrow's cast, in C: five times Python's repr; ``0.00001`` where repr
+    writes ``1e-05``), ``na`` where it is not finite."""
     data = np.asarray(data, float)
     n, m = data.shape
     flat = pa.array(data.ravel())

@@ -34,18 +34,32 @@ def schema_path(*parts: str) -> Path:
 
 def schema_toml(*parts: str) -> dict:
     """A TOML file under ``schema/``, parsed."""
-    return tomllib.loads(schema_path(*parts).read_text())
+    return read_toml(schema_path(*parts))
 
 
 def read_toml(path: Path) -> dict:
-    """A TOML file, parsed once a process while it is unchanged (its modification time and
-    size): the stages read the same marker sets and robots for every capture. A copy of its
-    own for the caller."""
-    st = Path(path).stat()
-    return pickle.loads(_parsed_toml(Path(path), st.st_mtime_ns, st.st_size))
+    """A TOML file, parsed.
+
+    Parsed once a process while the file is unchanged (its inode, size and modification and
+    change times): the stages read the same marker sets and robots for every capture. Each
+    caller gets a copy of its own.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file.
+
+    Returns
+    -------
+    dict
+        Its tables and values.
+    """
+    path = Path(path).resolve()
+    st = path.stat()
+    return pickle.loads(_parsed_toml(path, (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)))
 
 
 @lru_cache(maxsize=64)
-def _parsed_toml(path: Path, mtime_ns: int, size: int) -> bytes:
-    # kept pickled: unpickling is the cheapest deep copy (a tenth of copy.deepcopy's)
+def _parsed_toml(path: Path, version: tuple) -> bytes:
+    # kept pickled: unpickling is the cheapest deep copy (a seventh of copy.deepcopy's)
     return pickle.dumps(tomllib.loads(path.read_text()))

@@ -9,13 +9,13 @@ implausible ones (pipeline/store/quality.py); it needs ``gait_scores.MIN_SUBJECT
 from __future__ import annotations
 
 import hashlib
-import tomllib
 from pathlib import Path
 
 import pandas as pd
 
 from pipeline import store
 from pipeline.core import gait_scores
+from pipeline.io import resources
 from pipeline.store import catalog, quality, schema
 
 REFERENCES = Path(__file__).resolve().parents[2] / "schema" / "references"
@@ -23,7 +23,7 @@ REFERENCES = Path(__file__).resolve().parents[2] / "schema" / "references"
 
 def references() -> dict:
     """name -> {"description", "where"} of every schema/references/<name>.toml."""
-    return {p.stem: tomllib.loads(p.read_text()) for p in sorted(REFERENCES.glob("*.toml"))}
+    return {p.stem: resources.read_toml(p) for p in sorted(REFERENCES.glob("*.toml"))}
 
 
 def resolve(text: str) -> tuple[str, str]:

@@ -1,7 +1,6 @@
 """The retarget stage."""
 from __future__ import annotations
 
-import tomllib
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -14,7 +13,7 @@ from pipeline.body import robots
 from pipeline.core import biped as bp
 from pipeline.core import gait_events, walk_tables
 from pipeline.core.retargeting import Mapping, Retargeted, load_mapping, retarget
-from pipeline.io import timing
+from pipeline.io import resources, timing
 from pipeline.stages import synthesize
 from pipeline.stages.runner import Stage
 
@@ -136,7 +135,7 @@ def robot(opts: RetargetOptions) -> tuple:
             raise ValueError(f"--robot {path}: no such file")
         if not opts.mapping:
             raise ValueError(f"--robot {path}: a URDF robot needs --mapping with its [robot] and [biped] sections")
-        d = tomllib.loads(Path(opts.mapping).read_text())
+        d = resources.read_toml(Path(opts.mapping))
         if "biped" not in d or not isinstance(d.get("model"), dict):
             raise ValueError(f"--mapping {opts.mapping}: a URDF robot's mapping needs [model] (name, "
                              "foot_half_width_m) and [biped] (legs, toe, arm_swing, elbow, knee_deg)")

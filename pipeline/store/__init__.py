@@ -17,7 +17,6 @@ import os
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -178,8 +177,10 @@ def run_lock(derived: Path):
 
 
 def read_file(path: Path, columns: list[str] | None = None) -> pd.DataFrame:
-    """One Parquet file as a frame (Arrow's reader, then pandas: the same frame as
-    pandas.read_parquet's, in half its time on the stages' small files)."""
+    """One Parquet file (its ``columns``, default all) as a frame: Arrow's reader, then pandas.
+
+    The same frame as ``pandas.read_parquet``'s for the files gaitware writes (no index in their
+    pandas metadata), in half its time on a capture's small files."""
     return pq.read_table(path, columns=columns).to_pandas()
 
 
@@ -191,13 +192,12 @@ def fitted_subjects(derived: Path) -> dict:
 def walks(derived: Path) -> list[dict]:
     """Every ``walks`` row, with the dataset its file is under."""
     files = sorted(table_dir(derived, "walks").rglob("*.parquet"))
-    frames = [read_file(p) for p in files]
-    if not frames:
-        return []
-    # one frame made into records, not one a file: to_dict's cost is per call, not per row
-    walks_ = pd.concat(frames, ignore_index=True)
-    walks_["dataset"] = np.repeat([p.parent.name.split("=", 1)[-1] for p in files], [len(f) for f in frames])
-    return walks_.to_dict("records")
+    frames = [read_file(p).assign(dataset=p.parent.name.split("=", 1)[-1]) for p in files]
+    if frames and all(f.dtypes.equals(frames[0].dtypes) for f in frames):
+        # one to_dict, not one a file (its cost is per call): the same records where the files
+        # agree in columns and types (else a file without a null int would read back as floats)
+        return pd.concat(frames, ignore_index=True).to_dict("records")
+    return [r for f in frames for r in f.to_dict("records")]
 
 
 @timing.timed("read")

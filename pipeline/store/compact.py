@@ -63,8 +63,8 @@ def compact(derived: Path, table: str) -> list[Path]:
         if not current:
             # one dataset read (Arrow's threads over the files: half the time of a read a file), in
             # the contract's columns: a file written before a column was added has it null
-            files_ = ds.dataset([str(f) for f in fs], format="parquet", schema=schema.arrow_schema(table))
-            store.write_parquet(data, files_.to_table())
+            sources = ds.dataset([str(f) for f in fs], format="parquet", schema=schema.arrow_schema(table))
+            store.write_parquet(data, sources.to_table())
             store.write_json(state, {"sources": manifest})
         out.append(data)
     gone = derived / FOLDER / table

@@ -14,7 +14,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +36,7 @@ G = human.STANDARD_GRAVITY
 @functools.cache
 def checks() -> dict:
     """name -> the check's stage, limit (low), unit, what it reads and why (schema/quality.toml)."""
-    return tomllib.loads(CHECKS_FILE.read_text())
+    return resources.read_toml(CHECKS_FILE)
 
 
 def markdown() -> str:

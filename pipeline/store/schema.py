@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import functools
-import tomllib
 
 import numpy as np
 import pandas as pd
@@ -17,8 +16,7 @@ _DUCK = {"string": "VARCHAR", "int32": "INTEGER", "int64": "BIGINT", "float64": 
 
 @functools.cache
 def contracts() -> dict:
-    with open(resources.schema_path("tables.toml"), "rb") as fh:
-        raw = tomllib.load(fh)
+    raw = resources.schema_toml("tables.toml")
     out = {}
     for name, t in raw.items():
         cols = [dict(zip(("name", "type", "unit", "description"), c)) for c in t["columns"]]
