@@ -193,11 +193,18 @@ def walks(derived: Path) -> list[dict]:
     """Every ``walks`` row, with the dataset its file is under."""
     files = sorted(table_dir(derived, "walks").rglob("*.parquet"))
     frames = [read_file(p).assign(dataset=p.parent.name.split("=", 1)[-1]) for p in files]
-    if frames and all(f.dtypes.equals(frames[0].dtypes) for f in frames):
-        # one to_dict, not one a file (its cost is per call): the same records where the files
-        # agree in columns and types (else a file without a null int would read back as floats)
-        return pd.concat(frames, ignore_index=True).to_dict("records")
-    return [r for f in frames for r in f.to_dict("records")]
+    # one to_dict per kind of file, not one a file (its cost is per call): files of one kind agree
+    # in columns and types, so their records are the same as one file's at a time (a column all
+    # null in one file is object there, bool in another: those are two kinds)
+    kinds: dict[tuple, list[int]] = {}
+    for k, f in enumerate(frames):
+        kinds.setdefault(tuple(f.dtypes.items()), []).append(k)
+    per_file: list[list] = [[] for _ in frames]
+    for ks in kinds.values():
+        rows = iter(pd.concat([frames[k] for k in ks], ignore_index=True).to_dict("records"))
+        for k in ks:
+            per_file[k] = [next(rows) for _ in range(len(frames[k]))]
+    return [r for rows in per_file for r in rows]
 
 
 @timing.timed("read")
