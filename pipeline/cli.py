@@ -763,19 +763,28 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
 
 
 OUTPUT_COMMANDS = ("sql", "schema")    # what a reader pipes into head
-# BLAS's own threads, one a process when a run has workers of its own, unless the user sets
+# BLAS's own threads, one a process unless a run has one worker (-j 1) or the user sets any of
 # them: the workers fill the cores, and BLAS's threads then only contend for them (measured: 60
 # captures on 2 workers, 56-60 -> 55 s on local processes, 67 -> 61 s on dask; one worker is 2 %
-# faster with them). Set before numpy loads, so that the workers forked or spawned inherit it.
+# faster with them; the tables are the same). Set before anything loads numpy (reading some
+# options does), so that the workers forked or spawned inherit it.
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def limit_blas_threads(argv: list[str] | None) -> None:
+    """BLAS_THREADS set to one for a command line (``argv``, default the process's) with workers
+    of its own: not with ``-j 1``, and not where the user has set any of them."""
+    jobs = argparse.ArgumentParser(add_help=False)
+    jobs.add_argument("-j", "--jobs", type=int, default=None)
+    if jobs.parse_known_args(sys.argv[1:] if argv is None else argv)[0].jobs != 1 and \
+            not any(var in os.environ for var in BLAS_THREADS):
+        os.environ.update(dict.fromkeys(BLAS_THREADS, "1"))
+
+
 def main(argv: list[str] | None = None) -> int:
+    limit_blas_threads(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "jobs", 1) != 1:          # None: every core
-        for var in BLAS_THREADS:
-            os.environ.setdefault(var, "1")
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

@@ -2,6 +2,7 @@
 copied and moved, options checked before anything changes, files that follow the umask, and
 the small edges (closed pipes, NULL, empty and truncated results, a missing RAW)."""
 import hashlib
+import os
 import shutil
 import subprocess
 import sys
@@ -323,3 +324,19 @@ def test_each_command_lists_only_the_options_it_uses():
         assert "--raw" not in flags[name], name
     for name in ("ingest", "all", "kinematics", "dynamics", "retarget", "simulate"):
         assert workers <= flags[name], name
+
+
+@pytest.mark.parametrize("argv, want", [(["all", "-j", "2"], "1"), (["all"], "1"), (["all", "--jobs", "1"], None),
+                                        (["all", "-j", "1", "--marker-set", "cgm2"], None)])
+def test_blas_runs_one_thread_a_worker_unless_one_worker_or_the_user_says(argv, want, monkeypatch):
+    """The stages' workers fill the cores: BLAS's threads are one a process, set before the options
+    are read (reading some loads numpy); not with -j 1, and never over the user's own."""
+    for var in cli.BLAS_THREADS:
+        monkeypatch.delenv(var, raising=False)
+    cli.limit_blas_threads(argv)
+    assert [os.environ.get(v) for v in cli.BLAS_THREADS] == [want] * 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "4")
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.delenv("MKL_NUM_THREADS", raising=False)
+    cli.limit_blas_threads(argv)
+    assert [os.environ.get(v) for v in cli.BLAS_THREADS] == [None, "4", None]

@@ -37,10 +37,11 @@ def test_rows_in_any_order_go_to_their_frame_and_coordinate(model):
     (frames sorted) and its coordinate; the pelvis and the unknown joint change nothing."""
     frames = np.array([4, 1, 3, 2, 5])
     pose, angles, Q = _rows(model, frames)
-    extra = pd.DataFrame({"frame": [1, 2], "joint": ["pelvis", "tail"], "dof": ["tilt", "flexion"],
-                          "angle_rad": [9.0, 9.0]})
+    # the pelvis is the pose's: its rows are no coordinate's, even two at one frame
+    extra = pd.DataFrame({"frame": [1, 1, 2], "joint": ["pelvis", "pelvis", "tail"], "dof": ["tilt", "tilt", "flexion"],
+                          "angle_rad": [9.0, 8.0, 9.0]})
     rng = np.random.default_rng(3)
-    shuffled = pd.concat([angles, extra]).iloc[rng.permutation(len(angles) + 2)]
+    shuffled = pd.concat([angles, extra]).iloc[rng.permutation(len(angles) + 3)]
     f, got = gait_events.configurations_from_tables(model, shuffled, pose.iloc[rng.permutation(len(pose))])
     assert list(f) == [1, 2, 3, 4, 5]
     assert np.array_equal(got, Q)
@@ -51,7 +52,7 @@ def test_a_frame_without_a_row_is_nan_and_a_frame_twice_gets_both(model):
     its angles on both of its rows; an angle at a frame the pose lacks is dropped."""
     pose, angles, Q = _rows(model, np.arange(1, 6))
     gone = (angles["frame"] == 4) & (angles["joint"] == "knee_l")
-    late = angles[angles["frame"] == 5].assign(frame=9)
+    late = angles[angles["frame"] == 5].assign(frame=9, angle_rad=9.0)
     f, got = gait_events.configurations_from_tables(model, pd.concat([angles[~gone], late]),
                                                     pd.concat([pose, pose.iloc[[1]]]))
     knee = model.joints[model.getJointId("knee_l_flexion")].idx_q

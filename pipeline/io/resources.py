@@ -40,26 +40,24 @@ def schema_toml(*parts: str) -> dict:
 def read_toml(path: Path) -> dict:
     """A TOML file, parsed.
 
-    Parsed once a process while the file is unchanged (its inode, size and modification and
-    change times): the stages read the same marker sets and robots for every capture. Each
-    caller gets a copy of its own.
+    Parsed once a process for each content it has had: the stages read the same marker sets
+    and robots for every capture. Each caller gets a copy of its own.
 
     Parameters
     ----------
     path : pathlib.Path
-        The file.
+        The file (UTF-8, as TOML is).
 
     Returns
     -------
     dict
         Its tables and values.
     """
-    path = Path(path).resolve()
-    st = path.stat()
-    return pickle.loads(_parsed_toml(path, (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)))
+    return pickle.loads(_parsed_toml(Path(path).read_bytes()))
 
 
 @lru_cache(maxsize=64)
-def _parsed_toml(path: Path, version: tuple) -> bytes:
-    # kept pickled: unpickling is the cheapest deep copy (a seventh of copy.deepcopy's)
-    return pickle.dumps(tomllib.loads(path.read_text()))
+def _parsed_toml(content: bytes) -> bytes:
+    # keyed by the content, so never stale; kept pickled: unpickling is the cheapest deep copy
+    # (a seventh of copy.deepcopy's)
+    return pickle.dumps(tomllib.loads(content.decode("utf-8")))
