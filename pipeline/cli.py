@@ -773,11 +773,16 @@ BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 def limit_blas_threads(argv: list[str] | None) -> None:
     """BLAS_THREADS set to one for a command line (``argv``, default the process's) with workers
-    of its own: not with ``-j 1``, and not where the user has set any of them."""
-    jobs = argparse.ArgumentParser(add_help=False)
-    jobs.add_argument("-j", "--jobs", type=int, default=None)
-    if jobs.parse_known_args(sys.argv[1:] if argv is None else argv)[0].jobs != 1 and \
-            not any(var in os.environ for var in BLAS_THREADS):
+    of its own: not with ``-j 1``, and not where the user has set any of them. The words are
+    only looked at: a bad ``-j`` is the parser's to report."""
+    words = sys.argv[1:] if argv is None else argv
+    jobs = None
+    for k, word in enumerate(words):
+        if word in ("-j", "--jobs"):
+            jobs = words[k + 1] if k + 1 < len(words) else None
+        elif word.startswith(("--jobs=", "-j")):
+            jobs = word.split("=", 1)[1] if word.startswith("--jobs=") else word[2:]
+    if jobs != "1" and not any(var in os.environ for var in BLAS_THREADS):
         os.environ.update(dict.fromkeys(BLAS_THREADS, "1"))
 
 

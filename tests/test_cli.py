@@ -327,7 +327,8 @@ def test_each_command_lists_only_the_options_it_uses():
 
 
 @pytest.mark.parametrize("argv, want", [(["all", "-j", "2"], "1"), (["all"], "1"), (["all", "--jobs", "1"], None),
-                                        (["all", "-j", "1", "--marker-set", "cgm2"], None)])
+                                        (["all", "-j", "1", "--marker-set", "cgm2"], None), (["all", "-j1"], None),
+                                        (["all", "--jobs=1"], None), (["all", "-j", "many"], "1"), (["all", "-j"], "1")])
 def test_blas_runs_one_thread_a_worker_unless_one_worker_or_the_user_says(argv, want, monkeypatch):
     """The stages' workers fill the cores: BLAS's threads are one a process, set before the options
     are read (reading some loads numpy); not with -j 1, and never over the user's own."""
