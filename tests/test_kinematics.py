@@ -173,6 +173,31 @@ def test_a_capture_that_fails_is_recorded_and_the_others_go_on(sample_db, tmp_pa
     con.close()
 
 
+def test_marker_jacobians_are_the_positions_central_differences():
+    """ik.positions_and_jacobian: every marker's Jacobian column is the central difference of its
+    position along that velocity DOF (pin.integrate, 1e-6), on the full-body phantom at a walking
+    pose, base and joints; positions given back unchanged when passed in."""
+    import pinocchio as pin
+
+    from pipeline.core import ik, phantom
+    body = phantom.phantom_body(1.70, 68.0, "M", marker_set="plugingait_fullbody")
+    model = human.build_model(body)
+    q = phantom.walking(model, body, 30, 100.0)[17]
+    mm = ik.marker_model(model, sorted(body.markers))
+    data = model.createData()
+    p, J = ik.positions_and_jacobian(model, data, mm, q)
+    h, fd = 1e-6, np.zeros_like(J)
+    for k in range(model.nv):
+        e = np.zeros(model.nv)
+        e[k] = h
+        up = ik.positions_and_jacobian(model, data, mm, pin.integrate(model, q, e), jac=False)[0]
+        down = ik.positions_and_jacobian(model, data, mm, pin.integrate(model, q, -e), jac=False)[0]
+        fd[:, :, k] = (up - down) / (2 * h)
+    assert np.abs(J - fd).max() < 1e-8
+    assert (np.abs(J).max(axis=(0, 1)) > 0.01).sum() > 30          # the markers see the DOFs
+    assert ik.positions_and_jacobian(model, data, mm, q, p=p)[0] is p
+
+
 def test_frames_tracked_in_a_wrong_basin_are_solved_again_backwards():
     """ik.backfill: the phantom's walk with its first 12 frames' right arm turned round (as a
     forward sweep that starts in a wrong basin leaves it) comes back to the truth, solved

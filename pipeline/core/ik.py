@@ -9,11 +9,17 @@ arrays out.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-_DIAG = [0, 1, 2]
+# the rows [I, -[p]x] of each marker's 3 x 6 map from a spatial velocity to its own, flattened:
+# where the ones go, and which of p's coordinates fills each cross-product cell, with its sign
+_ONES = [0, 7, 14]
+_CROSS = [4, 5, 9, 11, 15, 16]
+_CROSS_OF = [2, 1, 2, 0, 1, 0]
+_CROSS_SIGN = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
 
 
 @dataclass(frozen=True)
@@ -150,18 +156,16 @@ def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: boo
     else:
         pin.forwardKinematics(model, data, q)
     if p is None:
-        oMi = data.oMi
+        oMi = data.oMi.tolist()        # one conversion: indexing data.oMi converts per call
         T = np.array([oMi[j].homogeneous for j in mm.joints])     # the markers' joints only
         p = np.einsum("mij,mj->mi", T[mm.slot, :3, :3], mm.offset) + T[mm.slot, :3, 3]
     if not jac:
         return p, None
     # velocity of a point p fixed to the body: v0 + w x p = [I, -[p]x] (v0, w), from the
     # world-frame spatial Jacobian; one product for every marker
-    S = np.zeros((len(p), 3, 6))
-    S[:, _DIAG, _DIAG] = 1.0
-    S[:, 0, 4], S[:, 0, 5] = p[:, 2], -p[:, 1]
-    S[:, 1, 3], S[:, 1, 5] = -p[:, 2], p[:, 0]
-    S[:, 2, 3], S[:, 2, 4] = p[:, 1], -p[:, 0]
+    S = np.zeros((len(p), 18))
+    S[:, _ONES] = 1.0
+    S[:, _CROSS] = p[:, _CROSS_OF] * _CROSS_SIGN
     J = S.reshape(-1, 6) @ data.J
     J *= mm.mask
     return p, J.reshape(len(p), 3, -1)
@@ -356,28 +360,34 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     mu_q = mu[6:]
     p, J = at_q if at_q is not None else positions_and_jacobian(model, data, mm, q)
     J_q = None if at_q is not None else J      # the Jacobian at q itself, once known
-    cost = float(np.sum(w * (y - p).ravel() ** 2) + np.sum(mu_q * q[7:] ** 2))
+    r = (y - p).ravel()
+    cost = float(r @ (w * r) + (mu_q * q[7:]) @ q[7:])
     Jf = J.reshape(-1, model.nv)
-    A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
+    A = Jf.T @ (w[:, None] * Jf)
+    A.flat[::model.nv + 1] += mu
     lam = damping
     it, fresh = 0, False
     factor = _factor(A, lam)
     for it in range(1, max_iter + 1):
-        g = Jf.T @ (w * (y - p).ravel())
+        g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
         dq = _solve(factor, g)
         if it > 1 and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
             break        # the step's predicted gain is below the tolerance: not worth evaluating
         qn = pin.integrate(model, q, dq)
-        qn[7:] = np.clip(qn[7:], lo, hi)
-        # with its Jacobian: the frame usually ends here, and the next frame holds that Jacobian
-        pn, Jn = positions_and_jacobian(model, data, mm, qn)
-        cn = float(np.sum(w * (y - pn).ravel() ** 2) + np.sum(mu_q * qn[7:] ** 2))
+        np.minimum(np.maximum(qn[7:], lo, out=qn[7:]), hi, out=qn[7:])
+        pn = positions_and_jacobian(model, data, mm, qn, jac=False)[0]
+        rn = (y - pn).ravel()
+        cn = float(rn @ (w * rn) + (mu_q * qn[7:]) @ qn[7:])
         if cn <= cost:
-            done = np.linalg.norm(dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
-            q, p, cost, J_q = qn, pn, cn, Jn
+            done = math.sqrt(dq @ dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
+            q, p, r, cost, J_q = qn, pn, rn, cn, None
+            # the Jacobian at the new q only where it is used: the next step's (Gauss-Newton
+            # proper from the second step on), or the next frame's to hold
+            if fresh or done or it >= 2:
+                J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
             if fresh:
-                J, lam = Jn, max(lam / 10, 1e-9)
+                J, lam = J_q, max(lam / 10, 1e-9)
             if done:
                 break
             if not fresh and it >= 2:
@@ -396,7 +406,8 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             J = J_q
         if fresh:
             Jf = J.reshape(-1, model.nv)
-            A = Jf.T @ (w[:, None] * Jf) + np.diag(mu)
+            A = Jf.T @ (w[:, None] * Jf)
+            A.flat[::model.nv + 1] += mu
             factor = _factor(A, lam)
     if J_q is None:
         _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
