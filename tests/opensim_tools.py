@@ -83,6 +83,24 @@ def stance_rms_nm_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, stability: pd
     return out
 
 
+def pelvis_rms_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, mass_kg: float,
+                      start_up_s: float = START_UP_S) -> dict:
+    """Per pelvis column of an _id.sto (``pelvis_tx_force`` N ... ``pelvis_ry_moment`` N m), the
+    RMS of ours - theirs over the frames where ours is known, away from the first and last
+    ``start_up_s``, divided by the body mass: N/kg and N m/kg."""
+    _same_times(ours, theirs)
+    t = ours["time"].to_numpy()
+    inside = (t > t[0] + start_up_s - 1e-9) & (t < t[-1] - start_up_s + 1e-9)
+    out = {}
+    for c in ours.columns[1:]:
+        if c.startswith("pelvis_"):
+            a, b = ours[c].to_numpy(), np.asarray(theirs[c], float)
+            m = np.isfinite(a) & inside
+            if m.sum() >= 5:
+                out[c] = _rms(a[m] - b[m]) / mass_kg
+    return out
+
+
 def ik_costs(folder: Path, capture: str, ours: pd.DataFrame, theirs: pd.DataFrame, frames) -> np.ndarray:
     """(k, 2) the cost of the IK setup (weighted squared marker errors and coordinate tasks toward
     a manual value, m^2) of our solution and of OpenSim's at ``frames``, both evaluated by OpenSim's

@@ -207,7 +207,15 @@ def exported(lab, tmp_path_factory):
     con.close()
 
 
-def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported):
+@pytest.fixture(scope="module")
+def id_runs(exported):
+    """OpenSim's InverseDynamicsTool on every exported capture: capture id -> (our _id.sto,
+    OpenSim's)."""
+    import opensim_tools
+    return {cid: opensim_tools.run_id(folder, name) for folder, name, cid in exported[2]}
+
+
+def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported, id_runs):
     """OpenSim's InverseDynamicsTool with the exported model, our _ik.mot, the _grf.mot with its
     ExternalLoads (each plate's wrench on the foot our dynamics gave it) and the exported setup (our
     6 Hz cutoff on the coordinates) reproduces our hip, knee and ankle torques during each side's
@@ -224,7 +232,7 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
     _, con, caps = exported
     worst, turned = {}, 0
     for folder, name, cid in caps:
-        ours, theirs = opensim_tools.run_id(folder, name)
+        ours, theirs = id_runs[cid]
         heading = opensim_files.read_mot(folder / f"{name}_ik.mot")["pelvis_rz"]
         turned += bool(heading.abs().max() > 180.0)
         stab = con.execute("SELECT * FROM stability WHERE walk_id = ?", [cid]).df()
@@ -236,6 +244,36 @@ def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported)
     assert len(worst) >= 10 and turned >= 1          # a walk facing -x: its heading passes 180 deg
     over = {cid: w for cid, w in worst.items() if w[1] >= 0.02}
     assert not over, over
+
+
+def test_opensim_inverse_dynamics_reproduces_our_pelvis_residuals(exported, id_runs):
+    """The _id.sto's six pelvis columns, our residual wrench as the pelvis coordinates'
+    generalised forces (osim.pelvis_forces), are what OpenSim's InverseDynamicsTool finds on the
+    same files: per coordinate, over the frames where ours is known and away from the first and
+    last 50 ms (opensim_tools.START_UP_S), RMS under 0.12 N/kg for the forces and 0.05 N m/kg for
+    the moments on every capture (measured over the labs' layouts: 0.02-0.108 N/kg and
+    0.003-0.043 N m/kg, gait2354's the largest moments), while the residuals themselves are over 3
+    times larger (measured 4.1-21; a wrong axis or sign fails by that much).
+    What is left is where each side smooths: ours low-passes the velocities after differencing the
+    coordinates, OpenSim low-passes the coordinates before its splines. Measured on the sample's
+    walk: OpenSim's filter at 6 Hz (the setup's, ours) 0.067 N/kg, at 12 Hz 0.195, off 4.7 (its
+    splines then differentiate the IK's frame-to-frame jitter). The legs' torques in stance
+    (< 0.02 N m/kg) carry the legs' inertia only; the residual carries the whole body's."""
+    import opensim_tools
+    _, con, caps = exported
+    over, size = {}, {}
+    for _, _, cid in caps:
+        ours, theirs = id_runs[cid]
+        mass = con.execute("SELECT s.mass_kg FROM captures c JOIN subjects s USING (subject_id) WHERE c.capture_id = ?",
+                           [cid]).fetchone()[0]
+        rms = opensim_tools.pelvis_rms_per_kg(ours, theirs, mass)
+        assert len(rms) == 6, (cid, rms)
+        over.update({(cid, c): v for c, v in rms.items() if v >= (0.12 if c.endswith("_force") else 0.05)})
+        size[cid] = min(float(np.sqrt(np.nanmean(ours[c].to_numpy() ** 2))) / mass / v
+                        for c, v in rms.items() if c in ("pelvis_tz_force", "pelvis_ry_moment"))
+    assert len(size) >= 10 and not over, over
+    # the comparison has something to compare: vertical force and pitch moment over 3 x the difference
+    assert min(size.values()) > 3, size
 
 
 def test_opensim_inverse_kinematics_agrees_where_the_markers_decide_and_fits_no_better_elsewhere(exported):

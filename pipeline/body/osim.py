@@ -243,3 +243,38 @@ def coordinates(model, Q: np.ndarray, definition: human.Definition | None = None
             if model.existJointName(d.name):
                 out[d.name] = Q[:, model.idx_qs[model.getJointId(d.name)]].copy()
     return out
+
+
+def pelvis_forces(coords: dict, force: np.ndarray, moment: np.ndarray) -> dict:
+    """The floating base's residual wrench as the generalised forces of the six pelvis coordinates.
+
+    What OpenSim's InverseDynamicsTool reports for them. The translations move the pelvis along
+    the lab's axes, so each takes the force's component along its axis. The turns are body-fixed
+    about z, x and y through the pelvis origin, each about its axis as the turns before it carry
+    it, so each takes the moment's component along that axis.
+
+    Parameters
+    ----------
+    coords : dict
+        ``coordinates``' output: ``pelvis_rz`` and ``pelvis_rx`` (n,) rad are used.
+    force : (n, 3) ndarray
+        The residual force on the pelvis, lab axes, N.
+    moment : (n, 3) ndarray
+        The residual moment about the pelvis origin, lab axes, N m.
+
+    Returns
+    -------
+    dict
+        Column name (``pelvis_tx_force`` ... ``pelvis_tz_force``, N; ``pelvis_rz_moment``,
+        ``pelvis_rx_moment``, ``pelvis_ry_moment``, N m) -> (n,) ndarray, NaN where the
+        wrench is (the moments also where the turns are).
+    """
+    cz, sz = np.cos(coords["pelvis_rz"]), np.sin(coords["pelvis_rz"])
+    cx, sx = np.cos(coords["pelvis_rx"]), np.sin(coords["pelvis_rx"])
+    # the turns' axes in the lab: z; R_z x; R_z R_x y
+    axes = {"pelvis_rz": np.column_stack([np.zeros_like(cz), np.zeros_like(cz), np.ones_like(cz)]),
+            "pelvis_rx": np.column_stack([cz, sz, np.zeros_like(cz)]),
+            "pelvis_ry": np.column_stack([-sz * cx, cz * cx, sx])}
+    out = {f"{c}_force": force[:, k] for k, c in enumerate(PELVIS[:3])}
+    out.update({f"{c}_moment": np.einsum("ni,ni->n", a, moment) for c, a in axes.items()})
+    return out

@@ -85,7 +85,7 @@ def configurations_from_tables(model, angles: pd.DataFrame, pose: pd.DataFrame) 
     codes, column = np.unique((joint_code * len(dofs) + dof_code)[named], return_inverse=True)
     f = angles["frame"].to_numpy()[named]
     # each (frame, coordinate) pair as one integer: a row-wise np.unique costs 20x more
-    pair = np.unique(f, return_inverse=True)[1].astype(np.int64) * len(codes) + column
+    pair = np.unique(f, return_inverse=True, equal_nan=False)[1].astype(np.int64) * len(codes) + column
     if len(np.unique(pair)) < len(f):
         raise ValueError("joint angles: a frame has two rows of one coordinate")
     # on the pose's distinct frames, then spread to each of its rows (a frame twice: both rows)

@@ -382,9 +382,9 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         if cn <= cost:
             done = math.sqrt(dq @ dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
             q, p, r, cost, J_q = qn, pn, rn, cn, None
-            # the Jacobian at the new q only where it is used: the next step's (Gauss-Newton
-            # proper from the second step on), or the next frame's to hold
-            if fresh or done or it >= 2:
+            # the Jacobian at the new q only where the next step uses it (Gauss-Newton proper
+            # from the second step on); the next frame's to hold is made after the loop
+            if not done and (fresh or it >= 2):
                 J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
             if fresh:
                 J, lam = J_q, max(lam / 10, 1e-9)

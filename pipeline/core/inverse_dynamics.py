@@ -323,8 +323,9 @@ def inverse_dynamics(model, Q, V, A, F, C, T, carrier: np.ndarray, joints: list 
                 fext[j] = fext[j] + data.oMi[j].actInv(pin.Force(F[i, k], M[i, k]))
                 used.append(j)
         tau[i] = pin.rnea(model, data, Q[i], V[i], A[i], fext)
-        f = data.f.tolist()            # one conversion: indexing data.f converts per call
-        fj[i] = [f[j].vector for j in joints]
+        if joints:
+            f = data.f.tolist()        # one conversion: indexing data.f converts per call
+            fj[i] = [f[j].vector for j in joints]
         if not free:
             base[i] = data.oMi[1].homogeneous
         for j in used:

@@ -12,7 +12,10 @@ gaitware's results as OpenSim opens them, under DERIVED/opensim/<subject_id>/:
   dynamics applied them (filtered, each plate's wrench on the foot it carried, zero elsewhere) and
   the ExternalLoads naming them, one ExternalForce per plate and foot;
 - ``<capture>_id.sto`` and ``<capture>_id_setup.xml``: our joint torques (N m, NaN where a leg's
-  ground reaction is unknown) and the setup of OpenSim's InverseDynamicsTool over the ``_ik.mot``.
+  ground reaction is unknown), the pelvis' residuals as its six coordinates' generalised forces
+  (``pelvis_tx_force`` ... N, ``pelvis_rz_moment`` ... N m, ``osim.pelvis_forces``; NaN where
+  the ``residuals`` table is: a foot down off the plates or partly off its plate, a plate's load
+  no foot carries, a frame it lacks; left out without that table) and the setup of OpenSim's InverseDynamicsTool over the ``_ik.mot``.
 
 Each file is written atomically; a subject or capture whose inputs are unchanged is skipped.
 """
@@ -30,10 +33,10 @@ from pipeline.io import opensim_files, opensim_setup
 from pipeline.stages import kinematics, runner
 from pipeline.stages.runner import Stage, Unit
 
-EXPORT_VERSION = "5"
+EXPORT_VERSION = "6"
 STAGE = Stage("export", EXPORT_VERSION,
               reads=("markers", "joint_angles", "pelvis_pose", "joint_loads", "force_plates_point", "force_plates",
-                     "plates"),
+                     "plates", "residuals"),
               writes=("stage_failures",))
 FORMATS = ("opensim",)
 # m^2/rad^2: a coordinate task that holds a DOF at the .mot's value (a torso held upright); heavier
@@ -141,7 +144,9 @@ def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
     torques = loads.assign(c=loads["joint"].str.cat(loads["dof"], sep="_") + "_moment").pivot(
         index="frame", columns="c", values="torque_nm").reindex(f)
     order = [f"{n}_moment" for n in coords if n not in osim.PELVIS and f"{n}_moment" in torques.columns]
-    sto = opensim_files.mot_text(f"{cid}_id", pose_t, {c: torques[c].to_numpy() for c in order}, in_degrees=False)
+    id_columns = pelvis_columns(t["residuals"], f, coords)
+    id_columns.update({c: torques[c].to_numpy() for c in order})
+    sto = opensim_files.mot_text(f"{cid}_id", pose_t, id_columns, in_degrees=False)
     cutoff = dyn.cutoff_hz
     id_setup = opensim_setup.id_setup_xml(f"{cid}_id", osim_file, f"{name}_ik.mot", f"{name}_grf.xml",
                                           f"{name}_opensim_id.sto", (float(pose_t[0]), float(pose_t[-1])),
@@ -150,6 +155,16 @@ def _capture(derived: Path, row: dict, sub: dict, t: dict) -> list:
         (None, f"{where}/{name}_grf.mot", opensim_files.mot_text(f"{cid}_grf", pose_t, grf, in_degrees=False).encode()),
         (None, f"{where}/{name}_grf.xml", opensim_setup.external_loads_xml(forces, f"{name}_grf.mot").encode()),
         (None, f"{where}/{name}_id.sto", sto.encode()), (None, f"{where}/{name}_id_setup.xml", id_setup.encode())]
+
+
+def pelvis_columns(res, frames: np.ndarray, coords: dict) -> dict:
+    """The _id.sto's six pelvis columns (osim.pelvis_forces) from the capture's ``residuals``
+    rows at ``frames``; none without them."""
+    if res is None:
+        return {}
+    res = res[res["variant"] == "as_measured"].set_index("frame").reindex(frames)
+    return osim.pelvis_forces(coords, res[["fx_n", "fy_n", "fz_n"]].to_numpy(float),
+                              res[["mx_nm", "my_nm", "mz_nm"]].to_numpy(float))
 
 
 def run(derived: Path, fmt: str = "opensim", force: bool = False) -> dict:
