@@ -203,6 +203,13 @@ def test_a_scale_setup_s_model_beside_it_is_compared_with_the_fit_and_a_broken_o
     assert len(notes) == 1 and notes[0].startswith("lab/subject01/subject01_Setup_Scale.xml: the model it writes cannot be "
                                                    "read (lab/subject01/subject01_simbody.osim: not valid XML")
     assert fit.run(derived, raw=raw)["ok"] == 1
+    # a model written out of the setup's folder is not looked for there: a note says so
+    setup = folder / "subject01_Setup_Scale.xml"
+    setup.write_text(setup.read_text().replace("subject01_simbody.osim", "../subject01_simbody.osim"))
+    notes = ingest.run(raw, derived)["notes"]
+    assert notes == ["lab/subject01/subject01_Setup_Scale.xml: the model it writes, ../subject01_simbody.osim, lies "
+                     "outside its folder; the fitted segments are not compared with it (RAW is read inside each "
+                     "setup's folder)"], notes
     catalog.build(derived)
     with catalog.connect(derived) as con:
         assert con.execute("SELECT count(*) FROM validation WHERE phase = 'model'").fetchone()[0] == 0
@@ -219,6 +226,8 @@ def test_the_scale_setup_names_the_model_its_marker_placer_writes_else_its_scale
     assert model(text.replace("subject01_simbody.osim", "models/sub.osim")) == "models/sub.osim"
     assert model(text.replace("subject01_simbody.osim", "C:\\lab\\Results\\sub.osim")) == "Results/sub.osim"
     assert model(text.replace("subject01_simbody.osim", "../sub.osim")) is None
+    assert read_setup(text.replace("subject01_simbody.osim", "../sub.osim"), "s.xml")["scaled_model_outside"] == "../sub.osim"
+    assert read_setup(text, "s.xml")["scaled_model_outside"] is None
     assert model(text.replace("subject01_simbody.osim", "Unassigned")) == "subject01_scaledOnly.osim"
     import xml.etree.ElementTree as ET
     doc = ET.fromstring(text)

@@ -225,7 +225,8 @@ def read_setup(text: str, name: str) -> dict | None:
     ``id_results``: where it writes its generalised forces, and for a ScaleTool ``scaled_model``:
     the model it writes (its MarkerPlacer's, else its ModelScaler's ``output_model_file``, of
     the one that is applied), both relative to the setup's folder (``results_path``; None where
-    that leaves the folder or nothing is written). None for other XML."""
+    that leaves the folder or nothing is written), and ``scaled_model_outside``: the model's path
+    as the setup gives it where it leaves the folder, else None. None for other XML."""
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
@@ -245,7 +246,7 @@ def read_setup(text: str, name: str) -> dict | None:
             walk = (tool.get("name") or "").strip()
         files = [walk + ".trc"] if walk else []
         results = results_path(setting("results_directory", "."), setting("output_gen_force_file", "inverse_dynamics.sto"))
-    model = None
+    model = outside = None
     if tool.tag == "ScaleTool":
         for step in ("MarkerPlacer", "ModelScaler"):
             el = tool.find(step)
@@ -254,6 +255,7 @@ def read_setup(text: str, name: str) -> dict | None:
                     and out and out.lower() != "unassigned":
                 where = PureWindowsPath(out.replace("/", "\\"))     # either separator; its folder kept
                 model = results_path(str(where.parent), where.name)
+                outside = None if model else out
                 break
     num = lambda tag: _positive_number(tool.findtext(tag))  # noqa: E731
     height_mm = num("height")
@@ -269,7 +271,8 @@ def read_setup(text: str, name: str) -> dict | None:
     return {"tool": tool.tag, "subject": subject, "marker_files": files,
             "mass_kg": num("mass") if tool.tag == "ScaleTool" else None,
             "height_m": height_mm / 1000.0 if tool.tag == "ScaleTool" and height_mm else None,
-            "marker_weights": weights, "id_results": results, "scaled_model": model}
+            "marker_weights": weights, "id_results": results, "scaled_model": model,
+            "scaled_model_outside": outside}
 
 
 def results_path(folder: str, name: str) -> str | None:

@@ -290,6 +290,9 @@ def opensim_setups(raw) -> tuple[dict, dict, list[str]]:
             model = _scaled_model(raw, rel, posixpath.normpath(folder + st["scaled_model"]), bad)
             for trc in st["marker_files"] if model else []:
                 out[folder + trc]["opensim_model"] = model
+        if st["tool"] == "ScaleTool" and st["scaled_model_outside"]:
+            bad.append(f"{rel}: the model it writes, {st['scaled_model_outside']}, lies outside its folder; the fitted "
+                       "segments are not compared with it (RAW is read inside each setup's folder)")
         if st["tool"] == "InverseDynamicsTool" and not st["id_results"]:
             bad.append(f"{rel}: its results lie outside its folder; not read as a walk's reference")
     # two ID setups of one walk: which results are its reference is not ours to guess
