@@ -1,5 +1,6 @@
 """Stages over worker processes (-j N) and a dask.distributed cluster give the same tables as one
 process (pipeline/stages/parallel.py)."""
+import os
 import shutil
 
 import pandas as pd
@@ -46,8 +47,15 @@ def test_workers_write_what_one_process_writes(two_walks, tmp_path, executor):
     base, serial = two_walks
     work = tmp_path / "derived"
     shutil.copytree(base, work)
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
     with parallel.settings(jobs=2, executor=executor) as s:
         assert (s.client is not None) == (executor == "dask")
+        if s.client is not None:
+            # the workers take this process's environment as it was, not the nanny's
+            # MALLOC_TRIM_THRESHOLD_ (which it also sets here): fixed glibc thresholds, an mmap
+            # and its page faults for every array over 128 kB
+            env = s.client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+            assert len(env) == 2 and set(env.values()) == {trim} == {os.environ.get("MALLOC_TRIM_THRESHOLD_")}, env
         for run in STAGES:
             r = run(work)
             assert r["captures"] == 2 and r["failed"] == 0

@@ -31,11 +31,17 @@ SETTINGS = Settings()
 # work (the workers' statistical profiler every 10 ms, event-loop ticks every 20 ms, the system
 # monitor, work stealing, which units of one stage never need) made a 2-core run of 24 captures
 # use 16 % more CPU than the local pool; 8 % with these settings
+#
+# The nanny also starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (its pre-spawn-environ),
+# which fixes glibc's thresholds: every array over 128 kB is then a fresh mmap and its page
+# faults. None of it here: the workers take this process's environment, BLAS's threads included
+# (cli.limit_blas_threads)
 _LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "2s",
     "distributed.scheduler.work-stealing": False,
+    "distributed.nanny.pre-spawn-environ": {},
 }
 
 
