@@ -43,19 +43,20 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("executor", ["local", "dask"])
-def test_workers_write_what_one_process_writes(two_walks, tmp_path, executor):
+def test_workers_write_what_one_process_writes(two_walks, tmp_path, executor, monkeypatch):
     base, serial = two_walks
+    # another test's default LocalCluster may have left dask's value in this process
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     work = tmp_path / "derived"
     shutil.copytree(base, work)
-    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
     with parallel.settings(jobs=2, executor=executor) as s:
         assert (s.client is not None) == (executor == "dask")
         if s.client is not None:
-            # the workers take this process's environment as it was, not the nanny's
-            # MALLOC_TRIM_THRESHOLD_ (which it also sets here): fixed glibc thresholds, an mmap
-            # and its page faults for every array over 128 kB
+            # the workers take this process's environment, not the nanny's MALLOC_TRIM_THRESHOLD_
+            # (which it would set here too): fixed glibc thresholds, an mmap and its page faults
+            # for every array over 128 kB
             env = s.client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
-            assert len(env) == 2 and set(env.values()) == {trim} == {os.environ.get("MALLOC_TRIM_THRESHOLD_")}, env
+            assert len(env) == 2 and set(env.values()) == {None} and "MALLOC_TRIM_THRESHOLD_" not in os.environ, env
         for run in STAGES:
             r = run(work)
             assert r["captures"] == 2 and r["failed"] == 0

@@ -208,8 +208,8 @@ def test_a_scale_setup_s_model_beside_it_is_compared_with_the_fit_and_a_broken_o
     setup.write_text(setup.read_text().replace("subject01_simbody.osim", "../subject01_simbody.osim"))
     notes = ingest.run(raw, derived)["notes"]
     assert notes == ["lab/subject01/subject01_Setup_Scale.xml: the model it writes, ../subject01_simbody.osim, lies "
-                     "outside its folder; the fitted segments are not compared with it (RAW is read inside each "
-                     "setup's folder)"], notes
+                     "outside its folder; the fitted segments are not compared with it (a setup's outputs are "
+                     "looked for only inside its folder)"], notes
     catalog.build(derived)
     with catalog.connect(derived) as con:
         assert con.execute("SELECT count(*) FROM validation WHERE phase = 'model'").fetchone()[0] == 0

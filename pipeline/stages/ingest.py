@@ -292,7 +292,7 @@ def opensim_setups(raw) -> tuple[dict, dict, list[str]]:
                 out[folder + trc]["opensim_model"] = model
         if st["tool"] == "ScaleTool" and st["scaled_model_outside"]:
             bad.append(f"{rel}: the model it writes, {st['scaled_model_outside']}, lies outside its folder; the fitted "
-                       "segments are not compared with it (RAW is read inside each setup's folder)")
+                       "segments are not compared with it (a setup's outputs are looked for only inside its folder)")
         if st["tool"] == "InverseDynamicsTool" and not st["id_results"]:
             bad.append(f"{rel}: its results lie outside its folder; not read as a walk's reference")
     # two ID setups of one walk: which results are its reference is not ours to guess
