@@ -384,12 +384,12 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             q, p, r, cost, J_q = qn, pn, rn, cn, None
             # the Jacobian at the new q only where the next step uses it (Gauss-Newton proper
             # from the second step on); the next frame's to hold is made after the loop
-            if not done and (fresh or it >= 2):
+            if done:
+                break
+            if fresh or it >= 2:
                 J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
             if fresh:
                 J, lam = J_q, max(lam / 10, 1e-9)
-            if done:
-                break
             if not fresh and it >= 2:
                 # two held-Jacobian steps were not enough: Gauss-Newton proper from here
                 fresh = True

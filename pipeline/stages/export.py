@@ -15,7 +15,8 @@ gaitware's results as OpenSim opens them, under DERIVED/opensim/<subject_id>/:
   ground reaction is unknown), the pelvis' residuals as its six coordinates' generalised forces
   (``pelvis_tx_force`` ... N, ``pelvis_rz_moment`` ... N m, ``osim.pelvis_forces``; NaN where
   the ``residuals`` table is: a foot down off the plates or partly off its plate, a plate's load
-  no foot carries, a frame it lacks; left out without that table) and the setup of OpenSim's InverseDynamicsTool over the ``_ik.mot``.
+  no foot carries, a frame it lacks; left out without that table), and the setup of OpenSim's
+  InverseDynamicsTool over the ``_ik.mot``.
 
 Each file is written atomically; a subject or capture whose inputs are unchanged is skipped.
 """
