@@ -102,17 +102,21 @@ def pelvis_rms_per_kg(ours: pd.DataFrame, theirs: pd.DataFrame, mass_kg: float,
 
 
 def ik_costs(folder: Path, capture: str, ours: pd.DataFrame, theirs: pd.DataFrame, frames) -> np.ndarray:
-    """(k, 2) the cost of the IK setup (weighted squared marker errors and coordinate tasks toward
-    a manual value, m^2) of our solution and of OpenSim's at ``frames``, both evaluated by OpenSim's
-    model: which side found the lower minimum."""
+    """(k, 2) the cost of the IK setup as OpenSim's InverseKinematicsSolver minimises it, of our
+    solution and of OpenSim's at ``frames``, both evaluated by OpenSim's model: which side found
+    the lower minimum. Per frame 1/2 sum_m w_m |x_m - y_m|^2 / sum_m w_m (the markers seen; m^2)
+    + 1/2 sum_c w_c (q_c - v_c)^2 (Simbody's Markers and QValue goals; opensim_setup.ik_setup_xml),
+    a task's value from the setup's coordinate file where it names one."""
     import xml.etree.ElementTree as ET
 
     import opensim
     root = ET.parse(folder / f"{capture}_ik_setup.xml").getroot()
     weights = {e.get("name"): float(e.findtext("weight")) for e in root.iter("IKMarkerTask")
                if e.findtext("apply") == "true"}
-    tasks = {e.get("name"): (float(e.findtext("weight")), float(e.findtext("value"))) for e in root.iter("IKCoordinateTask")
-             if e.findtext("value_type") == "manual_value"}
+    tasks = {e.get("name"): (float(e.findtext("weight")), e.findtext("value_type"), float(e.findtext("value")))
+             for e in root.iter("IKCoordinateTask") if e.findtext("apply") == "true"}
+    given = root.findtext(".//coordinate_file")
+    values = opensim_files.read_mot(folder / given) if given and given != "Unassigned" else None
     trc = opensim_files.read_trc(folder / root.findtext(".//marker_file"))
     col = {lab: k for k, lab in enumerate(trc.labels)}
     with contextlib.chdir(folder):
@@ -126,13 +130,17 @@ def ik_costs(folder: Path, capture: str, ours: pd.DataFrame, theirs: pd.DataFram
                 v = float(sol[c].iloc[i])
                 coords.get(c).setValue(state, v if c in osim.PELVIS[:3] else np.radians(v), False)
             model.realizePosition(state)
-            cost = 0.0
+            cost = total = 0.0
             for name, w in weights.items():
                 y = trc.xyz[i, col[name]]
                 if np.isfinite(y).all():
                     p = markers.get(name).getLocationInGround(state)
                     cost += w * float(np.sum((np.array([p.get(0), p.get(1), p.get(2)]) - y) ** 2))
-            cost += sum(w * (coords.get(c).getValue(state) - v) ** 2 for c, (w, v) in tasks.items())
+                    total += w
+            cost /= 2 * total
+            for c, (w, kind, v) in tasks.items():
+                v = np.radians(float(values[c].iloc[i])) if kind == "from_file" else v
+                cost += w * (coords.get(c).getValue(state) - v) ** 2 / 2
             out[k, j] = cost
     return out
 

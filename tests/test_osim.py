@@ -276,37 +276,32 @@ def test_opensim_inverse_dynamics_reproduces_our_pelvis_residuals(exported, id_r
     assert min(size.values()) > 3, size
 
 
-def test_opensim_inverse_kinematics_agrees_where_the_markers_decide_and_fits_no_better_elsewhere(exported):
+def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_flat_valleys(exported):
     """OpenSim's InverseKinematicsTool with the exported model, the markers as our IK fitted them
-    (_ik_markers.trc) and the exported setup (our weights; our priors as coordinate tasks)
-    reproduces our hip and knee flexion and the pelvis' turns to under 0.5 deg RMS on every
-    Plug-in Gait capture and on OpenSim's gait2354 walk (measured 0.25 there). Ankle inversion
-    (a prior's flat valley) and the arms differ more (measured up to 2 deg and 23 deg,
-    docs/opensim.md): on every capture with only pelvis and leg markers, our solution's
-    cost under the setup, evaluated by OpenSim's model, is within 0.1 % of OpenSim's or lower
-    (measured 0.4 % lower to 0.04 % higher): the two minima are equally good, and the angles differ
-    along directions the cost hardly sees."""
-    import xml.etree.ElementTree as ET
-
+    (_ik_markers.trc) and the exported setup (our weights; our priors as coordinate tasks, over the
+    summed marker weight: OpenSim's marker cost is a weighted mean) reproduces every leg
+    coordinate (the pelvis' turns, hips, knees, ankles) to under 0.5 deg RMS on every capture but
+    two (measured: up to 0.45 on 14 of the 16 lab captures). On those two (measured: a Plug-in
+    Gait walk's right ankle dorsiflexion 0.65, gait2354's left inversion 0.63) the two solutions
+    cost the same to within 0.5 % by OpenSim's own measure (measured: ours 0.08 % lower, 0.21 %
+    higher): a flat valley where both optimisers stop short (OpenSim's angles there jitter from
+    frame to frame; ours stop at a gain under 0.1 % a step). With the priors' weights as they were
+    (not divided) this fails on the first capture checked: its inversions 1.39 and 1.18 deg off,
+    the costs 8.6 % apart."""
     import opensim_tools
     _, _, caps = exported
-    checked = legs_only = 0
+    legs = ("pelvis_r", "hip_", "knee_", "ankle_")
+    checked, short = 0, {}
     for folder, name, cid in caps:
         ours, theirs = opensim_tools.run_ik(folder, name)
-        rms = opensim_tools.angle_rms_deg(ours, theirs)
-        decided = {c: v for c, v in rms.items() if c.startswith(("pelvis_r", "hip_l_flexion", "hip_r_flexion",
-                                                                  "knee_"))}
-        assert len(decided) == 7 and max(decided.values()) < 0.5, (cid, decided)
+        rms = {c: v for c, v in opensim_tools.angle_rms_deg(ours, theirs).items() if c.startswith(legs)}
+        assert len(rms) == 15, (cid, sorted(rms))
         checked += 1
-        osim_file = ET.parse(folder / f"{name}_ik_setup.xml").getroot().findtext(".//model_file")
-        parents = {m.get("name"): m.findtext("socket_parent_frame") for m in ET.parse(folder / osim_file).iter("Marker")}
-        tasks = [e.get("name") for e in ET.parse(folder / f"{name}_ik_setup.xml").iter("IKMarkerTask")
-                 if e.findtext("apply") == "true"]
-        if all(parents[t].split("/")[-1].startswith(("pelvis", "thigh", "shank", "foot")) for t in tasks):
-            cost = opensim_tools.ik_costs(folder, name, ours, theirs, range(0, len(ours), 5))
-            assert cost[:, 0].sum() <= 1.001 * cost[:, 1].sum(), (cid, cost.sum(axis=0))
-            legs_only += 1
-    assert checked >= 10 and legs_only >= 5
+        if (off := {c: round(v, 2) for c, v in rms.items() if v >= 0.5}):
+            cost = opensim_tools.ik_costs(folder, name, ours, theirs, range(0, len(ours), 3)).sum(axis=0)
+            assert max(off.values()) < 1.0 and abs(cost[0] / cost[1] - 1) < 0.005, (cid, off, cost)
+            short[cid] = off
+    assert checked >= 10 and len(short) <= 2, short
 
 
 def test_opensim_body_kinematics_puts_the_centre_of_mass_where_ours_is(exported, tmp_path):

@@ -7,7 +7,8 @@ gaitware's results as OpenSim opens them, under DERIVED/opensim/<subject_id>/:
   coordinates and every DOF; rotations in degrees, translations in m);
 - ``<capture>_ik_markers.trc`` and ``<capture>_ik_setup.xml``: the markers as our inverse
   kinematics fitted them (low-pass filtered, the wrist centroids formed) and the setup of
-  OpenSim's InverseKinematicsTool with our cost (marker weights, priors as coordinate tasks);
+  OpenSim's InverseKinematicsTool with our cost (marker weights, priors as coordinate tasks, divided
+  by the summed weight of the markers seen, as OpenSim's marker cost is);
 - ``<capture>_grf.mot`` and ``<capture>_grf.xml``: the plates' ground reactions as our inverse
   dynamics applied them (filtered, each plate's wrench on the foot it carried, zero elsewhere) and
   the ExternalLoads naming them, one ExternalForce per plate and foot;
@@ -34,14 +35,15 @@ from pipeline.io import opensim_files, opensim_setup
 from pipeline.stages import kinematics, runner
 from pipeline.stages.runner import Stage, Unit
 
-EXPORT_VERSION = "6"
+EXPORT_VERSION = "7"
 STAGE = Stage("export", EXPORT_VERSION,
               reads=("markers", "joint_angles", "pelvis_pose", "joint_loads", "force_plates_point", "force_plates",
                      "plates", "residuals"),
               writes=("stage_failures",))
 FORMATS = ("opensim",)
-# m^2/rad^2: a coordinate task that holds a DOF at the .mot's value (a torso held upright); heavier
-# ones (1e3) stall OpenSim's optimiser: the legs then end 2 deg from the optimum
+# 1/rad^2, OpenSim's own (its marker cost is a weighted mean, opensim_setup.ik_setup_xml): a
+# coordinate task that holds a DOF at the .mot's value (a torso held upright); heavier ones (1e3)
+# stall OpenSim's optimiser: the legs then end 2 deg from the optimum
 HOLD_WEIGHT = 1e-2
 
 
@@ -74,7 +76,11 @@ def _ik_files(derived: Path, row: dict, sub: dict, model, markers, times) -> tup
     labels = [name_of[f"marker_{p.markers.labels[k]}"] for k in keep]
     trc = opensim_files.trc_text(labels, times, p.targets[:, keep], rate)
     weights = dict(zip(labels, p.weights[keep].tolist()))
-    tasks = {model.names[j]: (float(p.prior[model.idx_vs[j]]), 0.0) for j in range(2, model.njoints)
+    # OpenSim's marker cost is ours over the summed weight of the markers seen in the frame (and
+    # halved, as its coordinate tasks are): our priors, divided by that sum, are the same cost
+    seen = np.isfinite(p.targets[:, keep]).all(axis=2)
+    total = float(np.median((seen * p.weights[keep]).sum(axis=1)))
+    tasks = {model.names[j]: (float(p.prior[model.idx_vs[j]]) / total, 0.0) for j in range(2, model.njoints)
              if p.prior[model.idx_vs[j]] > 0}
     if not joint_angles.carried_by_lumbar(set(p.markers.segment)):
         # our torso without markers is held upright after the fit (joint_angles.held_torso): OpenSim
