@@ -38,3 +38,27 @@ def test_every_table_file_reads_back_as_pandas_reads_it_with_its_keys_in_a_dicti
     mine = every[(every.walk_id == wid) & (every.variant == variant)].reset_index(drop=True)
     assert 0 < len(mine) < len(every)
     pd.testing.assert_frame_equal(store.read_rows(path, walk_id=wid, variant=variant), mine, check_exact=True)
+
+
+def test_walks_reads_a_rewritten_file_again_and_gives_each_caller_its_own_records(sample_db, tmp_path):
+    """``store.walks`` keeps the records of the files it has read (a run reads the table at three
+    stages): a file rewritten since (the same size, a new value) is read again, a new file is
+    added, and a caller's edit of its records reaches no other caller."""
+    import shutil
+
+    derived, _ = sample_db
+    src = sorted((derived / "tables" / "walks").rglob("*.parquet"))[0]
+    part = tmp_path / "tables" / "walks" / "dataset=lab"
+    part.mkdir(parents=True)
+    shutil.copy(src, part / "a.parquet")
+    first = store.walks(tmp_path)
+    assert first and {r["dataset"] for r in first} == {"lab"}
+    first[0]["walk_id"] = "edited"
+    again = store.walks(tmp_path)
+    assert again[0]["walk_id"] == pd.read_parquet(src)["walk_id"].iloc[0]
+    t = pq.read_table(part / "a.parquet")
+    ids = [("X" + w[1:]) for w in t["walk_id"].to_pylist()]          # as long: the file's size may not change
+    store.write_parquet(part / "a.parquet", t.set_column(t.schema.get_field_index("walk_id"), "walk_id", pa.array(ids)))
+    shutil.copy(src, part / "b.parquet")
+    now = store.walks(tmp_path)
+    assert [r["walk_id"] for r in now] == ids + [r["walk_id"] for r in again]

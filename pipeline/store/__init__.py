@@ -201,22 +201,33 @@ def fitted_subjects(derived: Path) -> dict:
     return {r["subject_id"]: r for p in files for r in read_file(p).to_dict("records") if r["status"] == "ok"}
 
 
+# a walks file -> (its identity, its records): a run reads the whole walks table at three stages,
+# and only the files written since need reading again
+_WALK_RECORDS: dict[Path, tuple[tuple, list[dict]]] = {}
+
+
+def _identity(path: Path) -> tuple:
+    st = path.stat()
+    return st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
+
 def walks(derived: Path) -> list[dict]:
-    """Every ``walks`` row, with the dataset its file is under."""
+    """Every ``walks`` row, with the dataset its file is under (each caller gets records of its own)."""
     files = sorted(table_dir(derived, "walks").rglob("*.parquet"))
-    frames = [read_file(p).assign(dataset=p.parent.name.split("=", 1)[-1]) for p in files]
+    known = {p: _identity(p) for p in files}
+    fresh = [p for p in files if _WALK_RECORDS.get(p, (None,))[0] != known[p]]
+    frames = [read_file(p).assign(dataset=p.parent.name.split("=", 1)[-1]) for p in fresh]
     # one to_dict per kind of file, not one a file (its cost is per call): files of one kind agree
     # in columns and types, so their records are the same as one file's at a time (a column all
     # null in one file is object there, bool in another: those are two kinds)
     kinds: dict[tuple, list[int]] = {}
     for k, f in enumerate(frames):
         kinds.setdefault(tuple(f.dtypes.items()), []).append(k)
-    per_file: list[list] = [[] for _ in frames]
     for ks in kinds.values():
         rows = iter(pd.concat([frames[k] for k in ks], ignore_index=True).to_dict("records"))
         for k in ks:
-            per_file[k] = [next(rows) for _ in range(len(frames[k]))]
-    return [r for rows in per_file for r in rows]
+            _WALK_RECORDS[fresh[k]] = (known[fresh[k]], [next(rows) for _ in range(len(frames[k]))])
+    return [dict(r) for p in files for r in _WALK_RECORDS[p][1]]
 
 
 @timing.timed("read")
