@@ -31,6 +31,30 @@ def test_parts_are_exclusive_and_add_up_to_what_they_timed():
     assert timing.take() == {}
 
 
+def test_a_helper_thread_s_parts_belong_to_the_part_that_waits_for_it_and_a_staged_thread_times_its_own():
+    """Threads that help a part (the catalog's compactions) count inside it, not again as parts of
+    their own; a thread that enters a stage (a dask worker's) times its parts as the main thread
+    does, each thread on a stack of its own."""
+    from concurrent.futures import ThreadPoolExecutor
+    timing.take()
+    sleep = timing.timed("write")(time.sleep)
+
+    def staged():
+        with timing.stage("worker"), timing.part("kernel"):
+            sleep(0.02)
+
+    with timing.stage("demo"):
+        t0 = time.perf_counter()
+        with timing.part("catalog"), ThreadPoolExecutor(3) as pool:
+            list(pool.map(sleep, [0.04] * 3))
+            pool.submit(staged).result()
+        total = time.perf_counter() - t0
+    got = timing.take()
+    assert got[("demo", "catalog")][0] == pytest.approx(total, abs=1e-3) and ("demo", "write") not in got, got
+    assert got[("worker", "write")][0] == pytest.approx(0.02, abs=0.01) and got[("worker", "kernel")][1] == 1, got
+    assert got[("worker", "kernel")][0] < 0.01, got
+
+
 def test_a_profiled_run_accounts_for_its_wall_time(tmp_path):
     """`gaitware all -j 1 --profile --strips` on the sample: its run_profile file has the table's
     contract, every stage of the run has parts in

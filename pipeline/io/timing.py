@@ -9,43 +9,60 @@ layer can time its own parts; it costs two clock readings per part.
 from __future__ import annotations
 
 import functools
+import threading
 import time
 from collections import defaultdict
 from contextlib import contextmanager
 
 _TOTALS: dict = defaultdict(float)       # (stage, part) -> seconds
 _COUNTS: dict = defaultdict(int)         # (stage, part) -> times entered
-_STACK: list = []                        # [part, seconds of inner parts]
-_STAGE = ["run"]
+_LOCAL = threading.local()               # each thread's .stack [[part, seconds of inner parts]] and .stage [names]
+_MAIN = threading.main_thread()
+
+
+def _mine() -> threading.local | None:
+    """This thread's stacks, or None in a thread that entered no stage of its own (a helper of
+    a part that the thread it helps times whole, as the catalog's compaction)."""
+    if not hasattr(_LOCAL, "stage"):
+        if threading.current_thread() is not _MAIN:
+            return None
+        _LOCAL.stage, _LOCAL.stack = ["run"], []
+    return _LOCAL
 
 
 @contextmanager
 def stage(name: str):
     """Attribute the block's parts to stage ``name``."""
-    _STAGE.append(name)
+    if not hasattr(_LOCAL, "stage"):
+        _LOCAL.stage, _LOCAL.stack = ["run"], []
+    _LOCAL.stage.append(name)
     try:
         yield
     finally:
-        _STAGE.pop()
+        _LOCAL.stage.pop()
 
 
 @contextmanager
 def part(name: str):
     """Count the block's wall time, less that of the parts inside it, as part ``name`` of the
     current stage."""
+    mine = _mine()
+    if mine is None:
+        yield
+        return
     frame = [name, 0.0]
-    _STACK.append(frame)
+    mine.stack.append(frame)
     t0 = time.perf_counter()
     try:
         yield
     finally:
         elapsed = time.perf_counter() - t0
-        _STACK.pop()
-        key = (_STAGE[-1], name)
+        mine.stack.pop()
+        key = (mine.stage[-1], name)
         _TOTALS[key] += elapsed - frame[1]
         _COUNTS[key] += 1
-        if _STACK:
-            _STACK[-1][1] += elapsed
+        if mine.stack:
+            mine.stack[-1][1] += elapsed
 
 
 def timed(name: str):

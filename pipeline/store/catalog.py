@@ -13,6 +13,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import duckdb
@@ -86,7 +88,17 @@ def build(derived: Path, force: bool = False) -> bool:
     """(Re)write gait.duckdb when its view definitions changed (or ``force``). Returns True if
     written."""
     derived = Path(derived).resolve()
-    statements = [view_sql(derived, t, compact.compact(derived, t)) for t in schema.contracts()] + extra_view_sql()
+    # the tables' compactions at once, on every core: Arrow reads and writes Parquet outside the
+    # GIL, and no worker of the run is at work now (a run with workers gave this process one
+    # Arrow thread, cli.limit_blas_threads)
+    cores, arrow = os.cpu_count() or 1, pa.cpu_count()
+    pa.set_cpu_count(max(arrow, cores))
+    try:
+        with ThreadPoolExecutor(min(cores, 4)) as pool:
+            files = dict(zip(schema.contracts(), pool.map(partial(compact.compact, derived), schema.contracts())))
+    finally:
+        pa.set_cpu_count(arrow)
+    statements = [view_sql(derived, t, fs) for t, fs in files.items()] + extra_view_sql()
     cols = [(t, c["name"], c["type"], c["unit"], c["description"])
             for t, spec in schema.contracts().items() for c in spec["columns"]]
     digest = hashlib.sha256("\n".join(statements + [repr(cols)]).encode()).hexdigest()
