@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline import __version__
+from pipeline import LIMITED_THREADS, __version__
 
 
 def _derived(args) -> Path:
@@ -783,7 +783,7 @@ def limit_blas_threads(argv: list[str] | None) -> None:
         elif word.startswith(("--jobs=", "-j")):
             jobs = word.split("=", 1)[1] if word.startswith("--jobs=") else word[2:]
     if jobs != "1" and not any(var in os.environ for var in BLAS_THREADS):
-        os.environ.update(dict.fromkeys(BLAS_THREADS, "1"))
+        os.environ.update(dict.fromkeys((*BLAS_THREADS, LIMITED_THREADS), "1"))
 
 
 def main(argv: list[str] | None = None) -> int:

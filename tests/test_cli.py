@@ -332,12 +332,14 @@ def test_each_command_lists_only_the_options_it_uses():
 def test_blas_runs_one_thread_a_worker_unless_one_worker_or_the_user_says(argv, want, monkeypatch):
     """The stages' workers fill the cores: BLAS's threads are one a process, set before the options
     are read (reading some loads numpy); not with -j 1, and never over the user's own."""
-    for var in cli.BLAS_THREADS:
+    for var in (*cli.BLAS_THREADS, cli.LIMITED_THREADS):
         monkeypatch.delenv(var, raising=False)
     cli.limit_blas_threads(argv)
-    assert [os.environ.get(v) for v in cli.BLAS_THREADS] == [want] * 3
+    # and says so, for the catalog's compactions to take the cores back while no worker runs
+    assert [os.environ.get(v) for v in (*cli.BLAS_THREADS, cli.LIMITED_THREADS)] == [want] * 4
     monkeypatch.setenv("OMP_NUM_THREADS", "4")
     monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     monkeypatch.delenv("MKL_NUM_THREADS", raising=False)
+    monkeypatch.delenv(cli.LIMITED_THREADS, raising=False)
     cli.limit_blas_threads(argv)
-    assert [os.environ.get(v) for v in cli.BLAS_THREADS] == [None, "4", None]
+    assert [os.environ.get(v) for v in (*cli.BLAS_THREADS, cli.LIMITED_THREADS)] == [None, "4", None, None]

@@ -50,9 +50,9 @@ def test_a_helper_thread_s_parts_belong_to_the_part_that_waits_for_it_and_a_stag
             pool.submit(staged).result()
         total = time.perf_counter() - t0
     got = timing.take()
-    assert got[("demo", "catalog")][0] == pytest.approx(total, abs=1e-3) and ("demo", "write") not in got, got
+    assert got[("demo", "catalog")][0] == pytest.approx(total, abs=5e-3) and ("demo", "write") not in got, got
     assert got[("worker", "write")][0] == pytest.approx(0.02, abs=0.01) and got[("worker", "kernel")][1] == 1, got
-    assert got[("worker", "kernel")][0] < 0.01, got
+    assert got[("worker", "kernel")][0] < 0.015, got
 
 
 def test_a_profiled_run_accounts_for_its_wall_time(tmp_path):

@@ -57,8 +57,29 @@ def test_walks_reads_a_rewritten_file_again_and_gives_each_caller_its_own_record
     again = store.walks(tmp_path)
     assert again[0]["walk_id"] == pd.read_parquet(src)["walk_id"].iloc[0]
     t = pq.read_table(part / "a.parquet")
-    ids = [("X" + w[1:]) for w in t["walk_id"].to_pylist()]          # as long: the file's size may not change
+    ids = [("X" + w[1:]) for w in t["walk_id"].to_pylist()]          # new values, as long
     store.write_parquet(part / "a.parquet", t.set_column(t.schema.get_field_index("walk_id"), "walk_id", pa.array(ids)))
     shutil.copy(src, part / "b.parquet")
     now = store.walks(tmp_path)
     assert [r["walk_id"] for r in now] == ids + [r["walk_id"] for r in again]
+
+
+def test_batches_are_written_as_their_table_is_in_the_same_row_groups(tmp_path, monkeypatch):
+    """``write_parquet_batches`` (compaction's writer, one row group in memory) writes what
+    ``write_parquet`` writes of the whole table: the same rows, types and row groups, across
+    batches that straddle the groups' edges, and an empty stream as an empty file."""
+    import numpy as np
+    monkeypatch.setattr(store, "ROW_GROUP_ROWS", 1000)
+    n = 3517
+    t = pa.table({"walk_id": [f"w{k % 7}" for k in range(n)], "frame": np.arange(n, dtype=np.int32),
+                  "x_m": np.random.default_rng(1).normal(size=n)})
+    store.write_parquet(tmp_path / "whole.parquet", t)
+    cuts = [0, 1, 640, 999, 1000, 2600, 3000, n]
+    store.write_parquet_batches(tmp_path / "batches.parquet", t.schema,
+                                (t.slice(a, b - a).to_batches()[0] for a, b in zip(cuts, cuts[1:])))
+    whole, batches = pq.ParquetFile(tmp_path / "whole.parquet"), pq.ParquetFile(tmp_path / "batches.parquet")
+    groups = lambda f: [f.metadata.row_group(k).num_rows for k in range(f.num_row_groups)]  # noqa: E731
+    assert groups(batches) == groups(whole) == [1000, 1000, 1000, 517]
+    assert batches.read().equals(whole.read())
+    store.write_parquet_batches(tmp_path / "empty.parquet", t.schema, iter([]))
+    assert pq.read_table(tmp_path / "empty.parquet").schema.equals(t.schema) and pq.read_table(tmp_path / "empty.parquet").num_rows == 0

@@ -65,10 +65,11 @@ def external_loads_xml(forces: list[dict], datafile: str) -> str:
 def ik_setup_xml(name: str, model_file: str, marker_file: str, output_file: str, time_range: tuple,
                  markers: dict, coordinates: dict, coordinate_file: str | None = None,
                  accuracy: float = 1e-8) -> str:
-    """An ``InverseKinematicsTool`` setup, whose cost per frame is
-    1/2 sum_m w_m |x_m - y_m|^2 / sum_m w_m + 1/2 sum_c w_c (q_c - v_c)^2, the first two sums over
-    the markers seen in the frame (Simbody's ``Markers`` and ``QValue`` assembly goals, which
-    OpenSim's InverseKinematicsSolver weighs 1 and w_c [1]_).
+    """An ``InverseKinematicsTool`` setup.
+
+    Its cost per frame is 1/2 sum_m w_m |x_m - y_m|^2 / sum_m w_m + 1/2 sum_c w_c (q_c - v_c)^2,
+    the first two sums over the markers seen in the frame (Simbody's ``Markers`` and ``QValue``
+    assembly goals, which OpenSim's InverseKinematicsSolver weighs 1 and w_c [1]_).
 
     Parameters
     ----------
@@ -81,8 +82,9 @@ def ik_setup_xml(name: str, model_file: str, marker_file: str, output_file: str,
     markers : dict
         Marker name -> weight (dimensionless); 0 keeps a task that is not applied.
     coordinates : dict
-        Coordinate name -> (weight, value): weight in 1/rad^2 against the markers' weighted mean
-        squared error (m^2), value in rad, or None for the coordinate's value in ``coordinate_file``.
+        Coordinate name -> (weight, value): weight in m^2/rad^2 against the markers' weighted
+        mean squared error (m^2), value in rad, or None for the coordinate's value in
+        ``coordinate_file``.
     coordinate_file : str or None, optional
         The ``.mot`` the ``None`` values come from.
     accuracy : float, default 1e-8

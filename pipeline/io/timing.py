@@ -3,7 +3,9 @@ catalog, kernel, ...), summed in each process and merged by the run (``gaitware 
 table ``run_profile``).
 
 Parts nest and are exclusive: time spent in a part inside another counts for the inner part only,
-so the parts of a stage add up to the time it was measured. It lives in ``io`` so that every
+so the parts of a stage add up to the time it was measured. Each thread keeps its own nesting; a
+thread other than the main one that entered no stage (a helper of a part, as the catalog's
+compactions) is not timed: its time is the waiting part's. It lives in ``io`` so that every
 layer can time its own parts; it costs two clock readings per part.
 """
 from __future__ import annotations
@@ -17,14 +19,14 @@ from contextlib import contextmanager
 _TOTALS: dict = defaultdict(float)       # (stage, part) -> seconds
 _COUNTS: dict = defaultdict(int)         # (stage, part) -> times entered
 _LOCAL = threading.local()               # each thread's .stack [[part, seconds of inner parts]] and .stage [names]
-_MAIN = threading.main_thread()
+_LOCK = threading.Lock()                 # the totals are the threads' together
 
 
 def _mine() -> threading.local | None:
     """This thread's stacks, or None in a thread that entered no stage of its own (a helper of
     a part that the thread it helps times whole, as the catalog's compaction)."""
     if not hasattr(_LOCAL, "stage"):
-        if threading.current_thread() is not _MAIN:
+        if threading.current_thread() is not threading.main_thread():
             return None
         _LOCAL.stage, _LOCAL.stack = ["run"], []
     return _LOCAL
@@ -59,8 +61,9 @@ def part(name: str):
         elapsed = time.perf_counter() - t0
         mine.stack.pop()
         key = (mine.stage[-1], name)
-        _TOTALS[key] += elapsed - frame[1]
-        _COUNTS[key] += 1
+        with _LOCK:
+            _TOTALS[key] += elapsed - frame[1]
+            _COUNTS[key] += 1
         if mine.stack:
             mine.stack[-1][1] += elapsed
 
@@ -78,16 +81,18 @@ def timed(name: str):
 
 def take() -> dict:
     """{(stage, part): (seconds, count)} measured in this process since the last take; cleared."""
-    out = {k: (_TOTALS[k], _COUNTS[k]) for k in _TOTALS}
-    _TOTALS.clear()
-    _COUNTS.clear()
+    with _LOCK:
+        out = {k: (_TOTALS[k], _COUNTS[k]) for k in _TOTALS}
+        _TOTALS.clear()
+        _COUNTS.clear()
     return out
 
 
 def add(other: dict, stage_name: str | None = None) -> None:
     """Add ``other`` (another process's take) to this process's totals; ``stage_name``
     relabels its stage."""
-    for (st, p), (seconds, count) in other.items():
-        key = (stage_name or st, p)
-        _TOTALS[key] += seconds
-        _COUNTS[key] += count
+    with _LOCK:
+        for (st, p), (seconds, count) in other.items():
+            key = (stage_name or st, p)
+            _TOTALS[key] += seconds
+            _COUNTS[key] += count

@@ -41,7 +41,7 @@ STAGE = Stage("export", EXPORT_VERSION,
                      "plates", "residuals"),
               writes=("stage_failures",))
 FORMATS = ("opensim",)
-# 1/rad^2, OpenSim's own (its marker cost is a weighted mean, opensim_setup.ik_setup_xml): a
+# m^2/rad^2, against OpenSim's marker cost, a weighted mean (opensim_setup.ik_setup_xml): a
 # coordinate task that holds a DOF at the .mot's value (a torso held upright); heavier ones (1e3)
 # stall OpenSim's optimiser: the legs then end 2 deg from the optimum
 HOLD_WEIGHT = 1e-2
@@ -79,7 +79,9 @@ def _ik_files(derived: Path, row: dict, sub: dict, model, markers, times) -> tup
     # OpenSim's marker cost is ours over the summed weight of the markers seen in the frame (and
     # halved, as its coordinate tasks are): our priors, divided by that sum, are the same cost
     seen = np.isfinite(p.targets[:, keep]).all(axis=2)
-    total = float(np.median((seen * p.weights[keep]).sum(axis=1)))
+    total = float(np.median((seen * p.weights[keep]).sum(axis=1))) if len(seen) else 0.0
+    if not total > 0:
+        raise ValueError(f"{cid}: no fitted marker the OpenSim model carries is seen in most frames")
     tasks = {model.names[j]: (float(p.prior[model.idx_vs[j]]) / total, 0.0) for j in range(2, model.njoints)
              if p.prior[model.idx_vs[j]] > 0}
     if not joint_angles.carried_by_lumbar(set(p.markers.segment)):

@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 from pathlib import Path
 
 import pandas as pd
@@ -37,14 +38,18 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+_UMASK_LOCK = threading.Lock()
+
+
 def umask() -> int:
     """The process's umask, read without changing it where Linux tells it (os.umask can only
     be read by setting it, which races with threads creating files)."""
     with contextlib.suppress(OSError, StopIteration, ValueError):
         with open("/proc/self/status") as fh:
             return int(next(ln for ln in fh if ln.startswith("Umask:")).split()[1], 8)
-    old = os.umask(0o022)
-    os.umask(old)
+    with _UMASK_LOCK:         # our own threads (the catalog's compactions) never see it changed
+        old = os.umask(0o022)
+        os.umask(old)
     return old
 
 
@@ -70,15 +75,35 @@ def _replace_atomically(path: Path, write) -> None:
         raise
 
 
-def write_parquet(path: Path, table: pa.Table) -> None:
-    """Write beside, then rename: readers see the old file or the new one, never half.
+def _keyed(schema: pa.Schema) -> list[str] | bool:
+    """The columns to dictionary-encode: those whose values repeat (names, ids, flags, frames),
+    not the measured floats (Arrow tries a dictionary on each, and on floats it only costs;
+    measured on a run's 766 files: a third less write time, a quarter smaller files)."""
+    return [f.name for f in schema if not pa.types.is_floating(f.type)] or False
 
-    Dictionary encoding for the columns whose values repeat (names, ids, flags, frames), not for
-    the measured floats: Arrow tries a dictionary on each, and on floats it only costs. Measured
-    on a run's 766 files: a third less write time, a quarter smaller files."""
-    keyed = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
+
+def write_parquet(path: Path, table: pa.Table) -> None:
+    """Write beside, then rename: readers see the old file or the new one, never half."""
     _replace_atomically(path, lambda tmp: pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS,
-                                                         compression="zstd", use_dictionary=keyed or False))
+                                                         compression="zstd", use_dictionary=_keyed(table.schema)))
+
+
+def write_parquet_batches(path: Path, schema: pa.Schema, batches) -> None:
+    """Record batches (an iterable) written as ``write_parquet`` writes their table, the same
+    row groups, holding one row group in memory rather than the table."""
+    def write(tmp):
+        with pq.ParquetWriter(tmp, schema, compression="zstd", use_dictionary=_keyed(schema)) as out:
+            held, rows = [], 0
+            for batch in batches:
+                held.append(batch)
+                rows += batch.num_rows
+                while rows >= ROW_GROUP_ROWS:
+                    t = pa.Table.from_batches(held, schema)
+                    out.write_table(t.slice(0, ROW_GROUP_ROWS), row_group_size=ROW_GROUP_ROWS)
+                    held, rows = t.slice(ROW_GROUP_ROWS).to_batches(), rows - ROW_GROUP_ROWS
+            if rows:
+                out.write_table(pa.Table.from_batches(held, schema), row_group_size=ROW_GROUP_ROWS)
+    _replace_atomically(path, write)
 
 
 def write_json(path: Path, obj) -> None:
@@ -193,6 +218,8 @@ def _arrow(path: Path, columns: list[str] | None = None) -> pa.Table:
     """One Parquet file as an Arrow table: the file's reader, not a dataset's (``pq.read_table``
     discovers a dataset of one file: 0.5 ms more a file, a third of a small file's read)."""
     with pq.ParquetFile(path) as f:
+        if columns and (missing := sorted(set(columns) - set(f.schema_arrow.names))):
+            raise KeyError(f"{path}: no column {', '.join(missing)}")      # the file's reader would leave them out
         return f.read(columns=columns)
 
 
@@ -207,14 +234,19 @@ _WALK_RECORDS: dict[Path, tuple[tuple, list[dict]]] = {}
 
 
 def _identity(path: Path) -> tuple:
-    st = path.stat()
+    # of the file opened, not of its name: on NFS opening revalidates what a stat may have cached
+    with open(path, "rb") as fh:
+        st = os.fstat(fh.fileno())
     return st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
 
 
 def walks(derived: Path) -> list[dict]:
     """Every ``walks`` row, with the dataset its file is under (each caller gets records of its own)."""
-    files = sorted(table_dir(derived, "walks").rglob("*.parquet"))
+    root = table_dir(derived, "walks")
+    files = sorted(root.rglob("*.parquet"))
     known = {p: _identity(p) for p in files}
+    for gone in [p for p in _WALK_RECORDS if root in p.parents and p not in known]:
+        del _WALK_RECORDS[gone]
     fresh = [p for p in files if _WALK_RECORDS.get(p, (None,))[0] != known[p]]
     frames = [read_file(p).assign(dataset=p.parent.name.split("=", 1)[-1]) for p in fresh]
     # one to_dict per kind of file, not one a file (its cost is per call): files of one kind agree

@@ -21,7 +21,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline import store
+from pipeline import LIMITED_THREADS, store
 from pipeline.io import timing
 from pipeline.store import compact, schema
 
@@ -88,13 +88,16 @@ def build(derived: Path, force: bool = False) -> bool:
     """(Re)write gait.duckdb when its view definitions changed (or ``force``). Returns True if
     written."""
     derived = Path(derived).resolve()
-    # the tables' compactions at once, on every core: Arrow reads and writes Parquet outside the
-    # GIL, and no worker of the run is at work now (a run with workers gave this process one
-    # Arrow thread, cli.limit_blas_threads)
-    cores, arrow = os.cpu_count() or 1, pa.cpu_count()
-    pa.set_cpu_count(max(arrow, cores))
+    # the tables' compactions at once, on the cores Arrow may use: Arrow reads and writes Parquet
+    # outside the GIL, and no worker of the run is at work now. A run with workers gave this
+    # process one thread (pipeline.LIMITED_THREADS): it has every core back meanwhile;
+    # threads a user limited stay limited
+    arrow = pa.cpu_count()
+    if os.environ.get(LIMITED_THREADS):
+        pa.set_cpu_count(max(arrow, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                             else os.cpu_count() or 1))
     try:
-        with ThreadPoolExecutor(min(cores, 4)) as pool:
+        with ThreadPoolExecutor(min(pa.cpu_count(), 4)) as pool:
             files = dict(zip(schema.contracts(), pool.map(partial(compact.compact, derived), schema.contracts())))
     finally:
         pa.set_cpu_count(arrow)

@@ -62,9 +62,11 @@ def compact(derived: Path, table: str) -> list[Path]:
         current, manifest = _current(derived, table, part, fs)
         if not current:
             # one dataset read (Arrow's threads over the files: half the time of a read a file), in
-            # the contract's columns: a file written before a column was added has it null
-            sources = ds.dataset([str(f) for f in fs], format="parquet", schema=schema.arrow_schema(table))
-            store.write_parquet(data, sources.to_table())
+            # the contract's columns (a file written before a column was added has it null), and
+            # streamed: a partition of a large run does not fit in memory
+            contract = schema.arrow_schema(table)
+            sources = ds.dataset([str(f) for f in fs], format="parquet", schema=contract)
+            store.write_parquet_batches(data, contract, sources.to_batches())
             store.write_json(state, {"sources": manifest})
         out.append(data)
     gone = derived / FOLDER / table
