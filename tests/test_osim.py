@@ -287,21 +287,34 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
     higher): a flat valley where both optimisers stop short (OpenSim's angles there jitter from
     frame to frame; ours stop at a gain under 0.1 % a step). With the priors' weights as they were
     (not divided) this fails on the first capture checked: its inversions 1.39 and 1.18 deg off,
-    the costs 8.6 % apart."""
+    the costs 8.6 % apart. Where the arms carry markers every coordinate agrees to under 5 deg
+    (measured: up to 4.2, shoulder rotation); the full-body walk's right arm started the sweep
+    turned round (23 deg RMS) until ik.backfill solved the walk's first frames again."""
+    import xml.etree.ElementTree as ET
+
     import opensim_tools
     _, _, caps = exported
     legs = ("pelvis_r", "hip_", "knee_", "ankle_")
-    checked, short = 0, {}
+    checked, short, arms = 0, {}, {}
     for folder, name, cid in caps:
         ours, theirs = opensim_tools.run_ik(folder, name)
-        rms = {c: v for c, v in opensim_tools.angle_rms_deg(ours, theirs).items() if c.startswith(legs)}
+        every = opensim_tools.angle_rms_deg(ours, theirs)
+        rms = {c: v for c, v in every.items() if c.startswith(legs)}
         assert len(rms) == 15, (cid, sorted(rms))
         checked += 1
         if (off := {c: round(v, 2) for c, v in rms.items() if v >= 0.5}):
             cost = opensim_tools.ik_costs(folder, name, ours, theirs, range(0, len(ours), 3)).sum(axis=0)
             assert max(off.values()) < 1.0 and abs(cost[0] / cost[1] - 1) < 0.005, (cid, off, cost)
             short[cid] = off
+        # the arms where both fit markers on them (gait2354's setup has none: OpenSim leaves them free)
+        setup = ET.parse(folder / f"{name}_ik_setup.xml").getroot()
+        bodies = {m.get("name"): m.findtext("socket_parent_frame").split("/")[-1]
+                  for m in ET.parse(folder / setup.findtext(".//model_file")).iter("Marker")}
+        if any(bodies[e.get("name")].startswith(("upper_arm", "forearm", "hand")) for e in setup.iter("IKMarkerTask")
+               if e.findtext("apply") == "true"):
+            arms[cid] = max(every.values())
     assert checked >= 10 and len(short) <= 2, short
+    assert len(arms) >= 4 and max(arms.values()) < 5.0, arms
 
 
 def test_opensim_body_kinematics_puts_the_centre_of_mass_where_ours_is(exported, tmp_path):

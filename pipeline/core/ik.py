@@ -512,11 +512,11 @@ def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_
              prior: np.ndarray | None) -> None:
     """Solve each run of atypical frames again, backwards from the typical frame after it.
 
-    Atypical: a fitted cost over ATYPICAL x the median. Each frame of a run followed by a typical
-    one is warm-started from the one after; a frame keeps the better solution (Q, res, iters
-    updated in place). A forward sweep that starts in a wrong basin (a hand turned round at the
-    first frame) tracks every frame until it finds its way out; only those frames are solved
-    twice.
+    Atypical: a fitted cost over ATYPICAL x the median, and every frame before the first at or
+    under the median. Each frame of a run followed by a typical one is warm-started from the one
+    after; a frame keeps the better solution (Q, res, iters updated in place). A forward sweep
+    that starts in a wrong basin (a hand turned round at the first frame) tracks every frame
+    until it finds its way out; only those frames are solved twice.
 
     Parameters
     ----------
@@ -545,7 +545,13 @@ def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_
     seen = np.isfinite(res).any(axis=1)
     if not seen.any():
         return
-    bad = seen & (cost > ATYPICAL * np.median(cost[seen]))
+    median = np.median(cost[seen])
+    bad = seen & (cost > ATYPICAL * median)
+    # and the frames before the first at or under the median: the sweep started from a guess
+    # (initial_pose) and may have tracked a wrong basin out of it for a while (an arm turned
+    # round, at 1.5 times the median: measured on Plug-in Gait's full-body walk)
+    lead = int(np.argmax(seen & (cost <= median)))
+    bad[:lead] |= seen[:lead]
     edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
     for a, b in zip(edges[::2], edges[1::2]):
         if b >= len(Q):
