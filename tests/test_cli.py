@@ -333,7 +333,8 @@ def test_blas_runs_one_thread_a_worker_unless_one_worker_or_the_user_says(argv, 
     """The stages' workers fill the cores: BLAS's threads are one a process, set before the options
     are read (reading some loads numpy); not with -j 1, and never over the user's own."""
     for var in (*cli.BLAS_THREADS, cli.LIMITED_THREADS):
-        monkeypatch.delenv(var, raising=False)
+        monkeypatch.setenv(var, "")          # so that the undo restores what was there, set or not
+        monkeypatch.delenv(var)
     cli.limit_blas_threads(argv)
     # and says so, for the catalog's compactions to take the cores back while no worker runs
     assert [os.environ.get(v) for v in (*cli.BLAS_THREADS, cli.LIMITED_THREADS)] == [want] * 4

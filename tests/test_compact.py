@@ -1,10 +1,13 @@
 """Compaction of many per-capture files into one per table and dataset (pipeline/store/compact.py):
 the same answers, never a stale copy."""
+import os
 import shutil
 
 import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from pipeline.store import catalog
 
 
 def _replicate(derived, table, n):
@@ -47,3 +50,29 @@ def test_compacted_answers_equal_the_files_and_never_go_stale(sample_db, tmp_pat
     catalog.build(work)
     assert not data.exists()
     assert catalog.connect(work).execute("SELECT count(*) FROM joint_angles WHERE walk_id LIKE 'rep%'").fetchone()[0] == 0
+
+
+def test_compactions_take_the_cores_back_only_where_gaitware_limited_them(sample_db, tmp_path, monkeypatch):
+    """A run with workers gave this process one Arrow thread (pipeline.LIMITED_THREADS): the
+    catalog's compactions, which run when no worker does, have every core the process may use
+    meanwhile, and one thread again after. Threads the user limited stay limited."""
+    from pipeline import LIMITED_THREADS
+    from pipeline.store import compact
+    derived = tmp_path / "derived"
+    shutil.copytree(sample_db[0], derived)
+    during, real = [], compact.compact
+    monkeypatch.setattr(compact, "compact", lambda d, t: (during.append(pa.cpu_count()), real(d, t))[1])
+    monkeypatch.setenv(LIMITED_THREADS, "")
+    monkeypatch.delenv(LIMITED_THREADS)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    before = pa.cpu_count()
+    try:
+        pa.set_cpu_count(1)
+        catalog.build(derived, force=True)              # the user's own limit (or none of ours)
+        assert set(during) == {1} and pa.cpu_count() == 1
+        during.clear()
+        monkeypatch.setenv(LIMITED_THREADS, "1")
+        catalog.build(derived, force=True)
+        assert set(during) == {max(1, cores)} and pa.cpu_count() == 1, (during, cores)
+    finally:
+        pa.set_cpu_count(before)

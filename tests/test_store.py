@@ -74,7 +74,7 @@ def test_batches_are_written_as_their_table_is_in_the_same_row_groups(tmp_path, 
     t = pa.table({"walk_id": [f"w{k % 7}" for k in range(n)], "frame": np.arange(n, dtype=np.int32),
                   "x_m": np.random.default_rng(1).normal(size=n)})
     store.write_parquet(tmp_path / "whole.parquet", t)
-    cuts = [0, 1, 640, 999, 1000, 2600, 3000, n]
+    cuts = [0, 1, 640, 999, 1000, 3100, n]           # one batch spans two groups' edges
     store.write_parquet_batches(tmp_path / "batches.parquet", t.schema,
                                 (t.slice(a, b - a).to_batches()[0] for a, b in zip(cuts, cuts[1:])))
     whole, batches = pq.ParquetFile(tmp_path / "whole.parquet"), pq.ParquetFile(tmp_path / "batches.parquet")
@@ -82,4 +82,6 @@ def test_batches_are_written_as_their_table_is_in_the_same_row_groups(tmp_path, 
     assert groups(batches) == groups(whole) == [1000, 1000, 1000, 517]
     assert batches.read().equals(whole.read())
     store.write_parquet_batches(tmp_path / "empty.parquet", t.schema, iter([]))
-    assert pq.read_table(tmp_path / "empty.parquet").schema.equals(t.schema) and pq.read_table(tmp_path / "empty.parquet").num_rows == 0
+    store.write_parquet(tmp_path / "empty_whole.parquet", t.schema.empty_table())
+    empty, empty_whole = pq.ParquetFile(tmp_path / "empty.parquet"), pq.ParquetFile(tmp_path / "empty_whole.parquet")
+    assert groups(empty) == groups(empty_whole) and empty.read().equals(empty_whole.read())

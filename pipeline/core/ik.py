@@ -425,7 +425,8 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
     marks it). When a frame's worst fitted marker is over ``recover_m`` from the model (a limb
     tracked into the wrong basin: an arm turned round at its limits), it is solved again from a
     fresh segment-by-segment start (at most every tenth frame) and the better of the two kept.
-    Runs of atypical frames are then solved again backwards (``backfill``).
+    Runs of atypical frames, and the first frames where the first is atypical, are then solved
+    again backwards (``backfill``).
 
     Parameters
     ----------
@@ -506,15 +507,17 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
 
 
 ATYPICAL = 2.0   # a frame whose fitted cost is over this many times the capture's median
+LEAD = 1.2       # a sweep whose first frame's cost is over this many times the median: its start is redone
 
 
 def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_iter: int,
              prior: np.ndarray | None) -> None:
     """Solve each run of atypical frames again, backwards from the typical frame after it.
 
-    Atypical: a fitted cost over ATYPICAL x the median, and every frame before the first at or
-    under the median. Each frame of a run followed by a typical one is warm-started from the one
-    after; a frame keeps the better solution (Q, res, iters updated in place). A forward sweep
+    Atypical: a fitted cost over ATYPICAL x the median; and where the first frame's is over
+    LEAD x the median, every frame before the first at or under it. Each frame of a run followed
+    by a typical one is warm-started from the one after; a frame keeps the better solution (Q,
+    res, iters updated in place). A forward sweep
     that starts in a wrong basin (a hand turned round at the first frame) tracks every frame
     until it finds its way out; only those frames are solved twice.
 
@@ -547,11 +550,13 @@ def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_
         return
     median = np.median(cost[seen])
     bad = seen & (cost > ATYPICAL * median)
-    # and the frames before the first at or under the median: the sweep started from a guess
-    # (initial_pose) and may have tracked a wrong basin out of it for a while (an arm turned
-    # round, at 1.5 times the median: measured on Plug-in Gait's full-body walk)
-    lead = int(np.argmax(seen & (cost <= median)))
-    bad[:lead] |= seen[:lead]
+    # and, where the sweep's first frame is over LEAD x the median, the frames before the first at
+    # or under it: the sweep started from a guess (initial_pose) and may have tracked a wrong basin
+    # out of it for a while (an arm turned round, at 1.46 times the median: measured on Plug-in
+    # Gait's full-body walk)
+    first = int(np.argmax(seen))
+    if cost[first] > LEAD * median:
+        bad[:int(np.argmax(seen & (cost <= median)))] = True
     edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
     for a, b in zip(edges[::2], edges[1::2]):
         if b >= len(Q):

@@ -47,7 +47,7 @@ def umask() -> int:
     with contextlib.suppress(OSError, StopIteration, ValueError):
         with open("/proc/self/status") as fh:
             return int(next(ln for ln in fh if ln.startswith("Umask:")).split()[1], 8)
-    with _UMASK_LOCK:         # our own threads (the catalog's compactions) never see it changed
+    with _UMASK_LOCK:         # two of our threads (the catalog's compactions) never leave it changed
         old = os.umask(0o022)
         os.umask(old)
     return old
@@ -93,15 +93,15 @@ def write_parquet_batches(path: Path, schema: pa.Schema, batches) -> None:
     row groups, holding one row group in memory rather than the table."""
     def write(tmp):
         with pq.ParquetWriter(tmp, schema, compression="zstd", use_dictionary=_keyed(schema)) as out:
-            held, rows = [], 0
+            held, rows, groups = [], 0, 0
             for batch in batches:
                 held.append(batch)
                 rows += batch.num_rows
                 while rows >= ROW_GROUP_ROWS:
                     t = pa.Table.from_batches(held, schema)
                     out.write_table(t.slice(0, ROW_GROUP_ROWS), row_group_size=ROW_GROUP_ROWS)
-                    held, rows = t.slice(ROW_GROUP_ROWS).to_batches(), rows - ROW_GROUP_ROWS
-            if rows:
+                    held, rows, groups = t.slice(ROW_GROUP_ROWS).to_batches(), rows - ROW_GROUP_ROWS, groups + 1
+            if rows or not groups:         # an empty stream: one empty group, as write_parquet's
                 out.write_table(pa.Table.from_batches(held, schema), row_group_size=ROW_GROUP_ROWS)
     _replace_atomically(path, write)
 
