@@ -64,24 +64,26 @@ def test_walks_reads_a_rewritten_file_again_and_gives_each_caller_its_own_record
     assert [r["walk_id"] for r in now] == ids + [r["walk_id"] for r in again]
 
 
-def test_batches_are_written_as_their_table_is_in_the_same_row_groups(tmp_path, monkeypatch):
-    """``write_parquet_batches`` (compaction's writer, one row group in memory) writes what
-    ``write_parquet`` writes of the whole table: the same rows, types and row groups, across
-    batches that straddle the groups' edges, and an empty stream as an empty file."""
+def test_batches_are_written_in_row_groups_of_the_set_size_whatever_the_batches(tmp_path, monkeypatch):
+    """``write_parquet_batches`` (compaction's writer, one row group in memory; ``write_parquet``
+    is it over a table's batches) writes the rows it is given, in order, in row groups of
+    ROW_GROUP_ROWS across batches that straddle the groups' edges (one spans two), the keys in
+    dictionaries; an empty stream is one empty group, as Arrow's own writer makes of an empty
+    table."""
     import numpy as np
     monkeypatch.setattr(store, "ROW_GROUP_ROWS", 1000)
     n = 3517
     t = pa.table({"walk_id": [f"w{k % 7}" for k in range(n)], "frame": np.arange(n, dtype=np.int32),
                   "x_m": np.random.default_rng(1).normal(size=n)})
-    store.write_parquet(tmp_path / "whole.parquet", t)
     cuts = [0, 1, 640, 999, 1000, 3100, n]           # one batch spans two groups' edges
     store.write_parquet_batches(tmp_path / "batches.parquet", t.schema,
                                 (t.slice(a, b - a).to_batches()[0] for a, b in zip(cuts, cuts[1:])))
-    whole, batches = pq.ParquetFile(tmp_path / "whole.parquet"), pq.ParquetFile(tmp_path / "batches.parquet")
+    written = pq.ParquetFile(tmp_path / "batches.parquet")
     groups = lambda f: [f.metadata.row_group(k).num_rows for k in range(f.num_row_groups)]  # noqa: E731
-    assert groups(batches) == groups(whole) == [1000, 1000, 1000, 517]
-    assert batches.read().equals(whole.read())
+    assert groups(written) == [1000, 1000, 1000, 517]
+    assert written.read().equals(t)
+    assert [bool(set(written.metadata.row_group(0).column(k).encodings) & DICTIONARY) for k in range(3)] == [True, True, False]
     store.write_parquet_batches(tmp_path / "empty.parquet", t.schema, iter([]))
-    store.write_parquet(tmp_path / "empty_whole.parquet", t.schema.empty_table())
-    empty, empty_whole = pq.ParquetFile(tmp_path / "empty.parquet"), pq.ParquetFile(tmp_path / "empty_whole.parquet")
-    assert groups(empty) == groups(empty_whole) and empty.read().equals(empty_whole.read())
+    pq.write_table(t.schema.empty_table(), tmp_path / "arrow_empty.parquet")
+    empty, arrow_empty = pq.ParquetFile(tmp_path / "empty.parquet"), pq.ParquetFile(tmp_path / "arrow_empty.parquet")
+    assert groups(empty) == groups(arrow_empty) and empty.read().equals(t.schema.empty_table())

@@ -517,9 +517,9 @@ def backfill(model, data, mm: MarkerModel, targets, weights, Q, res, iters, max_
     Atypical: a fitted cost over ATYPICAL x the median; and where the first frame's is over
     LEAD x the median, every frame before the first at or under it. Each frame of a run followed
     by a typical one is warm-started from the one after; a frame keeps the better solution (Q,
-    res, iters updated in place). A forward sweep
-    that starts in a wrong basin (a hand turned round at the first frame) tracks every frame
-    until it finds its way out; only those frames are solved twice.
+    res, iters updated in place). A forward sweep that starts in a wrong basin (a hand turned
+    round at the first frame) tracks every frame until it finds its way out; only those frames
+    are solved twice.
 
     Parameters
     ----------

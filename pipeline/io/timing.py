@@ -22,11 +22,12 @@ _LOCAL = threading.local()               # each thread's .stack [[part, seconds 
 _LOCK = threading.Lock()                 # the totals are the threads' together
 
 
-def _mine() -> threading.local | None:
-    """This thread's stacks, or None in a thread that entered no stage of its own (a helper of
-    a part that the thread it helps times whole, as the catalog's compaction)."""
+def _mine(start: bool = False) -> threading.local | None:
+    """This thread's stacks (made with ``start``, and always in the main thread), or None in a
+    thread that entered no stage of its own (a helper of a part that the thread it helps times
+    whole, as the catalog's compaction)."""
     if not hasattr(_LOCAL, "stage"):
-        if threading.current_thread() is not threading.main_thread():
+        if not start and threading.current_thread() is not threading.main_thread():
             return None
         _LOCAL.stage, _LOCAL.stack = ["run"], []
     return _LOCAL
@@ -35,9 +36,7 @@ def _mine() -> threading.local | None:
 @contextmanager
 def stage(name: str):
     """Attribute the block's parts to stage ``name``."""
-    if not hasattr(_LOCAL, "stage"):
-        _LOCAL.stage, _LOCAL.stack = ["run"], []
-    _LOCAL.stage.append(name)
+    _mine(start=True).stage.append(name)
     try:
         yield
     finally:

@@ -84,13 +84,13 @@ def _keyed(schema: pa.Schema) -> list[str] | bool:
 
 def write_parquet(path: Path, table: pa.Table) -> None:
     """Write beside, then rename: readers see the old file or the new one, never half."""
-    _replace_atomically(path, lambda tmp: pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS,
-                                                         compression="zstd", use_dictionary=_keyed(table.schema)))
+    write_parquet_batches(path, table.schema, table.to_batches())
 
 
 def write_parquet_batches(path: Path, schema: pa.Schema, batches) -> None:
-    """Record batches (an iterable) written as ``write_parquet`` writes their table, the same
-    row groups, holding one row group in memory rather than the table."""
+    """Record batches (an iterable) written as one file, as ``write_parquet``: row groups of
+    ROW_GROUP_ROWS (an empty stream: one empty group), zstd, dictionaries for keys (``_keyed``),
+    holding one row group in memory rather than the table."""
     def write(tmp):
         with pq.ParquetWriter(tmp, schema, compression="zstd", use_dictionary=_keyed(schema)) as out:
             held, rows, groups = [], 0, 0
