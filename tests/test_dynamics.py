@@ -203,8 +203,9 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     """Single support, model ZMP (de Leva masses, the trunk's centre of mass placed over the
     static's plates) against the plates' CoP on every Plug-in Gait motion trial with plates, on the
     frames whose ground reaction the plates measure whole. Issue 5's target is under 30 mm: not
-    met. The three full-body trials (FlatFoot-*) measure 43.8, 59.8 and 46.1 mm (49.7, 61.9 and
-    49.8 with de Leva's trunk), most of it in the last frames before the other foot lands; the
+    met. The three full-body trials (FlatFoot-*) measure 46.6, 60.0 and 45.0 mm (51.4, 62.4 and
+    49.4 with de Leva's trunk; 43.8, 59.8, 46.1 with the lumbar joint on de Leva's landmark line,
+    fit version 12), most of it in the last frames before the other foot lands; the
     seven lower-body ones carry no torso markers, so their torso is held upright against the
     pelvis's sway (kinematics.held_torso): 60-127 mm off, against 135-257 mm with the torso
     riding rigidly on the pelvis (the same walks, lumbar angles zeroed), and flagged as no
@@ -239,7 +240,7 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     full = {k: v for k, v in got.items() if v[0]}
     assert sorted(full) == ["PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-Hole", "PiG_Motion-FlatFoot-One"], got
     assert all(v[2] >= 60 for v in got.values()), got
-    measured = {"PiG_Motion-FlatFoot-Full": 0.0438, "PiG_Motion-FlatFoot-Hole": 0.0598, "PiG_Motion-FlatFoot-One": 0.0461}
+    measured = {"PiG_Motion-FlatFoot-Full": 0.0466, "PiG_Motion-FlatFoot-Hole": 0.0600, "PiG_Motion-FlatFoot-One": 0.0450}
     assert all(abs(full[k][1] - v) < 0.003 for k, v in measured.items()), got
     assert all(full[k][1] < table[k] - 0.0015 for k in full), (got, table)
     lower = {k: v[1] for k, v in got.items() if k not in full}
@@ -361,7 +362,8 @@ def test_refit_on_the_sample_stays_in_bounds(sample_db, tmp_path):
 
 def test_refit_brings_the_model_zmp_closer_to_the_plates_on_plugin_gait_walks(pig_results):
     """Issue 5: after the refit the single-support ZMP agreement improves on real data. On
-    FlatFoot-Full and -One (43.8 -> 36.4 and 46.1 -> 39.5 mm measured) every mass stays within
+    FlatFoot-Full and -One (46.6 -> 39.1 and 45.0 -> 38.5 mm measured; 44.0 and 46.2 before, with
+    the lumbar joint at de Leva's level on his landmark line, fit version 12) every mass stays within
     +-30 % of de Leva and the total is kept. FlatFoot-Hole is left out: its plates carry a median
     78 % of the vertical force the motion needs on the frames they are trusted (the left heel lands
     on the seam between its two plates), and a refit against a reaction they only partly measure
@@ -372,7 +374,7 @@ def test_refit_brings_the_model_zmp_closer_to_the_plates_on_plugin_gait_walks(pi
 
     from pipeline.body import massfit
     from pipeline.core import gait_events
-    for mot, before_mm, after_mm in (("PiG_Motion-FlatFoot-Full", 43.8, 36.4), ("PiG_Motion-FlatFoot-One", 46.1, 39.5)):
+    for mot, before_mm, after_mm in (("PiG_Motion-FlatFoot-Full", 46.6, 39.1), ("PiG_Motion-FlatFoot-One", 45.0, 38.5)):
         model, ms, g, markers, outputs, tabs = pig_results[mot]
         geometry, analog, plates = plate_tables(g, "c", [])
         ev = gait_events.analyse(model, "c", g.point_rate, tabs["joint_angles"], tabs["pelvis_pose"], plates, None,

@@ -379,8 +379,9 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     (measured 35.7, 38.9), the knees and ankles within 25 mm on each axis (measured 0.0-19.9).
     The markers, each where its model puts it over OpenSim's IK frames (0.4-1.6 s): the 27 on
     the pelvis and legs fit ours closer (measured 9.0 mm RMS against OpenSim's 11.4); the
-    acromia fit neither model (72, 90 mm ours; 62, 78 OpenSim's): they are 78 mm further apart
-    in the walk than in the static, which capture_quality says."""
+    acromia fit neither model (62, 80 mm ours; 62, 78 OpenSim's): they are 78 mm further apart
+    in the walk than in the static, which capture_quality says. All 31: ours 20.8 mm RMS against
+    OpenSim's 21.5 (23.3 with the lumbar joint on de Leva's line, fit version 12)."""
     raw, derived = _opensim_run_on_gait2354(tmp_path)
     v = _measured(raw, derived)
     with catalog.connect(derived) as con:
@@ -422,6 +423,9 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     group = lambda d, names: float(np.sqrt(np.mean([d[n] ** 2 for n in names])))  # noqa: E731
     legs = [n for n in both if n not in torso]
     assert group(ours, legs) < group(theirs, legs) - 0.001, (group(ours, legs), group(theirs, legs))
+    # all 31: ours no worse than OpenSim's (bench_kinematics: 20.8 against 21.5 mm; 23.3 with our lumbar
+    # joint on de Leva's line from the hips to the neck, which pivots the rigid trunk 46 mm too far forward)
+    assert group(ours, both) < group(theirs, both), (group(ours, both), group(theirs, both))
     assert min(ours[n] for n in ("L.Acromium", "R.Acromium")) > 0.05 and min(theirs[n] for n in ("L.Acromium", "R.Acromium")) > 0.05
     assert why.startswith("markers not rigid against the static: L.Acromium, R.Acromium (their distance on the segment "
                           "changed by up to 78 mm"), why

@@ -116,3 +116,13 @@ def test_every_marker_set_phantom_fits_back(tmp_path, marker_set):
     for name, seg in cal.body.segments.items():
         want = body.segments[name].length_m if seg.length_source == "markers" else d.segments[name]["stature_fraction"] * 1.80
         assert seg.length_m == pytest.approx(want, abs=0.002), name
+    # the trunk's pivot where calibration puts it (from the ASIS where the set marks the trunk),
+    # its neck, shoulders and centre of mass from de Leva's omphalion level
+    if marker_set != "plugingait_lowerbody":
+        from pipeline.body import markersets
+        marked = "shoulder" in markersets.load(marker_set)[marker_set].roles
+        for joint in ("lumbar", "neck") + (("shoulder_l", "shoulder_r") if marked else ()):
+            assert np.allclose(cal.body.placements[joint], body.placements[joint], atol=0.002), joint
+        assert np.allclose(cal.body.segments["torso"].com_m, body.segments["torso"].com_m, atol=0.002)
+        # 0.48 inter-ASIS widths behind the mid-ASIS: far behind de Leva's level above the hips
+        assert cal.body.placements["lumbar"][0] < -0.05, cal.body.placements["lumbar"]

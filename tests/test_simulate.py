@@ -112,9 +112,12 @@ def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(s
 
 def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     """Issue 28: the shipped stair descent, its feet planted (pipeline/core/planting.py) and its
-    trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.64 s of 1.64, slip
-    20 mm); as measured it falls (a sole off the floor, down at 1.58 s). A walk that ends in
-    mid stride is replayed to its end, not held there."""
+    trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.65 s of 1.65, slip
+    20 mm); as measured its feet slide 40 times as far (785 mm; CoP 90 mm RMS off the model's
+    ZMP against 64). At fit version 12 (the lumbar joint on de Leva's landmark line) the
+    measured walk fell, a sole off the floor at 1.58 s, after sliding 459 mm: whether it ends
+    down is a knife edge, the slide is not. A walk that ends in mid stride is replayed to its
+    end, not held there."""
     derived, _ = sample_db
     con = catalog.connect(derived)
     r = con.execute("SELECT * FROM simulation WHERE walk_id = 'pycgm.subject01.Movement_trial' AND variant = "
@@ -125,7 +128,8 @@ def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     assert w.feet_planted and w.compensation in ("trunk", "trunk+base") and w.converged
     assert not after.fell and after.simulated_s == pytest.approx(after.duration_s, abs=2 * mjcf.TIMESTEP_S), after
     assert pd.isna(after.fall_cause) and after.foot_slip_mm < before.foot_slip_mm
-    assert before.fell and pd.notna(before.fall_cause) and before.fall_cause != 'unknown', before
+    assert before.foot_slip_mm > 10 * after.foot_slip_mm and before.cop_rms_mm > after.cop_rms_mm + 10, before
+    assert not before.fell or (pd.notna(before.fall_cause) and before.fall_cause != 'unknown'), before
 
 
 def test_a_walk_replayed_before_stabilization_on_demand_is_the_one_simulate_before_stores(sample_db):

@@ -10,10 +10,17 @@ Joint centres (each function in :mod:`pipeline.body.landmarks` cites its source)
   styloid (wrist bar) markers, moved toward the palm by half the wrist thickness when measured;
 - shoulder: a glenohumeral marker, else 17 % of the bi-acromial width below the acromion
   (Rab, Petuskey & Bagley 2002, Gait Posture 15:113-119);
-- lumbar joint: 27.4 % of the way from the mid-hip point to the neck (de Leva's 1996 mean male
-  pelvis : pelvis + torso length ratio, 145.7 / 531.9 mm); neck: midpoint of C7 and the jugular
-  notch, else of the acromions; vertex: a head-top marker, else the head markers' centroid
-  raised to the stature in a standing trial, else 0.09 m above it.
+- lumbar joint: at de Leva's (1996) omphalion level, 27.4 % of the way from the mid-hip point to
+  the neck (his mean male pelvis : pelvis + torso length ratio, 145.7 / 531.9 mm), and where
+  markers place the trunk, as deep behind the mid-ASIS as OpenSim's gait models put their back
+  joint (Anderson & Pandy 1999 on Delp et al. 1990's pelvis), in inter-ASIS widths as OpenSim's
+  ScaleTool scales that pelvis (``LUMBAR_DEPTH``). The trunk's long axis, de Leva length and
+  inertia still run from the omphalion itself: the joint is the trunk's pivot, the spine behind
+  his landmark line. Without trunk markers the joint stays on that line, straight above the hip
+  centres (no marker sees its pivot);
+- neck: midpoint of C7 and the jugular notch, else of the acromions; vertex: a head-top marker,
+  else the head markers' centroid raised to the stature in a standing trial, else 0.09 m above
+  it.
 Segments the markers cannot give take their length from stature (Winter 2009, Fig. 4.1).
 """
 from __future__ import annotations
@@ -27,6 +34,11 @@ from pipeline.body.human import Body, Definition, Segment, load_definition, segm
 from pipeline.body.markersets import MarkerSet
 
 LUMBAR_FRACTION = 145.7 / 531.9
+# How far OpenSim's gait2354 / gait2392 back joint, (-0.1007, 0.0815, 0) m in their pelvis, sits
+# behind their generic markers' mid-ASIS (0.02, 0.03, 0) along lm.pelvis_frame(L.ASIS, R.ASIS,
+# V.Sacral)'s x, in their inter-ASIS widths (0.256 m). On the shared captures with trunk markers,
+# the rigid trunk fits them closer pivoting that deep (docs/opensim.md).
+LUMBAR_DEPTH = 0.4819
 RAB_SHOULDER = 0.17
 HEAD_TOP_ABOVE_MARKERS_M = 0.09
 SIDE = {"left": ("l", -1.0), "right": ("r", 1.0)}
@@ -95,7 +107,7 @@ class Calibration:  # dataclass fields as Parameters: numpydoc ignore=PR02
         The fitted digital human.
     centres : dict
         Name -> (n, 3) ndarray: joint centres and landmarks (``hip_l``, ``knee_r``, ``midh``,
-        ``lumbar``, ``neck``, ``vertex``, ...), lab positions over the static frames, m.
+        ``lumbar``, ``omphalion``, ``neck``, ``vertex``, ...), lab positions over the static frames, m.
     residuals : list of dict
         One per marker: ``marker``, ``segment``, ``offset`` ((3,) in the segment frame, m),
         ``rms_m`` and ``max_m`` (residual over the static, m).
@@ -233,7 +245,10 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str, 
     elif sho["l"] is not None and sho["r"] is not None:
         neck = lm.midpoint(sho["l"], sho["r"])
     if neck is not None:
-        c["lumbar"] = midh + LUMBAR_FRACTION * (neck - midh)
+        c["omphalion"] = midh + LUMBAR_FRACTION * (neck - midh)
+        pivot = lm.to_local(o_asis, Rp, c["omphalion"])
+        pivot[:, 0] = -LUMBAR_DEPTH * width
+        c["lumbar"] = lm.to_lab(o_asis, Rp, pivot)
         c["neck"] = neck
     height = info.height_m
     floor_z = float(np.nanmin([np.nanmedian(c[f"{k}_{s}"][:, 2]) for k in ("heel", "toe") for s in "lr"])) - mm
@@ -262,7 +277,7 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str, 
         frames[f"foot_{s}"] = (ajc, np.stack([fwd, y, np.cross(fwd, y)], axis=-1))
 
     if neck is not None:
-        Rt = lm.frame_from_axes(c["neck"] - c["lumbar"], z_pelvis)
+        Rt = lm.frame_from_axes(c["neck"] - c["omphalion"], z_pelvis)
         frames["torso"] = (c["lumbar"], Rt)
         head, top = r.get("head"), r.get("head_top")
         if top is not None:
@@ -317,7 +332,9 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str, 
         else:
             lengths[name], source[name] = seg["stature_fraction"] * height, "stature"
 
-    placements = _placements(definition, frames, c, lengths, height)
+    # the trunk's de Leva origin (its omphalion level) in its frame, whose origin is the joint
+    trunk_base = _median(lm.to_local(*frames["torso"], c["omphalion"])) if "torso" in frames else np.zeros(3)
+    placements = _placements(definition, frames, c, lengths, height, trunk_base)
     foot_line, sole = {}, {}
     for side, (s, _) in SIDE.items():
         o, R = frames[f"foot_{s}"]
@@ -327,6 +344,8 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str, 
         sole[f"foot_{s}"] = {"heel": _median(lm.to_local(o, R, floor(c[f"heel_{s}"]))),
                              "toe": _median(lm.to_local(o, R, floor(c[f"toe_{s}"])))}
     inertial = segment_inertias(info.body_mass_kg, lengths, info.sex, definition, de_leva, foot_line)
+    m, com, inertia = inertial["torso"]
+    inertial["torso"] = (m, com + trunk_base, inertia)
     segments = {n: Segment(n, lengths[n], *inertial[n], source[n]) for n in definition.segments}
 
     offsets, residuals = {}, []
@@ -474,7 +493,7 @@ def _distal_centre(r: _Roles, joint: str, side: str, proximal, medial_hint, info
 
 def _endpoints(name: str, seg: dict, c: dict) -> tuple[str, str]:
     s = f"_{name[-1]}" if seg.get("side") else ""
-    return {"pelvis": ("midh", "lumbar"), "torso": ("lumbar", "neck"), "head": ("neck", "vertex"),
+    return {"pelvis": ("midh", "omphalion"), "torso": ("omphalion", "neck"), "head": ("neck", "vertex"),
             "thigh": (f"hip{s}", f"knee{s}"), "shank": (f"knee{s}", f"ankle{s}"), "foot": (f"heel{s}", f"toe{s}"),
             "upper_arm": (f"shoulder{s}", f"elbow{s}"), "forearm": (f"elbow{s}", f"wrist{s}"),
             "hand": (f"wrist{s}", f"hand_end{s}")}[seg["base"]]
@@ -511,10 +530,11 @@ def _frame_rotations(definition: Definition, frames: dict) -> dict:
     return out
 
 
-def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, height: float) -> dict:
+def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, height: float,
+                trunk_base: np.ndarray) -> dict:
     """Each joint centre in its parent's frame (median over the static); a joint whose centre
     the markers cannot give goes the parent's length down (or up) its long axis, the shoulders
-    at Winter's bi-acromial width (0.259 H)."""
+    at Winter's bi-acromial width (0.259 H), up the trunk from ``trunk_base``."""
     out = {}
     for j in definition.joints.values():
         if j.name in c and j.parent in frames:
@@ -526,7 +546,7 @@ def _placements(definition: Definition, frames: dict, c: dict, lengths: dict, he
             out[j.name] = np.array([0.0, lengths["torso"], 0.0])
         elif j.name.startswith("shoulder"):
             side = 1.0 if j.name.endswith("_r") else -1.0
-            out[j.name] = np.array([0.0, 0.9 * lengths["torso"], side * 0.1295 * height])
+            out[j.name] = trunk_base + np.array([0.0, 0.9 * lengths["torso"], side * 0.1295 * height])
         else:
             out[j.name] = np.array([0.0, -lengths[j.parent], 0.0])
     return out

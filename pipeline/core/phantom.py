@@ -8,7 +8,8 @@ centres; knee/ankle/elbow pairs straddle the true centres, or a lateral marker s
 the written width plus a marker radius on the joint axis with its wand in the frontal plane
 (Plug-in Gait's chord); the acromion sits 17 % of the bi-acromial width above the shoulder
 centre (Rab 2002); C7 and the jugular notch straddle the neck; the vertex is at the stature;
-the lumbar joint sits where calibration puts it. Plug-in Gait's leg lengths and widths are
+the lumbar joint sits where calibration puts it (as deep behind the ASIS as OpenSim's back joint
+where the set marks the trunk; everything on the trunk placed from de Leva's omphalion level). Plug-in Gait's leg lengths and widths are
 written as PROCESSING parameters (``file_params``). The plates carry exactly the wrench the motion needs: m (c'' - g)
 and the rate of change of the angular momentum about the centre of mass (Pinocchio's
 centroidal momentum, differentiated at the point rate), split between the feet in contact so
@@ -24,7 +25,7 @@ import numpy as np
 
 from pipeline.body import anthropometry, human, markersets
 from pipeline.body.landmarks import MARKER_RADIUS_M
-from pipeline.core.calibration import LUMBAR_FRACTION
+from pipeline.core.calibration import LUMBAR_DEPTH, LUMBAR_FRACTION
 
 WIDTH_M = {"knee": 0.10, "ankle": 0.07, "elbow": 0.07, "wrist": 0.05}
 PELVIS_DEPTH_M = 0.16
@@ -129,12 +130,14 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
     else:                       # Harrington (2007) read backwards
         aa = (hw * 1000 - 7.3) / 0.33 / 2000
         hx, hy = (-0.24 * PELVIS_DEPTH_M * 1000 - 9.9) / 1000, (-0.30 * 2 * aa * 1000 - 10.9) / 1000
+    lumbar = _lumbar(ms, -hx, 2 * aa, L["pelvis"])
+    base = [0, L["pelvis"], 0] - lumbar     # the trunk's points, from the omphalion, in its joint's frame
     placements = {"hip_l": np.array([0, 0, -hw]), "hip_r": np.array([0, 0, hw]),
-                  "lumbar": np.array([0, L["pelvis"], 0]), "neck": np.array([0, L["torso"], 0])}
+                  "lumbar": lumbar, "neck": base + [0, L["torso"], 0]}
     sho = 0.1295 * H - 0.03
     for side, sign in (("l", -1.0), ("r", 1.0)):
         # acromions level with the neck (the neck rule of sets without C7 is their midpoint)
-        placements[f"shoulder_{side}"] = np.array([0, L["torso"] - 0.17 * 2 * sho, sign * sho])
+        placements[f"shoulder_{side}"] = base + [0, L["torso"] - 0.17 * 2 * sho, sign * sho]
         for j, parent in (("knee", "thigh"), ("ankle", "shank"), ("elbow", "upper_arm"), ("wrist", "forearm")):
             placements[f"{j}_{side}"] = np.array([0, -L[f"{parent}_{side}"], 0])
     # Plug-in Gait's wrist bar is dorsal: its midpoint M sits where the centre is d from M, square
@@ -154,13 +157,13 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
         "ankle_med": ("shank", lambda s: [0, -L["shank_l"], -s * (WIDTH_M["ankle"] / 2 + mm)]),
         "heel": ("foot", lambda s: [-0.05 * H / 1.75, -ankle_h + mm, 0]),     # feet scale with stature
         "toe": ("foot", lambda s: [0.15 * H / 1.75, -ankle_h + mm, 0]),
-        "c7": ("torso", lambda s: [-0.06, L["torso"], 0]),
-        "clav": ("torso", lambda s: [0.06, L["torso"], 0]),
-        "t10": ("torso", lambda s: [-0.11, 0.5 * L["torso"], 0]),
-        "strn": ("torso", lambda s: [0.11, 0.55 * L["torso"], 0]),
+        "c7": ("torso", lambda s: base + [-0.06, L["torso"], 0]),
+        "clav": ("torso", lambda s: base + [0.06, L["torso"], 0]),
+        "t10": ("torso", lambda s: base + [-0.11, 0.5 * L["torso"], 0]),
+        "strn": ("torso", lambda s: base + [0.11, 0.55 * L["torso"], 0]),
         # Rab (2002): the centre 17 % of the bi-acromial width below the acromion
-        "shoulder": ("torso", lambda s: placements["shoulder_r"] * [0, 1, s] + [0, 0.17 * 2 * sho, 0]),
-        "gh": ("torso", lambda s: placements["shoulder_r"] * [0, 1, s]),
+        "shoulder": ("torso", lambda s: base + (placements["shoulder_r"] - base) * [0, 1, s] + [0, 0.17 * 2 * sho, 0]),
+        "gh": ("torso", lambda s: base + (placements["shoulder_r"] - base) * [0, 1, s]),
         "elbow_lat": ("upper_arm", lambda s: [0, -L["upper_arm_l"], s * (WIDTH_M["elbow"] / 2 + mm)]),
         "elbow_med": ("upper_arm", lambda s: [0, -L["upper_arm_l"], -s * (WIDTH_M["elbow"] / 2 + mm)]),
         "wrist": ("forearm", lambda s: wrist_bar),
@@ -205,10 +208,19 @@ def phantom_body(height_m: float = 1.75, mass_kg: float = 75.0, sex: str = "M", 
         L[f"foot_{side}"] = float(np.linalg.norm(toe - heel))
         heel_toe[f"foot_{side}"] = (heel, toe)
     inertial = human.segment_inertias(mass_kg, L, sex, d, anthropometry.read_de_leva(), heel_toe)
+    inertial["torso"] = (inertial["torso"][0], inertial["torso"][1] + base, inertial["torso"][2])
     segments = {n: human.Segment(n, L[n], *inertial[n], "markers") for n in d.segments}
     sole = {f: {"heel": np.array([h[0], -ankle_h, 0.0]), "toe": np.array([t[0] + 0.05 * H / 1.75, -ankle_h, 0.0])}
             for f, (h, t) in heel_toe.items()}
     return human.Body(subject_id, sex, mass_kg, height_m, segments, placements, markers=markers, sole=sole)
+
+
+def _lumbar(ms, mid_asis_x: float, inter_asis_m: float, pelvis_m: float) -> np.ndarray:
+    # where calibration puts it: at de Leva's omphalion level, straight above the hip centres
+    # or, where the set marks the trunk, as deep behind the mid-ASIS as OpenSim's back joint
+    if ("c7" in ms.roles and "clav" in ms.roles) or "shoulder" in ms.roles:
+        return np.array([mid_asis_x - LUMBAR_DEPTH * inter_asis_m, pelvis_m, 0.0])
+    return np.array([0.0, pelvis_m, 0.0])
 
 
 def standing(model, body: human.Body, n_frames: int) -> np.ndarray:

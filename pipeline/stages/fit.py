@@ -36,7 +36,7 @@ from pipeline.io import labconfig, resources
 from pipeline.stages.runner import Stage
 from pipeline.store import schema
 
-FIT_VERSION = "12"
+FIT_VERSION = "13"
 STAGE = Stage("fit", FIT_VERSION, reads=("captures", "markers", "force_plates_point"),
               writes=("subjects", "static_choice", "segments", "fit_residuals", "validation"))
 
