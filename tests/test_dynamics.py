@@ -241,7 +241,7 @@ def test_model_zmp_against_the_plates_on_every_plugin_gait_trial(pig_results):
     assert sorted(full) == ["PiG_Motion-FlatFoot-Full", "PiG_Motion-FlatFoot-Hole", "PiG_Motion-FlatFoot-One"], got
     assert all(v[2] >= 60 for v in got.values()), got
     measured = {"PiG_Motion-FlatFoot-Full": 0.0466, "PiG_Motion-FlatFoot-Hole": 0.0600, "PiG_Motion-FlatFoot-One": 0.0450}
-    assert all(abs(full[k][1] - v) < 0.003 for k, v in measured.items()), got
+    assert all(abs(full[k][1] - v) < 0.0015 for k, v in measured.items()), got
     assert all(full[k][1] < table[k] - 0.0015 for k in full), (got, table)
     lower = {k: v[1] for k, v in got.items() if k not in full}
     assert sorted(lower) == sorted(rigid) and len(lower) == 7, (got, rigid)
@@ -362,12 +362,12 @@ def test_refit_on_the_sample_stays_in_bounds(sample_db, tmp_path):
 
 def test_refit_brings_the_model_zmp_closer_to_the_plates_on_plugin_gait_walks(pig_results):
     """Issue 5: after the refit the single-support ZMP agreement improves on real data. On
-    FlatFoot-Full and -One (46.6 -> 39.1 and 45.0 -> 38.5 mm measured; 44.0 and 46.2 before, with
+    FlatFoot-Full and -One (46.6 -> 39.1 and 45.0 -> 38.5 mm measured; 43.8 -> 36.4 and 46.1 -> 39.5, with
     the lumbar joint at de Leva's level on his landmark line, fit version 12) every mass stays within
     +-30 % of de Leva and the total is kept. FlatFoot-Hole is left out: its plates carry a median
     78 % of the vertical force the motion needs on the frames they are trusted (the left heel lands
     on the seam between its two plates), and a refit against a reaction they only partly measure
-    makes its agreement worse (59.8 -> 63.1 mm). Most masses end on a bound, and not the same one
+    makes its agreement worse (59.8 -> 63.1 mm at fit version 12). Most masses end on a bound, and not the same one
     in the two walks (thigh_l +30 % in -Full, -30 % in -One): the refit absorbs kinematic error,
     so the better agreement is no proof of better masses."""
     import pinocchio as pin

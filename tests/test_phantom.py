@@ -124,5 +124,45 @@ def test_every_marker_set_phantom_fits_back(tmp_path, marker_set):
         for joint in ("lumbar", "neck") + (("shoulder_l", "shoulder_r") if marked else ()):
             assert np.allclose(cal.body.placements[joint], body.placements[joint], atol=0.002), joint
         assert np.allclose(cal.body.segments["torso"].com_m, body.segments["torso"].com_m, atol=0.002)
-        # 0.48 inter-ASIS widths behind the mid-ASIS: far behind de Leva's level above the hips
+        # 0.48 inter-ASIS widths behind the mid-ASIS: far behind de Leva's line over the hips
         assert cal.body.placements["lumbar"][0] < -0.05, cal.body.placements["lumbar"]
+    else:   # no trunk markers: on de Leva's line, straight above the hip centres
+        assert np.allclose(cal.body.placements["lumbar"], body.placements["lumbar"], atol=0.002)
+        assert abs(cal.body.placements["lumbar"][0]) < 1e-9
+
+
+def test_the_lumbar_joint_sits_behind_the_asis_along_the_pelvis_frame(tmp_path):
+    """A static with the pelvis tilted 15 deg against an upright trunk: the lumbar joint is
+    LUMBAR_DEPTH inter-ASIS widths behind the mid-ASIS along the pelvis frame's x, at the
+    omphalion's height in that frame (not along the lab's or the trunk's axes, which the
+    tilt sets apart)."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.body import landmarks as lm
+    from pipeline.core.calibration import LUMBAR_DEPTH
+    from pipeline.io.c3dfile import read_c3d
+    from pipeline.io.c3dtables import point_tables, subject_parameters
+    body = phantom.phantom_body(1.80, 82.0, "M", marker_set="gait2354")
+    model = human.build_model(body)
+    Q = phantom.standing(model, body, 60)
+    tilt = np.radians(15.0)
+    pelvis = Rotation.from_quat(Q[0, 3:7]) * Rotation.from_rotvec([0.0, 0.0, tilt])
+    Q[:, 3:7] = pelvis.as_quat()
+    for name, angle in (("lumbar_flexion", tilt), ("hip_l_flexion", -tilt), ("hip_r_flexion", -tilt)):
+        Q[:, model.idx_qs[model.getJointId(name)]] = angle
+    path = tmp_path / "static.c3d"
+    phantom.write_c3d(path, body, Q, params=phantom.file_params(body, "gait2354"))
+    f = read_c3d(path)
+    markers, _ = point_tables(f, "x", [])
+    cal, *_ = fit.fit_subject("p", subject_parameters(f), markers, None, fit.FitOptions(mass_kg=82.0))
+    arrays = {lab: g[["x_m", "y_m", "z_m"]].to_numpy() for lab, g in markers.groupby("marker")}
+    o, R = lm.pelvis_frame(arrays["L.ASIS"], arrays["R.ASIS"], arrays["V.Sacral"])
+    width = float(np.median(lm.distance(arrays["L.ASIS"], arrays["R.ASIS"])))
+    pivot = lm.to_local(o, R, cal.centres["lumbar"])
+    level = lm.to_local(o, R, cal.centres["omphalion"])
+    assert np.allclose(pivot[:, 0], -LUMBAR_DEPTH * width, atol=1e-6), pivot[0]
+    assert np.allclose(pivot[:, 1:], level[:, 1:], atol=1e-6), (pivot[0], level[0])
+    # and the tilt did set the frames apart: the trunk's line leans 11 deg off the pelvis's y
+    # (measured; the omphalion is on the line from the tilted hips to the neck)
+    up = lm.unit(cal.centres["neck"] - cal.centres["omphalion"])
+    assert np.degrees(np.arccos(np.median(up @ R[0, :, 1]))) > 8.0

@@ -2,7 +2,9 @@
 
 Sites (segment, point in its ISB frame as a fraction of the segment length):
 ``hand_left``/``hand_right`` - at the grip, halfway down the hand; ``back`` - a backpack, 15 cm
-behind the torso at half its height. ``hands`` splits the mass between both hands.
+behind the torso's long axis at half its height (from de Leva's omphalion, where the axis starts:
+the lumbar joint, the torso frame's origin, may sit behind it). ``hands`` splits the mass between
+both hands.
 """
 from __future__ import annotations
 
@@ -51,7 +53,13 @@ def points(model, body_lengths: dict, load: Load) -> list[tuple[int, np.ndarray,
     for seg, frac in parts:
         fid = model.getFrameId(seg)
         fr = model.frames[fid]
-        local = np.array(frac) * body_lengths[seg] if seg != "torso" else np.array([frac[0], frac[1] * body_lengths[seg], 0.0])
+        if seg == "torso":
+            # the axis runs from the omphalion to the neck: the neck's place, its length down
+            neck = fr.placement.actInv(model.jointPlacements[model.getJointId("neck_flexion")].translation)
+            base = neck - [0.0, body_lengths[seg], 0.0]
+            local = base + [frac[0], frac[1] * body_lengths[seg], 0.0]
+        else:
+            local = np.array(frac) * body_lengths[seg]
         out.append((fr.parentJoint, fr.placement.act(local), load.mass_kg / len(parts)))
     return out
 

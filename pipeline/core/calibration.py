@@ -193,7 +193,8 @@ def calibrate(markers: dict, ms: MarkerSet, info: SubjectInfo, subject_id: str, 
     .. [1] Davis et al. (1991), the hip centre as in Plug-in Gait.
     .. [2] Harrington et al. (2007), the hip centre from the pelvis markers.
     .. [3] Rab, Petuskey & Bagley 2002, Gait Posture 15:113-119, the shoulder centre.
-    .. [4] de Leva 1996, the lumbar joint's place and the segments' inertia.
+    .. [4] de Leva 1996, the lumbar joint's level and the segments' inertia; Anderson & Pandy
+       1999 (OpenSim's gait2354 / gait2392 back joint), its depth behind the ASIS.
     .. [5] Winter 2009, Fig. 4.1, segment lengths from stature.
     """
     from pipeline.body.anthropometry import read_de_leva

@@ -8,14 +8,15 @@ centres; knee/ankle/elbow pairs straddle the true centres, or a lateral marker s
 the written width plus a marker radius on the joint axis with its wand in the frontal plane
 (Plug-in Gait's chord); the acromion sits 17 % of the bi-acromial width above the shoulder
 centre (Rab 2002); C7 and the jugular notch straddle the neck; the vertex is at the stature;
-the lumbar joint sits where calibration puts it (as deep behind the ASIS as OpenSim's back joint
-where the set marks the trunk; everything on the trunk placed from de Leva's omphalion level). Plug-in Gait's leg lengths and widths are
-written as PROCESSING parameters (``file_params``). The plates carry exactly the wrench the motion needs: m (c'' - g)
-and the rate of change of the angular momentum about the centre of mass (Pinocchio's
-centroidal momentum, differentiated at the point rate), split between the feet in contact so
-that each plate's centre of pressure is its foot's plus a common shift that keeps the total
-moment. Files are float C3D with explicit analog scales and offsets, written with the ``c3d``
-package and readable by ezc3d (tests read every phantom back with both).
+the lumbar joint sits where calibration puts it (as deep behind the ASIS as OpenSim's back
+joint where the set marks the trunk; everything on the trunk placed from de Leva's omphalion
+level). Plug-in Gait's leg lengths and widths are written as PROCESSING parameters
+(``file_params``). The plates carry exactly the wrench the motion needs: m (c'' - g) and the
+rate of change of the angular momentum about the centre of mass (Pinocchio's centroidal
+momentum, differentiated at the point rate), split between the feet in contact so that each
+plate's centre of pressure is its foot's plus a common shift that keeps the total moment.
+Files are float C3D with explicit analog scales and offsets, written with the ``c3d`` package
+and readable by ezc3d (tests read every phantom back with both).
 """
 from __future__ import annotations
 
