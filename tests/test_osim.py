@@ -288,7 +288,7 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
     frame to frame; ours stop at a gain under 0.1 % a step). With the priors' weights as they were
     (not divided) this fails on the first capture checked: its inversions 1.39 and 1.18 deg off,
     the costs 8.6 % apart. Where the arms carry markers every coordinate agrees to under 5 deg
-    (measured: up to 4.2, shoulder rotation); the full-body walk's right arm started the sweep
+    (measured: up to 4.4, shoulder rotation; 4.2 at fit version 12); the full-body walk's right arm started the sweep
     turned round (23 deg RMS) until ik.backfill solved the walk's first frames again."""
     import xml.etree.ElementTree as ET
 
@@ -423,7 +423,7 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     group = lambda d, names: float(np.sqrt(np.mean([d[n] ** 2 for n in names])))  # noqa: E731
     legs = [n for n in both if n not in torso]
     assert group(ours, legs) < group(theirs, legs) - 0.001, (group(ours, legs), group(theirs, legs))
-    # all 31: ours no worse than OpenSim's (bench_kinematics: 20.8 against 21.5 mm; 23.3 with our lumbar
+    # all 31: ours no worse than OpenSim's (bench_kinematics, 0.4-1.6 s: 20.8 against 21.5 mm; 23.3 with our lumbar
     # joint on de Leva's line from the hips to the neck, which pivots the rigid trunk 46 mm too far forward)
     assert group(ours, both) < group(theirs, both), (group(ours, both), group(theirs, both))
     assert min(ours[n] for n in ("L.Acromium", "R.Acromium")) > 0.05 and min(theirs[n] for n in ("L.Acromium", "R.Acromium")) > 0.05

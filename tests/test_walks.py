@@ -170,9 +170,10 @@ def test_a_captured_walk_for_a_child_and_a_tall_adult(sample_db, tmp_path):
         assert w.converged and w.final_mean_mm < 1.0 and w.foot_slide_mm < 0.1 and w.feet_planted
         # the ZMP on the edge a planted foot rolls about (see the captured walk's test); the
         # legs reach all but a few samples of their footprints (plant_error_mm says so):
-        # measured, the tall adult's 4 of 422 over 5 mm, 34.7 mm short at worst, the child's
-        # none (at fit version 12, the lumbar joint on de Leva's landmark line: the child's 2 of
-        # 334, 24.7 mm, a hip at its rotation limit; the tall adult's 3, 22.5 mm)
+        # measured, the tall adult's last 4 samples of 211, 7.6-34.7 mm short, its right hip's
+        # internal rotation at its bound (60 deg: the model's 45 and 15 of slack), the child's
+        # none (at fit version 12, the lumbar joint on de Leva's landmark line: the child's 2
+        # samples, 24.7 mm, a hip at its rotation limit; the tall adult's 3, 22.5 mm)
         assert w.min_margin_mm > -w.final_max_mm - 0.5 and w.plant_error_mm < 40.0
         loads = pd.read_parquet(next((work / "tables" / "joint_loads").rglob(f"{spec.id()}.parquet")))
         leg = 0.5 * spec.height_m      # both bodies are the subject scaled: any length will do
