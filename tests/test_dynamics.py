@@ -396,7 +396,7 @@ def test_refit_brings_the_model_zmp_closer_to_the_plates_on_plugin_gait_walks(pi
         assert all(0.7 - 1e-9 <= r <= 1.3 + 1e-9 for r in fit.scale.values()), fit.scale
         assert human.total_mass(refitted) == pytest.approx(human.total_mass(model), rel=1e-4)
         rms = [1e3 * float(o["zmp_agreement"].set_index("phase").loc["single", "rms_m"]) for o in (out, run(refitted))]
-        assert rms[0] == pytest.approx(before_mm, abs=2.0) and rms[1] == pytest.approx(after_mm, abs=2.0), (mot, rms)
+        assert rms[0] == pytest.approx(before_mm, abs=1.0) and rms[1] == pytest.approx(after_mm, abs=1.0), (mot, rms)
         assert rms[1] < rms[0] - 4.0, (mot, rms)
 
 

@@ -380,8 +380,9 @@ def test_opensim_s_own_inverse_kinematics_and_dynamics_beside_a_walk_are_its_val
     The markers, each where its model puts it over OpenSim's IK frames (0.4-1.6 s): the 27 on
     the pelvis and legs fit ours closer (measured 9.0 mm RMS against OpenSim's 11.4); the
     acromia fit neither model (62, 80 mm ours; 62, 78 OpenSim's): they are 78 mm further apart
-    in the walk than in the static, which capture_quality says. All 31: ours 20.8 mm RMS against
-    OpenSim's 21.5 (23.3 with the lumbar joint on de Leva's line, fit version 12)."""
+    in the walk than in the static, which capture_quality says. All 31, ours no worse than
+    OpenSim's (bench_kinematics over the same frames: 20.8 mm RMS against 21.5; 23.3 with the
+    lumbar joint on de Leva's line, fit version 12)."""
     raw, derived = _opensim_run_on_gait2354(tmp_path)
     v = _measured(raw, derived)
     with catalog.connect(derived) as con:

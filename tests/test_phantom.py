@@ -166,3 +166,24 @@ def test_the_lumbar_joint_sits_behind_the_asis_along_the_pelvis_frame(tmp_path):
     # (measured; the omphalion is on the line from the tilted hips to the neck)
     up = lm.unit(cal.centres["neck"] - cal.centres["omphalion"])
     assert np.degrees(np.arccos(np.median(up @ R[0, :, 1]))) > 8.0
+
+
+@pytest.mark.parametrize("marker_set", ["lyon_isb", "plugingait_lowerbody"])
+def test_a_back_load_sits_behind_de_leva_s_line_wherever_the_lumbar_joint_is(marker_set):
+    """``--load back=...``: 15 cm behind the torso's long axis, half its length up from de Leva's
+    omphalion, whether the lumbar joint sits on that line (no trunk markers) or behind it: the
+    phantom standing neutral, its omphalion at the pelvis length above the hip centres."""
+    import pinocchio as pin
+
+    from pipeline.body import loads
+    body = phantom.phantom_body(1.75, 75.0, "M", marker_set=marker_set)
+    lengths = {k: s.length_m for k, s in body.segments.items()}
+    model = loads.with_load(human.build_model(body), loads.points(human.build_model(body), lengths,
+                                                                  loads.parse("back=10kg")))
+    data = model.createData()
+    q = phantom.standing(model, body, 1)[0]
+    pin.framesForwardKinematics(model, data, q)
+    pelvis = data.oMf[model.getFrameId("pelvis")]
+    want = pelvis.act(np.array([-0.15, lengths["pelvis"] + 0.5 * lengths["torso"], 0.0]))
+    got = data.oMf[model.getFrameId("load_0")].translation
+    assert np.allclose(got, want, atol=1e-9), (got, want)

@@ -47,7 +47,9 @@ def parse(text: str) -> Load:
 
 def points(model, body_lengths: dict, load: Load) -> list[tuple[int, np.ndarray, float]]:
     """(joint id, point in that joint's frame, mass) for each part of the load. The point is
-    placed in the segment's ISB frame; ``body_lengths``: segment -> length (m)."""
+    placed in the segment's ISB frame, the torso's from de Leva's omphalion (the bottom of its
+    long axis, which its frame's origin, the lumbar joint, may sit behind); ``body_lengths``:
+    segment -> length (m)."""
     parts = SITES[load.site]
     out = []
     for seg, frac in parts:
@@ -55,6 +57,8 @@ def points(model, body_lengths: dict, load: Load) -> list[tuple[int, np.ndarray,
         fr = model.frames[fid]
         if seg == "torso":
             # the axis runs from the omphalion to the neck: the neck's place, its length down
+            if not model.existJointName("neck_flexion"):
+                raise LoadError(f"{model.name} has no neck joint: a back load needs the digital human's torso")
             neck = fr.placement.actInv(model.jointPlacements[model.getJointId("neck_flexion")].translation)
             base = neck - [0.0, body_lengths[seg], 0.0]
             local = base + [frac[0], frac[1] * body_lengths[seg], 0.0]
