@@ -46,10 +46,31 @@ def parse(text: str) -> Load:
 
 
 def points(model, body_lengths: dict, load: Load) -> list[tuple[int, np.ndarray, float]]:
-    """(joint id, point in that joint's frame, mass) for each part of the load. The point is
-    placed in the segment's ISB frame, the torso's from de Leva's omphalion (the bottom of its
-    long axis, which its frame's origin, the lumbar joint, may sit behind); ``body_lengths``:
-    segment -> length (m)."""
+    """Place each part of a load on the body.
+
+    Each point is placed in its segment's ISB frame (``SITES``); the torso's from de Leva's
+    omphalion, the bottom of its long axis, which the torso frame's origin, the lumbar joint,
+    may sit behind (pipeline/core/calibration.py).
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The digital human (``human.build_model`` or its URDF).
+    body_lengths : dict
+        Segment -> length, m.
+    load : Load
+        The load and its site.
+
+    Returns
+    -------
+    list of (int, (3,) ndarray, float)
+        Per part: the joint carrying it, the point in that joint's frame (m) and its mass (kg).
+
+    Raises
+    ------
+    LoadError
+        A back load on a model without the digital human's neck joint.
+    """
     parts = SITES[load.site]
     out = []
     for seg, frac in parts:
