@@ -387,7 +387,11 @@ def cmd_report(args) -> int:
             s = report.build(derived, out, args.reference)
     else:
         s = report.build(derived, out)
-    print(f"report: {out / 'index.html'}: {s['captures']} capture pages, {s['walks']} walk pages")
+    if s["skipped"]:
+        print(f"report: {out / 'index.html'}: nothing it reads changed since it was drawn: {s['captures']} capture "
+              f"pages, {s['walks']} walk pages kept (delete {out / report.STATE_FILE} to draw them again)")
+    else:
+        print(f"report: {out / 'index.html'}: {s['captures']} capture pages, {s['walks']} walk pages")
     if s["reference_note"]:
         print(f"report: {s['reference_note']}")
     elif args.reference is not None:

@@ -222,3 +222,28 @@ def test_walk_pages_show_the_simulation_and_the_index_lists_the_walks_that_fell(
         assert report.cell(round(r.cop_rms_mm, 3)) in cells and report.cell(r.fell) in cells, (r, cells)
         assert "simulated CoP x vs the planned ZMP" in text
         assert ("data:image/png;base64," in text) == bool(r.strip_png)
+
+
+def test_a_report_of_unchanged_tables_is_kept_and_a_change_draws_it_again(sample_db, tmp_path):
+    """Issue 27: a report whose inputs are the same bytes (inputs_key) writes nothing again; a
+    table rewritten with other bytes, or a page deleted, draws every page again."""
+    import shutil
+
+    import pyarrow.parquet as pq
+    derived, _ = sample_db
+    work, out = tmp_path / "derived", tmp_path / "reports"
+    shutil.copytree(derived, work)
+    first = report.build(work, out)
+    assert not first["skipped"] and first["walks"] >= 3
+    drawn = {p: p.stat().st_mtime_ns for p in out.rglob("*.html")}
+    again = report.build(work, out)
+    assert again["skipped"] and (again["captures"], again["walks"]) == (first["captures"], first["walks"])
+    assert again["capture_pages"] == first["capture_pages"]
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.html")} == drawn
+    table = next((work / "tables" / "walks").rglob("*.parquet"))
+    pq.write_table(pq.read_table(table), table, compression="gzip")      # the same rows, other bytes
+    assert not report.build(work, out)["skipped"]
+    page = first["capture_pages"][0]
+    page.unlink()
+    assert not report.build(work, out)["skipped"] and page.exists()
+    assert report.build(work, out)["skipped"]

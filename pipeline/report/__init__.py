@@ -19,6 +19,8 @@ listing why; comparisons leave such captures out unless asked (``--include-impla
 """
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -405,10 +407,61 @@ def write_index(con, out: Path, reference: str | None = None) -> None:
     store.write_text(out / "index.html", index_page(con, {cid: capture_name(cid) for cid in ids}, compares, reference))
 
 
+REPORT_VERSION = "1"      # bump when a page's content changes for the same tables
+STATE_FILE = ".report_state.json"
+# what the pages read: the tables (and their compacted copies), the models, the strips, H7's files
+READS = ("tables", "compacted", "models", "simulation", "h7")
+
+
+def inputs_key(derived: Path, reference: str | None) -> str:
+    """The digest of everything the report reads from ``derived`` and of how it is asked for.
+
+    Files are hashed by content, not by time: a stage that skips its work may still rewrite a
+    file with the same bytes (``stage_failures``).
+
+    Parameters
+    ----------
+    derived : Path
+        The DERIVED folder.
+    reference : str or None
+        The ``--reference`` given.
+
+    Returns
+    -------
+    str
+        A sha256 hex digest.
+    """
+    from pipeline import __version__
+    h = hashlib.sha256(json.dumps([__version__, REPORT_VERSION, reference]).encode())
+    for sub in READS:
+        for p in sorted((Path(derived) / sub).rglob("*")):
+            if p.is_file():
+                h.update(f"{p.relative_to(derived)}\0{store.sha256_file(p)}\0".encode())
+    return h.hexdigest()
+
+
+def _unchanged(out: Path, key: str) -> dict | None:
+    try:
+        state = json.loads((out / STATE_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    pages = state.get("pages", []) + ["index.html"]
+    if state.get("key") != key or not all((out / p).exists() for p in pages):
+        return None
+    return state
+
+
 def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     """Every page of the database under ``out``, against ``reference`` (a named reference or an
     SQL condition: scores.resolve) where given, whose tables it writes first; returns the
-    counts written and the reference's note (why it has no band, else None)."""
+    counts written and the reference's note (why it has no band, else None). Where nothing it
+    reads changed since the last build into ``out`` (``inputs_key``) and its pages are all
+    there, it writes nothing and says so (``skipped``); delete ``out/.report_state.json`` to
+    draw every page again."""
+    key = inputs_key(derived, reference)
+    if (state := _unchanged(Path(out), key)) is not None:
+        return {"captures": state["captures"], "walks": state["walks"], "reference_note": state["reference_note"],
+                "capture_pages": [Path(out) / p for p in state["capture_pages"]], "skipped": True}
     ref = None
     if reference is not None:
         con = catalog.connect(Path(derived))
@@ -433,8 +486,12 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
         write_index(con, out, scores.remembered(out))
     finally:
         con.close()
-    return {"captures": len(ids), "walks": len(walks), "reference_note": ref and ref["note"],
-            "capture_pages": [out / pages[cid] for cid in ids]}
+    done = {"captures": len(ids), "walks": len(walks), "reference_note": ref and ref["note"],
+            "capture_pages": [pages[cid] for cid in ids],
+            "pages": [pages[cid] for cid in ids] + [walk_name(w.walk_id, w.variant) for w in walks.itertuples()]}
+    # the key after the build: a reference writes its own tables, which the next build reads
+    store.write_text(Path(out) / STATE_FILE, json.dumps({"key": inputs_key(derived, reference)} | done))
+    return done | {"capture_pages": [out / p for p in done["capture_pages"]], "skipped": False}
 
 
 def print_pdf(page_path: Path) -> Path:
