@@ -225,8 +225,10 @@ def test_walk_pages_show_the_simulation_and_the_index_lists_the_walks_that_fell(
 
 
 def test_a_report_of_unchanged_tables_is_kept_and_a_change_draws_it_again(sample_db, tmp_path):
-    """Issue 27: a report whose inputs are the same bytes (inputs_key) writes nothing again; a
-    table rewritten with other bytes, or a page deleted, draws every page again."""
+    """Issue 27: a report whose inputs are the same bytes (inputs_key) writes nothing again, a
+    table rewritten with the same bytes too (a stage that skips its work rewrites its
+    stage_failures so); a table rewritten with other bytes, or a page deleted, draws every page
+    again; with a reference, whose tables the build writes, the next build is kept."""
     import shutil
 
     import pyarrow.parquet as pq
@@ -241,9 +243,12 @@ def test_a_report_of_unchanged_tables_is_kept_and_a_change_draws_it_again(sample
     assert again["capture_pages"] == first["capture_pages"]
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.html")} == drawn
     table = next((work / "tables" / "walks").rglob("*.parquet"))
+    store.write_bytes(table, table.read_bytes())                            # a new file, the same bytes
+    assert report.build(work, out)["skipped"]
     pq.write_table(pq.read_table(table), table, compression="gzip")      # the same rows, other bytes
     assert not report.build(work, out)["skipped"]
     page = first["capture_pages"][0]
     page.unlink()
     assert not report.build(work, out)["skipped"] and page.exists()
     assert report.build(work, out)["skipped"]
+    assert not report.build(work, out, "everyone")["skipped"] and report.build(work, out, "everyone")["skipped"]

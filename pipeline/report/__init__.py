@@ -30,7 +30,7 @@ from pipeline import store
 from pipeline.report import clinical, figures, groups, scores
 from pipeline.report.markup import cell, esc, table  # noqa: F401 - cell is the pages' own formatting, public
 from pipeline.stages import simulate
-from pipeline.store import catalog, quality
+from pipeline.store import catalog, compact, quality
 
 SAGITTAL = (("hip", "flexion", "hip flexion"), ("knee", "flexion", "knee flexion"),
             ("ankle", "dorsiflexion", "ankle dorsiflexion"))
@@ -407,17 +407,28 @@ def write_index(con, out: Path, reference: str | None = None) -> None:
     store.write_text(out / "index.html", index_page(con, {cid: capture_name(cid) for cid in ids}, compares, reference))
 
 
-REPORT_VERSION = "1"      # bump when a page's content changes for the same tables
 STATE_FILE = ".report_state.json"
-# what the pages read: the tables (and their compacted copies), the models, the strips, H7's files
-READS = ("tables", "compacted", "models", "simulation", "h7")
+# what the pages read from DERIVED: the tables, their compacted copies, the catalog's digest of
+# its views, the models, the strips, a synthesized walk's spec; and the code and schema that draw
+# them (a reference's condition is a schema file): any of these changed draws every page again
+READS = ("tables", compact.FOLDER, "state/catalog.json", "state/synthesize", "models", "simulation")
+CODE = (Path(__file__).resolve().parents[1], Path(__file__).resolve().parents[2] / "schema")
+
+
+def _files(root: Path) -> list:
+    if root.is_file():
+        return [root]
+    # not the dot files: an atomic write's temporary file comes and goes mid-run
+    return sorted(p for p in root.rglob("*") if p.is_file() and not p.name.startswith(".")
+                  and "__pycache__" not in p.parts)
 
 
 def inputs_key(derived: Path, reference: str | None) -> str:
-    """The digest of everything the report reads from ``derived`` and of how it is asked for.
+    """The digest of everything the report reads and of how it is asked for.
 
-    Files are hashed by content, not by time: a stage that skips its work may still rewrite a
-    file with the same bytes (``stage_failures``).
+    The files under ``READS`` and ``CODE``, by content, not by time: a stage that skips its
+    work still rewrites its ``stage_failures`` file with the same bytes. With them, the
+    reference asked for and whether strips can be rendered here (OpenGL).
 
     Parameters
     ----------
@@ -431,12 +442,14 @@ def inputs_key(derived: Path, reference: str | None) -> str:
     str
         A sha256 hex digest.
     """
-    from pipeline import __version__
-    h = hashlib.sha256(json.dumps([__version__, REPORT_VERSION, reference]).encode())
-    for sub in READS:
-        for p in sorted((Path(derived) / sub).rglob("*")):
-            if p.is_file():
-                h.update(f"{p.relative_to(derived)}\0{store.sha256_file(p)}\0".encode())
+    h = hashlib.sha256(json.dumps([reference, simulate.GL_BACKEND is not None]).encode())
+    for root in [Path(derived) / r for r in READS] + list(CODE):
+        for p in _files(root) if root.exists() else []:
+            try:
+                digest = store.sha256_file(p)
+            except FileNotFoundError:      # removed while a run goes on: the next build sees it
+                continue
+            h.update(f"{p}\0{digest}\0".encode())
     return h.hexdigest()
 
 
@@ -444,6 +457,8 @@ def _unchanged(out: Path, key: str) -> dict | None:
     try:
         state = json.loads((out / STATE_FILE).read_text())
     except (OSError, ValueError):
+        return None
+    if not isinstance(state, dict):
         return None
     pages = state.get("pages", []) + ["index.html"]
     if state.get("key") != key or not all((out / p).exists() for p in pages):
@@ -458,10 +473,12 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     reads changed since the last build into ``out`` (``inputs_key``) and its pages are all
     there, it writes nothing and says so (``skipped``); delete ``out/.report_state.json`` to
     draw every page again."""
+    out = Path(out)
     key = inputs_key(derived, reference)
-    if (state := _unchanged(Path(out), key)) is not None:
+    if (state := _unchanged(out, key)) is not None:
         return {"captures": state["captures"], "walks": state["walks"], "reference_note": state["reference_note"],
-                "capture_pages": [Path(out) / p for p in state["capture_pages"]], "skipped": True}
+                "capture_pages": [out / p for p in state["capture_pages"]], "skipped": True}
+    (out / STATE_FILE).unlink(missing_ok=True)       # a build that stops midway leaves no state
     ref = None
     if reference is not None:
         con = catalog.connect(Path(derived))
@@ -489,8 +506,11 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     done = {"captures": len(ids), "walks": len(walks), "reference_note": ref and ref["note"],
             "capture_pages": [pages[cid] for cid in ids],
             "pages": [pages[cid] for cid in ids] + [walk_name(w.walk_id, w.variant) for w in walks.itertuples()]}
-    # the key after the build: a reference writes its own tables, which the next build reads
-    store.write_text(Path(out) / STATE_FILE, json.dumps({"key": inputs_key(derived, reference)} | done))
+    # a reference writes its own tables, which the next build reads: its key is the one after
+    # (under the run lock, cli.cmd_report); without one, the key before, which a run writing
+    # tables meanwhile cannot make match pages drawn from the older ones
+    after = inputs_key(derived, reference) if reference is not None else key
+    store.write_text(out / STATE_FILE, json.dumps({"key": after} | done))
     return done | {"capture_pages": [out / p for p in done["capture_pages"]], "skipped": False}
 
 
