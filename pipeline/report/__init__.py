@@ -19,6 +19,7 @@ listing why; comparisons leave such captures out unless asked (``--include-impla
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from pathlib import Path
@@ -30,7 +31,7 @@ from pipeline import store
 from pipeline.report import clinical, figures, groups, scores
 from pipeline.report.markup import cell, esc, table  # noqa: F401 - cell is the pages' own formatting, public
 from pipeline.stages import simulate
-from pipeline.store import catalog, compact, quality
+from pipeline.store import catalog, quality
 
 SAGITTAL = (("hip", "flexion", "hip flexion"), ("knee", "flexion", "knee flexion"),
             ("ankle", "dorsiflexion", "ankle dorsiflexion"))
@@ -408,10 +409,11 @@ def write_index(con, out: Path, reference: str | None = None) -> None:
 
 
 STATE_FILE = ".report_state.json"
-# what the pages read from DERIVED: the tables, their compacted copies, the catalog's digest of
-# its views, the models, the strips, a synthesized walk's spec; and the code and schema that draw
-# them (a reference's condition is a schema file): any of these changed draws every page again
-READS = ("tables", compact.FOLDER, "state/catalog.json", "state/synthesize", "models", "simulation")
+# what the pages read from DERIVED: the tables (not their compacted copies, which hold the same
+# rows), the catalog's digest of its views, the models, the strips, a synthesized walk's spec;
+# and the code and schema that draw them (a reference's condition is a schema file): any of
+# these changed draws every page again
+READS = ("tables", "state/catalog.json", "state/synthesize", "models", "simulation")
 CODE = (Path(__file__).resolve().parents[1], Path(__file__).resolve().parents[2] / "schema")
 
 
@@ -421,6 +423,22 @@ def _files(root: Path) -> list:
     # not the dot files: an atomic write's temporary file comes and goes mid-run
     return sorted(p for p in root.rglob("*") if p.is_file() and not p.name.startswith(".")
                   and "__pycache__" not in p.parts)
+
+
+def _digests(roots) -> dict:
+    out = {}
+    for root in roots:
+        for p in _files(root) if root.exists() else []:
+            with contextlib.suppress(FileNotFoundError):    # removed while a run goes on: the next build sees it
+                out[str(p)] = store.sha256_file(p)
+    return out
+
+
+def _key(digests: dict, reference: str | None) -> str:
+    h = hashlib.sha256(json.dumps([reference, simulate.GL_BACKEND is not None]).encode())
+    for p in sorted(digests):
+        h.update(f"{p}\0{digests[p]}\0".encode())
+    return h.hexdigest()
 
 
 def inputs_key(derived: Path, reference: str | None) -> str:
@@ -442,15 +460,7 @@ def inputs_key(derived: Path, reference: str | None) -> str:
     str
         A sha256 hex digest.
     """
-    h = hashlib.sha256(json.dumps([reference, simulate.GL_BACKEND is not None]).encode())
-    for root in [Path(derived) / r for r in READS] + list(CODE):
-        for p in _files(root) if root.exists() else []:
-            try:
-                digest = store.sha256_file(p)
-            except FileNotFoundError:      # removed while a run goes on: the next build sees it
-                continue
-            h.update(f"{p}\0{digest}\0".encode())
-    return h.hexdigest()
+    return _key(_digests([Path(derived) / r for r in READS] + list(CODE)), reference)
 
 
 def _unchanged(out: Path, key: str) -> dict | None:
@@ -474,7 +484,8 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     there, it writes nothing and says so (``skipped``); delete ``out/.report_state.json`` to
     draw every page again."""
     out = Path(out)
-    key = inputs_key(derived, reference)
+    digests = _digests([Path(derived) / r for r in READS] + list(CODE))
+    key = _key(digests, reference)
     if (state := _unchanged(out, key)) is not None:
         return {"captures": state["captures"], "walks": state["walks"], "reference_note": state["reference_note"],
                 "capture_pages": [out / p for p in state["capture_pages"]], "skipped": True}
@@ -509,7 +520,11 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     # a reference writes its own tables, which the next build reads: its key is the one after
     # (under the run lock, cli.cmd_report); without one, the key before, which a run writing
     # tables meanwhile cannot make match pages drawn from the older ones
-    after = inputs_key(derived, reference) if reference is not None else key
+    after = key
+    if reference is not None:     # only its own tables and the catalog changed: hashed again, not the rest
+        again = [store.table_dir(Path(derived), t) for t in scores.TABLES] + [Path(derived) / "state" / "catalog.json"]
+        kept = {p: d for p, d in digests.items() if not any(Path(p) == r or r in Path(p).parents for r in again)}
+        after = _key(kept | _digests(again), reference)
     store.write_text(out / STATE_FILE, json.dumps({"key": after} | done))
     return done | {"capture_pages": [out / p for p in done["capture_pages"]], "skipped": False}
 

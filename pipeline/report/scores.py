@@ -26,6 +26,9 @@ def references() -> dict:
     return {p.stem: resources.read_toml(p) for p in sorted(REFERENCES.glob("*.toml"))}
 
 
+TABLES = ("reference_curves", "gait_scores")     # what a reference writes (write_tables)
+
+
 def resolve(text: str) -> tuple[str, str]:
     """(name, SQL condition) of ``--reference`` TEXT: a named reference, else the condition
     itself, named ``custom_<8 hex digits of its hash>`` (two conditions keep two names)."""
@@ -94,7 +97,7 @@ def compute(con, text: str) -> dict:
 def write_tables(derived: Path, result: dict) -> None:
     """``reference_curves`` and ``gait_scores`` of one reference, each one file
     (tables/<table>/<reference>.parquet, written atomically), then the catalog."""
-    for table, df in (("reference_curves", result["curves"]), ("gait_scores", result["scores"])):
+    for table, df in zip(TABLES, (result["curves"], result["scores"])):
         path = store.table_dir(derived, table) / f"{store.safe_name(result['name'])}.parquet"
         if df.empty:
             path.unlink(missing_ok=True)
