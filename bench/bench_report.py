@@ -10,7 +10,7 @@ from pathlib import Path
 from common import SHARED, derived_of
 
 from pipeline import report
-from pipeline.stages import dynamics, gait, kinematics
+from pipeline.stages import dynamics, gait, kinematics, parallel
 from pipeline.store import catalog
 
 
@@ -23,8 +23,12 @@ def main():
         shutil.copytree(SHARED / "plugingait", raw / "plugingait")
         derived_of(raw, derived, (kinematics.run, gait.run, dynamics.run))
         t0 = time.perf_counter()
-        s = report.build(derived, out, "everyone")
+        s = report.build(derived, out, "everyone")          # in this process: one worker
         wall = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with parallel.settings(2):                          # as gaitware report does on two cores
+            report.build(derived, Path(tmp) / "reports_2w", "everyone")
+        wall_2w = time.perf_counter() - t0
         con = catalog.connect(derived)
         gps = con.execute("SELECT median(score_deg), count(*) FROM gait_scores WHERE side = 'overall' AND "
                           "variable = 'GPS'").fetchone()
@@ -37,6 +41,8 @@ def main():
     print(f"bench: report_captures = {s['captures']} capture pages")
     print(f"bench: report_s_per_capture = {wall / max(s['captures'], 1):.2f} s  (a capture page with its grids, "
           f"the reference and scores computed once, the index; shared Plug-in Gait captures)")
+    print(f"bench: report_s_per_capture_2w = {wall_2w / max(s['captures'], 1):.2f} s  (the same on two worker "
+          f"processes, their start included)")
     print(f"bench: report_gps_median_deg = {gps[0]:.1f} deg over {gps[1]} captures (against everyone in them)")
     print(f"bench: report_compare_s = {compare_s:.2f} s  (two subjects, six curves, their SPM tests)")
 

@@ -370,6 +370,7 @@ def _relocatable(derived: Path) -> None:
 
 def cmd_report(args) -> int:
     from pipeline import report, store
+    from pipeline.stages import parallel
     derived = _derived(args)
     out = _outside_data(args.out, derived, "--out")
     _relocatable(derived)
@@ -382,11 +383,12 @@ def cmd_report(args) -> int:
         if args.pdf:
             print(f"report: {report.print_pdf(path)}")
         return 0
-    if args.reference is not None:
-        with store.run_lock(derived):        # it writes reference_curves and gait_scores
-            s = report.build(derived, out, args.reference)
-    else:
-        s = report.build(derived, out)
+    with parallel.settings(args.jobs, args.scheduler, args.executor):
+        if args.reference is not None:
+            with store.run_lock(derived):        # it writes reference_curves and gait_scores
+                s = report.build(derived, out, args.reference)
+        else:
+            s = report.build(derived, out)
     if s["skipped"]:
         print(f"report: {out / 'index.html'}: nothing it reads changed since it was drawn: {s['captures']} capture "
               f"pages, {s['walks']} walk pages kept (delete {out / report.STATE_FILE} to draw them again)")
@@ -554,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                          "the one the last ingest read, else raw)")
     workers = argparse.ArgumentParser(add_help=False)
     workers.add_argument("-j", "--jobs", type=checked("jobs", integer=True), default=None,
-                         help="worker processes for the per-capture stages (default: every core)")
+                         help="worker processes for the per-capture stages and the report's pages (default: every core)")
     workers.add_argument("--executor", choices=["local", "dask"], default="local",
                          help="local processes, or a dask.distributed cluster (pip install 'gaitware[dask]')")
     workers.add_argument("--scheduler", help="with --executor dask: the scheduler's address, e.g. tcp://host:8786 "
@@ -736,7 +738,7 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                     help="with --query: keep the captures capture_quality calls implausible (left out by default)")
     sq.set_defaults(func=cmd_sql)
 
-    rp = sub.add_parser("report", parents=[derived_opt], help="self-contained HTML reports under --out "
+    rp = sub.add_parser("report", parents=[derived_opt, workers], help="self-contained HTML reports under --out "
                         "(default reports/)")
     rp.add_argument("--out", default=os.environ.get("REPORTS", "reports"), help="folder (default reports, or "
                     "$REPORTS; never inside DERIVED or RAW)")

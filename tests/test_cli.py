@@ -316,8 +316,9 @@ def test_each_command_lists_only_the_options_it_uses():
     commands = cli.build_parser()._subparsers._group_actions[0].choices
     flags = {name: {o for a in p._actions for o in a.option_strings} for name, p in commands.items()}
     workers = {"-j", "--jobs", "--executor", "--scheduler"}
-    for name in ("sql", "report", "catalog", "schema"):
+    for name in ("sql", "catalog", "schema"):
         assert not flags[name] & (workers | {"--raw", "--force"}), name
+    assert workers <= flags["report"] and not flags["report"] & {"--raw", "--force"}     # its pages over workers
     for name in ("fit", "synthesize"):        # their subjects and walks run one after another
         assert not flags[name] & workers, name
     for name in ("kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate"):

@@ -30,7 +30,7 @@ import pandas as pd
 from pipeline import store
 from pipeline.report import clinical, figures, groups, scores
 from pipeline.report.markup import cell, esc, table  # noqa: F401 - cell is the pages' own formatting, public
-from pipeline.stages import simulate
+from pipeline.stages import parallel, simulate
 from pipeline.store import catalog, quality
 
 SAGITTAL = (("hip", "flexion", "hip flexion"), ("knee", "flexion", "knee flexion"),
@@ -259,9 +259,10 @@ def walk_page(con, row: dict, derived: Path) -> str:
     return page(f"Walk {wid} ({variant})", "".join(parts), 1)
 
 
+# not realtime_x: how fast this machine ran a replay is the run's, not the walk's (a replay the
+# page makes itself would show another figure each time the same data are drawn)
 SIM_COLUMNS = ("trajectory", "trajectory_variant", "fell", "time_to_fall_s", "distance_m", "planned_distance_m",
-               "foot_slip_mm", "cop_rms_mm", "cop_max_mm", "peak_torque_ratio", "peak_torque_joint", "saturated_pct",
-               "realtime_x")
+               "foot_slip_mm", "cop_rms_mm", "cop_max_mm", "peak_torque_ratio", "peak_torque_joint", "saturated_pct")
 
 
 def _simulation(con, row: dict, derived: Path) -> list:
@@ -476,6 +477,24 @@ def _unchanged(out: Path, key: str) -> dict | None:
     return state
 
 
+PAGES_PER_UNIT = 4     # pages drawn on one connection: its opening (50-100 ms) against 1-3 s a page
+
+
+def draw_pages(derived: Path, out: Path, pages: list, ref: dict | None) -> int:
+    """Write pages under ``out`` on a connection of their own (a unit of parallel.run_units):
+    [("capture", capture_id, file name, its quality status) or ("walk", its walks row, file
+    name, None)], against ``ref`` (scores.compute) or None; returns how many."""
+    con = catalog.connect(Path(derived))
+    try:
+        for kind, what, name, verdict in pages:
+            text = (capture_page(con, what, ref, {what: verdict}) if kind == "capture"
+                    else walk_page(con, what, derived))
+            store.write_text(out / name, text)
+    finally:
+        con.close()
+    return len(pages)
+
+
 def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     """Every page of the database under ``out``, against ``reference`` (a named reference or an
     SQL condition: scores.resolve) where given, whose tables it writes first; returns the
@@ -501,16 +520,22 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     con = catalog.connect(Path(derived))
     try:
         ids = _q(con, "SELECT DISTINCT capture_id FROM kinematics_quality ORDER BY capture_id").capture_id.tolist()
-        pages = {cid: capture_name(cid) for cid in ids}
         verdicts = quality.summary(con).set_index("capture_id").status.to_dict()      # read once for every page
-        for cid in ids:
-            store.write_text(out / pages[cid], capture_page(con, cid, ref, verdicts))
         walks = _q(con, "SELECT walk_id, variant FROM walks ORDER BY walk_id, variant")
-        rows = {(r["walk_id"], r["variant"]): r for r in store.walks(derived)}     # read once: a page may replay its walk
-        for w in walks.itertuples():
-            store.write_text(out / walk_name(w.walk_id, w.variant),
-                             walk_page(con, rows[(w.walk_id, w.variant)], derived))
-        scores.remember(out, ref)
+    finally:
+        con.close()
+    pages = {cid: capture_name(cid) for cid in ids}
+    rows = {(r["walk_id"], r["variant"]): r for r in store.walks(derived)}     # read once: a page may replay its walk
+    todo = [("capture", cid, pages[cid], verdicts.get(cid, "ok")) for cid in ids] + [
+        ("walk", rows[(w.walk_id, w.variant)], walk_name(w.walk_id, w.variant), None) for w in walks.itertuples()]
+    # a few units a worker at least, so that none waits on another's last pages
+    size = max(1, min(PAGES_PER_UNIT, len(todo) // (2 * parallel.SETTINGS.jobs)))
+    parallel.run_units("report", [(draw_pages, (Path(derived), out, todo[i:i + size], ref))
+                                  for i in range(0, len(todo), size)], noun="pages" if size == 1 else f"groups of {size} pages",
+                       fresh=True)
+    scores.remember(out, ref)
+    con = catalog.connect(Path(derived))
+    try:
         write_index(con, out, scores.remembered(out))
     finally:
         con.close()

@@ -5,22 +5,71 @@ embeds it in its page, so a page is one self-contained file.
 """
 from __future__ import annotations
 
+import hashlib
 import io
+import re
 
 import numpy as np
 
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#7f7f7f")
 
 
-def _svg(fig) -> str:
+# the room around a panel's axes, inches (bottom, right, top): the x tick labels and label, the
+# last x tick label's overhang, the title; the left is fitted to the y tick labels (_fit_left).
+# Not savefig's bbox_inches="tight", which draws every figure twice: 68 against 34 ms a clinical
+# panel (measured), most of a capture page's time
+MARGINS_IN = (0.46, 0.14, 0.3)
+POINT_IN = 1 / 72
+TICK_PT = 8                   # the tick labels' size
+
+
+def _fit_left(fig, ax) -> None:
+    """Set the left margin to hold the y tick labels the axes will draw, their ticks and the y
+    label: the labels' text measured by the renderer, without drawing the figure."""
+    import matplotlib
+    from matplotlib.font_manager import FontProperties
+    lo, hi = sorted(ax.get_ylim())
+    locs = [v for v in ax.yaxis.get_majorticklocs() if lo <= v <= hi]
+    renderer = fig.canvas.get_renderer()
+    prop = FontProperties(size=TICK_PT)
+    widest = max((renderer.get_text_width_height_descent(t, prop, ismath=False)[0]
+                  for t in ax.yaxis.get_major_formatter().format_ticks(locs) if t), default=0.0) / fig.dpi
+    rc = matplotlib.rcParams
+    ticks_in = (rc["ytick.major.size"] + rc["ytick.major.pad"]) * POINT_IN
+    label_in = (1.25 * ax.yaxis.label.get_fontsize() + ax.yaxis.labelpad) * POINT_IN if ax.get_ylabel() else 0.0
+    fig.subplots_adjust(left=(widest + ticks_in + label_in + 0.06) / fig.get_figwidth())
+
+
+def _svg(fig, tight: bool = False) -> str:
     import matplotlib.pyplot as plt
+    if not tight:
+        for ax in fig.axes:
+            _fit_left(fig, ax)
     buf = io.StringIO()
     # no date or creator: the same data draw the same page
-    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None, "Creator": None, "Format": None,
-                                                                   "Type": None})
+    fig.savefig(buf, format="svg", bbox_inches="tight" if tight else None,
+                metadata={"Date": None, "Creator": None, "Format": None, "Type": None})
     plt.close(fig)
     text = buf.getvalue()
-    return text[text.index("<svg"):]
+    return _stable_ids(text[text.index("<svg"):])
+
+
+# matplotlib's names for a figure's clip paths, markers and hatches: a letter and ten hex digits
+# of a hash salted at random (svg.hashsalt unset), so the same data drew other bytes every time
+_MPL_ID = re.compile(r'id="([a-z]+[0-9a-f]{10})"')
+
+
+def _stable_ids(svg: str) -> str:
+    """The figure's generated ids renamed after its own content and their order in it: the same
+    data draw the same bytes, and two figures of a page share no id unless they are the same
+    figure (one that another's clip path pointed into could sit in a closed section)."""
+    ids = list(dict.fromkeys(_MPL_ID.findall(svg)))
+    if not ids:
+        return svg
+    pattern = re.compile("|".join(map(re.escape, ids)))
+    tag = hashlib.sha256(pattern.sub("", svg).encode()).hexdigest()[:10]
+    names = {old: f"f{tag}_{k}" for k, old in enumerate(ids)}
+    return pattern.sub(lambda m: names[m.group()], svg)
 
 
 def _axes(title: str, xlabel: str, ylabel: str, size=(5.2, 2.8)):
@@ -29,10 +78,12 @@ def _axes(title: str, xlabel: str, ylabel: str, size=(5.2, 2.8)):
     import matplotlib.pyplot as plt
     plt.rcParams["svg.fonttype"] = "none"       # text stays text: smaller files, searchable pages
     fig, ax = plt.subplots(figsize=size)
+    (bottom, right, top), (w, h) = MARGINS_IN, size
+    fig.subplots_adjust(bottom=bottom / h, right=1 - right / w, top=1 - top / h)
     ax.set_title(title, fontsize=10)
     ax.set_xlabel(xlabel, fontsize=9)
     ax.set_ylabel(ylabel, fontsize=9)
-    ax.tick_params(labelsize=8)
+    ax.tick_params(labelsize=TICK_PT)
     ax.grid(alpha=0.3)
     return fig, ax
 
@@ -86,7 +137,7 @@ def legend_strip(entries: list) -> str:
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) if s == "band" else plt.Line2D([], [], color=c, ls=s, lw=2)
                for _, c, s in entries]
     fig.legend(handles, [e[0] for e in entries], loc="center", ncol=len(entries), fontsize=8, frameon=False)
-    return _svg(fig)
+    return _svg(fig, tight=True)
 
 
 def profile_bars(names: list, left: list, right: list, title: str) -> str:
@@ -98,7 +149,7 @@ def profile_bars(names: list, left: list, right: list, title: str) -> str:
     ax.bar(x + 0.2, np.nan_to_num(right), 0.4, color=RIGHT, label="right")
     ax.set_xticks(x, names, rotation=35, ha="right", fontsize=7)
     ax.legend(fontsize=8, frameon=False)
-    return _svg(fig)
+    return _svg(fig, tight=True)     # one a page, its rotated names' depth their own
 
 
 def spm_panel(t: np.ndarray, threshold: float, clusters: list, title: str, size=(3.1, 2.1)) -> str:

@@ -95,10 +95,14 @@ def _invoke(payload: bytes):
     return out, _peak_mb(), timing.take()
 
 
-def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures") -> list:
+def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures",
+              fresh: bool = False) -> list:
     """Results of units [(function, args), ...] in their order, run with SETTINGS; prints a
     progress line per unit done (``failed(result)`` says which count as failures), with the
-    largest peak resident set of the processes that ran the units so far."""
+    largest peak resident set of the processes that ran the units so far. Local workers are
+    forked from this process; with ``fresh``, from a clean one (multiprocessing's forkserver),
+    for units whose libraries a forked child inherits broken: OpenGL (a MuJoCo strip rendered
+    here, then one in a forked worker, hangs there: measured) and open databases."""
     import cloudpickle
     n, results, done, failures, t0, peak = len(units), [None] * len(units), 0, 0, time.monotonic(), 0.0
 
@@ -126,7 +130,7 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
                 out = fn(*args)
             progress(i, (out, _peak_mb(), {}))
     else:
-        with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("fork")) as pool:
+        with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("forkserver" if fresh else "fork")) as pool:
             futures = {pool.submit(_invoke, cloudpickle.dumps((label, u))): i for i, u in enumerate(units)}
             for f in as_completed(futures):
                 progress(futures[f], f.result())
