@@ -257,15 +257,17 @@ def test_a_report_of_unchanged_tables_is_kept_and_a_change_draws_it_again(sample
 def test_two_workers_draw_the_pages_one_draws(reports, tmp_path):
     """Issue 27: the pages drawn over two worker processes (parallel.settings(2), as gaitware
     report does on every core by default), a few pages a unit, are byte for byte the pages this
-    process draws alone: every capture and walk page, none missing, none more."""
+    process draws alone from the same tables (both drawn here: other tests of this module add
+    variants to the sample's DERIVED after the module's report): every capture and walk page,
+    none missing, none more."""
     from pipeline.stages import parallel
-    derived, out, counts = reports
+    derived, _, _ = reports
+    one = report.build(derived, tmp_path / "one")
     with parallel.settings(2):
-        two = report.build(derived, tmp_path)
-    assert (two["captures"], two["walks"]) == (counts["captures"], counts["walks"])
+        two = report.build(derived, tmp_path / "two")
+    assert (two["captures"], two["walks"]) == (one["captures"], one["walks"])
 
-    def pages(root):      # not the index, nor the comparisons other tests add to ``out``
-        return {p.relative_to(root): p.read_bytes() for p in root.rglob("*.html")
-                if p.name != "index.html" and "compare" not in p.relative_to(root).parts}
-    assert len(pages(tmp_path)) == counts["captures"] + counts["walks"]
-    assert pages(tmp_path) == pages(out)
+    def pages(root):
+        return {p.relative_to(root): p.read_bytes() for p in root.rglob("*.html") if p.name != "index.html"}
+    assert len(pages(tmp_path / "two")) == one["captures"] + one["walks"]
+    assert pages(tmp_path / "two") == pages(tmp_path / "one")

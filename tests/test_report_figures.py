@@ -21,13 +21,15 @@ def _extents(monkeypatch) -> list:
     return seen
 
 
-@pytest.mark.parametrize("scale, offset", [(1.0, 0.0), (12000.0, -4000.0), (0.001, 0.2501), (40.0, 0.0)])
+@pytest.mark.parametrize("scale, offset", [(1.0, 0.0), (12000.0, -4000.0), (0.001, 0.2501), (40.0, 0.0),
+                                           (1e-7, 0.0), (1e-4, 1000.0)])
 def test_every_label_is_on_the_figure_and_the_left_margin_is_the_labels(monkeypatch, scale, offset):
     """The y tick labels of 1 to 6 characters (0.2501 ± 0.001 gives 0.25100: seven) and the y
     label fit inside the figure's left edge with at most 0.15 in to spare; the title, the x
-    labels and the right end of the x axis inside the others. A fixed left margin fails one
-    side or the other (0.66 in: the seven-character labels fall off; a tight one wastes room
-    on '0', '20')."""
+    labels and the right end of the x axis inside the others, the title raised over an offset
+    text (1e-7 gives '1e−7', 1000 ± 1e-4 '+1e3'). A fixed left margin fails one side or the
+    other (0.66 in: the seven-character labels fall off; a tight one wastes room on '0', '20');
+    a fixed top cuts the title over an offset text."""
     seen = _extents(monkeypatch)
     y = scale * np.sin(X / 15) + offset
     figures.cycle_panel([("left", X, y, 0.1 * np.abs(y) + 0.01 * scale, figures.LEFT, "-")], "Hip flexion moment",
@@ -51,3 +53,31 @@ def test_a_figure_is_drawn_once(monkeypatch):
     monkeypatch.setattr(matplotlib.figure.Figure, "draw", spy)
     svg = figures.cycle_panel([("left", X, np.sin(X / 15), None, figures.LEFT, "-")], "Knee flexion", "deg")
     assert svg.startswith("<svg") and len(draws) == 1
+
+
+def test_the_same_data_draw_the_same_bytes_and_two_figures_share_no_id():
+    """matplotlib names clip paths and markers from a random salt; the figures rename them after
+    their own content, so one panel drawn twice is the same bytes, and another panel of the
+    same page shares none of its names (a clip path must not point into another figure)."""
+    import re
+    a = [("left", X, np.sin(X / 15), 0.1 + 0 * X, figures.LEFT, "-")]
+    b = [("left", X, np.cos(X / 15), 0.1 + 0 * X, figures.LEFT, "-")]
+    first, again, other = (figures.cycle_panel(c, "Knee flexion", "deg") for c in (a, a, b))
+    assert first == again
+    names = [set(re.findall(r'id="(f[0-9a-f]{10}_[0-9]+)"', svg)) for svg in (first, other)]
+    assert names[0] and names[1] and not names[0] & names[1]
+    assert all(f'url(#{n})' in first or f'href="#{n}"' in first for n in names[0])
+
+
+def test_a_legend_drawn_first_in_a_process_is_the_legend_drawn_after_a_panel():
+    """A page's worker may draw a legend before any panel: its text stays text then too (set
+    by the first panel instead, it was drawn as glyph paths, 3 times the bytes)."""
+    import subprocess
+    import sys
+    code = ("from pipeline.report import figures; "
+            "import sys; sys.stdout.write(figures.legend_strip([('left', figures.LEFT, '-'), ('band', "
+            "figures.REFERENCE, 'band')]))")
+    fresh = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    figures.cycle_panel([("left", X, np.sin(X / 15), None, figures.LEFT, "-")], "Knee flexion", "deg")
+    after = figures.legend_strip([("left", figures.LEFT, "-"), ("band", figures.REFERENCE, "band")])
+    assert fresh == after and "<text" in fresh

@@ -480,10 +480,35 @@ def _unchanged(out: Path, key: str) -> dict | None:
 PAGES_PER_UNIT = 4     # pages drawn on one connection: its opening (50-100 ms) against 1-3 s a page
 
 
+def _their_scores(ref: dict | None, pages: list) -> dict | None:
+    """``ref`` with the scores of these pages' captures only: a unit is sent its own, not the
+    whole archive's."""
+    if not ref or ref.get("scores") is None or ref["scores"].empty:
+        return ref
+    ids = [what for kind, what, _, _ in pages if kind == "capture"]
+    return ref | {"scores": ref["scores"][ref["scores"].capture_id.isin(ids)]}
+
+
 def draw_pages(derived: Path, out: Path, pages: list, ref: dict | None) -> int:
-    """Write pages under ``out`` on a connection of their own (a unit of parallel.run_units):
-    [("capture", capture_id, file name, its quality status) or ("walk", its walks row, file
-    name, None)], against ``ref`` (scores.compute) or None; returns how many."""
+    """Write pages on a connection of their own: a unit of ``build`` (parallel.run_units).
+
+    Parameters
+    ----------
+    derived : Path
+        The DERIVED folder.
+    out : Path
+        The report's folder.
+    pages : list of tuple
+        ("capture", capture_id, file name under ``out``, its quality status) or ("walk", its
+        ``walks`` row, file name, None).
+    ref : dict or None
+        The reference (scores.compute), with these captures' scores at least, or None.
+
+    Returns
+    -------
+    int
+        How many pages were written.
+    """
     con = catalog.connect(Path(derived))
     try:
         for kind, what, name, verdict in pages:
@@ -530,9 +555,9 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
         ("walk", rows[(w.walk_id, w.variant)], walk_name(w.walk_id, w.variant), None) for w in walks.itertuples()]
     # a few units a worker at least, so that none waits on another's last pages
     size = max(1, min(PAGES_PER_UNIT, len(todo) // (2 * parallel.SETTINGS.jobs)))
-    parallel.run_units("report", [(draw_pages, (Path(derived), out, todo[i:i + size], ref))
-                                  for i in range(0, len(todo), size)], noun="pages" if size == 1 else f"groups of {size} pages",
-                       fresh=True)
+    units = [todo[i:i + size] for i in range(0, len(todo), size)]
+    parallel.run_units("report", [(draw_pages, (Path(derived), out, u, _their_scores(ref, u))) for u in units],
+                       noun="pages" if size == 1 else f"groups of {size} pages", fresh=simulate.rendered_here())
     scores.remember(out, ref)
     con = catalog.connect(Path(derived))
     try:

@@ -15,54 +15,82 @@ COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#7
 
 
 # the room around a panel's axes, inches (bottom, right, top): the x tick labels and label, the
-# last x tick label's overhang, the title; the left is fitted to the y tick labels (_fit_left).
-# Not savefig's bbox_inches="tight", which draws every figure twice: 68 against 34 ms a clinical
+# last x tick label's overhang, the title; the left is fitted to the y tick labels (_fit). Not
+# savefig's bbox_inches="tight", which draws every figure twice: 68 against 34 ms a clinical
 # panel (measured), most of a capture page's time
 MARGINS_IN = (0.46, 0.14, 0.3)
-POINT_IN = 1 / 72
-TICK_PT = 8                   # the tick labels' size
+POINT_IN = 1 / 72             # inches a point
+TICK_PT = 8                   # the tick labels' size, points
 
 
-def _fit_left(fig, ax) -> None:
-    """Set the left margin to hold the y tick labels the axes will draw, their ticks and the y
-    label: the labels' text measured by the renderer, without drawing the figure."""
+def _tick_labels(axis, limits) -> list:
+    """The major tick labels ``axis`` will draw: its locator's ticks within ``limits`` to
+    rounding (matplotlib keeps a tick within 1e-10 of the span past either end)."""
+    lo, hi = sorted(limits)
+    slack = 1e-10 * (hi - lo)
+    locs = [v for v in axis.get_majorticklocs() if lo - slack <= v <= hi + slack]
+    return axis.get_major_formatter().format_ticks(locs)
+
+
+def _fit(fig, ax) -> None:
+    """Fit the figure's margins to what its one axes will draw, without drawing it.
+
+    The left holds the widest y tick label (measured by the renderer on its text), the ticks
+    and the y label; the top holds the title, raised over the y axis's offset text (``1e-6``)
+    where the labels need one.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure, its size in inches.
+    ax : matplotlib.axes.Axes
+        Its axes, with its data, limits and labels set.
+    """
     import matplotlib
     from matplotlib.font_manager import FontProperties
-    lo, hi = sorted(ax.get_ylim())
-    locs = [v for v in ax.yaxis.get_majorticklocs() if lo <= v <= hi]
-    renderer = fig.canvas.get_renderer()
-    prop = FontProperties(size=TICK_PT)
-    widest = max((renderer.get_text_width_height_descent(t, prop, ismath=False)[0]
-                  for t in ax.yaxis.get_major_formatter().format_ticks(locs) if t), default=0.0) / fig.dpi
+    w, h = fig.get_size_inches()
+    _tick_labels(ax.yaxis, ax.get_ylim())
+    if ax.yaxis.get_major_formatter().get_offset():
+        fig.subplots_adjust(top=1 - (MARGINS_IN[2] + 1.25 * TICK_PT * POINT_IN) / h)
+    texts = _tick_labels(ax.yaxis, ax.get_ylim())        # the ticks of the axes' height as drawn
+    renderer, prop = fig.canvas.get_renderer(), FontProperties(size=TICK_PT)
+    widest = max((renderer.get_text_width_height_descent(t, prop, ismath=t.count("$") >= 2)[0]
+                  for t in texts if t), default=0.0) / fig.dpi
     rc = matplotlib.rcParams
     ticks_in = (rc["ytick.major.size"] + rc["ytick.major.pad"]) * POINT_IN
     label_in = (1.25 * ax.yaxis.label.get_fontsize() + ax.yaxis.labelpad) * POINT_IN if ax.get_ylabel() else 0.0
-    fig.subplots_adjust(left=(widest + ticks_in + label_in + 0.06) / fig.get_figwidth())
+    fig.subplots_adjust(left=(widest + ticks_in + label_in + 0.06) / w)
 
 
 def _svg(fig, tight: bool = False) -> str:
+    import matplotlib
     import matplotlib.pyplot as plt
     if not tight:
-        for ax in fig.axes:
-            _fit_left(fig, ax)
+        (ax,) = fig.axes
+        _fit(fig, ax)
     buf = io.StringIO()
-    # no date or creator: the same data draw the same page
-    fig.savefig(buf, format="svg", bbox_inches="tight" if tight else None,
-                metadata={"Date": None, "Creator": None, "Format": None, "Type": None})
+    # text stays text (smaller files, searchable pages), set here for every figure: set by the
+    # first panel instead, a worker's first legend was drawn as glyphs. No date or creator: the
+    # same data draw the same page
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        fig.savefig(buf, format="svg", bbox_inches="tight" if tight else None,
+                    metadata={"Date": None, "Creator": None, "Format": None, "Type": None})
     plt.close(fig)
     text = buf.getvalue()
     return _stable_ids(text[text.index("<svg"):])
 
 
-# matplotlib's names for a figure's clip paths, markers and hatches: a letter and ten hex digits
-# of a hash salted at random (svg.hashsalt unset), so the same data drew other bytes every time
-_MPL_ID = re.compile(r'id="([a-z]+[0-9a-f]{10})"')
+# matplotlib's names for a figure's clip paths, markers, hatches and collections' paths: ten hex
+# digits of a hash salted at random (svg.hashsalt unset), so the same data drew other bytes
+_MPL_ID = re.compile(r'id="((?:[a-z]+|C[0-9a-f]+_[0-9a-f]+_)[0-9a-f]{10})"')
 
 
 def _stable_ids(svg: str) -> str:
     """The figure's generated ids renamed after its own content and their order in it: the same
-    data draw the same bytes, and two figures of a page share no id unless they are the same
-    figure (one that another's clip path pointed into could sit in a closed section)."""
+    data draw the same bytes, and two different figures of a page share none of them (one that
+    another's clip path pointed into could sit in a closed section). The same figure drawn twice
+    shares them, as every figure shares matplotlib's counted ids (``figure_1``), which nothing
+    points to."""
     ids = list(dict.fromkeys(_MPL_ID.findall(svg)))
     if not ids:
         return svg
@@ -76,7 +104,6 @@ def _axes(title: str, xlabel: str, ylabel: str, size=(5.2, 2.8)):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    plt.rcParams["svg.fonttype"] = "none"       # text stays text: smaller files, searchable pages
     fig, ax = plt.subplots(figsize=size)
     (bottom, right, top), (w, h) = MARGINS_IN, size
     fig.subplots_adjust(bottom=bottom / h, right=1 - right / w, top=1 - top / h)

@@ -100,9 +100,10 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
     """Results of units [(function, args), ...] in their order, run with SETTINGS; prints a
     progress line per unit done (``failed(result)`` says which count as failures), with the
     largest peak resident set of the processes that ran the units so far. Local workers are
-    forked from this process; with ``fresh``, from a clean one (multiprocessing's forkserver),
-    for units whose libraries a forked child inherits broken: OpenGL (a MuJoCo strip rendered
-    here, then one in a forked worker, hangs there: measured) and open databases."""
+    forked from this process; with ``fresh``, from a clean one (multiprocessing's forkserver:
+    the caller's script then needs an ``if __name__ == "__main__":`` guard, and each worker
+    imports what its units use), for units that would use what a forked child inherits broken:
+    OpenGL, where this process has rendered (simulate.rendered_here)."""
     import cloudpickle
     n, results, done, failures, t0, peak = len(units), [None] * len(units), 0, 0, time.monotonic(), 0.0
 

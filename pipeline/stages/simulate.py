@@ -102,6 +102,8 @@ def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
     model = mujoco.MjModel.from_xml_string(sim.xml)
     model.vis.quality.offsamples = 0
     data = mujoco.MjData(model)
+    global _RENDERED
+    _RENDERED = True
     renderer = mujoco.Renderer(model, STRIP_SIZE[1], STRIP_SIZE[0])
     cam = mujoco.MjvCamera()
     cam.azimuth, cam.elevation, cam.distance = 90.0, -5.0, 4.0 * max(float(Q[0, 2]), 0.4)
@@ -132,6 +134,17 @@ def sole_columns(feet: dict, planned: dict, down: dict) -> dict:
         out.update({f"{side}_sole_{a}_m": sim[:, k] for k, a in enumerate("xyz")})
         out.update({f"{side}_planned_sole_{a}_m": plan[:, k] for k, a in enumerate("xyz")})
     return out
+
+
+_RENDERED = False       # whether this process has made an OpenGL context (a strip rendered)
+
+
+def rendered_here() -> bool:
+    """Whether this process holds OpenGL state from a strip it rendered: a child forked from it
+    inherits that state broken, and a strip it renders then hangs (measured: the report's pages
+    drawn in this process, then over forked workers). Workers that may render start clean then
+    (parallel.run_units's ``fresh``)."""
+    return _RENDERED
 
 
 NO_GL = ("no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); install "
