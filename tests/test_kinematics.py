@@ -81,6 +81,24 @@ def test_plugingait_sagittal_angles_against_vicon(pig_results):
     assert (sag["corr"] > 0.9).mean() > 0.9
 
 
+def test_the_full_body_walk_s_right_arm_does_not_start_on_its_bounds(pig_results):
+    """Plug-in Gait's FlatFoot-Full: its segment-by-segment start (a straight elbow) led the first
+    frame's right arm onto its shoulder-rotation and elbow bounds (-90, -25 deg) at twice the
+    arm's minimum's cost. ik.solve solves a first frame whose solution has angles on their bounds
+    again from them mid-range: no frame's right shoulder rotation or elbow is on its bound
+    (measured: 34 and 43 deg at the first frame; with the angles held on their bounds and no
+    second start, every frame stayed there), and the walk fits its markers to under 9 mm RMS
+    (measured: 8.76; 9.37 before)."""
+    model, _, _, _, _, tabs = pig_results["PiG_Motion-FlatFoot-Full"]
+    angles = tabs["joint_angles"]
+    for joint, dof in (("shoulder_r", "internal_rotation"), ("elbow_r", "flexion")):
+        i = model.joints[model.getJointId(f"{joint}_{dof}")].idx_q
+        a = angles[(angles.joint == joint) & (angles.dof == dof)].angle_rad.to_numpy()
+        assert len(a) > 300 and np.all(a > model.lowerPositionLimit[i] + 0.01), (joint, np.degrees(a[:3]))
+    rms = float(tabs["kinematics_quality"].set_index("marker").loc["all", "rms_m"])
+    assert rms < 0.009, rms
+
+
 def test_foot_progression_against_plugingait(pig_results):
     """Issue 24: each foot's progression angle (the heel-toe line on the floor against the
     walking direction, internal +) against Plug-in Gait's FootProgressAngles on every fixture.
@@ -196,6 +214,34 @@ def test_marker_jacobians_are_the_positions_central_differences():
     assert np.abs(J - fd).max() < 1e-8
     assert (np.abs(J).max(axis=(0, 1)) > 0.01).sum() > 30          # the markers see the DOFs
     assert ik.positions_and_jacobian(model, data, mm, q, p=p)[0] is p
+
+
+def test_a_step_past_a_bound_holds_that_angle_and_solves_the_others_without_it():
+    """ik.held_at_bounds: an angle on its lower bound that the free step would push below is held
+    (its step 0) and the other DOFs' step is the damped system solved without it, to rounding;
+    an angle on a bound that the step moves inward, and a step no bound stops, are left as they
+    are. The system is a random positive definite one (6 base DOFs and 4 joints)."""
+    from scipy.linalg import cholesky
+
+    from pipeline.core import ik
+    rng = np.random.default_rng(7)
+    M = rng.normal(size=(10, 10))
+    A = M @ M.T + 0.5 * np.eye(10)
+    g = rng.normal(size=10)
+    factor = cholesky(A, lower=True)
+    free = np.linalg.solve(A, g)
+    lo, hi = np.full(4, -1.0), np.full(4, 1.0)
+    inside = np.zeros(4)
+    assert ik.held_at_bounds(factor, g, free, inside, lo, hi) is free
+    j = int(np.argmax(np.abs(free[6:])))                 # the joint the step moves most
+    q = inside.copy()
+    q[j] = lo[j] if free[6 + j] < 0 else hi[j]           # on the bound the step pushes past
+    step = ik.held_at_bounds(factor, g, free, q, lo, hi)
+    keep = np.r_[np.arange(6), 6 + np.delete(np.arange(4), j)]
+    assert step[6 + j] == 0.0
+    assert np.allclose(step[keep], np.linalg.solve(A[np.ix_(keep, keep)], g[keep]), atol=1e-12, rtol=0)
+    q[j] = hi[j] if free[6 + j] < 0 else lo[j]           # on the other bound: the step moves it inward
+    assert np.array_equal(ik.held_at_bounds(factor, g, free, q, lo, hi), free)
 
 
 def test_frames_tracked_in_a_wrong_basin_are_solved_again_backwards():

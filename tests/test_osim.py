@@ -215,6 +215,34 @@ def id_runs(exported):
     return {cid: opensim_tools.run_id(folder, name) for folder, name, cid in exported[2]}
 
 
+def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_ankles(sample_db, tmp_path):
+    """OpenSim's InverseKinematicsTool on the sample's exported stair descent, whose left ankle
+    sits at its dorsiflexion bound (35 deg) in 90 of its frames: both inversions within 0.6 deg
+    RMS of ours (measured: left 0.53, right 0.28) and every leg coordinate within 1 deg (measured:
+    up to 0.86, the right hip's rotation, a flat valley where ours stops at a gain under 0.1 % a
+    step). With the steps clipped at the bounds instead of the angle held there (ik.held_at_bounds)
+    the left inversion was 4.49 deg off, the right 1.10: the solve crept along the bound and the
+    sweep lagged into another basin."""
+    import shutil
+
+    import opensim_tools
+
+    from pipeline import store
+    from pipeline.stages import export
+    derived = tmp_path / "derived"
+    shutil.copytree(sample_db[0], derived)
+    assert export.run(derived)["failed"] == 0
+    con = catalog.connect(derived)
+    cid, sid = con.execute("SELECT capture_id, subject_id FROM captures WHERE capture_id IN (SELECT walk_id FROM "
+                           "pelvis_pose WHERE variant = 'as_measured') ORDER BY 1 LIMIT 1").fetchone()
+    con.close()
+    ours, theirs = opensim_tools.run_ik(derived / export.folder(sid), store.safe_name(cid))
+    rms = {c: v for c, v in opensim_tools.angle_rms_deg(ours, theirs).items()
+           if c.startswith(("pelvis_r", "hip_", "knee_", "ankle_"))}
+    assert len(rms) == 15 and max(rms.values()) < 1.0, rms
+    assert rms["ankle_l_inversion"] < 0.6 and rms["ankle_r_inversion"] < 0.6, rms
+
+
 def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported, id_runs):
     """OpenSim's InverseDynamicsTool with the exported model, our _ik.mot, the _grf.mot with its
     ExternalLoads (each plate's wrench on the foot our dynamics gave it) and the exported setup (our

@@ -294,9 +294,70 @@ def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
     return dpotrs(c, g, lower=1)[0]
 
 
+def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, cache: dict | None = None) -> np.ndarray:
+    """A Gauss-Newton step with every joint angle that sits at a bound and that the step would
+    push past it held there, the other DOFs' step solved again without it (an active set).
+
+    Clipping the step instead leaves the other DOFs moving as if that angle had moved too. On the
+    shipped stair descent, whose left ankle sits at its dorsiflexion bound (35 deg) in 90 frames,
+    a frame's solve then crept (200 iterations took its inversion from 9.5 to 7.6 deg), the sweep
+    lagged the moving minimum into another basin, and OpenSim's IK, which holds bounds, differed
+    by 4.5 deg RMS there. The held step is the free step less its projection (a Lagrange
+    multiplier per held angle) on the system already factored: k solves for k angles held, not a
+    factorisation. A step no bound stops is returned as it is.
+
+    Parameters
+    ----------
+    factor : (nv, nv) ndarray
+        Cholesky factor (``_factor``) of the damped normal equations (m^2 per unit of each DOF
+        squared).
+    g : (nv,) ndarray
+        The right-hand side, J^T W r less the prior's pull (m^2 per unit of each DOF).
+    dq : (nv,) ndarray
+        The step solved with no angle held: base (m, rad), then joint angles (rad).
+    q_joints : (nv - 6,) ndarray
+        The joint angles the step starts from, rad.
+    lo, hi : (nv - 6,) ndarray
+        Their bounds, rad.
+    cache : dict, optional
+        Filled here with what each set of held angles needs of ``factor``, for the next step
+        on the same factor (a frame's held-Jacobian steps share it): empty it with a new one.
+
+    Returns
+    -------
+    (nv,) ndarray
+        The step, 0 for every angle held.
+    """
+    at_lo, at_hi = q_joints <= lo, q_joints >= hi
+    if not (at_lo.any() or at_hi.any()):
+        return dq
+    from scipy.linalg.lapack import dpotrf
+    free = dq
+    held = np.zeros(len(g) - 6, dtype=bool)
+    for _ in range(len(lo)):      # each pass holds at least one more angle
+        out = ~held & ((at_lo & (dq[6:] < 0)) | (at_hi & (dq[6:] > 0)))
+        if not out.any():
+            return dq
+        held |= out
+        key = held.tobytes()
+        k, Z, S = cache.get(key, (None, None, None)) if cache is not None else (None, None, None)
+        if k is None:
+            k = 6 + np.flatnonzero(held)
+            E = np.zeros((len(g), len(k)))
+            E[k, np.arange(len(k))] = 1.0
+            Z = _solve(factor, E)                       # A^-1 E; E^T A^-1 E is positive definite
+            S = dpotrf(Z[k], lower=1, clean=0)[0]
+            if cache is not None:
+                cache[key] = (k, Z, S)
+        dq = free - Z @ _solve(S, free[k])
+        dq[k] = 0.0
+    return dq
+
+
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
                 max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3,
-                prior: np.ndarray | None = None):
+                prior: np.ndarray | None = None, hold_bounds: bool = True):
     """Solve one frame's inverse kinematics: the q minimising sum_m w_m |x_m(q) - y_m|^2.
 
     NaN targets are dropped. Gauss-Newton steps with the Jacobian held from the start of the
@@ -335,6 +396,11 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF the markers
         hardly see (a foot's inversion about its heel-toe line) stays put instead of soaking up
         what the others cannot fit. Default: none.
+    hold_bounds : bool, default True
+        Whether a joint angle at a bound that a step would push past it is held there
+        (``held_at_bounds``), or the step clipped: for a start far from the minimum (a
+        segment-by-segment one), where holding would keep the angles at the bounds they start
+        at.
 
     Returns
     -------
@@ -367,11 +433,11 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     A.flat[::model.nv + 1] += mu
     lam = damping
     it, fresh = 0, False
-    factor = _factor(A, lam)
+    factor, held = _factor(A, lam), {}
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
-        dq = _solve(factor, g)
+        dq = held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held) if hold_bounds else _solve(factor, g)
         if it > 1 and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
             break        # the step's predicted gain is below the tolerance: not worth evaluating
         qn = pin.integrate(model, q, dq)
@@ -408,7 +474,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             Jf = J.reshape(-1, model.nv)
             A = Jf.T @ (w[:, None] * Jf)
             A.flat[::model.nv + 1] += mu
-            factor = _factor(A, lam)
+            factor, held = _factor(A, lam), {}
     if J_q is None:
         _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
     J = J_q                                                     # for the next frame to hold
@@ -489,13 +555,26 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
             at_q = (positions_and_jacobian(model, data, mm, start, jac=False)[0], at_q[1])
         q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
                                                     weights=weights, max_iter=first_iter if first else max_iter,
-                                                    at_q=None if first else at_q, prior=prior)
+                                                    at_q=None if first else at_q, prior=prior, hold_bounds=not first)
+        at_bound = (q_new[7:] <= lo) | (q_new[7:] >= hi)
+        if first and at_bound.any():
+            # the segment-by-segment start led angles onto their bounds (on Plug-in Gait's
+            # full-body walk, a straight elbow's start took the right arm to its shoulder-rotation
+            # and elbow bounds, at twice the cost of the arm's minimum): solved again from those
+            # angles at the middle of their ranges, the better kept
+            other = start.copy()
+            other[7:][at_bound] = (lo[at_bound] + hi[at_bound]) / 2
+            alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=other, weights=weights,
+                              max_iter=first_iter, prior=prior, hold_bounds=False)
+            if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
+                q_new, res[i], it_alt, at_q = alt
+                iters[i] += it_alt
         fitted = weights > 0
         # at most every tenth frame: some marker may always sit that far off (a wand, a toe)
         if not first and i - last_try >= 10 and np.nanmax(res[i][fitted], initial=0.0) > recover_m:
             last_try = i
             alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=initial_pose(model, mm, targets[i]),
-                              weights=weights, max_iter=20, prior=prior)
+                              weights=weights, max_iter=20, prior=prior, hold_bounds=False)
             if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
                 q_new, res[i], it_alt, at_q = alt
                 iters[i] += it_alt
