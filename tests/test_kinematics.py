@@ -244,6 +244,47 @@ def test_a_step_past_a_bound_holds_that_angle_and_solves_the_others_without_it()
     assert np.array_equal(ik.held_at_bounds(factor, g, free, q, lo, hi), free)
 
 
+def test_the_held_step_is_the_step_s_minimum_within_the_bounds():
+    """ik.held_at_bounds with several angles on their bounds is the minimum of the step's
+    quadratic model 1/2 d^T A d - g^T d with each of them kept from moving past its bound (a
+    bounded quadratic program, solved here by trying every set of held angles against its
+    optimality conditions), on 300 random systems with 4 joints each on its lower bound, its
+    upper one or neither; the same with a cache shared by every step on one factor. Holding
+    every angle the step pushes out, and never letting one go, failed on about a third of the
+    systems with two or more held (a helper's measurement)."""
+    import itertools
+
+    from scipy.linalg import cholesky
+
+    from pipeline.core import ik
+
+    def bounded_minimum(A, g, at_lo, at_hi):
+        bounded = [j for j in range(len(g) - 6) if at_lo[j] or at_hi[j]]
+        for r in range(len(bounded) + 1):
+            for held in itertools.combinations(bounded, r):
+                keep = [i for i in range(len(g)) if i - 6 not in held]
+                d = np.zeros(len(g))
+                d[keep] = np.linalg.solve(A[np.ix_(keep, keep)], g[keep])
+                grad = A @ d - g
+                inside = all(d[6 + j] >= -1e-12 if at_lo[j] else d[6 + j] <= 1e-12 for j in bounded if j not in held)
+                pushed = all(grad[6 + j] >= -1e-12 if at_lo[j] else grad[6 + j] <= 1e-12 for j in held)
+                if inside and pushed:
+                    return d
+        raise AssertionError("no minimum")
+
+    rng = np.random.default_rng(3)
+    lo, hi = -np.ones(4), np.ones(4)
+    for _ in range(300):
+        M = rng.normal(size=(10, 10))
+        A, g = M @ M.T + 0.3 * np.eye(10), rng.normal(size=10)
+        q = rng.choice([-1.0, 1.0, 0.0], size=4)
+        factor, free, cache = cholesky(A, lower=True), np.linalg.solve(A, g), {}
+        want = bounded_minimum(A, g, q <= lo, q >= hi)
+        assert np.allclose(ik.held_at_bounds(factor, g, free, q, lo, hi), want, atol=1e-9, rtol=0)
+        assert np.allclose(ik.held_at_bounds(factor, g, free, q, lo, hi, cache), want, atol=1e-9, rtol=0)
+        assert np.allclose(ik.held_at_bounds(factor, g, free, q, lo, hi, cache), want, atol=1e-9, rtol=0)
+
+
 def test_frames_tracked_in_a_wrong_basin_are_solved_again_backwards():
     """ik.backfill: the phantom's walk with its first 12 frames' right arm turned round (as a
     forward sweep that starts in a wrong basin leaves it) comes back to the truth, solved

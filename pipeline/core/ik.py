@@ -304,8 +304,10 @@ def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: 
     a frame's solve then crept (200 iterations took its inversion from 9.5 to 7.6 deg), the sweep
     lagged the moving minimum into another basin, and OpenSim's IK, which holds bounds, differed
     by 4.5 deg RMS there. The held step is the free step less its projection (a Lagrange
-    multiplier per held angle) on the system already factored: k solves for k angles held, not a
-    factorisation. A step no bound stops is returned as it is.
+    multiplier per held angle) on the system already factored: k solves and a k x k factor for k
+    angles held, not a new factorisation. Holds are added while a step pushes past a bound and let
+    go while a multiplier pulls inward (a primal active set on the step's quadratic model, the
+    bounds as its constraints). A step no bound stops is returned as it is.
 
     Parameters
     ----------
@@ -332,27 +334,53 @@ def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: 
     at_lo, at_hi = q_joints <= lo, q_joints >= hi
     if not (at_lo.any() or at_hi.any()):
         return dq
-    from scipy.linalg.lapack import dpotrf
     free = dq
     held = np.zeros(len(g) - 6, dtype=bool)
-    for _ in range(len(lo)):      # each pass holds at least one more angle
+    mult = None
+    for _ in range(4 * len(lo)):      # holds added and let go until no step pushes out and no hold pulls in
         out = ~held & ((at_lo & (dq[6:] < 0)) | (at_hi & (dq[6:] > 0)))
-        if not out.any():
+        if out.any():
+            held |= out
+        elif not held.any():
             return dq
-        held |= out
-        key = held.tobytes()
-        k, Z, S = cache.get(key, (None, None, None)) if cache is not None else (None, None, None)
-        if k is None:
-            k = 6 + np.flatnonzero(held)
-            E = np.zeros((len(g), len(k)))
-            E[k, np.arange(len(k))] = 1.0
-            Z = _solve(factor, E)                       # A^-1 E; E^T A^-1 E is positive definite
-            S = dpotrf(Z[k], lower=1, clean=0)[0]
-            if cache is not None:
-                cache[key] = (k, Z, S)
-        dq = free - Z @ _solve(S, free[k])
-        dq[k] = 0.0
+        else:
+            # a held angle whose multiplier says the model would move it inward is let go, the
+            # largest such pull first: the minimum of the step's quadratic model within the bounds
+            pull = np.zeros(len(held))
+            pull[held] = mult
+            pull = np.where(at_lo, pull, -pull)     # > 0: holding it costs the model
+            if pull.max() <= 0:
+                return dq
+            held[int(np.argmax(pull))] = False
+        if not held.any():
+            dq = free
+            continue
+        step = _held_step(factor, free, held, cache)
+        if step is None:          # E^T A^-1 E not positive definite (rounding): the step clipped
+            return free
+        dq, mult = step
     return dq
+
+
+def _held_step(factor: np.ndarray, free: np.ndarray, held: np.ndarray, cache: dict | None):
+    """(step, multipliers of the held angles) of ``held_at_bounds`` for one set held, or None."""
+    from scipy.linalg.lapack import dpotrf
+    key = held.tobytes()
+    k, Z, S = cache.get(key, (None, None, None)) if cache is not None else (None, None, None)
+    if k is None:
+        k = 6 + np.flatnonzero(held)
+        E = np.zeros((len(free), len(k)))
+        E[k, np.arange(len(k))] = 1.0
+        Z = _solve(factor, E)                       # A^-1 E; E^T A^-1 E is positive definite
+        S, info = dpotrf(Z[k], lower=1, clean=0)
+        if info != 0:
+            return None
+        if cache is not None:
+            cache[key] = (k, Z, S)
+    mult = _solve(S, free[k])
+    dq = free - Z @ mult
+    dq[k] = 0.0
+    return dq, mult
 
 
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
@@ -433,11 +461,11 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     A.flat[::model.nv + 1] += mu
     lam = damping
     it, fresh = 0, False
-    factor, held = _factor(A, lam), {}
+    factor, held_cache = _factor(A, lam), {}
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
-        dq = held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held) if hold_bounds else _solve(factor, g)
+        dq = held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held_cache) if hold_bounds else _solve(factor, g)
         if it > 1 and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
             break        # the step's predicted gain is below the tolerance: not worth evaluating
         qn = pin.integrate(model, q, dq)
@@ -474,7 +502,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             Jf = J.reshape(-1, model.nv)
             A = Jf.T @ (w[:, None] * Jf)
             A.flat[::model.nv + 1] += mu
-            factor, held = _factor(A, lam), {}
+            factor, held_cache = _factor(A, lam), {}
     if J_q is None:
         _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
     J = J_q                                                     # for the next frame to hold
