@@ -556,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:  # noqa: PLR0915 - the parser: on
                          "the one the last ingest read, else raw)")
     workers = argparse.ArgumentParser(add_help=False)
     workers.add_argument("-j", "--jobs", type=checked("jobs", integer=True), default=None,
-                         help="worker processes for the per-capture stages and the report's pages (default: every core)")
+                         help="worker processes for the per-capture units: captures, walks, or a report's pages (default: every core)")
     workers.add_argument("--executor", choices=["local", "dask"], default="local",
                          help="local processes, or a dask.distributed cluster (pip install 'gaitware[dask]')")
     workers.add_argument("--scheduler", help="with --executor dask: the scheduler's address, e.g. tcp://host:8786 "

@@ -255,19 +255,26 @@ def test_a_report_of_unchanged_tables_is_kept_and_a_change_draws_it_again(sample
 
 
 def test_two_workers_draw_the_pages_one_draws(reports, tmp_path):
-    """Issue 27: the pages drawn over two worker processes (parallel.settings(2), as gaitware
-    report does on every core by default), a few pages a unit, are byte for byte the pages this
-    process draws alone from the same tables (both drawn here: other tests of this module add
-    variants to the sample's DERIVED after the module's report): every capture and walk page,
-    none missing, none more."""
+    """Issue 27: the pages drawn over two worker processes, a few pages a unit, are byte for byte
+    the pages this process draws alone from the same tables (all drawn here: other tests of this
+    module add variants to the sample's DERIVED after the module's report): by `gaitware report
+    -j 2`, whose workers are forked, and by this process over two workers, which start from a
+    forkserver where this process has rendered a strip (the session's sample did, with OpenGL
+    here). Every capture and walk page, none missing, none more."""
+    import subprocess
+    import sys
+
     from pipeline.stages import parallel
     derived, _, _ = reports
     one = report.build(derived, tmp_path / "one")
     with parallel.settings(2):
         two = report.build(derived, tmp_path / "two")
     assert (two["captures"], two["walks"]) == (one["captures"], one["walks"])
+    subprocess.run([sys.executable, "-m", "pipeline", "report", "--derived", str(derived), "--out",
+                    str(tmp_path / "cli"), "-j", "2"], check=True, capture_output=True)
 
     def pages(root):
         return {p.relative_to(root): p.read_bytes() for p in root.rglob("*.html") if p.name != "index.html"}
     assert len(pages(tmp_path / "two")) == one["captures"] + one["walks"]
     assert pages(tmp_path / "two") == pages(tmp_path / "one")
+    assert pages(tmp_path / "cli") == pages(tmp_path / "one")

@@ -331,30 +331,30 @@ def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: 
     (nv,) ndarray
         The step, 0 for every angle held.
     """
-    at_lo, at_hi = q_joints <= lo, q_joints >= hi
-    if not (at_lo.any() or at_hi.any()):
+    on = np.flatnonzero((q_joints <= lo) | (q_joints >= hi))
+    if not on.size:
         return dq
-    free = dq
-    held = np.zeros(len(g) - 6, dtype=bool)
-    mult = None
-    for _ in range(4 * len(lo)):      # holds added and let go until no step pushes out and no hold pulls in
-        out = ~held & ((at_lo & (dq[6:] < 0)) | (at_hi & (dq[6:] > 0)))
-        if out.any():
-            held |= out
-        elif not held.any():
+    # the few angles on a bound in Python: a frame's steps call this a few times (measured:
+    # numpy's calls on arrays of one or two were most of its time)
+    bounded = [(6 + j, bool(q_joints[j] <= lo[j])) for j in on.tolist()]      # (DOF, on its lower bound)
+    free, held, mult = dq, [], []
+    for _ in range(4 * len(bounded)):      # holds added and let go until no step pushes out and no hold pulls in
+        out = [i for i, low in bounded if i not in held and (dq[i] < 0 if low else dq[i] > 0)]
+        if out:
+            held = sorted(held + out)
+        elif not held:
             return dq
         else:
             # a held angle whose multiplier says the model would move it inward is let go, the
             # largest such pull first: the minimum of the step's quadratic model within the bounds
-            pull = np.zeros(len(held))
-            pull[held] = mult
-            pull = np.where(at_lo, pull, -pull)     # > 0: holding it costs the model
-            if pull.max() <= 0:
+            low = dict(bounded)
+            pull = [m if low[i] else -m for i, m in zip(held, mult.tolist())]    # > 0: holding it costs the model
+            if max(pull) <= 0:
                 return dq
-            held[int(np.argmax(pull))] = False
-        if not held.any():
-            dq = free
-            continue
+            held.pop(int(np.argmax(pull)))
+            if not held:
+                dq = free
+                continue
         step = _held_step(factor, free, held, cache)
         if step is None:          # E^T A^-1 E not positive definite (rounding): the step clipped
             return free
@@ -362,24 +362,23 @@ def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: 
     return dq
 
 
-def _held_step(factor: np.ndarray, free: np.ndarray, held: np.ndarray, cache: dict | None):
-    """(step, multipliers of the held angles) of ``held_at_bounds`` for one set held, or None."""
+def _held_step(factor: np.ndarray, free: np.ndarray, held: list, cache: dict | None):
+    """(step, multipliers of the held DOFs ``held``, sorted) of ``held_at_bounds``, or None."""
     from scipy.linalg.lapack import dpotrf
-    key = held.tobytes()
-    k, Z, S = cache.get(key, (None, None, None)) if cache is not None else (None, None, None)
-    if k is None:
-        k = 6 + np.flatnonzero(held)
-        E = np.zeros((len(free), len(k)))
-        E[k, np.arange(len(k))] = 1.0
+    key = tuple(held)
+    Z, S = cache.get(key, (None, None)) if cache is not None else (None, None)
+    if Z is None:
+        E = np.zeros((len(free), len(held)))
+        E[held, range(len(held))] = 1.0
         Z = _solve(factor, E)                       # A^-1 E; E^T A^-1 E is positive definite
-        S, info = dpotrf(Z[k], lower=1, clean=0)
+        S, info = dpotrf(Z[held], lower=1, clean=0)
         if info != 0:
             return None
         if cache is not None:
-            cache[key] = (k, Z, S)
-    mult = _solve(S, free[k])
+            cache[key] = (Z, S)
+    mult = _solve(S, free[held])
     dq = free - Z @ mult
-    dq[k] = 0.0
+    dq[held] = 0.0
     return dq, mult
 
 

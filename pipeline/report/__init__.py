@@ -489,7 +489,7 @@ def _their_scores(ref: dict | None, pages: list) -> dict | None:
     return ref | {"scores": ref["scores"][ref["scores"].capture_id.isin(ids)]}
 
 
-def draw_pages(derived: Path, out: Path, pages: list, ref: dict | None) -> int:
+def draw_pages(derived: Path, out: Path, pages: list, ref: dict | None, one_thread: bool = False) -> int:
     """Write pages on a connection of their own: a unit of ``build`` (parallel.run_units).
 
     Parameters
@@ -503,6 +503,10 @@ def draw_pages(derived: Path, out: Path, pages: list, ref: dict | None) -> int:
         ``walks`` row, file name, None).
     ref : dict or None
         The reference (scores.compute), with these captures' scores at least, or None.
+    one_thread : bool, default False
+        Whether the connection's queries run on one thread (the unit is one of several
+        workers'). DuckDB's thread count is its database's: other connections of this process
+        to the same file get it too.
 
     Returns
     -------
@@ -510,6 +514,8 @@ def draw_pages(derived: Path, out: Path, pages: list, ref: dict | None) -> int:
         How many pages were written.
     """
     con = catalog.connect(Path(derived))
+    if one_thread:      # the workers fill the cores; DuckDB's default is a thread a core in each
+        con.execute("SET threads = 1")
     try:
         for kind, what, name, verdict in pages:
             text = (capture_page(con, what, ref, {what: verdict}) if kind == "capture"
@@ -556,8 +562,9 @@ def build(derived: Path, out: Path, reference: str | None = None) -> dict:
     # a few units a worker at least, so that none waits on another's last pages
     size = max(1, min(PAGES_PER_UNIT, len(todo) // (2 * parallel.SETTINGS.jobs)))
     units = [todo[i:i + size] for i in range(0, len(todo), size)]
-    parallel.run_units("report", [(draw_pages, (Path(derived), out, u, _their_scores(ref, u))) for u in units],
-                       noun="pages" if size == 1 else f"groups of {size} pages", fresh=simulate.rendered_here())
+    workers = parallel.SETTINGS.client is not None or parallel.SETTINGS.jobs > 1
+    parallel.run_units("report", [(draw_pages, (Path(derived), out, u, _their_scores(ref, u), workers)) for u in units],
+                       noun="pages" if size == 1 else f"groups of up to {size} pages")
     scores.remember(out, ref)
     con = catalog.connect(Path(derived))
     try:

@@ -95,15 +95,25 @@ def _invoke(payload: bytes):
     return out, _peak_mb(), timing.take()
 
 
-def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures",
-              fresh: bool = False) -> list:
+_OPENGL = False       # whether this process has made an OpenGL context (opengl_made)
+
+
+def opengl_made() -> None:
+    """Record that this process has made an OpenGL context (a MuJoCo strip rendered): a child
+    forked from it inherits that state broken, and a render there hangs (measured: a report's
+    pages drawn in one process, then over forked workers), so workers started after it come
+    from a clean process (``run_units``)."""
+    global _OPENGL
+    _OPENGL = True
+
+
+def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures") -> list:
     """Results of units [(function, args), ...] in their order, run with SETTINGS; prints a
     progress line per unit done (``failed(result)`` says which count as failures), with the
     largest peak resident set of the processes that ran the units so far. Local workers are
-    forked from this process; with ``fresh``, from a clean one (multiprocessing's forkserver:
-    the caller's script then needs an ``if __name__ == "__main__":`` guard, and each worker
-    imports what its units use), for units that would use what a forked child inherits broken:
-    OpenGL, where this process has rendered (simulate.rendered_here)."""
+    forked from this process, unless it has made an OpenGL context (``opengl_made``): then
+    from a clean one (multiprocessing's forkserver: the caller's script needs an ``if __name__
+    == "__main__":`` guard, and each worker imports what its units use)."""
     import cloudpickle
     n, results, done, failures, t0, peak = len(units), [None] * len(units), 0, 0, time.monotonic(), 0.0
 
@@ -131,7 +141,7 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
                 out = fn(*args)
             progress(i, (out, _peak_mb(), {}))
     else:
-        with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("forkserver" if fresh else "fork")) as pool:
+        with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("forkserver" if _OPENGL else "fork")) as pool:
             futures = {pool.submit(_invoke, cloudpickle.dumps((label, u))): i for i, u in enumerate(units)}
             for f in as_completed(futures):
                 progress(futures[f], f.result())

@@ -20,7 +20,7 @@ from pipeline.core import biped as bp
 from pipeline.core import gait_events
 from pipeline.io import timing
 from pipeline.sim import physics
-from pipeline.stages import retarget
+from pipeline.stages import parallel, retarget
 from pipeline.stages.runner import Stage
 
 SIMULATE_VERSION = "10"
@@ -102,8 +102,7 @@ def _strip(sim: physics.Simulation, Q: np.ndarray) -> bytes:
     model = mujoco.MjModel.from_xml_string(sim.xml)
     model.vis.quality.offsamples = 0
     data = mujoco.MjData(model)
-    global _RENDERED
-    _RENDERED = True
+    parallel.opengl_made()
     renderer = mujoco.Renderer(model, STRIP_SIZE[1], STRIP_SIZE[0])
     cam = mujoco.MjvCamera()
     cam.azimuth, cam.elevation, cam.distance = 90.0, -5.0, 4.0 * max(float(Q[0, 2]), 0.4)
@@ -134,17 +133,6 @@ def sole_columns(feet: dict, planned: dict, down: dict) -> dict:
         out.update({f"{side}_sole_{a}_m": sim[:, k] for k, a in enumerate("xyz")})
         out.update({f"{side}_planned_sole_{a}_m": plan[:, k] for k, a in enumerate("xyz")})
     return out
-
-
-_RENDERED = False       # whether this process has made an OpenGL context (a strip rendered)
-
-
-def rendered_here() -> bool:
-    """Whether this process holds OpenGL state from a strip it rendered: a child forked from it
-    inherits that state broken, and a strip it renders then hangs (measured: the report's pages
-    drawn in this process, then over forked workers). Workers that may render start clean then
-    (parallel.run_units's ``fresh``)."""
-    return _RENDERED
 
 
 NO_GL = ("no PNG strip: MuJoCo cannot render offscreen on this machine (no display, OSMesa or EGL); install "
