@@ -270,8 +270,9 @@ def test_two_workers_draw_the_pages_one_draws(reports, tmp_path):
     with parallel.settings(2):
         two = report.build(derived, tmp_path / "two")
     assert (two["captures"], two["walks"]) == (one["captures"], one["walks"])
-    subprocess.run([sys.executable, "-m", "pipeline", "report", "--derived", str(derived), "--out",
-                    str(tmp_path / "cli"), "-j", "2"], check=True, capture_output=True)
+    done = subprocess.run([sys.executable, "-m", "pipeline", "report", "--derived", str(derived), "--out",
+                           str(tmp_path / "cli"), "-j", "2"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]          # a hung worker fails at the timeout
 
     def pages(root):
         return {p.relative_to(root): p.read_bytes() for p in root.rglob("*.html") if p.name != "index.html"}

@@ -583,7 +583,7 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
         q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
                                                     weights=weights, max_iter=first_iter if first else max_iter,
                                                     at_q=None if first else at_q, prior=prior, hold_bounds=not first)
-        at_bound = (q_new[7:] <= lo) | (q_new[7:] >= hi)
+        at_bound = ((q_new[7:] <= lo) | (q_new[7:] >= hi)) if first else None
         if first and at_bound.any():
             # the segment-by-segment start led angles onto their bounds (on Plug-in Gait's
             # full-body walk, a straight elbow's start took the right arm to its shoulder-rotation
