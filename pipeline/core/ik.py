@@ -583,25 +583,21 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
         q_new, res[i], iters[i], at_q = solve_frame(model, mm=mm, data=data, target=targets[i], q=start,
                                                     weights=weights, max_iter=first_iter if first else max_iter,
                                                     at_q=None if first else at_q, prior=prior, hold_bounds=not first)
-        at_bound = ((q_new[7:] <= lo) | (q_new[7:] >= hi)) if first else None
-        if first and at_bound.any():
+        again, on = None, ((q_new[7:] <= lo) | (q_new[7:] >= hi)) if first else None
+        if first and on.any():
             # the segment-by-segment start led angles onto their bounds (on Plug-in Gait's
             # full-body walk, a straight elbow's start took the right arm to its shoulder-rotation
-            # and elbow bounds, at twice the cost of the arm's minimum): solved again from those
-            # angles at the middle of their ranges, the better kept
-            other = start.copy()
-            other[7:][at_bound] = (lo[at_bound] + hi[at_bound]) / 2
-            alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=other, weights=weights,
-                              max_iter=first_iter, prior=prior, hold_bounds=False)
-            if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
-                q_new, res[i], it_alt, at_q = alt
-                iters[i] += it_alt
-        fitted = weights > 0
+            # and elbow bounds, at twice the cost of the arm's minimum): again from those angles
+            # at the middle of their ranges
+            again = start.copy()
+            again[7:][on] = (lo[on] + hi[on]) / 2
+            tries = first_iter
         # at most every tenth frame: some marker may always sit that far off (a wand, a toe)
-        if not first and i - last_try >= 10 and np.nanmax(res[i][fitted], initial=0.0) > recover_m:
-            last_try = i
-            alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=initial_pose(model, mm, targets[i]),
-                              weights=weights, max_iter=20, prior=prior, hold_bounds=False)
+        elif not first and i - last_try >= 10 and np.nanmax(res[i][weights > 0], initial=0.0) > recover_m:
+            last_try, again, tries = i, initial_pose(model, mm, targets[i]), 20
+        if again is not None:        # solved again from there, the better fit kept
+            alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=again, weights=weights,
+                              max_iter=tries, prior=prior, hold_bounds=False)
             if np.nansum(weights * alt[1] ** 2) < np.nansum(weights * res[i] ** 2):
                 q_new, res[i], it_alt, at_q = alt
                 iters[i] += it_alt

@@ -49,7 +49,7 @@ def _fit(fig, ax) -> None:
     import matplotlib
     from matplotlib.font_manager import FontProperties
     w, h = fig.get_size_inches()
-    _tick_labels(ax.yaxis, ax.get_ylim())
+    _tick_labels(ax.yaxis, ax.get_ylim())        # sets the formatter's offset text, if its ticks need one
     if ax.yaxis.get_major_formatter().get_offset():
         fig.subplots_adjust(top=1 - (MARGINS_IN[2] + 1.25 * TICK_PT * POINT_IN) / h)
     texts = _tick_labels(ax.yaxis, ax.get_ylim())        # the ticks of the axes' height as drawn
