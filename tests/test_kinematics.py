@@ -99,6 +99,33 @@ def test_the_full_body_walk_s_right_arm_does_not_start_on_its_bounds(pig_results
     assert rms < 0.009, rms
 
 
+
+@pytest.mark.parametrize("motion", ["PiG_Motion-FlatFoot-Hole", "PiGKad_Motion_FootFlat"])
+def test_each_frame_stops_at_its_minimum(pig_results, motion):
+    """ik.solve as the kinematics stage runs it (5 iterations a frame) stops near each frame's
+    minimum: solved again from there to a gain of 1e-14, no frame's joint moves by over 0.5 deg
+    in more than 1 % of the frames, and no DOF by over 0.15 deg RMS (measured: 0.3 % and 0.11
+    on FlatFoot-Hole, 0 % and 0.11 on Kad's). While a frame could end on a step of the Jacobian
+    held from the frame before, whose iterations converge where its own gradient vanishes, 19.7 %
+    and 13.5 % of the frames stopped over 0.5 deg short, the hips' rotations 0.39 and 0.23 deg RMS."""
+    import pinocchio as pin
+
+    from pipeline.core import ik
+    model, ms, g, markers, _, _ = pig_results[motion]
+    opts = joint_angles.KinematicsOptions()
+    p = joint_angles.ik_problem(model, markers, g.point_rate, opts, untracked=joint_angles.untracked_labels(ms))
+    Q, _, _ = ik.solve(model, p.markers, p.targets, weights=p.weights, max_iter=opts.max_iter, prior=p.prior)
+    data = model.createData()
+    off = []
+    for i in np.flatnonzero(np.isfinite(p.targets).all(axis=2).any(axis=1)):
+        q = ik.solve_frame(model, data, p.markers, p.targets[i], Q[i].copy(), p.weights, max_iter=200, rel_tol=1e-14,
+                           tol=1e-12, angle_tol=1e-9, prior=p.prior)[0]
+        off.append(np.degrees(np.abs(pin.difference(model, Q[i], q)[6:])))
+    off = np.array(off)
+    assert len(off) > 200
+    assert (off.max(axis=1) > 0.5).mean() < 0.01, (off.max(axis=1) > 0.5).mean()
+    assert np.sqrt(np.mean(off ** 2, axis=0)).max() < 0.15, np.sqrt(np.mean(off ** 2, axis=0)).max()
+
 def test_foot_progression_against_plugingait(pig_results):
     """Issue 24: each foot's progression angle (the heel-toe line on the floor against the
     walking direction, internal +) against Plug-in Gait's FootProgressAngles on every fixture.

@@ -217,12 +217,12 @@ def id_runs(exported):
 
 def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_ankles(sample_db, tmp_path):
     """OpenSim's InverseKinematicsTool on the sample's exported stair descent, whose left ankle
-    sits at its dorsiflexion bound (35 deg) in 90 of its frames: both inversions within 0.6 deg
-    RMS of ours (measured: left 0.53, right 0.28) and every leg coordinate within 1 deg (measured:
-    up to 0.86, the right hip's rotation, a flat valley where ours stops at a gain under 0.1 % a
-    step). With the steps clipped at the bounds instead of the angle held there (ik.held_at_bounds)
-    the left inversion was 4.49 deg off, the right 1.10: the solve crept along the bound and the
-    sweep lagged into another basin."""
+    sits at its dorsiflexion bound (35 deg) in 90 of its frames: every leg coordinate within 0.5
+    deg RMS of ours (measured: up to 0.28, the left inversion). With the steps
+    clipped at the bounds instead of the angle held there (ik.held_at_bounds) the left inversion
+    was 4.49 deg off, the right 1.10: the solve crept along the bound and the sweep lagged into
+    another basin; while a frame could end on a step of the Jacobian held from the frame before
+    (ik.solve_frame), the right hip's rotation was 0.86 off and the right knee 0.80."""
     import shutil
 
     import opensim_tools
@@ -239,8 +239,7 @@ def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_ankles(sample
     ours, theirs = opensim_tools.run_ik(derived / export.folder(sid), store.safe_name(cid))
     rms = {c: v for c, v in opensim_tools.angle_rms_deg(ours, theirs).items()
            if c.startswith(("pelvis_r", "hip_", "knee_", "ankle_"))}
-    assert len(rms) == 15 and max(rms.values()) < 1.0, rms
-    assert rms["ankle_l_inversion"] < 0.6 and rms["ankle_r_inversion"] < 0.6, rms
+    assert len(rms) == 15 and max(rms.values()) < 0.5, rms
 
 
 def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported, id_runs):
@@ -309,21 +308,24 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
     (_ik_markers.trc) and the exported setup (our weights; our priors as coordinate tasks, over the
     summed marker weight: OpenSim's marker cost is a weighted mean) reproduces every leg
     coordinate (the pelvis' turns, hips, knees, ankles) to under 0.5 deg RMS on every capture but
-    two (measured: up to 0.45 on 14 of the 16 lab captures). On those two (measured: a Plug-in
-    Gait walk's right ankle dorsiflexion 0.65, gait2354's left inversion 0.63) the two solutions
-    cost the same to within 0.5 % by OpenSim's own measure (measured: ours 0.08 % lower, 0.21 %
-    higher): a flat valley where both optimisers stop short (OpenSim's angles there jitter from
-    frame to frame; ours stop at a gain under 0.1 % a step). With the priors' weights as they were
-    (not divided) this fails on the first capture checked: its inversions 1.39 and 1.18 deg off,
-    the costs 8.6 % apart. Where the arms carry markers every coordinate agrees to under 5 deg
-    (measured: up to 4.4, shoulder rotation; 4.2 at fit version 12); the full-body walk's right arm started the sweep
-    turned round (23 deg RMS) until ik.backfill solved the walk's first frames again."""
+    two (measured: up to 0.31 on 14 of the 16 lab captures; 0.45 while a frame could end on a
+    step of a held Jacobian, ik.solve_frame). On those two (measured: a Plug-in Gait walk's right
+    ankle dorsiflexion 0.63, gait2354's left inversion 0.64) the two solutions cost the same to
+    within 0.5 % by OpenSim's own measure (measured: ours 0.09 % lower, 0.11 % higher): a flat
+    valley where both optimisers stop short. With the priors' weights as they were (not divided)
+    this fails on the first capture checked: its inversions 1.39 and 1.18 deg off, the costs 8.6 %
+    apart. Where the arms carry markers every coordinate agrees to under 5 deg (measured: up to
+    4.4, shoulder rotation), and where an arm's coordinate is over 1 deg off ours, it is
+    OpenSim's that stops short: ours costs no more by OpenSim's own measure in at least 95 % of
+    those frames (measured: 1400 of 1413 frames over the five walks, ours a median 0.3 % lower).
+    The full-body walk's right arm started the sweep turned round (23 deg RMS) until ik.backfill
+    solved the walk's first frames again."""
     import xml.etree.ElementTree as ET
 
     import opensim_tools
     _, _, caps = exported
     legs = ("pelvis_r", "hip_", "knee_", "ankle_")
-    checked, short, arms = 0, {}, {}
+    checked, short, arms, lower = 0, {}, {}, {}
     for folder, name, cid in caps:
         ours, theirs = opensim_tools.run_ik(folder, name)
         every = opensim_tools.angle_rms_deg(ours, theirs)
@@ -341,8 +343,15 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
         if any(bodies[e.get("name")].startswith(("upper_arm", "forearm", "hand")) for e in setup.iter("IKMarkerTask")
                if e.findtext("apply") == "true"):
             arms[cid] = max(every.values())
+            arm = [c for c in ours.columns[1:] if c.startswith(("shoulder_", "elbow_", "wrist_"))]
+            off_arm = np.flatnonzero(np.abs(ours[arm].to_numpy() - theirs[arm].to_numpy()).max(axis=1) > 1.0)
+            if len(off_arm):
+                cost = opensim_tools.ik_costs(folder, name, ours, theirs, off_arm)
+                lower[cid] = (int((cost[:, 0] <= cost[:, 1]).sum()), len(off_arm))
     assert checked >= 10 and len(short) <= 2, short
     assert len(arms) >= 4 and max(arms.values()) < 5.0, arms
+    assert sum(n for _, n in lower.values()) > 500, lower
+    assert sum(k for k, _ in lower.values()) >= 0.95 * sum(n for _, n in lower.values()), lower
 
 
 def test_opensim_body_kinematics_puts_the_centre_of_mass_where_ours_is(exported, tmp_path):

@@ -289,6 +289,26 @@ def _factor(A: np.ndarray, lam: float) -> np.ndarray:
     return c
 
 
+def _normal_factor(Jf: np.ndarray, w: np.ndarray, mu: np.ndarray, lam: float) -> np.ndarray:
+    """``_factor`` of the normal equations J^T W J + diag(mu) of the (3M, nv) Jacobian ``Jf``,
+    the weights ``w`` (3M,) and the priors ``mu`` (nv,)."""
+    A = Jf.T @ (w[:, None] * Jf)
+    A.flat[::len(mu) + 1] += mu
+    return _factor(A, lam)
+
+
+def _tried(model, data, mm: MarkerModel, q: np.ndarray, dq: np.ndarray, y: np.ndarray, w: np.ndarray,
+           mu_q: np.ndarray) -> tuple:
+    """(q', p', r', cost'): the step ``dq`` from ``q``, its joint angles clipped to their
+    bounds, and its markers' positions (M, 3), residuals (3M,) and cost against ``y``."""
+    import pinocchio as pin
+    qn = pin.integrate(model, q, dq)
+    np.minimum(np.maximum(qn[7:], model.lowerPositionLimit[7:], out=qn[7:]), model.upperPositionLimit[7:], out=qn[7:])
+    pn = positions_and_jacobian(model, data, mm, qn, jac=False)[0]
+    rn = (y - pn).ravel()
+    return qn, pn, rn, float(rn @ (w * rn) + (mu_q * qn[7:]) @ qn[7:])
+
+
 def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
     from scipy.linalg.lapack import dpotrs
     return dpotrs(c, g, lower=1)[0]
@@ -384,13 +404,16 @@ def _held_step(factor: np.ndarray, free: np.ndarray, held: list, cache: dict | N
 
 def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray, weights: np.ndarray,
                 max_iter: int = 10, tol: float = 1e-5, damping: float = 1e-6, at_q=None, rel_tol: float = 1e-3,
-                prior: np.ndarray | None = None, hold_bounds: bool = True):
+                prior: np.ndarray | None = None, hold_bounds: bool = True, angle_tol: float = 5e-3):
     """Solve one frame's inverse kinematics: the q minimising sum_m w_m |x_m(q) - y_m|^2.
 
     NaN targets are dropped. Gauss-Newton steps with the Jacobian held from the start of the
     frame (the chord method: one factorisation, forward kinematics only per step; a warm start
     is close enough for it to converge), falling back to Levenberg-Marquardt with fresh
     Jacobians when a step fails. Joint angles are clipped to the model's limits after each step.
+    The frame ends only on a step made with the gradient at q: a held Jacobian's steps shrink
+    toward where its own gradient vanishes, which lies off the minimum along a DOF the markers
+    hardly see (a hip's rotation; up to 1.6 deg off on Plug-in Gait's walks).
 
     Parameters
     ----------
@@ -418,11 +441,15 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         Positions (M, 3) m and Jacobian (M, 3, nv) already evaluated at q (the previous frame's).
     rel_tol : float, default 1e-3
         A step whose gain in cost (predicted, or actual) is under this fraction of the cost ends
-        the frame (dimensionless).
+        the frame (dimensionless), if no joint angle of it is over ``angle_tol``.
     prior : (nv,) ndarray, optional
         m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF the markers
         hardly see (a foot's inversion about its heel-toe line) stays put instead of soaking up
         what the others cannot fit. Default: none.
+    angle_tol : float, default 5e-3
+        rad: a step turning any joint by more than this does not end the frame on its gain
+        alone (the cost is mostly the rigid model's misfit, so its fraction alone lets a flat
+        valley's angles stop up to a degree short); 0: the gain alone.
     hold_bounds : bool, default True
         Whether a joint angle at a bound that a step would push past it is held there
         (``held_at_bounds``), or the step clipped: for a start far from the minimum (a
@@ -444,7 +471,6 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     ----------
     .. [1] Lu & O'Connor (1999): the global optimisation of the markers' fit.
     """
-    import pinocchio as pin
     seen = np.isfinite(target).all(axis=1)
     w = np.repeat(weights * seen, 3)
     lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
@@ -456,52 +482,55 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     r = (y - p).ravel()
     cost = float(r @ (w * r) + (mu_q * q[7:]) @ q[7:])
     Jf = J.reshape(-1, model.nv)
-    A = Jf.T @ (w[:, None] * Jf)
-    A.flat[::model.nv + 1] += mu
     lam = damping
     it, fresh = 0, False
-    factor, held_cache = _factor(A, lam), {}
+    # exact: the gradient is the one at q. A held Jacobian's steps shrink toward where its own
+    # gradient vanishes, not the cost's: off the minimum along a DOF the markers hardly see (a
+    # hip's rotation), so the frame ends only on a step made with the gradient at q
+    exact = J_q is not None
+    factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
         dq = held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held_cache) if hold_bounds else _solve(factor, g)
-        if it > 1 and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
-            break        # the step's predicted gain is below the tolerance: not worth evaluating
-        qn = pin.integrate(model, q, dq)
-        np.minimum(np.maximum(qn[7:], lo, out=qn[7:]), hi, out=qn[7:])
-        pn = positions_and_jacobian(model, data, mm, qn, jac=False)[0]
-        rn = (y - pn).ravel()
-        cn = float(rn @ (w * rn) + (mu_q * qn[7:]) @ qn[7:])
-        if cn <= cost:
-            done = math.sqrt(dq @ dq) < tol or cost - cn <= 1e-14 + rel_tol * cost
-            q, p, r, cost, J_q = qn, pn, rn, cn, None
-            # the Jacobian at the new q only where the next step uses it (Gauss-Newton proper
-            # from the second step on); the next frame's to hold is made after the loop
-            if done:
-                break
-            if fresh or it >= 2:
-                J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
-            if fresh:
-                J, lam = J_q, max(lam / 10, 1e-9)
-            if not fresh and it >= 2:
-                # two held-Jacobian steps were not enough: Gauss-Newton proper from here
-                fresh = True
-                J = J_q
+        stop = False
+        small = not angle_tol or float(np.abs(dq[6:]).max(initial=0.0)) < angle_tol
+        if it > 1 and small and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
+            stop = True  # the step's predicted gain is below the tolerance: not worth evaluating
         else:
-            if cn - cost <= rel_tol * cost:
-                break        # at the minimum to within rounding: the step neither helps nor hurts
-            lam = lam * 10 if fresh else lam
-            if lam > 1e6:
+            qn, pn, rn, cn = _tried(model, data, mm, q, dq, y, w, mu_q)
+            if cn <= cost:
+                stop = math.sqrt(dq @ dq) < tol or small and cost - cn <= 1e-14 + rel_tol * cost
+                q, p, r, cost, J_q, exact = qn, pn, rn, cn, None, False
+                if not stop and (fresh or it >= 2):
+                    # the Jacobian at the new q only where the next step uses it (Gauss-Newton
+                    # proper from the second step on); the next frame's to hold is made after the loop
+                    J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
+                    if fresh:
+                        lam = max(lam / 10, 1e-9)
+                    fresh = True       # two held-Jacobian steps were not enough: Gauss-Newton proper from here
+            elif cn - cost <= rel_tol * cost:
+                stop = True  # at the minimum to within rounding: the step neither helps nor hurts
+            else:
+                lam = lam * 10 if fresh else lam
+                if lam > 1e6:
+                    break
+                fresh = True     # the held Jacobian is too far off: fresh ones from here on
+        if stop:
+            if exact:
                 break
-            fresh = True     # the held Jacobian is too far off: fresh ones from here on
+            # stopped on a held Jacobian: once more with the gradient at q (the Jacobian the
+            # next frame holds, so made anyway); the factor held still serves its step
             if J_q is None:
                 _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
-            J = J_q
+            Jf, exact = J_q.reshape(-1, model.nv), True
+            continue
         if fresh:
+            if J_q is None:
+                _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
+            J, exact = J_q, True
             Jf = J.reshape(-1, model.nv)
-            A = Jf.T @ (w[:, None] * Jf)
-            A.flat[::model.nv + 1] += mu
-            factor, held_cache = _factor(A, lam), {}
+            factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
     if J_q is None:
         _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
     J = J_q                                                     # for the next frame to hold
