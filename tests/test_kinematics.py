@@ -100,6 +100,24 @@ def test_the_full_body_walk_s_right_arm_does_not_start_on_its_bounds(pig_results
 
 
 
+def test_dofs_no_fitted_marker_sees_stay_put(lab):
+    """OpenSim's gait2354 walk as a lab keeps it: its IK setup weighs no arm marker and of the
+    head only the marker on its top, near the neck's axis. Every arm DOF keeps one angle over the
+    walk and the neck's rotation stays within 5 deg (measured: 0 and 0.65 deg). Before, each
+    restart of the sweep turned the arms to their unweighted markers (ranges of 13-20 deg), and
+    the neck's rotation, its stiffness 1.6e-5 m^2/rad^2 against a median of 0.55, swung from bound
+    to bound in single steps (160 deg): a weight-0 marker now places no segment at a start, and a
+    step's stiffness has a floor (ik.STEP_FLOOR)."""
+    _, _, con = lab
+    got = dict(con.execute(
+        "SELECT joint || '_' || dof, degrees(max(angle_rad) - min(angle_rad)) FROM joint_angles WHERE walk_id LIKE "
+        "'%gait2354%' AND variant = 'as_measured' AND regexp_matches(joint, '^(shoulder|elbow|wrist|neck)') "
+        "GROUP BY ALL").fetchall())
+    arms = {k: v for k, v in got.items() if not k.startswith("neck")}
+    assert len(arms) == 12 and max(arms.values()) < 1e-6, arms
+    assert got["neck_axial_rotation"] < 5.0, got
+
+
 @pytest.mark.parametrize("motion", ["PiG_Motion-FlatFoot-Hole", "PiGKad_Motion_FootFlat"])
 def test_each_frame_stops_at_its_minimum(pig_results, motion):
     """ik.solve as the kinematics stage runs it (5 iterations a frame) stops near each frame's

@@ -310,28 +310,34 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
     coordinate (the pelvis' turns, hips, knees, ankles) to under 0.5 deg RMS on every capture but
     two (measured: up to 0.31 on 14 of the 16 lab captures; 0.45 while a frame could end on a
     step of a held Jacobian, ik.solve_frame). On those two (measured: a Plug-in Gait walk's right
-    ankle dorsiflexion 0.63, gait2354's left inversion 0.64) the two solutions cost the same to
-    within 0.5 % by OpenSim's own measure (measured: ours 0.09 % lower, 0.11 % higher): a flat
+    ankle dorsiflexion 0.65, gait2354's left inversion 0.62) the two solutions cost the same to
+    within 0.5 % by OpenSim's own measure (measured: ours 0.10 % lower on both): a flat
     valley where both optimisers stop short. With the priors' weights as they were (not divided)
     this fails on the first capture checked: its inversions 1.39 and 1.18 deg off, the costs 8.6 %
     apart. Where the arms carry markers every coordinate agrees to under 5 deg (measured: up to
     4.4, shoulder rotation), and where an arm's coordinate is over 1 deg off ours, it is
     OpenSim's that stops short: ours costs no more by OpenSim's own measure in at least 95 % of
-    those frames (measured: 1400 of 1413 frames over the five walks, ours a median 0.3 % lower).
+    those frames (measured: 1409 of 1413 frames over the five walks, ours a median 0.3 % lower).
     The full-body walk's right arm started the sweep turned round (23 deg RMS) until ik.backfill
-    solved the walk's first frames again."""
+    solved the walk's first frames again. On gait2354's walk, whose setup weighs no arm marker and
+    one head marker, every coordinate agrees within 1.5 deg (measured: 1.11, the neck's rotation;
+    the arms stay neutral as OpenSim's): they were 42 deg off while each restart of the sweep
+    turned the arms to their unweighted markers and the neck's rotation swung between its
+    bounds."""
     import xml.etree.ElementTree as ET
 
     import opensim_tools
     _, _, caps = exported
     legs = ("pelvis_r", "hip_", "knee_", "ankle_")
-    checked, short, arms, lower = 0, {}, {}, {}
+    checked, short, arms, lower, unseen = 0, {}, {}, {}, None
     for folder, name, cid in caps:
         ours, theirs = opensim_tools.run_ik(folder, name)
         every = opensim_tools.angle_rms_deg(ours, theirs)
         rms = {c: v for c, v in every.items() if c.startswith(legs)}
         assert len(rms) == 15, (cid, sorted(rms))
         checked += 1
+        if "gait2354" in cid:
+            unseen = max(every.items(), key=lambda kv: kv[1])
         if (off := {c: round(v, 2) for c, v in rms.items() if v >= 0.5}):
             cost = opensim_tools.ik_costs(folder, name, ours, theirs, range(0, len(ours), 3)).sum(axis=0)
             assert max(off.values()) < 1.0 and abs(cost[0] / cost[1] - 1) < 0.005, (cid, off, cost)
@@ -349,6 +355,7 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
                 cost = opensim_tools.ik_costs(folder, name, ours, theirs, off_arm)
                 lower[cid] = (int((cost[:, 0] <= cost[:, 1]).sum()), len(off_arm))
     assert checked >= 10 and len(short) <= 2, short
+    assert unseen is not None and unseen[1] < 1.5, unseen
     assert len(arms) >= 4 and max(arms.values()) < 5.0, arms
     assert sum(n for _, n in lower.values()) > 500, lower
     assert sum(k for k, _ in lower.values()) >= 0.95 * sum(n for _, n in lower.values()), lower

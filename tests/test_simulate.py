@@ -112,12 +112,14 @@ def test_the_papers_walk_walks_and_stabilization_is_what_keeps_its_cop_on_plan(s
 
 def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     """Issue 28: the shipped stair descent, its feet planted (pipeline/core/planting.py) and its
-    trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.65 s of 1.65, slip
-    20 mm); as measured its feet slide 40 times as far (785 mm; CoP 90 mm RMS off the model's
-    ZMP against 64). At fit version 12 (the lumbar joint on de Leva's landmark line) the
-    measured walk fell, a sole off the floor at 1.58 s, after sliding 459 mm: whether it ends
-    down is a knife edge, the slide is not. A walk that ends in mid stride is replayed to its
-    end, not held there."""
+    trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.64 s of 1.64, slip
+    18 mm); as measured it falls or its feet slide over 10 times as far, and its CoP is over 10
+    mm further off the model's ZMP (measured: a sole tipping at 1.58 s after sliding 908 mm, CoP
+    73.5 mm RMS against 60.4). Which of the two, and how far it slides first, is a knife edge:
+    the same walk fell at 1.25 s after 135 mm with this IK but for its step floor
+    (ik.STEP_FLOOR), at 1.53 s after 536 mm at kinematics version 17, ended standing after 785 mm
+    at fit version 13, and fell at 1.58 s after 459 mm at fit version 12. A walk that ends in mid
+    stride is replayed to its end, not held there."""
     derived, _ = sample_db
     con = catalog.connect(derived)
     r = con.execute("SELECT * FROM simulation WHERE walk_id = 'pycgm.subject01.Movement_trial' AND variant = "
@@ -128,7 +130,7 @@ def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     assert w.feet_planted and w.compensation in ("trunk", "trunk+base") and w.converged
     assert not after.fell and after.simulated_s == pytest.approx(after.duration_s, abs=2 * mjcf.TIMESTEP_S), after
     assert pd.isna(after.fall_cause) and after.foot_slip_mm < before.foot_slip_mm
-    assert before.foot_slip_mm > 10 * after.foot_slip_mm and before.cop_rms_mm > after.cop_rms_mm + 10, before
+    assert (before.fell or before.foot_slip_mm > 10 * after.foot_slip_mm) and before.cop_rms_mm > after.cop_rms_mm + 10, before
     assert not before.fell or (pd.notna(before.fall_cause) and before.fall_cause != 'unknown'), before
 
 

@@ -276,13 +276,21 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     return q
 
 
+STEP_FLOOR = 3e-5   # m^2/rad^2: a step's least stiffness per DOF (``_factor``)
+
+
 def _factor(A: np.ndarray, lam: float) -> np.ndarray:
-    """Cholesky factor of A + lam (diag(A) + I): Marquardt's scaling, with an identity floor
-    for DOFs no marker moves (LAPACK directly: these 35 x 35 solves run per frame)."""
+    """Cholesky factor of A + lam diag(A) + (lam + STEP_FLOOR) I: Marquardt's scaling, with a
+    floor for DOFs the markers hardly move (LAPACK directly: these 35 x 35 solves run per frame).
+
+    The floor damps the step, not the minimum (a step is 0 there whatever the floor): along a DOF
+    whose stiffness is far under it, a step stays small. On OpenSim's gait2354 walk, whose one
+    fitted head marker sits near the neck's axis (its rotation's stiffness 1.6e-5 against a
+    median of 0.55), the neck's rotation swung from bound to bound (160 deg) in single steps."""
     from scipy.linalg.lapack import dpotrf
     D = A.copy()
     d = np.einsum("ii->i", D)
-    d += lam * (d + 1.0)
+    d += lam * (d + 1.0) + STEP_FLOOR
     c, info = dpotrf(D, lower=1, clean=0, overwrite_a=1)
     if info != 0:
         raise np.linalg.LinAlgError("IK normal equations are not positive definite")
@@ -292,7 +300,8 @@ def _factor(A: np.ndarray, lam: float) -> np.ndarray:
 def _normal_factor(Jf: np.ndarray, w: np.ndarray, mu: np.ndarray, lam: float) -> np.ndarray:
     """``_factor`` of the normal equations J^T W J + diag(mu) of the (3M, nv) Jacobian ``Jf``,
     the weights ``w`` (3M,) and the priors ``mu`` (nv,)."""
-    A = Jf.T @ (w[:, None] * Jf)
+    Jw = Jf * np.sqrt(w)[:, None]
+    A = Jw.T @ Jw                  # one operand twice: numpy's symmetric product (BLAS syrk)
     A.flat[::len(mu) + 1] += mu
     return _factor(A, lam)
 
@@ -307,6 +316,15 @@ def _tried(model, data, mm: MarkerModel, q: np.ndarray, dq: np.ndarray, y: np.nd
     pn = positions_and_jacobian(model, data, mm, qn, jac=False)[0]
     rn = (y - pn).ravel()
     return qn, pn, rn, float(rn @ (w * rn) + (mu_q * qn[7:]) @ qn[7:])
+
+
+def _turns_little(q_joints: np.ndarray, dq: np.ndarray, lo: np.ndarray, hi: np.ndarray, angle_tol: float) -> bool:
+    """Whether the step ``dq`` from the joint angles ``q_joints``, clipped to their bounds ``lo``,
+    ``hi``, turns no joint by over ``angle_tol`` rad (0: any step does)."""
+    if not angle_tol:
+        return True
+    turn = np.minimum(np.maximum(q_joints + dq[6:], lo), hi) - q_joints
+    return float(np.abs(turn).max(initial=0.0)) < angle_tol
 
 
 def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -407,13 +425,14 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
                 prior: np.ndarray | None = None, hold_bounds: bool = True, angle_tol: float = 5e-3):
     """Solve one frame's inverse kinematics: the q minimising sum_m w_m |x_m(q) - y_m|^2.
 
-    NaN targets are dropped. Gauss-Newton steps with the Jacobian held from the start of the
-    frame (the chord method: one factorisation, forward kinematics only per step; a warm start
-    is close enough for it to converge), falling back to Levenberg-Marquardt with fresh
-    Jacobians when a step fails. Joint angles are clipped to the model's limits after each step.
-    The frame ends only on a step made with the gradient at q: a held Jacobian's steps shrink
-    toward where its own gradient vanishes, which lies off the minimum along a DOF the markers
-    hardly see (a hip's rotation; up to 1.6 deg off on Plug-in Gait's walks).
+    NaN targets are dropped. The first step is made with the Jacobian held from the frame
+    before (``at_q``; the chord method: no new factorisation, a warm start is close enough);
+    each later step with the gradient at its own q and the factor held while that step is
+    small, Gauss-Newton proper once it is not, and Levenberg-Marquardt once a step fails. Joint
+    angles are clipped to the model's limits after each step. The frame ends only on a step made
+    with the gradient at q: a held Jacobian's steps shrink toward where its own gradient
+    vanishes, which lies off the minimum along a DOF the markers hardly see (a hip's rotation,
+    a knee; up to 1.6 deg off on Plug-in Gait's walks when frames ended there).
 
     Parameters
     ----------
@@ -486,51 +505,50 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     it, fresh = 0, False
     # exact: the gradient is the one at q. A held Jacobian's steps shrink toward where its own
     # gradient vanishes, not the cost's: off the minimum along a DOF the markers hardly see (a
-    # hip's rotation), so the frame ends only on a step made with the gradient at q
+    # hip's rotation). So each step lands with the Jacobian at its q made (the one the next step's
+    # gradient needs, or the next frame holds), and the frame ends only on a step made with it
     exact = J_q is not None
     factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
+    step = lambda g: (held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held_cache)  # noqa: E731
+                      if hold_bounds else _solve(factor, g))
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
-        dq = held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held_cache) if hold_bounds else _solve(factor, g)
-        stop = False
-        small = not angle_tol or float(np.abs(dq[6:]).max(initial=0.0)) < angle_tol
-        if it > 1 and small and 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost:
-            stop = True  # the step's predicted gain is below the tolerance: not worth evaluating
+        dq = step(g)
+        if exact and it > 1:
+            if 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost and _turns_little(q[7:], dq, lo, hi, angle_tol):
+                break    # the step's predicted gain is below the tolerance: not worth evaluating
+            if not fresh:
+                # the held factor's step from the gradient at q is not small: Gauss-Newton proper
+                fresh = True
+                factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
+                dq = step(g)
+        qn, pn, rn, cn = _tried(model, data, mm, q, dq, y, w, mu_q)
+        if cn <= cost:
+            done = math.sqrt(dq @ dq) < tol or (cost - cn <= 1e-14 + rel_tol * cost and _turns_little(q[7:], dq, lo, hi, angle_tol))
+            q, p, r, cost = qn, pn, rn, cn
+            J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
+            if done and exact:
+                break    # a small step made with the gradient at its start: the frame ends where it lands
+            if fresh:
+                lam = max(lam / 10, 1e-9)
+            exact = True
+            if not fresh:
+                Jf = J_q.reshape(-1, model.nv)      # the gradient at q; the factor held still serves
+                continue
+        elif exact and cn - cost <= rel_tol * cost:
+            break        # at the minimum to within rounding: the step neither helps nor hurts
         else:
-            qn, pn, rn, cn = _tried(model, data, mm, q, dq, y, w, mu_q)
-            if cn <= cost:
-                stop = math.sqrt(dq @ dq) < tol or small and cost - cn <= 1e-14 + rel_tol * cost
-                q, p, r, cost, J_q, exact = qn, pn, rn, cn, None, False
-                if not stop and (fresh or it >= 2):
-                    # the Jacobian at the new q only where the next step uses it (Gauss-Newton
-                    # proper from the second step on); the next frame's to hold is made after the loop
-                    J_q = positions_and_jacobian(model, data, mm, q, p=p)[1]
-                    if fresh:
-                        lam = max(lam / 10, 1e-9)
-                    fresh = True       # two held-Jacobian steps were not enough: Gauss-Newton proper from here
-            elif cn - cost <= rel_tol * cost:
-                stop = True  # at the minimum to within rounding: the step neither helps nor hurts
-            else:
-                lam = lam * 10 if fresh else lam
-                if lam > 1e6:
-                    break
-                fresh = True     # the held Jacobian is too far off: fresh ones from here on
-        if stop:
-            if exact:
+            lam = lam * 10 if fresh else lam
+            if lam > 1e6:
                 break
-            # stopped on a held Jacobian: once more with the gradient at q (the Jacobian the
-            # next frame holds, so made anyway); the factor held still serves its step
+            fresh = True     # the held Jacobian is too far off: fresh ones from here on
             if J_q is None:
                 _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
-            Jf, exact = J_q.reshape(-1, model.nv), True
-            continue
-        if fresh:
-            if J_q is None:
-                _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
-            J, exact = J_q, True
-            Jf = J.reshape(-1, model.nv)
-            factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
+            exact = True
+        J = J_q
+        Jf = J.reshape(-1, model.nv)
+        factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
     if J_q is None:
         _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
     J = J_q                                                     # for the next frame to hold
@@ -596,14 +614,18 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
     q = None if q0 is None else np.asarray(q0, float)
     at_q, q_before = None, None
     any_seen = np.isfinite(targets).all(axis=2).any(axis=1)
+    # a marker the fit ignores (weight 0) places no segment at a start either: on OpenSim's
+    # gait2354 walk, whose setup weighs no arm marker and one head marker, each restart turned
+    # the arms and the neck to those markers (the neck's rotation from bound to bound, 160 deg)
+    fitted = np.where((weights > 0)[None, :, None], targets, np.nan)
     last_try = -10
     for i in range(n):
         if not any_seen[i]:
-            Q[i] = q if q is not None else initial_pose(model, mm, targets[i])
+            Q[i] = q if q is not None else initial_pose(model, mm, fitted[i])
             q_before = None
             continue
         first = q is None
-        start = initial_pose(model, mm, targets[i]) if first else q
+        start = initial_pose(model, mm, fitted[i]) if first else q
         if not first and q_before is not None and at_q is not None:
             # constant-velocity prediction; the Jacobian held from q serves it as well
             start = pin.integrate(model, q, pin.difference(model, q_before, q))
@@ -623,7 +645,7 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
             tries = first_iter
         # at most every tenth frame: some marker may always sit that far off (a wand, a toe)
         elif not first and i - last_try >= 10 and np.nanmax(res[i][weights > 0], initial=0.0) > recover_m:
-            last_try, again, tries = i, initial_pose(model, mm, targets[i]), 20
+            last_try, again, tries = i, initial_pose(model, mm, fitted[i]), 20
         if again is not None:        # solved again from there, the better fit kept
             alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=again, weights=weights,
                               max_iter=tries, prior=prior, hold_bounds=False)

@@ -17,7 +17,7 @@ from pipeline.core.joint_angles import (
 )
 from pipeline.stages.runner import Stage
 
-KINEMATICS_VERSION = "18"
+KINEMATICS_VERSION = "19"
 
 
 TABLES = ("joint_angles", "pelvis_pose", "marker_residuals", "kinematics_quality", "validation")
