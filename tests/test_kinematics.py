@@ -99,7 +99,6 @@ def test_the_full_body_walk_s_right_arm_does_not_start_on_its_bounds(pig_results
     assert rms < 0.009, rms
 
 
-
 def test_dofs_no_fitted_marker_sees_stay_put(lab):
     """OpenSim's gait2354 walk as a lab keeps it: its IK setup weighs no arm marker and of the
     head only the marker on its top, near the neck's axis. Every arm DOF keeps one angle over the
@@ -118,14 +117,18 @@ def test_dofs_no_fitted_marker_sees_stay_put(lab):
     assert got["neck_axial_rotation"] < 5.0, got
 
 
-@pytest.mark.parametrize("motion", ["PiG_Motion-FlatFoot-Hole", "PiGKad_Motion_FootFlat"])
-def test_each_frame_stops_at_its_minimum(pig_results, motion):
+@pytest.mark.parametrize("motion, share, rms_deg", [("PiG_Motion-FlatFoot-Hole", 0.01, 0.15),
+                                                    ("PiGKad_Motion_FootFlat", 0.01, 0.15),
+                                                    ("PiG_Motion-FlatFoot-Full", 0.05, 0.3)])
+def test_each_frame_stops_at_its_minimum(pig_results, motion, share, rms_deg):
     """ik.solve as the kinematics stage runs it (5 iterations a frame) stops near each frame's
-    minimum: solved again from there to a gain of 1e-14, no frame's joint moves by over 0.5 deg
-    in more than 1 % of the frames, and no DOF by over 0.15 deg RMS (measured: 0.3 % and 0.11
-    on FlatFoot-Hole, 0 % and 0.11 on Kad's). While a frame could end on a step of the Jacobian
-    held from the frame before, whose iterations converge where its own gradient vanishes, 19.7 %
-    and 13.5 % of the frames stopped over 0.5 deg short, the hips' rotations 0.39 and 0.23 deg RMS."""
+    minimum: the same cost solved again from there to a gain of 1e-14, a joint moves by over 0.5
+    deg in at most ``share`` of the frames, and no DOF by over ``rms_deg`` RMS (measured: 0.3 %
+    and 0.11 deg on FlatFoot-Hole, 0 % and 0.11 on Kad's walk, 2.9 % and 0.26 on the full-body
+    walk, its left wrist on its bound; the legs 0.11 at most). While a frame could end on a step
+    of the Jacobian held from the frame before, whose iterations converge where its own gradient
+    vanishes, 19.7 %, 13.5 % and 17.1 % of the frames stopped over 0.5 deg short, the hips'
+    rotations 0.39, 0.23 and 0.18 deg RMS."""
     import pinocchio as pin
 
     from pipeline.core import ik
@@ -141,8 +144,9 @@ def test_each_frame_stops_at_its_minimum(pig_results, motion):
         off.append(np.degrees(np.abs(pin.difference(model, Q[i], q)[6:])))
     off = np.array(off)
     assert len(off) > 200
-    assert (off.max(axis=1) > 0.5).mean() < 0.01, (off.max(axis=1) > 0.5).mean()
-    assert np.sqrt(np.mean(off ** 2, axis=0)).max() < 0.15, np.sqrt(np.mean(off ** 2, axis=0)).max()
+    assert (off.max(axis=1) > 0.5).mean() < share, (off.max(axis=1) > 0.5).mean()
+    assert np.sqrt(np.mean(off ** 2, axis=0)).max() < rms_deg, np.sqrt(np.mean(off ** 2, axis=0)).max()
+
 
 def test_foot_progression_against_plugingait(pig_results):
     """Issue 24: each foot's progression angle (the heel-toe line on the floor against the

@@ -215,7 +215,7 @@ def id_runs(exported):
     return {cid: opensim_tools.run_id(folder, name) for folder, name, cid in exported[2]}
 
 
-def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_ankles(sample_db, tmp_path):
+def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_legs(sample_db, tmp_path):
     """OpenSim's InverseKinematicsTool on the sample's exported stair descent, whose left ankle
     sits at its dorsiflexion bound (35 deg) in 90 of its frames: every leg coordinate within 0.5
     deg RMS of ours (measured: up to 0.28, the left inversion). With the steps
@@ -315,9 +315,9 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
     valley where both optimisers stop short. With the priors' weights as they were (not divided)
     this fails on the first capture checked: its inversions 1.39 and 1.18 deg off, the costs 8.6 %
     apart. Where the arms carry markers every coordinate agrees to under 5 deg (measured: up to
-    4.4, shoulder rotation), and where an arm's coordinate is over 1 deg off ours, it is
-    OpenSim's that stops short: ours costs no more by OpenSim's own measure in at least 95 % of
-    those frames (measured: 1409 of 1413 frames over the five walks, ours a median 0.3 % lower).
+    4.4, shoulder rotation), and where an arm's coordinate is over 1 deg off ours, OpenSim's
+    solution of the frame is not the minimum: ours costs no more by OpenSim's own measure (the
+    whole frame's cost) in at least 95 % of those frames (measured: 1409 of 1413 frames over the five walks, ours a median 0.3 % lower).
     The full-body walk's right arm started the sweep turned round (23 deg RMS) until ik.backfill
     solved the walk's first frames again. On gait2354's walk, whose setup weighs no arm marker and
     one head marker, every coordinate agrees within 1.5 deg (measured: 1.11, the neck's rotation;
@@ -329,7 +329,7 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
     import opensim_tools
     _, _, caps = exported
     legs = ("pelvis_r", "hip_", "knee_", "ankle_")
-    checked, short, arms, lower, unseen = 0, {}, {}, {}, None
+    checked, short, arms, lower, g2354_worst = 0, {}, {}, {}, None
     for folder, name, cid in caps:
         ours, theirs = opensim_tools.run_ik(folder, name)
         every = opensim_tools.angle_rms_deg(ours, theirs)
@@ -337,7 +337,7 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
         assert len(rms) == 15, (cid, sorted(rms))
         checked += 1
         if "gait2354" in cid:
-            unseen = max(every.items(), key=lambda kv: kv[1])
+            g2354_worst = max(every.items(), key=lambda kv: kv[1])
         if (off := {c: round(v, 2) for c, v in rms.items() if v >= 0.5}):
             cost = opensim_tools.ik_costs(folder, name, ours, theirs, range(0, len(ours), 3)).sum(axis=0)
             assert max(off.values()) < 1.0 and abs(cost[0] / cost[1] - 1) < 0.005, (cid, off, cost)
@@ -355,7 +355,7 @@ def test_opensim_inverse_kinematics_reproduces_our_legs_to_half_a_degree_but_in_
                 cost = opensim_tools.ik_costs(folder, name, ours, theirs, off_arm)
                 lower[cid] = (int((cost[:, 0] <= cost[:, 1]).sum()), len(off_arm))
     assert checked >= 10 and len(short) <= 2, short
-    assert unseen is not None and unseen[1] < 1.5, unseen
+    assert g2354_worst is not None and g2354_worst[1] < 1.5, g2354_worst
     assert len(arms) >= 4 and max(arms.values()) < 5.0, arms
     assert sum(n for _, n in lower.values()) > 500, lower
     assert sum(k for k, _ in lower.values()) >= 0.95 * sum(n for _, n in lower.values()), lower

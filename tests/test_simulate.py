@@ -115,7 +115,8 @@ def test_the_shipped_capture_planted_and_stabilized_walks_to_its_end(sample_db):
     trunk compensated, walks to its end in MuJoCo, open loop (measured: 1.64 s of 1.64, slip
     18 mm); as measured it falls or its feet slide over 10 times as far, and its CoP is over 10
     mm further off the model's ZMP (measured: a sole tipping at 1.58 s after sliding 908 mm, CoP
-    73.5 mm RMS against 60.4). Which of the two, and how far it slides first, is a knife edge:
+    73.5 mm RMS against 60.4). Which of the two, and how far it slides first, is a knife edge
+    (so either passes):
     the same walk fell at 1.25 s after 135 mm with this IK but for its step floor
     (ik.STEP_FLOOR), at 1.53 s after 536 mm at kinematics version 17, ended standing after 785 mm
     at fit version 13, and fell at 1.58 s after 459 mm at fit version 12. A walk that ends in mid

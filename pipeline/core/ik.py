@@ -2,7 +2,7 @@
 minimises sum_m w_m |x_m(q) - y_m|^2 over the markers seen in that frame (the global
 optimisation of OpenSim's InverseKinematicsTool; Lu & O'Connor 1999), solved by damped
 Gauss-Newton (Levenberg-Marquardt) on Pinocchio's kinematics and joint Jacobians, warm-started
-from the previous frame, joint limits enforced by projection after each step.
+from the previous frame, a joint angle on its bound held there while the steps push past it.
 
 Pure: a Pinocchio model with ``marker_<label>`` frames (``human.build_model``) and arrays in,
 arrays out.
@@ -276,17 +276,20 @@ def initial_pose(model, mm: MarkerModel, targets: np.ndarray) -> np.ndarray:
     return q
 
 
-STEP_FLOOR = 3e-5   # m^2/rad^2: a step's least stiffness per DOF (``_factor``)
+STEP_FLOOR = 3e-5   # added to every DOF's stiffness in a step (``_factor``): m^2/rad^2, m^2/m^2 for the base's position
 
 
 def _factor(A: np.ndarray, lam: float) -> np.ndarray:
     """Cholesky factor of A + lam diag(A) + (lam + STEP_FLOOR) I: Marquardt's scaling, with a
-    floor for DOFs the markers hardly move (LAPACK directly: these 35 x 35 solves run per frame).
+    floor added for DOFs the markers hardly move (LAPACK directly: these 35 x 35 solves run per
+    frame).
 
-    The floor damps the step, not the minimum (a step is 0 there whatever the floor): along a DOF
-    whose stiffness is far under it, a step stays small. On OpenSim's gait2354 walk, whose one
-    fitted head marker sits near the neck's axis (its rotation's stiffness 1.6e-5 against a
-    median of 0.55), the neck's rotation swung from bound to bound (160 deg) in single steps."""
+    The floor shortens the steps, not the minimum (a step there is 0 whatever the floor), but
+    the stop tests read the shortened step: along a DOF whose stiffness is under the floor's
+    order a frame's steps stay small and end soon, so the DOF stays near where the sweep had it.
+    On OpenSim's gait2354 walk, whose one fitted head marker sits near the neck's axis (its
+    rotation's stiffness 1.6e-5 against a median of 0.55; the base's position's is about 60),
+    the neck's rotation swung from bound to bound (160 deg) in single steps without it."""
     from scipy.linalg.lapack import dpotrf
     D = A.copy()
     d = np.einsum("ii->i", D)
@@ -320,11 +323,20 @@ def _tried(model, data, mm: MarkerModel, q: np.ndarray, dq: np.ndarray, y: np.nd
 
 def _turns_little(q_joints: np.ndarray, dq: np.ndarray, lo: np.ndarray, hi: np.ndarray, angle_tol: float) -> bool:
     """Whether the step ``dq`` from the joint angles ``q_joints``, clipped to their bounds ``lo``,
-    ``hi``, turns no joint by over ``angle_tol`` rad (0: any step does)."""
+    ``hi``, turns every joint by less than ``angle_tol`` rad (0: no limit, the gain alone decides).
+    The base's six DOFs are not counted: the markers see the pelvis well."""
     if not angle_tol:
         return True
     turn = np.minimum(np.maximum(q_joints + dq[6:], lo), hi) - q_joints
     return float(np.abs(turn).max(initial=0.0)) < angle_tol
+
+
+def _step(factor: np.ndarray, g: np.ndarray, q_joints: np.ndarray, lo: np.ndarray, hi: np.ndarray, cache: dict,
+          hold_bounds: bool) -> np.ndarray:
+    """The step on ``factor`` for the right-hand side ``g``: with its angles at their bounds held
+    there (``held_at_bounds``) or free."""
+    free = _solve(factor, g)
+    return held_at_bounds(factor, g, free, q_joints, lo, hi, cache) if hold_bounds else free
 
 
 def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -426,13 +438,15 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     """Solve one frame's inverse kinematics: the q minimising sum_m w_m |x_m(q) - y_m|^2.
 
     NaN targets are dropped. The first step is made with the Jacobian held from the frame
-    before (``at_q``; the chord method: no new factorisation, a warm start is close enough);
-    each later step with the gradient at its own q and the factor held while that step is
-    small, Gauss-Newton proper once it is not, and Levenberg-Marquardt once a step fails. Joint
-    angles are clipped to the model's limits after each step. The frame ends only on a step made
-    with the gradient at q: a held Jacobian's steps shrink toward where its own gradient
-    vanishes, which lies off the minimum along a DOF the markers hardly see (a hip's rotation,
-    a knee; up to 1.6 deg off on Plug-in Gait's walks when frames ended there).
+    before (``at_q``; the chord method: no Jacobian made at the start, a warm start is close
+    enough). Every step lands with the Jacobian at its new q made (the next step's gradient, or
+    the next frame's to hold). The factor held then serves only to test whether the step from
+    that gradient is small enough to end the frame; where it is not, the steps are Gauss-Newton
+    proper, and Levenberg-Marquardt once a step fails. Joint angles are clipped to the model's
+    limits after each step. The frame ends only on a step made with the gradient at q: a held
+    Jacobian's steps shrink toward where its own gradient vanishes, which lies off the minimum
+    along a DOF the markers hardly see (a hip's rotation, a knee; up to 1.5 deg off on Plug-in
+    Gait's walks when frames ended there).
 
     Parameters
     ----------
@@ -455,25 +469,27 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
         Norm of a step (m and rad) under which the frame is done.
     damping : float, default 1e-6
         Starting Levenberg-Marquardt term lambda (dimensionless; Marquardt's scaling,
-        A + lambda (diag(A) + I)).
+        A + lambda (diag(A) + I) + STEP_FLOOR I).
     at_q : tuple of ndarray, optional
-        Positions (M, 3) m and Jacobian (M, 3, nv) already evaluated at q (the previous frame's).
+        Positions (M, 3) m at q and a Jacobian (M, 3, nv) to hold for the first step: the
+        previous frame's, at its q. Default: both made at q.
     rel_tol : float, default 1e-3
-        A step whose gain in cost (predicted, or actual) is under this fraction of the cost ends
-        the frame (dimensionless), if no joint angle of it is over ``angle_tol``.
+        A step whose gain in cost (predicted, or actual), or whose loss when it fails, is under
+        this fraction of the cost ends the frame (dimensionless), if it turns no joint by over
+        ``angle_tol``.
     prior : (nv,) ndarray, optional
         m^2/rad^2: a pull of each joint angle toward zero added to the cost, so a DOF the markers
         hardly see (a foot's inversion about its heel-toe line) stays put instead of soaking up
         what the others cannot fit. Default: none.
-    angle_tol : float, default 5e-3
-        rad: a step turning any joint by more than this does not end the frame on its gain
-        alone (the cost is mostly the rigid model's misfit, so its fraction alone lets a flat
-        valley's angles stop up to a degree short); 0: the gain alone.
     hold_bounds : bool, default True
         Whether a joint angle at a bound that a step would push past it is held there
         (``held_at_bounds``), or the step clipped: for a start far from the minimum (a
         segment-by-segment one), where holding would keep the angles at the bounds they start
         at.
+    angle_tol : float, default 5e-3
+        rad: a step turning any joint by more than this does not end the frame on its gain
+        alone (the cost is mostly the rigid model's misfit, so its fraction alone lets a flat
+        valley's angles stop up to a degree short); 0: the gain alone.
 
     Returns
     -------
@@ -482,7 +498,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     residual : (M,) ndarray
         Each marker's distance from its target at q, m; NaN where unseen.
     iterations : int
-        Iterations taken.
+        Iterations taken, the last test of a step that ended the frame unevaluated included.
     at_q : tuple of ndarray
         (p (M, 3) m, J (M, 3, nv)): positions and Jacobian at q, for the next frame to hold.
 
@@ -509,12 +525,10 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     # gradient needs, or the next frame holds), and the frame ends only on a step made with it
     exact = J_q is not None
     factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
-    step = lambda g: (held_at_bounds(factor, g, _solve(factor, g), q[7:], lo, hi, held_cache)  # noqa: E731
-                      if hold_bounds else _solve(factor, g))
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
-        dq = step(g)
+        dq = _step(factor, g, q[7:], lo, hi, held_cache, hold_bounds)
         if exact and it > 1:
             if 0.5 * float(g @ dq) <= 1e-14 + rel_tol * cost and _turns_little(q[7:], dq, lo, hi, angle_tol):
                 break    # the step's predicted gain is below the tolerance: not worth evaluating
@@ -522,7 +536,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
                 # the held factor's step from the gradient at q is not small: Gauss-Newton proper
                 fresh = True
                 factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
-                dq = step(g)
+                dq = _step(factor, g, q[7:], lo, hi, held_cache, hold_bounds)
         qn, pn, rn, cn = _tried(model, data, mm, q, dq, y, w, mu_q)
         if cn <= cost:
             done = math.sqrt(dq @ dq) < tol or (cost - cn <= 1e-14 + rel_tol * cost and _turns_little(q[7:], dq, lo, hi, angle_tol))
@@ -534,12 +548,13 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
                 lam = max(lam / 10, 1e-9)
             exact = True
             if not fresh:
-                Jf = J_q.reshape(-1, model.nv)      # the gradient at q; the factor held still serves
+                Jf = J_q.reshape(-1, model.nv)      # the gradient at q; the held factor tests its step
                 continue
-        elif exact and cn - cost <= rel_tol * cost:
+        elif exact and cn - cost <= rel_tol * cost and _turns_little(q[7:], dq, lo, hi, angle_tol):
             break        # at the minimum to within rounding: the step neither helps nor hurts
         else:
-            lam = lam * 10 if fresh else lam
+            # a step made from q's own Jacobian failed: more damping (a held one's: that Jacobian first)
+            lam = lam * 10 if exact else lam
             if lam > 1e6:
                 break
             fresh = True     # the held Jacobian is too far off: fresh ones from here on
@@ -614,9 +629,10 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
     q = None if q0 is None else np.asarray(q0, float)
     at_q, q_before = None, None
     any_seen = np.isfinite(targets).all(axis=2).any(axis=1)
-    # a marker the fit ignores (weight 0) places no segment at a start either: on OpenSim's
-    # gait2354 walk, whose setup weighs no arm marker and one head marker, each restart turned
-    # the arms and the neck to those markers (the neck's rotation from bound to bound, 160 deg)
+    # a marker the fit ignores (weight 0: a setup's unweighted marker, an untracked wand, a pair
+    # fitted as its centroid) places no segment at a start either: on OpenSim's gait2354 walk,
+    # whose setup weighs no arm marker and one head marker, each restart turned the arms to
+    # those markers (steps of 13 deg)
     fitted = np.where((weights > 0)[None, :, None], targets, np.nan)
     last_try = -10
     for i in range(n):
