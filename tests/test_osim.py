@@ -278,9 +278,9 @@ def test_opensim_inverse_dynamics_reproduces_our_pelvis_residuals(exported, id_r
     generalised forces (osim.pelvis_forces), are what OpenSim's InverseDynamicsTool finds on the
     same files: per coordinate, over the frames where ours is known and away from the first and
     last 50 ms (opensim_tools.START_UP_S), RMS under 0.12 N/kg for the forces and 0.05 N m/kg for
-    the moments on every capture (measured over the labs' layouts: 0.02-0.108 N/kg and
-    0.003-0.043 N m/kg, gait2354's the largest moments), while the residuals themselves are over 3
-    times larger (measured 4.1-21; a wrong axis or sign fails by that much).
+    the moments on every capture (measured over the labs' layouts: 0.02-0.109 N/kg and
+    0.003-0.043 N m/kg), while the residuals themselves are over 3
+    times larger (measured 3.9-22; a wrong axis or sign fails by that much).
     What is left is where each side smooths: ours low-passes the velocities after differencing the
     coordinates, OpenSim low-passes the coordinates before its splines. Measured on the sample's
     walk: OpenSim's filter at 6 Hz (the setup's, ours) 0.067 N/kg, at 12 Hz 0.195, off 4.7 (its
