@@ -1,10 +1,19 @@
 """Zero-lag low-pass filtering of trajectories with gaps."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 DEFAULT_CUTOFF_HZ = 6.0
+
+
+@functools.lru_cache(maxsize=64)
+def _design(order: int, wn: float) -> np.ndarray:
+    # a design takes 0.15 ms and a run asks for the same few again and again (its stages filter
+    # every capture's markers, plates and angles at the one cutoff): about 13 ms a capture
+    return butter(order, wn, output="sos")
 
 
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ, order: int = 2) -> np.ndarray:
@@ -41,7 +50,7 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
     x = np.asarray(x, dtype=float)
     if cutoff_hz <= 0 or cutoff_hz >= rate_hz / 2 or len(x) < 2:
         return x.copy()
-    sos = butter(order, cutoff_hz / (rate_hz / 2), output="sos")
+    sos = _design(order, cutoff_hz / (rate_hz / 2)).copy()     # scipy's filter wants it writable; the cache's stays as made
     pad = 3 * (2 * len(sos) + 1)
     flat = x.reshape(len(x), -1)
     out = flat.copy()
