@@ -12,7 +12,8 @@ DEFAULT_CUTOFF_HZ = 6.0
 @functools.lru_cache(maxsize=64)
 def _design(order: int, wn: float) -> np.ndarray:
     # a design takes 0.15 ms and a run asks for the same few again and again (its stages filter
-    # every capture's markers, plates and angles at the one cutoff): about 13 ms a capture
+    # every capture's markers, plates and angles at the one cutoff): about 13 ms of a capture's
+    # 1.3 s by a profile's samples
     return butter(order, wn, output="sos")
 
 
