@@ -416,6 +416,23 @@ def _held_step(factor: np.ndarray, free: np.ndarray, held: list, cache: dict | N
     """(step, multipliers of the held DOFs ``held``, sorted) of ``held_at_bounds``, or None."""
     from scipy.linalg.lapack import dpotrf
     key = tuple(held)
+    if len(held) == 1:
+        # one angle held (a wrist or an ankle on its bound, the common case): scalars, not
+        # LAPACK calls on 1 x 1 arrays
+        h = held[0]
+        z = cache.get(key) if cache is not None else None
+        if z is None:
+            e = np.zeros(len(free))
+            e[h] = 1.0
+            z = _solve(factor, e)                   # A^-1 e_h; e_h^T A^-1 e_h > 0
+            if not z[h] > 0:
+                return None
+            if cache is not None:
+                cache[key] = z
+        m = float(free[h]) / float(z[h])
+        dq = free - z * m
+        dq[h] = 0.0
+        return dq, np.array([m])
     Z, S = cache.get(key, (None, None)) if cache is not None else (None, None)
     if Z is None:
         E = np.zeros((len(free), len(held)))
