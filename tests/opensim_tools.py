@@ -209,3 +209,67 @@ def marker_rms_m(model_file: Path, motion_file: Path, trc_file: Path) -> dict:
             p = markers.get(n).getLocationInGround(state)
             err[n].append(np.linalg.norm([p.get(0), p.get(1), p.get(2)] - seen[k, trc.labels.index(n)]))
     return {n: float(np.sqrt(np.nanmean(np.square(e)))) for n, e in err.items()}
+
+
+FTOL_SIMBODY = 1e7 * np.finfo(float).eps   # Simbody's LBFGSBOptimizer: factr 1e7 (L-BFGS-B's stop, times eps)
+
+
+def lbfgsb_sweep(model, problem, ours: pd.DataFrame, ftol: float = FTOL_SIMBODY) -> pd.DataFrame:
+    """Our IK's cost on ``problem`` (joint_angles.ik_problem) scaled as OpenSim's (``ik_costs``:
+    over twice the summed weight of the markers seen), minimised frame by frame as Simbody's
+    Assembler tracks a motion for OpenSim's InverseKinematicsSolver: L-BFGS-B (scipy's; Simbody
+    wraps the same algorithm) with 50 corrections within the coordinates' ranges, each frame
+    started from the last one's solution, the first from ours (``ours``: our ``_ik.mot``; a DOF
+    no fitted marker moves is held at ours). It stops
+    once a step lowers the cost by under ``ftol`` max(|f|, 1): Simbody fixes factr at 1e7 (ftol
+    2.2e-9, absolute for a cost in m^2 under 1), and OpenSim's setup reaches only its ``accuracy``,
+    the projected gradient's tolerance (here 1e-8). Returns the solutions as ``ours``' columns."""
+    from scipy.optimize import minimize
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.body import human
+    from pipeline.core import ik
+    data, mm = model.createData(), problem.markers
+    names = [model.names[j] for j in range(2, model.njoints)]
+    assert list(model.idx_qs[2:]) == list(range(7, model.nq)), "one angle per joint, in order"
+    cols = list(osim.PELVIS) + names
+    turn = np.array([c not in osim.PELVIS[:3] for c in cols])
+    given = ours[cols].to_numpy(float, copy=True)
+    given[:, turn] = np.radians(given[:, turn])
+    # a DOF no fitted marker moves is not our IK's to solve (a torso held upright, arms without
+    # markers): held at ours
+    unseen = 6 + np.flatnonzero(~mm.mask.any(axis=0)[6:])
+    lo = np.r_[[-10.0] * 3, [-2 * np.pi] * 3, model.lowerPositionLimit[7:]]
+    hi = np.r_[[10.0] * 3, [2 * np.pi] * 3, model.upperPositionLimit[7:]]
+    mu = problem.prior[6:]
+
+    def rotation(x):
+        return Rotation.from_euler("ZXY", x[3:6]).as_matrix() @ human.R_STAND
+
+    def cost(x, y, w):
+        R = rotation(x)
+        Q = np.r_[x[:3], Rotation.from_matrix(R).as_quat(), x[6:]]
+        pos, J = ik.positions_and_jacobian(model, data, mm, Q)
+        r = np.nan_to_num(pos - y)
+        wr = w[:, None] * r / w.sum()
+        g = np.empty_like(x)
+        g[:3] = wr.sum(axis=0)                  # the base's lab position moves every marker with it
+        g[6:] = np.einsum("mk,mkv->v", wr, J[:, :, 6:]) + mu * x[6:] / w.sum()
+        for k in range(3):     # each Euler angle's turn of the pelvis, in its own frame (Pinocchio's base velocity)
+            e = np.zeros_like(x)
+            e[3 + k] = 1e-7
+            dR = R.T @ (rotation(x + e) - rotation(x - e)) / 2e-7
+            g[3 + k] = np.einsum("mk,mkv,v->", wr, J[:, :, 3:6], [dR[2, 1], dR[0, 2], dR[1, 0]])
+        return 0.5 * (float(w @ (r ** 2).sum(axis=1)) + float(mu @ x[6:] ** 2)) / w.sum(), g
+
+    X = np.empty((len(problem.targets), len(cols)))
+    X[0] = given[0]
+    for i in range(1, len(X)):
+        y = problem.targets[i]
+        w = problem.weights * np.isfinite(y).all(axis=1)
+        lo_i, hi_i = lo.copy(), hi.copy()
+        lo_i[unseen] = hi_i[unseen] = given[i, unseen]
+        X[i] = minimize(cost, np.clip(X[i - 1], lo_i, hi_i), args=(y, w), jac=True, method="L-BFGS-B",
+                        bounds=list(zip(lo_i, hi_i)), options={"ftol": ftol, "gtol": 1e-8, "maxcor": 50, "maxiter": 3000}).x
+    X[:, turn] = np.degrees(X[:, turn])
+    return pd.DataFrame({"time": ours["time"].to_numpy(), **dict(zip(cols, X.T))})

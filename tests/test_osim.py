@@ -215,7 +215,28 @@ def id_runs(exported):
     return {cid: opensim_tools.run_id(folder, name) for folder, name, cid in exported[2]}
 
 
-def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_legs(sample_db, tmp_path):
+@pytest.fixture(scope="module")
+def stair_ik(sample_db, tmp_path_factory):
+    """The sample's stair descent exported and OpenSim's InverseKinematicsTool run on it:
+    (DERIVED, its ``captures`` row, our ``_ik.mot``, OpenSim's)."""
+    import shutil
+
+    import opensim_tools
+
+    from pipeline import store
+    from pipeline.stages import export
+    derived = tmp_path_factory.mktemp("stair") / "derived"
+    shutil.copytree(sample_db[0], derived)
+    assert export.run(derived)["failed"] == 0
+    con = catalog.connect(derived)
+    row = con.execute("SELECT * FROM captures WHERE capture_id IN (SELECT walk_id FROM pelvis_pose WHERE variant = "
+                      "'as_measured') ORDER BY capture_id LIMIT 1").df().iloc[0].to_dict()
+    con.close()
+    ours, theirs = opensim_tools.run_ik(derived / export.folder(row["subject_id"]), store.safe_name(row["capture_id"]))
+    return derived, row, ours, theirs
+
+
+def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_legs(stair_ik):
     """OpenSim's InverseKinematicsTool on the sample's exported stair descent, whose left ankle
     sits at its dorsiflexion bound (35 deg) in 90 of its frames: every leg coordinate within 0.5
     deg RMS of ours (measured: up to 0.28, the left inversion). With the steps
@@ -223,23 +244,42 @@ def test_opensim_inverse_kinematics_reproduces_the_stair_descent_s_legs(sample_d
     was 4.49 deg off, the right 1.10: the solve crept along the bound and the sweep lagged into
     another basin; while a frame could end on a step of the Jacobian held from the frame before
     (ik.solve_frame), the right hip's rotation was 0.86 off and the right knee 0.80."""
-    import shutil
-
     import opensim_tools
-
-    from pipeline import store
-    from pipeline.stages import export
-    derived = tmp_path / "derived"
-    shutil.copytree(sample_db[0], derived)
-    assert export.run(derived)["failed"] == 0
-    con = catalog.connect(derived)
-    cid, sid = con.execute("SELECT capture_id, subject_id FROM captures WHERE capture_id IN (SELECT walk_id FROM "
-                           "pelvis_pose WHERE variant = 'as_measured') ORDER BY 1 LIMIT 1").fetchone()
-    con.close()
-    ours, theirs = opensim_tools.run_ik(derived / export.folder(sid), store.safe_name(cid))
+    _, _, ours, theirs = stair_ik
     rms = {c: v for c, v in opensim_tools.angle_rms_deg(ours, theirs).items()
            if c.startswith(("pelvis_r", "hip_", "knee_", "ankle_"))}
     assert len(rms) == 15 and max(rms.values()) < 0.5, rms
+
+
+def test_opensim_s_arms_are_where_its_optimiser_stops_and_converged_it_finds_ours(stair_ik):
+    """Where OpenSim's arms differ from ours (the stair descent's wrists and shoulders' rotations,
+    1.1-2.1 deg RMS), the cause is where its optimiser stops. Our own cost, scaled as OpenSim's,
+    minimised frame by frame with L-BFGS-B as Simbody's Assembler runs it (its fixed factr 1e7,
+    which OpenSim's IK setup cannot reach; opensim_tools.lbfgsb_sweep) lands within 1 deg RMS
+    of OpenSim's angles on every coordinate (measured 0.68), and nearer OpenSim's than ours
+    wherever ours is over 1 deg from OpenSim's. Run on to convergence (ftol 1e-12), the same
+    optimiser finds ours: every coordinate within 0.3 deg (measured 0.20, the left inversion;
+    the arms 0.15)."""
+    import opensim_tools
+
+    from pipeline import store
+    from pipeline.body import human
+    from pipeline.core import joint_angles
+    from pipeline.stages import kinematics
+    derived, row, ours, theirs = stair_ik
+    sub = store.fitted_subjects(derived)[row["subject_id"]]
+    model = human.load_urdf(derived / sub["model_path"])
+    mk = store.read(derived, "markers", row["dataset"], row["capture_id"])
+    problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), joint_angles.KinematicsOptions(),
+                                      **kinematics.marker_inputs(row, sub, mk))
+    apart = opensim_tools.angle_rms_deg(ours, theirs)
+    stopped = opensim_tools.lbfgsb_sweep(model, problem, ours)
+    to_opensim, to_ours = opensim_tools.angle_rms_deg(theirs, stopped), opensim_tools.angle_rms_deg(ours, stopped)
+    far = [c for c, v in apart.items() if v > 1.0]
+    assert len(far) >= 3 and max(to_opensim.values()) < 1.0, to_opensim
+    assert all(to_opensim[c] < to_ours[c] for c in far), {c: (apart[c], to_opensim[c], to_ours[c]) for c in far}
+    converged = opensim_tools.angle_rms_deg(ours, opensim_tools.lbfgsb_sweep(model, problem, ours, ftol=1e-12))
+    assert max(converged.values()) < 0.3, converged
 
 
 def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported, id_runs):
