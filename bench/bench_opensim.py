@@ -8,6 +8,7 @@ import shutil
 import sys
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from common import ROOT, SHARED, derived_of
@@ -15,7 +16,7 @@ from common import ROOT, SHARED, derived_of
 from pipeline import store
 from pipeline.body import human
 from pipeline.core import joint_angles
-from pipeline.stages import dynamics, export, gait, kinematics
+from pipeline.stages import dynamics, export, gait, kinematics, runner
 from pipeline.store import catalog
 
 sys.path.insert(0, str(ROOT / "tests"))
@@ -50,14 +51,18 @@ def main():
             row, sub = {"capture_id": cid, **caps.loc[cid].to_dict()}, subjects[sid]
             model = human.load_urdf(derived / sub["model_path"])
             mk = store.read(derived, "markers", row["dataset"], cid)
-            problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), joint_angles.KinematicsOptions(),
+            opts = joint_angles.KinematicsOptions()
+            # the problem as the kinematics stage posed it: this benchmark ran it with the defaults
+            assert runner.options_of(derived, "kinematics", cid) == store.as_json(asdict(opts)), cid
+            problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), opts,
                                               **kinematics.marker_inputs(row, sub, mk))
-            stopped = opensim_tools.lbfgsb_sweep(model, problem, ours)
+            accuracy = opensim_tools.ik_accuracy(folder, name)
+            stopped = opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy)
             r, r_ours = opensim_tools.angle_rms_deg(theirs, stopped), opensim_tools.angle_rms_deg(ours, stopped)
             c = max(rms, key=rms.get)
             stop.append((max(r.values()), max(r, key=r.get), cid, rms[c], c, r[c], r_ours[c]))
-            r = opensim_tools.angle_rms_deg(ours, opensim_tools.lbfgsb_sweep(model, problem, ours, ftol=1e-12))
-            converged.append((max(r.values()), max(r, key=r.get), cid))
+            r_conv = opensim_tools.angle_rms_deg(ours, opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy, ftol=1e-12))
+            converged.append((max(r_conv.values()), max(r_conv, key=r_conv.get), cid))
             ik.append((max(rms.values()), max(rms, key=rms.get), cid))
             legs = {c: v for c, v in rms.items() if c.split("_")[0] in opensim_tools.LEGS}
             ik_legs = max(legs.values())

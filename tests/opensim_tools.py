@@ -5,8 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
 
-from pipeline.body import osim
+from pipeline.body import human, osim
+from pipeline.core import ik
 from pipeline.io import opensim_files
 from pipeline.io.units import length_factor
 
@@ -214,33 +217,45 @@ def marker_rms_m(model_file: Path, motion_file: Path, trc_file: Path) -> dict:
 FTOL_SIMBODY = 1e7 * np.finfo(float).eps   # Simbody's LBFGSBOptimizer: factr 1e7 (L-BFGS-B's stop, times eps)
 
 
-def lbfgsb_sweep(model, problem, ours: pd.DataFrame, ftol: float = FTOL_SIMBODY) -> pd.DataFrame:
-    """Our IK's cost on ``problem`` (joint_angles.ik_problem) scaled as OpenSim's (``ik_costs``:
-    over twice the summed weight of the markers seen), minimised frame by frame as Simbody's
-    Assembler tracks a motion for OpenSim's InverseKinematicsSolver: L-BFGS-B (scipy's; Simbody
-    wraps the same algorithm) with 50 corrections within the coordinates' ranges, each frame
-    started from the last one's solution, the first from ours (``ours``: our ``_ik.mot``; a DOF
-    no fitted marker moves is held at ours). It stops
-    once a step lowers the cost by under ``ftol`` max(|f|, 1): Simbody fixes factr at 1e7 (ftol
-    2.2e-9, absolute for a cost in m^2 under 1), and OpenSim's setup reaches only its ``accuracy``,
-    the projected gradient's tolerance (here 1e-8). Returns the solutions as ``ours``' columns."""
-    from scipy.optimize import minimize
-    from scipy.spatial.transform import Rotation
+def ik_accuracy(folder: Path, capture: str) -> float:
+    """The ``accuracy`` of ``<capture>_ik_setup.xml``: L-BFGS-B's projected-gradient tolerance."""
+    import xml.etree.ElementTree as ET
+    return float(ET.parse(folder / f"{capture}_ik_setup.xml").getroot().findtext(".//accuracy"))
 
-    from pipeline.body import human
-    from pipeline.core import ik
+
+def lbfgsb_sweep(model, problem, ours: pd.DataFrame, accuracy: float, ftol: float = FTOL_SIMBODY) -> pd.DataFrame:
+    """Our IK's cost minimised frame by frame as Simbody's Assembler tracks a motion for
+    OpenSim's InverseKinematicsSolver.
+
+    The cost is ours on ``problem`` (joint_angles.ik_problem) over twice the summed weight of
+    the markers seen in the frame: the marker term is ``ik_costs``' exactly; the priors are
+    divided by each frame's sum, where the export divides them by its median (the two differ in
+    frames with occluded markers). The optimiser is L-BFGS-B (scipy's port of its version 3.0;
+    Simbody ships 2.1, whose subspace step differs but whose stop tests are the same) with 50
+    corrections, the joints within their ranges, the pelvis unbounded (not clamped in the
+    ``.osim``). Each frame starts from the last one's solution; the first from ours (OpenSim's
+    starts from the model's default pose). A DOF that no fitted marker moves is held at ours. A
+    frame stops once a step lowers the cost by under ``ftol`` max(|f|, 1): Simbody fixes factr at
+    1e7 (ftol 2.2e-9, absolute for a cost in m^2 under 1), and OpenSim's setup reaches only its
+    ``accuracy``, the projected gradient's tolerance (``ik_accuracy``).
+
+    Returns ``ours``' columns: time (s), the pelvis' position (m) and every angle (deg), as the
+    ``.mot``.
+    """
     data, mm = model.createData(), problem.markers
     names = [model.names[j] for j in range(2, model.njoints)]
     assert list(model.idx_qs[2:]) == list(range(7, model.nq)), "one angle per joint, in order"
+    assert len(ours) == len(problem.targets), "our .mot's rows are not the problem's frames"
     cols = list(osim.PELVIS) + names
     turn = np.array([c not in osim.PELVIS[:3] for c in cols])
     given = ours[cols].to_numpy(float, copy=True)
     given[:, turn] = np.radians(given[:, turn])
-    # a DOF no fitted marker moves is not our IK's to solve (a torso held upright, arms without
-    # markers): held at ours
-    unseen = 6 + np.flatnonzero(~mm.mask.any(axis=0)[6:])
-    lo = np.r_[[-10.0] * 3, [-2 * np.pi] * 3, model.lowerPositionLimit[7:]]
-    hi = np.r_[[10.0] * 3, [2 * np.pi] * 3, model.upperPositionLimit[7:]]
+    # a DOF that no fitted marker moves is not the IK's to solve (a torso held upright, arms
+    # without markers): held at ours
+    fitted = mm.support & (problem.weights > 0)[:, None]
+    unseen = 6 + np.flatnonzero(~fitted.any(axis=0)[6:])
+    lo = np.r_[[-np.inf] * 6, model.lowerPositionLimit[7:]]
+    hi = np.r_[[np.inf] * 6, model.upperPositionLimit[7:]]
     mu = problem.prior[6:]
 
     def rotation(x):
@@ -250,7 +265,7 @@ def lbfgsb_sweep(model, problem, ours: pd.DataFrame, ftol: float = FTOL_SIMBODY)
         R = rotation(x)
         Q = np.r_[x[:3], Rotation.from_matrix(R).as_quat(), x[6:]]
         pos, J = ik.positions_and_jacobian(model, data, mm, Q)
-        r = np.nan_to_num(pos - y)
+        r = np.where((w > 0)[:, None], pos - np.nan_to_num(y), 0.0)
         wr = w[:, None] * r / w.sum()
         g = np.empty_like(x)
         g[:3] = wr.sum(axis=0)                  # the base's lab position moves every marker with it
@@ -263,13 +278,17 @@ def lbfgsb_sweep(model, problem, ours: pd.DataFrame, ftol: float = FTOL_SIMBODY)
         return 0.5 * (float(w @ (r ** 2).sum(axis=1)) + float(mu @ x[6:] ** 2)) / w.sum(), g
 
     X = np.empty((len(problem.targets), len(cols)))
-    X[0] = given[0]
-    for i in range(1, len(X)):
+    for i in range(len(X)):
         y = problem.targets[i]
         w = problem.weights * np.isfinite(y).all(axis=1)
+        start = given[0] if i == 0 else X[i - 1]
+        if not w.sum() > 0:          # no fitted marker seen: the frame keeps the last one's, as ours does
+            X[i] = start
+            continue
         lo_i, hi_i = lo.copy(), hi.copy()
         lo_i[unseen] = hi_i[unseen] = given[i, unseen]
-        X[i] = minimize(cost, np.clip(X[i - 1], lo_i, hi_i), args=(y, w), jac=True, method="L-BFGS-B",
-                        bounds=list(zip(lo_i, hi_i)), options={"ftol": ftol, "gtol": 1e-8, "maxcor": 50, "maxiter": 3000}).x
+        X[i] = minimize(cost, np.clip(start, lo_i, hi_i), args=(y, w), jac=True, method="L-BFGS-B",
+                        bounds=list(zip(lo_i, hi_i)),
+                        options={"ftol": ftol, "gtol": accuracy, "maxcor": 50, "maxiter": 3000}).x
     X[:, turn] = np.degrees(X[:, turn])
     return pd.DataFrame({"time": ours["time"].to_numpy(), **dict(zip(cols, X.T))})

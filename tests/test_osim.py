@@ -256,30 +256,36 @@ def test_opensim_s_arms_are_where_its_optimiser_stops_and_converged_it_finds_our
     1.1-2.1 deg RMS), the cause is where its optimiser stops. Our own cost, scaled as OpenSim's,
     minimised frame by frame with L-BFGS-B as Simbody's Assembler runs it (its fixed factr 1e7,
     which OpenSim's IK setup cannot reach; opensim_tools.lbfgsb_sweep) lands within 1 deg RMS
-    of OpenSim's angles on every coordinate (measured 0.68), and nearer OpenSim's than ours
-    wherever ours is over 1 deg from OpenSim's. Run on to convergence (ftol 1e-12), the same
+    of OpenSim's angles on every coordinate (measured 0.67), and wherever ours is over 1 deg from
+    OpenSim's, nearer OpenSim's than ours and within 0.6 of that distance from OpenSim's (measured
+    0.46 at most). Run on to convergence (ftol 1e-12), the same
     optimiser finds ours: every coordinate within 0.3 deg (measured 0.20, the left inversion;
     the arms 0.15)."""
+    from dataclasses import asdict
+
     import opensim_tools
 
     from pipeline import store
-    from pipeline.body import human
     from pipeline.core import joint_angles
-    from pipeline.stages import kinematics
+    from pipeline.stages import export, kinematics, runner
     derived, row, ours, theirs = stair_ik
-    sub = store.fitted_subjects(derived)[row["subject_id"]]
+    cid, sub = row["capture_id"], store.fitted_subjects(derived)[row["subject_id"]]
+    opts = joint_angles.KinematicsOptions()
+    assert runner.options_of(derived, "kinematics", cid) == store.as_json(asdict(opts)), "the sample ran with other options"
     model = human.load_urdf(derived / sub["model_path"])
-    mk = store.read(derived, "markers", row["dataset"], row["capture_id"])
-    problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), joint_angles.KinematicsOptions(),
-                                      **kinematics.marker_inputs(row, sub, mk))
+    mk = store.read(derived, "markers", row["dataset"], cid)
+    problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), opts, **kinematics.marker_inputs(row, sub, mk))
+    accuracy = opensim_tools.ik_accuracy(derived / export.folder(row["subject_id"]), store.safe_name(cid))
     apart = opensim_tools.angle_rms_deg(ours, theirs)
-    stopped = opensim_tools.lbfgsb_sweep(model, problem, ours)
+    stopped = opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy)
     to_opensim, to_ours = opensim_tools.angle_rms_deg(theirs, stopped), opensim_tools.angle_rms_deg(ours, stopped)
     far = [c for c, v in apart.items() if v > 1.0]
     assert len(far) >= 3 and max(to_opensim.values()) < 1.0, to_opensim
-    assert all(to_opensim[c] < to_ours[c] for c in far), {c: (apart[c], to_opensim[c], to_ours[c]) for c in far}
-    converged = opensim_tools.angle_rms_deg(ours, opensim_tools.lbfgsb_sweep(model, problem, ours, ftol=1e-12))
-    assert max(converged.values()) < 0.3, converged
+    assert all(to_opensim[c] < min(to_ours[c], 0.6 * apart[c]) for c in far), {
+        c: (apart[c], to_opensim[c], to_ours[c]) for c in far}
+    converged = opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy, ftol=1e-12)
+    assert max(opensim_tools.angle_rms_deg(ours, converged).values()) < 0.3
+    assert all(opensim_tools.angle_rms_deg(theirs, converged)[c] > to_opensim[c] for c in far)
 
 
 def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported, id_runs):
