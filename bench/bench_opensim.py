@@ -8,15 +8,12 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 from common import ROOT, SHARED, derived_of
 
 from pipeline import store
-from pipeline.body import human
-from pipeline.core import joint_angles
-from pipeline.stages import dynamics, export, gait, kinematics, runner
+from pipeline.stages import dynamics, export, gait, kinematics
 from pipeline.store import catalog
 
 sys.path.insert(0, str(ROOT / "tests"))
@@ -42,20 +39,12 @@ def main():
         rows = con.execute("SELECT c.capture_id, c.subject_id, s.mass_kg FROM captures c JOIN subjects s USING "
                            "(subject_id) WHERE c.capture_id IN (SELECT walk_id FROM joint_loads) ORDER BY 1").fetchall()
         caps = store.read_file(store.captures_path(derived)).set_index("capture_id")
-        subjects = store.fitted_subjects(derived)
         ik, ids, stop, converged = [], [], [], []
         for cid, sid, mass in rows:
             folder, name = derived / export.folder(sid), store.safe_name(cid)
             ours, theirs = opensim_tools.run_ik(folder, name)
             rms = opensim_tools.angle_rms_deg(ours, theirs)
-            row, sub = {"capture_id": cid, **caps.loc[cid].to_dict()}, subjects[sid]
-            model = human.load_urdf(derived / sub["model_path"])
-            mk = store.read(derived, "markers", row["dataset"], cid)
-            opts = joint_angles.KinematicsOptions()
-            # the problem as the kinematics stage posed it: this benchmark ran it with the defaults
-            assert runner.options_of(derived, "kinematics", cid) == store.as_json(asdict(opts)), cid
-            problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), opts,
-                                              **kinematics.marker_inputs(row, sub, mk))
+            model, problem = opensim_tools.ik_problem(derived, {"capture_id": cid, **caps.loc[cid].to_dict()})
             accuracy = opensim_tools.ik_accuracy(folder, name)
             stopped = opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy)
             r, r_ours = opensim_tools.angle_rms_deg(theirs, stopped), opensim_tools.angle_rms_deg(ours, stopped)

@@ -223,6 +223,24 @@ def ik_accuracy(folder: Path, capture: str) -> float:
     return float(ET.parse(folder / f"{capture}_ik_setup.xml").getroot().findtext(".//accuracy"))
 
 
+def ik_problem(derived: Path, row: dict):
+    """(the subject's model, joint_angles.ik_problem) of a capture (its ``captures`` row) as the
+    kinematics stage posed it: asserted to have run with the default options, which the problem
+    is rebuilt with."""
+    from dataclasses import asdict
+
+    from pipeline import store
+    from pipeline.core import joint_angles
+    from pipeline.stages import kinematics, runner
+    cid, sub = row["capture_id"], store.fitted_subjects(derived)[row["subject_id"]]
+    opts = joint_angles.KinematicsOptions()
+    assert runner.options_of(derived, "kinematics", cid) == store.as_json(asdict(opts)), f"{cid} ran with other options"
+    model = human.load_urdf(derived / sub["model_path"])
+    mk = store.read(derived, "markers", row["dataset"], cid)
+    return model, joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), opts,
+                                          **kinematics.marker_inputs(row, sub, mk))
+
+
 def lbfgsb_sweep(model, problem, ours: pd.DataFrame, accuracy: float, ftol: float = FTOL_SIMBODY) -> pd.DataFrame:
     """Our IK's cost minimised frame by frame as Simbody's Assembler tracks a motion for
     OpenSim's InverseKinematicsSolver.

@@ -261,21 +261,13 @@ def test_opensim_s_arms_are_where_its_optimiser_stops_and_converged_it_finds_our
     0.46 at most). Run on to convergence (ftol 1e-12), the same
     optimiser finds ours: every coordinate within 0.3 deg (measured 0.20, the left inversion;
     the arms 0.15)."""
-    from dataclasses import asdict
-
     import opensim_tools
 
     from pipeline import store
-    from pipeline.core import joint_angles
-    from pipeline.stages import export, kinematics, runner
+    from pipeline.stages import export
     derived, row, ours, theirs = stair_ik
-    cid, sub = row["capture_id"], store.fitted_subjects(derived)[row["subject_id"]]
-    opts = joint_angles.KinematicsOptions()
-    assert runner.options_of(derived, "kinematics", cid) == store.as_json(asdict(opts)), "the sample ran with other options"
-    model = human.load_urdf(derived / sub["model_path"])
-    mk = store.read(derived, "markers", row["dataset"], cid)
-    problem = joint_angles.ik_problem(model, mk, float(row["point_rate_hz"]), opts, **kinematics.marker_inputs(row, sub, mk))
-    accuracy = opensim_tools.ik_accuracy(derived / export.folder(row["subject_id"]), store.safe_name(cid))
+    model, problem = opensim_tools.ik_problem(derived, row)
+    accuracy = opensim_tools.ik_accuracy(derived / export.folder(row["subject_id"]), store.safe_name(row["capture_id"]))
     apart = opensim_tools.angle_rms_deg(ours, theirs)
     stopped = opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy)
     to_opensim, to_ours = opensim_tools.angle_rms_deg(theirs, stopped), opensim_tools.angle_rms_deg(ours, stopped)
