@@ -1,8 +1,13 @@
-"""Throughput of `gaitware all` (issue 10): the sample's walk replicated to N captures of one
-subject (BENCH_SCALE_CAPTURES, default 200), run from scratch with 1 and 2 local workers and on a
-2-worker dask LocalCluster (each 2-worker setting twice, local-dask-dask-local, their mean
-counts); captures per minute, frames per second end to end, the speed-up and the largest
-worker's peak memory (and the largest of every process the run started). Prints `bench: name = value unit` lines.
+"""Throughput of `gaitware all` (issue 10, issue 27): the sample's walk replicated to N captures
+of one subject (BENCH_SCALE_CAPTURES, default 200), run from scratch on one worker (with its
+profile) and on two local workers; then the 2-worker dask LocalCluster against the local pool in
+adjacent pairs on the first BENCH_SCALE_PAIR_CAPTURES (default 100), in the order local-dask,
+dask-local, local-dask, the median pair's ratio counting. This machine's speed drifts by 10-30 %
+within minutes (stop 48: two such pairs of 200 captures, 1.27 and 0.94), so a pair is only
+compared with its neighbour. Captures per minute, frames per second end to end, the speed-up,
+the per-capture cost of each stage's second half of units against its first (flat: the cost does
+not grow with the run) and the hours 10,000 captures take at it, and the largest worker's peak
+memory (and the largest of every process the run started). Prints `bench: name = value unit` lines.
 """
 import os
 import re
@@ -18,13 +23,14 @@ import numpy as np
 from common import ROOT
 
 N = int(os.environ.get("BENCH_SCALE_CAPTURES", "200"))
+N_PAIR = min(N, int(os.environ.get("BENCH_SCALE_PAIR_CAPTURES", "100")))
 PROFILE = []
 
 
-def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float]:
+def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float, str]:
     """(wall s, the largest worker's peak RSS MB as the progress lines report it, the largest
-    peak RSS MB among every process the run started) of one `gaitware all`; with --profile among
-    ``extra``, its run_profile is kept as PROFILE."""
+    peak RSS MB among every process the run started, the progress lines) of one `gaitware all`;
+    with --profile among ``extra``, its run_profile is kept as PROFILE."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-m", "pipeline", "all", "--raw", str(raw), "--derived", str(derived),
@@ -37,34 +43,57 @@ def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float]:
         import pandas as pd
         PROFILE.append(pd.read_parquet(derived / "tables" / "run_profile" / "run_profile.parquet"))
     peak = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024.0
-    return wall, worker, peak
+    shutil.rmtree(derived)
+    return wall, worker, peak, out.stderr
+
+
+def halves(progress: str, least: int) -> float:
+    """The seconds a unit took in the second half of each stage's units against the first, over
+    the stages of ``least`` units or more (not the run's few walks of one subject), from a run's progress lines (``[stage] done/n ...,
+    Xs elapsed``): 1 when the per-capture cost is flat. The second half holds each stage's tail,
+    where one worker waits for the other's last unit."""
+    last: dict[str, list] = {}
+    for stage, done, n, el in re.findall(r"^\[(\w+)\] (\d+)/(\d+) \w+, \d+ failed, ([\d.]+)s elapsed", progress, re.M):
+        last.setdefault(stage, []).append((int(done), int(n), float(el)))
+    first_s = first_n = second_s = second_n = 0.0
+    for lines in last.values():
+        n = lines[-1][1]
+        if n < least:
+            continue
+        done, _, el = next(x for x in lines if x[0] >= n / 2)
+        first_s, first_n = first_s + el, first_n + done
+        second_s, second_n = second_s + lines[-1][2] - el, second_n + n - done
+    return (second_s / second_n) / (first_s / first_n)
 
 
 def main():
     with tempfile.TemporaryDirectory() as tmp:
-        raw = Path(tmp) / "raw"
-        sub = raw / "pycgm" / "subject01"
-        sub.mkdir(parents=True)
+        raw, raw_pair = Path(tmp) / "raw", Path(tmp) / "raw_pair"
         src = ROOT / "raw" / "pycgm" / "subject01"
-        shutil.copy(src / "Static_trial.c3d", sub)
-        for i in range(N):
-            os.link(src / "Movement_trial.c3d", sub / f"Movement_{i:04d}.c3d")
-        frames = 323 * N
+        for folder, n in ((raw, N), (raw_pair, N_PAIR)):
+            sub = folder / "pycgm" / "subject01"
+            sub.mkdir(parents=True)
+            shutil.copy(src / "Static_trial.c3d", sub)
+            for i in range(n):
+                os.link(src / "Movement_trial.c3d", sub / f"Movement_{i:04d}.c3d")
         walls, workers, peaks = {}, [], []
-        # the 2-worker runs in the order local, dask, dask, local: the machine's speed drifts by
-        # minutes (10-15 % between the two local runs), and the ratio of the sums cancels a
-        # linear drift
-        runs = (("1w", ["-j", "1", "--profile"]), ("2w", ["-j", "2"]), ("dask", ["-j", "2", "--executor", "dask"]),
-                ("dask", ["-j", "2", "--executor", "dask"]), ("2w", ["-j", "2"]))
-        for k, (name, extra) in enumerate(runs):
-            wall, worker, peak = run(raw, Path(tmp) / f"derived_{k}", *extra)
-            shutil.rmtree(Path(tmp) / f"derived_{k}")
+
+        def timed(name, folder, n, extra):
+            wall, worker, peak, progress = run(folder, Path(tmp) / "derived", *extra)
             walls.setdefault(name, []).append(wall)
             workers.append(worker)
             peaks.append(peak)
-            print(f"  {name}: {N} captures in {wall:.1f} s ({N / wall * 60:.1f} captures/min, {frames / wall:.0f} "
+            print(f"  {name}: {n} captures in {wall:.1f} s ({n / wall * 60:.1f} captures/min, {323 * n / wall:.0f} "
                   f"frames/s), largest worker {worker:.0f} MB, largest process so far {peak:.0f} MB", flush=True)
-    w1, w2, wd = walls["1w"][0], float(np.mean(walls["2w"])), float(np.mean(walls["dask"]))
+            return progress
+
+        timed("1w", raw, N, ["-j", "1", "--profile"])
+        flat = halves(timed("2w", raw, N, ["-j", "2"]), least=max(2, N // 2))
+        for name in ("local", "dask", "dask", "local", "local", "dask"):
+            timed(name, raw_pair, N_PAIR, ["-j", "2"] + (["--executor", "dask"] if name == "dask" else []))
+    frames = 323 * N
+    w1, w2 = walls["1w"][0], walls["2w"][0]
+    pairs = [d / loc for d, loc in zip(walls["dask"], walls["local"])]
     print(f"bench: make_all_captures = {N}")
     print(f"bench: make_all_captures_per_min = {N / w2 * 60:.1f} captures/min")
     print(f"bench: make_all_frames_per_s = {frames / w2:.0f} frames/s")
@@ -75,7 +104,12 @@ def main():
         print(f"bench: stage_{stage}_ms_per_capture = {g.per_capture_ms.sum():.0f} ms "
               f"({', '.join(f'{r.part} {r.per_capture_ms:.0f}' for r in g.itertuples() if r.per_capture_ms >= 0.5)})")
     print(f"bench: parallel_speedup_2w = {w1 / w2:.2f} x")
-    print(f"bench: dask_vs_local_ratio = {wd / w2:.2f} x")
+    print(f"bench: make_all_second_half_vs_first_2w = {flat:.2f} x  (per capture, each stage's second half of "
+          f"units against its first; 1: flat)")
+    print(f"bench: make_all_projected_h_10000_1w = {w1 / N * 10_000 / 3600:.1f} h")
+    print(f"bench: make_all_projected_h_10000_2w = {w2 / N * 10_000 / 3600:.1f} h")
+    print(f"bench: dask_vs_local_ratio = {float(np.median(pairs)):.2f} x  (median of {len(pairs)} adjacent pairs of "
+          f"{N_PAIR} captures: {', '.join(f'{r:.2f}' for r in pairs)})")
     print(f"bench: peak_rss_mb_per_worker = {max(workers):.0f} MB")
     print(f"bench: peak_rss_mb_any_process = {max(peaks):.0f} MB")
 

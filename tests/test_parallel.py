@@ -61,3 +61,35 @@ def test_workers_write_what_one_process_writes(two_walks, tmp_path, executor, mo
             r = run(work)
             assert r["captures"] == 2 and r["failed"] == 0
     _same(_tables(serial), _tables(work))
+
+
+@pytest.mark.parametrize("n,workers", [(0, 2), (1, 2), (2, 2), (7, 1), (40, 2), (200, 2), (1001, 8)])
+def test_chunks_take_every_unit_once_in_order_large_first_and_single_at_the_end(n, workers):
+    spans = parallel.chunks(n, workers)
+    if not n:
+        assert spans == []
+        return
+    starts, stops = [a for a, _ in spans], [b for _, b in spans]
+    assert starts == [0, *stops[:-1]] and stops[-1] == n
+    sizes = [b - a for a, b in spans]
+    assert all(1 <= s <= parallel.MOST_PER_CHUNK for s in sizes) and sizes == sorted(sizes, reverse=True)
+    if n > 4 * workers:
+        # the last 4 x workers units go one by one: no worker waits on another's chunk at the end
+        assert sizes[-4 * workers:] == [1] * (4 * workers)
+    if n >= 8 * parallel.MOST_PER_CHUNK * workers:
+        assert sizes[0] == parallel.MOST_PER_CHUNK and len(spans) < n / 2
+
+
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_units_in_chunks_come_back_in_their_order_from_every_worker(executor, capsys, monkeypatch):
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+
+    def unit(i):
+        return i, os.getpid()
+
+    with parallel.settings(jobs=2, executor=executor):
+        out = parallel.run_units("t", [(unit, (i,)) for i in range(40)], failed=lambda r: r[0] % 13 == 0)
+    assert [i for i, _ in out] == list(range(40))
+    assert len({pid for _, pid in out}) == 2 and os.getpid() not in {pid for _, pid in out}
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert 1 < len(lines) < 40 and lines[-1].startswith("[t] 40/40 captures, 4 failed")     # one line a chunk

@@ -1,11 +1,12 @@
 """Units of work (one capture of a stage) run over local processes (``-j N``) or a dask.distributed
-cluster (``--executor dask --scheduler ADDRESS``), with a progress line per unit done: units
+cluster (``--executor dask --scheduler ADDRESS``), with a progress line per chunk of units done: units
 done / total, failures so far, elapsed time and the time left.
 
 A unit is a function and its arguments, shipped to the worker with cloudpickle (the stages'
 units are closures over their options); each unit writes its own files atomically and returns
 a small result, so workers share nothing but the DERIVED folder (on a cluster: a shared
-filesystem). The settings are the command line's, set once per run (``settings``).
+filesystem). Units travel in chunks (``chunks``): a task's round trip costs the worker time
+whatever the task does. The settings are the command line's, set once per run (``settings``).
 """
 from __future__ import annotations
 
@@ -85,14 +86,35 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+MOST_PER_CHUNK = 8
+
+
+def chunks(n: int, workers: int) -> list[tuple[int, int]]:
+    """[start, stop) of the chunks ``n`` units travel to ``workers`` workers in: each a quarter of
+    what is left per worker, at most MOST_PER_CHUNK and at least one (guided self-scheduling:
+    large chunks first, single units at the end, so no worker waits long on another's last).
+
+    Measured on this 2-core machine with 540 units of 50 ms CPU: a dask task's round trip idled
+    its worker 2.5 ms more than the local pool's (15.3 s against 13.9; 13.5 ideal)."""
+    out, i = [], 0
+    while i < n:
+        size = max(1, min(MOST_PER_CHUNK, (n - i) // (4 * max(workers, 1))))
+        out.append((i, i + size))
+        i += size
+    return out
+
+
 def _invoke(payload: bytes):
-    """(result, peak MB, the parts it took) of one (label, (function, args)) unit in a worker."""
+    """([results], peak MB, the parts they took) of one (label, [(function, args), ...]) chunk of
+    units in a worker."""
     import cloudpickle
-    label, (fn, args) = cloudpickle.loads(payload)
+    label, units = cloudpickle.loads(payload)
     timing.take()                   # a forked worker starts with a copy of its parent's totals
-    with timing.stage(label), timing.part("kernel"):
-        out = fn(*args)
-    return out, _peak_mb(), timing.take()
+    outs = []
+    for fn, args in units:
+        with timing.stage(label), timing.part("kernel"):
+            outs.append(fn(*args))
+    return outs, _peak_mb(), timing.take()
 
 
 _OPENGL = False       # whether this process has made an OpenGL context (opengl_made)
@@ -108,41 +130,50 @@ def opengl_made() -> None:
 
 
 def run_units(label: str, units: list, failed=lambda result: False, noun: str = "captures") -> list:
-    """Results of units [(function, args), ...] in their order, run with SETTINGS; prints a
-    progress line per unit done (``failed(result)`` says which count as failures), with the
-    largest peak resident set of the processes that ran the units so far. Local workers are
-    forked from this process, unless it has made an OpenGL context (``opengl_made``): then
-    from a clean one (multiprocessing's forkserver: the caller's script needs an ``if __name__
-    == "__main__":`` guard, and each worker imports what its units use)."""
+    """Results of units [(function, args), ...] in their order, run with SETTINGS in ``chunks``;
+    prints a progress line per chunk done (``failed(result)`` says which units count as
+    failures), with the largest peak resident set of the processes that ran the units so far.
+    Local workers are forked from this process, unless it has made an OpenGL context
+    (``opengl_made``): then from a clean one (multiprocessing's forkserver: the caller's script
+    needs an ``if __name__ == "__main__":`` guard, and each worker imports what its units use)."""
     import cloudpickle
     n, results, done, failures, t0, peak = len(units), [None] * len(units), 0, 0, time.monotonic(), 0.0
 
-    def progress(i, out):
+    def progress(start, out):
         nonlocal done, failures, peak
-        results[i], unit_peak, parts = out
+        outs, unit_peak, parts = out
+        results[start:start + len(outs)] = outs
         timing.add(parts)
-        done += 1
-        failures += bool(failed(results[i]))
+        done += len(outs)
+        failures += sum(bool(failed(r)) for r in outs)
         peak = max(peak, unit_peak)
         el = time.monotonic() - t0
         print(f"[{label}] {done}/{n} {noun}, {failures} failed, {el:.1f}s elapsed, eta {el / done * (n - done):.0f}s, "
               f"worker peak {peak:.0f} MB", file=sys.stderr, flush=True)
 
     s = SETTINGS
-    if s.client is not None and n:
-        futures = s.client.map(_invoke, [cloudpickle.dumps((label, u)) for u in units], pure=False)
-        index = {f.key: i for i, f in enumerate(futures)}
-        from distributed import as_completed as dask_completed
-        for f in dask_completed(futures):
-            progress(index[f.key], f.result())
-    elif s.jobs <= 1 or n <= 1:
+    if s.client is None and (s.jobs <= 1 or n <= 1):
         for i, (fn, args) in enumerate(units):
             with timing.stage(label), timing.part("kernel"):
                 out = fn(*args)
-            progress(i, (out, _peak_mb(), {}))
+            progress(i, ([out], _peak_mb(), {}))
+        return results
+    if not n:
+        return results
+    workers = (sum(w["nthreads"] for w in s.client.scheduler_info()["workers"].values()) if s.client is not None
+               else min(s.jobs, n))
+    spans = chunks(n, workers)
+    payloads = [cloudpickle.dumps((label, units[a:b])) for a, b in spans]
+    if s.client is not None:
+        from distributed import as_completed as dask_completed
+        futures = s.client.map(_invoke, payloads, pure=False)
+        start = {f.key: a for f, (a, _) in zip(futures, spans)}
+        # results gathered as they come, not one round trip each (the scheduler shares the cores)
+        for f, out in dask_completed(futures, with_results=True):
+            progress(start[f.key], out)
     else:
-        with ProcessPoolExecutor(min(s.jobs, n), mp_context=mp.get_context("forkserver" if _OPENGL else "fork")) as pool:
-            futures = {pool.submit(_invoke, cloudpickle.dumps((label, u))): i for i, u in enumerate(units)}
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("forkserver" if _OPENGL else "fork")) as pool:
+            futures = {pool.submit(_invoke, p): a for p, (a, _) in zip(payloads, spans)}
             for f in as_completed(futures):
                 progress(futures[f], f.result())
     return results
