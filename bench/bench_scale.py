@@ -49,9 +49,10 @@ def run(raw: Path, derived: Path, *extra) -> tuple[float, float, float, str]:
 
 def halves(progress: str, least: int) -> float:
     """The seconds a unit took in the second half of each stage's units against the first, over
-    the stages of ``least`` units or more (not the run's few walks of one subject), from a run's progress lines (``[stage] done/n ...,
-    Xs elapsed``): 1 when the per-capture cost is flat. The second half holds each stage's tail,
-    where one worker waits for the other's last unit."""
+    the stages of ``least`` units or more (not the run's few walks of one subject), from a run's
+    progress lines (``[stage] done/n ..., Xs elapsed``): 1 when the per-capture cost is flat.
+    The first half holds the workers' start, the second each stage's tail, where one worker
+    waits for the other's last unit."""
     last: dict[str, list] = {}
     for stage, done, n, el in re.findall(r"^\[(\w+)\] (\d+)/(\d+) \w+, \d+ failed, ([\d.]+)s elapsed", progress, re.M):
         last.setdefault(stage, []).append((int(done), int(n), float(el)))

@@ -85,6 +85,8 @@ def test_units_in_chunks_come_back_in_their_order_from_every_worker(executor, ca
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
 
     def unit(i):
+        import time
+        time.sleep(0.02)          # long enough that both workers take chunks
         return i, os.getpid()
 
     with parallel.settings(jobs=2, executor=executor):

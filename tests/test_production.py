@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline import store
-from pipeline.stages import fit, gait, ingest, kinematics
+from pipeline.stages import fit, gait, ingest, kinematics, parallel
 from pipeline.store import catalog
 
 CLI = [sys.executable, "-m", "pipeline"]
@@ -92,7 +92,8 @@ def test_a_killed_run_leaves_readable_tables_and_the_next_completes_it(tmp_path,
 def test_every_stage_on_a_dask_scheduler_writes_what_one_process_writes(tmp_path, uninterrupted):
     """``gaitware all --executor dask --scheduler ADDRESS`` against a running two-worker cluster:
     every per-capture and per-walk unit of every stage ran on the cluster's workers (the scheduler
-    counts them; fit, per subject, stays in the run's own process), and every table equals the one-process run's, row for row."""
+    counts their tasks, one a chunk of units; fit, per subject, stays in the run's own process),
+    and every table equals the one-process run's, row for row."""
     import re
     distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed")
     derived = tmp_path / "derived"
@@ -104,7 +105,7 @@ def test_every_stage_on_a_dask_scheduler_writes_what_one_process_writes(tmp_path
         ran = sum(p.state_counts["memory"] for p in cluster.scheduler.task_prefixes.values())
     units = {m[0]: int(m[1]) for m in re.findall(r"^\[(\w+)\] \d+/(\d+) ", run.stderr, flags=re.M)}
     assert {"ingest", "kinematics", "gait", "dynamics", "stabilize", "synthesize", "retarget", "simulate"} <= set(units)
-    assert ran == sum(n for stage, n in units.items() if stage != "fit")    # fit runs in the run's process
+    assert ran == sum(len(parallel.chunks(n, 2)) for stage, n in units.items() if stage != "fit")    # fit runs in the run's process
     _same_tables(derived, uninterrupted)
 
 

@@ -94,8 +94,9 @@ def chunks(n: int, workers: int) -> list[tuple[int, int]]:
     what is left per worker, at most MOST_PER_CHUNK and at least one (guided self-scheduling:
     large chunks first, single units at the end, so no worker waits long on another's last).
 
-    Measured on this 2-core machine with 540 units of 50 ms CPU: a dask task's round trip idled
-    its worker 2.5 ms more than the local pool's (15.3 s against 13.9; 13.5 ideal)."""
+    Measured on this 2-core machine with 540 units of 50 ms CPU (13.5 s of work a worker), one
+    unit a task: dask's took 15.3 s, the local pool's 13.9, so each of dask's 270 tasks a worker
+    idled it about 5 ms more."""
     out, i = [], 0
     while i < n:
         size = max(1, min(MOST_PER_CHUNK, (n - i) // (4 * max(workers, 1))))
