@@ -23,6 +23,7 @@ import numpy as np
 from common import ROOT
 
 N = int(os.environ.get("BENCH_SCALE_CAPTURES", "200"))
+FRAMES = 323                  # the sample walk's frames
 N_PAIR = min(N, int(os.environ.get("BENCH_SCALE_PAIR_CAPTURES", "100")))
 PROFILE = []
 
@@ -84,7 +85,7 @@ def main():
             walls.setdefault(name, []).append(wall)
             workers.append(worker)
             peaks.append(peak)
-            print(f"  {name}: {n} captures in {wall:.1f} s ({n / wall * 60:.1f} captures/min, {323 * n / wall:.0f} "
+            print(f"  {name}: {n} captures in {wall:.1f} s ({n / wall * 60:.1f} captures/min, {FRAMES * n / wall:.0f} "
                   f"frames/s), largest worker {worker:.0f} MB, largest process so far {peak:.0f} MB", flush=True)
             return progress
 
@@ -92,7 +93,7 @@ def main():
         flat = halves(timed("2w", raw, N, ["-j", "2"]), least=max(2, N // 2))
         for name in ("local", "dask", "dask", "local", "local", "dask"):
             timed(name, raw_pair, N_PAIR, ["-j", "2"] + (["--executor", "dask"] if name == "dask" else []))
-    frames = 323 * N
+    frames = FRAMES * N
     w1, w2 = walls["1w"][0], walls["2w"][0]
     pairs = [d / loc for d, loc in zip(walls["dask"], walls["local"])]
     print(f"bench: make_all_captures = {N}")

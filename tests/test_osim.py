@@ -277,7 +277,8 @@ def test_opensim_s_arms_are_where_its_optimiser_stops_and_converged_it_finds_our
         c: (apart[c], to_opensim[c], to_ours[c]) for c in far}
     converged = opensim_tools.lbfgsb_sweep(model, problem, ours, accuracy, ftol=1e-12)
     assert max(opensim_tools.angle_rms_deg(ours, converged).values()) < 0.3
-    assert all(opensim_tools.angle_rms_deg(theirs, converged)[c] > to_opensim[c] for c in far)
+    converged_to_opensim = opensim_tools.angle_rms_deg(theirs, converged)
+    assert all(converged_to_opensim[c] > to_opensim[c] for c in far)
 
 
 def test_opensim_inverse_dynamics_reproduces_our_leg_torques_in_stance(exported, id_runs):

@@ -105,16 +105,19 @@ def chunks(n: int, workers: int) -> list[tuple[int, int]]:
     return out
 
 
+def _run(label: str, fn, args):
+    """One unit, its time counted as stage ``label``'s kernel (pipeline.io.timing)."""
+    with timing.stage(label), timing.part("kernel"):
+        return fn(*args)
+
+
 def _invoke(payload: bytes):
     """([results], peak MB, the parts they took) of one (label, [(function, args), ...]) chunk of
     units in a worker."""
     import cloudpickle
     label, units = cloudpickle.loads(payload)
     timing.take()                   # a forked worker starts with a copy of its parent's totals
-    outs = []
-    for fn, args in units:
-        with timing.stage(label), timing.part("kernel"):
-            outs.append(fn(*args))
+    outs = [_run(label, fn, args) for fn, args in units]
     return outs, _peak_mb(), timing.take()
 
 
@@ -155,9 +158,7 @@ def run_units(label: str, units: list, failed=lambda result: False, noun: str = 
     s = SETTINGS
     if s.client is None and (s.jobs <= 1 or n <= 1):
         for i, (fn, args) in enumerate(units):
-            with timing.stage(label), timing.part("kernel"):
-                out = fn(*args)
-            progress(i, ([out], _peak_mb(), {}))
+            progress(i, ([_run(label, fn, args)], _peak_mb(), {}))
         return results
     if not n:
         return results
