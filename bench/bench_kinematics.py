@@ -6,6 +6,7 @@ Prints `bench: name = value unit` lines. One core: BLAS threads are pinned to 1.
 import json
 import os
 import sys
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -89,9 +90,38 @@ def plugingait_walk(cal_name, motion_name):
     return human.build_model(cal.body), ms, g, markers
 
 
+# the Pinocchio calls of an IK iteration (pipeline/core/ik.py): what a compiled solver costs at least
+PINOCCHIO_CALLS = ("computeJointJacobians", "forwardKinematics", "integrate", "difference")
+
+
+def pinocchio_seconds(run) -> tuple[float, int]:
+    """(seconds inside Pinocchio's PINOCCHIO_CALLS during ``run()``, their count): each call timed
+    where it is made, so an upper bound (the timer's own cost is counted as Pinocchio's)."""
+    import pinocchio as pin
+    spent, calls, real = [0.0], [0], {name: getattr(pin, name) for name in PINOCCHIO_CALLS}
+
+    def timed(fn):
+        def call(*args):
+            t0 = time.perf_counter()
+            out = fn(*args)
+            spent[0] += time.perf_counter() - t0
+            calls[0] += 1
+            return out
+        return call
+    for name, fn in real.items():
+        setattr(pin, name, timed(fn))
+    try:
+        run()
+    finally:
+        for name, fn in real.items():
+            setattr(pin, name, fn)
+    return spent[0], calls[0]
+
+
 def ours_on_plugingait():
-    """(frames/s on the full-body walk FlatFoot-Full, its tracked markers, marker RMS per motion
-    trial: every Plug-in Gait motion trial of ../shared/data/plugingait/, with its calibration)."""
+    """((frames/s, tracked markers, us a frame, us a frame inside Pinocchio, Pinocchio calls a
+    frame, iterations a frame) on the full-body walk FlatFoot-Full, marker RMS per motion trial):
+    every Plug-in Gait motion trial of ../shared/data/plugingait/, with its calibration."""
     rms, speed = {}, None
     motions = sorted(p.stem for p in (SHARED / "plugingait").glob("*Motion*.c3d"))
     motions.sort(key=lambda m: m != "PiG_Motion-FlatFoot-Full")      # the speed is timed on the first
@@ -101,18 +131,23 @@ def ours_on_plugingait():
         run = lambda: joint_angles.solve_capture(model, markers, g.point_rate, untracked=untracked)  # noqa: E731
         if speed is None:
             dt, sol = best_of(run, 10)
-            speed = (len(sol["frames"]) / dt, int(sol["tracked"].sum()))
+            pin_s, pin_calls = pinocchio_seconds(run)
+            speed = (len(sol["frames"]) / dt, int(sol["tracked"].sum()), 1e6 * dt / len(sol["frames"]),
+                     1e6 * pin_s / len(sol["frames"]), pin_calls / len(sol["frames"]), float(np.mean(sol["iterations"])))
         else:
             sol = run()
         r = sol["residuals"][:, sol["tracked"]]
         rms[motion_name] = float(np.sqrt(np.nanmean(r ** 2)))
-    return speed[0], speed[1], rms
+    return speed, rms
 
 
 def main():
-    fps_pig, n_markers, rms_pig = ours_on_plugingait()
+    (fps_pig, n_markers, us_frame, us_pin, calls, iters), rms_pig = ours_on_plugingait()
     print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} tracked markers, "
           f"35-DOF model, filter included, one core)")
+    print(f"bench: ik_us_per_frame = {us_frame:.0f} us  ({iters:.2f} iterations a frame)")
+    print(f"bench: ik_pinocchio_us_per_frame = {us_pin:.0f} us  ({calls:.1f} calls a frame, timed where made: "
+          "the rest is NumPy and Python between them)")
     for name, r in rms_pig.items():
         print(f"  {name}: marker RMS {r * 1000:.2f} mm")
     print(f"bench: ik_plugingait_marker_rms_mm = {np.mean(list(rms_pig.values())) * 1000:.2f} mm  "

@@ -64,6 +64,27 @@ def test_walks_reads_a_rewritten_file_again_and_gives_each_caller_its_own_record
     assert [r["walk_id"] for r in now] == ids + [r["walk_id"] for r in again]
 
 
+def test_read_shared_reads_a_file_once_until_it_is_rewritten_and_gives_each_caller_its_own_frame(tmp_path, monkeypatch):
+    """``store.read_shared`` (the captures table and the subjects' rows, which every walk's unit
+    reads whole) reads a file once while it is unchanged: three calls, one read; a caller's edit
+    of its frame reaches no other caller; a rewrite of the same size with new values is read
+    again."""
+    path = tmp_path / "captures.parquet"
+    store.write_parquet(path, pa.table({"capture_id": ["a", "b"], "x_m": [1.0, 2.0]}))
+    reads = []
+    real = store.read_file
+    monkeypatch.setattr(store, "read_file", lambda p, columns=None: reads.append(p) or real(p, columns))
+    first = store.read_shared(path)
+    first.loc[0, "x_m"] = 99.0
+    first["extra"] = 1
+    again = store.read_shared(path)
+    assert list(again["x_m"]) == [1.0, 2.0] and "extra" not in again
+    store.read_shared(path)
+    assert reads == [path]
+    store.write_parquet(path, pa.table({"capture_id": ["a", "b"], "x_m": [3.0, 4.0]}))
+    assert list(store.read_shared(path)["x_m"]) == [3.0, 4.0] and reads == [path, path]
+
+
 def test_batches_are_written_in_row_groups_of_the_set_size_whatever_the_batches(tmp_path, monkeypatch):
     """``write_parquet_batches`` (compaction's writer, one row group in memory; ``write_parquet``
     is it over a table's batches) writes the rows it is given, in order, in row groups of

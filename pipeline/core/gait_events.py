@@ -126,9 +126,10 @@ def foot_points(model, Q: np.ndarray) -> dict:
     ids = {(s, p): model.getFrameId(f"foot_{sides.LETTER[s]}_{p}") for s in sides.LETTER for p in ("heel", "toe")}
     out = {s: {p: np.zeros((len(Q), 3)) for p in ("heel", "toe")} for s in sides.LETTER}
     for i, q in enumerate(Q):
-        pin.framesForwardKinematics(model, data, q)
+        # the four sole frames only: a digital human carries a frame per marker too
+        pin.forwardKinematics(model, data, q)
         for (s, p), f in ids.items():
-            out[s][p][i] = data.oMf[f].translation
+            out[s][p][i] = pin.updateFramePlacement(model, data, f).translation
     return out
 
 

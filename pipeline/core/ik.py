@@ -11,14 +11,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
+# LAPACK's Cholesky directly, bound once: these 35 x 35 solves run several times a frame, and an
+# import inside them cost 1.4 us a call (about 4 % of a frame)
+from scipy.linalg.lapack import dpotrf, dpotrs
+
 # the rows [I, -[p]x] of each marker's 3 x 6 map from a spatial velocity to its own, flattened:
 # where the ones go, and which of p's coordinates fills each cross-product cell, with its sign
-_ONES = [0, 7, 14]
-_CROSS = [4, 5, 9, 11, 15, 16]
-_CROSS_OF = [2, 1, 2, 0, 1, 0]
+_ONES = np.array([0, 7, 14])
+_CROSS = np.array([4, 5, 9, 11, 15, 16])
+_CROSS_OF = np.array([2, 1, 2, 0, 1, 0])
 _CROSS_SIGN = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
 
 
@@ -157,18 +162,26 @@ def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: boo
         pin.forwardKinematics(model, data, q)
     if p is None:
         oMi = data.oMi.tolist()        # one conversion: indexing data.oMi converts per call
-        T = np.array([oMi[j].homogeneous for j in mm.joints])     # the markers' joints only
-        p = np.einsum("mij,mj->mi", T[mm.slot, :3, :3], mm.offset) + T[mm.slot, :3, 3]
+        T = np.array([oMi[j].homogeneous for j in mm.joints])[mm.slot]     # the markers' joints only
+        p = np.einsum("mij,mj->mi", T[:, :3, :3], mm.offset) + T[:, :3, 3]
     if not jac:
         return p, None
     # velocity of a point p fixed to the body: v0 + w x p = [I, -[p]x] (v0, w), from the
     # world-frame spatial Jacobian; one product for every marker
-    S = np.zeros((len(p), 18))
-    S[:, _ONES] = 1.0
+    S = _identity_rows(len(p)).copy()
     S[:, _CROSS] = p[:, _CROSS_OF] * _CROSS_SIGN
     J = S.reshape(-1, 6) @ data.J
     J *= mm.mask
     return p, J.reshape(len(p), 3, -1)
+
+
+@lru_cache(maxsize=8)
+def _identity_rows(n: int) -> np.ndarray:
+    """(n, 18): each row a marker's [I, 0], flattened (the cross-product cells left to fill)."""
+    S = np.zeros((n, 18))
+    S[:, _ONES] = 1.0
+    S.flags.writeable = False          # shared: a caller copies it
+    return S
 
 
 def kabsch(local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -290,9 +303,8 @@ def _factor(A: np.ndarray, lam: float) -> np.ndarray:
     On OpenSim's gait2354 walk, whose one fitted head marker sits near the neck's axis (its
     rotation's stiffness 1.6e-5 against a median of 0.55; the base's position's is about 60),
     the neck's rotation swung from bound to bound (160 deg) in single steps without it."""
-    from scipy.linalg.lapack import dpotrf
     D = A.copy()
-    d = np.einsum("ii->i", D)
+    d = D.reshape(-1)[::len(D) + 1]        # a view of the diagonal
     d += lam * (d + 1.0) + STEP_FLOOR
     c, info = dpotrf(D, lower=1, clean=0, overwrite_a=1)
     if info != 0:
@@ -300,22 +312,22 @@ def _factor(A: np.ndarray, lam: float) -> np.ndarray:
     return c
 
 
-def _normal_factor(Jf: np.ndarray, w: np.ndarray, mu: np.ndarray, lam: float) -> np.ndarray:
+def _normal_factor(Jf: np.ndarray, root_w: np.ndarray, mu: np.ndarray, lam: float) -> np.ndarray:
     """``_factor`` of the normal equations J^T W J + diag(mu) of the (3M, nv) Jacobian ``Jf``,
-    the weights ``w`` (3M,) and the priors ``mu`` (nv,)."""
-    Jw = Jf * np.sqrt(w)[:, None]
+    the weights' square roots ``root_w`` (3M, 1) and the priors ``mu`` (nv,)."""
+    Jw = Jf * root_w
     A = Jw.T @ Jw                  # one operand twice: numpy's symmetric product (BLAS syrk)
-    A.flat[::len(mu) + 1] += mu
+    A.reshape(-1)[::len(mu) + 1] += mu
     return _factor(A, lam)
 
 
 def _tried(model, data, mm: MarkerModel, q: np.ndarray, dq: np.ndarray, y: np.ndarray, w: np.ndarray,
-           mu_q: np.ndarray) -> tuple:
+           mu_q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple:
     """(q', p', r', cost'): the step ``dq`` from ``q``, its joint angles clipped to their
-    bounds, and its markers' positions (M, 3), residuals (3M,) and cost against ``y``."""
+    bounds ``lo``, ``hi``, and its markers' positions (M, 3), residuals (3M,) and cost against ``y``."""
     import pinocchio as pin
     qn = pin.integrate(model, q, dq)
-    np.minimum(np.maximum(qn[7:], model.lowerPositionLimit[7:], out=qn[7:]), model.upperPositionLimit[7:], out=qn[7:])
+    np.minimum(np.maximum(qn[7:], lo, out=qn[7:]), hi, out=qn[7:])
     pn = positions_and_jacobian(model, data, mm, qn, jac=False)[0]
     rn = (y - pn).ravel()
     return qn, pn, rn, float(rn @ (w * rn) + (mu_q * qn[7:]) @ qn[7:])
@@ -340,7 +352,6 @@ def _step(factor: np.ndarray, g: np.ndarray, q_joints: np.ndarray, lo: np.ndarra
 
 
 def _solve(c: np.ndarray, g: np.ndarray) -> np.ndarray:
-    from scipy.linalg.lapack import dpotrs
     return dpotrs(c, g, lower=1)[0]
 
 
@@ -381,7 +392,7 @@ def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: 
     (nv,) ndarray
         The step, 0 for every angle held.
     """
-    on = np.flatnonzero((q_joints <= lo) | (q_joints >= hi))
+    on = np.nonzero((q_joints <= lo) | (q_joints >= hi))[0]
     if not on.size:
         return dq
     # the few angles on a bound in Python: a frame's steps call this a few times (measured:
@@ -414,7 +425,6 @@ def held_at_bounds(factor: np.ndarray, g: np.ndarray, dq: np.ndarray, q_joints: 
 
 def _held_step(factor: np.ndarray, free: np.ndarray, held: list, cache: dict | None):
     """(step, multipliers of the held DOFs ``held``, sorted) of ``held_at_bounds``, or None."""
-    from scipy.linalg.lapack import dpotrf
     key = tuple(held)
     if len(held) == 1:
         # one angle held (a wrist or an ankle on its bound, the common case): scalars, not
@@ -525,6 +535,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     """
     seen = np.isfinite(target).all(axis=1)
     w = np.repeat(weights * seen, 3)
+    root_w = np.sqrt(w)[:, None]
     lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
     y = np.where(seen[:, None], target, 0.0)
     mu = np.zeros(model.nv) if prior is None else np.asarray(prior, float)
@@ -541,7 +552,7 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
     # hip's rotation). So each step lands with the Jacobian at its q made (the one the next step's
     # gradient needs, or the next frame holds), and the frame ends only on a step made with it
     exact = J_q is not None
-    factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
+    factor, held_cache = _normal_factor(Jf, root_w, mu, lam), {}
     for it in range(1, max_iter + 1):
         g = Jf.T @ (w * r)
         g[6:] -= mu_q * q[7:]
@@ -552,9 +563,9 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             if not fresh:
                 # the held factor's step from the gradient at q is not small: Gauss-Newton proper
                 fresh = True
-                factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
+                factor, held_cache = _normal_factor(Jf, root_w, mu, lam), {}
                 dq = _step(factor, g, q[7:], lo, hi, held_cache, hold_bounds)
-        qn, pn, rn, cn = _tried(model, data, mm, q, dq, y, w, mu_q)
+        qn, pn, rn, cn = _tried(model, data, mm, q, dq, y, w, mu_q, lo, hi)
         if cn <= cost:
             done = math.sqrt(dq @ dq) < tol or (cost - cn <= 1e-14 + rel_tol * cost and _turns_little(q[7:], dq, lo, hi, angle_tol))
             q, p, r, cost = qn, pn, rn, cn
@@ -580,11 +591,12 @@ def solve_frame(model, data, mm: MarkerModel, target: np.ndarray, q: np.ndarray,
             exact = True
         J = J_q
         Jf = J.reshape(-1, model.nv)
-        factor, held_cache = _normal_factor(Jf, w, mu, lam), {}
+        factor, held_cache = _normal_factor(Jf, root_w, mu, lam), {}
     if J_q is None:
         _, J_q = positions_and_jacobian(model, data, mm, q, p=p)
     J = J_q                                                     # for the next frame to hold
-    res = np.where(seen, np.linalg.norm(target - p, axis=1), np.nan)
+    d = target - p
+    res = np.where(seen, np.sqrt(np.add.reduce(d * d, axis=1)), np.nan)     # np.linalg.norm's sum, without its checks
     return q, res, it, (p, J)
 
 
@@ -650,7 +662,8 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
     # fitted as its centroid) places no segment at a start either: on OpenSim's gait2354 walk,
     # whose setup weighs no arm marker and one head marker, each restart turned the arms to
     # those markers (steps of 13 deg)
-    fitted = np.where((weights > 0)[None, :, None], targets, np.nan)
+    fit = weights > 0
+    fitted = np.where(fit[None, :, None], targets, np.nan)
     last_try = -10
     for i in range(n):
         if not any_seen[i]:
@@ -677,7 +690,7 @@ def solve(model, mm: MarkerModel, targets: np.ndarray, weights: np.ndarray | Non
             again[7:][on] = (lo[on] + hi[on]) / 2
             tries = first_iter
         # at most every tenth frame: some marker may always sit that far off (a wand, a toe)
-        elif not first and i - last_try >= 10 and np.nanmax(res[i][weights > 0], initial=0.0) > recover_m:
+        elif not first and i - last_try >= 10 and np.fmax.reduce(res[i][fit], initial=0.0) > recover_m:
             last_try, again, tries = i, initial_pose(model, mm, fitted[i]), 20
         if again is not None:        # solved again from there, the better fit kept
             alt = solve_frame(model, mm=mm, data=data, target=targets[i], q=again, weights=weights,

@@ -200,7 +200,7 @@ def from_capture(model, b: bp.Biped, spec: WalkSpec, kind: str, src_model, rate:
 def capture_source(derived: Path, cid: str) -> tuple:
     """(the capture's subject's model, its captures row, its subjects row)."""
     from pipeline import store
-    caps = store.read_file(store.captures_path(derived))
+    caps = store.read_shared(store.captures_path(derived))
     row = caps[caps.capture_id == cid]
     if row.empty:
         raise ValueError(f"--from {cid}: no such capture (see SELECT capture_id FROM captures)")

@@ -223,9 +223,31 @@ def _arrow(path: Path, columns: list[str] | None = None) -> pa.Table:
         return f.read(columns=columns)
 
 
+# a file every unit reads whole (the captures table, the subjects' rows) -> (its identity, its
+# frame): read again only when it changed
+_SHARED: dict[Path, tuple[tuple, pd.DataFrame]] = {}
+
+
+def read_shared(path: Path) -> pd.DataFrame:
+    """``read_file`` of a file that every unit of a run reads whole (the captures table, the
+    subjects' rows), read again only when it has changed since this process last read it (its
+    identity: a write is a rename, a new inode). Each caller gets a copy of its own (1.2 ms for
+    10,370 captures), so an edit reaches no other caller.
+
+    At 10,370 captures the captures table took 342 ms to read (by hand, on this machine), and each
+    walk read it twice (retargeting, the physics replay): 0.7 s a capture, growing with the
+    archive."""
+    path = Path(path)
+    now = _identity(path)
+    held = _SHARED.get(path)
+    if held is None or held[0] != now:
+        held = _SHARED[path] = (now, read_file(path))
+    return held[1].copy()
+
+
 def fitted_subjects(derived: Path) -> dict:
     files = list(table_dir(derived, "subjects").rglob("*.parquet"))
-    return {r["subject_id"]: r for p in files for r in read_file(p).to_dict("records") if r["status"] == "ok"}
+    return {r["subject_id"]: r for p in files for r in read_shared(p).to_dict("records") if r["status"] == "ok"}
 
 
 # a walks file -> (its identity, its records): a run reads the whole walks table at three stages,
