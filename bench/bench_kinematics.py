@@ -131,7 +131,7 @@ def ours_on_plugingait():
         run = lambda: joint_angles.solve_capture(model, markers, g.point_rate, untracked=untracked)  # noqa: E731
         if speed is None:
             dt, sol = best_of(run, 10)
-            pin_s, pin_calls = pinocchio_seconds(run)
+            pin_s, pin_calls = min(pinocchio_seconds(run) for _ in range(3))
             speed = (len(sol["frames"]) / dt, int(sol["tracked"].sum()), 1e6 * dt / len(sol["frames"]),
                      1e6 * pin_s / len(sol["frames"]), pin_calls / len(sol["frames"]), float(np.mean(sol["iterations"])))
         else:
@@ -146,8 +146,9 @@ def main():
     print(f"bench: ik_frames_per_s = {fps_pig:.0f} frames/s  (Plug-in Gait full body, {n_markers} tracked markers, "
           f"35-DOF model, filter included, one core)")
     print(f"bench: ik_us_per_frame = {us_frame:.0f} us  ({iters:.2f} iterations a frame)")
-    print(f"bench: ik_pinocchio_us_per_frame = {us_pin:.0f} us  ({calls:.1f} calls a frame, timed where made: "
-          "the rest is NumPy and Python between them)")
+    print(f"bench: ik_pinocchio_us_per_frame = {us_pin:.0f} us  ({calls:.1f} calls a frame inside Pinocchio, "
+          "timed where made, best of 3; the rest of ik_us_per_frame is Python, NumPy and the bindings' "
+          "conversions between them, and the filter)")
     for name, r in rms_pig.items():
         print(f"  {name}: marker RMS {r * 1000:.2f} mm")
     print(f"bench: ik_plugingait_marker_rms_mm = {np.mean(list(rms_pig.values())) * 1000:.2f} mm  "

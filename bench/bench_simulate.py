@@ -28,10 +28,11 @@ from pipeline.stages import (
 )
 
 PAPER = "h7-4steps-default-dt50ms-paper"
-# MuJoCo's step timers, by what they time (the position stage's four parts, the rest of a step)
+# MuJoCo's step timers, by what they time (the position stage's five parts, then the others);
+# what they leave out of a step (sensors, accelerations, checks) is printed as "other"
 PARTS = {"kinematics": "POS_KINEMATICS", "inertia": "POS_INERTIA", "collision": "POS_COLLISION",
-         "constraint_rows": "POS_MAKE", "velocity": "VELOCITY", "actuation": "ACTUATION",
-         "constraint_solve": "CONSTRAINT", "advance": "ADVANCE"}
+         "constraint_rows": "POS_MAKE", "constraint_project": "POS_PROJECT", "velocity": "VELOCITY",
+         "actuation": "ACTUATION", "constraint_solve": "CONSTRAINT", "advance": "ADVANCE"}
 
 
 def rollout_inputs(run) -> tuple:
@@ -50,8 +51,9 @@ def rollout_inputs(run) -> tuple:
 
 
 def step_parts(model, state0, ctrl) -> tuple[float, dict, float]:
-    """(the rollout's best wall time s of 5, us per physics step of each of PARTS and of the
-    whole step, from MuJoCo's timers in the fastest run, steps): the physics alone, in C."""
+    """(the rollout's best wall time s of 5, us per physics step of each of PARTS, of the rest
+    ("other") and of the whole step, from MuJoCo's timers in the fastest run, steps): the
+    physics alone, in C."""
     best, timers = None, None
     for _ in range(5):
         data = mujoco.MjData(model)          # its timers count this run's steps only
@@ -62,6 +64,7 @@ def step_parts(model, state0, ctrl) -> tuple[float, dict, float]:
             best, timers = secs, data.timer
     step = timers[mujoco.mjtTimer.mjTIMER_STEP]
     us = {name: 1e6 * timers[getattr(mujoco.mjtTimer, f"mjTIMER_{t}")].duration / step.number for name, t in PARTS.items()}
+    us["other"] = 1e6 * step.duration / step.number - sum(us.values())
     us["step"] = 1e6 * step.duration / step.number
     return best, us, step.number
 

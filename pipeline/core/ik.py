@@ -177,7 +177,8 @@ def positions_and_jacobian(model, data, mm: MarkerModel, q: np.ndarray, jac: boo
 
 @lru_cache(maxsize=8)
 def _identity_rows(n: int) -> np.ndarray:
-    """(n, 18): each row a marker's [I, 0], flattened (the cross-product cells left to fill)."""
+    """(n, 18) of n markers: each row the 3 x 6 map [I, 0] from a spatial velocity (m/s, rad/s)
+    to the marker's velocity (m/s), flattened; the cross-product cells are filled per call."""
     S = np.zeros((n, 18))
     S[:, _ONES] = 1.0
     S.flags.writeable = False          # shared: a caller copies it

@@ -107,7 +107,7 @@ def run(derived: Path, name: str, version: str, options: dict, requires: tuple, 
     name is the capture id, or more than one file of a table per capture); ``requires`` are tables
     the capture must have, ``reads`` every table whose content keys the skip."""
     derived = Path(derived).resolve()
-    caps = [r for r in store.read_file(store.captures_path(derived)).to_dict("records")
+    caps = [r for r in store.read_shared(store.captures_path(derived)).to_dict("records")
             if r["status"] == "ok" and r["kind"] == "dynamic"]
     subjects = fitted_subjects(derived)
     no_subject = [r for r in caps if r["subject_id"] not in subjects]

@@ -224,20 +224,31 @@ def _arrow(path: Path, columns: list[str] | None = None) -> pa.Table:
 
 
 # a file every unit reads whole (the captures table, the subjects' rows) -> (its identity, its
-# frame): read again only when it changed
+# frame): read again only when it changed. A few files a run, so nothing is evicted
 _SHARED: dict[Path, tuple[tuple, pd.DataFrame]] = {}
 
 
 def read_shared(path: Path) -> pd.DataFrame:
-    """``read_file`` of a file that every unit of a run reads whole (the captures table, the
-    subjects' rows), read again only when it has changed since this process last read it (its
-    identity: a write is a rename, a new inode). Each caller gets a copy of its own (1.2 ms for
-    10,370 captures), so an edit reaches no other caller.
+    """``read_file`` of a file that every unit of a run reads whole, read again only when it has
+    changed since this process last read it.
 
     At 10,370 captures the captures table took 342 ms to read (by hand, on this machine), and each
     walk read it twice (retargeting, the physics replay): 0.7 s a capture, growing with the
-    archive."""
-    path = Path(path)
+    archive. The file's identity (inode, size, times) tells a change: a write is a rename, so
+    a new inode.
+
+    Parameters
+    ----------
+    path : Path
+        A Parquet file: the captures table, a subjects file.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Its rows, a copy of the caller's own (1.2 ms for 10,370 captures): an edit reaches no
+        other caller.
+    """
+    path = Path(path).absolute()
     now = _identity(path)
     held = _SHARED.get(path)
     if held is None or held[0] != now:
