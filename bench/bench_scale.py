@@ -1,10 +1,12 @@
 """Throughput of `gaitware all` (issue 10, issue 27): the sample's walk replicated to N captures
 of one subject (BENCH_SCALE_CAPTURES, default 200), run from scratch on one worker (with its
-profile) and on two local workers; then the 2-worker dask LocalCluster against the local pool in
-adjacent pairs on the first BENCH_SCALE_PAIR_CAPTURES (default 100), in the order local-dask,
-dask-local, local-dask, the median pair's ratio counting. This machine's speed drifts by 10-30 %
-within minutes (stop 48: two such pairs of 200 captures, 1.27 and 0.94), so a pair is only
-compared with its neighbour. Captures per minute, frames per second end to end, the speed-up,
+profile) and on two local workers; then three triples on BENCH_SCALE_PAIR_CAPTURES (default 100),
+each a run of two local workers between one of one worker and one of a 2-worker dask
+LocalCluster (1w-local-dask, dask-local-1w, 1w-local-dask): the speed-up and dask against the
+local pool are each the median of the three adjacent pairs. This machine's speed drifts by
+10-30 % within minutes (stop 48: two pairs of 200 captures, 1.27 and 0.94; stop 49: the 200
+captures on one worker and then on two gave a speed-up of 1.57, adjacent pairs of 60 by hand
+1.88-2.04), so a run is only compared with its neighbour. Captures per minute, frames per second end to end, the speed-up,
 the per-capture cost of each stage's second half of units against its first (flat: the cost does
 not grow with the run) and the hours 10,000 captures take at it, and the largest worker's peak
 memory (and the largest of every process the run started). Prints `bench: name = value unit` lines.
@@ -91,11 +93,13 @@ def main():
 
         timed("1w", raw, N, ["-j", "1", "--profile"])
         flat = halves(timed("2w", raw, N, ["-j", "2"]), least=max(2, N // 2))
-        for name in ("local", "dask", "dask", "local", "local", "dask"):
-            timed(name, raw_pair, N_PAIR, ["-j", "2"] + (["--executor", "dask"] if name == "dask" else []))
+        for name in ("pair_1w", "local", "dask", "dask", "local", "pair_1w", "pair_1w", "local", "dask"):
+            timed(name, raw_pair, N_PAIR, ["-j", "1"] if name == "pair_1w" else
+                  ["-j", "2"] + (["--executor", "dask"] if name == "dask" else []))
     frames = FRAMES * N
     w1, w2 = walls["1w"][0], walls["2w"][0]
     pairs = [d / loc for d, loc in zip(walls["dask"], walls["local"])]
+    speedups = [one / loc for one, loc in zip(walls["pair_1w"], walls["local"])]
     print(f"bench: make_all_captures = {N}")
     print(f"bench: make_all_captures_per_min = {N / w2 * 60:.1f} captures/min")
     print(f"bench: make_all_frames_per_s = {frames / w2:.0f} frames/s")
@@ -105,7 +109,9 @@ def main():
     for stage, g in prof[prof.stage != "run"].groupby("stage", sort=False):
         print(f"bench: stage_{stage}_ms_per_capture = {g.per_capture_ms.sum():.0f} ms "
               f"({', '.join(f'{r.part} {r.per_capture_ms:.0f}' for r in g.itertuples() if r.per_capture_ms >= 0.5)})")
-    print(f"bench: parallel_speedup_2w = {w1 / w2:.2f} x")
+    print(f"bench: parallel_speedup_2w = {float(np.median(speedups)):.2f} x  (median of {len(speedups)} adjacent pairs "
+          f"of {N_PAIR} captures: {', '.join(f'{r:.2f}' for r in speedups)}; the {N} captures' runs, one after the "
+          f"other: {w1 / w2:.2f})")
     print(f"bench: make_all_second_half_vs_first_2w = {flat:.2f} x  (per capture, each stage's second half of "
           f"units against its first; 1: flat)")
     print(f"bench: make_all_projected_h_10000_1w = {w1 / N * 10_000 / 3600:.1f} h")
