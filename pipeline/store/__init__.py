@@ -245,8 +245,8 @@ def read_shared(path: Path) -> pd.DataFrame:
     Returns
     -------
     pandas.DataFrame
-        Its rows, a copy of the caller's own (1.2 ms for 10,370 captures): an edit reaches no
-        other caller.
+        Its rows. Each caller gets its own copy (by hand, 1.2 ms for 10,370 captures), so an
+        edit reaches no other caller.
     """
     path = Path(path).absolute()
     now = _identity(path)
