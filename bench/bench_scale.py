@@ -4,12 +4,12 @@ profile) and on two local workers; then three triples on BENCH_SCALE_PAIR_CAPTUR
 each a run of two local workers between one of one worker and one of a 2-worker dask
 LocalCluster (1w-local-dask, dask-local-1w, 1w-local-dask): the speed-up and dask against the
 local pool are each the median of the three adjacent pairs. This machine's speed drifts by
-10-30 % within minutes (stop 48: two pairs of 200 captures, 1.27 and 0.94; stop 49: the 200
-captures on one worker and then on two gave a speed-up of 1.57, adjacent pairs of 60 by hand
-1.88-2.04), so a run is only compared with its neighbour. Captures per minute, frames per second end to end, the speed-up,
-the per-capture cost of each stage's second half of units against its first (flat: the cost does
-not grow with the run) and the hours 10,000 captures take at it, and the largest worker's peak
-memory (and the largest of every process the run started). Prints `bench: name = value unit` lines.
+10-30 % within minutes (docs/production.md), so a run is only compared with its neighbour.
+
+Prints `bench: name = value unit` lines: captures per minute, frames per second end to end, the
+speed-up, the per-capture cost of each stage's second half of units against its first (flat: the
+cost does not grow with the run) and the hours 10,000 captures take at it, and the largest
+worker's peak memory (and the largest of every process the run started).
 """
 import os
 import re

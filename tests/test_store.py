@@ -81,7 +81,9 @@ def test_read_shared_reads_a_file_once_until_it_is_rewritten_and_gives_each_call
     assert list(again["x_m"]) == [1.0, 2.0] and "extra" not in again
     store.read_shared(path)
     assert reads == [path]
+    size = path.stat().st_size
     store.write_parquet(path, pa.table({"capture_id": ["a", "b"], "x_m": [3.0, 4.0]}))
+    assert path.stat().st_size == size           # only the rename's new inode tells the change
     assert list(store.read_shared(path)["x_m"]) == [3.0, 4.0] and reads == [path, path]
 
 
